@@ -1,0 +1,3 @@
+//! Subcommands of the `anchordist` binary, one file each.
+
+pub mod bench;

@@ -1,0 +1,3 @@
+//! Datasets in KITTI layout: reading, writing, synthesis, augmentation and batching.
+
+pub mod kitti;

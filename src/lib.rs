@@ -1,0 +1,11 @@
+//! anchordist: a pure-Rust CNN engine for monocular multi-object distance estimation.
+//!
+//! A YOLOv2-style single-shot detector on a darknet19 backbone in which each grid cell has k
+//! predictors, each specialised to a distance range by an *anchor distance*. See
+//! `../shared/docs/METHOD.md` for the method and `README.md` for the commands.
+
+pub mod data;
+pub mod rng;
+pub mod threads;
+
+pub use threads::Threads;

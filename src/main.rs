@@ -1,0 +1,40 @@
+//! The `anchordist` command line: one subcommand per file under `src/cli/`.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "anchordist",
+    version,
+    about = "Monocular multi-object distance estimation with anchor distances"
+)]
+struct Cli {
+    /// Worker threads for the whole run (default: all cores). 1 is truly single-threaded.
+    #[arg(long, global = true)]
+    threads: Option<usize>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Microbenchmarks of the engine's kernels and of whole networks.
+    Bench(cli::bench::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let threads = anchordist::Threads::new(cli.threads);
+    let result = match cli.command {
+        Command::Bench(args) => cli::bench::run(args, &threads),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! The anchordist weight container, Darknet and safetensors readers. Knows no numerics.
