@@ -6,6 +6,7 @@
 
 pub mod data;
 pub mod rng;
+pub mod tensor;
 pub mod threads;
 
 pub use threads::Threads;
