@@ -1,5 +1,153 @@
 //! Numeric kernels on slices with explicit dimensions and strides: im2col, GEMM, convolution,
-//! batch normalisation, activations, pooling, reorg. Each fast kernel sits beside a plain
-//! reference (`reference` modules) that it is tested against. Knows nothing of layers or models.
+//! batch normalisation, activations, pooling, reorg, concatenation, softmax.
+//!
+//! Every kernel that has a fast form sits beside a plain reference in a `reference` module:
+//! nested loops, obviously right, generic over [`Float`] so that gradients can be checked by
+//! finite differences in f64. The fast forms are f32 and are tested against the references.
+//! Knows nothing of layers or models.
+//!
+//! Conventions: images are NCHW and contiguous; backward kernels *add* their input gradient
+//! into `dx` (so that a tensor consumed twice, as by a route, gathers both contributions), while
+//! forward kernels overwrite their output.
 
+pub mod activation;
+pub mod batch_norm;
+pub mod concat;
+pub mod conv;
+pub mod gemm;
+pub mod im2col;
 pub mod peak;
+pub mod pool;
+pub mod reorg;
+pub mod softmax;
+
+pub use faer::Par;
+
+/// The scalar types the reference kernels run on: f32 (what the engine uses) and f64 (for
+/// finite-difference gradient checks).
+pub trait Float:
+    Copy
+    + PartialOrd
+    + std::fmt::Debug
+    + Send
+    + Sync
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + std::ops::Div<Output = Self>
+    + std::ops::Neg<Output = Self>
+    + std::ops::AddAssign
+    + 'static
+{
+    /// Additive identity.
+    const ZERO: Self;
+    /// Multiplicative identity.
+    const ONE: Self;
+    /// The most negative finite value (max pool's "nothing seen yet").
+    const MIN: Self;
+    /// Converts from f64, rounding.
+    fn from_f64(x: f64) -> Self;
+    /// Converts to f64, exactly.
+    fn to_f64(self) -> f64;
+    /// Square root.
+    fn sqrt(self) -> Self;
+    /// e^self.
+    fn exp(self) -> Self;
+}
+
+macro_rules! impl_float {
+    ($t:ty) => {
+        impl Float for $t {
+            const ZERO: Self = 0.0;
+            const ONE: Self = 1.0;
+            const MIN: Self = <$t>::MIN;
+            fn from_f64(x: f64) -> Self {
+                x as $t
+            }
+            fn to_f64(self) -> f64 {
+                self as f64
+            }
+            fn sqrt(self) -> Self {
+                <$t>::sqrt(self)
+            }
+            fn exp(self) -> Self {
+                <$t>::exp(self)
+            }
+        }
+    };
+}
+impl_float!(f32);
+impl_float!(f64);
+
+/// Whether a kernel may use its rayon loops: only for a parallel setting, and only where the
+/// work is large enough to pay for the fork.
+pub(crate) fn parallel(par: Par, work: usize) -> bool {
+    par.degree() > 1 && work >= 1 << 15
+}
+
+#[cfg(test)]
+pub(crate) mod testing {
+    //! Shared helpers for the kernels' tests.
+
+    /// Deterministic values in [-1, 1) from a seed (SplitMix64), as f32 and f64 copies.
+    pub fn random(len: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..len)
+            .map(|_| {
+                s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+                let mut z = s;
+                z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+                z ^= z >> 31;
+                ((z >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// Widens to f64.
+    pub fn to_f64(x: &[f32]) -> Vec<f64> {
+        x.iter().map(|&v| v as f64).collect()
+    }
+
+    /// Largest |a - b| / max(1, |b|): relative for large values, absolute near zero.
+    pub fn max_rel_err(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs() / y.abs().max(1.0))
+            .fold(0.0, f32::max)
+    }
+
+    /// The parallel settings every property test runs under: sequential, and two threads.
+    pub fn pars() -> [faer::Par; 2] {
+        [faer::Par::Seq, faer::Par::rayon(2)]
+    }
+
+    /// Central finite differences of `loss` at `x`, in f64.
+    pub fn numeric_gradient(x: &[f64], h: f64, mut loss: impl FnMut(&[f64]) -> f64) -> Vec<f64> {
+        let mut x = x.to_vec();
+        (0..x.len())
+            .map(|i| {
+                let orig = x[i];
+                x[i] = orig + h;
+                let up = loss(&x);
+                x[i] = orig - h;
+                let down = loss(&x);
+                x[i] = orig;
+                (up - down) / (2.0 * h)
+            })
+            .collect()
+    }
+
+    /// Asserts two gradients agree to `tol` relative to the larger of their magnitudes.
+    pub fn assert_close_f64(what: &str, analytic: &[f64], numeric: &[f64], tol: f64) {
+        assert_eq!(analytic.len(), numeric.len(), "{what}: lengths differ");
+        for (i, (a, n)) in analytic.iter().zip(numeric).enumerate() {
+            let scale = a.abs().max(n.abs()).max(1e-3);
+            assert!(
+                (a - n).abs() / scale < tol,
+                "{what}[{i}]: analytic {a} vs numeric {n}"
+            );
+        }
+    }
+}

@@ -1,0 +1,562 @@
+//! Batch normalisation over NCHW: per channel, statistics over batch and pixels.
+//!
+//! Training normalises with the batch's biased variance and moves the running statistics by
+//! `momentum` (PyTorch's convention: `running = (1 - m) running + m batch`, the running
+//! variance unbiased); inference uses the running statistics; [`fold_into_conv`] turns the
+//! inference transform into a conv's weights and bias.
+
+use crate::{parallel, Par};
+use rayon::prelude::*;
+
+/// The extent of a batch-norm input: `[batch][channels][plane]`, `plane = h * w`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BnShape {
+    /// Images.
+    pub batch: usize,
+    /// Channels, each with its own statistics.
+    pub channels: usize,
+    /// Pixels per channel plane.
+    pub plane: usize,
+}
+
+impl BnShape {
+    /// Total values.
+    pub fn len(&self) -> usize {
+        self.batch * self.channels * self.plane
+    }
+
+    /// Whether there are no values.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Values per channel: `batch * plane`.
+    pub fn per_channel(&self) -> usize {
+        self.batch * self.plane
+    }
+}
+
+/// Running statistics and learned affine parameters of one batch-norm layer.
+pub struct BnParams<'a> {
+    /// Scale, per channel.
+    pub gamma: &'a [f32],
+    /// Shift, per channel.
+    pub beta: &'a [f32],
+    /// Added to the variance before the square root.
+    pub eps: f32,
+}
+
+/// Mean and biased variance of channel `c`, accumulated in f64 in two passes.
+fn channel_stats(s: &BnShape, x: &[f32], c: usize) -> (f64, f64) {
+    let planes = || (0..s.batch).map(|b| &x[(b * s.channels + c) * s.plane..][..s.plane]);
+    let count = s.per_channel() as f64;
+    let mean = planes().flatten().map(|&v| v as f64).sum::<f64>() / count;
+    let var = planes()
+        .flatten()
+        .map(|&v| (v as f64 - mean).powi(2))
+        .sum::<f64>()
+        / count;
+    (mean, var)
+}
+
+/// Applies `y = x * scale[c] + shift[c]` plane by plane.
+fn affine(par: Par, s: &BnShape, x: &[f32], scale: &[f32], shift: &[f32], y: &mut [f32]) {
+    let apply = |(i, out): (usize, &mut [f32])| {
+        let c = i % s.channels;
+        let src = &x[i * s.plane..(i + 1) * s.plane];
+        for (o, &v) in out.iter_mut().zip(src) {
+            *o = v * scale[c] + shift[c];
+        }
+    };
+    if parallel(par, s.len()) {
+        y.par_chunks_mut(s.plane).enumerate().for_each(apply);
+    } else {
+        y.chunks_mut(s.plane).enumerate().for_each(apply);
+    }
+}
+
+/// Training forward. Writes `y`, the normalised input `x_hat` and `inv_std` (`1 / sqrt(var +
+/// eps)` per channel) that backward needs, and updates the running statistics.
+#[allow(clippy::too_many_arguments)]
+pub fn train_forward(
+    par: Par,
+    s: &BnShape,
+    x: &[f32],
+    p: &BnParams,
+    momentum: f32,
+    running_mean: &mut [f32],
+    running_var: &mut [f32],
+    x_hat: &mut [f32],
+    inv_std: &mut [f32],
+    y: &mut [f32],
+) {
+    debug_assert_eq!(x.len(), s.len());
+    debug_assert!(y.len() == s.len() && x_hat.len() == s.len());
+    debug_assert!(p.gamma.len() == s.channels && inv_std.len() == s.channels);
+    let stats: Vec<(f64, f64)> = if parallel(par, s.len()) {
+        (0..s.channels)
+            .into_par_iter()
+            .map(|c| channel_stats(s, x, c))
+            .collect()
+    } else {
+        (0..s.channels).map(|c| channel_stats(s, x, c)).collect()
+    };
+    let count = s.per_channel() as f64;
+    let unbias = if count > 1.0 {
+        count / (count - 1.0)
+    } else {
+        1.0
+    };
+    let mut neg_mean_scaled = vec![0.0f32; s.channels];
+    for (c, &(mean, var)) in stats.iter().enumerate() {
+        let is = 1.0 / (var + p.eps as f64).sqrt();
+        inv_std[c] = is as f32;
+        neg_mean_scaled[c] = (-mean * is) as f32;
+        let m = momentum as f64;
+        running_mean[c] = ((1.0 - m) * running_mean[c] as f64 + m * mean) as f32;
+        running_var[c] = ((1.0 - m) * running_var[c] as f64 + m * var * unbias) as f32;
+    }
+    affine(par, s, x, inv_std, &neg_mean_scaled, x_hat);
+    affine(par, s, x_hat, p.gamma, p.beta, y);
+}
+
+/// Backward of [`train_forward`]: adds into `dx`, `dgamma`, `dbeta`.
+/// `dx = gamma inv_std / M (M dy - sum dy - x_hat sum(dy x_hat))`, `M = batch * plane`.
+#[allow(clippy::too_many_arguments)]
+pub fn backward(
+    par: Par,
+    s: &BnShape,
+    dy: &[f32],
+    x_hat: &[f32],
+    inv_std: &[f32],
+    gamma: &[f32],
+    dx: &mut [f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
+    debug_assert!(dy.len() == s.len() && x_hat.len() == s.len() && dx.len() == s.len());
+    let sums = |c: usize| {
+        let (mut sum_dy, mut sum_dy_xhat) = (0.0f64, 0.0f64);
+        for b in 0..s.batch {
+            let off = (b * s.channels + c) * s.plane;
+            for (&d, &h) in dy[off..off + s.plane]
+                .iter()
+                .zip(&x_hat[off..off + s.plane])
+            {
+                sum_dy += d as f64;
+                sum_dy_xhat += (d * h) as f64;
+            }
+        }
+        (sum_dy, sum_dy_xhat)
+    };
+    let sums: Vec<(f64, f64)> = if parallel(par, s.len()) {
+        (0..s.channels).into_par_iter().map(sums).collect()
+    } else {
+        (0..s.channels).map(sums).collect()
+    };
+    let m = s.per_channel() as f32;
+    for (c, &(sd, sdx)) in sums.iter().enumerate() {
+        dbeta[c] += sd as f32;
+        dgamma[c] += sdx as f32;
+    }
+    let apply = |(i, out): (usize, &mut [f32])| {
+        let c = i % s.channels;
+        let (sd, sdx) = (sums[c].0 as f32 / m, sums[c].1 as f32 / m);
+        let k = gamma[c] * inv_std[c];
+        let off = i * s.plane;
+        for ((o, &d), &h) in out
+            .iter_mut()
+            .zip(&dy[off..off + s.plane])
+            .zip(&x_hat[off..off + s.plane])
+        {
+            *o += k * (d - sd - h * sdx);
+        }
+    };
+    if parallel(par, s.len()) {
+        dx.par_chunks_mut(s.plane).enumerate().for_each(apply);
+    } else {
+        dx.chunks_mut(s.plane).enumerate().for_each(apply);
+    }
+}
+
+/// The per-channel `(scale, shift)` of inference: `scale = gamma / sqrt(var + eps)`,
+/// `shift = beta - mean * scale`.
+pub fn inference_affine(p: &BnParams, mean: &[f32], var: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let scale: Vec<f32> = p
+        .gamma
+        .iter()
+        .zip(var)
+        .map(|(&g, &v)| g / (v + p.eps).sqrt())
+        .collect();
+    let shift = p
+        .beta
+        .iter()
+        .zip(mean)
+        .zip(&scale)
+        .map(|((&b, &m), &s)| b - m * s)
+        .collect();
+    (scale, shift)
+}
+
+/// Inference forward with the running statistics.
+pub fn inference_forward(
+    par: Par,
+    s: &BnShape,
+    x: &[f32],
+    p: &BnParams,
+    mean: &[f32],
+    var: &[f32],
+    y: &mut [f32],
+) {
+    let (scale, shift) = inference_affine(p, mean, var);
+    affine(par, s, x, &scale, &shift, y);
+}
+
+/// Folds inference batch norm into the conv before it: `weights` (`[filters][k]`) scaled by
+/// `scale[f]`, and `bias[f] = (bias[f] - mean[f]) scale[f] + beta[f]` (pass zeros for a conv
+/// without bias).
+pub fn fold_into_conv(
+    weights: &mut [f32],
+    bias: &mut [f32],
+    p: &BnParams,
+    mean: &[f32],
+    var: &[f32],
+) {
+    let filters = bias.len();
+    let (scale, shift) = inference_affine(p, mean, var);
+    for (f, row) in weights
+        .chunks_mut(weights.len() / filters.max(1))
+        .enumerate()
+    {
+        row.iter_mut().for_each(|w| *w *= scale[f]);
+        bias[f] = bias[f] * scale[f] + shift[f];
+    }
+}
+
+/// Batch norm by its definition, in any precision.
+pub mod reference {
+    use super::BnShape;
+    use crate::Float;
+
+    fn index(s: &BnShape, b: usize, c: usize, i: usize) -> usize {
+        (b * s.channels + c) * s.plane + i
+    }
+
+    /// Per-channel batch mean and biased variance.
+    pub fn stats<T: Float>(s: &BnShape, x: &[T]) -> (Vec<T>, Vec<T>) {
+        let m = T::from_f64(s.per_channel() as f64);
+        let mut mean = vec![T::ZERO; s.channels];
+        let mut var = vec![T::ZERO; s.channels];
+        for c in 0..s.channels {
+            for b in 0..s.batch {
+                for i in 0..s.plane {
+                    mean[c] += x[index(s, b, c, i)];
+                }
+            }
+            mean[c] = mean[c] / m;
+            for b in 0..s.batch {
+                for i in 0..s.plane {
+                    let d = x[index(s, b, c, i)] - mean[c];
+                    var[c] += d * d;
+                }
+            }
+            var[c] = var[c] / m;
+        }
+        (mean, var)
+    }
+
+    /// `y = gamma (x - mean) / sqrt(var + eps) + beta` with the given statistics.
+    pub fn normalize<T: Float>(
+        s: &BnShape,
+        x: &[T],
+        gamma: &[T],
+        beta: &[T],
+        mean: &[T],
+        var: &[T],
+        eps: T,
+        y: &mut [T],
+    ) {
+        for b in 0..s.batch {
+            for c in 0..s.channels {
+                for i in 0..s.plane {
+                    let j = index(s, b, c, i);
+                    y[j] = gamma[c] * (x[j] - mean[c]) / (var[c] + eps).sqrt() + beta[c];
+                }
+            }
+        }
+    }
+
+    /// Training forward: normalise with the batch's own statistics.
+    pub fn train_forward<T: Float>(
+        s: &BnShape,
+        x: &[T],
+        gamma: &[T],
+        beta: &[T],
+        eps: T,
+        y: &mut [T],
+    ) {
+        let (mean, var) = stats(s, x);
+        normalize(s, x, gamma, beta, &mean, &var, eps, y);
+    }
+
+    /// Adds the gradients of [`train_forward`] (the statistics depend on x) into `dx`,
+    /// `dgamma`, `dbeta`, by the chain rule written out term by term.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward<T: Float>(
+        s: &BnShape,
+        x: &[T],
+        gamma: &[T],
+        eps: T,
+        dy: &[T],
+        dx: &mut [T],
+        dgamma: &mut [T],
+        dbeta: &mut [T],
+    ) {
+        let (mean, var) = stats(s, x);
+        let m = T::from_f64(s.per_channel() as f64);
+        for c in 0..s.channels {
+            let is = T::ONE / (var[c] + eps).sqrt();
+            let (mut dvar, mut dmean) = (T::ZERO, T::ZERO);
+            for b in 0..s.batch {
+                for i in 0..s.plane {
+                    let j = index(s, b, c, i);
+                    let xh = (x[j] - mean[c]) * is;
+                    dgamma[c] += dy[j] * xh;
+                    dbeta[c] += dy[j];
+                    let dxh = dy[j] * gamma[c];
+                    dvar += dxh * (x[j] - mean[c]) * T::from_f64(-0.5) * is * is * is;
+                    dmean += -dxh * is;
+                }
+            }
+            for b in 0..s.batch {
+                for i in 0..s.plane {
+                    let j = index(s, b, c, i);
+                    let dxh = dy[j] * gamma[c];
+                    dx[j] += dxh * is + dvar * T::from_f64(2.0) * (x[j] - mean[c]) / m + dmean / m;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::conv;
+    use crate::im2col::ConvGeometry;
+    use crate::testing::*;
+    use proptest::prelude::*;
+
+    fn setup(s: &BnShape, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let x: Vec<f32> = random(s.len(), seed)
+            .iter()
+            .map(|v| 3.0 * v + 0.5)
+            .collect();
+        let gamma: Vec<f32> = random(s.channels, seed + 1)
+            .iter()
+            .map(|v| 1.0 + 0.5 * v)
+            .collect();
+        (x, gamma, random(s.channels, seed + 2))
+    }
+
+    fn check(s: BnShape, seed: u64) {
+        let (x, gamma, beta) = setup(&s, seed);
+        let p = BnParams {
+            gamma: &gamma,
+            beta: &beta,
+            eps: 1e-5,
+        };
+        let dy = random(s.len(), seed + 3);
+        let mut y_ref = vec![0.0; s.len()];
+        reference::train_forward(&s, &x, &gamma, &beta, 1e-5, &mut y_ref);
+        let (mut dx_ref, mut dg_ref, mut db_ref) = (
+            vec![0.1; s.len()],
+            vec![0.2; s.channels],
+            vec![0.3; s.channels],
+        );
+        reference::backward(
+            &s,
+            &x,
+            &gamma,
+            1e-5,
+            &dy,
+            &mut dx_ref,
+            &mut dg_ref,
+            &mut db_ref,
+        );
+        for par in pars() {
+            let (mut rm, mut rv) = (vec![0.0; s.channels], vec![1.0; s.channels]);
+            let (mut x_hat, mut inv_std, mut y) = (
+                vec![0.0; s.len()],
+                vec![0.0; s.channels],
+                vec![0.0; s.len()],
+            );
+            train_forward(
+                par,
+                &s,
+                &x,
+                &p,
+                0.1,
+                &mut rm,
+                &mut rv,
+                &mut x_hat,
+                &mut inv_std,
+                &mut y,
+            );
+            assert!(max_rel_err(&y, &y_ref) < 1e-4, "forward {s:?} {par:?}");
+            let (mean, var) = reference::stats(&s, &to_f64(&x));
+            let count = s.per_channel() as f64;
+            for c in 0..s.channels {
+                assert!((rm[c] as f64 - 0.1 * mean[c]).abs() < 1e-5);
+                let unbiased = if count > 1.0 {
+                    var[c] * count / (count - 1.0)
+                } else {
+                    var[c]
+                };
+                assert!((rv[c] as f64 - (0.9 + 0.1 * unbiased)).abs() < 1e-4 * (1.0 + unbiased));
+            }
+            let (mut dx, mut dg, mut db) = (
+                vec![0.1; s.len()],
+                vec![0.2; s.channels],
+                vec![0.3; s.channels],
+            );
+            backward(
+                par, &s, &dy, &x_hat, &inv_std, &gamma, &mut dx, &mut dg, &mut db,
+            );
+            // A channel of one value has zero variance: dx is then dominated by rounding.
+            let tol = if s.per_channel() > 1 { 2e-3 } else { 1e-1 };
+            assert!(
+                max_rel_err(&dx, &dx_ref) < tol,
+                "dx {s:?} {par:?} {}",
+                max_rel_err(&dx, &dx_ref)
+            );
+            assert!(max_rel_err(&dg, &dg_ref) < 1e-4, "dgamma {s:?}");
+            assert!(max_rel_err(&db, &db_ref) < 1e-5, "dbeta {s:?}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn batch_norm_matches_reference(
+            batch in 1usize..4, channels in prop::sample::select(vec![1usize, 3, 17, 64]),
+            plane in 1usize..40, seed in any::<u64>(),
+        ) {
+            prop_assume!(batch * plane > 1);
+            check(BnShape { batch, channels, plane }, seed);
+        }
+    }
+
+    #[test]
+    fn large_batch_norm_takes_the_parallel_path() {
+        let s = BnShape {
+            batch: 3,
+            channels: 17,
+            plane: 33 * 21,
+        };
+        assert!(parallel(Par::rayon(2), s.len()));
+        check(s, 5);
+    }
+
+    #[test]
+    fn reference_backward_matches_finite_differences() {
+        let s = BnShape {
+            batch: 2,
+            channels: 3,
+            plane: 5,
+        };
+        let x: Vec<f64> = to_f64(&random(s.len(), 1))
+            .iter()
+            .map(|v| 2.0 * v)
+            .collect();
+        let gamma = to_f64(&random(3, 2));
+        let beta = to_f64(&random(3, 3));
+        let r = to_f64(&random(s.len(), 4));
+        let loss = |x: &[f64], g: &[f64], b: &[f64]| {
+            let mut y = vec![0.0; s.len()];
+            reference::train_forward(&s, x, g, b, 1e-5, &mut y);
+            y.iter().zip(&r).map(|(a, b)| a * b).sum::<f64>()
+        };
+        let (mut dx, mut dg, mut db) = (vec![0.0; s.len()], vec![0.0; 3], vec![0.0; 3]);
+        reference::backward(&s, &x, &gamma, 1e-5, &r, &mut dx, &mut dg, &mut db);
+        assert_close_f64(
+            "dx",
+            &dx,
+            &numeric_gradient(&x, 1e-5, |x| loss(x, &gamma, &beta)),
+            1e-5,
+        );
+        assert_close_f64(
+            "dgamma",
+            &dg,
+            &numeric_gradient(&gamma, 1e-5, |g| loss(&x, g, &beta)),
+            1e-6,
+        );
+        assert_close_f64(
+            "dbeta",
+            &db,
+            &numeric_gradient(&beta, 1e-5, |b| loss(&x, &gamma, b)),
+            1e-6,
+        );
+    }
+
+    #[test]
+    fn inference_matches_reference_and_folding_equals_conv_then_bn() {
+        let g = ConvGeometry {
+            channels: 3,
+            height: 6,
+            width: 7,
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+        };
+        let (batch, filters) = (2, 5);
+        let s = BnShape {
+            batch,
+            channels: filters,
+            plane: g.col_cols(),
+        };
+        let x = random(batch * g.input_len(), 1);
+        let mut w = random(filters * g.col_rows(), 2);
+        let conv_bias = random(filters, 3);
+        let (_, gamma, beta) = setup(&s, 4);
+        let mean = random(filters, 5);
+        let var: Vec<f32> = random(filters, 6).iter().map(|v| 1.0 + v.abs()).collect();
+        let p = BnParams {
+            gamma: &gamma,
+            beta: &beta,
+            eps: 1e-5,
+        };
+        let mut col = vec![0.0; conv::workspace_len(&g)];
+        let mut z = vec![0.0; s.len()];
+        conv::forward(
+            Par::Seq,
+            &g,
+            batch,
+            filters,
+            &x,
+            &w,
+            Some(&conv_bias),
+            &mut z,
+            &mut col,
+        );
+        let mut y_ref = vec![0.0; s.len()];
+        reference::normalize(&s, &z, &gamma, &beta, &mean, &var, 1e-5, &mut y_ref);
+        let mut y = vec![0.0; s.len()];
+        inference_forward(Par::Seq, &s, &z, &p, &mean, &var, &mut y);
+        assert!(max_rel_err(&y, &y_ref) < 1e-5);
+        let mut bias = conv_bias.clone();
+        fold_into_conv(&mut w, &mut bias, &p, &mean, &var);
+        let mut folded = vec![0.0; s.len()];
+        conv::forward(
+            Par::Seq,
+            &g,
+            batch,
+            filters,
+            &x,
+            &w,
+            Some(&bias),
+            &mut folded,
+            &mut col,
+        );
+        assert!(max_rel_err(&folded, &y_ref) < 1e-5);
+    }
+}

@@ -1,0 +1,431 @@
+//! 2D convolution over a batch: im2col + GEMM forward, GEMMs + col2im backward.
+//!
+//! Weights are `[filters][channels][kernel][kernel]` (Darknet's and PyTorch's order), which
+//! read row-major is exactly the `filters x col_rows` GEMM operand.
+
+use crate::gemm::{gemm, MatView};
+use crate::im2col::{col2im, im2col, ConvGeometry};
+use crate::Par;
+
+/// Length of the workspace `forward` and `backward` need: one image's column matrix, or
+/// nothing for a pointwise (1x1, stride 1, unpadded) convolution, which multiplies the input
+/// directly.
+pub fn workspace_len(g: &ConvGeometry) -> usize {
+    if g.is_pointwise() {
+        0
+    } else {
+        g.col_len()
+    }
+}
+
+fn check_lengths(
+    g: &ConvGeometry,
+    batch: usize,
+    filters: usize,
+    x: usize,
+    w: usize,
+    y: usize,
+    col: usize,
+) {
+    debug_assert!(g.is_valid(), "{g:?}");
+    debug_assert_eq!(x, batch * g.input_len(), "input length");
+    debug_assert_eq!(w, filters * g.col_rows(), "weights length");
+    debug_assert_eq!(y, batch * filters * g.col_cols(), "output length");
+    debug_assert!(col >= workspace_len(g), "workspace length");
+}
+
+/// `y = w * x + bias` for `batch` images. `x`: `[batch][g.channels][g.height][g.width]`;
+/// `y`: `[batch][filters][out_h][out_w]`; `col`: at least [`workspace_len`].
+#[allow(clippy::too_many_arguments)]
+pub fn forward(
+    par: Par,
+    g: &ConvGeometry,
+    batch: usize,
+    filters: usize,
+    x: &[f32],
+    weights: &[f32],
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    col: &mut [f32],
+) {
+    check_lengths(
+        g,
+        batch,
+        filters,
+        x.len(),
+        weights.len(),
+        y.len(),
+        col.len(),
+    );
+    let (k, n) = (g.col_rows(), g.col_cols());
+    let w = MatView::dense(weights, filters, k);
+    for (x_b, y_b) in x.chunks(g.input_len()).zip(y.chunks_mut(filters * n)) {
+        if let Some(bias) = bias {
+            for (row, &b) in y_b.chunks_mut(n).zip(bias) {
+                row.fill(b);
+            }
+        }
+        let cols = if g.is_pointwise() {
+            x_b
+        } else {
+            im2col(par, x_b, g, &mut col[..k * n]);
+            &col[..k * n]
+        };
+        gemm(par, w, MatView::dense(cols, k, n), y_b, n, bias.is_some());
+    }
+}
+
+/// Gradients of [`forward`]: adds into `dw` (and `db`, and `dx` when given) from `dy`.
+/// Needs the forward's input `x`; recomputes its column matrix per image rather than keeping
+/// one per image, so that training memory does not grow by `kernel^2` times the activations.
+#[allow(clippy::too_many_arguments)]
+pub fn backward(
+    par: Par,
+    g: &ConvGeometry,
+    batch: usize,
+    filters: usize,
+    x: &[f32],
+    weights: &[f32],
+    dy: &[f32],
+    mut dx: Option<&mut [f32]>,
+    dw: &mut [f32],
+    db: Option<&mut [f32]>,
+    col: &mut [f32],
+) {
+    check_lengths(
+        g,
+        batch,
+        filters,
+        x.len(),
+        weights.len(),
+        dy.len(),
+        col.len(),
+    );
+    let (k, n) = (g.col_rows(), g.col_cols());
+    let w = MatView::dense(weights, filters, k);
+    if let Some(db) = db {
+        for dy_b in dy.chunks(filters * n) {
+            for (d, row) in db.iter_mut().zip(dy_b.chunks(n)) {
+                *d += row.iter().sum::<f32>();
+            }
+        }
+    }
+    for (b, dy_b) in dy.chunks(filters * n).enumerate() {
+        let x_b = &x[b * g.input_len()..(b + 1) * g.input_len()];
+        let dy_m = MatView::dense(dy_b, filters, n);
+        if g.is_pointwise() {
+            gemm(par, dy_m, MatView::dense(x_b, k, n).t(), dw, k, true);
+            if let Some(dx) = dx.as_deref_mut() {
+                let dx_b = &mut dx[b * g.input_len()..(b + 1) * g.input_len()];
+                gemm(par, w.t(), dy_m, dx_b, n, true);
+            }
+            continue;
+        }
+        let col = &mut col[..k * n];
+        im2col(par, x_b, g, col);
+        gemm(par, dy_m, MatView::dense(col, k, n).t(), dw, k, true);
+        if let Some(dx) = dx.as_deref_mut() {
+            gemm(par, w.t(), dy_m, col, n, false);
+            col2im(
+                par,
+                col,
+                g,
+                &mut dx[b * g.input_len()..(b + 1) * g.input_len()],
+            );
+        }
+    }
+}
+
+/// FLOPs of one forward over `batch` images (2 per multiply-add, bias not counted).
+pub fn forward_flops(g: &ConvGeometry, batch: usize, filters: usize) -> f64 {
+    crate::gemm::flops(filters, g.col_cols(), g.col_rows()) * batch as f64
+}
+
+/// Direct convolution by definition.
+pub mod reference {
+    use crate::im2col::ConvGeometry;
+    use crate::Float;
+
+    /// Visits every (output, weight, input) index triple that contributes a product.
+    fn for_each_tap(
+        g: &ConvGeometry,
+        batch: usize,
+        filters: usize,
+        mut f: impl FnMut(usize, usize, usize),
+    ) {
+        let (oh_n, ow_n, k) = (g.out_h(), g.out_w(), g.kernel);
+        for b in 0..batch {
+            for o in 0..filters {
+                for oh in 0..oh_n {
+                    for ow in 0..ow_n {
+                        let yi = ((b * filters + o) * oh_n + oh) * ow_n + ow;
+                        for c in 0..g.channels {
+                            for ki in 0..k {
+                                for kj in 0..k {
+                                    let ih = (oh * g.stride + ki).wrapping_sub(g.pad);
+                                    let iw = (ow * g.stride + kj).wrapping_sub(g.pad);
+                                    if ih < g.height && iw < g.width {
+                                        let xi =
+                                            ((b * g.channels + c) * g.height + ih) * g.width + iw;
+                                        let wi = ((o * g.channels + c) * k + ki) * k + kj;
+                                        f(yi, wi, xi);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// `y = w * x + bias`, same layouts as the fast kernel.
+    pub fn forward<T: Float>(
+        g: &ConvGeometry,
+        batch: usize,
+        filters: usize,
+        x: &[T],
+        weights: &[T],
+        bias: Option<&[T]>,
+        y: &mut [T],
+    ) {
+        let plane = g.out_h() * g.out_w();
+        for (i, v) in y.iter_mut().enumerate() {
+            *v = bias.map_or(T::ZERO, |b| b[(i / plane) % filters]);
+        }
+        for_each_tap(g, batch, filters, |yi, wi, xi| y[yi] += weights[wi] * x[xi]);
+    }
+
+    /// Adds the gradients of [`forward`] into `dx`, `dw` and `db`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward<T: Float>(
+        g: &ConvGeometry,
+        batch: usize,
+        filters: usize,
+        x: &[T],
+        weights: &[T],
+        dy: &[T],
+        dx: &mut [T],
+        dw: &mut [T],
+        db: &mut [T],
+    ) {
+        let plane = g.out_h() * g.out_w();
+        for (i, &d) in dy.iter().enumerate() {
+            db[(i / plane) % filters] += d;
+        }
+        for_each_tap(g, batch, filters, |yi, wi, xi| {
+            dw[wi] += dy[yi] * x[xi];
+            dx[xi] += dy[yi] * weights[wi];
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::*;
+    use proptest::prelude::*;
+
+    fn geometry() -> impl Strategy<Value = (ConvGeometry, usize, usize)> {
+        (
+            prop::sample::select(vec![1usize, 3, 17]),
+            1usize..10,
+            1usize..10,
+            prop::sample::select(vec![1usize, 3]),
+            1usize..3,
+            0usize..2,
+            1usize..3,
+            prop::sample::select(vec![1usize, 2, 5, 16]),
+        )
+            .prop_map(
+                |(channels, height, width, kernel, stride, pad, batch, filters)| {
+                    (
+                        ConvGeometry {
+                            channels,
+                            height,
+                            width,
+                            kernel,
+                            stride,
+                            pad,
+                        },
+                        batch,
+                        filters,
+                    )
+                },
+            )
+            .prop_filter("window must fit", |(g, _, _)| g.is_valid())
+    }
+
+    fn check(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {
+        let x = random(batch * g.input_len(), seed);
+        let w = random(filters * g.col_rows(), seed + 1);
+        let bias = random(filters, seed + 2);
+        let dy = random(batch * filters * g.col_cols(), seed + 3);
+        let mut y_ref = vec![0.0; dy.len()];
+        reference::forward(&g, batch, filters, &x, &w, Some(&bias), &mut y_ref);
+        let (mut dx_ref, mut dw_ref, mut db_ref) =
+            (vec![0.5; x.len()], vec![0.25; w.len()], vec![1.0; filters]);
+        reference::backward(
+            &g,
+            batch,
+            filters,
+            &x,
+            &w,
+            &dy,
+            &mut dx_ref,
+            &mut dw_ref,
+            &mut db_ref,
+        );
+        let tol = 2e-5
+            * ((g.col_rows() * g.col_cols() * batch) as f32)
+                .sqrt()
+                .max(1.0);
+        for par in pars() {
+            let mut col = vec![f32::NAN; workspace_len(&g)];
+            let mut y = vec![f32::NAN; dy.len()];
+            forward(
+                par,
+                &g,
+                batch,
+                filters,
+                &x,
+                &w,
+                Some(&bias),
+                &mut y,
+                &mut col,
+            );
+            assert!(
+                max_rel_err(&y, &y_ref) < tol,
+                "forward {g:?} b{batch} f{filters} {par:?}"
+            );
+            let mut y_nobias = vec![f32::NAN; dy.len()];
+            forward(
+                par,
+                &g,
+                batch,
+                filters,
+                &x,
+                &w,
+                None,
+                &mut y_nobias,
+                &mut col,
+            );
+            let shifted: Vec<f32> = y_nobias
+                .iter()
+                .enumerate()
+                .map(|(i, v)| v + bias[(i / g.col_cols()) % filters])
+                .collect();
+            assert!(max_rel_err(&shifted, &y_ref) < tol, "forward without bias");
+            let (mut dx, mut dw, mut db) =
+                (vec![0.5; x.len()], vec![0.25; w.len()], vec![1.0; filters]);
+            backward(
+                par,
+                &g,
+                batch,
+                filters,
+                &x,
+                &w,
+                &dy,
+                Some(&mut dx),
+                &mut dw,
+                Some(&mut db),
+                &mut col,
+            );
+            assert!(
+                max_rel_err(&dx, &dx_ref) < tol,
+                "dx {g:?} b{batch} f{filters} {par:?}"
+            );
+            assert!(
+                max_rel_err(&dw, &dw_ref) < tol,
+                "dw {g:?} b{batch} f{filters} {par:?}"
+            );
+            assert!(max_rel_err(&db, &db_ref) < tol, "db {g:?} {par:?}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn conv_matches_reference((g, batch, filters) in geometry(), seed in any::<u64>()) {
+            check(g, batch, filters, seed);
+        }
+    }
+
+    #[test]
+    fn pointwise_and_darknet_like_shapes() {
+        let g = ConvGeometry {
+            channels: 64,
+            height: 8,
+            width: 13,
+            kernel: 1,
+            stride: 1,
+            pad: 0,
+        };
+        check(g, 2, 33, 1);
+        let g = ConvGeometry {
+            channels: 17,
+            height: 16,
+            width: 26,
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+        };
+        check(g, 3, 65, 2);
+    }
+
+    /// Shrunk by proptest: a 1x1 image padded to 3x3 made faer's row-major-destination GEMM
+    /// write wrong values (see `gemm::gemm`).
+    #[test]
+    fn regression_single_pixel_padded_pointwise() {
+        let g = ConvGeometry {
+            channels: 1,
+            height: 1,
+            width: 1,
+            kernel: 1,
+            stride: 1,
+            pad: 1,
+        };
+        check(g, 1, 1, 0);
+    }
+
+    #[test]
+    fn reference_backward_matches_finite_differences() {
+        let g = ConvGeometry {
+            channels: 2,
+            height: 5,
+            width: 4,
+            kernel: 3,
+            stride: 2,
+            pad: 1,
+        };
+        let (batch, filters) = (2, 3);
+        let x = to_f64(&random(batch * g.input_len(), 1));
+        let w = to_f64(&random(filters * g.col_rows(), 2));
+        let bias = to_f64(&random(filters, 3));
+        let r = to_f64(&random(batch * filters * g.col_cols(), 4));
+        let loss = |x: &[f64], w: &[f64], bias: &[f64]| {
+            let mut y = vec![0.0; r.len()];
+            reference::forward(&g, batch, filters, x, w, Some(bias), &mut y);
+            y.iter().zip(&r).map(|(a, b)| a * b).sum::<f64>()
+        };
+        let (mut dx, mut dw, mut db) = (vec![0.0; x.len()], vec![0.0; w.len()], vec![0.0; filters]);
+        reference::backward(&g, batch, filters, &x, &w, &r, &mut dx, &mut dw, &mut db);
+        assert_close_f64(
+            "dx",
+            &dx,
+            &numeric_gradient(&x, 1e-5, |x| loss(x, &w, &bias)),
+            1e-6,
+        );
+        assert_close_f64(
+            "dw",
+            &dw,
+            &numeric_gradient(&w, 1e-5, |w| loss(&x, w, &bias)),
+            1e-6,
+        );
+        assert_close_f64(
+            "db",
+            &db,
+            &numeric_gradient(&bias, 1e-5, |b| loss(&x, &w, b)),
+            1e-6,
+        );
+    }
+}

@@ -1,0 +1,266 @@
+//! GEMM, `C = A B` or `C += A B`, through `faer::linalg::matmul::matmul`.
+
+use crate::Par;
+use faer::{linalg::matmul::matmul, Accum, MatMut, MatRef};
+
+/// A read-only f32 matrix over a row-major slice with leading dimension `ld`, possibly seen
+/// transposed (which costs nothing: faer takes strides).
+#[derive(Debug, Clone, Copy)]
+pub struct MatView<'a> {
+    data: &'a [f32],
+    stored_rows: usize,
+    stored_cols: usize,
+    ld: usize,
+    transposed: bool,
+}
+
+impl<'a> MatView<'a> {
+    /// `rows x cols`, row `i` starting at `data[i * ld]`. Panics unless `data` holds it.
+    pub fn row_major(data: &'a [f32], rows: usize, cols: usize, ld: usize) -> Self {
+        assert!(
+            cols <= ld || rows <= 1,
+            "leading dimension {ld} < columns {cols}"
+        );
+        assert!(
+            rows == 0 || cols == 0 || data.len() >= (rows - 1) * ld + cols,
+            "a {rows}x{cols} matrix with leading dimension {ld} needs more than {} values",
+            data.len()
+        );
+        Self {
+            data,
+            stored_rows: rows,
+            stored_cols: cols,
+            ld,
+            transposed: false,
+        }
+    }
+
+    /// A contiguous row-major `rows x cols` matrix.
+    pub fn dense(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self::row_major(data, rows, cols, cols)
+    }
+
+    /// The transpose of this view.
+    pub fn t(self) -> Self {
+        Self {
+            transposed: !self.transposed,
+            ..self
+        }
+    }
+
+    /// Rows as seen (after any transpose).
+    pub fn rows(&self) -> usize {
+        if self.transposed {
+            self.stored_cols
+        } else {
+            self.stored_rows
+        }
+    }
+
+    /// Columns as seen.
+    pub fn cols(&self) -> usize {
+        if self.transposed {
+            self.stored_rows
+        } else {
+            self.stored_cols
+        }
+    }
+
+    /// Element `(i, j)` as seen.
+    pub fn at(&self, i: usize, j: usize) -> f32 {
+        let (r, c) = if self.transposed { (j, i) } else { (i, j) };
+        self.data[r * self.ld + c]
+    }
+
+    fn faer(&self) -> MatRef<'a, f32> {
+        let stored = MatRef::from_row_major_slice_with_stride(
+            self.data,
+            self.stored_rows,
+            self.stored_cols,
+            self.ld.max(1),
+        );
+        if self.transposed {
+            stored.transpose()
+        } else {
+            stored
+        }
+    }
+}
+
+/// `C (m x n, row-major, leading dimension ldc) = A B`, or `+= A B` when `accumulate`.
+pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
+    let (m, k, n) = (a.rows(), a.cols(), b.cols());
+    assert_eq!(
+        b.rows(),
+        k,
+        "GEMM inner dimensions differ: A is {m}x{k}, B is {}x{n}",
+        b.rows()
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(
+        c.len() >= (m - 1) * ldc + n && ldc >= n,
+        "C too small for {m}x{n} with ldc {ldc}"
+    );
+    if k == 0 {
+        if !accumulate {
+            c.chunks_mut(ldc).take(m).for_each(|row| row[..n].fill(0.0));
+        }
+        return;
+    }
+    // faer 0.24.4 computes wrong values (and can write out of bounds) when the destination is
+    // row-major, e.g. for 1x5x1 or 47x49x63 products; with a column-major destination it is
+    // right on every shape we tried. So compute C^T = B^T A^T, whose column-major layout is
+    // exactly C's row-major one.
+    let c_transposed = MatMut::from_column_major_slice_with_stride_mut(c, n, m, ldc);
+    let beta = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
+    matmul(
+        c_transposed,
+        beta,
+        b.faer().transpose(),
+        a.faer().transpose(),
+        1.0f32,
+        par,
+    );
+}
+
+/// FLOPs of one `m x k` by `k x n` product, counting a multiply-add as two.
+pub fn flops(m: usize, n: usize, k: usize) -> f64 {
+    2.0 * m as f64 * n as f64 * k as f64
+}
+
+/// Plain triple loop.
+pub mod reference {
+    use crate::Float;
+
+    /// `c[i * n + j] (+)= sum_p a[i * k + p] b[p * n + j]` for dense row-major operands.
+    pub fn gemm<T: Float>(
+        m: usize,
+        n: usize,
+        k: usize,
+        a: &[T],
+        b: &[T],
+        c: &mut [T],
+        accumulate: bool,
+    ) {
+        for i in 0..m {
+            for j in 0..n {
+                let mut sum = T::ZERO;
+                for p in 0..k {
+                    sum += a[i * k + p] * b[p * n + j];
+                }
+                c[i * n + j] = if accumulate { c[i * n + j] + sum } else { sum };
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::*;
+    use proptest::prelude::*;
+
+    fn dense_copy(v: MatView) -> Vec<f32> {
+        let mut out = Vec::with_capacity(v.rows() * v.cols());
+        for i in 0..v.rows() {
+            for j in 0..v.cols() {
+                out.push(v.at(i, j));
+            }
+        }
+        out
+    }
+
+    fn check(m: usize, n: usize, k: usize, ta: bool, tb: bool, accumulate: bool, seed: u64) {
+        let a_store = random(m * k + 3, seed);
+        let b_store = random(k * n + 5, seed + 1);
+        let a = if ta {
+            MatView::dense(&a_store[..m * k], k, m).t()
+        } else {
+            MatView::dense(&a_store[..m * k], m, k)
+        };
+        let b = if tb {
+            MatView::dense(&b_store[..k * n], n, k).t()
+        } else {
+            MatView::dense(&b_store[..k * n], k, n)
+        };
+        let base = random(m * n, seed + 2);
+        let mut want = base.clone();
+        reference::gemm(
+            m,
+            n,
+            k,
+            &dense_copy(a),
+            &dense_copy(b),
+            &mut want,
+            accumulate,
+        );
+        for par in pars() {
+            let mut got = base.clone();
+            gemm(par, a, b, &mut got, n, accumulate);
+            let tol = 1e-5 * (k as f32).sqrt().max(1.0);
+            assert!(
+                max_rel_err(&got, &want) < tol,
+                "m{m} n{n} k{k} ta{ta} tb{tb} acc{accumulate} {par:?}"
+            );
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn gemm_matches_reference(
+            m in 1usize..70, n in 1usize..70, k in 0usize..70,
+            ta: bool, tb: bool, accumulate: bool, seed in any::<u64>(),
+        ) {
+            check(m, n, k, ta, tb, accumulate, seed);
+        }
+    }
+
+    #[test]
+    fn sizes_one_off_the_tile_sizes() {
+        // faer's AVX-512 micro-kernels are 48x4 / 16x8-ish; straddle them in every dimension.
+        for &(m, n, k) in &[
+            (15, 17, 33),
+            (47, 49, 63),
+            (49, 31, 65),
+            (97, 129, 257),
+            (1, 1000, 3),
+        ] {
+            check(m, n, k, false, false, false, 7);
+            check(m, n, k, true, true, true, 8);
+        }
+    }
+
+    #[test]
+    fn shapes_that_break_faers_row_major_destination() {
+        for &(m, n, k) in &[(1, 5, 1), (47, 49, 63), (5, 1, 1), (130, 3, 64)] {
+            check(m, n, k, false, false, false, 11);
+            check(m, n, k, false, true, true, 12);
+        }
+    }
+
+    #[test]
+    fn leading_dimension_leaves_the_gap_untouched() {
+        let a = random(2 * 3, 1);
+        let b = random(3 * 2, 2);
+        let mut c = vec![9.0f32; 2 * 5];
+        gemm(
+            Par::Seq,
+            MatView::dense(&a, 2, 3),
+            MatView::dense(&b, 3, 2),
+            &mut c,
+            5,
+            false,
+        );
+        assert_eq!(&c[2..5], &[9.0; 3]);
+        assert_eq!(&c[7..10], &[9.0; 3]);
+        let mut want = vec![0.0; 4];
+        reference::gemm(2, 2, 3, &a, &b, &mut want, false);
+        assert!(max_rel_err(&[c[0], c[1], c[5], c[6]], &want) < 1e-6);
+    }
+}

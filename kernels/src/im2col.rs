@@ -1,0 +1,388 @@
+//! im2col and col2im: lay out the receptive fields of a convolution as the columns of a matrix
+//! so that the convolution becomes one GEMM (Darknet's `im2col.c`).
+//!
+//! `col` has `channels * kernel * kernel` rows and `out_h * out_w` columns, row-major; row
+//! `(c * kernel + ki) * kernel + kj` holds input channel `c` shifted by `(ki, kj)`, zero where the
+//! window hangs over the padding.
+
+use crate::{parallel, Par};
+use rayon::prelude::*;
+
+/// The geometry of one image through a square convolution window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvGeometry {
+    /// Input channels.
+    pub channels: usize,
+    /// Input height.
+    pub height: usize,
+    /// Input width.
+    pub width: usize,
+    /// Window size (square).
+    pub kernel: usize,
+    /// Step between windows.
+    pub stride: usize,
+    /// Zero padding on each side.
+    pub pad: usize,
+}
+
+impl ConvGeometry {
+    /// Output height: `(height + 2 pad - kernel) / stride + 1`.
+    pub fn out_h(&self) -> usize {
+        (self.height + 2 * self.pad - self.kernel) / self.stride + 1
+    }
+
+    /// Output width.
+    pub fn out_w(&self) -> usize {
+        (self.width + 2 * self.pad - self.kernel) / self.stride + 1
+    }
+
+    /// Rows of the column matrix: `channels * kernel * kernel`, the GEMM's K.
+    pub fn col_rows(&self) -> usize {
+        self.channels * self.kernel * self.kernel
+    }
+
+    /// Columns of the column matrix: output pixels, the GEMM's N.
+    pub fn col_cols(&self) -> usize {
+        self.out_h() * self.out_w()
+    }
+
+    /// Length of the column matrix.
+    pub fn col_len(&self) -> usize {
+        self.col_rows() * self.col_cols()
+    }
+
+    /// Length of one input image.
+    pub fn input_len(&self) -> usize {
+        self.channels * self.height * self.width
+    }
+
+    /// Whether the window fits the padded input at least once and the stride is positive.
+    pub fn is_valid(&self) -> bool {
+        self.kernel > 0
+            && self.stride > 0
+            && self.height + 2 * self.pad >= self.kernel
+            && self.width + 2 * self.pad >= self.kernel
+    }
+
+    /// A 1x1, stride-1, unpadded convolution: the input already is the column matrix.
+    pub fn is_pointwise(&self) -> bool {
+        self.kernel == 1 && self.stride == 1 && self.pad == 0
+    }
+}
+
+/// Plain nested-loop definitions.
+pub mod reference {
+    use super::ConvGeometry;
+    use crate::Float;
+
+    /// The input value under window offset `(ki, kj)` of output pixel `(oh, ow)`, or `None` in
+    /// the padding.
+    fn source(
+        g: &ConvGeometry,
+        c: usize,
+        ki: usize,
+        kj: usize,
+        oh: usize,
+        ow: usize,
+    ) -> Option<usize> {
+        let ih = (oh * g.stride + ki).checked_sub(g.pad)?;
+        let iw = (ow * g.stride + kj).checked_sub(g.pad)?;
+        (ih < g.height && iw < g.width).then(|| (c * g.height + ih) * g.width + iw)
+    }
+
+    /// Fills `col` (`g.col_len()`) from one image `x` (`g.input_len()`).
+    pub fn im2col<T: Float>(x: &[T], g: &ConvGeometry, col: &mut [T]) {
+        let (oh_n, ow_n, k) = (g.out_h(), g.out_w(), g.kernel);
+        for c in 0..g.channels {
+            for ki in 0..k {
+                for kj in 0..k {
+                    let row = (c * k + ki) * k + kj;
+                    for oh in 0..oh_n {
+                        for ow in 0..ow_n {
+                            col[(row * oh_n + oh) * ow_n + ow] =
+                                source(g, c, ki, kj, oh, ow).map_or(T::ZERO, |i| x[i]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Adds every column entry back onto the input pixel it came from: the adjoint of im2col.
+    pub fn col2im<T: Float>(col: &[T], g: &ConvGeometry, dx: &mut [T]) {
+        let (oh_n, ow_n, k) = (g.out_h(), g.out_w(), g.kernel);
+        for c in 0..g.channels {
+            for ki in 0..k {
+                for kj in 0..k {
+                    let row = (c * k + ki) * k + kj;
+                    for oh in 0..oh_n {
+                        for ow in 0..ow_n {
+                            if let Some(i) = source(g, c, ki, kj, oh, ow) {
+                                dx[i] += col[(row * oh_n + oh) * ow_n + ow];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The range of output columns `ow` whose input column `ow * stride + kj - pad` lies inside
+/// `0..width`.
+fn valid_columns(g: &ConvGeometry, kj: usize) -> (usize, usize) {
+    let ow_n = g.out_w();
+    // first ow with ow*stride + kj >= pad
+    let lo = g.pad.saturating_sub(kj).div_ceil(g.stride).min(ow_n);
+    // last ow with ow*stride + kj - pad <= width - 1
+    let hi = if g.width + g.pad > kj {
+        ((g.width + g.pad - kj - 1) / g.stride + 1).min(ow_n)
+    } else {
+        0
+    };
+    (lo, hi.max(lo))
+}
+
+/// One row of the column matrix: channel plane `plane` shifted by `(ki, kj)`.
+fn im2col_row(plane: &[f32], g: &ConvGeometry, ki: usize, kj: usize, row: &mut [f32]) {
+    let (oh_n, ow_n) = (g.out_h(), g.out_w());
+    let (lo, hi) = valid_columns(g, kj);
+    for oh in 0..oh_n {
+        let out = &mut row[oh * ow_n..(oh + 1) * ow_n];
+        let ih = (oh * g.stride + ki).wrapping_sub(g.pad);
+        if ih >= g.height {
+            out.fill(0.0);
+            continue;
+        }
+        out[..lo].fill(0.0);
+        out[hi..].fill(0.0);
+        let src = &plane[ih * g.width..(ih + 1) * g.width];
+        let first = lo * g.stride + kj - g.pad;
+        if g.stride == 1 {
+            out[lo..hi].copy_from_slice(&src[first..first + (hi - lo)]);
+        } else {
+            for (o, s) in out[lo..hi]
+                .iter_mut()
+                .zip(src[first..].iter().step_by(g.stride))
+            {
+                *o = *s;
+            }
+        }
+    }
+}
+
+/// Fast im2col: whole row segments copied at once, rows filled in parallel for `Par::Rayon`.
+pub fn im2col(par: Par, x: &[f32], g: &ConvGeometry, col: &mut [f32]) {
+    debug_assert!(g.is_valid());
+    debug_assert_eq!(x.len(), g.input_len());
+    debug_assert_eq!(col.len(), g.col_len());
+    let k = g.kernel;
+    let plane_len = g.height * g.width;
+    let row_len = g.col_cols();
+    let fill = |(row, out): (usize, &mut [f32])| {
+        let c = row / (k * k);
+        let (ki, kj) = ((row / k) % k, row % k);
+        im2col_row(&x[c * plane_len..(c + 1) * plane_len], g, ki, kj, out);
+    };
+    if parallel(par, col.len()) {
+        col.par_chunks_mut(row_len).enumerate().for_each(fill);
+    } else {
+        col.chunks_mut(row_len).enumerate().for_each(fill);
+    }
+}
+
+/// Fast col2im, accumulating into `dx`; channels in parallel for `Par::Rayon` (each channel's
+/// rows write only its own plane).
+pub fn col2im(par: Par, col: &[f32], g: &ConvGeometry, dx: &mut [f32]) {
+    debug_assert!(g.is_valid());
+    debug_assert_eq!(dx.len(), g.input_len());
+    debug_assert_eq!(col.len(), g.col_len());
+    let k = g.kernel;
+    let (oh_n, ow_n) = (g.out_h(), g.out_w());
+    let plane_len = g.height * g.width;
+    let rows_len = k * k * g.col_cols();
+    let scatter = |(c, plane): (usize, &mut [f32])| {
+        let rows = &col[c * rows_len..(c + 1) * rows_len];
+        for ki in 0..k {
+            for kj in 0..k {
+                let row = &rows[(ki * k + kj) * oh_n * ow_n..][..oh_n * ow_n];
+                let (lo, hi) = valid_columns(g, kj);
+                for oh in 0..oh_n {
+                    let ih = (oh * g.stride + ki).wrapping_sub(g.pad);
+                    if ih >= g.height || lo == hi {
+                        continue;
+                    }
+                    let dst = &mut plane[ih * g.width..(ih + 1) * g.width];
+                    let src = &row[oh * ow_n + lo..oh * ow_n + hi];
+                    let first = lo * g.stride + kj - g.pad;
+                    for (j, v) in src.iter().enumerate() {
+                        dst[first + j * g.stride] += *v;
+                    }
+                }
+            }
+        }
+    };
+    if parallel(par, col.len()) {
+        dx.par_chunks_mut(plane_len).enumerate().for_each(scatter);
+    } else {
+        dx.chunks_mut(plane_len).enumerate().for_each(scatter);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::*;
+    use proptest::prelude::*;
+
+    pub(crate) fn geometry() -> impl Strategy<Value = ConvGeometry> {
+        (
+            prop::sample::select(vec![1usize, 2, 3, 17]),
+            1usize..12,
+            1usize..12,
+            prop::sample::select(vec![1usize, 2, 3]),
+            1usize..3,
+            0usize..2,
+        )
+            .prop_map(
+                |(channels, height, width, kernel, stride, pad)| ConvGeometry {
+                    channels,
+                    height,
+                    width,
+                    kernel,
+                    stride,
+                    pad,
+                },
+            )
+            .prop_filter("window must fit", |g| g.is_valid())
+    }
+
+    fn check_im2col(g: ConvGeometry, seed: u64) {
+        let x = random(g.input_len(), seed);
+        let mut slow = vec![f32::NAN; g.col_len()];
+        reference::im2col(&x, &g, &mut slow);
+        for par in pars() {
+            let mut fast = vec![f32::NAN; g.col_len()];
+            im2col(par, &x, &g, &mut fast);
+            assert_eq!(fast, slow, "{g:?} {par:?}");
+        }
+    }
+
+    fn check_col2im(g: ConvGeometry, seed: u64) {
+        let col = random(g.col_len(), seed);
+        let base = random(g.input_len(), seed + 1);
+        let mut slow = base.clone();
+        reference::col2im(&col, &g, &mut slow);
+        for par in pars() {
+            let mut fast = base.clone();
+            col2im(par, &col, &g, &mut fast);
+            // Same additions, possibly in another order: allow rounding.
+            assert!(max_rel_err(&fast, &slow) < 1e-6, "{g:?} {par:?}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn im2col_matches_reference(g in geometry(), seed in any::<u64>()) {
+            check_im2col(g, seed);
+        }
+
+        #[test]
+        fn col2im_matches_reference(g in geometry(), seed in any::<u64>()) {
+            check_col2im(g, seed);
+        }
+    }
+
+    #[test]
+    fn large_shapes_take_the_parallel_path_and_still_match() {
+        let g = ConvGeometry {
+            channels: 17,
+            height: 33,
+            width: 65,
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+        };
+        assert!(parallel(Par::rayon(2), g.col_len()));
+        check_im2col(g, 1);
+        check_col2im(g, 2);
+        let g = ConvGeometry { stride: 2, ..g };
+        check_im2col(g, 3);
+        check_col2im(g, 4);
+    }
+
+    #[test]
+    fn im2col_stride2_pad1_odd_width() {
+        check_im2col(
+            ConvGeometry {
+                channels: 3,
+                height: 5,
+                width: 7,
+                kernel: 3,
+                stride: 2,
+                pad: 1,
+            },
+            9,
+        );
+        check_col2im(
+            ConvGeometry {
+                channels: 3,
+                height: 5,
+                width: 7,
+                kernel: 3,
+                stride: 2,
+                pad: 1,
+            },
+            9,
+        );
+    }
+
+    #[test]
+    fn window_wider_than_unpadded_input() {
+        // kernel 3 on a 1x1 input with pad 1: one output pixel, only the centre tap is real.
+        check_im2col(
+            ConvGeometry {
+                channels: 2,
+                height: 1,
+                width: 1,
+                kernel: 3,
+                stride: 1,
+                pad: 1,
+            },
+            5,
+        );
+        check_col2im(
+            ConvGeometry {
+                channels: 2,
+                height: 1,
+                width: 2,
+                kernel: 3,
+                stride: 2,
+                pad: 1,
+            },
+            5,
+        );
+    }
+
+    #[test]
+    fn col2im_is_the_adjoint_of_im2col() {
+        // <im2col(x), c> == <x, col2im(c)> for every x and c: the defining property of backward.
+        let g = ConvGeometry {
+            channels: 3,
+            height: 6,
+            width: 5,
+            kernel: 3,
+            stride: 2,
+            pad: 1,
+        };
+        let x = to_f64(&random(g.input_len(), 1));
+        let c = to_f64(&random(g.col_len(), 2));
+        let mut col = vec![0.0; g.col_len()];
+        reference::im2col(&x, &g, &mut col);
+        let mut back = vec![0.0; g.input_len()];
+        reference::col2im(&c, &g, &mut back);
+        let lhs: f64 = col.iter().zip(&c).map(|(a, b)| a * b).sum();
+        let rhs: f64 = x.iter().zip(&back).map(|(a, b)| a * b).sum();
+        assert!((lhs - rhs).abs() < 1e-12, "{lhs} vs {rhs}");
+    }
+}
