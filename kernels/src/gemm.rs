@@ -2,6 +2,7 @@
 
 use crate::Par;
 use faer::{linalg::matmul::matmul, Accum, MatMut, MatRef};
+use rayon::prelude::*;
 
 /// A read-only f32 matrix over a row-major slice with leading dimension `ld`, possibly seen
 /// transposed (which costs nothing: faer takes strides).
@@ -72,6 +73,29 @@ impl<'a> MatView<'a> {
         self.data[r * self.ld + c]
     }
 
+    /// Rows `first..first + count` of this view (as seen).
+    pub fn row_band(self, first: usize, count: usize) -> Self {
+        assert!(
+            first + count <= self.rows(),
+            "rows {first}..{} of {}",
+            first + count,
+            self.rows()
+        );
+        if self.transposed {
+            Self {
+                data: &self.data[first..],
+                stored_cols: count,
+                ..self
+            }
+        } else {
+            Self {
+                data: &self.data[first * self.ld..],
+                stored_rows: count,
+                ..self
+            }
+        }
+    }
+
     fn faer(&self) -> MatRef<'a, f32> {
         let stored = MatRef::from_row_major_slice_with_stride(
             self.data,
@@ -87,7 +111,16 @@ impl<'a> MatView<'a> {
     }
 }
 
+/// Products smaller than this many FLOPs run on one thread: splitting them costs more than
+/// it saves.
+const PARALLEL_FLOPS: f64 = 4e6;
+
 /// `C (m x n, row-major, leading dimension ldc) = A B`, or `+= A B` when `accumulate`.
+///
+/// With a parallel setting, C is split into one band of rows per thread, each computed by a
+/// sequential faer product inside the caller's rayon pool. Every value of C is then summed
+/// in one order whatever the thread count's schedule (deterministic), and, unlike faer's own
+/// parallel product, nothing is allocated per call.
 pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
     let (m, k, n) = (a.rows(), a.cols(), b.cols());
     assert_eq!(
@@ -103,6 +136,25 @@ pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumul
         c.len() >= (m - 1) * ldc + n && ldc >= n,
         "C too small for {m}x{n} with ldc {ldc}"
     );
+    let threads = par.degree();
+    if threads < 2 || m < 2 || flops(m, n, k) < PARALLEL_FLOPS {
+        gemm_sequential(a, b, c, ldc, accumulate);
+        return;
+    }
+    // Bands of a multiple of 4 rows keep faer's micro-kernel tiles whole.
+    let band = m.div_ceil(threads).next_multiple_of(4);
+    let c = &mut c[..(m - 1) * ldc + n];
+    c.par_chunks_mut(band * ldc)
+        .enumerate()
+        .for_each(|(t, c_band)| {
+            let first = t * band;
+            let rows = band.min(m - first);
+            gemm_sequential(a.row_band(first, rows), b, c_band, ldc, accumulate);
+        });
+}
+
+fn gemm_sequential(a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
+    let (m, k, n) = (a.rows(), a.cols(), b.cols());
     if k == 0 {
         if !accumulate {
             c.chunks_mut(ldc).take(m).for_each(|row| row[..n].fill(0.0));
@@ -125,7 +177,7 @@ pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumul
         b.faer().transpose(),
         a.faer().transpose(),
         1.0f32,
-        par,
+        Par::Seq,
     );
 }
 

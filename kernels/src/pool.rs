@@ -89,8 +89,11 @@ fn window_max(g: &PoolGeometry, plane: &[f32], oh: usize, ow: usize) -> (f32, u3
 
 fn pool_plane(g: &PoolGeometry, x: &[f32], y: &mut [f32], mut argmax: Option<&mut [u32]>) {
     let ow_n = g.out_w();
-    let fast =
-        g.size == 2 && g.stride == 2 && g.pad / 2 == 0 && g.height.is_multiple_of(2) && g.width.is_multiple_of(2);
+    let fast = g.size == 2
+        && g.stride == 2
+        && g.pad / 2 == 0
+        && g.height.is_multiple_of(2)
+        && g.width.is_multiple_of(2);
     for oh in 0..g.out_h() {
         let out = &mut y[oh * ow_n..(oh + 1) * ow_n];
         if fast {

@@ -1,0 +1,233 @@
+//! 2D convolution by im2col + GEMM.
+//! Shapes: `[n, channels, h, w]` -> `[n, filters, (h + 2 pad - size) / stride + 1, ...]`,
+//! weights `[filters, channels, size, size]`, bias `[filters]`.
+
+use super::{expect_same, shape_error};
+use crate::rng::Rng;
+use crate::tensor::{Shape, ShapeError, Tensor};
+use kernels::conv;
+use kernels::im2col::ConvGeometry;
+use kernels::Par;
+
+/// A convolution's parameters and their gradients.
+#[derive(Debug, Clone)]
+pub struct Conv {
+    /// Input channels.
+    pub channels: usize,
+    /// Output channels.
+    pub filters: usize,
+    /// Kernel size (square).
+    pub size: usize,
+    /// Step between windows.
+    pub stride: usize,
+    /// Zero padding on every side.
+    pub pad: usize,
+    /// `[filters][channels][size][size]`.
+    pub weights: Vec<f32>,
+    /// One per filter, or none (when batch norm follows, its shift plays the part).
+    pub bias: Option<Vec<f32>>,
+    /// Gradient of `weights`, accumulated by [`Conv::backward`].
+    pub grad_weights: Vec<f32>,
+    /// Gradient of `bias`.
+    pub grad_bias: Option<Vec<f32>>,
+}
+
+impl Conv {
+    /// A convolution with He-normal weights (`std = sqrt(2 / fan_in)`, right for leaky ReLU)
+    /// scaled by `gain`, and zero bias when it has one.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        channels: usize,
+        filters: usize,
+        size: usize,
+        stride: usize,
+        pad: usize,
+        with_bias: bool,
+        gain: f32,
+        rng: &mut Rng,
+    ) -> Self {
+        let fan_in = channels * size * size;
+        let std = gain * (2.0 / fan_in.max(1) as f64).sqrt() as f32;
+        let weights: Vec<f32> = (0..filters * fan_in)
+            .map(|_| rng.normal() as f32 * std)
+            .collect();
+        Self {
+            channels,
+            filters,
+            size,
+            stride,
+            pad,
+            grad_weights: vec![0.0; weights.len()],
+            weights,
+            bias: with_bias.then(|| vec![0.0; filters]),
+            grad_bias: with_bias.then(|| vec![0.0; filters]),
+        }
+    }
+
+    /// Darknet-style name, e.g. `conv3x3/1-64`.
+    pub fn describe(&self) -> String {
+        format!("conv{0}x{0}/{1}-{2}", self.size, self.stride, self.filters)
+    }
+
+    /// The kernel geometry for one input image of `input`'s shape.
+    pub fn geometry(&self, input: Shape) -> Result<ConvGeometry, ShapeError> {
+        let g = ConvGeometry {
+            channels: self.channels,
+            height: input[2],
+            width: input[3],
+            kernel: self.size,
+            stride: self.stride,
+            pad: self.pad,
+        };
+        if input[1] != self.channels || !g.is_valid() || input[0] == 0 {
+            let what = format!("{} input", self.describe());
+            return Err(shape_error(
+                &what,
+                format!(
+                    "[n >= 1, {}, h, w] with h, w + 2*{} >= {}",
+                    self.channels, self.pad, self.size
+                ),
+                input,
+            ));
+        }
+        Ok(g)
+    }
+
+    /// The output shape for an input shape.
+    pub fn output_shape(&self, input: Shape) -> Result<Shape, ShapeError> {
+        let g = self.geometry(input)?;
+        Ok([input[0], self.filters, g.out_h(), g.out_w()])
+    }
+
+    /// The workspace [`Conv::forward`] and [`Conv::backward`] need, in values.
+    pub fn workspace_len(&self, input: Shape) -> Result<usize, ShapeError> {
+        Ok(conv::workspace_len(&self.geometry(input)?))
+    }
+
+    /// FLOPs of one forward (two per multiply-add).
+    pub fn forward_flops(&self, input: Shape) -> Result<f64, ShapeError> {
+        Ok(conv::forward_flops(
+            &self.geometry(input)?,
+            input[0],
+            self.filters,
+        ))
+    }
+
+    /// `y = w * x + bias`, with `weights` and `bias` given so that the block can pass folded
+    /// ones. `workspace` grows to what the shape needs on first use.
+    pub(crate) fn forward_with(
+        &self,
+        par: Par,
+        weights: &[f32],
+        bias: Option<&[f32]>,
+        x: &Tensor,
+        y: &mut Tensor,
+        workspace: &mut Vec<f32>,
+    ) -> Result<(), ShapeError> {
+        let g = self.geometry(x.shape())?;
+        y.resize(self.output_shape(x.shape())?);
+        let need = conv::workspace_len(&g);
+        if workspace.len() < need {
+            workspace.resize(need, 0.0);
+        }
+        conv::forward(
+            par,
+            &g,
+            x.n(),
+            self.filters,
+            x.data(),
+            weights,
+            bias,
+            y.data_mut(),
+            workspace,
+        );
+        Ok(())
+    }
+
+    /// `y = w * x + bias`.
+    pub fn forward(
+        &self,
+        par: Par,
+        x: &Tensor,
+        y: &mut Tensor,
+        workspace: &mut Vec<f32>,
+    ) -> Result<(), ShapeError> {
+        self.forward_with(par, &self.weights, self.bias.as_deref(), x, y, workspace)
+    }
+
+    /// Adds the gradients of the weights and bias, and of the input into `dx` when given,
+    /// from the output gradient `dy` and the forward's input `x`.
+    pub fn backward(
+        &mut self,
+        par: Par,
+        x: &Tensor,
+        dy: &Tensor,
+        dx: Option<&mut Tensor>,
+        workspace: &mut Vec<f32>,
+    ) -> Result<(), ShapeError> {
+        let g = self.geometry(x.shape())?;
+        let what = format!("{} output gradient", self.describe());
+        expect_same(&what, self.output_shape(x.shape())?, dy.shape())?;
+        let dx = match dx {
+            Some(dx) => {
+                let what = format!("{} input gradient", self.describe());
+                expect_same(&what, x.shape(), dx.shape())?;
+                Some(dx.data_mut())
+            }
+            None => None,
+        };
+        let need = conv::workspace_len(&g);
+        if workspace.len() < need {
+            workspace.resize(need, 0.0);
+        }
+        conv::backward(
+            par,
+            &g,
+            x.n(),
+            self.filters,
+            x.data(),
+            &self.weights,
+            dy.data(),
+            dx,
+            &mut self.grad_weights,
+            self.grad_bias.as_deref_mut(),
+            workspace,
+        );
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrong_channel_count_is_an_error_naming_both_shapes() {
+        let conv = Conv::new(3, 8, 3, 1, 1, true, 1.0, &mut Rng::new(1));
+        let x = Tensor::zeros([1, 4, 8, 8]);
+        let mut y = Tensor::default();
+        let e = conv
+            .forward(Par::Seq, &x, &mut y, &mut Vec::new())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("conv3x3/1-8") && e.contains("[1, 4, 8, 8]") && e.contains(", 3,"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn wrong_gradient_shape_is_an_error() {
+        let mut conv = Conv::new(2, 4, 1, 1, 0, false, 1.0, &mut Rng::new(1));
+        let x = Tensor::zeros([2, 2, 5, 5]);
+        let dy = Tensor::zeros([2, 4, 5, 4]);
+        let e = conv
+            .backward(Par::Seq, &x, &dy, None, &mut Vec::new())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("[2, 4, 5, 5]") && e.contains("[2, 4, 5, 4]"),
+            "{e}"
+        );
+    }
+}
