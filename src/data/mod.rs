@@ -1,3 +1,4 @@
 //! Datasets in KITTI layout: reading, writing, synthesis, augmentation and batching.
 
+pub mod geometry;
 pub mod kitti;

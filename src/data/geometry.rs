@@ -1,0 +1,345 @@
+//! Camera geometry in KITTI's conventions: 3D box corners, projection with `P2`, the 2D box of
+//! a projected 3D box, rays through pixels, distance and depth of an object.
+//!
+//! Camera coordinates: x right, y down, z forward, metres. Pixel coordinates: `(u, v)` with
+//! integer values at pixel centres, the convention of KITTI's projection matrices. Resizing an
+//! image by `s` maps `u` to `(u + 0.5) * s - 0.5`, so that the image's outer edges (at -0.5 and
+//! `width - 0.5`) map onto each other; [`Intrinsics::scaled`], [`scale_projection`] and
+//! [`scale_coordinate`] all use this one mapping.
+
+use super::kitti::{BBox, Dimensions};
+
+/// Homogeneous depths below this are treated as behind the camera when clipping box edges, so
+/// that a projection never divides by (nearly) zero.
+pub const NEAR_PLANE: f64 = 0.01;
+
+/// The 8 corners of a 3D box in camera coordinates.
+///
+/// `location` is the bottom centre (KITTI), `rotation_y` the yaw about the camera's y axis.
+/// Before rotation the corners are at `x = ±l/2`, `z = ±w/2`, `y ∈ {0, -h}`; corners 0-3 are on
+/// the bottom face and 4-7 above them in the same order, as in KITTI's devkit.
+pub fn box_corners(dimensions: &Dimensions, location: [f64; 3], rotation_y: f64) -> [[f64; 3]; 8] {
+    let (h, w, l) = (
+        dimensions.height as f64,
+        dimensions.width as f64,
+        dimensions.length as f64,
+    );
+    let xs = [l / 2.0, l / 2.0, -l / 2.0, -l / 2.0];
+    let zs = [w / 2.0, -w / 2.0, -w / 2.0, w / 2.0];
+    let (s, c) = rotation_y.sin_cos();
+    let mut out = [[0.0; 3]; 8];
+    for (i, corner) in out.iter_mut().enumerate() {
+        let (x, y, z) = (xs[i % 4], if i < 4 { 0.0 } else { -h }, zs[i % 4]);
+        // Rotation about y: [c 0 s; 0 1 0; -s 0 c].
+        *corner = [
+            location[0] + c * x + s * z,
+            location[1] + y,
+            location[2] - s * x + c * z,
+        ];
+    }
+    out
+}
+
+/// The 12 edges of a box from [`box_corners`], as corner index pairs.
+pub const BOX_EDGES: [(usize, usize); 12] = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 0),
+    (4, 5),
+    (5, 6),
+    (6, 7),
+    (7, 4),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+];
+
+/// The homogeneous depth `w` of `point` under the 3x4 row-major projection `p`.
+fn homogeneous_depth(p: &[f64; 12], point: [f64; 3]) -> f64 {
+    p[8] * point[0] + p[9] * point[1] + p[10] * point[2] + p[11]
+}
+
+/// Projects a point in camera coordinates to pixels with a 3x4 row-major matrix (e.g. `P2`).
+/// `None` at or behind the camera (homogeneous depth `<= 0`) or for a non-finite result.
+pub fn project(p: &[f64; 12], point: [f64; 3]) -> Option<[f64; 2]> {
+    let w = homogeneous_depth(p, point);
+    if w.is_nan() || w <= 0.0 {
+        return None;
+    }
+    let u = (p[0] * point[0] + p[1] * point[1] + p[2] * point[2] + p[3]) / w;
+    let v = (p[4] * point[0] + p[5] * point[1] + p[6] * point[2] + p[7]) / w;
+    (u.is_finite() && v.is_finite()).then_some([u, v])
+}
+
+/// The 2D box that encloses the projection of a 3D box's `corners`, optionally clipped to an
+/// image of `image_size = (width, height)` pixels (to `[0, width - 1] x [0, height - 1]`, as
+/// KITTI's labels are).
+///
+/// Parts of the box behind the camera are cut off at [`NEAR_PLANE`] edge by edge, so a box
+/// that the camera is inside or beside gives the extent of its visible part rather than
+/// garbage from a division by a negative depth. `None` when nothing is in front of the camera,
+/// or when the clipped box lies wholly outside the image.
+pub fn projected_bbox(
+    p: &[f64; 12],
+    corners: &[[f64; 3]; 8],
+    image_size: Option<(u32, u32)>,
+) -> Option<BBox> {
+    let mut lo = [f64::INFINITY; 2];
+    let mut hi = [f64::NEG_INFINITY; 2];
+    let mut add = |point: [f64; 3]| {
+        if let Some(uv) = project(p, point) {
+            for k in 0..2 {
+                lo[k] = lo[k].min(uv[k]);
+                hi[k] = hi[k].max(uv[k]);
+            }
+        }
+    };
+    for &(a, b) in &BOX_EDGES {
+        let (pa, pb) = (corners[a], corners[b]);
+        let (wa, wb) = (homogeneous_depth(p, pa), homogeneous_depth(p, pb));
+        if wa >= NEAR_PLANE {
+            add(pa);
+        }
+        if wb >= NEAR_PLANE {
+            add(pb);
+        }
+        if (wa >= NEAR_PLANE) != (wb >= NEAR_PLANE) {
+            // w is affine along the edge, so the crossing is exact.
+            let t = (NEAR_PLANE - wa) / (wb - wa);
+            add(std::array::from_fn(|k| pa[k] + t * (pb[k] - pa[k])));
+        }
+    }
+    if lo[0] > hi[0] {
+        return None;
+    }
+    if let Some((width, height)) = image_size {
+        let max = [width as f64 - 1.0, height as f64 - 1.0];
+        if hi[0] < 0.0 || hi[1] < 0.0 || lo[0] > max[0] || lo[1] > max[1] {
+            return None;
+        }
+        for k in 0..2 {
+            lo[k] = lo[k].clamp(0.0, max[k]);
+            hi[k] = hi[k].clamp(0.0, max[k]);
+        }
+    }
+    Some(BBox {
+        left: lo[0] as f32,
+        top: lo[1] as f32,
+        right: hi[0] as f32,
+        bottom: hi[1] as f32,
+    })
+}
+
+/// Pinhole intrinsics in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    /// Focal length along u.
+    pub fx: f64,
+    /// Focal length along v.
+    pub fy: f64,
+    /// Principal point, u.
+    pub cx: f64,
+    /// Principal point, v.
+    pub cy: f64,
+}
+
+impl Intrinsics {
+    /// The intrinsics of a 3x4 projection such as `P2`. Its fourth column (P2's small stereo
+    /// baseline offset, a few centimetres) is not part of them; rays from these intrinsics
+    /// start at the rectified reference camera's origin, as KITTI's labels do.
+    pub fn from_projection(p: &[f64; 12]) -> Intrinsics {
+        Intrinsics {
+            fx: p[0],
+            fy: p[5],
+            cx: p[2],
+            cy: p[6],
+        }
+    }
+
+    /// The intrinsics of the same camera after resizing its image by `sx` horizontally and
+    /// `sy` vertically (new size / old size).
+    pub fn scaled(&self, sx: f64, sy: f64) -> Intrinsics {
+        Intrinsics {
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: scale_coordinate(self.cx, sx),
+            cy: scale_coordinate(self.cy, sy),
+        }
+    }
+
+    /// Projects a camera-coordinate point to pixels; `None` at or behind the camera.
+    pub fn project(&self, point: [f64; 3]) -> Option<[f64; 2]> {
+        (point[2] > 0.0).then(|| {
+            [
+                self.fx * point[0] / point[2] + self.cx,
+                self.fy * point[1] / point[2] + self.cy,
+            ]
+        })
+    }
+}
+
+/// A pixel coordinate after resizing the image by `scale` (new size / old size).
+pub fn scale_coordinate(u: f64, scale: f64) -> f64 {
+    (u + 0.5) * scale - 0.5
+}
+
+/// A 3x4 projection for the image resized by `sx`, `sy`: rows 0 and 1 are mapped with
+/// [`scale_coordinate`], so that `project(scale_projection(p), X)` is the scaled `project(p, X)`.
+pub fn scale_projection(p: &[f64; 12], sx: f64, sy: f64) -> [f64; 12] {
+    let mut q = *p;
+    for j in 0..4 {
+        q[j] = sx * p[j] + 0.5 * (sx - 1.0) * p[8 + j];
+        q[4 + j] = sy * p[4 + j] + 0.5 * (sy - 1.0) * p[8 + j];
+    }
+    q
+}
+
+/// The unit vector from the camera origin through pixel `(u, v)`: `normalize(K^-1 [u, v, 1])`.
+pub fn ray_through_pixel(intrinsics: &Intrinsics, u: f64, v: f64) -> [f64; 3] {
+    let d = [
+        (u - intrinsics.cx) / intrinsics.fx,
+        (v - intrinsics.cy) / intrinsics.fy,
+        1.0,
+    ];
+    let n = norm(d);
+    d.map(|x| x / n)
+}
+
+fn norm(p: [f64; 3]) -> f64 {
+    (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt()
+}
+
+/// Which point of an object its distance is measured to (METHOD.md §4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DistanceTo {
+    /// The bottom centre, KITTI's `location`: the published definition.
+    #[default]
+    BottomCentre,
+    /// The 3D box centre, `location - (0, h/2, 0)`.
+    Centre,
+}
+
+/// Euclidean distance from the camera origin to the bottom centre `location`: the published
+/// definition of an object's distance.
+pub fn distance(location: [f64; 3]) -> f64 {
+    norm(location)
+}
+
+/// An object's distance in metres, measured to the point that `to` names; `height` is the 3D
+/// box height.
+pub fn object_distance(location: [f64; 3], height: f64, to: DistanceTo) -> f64 {
+    match to {
+        DistanceTo::BottomCentre => distance(location),
+        DistanceTo::Centre => distance(centre(location, height)),
+    }
+}
+
+/// The 3D box centre of an object whose bottom centre is `location` (camera y points down).
+pub fn centre(location: [f64; 3], height: f64) -> [f64; 3] {
+    [location[0], location[1] - height / 2.0, location[2]]
+}
+
+/// Camera depth (z) of an object; the same for its bottom and its 3D centre.
+pub fn depth(location: [f64; 3]) -> f64 {
+    location[2]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const P2: [f64; 12] = [
+        707.0493,
+        0.0,
+        604.0814,
+        45.75831,
+        0.0,
+        707.0493,
+        180.5066,
+        -0.3454157,
+        0.0,
+        0.0,
+        1.0,
+        0.004981016,
+    ];
+
+    fn dims(h: f32, w: f32, l: f32) -> Dimensions {
+        Dimensions {
+            height: h,
+            width: w,
+            length: l,
+        }
+    }
+
+    #[test]
+    fn corners_follow_kitti_convention() {
+        let c = box_corners(&dims(1.5, 2.0, 4.0), [1.0, 2.0, 10.0], 0.0);
+        assert_eq!(c[0], [3.0, 2.0, 11.0]);
+        assert_eq!(c[2], [-1.0, 2.0, 9.0]);
+        assert_eq!(c[4], [3.0, 0.5, 11.0]);
+        // A quarter turn maps the length onto -z: the corner at +l/2 along x goes to -z.
+        let r = box_corners(
+            &dims(1.5, 2.0, 4.0),
+            [0.0, 0.0, 10.0],
+            std::f64::consts::FRAC_PI_2,
+        );
+        assert!(
+            (r[0][0] - 1.0).abs() < 1e-12 && (r[0][2] - 8.0).abs() < 1e-12,
+            "{:?}",
+            r[0]
+        );
+    }
+
+    #[test]
+    fn projection_inverts_the_ray() {
+        let k = Intrinsics::from_projection(&P2);
+        let p = [2.0, 1.0, 20.0];
+        let uv = k.project(p).unwrap();
+        let r = ray_through_pixel(&k, uv[0], uv[1]);
+        let n = distance(p);
+        for i in 0..3 {
+            assert!((r[i] * n - p[i]).abs() < 1e-9);
+        }
+        assert_eq!(project(&P2, [0.0, 0.0, -1.0]), None);
+        assert_eq!(project(&P2, [0.0, 0.0, -0.004981016]), None);
+    }
+
+    #[test]
+    fn scaled_projection_agrees_with_scaled_coordinates() {
+        let (sx, sy) = (416.0 / 1242.0, 128.0 / 375.0);
+        let q = scale_projection(&P2, sx, sy);
+        let x = [3.0, 1.2, 17.0];
+        let a = project(&P2, x).unwrap();
+        let b = project(&q, x).unwrap();
+        assert!((scale_coordinate(a[0], sx) - b[0]).abs() < 1e-9);
+        assert!((scale_coordinate(a[1], sy) - b[1]).abs() < 1e-9);
+        let k = Intrinsics::from_projection(&P2).scaled(sx, sy);
+        assert_eq!(k, Intrinsics::from_projection(&q));
+        // The image's outer edge maps onto the outer edge.
+        assert!((scale_coordinate(1241.5, sx) - 415.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn box_partly_behind_camera_is_clipped_not_garbage() {
+        // A car beside the camera, half behind it: its visible part reaches the left border.
+        let c = box_corners(&dims(1.5, 1.8, 4.0), [-2.5, 1.6, 0.5], 0.0);
+        let b = projected_bbox(&P2, &c, Some((1242, 375))).unwrap();
+        assert_eq!(b.left, 0.0);
+        assert!(b.right < 604.0 && b.right > 0.0, "{b:?}");
+        let behind = box_corners(&dims(1.5, 1.8, 4.0), [0.0, 1.6, -10.0], 0.0);
+        assert_eq!(projected_bbox(&P2, &behind, None), None);
+        let outside = box_corners(&dims(1.5, 1.8, 4.0), [-80.0, 1.6, 10.0], 0.0);
+        assert_eq!(projected_bbox(&P2, &outside, Some((1242, 375))), None);
+    }
+
+    #[test]
+    fn distance_options() {
+        let loc = [3.0, 1.6, 4.0];
+        assert!((object_distance(loc, 1.5, DistanceTo::BottomCentre) - 5.2498).abs() < 1e-4);
+        let c = object_distance(loc, 3.2, DistanceTo::Centre);
+        assert!((c - 5.0).abs() < 1e-12);
+        assert_eq!(depth(loc), 4.0);
+    }
+}

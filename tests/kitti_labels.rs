@@ -1,0 +1,116 @@
+//! The KITTI reader on the real label and calib files in `../shared/data/kitti`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anchordist::data::geometry::{box_corners, projected_bbox};
+use anchordist::data::kitti::{
+    format_label_line, parse_labels, read_calib, read_labels, Calib, ObjectClass,
+};
+
+fn kitti_root() -> Option<PathBuf> {
+    let root = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/kitti"));
+    if root.join("training/label_2").is_dir() {
+        Some(root.to_path_buf())
+    } else {
+        println!("skipping: KITTI data {} not found", root.display());
+        None
+    }
+}
+
+fn label_files(root: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(root.join("training/label_2"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "txt"))
+        .collect();
+    files.sort();
+    files
+}
+
+/// Counted independently of this crate, with
+/// `cat training/label_2/*.txt | awk '{c[$1]++} END {for (k in c) print k, c[k]}'`.
+const CLASS_COUNTS: [(ObjectClass, usize); 9] = [
+    (ObjectClass::Car, 28742),
+    (ObjectClass::Van, 2914),
+    (ObjectClass::Truck, 1094),
+    (ObjectClass::Pedestrian, 4487),
+    (ObjectClass::PersonSitting, 222),
+    (ObjectClass::Cyclist, 1627),
+    (ObjectClass::Tram, 511),
+    (ObjectClass::Misc, 973),
+    (ObjectClass::DontCare, 11295),
+];
+
+#[test]
+fn all_7481_label_files_parse_with_the_awk_class_counts() {
+    let Some(root) = kitti_root() else { return };
+    let files = label_files(&root);
+    assert_eq!(files.len(), 7481);
+    let mut counts = BTreeMap::new();
+    for f in &files {
+        for o in read_labels(f).unwrap_or_else(|e| panic!("{e}")) {
+            *counts.entry(o.object_class().unwrap()).or_insert(0usize) += 1;
+        }
+    }
+    println!("{counts:?}");
+    assert_eq!(counts, BTreeMap::from(CLASS_COUNTS));
+}
+
+#[test]
+fn real_labels_and_calibs_survive_write_then_read_exactly() {
+    let Some(root) = kitti_root() else { return };
+    for f in label_files(&root).iter().step_by(7) {
+        let objects = read_labels(f).unwrap();
+        let text: String = objects
+            .iter()
+            .map(|o| format_label_line(o) + "\n")
+            .collect();
+        assert_eq!(parse_labels(&text, f).unwrap(), objects, "{}", f.display());
+    }
+    let dir = std::env::temp_dir().join(format!("anchordist-calib-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for i in 0..30 {
+        let c = read_calib(root.join(format!("training/calib/{i:06}.txt"))).unwrap();
+        let out = dir.join(format!("{i:06}.txt"));
+        anchordist::data::kitti::write_calib(&out, &c).unwrap();
+        let back: Calib = read_calib(&out).unwrap();
+        assert_eq!(back.to_text(), c.to_text());
+        assert_eq!(back, c);
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn projected_3d_boxes_match_labelled_2d_boxes_on_real_frames() {
+    let Some(root) = kitti_root() else { return };
+    let mut ious = Vec::new();
+    for i in 0..30 {
+        let calib = read_calib(root.join(format!("training/calib/{i:06}.txt"))).unwrap();
+        let size = image::ImageReader::open(root.join(format!("training/image_2/{i:06}.png")))
+            .unwrap()
+            .into_dimensions()
+            .unwrap();
+        for o in read_labels(root.join(format!("training/label_2/{i:06}.txt"))).unwrap() {
+            if o.object_class() != Some(ObjectClass::Car) || o.truncated != 0.0 || o.occluded != 0 {
+                continue;
+            }
+            let corners = box_corners(
+                &o.dimensions,
+                o.location.map(f64::from),
+                o.rotation_y.into(),
+            );
+            let b = projected_bbox(calib.p2(), &corners, Some(size)).expect("car in front");
+            ious.push(b.iou(&o.bbox));
+        }
+    }
+    ious.sort_by(f32::total_cmp);
+    let median = ious[ious.len() / 2];
+    println!(
+        "{} unoccluded untruncated cars: median IoU {median:.4}, min {:.4}",
+        ious.len(),
+        ious[0]
+    );
+    assert!(ious.len() >= 20, "only {} cars", ious.len());
+    assert!(median >= 0.9, "median IoU {median}");
+}
