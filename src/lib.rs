@@ -5,6 +5,8 @@
 //! `../shared/docs/METHOD.md` for the method and `README.md` for the commands.
 
 pub mod data;
+pub mod draw;
+pub mod plot;
 pub mod rng;
 pub mod tensor;
 pub mod threads;
