@@ -196,6 +196,56 @@ pub fn scale_projection(p: &[f64; 12], sx: f64, sy: f64) -> [f64; 12] {
     q
 }
 
+/// A pixel column after mirroring an image `width` pixels wide left to right: `width - 1 - u`,
+/// so that the outer edges (-0.5 and `width - 0.5`) swap.
+pub fn mirror_coordinate(u: f64, width: f64) -> f64 {
+    width - 1.0 - u
+}
+
+/// A 2D box after mirroring its image (`width` pixels wide) left to right.
+pub fn mirror_bbox(b: &BBox, width: f64) -> BBox {
+    BBox {
+        left: mirror_coordinate(b.right.into(), width) as f32,
+        top: b.top,
+        right: mirror_coordinate(b.left.into(), width) as f32,
+        bottom: b.bottom,
+    }
+}
+
+/// A point of the mirrored scene: the camera's x axis reversed.
+pub fn mirror_point(point: [f64; 3]) -> [f64; 3] {
+    [-point[0], point[1], point[2]]
+}
+
+/// A yaw or observation angle (KITTI's `rotation_y`, `alpha`) in the mirrored scene:
+/// `pi - angle`, wrapped to `(-pi, pi]`.
+pub fn mirror_angle(angle: f64) -> f64 {
+    use std::f64::consts::PI;
+    let a = PI - angle;
+    if a > PI {
+        a - 2.0 * PI
+    } else {
+        a
+    }
+}
+
+/// The projection of the mirrored image, for points of the mirrored scene: `F p M` with `M`
+/// reversing the camera's x axis ([`mirror_point`]) and `F` mapping `u` to
+/// [`mirror_coordinate`]. So `project(mirror_projection(p, w), mirror_point(X))` is the mirrored
+/// `project(p, X)`; the principal point moves to `width - 1 - cx`, and the stereo offset in the
+/// fourth column changes sign, as for the camera on the other side.
+pub fn mirror_projection(p: &[f64; 12], width: f64) -> [f64; 12] {
+    let mut q = [0.0; 12];
+    for j in 0..4 {
+        // M negates column 0; F replaces row 0 by (width - 1) * row 2 - row 0.
+        let sign = if j == 0 { -1.0 } else { 1.0 };
+        q[j] = sign * ((width - 1.0) * p[8 + j] - p[j]);
+        q[4 + j] = sign * p[4 + j];
+        q[8 + j] = sign * p[8 + j];
+    }
+    q
+}
+
 /// The unit vector from the camera origin through pixel `(u, v)`: `normalize(K^-1 [u, v, 1])`.
 pub fn ray_through_pixel(intrinsics: &Intrinsics, u: f64, v: f64) -> [f64; 3] {
     let d = [
@@ -332,6 +382,39 @@ mod tests {
         assert_eq!(projected_bbox(&P2, &behind, None), None);
         let outside = box_corners(&dims(1.5, 1.8, 4.0), [-80.0, 1.6, 10.0], 0.0);
         assert_eq!(projected_bbox(&P2, &outside, Some((1242, 375))), None);
+    }
+
+    #[test]
+    fn mirrored_scene_projects_to_the_mirrored_box() {
+        let width = 1242.0;
+        let q = mirror_projection(&P2, width);
+        let k = Intrinsics::from_projection(&q);
+        assert!((k.cx - (width - 1.0 - P2[2])).abs() < 1e-12 && k.fx == P2[0]);
+        for (loc, yaw) in [
+            ([3.0, 1.6, 12.0], 0.4),
+            ([-6.0, 1.7, 25.0], -2.9),
+            ([0.5, 1.5, 7.0], 3.1),
+        ] {
+            let d = dims(1.5, 1.7, 4.2);
+            let b = projected_bbox(&P2, &box_corners(&d, loc, yaw), None).unwrap();
+            let mirrored = box_corners(&d, mirror_point(loc), mirror_angle(yaw));
+            let m = projected_bbox(&q, &mirrored, None).unwrap();
+            let expected = mirror_bbox(&b, width);
+            for (x, y) in [
+                (m.left, expected.left),
+                (m.right, expected.right),
+                (m.top, b.top),
+                (m.bottom, b.bottom),
+            ] {
+                assert!((x - y).abs() < 1e-3, "{m:?} {expected:?}");
+            }
+            assert!((distance(mirror_point(loc)) - distance(loc)).abs() < 1e-12);
+        }
+        assert!((mirror_angle(mirror_angle(0.7)) - 0.7).abs() < 1e-12);
+        assert!(
+            (mirror_angle(-3.0) - (std::f64::consts::PI + 3.0 - 2.0 * std::f64::consts::PI)).abs()
+                < 1e-12
+        );
     }
 
     #[test]

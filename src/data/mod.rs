@@ -1,4 +1,9 @@
 //! Datasets in KITTI layout: reading, writing, synthesis, augmentation and batching.
 
+pub mod augment;
+pub mod dataset;
 pub mod geometry;
 pub mod kitti;
+pub mod loader;
+pub mod sheet;
+pub mod stats;

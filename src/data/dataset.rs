@@ -1,0 +1,374 @@
+//! A dataset in KITTI layout: a root with `training/{image_2,label_2,calib}` (or those folders
+//! directly under the root), an optional split file, a class filter and a bad-frame policy.
+
+use std::path::{Path, PathBuf};
+
+use image::RgbImage;
+
+use super::kitti::{
+    io_error, read_calib, read_labels, read_text, BBox, Calib, DataError, Object, ObjectClass,
+};
+
+/// Images beyond these limits are refused from their header, before any pixel is decoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageLimits {
+    /// Largest width in pixels.
+    pub max_width: u32,
+    /// Largest height in pixels.
+    pub max_height: u32,
+    /// Largest file size in bytes.
+    pub max_bytes: u64,
+}
+
+impl Default for ImageLimits {
+    /// 4096 x 4096 pixels and 64 MiB: three times KITTI's width, far below what would exhaust
+    /// memory when a batch of them is decoded at once.
+    fn default() -> Self {
+        ImageLimits {
+            max_width: 4096,
+            max_height: 4096,
+            max_bytes: 64 << 20,
+        }
+    }
+}
+
+/// How a dataset selects and checks its frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetConfig {
+    /// The classes that are targets. Default: Car.
+    pub classes: Vec<ObjectClass>,
+    /// Also treat the class KITTI's evaluation counts as a neighbour of a selected class (Van
+    /// for Car, Person_sitting for Pedestrian) as an ignore region rather than background, as
+    /// that evaluation does. Default: true.
+    pub neighbours_as_ignore: bool,
+    /// Fail on the first bad frame instead of skipping it. Default: false.
+    pub strict: bool,
+    /// Size limits on images.
+    pub limits: ImageLimits,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        DatasetConfig {
+            classes: vec![ObjectClass::Car],
+            neighbours_as_ignore: true,
+            strict: false,
+            limits: ImageLimits::default(),
+        }
+    }
+}
+
+/// The labels of one frame after the class filter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameLabels {
+    /// Objects of the selected classes.
+    pub objects: Vec<Object>,
+    /// Regions to ignore: DontCare boxes, and neighbour classes when configured.
+    pub ignore: Vec<BBox>,
+    /// Every line of the file, unfiltered (for statistics over all classes).
+    pub all: Vec<Object>,
+}
+
+/// A frame with everything needed to train on it.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// The frame id, e.g. `000123`.
+    pub id: String,
+    /// The decoded `image_2` picture.
+    pub image: RgbImage,
+    /// Its calibration.
+    pub calib: Calib,
+    /// Its labels.
+    pub labels: FrameLabels,
+}
+
+/// Frames that were skipped, with the reason for each.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BadFrames {
+    /// `(frame id, error message)` in the order met.
+    pub skipped: Vec<(String, String)>,
+}
+
+impl BadFrames {
+    /// The number of skipped frames.
+    pub fn len(&self) -> usize {
+        self.skipped.len()
+    }
+
+    /// Whether no frame was skipped.
+    pub fn is_empty(&self) -> bool {
+        self.skipped.is_empty()
+    }
+
+    /// Warning lines for a terminal: the first `max` reasons and a count of the rest.
+    pub fn warnings(&self, max: usize) -> Vec<String> {
+        let mut out: Vec<String> = self
+            .skipped
+            .iter()
+            .take(max)
+            .map(|(id, e)| format!("warning: skipped frame {id}: {e}"))
+            .collect();
+        if self.skipped.len() > max {
+            out.push(format!(
+                "warning: ... and {} more skipped frames",
+                self.skipped.len() - max
+            ));
+        }
+        out
+    }
+}
+
+/// A KITTI-layout dataset: where its files are and which frames it has.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    image_dir: PathBuf,
+    label_dir: PathBuf,
+    calib_dir: PathBuf,
+    frames: Vec<String>,
+    config: DatasetConfig,
+}
+
+/// Frame ids are file stems; anything else in a split file is a mistake (a path, a typo).
+fn is_frame_id(s: &str) -> bool {
+    !s.is_empty()
+        && s.len() <= 64
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+}
+
+/// Reads a split file: one frame id per line; blank lines are skipped.
+pub fn read_split(path: &Path) -> Result<Vec<String>, DataError> {
+    let text = read_text(path, "split file")?;
+    let mut ids = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let id = line.trim();
+        if id.is_empty() {
+            continue;
+        }
+        if !is_frame_id(id) {
+            return Err(DataError::SplitLine {
+                file: path.to_path_buf(),
+                line: i + 1,
+                text: id.chars().take(60).collect(),
+            });
+        }
+        ids.push(id.to_string());
+    }
+    Ok(ids)
+}
+
+/// The sorted stems of the files in `dir` ending in `.ext`.
+fn list_stems(dir: &Path, ext: &str) -> Result<Vec<String>, DataError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| io_error(dir, "folder", e))?;
+    let mut ids = Vec::new();
+    for entry in entries {
+        let path = entry.map_err(|e| io_error(dir, "folder", e))?.path();
+        if path.extension().is_some_and(|e| e == ext) {
+            if let Some(stem) = path.file_stem().and_then(|s| s.to_str()) {
+                if is_frame_id(stem) {
+                    ids.push(stem.to_string());
+                }
+            }
+        }
+    }
+    ids.sort();
+    Ok(ids)
+}
+
+impl Dataset {
+    /// Opens the dataset at `root`. Its frames are those of `split` when given, else every
+    /// `label_2/*.txt` (or `image_2/*.png` when there are no labels), sorted. Only the layout
+    /// is checked here; each frame's files are checked when they are read.
+    pub fn open(
+        root: &Path,
+        split: Option<&Path>,
+        config: DatasetConfig,
+    ) -> Result<Dataset, DataError> {
+        let base = if root.join("training").is_dir() {
+            root.join("training")
+        } else {
+            root.to_path_buf()
+        };
+        let (image_dir, label_dir, calib_dir) = (
+            base.join("image_2"),
+            base.join("label_2"),
+            base.join("calib"),
+        );
+        if !label_dir.is_dir() && !image_dir.is_dir() {
+            return Err(DataError::Missing {
+                path: label_dir,
+                what: "label_2 folder (KITTI layout: ROOT/training/label_2 or ROOT/label_2)",
+            });
+        }
+        let frames = match split {
+            Some(split) => read_split(split)?,
+            None if label_dir.is_dir() => list_stems(&label_dir, "txt")?,
+            None => list_stems(&image_dir, "png")?,
+        };
+        Ok(Dataset {
+            image_dir,
+            label_dir,
+            calib_dir,
+            frames,
+            config,
+        })
+    }
+
+    /// The frame ids, in split-file (or sorted) order.
+    pub fn frames(&self) -> &[String] {
+        &self.frames
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &DatasetConfig {
+        &self.config
+    }
+
+    /// `label_2/ID.txt`.
+    pub fn label_path(&self, id: &str) -> PathBuf {
+        self.label_dir.join(format!("{id}.txt"))
+    }
+
+    /// `image_2/ID.png`.
+    pub fn image_path(&self, id: &str) -> PathBuf {
+        self.image_dir.join(format!("{id}.png"))
+    }
+
+    /// `calib/ID.txt`.
+    pub fn calib_path(&self, id: &str) -> PathBuf {
+        self.calib_dir.join(format!("{id}.txt"))
+    }
+
+    /// Splits a frame's objects into targets and ignore regions by the class filter.
+    pub fn filter(&self, all: Vec<Object>) -> FrameLabels {
+        let neighbour = |c: ObjectClass| match c {
+            ObjectClass::Van => Some(ObjectClass::Car),
+            ObjectClass::PersonSitting => Some(ObjectClass::Pedestrian),
+            _ => None,
+        };
+        let mut objects = Vec::new();
+        let mut ignore = Vec::new();
+        for o in &all {
+            let Some(class) = o.object_class() else {
+                continue;
+            };
+            if self.config.classes.contains(&class) {
+                objects.push(o.clone());
+            } else if class == ObjectClass::DontCare
+                || (self.config.neighbours_as_ignore
+                    && neighbour(class).is_some_and(|n| self.config.classes.contains(&n)))
+            {
+                ignore.push(o.bbox);
+            }
+        }
+        FrameLabels {
+            objects,
+            ignore,
+            all,
+        }
+    }
+
+    /// The labels of frame `id`.
+    pub fn labels(&self, id: &str) -> Result<FrameLabels, DataError> {
+        Ok(self.filter(read_labels(self.label_path(id))?))
+    }
+
+    /// The calibration of frame `id`.
+    pub fn calib(&self, id: &str) -> Result<Calib, DataError> {
+        read_calib(self.calib_path(id))
+    }
+
+    /// Labels, calibration and decoded image of frame `id`; labels and calibration are checked
+    /// first, so that a broken text file costs no decoding.
+    pub fn load(&self, id: &str) -> Result<Frame, DataError> {
+        let labels = self.labels(id)?;
+        let calib = self.calib(id)?;
+        let image = read_image(&self.image_path(id), &self.config.limits)?;
+        Ok(Frame {
+            id: id.to_string(),
+            image,
+            calib,
+            labels,
+        })
+    }
+
+    /// Applies the bad-frame policy to the result of reading frame `id`: in strict mode the
+    /// error is returned; otherwise it is recorded in `bad` (once per frame, so that a loader
+    /// meeting the frame every epoch counts it once) and `Ok(None)` is returned.
+    pub fn policy<T>(
+        &self,
+        id: &str,
+        result: Result<T, DataError>,
+        bad: &mut BadFrames,
+    ) -> Result<Option<T>, DataError> {
+        match result {
+            Ok(v) => Ok(Some(v)),
+            Err(e) if self.config.strict => Err(e),
+            Err(e) => {
+                if !bad.skipped.iter().any(|(seen, _)| seen == id) {
+                    bad.skipped.push((id.to_string(), e.to_string()));
+                }
+                Ok(None)
+            }
+        }
+    }
+
+    /// The labels of every frame, under the bad-frame policy.
+    pub fn all_labels(&self) -> Result<(Vec<(String, FrameLabels)>, BadFrames), DataError> {
+        let mut bad = BadFrames::default();
+        let mut out = Vec::with_capacity(self.frames.len());
+        for id in &self.frames {
+            if let Some(l) = self.policy(id, self.labels(id), &mut bad)? {
+                out.push((id.clone(), l));
+            }
+        }
+        Ok((out, bad))
+    }
+}
+
+/// Width and height of a PNG from its header, checked against `limits` (size in bytes, then
+/// dimensions) without decoding any pixel.
+pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), DataError> {
+    let meta = std::fs::metadata(path).map_err(|e| io_error(path, "image", e))?;
+    if meta.len() > limits.max_bytes {
+        return Err(DataError::TooLarge {
+            path: path.to_path_buf(),
+            size: meta.len(),
+            limit: limits.max_bytes,
+        });
+    }
+    let image_err = |source| DataError::Image {
+        path: path.to_path_buf(),
+        source,
+    };
+    let reader = image::ImageReader::open(path).map_err(|e| io_error(path, "image", e))?;
+    let (width, height) = reader.into_dimensions().map_err(image_err)?;
+    if width > limits.max_width || height > limits.max_height {
+        return Err(DataError::ImageTooLarge {
+            path: path.to_path_buf(),
+            width,
+            height,
+            max_width: limits.max_width,
+            max_height: limits.max_height,
+        });
+    }
+    Ok((width, height))
+}
+
+/// Decodes an image as 8-bit RGB after [`image_size`] has accepted its header. The decoder is
+/// also given the limits, so that a header that lies cannot make it allocate more.
+pub fn read_image(path: &Path, limits: &ImageLimits) -> Result<RgbImage, DataError> {
+    let (width, height) = image_size(path, limits)?;
+    let image_err = |source| DataError::Image {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut reader = image::ImageReader::open(path).map_err(|e| io_error(path, "image", e))?;
+    let mut decoder_limits = image::Limits::default();
+    decoder_limits.max_image_width = Some(limits.max_width);
+    decoder_limits.max_image_height = Some(limits.max_height);
+    // 16-bit RGBA is the widest PNG; allow its buffer and the RGB copy made from it.
+    decoder_limits.max_alloc = Some(width as u64 * height as u64 * 8 * 2 + (1 << 20));
+    reader.limits(decoder_limits);
+    Ok(reader.decode().map_err(image_err)?.to_rgb8())
+}

@@ -1,0 +1,445 @@
+//! Batching: decode, resize and augment frames in parallel, in a background thread that keeps
+//! the next batches ready while the model trains.
+//!
+//! Determinism: every random choice of an epoch (order, input size, each image's augmentation)
+//! is drawn on the producer thread, in order, before any decoding starts; the decode threads only
+//! carry out those choices. A seed therefore fixes every batch, whatever the thread count.
+
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use rayon::prelude::*;
+
+use super::augment::{resize_into, AugmentConfig, Augmentation, InputSize};
+use super::dataset::{BadFrames, Dataset};
+use super::geometry::{
+    depth, mirror_angle, mirror_bbox, mirror_point, mirror_projection, object_distance,
+    scale_coordinate, scale_projection, DistanceTo, Intrinsics,
+};
+use super::kitti::{BBox, DataError, Dimensions, ObjectClass};
+use crate::rng::Rng;
+use crate::tensor::Tensor;
+
+/// How batches are made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoaderConfig {
+    /// Images per batch (the last batch of an epoch may be smaller, and bad frames are left
+    /// out). Default 8.
+    pub batch_size: usize,
+    /// Input sizes; each batch uses one, drawn uniformly (multi-resolution training). Default:
+    /// 416x128, the small real-time setting of METHOD.md §2.
+    pub sizes: Vec<InputSize>,
+    /// Photometric augmentation. Default: [`AugmentConfig::default`].
+    pub augment: AugmentConfig,
+    /// Shuffle the frames each epoch. Default true.
+    pub shuffle: bool,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Threads that decode the images of a batch; 1 decodes on the prefetch thread itself.
+    /// Default 2.
+    pub decode_threads: usize,
+    /// Batches kept ready ahead of the consumer. Default 2.
+    pub prefetch: usize,
+    /// Which point of an object its target distance is measured to.
+    pub distance_to: DistanceTo,
+}
+
+impl Default for LoaderConfig {
+    fn default() -> Self {
+        LoaderConfig {
+            batch_size: 8,
+            sizes: vec![InputSize::new(416, 128).expect("multiple of 32")],
+            augment: AugmentConfig::default(),
+            shuffle: true,
+            seed: 0,
+            decode_threads: 2,
+            prefetch: 2,
+            distance_to: DistanceTo::default(),
+        }
+    }
+}
+
+/// A loader that cannot be built as configured.
+#[derive(Debug, thiserror::Error)]
+pub enum LoaderError {
+    /// The dataset lists no frames.
+    #[error("the dataset has no frames")]
+    NoFrames,
+    /// `batch_size` is 0.
+    #[error("batch size must be at least 1")]
+    BatchSize,
+    /// `sizes` is empty.
+    #[error("at least one input size is needed")]
+    NoSizes,
+    /// The decode threads could not be started.
+    #[error("starting {threads} decode threads: {source}")]
+    Threads {
+        /// Threads asked for.
+        threads: usize,
+        /// The reason.
+        source: rayon::ThreadPoolBuildError,
+    },
+    /// The prefetch thread could not be started.
+    #[error("starting the prefetch thread: {0}")]
+    Spawn(std::io::Error),
+}
+
+/// One object as the network sees it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Target {
+    /// Its class.
+    pub class: ObjectClass,
+    /// 2D box in input pixels.
+    pub bbox: BBox,
+    /// 2D box as fractions of the input, 0 at the left/top image edge and 1 at the
+    /// right/bottom edge: `(u + 0.5) / width` for a pixel-centre coordinate `u`.
+    pub bbox_normalised: BBox,
+    /// Distance in metres, measured as [`LoaderConfig::distance_to`] says.
+    pub distance: f32,
+    /// Camera depth (z) in metres.
+    pub depth: f32,
+    /// Bottom centre in camera coordinates, metres (unchanged by resizing; x negated by a
+    /// flip).
+    pub location: [f32; 3],
+    /// 3D size in metres.
+    pub dimensions: Dimensions,
+    /// Yaw about the camera's y axis (mirrored by a flip).
+    pub rotation_y: f32,
+    /// KITTI truncation, 0..1.
+    pub truncated: f32,
+    /// KITTI occlusion level, 0..3.
+    pub occluded: i32,
+}
+
+/// The targets of one image of a batch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImageTargets {
+    /// The frame id.
+    pub frame: String,
+    /// The objects of the selected classes.
+    pub objects: Vec<Target>,
+    /// Regions to ignore (DontCare, neighbour classes), in input pixels.
+    pub ignore: Vec<BBox>,
+    /// The same regions as fractions of the input.
+    pub ignore_normalised: Vec<BBox>,
+    /// The camera intrinsics of the resized (and possibly flipped) input.
+    pub intrinsics: Intrinsics,
+    /// `P2` of the resized (and possibly flipped) input: it projects [`Target::location`]
+    /// points into input pixels.
+    pub projection: [f64; 12],
+    /// Width and height of the original image.
+    pub original_size: (u32, u32),
+    /// The photometric changes applied.
+    pub augmentation: Augmentation,
+}
+
+/// One image of a batch, made ready: planar RGB `[3, h, w]` in [0, 1] and its targets.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// The pixels, `3 * h * w` values.
+    pub pixels: Vec<f32>,
+    /// The objects and camera of this image.
+    pub targets: ImageTargets,
+}
+
+/// A batch: images `[n, 3, h, w]`, RGB in [0, 1], and their targets in the same order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Batch {
+    /// The images.
+    pub images: Tensor,
+    /// One entry per image.
+    pub targets: Vec<ImageTargets>,
+    /// The input size of this batch.
+    pub size: InputSize,
+    /// The epoch it belongs to.
+    pub epoch: u64,
+    /// Its position in the epoch, counting batches that were left out for bad frames.
+    pub index: usize,
+}
+
+/// Makes batches from a dataset.
+pub struct Loader {
+    dataset: Arc<Dataset>,
+    config: LoaderConfig,
+    pool: Option<Arc<rayon::ThreadPool>>,
+    bad: Arc<Mutex<BadFrames>>,
+}
+
+/// The planned content of one batch: which frames, at which size, with which generators.
+struct Plan {
+    index: usize,
+    size: InputSize,
+    samples: Vec<(String, Rng)>,
+}
+
+/// A seed for stream `k` of `seed`, decorrelated by SplitMix64's finaliser: plain `seed + k`
+/// would give overlapping streams, SplitMix64's state being a counter.
+fn stream_seed(seed: u64, k: u64) -> u64 {
+    Rng::new(Rng::new(seed).next_u64() ^ k).next_u64()
+}
+
+impl Loader {
+    /// A loader over `dataset`; checks the configuration and starts the decode threads.
+    pub fn new(dataset: Dataset, config: LoaderConfig) -> Result<Loader, LoaderError> {
+        if dataset.frames().is_empty() {
+            return Err(LoaderError::NoFrames);
+        }
+        if config.batch_size == 0 {
+            return Err(LoaderError::BatchSize);
+        }
+        if config.sizes.is_empty() {
+            return Err(LoaderError::NoSizes);
+        }
+        let threads = config.decode_threads;
+        let pool = if threads > 1 {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("anchordist-decode-{i}"))
+                .build()
+                .map_err(|source| LoaderError::Threads { threads, source })?;
+            Some(Arc::new(pool))
+        } else {
+            None
+        };
+        Ok(Loader {
+            dataset: Arc::new(dataset),
+            config,
+            pool,
+            bad: Arc::default(),
+        })
+    }
+
+    /// Batches in each epoch (before bad frames are left out): the length of a progress bar.
+    pub fn batches_per_epoch(&self) -> usize {
+        self.dataset.frames().len().div_ceil(self.config.batch_size)
+    }
+
+    /// Frames in each epoch (before bad frames are left out).
+    pub fn frames_per_epoch(&self) -> usize {
+        self.dataset.frames().len()
+    }
+
+    /// The frames skipped so far, each once however many epochs met it.
+    pub fn bad_frames(&self) -> BadFrames {
+        self.bad.lock().map(|b| b.clone()).unwrap_or_default()
+    }
+
+    fn plan(&self, epoch: u64) -> Vec<Plan> {
+        let mut rng = Rng::new(stream_seed(self.config.seed, epoch));
+        let mut order: Vec<usize> = (0..self.dataset.frames().len()).collect();
+        if self.config.shuffle {
+            for i in (1..order.len()).rev() {
+                order.swap(i, rng.below(i + 1));
+            }
+        }
+        order
+            .chunks(self.config.batch_size)
+            .enumerate()
+            .map(|(index, chunk)| Plan {
+                index,
+                size: self.config.sizes[rng.below(self.config.sizes.len())],
+                samples: chunk
+                    .iter()
+                    .map(|&i| (self.dataset.frames()[i].clone(), rng.fork()))
+                    .collect(),
+            })
+            .collect()
+    }
+
+    /// Starts producing the batches of `epoch` in the background; iterate to receive them.
+    /// Dropping the iterator early stops the producer.
+    pub fn epoch(&self, epoch: u64) -> Result<Batches, LoaderError> {
+        let plans = self.plan(epoch);
+        let (tx, rx) = sync_channel(self.config.prefetch.max(1));
+        let (dataset, config, pool, bad) = (
+            Arc::clone(&self.dataset),
+            self.config.clone(),
+            self.pool.clone(),
+            Arc::clone(&self.bad),
+        );
+        let handle = std::thread::Builder::new()
+            .name("anchordist-prefetch".into())
+            .spawn(move || {
+                for plan in plans {
+                    match make_batch(&dataset, &config, pool.as_deref(), &bad, plan, epoch) {
+                        Ok(None) => {}
+                        Ok(Some(batch)) => {
+                            if tx.send(Ok(batch)).is_err() {
+                                return; // the consumer is gone
+                            }
+                        }
+                        Err(e) => {
+                            // Strict mode: the error ends the epoch.
+                            let _ = tx.send(Err(e));
+                            return;
+                        }
+                    }
+                }
+            });
+        Ok(Batches {
+            rx: Some(rx),
+            handle: Some(handle.map_err(LoaderError::Spawn)?),
+        })
+    }
+
+    /// Loads, resizes and augments one frame with its own generator, as a batch would.
+    pub fn sample(&self, id: &str, size: InputSize, rng: &mut Rng) -> Result<Sample, DataError> {
+        load_sample(&self.dataset, &self.config, id, size, rng)
+    }
+}
+
+/// Makes one batch; `Ok(None)` when every frame of it was bad (and skipped).
+fn make_batch(
+    dataset: &Dataset,
+    config: &LoaderConfig,
+    pool: Option<&rayon::ThreadPool>,
+    bad: &Mutex<BadFrames>,
+    plan: Plan,
+    epoch: u64,
+) -> Result<Option<Batch>, DataError> {
+    let size = plan.size;
+    let one = |(id, mut rng): (String, Rng)| {
+        let r = load_sample(dataset, config, &id, size, &mut rng);
+        (id, r)
+    };
+    // `collect` on an indexed parallel iterator keeps the input order, so the batch is the same
+    // whichever thread finished first.
+    let results: Vec<(String, Result<Sample, DataError>)> = match pool {
+        Some(pool) => pool.install(|| plan.samples.into_par_iter().map(one).collect()),
+        None => plan.samples.into_iter().map(one).collect(),
+    };
+    let mut data = Vec::new();
+    let mut targets = Vec::new();
+    for (id, r) in results {
+        let mut b = bad.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(sample) = dataset.policy(&id, r, &mut b)? {
+            data.extend_from_slice(&sample.pixels);
+            targets.push(sample.targets);
+        }
+    }
+    if targets.is_empty() {
+        return Ok(None);
+    }
+    let shape = [
+        targets.len(),
+        3,
+        size.height() as usize,
+        size.width() as usize,
+    ];
+    let images = Tensor::from_vec(shape, data).expect("each sample holds 3 * h * w values");
+    Ok(Some(Batch {
+        images,
+        targets,
+        size,
+        epoch,
+        index: plan.index,
+    }))
+}
+
+/// Reads frame `id`, resizes it to `size`, draws and applies its augmentation, and maps its
+/// labels and projection into the input's pixels (mirrored when the augmentation flips).
+fn load_sample(
+    dataset: &Dataset,
+    config: &LoaderConfig,
+    id: &str,
+    size: InputSize,
+    rng: &mut Rng,
+) -> Result<Sample, DataError> {
+    let frame = dataset.load(id)?;
+    let (w0, h0) = frame.image.dimensions();
+    let (w, h) = (size.width() as usize, size.height() as usize);
+    let mut pixels = vec![0.0f32; 3 * w * h];
+    resize_into(&frame.image, size, &mut pixels);
+    let augmentation = config.augment.draw(rng);
+    augmentation.apply(&mut pixels, w, h);
+    let flip = augmentation.flip;
+    let (sx, sy) = (w as f64 / w0 as f64, h as f64 / h0 as f64);
+    let place = |b: &BBox| {
+        let scaled = BBox {
+            left: scale_coordinate(b.left.into(), sx) as f32,
+            top: scale_coordinate(b.top.into(), sy) as f32,
+            right: scale_coordinate(b.right.into(), sx) as f32,
+            bottom: scale_coordinate(b.bottom.into(), sy) as f32,
+        };
+        if flip {
+            mirror_bbox(&scaled, w as f64)
+        } else {
+            scaled
+        }
+    };
+    let normalise = |b: &BBox| BBox {
+        left: (b.left + 0.5) / w as f32,
+        top: (b.top + 0.5) / h as f32,
+        right: (b.right + 0.5) / w as f32,
+        bottom: (b.bottom + 0.5) / h as f32,
+    };
+    let objects = frame
+        .labels
+        .objects
+        .iter()
+        .filter_map(|o| {
+            let class = o.object_class()?;
+            let mut location = o.location.map(f64::from);
+            let mut rotation_y = f64::from(o.rotation_y);
+            if flip {
+                location = mirror_point(location);
+                rotation_y = mirror_angle(rotation_y);
+            }
+            let bbox = place(&o.bbox);
+            Some(Target {
+                class,
+                bbox,
+                bbox_normalised: normalise(&bbox),
+                distance: object_distance(location, o.dimensions.height.into(), config.distance_to)
+                    as f32,
+                depth: depth(location) as f32,
+                location: location.map(|x| x as f32),
+                dimensions: o.dimensions,
+                rotation_y: rotation_y as f32,
+                truncated: o.truncated,
+                occluded: o.occluded,
+            })
+        })
+        .collect();
+    let ignore: Vec<BBox> = frame.labels.ignore.iter().map(place).collect();
+    let mut projection = scale_projection(frame.calib.p2(), sx, sy);
+    if flip {
+        projection = mirror_projection(&projection, w as f64);
+    }
+    let targets = ImageTargets {
+        frame: frame.id,
+        objects,
+        ignore_normalised: ignore.iter().map(normalise).collect(),
+        ignore,
+        intrinsics: Intrinsics::from_projection(&projection),
+        projection,
+        original_size: (w0, h0),
+        augmentation,
+    };
+    Ok(Sample { pixels, targets })
+}
+
+/// The batches of one epoch, made ahead in a background thread.
+pub struct Batches {
+    rx: Option<Receiver<Result<Batch, DataError>>>,
+    handle: Option<JoinHandle<()>>,
+}
+
+impl Iterator for Batches {
+    type Item = Result<Batch, DataError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        self.rx.as_ref()?.recv().ok()
+    }
+}
+
+impl Drop for Batches {
+    fn drop(&mut self) {
+        // Closing the channel first makes a producer blocked on a full channel return.
+        self.rx.take();
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}

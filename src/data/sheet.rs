@@ -1,0 +1,184 @@
+//! Contact sheets: frames with their labels drawn, for a person to check a dataset (real or
+//! synthetic) at a glance.
+
+use image::{Rgb, RgbImage};
+
+use super::dataset::Frame;
+use super::geometry::{object_distance, scale_coordinate, DistanceTo};
+use super::kitti::{Object, ObjectClass};
+use crate::draw;
+
+/// The colour a class is drawn in, the same everywhere (sheets, synthetic previews, evaluation).
+pub fn class_color(class: ObjectClass) -> Rgb<u8> {
+    Rgb(match class {
+        ObjectClass::Car => [0, 230, 0],
+        ObjectClass::Van => [0, 200, 255],
+        ObjectClass::Truck => [255, 140, 0],
+        ObjectClass::Pedestrian => [255, 40, 40],
+        ObjectClass::PersonSitting => [255, 110, 210],
+        ObjectClass::Cyclist => [255, 235, 0],
+        ObjectClass::Tram => [170, 100, 255],
+        ObjectClass::Misc => [210, 210, 210],
+        ObjectClass::DontCare => [150, 150, 150],
+    })
+}
+
+/// How a sheet is laid out and labelled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SheetOptions {
+    /// Frames per row. Default 2.
+    pub columns: usize,
+    /// Width of each frame on the sheet, pixels; frames are scaled to it. Default 800.
+    pub tile_width: u32,
+    /// Scale of the text (1 = 5x7 pixel glyphs). Default 2.
+    pub text_scale: i64,
+    /// What the written distances measure.
+    pub distance_to: DistanceTo,
+}
+
+impl Default for SheetOptions {
+    fn default() -> Self {
+        SheetOptions {
+            columns: 2,
+            tile_width: 800,
+            text_scale: 2,
+            distance_to: DistanceTo::default(),
+        }
+    }
+}
+
+/// Draws `objects` on `img`, an image scaled by `(sx, sy)` from the one they were labelled on:
+/// DontCare regions hatched and dimmed, other objects as 2D boxes in their class colour with
+/// their distance in metres written above (or, at the top border, inside) the box.
+pub fn draw_objects(img: &mut RgbImage, objects: &[Object], sx: f64, sy: f64, opts: &SheetOptions) {
+    let rect = |o: &Object| {
+        let b = &o.bbox;
+        (
+            scale_coordinate(b.left.into(), sx).round() as i64,
+            scale_coordinate(b.top.into(), sy).round() as i64,
+            scale_coordinate(b.right.into(), sx).round() as i64,
+            scale_coordinate(b.bottom.into(), sy).round() as i64,
+        )
+    };
+    for o in objects.iter().filter(|o| o.is_dont_care()) {
+        let (l, t, r, b) = rect(o);
+        draw::hatch_rect(img, l, t, r, b, 5, class_color(ObjectClass::DontCare), 0.45);
+    }
+    // Far objects first, so that the labels of near ones, which cover more, end up on top.
+    let mut shown: Vec<&Object> = objects.iter().filter(|o| !o.is_dont_care()).collect();
+    shown.sort_by(|a, b| b.location[2].total_cmp(&a.location[2]));
+    for o in &shown {
+        let Some(class) = o.object_class() else {
+            continue;
+        };
+        let (l, t, r, b) = rect(o);
+        draw::rect_outline(img, l, t, r, b, 2, class_color(class));
+    }
+    for o in shown {
+        let Some(class) = o.object_class() else {
+            continue;
+        };
+        let (l, t, _, _) = rect(o);
+        let d = object_distance(
+            o.location.map(f64::from),
+            o.dimensions.height.into(),
+            opts.distance_to,
+        );
+        let text = format!("{d:.1}m");
+        let (_, th) = draw::text_size(&text, opts.text_scale);
+        let h = th + 2 * opts.text_scale;
+        let y = if t - h >= 0 { t - h } else { t + 2 };
+        draw::label(
+            img,
+            l,
+            y,
+            &text,
+            opts.text_scale,
+            class_color(class),
+            Rgb([0, 0, 0]),
+        );
+    }
+}
+
+/// A grid of `frames` with their labels drawn, each titled with its id and object count, and a
+/// colour legend underneath.
+pub fn contact_sheet(frames: &[Frame], opts: &SheetOptions) -> RgbImage {
+    let columns = opts.columns.max(1);
+    let tile_w = opts.tile_width.max(32);
+    let gap = 8u32;
+    let scales: Vec<f64> = frames
+        .iter()
+        .map(|f| tile_w as f64 / f.image.width().max(1) as f64)
+        .collect();
+    let tile_h = frames
+        .iter()
+        .zip(&scales)
+        .map(|(f, s)| (f.image.height() as f64 * s).round() as u32)
+        .max()
+        .unwrap_or(tile_w / 4)
+        .max(1);
+    let rows = frames.len().div_ceil(columns).max(1) as u32;
+    let s = opts.text_scale.max(1);
+    let legend_h = (draw::GLYPH_HEIGHT * s + 4 * s) as u32;
+    let width = columns as u32 * (tile_w + gap) + gap;
+    let height = rows * (tile_h + gap) + gap + legend_h;
+    let mut sheet = RgbImage::from_pixel(width, height, Rgb([24, 24, 24]));
+    for (i, (frame, &scale)) in frames.iter().zip(&scales).enumerate() {
+        let th = (frame.image.height() as f64 * scale).round().max(1.0) as u32;
+        let mut tile = image::imageops::resize(
+            &frame.image,
+            tile_w,
+            th,
+            image::imageops::FilterType::Triangle,
+        );
+        let sy = th as f64 / frame.image.height().max(1) as f64;
+        draw_objects(&mut tile, &frame.labels.all, scale, sy, opts);
+        let n = frame
+            .labels
+            .all
+            .iter()
+            .filter(|o| !o.is_dont_care())
+            .count();
+        let title = format!("{}  {} objects", frame.id, n);
+        let (_, lh) = draw::text_size(&title, s);
+        draw::label(
+            &mut tile,
+            0,
+            th as i64 - lh - 2 * s,
+            &title,
+            s,
+            Rgb([255, 255, 255]),
+            Rgb([0, 0, 0]),
+        );
+        let (c, r) = ((i % columns) as u32, (i / columns) as u32);
+        draw::paste(
+            &mut sheet,
+            &tile,
+            (gap + c * (tile_w + gap)) as i64,
+            (gap + r * (tile_h + gap)) as i64,
+        );
+    }
+    let mut x = gap as i64;
+    let y = (height - legend_h) as i64 + s;
+    for class in ObjectClass::ALL {
+        let color = class_color(class);
+        let sw = draw::GLYPH_HEIGHT * s;
+        if class == ObjectClass::DontCare {
+            draw::fill_rect(&mut sheet, x, y, x + sw, y + sw - s, Rgb([90, 90, 90]), 1.0);
+            draw::hatch_rect(&mut sheet, x, y, x + sw, y + sw - s, 5, color, 0.0);
+        } else {
+            draw::rect_outline(&mut sheet, x, y, x + sw, y + sw - s, 2, color);
+        }
+        x += sw + 2 * s;
+        draw::text(
+            &mut sheet,
+            x,
+            y + s / 2,
+            class.name(),
+            s,
+            Rgb([230, 230, 230]),
+        );
+        x += draw::text_size(class.name(), s).0 + 6 * s;
+    }
+    sheet
+}
