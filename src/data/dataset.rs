@@ -1,6 +1,7 @@
 //! A dataset in KITTI layout: a root with `training/{image_2,label_2,calib}` (or those folders
 //! directly under the root), an optional split file, a class filter and a bad-frame policy.
 
+use std::io::Read as _;
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
@@ -326,8 +327,30 @@ impl Dataset {
     }
 }
 
-/// Width and height of a PNG from its header, checked against `limits` (size in bytes, then
-/// dimensions) without decoding any pixel.
+/// The first bytes of every PNG file.
+const PNG_SIGNATURE: &[u8; 8] = b"\x89PNG\r\n\x1a\n";
+
+/// Width and height from a PNG's IHDR chunk, which the format puts first: the signature, the
+/// chunk's length and type, then width and height big-endian. Reading these 24 bytes ourselves
+/// keeps the size check independent of how much a decoder reads ahead. `None` when the file
+/// does not start like a PNG; the decoder then says what it is.
+fn png_header_size(path: &Path) -> Result<Option<(u32, u32)>, DataError> {
+    let mut head = [0u8; 24];
+    let mut file = std::fs::File::open(path).map_err(|e| io_error(path, "image", e))?;
+    match file.read_exact(&mut head) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(None),
+        Err(e) => return Err(io_error(path, "image", e)),
+    }
+    if &head[..8] != PNG_SIGNATURE || &head[12..16] != b"IHDR" {
+        return Ok(None);
+    }
+    let word = |i: usize| u32::from_be_bytes([head[i], head[i + 1], head[i + 2], head[i + 3]]);
+    Ok(Some((word(16), word(20))))
+}
+
+/// Width and height of an image, checked against `limits` (file size, then the dimensions in
+/// the PNG header) without decoding any pixel.
 pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), DataError> {
     let meta = std::fs::metadata(path).map_err(|e| io_error(path, "image", e))?;
     if meta.len() > limits.max_bytes {
@@ -337,12 +360,18 @@ pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), DataE
             limit: limits.max_bytes,
         });
     }
-    let image_err = |source| DataError::Image {
-        path: path.to_path_buf(),
-        source,
+    let (width, height) = match png_header_size(path)? {
+        Some(size) => size,
+        None => image::ImageReader::open(path)
+            .map_err(|e| io_error(path, "image", e))?
+            .with_guessed_format()
+            .map_err(|e| io_error(path, "image", e))?
+            .into_dimensions()
+            .map_err(|source| DataError::Image {
+                path: path.to_path_buf(),
+                source,
+            })?,
     };
-    let reader = image::ImageReader::open(path).map_err(|e| io_error(path, "image", e))?;
-    let (width, height) = reader.into_dimensions().map_err(image_err)?;
     if width > limits.max_width || height > limits.max_height {
         return Err(DataError::ImageTooLarge {
             path: path.to_path_buf(),

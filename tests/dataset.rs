@@ -1,0 +1,514 @@
+//! Datasets, images and the batch loader on small KITTI-layout folders written by the tests:
+//! every bad-input case gets its clear error, and batches are the same for a seed whatever the
+//! thread count.
+
+use std::path::{Path, PathBuf};
+
+use anchordist::data::augment::{AugmentConfig, Chance, InputSize};
+use anchordist::data::dataset::{image_size, Dataset, DatasetConfig, ImageLimits};
+use anchordist::data::geometry::{box_corners, projected_bbox, DistanceTo};
+use anchordist::data::kitti::{
+    write_calib, write_labels, BBox, Calib, Dimensions, Object, ObjectClass,
+};
+use anchordist::data::loader::{Batch, Loader, LoaderConfig};
+use image::{Rgb, RgbImage};
+
+/// KITTI's P2 of frame 000000, scaled to a 128x40 image so that the test images stay tiny.
+fn calib(width: u32) -> Calib {
+    let s = width as f64 / 1242.0;
+    let p2 = anchordist::data::geometry::scale_projection(
+        &[
+            707.0493,
+            0.0,
+            604.0814,
+            45.75831,
+            0.0,
+            707.0493,
+            180.5066,
+            -0.3454157,
+            0.0,
+            0.0,
+            1.0,
+            0.004981016,
+        ],
+        s,
+        s,
+    );
+    let eye3x4 = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    Calib {
+        p: [p2, p2, p2, p2],
+        r0_rect: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        tr_velo_to_cam: eye3x4,
+        tr_imu_to_velo: eye3x4,
+    }
+}
+
+const WIDTH: u32 = 128;
+const HEIGHT: u32 = 40;
+
+/// An object of `class` whose 2D box is the exact projection of its 3D box.
+fn object(class: ObjectClass, location: [f32; 3], rotation_y: f32) -> Object {
+    let dimensions = Dimensions {
+        height: 1.5,
+        width: 1.6,
+        length: 3.9,
+    };
+    let corners = box_corners(&dimensions, location.map(f64::from), rotation_y.into());
+    let bbox = projected_bbox(calib(WIDTH).p2(), &corners, Some((WIDTH, HEIGHT))).unwrap();
+    Object {
+        class: class.name().to_string(),
+        truncated: 0.0,
+        occluded: 0,
+        alpha: 0.0,
+        bbox,
+        dimensions,
+        location,
+        rotation_y,
+        score: None,
+    }
+}
+
+fn dont_care(left: f32, right: f32) -> Object {
+    Object {
+        class: "DontCare".into(),
+        truncated: -1.0,
+        occluded: -1,
+        alpha: -10.0,
+        bbox: BBox {
+            left,
+            top: 10.0,
+            right,
+            bottom: 20.0,
+        },
+        dimensions: Dimensions {
+            height: -1.0,
+            width: -1.0,
+            length: -1.0,
+        },
+        location: [-1000.0, -1000.0, -1000.0],
+        rotation_y: -10.0,
+        score: None,
+    }
+}
+
+/// A fresh folder under the system's temporary directory, removed when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> TempDir {
+        let dir = std::env::temp_dir().join(format!("anchordist-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        for sub in ["image_2", "label_2", "calib"] {
+            std::fs::create_dir_all(dir.join("training").join(sub)).unwrap();
+        }
+        TempDir(dir)
+    }
+
+    fn file(&self, sub: &str, name: &str) -> PathBuf {
+        self.0.join("training").join(sub).join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A picture whose left half is dark and right half bright, with a per-frame tint, so that a
+/// flip and the frame order are both visible in the pixels.
+fn picture(tint: u8) -> RgbImage {
+    RgbImage::from_fn(WIDTH, HEIGHT, |x, _| {
+        if x < WIDTH / 2 {
+            Rgb([tint, 10, 10])
+        } else {
+            Rgb([tint, 240, 240])
+        }
+    })
+}
+
+/// Writes frames `000000..n` with a Car, a Van, a Pedestrian and a DontCare each.
+fn write_frames(dir: &TempDir, n: usize) {
+    for i in 0..n {
+        let id = format!("{i:06}");
+        let z = 8.0 + 3.0 * i as f32;
+        let objects = [
+            object(ObjectClass::Car, [-1.0, 1.6, z], 0.3),
+            object(ObjectClass::Van, [3.0, 1.6, z + 10.0], -1.2),
+            object(ObjectClass::Pedestrian, [1.0, 1.6, 15.0], 1.0),
+            dont_care(2.0, 9.0),
+        ];
+        write_labels(dir.file("label_2", &format!("{id}.txt")), &objects).unwrap();
+        write_calib(dir.file("calib", &format!("{id}.txt")), &calib(WIDTH)).unwrap();
+        picture(20 * i as u8)
+            .save(dir.file("image_2", &format!("{id}.png")))
+            .unwrap();
+    }
+}
+
+fn open(dir: &TempDir, config: DatasetConfig) -> Dataset {
+    Dataset::open(&dir.0, None, config).unwrap()
+}
+
+#[test]
+fn class_filter_keeps_targets_and_turns_dont_care_and_neighbours_into_ignore_regions() {
+    let dir = TempDir::new("filter");
+    write_frames(&dir, 1);
+    let cars = open(&dir, DatasetConfig::default())
+        .labels("000000")
+        .unwrap();
+    assert_eq!(cars.objects.len(), 1);
+    assert_eq!(cars.objects[0].class, "Car");
+    assert_eq!(
+        cars.ignore.len(),
+        2,
+        "DontCare and the Van (Car's neighbour)"
+    );
+    assert_eq!(cars.all.len(), 4);
+    let people = open(
+        &dir,
+        DatasetConfig {
+            classes: vec![ObjectClass::Pedestrian, ObjectClass::Cyclist],
+            neighbours_as_ignore: false,
+            ..DatasetConfig::default()
+        },
+    )
+    .labels("000000")
+    .unwrap();
+    assert_eq!(people.objects.len(), 1);
+    assert_eq!(people.objects[0].class, "Pedestrian");
+    assert_eq!(people.ignore, vec![dont_care(2.0, 9.0).bbox]);
+}
+
+#[test]
+fn missing_calib_image_and_folders_are_named() {
+    let dir = TempDir::new("missing");
+    write_frames(&dir, 2);
+    std::fs::remove_file(dir.file("calib", "000000.txt")).unwrap();
+    std::fs::remove_file(dir.file("image_2", "000001.png")).unwrap();
+    let ds = open(&dir, DatasetConfig::default());
+    let e = ds.load("000000").unwrap_err().to_string();
+    assert!(
+        e.ends_with("training/calib/000000.txt: calib file not found"),
+        "{e}"
+    );
+    let e = ds.load("000001").unwrap_err().to_string();
+    assert!(
+        e.ends_with("training/image_2/000001.png: image not found"),
+        "{e}"
+    );
+    let e = Dataset::open(&dir.0.join("nowhere"), None, DatasetConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("nowhere/label_2: label_2 folder"), "{e}");
+    let e = Dataset::open(
+        &dir.0,
+        Some(&dir.0.join("val.txt")),
+        DatasetConfig::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.ends_with("val.txt: split file not found"), "{e}");
+}
+
+#[test]
+fn split_files_select_frames_in_order_and_bad_lines_are_named() {
+    let dir = TempDir::new("split");
+    write_frames(&dir, 3);
+    let split = dir.0.join("split.txt");
+    std::fs::write(&split, "000002\n\n000000\n").unwrap();
+    let ds = Dataset::open(&dir.0, Some(&split), DatasetConfig::default()).unwrap();
+    assert_eq!(ds.frames(), ["000002", "000000"]);
+    std::fs::write(&split, "000002\n../etc/passwd\n").unwrap();
+    let e = Dataset::open(&dir.0, Some(&split), DatasetConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.ends_with("split.txt:2: expected a frame id (letters, digits, `_` or `-`), found \"../etc/passwd\""),
+        "{e}"
+    );
+}
+
+#[test]
+fn bad_frames_are_skipped_and_counted_by_default_and_fail_in_strict_mode() {
+    let dir = TempDir::new("policy");
+    write_frames(&dir, 3);
+    let label = dir.file("label_2", "000001.txt");
+    let text = std::fs::read_to_string(&label).unwrap();
+    let broken: Vec<String> = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == 1 {
+                l.replacen(" 1.6 ", " NaN ", 1)
+            } else {
+                l.to_string()
+            }
+        })
+        .collect();
+    std::fs::write(&label, broken.join("\n")).unwrap();
+    let (frames, bad) = open(&dir, DatasetConfig::default()).all_labels().unwrap();
+    let ids: Vec<&str> = frames.iter().map(|(id, _)| id.as_str()).collect();
+    assert_eq!(ids, ["000000", "000002"]);
+    assert_eq!(bad.len(), 1);
+    let (id, reason) = &bad.skipped[0];
+    assert_eq!(id, "000001");
+    assert!(
+        reason.ends_with("000001.txt:2: field 10 (width) is not finite: \"NaN\""),
+        "{reason}"
+    );
+    assert_eq!(
+        bad.warnings(5)[0],
+        format!("warning: skipped frame 000001: {reason}")
+    );
+    let strict = DatasetConfig {
+        strict: true,
+        ..DatasetConfig::default()
+    };
+    let e = open(&dir, strict).all_labels().unwrap_err().to_string();
+    assert_eq!(&e, reason);
+}
+
+/// A PNG that is only a signature and a header announcing `width` x `height`: decoding it would
+/// fail (or allocate for the announced size), so an error about the size proves that the
+/// header alone was read.
+fn png_header_only(width: u32, height: u32) -> Vec<u8> {
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut crc = !0u32;
+        for &b in bytes {
+            crc ^= b as u32;
+            for _ in 0..8 {
+                crc = if crc & 1 != 0 {
+                    (crc >> 1) ^ 0xEDB8_8320
+                } else {
+                    crc >> 1
+                };
+            }
+        }
+        !crc
+    }
+    let mut chunk = b"IHDR".to_vec();
+    chunk.extend_from_slice(&width.to_be_bytes());
+    chunk.extend_from_slice(&height.to_be_bytes());
+    chunk.extend_from_slice(&[8, 2, 0, 0, 0]); // 8-bit RGB, no interlace
+    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+    png.extend_from_slice(&13u32.to_be_bytes());
+    png.extend_from_slice(&chunk);
+    png.extend_from_slice(&crc32(&chunk).to_be_bytes());
+    // An empty IDAT and IEND: a well-formed file whose pixel data is missing.
+    for name in [b"IDAT", b"IEND"] {
+        png.extend_from_slice(&0u32.to_be_bytes());
+        png.extend_from_slice(name);
+        png.extend_from_slice(&crc32(name).to_be_bytes());
+    }
+    png
+}
+
+#[test]
+fn oversized_and_corrupt_images_are_refused_with_their_file_named() {
+    let dir = TempDir::new("images");
+    write_frames(&dir, 3);
+    let huge = dir.file("image_2", "000000.png");
+    std::fs::write(&huge, png_header_only(100_000, 100_000)).unwrap();
+    let ds = open(&dir, DatasetConfig::default());
+    let e = ds.load("000000").unwrap_err().to_string();
+    assert!(
+        e.ends_with("000000.png: image is 100000x100000, larger than the limit of 4096x4096"),
+        "{e}"
+    );
+    // The limit is configurable, and checked on width and height separately.
+    let small = ImageLimits {
+        max_width: 100,
+        ..ImageLimits::default()
+    };
+    let e = image_size(&dir.file("image_2", "000001.png"), &small)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.ends_with("image is 128x40, larger than the limit of 100x4096"),
+        "{e}"
+    );
+    let bytes = ImageLimits {
+        max_bytes: 10,
+        ..ImageLimits::default()
+    };
+    let e = image_size(&dir.file("image_2", "000001.png"), &bytes)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("bytes, more than the limit of 10 bytes"), "{e}");
+    assert_eq!(
+        image_size(&dir.file("image_2", "000001.png"), &ImageLimits::default()).unwrap(),
+        (WIDTH, HEIGHT)
+    );
+    // A header that fits the limits but no pixel data, and plain garbage.
+    std::fs::write(dir.file("image_2", "000001.png"), png_header_only(64, 32)).unwrap();
+    std::fs::write(dir.file("image_2", "000002.png"), b"not a png at all").unwrap();
+    for id in ["000001", "000002"] {
+        let e = ds.load(id).unwrap_err().to_string();
+        assert!(e.contains(&format!("{id}.png: cannot decode image")), "{e}");
+    }
+}
+
+fn loader_config(seed: u64, decode_threads: usize) -> LoaderConfig {
+    LoaderConfig {
+        batch_size: 3,
+        sizes: vec![
+            InputSize::new(64, 32).unwrap(),
+            InputSize::new(96, 32).unwrap(),
+        ],
+        augment: AugmentConfig {
+            flip: Chance {
+                probability: 0.5,
+                strength: 0.0,
+            },
+            ..AugmentConfig::default()
+        },
+        seed,
+        decode_threads,
+        ..LoaderConfig::default()
+    }
+}
+
+fn epoch(dir: &TempDir, config: LoaderConfig, epoch: u64) -> Vec<Batch> {
+    let loader = Loader::new(open(dir, DatasetConfig::default()), config).unwrap();
+    loader.epoch(epoch).unwrap().map(|b| b.unwrap()).collect()
+}
+
+#[test]
+fn batches_are_the_same_for_a_seed_whatever_the_thread_count() {
+    let dir = TempDir::new("determinism");
+    write_frames(&dir, 7);
+    let one = epoch(&dir, loader_config(11, 1), 0);
+    let three = epoch(&dir, loader_config(11, 3), 0);
+    assert_eq!(one, three);
+    assert_eq!(one.len(), 3, "7 frames in batches of 3");
+    assert_eq!(one.iter().map(|b| b.images.n()).sum::<usize>(), 7);
+    for b in &one {
+        let [n, c, h, w] = b.images.shape();
+        assert_eq!((n, c), (b.targets.len(), 3));
+        assert_eq!((w as u32, h as u32), (b.size.width(), b.size.height()));
+    }
+    let order = |batches: &[Batch]| -> Vec<String> {
+        batches
+            .iter()
+            .flat_map(|b| b.targets.iter().map(|t| t.frame.clone()))
+            .collect()
+    };
+    assert_ne!(order(&one), order(&epoch(&dir, loader_config(12, 1), 0)));
+    assert_ne!(order(&one), order(&epoch(&dir, loader_config(11, 1), 1)));
+}
+
+#[test]
+fn targets_follow_resizing_and_flips_and_keep_their_distances() {
+    let dir = TempDir::new("targets");
+    write_frames(&dir, 4);
+    let ds = open(&dir, DatasetConfig::default());
+    let mut flips = 0;
+    for b in (0..4).flat_map(|e| epoch(&dir, loader_config(3, 1), e)) {
+        let (w, h) = (b.size.width() as usize, b.size.height() as usize);
+        for (i, t) in b.targets.iter().enumerate() {
+            let car = &ds.labels(&t.frame).unwrap().objects[0];
+            let target = &t.objects[0];
+            // The box is the projection of the (possibly mirrored) 3D box with the returned
+            // projection: labels, pixels and camera agree after resizing and flipping.
+            let corners = box_corners(
+                &target.dimensions,
+                target.location.map(f64::from),
+                target.rotation_y.into(),
+            );
+            let p = projected_bbox(&t.projection, &corners, None).unwrap();
+            for (a, e) in [
+                (p.left, target.bbox.left),
+                (p.right, target.bbox.right),
+                (p.top, target.bbox.top),
+                (p.bottom, target.bbox.bottom),
+            ] {
+                assert!(
+                    (a - e).abs() < 1e-3,
+                    "{}: {p:?} vs {:?}",
+                    t.frame,
+                    target.bbox
+                );
+            }
+            let loc = car.location.map(f64::from);
+            let d = anchordist::data::geometry::object_distance(
+                loc,
+                car.dimensions.height.into(),
+                DistanceTo::BottomCentre,
+            );
+            assert!((target.distance as f64 - d).abs() < 1e-5);
+            assert_eq!(t.ignore.len(), 2);
+            // Left half dark, right half bright (green channel, row 0), unless flipped or
+            // inverted.
+            let green = &b.images.image(i)[w * h..2 * w * h];
+            let bright_right = green[0] < green[w - 1];
+            let a = t.augmentation;
+            assert_eq!(bright_right, a.flip == a.invert, "{}: {a:?}", t.frame);
+            if a.flip {
+                flips += 1;
+                assert_eq!(target.location[0], -car.location[0]);
+            } else {
+                assert_eq!(target.location, car.location);
+            }
+        }
+    }
+    assert!(flips > 3 && flips < 13, "{flips} of 16 flipped at p = 0.5");
+}
+
+#[test]
+fn a_bad_frame_is_left_out_of_its_batch_and_counted_once() {
+    let dir = TempDir::new("loader-bad");
+    write_frames(&dir, 4);
+    std::fs::remove_file(dir.file("calib", "000002.txt")).unwrap();
+    let loader = Loader::new(open(&dir, DatasetConfig::default()), loader_config(5, 2)).unwrap();
+    for e in 0..2 {
+        let n: usize = loader
+            .epoch(e)
+            .unwrap()
+            .map(|b| b.unwrap().images.n())
+            .sum();
+        assert_eq!(n, 3);
+    }
+    let bad = loader.bad_frames();
+    assert_eq!(bad.len(), 1);
+    assert!(bad.skipped[0]
+        .1
+        .ends_with("000002.txt: calib file not found"));
+    let strict = DatasetConfig {
+        strict: true,
+        ..DatasetConfig::default()
+    };
+    let loader = Loader::new(open(&dir, strict), loader_config(5, 2)).unwrap();
+    let results: Vec<_> = loader.epoch(0).unwrap().collect();
+    let e = results.last().unwrap().as_ref().unwrap_err().to_string();
+    assert!(e.ends_with("000002.txt: calib file not found"), "{e}");
+}
+
+#[test]
+fn loader_refuses_what_it_cannot_do() {
+    let dir = TempDir::new("loader-config");
+    write_frames(&dir, 1);
+    let make = |config| Loader::new(open(&dir, DatasetConfig::default()), config);
+    let zero = LoaderConfig {
+        batch_size: 0,
+        ..LoaderConfig::default()
+    };
+    assert_eq!(
+        make(zero).err().unwrap().to_string(),
+        "batch size must be at least 1"
+    );
+    let no_sizes = LoaderConfig {
+        sizes: vec![],
+        ..LoaderConfig::default()
+    };
+    assert!(make(no_sizes).is_err());
+    let empty = Dataset::open(
+        &dir.0,
+        Some(Path::new("/dev/null")),
+        DatasetConfig::default(),
+    );
+    let e = Loader::new(empty.unwrap(), LoaderConfig::default())
+        .err()
+        .unwrap();
+    assert_eq!(e.to_string(), "the dataset has no frames");
+}
