@@ -4,7 +4,10 @@
 use image::{Rgb, RgbImage};
 
 use super::dataset::Frame;
-use super::geometry::{object_distance, scale_coordinate, DistanceTo};
+use super::geometry::{
+    box_corners, object_distance, project, scale_coordinate, scale_projection, DistanceTo,
+    BOX_EDGES,
+};
 use super::kitti::{Object, ObjectClass};
 use crate::draw;
 
@@ -47,10 +50,25 @@ impl Default for SheetOptions {
     }
 }
 
+/// The colour of the 3D wireframe of an object: its class colour, lightened, so that a person
+/// can tell the projected 3D box from the labelled 2D box around it.
+fn wireframe_color(class: ObjectClass) -> Rgb<u8> {
+    Rgb(class_color(class).0.map(|c| ((c as u16 + 255) / 2) as u8))
+}
+
 /// Draws `objects` on `img`, an image scaled by `(sx, sy)` from the one they were labelled on:
 /// DontCare regions hatched and dimmed, other objects as 2D boxes in their class colour with
-/// their distance in metres written above (or, at the top border, inside) the box.
-pub fn draw_objects(img: &mut RgbImage, objects: &[Object], sx: f64, sy: f64, opts: &SheetOptions) {
+/// their distance in metres written above (or, at the top border, inside) the box. With the
+/// frame's `P2`, each object's 3D box is drawn too, projected, so that labels whose 3D and 2D
+/// boxes disagree stand out.
+pub fn draw_objects(
+    img: &mut RgbImage,
+    objects: &[Object],
+    p2: Option<&[f64; 12]>,
+    sx: f64,
+    sy: f64,
+    opts: &SheetOptions,
+) {
     let rect = |o: &Object| {
         let b = &o.bbox;
         (
@@ -67,10 +85,26 @@ pub fn draw_objects(img: &mut RgbImage, objects: &[Object], sx: f64, sy: f64, op
     // Far objects first, so that the labels of near ones, which cover more, end up on top.
     let mut shown: Vec<&Object> = objects.iter().filter(|o| !o.is_dont_care()).collect();
     shown.sort_by(|a, b| b.location[2].total_cmp(&a.location[2]));
+    let projection = p2.map(|p| scale_projection(p, sx, sy));
     for o in &shown {
         let Some(class) = o.object_class() else {
             continue;
         };
+        if let Some(p) = &projection {
+            let corners = box_corners(
+                &o.dimensions,
+                o.location.map(f64::from),
+                o.rotation_y.into(),
+            );
+            let uv = corners.map(|c| project(p, c));
+            for (a, b) in BOX_EDGES {
+                // An edge with a corner behind the camera is left out rather than clipped: this
+                // is a picture for checking labels, not a measurement.
+                if let (Some(a), Some(b)) = (uv[a], uv[b]) {
+                    draw::line(img, a[0], a[1], b[0], b[1], wireframe_color(class));
+                }
+            }
+        }
         let (l, t, r, b) = rect(o);
         draw::rect_outline(img, l, t, r, b, 2, class_color(class));
     }
@@ -100,8 +134,8 @@ pub fn draw_objects(img: &mut RgbImage, objects: &[Object], sx: f64, sy: f64, op
     }
 }
 
-/// A grid of `frames` with their labels drawn, each titled with its id and object count, and a
-/// colour legend underneath.
+/// A grid of `frames` with their labels drawn (2D boxes, projected 3D boxes, distances), each
+/// titled with its id and object count, and a colour legend underneath.
 pub fn contact_sheet(frames: &[Frame], opts: &SheetOptions) -> RgbImage {
     let columns = opts.columns.max(1);
     let tile_w = opts.tile_width.max(32);
@@ -132,14 +166,21 @@ pub fn contact_sheet(frames: &[Frame], opts: &SheetOptions) -> RgbImage {
             image::imageops::FilterType::Triangle,
         );
         let sy = th as f64 / frame.image.height().max(1) as f64;
-        draw_objects(&mut tile, &frame.labels.all, scale, sy, opts);
+        draw_objects(
+            &mut tile,
+            &frame.labels.all,
+            Some(frame.calib.p2()),
+            scale,
+            sy,
+            opts,
+        );
         let n = frame
             .labels
             .all
             .iter()
             .filter(|o| !o.is_dont_care())
             .count();
-        let title = format!("{}  {} objects", frame.id, n);
+        let title = format!("{}  {n} object{}", frame.id, if n == 1 { "" } else { "s" });
         let (_, lh) = draw::text_size(&title, s);
         draw::label(
             &mut tile,

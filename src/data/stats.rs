@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 use super::dataset::FrameLabels;
 use super::geometry::{depth, object_distance, DistanceTo};
-use super::kitti::ObjectClass;
+use super::kitti::{Dimensions, ObjectClass};
 
 /// Label statistics of a set of frames.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -22,6 +22,8 @@ pub struct LabelStats {
     pub box_widths: Vec<f64>,
     /// 2D box heights in pixels of the selected objects, sorted ascending.
     pub box_heights: Vec<f64>,
+    /// 3D sizes of the selected objects, in label order (what a generator draws sizes from).
+    pub dimensions: Vec<Dimensions>,
 }
 
 impl LabelStats {
@@ -45,6 +47,7 @@ impl LabelStats {
                 s.depths.push(depth(loc));
                 s.box_widths.push(o.bbox.width().into());
                 s.box_heights.push(o.bbox.height().into());
+                s.dimensions.push(o.dimensions);
             }
         }
         for v in [
@@ -62,6 +65,20 @@ impl LabelStats {
     pub fn count(&self, class: ObjectClass) -> usize {
         self.class_counts.get(&class).copied().unwrap_or(0)
     }
+}
+
+/// Mean and standard deviation (population) of `values`; `None` when empty.
+pub fn mean_and_sd(values: impl IntoIterator<Item = f64>) -> Option<(f64, f64)> {
+    let (mut n, mut sum, mut sum_sq) = (0usize, 0.0f64, 0.0f64);
+    for v in values {
+        n += 1;
+        sum += v;
+        sum_sq += v * v;
+    }
+    (n > 0).then(|| {
+        let mean = sum / n as f64;
+        (mean, (sum_sq / n as f64 - mean * mean).max(0.0).sqrt())
+    })
 }
 
 /// The `p`-th percentile (0..=100) of ascending `sorted` values, interpolating linearly
@@ -162,6 +179,11 @@ mod tests {
         assert_eq!(percentile(&v, 50.0), Some(2.5));
         assert_eq!(percentile(&v, 100.0), Some(4.0));
         assert_eq!(percentile(&[], 50.0), None);
+        assert_eq!(
+            mean_and_sd([2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0]),
+            Some((5.0, 2.0))
+        );
+        assert_eq!(mean_and_sd([]), None);
     }
 
     #[test]
