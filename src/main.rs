@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
+    /// Statistics and contact sheets of a dataset in KITTI layout.
+    Dataset(cli::dataset::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -29,6 +31,7 @@ fn main() -> std::process::ExitCode {
     let threads = anchordist::Threads::new(cli.threads);
     let result = match cli.command {
         Command::Bench(args) => cli::bench::run(args, &threads),
+        Command::Dataset(args) => cli::dataset::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
