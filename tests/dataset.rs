@@ -512,3 +512,110 @@ fn loader_refuses_what_it_cannot_do() {
         .unwrap();
     assert_eq!(e.to_string(), "the dataset has no frames");
 }
+
+/// Runs the `anchordist` binary; returns (success, stdout, stderr).
+fn anchordist(args: &[&str]) -> (bool, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_anchordist"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn dataset_stats_counts_warns_about_bad_frames_and_fails_on_them_when_strict() {
+    let dir = TempDir::new("cli-stats");
+    write_frames(&dir, 3);
+    std::fs::write(dir.file("label_2", "000002.txt"), "Car 0 0 1\n").unwrap();
+    let data = dir.0.to_str().unwrap();
+    let png = dir.0.join("stats.png");
+    let (ok, stdout, stderr) = anchordist(&[
+        "dataset",
+        "stats",
+        "--data",
+        data,
+        "--png",
+        png.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    assert!(
+        stdout.contains("3 frames listed, 2 read, 1 skipped"),
+        "{stdout}"
+    );
+    for line in [
+        "  Car                   2",
+        "  Van                   2",
+        "  DontCare              2",
+        "selected classes Car: 2 objects",
+    ] {
+        assert!(stdout.contains(line), "{line:?} in\n{stdout}");
+    }
+    assert!(
+        stderr.contains("warning: skipped frame 000002: ")
+            && stderr.contains("000002.txt:1: expected 15 fields (16 with a score), found 4"),
+        "{stderr}"
+    );
+    assert_eq!(
+        image_size(&png, &ImageLimits::default()).unwrap(),
+        (1280, 800)
+    );
+    let (ok, _, stderr) = anchordist(&["dataset", "stats", "--data", data, "--strict"]);
+    assert!(!ok);
+    assert!(
+        stderr.starts_with("error: ") && stderr.contains("000002.txt:1: expected 15 fields"),
+        "{stderr}"
+    );
+    let (ok, _, stderr) = anchordist(&["dataset", "stats", "--data", data, "--classes", "Bus"]);
+    assert!(
+        !ok && stderr.contains("\"Bus\" is not a KITTI class"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn dataset_show_writes_a_contact_sheet_of_the_frames_that_load() {
+    let dir = TempDir::new("cli-show");
+    write_frames(&dir, 3);
+    std::fs::remove_file(dir.file("image_2", "000001.png")).unwrap();
+    let out = dir.0.join("sheet.png");
+    let (ok, stdout, stderr) = anchordist(&[
+        "dataset",
+        "show",
+        "--data",
+        dir.0.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--columns",
+        "1",
+        "--tile-width",
+        "256",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    assert!(stdout.contains("(2 frames, "), "{stdout}");
+    assert!(stderr.contains("000001.png: image not found"), "{stderr}");
+    let sheet = image::open(&out).unwrap().to_rgb8();
+    assert_eq!(sheet.width(), 256 + 2 * 8);
+    // The Car's box is drawn in its class colour.
+    let car = anchordist::data::sheet::class_color(ObjectClass::Car);
+    assert!(sheet.pixels().filter(|p| **p == car).count() > 100);
+    let (ok, _, stderr) = anchordist(&[
+        "dataset",
+        "show",
+        "--data",
+        dir.0.to_str().unwrap(),
+        "--frames",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !ok && stderr.contains("--frames must be 1..=256, got 0"),
+        "{stderr}"
+    );
+}

@@ -1,19 +1,25 @@
-//! The KITTI reader on the real label and calib files in `../shared/data/kitti`.
+//! The KITTI reader, dataset, loader and `anchordist dataset` on the real files in
+//! `../shared/data/kitti`, read in place; each test skips, saying so, where they are absent.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::geometry::{box_corners, projected_bbox};
 use anchordist::data::kitti::{
     format_label_line, parse_labels, read_calib, read_labels, Calib, ObjectClass,
 };
+use anchordist::data::loader::{Loader, LoaderConfig};
 
 fn kitti_root() -> Option<PathBuf> {
     let root = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/kitti"));
     if root.join("training/label_2").is_dir() {
         Some(root.to_path_buf())
     } else {
-        println!("skipping: KITTI data {} not found", root.display());
+        eprintln!(
+            "skipping: KITTI data {} not found (see ../shared/data/kitti/SOURCE.md)",
+            root.display()
+        );
         None
     }
 }
@@ -113,4 +119,66 @@ fn projected_3d_boxes_match_labelled_2d_boxes_on_real_frames() {
     );
     assert!(ious.len() >= 20, "only {} cars", ious.len());
     assert!(median >= 0.9, "median IoU {median}");
+}
+
+#[test]
+fn dataset_stats_prints_the_awk_class_counts_for_all_7481_frames() {
+    let Some(root) = kitti_root() else { return };
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_anchordist"))
+        .args(["dataset", "stats", "--data", root.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("7481 frames listed, 7481 read, 0 skipped"),
+        "{stdout}"
+    );
+    for (class, count) in CLASS_COUNTS {
+        let line = format!("  {:<15} {count:>7}\n", class.name());
+        assert!(stdout.contains(&line), "{line:?} in\n{stdout}");
+    }
+}
+
+#[test]
+fn loader_batches_real_frames_at_network_resolution() {
+    let Some(root) = kitti_root() else { return };
+    let split = std::env::temp_dir().join(format!("anchordist-split-{}.txt", std::process::id()));
+    let ids: String = (0..6).map(|i| format!("{i:06}\n")).collect();
+    std::fs::write(&split, ids).unwrap();
+    let dataset = Dataset::open(&root, Some(&split), DatasetConfig::default()).unwrap();
+    std::fs::remove_file(&split).unwrap();
+    let config = LoaderConfig {
+        batch_size: 4,
+        seed: 1,
+        ..LoaderConfig::default()
+    };
+    let loader = Loader::new(dataset, config).unwrap();
+    let batches: Vec<_> = loader.epoch(0).unwrap().map(|b| b.unwrap()).collect();
+    assert_eq!(batches.len(), 2);
+    assert_eq!(batches[0].images.shape(), [4, 3, 128, 416]);
+    assert_eq!(batches[1].images.n(), 2);
+    let cars: usize = batches
+        .iter()
+        .flat_map(|b| &b.targets)
+        .map(|t| t.objects.len())
+        .sum();
+    // Frames 000000-000005 hold 5 cars (awk '$1 == "Car"' on their label files).
+    assert_eq!(cars, 5);
+    for t in batches.iter().flat_map(|b| &b.targets) {
+        for o in &t.objects {
+            assert!(
+                o.bbox.right <= 415.5 && o.bbox.left >= -0.5,
+                "{}: {:?}",
+                t.frame,
+                o.bbox
+            );
+            assert!(o.distance > 0.0 && o.distance < 100.0);
+        }
+    }
+    assert!(loader.bad_frames().is_empty());
 }
