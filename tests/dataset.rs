@@ -619,3 +619,34 @@ fn dataset_show_writes_a_contact_sheet_of_the_frames_that_load() {
         "{stderr}"
     );
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::test_runner::Config::with_cases(32))]
+
+    /// Arbitrary bytes as an image, or a PNG signature and header followed by arbitrary bytes,
+    /// or arbitrary text as a split file: an error or a picture, never a panic.
+    #[test]
+    fn arbitrary_image_and_split_files_never_panic(
+        bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..256),
+        width in 0u32..5000,
+        height in 0u32..5000,
+        split in ".{0,200}",
+    ) {
+        let dir = TempDir::new("fuzz");
+        let path = dir.0.join("frame.png");
+        let mut png = png_header_only(width, height);
+        png.truncate(33); // signature and IHDR only
+        png.extend_from_slice(&bytes);
+        for contents in [&bytes, &png] {
+            std::fs::write(&path, contents).unwrap();
+            if let Err(e) = anchordist::data::dataset::read_image(&path, &ImageLimits::default()) {
+                proptest::prop_assert!(e.to_string().contains("frame.png"), "{e}");
+            }
+        }
+        let split_path = dir.0.join("split.txt");
+        std::fs::write(&split_path, &split).unwrap();
+        if let Err(e) = anchordist::data::dataset::read_split(&split_path) {
+            proptest::prop_assert!(e.to_string().contains("split.txt:"), "{e}");
+        }
+    }
+}
