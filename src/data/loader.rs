@@ -135,12 +135,11 @@ pub struct ImageTargets {
 }
 
 /// One image of a batch, made ready: planar RGB `[3, h, w]` in [0, 1] and its targets.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Sample {
+struct Sample {
     /// The pixels, `3 * h * w` values.
-    pub pixels: Vec<f32>,
+    pixels: Vec<f32>,
     /// The objects and camera of this image.
-    pub targets: ImageTargets,
+    targets: ImageTargets,
 }
 
 /// A batch: images `[n, 3, h, w]`, RGB in [0, 1], and their targets in the same order.
@@ -281,11 +280,6 @@ impl Loader {
             rx: Some(rx),
             handle: Some(handle.map_err(LoaderError::Spawn)?),
         })
-    }
-
-    /// Loads, resizes and augments one frame with its own generator, as a batch would.
-    pub fn sample(&self, id: &str, size: InputSize, rng: &mut Rng) -> Result<Sample, DataError> {
-        load_sample(&self.dataset, &self.config, id, size, rng)
     }
 }
 
