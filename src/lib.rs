@@ -4,6 +4,7 @@
 //! predictors, each specialised to a distance range by an *anchor distance*. See
 //! `../shared/docs/METHOD.md` for the method and `README.md` for the commands.
 
+pub mod anchors;
 pub mod data;
 pub mod draw;
 pub mod layers;

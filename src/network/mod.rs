@@ -146,7 +146,10 @@ impl Network {
                         &mut layer_rng,
                     );
                     let bn = batch_norm.then(|| BatchNorm::new(filters));
-                    (Layer::Conv(Box::new(ConvBlock::new(conv, bn, activation))), filters)
+                    (
+                        Layer::Conv(Box::new(ConvBlock::new(conv, bn, activation))),
+                        filters,
+                    )
                 }
                 &LayerSpec::MaxPool { size, stride } => {
                     if size == 0 || stride == 0 {
