@@ -110,10 +110,12 @@ fn triangle_taps(src_len: usize, dst_len: usize) -> Vec<Taps> {
         .collect()
 }
 
-/// Resizes `src` to `size` with a separable triangle filter ([`triangle_taps`]) and writes it
-/// as planar RGB in [0, 1] into `dst`, which holds `3 * width * height` values. Pixel centres
-/// map as [`super::geometry::scale_coordinate`] says, so intrinsics scaled with it stay exact;
-/// at the same size the image is copied unchanged.
+/// Resizes `src` to `size` with a separable triangle filter and writes it as planar RGB in
+/// [0, 1] into `dst`, which holds `3 * width * height` values. The triangle is one source pixel
+/// wide when enlarging and widened to the shrink factor when shrinking, so that every source
+/// pixel counts (far, small objects do not alias). Pixel centres map as
+/// [`super::geometry::scale_coordinate`] says, so intrinsics scaled with it stay exact; at the
+/// same size the image is copied unchanged.
 pub fn resize_into(src: &RgbImage, size: InputSize, dst: &mut [f32]) {
     let (w, h) = (size.width as usize, size.height as usize);
     let (w0, h0) = (src.width() as usize, src.height() as usize);
