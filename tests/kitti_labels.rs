@@ -126,6 +126,7 @@ fn dataset_stats_prints_the_awk_class_counts_for_all_7481_frames() {
     let Some(root) = kitti_root() else { return };
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_anchordist"))
         .args(["dataset", "stats", "--data", root.to_str().unwrap()])
+        .current_dir(std::env::temp_dir())
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -181,4 +182,25 @@ fn loader_batches_real_frames_at_network_resolution() {
         }
     }
     assert!(loader.bad_frames().is_empty());
+}
+
+#[test]
+fn dataset_stats_finds_the_split_under_the_data_folder() {
+    let Some(root) = kitti_root() else { return };
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_anchordist"))
+        .args(["dataset", "stats", "--data", root.to_str().unwrap()])
+        .args(["--split", "ImageSets/val.txt"])
+        .current_dir(std::env::temp_dir())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("3769 frames listed, 3769 read, 0 skipped"),
+        "{stdout}"
+    );
 }

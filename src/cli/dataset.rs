@@ -55,7 +55,8 @@ struct DataArgs {
     /// Dataset root in KITTI layout (ROOT/training/{image_2,label_2,calib} or ROOT/{...}).
     #[arg(long, value_name = "DIR")]
     data: PathBuf,
-    /// A split file, one frame id per line (e.g. ImageSets/val.txt); default: every label file.
+    /// A split file, one frame id per line; a relative path not found from here is looked for
+    /// under --data (so `--split ImageSets/val.txt` works). Default: every label file.
     #[arg(long, value_name = "FILE")]
     split: Option<PathBuf>,
     /// Fail on the first bad frame instead of skipping it with a warning.
@@ -114,7 +115,15 @@ impl DataArgs {
             },
             ..DatasetConfig::default()
         };
-        Ok(Dataset::open(&self.data, self.split.as_deref(), config)?)
+        let split = self.split.as_ref().map(|split| {
+            let under_data = self.data.join(split);
+            if split.is_relative() && !split.exists() && under_data.exists() {
+                under_data
+            } else {
+                split.clone()
+            }
+        });
+        Ok(Dataset::open(&self.data, split.as_deref(), config)?)
     }
 }
 
