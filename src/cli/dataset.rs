@@ -50,11 +50,12 @@ enum What {
 /// The most frames one sheet may hold, so that the image stays of a size a viewer opens.
 const MAX_SHEET_FRAMES: usize = 256;
 
+/// Where a dataset is and how to read it (shared by every command that reads one).
 #[derive(clap::Args)]
-struct DataArgs {
+pub struct DataArgs {
     /// Dataset root in KITTI layout (ROOT/training/{image_2,label_2,calib} or ROOT/{...}).
     #[arg(long, value_name = "DIR")]
-    data: PathBuf,
+    pub data: PathBuf,
     /// A split file, one frame id per line; a relative path not found from here is looked for
     /// under --data (so `--split ImageSets/val.txt` works). Default: every label file.
     #[arg(long, value_name = "FILE")]
@@ -97,14 +98,14 @@ fn parse_class(s: &str) -> Result<ObjectClass, String> {
 }
 
 impl DataArgs {
-    fn distance_to(&self) -> DistanceTo {
+    pub fn distance_to(&self) -> DistanceTo {
         match self.distance_to {
             DistanceArg::Bottom => DistanceTo::BottomCentre,
             DistanceArg::Centre => DistanceTo::Centre,
         }
     }
 
-    fn open(&self) -> anyhow::Result<Dataset> {
+    pub fn open(&self) -> anyhow::Result<Dataset> {
         let config = DatasetConfig {
             classes: self.classes.clone(),
             strict: self.strict,

@@ -1,4 +1,5 @@
 //! Subcommands of the `anchordist` binary, one file each.
 
+pub mod anchors;
 pub mod bench;
 pub mod dataset;

@@ -1,0 +1,95 @@
+//! `anchordist anchors`: anchor distances and prior boxes from a dataset's labels.
+
+use std::path::PathBuf;
+
+use anchordist::anchors::{compute_anchors, AnchorObject, DistanceFormat};
+use anchordist::data::dataset::image_size;
+use anchordist::data::geometry::object_distance;
+use anchordist::files::write_atomic;
+use anyhow::Context;
+
+use super::dataset::DataArgs;
+
+/// Arguments of `anchordist anchors`.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    data: DataArgs,
+    /// Clusters (predictors per grid cell).
+    #[arg(long, default_value_t = 5)]
+    k: usize,
+    /// The space distances are clustered in: normal, log or squared.
+    #[arg(long, default_value = "squared", value_parser = parse_format)]
+    format: DistanceFormat,
+    /// Seed of the k-means++ seeding.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Image size boxes are measured against where a frame has no image (KITTI's label files
+    /// come without images; its frames are about 1242x375).
+    #[arg(long, default_value = "1242x375", value_parser = parse_size)]
+    image_size: (u32, u32),
+    /// Write the clusters as JSON here.
+    #[arg(long, value_name = "anchors.json")]
+    out: Option<PathBuf>,
+}
+
+fn parse_format(s: &str) -> Result<DistanceFormat, String> {
+    DistanceFormat::parse(s)
+        .ok_or_else(|| format!("{s:?} is not a distance format (normal, log, squared)"))
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once('x')
+        .ok_or_else(|| format!("{s:?} is not WIDTHxHEIGHT"))?;
+    match (w.parse::<u32>(), h.parse::<u32>()) {
+        (Ok(w), Ok(h)) if w > 0 && h > 0 => Ok((w, h)),
+        _ => Err(format!("{s:?} is not WIDTHxHEIGHT with positive integers")),
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let dataset = args.data.open()?;
+    let (frames, bad) = dataset.all_labels()?;
+    for w in bad.warnings(10) {
+        eprintln!("warning: {w}");
+    }
+    let limits = &dataset.config().limits;
+    let mut objects = Vec::new();
+    for (id, labels) in &frames {
+        let image = dataset.image_path(id);
+        let (w, h) = if image.exists() {
+            image_size(&image, limits)?
+        } else {
+            args.image_size
+        };
+        for o in &labels.objects {
+            let location = o.location.map(f64::from);
+            objects.push(AnchorObject {
+                distance: object_distance(
+                    location,
+                    o.dimensions.height as f64,
+                    args.data.distance_to(),
+                ),
+                size: [
+                    o.bbox.width() as f64 / w as f64,
+                    o.bbox.height() as f64 / h as f64,
+                ],
+            });
+        }
+    }
+    let anchors = compute_anchors(&objects, args.k, args.format, args.seed)
+        .with_context(|| format!("clustering the objects of {}", args.data.data.display()))?;
+    println!("{} frames ({} skipped as bad)", frames.len(), bad.len());
+    print!(
+        "{}",
+        anchors.table(args.image_size.0 as f64, args.image_size.1 as f64)
+    );
+    if let Some(out) = &args.out {
+        let json = serde_json::to_string_pretty(&anchors)?;
+        write_atomic(out, (json + "\n").as_bytes())
+            .with_context(|| format!("writing {}", out.display()))?;
+        println!("wrote {}", out.display());
+    }
+    Ok(())
+}
