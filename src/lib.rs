@@ -8,6 +8,7 @@ pub mod anchors;
 pub mod data;
 pub mod draw;
 pub mod files;
+pub mod head;
 pub mod layers;
 pub mod network;
 pub mod plot;

@@ -24,16 +24,35 @@ fn kitti_car_anchors_in_every_format() {
         let run = Command::new(env!("CARGO_BIN_EXE_anchordist"))
             .args(["anchors", "--data"])
             .arg(&root)
-            .args(["--split", "ImageSets/train.txt", "--k", "5", "--format", format, "--out"])
+            .args([
+                "--split",
+                "ImageSets/train.txt",
+                "--k",
+                "5",
+                "--format",
+                format,
+                "--out",
+            ])
             .arg(&out)
             .output()
             .unwrap();
         let stdout = String::from_utf8_lossy(&run.stdout);
-        assert!(run.status.success(), "{stdout}{}", String::from_utf8_lossy(&run.stderr));
-        assert!(stdout.contains("| 4 |") && stdout.contains(format), "{stdout}");
-        let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        assert!(
+            run.status.success(),
+            "{stdout}{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        assert!(
+            stdout.contains("| 4 |") && stdout.contains(format),
+            "{stdout}"
+        );
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
         let clusters = json["distance_clusters"].as_array().unwrap();
-        let distances: Vec<f64> = clusters.iter().map(|c| c["distance"].as_f64().unwrap()).collect();
+        let distances: Vec<f64> = clusters
+            .iter()
+            .map(|c| c["distance"].as_f64().unwrap())
+            .collect();
         assert!(distances.windows(2).all(|w| w[0] < w[1]), "{distances:?}");
         let total: u64 = clusters.iter().map(|c| c["count"].as_u64().unwrap()).sum();
         assert_eq!(total, json["objects"].as_u64().unwrap());
@@ -51,6 +70,9 @@ fn kitti_car_anchors_in_every_format() {
         first_anchors.push(distances[0]);
     }
     // Nearest anchor: log < normal < squared.
-    assert!(first_anchors[1] < first_anchors[0] && first_anchors[0] < first_anchors[2], "{first_anchors:?}");
+    assert!(
+        first_anchors[1] < first_anchors[0] && first_anchors[0] < first_anchors[2],
+        "{first_anchors:?}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

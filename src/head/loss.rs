@@ -1,0 +1,452 @@
+//! The training loss of METHOD.md §5 and its gradient with respect to the network's output,
+//! by hand.
+//!
+//! Per image: each ground-truth object goes to the cell holding its box centre and to one
+//! predictor there (nearest anchor distance in the distance format, or best prior-box IoU for
+//! the 2D-anchor baselines); when two objects claim one predictor the nearer wins and the other
+//! is left out for the step. Assigned predictors get the CIoU box loss, the distance loss,
+//! objectness BCE towards 1 and class cross-entropy; the others objectness BCE towards 0,
+//! unless their decoded box overlaps a ground-truth box or a DontCare region by more than the
+//! ignore IoU (YOLOv2), in which case they get no loss.
+//!
+//! Distance loss: the squared error in the clustering's format, normalised by the true
+//! distance so that the formats share a scale, each term being about the relative error
+//! `(d' - d) / d` near the truth: normal `(d' - d) / d`, log `ln d' - ln d`, squared
+//! `(d'^2 - d^2) / (2 d^2)`.
+//!
+//! Every term is summed over predictors and objects and divided by the number of images.
+
+use super::ciou::{ciou_loss, CentreBox};
+use super::decode::{decode_one, predictor_base};
+use super::{sigmoid, Assignment, HeadParams};
+use crate::anchors::kmeans::size_iou;
+use crate::anchors::DistanceFormat;
+use crate::tensor::{shape_string, ShapeError, Tensor};
+
+/// One ground-truth object, relative to the image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundTruth {
+    /// 2D box, centre and size relative to the image.
+    pub bbox: CentreBox,
+    /// Distance, metres.
+    pub distance: f64,
+    /// Class index (0 for a single class).
+    pub class: usize,
+}
+
+/// The ground truth of one image.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ImageTruth {
+    /// Objects to detect.
+    pub objects: Vec<GroundTruth>,
+    /// DontCare regions: predictors over them are not pushed towards background.
+    pub ignore: Vec<CentreBox>,
+}
+
+/// Weights of the loss terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossWeights {
+    /// CIoU box loss.
+    pub bbox: f64,
+    /// Distance loss.
+    pub distance: f64,
+    /// Objectness of assigned predictors.
+    pub objectness: f64,
+    /// Objectness of background predictors.
+    pub no_objectness: f64,
+    /// Class cross-entropy.
+    pub class: f64,
+    /// Predictors whose box overlaps ground truth by more than this are not background.
+    pub ignore_iou: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self {
+            bbox: 1.0,
+            distance: 5.0,
+            objectness: 5.0,
+            no_objectness: 1.0,
+            class: 1.0,
+            ignore_iou: 0.6,
+        }
+    }
+}
+
+/// The loss of a batch, term by term (each already weighted and divided by the images).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LossTerms {
+    /// CIoU box term.
+    pub bbox: f64,
+    /// Distance term.
+    pub distance: f64,
+    /// Objectness of assigned predictors.
+    pub objectness: f64,
+    /// Objectness of background predictors.
+    pub no_objectness: f64,
+    /// Class term.
+    pub class: f64,
+    /// Objects assigned to a predictor.
+    pub assigned: usize,
+    /// Objects left out because a nearer one claimed their predictor.
+    pub conflicts: usize,
+    /// Mean IoU of the assigned predictors' boxes with their objects.
+    pub mean_iou: f64,
+}
+
+impl LossTerms {
+    /// The sum of the terms.
+    pub fn total(&self) -> f64 {
+        self.bbox + self.distance + self.objectness + self.no_objectness + self.class
+    }
+}
+
+/// The normalised distance error in `format` and its derivative with respect to the predicted
+/// distance (see the module documentation).
+pub fn distance_error(format: DistanceFormat, predicted: f64, truth: f64) -> (f64, f64) {
+    match format {
+        DistanceFormat::Normal => ((predicted - truth) / truth, 1.0 / truth),
+        DistanceFormat::Log => (predicted.ln() - truth.ln(), 1.0 / predicted),
+        DistanceFormat::Squared => {
+            let t2 = truth * truth;
+            ((predicted * predicted - t2) / (2.0 * t2), predicted / t2)
+        }
+    }
+}
+
+/// `ln(1 + e^x)`, without overflow.
+fn softplus(x: f64) -> f64 {
+    if x > 0.0 {
+        x + (-x).exp().ln_1p()
+    } else {
+        x.exp().ln_1p()
+    }
+}
+
+/// The predictor (cell row, column, index) an object goes to.
+pub fn assign(params: &HeadParams, gh: usize, gw: usize, object: &GroundTruth) -> [usize; 3] {
+    let j = ((object.bbox.x * gw as f64).floor().max(0.0) as usize).min(gw - 1);
+    let i = ((object.bbox.y * gh as f64).floor().max(0.0) as usize).min(gh - 1);
+    let p = match params.assignment {
+        Assignment::AnchorDistance => {
+            let f = params.format;
+            let target = f.apply(object.distance);
+            (0..params.predictors())
+                .min_by(|&a, &b| {
+                    let da = (f.apply(params.anchor_distances[a]) - target).abs();
+                    let db = (f.apply(params.anchor_distances[b]) - target).abs();
+                    da.total_cmp(&db)
+                })
+                .expect("k >= 1")
+        }
+        Assignment::BoxIou => {
+            let size = [object.bbox.w, object.bbox.h];
+            (0..params.predictors())
+                .max_by(|&a, &b| {
+                    size_iou(&size, &params.prior_boxes[a])
+                        .total_cmp(&size_iou(&size, &params.prior_boxes[b]))
+                })
+                .expect("k >= 1")
+        }
+    };
+    [i, j, p]
+}
+
+/// The loss of the network output `y` (`[n, k (6 + C), gh, gw]`) against `truth` (one per
+/// image), writing its gradient into `grad` (resized to `y`'s shape).
+pub fn loss(
+    y: &Tensor,
+    truth: &[ImageTruth],
+    params: &HeadParams,
+    weights: &LossWeights,
+    grad: &mut Tensor,
+) -> Result<LossTerms, ShapeError> {
+    if y.c() != params.output_channels() || y.n() != truth.len() {
+        return Err(ShapeError {
+            what: "head loss input".into(),
+            expected: format!(
+                "[{}, {}, gh, gw] (one ground truth per image)",
+                truth.len(),
+                params.output_channels()
+            ),
+            got: shape_string(y.shape()),
+        });
+    }
+    grad.resize(y.shape());
+    grad.fill_zero();
+    let (gh, gw, k) = (y.h(), y.w(), params.predictors());
+    let per = params.values_per_predictor();
+    let plane = gh * gw;
+    let scale = 1.0 / truth.len().max(1) as f64;
+    let mut terms = LossTerms::default();
+    let mut iou_sum = 0.0;
+    let mut owner: Vec<Option<usize>> = vec![None; gh * gw * k];
+    for (b, image) in truth.iter().enumerate() {
+        // Assignment, nearest object first so that it wins a contested predictor.
+        owner.fill(None);
+        let mut order: Vec<usize> = (0..image.objects.len()).collect();
+        order.sort_by(|&a, &c| {
+            image.objects[a]
+                .distance
+                .total_cmp(&image.objects[c].distance)
+        });
+        for &o in &order {
+            let [i, j, p] = assign(params, gh, gw, &image.objects[o]);
+            let slot = &mut owner[(i * gw + j) * k + p];
+            if slot.is_none() {
+                *slot = Some(o);
+                terms.assigned += 1;
+            } else {
+                terms.conflicts += 1;
+            }
+        }
+        for i in 0..gh {
+            for j in 0..gw {
+                for p in 0..k {
+                    let base = predictor_base(y, b, p, i, j, per);
+                    let t = |c: usize| y.data()[base + c * plane] as f64;
+                    let pred = decode_one(y, params, b, i, j, p);
+                    let g = grad.data_mut();
+                    let mut add = |c: usize, v: f64| g[base + c * plane] += (v * scale) as f32;
+                    let Some(o) = owner[(i * gw + j) * k + p] else {
+                        let overlaps = image
+                            .objects
+                            .iter()
+                            .map(|o| &o.bbox)
+                            .chain(&image.ignore)
+                            .any(|gt| pred.bbox.iou(gt) > weights.ignore_iou);
+                        if !overlaps {
+                            let to = t(5);
+                            terms.no_objectness += weights.no_objectness * softplus(to) * scale;
+                            add(5, weights.no_objectness * sigmoid(to));
+                        }
+                        continue;
+                    };
+                    let object = &image.objects[o];
+                    // Box: CIoU through the decoding.
+                    let (box_loss, d_box, iou) = ciou_loss(&pred.bbox, &object.bbox);
+                    iou_sum += iou;
+                    terms.bbox += weights.bbox * box_loss * scale;
+                    let (sx, sy) = (sigmoid(t(0)), sigmoid(t(1)));
+                    add(0, weights.bbox * d_box[0] * sx * (1.0 - sx) / gw as f64);
+                    add(1, weights.bbox * d_box[1] * sy * (1.0 - sy) / gh as f64);
+                    add(2, weights.bbox * d_box[2] * pred.bbox.w);
+                    add(3, weights.bbox * d_box[3] * pred.bbox.h);
+                    // Distance: d = prior exp(td), so dd/dtd = d.
+                    let (e, de) = distance_error(params.format, pred.distance, object.distance);
+                    terms.distance += weights.distance * e * e * scale;
+                    add(4, weights.distance * 2.0 * e * de * pred.distance);
+                    // Objectness towards 1.
+                    let to = t(5);
+                    terms.objectness += weights.objectness * softplus(-to) * scale;
+                    add(5, weights.objectness * (sigmoid(to) - 1.0));
+                    // Class cross-entropy.
+                    if params.classes > 0 {
+                        let logits: Vec<f64> = (0..params.classes).map(|c| t(6 + c)).collect();
+                        let max = logits.iter().copied().fold(f64::MIN, f64::max);
+                        let sum: f64 = logits.iter().map(|l| (l - max).exp()).sum();
+                        terms.class +=
+                            weights.class * (sum.ln() + max - logits[object.class]) * scale;
+                        for (c, l) in logits.iter().enumerate() {
+                            let prob = (l - max).exp() / sum;
+                            let onehot = if c == object.class { 1.0 } else { 0.0 };
+                            add(6 + c, weights.class * (prob - onehot));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    terms.mean_iou = if terms.assigned > 0 {
+        iou_sum / terms.assigned as f64
+    } else {
+        0.0
+    };
+    Ok(terms)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::head::DistancePrior;
+    use crate::rng::Rng;
+
+    fn params(classes: usize, assignment: Assignment, format: DistanceFormat) -> HeadParams {
+        HeadParams {
+            format,
+            anchor_distances: vec![8.0, 20.0, 45.0],
+            prior_boxes: vec![[0.3, 0.4], [0.12, 0.15], [0.05, 0.07]],
+            box_mean_distances: vec![40.0, 20.0, 9.0],
+            classes,
+            assignment,
+            distance_prior: DistancePrior::Anchor,
+        }
+    }
+
+    fn random_output(shape: [usize; 4], seed: u64) -> Tensor {
+        let mut rng = Rng::new(seed);
+        let n = shape.iter().product();
+        Tensor::from_vec(shape, (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect()).unwrap()
+    }
+
+    fn truth(seed: u64, classes: usize) -> Vec<ImageTruth> {
+        let mut rng = Rng::new(seed);
+        (0..2)
+            .map(|_| ImageTruth {
+                objects: (0..4)
+                    .map(|_| GroundTruth {
+                        bbox: CentreBox {
+                            x: rng.range(0.05, 0.95),
+                            y: rng.range(0.05, 0.95),
+                            w: rng.range(0.03, 0.4),
+                            h: rng.range(0.03, 0.4),
+                        },
+                        distance: rng.range(4.0, 60.0),
+                        class: rng.below(classes.max(1)),
+                    })
+                    .collect(),
+                ignore: vec![],
+            })
+            .collect()
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        for (classes, assignment, format, prior) in [
+            (
+                0,
+                Assignment::AnchorDistance,
+                DistanceFormat::Squared,
+                DistancePrior::Anchor,
+            ),
+            (
+                3,
+                Assignment::AnchorDistance,
+                DistanceFormat::Log,
+                DistancePrior::Anchor,
+            ),
+            (
+                2,
+                Assignment::BoxIou,
+                DistanceFormat::Normal,
+                DistancePrior::BoxMean,
+            ),
+            (
+                0,
+                Assignment::BoxIou,
+                DistanceFormat::Normal,
+                DistancePrior::None,
+            ),
+        ] {
+            let mut p = params(classes, assignment, format);
+            p.distance_prior = prior;
+            // Never ignore, so that no decision flips under a perturbation.
+            let w = LossWeights {
+                ignore_iou: 2.0,
+                ..LossWeights::default()
+            };
+            let mut y = random_output([2, p.output_channels(), 3, 4], 1);
+            let truth = truth(2, classes);
+            let mut grad = Tensor::default();
+            let terms = loss(&y, &truth, &p, &w, &mut grad).unwrap();
+            assert!(terms.assigned > 0 && terms.total().is_finite());
+            let mut scratch = Tensor::default();
+            let mut worst = 0.0f64;
+            for idx in 0..y.data().len() {
+                let orig = y.data()[idx];
+                let h = 1e-3f32;
+                y.data_mut()[idx] = orig + h;
+                let up = loss(&y, &truth, &p, &w, &mut scratch).unwrap().total();
+                let hi = y.data()[idx];
+                y.data_mut()[idx] = orig - h;
+                let down = loss(&y, &truth, &p, &w, &mut scratch).unwrap().total();
+                let lo = y.data()[idx];
+                y.data_mut()[idx] = orig;
+                let numeric = (up - down) / (hi - lo) as f64;
+                let err = (numeric - grad.data()[idx] as f64).abs() / numeric.abs().max(1.0);
+                worst = worst.max(err);
+            }
+            assert!(
+                worst < 2e-3,
+                "{classes} classes {assignment:?} {format}: worst error {worst}"
+            );
+        }
+    }
+
+    #[test]
+    fn assignment_follows_the_anchor_distance_in_the_format() {
+        let object = |d: f64| GroundTruth {
+            bbox: CentreBox {
+                x: 0.6,
+                y: 0.1,
+                w: 0.1,
+                h: 0.1,
+            },
+            distance: d,
+            class: 0,
+        };
+        let normal = params(0, Assignment::AnchorDistance, DistanceFormat::Normal);
+        // 14 m: normal |14-8| = 6 < |14-20| = 6.0001? use 13.9
+        assert_eq!(assign(&normal, 3, 4, &object(13.9)), [0, 2, 0]);
+        // in squared space 13.9^2 = 193 is nearer 20^2 = 400 than 8^2 = 64? |193-64| = 129 < 207
+        let squared = params(0, Assignment::AnchorDistance, DistanceFormat::Squared);
+        assert_eq!(assign(&squared, 3, 4, &object(13.9))[2], 0);
+        assert_eq!(assign(&squared, 3, 4, &object(15.5))[2], 1); // 240 vs 176: 240-64=176 > 400-240=160
+        let log = params(0, Assignment::AnchorDistance, DistanceFormat::Log);
+        assert_eq!(assign(&log, 3, 4, &object(12.5))[2], 0); // ln: sqrt(8 * 20) = 12.65 is the midpoint
+        assert_eq!(assign(&log, 3, 4, &object(12.8))[2], 1);
+        let boxes = params(0, Assignment::BoxIou, DistanceFormat::Normal);
+        assert_eq!(assign(&boxes, 3, 4, &object(50.0))[2], 1); // 0.1x0.1 best matches 0.12x0.15
+    }
+
+    #[test]
+    fn conflicts_go_to_the_nearer_object_and_ignore_rule_spares_overlaps() {
+        let p = params(0, Assignment::AnchorDistance, DistanceFormat::Normal);
+        let b = CentreBox {
+            x: 0.3,
+            y: 0.5,
+            w: 0.2,
+            h: 0.3,
+        };
+        let image = ImageTruth {
+            objects: vec![
+                GroundTruth {
+                    bbox: b,
+                    distance: 21.0,
+                    class: 0,
+                },
+                GroundTruth {
+                    bbox: b,
+                    distance: 19.0,
+                    class: 0,
+                },
+            ],
+            ignore: vec![],
+        };
+        let y = Tensor::zeros([1, p.output_channels(), 2, 2]);
+        let mut grad = Tensor::default();
+        let terms = loss(&y, std::slice::from_ref(&image), &p, &LossWeights::default(), &mut grad).unwrap();
+        assert_eq!((terms.assigned, terms.conflicts), (1, 1));
+        // The winner is the 19 m object: distance gradient sign says "predict less than 20".
+        let per = p.values_per_predictor();
+        let td = grad.data()[(per + 4) * 4 + 2]; // predictor 1, channel td, cell (1, 0)
+        assert!(
+            td > 0.0,
+            "gradient {td} should push the 20 m prior down to 19 m"
+        );
+        // A predictor sitting on the object (IoU > 0.6) is not pushed to background; with a
+        // threshold of 2 it is.
+        let terms_no_ignore = loss(
+            &y,
+            &[image],
+            &p,
+            &LossWeights {
+                ignore_iou: 2.0,
+                ..LossWeights::default()
+            },
+            &mut grad,
+        )
+        .unwrap();
+        assert!(terms_no_ignore.no_objectness >= terms.no_objectness);
+    }
+}
