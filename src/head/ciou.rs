@@ -108,7 +108,12 @@ pub fn ciou_loss(pred: &CentreBox, target: &CentreBox) -> (f64, [f64; 4], f64) {
     let v = k * diff * diff;
     // d atan(w/h) / dw = h / (w^2 + h^2); / dh = -w / (w^2 + h^2).
     let norm2 = pred.w * pred.w + pred.h * pred.h;
-    let dv = [0.0, 0.0, -2.0 * k * diff * pred.h / norm2, 2.0 * k * diff * pred.w / norm2];
+    let dv = [
+        0.0,
+        0.0,
+        -2.0 * k * diff * pred.h / norm2,
+        2.0 * k * diff * pred.w / norm2,
+    ];
     // alpha v = v^2 / s with s = 1 - IoU + v: d(alpha v) = (2 v s dv - v^2 (dv - dIoU)) / s^2.
     let s_alpha = 1.0 - iou + v;
     let loss = 1.0 - iou + rho2 / c2 + if v > 0.0 { v * v / s_alpha } else { 0.0 };

@@ -425,7 +425,14 @@ mod tests {
         };
         let y = Tensor::zeros([1, p.output_channels(), 2, 2]);
         let mut grad = Tensor::default();
-        let terms = loss(&y, std::slice::from_ref(&image), &p, &LossWeights::default(), &mut grad).unwrap();
+        let terms = loss(
+            &y,
+            std::slice::from_ref(&image),
+            &p,
+            &LossWeights::default(),
+            &mut grad,
+        )
+        .unwrap();
         assert_eq!((terms.assigned, terms.conflicts), (1, 1));
         // The winner is the 19 m object: distance gradient sign says "predict less than 20".
         let per = p.values_per_predictor();
