@@ -8,6 +8,7 @@
 pub mod ciou;
 pub mod decode;
 pub mod loss;
+pub mod position;
 
 use crate::anchors::DistanceFormat;
 
