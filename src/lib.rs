@@ -15,5 +15,6 @@ pub mod plot;
 pub mod rng;
 pub mod tensor;
 pub mod threads;
+pub mod train;
 
 pub use threads::Threads;

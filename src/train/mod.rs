@@ -1,0 +1,3 @@
+//! Training: the optimiser, and (with the detector) the training loop.
+
+pub mod optim;

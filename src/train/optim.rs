@@ -1,0 +1,185 @@
+//! Adam with decoupled weight decay (AdamW) and linear warm-up: the published optimiser
+//! (Adam, learning rate 1e-4) plus the decay and warm-up of METHOD.md §5.
+
+use crate::layers::Parameter;
+
+/// Adam's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamConfig {
+    /// Learning rate after warm-up.
+    pub learning_rate: f32,
+    /// First-moment decay.
+    pub beta1: f32,
+    /// Second-moment decay.
+    pub beta2: f32,
+    /// Added to the root of the second moment.
+    pub eps: f32,
+    /// Decoupled weight decay per step, times the learning rate; applied to convolution
+    /// weights only (not to biases or batch norm), as is usual.
+    pub weight_decay: f32,
+    /// Steps over which the learning rate rises linearly from 0.
+    pub warmup_steps: u64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 1e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 5e-4,
+            warmup_steps: 100,
+        }
+    }
+}
+
+/// Adam's moments for every parameter, in the order the network lists them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adam {
+    /// Settings.
+    pub config: AdamConfig,
+    /// Steps taken.
+    pub step: u64,
+    /// First moments, one per parameter tensor.
+    pub first_moments: Vec<Vec<f32>>,
+    /// Second moments.
+    pub second_moments: Vec<Vec<f32>>,
+}
+
+impl Adam {
+    /// A fresh optimiser.
+    pub fn new(config: AdamConfig) -> Self {
+        Self {
+            config,
+            step: 0,
+            first_moments: Vec::new(),
+            second_moments: Vec::new(),
+        }
+    }
+
+    /// The learning rate of the next step.
+    pub fn learning_rate(&self) -> f32 {
+        let warm = self.config.warmup_steps;
+        let ramp = if warm == 0 {
+            1.0
+        } else {
+            ((self.step + 1) as f32 / warm as f32).min(1.0)
+        };
+        self.config.learning_rate * ramp
+    }
+
+    /// One update of every parameter from its gradient.
+    pub fn update(&mut self, parameters: Vec<Parameter<'_>>) {
+        if self.first_moments.len() != parameters.len() {
+            self.first_moments = parameters
+                .iter()
+                .map(|p| vec![0.0; p.values.len()])
+                .collect();
+            self.second_moments = self.first_moments.clone();
+        }
+        let lr = self.learning_rate();
+        self.step += 1;
+        let c = self.config;
+        let correction1 = 1.0 - c.beta1.powi(self.step.min(i32::MAX as u64) as i32);
+        let correction2 = 1.0 - c.beta2.powi(self.step.min(i32::MAX as u64) as i32);
+        for ((p, m), v) in parameters
+            .into_iter()
+            .zip(&mut self.first_moments)
+            .zip(&mut self.second_moments)
+        {
+            let decay = if p.name.ends_with("conv.weight") {
+                c.weight_decay * lr
+            } else {
+                0.0
+            };
+            for (((x, &g), m), v) in p
+                .values
+                .iter_mut()
+                .zip(p.grad)
+                .zip(m.iter_mut())
+                .zip(v.iter_mut())
+            {
+                *m = c.beta1 * *m + (1.0 - c.beta1) * g;
+                *v = c.beta2 * *v + (1.0 - c.beta2) * g * g;
+                let m_hat = *m / correction1;
+                let v_hat = *v / correction2;
+                *x -= lr * m_hat / (v_hat.sqrt() + c.eps) + decay * *x;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn param<'a>(name: &str, values: &'a mut [f32], grad: &'a [f32]) -> Parameter<'a> {
+        Parameter {
+            name: name.into(),
+            values,
+            grad,
+        }
+    }
+
+    #[test]
+    fn first_step_moves_each_value_by_the_learning_rate_against_its_gradient() {
+        let mut adam = Adam::new(AdamConfig {
+            learning_rate: 0.01,
+            warmup_steps: 0,
+            weight_decay: 0.0,
+            ..AdamConfig::default()
+        });
+        let mut x = [1.0f32, -2.0, 3.0];
+        adam.update(vec![param("a.conv.weight", &mut x, &[0.5, -3.0, 1e-3])]);
+        for (got, want) in x.iter().zip([0.99, -1.99, 2.99]) {
+            assert!((got - want).abs() < 1e-5, "{x:?}");
+        }
+    }
+
+    #[test]
+    fn warm_up_ramps_and_decay_spares_biases() {
+        let mut adam = Adam::new(AdamConfig {
+            learning_rate: 0.1,
+            warmup_steps: 4,
+            weight_decay: 0.5,
+            ..AdamConfig::default()
+        });
+        assert!((adam.learning_rate() - 0.025).abs() < 1e-7);
+        let (mut w, mut b) = ([1.0f32], [1.0f32]);
+        adam.update(vec![
+            param("a.conv.weight", &mut w, &[0.0]),
+            param("a.conv.bias", &mut b, &[0.0]),
+        ]);
+        assert!(
+            (w[0] - (1.0 - 0.5 * 0.025)).abs() < 1e-6 && b[0] == 1.0,
+            "{w:?} {b:?}"
+        );
+        for _ in 0..10 {
+            adam.update(vec![
+                param("a.conv.weight", &mut w, &[0.0]),
+                param("a.conv.bias", &mut b, &[0.0]),
+            ]);
+        }
+        assert!((adam.learning_rate() - 0.1).abs() < 1e-7);
+    }
+
+    #[test]
+    fn minimises_a_quadratic() {
+        let mut adam = Adam::new(AdamConfig {
+            learning_rate: 0.05,
+            warmup_steps: 10,
+            weight_decay: 0.0,
+            ..AdamConfig::default()
+        });
+        let mut x = [3.0f32, -4.0];
+        for _ in 0..600 {
+            let grad = [2.0 * (x[0] - 1.0), 2.0 * (x[1] + 0.5)];
+            adam.update(vec![param("p.bn.weight", &mut x, &grad)]);
+        }
+        assert!(
+            (x[0] - 1.0).abs() < 1e-2 && (x[1] + 0.5).abs() < 1e-2,
+            "{x:?}"
+        );
+    }
+}
