@@ -6,6 +6,7 @@
 //!   metadata, tensors); [`AdwReader`] is a checked, zero-copy view of one. The byte layout is
 //!   specified in `FORMAT.md` beside this crate's `Cargo.toml`.
 //! - [`DarknetWeights`] reads Darknet's header and hands out its float stream.
+//! - [`safetensors`] reads and writes the safetensors format.
 //! - [`check_finite`] finds the first NaN or infinity, by tensor name and index.
 //! - [`write_atomic`] replaces a file so that readers never see it half-written.
 //! - [`checkpoint`] names the training state that a checkpoint keeps in an `.adw` file.
@@ -21,6 +22,7 @@ mod cursor;
 pub mod darknet;
 mod file;
 pub mod floats;
+pub mod safetensors;
 mod tensor;
 
 pub use adw::{
@@ -29,4 +31,5 @@ pub use adw::{
 pub use crc32c::crc32c;
 pub use darknet::{DarknetError, DarknetHeader, DarknetWeights};
 pub use file::{write_atomic, AlignedBytes};
+pub use safetensors::{SafetensorsError, SafetensorsReader};
 pub use tensor::{check_finite, DType, NonFinite, Tensor, TensorError, TensorView};
