@@ -18,8 +18,15 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// assert_eq!(MODEL.0.as_ptr() as usize % 64, 0);
 /// ```
 pub struct AlignedBytes {
+    // u64 words give the 8-byte alignment; `len` trims the last word's padding.
     words: Vec<u64>,
     len: usize,
+}
+
+impl std::fmt::Debug for AlignedBytes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "AlignedBytes({} bytes)", self.len)
+    }
 }
 
 impl AlignedBytes {

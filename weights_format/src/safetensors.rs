@@ -262,6 +262,7 @@ fn dtype_of(name: &str, s: &str) -> Result<DType, SafetensorsError> {
     })
 }
 
+#[derive(Debug)]
 struct Entry<'a> {
     name: String,
     dtype: DType,
@@ -270,6 +271,7 @@ struct Entry<'a> {
 }
 
 /// A checked, zero-copy view of a safetensors file in memory; tensors in data order.
+#[derive(Debug)]
 pub struct SafetensorsReader<'a> {
     metadata: BTreeMap<String, String>,
     entries: Vec<Entry<'a>>,

@@ -408,7 +408,7 @@ fn truncated_at_every_byte() {
     }
     assert_eq!(
         err(&b[..10]),
-        "the file is truncated: 10 bytes is shorter than the 16-byte .adw preamble"
+        "the file is truncated: 10 bytes is fewer than the 16 that every .adw file starts with"
     );
     let h = header_len(&b);
     assert_eq!(

@@ -43,7 +43,9 @@ pub enum AdwError {
         hint: &'static str,
     },
     /// The input ends inside the 16 bytes that every version of the format starts with.
-    #[error("the file is truncated: {len} bytes is shorter than the 16-byte .adw preamble")]
+    #[error(
+        "the file is truncated: {len} bytes is fewer than the 16 that every .adw file starts with"
+    )]
     TooShort {
         /// The input's length.
         len: usize,

@@ -17,6 +17,7 @@ const MIN_TENSOR_ENTRY: usize = 26;
 const MIN_META_ENTRY: usize = 9;
 const ANCHOR_LEN: usize = 24;
 
+#[derive(Debug)]
 struct Entry<'a> {
     name: &'a str,
     dtype: DType,
@@ -32,6 +33,7 @@ struct Entry<'a> {
 /// offset, length, count and shape against the input's size (before allocating anything in
 /// proportion to them), the layout, and every tensor's data checksum. Allocation is bounded by
 /// a small multiple of the header's size. Tensor data is then borrowed, not copied.
+#[derive(Debug)]
 pub struct AdwReader<'a> {
     version: (u16, u16),
     config_text: &'a str,
