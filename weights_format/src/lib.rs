@@ -10,6 +10,7 @@
 //! - [`check_finite`] finds the first NaN or infinity, by tensor name and index.
 //! - [`write_atomic`] replaces a file so that readers never see it half-written.
 //! - [`checkpoint`] names the training state that a checkpoint keeps in an `.adw` file.
+//! - [`fuzz`] holds the fuzzing entry points, which ordinary tests also run.
 //!
 //! No input makes a reader panic, loop or allocate more than a small multiple of the input's
 //! size: every count, length, offset and shape is checked against the bytes that are there
@@ -22,6 +23,7 @@ mod cursor;
 pub mod darknet;
 mod file;
 pub mod floats;
+pub mod fuzz;
 pub mod safetensors;
 mod tensor;
 
