@@ -12,6 +12,35 @@
 //! - [`checkpoint`] names the training state that a checkpoint keeps in an `.adw` file.
 //! - [`fuzz`] holds the fuzzing entry points, which ordinary tests also run.
 //!
+//! Reading a model from a path without copying its tensors, then a Darknet file:
+//!
+//! ```
+//! use weights_format::{AdwReader, AlignedBytes, DarknetWeights, Tensor, WeightFile};
+//! # let dir = std::env::temp_dir().join(format!("wf-doc-{}", std::process::id()));
+//! # std::fs::create_dir_all(&dir).unwrap();
+//! # let path = dir.join("model.adw");
+//! let mut model = WeightFile::new("[net]\n");
+//! model.tensors.push(Tensor::from_f32("backbone.0.conv.bias", vec![2], &[0.5, 1.5]).unwrap());
+//! model.save(&path).unwrap(); // atomic: temporary file, fsync, rename, fsync of the directory
+//!
+//! let bytes = AlignedBytes::read(&path).unwrap(); // 8-byte aligned, so F32 data is viewed in place
+//! let file = AdwReader::parse(bytes.as_bytes()).unwrap(); // every check happens here
+//! file.check_finite().unwrap();
+//! let bias = file.tensor("backbone.0.conv.bias").unwrap().to_f32().unwrap();
+//! assert!(matches!(bias, std::borrow::Cow::Borrowed(&[0.5, 1.5])));
+//!
+//! let dn = weights_format::darknet::to_bytes(
+//!     &weights_format::DarknetHeader { major: 0, minor: 2, revision: 0, seen: 0 },
+//!     &[1.0, 2.0, 3.0],
+//! ).unwrap();
+//! let mut weights = DarknetWeights::parse(&dn).unwrap();
+//! assert_eq!(weights.take(1).unwrap(), [1.0]); // sizes come from the .cfg, in its order
+//! let mut kernel = [0.0f32; 2];
+//! weights.read_into(&mut kernel).unwrap();
+//! weights.finish().unwrap(); // errors if floats are left over: the .cfg does not match
+//! # std::fs::remove_dir_all(&dir).unwrap();
+//! ```
+//!
 //! No input makes a reader panic, loop or allocate more than a small multiple of the input's
 //! size: every count, length, offset and shape is checked against the bytes that are there
 //! before anything is reserved or sliced.

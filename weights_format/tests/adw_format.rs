@@ -580,19 +580,23 @@ fn huge_counts_and_lengths_are_refused_before_allocating() {
     let mut c = b.clone();
     put_u32(&mut c, body, u32::MAX);
     reseal(&mut c);
-    assert_eq!(
-        err(&c),
-        format!(
+    assert_err(
+        &c,
+        &format!(
             "malformed header at byte {body}: 4294967295 tensor table entries cannot fit in the \
              {} bytes that follow (each takes at least 26)",
             len - 4
-        )
+        ),
     );
     let (_, mbody, _) = section(&b, 3);
     let mut c = b.clone();
     put_u32(&mut c, mbody, u32::MAX);
     reseal(&mut c);
     assert_err(&c, "4294967295 metadata entries cannot fit in the");
+    assert!(err(&c).ends_with(
+        "; the header's checksum is right, so the program that wrote the file broke the format: \
+         export the model again with anchordist"
+    ));
     let (_, abody, _) = section(&b, 2);
     let mut c = b.clone();
     put_u32(&mut c, abody, u32::MAX);
@@ -674,28 +678,28 @@ fn structural_errors_in_sections() {
     let mut c = b.clone();
     put_u32(&mut c, tag_at, 1);
     reseal(&mut c);
-    assert_eq!(
-        err(&c),
-        format!("malformed header at byte {tag_at}: section 1 appears twice")
+    assert_err(
+        &c,
+        &format!("malformed header at byte {tag_at}: section 1 appears twice"),
     );
     let mut c = b.clone();
     put_u32(&mut c, tag_at, 50);
     reseal(&mut c);
-    assert_eq!(
-        err(&c),
-        "malformed header at byte 24: the anchors section (tag 2) is missing"
+    assert_err(
+        &c,
+        "malformed header at byte 24: the anchors section (tag 2) is missing",
     );
     // Invalid UTF-8 in the configuration.
     let (_, cbody, _) = section(&b, 1);
     let mut c = b.clone();
     c[cbody + 2] = 0xff;
     reseal(&mut c);
-    assert_eq!(
-        err(&c),
-        format!(
+    assert_err(
+        &c,
+        &format!(
             "malformed header at byte {}: the configuration text is not valid UTF-8",
             cbody + 2
-        )
+        ),
     );
     // An unknown metadata type in a 1.0 file (the first key is `delta`: keys are sorted).
     let (_, mbody, _) = section(&b, 3);
@@ -712,12 +716,12 @@ fn structural_errors_in_sections() {
     let mut c = b.clone();
     put_u32(&mut c, abody, 0);
     reseal(&mut c);
-    assert_eq!(
-        err(&c),
-        format!(
+    assert_err(
+        &c,
+        &format!(
             "malformed header at byte {abody}: 0 anchors need 0 bytes but the section holds {}",
             alen - 4
-        )
+        ),
     );
 }
 

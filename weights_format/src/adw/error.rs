@@ -107,7 +107,10 @@ pub enum AdwError {
     },
     /// The header's checksum is right but its content breaks the format's rules, so the program
     /// that wrote the file is at fault.
-    #[error("malformed header at byte {at}: {what}")]
+    #[error(
+        "malformed header at byte {at}: {what}; the header's checksum is right, so the program \
+         that wrote the file broke the format: export the model again with anchordist"
+    )]
     Malformed {
         /// Byte offset in the file.
         at: usize,
