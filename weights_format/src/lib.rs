@@ -45,6 +45,9 @@
 //! size: every count, length, offset and shape is checked against the bytes that are there
 //! before anything is reserved or sliced.
 
+// Every public item is documented; CI (clippy with -D warnings) keeps it so.
+#![warn(missing_docs)]
+
 mod adw;
 pub mod checkpoint;
 mod crc32c;
