@@ -447,21 +447,34 @@ pub fn to_bytes(
             tensors[i].name(),
         )
     });
-    let mut header = serde_json::Map::new();
+    // Written by hand rather than through a JSON map, which would sort the keys: the
+    // reference writer lists `__metadata__` first, then the tensors in data order, each with
+    // its fields in the order dtype, shape, data_offsets; matching it byte for byte lets a
+    // file be compared with one written by PyTorch tooling.
+    let quote = |s: &str| serde_json::to_string(s).expect("a string serialises");
+    let mut json = String::from("{");
     if !metadata.is_empty() {
-        header.insert("__metadata__".into(), serde_json::json!(metadata));
+        json.push_str("\"__metadata__\":");
+        json.push_str(&serde_json::to_string(metadata).expect("a map of strings serialises"));
     }
     let mut offset = 0u64;
     for &i in &order {
         let t = &tensors[i];
         let end = offset + t.bytes().len() as u64;
-        header.insert(
-            t.name().to_string(),
-            serde_json::json!({ "dtype": t.dtype().name(), "shape": t.shape(), "data_offsets": [offset, end] }),
-        );
+        if json.len() > 1 {
+            json.push(',');
+        }
+        let shape: Vec<String> = t.shape().iter().map(|d| d.to_string()).collect();
+        json.push_str(&format!(
+            "{}:{{\"dtype\":\"{}\",\"shape\":[{}],\"data_offsets\":[{offset},{end}]}}",
+            quote(t.name()),
+            t.dtype().name(),
+            shape.join(","),
+        ));
         offset = end;
     }
-    let mut json = serde_json::to_vec(&header).expect("a map of strings and numbers serialises");
+    json.push('}');
+    let mut json = json.into_bytes();
     json.resize(json.len().next_multiple_of(8), b' ');
     if json.len() as u64 > MAX_HEADER_LEN {
         return Err(SafetensorsError::HeaderTooLargeToWrite { len: json.len() });

@@ -241,3 +241,40 @@ fn deeply_nested_json_is_an_error_not_a_stack_overflow() {
     );
     assert!(err(&file(&json, &[])).contains("not valid safetensors JSON"));
 }
+
+/// `tests/data/reference.safetensors` was written by Hugging Face's `safetensors` 0.8.0
+/// (`safetensors.numpy.save_file`); that library also read this crate's seed file
+/// `fuzz/corpus/safetensors/seed-model` back with the same values.
+#[test]
+fn reads_a_file_written_by_the_reference_library() {
+    let bytes = include_bytes!("data/reference.safetensors");
+    let r = SafetensorsReader::parse(bytes).unwrap();
+    assert_eq!(r.metadata()["format"], "np");
+    let w = r.tensor("backbone.0.conv.weight").unwrap();
+    assert_eq!(w.shape(), &[3, 2, 1, 2]);
+    let expected: Vec<f32> = (0..12).map(|i| i as f32 * 0.5 - 1.0).collect();
+    assert_eq!(&*w.to_f32().unwrap(), &expected[..]);
+    let v = r.tensor("backbone.0.bn.running_var").unwrap();
+    assert_eq!(
+        (v.dtype(), &*v.to_f32().unwrap()),
+        (DType::F16, &[1.0, 0.5, 0.25][..])
+    );
+    let n = r.tensor("backbone.0.bn.num_batches_tracked").unwrap();
+    assert_eq!(
+        (n.shape(), n.bytes()),
+        (&[][..], &1234i64.to_le_bytes()[..])
+    );
+    assert_eq!(r.tensor("counts").unwrap().as_u8().unwrap(), [1, 2, 3]);
+    assert_eq!(
+        &*r.tensor("head.0.conv.bias").unwrap().to_f32().unwrap(),
+        &[7.0]
+    );
+    // Our writer lays the file out as the reference writer does.
+    let views: Vec<_> = r.tensors().collect();
+    let ours = to_bytes(&views, r.metadata()).unwrap();
+    assert_eq!(
+        String::from_utf8_lossy(&ours[8..]),
+        String::from_utf8_lossy(&bytes[8..])
+    );
+    assert_eq!(&ours[..], &bytes[..]);
+}
