@@ -154,7 +154,7 @@ impl PartialEq for MetaRef<'_> {
 
 impl MetaRef<'_> {
     /// An owned copy.
-    pub fn to_owned(&self) -> MetaValue {
+    pub fn to_value(&self) -> MetaValue {
         match *self {
             MetaRef::U64(v) => MetaValue::U64(v),
             MetaRef::I64(v) => MetaValue::I64(v),

@@ -486,7 +486,7 @@ impl<'a> AdwReader<'a> {
             metadata: self
                 .metadata
                 .iter()
-                .map(|(k, v)| (k.to_string(), v.to_owned()))
+                .map(|(k, v)| (k.to_string(), v.to_value()))
                 .collect(),
             tensors: self.tensors().map(|t| t.to_tensor()).collect(),
         }
