@@ -1,3 +1,4 @@
 //! Training: the optimiser, and (with the detector) the training loop.
 
 pub mod optim;
+pub mod step;

@@ -197,7 +197,7 @@ impl<'a> DarknetWeights<'a> {
             u64::from(c.u32().ok_or_else(|| short(16))?)
         };
         let floats = &bytes[header.byte_len()..];
-        if floats.len() % 4 != 0 {
+        if !floats.len().is_multiple_of(4) {
             return Err(DarknetError::PartialFloat { len: floats.len() });
         }
         Ok(DarknetWeights {

@@ -1,0 +1,199 @@
+//! One optimisation step: training forward, head loss, backward by hand, Adam.
+
+use super::optim::Adam;
+use crate::data::kitti::{BBox, ObjectClass};
+use crate::data::loader::ImageTargets;
+use crate::head::ciou::CentreBox;
+use crate::head::loss::{loss, GroundTruth, ImageTruth, LossTerms, LossWeights};
+use crate::head::HeadParams;
+use crate::layers::Mode;
+use crate::network::Network;
+use crate::tensor::{ShapeError, Tensor};
+use crate::Threads;
+
+/// Why a step did not update the network.
+#[derive(Debug, thiserror::Error)]
+pub enum StepError {
+    /// Shapes disagree between the batch, the network and the head.
+    #[error(transparent)]
+    Shape(#[from] ShapeError),
+    /// The loss is NaN or infinite; the parameters were left as they were.
+    #[error("the loss is not finite ({terms:?}); the parameters were not updated")]
+    NonFinite {
+        /// The terms as computed.
+        terms: LossTerms,
+    },
+}
+
+fn centre_box(b: &BBox) -> CentreBox {
+    CentreBox {
+        x: (b.left as f64 + b.right as f64) / 2.0,
+        y: (b.top as f64 + b.bottom as f64) / 2.0,
+        w: (b.right - b.left) as f64,
+        h: (b.bottom - b.top) as f64,
+    }
+}
+
+/// The head's ground truth for a batch's targets; `classes` gives each class its index (a
+/// target of another class is left out).
+pub fn ground_truth(targets: &[ImageTargets], classes: &[ObjectClass]) -> Vec<ImageTruth> {
+    targets
+        .iter()
+        .map(|t| ImageTruth {
+            objects: t
+                .objects
+                .iter()
+                .filter_map(|o| {
+                    let class = classes.iter().position(|&c| c == o.class)?;
+                    (o.distance > 0.0).then(|| GroundTruth {
+                        bbox: centre_box(&o.bbox_normalised),
+                        distance: o.distance as f64,
+                        class,
+                    })
+                })
+                .collect(),
+            ignore: t.ignore_normalised.iter().map(centre_box).collect(),
+        })
+        .collect()
+}
+
+/// Forward in training mode, loss, backward and one Adam update. `grad` is a reused buffer
+/// for the loss gradient. A non-finite loss is reported before anything is updated.
+#[allow(clippy::too_many_arguments)]
+pub fn train_step(
+    net: &mut Network,
+    threads: &Threads,
+    images: &Tensor,
+    truth: &[ImageTruth],
+    head: &HeadParams,
+    weights: &LossWeights,
+    adam: &mut Adam,
+    grad: &mut Tensor,
+) -> Result<LossTerms, StepError> {
+    let y = net.forward(threads, images, Mode::Train)?;
+    let terms = loss(y, truth, head, weights, grad)?;
+    if !terms.total().is_finite() || grad.data().iter().any(|g| !g.is_finite()) {
+        return Err(StepError::NonFinite { terms });
+    }
+    net.zero_grads();
+    net.backward(threads, grad)?;
+    adam.update(net.parameters());
+    Ok(terms)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::anchors::DistanceFormat;
+    use crate::head::{Assignment, DistancePrior};
+    use crate::network::{DetectorShape, NetworkSpec};
+    use crate::rng::Rng;
+    use crate::train::optim::AdamConfig;
+
+    fn setup() -> (Network, HeadParams, Tensor, Vec<ImageTruth>) {
+        let head = HeadParams {
+            format: DistanceFormat::Squared,
+            anchor_distances: vec![10.0, 30.0],
+            prior_boxes: vec![[0.3, 0.4], [0.1, 0.15]],
+            box_mean_distances: vec![],
+            classes: 0,
+            assignment: Assignment::AnchorDistance,
+            distance_prior: DistancePrior::Anchor,
+        };
+        let shape = DetectorShape {
+            width_multiplier: 0.125,
+            predictors: 2,
+            classes: 0,
+            passthrough: false,
+        };
+        let net = Network::new(NetworkSpec::detector(&shape), 3).unwrap();
+        let mut rng = Rng::new(1);
+        let images = Tensor::from_vec(
+            [2, 3, 64, 128],
+            (0..2 * 3 * 64 * 128)
+                .map(|_| rng.uniform() as f32)
+                .collect(),
+        )
+        .unwrap();
+        let object = |x, y, d| GroundTruth {
+            bbox: CentreBox {
+                x,
+                y,
+                w: 0.2,
+                h: 0.3,
+            },
+            distance: d,
+            class: 0,
+        };
+        let truth = vec![
+            ImageTruth {
+                objects: vec![object(0.3, 0.4, 12.0), object(0.7, 0.6, 33.0)],
+                ignore: vec![],
+            },
+            ImageTruth {
+                objects: vec![object(0.55, 0.3, 25.0)],
+                ignore: vec![],
+            },
+        ];
+        (net, head, images, truth)
+    }
+
+    #[test]
+    fn loss_falls_on_a_fixed_batch() {
+        let (mut net, head, images, truth) = setup();
+        let threads = Threads::new(Some(2));
+        let mut adam = Adam::new(AdamConfig {
+            learning_rate: 2e-3,
+            warmup_steps: 5,
+            ..AdamConfig::default()
+        });
+        let mut grad = Tensor::default();
+        let w = LossWeights::default();
+        let losses: Vec<f64> = (0..30)
+            .map(|_| {
+                train_step(
+                    &mut net, &threads, &images, &truth, &head, &w, &mut adam, &mut grad,
+                )
+                .unwrap()
+                .total()
+            })
+            .collect();
+        assert!(losses[29] < 0.5 * losses[0], "{losses:?}");
+    }
+
+    #[test]
+    fn a_nan_loss_leaves_the_parameters_untouched() {
+        let (mut net, head, mut images, truth) = setup();
+        images.data_mut()[17] = f32::NAN;
+        let threads = Threads::single();
+        let before: Vec<f32> = net
+            .parameters()
+            .iter()
+            .flat_map(|p| p.values.to_vec())
+            .collect();
+        let mut adam = Adam::new(AdamConfig::default());
+        let r = train_step(
+            &mut net,
+            &threads,
+            &images,
+            &truth,
+            &head,
+            &LossWeights::default(),
+            &mut adam,
+            &mut Tensor::default(),
+        );
+        assert!(matches!(r, Err(StepError::NonFinite { .. })), "{r:?}");
+        // The running statistics saw the NaN batch (the trainer stops and keeps its last good
+        // checkpoint); the trained parameters did not move.
+        let after: Vec<f32> = net
+            .parameters()
+            .iter()
+            .flat_map(|p| p.values.to_vec())
+            .collect();
+        assert_eq!(adam.step, 0);
+        assert!(before
+            .iter()
+            .zip(&after)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+    }
+}
