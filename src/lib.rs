@@ -7,6 +7,7 @@
 pub mod anchors;
 pub mod data;
 pub mod draw;
+pub mod eval;
 pub mod files;
 pub mod head;
 pub mod layers;

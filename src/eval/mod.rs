@@ -1,0 +1,3 @@
+//! Evaluation: the depth metrics of METHOD.md §7 and detection metrics.
+
+pub mod metrics;
