@@ -1,3 +1,4 @@
 //! Evaluation: the depth metrics of METHOD.md §7 and detection metrics.
 
 pub mod metrics;
+pub mod protocol;
