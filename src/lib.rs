@@ -17,5 +17,6 @@ pub mod rng;
 pub mod tensor;
 pub mod threads;
 pub mod train;
+pub mod weights;
 
 pub use threads::Threads;

@@ -207,6 +207,12 @@ impl Network {
         &self.layers
     }
 
+    /// The layers, mutably (for loading weights; a convolution block whose parameters are
+    /// changed this way must be told, see [`ConvBlock::parameters_changed`]).
+    pub fn layers_mut(&mut self) -> &mut [Layer] {
+        &mut self.layers
+    }
+
     /// Every layer's output shape for an input shape, checked before any work is done.
     pub fn output_shapes(&self, input: Shape) -> Result<Vec<Shape>, ShapeError> {
         let m = self.spec.input_multiple.max(1);

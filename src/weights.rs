@@ -1,0 +1,192 @@
+//! The engine side of weight files: a network's tensors to and from named tensors (our
+//! `.adw` container and safetensors share the PyTorch-style names of
+//! [`Network::named_tensors`]), Darknet's `.weights` float stream in its layer order, and
+//! copying darknet19's backbone from the ImageNet classifier into a detector.
+
+use crate::network::{Layer, Network};
+use weights_format::{DarknetError, DarknetHeader, DarknetWeights, Tensor, TensorView};
+
+/// Why weights could not be loaded into a network.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    /// The file's Darknet stream is malformed or does not fit the network.
+    #[error("Darknet weights: {0}")]
+    Darknet(#[from] DarknetError),
+    /// A tensor the network needs is not in the file.
+    #[error("tensor `{name}` (shape {shape:?}) is missing from the file: it was saved from a different network")]
+    Missing {
+        /// The tensor's name.
+        name: String,
+        /// Its shape in the network.
+        shape: Vec<usize>,
+    },
+    /// A tensor has another shape than the network's.
+    #[error("tensor `{name}` has shape {found:?} in the file but {expected:?} in the network")]
+    Shape {
+        /// The tensor's name.
+        name: String,
+        /// In the network.
+        expected: Vec<usize>,
+        /// In the file.
+        found: Vec<usize>,
+    },
+    /// A tensor's values could not be read as floats.
+    #[error("tensor `{name}`: {message}")]
+    Values {
+        /// The tensor's name.
+        name: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// The file has tensors the network does not.
+    #[error("the file has {count} tensors the network does not, e.g. `{example}`: it was saved from a different network")]
+    Unexpected {
+        /// How many.
+        count: usize,
+        /// One of them.
+        example: String,
+    },
+}
+
+/// Every tensor of the network as an f32 container tensor.
+pub fn to_tensors(net: &Network) -> Vec<Tensor> {
+    net.named_tensors()
+        .into_iter()
+        .map(|t| Tensor::from_f32(t.name, t.shape, t.values).expect("shape matches values"))
+        .collect()
+}
+
+/// Loads every network tensor from `file` by name, checking shapes; with `exact`, a file
+/// tensor the network does not have is an error too. Tensors whose names pass `skip` (such as
+/// optimiser state in a checkpoint) are passed over.
+pub fn load_tensors<'a>(
+    net: &mut Network,
+    file: impl Iterator<Item = TensorView<'a>>,
+    exact: bool,
+    skip: impl Fn(&str) -> bool,
+) -> Result<(), WeightsError> {
+    let file: Vec<TensorView<'a>> = file.filter(|t| !skip(t.name())).collect();
+    let mut used = 0;
+    for t in net.named_tensors_mut() {
+        let Some(view) = file.iter().find(|v| v.name() == t.name) else {
+            return Err(WeightsError::Missing {
+                name: t.name,
+                shape: t.shape,
+            });
+        };
+        if view.shape() != t.shape.as_slice() {
+            return Err(WeightsError::Shape {
+                name: t.name,
+                expected: t.shape,
+                found: view.shape().to_vec(),
+            });
+        }
+        let values = view.to_f32().map_err(|e| WeightsError::Values {
+            name: t.name.clone(),
+            message: e.to_string(),
+        })?;
+        t.values.copy_from_slice(&values);
+        used += 1;
+    }
+    if exact && used < file.len() {
+        let names: Vec<String> = net.named_tensors().into_iter().map(|t| t.name).collect();
+        let extra: Vec<&TensorView> = file
+            .iter()
+            .filter(|v| !names.iter().any(|n| n == v.name()))
+            .collect();
+        if let Some(first) = extra.first() {
+            return Err(WeightsError::Unexpected {
+                count: extra.len(),
+                example: first.name().to_string(),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Reads a Darknet `.weights` stream into the network's convolutions, in layer order: per
+/// convolution its biases (batch norm's beta when it has batch norm), then with batch norm
+/// its scales, rolling means and rolling variances, then its weights `[out][in][kh][kw]`. The
+/// stream must end exactly after the last convolution. Batch norm's epsilon is set to
+/// Darknet's 1e-6 (Darknet divides by `sqrt(var) + 1e-6`; the difference is far below f32
+/// resolution for any trained variance).
+pub fn load_darknet(net: &mut Network, bytes: &[u8]) -> Result<DarknetHeader, WeightsError> {
+    let mut stream = DarknetWeights::parse(bytes)?;
+    let header = *stream.header();
+    for layer in net.layers_mut() {
+        let Layer::Conv(block) = layer else { continue };
+        block.parameters_changed();
+        match &mut block.batch_norm {
+            Some(bn) => {
+                stream.read_into(&mut bn.beta)?;
+                stream.read_into(&mut bn.gamma)?;
+                stream.read_into(&mut bn.running_mean)?;
+                stream.read_into(&mut bn.running_var)?;
+                bn.eps = 1e-6;
+            }
+            None => match &mut block.conv.bias {
+                Some(bias) => stream.read_into(bias)?,
+                None => {
+                    // Darknet always stores biases; a bias-free conv without batch norm
+                    // cannot take them.
+                    let mut ignored = vec![0.0; block.conv.filters];
+                    stream.read_into(&mut ignored)?;
+                }
+            },
+        }
+        stream.read_into(&mut block.conv.weights)?;
+    }
+    stream.finish()?;
+    Ok(header)
+}
+
+/// The network's convolutions as a Darknet `.weights` stream (the inverse of
+/// [`load_darknet`]), for exchanging models with Darknet.
+pub fn to_darknet(net: &Network, header: &DarknetHeader) -> Result<Vec<u8>, WeightsError> {
+    let mut floats = Vec::new();
+    for layer in net.layers() {
+        let Layer::Conv(block) = layer else { continue };
+        match &block.batch_norm {
+            Some(bn) => {
+                for part in [&bn.beta, &bn.gamma, &bn.running_mean, &bn.running_var] {
+                    floats.extend_from_slice(part);
+                }
+            }
+            None => match &block.conv.bias {
+                Some(bias) => floats.extend_from_slice(bias),
+                None => floats.extend(std::iter::repeat_n(0.0, block.conv.filters)),
+            },
+        }
+        floats.extend_from_slice(&block.conv.weights);
+    }
+    Ok(weights_format::darknet::to_bytes(header, &floats)?)
+}
+
+/// Copies every `backbone.*` tensor of `from` into `to` (darknet19's 18 convolutions from
+/// the ImageNet classifier into a detector, as the published method starts). Returns how many
+/// tensors were copied.
+pub fn copy_backbone(from: &Network, to: &mut Network) -> Result<usize, WeightsError> {
+    let source = from.named_tensors();
+    let mut copied = 0;
+    for t in to.named_tensors_mut() {
+        if !t.name.starts_with("backbone.") {
+            continue;
+        }
+        let Some(s) = source.iter().find(|s| s.name == t.name) else {
+            return Err(WeightsError::Missing {
+                name: t.name,
+                shape: t.shape,
+            });
+        };
+        if s.shape != t.shape {
+            return Err(WeightsError::Shape {
+                name: t.name,
+                expected: t.shape,
+                found: s.shape.clone(),
+            });
+        }
+        t.values.copy_from_slice(s.values);
+        copied += 1;
+    }
+    Ok(copied)
+}
