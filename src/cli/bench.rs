@@ -1,7 +1,12 @@
 //! `anchordist bench`: kernel microbenchmarks against the machine's FMA peak, measured in the
 //! same run.
 
+use anchordist::anchors::DistanceFormat;
+use anchordist::head::decode::decode_image;
+use anchordist::head::{Assignment, DistancePrior, HeadParams};
+use anchordist::layers::Mode;
 use anchordist::network::{DetectorShape, Network, NetworkSpec};
+use anchordist::tensor::Tensor;
 use anchordist::Threads;
 use kernels::conv;
 use kernels::gemm::{self, MatView};
@@ -20,6 +25,34 @@ enum What {
     /// GEMM at darknet19's im2col shapes and every distinct conv layer of darknet19 + head,
     /// forward and backward, against the fp32 FMA peak measured in the same run.
     Kernels(KernelArgs),
+    /// A full forward of darknet19 + head at inference (batch norm folded, decode included),
+    /// after warm-up: median and min ms, FPS, GFLOP/s.
+    Infer(InferArgs),
+}
+
+#[derive(clap::Args)]
+struct InferArgs {
+    /// Input width (a multiple of 32).
+    #[arg(long, default_value_t = 416)]
+    width: usize,
+    /// Input height (a multiple of 32).
+    #[arg(long, default_value_t = 128)]
+    height: usize,
+    /// Width multiplier.
+    #[arg(long, default_value_t = 1.0)]
+    mult: f32,
+    /// Predictors per cell.
+    #[arg(long, default_value_t = 5)]
+    k: usize,
+    /// Timed runs after 3 warm-up runs.
+    #[arg(long, default_value_t = 20)]
+    runs: usize,
+    /// Print one JSON line (the keys of ../shared/bench/ort_infer.py) instead of text.
+    #[arg(long)]
+    json: bool,
+    /// Also print each layer's median time, GFLOP/s and share of the total.
+    #[arg(long)]
+    layers: bool,
 }
 
 #[derive(clap::Args)]
@@ -41,6 +74,7 @@ struct KernelArgs {
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     match args.what {
         What::Kernels(k) => kernels_table(&k, threads),
+        What::Infer(a) => infer(&a, threads),
     }
 }
 
@@ -169,5 +203,119 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         totals[1] / totals[0],
         totals[2] * 1e3
     );
+    Ok(())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
+    let shape = DetectorShape {
+        width_multiplier: args.mult,
+        predictors: args.k,
+        classes: 0,
+        passthrough: false,
+    };
+    let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
+    // Decoding reads the head's output as a trained model's would; the priors only set scales.
+    let head = HeadParams {
+        format: DistanceFormat::Squared,
+        anchor_distances: (1..=args.k).map(|i| 10.0 * i as f64).collect(),
+        prior_boxes: (1..=args.k)
+            .map(|i| [0.3 / i as f64, 0.4 / i as f64])
+            .collect(),
+        box_mean_distances: Vec::new(),
+        classes: 0,
+        assignment: Assignment::AnchorDistance,
+        distance_prior: DistancePrior::Anchor,
+    };
+    let (w, h) = (args.width, args.height);
+    let x = Tensor::from_vec(
+        [1, 3, h, w],
+        (0..3 * h * w).map(|i| (i % 251) as f32 / 251.0).collect(),
+    )?;
+    let gflop = net.forward_flops(x.shape())? / 1e9;
+    let layer_count = net.layers().len();
+    let mut totals = Vec::with_capacity(args.runs);
+    let mut per_layer: Vec<Vec<f64>> = vec![Vec::with_capacity(args.runs); layer_count];
+    let mut found = 0;
+    for run in 0..args.runs.max(1) + 3 {
+        let start = Instant::now();
+        let mut last = start;
+        let mut times = vec![0.0; layer_count];
+        net.forward_observed(threads, &x, Mode::Inference, |i, _| {
+            let now = Instant::now();
+            times[i] = (now - last).as_secs_f64();
+            last = now;
+        })?;
+        found = decode_image(net.output(), &head, 0, 0.5, 0.45).len();
+        let total = start.elapsed().as_secs_f64();
+        if run >= 3 {
+            totals.push(total);
+            for (acc, t) in per_layer.iter_mut().zip(times) {
+                acc.push(t);
+            }
+        }
+    }
+    let min = totals.iter().copied().fold(f64::INFINITY, f64::min);
+    let med = median(totals.clone());
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "engine": "anchordist",
+                "version": env!("CARGO_PKG_VERSION"),
+                "width": w,
+                "height": h,
+                "mult": args.mult,
+                "k": args.k,
+                "threads": threads.count(),
+                "runs": totals.len(),
+                "median_ms": med * 1e3,
+                "min_ms": min * 1e3,
+                "gflop": gflop,
+                "gflops": gflop / med,
+            })
+        );
+    } else {
+        println!(
+            "darknet19 + head {w}x{h}, mult {}, k {}, {} threads: median {:.2} ms, min {:.2} ms, {:.1} FPS, {gflop:.3} GFLOP, {:.0} GFLOP/s ({found} boxes decoded)",
+            args.mult,
+            args.k,
+            threads.count(),
+            med * 1e3,
+            min * 1e3,
+            1.0 / med,
+            gflop / med
+        );
+    }
+    if args.layers {
+        let shapes = net.output_shapes(x.shape())?;
+        let layer_medians: Vec<f64> = per_layer.into_iter().map(median).collect();
+        let sum: f64 = layer_medians.iter().sum();
+        println!("| layer | what | output | median ms | GFLOP/s | share |");
+        println!("|---|---|---|---|---|---|");
+        for (i, (layer, t)) in net.layers().iter().zip(&layer_medians).enumerate() {
+            let input = if i == 0 { x.shape() } else { shapes[i - 1] };
+            let flops = match layer {
+                anchordist::network::Layer::Conv(b) => b.conv.forward_flops(input)?,
+                _ => 0.0,
+            };
+            let rate = if flops > 0.0 {
+                format!("{:.0}", flops / t / 1e9)
+            } else {
+                "-".into()
+            };
+            println!(
+                "| {i} | {} | {:?} | {:.3} | {rate} | {:.1}% |",
+                layer.describe(),
+                shapes[i],
+                t * 1e3,
+                100.0 * t / sum
+            );
+        }
+    }
     Ok(())
 }
