@@ -1,0 +1,231 @@
+//! The synthetic camera: the calibration of a real KITTI frame, scaled to the output size.
+
+use crate::data::geometry::scale_projection;
+use crate::data::kitti::Calib;
+
+/// Width of the KITTI frames whose calibration is embedded.
+pub const KITTI_WIDTH: u32 = 1242;
+/// Height of the KITTI frames whose calibration is embedded.
+pub const KITTI_HEIGHT: u32 = 375;
+
+/// `training/calib/000000.txt` of KITTI, verbatim: the synthetic camera is that camera.
+const KITTI_CALIB: Calib = Calib {
+    p: [
+        [
+            7.070493e+02,
+            0.0,
+            6.040814e+02,
+            0.0,
+            0.0,
+            7.070493e+02,
+            1.805066e+02,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+            0.0,
+        ],
+        [
+            7.070493e+02,
+            0.0,
+            6.040814e+02,
+            -3.797842e+02,
+            0.0,
+            7.070493e+02,
+            1.805066e+02,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+            0.0,
+        ],
+        [
+            7.070493e+02,
+            0.0,
+            6.040814e+02,
+            4.575831e+01,
+            0.0,
+            7.070493e+02,
+            1.805066e+02,
+            -3.454157e-01,
+            0.0,
+            0.0,
+            1.0,
+            4.981016e-03,
+        ],
+        [
+            7.070493e+02,
+            0.0,
+            6.040814e+02,
+            -3.341081e+02,
+            0.0,
+            7.070493e+02,
+            1.805066e+02,
+            2.330660e+00,
+            0.0,
+            0.0,
+            1.0,
+            3.201153e-03,
+        ],
+    ],
+    r0_rect: [
+        9.999128e-01,
+        1.009263e-02,
+        -8.511932e-03,
+        -1.012729e-02,
+        9.999406e-01,
+        -4.037671e-03,
+        8.470675e-03,
+        4.123522e-03,
+        9.999556e-01,
+    ],
+    tr_velo_to_cam: [
+        6.927964e-03,
+        -9.999722e-01,
+        -2.757829e-03,
+        -2.457729e-02,
+        -1.162982e-03,
+        2.749836e-03,
+        -9.999955e-01,
+        -6.127237e-02,
+        9.999753e-01,
+        6.931141e-03,
+        -1.143899e-03,
+        -3.321029e-01,
+    ],
+    tr_imu_to_velo: [
+        9.999976e-01,
+        7.553071e-04,
+        -2.035826e-03,
+        -8.086759e-01,
+        -7.854027e-04,
+        9.998898e-01,
+        -1.482298e-02,
+        3.195559e-01,
+        2.024406e-03,
+        1.482454e-02,
+        9.998881e-01,
+        -7.997231e-01,
+    ],
+};
+
+/// The calibration of a synthetic frame of `width x height` pixels: KITTI frame 000000's,
+/// with every projection rescaled from 1242x375 (the field of view is kept, as when a KITTI
+/// image is resized).
+pub fn calib(width: u32, height: u32) -> Calib {
+    let sx = width as f64 / KITTI_WIDTH as f64;
+    let sy = height as f64 / KITTI_HEIGHT as f64;
+    let mut c = KITTI_CALIB;
+    for p in &mut c.p {
+        *p = scale_projection(p, sx, sy);
+    }
+    c
+}
+
+/// The camera that renders `image_2`: projection `P2` from the rectified reference frame (the
+/// frame of the labels) and its inverse for casting rays.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Camera {
+    /// `P2`, 3x4 row-major.
+    pub p2: [f64; 12],
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Inverse of P2's left 3x3 block, row-major.
+    m_inv: [f64; 9],
+    /// Optical centre of camera 2 in the reference frame: P2's fourth column is a baseline of
+    /// about 6 cm, which rays must start from for the background to match the projection.
+    centre: [f64; 3],
+}
+
+impl Camera {
+    /// The camera of `calib`'s `P2` for an image of `width x height`.
+    pub fn new(calib: &Calib, width: u32, height: u32) -> Camera {
+        let p = calib.p2();
+        let m = [p[0], p[1], p[2], p[4], p[5], p[6], p[8], p[9], p[10]];
+        let m_inv = invert3(&m);
+        let t = [p[3], p[7], p[11]];
+        let centre = std::array::from_fn(|i| -(0..3).map(|j| m_inv[3 * i + j] * t[j]).sum::<f64>());
+        Camera {
+            p2: *p,
+            width,
+            height,
+            m_inv,
+            centre,
+        }
+    }
+
+    /// The optical centre, where every ray starts.
+    pub fn centre(&self) -> [f64; 3] {
+        self.centre
+    }
+
+    /// The direction (not normalised, z component 1 for P2's form) of the ray through pixel
+    /// coordinates `(u, v)`: every point `centre + s * ray(u, v)` with `s > 0` projects there.
+    pub fn ray(&self, u: f64, v: f64) -> [f64; 3] {
+        let m = &self.m_inv;
+        std::array::from_fn(|i| m[3 * i] * u + m[3 * i + 1] * v + m[3 * i + 2])
+    }
+}
+
+/// The inverse of a row-major 3x3 matrix by its adjugate; `m` must be invertible (a
+/// projection's left block is).
+fn invert3(m: &[f64; 9]) -> [f64; 9] {
+    let c = |r: usize, k: usize| m[3 * r + k];
+    let cof = [
+        c(1, 1) * c(2, 2) - c(1, 2) * c(2, 1),
+        c(1, 2) * c(2, 0) - c(1, 0) * c(2, 2),
+        c(1, 0) * c(2, 1) - c(1, 1) * c(2, 0),
+        c(0, 2) * c(2, 1) - c(0, 1) * c(2, 2),
+        c(0, 0) * c(2, 2) - c(0, 2) * c(2, 0),
+        c(0, 1) * c(2, 0) - c(0, 0) * c(2, 1),
+        c(0, 1) * c(1, 2) - c(0, 2) * c(1, 1),
+        c(0, 2) * c(1, 0) - c(0, 0) * c(1, 2),
+        c(0, 0) * c(1, 1) - c(0, 1) * c(1, 0),
+    ];
+    let det = c(0, 0) * cof[0] + c(0, 1) * cof[1] + c(0, 2) * cof[2];
+    // The adjugate is the transposed cofactor matrix.
+    std::array::from_fn(|i| cof[3 * (i % 3) + i / 3] / det)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::geometry::project;
+
+    #[test]
+    fn rays_project_back_onto_their_pixel() {
+        for (w, h) in [(1242, 375), (621, 188), (416, 128)] {
+            let cam = Camera::new(&calib(w, h), w, h);
+            for (u, v) in [
+                (0.0, 0.0),
+                (300.5, 120.25),
+                (w as f64 - 1.0, h as f64 - 1.0),
+            ] {
+                let r = cam.ray(u, v);
+                for s in [2.0, 40.0] {
+                    let c = cam.centre();
+                    let x = [c[0] + s * r[0], c[1] + s * r[1], c[2] + s * r[2]];
+                    let uv = project(&cam.p2, x).unwrap();
+                    assert!(
+                        (uv[0] - u).abs() < 1e-9 && (uv[1] - v).abs() < 1e-9,
+                        "{uv:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn full_size_calib_is_kittis_and_centre_is_the_stereo_offset() {
+        assert_eq!(calib(1242, 375), KITTI_CALIB);
+        let cam = Camera::new(&calib(1242, 375), 1242, 375);
+        // Camera 2 sits about 6 cm left of the reference camera (P2[3] / fx).
+        assert!(
+            (cam.centre()[0] + 0.0605).abs() < 1e-3,
+            "{:?}",
+            cam.centre()
+        );
+    }
+}
