@@ -1,9 +1,301 @@
 //! A synthetic KITTI-like scene generator: frames whose monocular distance cues are KITTI's,
 //! with labels measured on the render rather than approximated.
+//!
+//! The camera is a real KITTI camera (the calibration of frame 000000, rescaled to the output
+//! size) 1.65 m over a flat road, with small pitch, roll and heading jitter. A frame shows a
+//! sky gradient, a road with lane markings, parking strips and pavements, ground texture, and
+//! unlabelled clutter (buildings, lamp posts, trees), under sunny to overcast light. Cars are
+//! shaded meshes (body, cabin, windows, wheels, lamps) whose sizes, yaws and distances follow
+//! the statistics of KITTI's `Car` labels ([`kitti_stats`]), driving in lanes or parked.
+//! Occlusion is resolved by a depth buffer; each label's 2D box, truncation and occlusion
+//! level are measured on the rendered object-id buffer ([`render`]'s thresholds:
+//! [`MIN_BOX_HEIGHT`], [`MIN_VISIBLE_FRACTION`], [`OCCLUSION_LEVELS`]).
+//!
+//! Every frame is a function of `(seed, index, width, height)` alone, so a dataset is the same
+//! whatever the number of threads that wrote it.
 
+mod background;
 pub mod camera;
 pub mod car;
+mod clutter;
 pub mod kitti_stats;
 pub mod mesh;
 pub mod raster;
+mod render;
+pub mod scene;
 pub mod shading;
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+
+use crate::data::kitti::{write_calib, write_labels, Calib, DataError};
+use crate::rng::Rng;
+use crate::Threads;
+
+pub use render::{Render, MIN_BOX_HEIGHT, MIN_VISIBLE_FRACTION, OCCLUSION_LEVELS};
+pub use scene::Layout;
+
+/// Smallest frame side accepted, pixels: below it a car is a handful of pixels at any
+/// distance.
+pub const MIN_SIDE: u32 = 32;
+
+/// Largest frame side accepted, pixels (4x KITTI's width).
+pub const MAX_SIDE: u32 = 4968;
+
+/// What went wrong while writing a synthetic dataset.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// The requested dataset cannot be generated.
+    #[error("invalid synthetic dataset: {0}")]
+    Invalid(String),
+    /// A directory or list file could not be written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// An image could not be encoded or written.
+    #[error("{path}: {source}")]
+    Image {
+        /// The PNG file.
+        path: PathBuf,
+        /// The cause.
+        source: image::ImageError,
+    },
+    /// A label or calib file could not be written.
+    #[error(transparent)]
+    Data(#[from] DataError),
+}
+
+/// One generated frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthFrame {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// The frame's calibration (the same for every frame of a size).
+    pub calib: Calib,
+    /// The sampled scene: camera pose, road and cars.
+    pub layout: Layout,
+    /// The image, id buffer and labels.
+    pub render: Render,
+}
+
+impl SynthFrame {
+    /// The image as an `image` crate buffer.
+    pub fn image(&self) -> image::RgbImage {
+        image::RgbImage::from_raw(self.width, self.height, self.render.rgb.clone())
+            .expect("the renderer writes width * height * 3 bytes")
+    }
+}
+
+/// The independent random streams of frame `index`: `[layout, appearance]`. The layout
+/// stream alone decides the cars, so that [`sample_layout`] needs no rendering.
+fn frame_streams(seed: u64, index: u64) -> [Rng; 2] {
+    // Mixed twice: SplitMix64 seeds that differ by its increment would give shifted copies
+    // of one stream.
+    let mut r = Rng::new(Rng::new(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64());
+    [r.fork(), r.fork()]
+}
+
+/// Checks that a frame size can be rendered.
+fn check_size(width: u32, height: u32) -> Result<(), SynthError> {
+    let ok = |s: u32| (MIN_SIDE..=MAX_SIDE).contains(&s);
+    if ok(width) && ok(height) {
+        Ok(())
+    } else {
+        Err(SynthError::Invalid(format!(
+            "frame size {width}x{height}: each side must be {MIN_SIDE}..={MAX_SIDE} pixels"
+        )))
+    }
+}
+
+/// The layout of frame `index` of the dataset of `seed`, without rendering it: the same
+/// cars that [`generate_frame`] renders (some of which the render may turn into `DontCare`
+/// regions or leave out when wholly hidden).
+pub fn sample_layout(seed: u64, index: u64, width: u32, height: u32) -> Result<Layout, SynthError> {
+    check_size(width, height)?;
+    let [mut layout_rng, _] = frame_streams(seed, index);
+    let calib = camera::calib(width, height);
+    Ok(scene::sample_layout(
+        &mut layout_rng,
+        calib.p2(),
+        width,
+        height,
+    ))
+}
+
+/// Generates frame `index` of the dataset of `seed` at `width x height` pixels.
+pub fn generate_frame(
+    seed: u64,
+    index: u64,
+    width: u32,
+    height: u32,
+) -> Result<SynthFrame, SynthError> {
+    check_size(width, height)?;
+    let [mut layout_rng, mut look] = frame_streams(seed, index);
+    let calib = camera::calib(width, height);
+    let cam = camera::Camera::new(&calib, width, height);
+    let layout = scene::sample_layout(&mut layout_rng, &cam.p2, width, height);
+    let up = layout.pose.rotate([0.0, -1.0, 0.0]);
+    let lighting = shading::Lighting::sample(&mut look.fork(), up);
+    let ground = background::Ground::sample(&mut look.fork(), &layout.road);
+    let footprints: Vec<_> = layout.cars.iter().map(scene::footprint).collect();
+    let clutter = clutter::sample(&mut look.fork(), &layout.road, &layout.pose, &footprints);
+    let bg = background::paint(&cam, &layout.pose, &layout.road, &ground, &lighting);
+    let render = render::render(
+        &cam,
+        &lighting,
+        bg,
+        &clutter,
+        &layout.cars,
+        &mut look.fork(),
+    );
+    Ok(SynthFrame {
+        width,
+        height,
+        calib,
+        layout,
+        render,
+    })
+}
+
+/// What to generate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetSpec {
+    /// Number of frames, named `000000`, `000001`, ...
+    pub frames: usize,
+    /// Seed of the whole dataset.
+    pub seed: u64,
+    /// Frame width, pixels (KITTI: 1242).
+    pub width: u32,
+    /// Frame height, pixels (KITTI: 375).
+    pub height: u32,
+    /// Share of frames listed in `ImageSets/val.txt`; the others are in `train.txt`.
+    pub val_fraction: f64,
+}
+
+/// What a written dataset holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DatasetSummary {
+    /// Frames written.
+    pub frames: usize,
+    /// Frames in `ImageSets/train.txt`.
+    pub train: usize,
+    /// Frames in `ImageSets/val.txt`.
+    pub val: usize,
+    /// `Car` label lines.
+    pub cars: usize,
+    /// `DontCare` label lines.
+    pub dont_care: usize,
+}
+
+/// The train/val split of `frames` frames: `round(val_fraction * frames)` frames drawn
+/// without replacement for validation, both lists sorted.
+pub fn split(frames: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let mut order: Vec<usize> = (0..frames).collect();
+    let mut rng = Rng::new(seed ^ 0x5EED_5B11_7000_0F0F);
+    for i in (1..frames).rev() {
+        order.swap(i, rng.below(i + 1));
+    }
+    let n_val = ((val_fraction * frames as f64).round() as usize).min(frames);
+    let mut val = order[..n_val].to_vec();
+    let mut train = order[n_val..].to_vec();
+    val.sort_unstable();
+    train.sort_unstable();
+    (train, val)
+}
+
+/// Writes a KITTI-layout dataset under `out`: `training/{image_2,label_2,calib}/NNNNNN.*` and
+/// `ImageSets/{train,val}.txt`. Frames are generated in parallel on `threads`;
+/// `progress` is called once per frame written, from any thread.
+pub fn write_dataset(
+    out: &Path,
+    spec: &DatasetSpec,
+    threads: &Threads,
+    progress: &(dyn Fn() + Sync),
+) -> Result<DatasetSummary, SynthError> {
+    check_size(spec.width, spec.height)?;
+    if !(0.0..=1.0).contains(&spec.val_fraction) {
+        return Err(SynthError::Invalid(format!(
+            "val fraction {} is not in 0..=1",
+            spec.val_fraction
+        )));
+    }
+    let training = out.join("training");
+    let dirs = ["image_2", "label_2", "calib"].map(|d| training.join(d));
+    for dir in dirs.iter().chain([&out.join("ImageSets")]) {
+        std::fs::create_dir_all(dir).map_err(|source| SynthError::Io {
+            path: dir.clone(),
+            source,
+        })?;
+    }
+    let one = |i: usize| -> Result<(usize, usize), SynthError> {
+        let frame = generate_frame(spec.seed, i as u64, spec.width, spec.height)?;
+        let name = format!("{i:06}");
+        let png = dirs[0].join(format!("{name}.png"));
+        write_png(&png, &frame.render.rgb, spec.width, spec.height)?;
+        write_labels(dirs[1].join(format!("{name}.txt")), &frame.render.objects)?;
+        write_calib(dirs[2].join(format!("{name}.txt")), &frame.calib)?;
+        progress();
+        let cars = frame
+            .render
+            .objects
+            .iter()
+            .filter(|o| !o.is_dont_care())
+            .count();
+        Ok((cars, frame.render.objects.len() - cars))
+    };
+    let counts: Vec<(usize, usize)> = if threads.count() == 1 {
+        (0..spec.frames).map(one).collect::<Result<_, _>>()?
+    } else {
+        threads.install(|| {
+            (0..spec.frames)
+                .into_par_iter()
+                .map(one)
+                .collect::<Result<_, _>>()
+        })?
+    };
+    let (train, val) = split(spec.frames, spec.val_fraction, spec.seed);
+    for (list, name) in [(&train, "train.txt"), (&val, "val.txt")] {
+        let path = out.join("ImageSets").join(name);
+        let text: String = list.iter().map(|i| format!("{i:06}\n")).collect();
+        std::fs::write(&path, text).map_err(|source| SynthError::Io { path, source })?;
+    }
+    Ok(DatasetSummary {
+        frames: spec.frames,
+        train: train.len(),
+        val: val.len(),
+        cars: counts.iter().map(|c| c.0).sum(),
+        dont_care: counts.iter().map(|c| c.1).sum(),
+    })
+}
+
+/// Writes an RGB8 image as a PNG with fast compression (the generator's bottleneck otherwise).
+pub fn write_png(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<(), SynthError> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder as _;
+    let err = |source| SynthError::Image {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::create(path).map_err(|source| SynthError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let encoder = PngEncoder::new_with_quality(
+        std::io::BufWriter::new(file),
+        CompressionType::Fast,
+        FilterType::Adaptive,
+    );
+    encoder
+        .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
+        .map_err(err)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,252 @@
+//! Tests of the whole generator: determinism, the written layout, labels against the render,
+//! and the distance distribution against KITTI's.
+
+use super::kitti_stats::CAR_DISTANCE_PERCENTILES;
+use super::*;
+use crate::data::geometry::{distance, projected_bbox};
+use crate::data::kitti::{read_calib, read_labels, BBox};
+
+/// A fresh empty directory under the system's temporary directory.
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("anchordist-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn a_frame_depends_on_seed_and_index_alone() {
+    let a = generate_frame(7, 3, 320, 96).unwrap();
+    let b = generate_frame(7, 3, 320, 96).unwrap();
+    assert_eq!(a, b);
+    let c = generate_frame(7, 4, 320, 96).unwrap();
+    assert_ne!(a.render.rgb, c.render.rgb);
+    let d = generate_frame(8, 3, 320, 96).unwrap();
+    assert_ne!(a.render.rgb, d.render.rgb);
+    // The layout alone is the one the render used.
+    assert_eq!(sample_layout(7, 3, 320, 96).unwrap(), a.layout);
+}
+
+#[test]
+fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
+    let spec = DatasetSpec {
+        frames: 6,
+        seed: 21,
+        width: 320,
+        height: 96,
+        val_fraction: 0.5,
+    };
+    let (one, two) = (temp_dir("synth-1"), temp_dir("synth-2"));
+    let count = std::sync::atomic::AtomicUsize::new(0);
+    let tick = || {
+        count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    };
+    let s1 = write_dataset(&one, &spec, &Threads::single(), &tick).unwrap();
+    let s2 = write_dataset(&two, &spec, &Threads::new(Some(2)), &tick).unwrap();
+    assert_eq!(s1, s2);
+    assert_eq!(count.into_inner(), 12);
+    assert_eq!((s1.frames, s1.train, s1.val), (6, 3, 3));
+    let files = |root: &Path| -> Vec<(PathBuf, Vec<u8>)> {
+        let mut out = Vec::new();
+        for sub in [
+            "training/image_2",
+            "training/label_2",
+            "training/calib",
+            "ImageSets",
+        ] {
+            let mut names: Vec<_> = std::fs::read_dir(root.join(sub))
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .collect();
+            names.sort();
+            for p in names {
+                let rel = p.strip_prefix(root).unwrap().to_path_buf();
+                out.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+        out
+    };
+    let f1 = files(&one);
+    assert_eq!(f1.len(), 6 * 3 + 2);
+    assert_eq!(f1, files(&two));
+    let mut cars = 0;
+    for i in 0..spec.frames {
+        let frame = generate_frame(spec.seed, i as u64, spec.width, spec.height).unwrap();
+        let labels = read_labels(one.join(format!("training/label_2/{i:06}.txt"))).unwrap();
+        assert_eq!(labels, frame.render.objects);
+        let calib = read_calib(one.join(format!("training/calib/{i:06}.txt"))).unwrap();
+        assert_eq!(calib, frame.calib);
+        let png = image::open(one.join(format!("training/image_2/{i:06}.png"))).unwrap();
+        assert_eq!(png.to_rgb8(), frame.image());
+        cars += labels.iter().filter(|o| !o.is_dont_care()).count();
+    }
+    assert_eq!(cars, s1.cars);
+    let train = std::fs::read_to_string(one.join("ImageSets/train.txt")).unwrap();
+    let val = std::fs::read_to_string(one.join("ImageSets/val.txt")).unwrap();
+    let mut all: Vec<&str> = train.lines().chain(val.lines()).collect();
+    all.sort_unstable();
+    assert_eq!(all, (0..6).map(|i| format!("{i:06}")).collect::<Vec<_>>());
+    let _ = std::fs::remove_dir_all(&one);
+    let _ = std::fs::remove_dir_all(&two);
+}
+
+#[test]
+fn bad_specs_are_refused_with_a_reason() {
+    let spec = DatasetSpec {
+        frames: 1,
+        seed: 0,
+        width: 8,
+        height: 96,
+        val_fraction: 0.5,
+    };
+    let dir = temp_dir("synth-bad");
+    let e = write_dataset(&dir, &spec, &Threads::single(), &|| {}).unwrap_err();
+    assert!(e.to_string().contains("8x96"), "{e}");
+    let spec = DatasetSpec {
+        width: 320,
+        val_fraction: 1.5,
+        ..spec
+    };
+    let e = write_dataset(&dir, &spec, &Threads::single(), &|| {}).unwrap_err();
+    assert!(e.to_string().contains("1.5"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The pixel extent `[u_min, v_min, u_max, v_max]` of id `id` in a frame's id buffer.
+fn pixel_extent(frame: &SynthFrame, id: u16) -> Option<[usize; 4]> {
+    let w = frame.width as usize;
+    let mut e: Option<[usize; 4]> = None;
+    for (i, _) in frame
+        .render
+        .ids
+        .iter()
+        .enumerate()
+        .filter(|(_, &x)| x == id)
+    {
+        let (u, v) = (i % w, i / w);
+        e = Some(match e {
+            None => [u, v, u, v],
+            Some(e) => [e[0].min(u), e[1].min(v), e[2].max(u), e[3].max(v)],
+        });
+    }
+    e
+}
+
+#[test]
+fn boxes_are_the_extent_of_the_visible_pixels() {
+    let mut checked = 0;
+    for (index, (w, h)) in [(320, 96), (320, 96), (621, 188), (1242, 375)]
+        .into_iter()
+        .cycle()
+        .take(24)
+        .enumerate()
+    {
+        let frame = generate_frame(3, index as u64, w, h).unwrap();
+        let r = &frame.render;
+        assert_eq!(r.objects.len(), r.object_ids.len());
+        for (o, &id) in r.objects.iter().zip(&r.object_ids) {
+            let e = pixel_extent(&frame, id).expect("a labelled car has visible pixels");
+            let b = &o.bbox;
+            let (mx, my) = (w as f32 - 1.0, h as f32 - 1.0);
+            // Each side lies between the last visible pixel's centre and one pixel beyond
+            // (the projection's exact edge), clipped to the image.
+            let within = |side: f32, pixel: usize, out: f32, max: f32| {
+                let p = pixel as f32;
+                let (lo, hi) = if out < 0.0 {
+                    (p - 1.0, p)
+                } else {
+                    (p, p + 1.0)
+                };
+                side >= lo.max(0.0) - 1e-3 && side <= hi.min(max) + 1e-3
+            };
+            assert!(within(b.left, e[0], -1.0, mx), "{b:?} {e:?}");
+            assert!(within(b.top, e[1], -1.0, my), "{b:?} {e:?}");
+            assert!(within(b.right, e[2], 1.0, mx), "{b:?} {e:?}");
+            assert!(within(b.bottom, e[3], 1.0, my), "{b:?} {e:?}");
+            if !o.is_dont_care() {
+                assert!((0.0..=1.0).contains(&o.truncated));
+                assert!((0..=2).contains(&o.occluded));
+                // Truncation only where the box touches the border.
+                let touches = b.left <= 0.0 || b.top <= 0.0 || b.right >= mx || b.bottom >= my;
+                assert!(o.truncated == 0.0 || touches, "{o:?}");
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 30, "{checked}");
+}
+
+#[test]
+fn unoccluded_untruncated_boxes_match_the_projected_3d_box() {
+    let (w, h) = (1242, 375);
+    let mut ious = Vec::new();
+    for index in 0..12 {
+        let frame = generate_frame(5, index, w, h).unwrap();
+        for o in &frame.render.objects {
+            if o.is_dont_care() || o.truncated > 0.0 || o.occluded > 0 {
+                continue;
+            }
+            let corners = crate::data::geometry::box_corners(
+                &o.dimensions,
+                o.location.map(f64::from),
+                o.rotation_y as f64,
+            );
+            let projected: BBox = projected_bbox(frame.calib.p2(), &corners, Some((w, h))).unwrap();
+            ious.push(projected.iou(&o.bbox));
+        }
+    }
+    ious.sort_by(f32::total_cmp);
+    let median = ious[ious.len() / 2];
+    eprintln!(
+        "projected 3D box vs label, {} unoccluded untruncated cars: median IoU {median:.4}, min {:.4}",
+        ious.len(),
+        ious[0]
+    );
+    assert!(ious.len() >= 10 && median >= 0.98, "{median}");
+}
+
+/// The value of KITTI's piecewise-linear distance CDF at `d`.
+fn kitti_cdf(d: f64) -> f64 {
+    let p = &CAR_DISTANCE_PERCENTILES;
+    if d <= p[0] {
+        return 0.0;
+    }
+    for k in 0..100 {
+        if d < p[k + 1] {
+            return (k as f64 + (d - p[k]) / (p[k + 1] - p[k])) / 100.0;
+        }
+    }
+    1.0
+}
+
+#[test]
+fn distances_of_2000_sampled_frames_follow_kittis_histogram() {
+    let mut d: Vec<f64> = (0..2000)
+        .flat_map(|i| sample_layout(17, i, 1242, 375).unwrap().cars)
+        .map(|c| distance(c.location))
+        .collect();
+    d.sort_by(f64::total_cmp);
+    let n = d.len();
+    let ks = d
+        .iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            let f = kitti_cdf(x);
+            (f - i as f64 / n as f64)
+                .abs()
+                .max((f - (i + 1) as f64 / n as f64).abs())
+        })
+        .fold(0.0, f64::max);
+    eprintln!("{n} cars; decile: synthetic / KITTI (m)");
+    for k in 1..10 {
+        let (ours, kitti) = (d[k * n / 10], CAR_DISTANCE_PERCENTILES[10 * k]);
+        eprintln!("  p{:<2} {ours:6.2} / {kitti:6.2}", 10 * k);
+        assert!(
+            (ours / kitti - 1.0).abs() < 0.15,
+            "p{}: {ours} vs {kitti}",
+            10 * k
+        );
+    }
+    eprintln!("Kolmogorov-Smirnov distance {ks:.4}");
+    assert!(n > 7000 && ks < 0.05, "{n} cars, KS {ks}");
+}
