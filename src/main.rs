@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
+    /// Writes a synthetic KITTI-layout dataset of road scenes with exact labels.
+    Synth(cli::synth::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -29,6 +31,7 @@ fn main() -> std::process::ExitCode {
     let threads = anchordist::Threads::new(cli.threads);
     let result = match cli.command {
         Command::Bench(args) => cli::bench::run(args, &threads),
+        Command::Synth(args) => cli::synth::run(args, &threads),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

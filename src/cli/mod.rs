@@ -1,3 +1,4 @@
 //! Subcommands of the `anchordist` binary, one file each.
 
 pub mod bench;
+pub mod synth;

@@ -1,0 +1,67 @@
+//! `anchordist synth`: writes a synthetic KITTI-layout dataset.
+
+use std::path::PathBuf;
+
+use anchordist::data::synth::{write_dataset, DatasetSpec};
+use anchordist::Threads;
+use anyhow::Context as _;
+
+/// Arguments of `anchordist synth`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Root of the dataset to write (`training/`, `ImageSets/` are created under it).
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of frames.
+    #[arg(long)]
+    frames: usize,
+    /// Seed; the same seed and size give the same dataset, whatever the thread count.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Frame width in pixels.
+    #[arg(long, default_value_t = 1242)]
+    width: u32,
+    /// Frame height in pixels.
+    #[arg(long, default_value_t = 375)]
+    height: u32,
+    /// Share of frames listed in `ImageSets/val.txt` (KITTI's usual split: about 0.5).
+    #[arg(long, default_value_t = 0.5)]
+    val_fraction: f64,
+}
+
+/// Generates the dataset with a progress bar, then prints what was written.
+pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    let spec = DatasetSpec {
+        frames: args.frames,
+        seed: args.seed,
+        width: args.width,
+        height: args.height,
+        val_fraction: args.val_fraction,
+    };
+    let bar = indicatif::ProgressBar::new(args.frames as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}",
+        )
+        .context("progress bar template")?,
+    );
+    let start = std::time::Instant::now();
+    let summary = write_dataset(&args.out, &spec, threads, &|| bar.inc(1))
+        .with_context(|| format!("writing a synthetic dataset to {}", args.out.display()))?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    println!(
+        "{}: {} frames of {}x{} ({} train, {} val), {} Car and {} DontCare labels, \
+         {:.1} frames/s on {} threads",
+        args.out.display(),
+        summary.frames,
+        args.width,
+        args.height,
+        summary.train,
+        summary.val,
+        summary.cars,
+        summary.dont_care,
+        summary.frames as f64 / secs.max(1e-9),
+        threads.count()
+    );
+    Ok(())
+}
