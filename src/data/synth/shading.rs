@@ -96,8 +96,10 @@ impl Lighting {
             Surface::Glass => {
                 let sky = self.sky(mirror);
                 let fresnel = (0.08 + 0.6 * (1.0 - nv.abs()).powi(3)) as f32;
-                // Downward reflections see the dark road and the car's interior.
-                let up = (dot(mirror, self.up) > 0.0) as u8 as f32;
+                // Downward reflections see the dark road and the car's interior. A ramp rather
+                // than a step: flat-shaded halves of one pane would differ where it spans the
+                // camera's height.
+                let up = (0.5 + 2.0 * dot(mirror, self.up)).clamp(0.0, 1.0) as f32;
                 std::array::from_fn(|k| a[k] * e[k] * 0.3 + fresnel * sky[k] * (0.25 + 0.75 * up))
             }
             Surface::Lamp => std::array::from_fn(|k| a[k] * (0.6 + 0.4 * e[k])),
