@@ -71,7 +71,7 @@ impl Ground {
             let edge =
                 boundary == 0.0 || boundary as usize == road.oncoming_lanes + road.same_lanes;
             let centre = road.oncoming_lanes > 0 && boundary as usize == road.oncoming_lanes;
-            let dashed = z.rem_euclid(road.dash[1]) < road.dash[0];
+            let dashed = modulo(z, road.dash[1]) < road.dash[0];
             (self.asphalt, near_line && (edge || centre || dashed))
         } else if (left - road.parking..right + road.parking).contains(&x) {
             (self.parking, false)
@@ -83,7 +83,7 @@ impl Ground {
                 (self.pavement.map(|c| c * 1.4), false)
             } else if (outer_left..outer_right).contains(&x) {
                 // Paving slabs: darker joints every 60 cm.
-                let joint = (x.rem_euclid(0.6) < 0.02) || (z.rem_euclid(0.6) < 0.02);
+                let joint = modulo(x, 0.6) < 0.02 || modulo(z, 0.6) < 0.02;
                 (
                     self.pavement.map(|c| if joint { c * 0.7 } else { c }),
                     false,
@@ -128,9 +128,8 @@ pub fn paint(
                 f64::INFINITY
             };
             let len = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
-            let sky = lighting.sky(ray);
             if t * len > FAR {
-                out.push(sky);
+                out.push(lighting.sky(ray));
                 continue;
             }
             let (x, z) = (origin[0] + t * r[0], origin[2] + t * r[2]);
@@ -146,14 +145,25 @@ pub fn paint(
 
 /// Smooth value noise in [0, 1): hashed lattice values, interpolated with a smoothstep.
 pub fn value_noise(x: f64, z: f64, salt: u64) -> f32 {
-    let (xi, zi) = (x.floor(), z.floor());
-    let (fx, fz) = ((x - xi) as f32, (z - zi) as f32);
-    let (i, j) = (xi as i64, zi as i64);
+    let (i, j) = (floor(x), floor(z));
+    let (fx, fz) = ((x - i as f64) as f32, (z - j as f64) as f32);
     let s = |t: f32| t * t * (3.0 - 2.0 * t);
     let (sx, sz) = (s(fx), s(fz));
     let a = hash(i, j, salt) + (hash(i + 1, j, salt) - hash(i, j, salt)) * sx;
     let b = hash(i, j + 1, salt) + (hash(i + 1, j + 1, salt) - hash(i, j + 1, salt)) * sx;
     a + (b - a) * sz
+}
+
+/// `floor(x)` as an integer, without the libm call that `f64::floor` is on baseline x86-64
+/// (it was a tenth of the frame time); `x` is a ground coordinate, far inside i64's range.
+fn floor(x: f64) -> i64 {
+    let i = x as i64;
+    i - ((i as f64) > x) as i64
+}
+
+/// `x` modulo `m > 0`, in `[0, m)`, by [`floor`].
+fn modulo(x: f64, m: f64) -> f64 {
+    x - m * floor(x / m) as f64
 }
 
 /// A lattice value in [0, 1): SplitMix64's finaliser over the coordinates.
@@ -169,6 +179,14 @@ fn hash(i: i64, j: i64, salt: u64) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_and_modulo_agree_with_std() {
+        for x in [-2.5, -2.0, -0.1, 0.0, 0.3, 1.0, 7.9, -1e-12] {
+            assert_eq!(floor(x), x.floor() as i64, "{x}");
+            assert!((modulo(x, 0.6) - x.rem_euclid(0.6)).abs() < 1e-12, "{x}");
+        }
+    }
 
     #[test]
     fn noise_is_continuous_and_in_range() {

@@ -209,7 +209,7 @@ const TONE_STEPS: usize = 4096;
 const TONE_MAX: f32 = 6.0;
 
 /// The camera's sensor: auto-exposure with a random bias, a soft-shoulder tone curve with
-/// sRGB gamma, slightly unequal channel gains, a small separable blur, and Gaussian-like noise.
+/// sRGB gamma, slightly unequal channel gains, a small separable blur, and bell-shaped noise.
 fn sensor(colour: &[[f32; 3]], w: usize, h: usize, rng: &mut Rng) -> Vec<u8> {
     // Exposure from the mean luminance of a sparse grid, as a camera's metering does.
     let (mut sum, mut n) = (0.0f64, 0usize);
@@ -244,10 +244,14 @@ fn sensor(colour: &[[f32; 3]], w: usize, h: usize, rng: &mut Rng) -> Vec<u8> {
     blur(&mut display, w, h, b);
     let sigma = rng.range(0.8, 3.5) as f32;
     let mut noise = rng.fork();
-    display
-        .iter()
-        .map(|&x| (x + sigma * approx_normal(noise.next_u64()) + 0.5).clamp(0.0, 255.0) as u8)
-        .collect()
+    let mut out = Vec::with_capacity(display.len());
+    for pair in display.chunks(2) {
+        let [a, b] = approx_normals(noise.next_u64());
+        for (&x, n) in pair.iter().zip([a, b]) {
+            out.push((x + sigma * n + 0.5).clamp(0.0, 255.0) as u8);
+        }
+    }
+    out
 }
 
 /// Blurs an RGB f32 image in place with the separable kernel `[b, 1 - 2b, b]`, edges repeated.
@@ -281,11 +285,13 @@ fn blur(img: &mut [f32], w: usize, h: usize, b: f32) {
     }
 }
 
-/// A standard-normal-like value from 64 random bits: the sum of four 16-bit uniforms,
-/// centred and scaled to unit variance (Irwin-Hall), far cheaper than Box-Muller per pixel.
-fn approx_normal(bits: u64) -> f32 {
-    let s: u32 = (0..4).map(|k| ((bits >> (16 * k)) & 0xFFFF) as u32).sum();
-    (s as f32 / 65536.0 - 2.0) * 3.0f32.sqrt()
+/// Two independent bell-shaped values of mean 0 and variance 1 from 64 random bits: each the
+/// sum of two 16-bit uniforms, centred and scaled (a triangular distribution), far cheaper
+/// than Box-Muller for every pixel and indistinguishable from Gaussian noise at 1-4 levels.
+fn approx_normals(bits: u64) -> [f32; 2] {
+    let u = |k: u32| ((bits >> (16 * k)) & 0xFFFF) as f32 / 65536.0;
+    let scale = 6.0f32.sqrt();
+    [(u(0) + u(1) - 1.0) * scale, (u(2) + u(3) - 1.0) * scale]
 }
 
 #[cfg(test)]
@@ -299,7 +305,9 @@ mod tests {
         assert!(img.iter().all(|&x| (x - 7.0).abs() < 1e-5));
         let mut rng = Rng::new(3);
         let n = 100_000;
-        let v: Vec<f32> = (0..n).map(|_| approx_normal(rng.next_u64())).collect();
+        let v: Vec<f32> = (0..n / 2)
+            .flat_map(|_| approx_normals(rng.next_u64()))
+            .collect();
         let mean = v.iter().sum::<f32>() / n as f32;
         let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / n as f32;
         assert!(
