@@ -9,6 +9,7 @@
 use super::car::{sample_paint, Car, Shape};
 use super::kitti_stats::{sample_car_count, sample_dimensions, sample_distance, sample_yaw};
 use crate::data::geometry::projected_bbox;
+use crate::data::kitti::BBox;
 use crate::rng::Rng;
 
 /// Height of KITTI's cameras over the road, metres.
@@ -175,22 +176,72 @@ pub struct Layout {
 /// along the road drive in a lane of their direction or are parked beside it; the others are
 /// parked at an angle or turning on the carriageway. A car is placed where its footprint keeps
 /// clear of the others and of the camera's own car, and where some of its 3D box is in view.
+///
+/// KITTI's distances are those of cars an annotator could see, so cars are placed nearest
+/// first, and a farther car prefers a place where the boxes of nearer ones cover at most
+/// [`MAX_COVER`] of its own: otherwise far cars would vanish behind near ones more often than
+/// KITTI's, and the labelled distances would come out short.
 pub fn sample_layout(rng: &mut Rng, p2: &[f64; 12], width: u32, height: u32) -> Layout {
     let pose = Pose::sample(rng);
     let road = Road::sample(rng);
     let count = sample_car_count(rng);
+    let mut order: Vec<(f64, Rng)> = (0..count)
+        .map(|_| {
+            let mut car_rng = rng.fork();
+            (sample_distance(&mut car_rng), car_rng)
+        })
+        .collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let view = View { p2, width, height };
     // The camera's own car, in the camera's xz plane: the camera sits above its windscreen.
     let ego = [[-1.0, -3.2], [1.0, -3.2], [1.0, 1.9], [-1.0, 1.9]];
-    let mut footprints = vec![ego];
+    let mut placed = Placed {
+        footprints: vec![ego],
+        boxes: Vec::with_capacity(count),
+    };
     let mut cars = Vec::with_capacity(count);
-    for _ in 0..count {
-        let mut car_rng = rng.fork();
-        if let Some(car) = place_car(&mut car_rng, &pose, &road, &footprints, p2, width, height) {
-            footprints.push(footprint(&car));
+    for (distance, mut car_rng) in order {
+        if let Some((car, bbox)) = place_car(&mut car_rng, distance, &pose, &road, &placed, &view) {
+            placed.footprints.push(footprint(&car));
+            placed.boxes.push(bbox);
             cars.push(car);
         }
     }
     Layout { pose, road, cars }
+}
+
+/// Share of a car's projected 3D box that nearer cars' boxes may cover where a less covered
+/// place can be found.
+pub const MAX_COVER: f64 = 0.5;
+
+/// The camera a layout is sampled for.
+struct View<'a> {
+    p2: &'a [f64; 12],
+    width: u32,
+    height: u32,
+}
+
+/// What the cars placed so far occupy.
+struct Placed {
+    /// Footprints in the camera's xz plane, the camera's own car first.
+    footprints: Vec<[[f64; 2]; 4]>,
+    /// Projected 3D boxes, clipped to the image.
+    boxes: Vec<BBox>,
+}
+
+/// The share of `b`'s area that `others` cover, counting overlaps among them twice (an upper
+/// bound), at most 1.
+fn cover(b: &BBox, others: &[BBox]) -> f64 {
+    let area = (b.width() * b.height()).max(1e-6) as f64;
+    let overlap: f64 = others
+        .iter()
+        .map(|o| {
+            let w = (b.right.min(o.right) - b.left.max(o.left)).max(0.0);
+            let h = (b.bottom.min(o.bottom) - b.top.max(o.top)).max(0.0);
+            (w * h) as f64
+        })
+        .sum();
+    (overlap / area).min(1.0)
 }
 
 /// Rounds to the nearest f32, so that a car is rendered from exactly the numbers its label
@@ -199,21 +250,22 @@ fn f32_exact(x: f64) -> f64 {
     x as f32 as f64
 }
 
+/// Places a car at `distance`; `None` when no try finds room. Returns the car and its
+/// projected 3D box.
 fn place_car(
     rng: &mut Rng,
+    distance: f64,
     pose: &Pose,
     road: &Road,
-    others: &[[[f64; 2]; 4]],
-    p2: &[f64; 12],
-    width: u32,
-    height: u32,
-) -> Option<Car> {
-    let distance = sample_distance(rng);
+    placed: &Placed,
+    view: &View,
+) -> Option<(Car, BBox)> {
     let dimensions = sample_dimensions(rng).map(f32_exact);
     let paint = sample_paint(rng);
     let shape = Shape::sample(rng, dimensions);
     let forward = pose.road_yaw();
     let [outer_left, outer_right] = road.outer_lines();
+    let mut best = None;
     for _ in 0..PLACEMENT_TRIES {
         let rotation_y = f32_exact(sample_yaw(rng));
         let heading = wrap(rotation_y - forward);
@@ -263,14 +315,22 @@ fn place_car(
         let inside_lines = fp
             .iter()
             .all(|&p| (outer_left + 0.3..outer_right - 0.3).contains(&road_x(p)));
-        if inside_lines
-            && others.iter().all(|o| !overlap(o, &fp, CAR_GAP))
-            && projected_bbox(p2, &car.corners(), Some((width, height))).is_some()
-        {
-            return Some(car);
+        if !inside_lines || placed.footprints.iter().any(|o| overlap(o, &fp, CAR_GAP)) {
+            continue;
+        }
+        let size = Some((view.width, view.height));
+        let Some(bbox) = projected_bbox(view.p2, &car.corners(), size) else {
+            continue;
+        };
+        let c = cover(&bbox, &placed.boxes);
+        if c <= MAX_COVER {
+            return Some((car, bbox));
+        }
+        if best.as_ref().is_none_or(|b: &(f64, Car, BBox)| c < b.0) {
+            best = Some((c, car, bbox));
         }
     }
-    None
+    best.map(|(_, car, bbox)| (car, bbox))
 }
 
 /// An angle in `(-pi, pi]`.
