@@ -84,7 +84,7 @@ const PAINTS: [([f32; 3], u32); 9] = [
     ([0.6, 0.45, 0.05], 4),    // yellow
 ];
 
-/// A paint colour drawn from [`PAINTS`], slightly varied.
+/// A paint colour drawn from the street palette (`PAINTS`), slightly varied.
 pub fn sample_paint(rng: &mut Rng) -> [f32; 3] {
     let total: u32 = PAINTS.iter().map(|p| p.1).sum();
     let mut r = rng.below(total as usize) as u32;

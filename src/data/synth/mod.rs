@@ -8,7 +8,7 @@
 //! shaded meshes (body, cabin, windows, wheels, lamps) whose sizes, yaws and distances follow
 //! the statistics of KITTI's `Car` labels ([`kitti_stats`]), driving in lanes or parked.
 //! Occlusion is resolved by a depth buffer; each label's 2D box, truncation and occlusion
-//! level are measured on the rendered object-id buffer ([`render`]'s thresholds:
+//! level are measured on the rendered object-id buffer (thresholds:
 //! [`MIN_BOX_HEIGHT`], [`MIN_VISIBLE_FRACTION`], [`OCCLUSION_LEVELS`]).
 //!
 //! Every frame is a function of `(seed, index, width, height)` alone, so a dataset is the same
