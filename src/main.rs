@@ -26,6 +26,8 @@ enum Command {
     Bench(cli::bench::Args),
     /// Statistics and contact sheets of a dataset in KITTI layout.
     Dataset(cli::dataset::Args),
+    /// Writes a synthetic KITTI-layout dataset of road scenes with exact labels.
+    Synth(cli::synth::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -35,6 +37,7 @@ fn main() -> std::process::ExitCode {
         Command::Anchors(args) => cli::anchors::run(args),
         Command::Bench(args) => cli::bench::run(args, &threads),
         Command::Dataset(args) => cli::dataset::run(args),
+        Command::Synth(args) => cli::synth::run(args, &threads),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

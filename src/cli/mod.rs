@@ -3,3 +3,4 @@
 pub mod anchors;
 pub mod bench;
 pub mod dataset;
+pub mod synth;

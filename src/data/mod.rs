@@ -7,3 +7,4 @@ pub mod kitti;
 pub mod loader;
 pub mod sheet;
 pub mod stats;
+pub mod synth;
