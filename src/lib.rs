@@ -5,6 +5,7 @@
 //! `../shared/docs/METHOD.md` for the method and `README.md` for the commands.
 
 pub mod anchors;
+pub mod config;
 pub mod data;
 pub mod draw;
 pub mod layers;
