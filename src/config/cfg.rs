@@ -220,7 +220,8 @@ mod tests {
 
     #[test]
     fn keeps_lines_and_tolerates_whitespace_comments_and_crlf() {
-        let text = "# top\r\n[net]\r\n  width = 416 \r\n; semi\n\n\t[ convolutional ]\nfilters=32\n";
+        let text =
+            "# top\r\n[net]\r\n  width = 416 \r\n; semi\n\n\t[ convolutional ]\nfilters=32\n";
         let s = parse(text).unwrap();
         assert_eq!(s.len(), 2);
         assert_eq!((s[0].name.as_str(), s[0].line), ("net", 2));
@@ -252,11 +253,22 @@ mod tests {
             e.to_string(),
             "line 2: expected a [section] header, key=value, a # or ; comment, or a blank line, got \"width 416\""
         );
-        assert!(matches!(parse("[net\n"), Err(ConfigError::Syntax { line: 1, .. })));
-        assert!(matches!(parse("[]\n"), Err(ConfigError::Syntax { line: 1, .. })));
-        assert!(matches!(parse("[net]\n=3\n"), Err(ConfigError::Syntax { line: 2, .. })));
+        assert!(matches!(
+            parse("[net\n"),
+            Err(ConfigError::Syntax { line: 1, .. })
+        ));
+        assert!(matches!(
+            parse("[]\n"),
+            Err(ConfigError::Syntax { line: 1, .. })
+        ));
+        assert!(matches!(
+            parse("[net]\n=3\n"),
+            Err(ConfigError::Syntax { line: 2, .. })
+        ));
         let e = parse("width=3\n").unwrap_err();
-        assert!(e.to_string().starts_with("line 1: key \"width\" comes before any [section]"));
+        assert!(e
+            .to_string()
+            .starts_with("line 1: key \"width\" comes before any [section]"));
         let e = parse("[net]\nwidth=\n").unwrap_err();
         assert_eq!(
             e.to_string(),
@@ -283,7 +295,9 @@ mod tests {
         ));
         let many: String = (0..=MAX_SECTIONS).map(|_| "[a]\n").collect();
         assert!(parse(&many).unwrap_err().to_string().contains("sections"));
-        let keys: String = (0..=MAX_KEYS_PER_SECTION).map(|i| format!("k{i}=1\n")).collect();
+        let keys: String = (0..=MAX_KEYS_PER_SECTION)
+            .map(|i| format!("k{i}=1\n"))
+            .collect();
         assert!(parse(&format!("[a]\n{keys}"))
             .unwrap_err()
             .to_string()

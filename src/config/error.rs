@@ -36,7 +36,9 @@ pub enum ConfigError {
         key: String,
     },
     /// A key given twice in one section.
-    #[error("line {line}, [{section}] key {key:?}: given twice (first on line {first}); remove one")]
+    #[error(
+        "line {line}, [{section}] key {key:?}: given twice (first on line {first}); remove one"
+    )]
     DuplicateKey {
         /// The line of the second occurrence.
         line: usize,
@@ -58,7 +60,7 @@ pub enum ConfigError {
         expected: String,
     },
     /// A key the section does not take (a typo must not silently change a model).
-    #[error("line {line}, [{section}] key {key:?}: unknown key; expected one of {expected}")]
+    #[error("line {line}, [{section}] key {key:?}: unknown key; expected {expected}")]
     UnknownKey {
         /// The key's line.
         line: usize,

@@ -81,6 +81,4 @@ mod error;
 pub mod model;
 
 pub use error::ConfigError;
-pub use model::{
-    detector_cfg, Assignment, DarknetSection, DistancePrior, HeadConfig, ModelConfig,
-};
+pub use model::{detector_cfg, Assignment, DarknetSection, DistancePrior, HeadConfig, ModelConfig};

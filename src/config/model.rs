@@ -239,7 +239,11 @@ fn section_list() -> String {
     names.extend(LAYER_SECTIONS.iter().map(|(n, _)| *n));
     names.extend(DARKNET_OUTPUT_SECTIONS);
     names.push(HEAD_SECTION);
-    names.iter().map(|n| format!("[{n}]")).collect::<Vec<_>>().join(", ")
+    names
+        .iter()
+        .map(|n| format!("[{n}]"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 // Typed reading of one section's values, each error naming line, section and key.
@@ -272,7 +276,11 @@ fn missing(s: &Section, key: &str, expected: impl Into<String>) -> ConfigError {
 }
 
 fn check_keys(s: &Section, allowed: &[&str]) -> Result<(), ConfigError> {
-    match s.entries.iter().find(|e| !allowed.contains(&e.key.as_str())) {
+    match s
+        .entries
+        .iter()
+        .find(|e| !allowed.contains(&e.key.as_str()))
+    {
         Some(e) => Err(ConfigError::UnknownKey {
             line: e.line,
             section: s.name.clone(),
@@ -280,7 +288,7 @@ fn check_keys(s: &Section, allowed: &[&str]) -> Result<(), ConfigError> {
             expected: if allowed.is_empty() {
                 "none (this section takes no keys)".into()
             } else {
-                allowed.join(", ")
+                format!("one of {}", allowed.join(", "))
             },
         }),
         None => Ok(()),
@@ -543,11 +551,7 @@ impl<'a> LayerReader<'a> {
         let mut resolved: Vec<usize> = Vec::new();
         for t in e.value.split(',') {
             let v: isize = t.trim().parse().map_err(|_| bad(s, e, &expected))?;
-            let abs = if v < 0 {
-                index as isize + v
-            } else {
-                v
-            };
+            let abs = if v < 0 { index as isize + v } else { v };
             if abs < 0 || abs as usize >= index || resolved.contains(&(abs as usize)) {
                 return Err(bad(s, e, expected));
             }
@@ -599,7 +603,12 @@ fn read_head(s: &Section) -> Result<HeadConfig, ConfigError> {
     let classes = read_classes(s)?;
     let assignments: Vec<(&str, Assignment)> =
         Assignment::ALL.iter().map(|&a| (a.name(), a)).collect();
-    let assignment = choice(s, "assignment", &assignments, Some(Assignment::AnchorDistance))?;
+    let assignment = choice(
+        s,
+        "assignment",
+        &assignments,
+        Some(Assignment::AnchorDistance),
+    )?;
     let priors = [("anchor", 0), ("none", 1), ("box_mean", 2)];
     let distance_prior = match choice(s, "distance_prior", &priors, Some(0))? {
         0 => DistancePrior::Anchor,
@@ -752,8 +761,7 @@ impl ModelConfig {
             return Err(ConfigError::Structure {
                 line: 1,
                 section: NET_NAMES[0].into(),
-                problem: "the text has no sections; a model configuration starts with [net]"
-                    .into(),
+                problem: "the text has no sections; a model configuration starts with [net]".into(),
             });
         };
         if !NET_NAMES.contains(&net.name.as_str()) {
@@ -822,8 +830,9 @@ impl ModelConfig {
                     s,
                     format!("[net] is given twice (first on line {})", net.line),
                 ));
-            } else if let Some((canonical, _)) =
-                LAYER_SECTIONS.iter().find(|(_, names)| names.contains(&name))
+            } else if let Some((canonical, _)) = LAYER_SECTIONS
+                .iter()
+                .find(|(_, names)| names.contains(&name))
             {
                 if let Some(o) = first_output {
                     return Err(structure(
@@ -1118,7 +1127,10 @@ fn head_section(h: &HeadConfig) -> Section {
     let mut s = Section::new(HEAD_SECTION);
     s.push("k", h.predictors());
     s.push("format", h.format.name());
-    s.push("anchor_distances", format_numbers(h.anchor_distances.iter().copied()));
+    s.push(
+        "anchor_distances",
+        format_numbers(h.anchor_distances.iter().copied()),
+    );
     let boxes: Vec<String> = h
         .prior_boxes
         .iter()
