@@ -2,8 +2,9 @@
 //! same run.
 
 use anchordist::anchors::DistanceFormat;
+use anchordist::data::geometry::DistanceTo;
 use anchordist::head::decode::decode_image;
-use anchordist::head::{Assignment, DistancePrior, HeadParams};
+use anchordist::head::{Assignment, DistancePrior, HeadConfig};
 use anchordist::layers::Mode;
 use anchordist::network::{DetectorShape, Network, NetworkSpec};
 use anchordist::tensor::Tensor;
@@ -220,16 +221,16 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
     };
     let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
     // Decoding reads the head's output as a trained model's would; the priors only set scales.
-    let head = HeadParams {
+    let head = HeadConfig {
         format: DistanceFormat::Squared,
         anchor_distances: (1..=args.k).map(|i| 10.0 * i as f64).collect(),
         prior_boxes: (1..=args.k)
             .map(|i| [0.3 / i as f64, 0.4 / i as f64])
             .collect(),
-        box_mean_distances: Vec::new(),
-        classes: 0,
+        classes: vec!["Car".into()],
         assignment: Assignment::AnchorDistance,
         distance_prior: DistancePrior::Anchor,
+        distance_to: DistanceTo::BottomCentre,
     };
     let (w, h) = (args.width, args.height);
     let x = Tensor::from_vec(

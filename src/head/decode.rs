@@ -2,7 +2,7 @@
 //! non-maximum suppression.
 
 use super::ciou::CentreBox;
-use super::{sigmoid, HeadParams};
+use super::{sigmoid, HeadConfig};
 use crate::tensor::Tensor;
 
 /// One decoded predictor.
@@ -39,7 +39,7 @@ pub(crate) fn predictor_base(
 /// Decodes predictor p of cell (i, j) of image b.
 pub fn decode_one(
     y: &Tensor,
-    params: &HeadParams,
+    params: &HeadConfig,
     b: usize,
     i: usize,
     j: usize,
@@ -56,12 +56,12 @@ pub fn decode_one(
         w: params.prior_boxes[p][0] * t(2).clamp(-20.0, 20.0).exp(),
         h: params.prior_boxes[p][1] * t(3).clamp(-20.0, 20.0).exp(),
     };
-    let distance = params.distance_prior(p) * t(4).clamp(-20.0, 20.0).exp();
+    let distance = params.distance_prior_of(p) * t(4).clamp(-20.0, 20.0).exp();
     let objectness = sigmoid(t(5));
-    let (class, p_class) = if params.classes == 0 {
+    let (class, p_class) = if params.score_channels() == 0 {
         (0, 1.0)
     } else {
-        let logits: Vec<f64> = (0..params.classes).map(|c| t(6 + c)).collect();
+        let logits: Vec<f64> = (0..params.score_channels()).map(|c| t(6 + c)).collect();
         let max = logits.iter().copied().fold(f64::MIN, f64::max);
         let sum: f64 = logits.iter().map(|l| (l - max).exp()).sum();
         let (best, &l) = logits
@@ -85,7 +85,7 @@ pub fn decode_one(
 /// at `nms_iou`, best first.
 pub fn decode_image(
     y: &Tensor,
-    params: &HeadParams,
+    params: &HeadConfig,
     b: usize,
     threshold: f64,
     nms_iou: f64,

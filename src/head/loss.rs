@@ -18,7 +18,7 @@
 
 use super::ciou::{ciou_loss, CentreBox};
 use super::decode::{decode_one, predictor_base};
-use super::{sigmoid, Assignment, HeadParams};
+use super::{sigmoid, Assignment, HeadConfig};
 use crate::anchors::kmeans::size_iou;
 use crate::anchors::DistanceFormat;
 use crate::tensor::{shape_string, ShapeError, Tensor};
@@ -124,7 +124,7 @@ fn softplus(x: f64) -> f64 {
 }
 
 /// The predictor (cell row, column, index) an object goes to.
-pub fn assign(params: &HeadParams, gh: usize, gw: usize, object: &GroundTruth) -> [usize; 3] {
+pub fn assign(params: &HeadConfig, gh: usize, gw: usize, object: &GroundTruth) -> [usize; 3] {
     let j = ((object.bbox.x * gw as f64).floor().max(0.0) as usize).min(gw - 1);
     let i = ((object.bbox.y * gh as f64).floor().max(0.0) as usize).min(gh - 1);
     let p = match params.assignment {
@@ -157,7 +157,7 @@ pub fn assign(params: &HeadParams, gh: usize, gw: usize, object: &GroundTruth) -
 pub fn loss(
     y: &Tensor,
     truth: &[ImageTruth],
-    params: &HeadParams,
+    params: &HeadConfig,
     weights: &LossWeights,
     grad: &mut Tensor,
 ) -> Result<LossTerms, ShapeError> {
@@ -241,8 +241,9 @@ pub fn loss(
                     terms.objectness += weights.objectness * softplus(-to) * scale;
                     add(5, weights.objectness * (sigmoid(to) - 1.0));
                     // Class cross-entropy.
-                    if params.classes > 0 {
-                        let logits: Vec<f64> = (0..params.classes).map(|c| t(6 + c)).collect();
+                    if params.score_channels() > 0 {
+                        let logits: Vec<f64> =
+                            (0..params.score_channels()).map(|c| t(6 + c)).collect();
                         let max = logits.iter().copied().fold(f64::MIN, f64::max);
                         let sum: f64 = logits.iter().map(|l| (l - max).exp()).sum();
                         terms.class +=
@@ -268,18 +269,19 @@ pub fn loss(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::data::geometry::DistanceTo;
     use crate::head::DistancePrior;
     use crate::rng::Rng;
 
-    fn params(classes: usize, assignment: Assignment, format: DistanceFormat) -> HeadParams {
-        HeadParams {
+    fn params(classes: usize, assignment: Assignment, format: DistanceFormat) -> HeadConfig {
+        HeadConfig {
             format,
             anchor_distances: vec![8.0, 20.0, 45.0],
             prior_boxes: vec![[0.3, 0.4], [0.12, 0.15], [0.05, 0.07]],
-            box_mean_distances: vec![40.0, 20.0, 9.0],
-            classes,
+            classes: (0..classes.max(1)).map(|c| format!("class{c}")).collect(),
             assignment,
             distance_prior: DistancePrior::Anchor,
+            distance_to: DistanceTo::BottomCentre,
         }
     }
 
@@ -329,13 +331,13 @@ mod tests {
                 2,
                 Assignment::BoxIou,
                 DistanceFormat::Normal,
-                DistancePrior::BoxMean,
+                DistancePrior::BoxMean(vec![40.0, 20.0, 9.0]),
             ),
             (
                 0,
                 Assignment::BoxIou,
                 DistanceFormat::Normal,
-                DistancePrior::None,
+                DistancePrior::NoPrior,
             ),
         ] {
             let mut p = params(classes, assignment, format);

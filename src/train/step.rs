@@ -5,7 +5,7 @@ use crate::data::kitti::{BBox, ObjectClass};
 use crate::data::loader::ImageTargets;
 use crate::head::ciou::CentreBox;
 use crate::head::loss::{loss, GroundTruth, ImageTruth, LossTerms, LossWeights};
-use crate::head::HeadParams;
+use crate::head::HeadConfig;
 use crate::layers::Mode;
 use crate::network::Network;
 use crate::tensor::{ShapeError, Tensor};
@@ -65,7 +65,7 @@ pub fn train_step(
     threads: &Threads,
     images: &Tensor,
     truth: &[ImageTruth],
-    head: &HeadParams,
+    head: &HeadConfig,
     weights: &LossWeights,
     adam: &mut Adam,
     grad: &mut Tensor,
@@ -85,20 +85,21 @@ pub fn train_step(
 mod tests {
     use super::*;
     use crate::anchors::DistanceFormat;
+    use crate::data::geometry::DistanceTo;
     use crate::head::{Assignment, DistancePrior};
     use crate::network::{DetectorShape, NetworkSpec};
     use crate::rng::Rng;
     use crate::train::optim::AdamConfig;
 
-    fn setup() -> (Network, HeadParams, Tensor, Vec<ImageTruth>) {
-        let head = HeadParams {
+    fn setup() -> (Network, HeadConfig, Tensor, Vec<ImageTruth>) {
+        let head = HeadConfig {
             format: DistanceFormat::Squared,
             anchor_distances: vec![10.0, 30.0],
             prior_boxes: vec![[0.3, 0.4], [0.1, 0.15]],
-            box_mean_distances: vec![],
-            classes: 0,
+            classes: vec!["Car".into()],
             assignment: Assignment::AnchorDistance,
             distance_prior: DistancePrior::Anchor,
+            distance_to: DistanceTo::BottomCentre,
         };
         let shape = DetectorShape {
             width_multiplier: 0.125,
