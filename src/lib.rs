@@ -12,6 +12,7 @@ pub mod eval;
 pub mod files;
 pub mod head;
 pub mod layers;
+pub mod model;
 pub mod network;
 pub mod plot;
 pub mod rng;

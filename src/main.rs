@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Anchor distances and prior boxes by k-means over a dataset's objects.
     Anchors(cli::anchors::Args),
+    /// Writes a detector's .cfg from anchors (a method variant, width, input size).
+    Config(cli::config::Args),
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
     /// Statistics and contact sheets of a dataset in KITTI layout.
@@ -35,6 +37,7 @@ fn main() -> std::process::ExitCode {
     let threads = anchordist::Threads::new(cli.threads);
     let result = match cli.command {
         Command::Anchors(args) => cli::anchors::run(args),
+        Command::Config(args) => cli::config::run(args),
         Command::Bench(args) => cli::bench::run(args, &threads),
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, &threads),

@@ -2,5 +2,6 @@
 
 pub mod anchors;
 pub mod bench;
+pub mod config;
 pub mod dataset;
 pub mod synth;

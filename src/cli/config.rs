@@ -1,0 +1,116 @@
+//! `anchordist config`: writes the `.cfg` of a detector from anchors computed by
+//! `anchordist anchors`.
+
+use std::path::PathBuf;
+
+use anchordist::anchors::{Anchors, DistanceFormat};
+use anchordist::config::{detector_cfg, Assignment, DistancePrior, HeadConfig};
+use anchordist::data::geometry::DistanceTo;
+use anchordist::files::write_atomic;
+use anchordist::network::DetectorShape;
+use anyhow::{bail, Context};
+
+/// Arguments of `anchordist config`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Anchors from `anchordist anchors --out`.
+    #[arg(long, value_name = "anchors.json")]
+    anchors: PathBuf,
+    /// Width multiplier of every layer (1, 0.5, 0.25, 0.125).
+    #[arg(long, default_value_t = 1.0)]
+    mult: f32,
+    /// Input width, a multiple of 32.
+    #[arg(long, default_value_t = 1280)]
+    width: usize,
+    /// Input height, a multiple of 32.
+    #[arg(long, default_value_t = 384)]
+    height: usize,
+    /// YOLOv2's passthrough layer.
+    #[arg(long)]
+    passthrough: bool,
+    /// The variant of METHOD.md §6: anchor-distance (the method), box-no-prior (2D anchors
+    /// without a distance prior) or box-mean (2D anchors with their cluster's mean distance).
+    #[arg(long, default_value = "anchor-distance")]
+    variant: String,
+    /// Class names, comma-separated (one name: a single class).
+    #[arg(long, default_value = "Car")]
+    classes: String,
+    /// Measure distances to the 3D centre instead of the bottom centre.
+    #[arg(long)]
+    centre: bool,
+    /// Where to write the cfg (default: stdout).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(&args.anchors)
+        .with_context(|| format!("reading {}", args.anchors.display()))?;
+    let anchors: Anchors = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not an anchors file", args.anchors.display()))?;
+    let format = DistanceFormat::parse(&anchors.format).with_context(|| {
+        format!(
+            "{}: unknown distance format {:?}",
+            args.anchors.display(),
+            anchors.format
+        )
+    })?;
+    let distances: Vec<f64> = anchors
+        .distance_clusters
+        .iter()
+        .map(|c| c.distance)
+        .collect();
+    let (prior_boxes, assignment, distance_prior) = match args.variant.as_str() {
+        "anchor-distance" => (
+            anchors
+                .distance_clusters
+                .iter()
+                .map(|c| c.prior_box)
+                .collect(),
+            Assignment::AnchorDistance,
+            DistancePrior::Anchor,
+        ),
+        "box-no-prior" => (
+            anchors.box_clusters.iter().map(|c| c.prior_box).collect(),
+            Assignment::BoxIou,
+            DistancePrior::NoPrior,
+        ),
+        "box-mean" => (
+            anchors.box_clusters.iter().map(|c| c.prior_box).collect(),
+            Assignment::BoxIou,
+            DistancePrior::BoxMean(anchors.box_clusters.iter().map(|c| c.distance).collect()),
+        ),
+        other => bail!("unknown variant {other:?}: anchor-distance, box-no-prior or box-mean"),
+    };
+    let classes: Vec<String> = args
+        .classes
+        .split(',')
+        .map(|c| c.trim().to_string())
+        .collect();
+    let head = HeadConfig {
+        format,
+        anchor_distances: distances,
+        prior_boxes,
+        classes,
+        assignment,
+        distance_prior,
+        distance_to: if args.centre {
+            DistanceTo::Centre
+        } else {
+            DistanceTo::BottomCentre
+        },
+    };
+    let shape = DetectorShape {
+        width_multiplier: args.mult,
+        predictors: head.predictors(),
+        classes: head.score_channels(),
+        passthrough: args.passthrough,
+    };
+    let cfg = detector_cfg(&shape, args.width, args.height, &head)?;
+    match &args.out {
+        Some(out) => write_atomic(out, cfg.as_bytes())
+            .with_context(|| format!("writing {}", out.display()))?,
+        None => print!("{cfg}"),
+    }
+    Ok(())
+}

@@ -1,0 +1,173 @@
+//! A model: its configuration (the `.cfg` text with the anchor-distance head) and its network
+//! with weights, saved to and loaded from our `.adw` container (`weights_format/FORMAT.md`).
+//!
+//! The file holds the configuration text, the anchors (distance and prior box per predictor)
+//! and every tensor by its PyTorch-style name; a training checkpoint is the same file with the
+//! optimiser's moments (`optim.adam_m.*`, `optim.adam_v.*`) and the training state in its
+//! metadata, so any checkpoint is also a model.
+
+use std::path::{Path, PathBuf};
+
+use crate::config::{ConfigError, ModelConfig};
+use crate::network::{Network, SpecError};
+use crate::weights::{load_tensors, to_tensors, WeightsError};
+use weights_format::checkpoint::split_optim_name;
+use weights_format::{AdwError, AdwReader, AlignedBytes, Anchor, NonFinite, WeightFile};
+
+/// Why a model could not be built, loaded or saved.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// The configuration text is invalid.
+    #[error("{origin}: model configuration: {source}")]
+    Config {
+        /// The file (or `configuration` when built in memory).
+        origin: String,
+        /// What is wrong.
+        source: ConfigError,
+    },
+    /// The configuration describes no buildable network.
+    #[error("{origin}: {source}")]
+    Spec {
+        /// The file.
+        origin: String,
+        /// What is wrong.
+        source: SpecError,
+    },
+    /// The container is malformed.
+    #[error("{origin}: {source}")]
+    File {
+        /// The file.
+        origin: String,
+        /// What is wrong.
+        source: AdwError,
+    },
+    /// The tensors do not fit the network.
+    #[error("{origin}: {source}")]
+    Weights {
+        /// The file.
+        origin: String,
+        /// What is wrong.
+        source: WeightsError,
+    },
+    /// A weight is NaN or infinite.
+    #[error("{origin}: {source}")]
+    NonFinite {
+        /// The file.
+        origin: String,
+        /// Which value.
+        source: NonFinite,
+    },
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The system's error.
+        source: std::io::Error,
+    },
+}
+
+/// A configuration and the network it describes.
+#[derive(Debug, Clone)]
+pub struct Model {
+    /// What the model is.
+    pub config: ModelConfig,
+    /// Its layers and weights.
+    pub network: Network,
+}
+
+impl Model {
+    /// A model with freshly initialised weights.
+    pub fn new(config: ModelConfig, seed: u64) -> Result<Self, ModelError> {
+        let network =
+            Network::new(config.network.clone(), seed).map_err(|source| ModelError::Spec {
+                origin: "configuration".into(),
+                source,
+            })?;
+        Ok(Self { config, network })
+    }
+
+    /// The container holding this model: configuration text, anchors and tensors.
+    pub fn to_weight_file(&self) -> WeightFile {
+        let mut file = WeightFile::new(self.config.to_cfg());
+        if let Some(head) = &self.config.head {
+            file.anchors = head
+                .anchor_distances
+                .iter()
+                .zip(&head.prior_boxes)
+                .map(|(&distance, &[w, h])| Anchor {
+                    distance,
+                    prior_width: w,
+                    prior_height: h,
+                })
+                .collect();
+        }
+        file.tensors = to_tensors(&self.network);
+        file
+    }
+
+    /// Writes the model atomically.
+    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
+        self.to_weight_file()
+            .save(path)
+            .map_err(|source| ModelError::File {
+                origin: path.display().to_string(),
+                source,
+            })
+    }
+
+    /// Reads a model (or the model of a checkpoint) from an `.adw` file's bytes; `origin`
+    /// names it in errors. Every tensor of the network must be present with its shape and
+    /// finite; optimiser state is passed over.
+    pub fn from_adw(reader: &AdwReader<'_>, origin: &str) -> Result<Self, ModelError> {
+        let config =
+            ModelConfig::from_cfg(reader.config_text()).map_err(|source| ModelError::Config {
+                origin: origin.into(),
+                source,
+            })?;
+        reader
+            .check_finite()
+            .map_err(|source| ModelError::NonFinite {
+                origin: origin.into(),
+                source,
+            })?;
+        let mut model = Self::new(config, 0).map_err(|e| match e {
+            ModelError::Spec { source, .. } => ModelError::Spec {
+                origin: origin.into(),
+                source,
+            },
+            other => other,
+        })?;
+        load_tensors(&mut model.network, reader.tensors(), true, |name| {
+            split_optim_name(name).is_some()
+        })
+        .map_err(|source| ModelError::Weights {
+            origin: origin.into(),
+            source,
+        })?;
+        Ok(model)
+    }
+
+    /// Reads a model from bytes (for a model baked into a binary with `include_bytes!`).
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
+        let reader = AdwReader::parse(bytes).map_err(|source| ModelError::File {
+            origin: "model bytes".into(),
+            source,
+        })?;
+        Self::from_adw(&reader, "model bytes")
+    }
+
+    /// Reads a model from a file.
+    pub fn load(path: &Path) -> Result<Self, ModelError> {
+        let bytes = AlignedBytes::read(path).map_err(|source| ModelError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let origin = path.display().to_string();
+        let reader = AdwReader::parse(bytes.as_bytes()).map_err(|source| ModelError::File {
+            origin: origin.clone(),
+            source,
+        })?;
+        Self::from_adw(&reader, &origin)
+    }
+}

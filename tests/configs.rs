@@ -1,0 +1,71 @@
+//! The shipped model configurations parse, build, run at their input size, and are exactly
+//! what `anchordist config` makes from the shipped anchors.
+
+use std::path::Path;
+use std::process::Command;
+
+use anchordist::config::ModelConfig;
+use anchordist::network::Network;
+
+#[test]
+fn shipped_configs_build_and_match_the_generator() {
+    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs"));
+    let anchors = dir.join("kitti-car-k5-squared.json");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "cfg") {
+            continue;
+        }
+        seen += 1;
+        let text = std::fs::read_to_string(&path).unwrap();
+        let config =
+            ModelConfig::from_cfg(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let head = config.head.as_ref().expect("a detector");
+        assert_eq!(head.predictors(), 5);
+        let net = Network::new(config.network.clone(), 0).unwrap();
+        let out = net
+            .output_shapes([1, 3, config.height, config.width])
+            .unwrap()
+            .pop()
+            .unwrap();
+        assert_eq!(
+            out,
+            [1, 30, config.height / 32, config.width / 32],
+            "{}",
+            path.display()
+        );
+
+        let name = path.file_stem().unwrap().to_string_lossy().to_string();
+        let mult = name
+            .strip_prefix("anchordist-mult")
+            .and_then(|r| r.split('-').next())
+            .unwrap_or("1")
+            .to_string();
+        let run = Command::new(env!("CARGO_BIN_EXE_anchordist"))
+            .args(["config", "--anchors"])
+            .arg(&anchors)
+            .args([
+                "--mult",
+                &mult,
+                "--width",
+                &config.width.to_string(),
+                "--height",
+                &config.height.to_string(),
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        assert_eq!(
+            String::from_utf8_lossy(&run.stdout),
+            text,
+            "{} is stale: regenerate it (configs/README.md)",
+            path.display()
+        );
+    }
+    assert_eq!(seen, 7);
+}

@@ -1,0 +1,111 @@
+//! Models to and from `.adw` files: exact round trips, and clear errors for corrupt files,
+//! foreign tensors and NaN weights.
+
+use std::path::Path;
+
+use anchordist::config::ModelConfig;
+use anchordist::layers::Mode;
+use anchordist::model::Model;
+use anchordist::tensor::Tensor;
+use anchordist::Threads;
+use weights_format::WeightFile;
+
+fn small_model() -> Model {
+    let path = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/anchordist-mult0.125-416x128.cfg"
+    ));
+    let config = ModelConfig::from_cfg(&std::fs::read_to_string(path).unwrap()).unwrap();
+    Model::new(config, 4).unwrap()
+}
+
+#[test]
+fn save_and_load_give_the_same_outputs() {
+    let model = small_model();
+    let dir = std::env::temp_dir().join(format!("anchordist-model-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("m.adw");
+    model.save(&path).unwrap();
+    let loaded = Model::load(&path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let from_bytes = Model::from_bytes(&bytes).unwrap();
+    assert_eq!(loaded.config, model.config);
+    let x = Tensor::from_vec(
+        [1, 3, 128, 416],
+        (0..3 * 128 * 416).map(|i| (i % 17) as f32 / 17.0).collect(),
+    )
+    .unwrap();
+    let threads = Threads::single();
+    let want = model
+        .network
+        .clone()
+        .forward(&threads, &x, Mode::Inference)
+        .unwrap()
+        .clone();
+    for mut m in [loaded, from_bytes] {
+        assert_eq!(
+            m.network
+                .forward(&threads, &x, Mode::Inference)
+                .unwrap()
+                .data(),
+            want.data()
+        );
+    }
+    let file = WeightFile::load(&path).unwrap();
+    assert_eq!(file.anchors.len(), 5);
+    assert!(file.config_text.contains("[anchor_distance]"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn corrupt_and_mismatched_files_are_clear_errors() {
+    let model = small_model();
+    let bytes = model.to_weight_file().to_bytes().unwrap();
+    // Truncated.
+    let e = Model::from_bytes(&bytes[..bytes.len() / 2])
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with("model bytes:"), "{e}");
+    // A flipped data byte fails the tensor's checksum.
+    let mut flipped = bytes.clone();
+    let at = flipped.len() - 100;
+    flipped[at] ^= 0x40;
+    let e = Model::from_bytes(&flipped).unwrap_err().to_string();
+    assert!(
+        e.to_lowercase().contains("checksum") || e.contains("crc"),
+        "{e}"
+    );
+    // Tensors of another network.
+    let mut file = model.to_weight_file();
+    file.tensors.retain(|t| !t.name().starts_with("head.3"));
+    let e = Model::from_bytes(&file.to_bytes().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("head.3.conv.weight") && e.contains("missing"),
+        "{e}"
+    );
+    // A NaN weight, named.
+    let mut file = model.to_weight_file();
+    let t = &file.tensors[0];
+    let mut values: Vec<f32> = t.view().to_f32().unwrap().into_owned();
+    values[3] = f32::NAN;
+    file.tensors[0] =
+        weights_format::Tensor::from_f32(t.name(), t.shape().to_vec(), &values).unwrap();
+    let e = Model::from_bytes(&file.to_bytes().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("backbone.0.conv.weight"), "{e}");
+    // A broken configuration names its line.
+    let mut file = model.to_weight_file();
+    file.config_text = file.config_text.replace("filters=4\n", "filters=four\n");
+    let e = Model::from_bytes(&file.to_bytes().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("line") && e.contains("filters"), "{e}");
+    // A missing file names the path.
+    let e = Model::load(Path::new("/nonexistent/m.adw"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("/nonexistent/m.adw"), "{e}");
+}
