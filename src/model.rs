@@ -23,7 +23,7 @@ pub enum ModelError {
         /// The file (or `configuration` when built in memory).
         origin: String,
         /// What is wrong.
-        source: ConfigError,
+        source: Box<ConfigError>,
     },
     /// The configuration describes no buildable network.
     #[error("{origin}: {source}")]
@@ -39,7 +39,7 @@ pub enum ModelError {
         /// The file.
         origin: String,
         /// What is wrong.
-        source: AdwError,
+        source: Box<AdwError>,
     },
     /// The tensors do not fit the network.
     #[error("{origin}: {source}")]
@@ -47,7 +47,7 @@ pub enum ModelError {
         /// The file.
         origin: String,
         /// What is wrong.
-        source: WeightsError,
+        source: Box<WeightsError>,
     },
     /// A weight is NaN or infinite.
     #[error("{origin}: {source}")]
@@ -112,7 +112,7 @@ impl Model {
             .save(path)
             .map_err(|source| ModelError::File {
                 origin: path.display().to_string(),
-                source,
+                source: Box::new(source),
             })
     }
 
@@ -123,7 +123,7 @@ impl Model {
         let config =
             ModelConfig::from_cfg(reader.config_text()).map_err(|source| ModelError::Config {
                 origin: origin.into(),
-                source,
+                source: Box::new(source),
             })?;
         reader
             .check_finite()
@@ -143,7 +143,7 @@ impl Model {
         })
         .map_err(|source| ModelError::Weights {
             origin: origin.into(),
-            source,
+            source: Box::new(source),
         })?;
         Ok(model)
     }
@@ -152,7 +152,7 @@ impl Model {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
         let reader = AdwReader::parse(bytes).map_err(|source| ModelError::File {
             origin: "model bytes".into(),
-            source,
+            source: Box::new(source),
         })?;
         Self::from_adw(&reader, "model bytes")
     }
@@ -166,7 +166,7 @@ impl Model {
         let origin = path.display().to_string();
         let reader = AdwReader::parse(bytes.as_bytes()).map_err(|source| ModelError::File {
             origin: origin.clone(),
-            source,
+            source: Box::new(source),
         })?;
         Self::from_adw(&reader, &origin)
     }
