@@ -24,6 +24,10 @@ enum Command {
     Anchors(cli::anchors::Args),
     /// Writes a detector's .cfg from anchors (a method variant, width, input size).
     Config(cli::config::Args),
+    /// Models from Darknet (.cfg + .weights) or safetensors files.
+    Import(cli::import::ImportArgs),
+    /// Models to safetensors.
+    Export(cli::import::ExportArgs),
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
     /// Statistics and contact sheets of a dataset in KITTI layout.
@@ -38,6 +42,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Anchors(args) => cli::anchors::run(args),
         Command::Config(args) => cli::config::run(args),
+        Command::Import(args) => cli::import::import(args),
+        Command::Export(args) => cli::import::export(args),
         Command::Bench(args) => cli::bench::run(args, &threads),
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, &threads),

@@ -4,4 +4,5 @@ pub mod anchors;
 pub mod bench;
 pub mod config;
 pub mod dataset;
+pub mod import;
 pub mod synth;

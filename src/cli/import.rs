@@ -1,0 +1,166 @@
+//! `anchordist import` and `anchordist export`: models from Darknet and safetensors files,
+//! and models to safetensors.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anchordist::config::ModelConfig;
+use anchordist::model::Model;
+use anchordist::weights::{copy_backbone, load_darknet, load_tensors, to_tensors};
+use anyhow::{bail, Context};
+use weights_format::{safetensors, AlignedBytes, SafetensorsReader};
+
+/// Arguments of `anchordist import`.
+#[derive(clap::Args)]
+pub struct ImportArgs {
+    #[command(subcommand)]
+    from: From,
+}
+
+#[derive(clap::Subcommand)]
+enum From {
+    /// A Darknet `.cfg` and `.weights` pair (darknet19, darknet19_448, yolov2-voc, ...).
+    Darknet {
+        /// The Darknet configuration.
+        #[arg(long)]
+        cfg: PathBuf,
+        /// The Darknet weights.
+        #[arg(long)]
+        weights: PathBuf,
+        /// Copy only darknet19's 18 backbone convolutions into the detector of this
+        /// configuration (the published method's start from ImageNet weights); its head keeps
+        /// its fresh initialisation.
+        #[arg(long, value_name = "DETECTOR.cfg")]
+        backbone_into: Option<PathBuf>,
+        /// Seed of the detector's fresh head (with --backbone-into).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The model file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// A safetensors file with our tensor names (see weights_format/FORMAT.md), for a model
+    /// trained elsewhere.
+    Safetensors {
+        /// The model's configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// The safetensors file.
+        #[arg(long)]
+        weights: PathBuf,
+        /// The model file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+/// Arguments of `anchordist export`.
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    #[command(subcommand)]
+    to: To,
+}
+
+#[derive(clap::Subcommand)]
+enum To {
+    /// A safetensors file with PyTorch-style names and the configuration in its metadata.
+    Safetensors {
+        /// The model (or checkpoint) to export.
+        #[arg(long)]
+        weights: PathBuf,
+        /// The safetensors file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn read_config(path: &Path) -> anyhow::Result<ModelConfig> {
+    let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    ModelConfig::from_cfg_bytes(&text).with_context(|| format!("{}", path.display()))
+}
+
+pub fn import(args: ImportArgs) -> anyhow::Result<()> {
+    match args.from {
+        From::Darknet {
+            cfg,
+            weights,
+            backbone_into,
+            seed,
+            out,
+        } => {
+            let mut model = Model::new(read_config(&cfg)?, 0)?;
+            let bytes = AlignedBytes::read(&weights)
+                .with_context(|| format!("reading {}", weights.display()))?;
+            let header = load_darknet(&mut model.network, bytes.as_bytes())
+                .with_context(|| format!("{} does not fit {}", weights.display(), cfg.display()))?;
+            println!(
+                "read {} (Darknet {}.{}.{}, {} images seen): {} parameters",
+                weights.display(),
+                header.major,
+                header.minor,
+                header.revision,
+                header.seen,
+                model.network.parameter_count()
+            );
+            let model = match backbone_into {
+                None => model,
+                Some(detector_cfg) => {
+                    let mut detector = Model::new(read_config(&detector_cfg)?, seed)?;
+                    let copied = copy_backbone(&model.network, &mut detector.network)
+                        .with_context(|| {
+                            format!("copying the backbone into {}", detector_cfg.display())
+                        })?;
+                    if copied == 0 {
+                        bail!("{} has no backbone.* tensors to copy", cfg.display());
+                    }
+                    println!(
+                        "copied {copied} backbone tensors into {}",
+                        detector_cfg.display()
+                    );
+                    detector
+                }
+            };
+            model.save(&out)?;
+            println!("wrote {}", out.display());
+        }
+        From::Safetensors {
+            config,
+            weights,
+            out,
+        } => {
+            let mut model = Model::new(read_config(&config)?, 0)?;
+            let bytes = AlignedBytes::read(&weights)
+                .with_context(|| format!("reading {}", weights.display()))?;
+            let reader = SafetensorsReader::parse(bytes.as_bytes())
+                .with_context(|| format!("{}", weights.display()))?;
+            load_tensors(&mut model.network, reader.tensors(), true, |_| false).with_context(
+                || format!("{} does not fit {}", weights.display(), config.display()),
+            )?;
+            model.save(&out)?;
+            println!(
+                "wrote {} ({} parameters)",
+                out.display(),
+                model.network.parameter_count()
+            );
+        }
+    }
+    Ok(())
+}
+
+pub fn export(args: ExportArgs) -> anyhow::Result<()> {
+    match args.to {
+        To::Safetensors { weights, out } => {
+            let model = Model::load(&weights)?;
+            let tensors = to_tensors(&model.network);
+            let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
+            let metadata = BTreeMap::from([
+                ("format".to_string(), "anchordist".to_string()),
+                ("config".to_string(), model.config.to_cfg()),
+            ]);
+            safetensors::save(&out, &views, &metadata)
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!("wrote {} ({} tensors)", out.display(), views.len());
+        }
+    }
+    Ok(())
+}

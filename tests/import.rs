@@ -1,0 +1,185 @@
+//! `anchordist import` / `export` end to end: a Darknet classifier, its backbone copied into a
+//! detector, and a safetensors round trip.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anchordist::config::ModelConfig;
+use anchordist::model::Model;
+use anchordist::network::{Network, NetworkSpec};
+use anchordist::rng::Rng;
+use anchordist::weights::to_darknet;
+use weights_format::DarknetHeader;
+
+fn anchordist(args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ),
+    )
+}
+
+fn temp_dir() -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("anchordist-import-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn darknet_classifier_backbone_and_safetensors() {
+    let dir = temp_dir();
+    // A darknet19 classifier at width 1/8, with random weights, as Darknet would store it.
+    let config = ModelConfig {
+        width: 64,
+        height: 64,
+        channels: 3,
+        network: NetworkSpec::darknet19_classifier(10, 0.125),
+        head: None,
+        darknet_net_options: Vec::new(),
+        darknet_output: Vec::new(),
+    };
+    let cfg = dir.join("darknet19-small.cfg");
+    std::fs::write(&cfg, config.to_cfg()).unwrap();
+    let mut classifier = Network::new(config.network.clone(), 1).unwrap();
+    let mut rng = Rng::new(2);
+    for t in classifier.named_tensors_mut() {
+        let positive = t.name.ends_with("running_var");
+        t.values.iter_mut().for_each(|v| {
+            *v = if positive {
+                rng.range(0.5, 1.5)
+            } else {
+                rng.range(-0.3, 0.3)
+            } as f32
+        });
+    }
+    let header = DarknetHeader {
+        major: 0,
+        minor: 2,
+        revision: 0,
+        seen: 1000,
+    };
+    let weights = dir.join("darknet19-small.weights");
+    std::fs::write(&weights, to_darknet(&classifier, &header).unwrap()).unwrap();
+
+    let imported = dir.join("classifier.adw");
+    let (ok, out) = anchordist(&[
+        "import",
+        "darknet",
+        "--cfg",
+        s(&cfg),
+        "--weights",
+        s(&weights),
+        "--out",
+        s(&imported),
+    ]);
+    assert!(ok, "{out}");
+    let model = Model::load(&imported).unwrap();
+    for (a, b) in model
+        .network
+        .named_tensors()
+        .iter()
+        .zip(classifier.named_tensors())
+    {
+        assert_eq!(a.name, b.name);
+        assert_eq!(a.values, b.values, "{}", a.name);
+    }
+
+    // The backbone into the shipped width-1/8 detector.
+    let detector_cfg = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/anchordist-mult0.125-416x128.cfg"
+    ));
+    let detector = dir.join("detector.adw");
+    let (ok, out) = anchordist(&[
+        "import",
+        "darknet",
+        "--cfg",
+        s(&cfg),
+        "--weights",
+        s(&weights),
+        "--backbone-into",
+        s(detector_cfg),
+        "--out",
+        s(&detector),
+    ]);
+    assert!(ok, "{out}");
+    assert!(out.contains("copied 90 backbone tensors"), "{out}");
+    let detector_model = Model::load(&detector).unwrap();
+    let source = classifier.named_tensors();
+    let copied = detector_model
+        .network
+        .named_tensors()
+        .into_iter()
+        .filter(|t| t.name.starts_with("backbone."))
+        .inspect(|t| {
+            assert_eq!(
+                source.iter().find(|s| s.name == t.name).unwrap().values,
+                t.values
+            )
+        })
+        .count();
+    assert_eq!(copied, 90);
+
+    // safetensors out and back in.
+    let st = dir.join("detector.safetensors");
+    let (ok, out) = anchordist(&[
+        "export",
+        "safetensors",
+        "--weights",
+        s(&detector),
+        "--out",
+        s(&st),
+    ]);
+    assert!(ok, "{out}");
+    let back = dir.join("back.adw");
+    let (ok, out) = anchordist(&[
+        "import",
+        "safetensors",
+        "--config",
+        s(detector_cfg),
+        "--weights",
+        s(&st),
+        "--out",
+        s(&back),
+    ]);
+    assert!(ok, "{out}");
+    let back_model = Model::load(&back).unwrap();
+    for (a, b) in back_model
+        .network
+        .named_tensors()
+        .iter()
+        .zip(detector_model.network.named_tensors())
+    {
+        assert_eq!((&a.name, a.values), (&b.name, b.values));
+    }
+
+    // A weights file for another network: an error naming both files.
+    let (ok, out) = anchordist(&[
+        "import",
+        "darknet",
+        "--cfg",
+        s(detector_cfg),
+        "--weights",
+        s(&weights),
+        "--out",
+        s(&dir.join("x.adw")),
+    ]);
+    assert!(!ok);
+    assert!(
+        out.contains("darknet19-small.weights") && out.contains("anchordist-mult0.125-416x128.cfg"),
+        "{out}"
+    );
+    assert!(!dir.join("x.adw").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
