@@ -10,9 +10,9 @@ use std::path::{Path, PathBuf};
 
 use crate::config::{ConfigError, ModelConfig};
 use crate::network::{Network, SpecError};
-use crate::weights::{load_tensors, to_tensors, WeightsError};
+use crate::weights::{load_tensors, to_tensors_as, WeightsError};
 use weights_format::checkpoint::split_optim_name;
-use weights_format::{AdwError, AdwReader, AlignedBytes, Anchor, NonFinite, WeightFile};
+use weights_format::{AdwError, AdwReader, AlignedBytes, Anchor, DType, NonFinite, WeightFile};
 
 /// Why a model could not be built, loaded or saved.
 #[derive(Debug, thiserror::Error)]
@@ -87,8 +87,14 @@ impl Model {
         Ok(Self { config, network })
     }
 
-    /// The container holding this model: configuration text, anchors and tensors.
+    /// The container holding this model: configuration text, anchors and f32 tensors.
     pub fn to_weight_file(&self) -> WeightFile {
+        self.to_weight_file_as(DType::F32)
+    }
+
+    /// [`Model::to_weight_file`] with the tensors stored as `dtype` (F16 or BF16 halve the
+    /// file; loading widens them back to f32).
+    pub fn to_weight_file_as(&self, dtype: DType) -> WeightFile {
         let mut file = WeightFile::new(self.config.to_cfg());
         if let Some(head) = &self.config.head {
             file.anchors = head
@@ -102,7 +108,7 @@ impl Model {
                 })
                 .collect();
         }
-        file.tensors = to_tensors(&self.network);
+        file.tensors = to_tensors_as(&self.network, dtype);
         file
     }
 

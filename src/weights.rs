@@ -4,7 +4,7 @@
 //! copying darknet19's backbone from the ImageNet classifier into a detector.
 
 use crate::network::{Layer, Network};
-use weights_format::{DarknetError, DarknetHeader, DarknetWeights, Tensor, TensorView};
+use weights_format::{DType, DarknetError, DarknetHeader, DarknetWeights, Tensor, TensorView};
 
 /// Why weights could not be loaded into a network.
 #[derive(Debug, thiserror::Error)]
@@ -50,9 +50,17 @@ pub enum WeightsError {
 
 /// Every tensor of the network as an f32 container tensor.
 pub fn to_tensors(net: &Network) -> Vec<Tensor> {
+    to_tensors_as(net, DType::F32)
+}
+
+/// Every tensor of the network stored as `dtype` (F32, F16 or BF16; rounded to nearest).
+pub fn to_tensors_as(net: &Network, dtype: DType) -> Vec<Tensor> {
     net.named_tensors()
         .into_iter()
-        .map(|t| Tensor::from_f32(t.name, t.shape, t.values).expect("shape matches values"))
+        .map(|t| {
+            Tensor::from_f32_as(t.name, t.shape, t.values, dtype)
+                .expect("a float dtype and matching shape")
+        })
         .collect()
 }
 

@@ -109,3 +109,64 @@ fn corrupt_and_mismatched_files_are_clear_errors() {
         .to_string();
     assert!(e.contains("/nonexistent/m.adw"), "{e}");
 }
+
+#[test]
+fn a_model_stored_as_f16_keeps_its_outputs_within_a_tolerance() {
+    let mut model = small_model();
+    let x = Tensor::from_vec(
+        [1, 3, 128, 416],
+        (0..3 * 128 * 416).map(|i| (i % 23) as f32 / 23.0).collect(),
+    )
+    .unwrap();
+    let threads = Threads::single();
+    let want = model
+        .network
+        .forward(&threads, &x, Mode::Inference)
+        .unwrap()
+        .clone();
+    for dtype in [weights_format::DType::F16, weights_format::DType::BF16] {
+        let bytes = model.to_weight_file_as(dtype).to_bytes().unwrap();
+        assert!(bytes.len() < model.to_weight_file().to_bytes().unwrap().len() * 6 / 10);
+        let mut half = Model::from_bytes(&bytes).unwrap();
+        let got = half.network.forward(&threads, &x, Mode::Inference).unwrap();
+        let scale = want.data().iter().map(|v| v.abs()).fold(0.0, f32::max);
+        let err = got
+            .data()
+            .iter()
+            .zip(want.data())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max)
+            / scale;
+        // f16 keeps 11 significant bits, bf16 8: through 23 layers the output moves by about
+        // that many bits' worth, relative to the output's scale.
+        let tolerance = if dtype == weights_format::DType::F16 {
+            5e-3
+        } else {
+            5e-2
+        };
+        assert!(
+            err < tolerance,
+            "{dtype:?}: max error {err} of the output scale {scale}"
+        );
+    }
+}
+
+#[test]
+fn a_tensor_whose_shape_disagrees_with_the_cfg_is_named() {
+    let model = small_model();
+    let mut file = model.to_weight_file();
+    let i = file
+        .tensors
+        .iter()
+        .position(|t| t.name() == "head.3.conv.bias")
+        .unwrap();
+    file.tensors[i] =
+        weights_format::Tensor::from_f32("head.3.conv.bias", vec![31], &[0.0; 31]).unwrap();
+    let e = Model::from_bytes(&file.to_bytes().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("head.3.conv.bias") && e.contains("[31]") && e.contains("[30]"),
+        "{e}"
+    );
+}
