@@ -7,6 +7,7 @@
 pub mod anchors;
 pub mod config;
 pub mod data;
+pub mod detector;
 pub mod draw;
 pub mod eval;
 pub mod files;

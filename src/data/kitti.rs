@@ -91,6 +91,22 @@ impl ObjectClass {
         Self::ALL.into_iter().find(|c| c.name() == name)
     }
 
+    /// Mean 3D height in metres over KITTI's 7481 training label files (used to place a
+    /// detection's 3D centre from a distance measured to its bottom; METHOD.md §3). DontCare
+    /// has none; it gets the Car value.
+    pub fn mean_height(self) -> f64 {
+        match self {
+            ObjectClass::Car | ObjectClass::DontCare => 1.526,
+            ObjectClass::Van => 2.207,
+            ObjectClass::Truck => 3.252,
+            ObjectClass::Pedestrian => 1.761,
+            ObjectClass::PersonSitting => 1.275,
+            ObjectClass::Cyclist => 1.737,
+            ObjectClass::Tram => 3.529,
+            ObjectClass::Misc => 1.907,
+        }
+    }
+
     /// The name as written in KITTI's files.
     pub fn name(self) -> &'static str {
         match self {

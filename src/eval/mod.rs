@@ -1,4 +1,5 @@
 //! Evaluation: the depth metrics of METHOD.md §7 and detection metrics.
 
+pub mod evaluate;
 pub mod metrics;
 pub mod protocol;

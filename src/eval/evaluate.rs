@@ -1,0 +1,316 @@
+//! Evaluation of a detector's outputs against a batch's targets under both protocols,
+//! accumulated image by image.
+
+use std::collections::BTreeMap;
+
+use super::metrics::{depth_metrics, detection_metrics, DepthMetrics, DetectionMetrics};
+use super::protocol::{associate, match_detections, Difficulty, EvalObject, EvalPrediction};
+use crate::data::kitti::ObjectClass;
+use crate::data::loader::ImageTargets;
+use crate::head::ciou::CentreBox;
+use crate::head::decode::{decode_image, Prediction};
+use crate::head::position::centre_from_ray;
+use crate::head::HeadConfig;
+use crate::tensor::Tensor;
+
+/// Scores above which decoded predictors enter the AP computation.
+pub const AP_MIN_SCORE: f64 = 0.01;
+
+/// What an evaluation reports.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct EvalReport {
+    /// Images evaluated.
+    pub images: usize,
+    /// Association protocol: every ground-truth object with its cell's best predictor.
+    pub association: DepthMetrics,
+    /// Detection protocol per KITTI difficulty: precision, recall and AP at IoU 0.5, and the
+    /// depth metrics over the matched pairs.
+    pub detection: BTreeMap<String, (DetectionMetrics, DepthMetrics)>,
+    /// `(true depth, estimated depth)` of every associated object (for error-against-distance
+    /// figures).
+    #[serde(skip)]
+    pub association_pairs: Vec<(f64, f64)>,
+}
+
+/// Accumulates evaluations over images.
+#[derive(Debug, Clone)]
+pub struct Evaluator {
+    /// Detections of at least this score count for precision and recall.
+    pub operating_threshold: f64,
+    /// Same-class boxes overlapping more than this are suppressed.
+    pub nms_iou: f64,
+    /// Matching IoU of the detection protocol.
+    pub match_iou: f64,
+    images: usize,
+    association: Vec<(f64, f64)>,
+    scored: BTreeMap<Difficulty, (Vec<(f64, bool)>, usize, Vec<(f64, f64)>)>,
+}
+
+impl Default for Evaluator {
+    fn default() -> Self {
+        Self {
+            operating_threshold: 0.5,
+            nms_iou: 0.45,
+            match_iou: 0.5,
+            images: 0,
+            association: Vec::new(),
+            scored: BTreeMap::new(),
+        }
+    }
+}
+
+fn centre_box(b: &crate::data::kitti::BBox) -> CentreBox {
+    CentreBox {
+        x: (b.left as f64 + b.right as f64) / 2.0,
+        y: (b.top as f64 + b.bottom as f64) / 2.0,
+        w: (b.right - b.left) as f64,
+        h: (b.bottom - b.top) as f64,
+    }
+}
+
+impl Evaluator {
+    fn to_eval(
+        pred: &Prediction,
+        head: &HeadConfig,
+        targets: &ImageTargets,
+        input: (usize, usize),
+    ) -> EvalPrediction {
+        let name = head
+            .classes
+            .get(pred.class)
+            .map(String::as_str)
+            .unwrap_or("Car");
+        let class_height = ObjectClass::parse(name)
+            .unwrap_or(ObjectClass::Car)
+            .mean_height();
+        let (u, v) = (
+            pred.bbox.x * input.0 as f64 - 0.5,
+            pred.bbox.y * input.1 as f64 - 0.5,
+        );
+        EvalPrediction {
+            cell: pred.cell,
+            bbox: pred.bbox,
+            centre: centre_from_ray(
+                &targets.intrinsics,
+                u,
+                v,
+                pred.distance,
+                head.distance_to,
+                class_height,
+            ),
+            score: pred.score,
+        }
+    }
+
+    /// Adds image `b` of the network output `y` with its targets.
+    pub fn add_image(
+        &mut self,
+        y: &Tensor,
+        b: usize,
+        head: &HeadConfig,
+        targets: &ImageTargets,
+        input: (usize, usize),
+    ) {
+        self.images += 1;
+        let scale_to_original = targets.original_size.1 as f64 / input.1 as f64;
+        let objects: Vec<EvalObject> = targets
+            .objects
+            .iter()
+            .map(|t| {
+                let height_px = (t.bbox.bottom - t.bbox.top) as f64 * scale_to_original;
+                let location = t.location.map(f64::from);
+                EvalObject {
+                    bbox: centre_box(&t.bbox_normalised),
+                    centre: [
+                        location[0],
+                        location[1] - t.dimensions.height as f64 / 2.0,
+                        location[2],
+                    ],
+                    difficulty: Difficulty::of(height_px, t.occluded, t.truncated as f64),
+                }
+            })
+            .collect();
+        // Association: every predictor, unthresholded.
+        let mut all = Vec::with_capacity(y.h() * y.w() * head.predictors());
+        for i in 0..y.h() {
+            for j in 0..y.w() {
+                for p in 0..head.predictors() {
+                    let pred = crate::head::decode::decode_one(y, head, b, i, j, p);
+                    all.push(Self::to_eval(&pred, head, targets, input));
+                }
+            }
+        }
+        for (o, p) in associate(&objects, &all, (y.h(), y.w())) {
+            self.association
+                .push((objects[o].centre[2], all[p].centre[2]));
+        }
+        // Detection: thresholded for AP, suppressed, matched per level.
+        let detections: Vec<EvalPrediction> = decode_image(y, head, b, AP_MIN_SCORE, self.nms_iou)
+            .iter()
+            .map(|p| Self::to_eval(p, head, targets, input))
+            .collect();
+        let ignore: Vec<CentreBox> = targets.ignore_normalised.iter().map(centre_box).collect();
+        for level in Difficulty::ALL {
+            let m = match_detections(&objects, &detections, &ignore, level, self.match_iou);
+            let entry = self.scored.entry(level).or_default();
+            entry.0.extend(m.scored);
+            entry.1 += m.objects;
+            for (o, d) in m.matches {
+                if detections[d].score >= self.operating_threshold {
+                    entry
+                        .2
+                        .push((objects[o].centre[2], detections[d].centre[2]));
+                }
+            }
+        }
+    }
+
+    /// The report over every image added.
+    pub fn report(&self) -> EvalReport {
+        EvalReport {
+            images: self.images,
+            association: depth_metrics(self.association.iter().copied()),
+            detection: self
+                .scored
+                .iter()
+                .map(|(level, (scored, objects, pairs))| {
+                    (
+                        level.name().to_string(),
+                        (
+                            detection_metrics(scored.clone(), *objects, self.operating_threshold),
+                            depth_metrics(pairs.iter().copied()),
+                        ),
+                    )
+                })
+                .collect(),
+            association_pairs: self.association.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::anchors::DistanceFormat;
+    use crate::config::{Assignment, DistancePrior};
+    use crate::data::geometry::{object_distance, DistanceTo, Intrinsics};
+    use crate::data::kitti::{BBox, Dimensions};
+    use crate::data::loader::Target;
+    use crate::head::loss::assign;
+    use crate::head::loss::GroundTruth;
+
+    fn logit(p: f64) -> f32 {
+        (p / (1.0 - p)).ln() as f32
+    }
+
+    /// A network output whose assigned predictor decodes exactly to each target (and every
+    /// other predictor to background), to check the protocols on a perfect detector.
+    #[test]
+    fn a_perfect_output_scores_perfectly() {
+        let head = HeadConfig {
+            format: DistanceFormat::Squared,
+            anchor_distances: vec![10.0, 30.0],
+            prior_boxes: vec![[0.3, 0.4], [0.1, 0.15]],
+            classes: vec!["Car".into()],
+            assignment: Assignment::AnchorDistance,
+            distance_prior: DistancePrior::Anchor,
+            distance_to: DistanceTo::BottomCentre,
+        };
+        let (w, h) = (416usize, 128usize);
+        let camera = Intrinsics {
+            fx: 240.0,
+            fy: 240.0,
+            cx: 207.5,
+            cy: 63.5,
+        };
+        let dims = Dimensions {
+            height: 1.5,
+            width: 1.6,
+            length: 3.9,
+        };
+        let mut objects = Vec::new();
+        for location in [[-4.0f32, 1.65, 12.0], [3.0, 1.65, 28.0]] {
+            let c = [
+                location[0] as f64,
+                location[1] as f64 - 0.75,
+                location[2] as f64,
+            ];
+            let [u, v] = camera.project(c).unwrap();
+            let (bw, bh) = (60.0 / c[2] * 15.0, 40.0 / c[2] * 15.0);
+            let norm = BBox {
+                left: ((u + 0.5 - bw / 2.0) / w as f64) as f32,
+                top: ((v + 0.5 - bh / 2.0) / h as f64) as f32,
+                right: ((u + 0.5 + bw / 2.0) / w as f64) as f32,
+                bottom: ((v + 0.5 + bh / 2.0) / h as f64) as f32,
+            };
+            let px = BBox {
+                left: norm.left * w as f32,
+                top: norm.top * h as f32,
+                right: norm.right * w as f32,
+                bottom: norm.bottom * h as f32,
+            };
+            objects.push(Target {
+                class: ObjectClass::Car,
+                bbox: px,
+                bbox_normalised: norm,
+                distance: object_distance(location.map(f64::from), 1.5, DistanceTo::BottomCentre)
+                    as f32,
+                depth: location[2],
+                location,
+                dimensions: dims,
+                rotation_y: 0.0,
+                truncated: 0.0,
+                occluded: 0,
+            });
+        }
+        let targets = ImageTargets {
+            frame: "0".into(),
+            objects,
+            ignore: vec![],
+            ignore_normalised: vec![],
+            intrinsics: camera,
+            projection: [0.0; 12],
+            original_size: (w as u32 * 3, h as u32 * 3),
+            augmentation: Default::default(),
+        };
+        let (gh, gw) = (h / 32, w / 32);
+        let per = head.values_per_predictor();
+        let mut y = Tensor::zeros([1, head.output_channels(), gh, gw]);
+        // Background everywhere: objectness logit -10.
+        for p in 0..2 {
+            y.data_mut()[(p * per + 5) * gh * gw..(p * per + 6) * gh * gw].fill(-10.0);
+        }
+        for t in &targets.objects {
+            let b = centre_box(&t.bbox_normalised);
+            let gt = GroundTruth {
+                bbox: b,
+                distance: t.distance as f64,
+                class: 0,
+            };
+            let [i, j, p] = assign(&head, gh, gw, &gt);
+            let at = |c: usize| (p * per + c) * gh * gw + i * gw + j;
+            let d = y.data_mut();
+            d[at(0)] = logit(b.x * gw as f64 - j as f64);
+            d[at(1)] = logit(b.y * gh as f64 - i as f64);
+            d[at(2)] = (b.w / head.prior_boxes[p][0]).ln() as f32;
+            d[at(3)] = (b.h / head.prior_boxes[p][1]).ln() as f32;
+            d[at(4)] = (t.distance as f64 / head.anchor_distances[p]).ln() as f32;
+            d[at(5)] = 10.0;
+        }
+        let mut eval = Evaluator::default();
+        eval.add_image(&y, 0, &head, &targets, (w, h));
+        let r = eval.report();
+        assert_eq!(r.association.count, 2);
+        assert!(
+            r.association.abs_rel < 1e-4 && r.association.delta1 == 1.0,
+            "{:?}",
+            r.association
+        );
+        let (det, depth) = &r.detection["hard"];
+        assert_eq!((det.precision, det.recall, det.objects), (1.0, 1.0, 2));
+        assert!(
+            (det.ap - 1.0).abs() < 1e-12 && depth.count == 2 && depth.abs_rel < 1e-4,
+            "{det:?} {depth:?}"
+        );
+    }
+}
