@@ -43,7 +43,18 @@ pub struct Evaluator {
     pub match_iou: f64,
     images: usize,
     association: Vec<(f64, f64)>,
-    scored: BTreeMap<Difficulty, (Vec<(f64, bool)>, usize, Vec<(f64, f64)>)>,
+    levels: BTreeMap<Difficulty, LevelTally>,
+}
+
+/// What the detection protocol gathers for one difficulty level.
+#[derive(Debug, Clone, Default)]
+struct LevelTally {
+    /// `(score, true positive)` of every counted detection.
+    scored: Vec<(f64, bool)>,
+    /// Objects of the level.
+    objects: usize,
+    /// `(true, estimated)` depths of matches at the operating threshold.
+    depths: Vec<(f64, f64)>,
 }
 
 impl Default for Evaluator {
@@ -54,7 +65,7 @@ impl Default for Evaluator {
             match_iou: 0.5,
             images: 0,
             association: Vec::new(),
-            scored: BTreeMap::new(),
+            levels: BTreeMap::new(),
         }
     }
 }
@@ -171,14 +182,18 @@ impl Evaluator {
             images: self.images,
             association: depth_metrics(self.association.iter().copied()),
             detection: self
-                .scored
+                .levels
                 .iter()
-                .map(|(level, (scored, objects, pairs))| {
+                .map(|(level, t)| {
                     (
                         level.name().to_string(),
                         (
-                            detection_metrics(scored.clone(), *objects, self.operating_threshold),
-                            depth_metrics(pairs.iter().copied()),
+                            detection_metrics(
+                                t.scored.clone(),
+                                t.objects,
+                                self.operating_threshold,
+                            ),
+                            depth_metrics(t.depths.iter().copied()),
                         ),
                     )
                 })
