@@ -163,13 +163,13 @@ impl Evaluator {
         let ignore: Vec<CentreBox> = targets.ignore_normalised.iter().map(centre_box).collect();
         for level in Difficulty::ALL {
             let m = match_detections(&objects, &detections, &ignore, level, self.match_iou);
-            let entry = self.scored.entry(level).or_default();
-            entry.0.extend(m.scored);
-            entry.1 += m.objects;
+            let tally = self.levels.entry(level).or_default();
+            tally.scored.extend(m.scored);
+            tally.objects += m.objects;
             for (o, d) in m.matches {
                 if detections[d].score >= self.operating_threshold {
-                    entry
-                        .2
+                    tally
+                        .depths
                         .push((objects[o].centre[2], detections[d].centre[2]));
                 }
             }
