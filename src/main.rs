@@ -28,6 +28,8 @@ enum Command {
     Import(cli::import::ImportArgs),
     /// Models to safetensors.
     Export(cli::import::ExportArgs),
+    /// Trains a detector: Adam, checkpoints, validation, resume.
+    Train(cli::train::Args),
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
     /// Statistics and contact sheets of a dataset in KITTI layout.
@@ -44,6 +46,7 @@ fn main() -> std::process::ExitCode {
         Command::Config(args) => cli::config::run(args),
         Command::Import(args) => cli::import::import(args),
         Command::Export(args) => cli::import::export(args),
+        Command::Train(args) => cli::train::run(args, &threads),
         Command::Bench(args) => cli::bench::run(args, &threads),
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, &threads),

@@ -6,3 +6,4 @@ pub mod config;
 pub mod dataset;
 pub mod import;
 pub mod synth;
+pub mod train;

@@ -1,0 +1,492 @@
+//! The training loop: epochs of batches through [`train_step`], a metrics log, validation,
+//! and checkpoints written atomically that a later run resumes from exactly.
+//!
+//! A run's folder holds `last.adw` (the latest checkpoint: model, Adam's moments, step,
+//! position in the epoch), `best.adw` (the checkpoint of the best validation so far, by
+//! AbsRel under the association protocol), `model.adw` (the final model) and
+//! `metrics.jsonl` (one JSON object per step and per validation).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use super::optim::{Adam, AdamConfig};
+use super::step::{ground_truth, train_step, StepError};
+use crate::data::kitti::{DataError, ObjectClass};
+use crate::data::loader::{Loader, LoaderError};
+use crate::eval::evaluate::{EvalReport, Evaluator};
+use crate::head::loss::{loss, LossTerms, LossWeights};
+use crate::layers::Mode;
+use crate::model::{Model, ModelError};
+use crate::tensor::Tensor;
+use crate::Threads;
+use weights_format::checkpoint::{optim_name, TrainState};
+use weights_format::{AdwReader, AlignedBytes, MetaRef, MetaValue, Tensor as FileTensor};
+
+/// Metadata key: the index of the next batch of the current epoch.
+pub const BATCH_IN_EPOCH: &str = "train.batch_in_epoch";
+
+/// How to train.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainOptions {
+    /// Epochs to train in all (a resumed run counts those already done).
+    pub epochs: u64,
+    /// The optimiser.
+    pub adam: AdamConfig,
+    /// Loss weights.
+    pub weights: LossWeights,
+    /// Steps between checkpoints (and at the end of every epoch).
+    pub checkpoint_every: u64,
+    /// Steps between validations (0: at the end of every epoch only).
+    pub val_every: u64,
+    /// Fault injection for tests of the recovery path: the loss of this step is made NaN.
+    pub inject_nan_at: Option<u64>,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self {
+            epochs: 10,
+            adam: AdamConfig::default(),
+            weights: LossWeights::default(),
+            checkpoint_every: 200,
+            val_every: 0,
+            inject_nan_at: None,
+        }
+    }
+}
+
+/// One step, as reported to the caller and the log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReport {
+    /// Steps taken so far, this one included.
+    pub step: u64,
+    /// The epoch.
+    pub epoch: u64,
+    /// The loss terms.
+    pub terms: LossTerms,
+    /// The learning rate used.
+    pub learning_rate: f32,
+    /// Images in the batch.
+    pub images: usize,
+    /// Wall time of the step (data wait included), seconds.
+    pub seconds: f64,
+}
+
+/// What the loop tells its caller as it goes.
+#[derive(Debug)]
+pub enum Event<'a> {
+    /// Training (re)starts at this step of this many in all.
+    Start {
+        /// First step.
+        step: u64,
+        /// Steps of the whole run.
+        total: u64,
+    },
+    /// A step finished.
+    Step(&'a StepReport),
+    /// A validation finished.
+    Validation {
+        /// At step.
+        step: u64,
+        /// Validation loss per image.
+        loss: f64,
+        /// Metrics.
+        report: &'a EvalReport,
+    },
+    /// A checkpoint was written.
+    Checkpoint(&'a Path),
+}
+
+/// Why training stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The loss became NaN or infinite; the last checkpoint is intact.
+    #[error("step {step}: the loss is not finite ({terms:?}); training stopped, the last good checkpoint is {checkpoint}")]
+    NonFinite {
+        /// The step that failed.
+        step: u64,
+        /// Its loss terms.
+        terms: LossTerms,
+        /// The last good checkpoint.
+        checkpoint: String,
+    },
+    /// Bad data (in strict mode).
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// The loader could not start.
+    #[error(transparent)]
+    Loader(#[from] LoaderError),
+    /// A model or checkpoint file.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A checkpoint that is not one, or of another model.
+    #[error("{path}: {message}")]
+    Checkpoint {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The run folder or its log.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The system's error.
+        source: std::io::Error,
+    },
+    /// Shapes disagree (a model and data that do not fit).
+    #[error(transparent)]
+    Shape(#[from] crate::tensor::ShapeError),
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The classes of a model's head, as KITTI classes.
+pub fn head_classes(model: &Model) -> Vec<ObjectClass> {
+    model
+        .config
+        .head
+        .as_ref()
+        .map(|h| {
+            h.classes
+                .iter()
+                .filter_map(|c| ObjectClass::parse(c))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn write_checkpoint(
+    model: &Model,
+    adam: &Adam,
+    epoch: u64,
+    batch_in_epoch: u64,
+    path: &Path,
+) -> Result<(), TrainError> {
+    let mut file = model.to_weight_file();
+    let mut net = model.network.clone();
+    for ((p, m), v) in net
+        .parameters()
+        .iter()
+        .zip(&adam.first_moments)
+        .zip(&adam.second_moments)
+    {
+        let shape = vec![m.len()];
+        for (slot, values) in [("adam_m", m), ("adam_v", v)] {
+            file.tensors.push(
+                FileTensor::from_f32(optim_name(slot, &p.name), shape.clone(), values)
+                    .expect("shape fits"),
+            );
+        }
+    }
+    let state = TrainState {
+        step: adam.step,
+        epoch,
+        rng_state: Vec::new(),
+        learning_rate: adam.learning_rate() as f64,
+    };
+    state.store(&mut file);
+    file.metadata
+        .insert(BATCH_IN_EPOCH.into(), MetaValue::U64(batch_in_epoch));
+    file.save(path).map_err(|e| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// Loads a checkpoint: the model, the optimiser's state and the position `(epoch, batch)`.
+pub fn read_checkpoint(
+    path: &Path,
+    adam_config: AdamConfig,
+) -> Result<(Model, Adam, u64, u64), TrainError> {
+    let bytes = AlignedBytes::read(path).map_err(io(path))?;
+    let fail = |message: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
+    let reader = AdwReader::parse(bytes.as_bytes()).map_err(|e| fail(e.to_string()))?;
+    let model = Model::from_adw(&reader, &path.display().to_string())?;
+    let state = TrainState::from_reader(&reader).map_err(|e| fail(e.to_string()))?;
+    let batch = match reader.meta(BATCH_IN_EPOCH) {
+        Some(MetaRef::U64(b)) => b,
+        _ => {
+            return Err(fail(format!(
+                "no `{BATCH_IN_EPOCH}`: not a checkpoint of `anchordist train`"
+            )))
+        }
+    };
+    let mut adam = Adam::new(adam_config);
+    adam.step = state.step;
+    let mut net = model.network.clone();
+    for p in net.parameters() {
+        for (slot, moments) in [
+            ("adam_m", &mut adam.first_moments),
+            ("adam_v", &mut adam.second_moments),
+        ] {
+            let name = optim_name(slot, &p.name);
+            let view = reader
+                .tensor(&name)
+                .ok_or_else(|| fail(format!("optimiser tensor `{name}` is missing")))?;
+            let values = view.to_f32().map_err(|e| fail(format!("`{name}`: {e}")))?;
+            if values.len() != p.values.len() {
+                return Err(fail(format!(
+                    "`{name}` has {} values for {} parameters",
+                    values.len(),
+                    p.values.len()
+                )));
+            }
+            moments.push(values.into_owned());
+        }
+    }
+    Ok((model, adam, state.epoch, batch))
+}
+
+/// Validation loss per image and metrics over one pass of `val`.
+pub fn validate(
+    model: &mut Model,
+    threads: &Threads,
+    val: &Loader,
+    weights: &LossWeights,
+) -> Result<(f64, EvalReport), TrainError> {
+    let head = model.config.head.clone().expect("a detector");
+    let classes = head_classes(model);
+    let mut evaluator = Evaluator::default();
+    let (mut total, mut images) = (0.0, 0usize);
+    let mut grad = Tensor::default();
+    for batch in val.epoch(0)? {
+        let batch = batch?;
+        let y = model
+            .network
+            .forward(threads, &batch.images, Mode::Inference)?;
+        let truth = ground_truth(&batch.targets, &classes);
+        total += loss(y, &truth, &head, weights, &mut grad)?.total() * truth.len() as f64;
+        images += truth.len();
+        let input = (batch.size.width() as usize, batch.size.height() as usize);
+        for (b, t) in batch.targets.iter().enumerate() {
+            evaluator.add_image(y, b, &head, t, input);
+        }
+    }
+    Ok((total / images.max(1) as f64, evaluator.report()))
+}
+
+fn log_line(
+    log: &mut std::fs::File,
+    path: &Path,
+    value: serde_json::Value,
+) -> Result<(), TrainError> {
+    writeln!(log, "{value}").map_err(io(path))
+}
+
+/// Drops log lines of steps after `step` (written after the checkpoint a run resumes from).
+fn truncate_log(path: &Path, step: u64) -> Result<(), TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: String = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v["step"].as_u64())
+                .is_some_and(|s| s <= step)
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    crate::files::write_atomic(path, kept.as_bytes()).map_err(io(path))
+}
+
+/// Validates, logs, keeps `best.adw` when AbsRel improves; returns the loss and report.
+#[allow(clippy::too_many_arguments)]
+fn validate_and_keep_best(
+    model: &mut Model,
+    threads: &Threads,
+    val: &Loader,
+    options: &TrainOptions,
+    log: &mut std::fs::File,
+    log_path: &Path,
+    best: &mut f64,
+    adam: &Adam,
+    position: (u64, u64),
+    out: &Path,
+) -> Result<(f64, EvalReport), TrainError> {
+    let (val_loss, report) = validate(model, threads, val, &options.weights)?;
+    let a = &report.association;
+    log_line(
+        log,
+        log_path,
+        serde_json::json!({"kind": "val", "step": adam.step, "loss": val_loss, "delta1": a.delta1,
+            "abs_rel": a.abs_rel, "rmse": a.rmse, "detection": report.detection}),
+    )?;
+    if a.count > 0 && a.abs_rel < *best {
+        *best = a.abs_rel;
+        write_checkpoint(model, adam, position.0, position.1, &out.join("best.adw"))?;
+    }
+    Ok((val_loss, report))
+}
+
+/// Trains `model` on `train`, validating on `val`, writing into `out`; with `resume`,
+/// continues from `out/last.adw` exactly as the uninterrupted run would (same thread count).
+/// Returns the final model's validation report, if any.
+pub fn train(
+    model: &mut Model,
+    threads: &Threads,
+    train: &Loader,
+    val: Option<&Loader>,
+    out: &Path,
+    options: &TrainOptions,
+    resume: bool,
+    mut on_event: impl FnMut(Event<'_>),
+) -> Result<Option<EvalReport>, TrainError> {
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let last = out.join("last.adw");
+    let log_path = out.join("metrics.jsonl");
+    let (mut adam, mut epoch, mut skip) = (Adam::new(options.adam), 0u64, 0u64);
+    if resume {
+        let (m, a, e, b) = read_checkpoint(&last, options.adam)?;
+        if m.config != model.config {
+            return Err(TrainError::Checkpoint {
+                path: last.clone(),
+                message: "the checkpoint is of another model configuration than the one given"
+                    .into(),
+            });
+        }
+        (*model, adam, epoch, skip) = (m, a, e, b);
+        truncate_log(&log_path, adam.step)?;
+    } else if last.exists() {
+        return Err(TrainError::Checkpoint {
+            path: last,
+            message: "a run is already in this folder: pass --resume to continue it, or choose another --out".into(),
+        });
+    }
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .map_err(io(&log_path))?;
+    let classes = head_classes(model);
+    let head = model.config.head.clone().expect("a detector");
+    let per_epoch = train.batches_per_epoch() as u64;
+    on_event(Event::Start {
+        step: adam.step,
+        total: options.epochs * per_epoch,
+    });
+    let mut best = f64::INFINITY;
+    let mut grad = Tensor::default();
+    let mut final_report = None;
+    while epoch < options.epochs {
+        for batch in train.epoch(epoch)? {
+            let batch = batch?;
+            if (batch.index as u64) < skip {
+                continue;
+            }
+            let start = Instant::now();
+            let truth = ground_truth(&batch.targets, &classes);
+            let lr = adam.learning_rate();
+            let mut images = batch.images;
+            if options.inject_nan_at == Some(adam.step + 1) {
+                images.data_mut()[0] = f32::NAN;
+            }
+            let terms = match train_step(
+                &mut model.network,
+                threads,
+                &images,
+                &truth,
+                &head,
+                &options.weights,
+                &mut adam,
+                &mut grad,
+            ) {
+                Ok(terms) => terms,
+                Err(StepError::NonFinite { terms }) => {
+                    return Err(TrainError::NonFinite {
+                        step: adam.step + 1,
+                        terms,
+                        checkpoint: if last.exists() {
+                            last.display().to_string()
+                        } else {
+                            "none yet".into()
+                        },
+                    })
+                }
+                Err(StepError::Shape(e)) => return Err(e.into()),
+            };
+            let report = StepReport {
+                step: adam.step,
+                epoch,
+                terms,
+                learning_rate: lr,
+                images: truth.len(),
+                seconds: start.elapsed().as_secs_f64(),
+            };
+            log_line(
+                &mut log,
+                &log_path,
+                serde_json::json!({"kind": "step", "step": report.step, "epoch": epoch, "loss": terms.total(),
+                    "bbox": terms.bbox, "distance": terms.distance, "objectness": terms.objectness,
+                    "no_objectness": terms.no_objectness, "class": terms.class, "mean_iou": terms.mean_iou,
+                    "lr": lr, "images_per_s": report.images as f64 / report.seconds}),
+            )?;
+            on_event(Event::Step(&report));
+            let next = batch.index as u64 + 1;
+            if options.checkpoint_every > 0 && adam.step % options.checkpoint_every == 0 {
+                write_checkpoint(model, &adam, epoch, next, &last)?;
+                on_event(Event::Checkpoint(&last));
+            }
+            if let Some(val) =
+                val.filter(|_| options.val_every > 0 && adam.step % options.val_every == 0)
+            {
+                let (loss, report) = validate_and_keep_best(
+                    model,
+                    threads,
+                    val,
+                    options,
+                    &mut log,
+                    &log_path,
+                    &mut best,
+                    &adam,
+                    (epoch, next),
+                    out,
+                )?;
+                on_event(Event::Validation {
+                    step: adam.step,
+                    loss,
+                    report: &report,
+                });
+                final_report = Some(report);
+            }
+        }
+        epoch += 1;
+        skip = 0;
+        write_checkpoint(model, &adam, epoch, 0, &last)?;
+        on_event(Event::Checkpoint(&last));
+        if let Some(val) = val.filter(|_| options.val_every == 0) {
+            let (loss, report) = validate_and_keep_best(
+                model,
+                threads,
+                val,
+                options,
+                &mut log,
+                &log_path,
+                &mut best,
+                &adam,
+                (epoch, 0),
+                out,
+            )?;
+            on_event(Event::Validation {
+                step: adam.step,
+                loss,
+                report: &report,
+            });
+            final_report = Some(report);
+        }
+    }
+    model.save(&out.join("model.adw"))?;
+    Ok(final_report)
+}
