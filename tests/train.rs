@@ -1,0 +1,174 @@
+//! Training end to end on a small synthetic dataset: resuming from a checkpoint gives the
+//! same weights as the uninterrupted run, a NaN loss stops the run with its last good
+//! checkpoint intact, and a corrupt checkpoint is a clear error.
+
+use std::path::{Path, PathBuf};
+
+use anchordist::config::ModelConfig;
+use anchordist::data::augment::{AugmentConfig, InputSize};
+use anchordist::data::dataset::{Dataset, DatasetConfig};
+use anchordist::data::loader::{Loader, LoaderConfig};
+use anchordist::data::synth::{write_dataset, DatasetSpec};
+use anchordist::model::Model;
+use anchordist::train::optim::AdamConfig;
+use anchordist::train::trainer::{train, TrainError, TrainOptions};
+use anchordist::Threads;
+
+fn setup(name: &str) -> (PathBuf, Loader, ModelConfig) {
+    let dir = std::env::temp_dir().join(format!("anchordist-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let spec = DatasetSpec {
+        frames: 12,
+        seed: 3,
+        width: 416,
+        height: 128,
+        val_fraction: 0.0,
+    };
+    write_dataset(&dir.join("data"), &spec, &Threads::single(), &|| {}).unwrap();
+    let dataset = Dataset::open(&dir.join("data"), None, DatasetConfig::default()).unwrap();
+    let loader = Loader::new(
+        dataset,
+        LoaderConfig {
+            batch_size: 4,
+            sizes: vec![InputSize::new(416, 128).unwrap()],
+            augment: AugmentConfig::default(),
+            seed: 5,
+            decode_threads: 1,
+            ..LoaderConfig::default()
+        },
+    )
+    .unwrap();
+    let path = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/anchordist-mult0.125-416x128.cfg"
+    ));
+    let config = ModelConfig::from_cfg(&std::fs::read_to_string(path).unwrap()).unwrap();
+    (dir, loader, config)
+}
+
+fn options(epochs: u64) -> TrainOptions {
+    TrainOptions {
+        epochs,
+        adam: AdamConfig {
+            learning_rate: 1e-3,
+            warmup_steps: 2,
+            ..AdamConfig::default()
+        },
+        checkpoint_every: 1,
+        ..TrainOptions::default()
+    }
+}
+
+fn values(model: &Model) -> Vec<u32> {
+    model
+        .network
+        .named_tensors()
+        .iter()
+        .flat_map(|t| t.values.iter().map(|v| v.to_bits()))
+        .collect()
+}
+
+#[test]
+fn resume_after_a_nan_stop_matches_the_uninterrupted_run() {
+    let (dir, loader, config) = setup("resume");
+    let threads = Threads::new(Some(2));
+    // Uninterrupted: 2 epochs of 3 batches.
+    let mut straight = Model::new(config.clone(), 1).unwrap();
+    train(
+        &mut straight,
+        &threads,
+        &loader,
+        None,
+        &dir.join("straight"),
+        &options(2),
+        false,
+        |_| {},
+    )
+    .unwrap();
+
+    // Interrupted by a NaN at step 5 (mid-epoch 1): stops, keeps the step-4 checkpoint.
+    let run = dir.join("interrupted");
+    let mut model = Model::new(config.clone(), 1).unwrap();
+    let nan = TrainOptions {
+        inject_nan_at: Some(5),
+        ..options(2)
+    };
+    let err = train(
+        &mut model,
+        &threads,
+        &loader,
+        None,
+        &run,
+        &nan,
+        false,
+        |_| {},
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, TrainError::NonFinite { step: 5, .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("last.adw"), "{err}");
+    let kept = Model::load(&run.join("last.adw")).unwrap();
+    assert!(values(&kept) != values(&straight));
+    assert!(!run.join("model.adw").exists());
+
+    // Resumed: the same weights as the uninterrupted run, bit for bit.
+    let mut resumed = Model::new(config.clone(), 99).unwrap();
+    train(
+        &mut resumed,
+        &threads,
+        &loader,
+        None,
+        &run,
+        &options(2),
+        true,
+        |_| {},
+    )
+    .unwrap();
+    assert!(
+        values(&resumed) == values(&straight),
+        "resumed weights differ from the uninterrupted run"
+    );
+    let log = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    assert_eq!(
+        log.lines()
+            .filter(|l| l.contains("\"kind\":\"step\""))
+            .count(),
+        6,
+        "{log}"
+    );
+
+    // Starting over in a used folder is refused; a corrupt checkpoint is named.
+    let e = train(
+        &mut Model::new(config.clone(), 1).unwrap(),
+        &threads,
+        &loader,
+        None,
+        &run,
+        &options(2),
+        false,
+        |_| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--resume"), "{e}");
+    let last = run.join("last.adw");
+    let mut bytes = std::fs::read(&last).unwrap();
+    bytes.truncate(bytes.len() - 10);
+    std::fs::write(&last, bytes).unwrap();
+    let e = train(
+        &mut Model::new(config, 1).unwrap(),
+        &threads,
+        &loader,
+        None,
+        &run,
+        &options(3),
+        true,
+        |_| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("last.adw"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
