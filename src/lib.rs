@@ -20,6 +20,7 @@ pub mod rng;
 pub mod tensor;
 pub mod threads;
 pub mod train;
+pub mod visualize;
 pub mod weights;
 
 pub use threads::Threads;

@@ -30,6 +30,8 @@ enum Command {
     Export(cli::import::ExportArgs),
     /// Trains a detector: Adam, checkpoints, validation, resume.
     Train(cli::train::Args),
+    /// Runs a detector on images: detections, annotated and bird's-eye PNGs, KITTI results.
+    Detect(cli::detect::Args),
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
     /// Statistics and contact sheets of a dataset in KITTI layout.
@@ -47,6 +49,7 @@ fn main() -> std::process::ExitCode {
         Command::Import(args) => cli::import::import(args),
         Command::Export(args) => cli::import::export(args),
         Command::Train(args) => cli::train::run(args, &threads),
+        Command::Detect(args) => cli::detect::run(args, &threads),
         Command::Bench(args) => cli::bench::run(args, &threads),
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, &threads),

@@ -205,26 +205,31 @@ fn dataset_stats_finds_the_split_under_the_data_folder() {
     );
 }
 
-/// `ObjectClass::mean_height` is what KITTI's labels say.
+/// `ObjectClass::mean_dimensions` is what KITTI's labels say.
 #[test]
 fn mean_heights_match_the_label_files() {
     let Some(root) = kitti_root() else { return };
-    let mut sums: std::collections::HashMap<String, (f64, usize)> = Default::default();
+    let mut sums: std::collections::HashMap<String, ([f64; 3], usize)> = Default::default();
     for entry in std::fs::read_dir(root.join("training/label_2")).unwrap() {
         let objects = anchordist::data::kitti::read_labels(entry.unwrap().path()).unwrap();
         for o in objects.iter().filter(|o| !o.is_dont_care()) {
             let e = sums.entry(o.class.clone()).or_default();
-            e.0 += o.dimensions.height as f64;
+            let d = &o.dimensions;
+            for (s, v) in e.0.iter_mut().zip([d.height, d.width, d.length]) {
+                *s += v as f64;
+            }
             e.1 += 1;
         }
     }
     for (name, (sum, n)) in sums {
         let class = anchordist::data::kitti::ObjectClass::parse(&name).unwrap();
-        let mean = sum / n as f64;
-        assert!(
-            (class.mean_height() - mean).abs() < 6e-4,
-            "{name}: {} vs {mean}",
-            class.mean_height()
-        );
+        let d = class.mean_dimensions();
+        for (want, s) in [d.height, d.width, d.length].into_iter().zip(sum) {
+            let mean = s / n as f64;
+            assert!(
+                (want as f64 - mean).abs() < 6e-4,
+                "{name}: {want} vs {mean}"
+            );
+        }
     }
 }

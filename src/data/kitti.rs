@@ -91,20 +91,30 @@ impl ObjectClass {
         Self::ALL.into_iter().find(|c| c.name() == name)
     }
 
-    /// Mean 3D height in metres over KITTI's 7481 training label files (used to place a
-    /// detection's 3D centre from a distance measured to its bottom; METHOD.md §3). DontCare
-    /// has none; it gets the Car value.
-    pub fn mean_height(self) -> f64 {
-        match self {
-            ObjectClass::Car | ObjectClass::DontCare => 1.526,
-            ObjectClass::Van => 2.207,
-            ObjectClass::Truck => 3.252,
-            ObjectClass::Pedestrian => 1.761,
-            ObjectClass::PersonSitting => 1.275,
-            ObjectClass::Cyclist => 1.737,
-            ObjectClass::Tram => 3.529,
-            ObjectClass::Misc => 1.907,
+    /// Mean 3D size in metres over KITTI's 7481 training label files: used to place a
+    /// detection's 3D centre from a distance measured to its bottom (METHOD.md §3) and as the
+    /// dimensions of result files. DontCare has none; it gets the Car values.
+    pub fn mean_dimensions(self) -> Dimensions {
+        let (height, width, length) = match self {
+            ObjectClass::Car | ObjectClass::DontCare => (1.526, 1.629, 3.884),
+            ObjectClass::Van => (2.207, 1.902, 5.078),
+            ObjectClass::Truck => (3.252, 2.585, 10.109),
+            ObjectClass::Pedestrian => (1.761, 0.660, 0.842),
+            ObjectClass::PersonSitting => (1.275, 0.595, 0.802),
+            ObjectClass::Cyclist => (1.737, 0.597, 1.764),
+            ObjectClass::Tram => (3.529, 2.544, 16.094),
+            ObjectClass::Misc => (1.907, 1.514, 3.576),
+        };
+        Dimensions {
+            height,
+            width,
+            length,
         }
+    }
+
+    /// The mean height of [`ObjectClass::mean_dimensions`].
+    pub fn mean_height(self) -> f64 {
+        self.mean_dimensions().height as f64
     }
 
     /// The name as written in KITTI's files.

@@ -1,0 +1,149 @@
+//! `anchordist detect`: runs a detector on images and writes what it found.
+
+use std::path::{Path, PathBuf};
+
+use anchordist::data::dataset::{read_image, ImageLimits};
+use anchordist::data::geometry::Intrinsics;
+use anchordist::data::kitti::{format_label_line, read_calib, Object, ObjectClass};
+use anchordist::data::synth::camera::calib as kitti_calib;
+use anchordist::detector::{Detection, Detector};
+use anchordist::files::write_atomic;
+use anchordist::visualize::{annotate, birds_eye};
+use anyhow::{bail, Context};
+use image::ImageEncoder;
+
+/// Arguments of `anchordist detect`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The model.
+    #[arg(long)]
+    weights: PathBuf,
+    /// One image.
+    #[arg(long, conflicts_with = "dir")]
+    image: Option<PathBuf>,
+    /// Every PNG in a folder.
+    #[arg(long)]
+    dir: Option<PathBuf>,
+    /// A KITTI calib file for the camera (default: KITTI's usual P2, scaled to the image).
+    #[arg(long)]
+    calib: Option<PathBuf>,
+    /// Write annotated and bird's-eye PNGs here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print one JSON line per image.
+    #[arg(long)]
+    json: bool,
+    /// Write KITTI result files (16 fields; class-mean dimensions, no yaw) here.
+    #[arg(long)]
+    kitti_results: Option<PathBuf>,
+    /// Detections below this score are dropped.
+    #[arg(long, default_value_t = 0.5)]
+    score_threshold: f64,
+    /// Same-class boxes overlapping more than this are suppressed.
+    #[arg(long, default_value_t = 0.45)]
+    nms_iou: f64,
+}
+
+fn kitti_line(d: &Detection) -> String {
+    let class = ObjectClass::parse(&d.class).unwrap_or(ObjectClass::Car);
+    let dims = class.mean_dimensions();
+    let [x, y, z] = d.position;
+    let object = Object {
+        class: class.name().to_string(),
+        truncated: -1.0,
+        occluded: -1,
+        alpha: (-(x.atan2(z))) as f32,
+        bbox: d.kitti_bbox(),
+        dimensions: dims,
+        location: [x as f32, (y + dims.height as f64 / 2.0) as f32, z as f32],
+        rotation_y: 0.0,
+        score: Some(d.score as f32),
+    };
+    format_label_line(&object)
+}
+
+pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
+    let mut detector =
+        Detector::from_file(&args.weights, threads.count()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    detector.score_threshold = args.score_threshold;
+    detector.nms_iou = args.nms_iou;
+    let images: Vec<PathBuf> = match (&args.image, &args.dir) {
+        (Some(i), _) => vec![i.clone()],
+        (None, Some(d)) => {
+            let mut v: Vec<PathBuf> = std::fs::read_dir(d)
+                .with_context(|| format!("reading {}", d.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")))
+                .collect();
+            v.sort();
+            v
+        }
+        (None, None) => bail!("give --image FILE or --dir DIR"),
+    };
+    let calib = match &args.calib {
+        Some(c) => Some(read_calib(c)?),
+        None => None,
+    };
+    for dir in [&args.out, &args.kitti_results].into_iter().flatten() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    for path in &images {
+        let image = read_image(path, &ImageLimits::default())?;
+        let (w, h) = image.dimensions();
+        let camera = match &calib {
+            Some(c) => Intrinsics::from_projection(c.p2()),
+            None => Intrinsics::from_projection(kitti_calib(w, h).p2()),
+        };
+        let detections = detector.detect(&image, &camera)?;
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        if args.json {
+            println!(
+                "{}",
+                serde_json::json!({"image": path.display().to_string(), "detections": detections})
+            );
+        } else {
+            println!("{}: {} detections", path.display(), detections.len());
+            for d in &detections {
+                println!(
+                    "  {} {:.2} box [{:.0}, {:.0}, {:.0}, {:.0}] distance {:.1} m at x {:.2} y {:.2} z {:.2}",
+                    d.class, d.score, d.bbox[0], d.bbox[1], d.bbox[2], d.bbox[3], d.distance, d.position[0], d.position[1], d.position[2]
+                );
+            }
+        }
+        if let Some(out) = &args.out {
+            save_png(
+                &annotate(&image, &detections),
+                &out.join(format!("{stem}.png")),
+            )?;
+            let xz: Vec<[f64; 2]> = detections
+                .iter()
+                .map(|d| [d.position[0], d.position[2]])
+                .collect();
+            save_png(
+                &birds_eye(&xz, &[], &[], 20.0, 80.0),
+                &out.join(format!("{stem}_bev.png")),
+            )?;
+        }
+        if let Some(dir) = &args.kitti_results {
+            let text: String = detections.iter().map(|d| kitti_line(d) + "\n").collect();
+            write_atomic(&dir.join(format!("{stem}.txt")), text.as_bytes())?;
+        }
+    }
+    Ok(())
+}
+
+fn save_png(image: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
+    let mut bytes = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut bytes)
+        .write_image(
+            image.as_raw(),
+            image.width(),
+            image.height(),
+            image::ExtendedColorType::Rgb8,
+        )
+        .context("encoding PNG")?;
+    write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+}
