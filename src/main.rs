@@ -32,6 +32,8 @@ enum Command {
     Train(cli::train::Args),
     /// Runs a detector on images: detections, annotated and bird's-eye PNGs, KITTI results.
     Detect(cli::detect::Args),
+    /// The whole method on embedded defaults: synthesise, cluster, train, evaluate, draw.
+    Demo(cli::demo::Args),
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
     /// Statistics and contact sheets of a dataset in KITTI layout.
@@ -50,6 +52,7 @@ fn main() -> std::process::ExitCode {
         Command::Export(args) => cli::import::export(args),
         Command::Train(args) => cli::train::run(args, &threads),
         Command::Detect(args) => cli::detect::run(args, &threads),
+        Command::Demo(args) => cli::demo::run(args, &threads),
         Command::Bench(args) => cli::bench::run(args, &threads),
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, &threads),

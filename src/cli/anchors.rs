@@ -4,7 +4,8 @@ use std::path::PathBuf;
 
 use anchordist::anchors::{compute_anchors, AnchorObject, DistanceFormat};
 use anchordist::data::dataset::image_size;
-use anchordist::data::geometry::object_distance;
+use anchordist::data::dataset::Dataset;
+use anchordist::data::geometry::{object_distance, DistanceTo};
 use anchordist::files::write_atomic;
 use anyhow::Context;
 
@@ -50,37 +51,11 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let dataset = args.data.open()?;
-    let (frames, bad) = dataset.all_labels()?;
-    for w in bad.warnings(10) {
-        eprintln!("warning: {w}");
-    }
-    let limits = &dataset.config().limits;
-    let mut objects = Vec::new();
-    for (id, labels) in &frames {
-        let image = dataset.image_path(id);
-        let (w, h) = if image.exists() {
-            image_size(&image, limits)?
-        } else {
-            args.image_size
-        };
-        for o in &labels.objects {
-            let location = o.location.map(f64::from);
-            objects.push(AnchorObject {
-                distance: object_distance(
-                    location,
-                    o.dimensions.height as f64,
-                    args.data.distance_to(),
-                ),
-                size: [
-                    o.bbox.width() as f64 / w as f64,
-                    o.bbox.height() as f64 / h as f64,
-                ],
-            });
-        }
-    }
+    let (objects, frames, bad) =
+        anchor_objects(&dataset, args.data.distance_to(), args.image_size)?;
     let anchors = compute_anchors(&objects, args.k, args.format, args.seed)
         .with_context(|| format!("clustering the objects of {}", args.data.data.display()))?;
-    println!("{} frames ({} skipped as bad)", frames.len(), bad.len());
+    println!("{} frames ({} skipped as bad)", frames, bad);
     print!(
         "{}",
         anchors.table(args.image_size.0 as f64, args.image_size.1 as f64)
@@ -92,4 +67,39 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("wrote {}", out.display());
     }
     Ok(())
+}
+
+/// Every target object of a dataset as the clustering sees it, with the number of frames
+/// read and skipped; box sizes are relative to each frame's image, or to `fallback_size`
+/// where a frame has none.
+pub fn anchor_objects(
+    dataset: &Dataset,
+    distance_to: DistanceTo,
+    fallback_size: (u32, u32),
+) -> anyhow::Result<(Vec<AnchorObject>, usize, usize)> {
+    let (frames, bad) = dataset.all_labels()?;
+    for w in bad.warnings(10) {
+        eprintln!("warning: {w}");
+    }
+    let limits = &dataset.config().limits;
+    let mut objects = Vec::new();
+    for (id, labels) in &frames {
+        let image = dataset.image_path(id);
+        let (w, h) = if image.exists() {
+            image_size(&image, limits)?
+        } else {
+            fallback_size
+        };
+        for o in &labels.objects {
+            let location = o.location.map(f64::from);
+            objects.push(AnchorObject {
+                distance: object_distance(location, o.dimensions.height as f64, distance_to),
+                size: [
+                    o.bbox.width() as f64 / w as f64,
+                    o.bbox.height() as f64 / h as f64,
+                ],
+            });
+        }
+    }
+    Ok((objects, frames.len(), bad.len()))
 }

@@ -48,19 +48,39 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("reading {}", args.anchors.display()))?;
     let anchors: Anchors = serde_json::from_str(&text)
         .with_context(|| format!("{}: not an anchors file", args.anchors.display()))?;
-    let format = DistanceFormat::parse(&anchors.format).with_context(|| {
-        format!(
-            "{}: unknown distance format {:?}",
-            args.anchors.display(),
-            anchors.format
-        )
-    })?;
+    let head = head_config(&anchors, &args.variant, &args.classes, args.centre)
+        .with_context(|| format!("{}", args.anchors.display()))?;
+    let shape = DetectorShape {
+        width_multiplier: args.mult,
+        predictors: head.predictors(),
+        classes: head.score_channels(),
+        passthrough: args.passthrough,
+    };
+    let cfg = detector_cfg(&shape, args.width, args.height, &head)?;
+    match &args.out {
+        Some(out) => write_atomic(out, cfg.as_bytes())
+            .with_context(|| format!("writing {}", out.display()))?,
+        None => print!("{cfg}"),
+    }
+    Ok(())
+}
+
+/// The head of a method variant (`anchor-distance`, `box-no-prior`, `box-mean`) from
+/// clustered anchors.
+pub fn head_config(
+    anchors: &Anchors,
+    variant: &str,
+    classes: &str,
+    centre: bool,
+) -> anyhow::Result<HeadConfig> {
+    let format = DistanceFormat::parse(&anchors.format)
+        .with_context(|| format!("unknown distance format {:?}", anchors.format))?;
     let distances: Vec<f64> = anchors
         .distance_clusters
         .iter()
         .map(|c| c.distance)
         .collect();
-    let (prior_boxes, assignment, distance_prior) = match args.variant.as_str() {
+    let (prior_boxes, assignment, distance_prior) = match variant {
         "anchor-distance" => (
             anchors
                 .distance_clusters
@@ -82,35 +102,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ),
         other => bail!("unknown variant {other:?}: anchor-distance, box-no-prior or box-mean"),
     };
-    let classes: Vec<String> = args
-        .classes
-        .split(',')
-        .map(|c| c.trim().to_string())
-        .collect();
-    let head = HeadConfig {
+    Ok(HeadConfig {
         format,
         anchor_distances: distances,
         prior_boxes,
-        classes,
+        classes: classes.split(',').map(|c| c.trim().to_string()).collect(),
         assignment,
         distance_prior,
-        distance_to: if args.centre {
+        distance_to: if centre {
             DistanceTo::Centre
         } else {
             DistanceTo::BottomCentre
         },
-    };
-    let shape = DetectorShape {
-        width_multiplier: args.mult,
-        predictors: head.predictors(),
-        classes: head.score_channels(),
-        passthrough: args.passthrough,
-    };
-    let cfg = detector_cfg(&shape, args.width, args.height, &head)?;
-    match &args.out {
-        Some(out) => write_atomic(out, cfg.as_bytes())
-            .with_context(|| format!("writing {}", out.display()))?,
-        None => print!("{cfg}"),
-    }
-    Ok(())
+    })
 }

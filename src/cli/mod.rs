@@ -4,6 +4,7 @@ pub mod anchors;
 pub mod bench;
 pub mod config;
 pub mod dataset;
+pub mod demo;
 pub mod detect;
 pub mod import;
 pub mod synth;

@@ -71,9 +71,95 @@ pub struct Args {
     /// Turn off photometric augmentation.
     #[arg(long)]
     no_augment: bool,
+    /// Stop after this many minutes of training (checkpoint, validate and save first).
+    #[arg(long)]
+    minutes: Option<f64>,
     /// Fault injection for the recovery tests: make this step's loss NaN.
     #[arg(long, hide = true)]
     inject_nan_at: Option<u64>,
+}
+
+/// Where the data for a run is and how to batch it.
+pub struct LoaderSetup<'a> {
+    /// Dataset root.
+    pub data: &'a Path,
+    /// Training split, or every frame.
+    pub train_split: Option<PathBuf>,
+    /// Validation split, if any.
+    pub val_split: Option<PathBuf>,
+    /// At most this many validation frames.
+    pub val_frames: usize,
+    /// The run folder (the shortened validation split is written there).
+    pub run: &'a Path,
+    /// The model's configuration.
+    pub config: &'a ModelConfig,
+    /// Target classes.
+    pub classes: Vec<anchordist::data::kitti::ObjectClass>,
+    /// Images per batch.
+    pub batch: usize,
+    /// Multi-resolution input sizes (empty: the configuration's).
+    pub sizes: &'a [String],
+    /// Photometric augmentation on.
+    pub augment: bool,
+    /// Seed.
+    pub seed: u64,
+}
+
+/// The training loader and, with a validation split, the validation loader.
+pub fn loaders(s: &LoaderSetup) -> anyhow::Result<(Loader, Option<Loader>)> {
+    let head = s
+        .config
+        .head
+        .as_ref()
+        .context("the configuration has no head")?;
+    let dataset_config = DatasetConfig {
+        classes: s.classes.clone(),
+        ..DatasetConfig::default()
+    };
+    let dataset = Dataset::open(s.data, s.train_split.as_deref(), dataset_config.clone())?;
+    let own_size = InputSize::new(s.config.width as u32, s.config.height as u32)?;
+    let sizes = if s.sizes.is_empty() {
+        vec![own_size]
+    } else {
+        s.sizes
+            .iter()
+            .map(|x| x.parse::<InputSize>().map_err(anyhow::Error::msg))
+            .collect::<anyhow::Result<_>>()?
+    };
+    let loader_config = LoaderConfig {
+        batch_size: s.batch,
+        sizes,
+        augment: if s.augment {
+            AugmentConfig::default()
+        } else {
+            AugmentConfig::none()
+        },
+        shuffle: true,
+        seed: s.seed,
+        decode_threads: 1,
+        prefetch: 2,
+        distance_to: head.distance_to,
+    };
+    let loader = Loader::new(dataset, loader_config.clone())?;
+    let val = match &s.val_split {
+        Some(split) => {
+            let mut ids = anchordist::data::dataset::read_split(split)?;
+            ids.truncate(s.val_frames);
+            std::fs::create_dir_all(s.run)?;
+            let short = s.run.join("val-split.txt");
+            anchordist::files::write_atomic(&short, (ids.join("\n") + "\n").as_bytes())?;
+            let dataset = Dataset::open(s.data, Some(&short), dataset_config)?;
+            let config = LoaderConfig {
+                sizes: vec![own_size],
+                augment: AugmentConfig::none(),
+                shuffle: false,
+                ..loader_config
+            };
+            Some(Loader::new(dataset, config)?)
+        }
+        None => None,
+    };
+    Ok((loader, val))
 }
 
 fn split_under(data: &Path, given: &Option<PathBuf>, default: &str) -> Option<PathBuf> {
@@ -119,53 +205,19 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             args.config.display()
         );
     }
-    let dataset_config = DatasetConfig {
-        classes: classes.clone(),
-        ..DatasetConfig::default()
-    };
-    let train_split = split_under(&args.data, &args.split, "ImageSets/train.txt");
-    let dataset = Dataset::open(&args.data, train_split.as_deref(), dataset_config.clone())?;
-    let sizes = if args.sizes.is_empty() {
-        vec![InputSize::new(config.width as u32, config.height as u32)?]
-    } else {
-        args.sizes
-            .iter()
-            .map(|s| s.parse::<InputSize>().map_err(anyhow::Error::msg))
-            .collect::<anyhow::Result<_>>()?
-    };
-    let loader_config = LoaderConfig {
-        batch_size: args.batch,
-        sizes,
-        augment: if args.no_augment {
-            AugmentConfig::none()
-        } else {
-            AugmentConfig::default()
-        },
-        shuffle: true,
+    let (loader, val) = loaders(&LoaderSetup {
+        data: &args.data,
+        train_split: split_under(&args.data, &args.split, "ImageSets/train.txt"),
+        val_split: split_under(&args.data, &args.val_split, "ImageSets/val.txt"),
+        val_frames: args.val_frames,
+        run: &args.out,
+        config: &config,
+        classes,
+        batch: args.batch,
+        sizes: &args.sizes,
+        augment: !args.no_augment,
         seed: args.seed,
-        decode_threads: 1,
-        prefetch: 2,
-        distance_to: head.distance_to,
-    };
-    let loader = Loader::new(dataset, loader_config.clone())?;
-    let val = match split_under(&args.data, &args.val_split, "ImageSets/val.txt") {
-        Some(split) => {
-            let mut ids = anchordist::data::dataset::read_split(&split)?;
-            ids.truncate(args.val_frames);
-            let tmp = args.out.join("val-split.txt");
-            std::fs::create_dir_all(&args.out)?;
-            anchordist::files::write_atomic(&tmp, (ids.join("\n") + "\n").as_bytes())?;
-            let dataset = Dataset::open(&args.data, Some(&tmp), dataset_config)?;
-            let config = LoaderConfig {
-                sizes: vec![InputSize::new(config.width as u32, config.height as u32)?],
-                augment: AugmentConfig::none(),
-                shuffle: false,
-                ..loader_config
-            };
-            Some(Loader::new(dataset, config)?)
-        }
-        None => None,
-    };
+    })?;
     let options = TrainOptions {
         epochs: args.epochs,
         adam: AdamConfig {
@@ -177,14 +229,12 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         checkpoint_every: args.checkpoint_every,
         val_every: args.val_every,
         inject_nan_at: args.inject_nan_at,
+        time_budget: args
+            .minutes
+            .map(|m| std::time::Duration::from_secs_f64(m * 60.0)),
         ..TrainOptions::default()
     };
-    let bar = indicatif::ProgressBar::new(0).with_style(
-        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} eta {eta}")
-            .context("progress bar template")?,
-    );
-    let mut rate = 0.0f64;
-    let report = train(
+    let report = train_with_progress(
         &mut model,
         threads,
         &loader,
@@ -192,6 +242,37 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         &args.out,
         &options,
         args.resume,
+    )?;
+    println!("wrote {}", args.out.join("model.adw").display());
+    if let Some(r) = report {
+        println!("{}", serde_json::to_string(&r)?);
+    }
+    Ok(())
+}
+
+/// [`train`] with a progress bar (loss terms, images/s, ETA) and validation lines.
+pub fn train_with_progress(
+    model: &mut Model,
+    threads: &Threads,
+    loader: &Loader,
+    val: Option<&Loader>,
+    out: &Path,
+    options: &TrainOptions,
+    resume: bool,
+) -> anyhow::Result<Option<anchordist::eval::evaluate::EvalReport>> {
+    let bar = indicatif::ProgressBar::new(0).with_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} eta {eta}")
+            .context("progress bar template")?,
+    );
+    let mut rate = 0.0f64;
+    let report = train(
+        model,
+        threads,
+        loader,
+        val,
+        out,
+        options,
+        resume,
         |event| match event {
             Event::Start { step, total } => {
                 bar.set_length(total);
@@ -222,10 +303,5 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         },
     );
     bar.finish();
-    let report = report?;
-    println!("wrote {}", args.out.join("model.adw").display());
-    if let Some(r) = report {
-        println!("{}", serde_json::to_string(&r)?);
-    }
-    Ok(())
+    Ok(report?)
 }

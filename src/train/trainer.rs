@@ -41,6 +41,9 @@ pub struct TrainOptions {
     pub val_every: u64,
     /// Fault injection for tests of the recovery path: the loss of this step is made NaN.
     pub inject_nan_at: Option<u64>,
+    /// Stop after the step during which this much wall time has passed since the start
+    /// (then checkpoint, validate and save as at a normal end).
+    pub time_budget: Option<std::time::Duration>,
 }
 
 impl Default for TrainOptions {
@@ -52,6 +55,7 @@ impl Default for TrainOptions {
             checkpoint_every: 200,
             val_every: 0,
             inject_nan_at: None,
+            time_budget: None,
         }
     }
 }
@@ -380,8 +384,14 @@ pub fn train(
     let mut best = f64::INFINITY;
     let mut grad = Tensor::default();
     let mut final_report = None;
-    while epoch < options.epochs {
+    let started = Instant::now();
+    let out_of_time = || options.time_budget.is_some_and(|b| started.elapsed() >= b);
+    while epoch < options.epochs && !out_of_time() {
+        let mut next_in_epoch = 0;
         for batch in train.epoch(epoch)? {
+            if out_of_time() {
+                break;
+            }
             let batch = batch?;
             if (batch.index as u64) < skip {
                 continue;
@@ -435,6 +445,7 @@ pub fn train(
             )?;
             on_event(Event::Step(&report));
             let next = batch.index as u64 + 1;
+            next_in_epoch = next;
             if options.checkpoint_every > 0 && adam.step % options.checkpoint_every == 0 {
                 write_checkpoint(model, &adam, epoch, next, &last)?;
                 on_event(Event::Checkpoint(&last));
@@ -461,6 +472,32 @@ pub fn train(
                 });
                 final_report = Some(report);
             }
+        }
+        if out_of_time() && next_in_epoch < per_epoch {
+            // Stopped inside the epoch: the checkpoint resumes from the next batch.
+            write_checkpoint(model, &adam, epoch, next_in_epoch, &last)?;
+            on_event(Event::Checkpoint(&last));
+            if let Some(val) = val {
+                let (loss, report) = validate_and_keep_best(
+                    model,
+                    threads,
+                    val,
+                    options,
+                    &mut log,
+                    &log_path,
+                    &mut best,
+                    &adam,
+                    (epoch, next_in_epoch),
+                    out,
+                )?;
+                on_event(Event::Validation {
+                    step: adam.step,
+                    loss,
+                    report: &report,
+                });
+                final_report = Some(report);
+            }
+            break;
         }
         epoch += 1;
         skip = 0;

@@ -1,0 +1,212 @@
+//! `anchordist demo`: the whole method on embedded defaults, needing nothing but the
+//! repository: synthesise a KITTI-like dataset, cluster anchor distances, train a small
+//! detector, evaluate it, and draw what it sees.
+
+use std::path::PathBuf;
+
+use anchordist::anchors::{compute_anchors, DistanceFormat};
+use anchordist::config::{detector_cfg, ModelConfig};
+use anchordist::data::dataset::{read_image, Dataset, DatasetConfig, ImageLimits};
+use anchordist::data::geometry::{centre, DistanceTo, Intrinsics};
+use anchordist::data::kitti::{read_calib, read_labels};
+use anchordist::data::synth::{write_dataset, DatasetSpec};
+use anchordist::detector::Detector;
+use anchordist::eval::evaluate::EvalReport;
+use anchordist::files::write_atomic;
+use anchordist::model::Model;
+use anchordist::network::DetectorShape;
+use anchordist::train::optim::AdamConfig;
+use anchordist::train::trainer::{head_classes, TrainOptions};
+use anchordist::visualize::{annotate, birds_eye};
+use anchordist::Threads;
+use anyhow::Context;
+
+use super::train::{loaders, train_with_progress, LoaderSetup};
+
+/// Arguments of `anchordist demo`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Where everything goes.
+    #[arg(long, default_value = "runs/demo")]
+    out: PathBuf,
+    /// Synthetic frames (a quarter of them for validation).
+    #[arg(long, default_value_t = 600)]
+    frames: usize,
+    /// Minutes of training.
+    #[arg(long, default_value_t = 5.0)]
+    minutes: f64,
+    /// Width multiplier of the detector.
+    #[arg(long, default_value_t = 0.25)]
+    mult: f32,
+    /// Seed of everything.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn png(image: &image::RgbImage, path: &std::path::Path) -> anyhow::Result<()> {
+    image
+        .save(path)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// The metrics table of a report, in markdown.
+pub fn metrics_table(r: &EvalReport) -> String {
+    let mut s = String::from("| protocol | objects | delta1 | delta2 | AbsRel | SqRel | RMSE (m) | RMSE_log | precision | recall | AP |\n");
+    s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
+    let a = &r.association;
+    s += &format!(
+        "| association | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {:.3} | - | - | - |\n",
+        a.count, a.delta1, a.delta2, a.abs_rel, a.sq_rel, a.rmse, a.rmse_log
+    );
+    for level in ["easy", "moderate", "hard"] {
+        if let Some((d, m)) = r.detection.get(level) {
+            s += &format!(
+                "| detection, {level} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
+                d.objects, m.delta1, m.delta2, m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, d.precision, d.recall, d.ap
+            );
+        }
+    }
+    s
+}
+
+pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    let out = &args.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let data = out.join("data");
+    println!(
+        "1/5 synthesising {} KITTI-like frames into {}",
+        args.frames,
+        data.display()
+    );
+    if !data.join("ImageSets/val.txt").exists() {
+        let spec = DatasetSpec {
+            frames: args.frames,
+            seed: args.seed,
+            width: 1242,
+            height: 375,
+            val_fraction: 0.25,
+        };
+        let bar = indicatif::ProgressBar::new(args.frames as u64);
+        let summary = write_dataset(&data, &spec, threads, &|| bar.inc(1))?;
+        bar.finish_and_clear();
+        println!(
+            "   {} train and {} val frames, {} cars",
+            summary.train, summary.val, summary.cars
+        );
+    }
+
+    println!("2/5 anchor distances (k = 5, squared) from the training labels");
+    let dataset = Dataset::open(
+        &data,
+        Some(&data.join("ImageSets/train.txt")),
+        DatasetConfig::default(),
+    )?;
+    let (objects, _, _) =
+        super::anchors::anchor_objects(&dataset, DistanceTo::BottomCentre, (1242, 375))?;
+    let anchors = compute_anchors(&objects, 5, DistanceFormat::Squared, args.seed)?;
+    print!("{}", anchors.table(1242.0, 375.0));
+    let head = super::config::head_config(&anchors, "anchor-distance", "Car", false)?;
+    let shape = DetectorShape {
+        width_multiplier: args.mult,
+        predictors: 5,
+        classes: 0,
+        passthrough: false,
+    };
+    let cfg = detector_cfg(&shape, 416, 128, &head)?;
+    write_atomic(&out.join("model.cfg"), cfg.as_bytes())?;
+    let config = ModelConfig::from_cfg(&cfg)?;
+
+    println!(
+        "3/5 training a width-{} detector at 416x128 for {} minutes on {} threads",
+        args.mult,
+        args.minutes,
+        threads.count()
+    );
+    let run = out.join("run");
+    let resume = run.join("last.adw").exists();
+    let mut model = Model::new(config.clone(), args.seed)?;
+    let (loader, val) = loaders(&LoaderSetup {
+        data: &data,
+        train_split: Some(data.join("ImageSets/train.txt")),
+        val_split: Some(data.join("ImageSets/val.txt")),
+        val_frames: 150,
+        run: &run,
+        config: &config,
+        classes: head_classes(&model),
+        batch: 8,
+        sizes: &[],
+        augment: true,
+        seed: args.seed,
+    })?;
+    let options = TrainOptions {
+        epochs: 1000,
+        adam: AdamConfig {
+            learning_rate: 1e-3,
+            warmup_steps: 50,
+            ..AdamConfig::default()
+        },
+        checkpoint_every: 100,
+        time_budget: Some(std::time::Duration::from_secs_f64(args.minutes * 60.0)),
+        ..TrainOptions::default()
+    };
+    let report = train_with_progress(
+        &mut model,
+        threads,
+        &loader,
+        val.as_ref(),
+        &run,
+        &options,
+        resume,
+    )?
+    .context("no validation ran")?;
+
+    println!("4/5 evaluation on {} validation frames", report.images);
+    let table = metrics_table(&report);
+    print!("{table}");
+    write_atomic(&out.join("metrics.md"), table.as_bytes())?;
+    write_atomic(
+        &out.join("metrics.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+
+    println!(
+        "5/5 annotated frames and bird's-eye views in {}",
+        out.join("frames").display()
+    );
+    let frames_dir = out.join("frames");
+    std::fs::create_dir_all(&frames_dir)?;
+    let mut detector = Detector::new(model, threads.count())?;
+    let val_ids = anchordist::data::dataset::read_split(&data.join("ImageSets/val.txt"))?;
+    for id in val_ids.iter().take(4) {
+        let root = data.join("training");
+        let image = read_image(
+            &root.join(format!("image_2/{id}.png")),
+            &ImageLimits::default(),
+        )?;
+        let calib = read_calib(root.join(format!("calib/{id}.txt")))?;
+        let camera = Intrinsics::from_projection(calib.p2());
+        let detections = detector.detect(&image, &camera)?;
+        png(
+            &annotate(&image, &detections),
+            &frames_dir.join(format!("{id}.png")),
+        )?;
+        let truth: Vec<[f64; 2]> = read_labels(root.join(format!("label_2/{id}.txt")))?
+            .iter()
+            .filter(|o| o.class == "Car")
+            .map(|o| {
+                let c = centre(o.location.map(f64::from), o.dimensions.height as f64);
+                [c[0], c[2]]
+            })
+            .collect();
+        let est: Vec<[f64; 2]> = detections
+            .iter()
+            .map(|d| [d.position[0], d.position[2]])
+            .collect();
+        png(
+            &birds_eye(&est, &truth, &[], 20.0, 80.0),
+            &frames_dir.join(format!("{id}_bev.png")),
+        )?;
+    }
+    println!("done: {}", out.display());
+    Ok(())
+}
