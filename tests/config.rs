@@ -85,6 +85,16 @@ fn darknet19_is_the_imagenet_classifier() {
         .darknet_net_options
         .contains(&("hue".to_string(), ".1".to_string())));
     assert_round_trips(&config);
+    // Older Darknet classifiers end in a [cost] section: kept, not a layer.
+    let with_cost = format!("{}\n[cost]\ntype=sse\n", darknet("darknet19.cfg"));
+    let config = ModelConfig::from_cfg(&with_cost).unwrap();
+    assert_eq!(config.network.layers.len(), 26);
+    assert_eq!(config.darknet_output[0].name, "cost");
+    assert_eq!(
+        config.darknet_output[0].options,
+        [("type".into(), "sse".into())]
+    );
+    assert_round_trips(&config);
 }
 
 #[test]
@@ -254,6 +264,9 @@ fn bad_values_name_line_section_and_key() {
     assert!(error(&edit(0, "activation=leaky", "activation=logistic"))
         .contains("key \"activation\": expected one of leaky, linear, got \"logistic\""));
     assert!(error(&edit(0, "pad=1", "pad=2")).contains("key \"pad\": expected 0 or 1"));
+    assert!(error(&edit(0, "pad=1", "pad=1\ngroups=2")).contains(
+        "[convolutional] key \"groups\": expected 1 (groups are not supported), got \"2\""
+    ));
     assert!(error(&edit(0, "pad=1", "pad=1\npadding=1")).contains(
         "key \"padding\": expected either pad=1 (Darknet's size/2) or padding=N, not both"
     ));

@@ -321,6 +321,15 @@ fn integer(
     }
 }
 
+/// Darknet's `groups`, accepted only as 1: grouped convolutions and softmaxes are not
+/// supported, and a cfg that asks for them must not silently get ungrouped ones.
+fn ungrouped(s: &Section) -> Result<(), ConfigError> {
+    match s.get("groups") {
+        Some(e) if e.value != "1" => Err(bad(s, e, "1 (groups are not supported)")),
+        _ => Ok(()),
+    }
+}
+
 /// `key` as Darknet's 0/1 flag, `false` when absent.
 fn flag(s: &Section, key: &str) -> Result<bool, ConfigError> {
     match s.get(key) {
@@ -449,7 +458,7 @@ impl<'a> LayerReader<'a> {
             }
             _ => {
                 check_keys(s, &["groups"])?;
-                integer(s, "groups", 1, 1, Some(1))?;
+                ungrouped(s)?;
                 (LayerSpec::Softmax, in_channels, in_stride)
             }
         };
@@ -487,7 +496,7 @@ impl<'a> LayerReader<'a> {
         let filters = integer(s, "filters", 1, MAX_FILTERS, None)?;
         let size = integer(s, "size", 1, MAX_KERNEL, Some(1))?;
         let stride = integer(s, "stride", 1, MAX_STRIDE, Some(1))?;
-        integer(s, "groups", 1, 1, Some(1))?;
+        ungrouped(s)?;
         let pad = match (s.get("pad"), s.get("padding")) {
             (Some(_), Some(e)) => {
                 return Err(bad(
@@ -877,10 +886,9 @@ impl ModelConfig {
             check_head_fits(h, hs, &reader)?;
             multiple = multiple / gcd(multiple, DETECTOR_STRIDE) * DETECTOR_STRIDE;
         }
-        for key in ["width", "height"] {
-            let e = net.get(key).expect("width and height were read above");
-            let side: usize = e.value.parse().expect("width and height were read above");
+        for (key, side) in [("width", width), ("height", height)] {
             if !side.is_multiple_of(multiple) {
+                let e = net.get(key).expect("width and height were read above");
                 return Err(bad(
                     net,
                     e,
