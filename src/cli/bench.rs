@@ -204,6 +204,43 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         totals[1] / totals[0],
         totals[2] * 1e3
     );
+    // The same network at 640x192 (the kit's other GEMM table): bigger N at the deep layers.
+    let wide = [1, 3, 192, 640];
+    println!();
+    println!("GEMM alone at the 640x192 network's distinct im2col shapes (M >= 256, K >= 1152 are the large ones):");
+    println!();
+    println!("| layer | M | K | N | GEMM GFLOP/s | % peak |");
+    println!("|---|---|---|---|---|---|");
+    let mut seen: Vec<(usize, usize, usize)> = Vec::new();
+    for (i, g, m) in net.conv_geometries(wide)? {
+        let (k, n) = (g.col_rows(), g.col_cols());
+        if seen.contains(&(m, k, n)) {
+            continue;
+        }
+        seen.push((m, k, n));
+        let (w, col, mut y) = (
+            pseudo_random(m * k, 2),
+            pseudo_random(k * n, 3),
+            vec![0.0; m * n],
+        );
+        let t = threads.install(|| {
+            median_time(args.seconds, || {
+                gemm::gemm(
+                    par,
+                    MatView::dense(&w, m, k),
+                    MatView::dense(&col, k, n),
+                    &mut y,
+                    n,
+                    false,
+                )
+            })
+        });
+        let rate = gemm::flops(m, n, k) / t.as_secs_f64() / 1e9;
+        println!(
+            "| L{i} | {m} | {k} | {n} | {rate:.0} | {:.0}% |",
+            100.0 * rate / peak
+        );
+    }
     Ok(())
 }
 
