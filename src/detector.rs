@@ -1,12 +1,18 @@
 //! The library API for robots: load a model, hand it an RGB image and the camera, get
 //! detections with distances and 3D positions back.
 //!
-//! ```no_run
+//! ```
+//! use anchordist::config::ModelConfig;
 //! use anchordist::data::geometry::Intrinsics;
 //! use anchordist::detector::Detector;
+//! use anchordist::model::Model;
 //!
-//! let mut detector = Detector::from_file("models/car-mult0.25-416x128.adw".as_ref(), 2)?;
-//! let image = image::open("frame.png")?.to_rgb8();
+//! // A robot loads a trained model with `Detector::from_file(path, threads)` or, baked into
+//! // its binary, `Detector::from_bytes(include_bytes!("car.adw"), threads)`. Here: an
+//! // untrained model of a shipped configuration.
+//! let config = ModelConfig::from_cfg(include_str!("../configs/anchordist-mult0.125-416x128.cfg"))?;
+//! let mut detector = Detector::new(Model::new(config, 0)?, 1)?;
+//! let image = image::RgbImage::from_pixel(1242, 375, image::Rgb([90, 90, 90]));
 //! let camera = Intrinsics { fx: 721.5, fy: 721.5, cx: 609.6, cy: 172.9 };
 //! for d in detector.detect(&image, &camera)? {
 //!     println!("{} {:.2}: {:.1} m at {:?}", d.class, d.score, d.distance, d.position);
@@ -71,6 +77,9 @@ pub enum DetectError {
     /// Shapes disagree inside the network.
     #[error(transparent)]
     Shape(#[from] ShapeError),
+    /// The model could not be loaded.
+    #[error(transparent)]
+    Model(#[from] Box<ModelError>),
 }
 
 /// A loaded detector with its buffers, reused from call to call.
@@ -107,20 +116,13 @@ impl Detector {
     }
 
     /// Loads a model file.
-    pub fn from_file(
-        path: &Path,
-        threads: usize,
-    ) -> Result<Self, Box<dyn std::error::Error + Send + Sync>> {
-        Ok(Self::new(Model::load(path)?, threads)?)
+    pub fn from_file(path: &Path, threads: usize) -> Result<Self, DetectError> {
+        Self::new(Model::load(path).map_err(Box::new)?, threads)
     }
 
     /// Loads a model from bytes (e.g. `include_bytes!`).
-    pub fn from_bytes(
-        bytes: &[u8],
-        threads: usize,
-    ) -> Result<Self, Box<dyn std::error::Error + Send + Sync>> {
-        let model: Result<Model, ModelError> = Model::from_bytes(bytes);
-        Ok(Self::new(model?, threads)?)
+    pub fn from_bytes(bytes: &[u8], threads: usize) -> Result<Self, DetectError> {
+        Self::new(Model::from_bytes(bytes).map_err(Box::new)?, threads)
     }
 
     /// The model.

@@ -63,8 +63,7 @@ fn kitti_line(d: &Detection) -> String {
 }
 
 pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
-    let mut detector =
-        Detector::from_file(&args.weights, threads.count()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut detector = Detector::from_file(&args.weights, threads.count())?;
     detector.score_threshold = args.score_threshold;
     detector.nms_iou = args.nms_iou;
     let images: Vec<PathBuf> = match (&args.image, &args.dir) {
