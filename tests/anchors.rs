@@ -1,5 +1,7 @@
 //! `anchordist anchors` on KITTI's label files, when they are present.
 
+use std::io::Write;
+
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -8,7 +10,11 @@ fn kitti() -> Option<PathBuf> {
     if root.join("training/label_2").is_dir() {
         Some(root)
     } else {
-        eprintln!("SKIPPED: KITTI labels not found at {}", root.display());
+        let _ = writeln!(
+            std::io::stderr(),
+            "SKIPPED: KITTI labels not found at {}",
+            root.display()
+        );
         None
     }
 }

@@ -1,6 +1,8 @@
 //! The KITTI reader, dataset, loader and `anchordist dataset` on the real files in
 //! `../shared/data/kitti`, read in place; each test skips, saying so, where they are absent.
 
+use std::io::Write;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -16,7 +18,8 @@ fn kitti_root() -> Option<PathBuf> {
     if root.join("training/label_2").is_dir() {
         Some(root.to_path_buf())
     } else {
-        eprintln!(
+        let _ = writeln!(
+            std::io::stderr(),
             "skipping: KITTI data {} not found (see ../shared/data/kitti/SOURCE.md)",
             root.display()
         );

@@ -3,6 +3,8 @@
 //! checks the embedded camera against frame 000000's calib file. Skipped, with a message,
 //! where the files are not on the machine.
 
+use std::io::Write;
+
 use std::path::Path;
 
 use anchordist::data::geometry::distance;
@@ -16,7 +18,11 @@ fn embedded_car_statistics_are_kittis() {
         "/../shared/data/kitti/training/label_2"
     ));
     if !dir.is_dir() {
-        eprintln!("skipping: KITTI labels {} not found", dir.display());
+        let _ = writeln!(
+            std::io::stderr(),
+            "skipping: KITTI labels {} not found",
+            dir.display()
+        );
         return;
     }
     let mut files: Vec<_> = std::fs::read_dir(dir)
@@ -108,7 +114,11 @@ fn embedded_camera_is_kitti_frame_000000s() {
         "/../shared/data/kitti/training/calib/000000.txt"
     ));
     if !path.is_file() {
-        eprintln!("skipping: KITTI calib {} not found", path.display());
+        let _ = writeln!(
+            std::io::stderr(),
+            "skipping: KITTI calib {} not found",
+            path.display()
+        );
         return;
     }
     let real = anchordist::data::kitti::read_calib(path).unwrap();
