@@ -34,6 +34,8 @@ enum Command {
     Detect(cli::detect::Args),
     /// The whole method on embedded defaults: synthesise, cluster, train, evaluate, draw.
     Demo(cli::demo::Args),
+    /// Depth metrics (both protocols) and detection precision, recall and AP of a model.
+    Eval(cli::eval::Args),
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
     /// Statistics and contact sheets of a dataset in KITTI layout.
@@ -53,6 +55,7 @@ fn main() -> std::process::ExitCode {
         Command::Train(args) => cli::train::run(args, &threads),
         Command::Detect(args) => cli::detect::run(args, &threads),
         Command::Demo(args) => cli::demo::run(args, &threads),
+        Command::Eval(args) => cli::eval::run(args, &threads),
         Command::Bench(args) => cli::bench::run(args, &threads),
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, &threads),

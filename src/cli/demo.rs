@@ -16,7 +16,7 @@ use anchordist::files::write_atomic;
 use anchordist::model::Model;
 use anchordist::network::DetectorShape;
 use anchordist::train::optim::AdamConfig;
-use anchordist::train::trainer::{head_classes, TrainOptions};
+use anchordist::train::trainer::{head_classes, validate, TrainOptions};
 use anchordist::visualize::{annotate, birds_eye};
 use anchordist::Threads;
 use anyhow::Context;
@@ -149,7 +149,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         time_budget: Some(std::time::Duration::from_secs_f64(args.minutes * 60.0)),
         ..TrainOptions::default()
     };
-    let report = train_with_progress(
+    train_with_progress(
         &mut model,
         threads,
         &loader,
@@ -157,10 +157,20 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         &run,
         &options,
         resume,
-    )?
-    .context("no validation ran")?;
+    )?;
+    // Evaluate and draw with the checkpoint of the best validation, as a user would deploy.
+    let best = run.join("best.adw");
+    if best.exists() {
+        model = Model::load(&best)?;
+    }
+    let val = val.context("the demo always has validation frames")?;
+    let (_, report) = validate(&mut model, threads, &val, &options.weights)?;
 
-    println!("4/5 evaluation on {} validation frames", report.images);
+    println!(
+        "4/5 evaluation of {} on {} validation frames",
+        best.display(),
+        report.images
+    );
     let table = metrics_table(&report);
     print!("{table}");
     write_atomic(&out.join("metrics.md"), table.as_bytes())?;

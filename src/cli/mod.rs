@@ -6,6 +6,7 @@ pub mod config;
 pub mod dataset;
 pub mod demo;
 pub mod detect;
+pub mod eval;
 pub mod import;
 pub mod synth;
 pub mod train;

@@ -1,0 +1,143 @@
+//! The main job and the commands around a trained model, through the binary: a tiny demo,
+//! then `eval --json` and `detect` on a synthetic frame and on a real KITTI frame.
+
+use std::io::Write;
+use std::path::Path;
+use std::process::Command;
+
+fn anchordist(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "anchordist {args:?} failed:\n{text}");
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+#[test]
+fn demo_then_eval_and_detect() {
+    let dir = std::env::temp_dir().join(format!("anchordist-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.to_str().unwrap();
+    let log = anchordist(&[
+        "demo",
+        "--out",
+        out,
+        "--frames",
+        "16",
+        "--minutes",
+        "0.05",
+        "--mult",
+        "0.125",
+        "--threads",
+        "2",
+    ]);
+    assert!(
+        log.contains("5/5") && log.contains("| association |"),
+        "{log}"
+    );
+    for f in [
+        "metrics.md",
+        "metrics.json",
+        "model.cfg",
+        "run/model.adw",
+        "run/last.adw",
+        "run/metrics.jsonl",
+    ] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    assert!(std::fs::read_dir(dir.join("frames")).unwrap().count() >= 2);
+
+    let model = dir.join("run/model.adw");
+    let model = model.to_str().unwrap();
+    let json = anchordist(&[
+        "eval",
+        "--weights",
+        model,
+        "--data",
+        &format!("{out}/data"),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    for key in [
+        "delta1", "delta2", "delta3", "abs_rel", "sq_rel", "rmse", "rmse_log",
+    ] {
+        assert!(v["association"][key].is_number(), "{key} in {json}");
+    }
+    assert!(
+        v["detection"]["moderate"][0]["precision"].is_number(),
+        "{json}"
+    );
+
+    let frame = dir.join("data/training/image_2/000000.png");
+    let json = anchordist(&[
+        "detect",
+        "--weights",
+        model,
+        "--image",
+        frame.to_str().unwrap(),
+        "--json",
+        "--score-threshold",
+        "0.0",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(json.lines().next().unwrap()).unwrap();
+    let first = &v["detections"][0];
+    assert!(
+        first["distance"].is_number() && first["position"][2].is_number(),
+        "{json}"
+    );
+
+    let kitti = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/kitti/training"
+    ));
+    match std::fs::read_dir(kitti.join("image_2"))
+        .ok()
+        .and_then(|mut d| d.next())
+    {
+        Some(entry) => {
+            let image = entry.unwrap().path();
+            let id = image.file_stem().unwrap().to_string_lossy().to_string();
+            let calib = kitti.join(format!("calib/{id}.txt"));
+            let text = anchordist(&[
+                "detect",
+                "--weights",
+                model,
+                "--image",
+                image.to_str().unwrap(),
+                "--calib",
+                calib.to_str().unwrap(),
+                "--out",
+                &format!("{out}/real"),
+                "--kitti-results",
+                &format!("{out}/real/kitti"),
+                "--score-threshold",
+                "0.0",
+            ]);
+            assert!(text.contains("detections"), "{text}");
+            assert!(
+                dir.join(format!("real/{id}.png")).exists()
+                    && dir.join(format!("real/{id}_bev.png")).exists()
+            );
+            let results =
+                std::fs::read_to_string(dir.join(format!("real/kitti/{id}.txt"))).unwrap();
+            assert!(
+                results.lines().all(|l| l.split(' ').count() == 16),
+                "{results}"
+            );
+        }
+        None => {
+            let _ = writeln!(
+                std::io::stderr(),
+                "SKIPPED: no KITTI frames at {}",
+                kitti.display()
+            );
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
