@@ -375,3 +375,29 @@ fn results_are_deterministic_for_a_thread_count() {
         .fold(0.0, f32::max);
     assert!(err < 1e-4, "1 and 2 threads differ by {err}");
 }
+
+#[test]
+fn trainable_tensors_list_the_parameters_in_their_order() {
+    // Checkpoints store Adam's moments by these names in this order.
+    let shape = DetectorShape {
+        width_multiplier: 0.125,
+        passthrough: true,
+        ..DetectorShape::published()
+    };
+    let mut net = Network::new(NetworkSpec::detector(&shape), 1).unwrap();
+    let trainable: Vec<(String, usize)> = net
+        .trainable_tensors()
+        .iter()
+        .map(|t| (t.name.clone(), t.values.len()))
+        .collect();
+    let parameters: Vec<(String, usize)> = net
+        .parameters()
+        .iter()
+        .map(|p| (p.name.clone(), p.values.len()))
+        .collect();
+    assert_eq!(trainable, parameters);
+    assert_eq!(
+        net.parameter_count(),
+        parameters.iter().map(|p| p.1).sum::<usize>()
+    );
+}

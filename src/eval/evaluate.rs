@@ -70,15 +70,6 @@ impl Default for Evaluator {
     }
 }
 
-fn centre_box(b: &crate::data::kitti::BBox) -> CentreBox {
-    CentreBox {
-        x: (b.left as f64 + b.right as f64) / 2.0,
-        y: (b.top as f64 + b.bottom as f64) / 2.0,
-        w: (b.right - b.left) as f64,
-        h: (b.bottom - b.top) as f64,
-    }
-}
-
 impl Evaluator {
     fn to_eval(
         pred: &Prediction,
@@ -131,7 +122,7 @@ impl Evaluator {
                 let height_px = (t.bbox.bottom - t.bbox.top) as f64 * scale_to_original;
                 let location = t.location.map(f64::from);
                 EvalObject {
-                    bbox: centre_box(&t.bbox_normalised),
+                    bbox: CentreBox::from_edges(&t.bbox_normalised),
                     centre: [
                         location[0],
                         location[1] - t.dimensions.height as f64 / 2.0,
@@ -160,7 +151,11 @@ impl Evaluator {
             .iter()
             .map(|p| Self::to_eval(p, head, targets, input))
             .collect();
-        let ignore: Vec<CentreBox> = targets.ignore_normalised.iter().map(centre_box).collect();
+        let ignore: Vec<CentreBox> = targets
+            .ignore_normalised
+            .iter()
+            .map(CentreBox::from_edges)
+            .collect();
         for level in Difficulty::ALL {
             let m = match_detections(&objects, &detections, &ignore, level, self.match_iou);
             let tally = self.levels.entry(level).or_default();
@@ -296,7 +291,7 @@ mod tests {
             y.data_mut()[(p * per + 5) * gh * gw..(p * per + 6) * gh * gw].fill(-10.0);
         }
         for t in &targets.objects {
-            let b = centre_box(&t.bbox_normalised);
+            let b = CentreBox::from_edges(&t.bbox_normalised);
             let gt = GroundTruth {
                 bbox: b,
                 distance: t.distance as f64,

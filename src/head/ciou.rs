@@ -20,6 +20,16 @@ pub struct CentreBox {
 }
 
 impl CentreBox {
+    /// The box with these left, top, right and bottom edges.
+    pub fn from_edges(b: &crate::data::kitti::BBox) -> Self {
+        Self {
+            x: (b.left as f64 + b.right as f64) / 2.0,
+            y: (b.top as f64 + b.bottom as f64) / 2.0,
+            w: (b.right - b.left) as f64,
+            h: (b.bottom - b.top) as f64,
+        }
+    }
+
     fn edges(&self) -> (f64, f64, f64, f64) {
         (
             self.x - self.w / 2.0,

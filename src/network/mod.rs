@@ -549,11 +549,19 @@ impl Network {
         out
     }
 
+    /// The trainable tensors (no running statistics), in the order of
+    /// [`Network::parameters`], without declaring anything changed.
+    pub fn trainable_tensors(&self) -> Vec<NamedTensor<'_>> {
+        self.named_tensors()
+            .into_iter()
+            .filter(|t| !t.name.ends_with("running_mean") && !t.name.ends_with("running_var"))
+            .collect()
+    }
+
     /// Number of trainable values.
     pub fn parameter_count(&self) -> usize {
-        self.named_tensors()
+        self.trainable_tensors()
             .iter()
-            .filter(|t| !t.name.ends_with("running_mean") && !t.name.ends_with("running_var"))
             .map(|t| t.values.len())
             .sum()
     }

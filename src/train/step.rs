@@ -1,7 +1,7 @@
 //! One optimisation step: training forward, head loss, backward by hand, Adam.
 
 use super::optim::Adam;
-use crate::data::kitti::{BBox, ObjectClass};
+use crate::data::kitti::ObjectClass;
 use crate::data::loader::ImageTargets;
 use crate::head::ciou::CentreBox;
 use crate::head::loss::{loss, GroundTruth, ImageTruth, LossTerms, LossWeights};
@@ -25,15 +25,6 @@ pub enum StepError {
     },
 }
 
-fn centre_box(b: &BBox) -> CentreBox {
-    CentreBox {
-        x: (b.left as f64 + b.right as f64) / 2.0,
-        y: (b.top as f64 + b.bottom as f64) / 2.0,
-        w: (b.right - b.left) as f64,
-        h: (b.bottom - b.top) as f64,
-    }
-}
-
 /// The head's ground truth for a batch's targets; `classes` gives each class its index (a
 /// target of another class is left out).
 pub fn ground_truth(targets: &[ImageTargets], classes: &[ObjectClass]) -> Vec<ImageTruth> {
@@ -46,13 +37,17 @@ pub fn ground_truth(targets: &[ImageTargets], classes: &[ObjectClass]) -> Vec<Im
                 .filter_map(|o| {
                     let class = classes.iter().position(|&c| c == o.class)?;
                     (o.distance > 0.0).then(|| GroundTruth {
-                        bbox: centre_box(&o.bbox_normalised),
+                        bbox: CentreBox::from_edges(&o.bbox_normalised),
                         distance: o.distance as f64,
                         class,
                     })
                 })
                 .collect(),
-            ignore: t.ignore_normalised.iter().map(centre_box).collect(),
+            ignore: t
+                .ignore_normalised
+                .iter()
+                .map(CentreBox::from_edges)
+                .collect(),
         })
         .collect()
 }

@@ -175,9 +175,9 @@ fn write_checkpoint(
     path: &Path,
 ) -> Result<(), TrainError> {
     let mut file = model.to_weight_file();
-    let mut net = model.network.clone();
-    for ((p, m), v) in net
-        .parameters()
+    for ((p, m), v) in model
+        .network
+        .trainable_tensors()
         .iter()
         .zip(&adam.first_moments)
         .zip(&adam.second_moments)
@@ -228,8 +228,7 @@ pub fn read_checkpoint(
     };
     let mut adam = Adam::new(adam_config);
     adam.step = state.step;
-    let mut net = model.network.clone();
-    for p in net.parameters() {
+    for p in model.network.trainable_tensors() {
         for (slot, moments) in [
             ("adam_m", &mut adam.first_moments),
             ("adam_v", &mut adam.second_moments),
@@ -306,33 +305,53 @@ fn truncate_log(path: &Path, step: u64) -> Result<(), TrainError> {
     crate::files::write_atomic(path, kept.as_bytes()).map_err(io(path))
 }
 
-/// Validates, logs, keeps `best.adw` when AbsRel improves; returns the loss and report.
-#[allow(clippy::too_many_arguments)]
-fn validate_and_keep_best(
-    model: &mut Model,
-    threads: &Threads,
-    val: &Loader,
-    options: &TrainOptions,
-    log: &mut std::fs::File,
-    log_path: &Path,
-    best: &mut f64,
-    adam: &Adam,
-    position: (u64, u64),
-    out: &Path,
-) -> Result<(f64, EvalReport), TrainError> {
-    let (val_loss, report) = validate(model, threads, val, &options.weights)?;
-    let a = &report.association;
-    log_line(
-        log,
-        log_path,
-        serde_json::json!({"kind": "val", "step": adam.step, "loss": val_loss, "delta1": a.delta1,
-            "abs_rel": a.abs_rel, "rmse": a.rmse, "detection": report.detection}),
-    )?;
-    if a.count > 0 && a.abs_rel < *best {
-        *best = a.abs_rel;
-        write_checkpoint(model, adam, position.0, position.1, &out.join("best.adw"))?;
+/// The run folder's log and the best validation so far.
+struct RunLog<'a> {
+    out: &'a Path,
+    log: std::fs::File,
+    log_path: PathBuf,
+    best: f64,
+}
+
+impl RunLog<'_> {
+    /// Validates, logs, reports the validation, and keeps `best.adw` when AbsRel improves;
+    /// `position` is where a run resuming from that checkpoint would continue.
+    #[allow(clippy::too_many_arguments)]
+    fn validate(
+        &mut self,
+        model: &mut Model,
+        threads: &Threads,
+        val: &Loader,
+        options: &TrainOptions,
+        adam: &Adam,
+        position: (u64, u64),
+        on_event: &mut impl FnMut(Event<'_>),
+    ) -> Result<EvalReport, TrainError> {
+        let (loss, report) = validate(model, threads, val, &options.weights)?;
+        let a = &report.association;
+        log_line(
+            &mut self.log,
+            &self.log_path,
+            serde_json::json!({"kind": "val", "step": adam.step, "loss": loss, "delta1": a.delta1,
+                "abs_rel": a.abs_rel, "rmse": a.rmse, "detection": report.detection}),
+        )?;
+        if a.count > 0 && a.abs_rel < self.best {
+            self.best = a.abs_rel;
+            write_checkpoint(
+                model,
+                adam,
+                position.0,
+                position.1,
+                &self.out.join("best.adw"),
+            )?;
+        }
+        on_event(Event::Validation {
+            step: adam.step,
+            loss,
+            report: &report,
+        });
+        Ok(report)
     }
-    Ok((val_loss, report))
 }
 
 /// Trains `model` on `train`, validating on `val`, writing into `out`; with `resume`,
@@ -369,11 +388,17 @@ pub fn train(
             message: "a run is already in this folder: pass --resume to continue it, or choose another --out".into(),
         });
     }
-    let mut log = std::fs::OpenOptions::new()
+    let log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(&log_path)
         .map_err(io(&log_path))?;
+    let mut run_log = RunLog {
+        out,
+        log,
+        log_path,
+        best: f64::INFINITY,
+    };
     let classes = head_classes(model);
     let head = model.config.head.clone().expect("a detector");
     let per_epoch = train.batches_per_epoch() as u64;
@@ -381,7 +406,6 @@ pub fn train(
         step: adam.step,
         total: options.epochs * per_epoch,
     });
-    let mut best = f64::INFINITY;
     let mut grad = Tensor::default();
     let mut final_report = None;
     let started = Instant::now();
@@ -436,8 +460,8 @@ pub fn train(
                 seconds: start.elapsed().as_secs_f64(),
             };
             log_line(
-                &mut log,
-                &log_path,
+                &mut run_log.log,
+                &run_log.log_path,
                 serde_json::json!({"kind": "step", "step": report.step, "epoch": epoch, "loss": terms.total(),
                     "bbox": terms.bbox, "distance": terms.distance, "objectness": terms.objectness,
                     "no_objectness": terms.no_objectness, "class": terms.class, "mean_iou": terms.mean_iou,
@@ -453,24 +477,15 @@ pub fn train(
             if let Some(val) =
                 val.filter(|_| options.val_every > 0 && adam.step % options.val_every == 0)
             {
-                let (loss, report) = validate_and_keep_best(
+                final_report = Some(run_log.validate(
                     model,
                     threads,
                     val,
                     options,
-                    &mut log,
-                    &log_path,
-                    &mut best,
                     &adam,
                     (epoch, next),
-                    out,
-                )?;
-                on_event(Event::Validation {
-                    step: adam.step,
-                    loss,
-                    report: &report,
-                });
-                final_report = Some(report);
+                    &mut on_event,
+                )?);
             }
         }
         if out_of_time() && next_in_epoch < per_epoch {
@@ -478,24 +493,15 @@ pub fn train(
             write_checkpoint(model, &adam, epoch, next_in_epoch, &last)?;
             on_event(Event::Checkpoint(&last));
             if let Some(val) = val {
-                let (loss, report) = validate_and_keep_best(
+                final_report = Some(run_log.validate(
                     model,
                     threads,
                     val,
                     options,
-                    &mut log,
-                    &log_path,
-                    &mut best,
                     &adam,
                     (epoch, next_in_epoch),
-                    out,
-                )?;
-                on_event(Event::Validation {
-                    step: adam.step,
-                    loss,
-                    report: &report,
-                });
-                final_report = Some(report);
+                    &mut on_event,
+                )?);
             }
             break;
         }
@@ -504,24 +510,15 @@ pub fn train(
         write_checkpoint(model, &adam, epoch, 0, &last)?;
         on_event(Event::Checkpoint(&last));
         if let Some(val) = val.filter(|_| options.val_every == 0) {
-            let (loss, report) = validate_and_keep_best(
+            final_report = Some(run_log.validate(
                 model,
                 threads,
                 val,
                 options,
-                &mut log,
-                &log_path,
-                &mut best,
                 &adam,
                 (epoch, 0),
-                out,
-            )?;
-            on_event(Event::Validation {
-                step: adam.step,
-                loss,
-                report: &report,
-            });
-            final_report = Some(report);
+                &mut on_event,
+            )?);
         }
     }
     model.save(&out.join("model.adw"))?;
