@@ -4,6 +4,7 @@
 //! ```
 //! use anchordist::config::ModelConfig;
 //! use anchordist::data::geometry::Intrinsics;
+//! use anchordist::data::resize::{ChannelOrder, PixelView};
 //! use anchordist::detector::Detector;
 //! use anchordist::model::Model;
 //!
@@ -14,18 +15,26 @@
 //! let mut detector = Detector::new(Model::new(config, 0)?, 1)?;
 //! let image = image::RgbImage::from_pixel(1242, 375, image::Rgb([90, 90, 90]));
 //! let camera = Intrinsics { fx: 721.5, fy: 721.5, cx: 609.6, cy: 172.9 };
-//! for d in detector.detect(&image, &camera)? {
-//!     println!("{} {:.2}: {:.1} m at {:?}", d.class, d.score, d.distance, d.position);
+//! for d in detector.detect(&image, &camera)?.to_vec() {
+//!     let class = detector.class_name(d.class);
+//!     println!("{class} {:.2}: {:.1} m at {:?}", d.score, d.distance, d.position);
 //! }
+//! // A camera driver's buffer (BGR rows with padding) goes in without a copy:
+//! let stride = 1242 * 3 + 64;
+//! let frame = vec![90u8; stride * 375];
+//! let view = PixelView::new(&frame, 1242, 375, stride, ChannelOrder::Bgr)?;
+//! let found = detector.detect_pixels(&view, &camera)?.len();
+//! # let _ = found;
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 use std::path::Path;
 
-use crate::data::augment::{resize_into, InputSize};
+use crate::data::augment::InputSize;
 use crate::data::geometry::Intrinsics;
 use crate::data::kitti::{BBox, ObjectClass};
-use crate::head::decode::decode_image;
+use crate::data::resize::{PixelView, Resizer};
+use crate::head::decode::{decode_image_into, Prediction};
 use crate::head::position::centre_from_ray;
 use crate::head::HeadConfig;
 use crate::layers::Mode;
@@ -34,10 +43,11 @@ use crate::tensor::{ShapeError, Tensor};
 use crate::Threads;
 
 /// One detected object.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Detection {
-    /// Class name (from the model's configuration).
-    pub class: String,
+    /// Class index into [`Detector::classes`] (an index, not a name, so that detecting
+    /// allocates nothing).
+    pub class: usize,
     /// Objectness times class probability, in [0, 1].
     pub score: f64,
     /// 2D box in pixels of the image given to [`Detector::detect`].
@@ -80,14 +90,21 @@ pub enum DetectError {
     /// The model could not be loaded.
     #[error(transparent)]
     Model(#[from] Box<ModelError>),
+    /// The model's input size cannot be a detector's.
+    #[error("the model's input size: {0}")]
+    InputSize(String),
 }
 
-/// A loaded detector with its buffers, reused from call to call.
+/// A loaded detector with its buffers, reused from call to call: once it has seen a frame of a
+/// size, detecting another of that size allocates nothing.
 #[derive(Debug)]
 pub struct Detector {
     model: Model,
     threads: Threads,
     input: Tensor,
+    resizer: Resizer,
+    predictions: Vec<Prediction>,
+    detections: Vec<Detection>,
     /// Detections below this score are dropped.
     pub score_threshold: f64,
     /// Same-class boxes overlapping more than this are suppressed.
@@ -95,11 +112,14 @@ pub struct Detector {
 }
 
 impl Detector {
-    /// A detector over a loaded model, running on `threads` threads (1: only the caller's).
+    /// A detector over a loaded model, running on `threads` threads (0 or 1: only the
+    /// caller's).
     pub fn new(model: Model, threads: usize) -> Result<Self, DetectError> {
         if model.config.head.is_none() {
             return Err(DetectError::NotADetector);
         }
+        InputSize::new(model.config.width as u32, model.config.height as u32)
+            .map_err(|e| DetectError::InputSize(e.to_string()))?;
         let input = Tensor::zeros([
             1,
             model.config.channels,
@@ -110,6 +130,9 @@ impl Detector {
             model,
             threads: Threads::new(Some(threads)),
             input,
+            resizer: Resizer::new(),
+            predictions: Vec::new(),
+            detections: Vec::new(),
             score_threshold: 0.5,
             nms_iou: 0.45,
         })
@@ -130,6 +153,27 @@ impl Detector {
         &self.model
     }
 
+    /// Runs on `threads` threads from now on (0 or 1: only the caller's); the old pool's
+    /// threads end.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = Threads::new(Some(threads));
+    }
+
+    /// The threads it runs on.
+    pub fn threads(&self) -> usize {
+        self.threads.count()
+    }
+
+    /// The class names, in the order of [`Detection::class`].
+    pub fn classes(&self) -> &[String] {
+        &self.head().classes
+    }
+
+    /// The name of class `class` (empty past the last class).
+    pub fn class_name(&self, class: usize) -> &str {
+        self.classes().get(class).map_or("", String::as_str)
+    }
+
     fn head(&self) -> &HeadConfig {
         self.model
             .config
@@ -140,65 +184,70 @@ impl Detector {
 
     /// Detects objects in an RGB image taken with intrinsics `camera` (in the image's own
     /// pixels; the model's input size may differ: boxes come back in the image's pixels).
+    /// The detections stay valid until the next call.
     pub fn detect(
         &mut self,
         image: &image::RgbImage,
         camera: &Intrinsics,
-    ) -> Result<Vec<Detection>, DetectError> {
-        let (width, height) = image.dimensions();
+    ) -> Result<&[Detection], DetectError> {
+        self.detect_pixels(&PixelView::rgb(image), camera)
+    }
+
+    /// [`Detector::detect`] on a borrowed 8-bit RGB or BGR buffer with any row stride.
+    pub fn detect_pixels(
+        &mut self,
+        image: &PixelView,
+        camera: &Intrinsics,
+    ) -> Result<&[Detection], DetectError> {
+        let (width, height) = (image.width(), image.height());
         if width == 0 || height == 0 {
-            return Err(DetectError::EmptyImage { width, height });
+            return Err(DetectError::EmptyImage {
+                width: width as u32,
+                height: height as u32,
+            });
         }
-        let size = InputSize::new(
-            self.model.config.width as u32,
-            self.model.config.height as u32,
-        )
-        .expect("a detector's input is a multiple of 32");
-        resize_into(image, size, self.input.data_mut());
+        let config = &self.model.config;
+        let size = InputSize::new(config.width as u32, config.height as u32)
+            .expect("checked at construction");
+        let head = config.head.as_ref().expect("checked at construction");
+        self.resizer.resize(image, size, self.input.data_mut());
         let y = self
             .model
             .network
             .forward(&self.threads, &self.input, Mode::Inference)?;
-        let head = self
-            .model
-            .config
-            .head
-            .as_ref()
-            .expect("checked at construction");
-        let predictions = decode_image(y, head, 0, self.score_threshold, self.nms_iou);
+        decode_image_into(
+            y,
+            head,
+            0,
+            self.score_threshold,
+            self.nms_iou,
+            &mut self.predictions,
+        );
         let (w, h) = (width as f64, height as f64);
-        let head = self.head();
-        Ok(predictions
-            .iter()
-            .map(|p| {
-                let name = head.classes.get(p.class).cloned().unwrap_or_default();
-                let class_height = ObjectClass::parse(&name)
-                    .unwrap_or(ObjectClass::Car)
-                    .mean_height();
-                // Relative coordinates put 0 and 1 at the image's outer edges; pixel centres are
-                // at (u + 0.5) / width.
-                let (u, v) = (p.bbox.x * w - 0.5, p.bbox.y * h - 0.5);
-                let bbox = [
+        self.detections.clear();
+        for p in &self.predictions {
+            let class_height = head
+                .classes
+                .get(p.class)
+                .and_then(|name| ObjectClass::parse(name))
+                .unwrap_or(ObjectClass::Car)
+                .mean_height();
+            // Relative coordinates put 0 and 1 at the image's outer edges; pixel centres are at
+            // (u + 0.5) / width.
+            let (u, v) = (p.bbox.x * w - 0.5, p.bbox.y * h - 0.5);
+            self.detections.push(Detection {
+                class: p.class,
+                score: p.score,
+                bbox: [
                     (p.bbox.x - p.bbox.w / 2.0) * w - 0.5,
                     (p.bbox.y - p.bbox.h / 2.0) * h - 0.5,
                     (p.bbox.x + p.bbox.w / 2.0) * w - 0.5,
                     (p.bbox.y + p.bbox.h / 2.0) * h - 0.5,
-                ];
-                Detection {
-                    class: name,
-                    score: p.score,
-                    bbox,
-                    distance: p.distance,
-                    position: centre_from_ray(
-                        camera,
-                        u,
-                        v,
-                        p.distance,
-                        head.distance_to,
-                        class_height,
-                    ),
-                }
-            })
-            .collect())
+                ],
+                distance: p.distance,
+                position: centre_from_ray(camera, u, v, p.distance, head.distance_to, class_height),
+            });
+        }
+        Ok(&self.detections)
     }
 }

@@ -28,13 +28,14 @@ impl Threads {
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
             .max(1);
         let pool = (count > 1).then(|| {
-            Arc::new(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(count)
-                    .thread_name(|i| format!("anchordist-{i}"))
-                    .build()
-                    .expect("spawning worker threads"),
-            )
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(count)
+                .thread_name(|i| format!("anchordist-{i}"))
+                .build()
+                .expect("spawning worker threads");
+            // Every worker's per-thread GEMM buffer now, not on a later frame.
+            pool.broadcast(|_| kernels::gemm::warm_up_thread());
+            Arc::new(pool)
         });
         Self { count, pool }
     }

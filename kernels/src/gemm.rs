@@ -153,6 +153,18 @@ pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumul
         });
 }
 
+/// Runs one small product on the calling thread. faer's x86 kernels keep a packing buffer per
+/// thread (sized by the L3 cache), made on the thread's first product; a pool that calls this
+/// on each of its workers at start leaves no allocation to the steady state, whichever worker
+/// happens to run a band first.
+pub fn warm_up_thread() {
+    const SIDE: usize = 96;
+    let a = vec![0.0f32; SIDE * SIDE];
+    let mut c = vec![0.0f32; SIDE * SIDE];
+    let view = MatView::dense(&a, SIDE, SIDE);
+    gemm_sequential(view, view, &mut c, SIDE, false);
+}
+
 fn gemm_sequential(a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
     let (m, k, n) = (a.rows(), a.cols(), b.cols());
     if k == 0 {

@@ -195,7 +195,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         )?;
         let calib = read_calib(root.join(format!("calib/{id}.txt")))?;
         let camera = Intrinsics::from_projection(calib.p2());
-        let detections = detector.detect(&image, &camera)?;
+        let detections = detector.detect(&image, &camera)?.to_vec();
         png(
             &annotate(&image, &detections),
             &frames_dir.join(format!("{id}.png")),

@@ -44,8 +44,8 @@ pub struct Args {
     nms_iou: f64,
 }
 
-fn kitti_line(d: &Detection) -> String {
-    let class = ObjectClass::parse(&d.class).unwrap_or(ObjectClass::Car);
+fn kitti_line(d: &Detection, class_name: &str) -> String {
+    let class = ObjectClass::parse(class_name).unwrap_or(ObjectClass::Car);
     let dims = class.mean_dimensions();
     let [x, y, z] = d.position;
     let object = Object {
@@ -93,7 +93,11 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
             Some(c) => Intrinsics::from_projection(c.p2()),
             None => Intrinsics::from_projection(kitti_calib(w, h).p2()),
         };
-        let detections = detector.detect(&image, &camera)?;
+        let detections = detector.detect(&image, &camera)?.to_vec();
+        let names: Vec<&str> = detections
+            .iter()
+            .map(|d| detector.class_name(d.class))
+            .collect();
         let stem = path
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
@@ -101,14 +105,21 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
         if args.json {
             println!(
                 "{}",
-                serde_json::json!({"image": path.display().to_string(), "detections": detections})
+                serde_json::json!({
+                    "image": path.display().to_string(),
+                    "detections": detections.iter().zip(&names).map(|(d, name)| {
+                        let mut v = serde_json::json!(d);
+                        v["class"] = serde_json::json!(name);
+                        v
+                    }).collect::<Vec<_>>()
+                })
             );
         } else {
             println!("{}: {} detections", path.display(), detections.len());
-            for d in &detections {
+            for (d, name) in detections.iter().zip(&names) {
                 println!(
                     "  {} {:.2} box [{:.0}, {:.0}, {:.0}, {:.0}] distance {:.1} m at x {:.2} y {:.2} z {:.2}",
-                    d.class, d.score, d.bbox[0], d.bbox[1], d.bbox[2], d.bbox[3], d.distance, d.position[0], d.position[1], d.position[2]
+                    name, d.score, d.bbox[0], d.bbox[1], d.bbox[2], d.bbox[3], d.distance, d.position[0], d.position[1], d.position[2]
                 );
             }
         }
@@ -127,7 +138,11 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
             )?;
         }
         if let Some(dir) = &args.kitti_results {
-            let text: String = detections.iter().map(|d| kitti_line(d) + "\n").collect();
+            let text: String = detections
+                .iter()
+                .zip(&names)
+                .map(|(d, name)| kitti_line(d, name) + "\n")
+                .collect();
             write_atomic(&dir.join(format!("{stem}.txt")), text.as_bytes())?;
         }
     }

@@ -1,5 +1,5 @@
-//! Photometric augmentation (METHOD.md §5), an optional horizontal flip, and resizing to the
-//! network input.
+//! Photometric augmentation (METHOD.md §5), an optional horizontal flip, and the network's
+//! input size (resizing to it is [`super::resize`]).
 //!
 //! The photometric changes leave the geometry, and so every distance, alone. The flip keeps
 //! every distance too (the mirrored scene is as far away), and the loader mirrors the labels
@@ -8,8 +8,6 @@
 //! reads distance from apparent size under fixed intrinsics, so they would teach it wrong
 //! distances. Images here are planar RGB f32 in [0, 1], `[3, h, w]`, the layout of one image
 //! of a batch tensor.
-
-use image::RgbImage;
 
 use crate::rng::Rng;
 
@@ -70,95 +68,6 @@ impl std::str::FromStr for InputSize {
                 .map_err(|_| format!("input size {s:?}: expected WIDTHxHEIGHT, e.g. 416x128"))
         };
         InputSize::new(parse(w)?, parse(h)?).map_err(|e| e.to_string())
-    }
-}
-
-/// The source samples and weights of one output sample of a 1-D resampling.
-struct Taps {
-    /// First source index.
-    first: usize,
-    /// Weights of source indices `first..first + weights.len()`, summing to 1.
-    weights: Vec<f32>,
-}
-
-/// Triangle-filter taps for resampling `src_len` samples to `dst_len`. Output `i` is centred on
-/// source coordinate `(i + 0.5) / s - 0.5` with `s = dst_len / src_len`, the mapping of
-/// [`super::geometry::scale_coordinate`]; the triangle's radius is one source sample when
-/// enlarging and `1 / s` when shrinking, so that a shrunk image averages every source pixel
-/// (no aliasing of far, small objects). Taps outside the image are dropped and the rest
-/// renormalised.
-fn triangle_taps(src_len: usize, dst_len: usize) -> Vec<Taps> {
-    let scale = dst_len as f64 / src_len as f64;
-    let radius = (1.0 / scale).max(1.0);
-    (0..dst_len)
-        .map(|i| {
-            let centre = (i as f64 + 0.5) / scale - 0.5;
-            let lo = ((centre - radius).floor() + 1.0).max(0.0) as usize;
-            let hi = ((centre + radius).ceil() - 1.0).min(src_len as f64 - 1.0) as usize;
-            let mut weights: Vec<f32> = (lo..=hi.max(lo))
-                .map(|j| (1.0 - (j as f64 - centre).abs() / radius).max(0.0) as f32)
-                .collect();
-            let sum: f32 = weights.iter().sum();
-            if sum > 0.0 {
-                weights.iter_mut().for_each(|w| *w /= sum);
-            } else {
-                // Only when the image is a single pixel wide: copy it.
-                weights = vec![1.0];
-            }
-            Taps { first: lo, weights }
-        })
-        .collect()
-}
-
-/// Resizes `src` to `size` with a separable triangle filter and writes it as planar RGB in
-/// [0, 1] into `dst`, which holds `3 * width * height` values. The triangle is one source pixel
-/// wide when enlarging and widened to the shrink factor when shrinking, so that every source
-/// pixel counts (far, small objects do not alias). Pixel centres map as
-/// [`super::geometry::scale_coordinate`] says, so intrinsics scaled with it stay exact; at the
-/// same size the image is copied unchanged.
-pub fn resize_into(src: &RgbImage, size: InputSize, dst: &mut [f32]) {
-    let (w, h) = (size.width as usize, size.height as usize);
-    let (w0, h0) = (src.width() as usize, src.height() as usize);
-    assert_eq!(dst.len(), 3 * w * h, "resize_into: destination length");
-    if w0 == 0 || h0 == 0 {
-        dst.fill(0.0);
-        return;
-    }
-    let (cols, rows) = (triangle_taps(w0, w), triangle_taps(h0, h));
-    let pixels = src.as_raw();
-    // Horizontal pass: every source row to the output width, interleaved RGB, still 0..255.
-    let mut wide = vec![0.0f32; h0 * w * 3];
-    for (y, out) in wide.chunks_exact_mut(w * 3).enumerate() {
-        let row = &pixels[y * w0 * 3..(y + 1) * w0 * 3];
-        for (x, taps) in cols.iter().enumerate() {
-            let mut acc = [0.0f32; 3];
-            for (k, &weight) in taps.weights.iter().enumerate() {
-                let p = &row[(taps.first + k) * 3..(taps.first + k) * 3 + 3];
-                for c in 0..3 {
-                    acc[c] += weight * p[c] as f32;
-                }
-            }
-            out[x * 3..x * 3 + 3].copy_from_slice(&acc);
-        }
-    }
-    // Vertical pass into the three planes, scaled to [0, 1].
-    let (r, rest) = dst.split_at_mut(w * h);
-    let (g, b) = rest.split_at_mut(w * h);
-    let mut acc = vec![0.0f32; w * 3];
-    for (y, taps) in rows.iter().enumerate() {
-        acc.fill(0.0);
-        for (k, &weight) in taps.weights.iter().enumerate() {
-            let src_row = &wide[(taps.first + k) * w * 3..(taps.first + k + 1) * w * 3];
-            for (a, &v) in acc.iter_mut().zip(src_row) {
-                *a += weight * v;
-            }
-        }
-        for x in 0..w {
-            let i = y * w + x;
-            r[i] = (acc[3 * x] / 255.0).clamp(0.0, 1.0);
-            g[i] = (acc[3 * x + 1] / 255.0).clamp(0.0, 1.0);
-            b[i] = (acc[3 * x + 2] / 255.0).clamp(0.0, 1.0);
-        }
     }
 }
 
@@ -489,94 +398,5 @@ mod tests {
         flip.apply(&mut img, 3, 2);
         assert_eq!(&img[..6], &[2.0, 1.0, 0.0, 12.0, 11.0, 10.0]);
         assert_eq!(&img[12..], &[202.0, 201.0, 200.0, 212.0, 211.0, 210.0]);
-    }
-
-    /// A deterministic textured picture: gradients plus a checkerboard, all channels different.
-    fn texture(width: u32, height: u32) -> RgbImage {
-        RgbImage::from_fn(width, height, |x, y| {
-            let check = if (x / 3 + y / 2) % 2 == 0 { 60 } else { 0 };
-            image::Rgb([
-                (x * 255 / width) as u8,
-                (y * 255 / height) as u8 / 2 + check,
-                ((x * 7 + y * 13) % 256) as u8,
-            ])
-        })
-    }
-
-    #[test]
-    fn resize_agrees_with_the_image_crates_triangle_filter() {
-        for (w0, h0, w, h) in [
-            (1242, 375, 416, 128),
-            (200, 61, 416, 128),
-            (100, 40, 96, 32),
-        ] {
-            let src = texture(w0, h0);
-            let size = InputSize::new(w, h).unwrap();
-            let mut ours = vec![0.0; 3 * (w * h) as usize];
-            resize_into(&src, size, &mut ours);
-            let reference =
-                image::imageops::resize(&src, w, h, image::imageops::FilterType::Triangle);
-            let n = (w * h) as usize;
-            let mut worst = 0.0f32;
-            let mut total = 0.0f64;
-            for (i, p) in reference.pixels().enumerate() {
-                for c in 0..3 {
-                    let d = (ours[c * n + i] - p.0[c] as f32 / 255.0).abs();
-                    worst = worst.max(d);
-                    total += d as f64;
-                }
-            }
-            let mean = total / (3 * n) as f64;
-            // Same filter; they differ only in edge handling and rounding to u8.
-            assert!(mean < 0.004, "{w0}x{h0} -> {w}x{h}: mean difference {mean}");
-            assert!(
-                worst < 0.2,
-                "{w0}x{h0} -> {w}x{h}: worst difference {worst}"
-            );
-        }
-    }
-
-    #[test]
-    fn resize_to_the_same_size_copies_and_keeps_flat_fields_flat() {
-        let src = texture(64, 32);
-        let mut dst = vec![0.0; 3 * 64 * 32];
-        resize_into(&src, InputSize::new(64, 32).unwrap(), &mut dst);
-        for (i, p) in src.pixels().enumerate() {
-            for c in 0..3 {
-                assert_eq!(dst[c * 64 * 32 + i], p.0[c] as f32 / 255.0);
-            }
-        }
-        let flat = RgbImage::from_pixel(1242, 375, image::Rgb([51, 102, 204]));
-        let mut dst = vec![0.0; 3 * 416 * 128];
-        resize_into(&flat, InputSize::new(416, 128).unwrap(), &mut dst);
-        for (c, want) in [0.2f32, 0.4, 0.8].into_iter().enumerate() {
-            let plane = &dst[c * 416 * 128..(c + 1) * 416 * 128];
-            assert!(plane.iter().all(|v| (v - want).abs() < 1e-5), "channel {c}");
-        }
-    }
-
-    #[test]
-    fn resize_maps_pixel_centres_and_input_sizes_are_checked() {
-        // Dark left half, bright right half, halved in width: the edge stays in the middle.
-        let mut src = RgbImage::new(64, 32);
-        for (x, _, p) in src.enumerate_pixels_mut() {
-            *p = image::Rgb(if x >= 32 { [255, 255, 255] } else { [0, 0, 0] });
-        }
-        let size = InputSize::new(32, 32).unwrap();
-        let mut dst = vec![0.0; 3 * 32 * 32];
-        resize_into(&src, size, &mut dst);
-        assert!(dst[0] < 0.01 && dst[31] > 0.99, "{} {}", dst[0], dst[31]);
-        assert!(
-            (dst[15] + dst[16] - 1.0).abs() < 0.02,
-            "symmetric about the middle"
-        );
-        assert!(InputSize::new(416, 128).is_ok());
-        assert!(InputSize::new(400, 128).is_err());
-        assert!(InputSize::new(0, 128).is_err());
-        assert_eq!(
-            "416x128".parse::<InputSize>(),
-            InputSize::new(416, 128).map_err(|e| e.to_string())
-        );
-        assert!("416".parse::<InputSize>().is_err());
     }
 }

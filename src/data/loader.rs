@@ -11,13 +11,14 @@ use std::thread::JoinHandle;
 
 use rayon::prelude::*;
 
-use super::augment::{resize_into, AugmentConfig, Augmentation, InputSize};
+use super::augment::{AugmentConfig, Augmentation, InputSize};
 use super::dataset::{BadFrames, Dataset};
 use super::geometry::{
     depth, mirror_angle, mirror_bbox, mirror_point, mirror_projection, object_distance,
     scale_coordinate, scale_projection, DistanceTo, Intrinsics,
 };
 use super::kitti::{BBox, DataError, Dimensions, ObjectClass};
+use super::resize::resize_into;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 

@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod geometry;
 pub mod kitti;
 pub mod loader;
+pub mod resize;
 pub mod sheet;
 pub mod stats;
 pub mod synth;

@@ -61,15 +61,15 @@ pub fn decode_one(
     let (class, p_class) = if params.score_channels() == 0 {
         (0, 1.0)
     } else {
-        let logits: Vec<f64> = (0..params.score_channels()).map(|c| t(6 + c)).collect();
-        let max = logits.iter().copied().fold(f64::MIN, f64::max);
-        let sum: f64 = logits.iter().map(|l| (l - max).exp()).sum();
-        let (best, &l) = logits
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .expect("classes > 0");
-        (best, (l - max).exp() / sum)
+        // Softmax's largest probability, without a buffer: this runs for every predictor.
+        let logits = (0..params.score_channels()).map(|c| t(6 + c));
+        let (best, max) =
+            logits
+                .clone()
+                .enumerate()
+                .fold((0, f64::MIN), |a, (c, l)| if l > a.1 { (c, l) } else { a });
+        let sum: f64 = logits.map(|l| (l - max).exp()).sum();
+        (best, 1.0 / sum)
     };
     Prediction {
         cell: [i, j, p],
@@ -91,6 +91,21 @@ pub fn decode_image(
     nms_iou: f64,
 ) -> Vec<Prediction> {
     let mut found = Vec::new();
+    decode_image_into(y, params, b, threshold, nms_iou, &mut found);
+    found
+}
+
+/// [`decode_image`] into `found` (cleared first), reusing its capacity: no allocation once it
+/// has held as many predictions as pass the threshold.
+pub fn decode_image_into(
+    y: &Tensor,
+    params: &HeadConfig,
+    b: usize,
+    threshold: f64,
+    nms_iou: f64,
+    found: &mut Vec<Prediction>,
+) {
+    found.clear();
     for i in 0..y.h() {
         for j in 0..y.w() {
             for p in 0..params.predictors() {
@@ -101,21 +116,152 @@ pub fn decode_image(
             }
         }
     }
-    non_maximum_suppression(found, nms_iou)
+    non_maximum_suppression(found, nms_iou);
 }
 
-/// Keeps the best-scoring of every group of same-class predictions whose boxes overlap by
-/// more than `iou`.
-pub fn non_maximum_suppression(mut predictions: Vec<Prediction>, iou: f64) -> Vec<Prediction> {
-    predictions.sort_by(|a, b| b.score.total_cmp(&a.score));
-    let mut kept: Vec<Prediction> = Vec::new();
-    for p in predictions {
-        if kept
+/// Keeps, in place and best first, the best-scoring of every group of same-class predictions
+/// whose boxes overlap by more than `iou`. Equal scores are ordered by cell, so the result
+/// does not depend on the input's order.
+pub fn non_maximum_suppression(predictions: &mut Vec<Prediction>, iou: f64) {
+    // Unstable sort: a stable one allocates, and the cell makes every key distinct anyway.
+    predictions.sort_unstable_by(|a, b| b.score.total_cmp(&a.score).then(a.cell.cmp(&b.cell)));
+    let mut kept = 0;
+    for i in 0..predictions.len() {
+        let candidate = predictions[i];
+        if predictions[..kept]
             .iter()
-            .all(|k| k.class != p.class || k.bbox.iou(&p.bbox) <= iou)
+            .all(|k| k.class != candidate.class || k.bbox.iou(&candidate.bbox) <= iou)
         {
-            kept.push(p);
+            predictions[kept] = candidate;
+            kept += 1;
         }
     }
-    kept
+    predictions.truncate(kept);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::anchors::DistanceFormat;
+    use crate::data::geometry::DistanceTo;
+    use crate::head::{Assignment, DistancePrior};
+
+    fn head(classes: usize) -> HeadConfig {
+        HeadConfig {
+            format: DistanceFormat::Squared,
+            anchor_distances: vec![10.0, 40.0],
+            prior_boxes: vec![[0.4, 0.5], [0.1, 0.2]],
+            classes: (0..classes).map(|c| format!("class{c}")).collect(),
+            assignment: Assignment::AnchorDistance,
+            distance_prior: DistancePrior::Anchor,
+            distance_to: DistanceTo::BottomCentre,
+        }
+    }
+
+    /// An output of 2x3 cells whose every value is `background`, for one image.
+    fn output(head: &HeadConfig, background: f32) -> Tensor {
+        let mut y = Tensor::zeros([1, head.output_channels(), 2, 3]);
+        y.data_mut().fill(background);
+        y
+    }
+
+    fn set(y: &mut Tensor, head: &HeadConfig, [i, j, p]: [usize; 3], values: &[f32]) {
+        let plane = y.h() * y.w();
+        let base = predictor_base(y, 0, p, i, j, head.values_per_predictor());
+        for (t, &v) in values.iter().enumerate() {
+            y.data_mut()[base + t * plane] = v;
+        }
+    }
+
+    #[test]
+    fn decodes_box_distance_and_score_as_method_section_3_says() {
+        let head = head(1);
+        let mut y = output(&head, -10.0);
+        // tx = ty = 0 put the centre mid-cell; tw = ln 2 doubles the prior; td = ln 1.5.
+        set(
+            &mut y,
+            &head,
+            [1, 2, 1],
+            &[0.0, 0.0, 2f32.ln(), 0.0, 1.5f32.ln(), 0.0],
+        );
+        let p = decode_one(&y, &head, 0, 1, 2, 1);
+        assert!((p.bbox.x - 2.5 / 3.0).abs() < 1e-9, "{}", p.bbox.x);
+        assert!((p.bbox.y - 1.5 / 2.0).abs() < 1e-9);
+        assert!((p.bbox.w - 0.2).abs() < 1e-6 && (p.bbox.h - 0.2).abs() < 1e-6);
+        assert!((p.distance - 60.0).abs() < 1e-4, "{}", p.distance);
+        assert!((p.score - 0.5).abs() < 1e-9 && p.class == 0 && p.cell == [1, 2, 1]);
+        let found = decode_image(&y, &head, 0, 0.4, 0.45);
+        assert_eq!(found.len(), 1, "only one predictor passes 0.4");
+        assert_eq!(found[0], p);
+        // The baselines' priors.
+        let no_prior = HeadConfig {
+            distance_prior: DistancePrior::NoPrior,
+            ..head.clone()
+        };
+        assert!((decode_one(&y, &no_prior, 0, 1, 2, 1).distance - 1.5).abs() < 1e-6);
+        let box_mean = HeadConfig {
+            distance_prior: DistancePrior::BoxMean(vec![7.0, 20.0]),
+            ..head
+        };
+        assert!((decode_one(&y, &box_mean, 0, 1, 2, 1).distance - 30.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn class_score_is_objectness_times_the_softmax_maximum() {
+        let head = head(3);
+        let mut y = output(&head, 0.0);
+        set(
+            &mut y,
+            &head,
+            [0, 0, 0],
+            &[0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.5, 2.0, -1.0],
+        );
+        let p = decode_one(&y, &head, 0, 0, 0, 0);
+        let sum = 0.5f64.exp() + 2f64.exp() + (-1f64).exp();
+        let want = sigmoid(2.0) * 2f64.exp() / sum;
+        assert_eq!(p.class, 1);
+        assert!((p.score - want).abs() < 1e-6, "{} vs {want}", p.score);
+    }
+
+    fn prediction(cell: [usize; 3], x: f64, score: f64, class: usize) -> Prediction {
+        Prediction {
+            cell,
+            bbox: CentreBox {
+                x,
+                y: 0.5,
+                w: 0.2,
+                h: 0.2,
+            },
+            distance: 10.0,
+            objectness: score,
+            class,
+            score,
+        }
+    }
+
+    #[test]
+    fn nms_keeps_the_best_of_each_overlapping_same_class_group_in_any_input_order() {
+        let input = vec![
+            prediction([0, 0, 0], 0.50, 0.6, 0),
+            prediction([0, 0, 1], 0.51, 0.9, 0), // suppresses the first: IoU ~0.9
+            prediction([0, 1, 0], 0.52, 0.7, 1), // another class: kept
+            prediction([0, 2, 0], 0.80, 0.5, 0), // apart: kept
+            prediction([1, 2, 0], 0.80, 0.5, 0), // same score and box as the last: cell decides
+        ];
+        let mut want = input.clone();
+        non_maximum_suppression(&mut want, 0.45);
+        let cells: Vec<[usize; 3]> = want.iter().map(|p| p.cell).collect();
+        assert_eq!(cells, [[0, 0, 1], [0, 1, 0], [0, 2, 0]]);
+        for rotation in 1..input.len() {
+            let mut shuffled = input.clone();
+            shuffled.rotate_left(rotation);
+            shuffled.swap(0, rotation % 2);
+            non_maximum_suppression(&mut shuffled, 0.45);
+            assert_eq!(shuffled, want, "rotation {rotation}");
+        }
+        // Nothing overlaps more than IoU 1: everything stays.
+        let mut all = input.clone();
+        non_maximum_suppression(&mut all, 1.0);
+        assert_eq!(all.len(), input.len());
+    }
 }
