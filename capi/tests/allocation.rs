@@ -1,0 +1,88 @@
+//! A robot's steady state: once a detector has seen a frame of a size, `ad_detector_detect`
+//! allocates nothing, on one thread or two. (Its own test binary: the counting allocator sees
+//! every thread of the process.)
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::ptr::null_mut;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use anchordist::config::ModelConfig;
+use anchordist::data::geometry::Intrinsics;
+use anchordist::model::Model;
+use anchordist_c::*;
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn steady_state_detection_allocates_nothing() {
+    let config = ModelConfig::from_cfg(include_str!(
+        "../../configs/anchordist-mult0.125-416x128.cfg"
+    ))
+    .unwrap();
+    let model = Model::new(config, 3).unwrap();
+    let bytes = model.to_weight_file().to_bytes().unwrap();
+    let frame = anchordist::data::synth::generate_frame(5, 2, 1242, 375).unwrap();
+    let k = Intrinsics::from_projection(frame.calib.p2());
+    let camera = AdIntrinsics {
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+    };
+    let image = AdImage {
+        data: frame.render.rgb.as_ptr(),
+        size: frame.render.rgb.len(),
+        width: 1242,
+        height: 375,
+        stride: 1242 * 3,
+        pixel_format: AD_PIXEL_FORMAT_RGB8,
+    };
+    for threads in [1, 2] {
+        let mut d = null_mut();
+        let mut out = vec![AdDetection::default(); 300];
+        let out_ptr = out.as_mut_ptr();
+        let mut count = 0;
+        unsafe {
+            assert_eq!(
+                ad_detector_from_bytes(bytes.as_ptr(), bytes.len(), threads, &mut d),
+                AdStatus::Ok
+            );
+            // A low threshold so that decoding and suppression have work to do.
+            assert_eq!(ad_detector_set_thresholds(d, 0.05, 0.45), AdStatus::Ok);
+            let detect =
+                |count: &mut usize| ad_detector_detect(d, &image, &camera, out_ptr, 300, count);
+            // The first frame of a size sizes every buffer.
+            assert_eq!(detect(&mut count), AdStatus::Ok);
+            let before = ALLOCATIONS.load(Ordering::Relaxed);
+            for _ in 0..5 {
+                assert_eq!(detect(&mut count), AdStatus::Ok);
+            }
+            let during = ALLOCATIONS.load(Ordering::Relaxed) - before;
+            assert!(count > 0, "some detections were decoded");
+            assert_eq!(
+                during, 0,
+                "{threads} threads: {during} allocations in 5 detections"
+            );
+            ad_detector_free(d);
+        }
+    }
+}
