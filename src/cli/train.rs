@@ -6,6 +6,7 @@ use anchordist::config::ModelConfig;
 use anchordist::data::augment::{AugmentConfig, InputSize};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::loader::{Loader, LoaderConfig};
+use anchordist::head::loss::LossWeights;
 use anchordist::model::Model;
 use anchordist::train::optim::AdamConfig;
 use anchordist::train::trainer::{head_classes, train, Event, TrainOptions};
@@ -74,6 +75,18 @@ pub struct Args {
     /// Stop after this many minutes of training (checkpoint, validate and save first).
     #[arg(long)]
     minutes: Option<f64>,
+    /// Weight of the CIoU box loss.
+    #[arg(long, default_value_t = LossWeights::default().bbox)]
+    bbox_weight: f64,
+    /// Weight of the distance loss.
+    #[arg(long, default_value_t = LossWeights::default().distance)]
+    distance_weight: f64,
+    /// Weight of the objectness loss of assigned predictors.
+    #[arg(long, default_value_t = LossWeights::default().objectness)]
+    objectness_weight: f64,
+    /// Weight of the objectness loss of background predictors.
+    #[arg(long, default_value_t = LossWeights::default().no_objectness)]
+    no_objectness_weight: f64,
     /// Fault injection for the recovery tests: make this step's loss NaN.
     #[arg(long, hide = true)]
     inject_nan_at: Option<u64>,
@@ -229,10 +242,16 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         checkpoint_every: args.checkpoint_every,
         val_every: args.val_every,
         inject_nan_at: args.inject_nan_at,
+        weights: LossWeights {
+            bbox: args.bbox_weight,
+            distance: args.distance_weight,
+            objectness: args.objectness_weight,
+            no_objectness: args.no_objectness_weight,
+            ..LossWeights::default()
+        },
         time_budget: args
             .minutes
             .map(|m| std::time::Duration::from_secs_f64(m * 60.0)),
-        ..TrainOptions::default()
     };
     let report = train_with_progress(
         &mut model,
