@@ -375,6 +375,26 @@ fn epoch(dir: &TempDir, config: LoaderConfig, epoch: u64) -> Vec<Batch> {
 }
 
 #[test]
+fn the_frame_cache_changes_no_batch_and_keeps_to_its_budget() {
+    let dir = TempDir::new("cache");
+    write_frames(&dir, 5);
+    let uncached = Loader::new(open(&dir, DatasetConfig::default()), loader_config(4, 2)).unwrap();
+    // Room for every frame at both sizes, and room for only some.
+    for budget in [1 << 20, 3 * 64 * 32 * 4 * 3] {
+        let config = LoaderConfig {
+            cache_bytes: budget,
+            ..loader_config(4, 2)
+        };
+        let cached = Loader::new(open(&dir, DatasetConfig::default()), config).unwrap();
+        for e in 0..3 {
+            let want: Vec<Batch> = uncached.epoch(e).unwrap().map(|b| b.unwrap()).collect();
+            let got: Vec<Batch> = cached.epoch(e).unwrap().map(|b| b.unwrap()).collect();
+            assert_eq!(got, want, "budget {budget}, epoch {e}");
+        }
+    }
+}
+
+#[test]
 fn batches_are_the_same_for_a_seed_whatever_the_thread_count() {
     let dir = TempDir::new("determinism");
     write_frames(&dir, 7);

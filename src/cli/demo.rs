@@ -110,7 +110,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         width_multiplier: args.mult,
         predictors: 5,
         classes: 0,
-        passthrough: false,
+        passthrough: true,
     };
     let cfg = detector_cfg(&shape, 416, 128, &head)?;
     write_atomic(&out.join("model.cfg"), cfg.as_bytes())?;
@@ -137,6 +137,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         sizes: &[],
         augment: true,
         seed: args.seed,
+        cache_mb: 1024,
     })?;
     let options = TrainOptions {
         epochs: 1000,

@@ -53,6 +53,9 @@ pub struct Args {
     /// Warm-up steps.
     #[arg(long, default_value_t = 100)]
     warmup: u64,
+    /// Decay the learning rate along a half cosine to 1% of it by the last step of --epochs.
+    #[arg(long)]
+    cosine: bool,
     /// Seed of initialisation, shuffling and augmentation.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -72,6 +75,10 @@ pub struct Args {
     /// Turn off photometric augmentation.
     #[arg(long)]
     no_augment: bool,
+    /// MiB of resized frames the training loader (and the validation loader) keeps in memory
+    /// after first reading them (0: read every frame every epoch).
+    #[arg(long, default_value_t = 4096)]
+    cache_mb: usize,
     /// Stop after this many minutes of training (checkpoint, validate and save first).
     #[arg(long)]
     minutes: Option<f64>,
@@ -116,6 +123,8 @@ pub struct LoaderSetup<'a> {
     pub augment: bool,
     /// Seed.
     pub seed: u64,
+    /// MiB of resized frames each loader keeps in memory.
+    pub cache_mb: usize,
 }
 
 /// The training loader and, with a validation split, the validation loader.
@@ -152,6 +161,7 @@ pub fn loaders(s: &LoaderSetup) -> anyhow::Result<(Loader, Option<Loader>)> {
         decode_threads: 1,
         prefetch: 2,
         distance_to: head.distance_to,
+        cache_bytes: s.cache_mb.saturating_mul(1 << 20),
     };
     let loader = Loader::new(dataset, loader_config.clone())?;
     let val = match &s.val_split {
@@ -230,6 +240,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         sizes: &args.sizes,
         augment: !args.no_augment,
         seed: args.seed,
+        cache_mb: args.cache_mb,
     })?;
     let options = TrainOptions {
         epochs: args.epochs,
@@ -237,6 +248,11 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             learning_rate: args.lr,
             weight_decay: args.weight_decay,
             warmup_steps: args.warmup,
+            cosine_steps: if args.cosine {
+                args.epochs * loader.batches_per_epoch() as u64
+            } else {
+                0
+            },
             ..AdamConfig::default()
         },
         checkpoint_every: args.checkpoint_every,

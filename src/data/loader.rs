@@ -5,6 +5,7 @@
 //! is drawn on the producer thread, in order, before any decoding starts; the decode threads only
 //! carry out those choices. A seed therefore fixes every batch, whatever the thread count.
 
+use std::collections::HashMap;
 use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -12,12 +13,12 @@ use std::thread::JoinHandle;
 use rayon::prelude::*;
 
 use super::augment::{AugmentConfig, Augmentation, InputSize};
-use super::dataset::{BadFrames, Dataset};
+use super::dataset::{BadFrames, Dataset, FrameLabels};
 use super::geometry::{
     depth, mirror_angle, mirror_bbox, mirror_point, mirror_projection, object_distance,
     scale_coordinate, scale_projection, DistanceTo, Intrinsics,
 };
-use super::kitti::{BBox, DataError, Dimensions, ObjectClass};
+use super::kitti::{BBox, Calib, DataError, Dimensions, ObjectClass};
 use super::resize::resize_into;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -44,6 +45,11 @@ pub struct LoaderConfig {
     pub prefetch: usize,
     /// Which point of an object its target distance is measured to.
     pub distance_to: DistanceTo,
+    /// Bytes of resized frames to keep in memory between epochs (0: none). Decoding a
+    /// KITTI-sized PNG and resizing it costs about as much as a training step's share of the
+    /// image, so a dataset that fits is read once. Frames past the budget are read each time.
+    /// Batches are the same with or without it. Default 0.
+    pub cache_bytes: usize,
 }
 
 impl Default for LoaderConfig {
@@ -57,6 +63,7 @@ impl Default for LoaderConfig {
             decode_threads: 2,
             prefetch: 2,
             distance_to: DistanceTo::default(),
+            cache_bytes: 0,
         }
     }
 }
@@ -164,6 +171,39 @@ pub struct Loader {
     config: LoaderConfig,
     pool: Option<Arc<rayon::ThreadPool>>,
     bad: Arc<Mutex<BadFrames>>,
+    cache: Arc<Mutex<FrameCache>>,
+}
+
+/// A frame read and resized to one input size, before augmentation.
+struct Resized {
+    pixels: Vec<f32>,
+    original_size: (u32, u32),
+    calib: Calib,
+    labels: FrameLabels,
+}
+
+/// Resized frames by id and input size, up to a byte budget.
+#[derive(Default)]
+struct FrameCache {
+    budget: usize,
+    used: usize,
+    frames: HashMap<(String, InputSize), Arc<Resized>>,
+}
+
+impl FrameCache {
+    fn get(&self, id: &str, size: InputSize) -> Option<Arc<Resized>> {
+        // A lookup by `(String, InputSize)` needs an owned key; ids are short.
+        self.frames.get(&(id.to_string(), size)).cloned()
+    }
+
+    fn offer(&mut self, id: &str, size: InputSize, frame: &Arc<Resized>) {
+        let bytes = frame.pixels.len() * std::mem::size_of::<f32>();
+        if self.used + bytes <= self.budget {
+            self.used += bytes;
+            self.frames
+                .insert((id.to_string(), size), Arc::clone(frame));
+        }
+    }
 }
 
 /// The planned content of one batch: which frames, at which size, with which generators.
@@ -202,11 +242,16 @@ impl Loader {
         } else {
             None
         };
+        let cache = FrameCache {
+            budget: config.cache_bytes,
+            ..FrameCache::default()
+        };
         Ok(Loader {
             dataset: Arc::new(dataset),
             config,
             pool,
             bad: Arc::default(),
+            cache: Arc::new(Mutex::new(cache)),
         })
     }
 
@@ -252,17 +297,23 @@ impl Loader {
     pub fn epoch(&self, epoch: u64) -> Result<Batches, LoaderError> {
         let plans = self.plan(epoch);
         let (tx, rx) = sync_channel(self.config.prefetch.max(1));
-        let (dataset, config, pool, bad) = (
+        let (dataset, config, pool, bad, cache) = (
             Arc::clone(&self.dataset),
             self.config.clone(),
             self.pool.clone(),
             Arc::clone(&self.bad),
+            Arc::clone(&self.cache),
         );
         let handle = std::thread::Builder::new()
             .name("anchordist-prefetch".into())
             .spawn(move || {
                 for plan in plans {
-                    match make_batch(&dataset, &config, pool.as_deref(), &bad, plan, epoch) {
+                    let sources = Sources {
+                        dataset: &dataset,
+                        config: &config,
+                        cache: &cache,
+                    };
+                    match make_batch(&sources, pool.as_deref(), &bad, plan, epoch) {
                         Ok(None) => {}
                         Ok(Some(batch)) => {
                             if tx.send(Ok(batch)).is_err() {
@@ -284,10 +335,16 @@ impl Loader {
     }
 }
 
+/// Where a batch's frames come from.
+struct Sources<'a> {
+    dataset: &'a Dataset,
+    config: &'a LoaderConfig,
+    cache: &'a Mutex<FrameCache>,
+}
+
 /// Makes one batch; `Ok(None)` when every frame of it was bad (and skipped).
 fn make_batch(
-    dataset: &Dataset,
-    config: &LoaderConfig,
+    sources: &Sources,
     pool: Option<&rayon::ThreadPool>,
     bad: &Mutex<BadFrames>,
     plan: Plan,
@@ -295,7 +352,7 @@ fn make_batch(
 ) -> Result<Option<Batch>, DataError> {
     let size = plan.size;
     let one = |(id, mut rng): (String, Rng)| {
-        let r = load_sample(dataset, config, &id, size, &mut rng);
+        let r = load_sample(sources, &id, size, &mut rng);
         (id, r)
     };
     // `collect` on an indexed parallel iterator keeps the input order, so the batch is the same
@@ -308,7 +365,7 @@ fn make_batch(
     let mut targets = Vec::new();
     for (id, r) in results {
         let mut b = bad.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(sample) = dataset.policy(&id, r, &mut b)? {
+        if let Some(sample) = sources.dataset.policy(&id, r, &mut b)? {
             data.extend_from_slice(&sample.pixels);
             targets.push(sample.targets);
         }
@@ -332,20 +389,39 @@ fn make_batch(
     }))
 }
 
-/// Reads frame `id`, resizes it to `size`, draws and applies its augmentation, and maps its
+/// Frame `id` resized to `size`, from the cache or read (and offered to the cache).
+fn resized(sources: &Sources, id: &str, size: InputSize) -> Result<Arc<Resized>, DataError> {
+    let lock = || sources.cache.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(hit) = lock().get(id, size) {
+        return Ok(hit);
+    }
+    let frame = sources.dataset.load(id)?;
+    let (w, h) = (size.width() as usize, size.height() as usize);
+    let mut pixels = vec![0.0f32; 3 * w * h];
+    resize_into(&frame.image, size, &mut pixels);
+    let resized = Arc::new(Resized {
+        pixels,
+        original_size: frame.image.dimensions(),
+        calib: frame.calib,
+        labels: frame.labels,
+    });
+    lock().offer(id, size, &resized);
+    Ok(resized)
+}
+
+/// Reads frame `id` resized to `size`, draws and applies its augmentation, and maps its
 /// labels and projection into the input's pixels (mirrored when the augmentation flips).
 fn load_sample(
-    dataset: &Dataset,
-    config: &LoaderConfig,
+    sources: &Sources,
     id: &str,
     size: InputSize,
     rng: &mut Rng,
 ) -> Result<Sample, DataError> {
-    let frame = dataset.load(id)?;
-    let (w0, h0) = frame.image.dimensions();
+    let config = sources.config;
+    let frame = resized(sources, id, size)?;
+    let (w0, h0) = frame.original_size;
     let (w, h) = (size.width() as usize, size.height() as usize);
-    let mut pixels = vec![0.0f32; 3 * w * h];
-    resize_into(&frame.image, size, &mut pixels);
+    let mut pixels = frame.pixels.clone();
     let augmentation = config.augment.draw(rng);
     augmentation.apply(&mut pixels, w, h);
     let flip = augmentation.flip;
@@ -403,7 +479,7 @@ fn load_sample(
         projection = mirror_projection(&projection, w as f64);
     }
     let targets = ImageTargets {
-        frame: frame.id,
+        frame: id.to_string(),
         objects,
         ignore_normalised: ignore.iter().map(normalise).collect(),
         ignore,
