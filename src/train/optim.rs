@@ -1,5 +1,5 @@
-//! Adam with decoupled weight decay (AdamW) and linear warm-up: the published optimiser
-//! (Adam, learning rate 1e-4) plus the decay and warm-up of METHOD.md §5.
+//! Adam with decoupled weight decay (AdamW), linear warm-up and an optional cosine decay: the
+//! published optimiser (Adam, learning rate 1e-4) plus the decay and warm-up of METHOD.md §5.
 
 use crate::layers::Parameter;
 
@@ -19,7 +19,14 @@ pub struct AdamConfig {
     pub weight_decay: f32,
     /// Steps over which the learning rate rises linearly from 0.
     pub warmup_steps: u64,
+    /// When positive, the learning rate follows a half cosine from its full value at the end
+    /// of warm-up down to [`COSINE_FLOOR`] of it at this step, and stays there; a short run
+    /// then ends on small steps instead of wherever the noise of a large one left it.
+    pub cosine_steps: u64,
 }
+
+/// The share of the learning rate a cosine decay ends at.
+pub const COSINE_FLOOR: f32 = 0.01;
 
 impl Default for AdamConfig {
     fn default() -> Self {
@@ -30,6 +37,7 @@ impl Default for AdamConfig {
             eps: 1e-8,
             weight_decay: 5e-4,
             warmup_steps: 100,
+            cosine_steps: 0,
         }
     }
 }
@@ -66,7 +74,14 @@ impl Adam {
         } else {
             ((self.step + 1) as f32 / warm as f32).min(1.0)
         };
-        self.config.learning_rate * ramp
+        let end = self.config.cosine_steps;
+        let decay = if end > warm && self.step >= warm {
+            let t = ((self.step - warm) as f32 / (end - warm) as f32).min(1.0);
+            COSINE_FLOOR + (1.0 - COSINE_FLOOR) * 0.5 * (1.0 + (std::f32::consts::PI * t).cos())
+        } else {
+            1.0
+        };
+        self.config.learning_rate * ramp * decay
     }
 
     /// One update of every parameter from its gradient.
@@ -162,6 +177,34 @@ mod tests {
             ]);
         }
         assert!((adam.learning_rate() - 0.1).abs() < 1e-7);
+    }
+
+    #[test]
+    fn cosine_decay_falls_from_the_end_of_warm_up_to_the_floor() {
+        let mut adam = Adam::new(AdamConfig {
+            learning_rate: 0.1,
+            warmup_steps: 10,
+            cosine_steps: 110,
+            ..AdamConfig::default()
+        });
+        let at = |adam: &mut Adam, step: u64| {
+            adam.step = step;
+            adam.learning_rate()
+        };
+        assert!(
+            (at(&mut adam, 4) - 0.05).abs() < 1e-7,
+            "warm-up is unchanged"
+        );
+        assert!((at(&mut adam, 10) - 0.1).abs() < 1e-7);
+        let half = 0.1 * (COSINE_FLOOR + (1.0 - COSINE_FLOOR) * 0.5);
+        assert!((at(&mut adam, 60) - half).abs() < 1e-6);
+        assert!((at(&mut adam, 110) - 0.1 * COSINE_FLOOR).abs() < 1e-7);
+        assert!((at(&mut adam, 500) - 0.1 * COSINE_FLOOR).abs() < 1e-7);
+        let mut falling = (10..=110).map(|s| at(&mut adam, s));
+        let first = falling.next().unwrap();
+        assert!(falling
+            .try_fold(first, |prev, lr| (lr <= prev).then_some(lr))
+            .is_some());
     }
 
     #[test]
