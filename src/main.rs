@@ -42,6 +42,8 @@ enum Command {
     Dataset(cli::dataset::Args),
     /// Writes a synthetic KITTI-layout dataset of road scenes with exact labels.
     Synth(cli::synth::Args),
+    /// Draws a training run's loss and validation curves as a PNG.
+    Curves(cli::curves::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -59,6 +61,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(args) => cli::bench::run(args, &threads),
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, &threads),
+        Command::Curves(args) => cli::curves::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

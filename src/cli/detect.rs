@@ -10,7 +10,6 @@ use anchordist::detector::{Detection, Detector};
 use anchordist::files::write_atomic;
 use anchordist::visualize::{annotate, birds_eye};
 use anyhow::{bail, Context};
-use image::ImageEncoder;
 
 /// Arguments of `anchordist detect`.
 #[derive(clap::Args)]
@@ -150,14 +149,6 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
 }
 
 fn save_png(image: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
-    let mut bytes = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut bytes)
-        .write_image(
-            image.as_raw(),
-            image.width(),
-            image.height(),
-            image::ExtendedColorType::Rgb8,
-        )
-        .context("encoding PNG")?;
-    write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+    anchordist::files::write_png_atomic(path, image)
+        .with_context(|| format!("writing {}", path.display()))
 }

@@ -3,6 +3,7 @@
 pub mod anchors;
 pub mod bench;
 pub mod config;
+pub mod curves;
 pub mod dataset;
 pub mod demo;
 pub mod detect;

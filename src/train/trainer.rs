@@ -3,8 +3,9 @@
 //!
 //! A run's folder holds `last.adw` (the latest checkpoint: model, Adam's moments, step,
 //! position in the epoch), `best.adw` (the checkpoint of the best validation so far, by
-//! AbsRel under the association protocol), `model.adw` (the final model) and
-//! `metrics.jsonl` (one JSON object per step and per validation).
+//! AbsRel under the association protocol), `model.adw` (the final model),
+//! `metrics.jsonl` (one JSON object per step and per validation) and `curves.png` (its
+//! picture, redrawn at each validation and at the end).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -314,6 +315,15 @@ struct RunLog<'a> {
 }
 
 impl RunLog<'_> {
+    /// Redraws `curves.png` from the log so far.
+    fn draw_curves(&mut self) -> Result<(), TrainError> {
+        self.log.flush().map_err(io(&self.log_path))?;
+        let text = std::fs::read_to_string(&self.log_path).map_err(io(&self.log_path))?;
+        let path = self.out.join("curves.png");
+        crate::files::write_png_atomic(&path, &super::curves::training_curves(&text))
+            .map_err(io(&path))
+    }
+
     /// Validates, logs, reports the validation, and keeps `best.adw` when AbsRel improves;
     /// `position` is where a run resuming from that checkpoint would continue.
     #[allow(clippy::too_many_arguments)]
@@ -335,6 +345,7 @@ impl RunLog<'_> {
             serde_json::json!({"kind": "val", "step": adam.step, "loss": loss, "delta1": a.delta1,
                 "abs_rel": a.abs_rel, "rmse": a.rmse, "detection": report.detection}),
         )?;
+        self.draw_curves()?;
         if a.count > 0 && a.abs_rel < self.best {
             self.best = a.abs_rel;
             write_checkpoint(
@@ -521,6 +532,7 @@ pub fn train(
             )?);
         }
     }
+    run_log.draw_curves()?;
     model.save(&out.join("model.adw"))?;
     Ok(final_report)
 }

@@ -1,0 +1,31 @@
+//! `anchordist curves`: redraws a run's `curves.png` from its `metrics.jsonl` (training
+//! redraws it at every validation; this is for a log copied elsewhere or a run in progress).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+/// Arguments of `anchordist curves`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The run folder (holding metrics.jsonl), or a metrics.jsonl itself.
+    run: PathBuf,
+    /// Where to write the PNG (default: curves.png beside the log).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let log = if args.run.is_dir() {
+        args.run.join("metrics.jsonl")
+    } else {
+        args.run.clone()
+    };
+    let text =
+        std::fs::read_to_string(&log).with_context(|| format!("reading {}", log.display()))?;
+    let out = args.out.unwrap_or_else(|| log.with_file_name("curves.png"));
+    anchordist::files::write_png_atomic(&out, &anchordist::train::curves::training_curves(&text))
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
