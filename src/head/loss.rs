@@ -61,9 +61,12 @@ pub struct LossWeights {
 }
 
 impl Default for LossWeights {
+    /// Box 5, distance 5, objectness 5, background 1, class 1, ignore IoU 0.6. The box weight
+    /// is 5 rather than YOLOv2's 1: with 1 the shared features followed the objectness terms
+    /// and boxes of far cars stayed loose (models/README.md has the runs).
     fn default() -> Self {
         Self {
-            bbox: 1.0,
+            bbox: 5.0,
             distance: 5.0,
             objectness: 5.0,
             no_objectness: 1.0,
