@@ -1,5 +1,5 @@
 //! `anchordist import` / `export` end to end: a Darknet classifier, its backbone copied into a
-//! detector, and a safetensors round trip.
+//! detector, a safetensors round trip and a half-precision model file.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -181,5 +181,48 @@ fn darknet_classifier_backbone_and_safetensors() {
         "{out}"
     );
     assert!(!dir.join("x.adw").exists());
+
+    // A half-precision model file: every weight within f16's rounding, half the bytes.
+    let half = dir.join("half.adw");
+    let (ok, out) = anchordist(&[
+        "export",
+        "adw",
+        "--weights",
+        s(&detector),
+        "--dtype",
+        "f16",
+        "--out",
+        s(&half),
+    ]);
+    assert!(ok, "{out}");
+    let half_model = Model::load(&half).unwrap();
+    for (a, b) in half_model
+        .network
+        .named_tensors()
+        .iter()
+        .zip(detector_model.network.named_tensors())
+    {
+        assert_eq!(a.name, b.name);
+        for (x, y) in a.values.iter().zip(b.values) {
+            assert!(
+                (x - y).abs() <= y.abs() / 1024.0 + 1e-7,
+                "{}: {x} vs {y}",
+                a.name
+            );
+        }
+    }
+    let size = |p: &Path| std::fs::metadata(p).unwrap().len() as f64;
+    assert!(size(&half) < 0.6 * size(&detector));
+    let (ok, out) = anchordist(&[
+        "export",
+        "adw",
+        "--weights",
+        s(&detector),
+        "--dtype",
+        "f8",
+        "--out",
+        s(&half),
+    ]);
+    assert!(!ok && out.contains("--dtype f8"), "{out}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

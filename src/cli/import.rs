@@ -1,5 +1,5 @@
 //! `anchordist import` and `anchordist export`: models from Darknet and safetensors files,
-//! and models to safetensors.
+//! and models to safetensors or to plain (optionally half-precision) model files.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -8,7 +8,7 @@ use anchordist::config::ModelConfig;
 use anchordist::model::Model;
 use anchordist::weights::{copy_backbone, load_darknet, load_tensors, to_tensors};
 use anyhow::{bail, Context};
-use weights_format::{safetensors, AlignedBytes, SafetensorsReader};
+use weights_format::{safetensors, AlignedBytes, DType, SafetensorsReader};
 
 /// Arguments of `anchordist import`.
 #[derive(clap::Args)]
@@ -69,6 +69,19 @@ enum To {
         #[arg(long)]
         weights: PathBuf,
         /// The safetensors file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// A plain model file: configuration, anchors and weights, without a checkpoint's optimiser
+    /// state, in f32 or halved to f16 or bf16 (widened back to f32 on loading).
+    Adw {
+        /// The model (or checkpoint) to export.
+        #[arg(long)]
+        weights: PathBuf,
+        /// f32, f16 or bf16.
+        #[arg(long, default_value = "f32")]
+        dtype: String,
+        /// The model file to write.
         #[arg(long)]
         out: PathBuf,
     },
@@ -160,6 +173,28 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
             safetensors::save(&out, &views, &metadata)
                 .with_context(|| format!("writing {}", out.display()))?;
             println!("wrote {} ({} tensors)", out.display(), views.len());
+        }
+        To::Adw {
+            weights,
+            dtype,
+            out,
+        } => {
+            let dtype = match dtype.as_str() {
+                "f32" => DType::F32,
+                "f16" => DType::F16,
+                "bf16" => DType::BF16,
+                other => bail!("--dtype {other}: expected f32, f16 or bf16"),
+            };
+            let model = Model::load(&weights)?;
+            model
+                .to_weight_file_as(dtype)
+                .save(&out)
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!(
+                "wrote {} ({} parameters as {dtype:?})",
+                out.display(),
+                model.network.parameter_count()
+            );
         }
     }
     Ok(())
