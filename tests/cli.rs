@@ -52,6 +52,21 @@ fn demo_then_eval_and_detect() {
         assert!(dir.join(f).exists(), "{f} missing");
     }
     assert!(std::fs::read_dir(dir.join("frames")).unwrap().count() >= 2);
+    // The committed model of the synthetic benchmark, on the same frames.
+    let committed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("committed/metrics.json")).unwrap())
+            .unwrap();
+    let delta1 = committed["association"]["delta1"].as_f64().unwrap();
+    assert!(
+        delta1 > 0.7,
+        "committed model's delta1 {delta1} on the demo's frames: {log}"
+    );
+    assert!(
+        std::fs::read_dir(dir.join("committed/frames"))
+            .unwrap()
+            .count()
+            >= 2
+    );
 
     let model = dir.join("run/model.adw");
     let model = model.to_str().unwrap();

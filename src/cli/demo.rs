@@ -165,13 +165,71 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         model = Model::load(&best)?;
     }
     let val = val.context("the demo always has validation frames")?;
-    let (_, report) = validate(&mut model, threads, &val, &options.weights)?;
-
     println!(
-        "4/5 evaluation of {} on {} validation frames",
-        best.display(),
-        report.images
+        "4/5 evaluation of {} on the validation frames",
+        best.display()
     );
+    let frames_dir = out.join("frames");
+    println!(
+        "5/5 annotated frames and bird's-eye views in {}",
+        frames_dir.display()
+    );
+    evaluate_and_draw(
+        model,
+        threads,
+        &val,
+        &options.weights,
+        &data,
+        out,
+        &frames_dir,
+    )?;
+
+    // The model trained longer on the synthetic benchmark (models/README.md), on the same frames.
+    let committed = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(COMMITTED_MODEL);
+    if committed.exists() {
+        let dir = out.join("committed");
+        println!(
+            "and {} (45 minutes on the synthetic benchmark) on the same frames, into {}",
+            COMMITTED_MODEL,
+            dir.display()
+        );
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let model = Model::load(&committed)?;
+        evaluate_and_draw(
+            model,
+            threads,
+            &val,
+            &options.weights,
+            &data,
+            &dir,
+            &dir.join("frames"),
+        )?;
+    } else {
+        println!(
+            "({} is not here: skipping the committed model)",
+            committed.display()
+        );
+    }
+    println!("done: {}", out.display());
+    Ok(())
+}
+
+/// The committed model of the synthetic benchmark, relative to the repository.
+const COMMITTED_MODEL: &str = "models/synth-car-k5-mult0.25-416x128.adw";
+
+/// Evaluates `model` on `val`, writes `metrics.md` and `metrics.json` into `out` and the
+/// first validation frames, annotated and seen from above, into `frames_dir`.
+fn evaluate_and_draw(
+    mut model: Model,
+    threads: &Threads,
+    val: &anchordist::data::loader::Loader,
+    weights: &anchordist::head::loss::LossWeights,
+    data: &std::path::Path,
+    out: &std::path::Path,
+    frames_dir: &std::path::Path,
+) -> anyhow::Result<()> {
+    let (_, report) = validate(&mut model, threads, val, weights)?;
+    println!("   {} validation frames", report.images);
     let table = metrics_table(&report);
     print!("{table}");
     write_atomic(&out.join("metrics.md"), table.as_bytes())?;
@@ -179,13 +237,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         &out.join("metrics.json"),
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
-
-    println!(
-        "5/5 annotated frames and bird's-eye views in {}",
-        out.join("frames").display()
-    );
-    let frames_dir = out.join("frames");
-    std::fs::create_dir_all(&frames_dir)?;
+    std::fs::create_dir_all(frames_dir)?;
     let mut detector = Detector::new(model, threads.count())?;
     let val_ids = anchordist::data::dataset::read_split(&data.join("ImageSets/val.txt"))?;
     for id in val_ids.iter().take(4) {
@@ -218,6 +270,5 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             &frames_dir.join(format!("{id}_bev.png")),
         )?;
     }
-    println!("done: {}", out.display());
     Ok(())
 }

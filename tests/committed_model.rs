@@ -1,0 +1,76 @@
+//! The committed model of the synthetic benchmark (models/README.md) still sees what it was
+//! measured to see: on synthetic frames of a seed it was not trained on, it finds most cars of
+//! KITTI's moderate difficulty with a box at IoU 0.5 and their distance within a few percent.
+//! This fails on a damaged model file, and on a change to the engine's numerics, the decoding,
+//! the resizing or the generator that costs accuracy.
+
+use anchordist::data::geometry::{object_distance, DistanceTo, Intrinsics};
+use anchordist::data::kitti::BBox;
+use anchordist::data::synth::generate_frame;
+use anchordist::detector::Detector;
+use anchordist::eval::protocol::Difficulty;
+
+const MODEL: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/synth-car-k5-mult0.25-416x128.adw"
+);
+
+/// Measured when the model was committed: 48 of 62 cars (recall 0.774), median error 0.079.
+/// The bounds leave room for a few cars flipping on another machine's f32 rounding, not for
+/// a regression.
+const RECALL: f64 = 0.70;
+const MEDIAN_ERROR: f64 = 0.10;
+
+fn iou(a: &BBox, b: &[f64; 4]) -> f64 {
+    let (al, at, ar, ab) = (a.left as f64, a.top as f64, a.right as f64, a.bottom as f64);
+    let w = (ar.min(b[2]) - al.max(b[0])).max(0.0);
+    let h = (ab.min(b[3]) - at.max(b[1])).max(0.0);
+    let inter = w * h;
+    inter / ((ar - al) * (ab - at) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+}
+
+#[test]
+fn committed_model_finds_moderate_cars_at_their_distance() {
+    let mut detector = Detector::from_file(MODEL.as_ref(), 2).unwrap();
+    let (mut cars, mut errors) = (0, Vec::new());
+    for index in 0..24 {
+        // Seed 777: the benchmark's frames come from seed 0.
+        let frame = generate_frame(777, index, 1242, 375).unwrap();
+        let camera = Intrinsics::from_projection(frame.calib.p2());
+        let detections = detector.detect(&frame.image(), &camera).unwrap().to_vec();
+        for car in frame.render.objects.iter().filter(|o| o.class == "Car") {
+            let height = (car.bbox.bottom - car.bbox.top) as f64;
+            if Difficulty::of(height, car.occluded, car.truncated as f64)
+                .is_none_or(|d| d > Difficulty::Moderate)
+            {
+                continue;
+            }
+            cars += 1;
+            let truth = object_distance(
+                car.location.map(f64::from),
+                car.dimensions.height as f64,
+                DistanceTo::BottomCentre,
+            );
+            if let Some(d) = detections
+                .iter()
+                .filter(|d| iou(&car.bbox, &d.bbox) >= 0.5)
+                .max_by(|a, b| iou(&car.bbox, &a.bbox).total_cmp(&iou(&car.bbox, &b.bbox)))
+            {
+                errors.push((d.distance - truth).abs() / truth);
+            }
+        }
+    }
+    let recall = errors.len() as f64 / cars as f64;
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    eprintln!(
+        "committed model: {} of {cars} moderate cars found (recall {recall:.3}), median relative distance error {median:.3}",
+        errors.len()
+    );
+    assert!(cars >= 40, "{cars} moderate cars in 24 frames");
+    assert!(recall >= RECALL, "recall {recall:.3} < {RECALL}");
+    assert!(
+        median <= MEDIAN_ERROR,
+        "median error {median:.3} > {MEDIAN_ERROR}"
+    );
+}
