@@ -31,6 +31,9 @@ pub struct Args {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
+    /// Detections scoring at least this count for precision and recall (AP uses every score).
+    #[arg(long, default_value_t = 0.5)]
+    score_threshold: f64,
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
@@ -65,7 +68,11 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             ..LoaderConfig::default()
         },
     )?;
+    if !(0.0..=1.0).contains(&args.score_threshold) {
+        anyhow::bail!("--score-threshold {}: must be in [0, 1]", args.score_threshold);
+    }
     let mut evaluator = Evaluator::default();
+    evaluator.operating_threshold = args.score_threshold;
     let (mut network_seconds, mut images) = (0.0, 0usize);
     let input = (size.width() as usize, size.height() as usize);
     for batch in loader.epoch(0)? {
