@@ -1,5 +1,5 @@
-//! The committed model of the synthetic benchmark (models/README.md) still sees what it was
-//! measured to see: on synthetic frames of a seed it was not trained on, it finds most cars of
+//! The committed models of the synthetic benchmark (models/README.md) still see what they were
+//! measured to see: on synthetic frames of a seed they were not trained on, they find most cars of
 //! KITTI's moderate difficulty with a box at IoU 0.5 and their distance within a few percent.
 //! This fails on a damaged model file, and on a change to the engine's numerics, the decoding,
 //! the resizing or the generator that costs accuracy.
@@ -10,16 +10,21 @@ use anchordist::data::synth::generate_frame;
 use anchordist::detector::Detector;
 use anchordist::eval::protocol::Difficulty;
 
-const MODEL: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/models/synth-car-k5-mult0.25-416x128.adw"
-);
-
-/// Measured when the model was committed: 48 of 62 cars (recall 0.774), median error 0.079.
-/// The bounds leave room for a few cars flipping on another machine's f32 rounding, not for
-/// a regression.
-const RECALL: f64 = 0.70;
-const MEDIAN_ERROR: f64 = 0.10;
+/// The committed models, each with the recall of moderate cars and the median relative
+/// distance error measured when it was committed, and the bounds checked here: room for a few
+/// cars flipping on another machine's f32 rounding, not for a regression.
+const MODELS: [(&str, [f64; 2], [f64; 2]); 2] = [
+    (
+        "synth-car-k5-mult0.25-416x128.adw",
+        [0.774, 0.079],
+        [0.70, 0.10],
+    ),
+    (
+        "synth-car-k5-mult0.25-640x192.adw",
+        [0.887, 0.073],
+        [0.82, 0.10],
+    ),
+];
 
 fn iou(a: &BBox, b: &[f64; 4]) -> f64 {
     let (al, at, ar, ab) = (a.left as f64, a.top as f64, a.right as f64, a.bottom as f64);
@@ -30,8 +35,26 @@ fn iou(a: &BBox, b: &[f64; 4]) -> f64 {
 }
 
 #[test]
-fn committed_model_finds_moderate_cars_at_their_distance() {
-    let mut detector = Detector::from_file(MODEL.as_ref(), 2).unwrap();
+fn committed_models_find_moderate_cars_at_their_distance() {
+    for (file, measured, [min_recall, max_error]) in MODELS {
+        let path = format!("{}/models/{file}", env!("CARGO_MANIFEST_DIR"));
+        let (recall, median) =
+            recall_and_median_error(&mut Detector::from_file(path.as_ref(), 2).unwrap());
+        eprintln!("{file}: recall {recall:.3}, median relative distance error {median:.3} (measured at commit: {measured:?})");
+        assert!(
+            recall >= min_recall,
+            "{file}: recall {recall:.3} < {min_recall}"
+        );
+        assert!(
+            median <= max_error,
+            "{file}: median error {median:.3} > {max_error}"
+        );
+    }
+}
+
+/// Recall at IoU 0.5 of moderate cars in 24 frames of seed 777, and the median relative
+/// distance error of the found ones.
+fn recall_and_median_error(detector: &mut Detector) -> (f64, f64) {
     let (mut cars, mut errors) = (0, Vec::new());
     for index in 0..24 {
         // Seed 777: the benchmark's frames come from seed 0.
@@ -60,17 +83,8 @@ fn committed_model_finds_moderate_cars_at_their_distance() {
             }
         }
     }
+    assert!(cars >= 40, "{cars} moderate cars in 24 frames");
     let recall = errors.len() as f64 / cars as f64;
     errors.sort_by(f64::total_cmp);
-    let median = errors[errors.len() / 2];
-    eprintln!(
-        "committed model: {} of {cars} moderate cars found (recall {recall:.3}), median relative distance error {median:.3}",
-        errors.len()
-    );
-    assert!(cars >= 40, "{cars} moderate cars in 24 frames");
-    assert!(recall >= RECALL, "recall {recall:.3} < {RECALL}");
-    assert!(
-        median <= MEDIAN_ERROR,
-        "median error {median:.3} > {MEDIAN_ERROR}"
-    );
+    (recall, errors[errors.len() / 2])
 }

@@ -125,7 +125,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let run = out.join("run");
     let resume = run.join("last.adw").exists();
     let mut model = Model::new(config.clone(), args.seed)?;
-    let (loader, val) = loaders(&LoaderSetup {
+    let setup = LoaderSetup {
         data: &data,
         train_split: Some(data.join("ImageSets/train.txt")),
         val_split: Some(data.join("ImageSets/val.txt")),
@@ -138,7 +138,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         augment: true,
         seed: args.seed,
         cache_mb: 1024,
-    })?;
+    };
+    let (loader, val) = loaders(&setup)?;
     let options = TrainOptions {
         epochs: 1000,
         adam: AdamConfig {
@@ -189,16 +190,26 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     if committed.exists() {
         let dir = out.join("committed");
         println!(
-            "and {} (45 minutes on the synthetic benchmark) on the same frames, into {}",
+            "and {} (44 minutes of training on the synthetic benchmark) on the same frames, into {}",
             COMMITTED_MODEL,
             dir.display()
         );
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let model = Model::load(&committed)?;
+        // Its own input size: the validation frames resized for it, not for the demo's model.
+        let (_, own_val) = loaders(&LoaderSetup {
+            run: &dir,
+            config: &model.config,
+            classes: head_classes(&model),
+            augment: false,
+            cache_mb: 0,
+            ..setup.clone()
+        })?;
+        let own_val = own_val.context("the demo always has validation frames")?;
         evaluate_and_draw(
             model,
             threads,
-            &val,
+            &own_val,
             &options.weights,
             &data,
             &dir,
@@ -215,7 +226,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
 }
 
 /// The committed model of the synthetic benchmark, relative to the repository.
-const COMMITTED_MODEL: &str = "models/synth-car-k5-mult0.25-416x128.adw";
+const COMMITTED_MODEL: &str = "models/synth-car-k5-mult0.25-640x192.adw";
 
 /// Evaluates `model` on `val`, writes `metrics.md` and `metrics.json` into `out` and the
 /// first validation frames, annotated and seen from above, into `frames_dir`.

@@ -69,7 +69,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         },
     )?;
     if !(0.0..=1.0).contains(&args.score_threshold) {
-        anyhow::bail!("--score-threshold {}: must be in [0, 1]", args.score_threshold);
+        anyhow::bail!(
+            "--score-threshold {}: must be in [0, 1]",
+            args.score_threshold
+        );
     }
     let mut evaluator = Evaluator::default();
     evaluator.operating_threshold = args.score_threshold;

@@ -100,6 +100,7 @@ pub struct Args {
 }
 
 /// Where the data for a run is and how to batch it.
+#[derive(Clone)]
 pub struct LoaderSetup<'a> {
     /// Dataset root.
     pub data: &'a Path,
