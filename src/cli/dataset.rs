@@ -63,8 +63,9 @@ pub struct DataArgs {
     /// Fail on the first bad frame instead of skipping it with a warning.
     #[arg(long)]
     strict: bool,
-    /// Target classes, comma-separated (Car, Van, Truck, Pedestrian, Cyclist, ...).
-    #[arg(long, value_delimiter = ',', default_value = "Car", value_parser = parse_class)]
+    /// Target classes, comma-separated (Car, Van, Truck, Pedestrian, Cyclist, ...); `--class`
+    /// is the same option.
+    #[arg(long, alias = "class", value_delimiter = ',', default_value = "Car", value_parser = parse_class)]
     classes: Vec<ObjectClass>,
     /// Measure distances to the bottom centre (KITTI location, the published definition) or
     /// to the 3D box centre.
