@@ -36,6 +36,24 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// Every tensor of `a` has the name of `b`'s and its values within `relative` of them (plus
+/// f16's smallest subnormal step, for values near zero).
+fn assert_same_weights(a: &Model, b: &Model, relative: f32) {
+    let (a, b) = (a.network.named_tensors(), b.network.named_tensors());
+    assert_eq!(a.len(), b.len());
+    for (a, b) in a.iter().zip(&b) {
+        assert_eq!(a.name, b.name);
+        for (x, y) in a.values.iter().zip(b.values) {
+            let slack = if relative == 0.0 { 0.0 } else { 1e-7 };
+            assert!(
+                (x - y).abs() <= y.abs() * relative + slack,
+                "{}: {x} vs {y}",
+                a.name
+            );
+        }
+    }
+}
+
 #[test]
 fn darknet_classifier_backbone_and_safetensors() {
     let dir = temp_dir();
@@ -154,15 +172,7 @@ fn darknet_classifier_backbone_and_safetensors() {
         s(&back),
     ]);
     assert!(ok, "{out}");
-    let back_model = Model::load(&back).unwrap();
-    for (a, b) in back_model
-        .network
-        .named_tensors()
-        .iter()
-        .zip(detector_model.network.named_tensors())
-    {
-        assert_eq!((&a.name, a.values), (&b.name, b.values));
-    }
+    assert_same_weights(&Model::load(&back).unwrap(), &detector_model, 0.0);
 
     // A weights file for another network: an error naming both files.
     let (ok, out) = anchordist(&[
@@ -195,22 +205,7 @@ fn darknet_classifier_backbone_and_safetensors() {
         s(&half),
     ]);
     assert!(ok, "{out}");
-    let half_model = Model::load(&half).unwrap();
-    for (a, b) in half_model
-        .network
-        .named_tensors()
-        .iter()
-        .zip(detector_model.network.named_tensors())
-    {
-        assert_eq!(a.name, b.name);
-        for (x, y) in a.values.iter().zip(b.values) {
-            assert!(
-                (x - y).abs() <= y.abs() / 1024.0 + 1e-7,
-                "{}: {x} vs {y}",
-                a.name
-            );
-        }
-    }
+    assert_same_weights(&Model::load(&half).unwrap(), &detector_model, 1.0 / 1024.0);
     let size = |p: &Path| std::fs::metadata(p).unwrap().len() as f64;
     assert!(size(&half) < 0.6 * size(&detector));
     let (ok, out) = anchordist(&[
