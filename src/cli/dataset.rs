@@ -8,7 +8,7 @@ use anchordist::data::kitti::ObjectClass;
 use anchordist::data::sheet::{contact_sheet, SheetOptions};
 use anchordist::data::stats::{mean_and_sd, percentile, Histogram, LabelStats};
 use anchordist::plot::{self, Chart};
-use anyhow::{bail, Context};
+use anyhow::bail;
 
 /// Arguments of `anchordist dataset`.
 #[derive(clap::Args)]
@@ -264,8 +264,7 @@ fn stats(args: &DataArgs, png: Option<&Path>) -> anyhow::Result<()> {
                 (i / 2) as i64 * h as i64,
             );
         }
-        img.save(path)
-            .with_context(|| format!("writing {}", path.display()))?;
+        super::save_png(&img, path)?;
         println!("wrote {}", path.display());
     }
     Ok(())
@@ -309,9 +308,7 @@ fn show(
         ..SheetOptions::default()
     };
     let sheet = contact_sheet(&frames, &opts);
-    sheet
-        .save(out)
-        .with_context(|| format!("writing {}", out.display()))?;
+    super::save_png(&sheet, out)?;
     println!(
         "wrote {} ({} frames, {}x{}; {} skipped)",
         out.display(),

@@ -21,6 +21,7 @@ use anchordist::visualize::{annotate, birds_eye};
 use anchordist::Threads;
 use anyhow::Context;
 
+use super::save_png;
 use super::train::{loaders, train_with_progress, LoaderSetup};
 
 /// Arguments of `anchordist demo`.
@@ -41,12 +42,6 @@ pub struct Args {
     /// Seed of everything.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-}
-
-fn png(image: &image::RgbImage, path: &std::path::Path) -> anyhow::Result<()> {
-    image
-        .save(path)
-        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// The metrics table of a report, in markdown.
@@ -260,7 +255,7 @@ fn evaluate_and_draw(
         let calib = read_calib(root.join(format!("calib/{id}.txt")))?;
         let camera = Intrinsics::from_projection(calib.p2());
         let detections = detector.detect(&image, &camera)?.to_vec();
-        png(
+        save_png(
             &annotate(&image, &detections),
             &frames_dir.join(format!("{id}.png")),
         )?;
@@ -276,7 +271,7 @@ fn evaluate_and_draw(
             .iter()
             .map(|d| [d.position[0], d.position[2]])
             .collect();
-        png(
+        save_png(
             &birds_eye(&est, &truth, &[], 20.0, 80.0),
             &frames_dir.join(format!("{id}_bev.png")),
         )?;

@@ -1,12 +1,14 @@
 //! `anchordist detect`: runs a detector on images and writes what it found.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anchordist::data::dataset::{read_image, ImageLimits};
 use anchordist::data::geometry::Intrinsics;
 use anchordist::data::kitti::{format_label_line, read_calib, Object, ObjectClass};
 use anchordist::data::synth::camera::calib as kitti_calib;
 use anchordist::detector::{Detection, Detector};
+
+use super::save_png;
 use anchordist::files::write_atomic;
 use anchordist::visualize::{annotate, birds_eye};
 use anyhow::{bail, Context};
@@ -146,9 +148,4 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-fn save_png(image: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
-    anchordist::files::write_png_atomic(path, image)
-        .with_context(|| format!("writing {}", path.display()))
 }
