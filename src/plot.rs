@@ -43,6 +43,8 @@ pub struct Series<'a> {
     pub points: &'a [(f64, f64)],
     /// Line colour.
     pub color: Rgb<u8>,
+    /// `(low, high)` ends of a vertical bar at each point, e.g. quartiles (empty: none).
+    pub bars: &'a [(f64, f64)],
 }
 
 const BACKGROUND: Rgb<u8> = Rgb([255, 255, 255]);
@@ -275,6 +277,12 @@ pub fn lines(chart: &Chart, series: &[Series]) -> RgbImage {
         y0 = y0.min(y);
         y1 = y1.max(y);
     }
+    for s in series {
+        for &(low, high) in s.bars.iter().filter(|b| b.0.is_finite() && b.1.is_finite()) {
+            y0 = y0.min(low);
+            y1 = y1.max(high);
+        }
+    }
     if x0 > x1 {
         return no_data(chart);
     }
@@ -288,6 +296,14 @@ pub fn lines(chart: &Chart, series: &[Series]) -> RgbImage {
             let ((ax, ay), (bx, by)) = (w[0], w[1]);
             if [ax, ay, bx, by].iter().all(|v| v.is_finite()) {
                 draw::line(&mut img, f.px(ax), f.py(ay), f.px(bx), f.py(by), s.color);
+            }
+        }
+        for (&(x, _), &(low, high)) in s.points.iter().zip(s.bars) {
+            if [x, low, high].iter().all(|v| v.is_finite()) {
+                let (px, top, bottom) = (f.px(x), f.py(high), f.py(low));
+                draw::line(&mut img, px, top, px, bottom, s.color);
+                draw::line(&mut img, px - 3.0, top, px + 3.0, top, s.color);
+                draw::line(&mut img, px - 3.0, bottom, px + 3.0, bottom, s.color);
             }
         }
         if let [(x, y)] = s.points {
@@ -368,9 +384,28 @@ mod tests {
                 name: "loss",
                 points: &pts,
                 color: red,
+                bars: &[],
             }],
         );
-        assert!(img.pixels().filter(|p| **p == red).count() > 200);
+        let red_pixels = |img: &RgbImage| img.pixels().filter(|p| **p == red).count();
+        assert!(red_pixels(&img) > 200);
+        // A bar from 0 to 2 at the middle point spans the plot's height (one at an end would
+        // lie under the frame).
+        let point = |bars: &[(f64, f64)]| {
+            red_pixels(&lines(
+                &chart,
+                &[Series {
+                    name: "p",
+                    points: &[(1.0, 1.0), (2.0, 1.0), (3.0, 1.0)],
+                    color: red,
+                    bars,
+                }],
+            ))
+        };
+        let no_bar = (f64::NAN, f64::NAN);
+        let (bare, barred) = (point(&[]), point(&[no_bar, (0.0, 2.0)]));
+        assert!(barred > bare + 250, "{barred} {bare}");
+        assert_eq!(point(&[no_bar, (f64::NAN, 2.0)]), bare);
         assert_eq!(lines(&chart, &[]).dimensions(), (640, 400));
     }
 }

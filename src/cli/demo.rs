@@ -11,7 +11,6 @@ use anchordist::data::geometry::{centre, DistanceTo, Intrinsics};
 use anchordist::data::kitti::{read_calib, read_labels};
 use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::detector::Detector;
-use anchordist::eval::evaluate::EvalReport;
 use anchordist::files::write_atomic;
 use anchordist::model::Model;
 use anchordist::network::DetectorShape;
@@ -42,26 +41,6 @@ pub struct Args {
     /// Seed of everything.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-}
-
-/// The metrics table of a report, in markdown.
-pub fn metrics_table(r: &EvalReport) -> String {
-    let mut s = String::from("| protocol | objects | delta1 | delta2 | AbsRel | SqRel | RMSE (m) | RMSE_log | precision | recall | AP |\n");
-    s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
-    let a = &r.association;
-    s += &format!(
-        "| association | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {:.3} | - | - | - |\n",
-        a.count, a.delta1, a.delta2, a.abs_rel, a.sq_rel, a.rmse, a.rmse_log
-    );
-    for level in ["easy", "moderate", "hard"] {
-        if let Some((d, m)) = r.detection.get(level) {
-            s += &format!(
-                "| detection, {level} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
-                d.objects, m.delta1, m.delta2, m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, d.precision, d.recall, d.ap
-            );
-        }
-    }
-    s
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
@@ -236,13 +215,8 @@ fn evaluate_and_draw(
 ) -> anyhow::Result<()> {
     let (_, report) = validate(&mut model, threads, val, weights)?;
     println!("   {} validation frames", report.images);
-    let table = metrics_table(&report);
-    print!("{table}");
-    write_atomic(&out.join("metrics.md"), table.as_bytes())?;
-    write_atomic(
-        &out.join("metrics.json"),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
+    print!("{}", super::eval::metrics_table(&report, None));
+    super::eval::write_report(out, &report, None)?;
     std::fs::create_dir_all(frames_dir)?;
     let mut detector = Detector::new(model, threads.count())?;
     let val_ids = anchordist::data::dataset::read_split(&data.join("ImageSets/val.txt"))?;

@@ -1,12 +1,16 @@
 //! `anchordist eval`: a detector's depth and detection metrics on a dataset (METHOD.md §7).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anchordist::data::augment::{AugmentConfig, InputSize};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::loader::{Loader, LoaderConfig};
-use anchordist::eval::evaluate::Evaluator;
+use anchordist::eval::evaluate::{EvalReport, Evaluator};
+use anchordist::eval::figures::{error_against_distance, Axis};
+use anchordist::eval::geometric::GeometricBaseline;
+use anchordist::eval::metrics::{BinErrors, DepthMetrics, DetectionMetrics};
+use anchordist::files::write_atomic;
 use anchordist::layers::Mode;
 use anchordist::model::Model;
 use anchordist::train::trainer::head_classes;
@@ -25,12 +29,16 @@ pub struct Args {
     /// Frames to evaluate (default: ImageSets/val.txt under --data if present, else all).
     #[arg(long)]
     split: Option<PathBuf>,
-    /// Which protocol's table: association, detection or both.
-    #[arg(long, default_value = "both")]
+    /// Which protocol's rows the table shows: association, detection or both.
+    #[arg(long, default_value = "both", value_parser = ["association", "detection", "both"])]
     protocol: String,
-    /// Print one JSON object instead of the table.
+    /// Print one JSON object instead of the tables.
     #[arg(long)]
     json: bool,
+    /// Folder for metrics.md, metrics.csv, bins.csv and metrics.json (default: beside the
+    /// weights, `<weights>-eval/`).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Detections scoring at least this count for precision and recall (AP uses every score).
     #[arg(long, default_value_t = 0.5)]
     score_threshold: f64,
@@ -38,11 +46,9 @@ pub struct Args {
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let mut model = Model::load(&args.weights)?;
-    let head = model
-        .config
-        .head
-        .clone()
-        .with_context(|| format!("{} is not a detector", args.weights.display()))?;
+    if model.config.head.is_none() {
+        anyhow::bail!("{} is not a detector", args.weights.display());
+    }
     let split = match &args.split {
         Some(s) if s.is_relative() && !s.exists() => Some(args.data.join(s)),
         Some(s) => Some(s.clone()),
@@ -56,56 +62,32 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             ..DatasetConfig::default()
         },
     )?;
-    let size = InputSize::new(model.config.width as u32, model.config.height as u32)?;
-    let loader = Loader::new(
-        dataset,
-        LoaderConfig {
-            sizes: vec![size],
-            augment: AugmentConfig::none(),
-            shuffle: false,
-            decode_threads: 1,
-            distance_to: head.distance_to,
-            ..LoaderConfig::default()
-        },
-    )?;
     if !(0.0..=1.0).contains(&args.score_threshold) {
         anyhow::bail!(
             "--score-threshold {}: must be in [0, 1]",
             args.score_threshold
         );
     }
-    let mut evaluator = Evaluator::default();
-    evaluator.operating_threshold = args.score_threshold;
-    let (mut network_seconds, mut images) = (0.0, 0usize);
-    let input = (size.width() as usize, size.height() as usize);
-    for batch in loader.epoch(0)? {
-        let batch = batch?;
-        let start = Instant::now();
-        let y = model
-            .network
-            .forward(threads, &batch.images, Mode::Inference)?;
-        network_seconds += start.elapsed().as_secs_f64();
-        images += batch.targets.len();
-        for (b, t) in batch.targets.iter().enumerate() {
-            evaluator.add_image(y, b, &head, t, input);
-        }
-    }
-    let report = evaluator.report();
-    let fps = images as f64 / network_seconds.max(1e-9);
+    let loader = eval_loader(dataset, &model, 0)?;
+    let (report, fps) = evaluate(&mut model, threads, &loader, args.score_threshold)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        let mut name = args.weights.file_stem().unwrap_or_default().to_os_string();
+        name.push("-eval");
+        args.weights.with_file_name(name)
+    });
+    write_report(&out, &report, Some(fps))?;
     if args.json {
-        let mut value = serde_json::to_value(&report)?;
-        value["fps"] = serde_json::json!(fps);
-        println!("{value}");
+        println!("{}", report_json(&report, Some(fps)));
         return Ok(());
     }
-    let table = super::demo::metrics_table(&report);
+    let table = metrics_table(&report, Some(fps));
     let lines: Vec<&str> = table
         .lines()
         .enumerate()
         .filter(|(i, l)| {
             *i < 2
                 || match args.protocol.as_str() {
-                    "association" => l.starts_with("| association"),
+                    "association" => !l.starts_with("| detection"),
                     "detection" => l.starts_with("| detection"),
                     _ => true,
                 }
@@ -115,12 +97,251 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     println!(
         "{} on {} frames of {} ({:.1} frames/s, network at batch 8, {} threads)",
         args.weights.display(),
-        images,
+        report.images,
         args.data.display(),
         fps,
         threads.count()
     );
     println!();
     println!("{}", lines.join("\n"));
+    println!();
+    print!("{}", bins_table(&report));
+    println!("\nwrote {}", out.display());
     Ok(())
+}
+
+/// The metrics of every protocol and baseline as markdown: the model under the association
+/// protocol and the detection protocol per difficulty, and the geometric baselines on the
+/// association protocol's objects; `fps` fills the model's FPS column.
+pub fn metrics_table(r: &EvalReport, fps: Option<f64>) -> String {
+    let mut s = String::from("| protocol | objects | FPS | delta1 | delta2 | delta3 | AbsRel | SqRel | RMSE (m) | RMSE_log | precision | recall | AP |\n");
+    s += "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+    let fps = fps.map_or("-".to_string(), |f| format!("{f:.1}"));
+    let depth = |m: &DepthMetrics| {
+        format!(
+            "{} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {:.3}",
+            m.count, m.delta1, m.delta2, m.delta3, m.abs_rel, m.sq_rel, m.rmse, m.rmse_log
+        )
+    };
+    let (a, count_fps) = (&r.association, fps.as_str());
+    let mut row = |name: &str, m: &DepthMetrics, fps: &str, det: Option<&DetectionMetrics>| {
+        let d = depth(m);
+        let (count, rest) = d.split_once(" | ").expect("formatted above");
+        let count = det.map_or(count.to_string(), |d| d.objects.to_string());
+        let det = det.map_or("- | - | -".to_string(), |d| {
+            format!("{:.3} | {:.3} | {:.3}", d.precision, d.recall, d.ap)
+        });
+        s += &format!("| {name} | {count} | {fps} | {rest} | {det} |\n");
+    };
+    row("association", a, count_fps, None);
+    for level in ["easy", "moderate", "hard"] {
+        if let Some((d, m)) = r.detection.get(level) {
+            row(&format!("detection, {level}"), m, count_fps, Some(d));
+        }
+    }
+    for baseline in GeometricBaseline::ALL {
+        if let Some(m) = r.baselines.get(baseline.key()) {
+            row(baseline.label(), m, "-", None);
+        }
+    }
+    s
+}
+
+fn bins_of(r: &EvalReport) -> Vec<(&'static str, &[BinErrors])> {
+    std::iter::once(("model", "model (association)"))
+        .chain(GeometricBaseline::ALL.map(|b| (b.key(), b.label())))
+        .filter_map(|(key, label)| r.bins.get(key).map(|b| (label, b.as_slice())))
+        .collect()
+}
+
+fn bin_name(b: &BinErrors) -> String {
+    if b.hi.is_finite() {
+        format!("{:.0}-{:.0} m", b.lo, b.hi)
+    } else {
+        format!("{:.0}+ m", b.lo)
+    }
+}
+
+/// Mean absolute x and z errors (and the spread of the signed error) in distance bins, a
+/// column pair per method.
+pub fn bins_table(r: &EvalReport) -> String {
+    let methods = bins_of(r);
+    let Some((_, first)) = methods.first() else {
+        return String::new();
+    };
+    let mut s = String::from("| true depth | objects |");
+    for (label, _) in &methods {
+        s += &format!(" {label}: x error (m) | z error (m) |");
+    }
+    s += "\n|---|---|";
+    s += &"---|---|".repeat(methods.len());
+    s += "\n";
+    for (i, bin) in first.iter().enumerate() {
+        s += &format!("| {} | {} |", bin_name(bin), bin.count);
+        for (_, bins) in &methods {
+            let b = &bins[i];
+            s += &format!(
+                " {:.2} ± {:.2} | {:.2} ± {:.2} |",
+                b.x.mean_abs, b.x.std, b.z.mean_abs, b.z.std
+            );
+        }
+        s += "\n";
+    }
+    s
+}
+
+/// The report as one JSON object: per protocol the metrics under the keys `delta1`,
+/// `delta2`, `delta3`, `abs_rel`, `sq_rel`, `rmse`, `rmse_log` (and for detection, per
+/// difficulty, `precision`, `recall`, `ap`, `objects`), the baselines, the distance bins and
+/// `fps`.
+pub fn report_json(r: &EvalReport, fps: Option<f64>) -> serde_json::Value {
+    let detection: serde_json::Map<String, serde_json::Value> = r
+        .detection
+        .iter()
+        .map(|(level, (d, m))| {
+            let mut v = serde_json::to_value(m).expect("plain numbers");
+            for (key, value) in [
+                ("precision", d.precision),
+                ("recall", d.recall),
+                ("ap", d.ap),
+            ] {
+                v[key] = serde_json::json!(value);
+            }
+            v["objects"] = serde_json::json!(d.objects);
+            (level.clone(), v)
+        })
+        .collect();
+    serde_json::json!({
+        "images": r.images,
+        "fps": fps,
+        "association": r.association,
+        "detection": detection,
+        "baselines": r.baselines,
+        "bins": r.bins,
+    })
+}
+
+/// Writes `metrics.md` (both tables), `metrics.csv` (a row per protocol and baseline),
+/// `bins.csv` (a row per method and distance bin), `metrics.json`, and the error-against-
+/// distance figures `x_error.png` and `z_error.png` (model and baselines) into `out`.
+pub fn write_report(out: &Path, r: &EvalReport, fps: Option<f64>) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut csv = String::from(
+        "method,protocol,level,objects,delta1,delta2,delta3,abs_rel,sq_rel,rmse,rmse_log,precision,recall,ap\n",
+    );
+    let depth = |m: &DepthMetrics| {
+        format!(
+            "{},{},{},{},{},{},{}",
+            m.delta1, m.delta2, m.delta3, m.abs_rel, m.sq_rel, m.rmse, m.rmse_log
+        )
+    };
+    let a = &r.association;
+    csv += &format!("model,association,,{},{},,,\n", a.count, depth(a));
+    for (level, (d, m)) in &r.detection {
+        csv += &format!(
+            "model,detection,{level},{},{},{},{},{}\n",
+            d.objects,
+            depth(m),
+            d.precision,
+            d.recall,
+            d.ap
+        );
+    }
+    for (key, m) in &r.baselines {
+        csv += &format!("{key},association,,{},{},,,\n", m.count, depth(m));
+    }
+    let mut bins =
+        String::from("method,lo_m,hi_m,objects,x_mean_abs,x_mean,x_std,z_mean_abs,z_mean,z_std\n");
+    for (method, list) in &r.bins {
+        for b in list {
+            let hi = if b.hi.is_finite() {
+                b.hi.to_string()
+            } else {
+                String::new()
+            };
+            bins += &format!(
+                "{method},{},{hi},{},{},{},{},{},{},{}\n",
+                b.lo, b.count, b.x.mean_abs, b.x.mean, b.x.std, b.z.mean_abs, b.z.mean, b.z.std
+            );
+        }
+    }
+    let methods = bins_of(r);
+    for (axis, name) in [(Axis::X, "x"), (Axis::Z, "z")] {
+        let figure = error_against_distance(
+            &format!("{name} error against distance, {} images", r.images),
+            &methods,
+            axis,
+        );
+        super::save_png(&figure, &out.join(format!("{name}_error.png")))?;
+    }
+    let markdown = metrics_table(r, fps) + "\n" + &bins_table(r);
+    let json = serde_json::to_string_pretty(&report_json(r, fps))? + "\n";
+    for (name, text) in [
+        ("metrics.md", markdown),
+        ("metrics.csv", csv),
+        ("bins.csv", bins),
+        ("metrics.json", json),
+    ] {
+        let path = out.join(name);
+        write_atomic(&path, text.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The unaugmented, unshuffled loader of `dataset` at `model`'s input size, keeping up to
+/// `cache_mb` MiB of resized frames for later epochs.
+pub fn eval_loader(dataset: Dataset, model: &Model, cache_mb: usize) -> anyhow::Result<Loader> {
+    let head = model
+        .config
+        .head
+        .as_ref()
+        .context("the model is not a detector")?;
+    let size = InputSize::new(model.config.width as u32, model.config.height as u32)?;
+    Ok(Loader::new(
+        dataset,
+        LoaderConfig {
+            sizes: vec![size],
+            augment: AugmentConfig::none(),
+            shuffle: false,
+            decode_threads: 1,
+            distance_to: head.distance_to,
+            cache_bytes: cache_mb.saturating_mul(1 << 20),
+            ..LoaderConfig::default()
+        },
+    )?)
+}
+
+/// Evaluates `model` on one epoch of `loader` with detections of at least `score_threshold`
+/// counted for precision and recall; returns the report and the network's frames per second
+/// (forward passes only, at the loader's batch size).
+pub fn evaluate(
+    model: &mut Model,
+    threads: &Threads,
+    loader: &Loader,
+    score_threshold: f64,
+) -> anyhow::Result<(EvalReport, f64)> {
+    let head = model
+        .config
+        .head
+        .clone()
+        .context("the model is not a detector")?;
+    let input = (model.config.width, model.config.height);
+    let mut evaluator = Evaluator::default();
+    evaluator.operating_threshold = score_threshold;
+    let mut network_seconds = 0.0;
+    for batch in loader.epoch(0)? {
+        let batch = batch?;
+        let start = Instant::now();
+        let y = model
+            .network
+            .forward(threads, &batch.images, Mode::Inference)?;
+        network_seconds += start.elapsed().as_secs_f64();
+        for (b, t) in batch.targets.iter().enumerate() {
+            evaluator.add_image(y, b, &head, t, input);
+        }
+    }
+    let report = evaluator.report();
+    let fps = report.images as f64 / network_seconds.max(1e-9);
+    Ok((report, fps))
 }

@@ -3,7 +3,11 @@
 
 use std::collections::BTreeMap;
 
-use super::metrics::{depth_metrics, detection_metrics, DepthMetrics, DetectionMetrics};
+use super::geometric::GeometricBaseline;
+use super::metrics::{
+    binned_errors, depth_metrics, detection_metrics, BinErrors, DepthMetrics, DetectionMetrics,
+    DISTANCE_BIN_EDGES,
+};
 use super::protocol::{associate, match_detections, Difficulty, EvalObject, EvalPrediction};
 use crate::data::kitti::ObjectClass;
 use crate::data::loader::ImageTargets;
@@ -26,10 +30,40 @@ pub struct EvalReport {
     /// Detection protocol per KITTI difficulty: precision, recall and AP at IoU 0.5, and the
     /// depth metrics over the matched pairs.
     pub detection: BTreeMap<String, (DetectionMetrics, DepthMetrics)>,
-    /// `(true depth, estimated depth)` of every associated object (for error-against-distance
-    /// figures).
+    /// The geometric baselines (by [`GeometricBaseline::key`]) on the same ground-truth
+    /// objects as the association protocol, from their true 2D boxes.
+    pub baselines: BTreeMap<String, DepthMetrics>,
+    /// x and z errors in bins of true depth ([`DISTANCE_BIN_EDGES`]): `model` (association
+    /// protocol) and each baseline.
+    pub bins: BTreeMap<String, Vec<BinErrors>>,
+    /// Every associated object (for figures).
     #[serde(skip)]
-    pub association_pairs: Vec<(f64, f64)>,
+    pub association_estimates: Vec<Estimate>,
+    /// Every object a baseline had an answer for, by baseline key.
+    #[serde(skip)]
+    pub baseline_estimates: BTreeMap<String, Vec<Estimate>>,
+}
+
+/// One ground-truth object and an estimate of its 3D centre (camera coordinates, metres).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Which image, counting from 0 in the order added.
+    pub image: usize,
+    /// The true centre.
+    pub truth: [f64; 3],
+    /// The estimated centre.
+    pub estimate: [f64; 3],
+}
+
+fn depth_metrics_of(estimates: &[Estimate]) -> DepthMetrics {
+    depth_metrics(estimates.iter().map(|e| (e.truth[2], e.estimate[2])))
+}
+
+fn bins_of(estimates: &[Estimate]) -> Vec<BinErrors> {
+    binned_errors(
+        estimates.iter().map(|e| (e.truth, e.estimate)),
+        &DISTANCE_BIN_EDGES,
+    )
 }
 
 /// Accumulates evaluations over images.
@@ -41,8 +75,12 @@ pub struct Evaluator {
     pub nms_iou: f64,
     /// Matching IoU of the detection protocol.
     pub match_iou: f64,
+    /// Camera height over the ground for the inverse-perspective baseline, metres (KITTI's
+    /// and the synthetic data's 1.65).
+    pub camera_height: f64,
     images: usize,
-    association: Vec<(f64, f64)>,
+    association: Vec<Estimate>,
+    baselines: BTreeMap<GeometricBaseline, Vec<Estimate>>,
     levels: BTreeMap<Difficulty, LevelTally>,
 }
 
@@ -63,8 +101,10 @@ impl Default for Evaluator {
             operating_threshold: 0.5,
             nms_iou: 0.45,
             match_iou: 0.5,
+            camera_height: 1.65,
             images: 0,
             association: Vec::new(),
+            baselines: BTreeMap::new(),
             levels: BTreeMap::new(),
         }
     }
@@ -113,6 +153,7 @@ impl Evaluator {
         targets: &ImageTargets,
         input: (usize, usize),
     ) {
+        let image = self.images;
         self.images += 1;
         let scale_to_original = targets.original_size.1 as f64 / input.1 as f64;
         let objects: Vec<EvalObject> = targets
@@ -143,8 +184,29 @@ impl Evaluator {
             }
         }
         for (o, p) in associate(&objects, &all, (y.h(), y.w())) {
-            self.association
-                .push((objects[o].centre[2], all[p].centre[2]));
+            self.association.push(Estimate {
+                image,
+                truth: objects[o].centre,
+                estimate: all[p].centre,
+            });
+        }
+        for baseline in GeometricBaseline::ALL {
+            let estimates = self.baselines.entry(baseline).or_default();
+            for (t, object) in targets.objects.iter().zip(&objects) {
+                let class_height = t.class.mean_height();
+                if let Some(estimate) = baseline.centre(
+                    &targets.intrinsics,
+                    &t.bbox,
+                    self.camera_height,
+                    class_height,
+                ) {
+                    estimates.push(Estimate {
+                        image,
+                        truth: object.centre,
+                        estimate,
+                    });
+                }
+            }
         }
         // Detection: thresholded for AP, suppressed, matched per level.
         let detections: Vec<EvalPrediction> = decode_image(y, head, b, AP_MIN_SCORE, self.nms_iou)
@@ -173,9 +235,24 @@ impl Evaluator {
 
     /// The report over every image added.
     pub fn report(&self) -> EvalReport {
+        let baseline_estimates: BTreeMap<String, Vec<Estimate>> = self
+            .baselines
+            .iter()
+            .map(|(b, e)| (b.key().to_string(), e.clone()))
+            .collect();
+        let mut bins: BTreeMap<String, Vec<BinErrors>> = baseline_estimates
+            .iter()
+            .map(|(k, e)| (k.clone(), bins_of(e)))
+            .collect();
+        bins.insert("model".into(), bins_of(&self.association));
         EvalReport {
             images: self.images,
-            association: depth_metrics(self.association.iter().copied()),
+            association: depth_metrics_of(&self.association),
+            baselines: baseline_estimates
+                .iter()
+                .map(|(k, e)| (k.clone(), depth_metrics_of(e)))
+                .collect(),
+            bins,
             detection: self
                 .levels
                 .iter()
@@ -193,7 +270,8 @@ impl Evaluator {
                     )
                 })
                 .collect(),
-            association_pairs: self.association.clone(),
+            association_estimates: self.association.clone(),
+            baseline_estimates,
         }
     }
 }
@@ -213,10 +291,10 @@ mod tests {
         (p / (1.0 - p)).ln() as f32
     }
 
-    /// A network output whose assigned predictor decodes exactly to each target (and every
-    /// other predictor to background), to check the protocols on a perfect detector.
-    #[test]
-    fn a_perfect_output_scores_perfectly() {
+    /// Two cars 12 m and 28 m away, and a network output whose assigned predictor decodes
+    /// exactly to each (every other predictor to background); with the objectness logit index
+    /// of each assigned predictor in the output.
+    fn perfect_output() -> (HeadConfig, ImageTargets, Tensor, Vec<usize>) {
         let head = HeadConfig {
             format: DistanceFormat::Squared,
             anchor_distances: vec![10.0, 30.0],
@@ -286,6 +364,7 @@ mod tests {
         let (gh, gw) = (h / 32, w / 32);
         let per = head.values_per_predictor();
         let mut y = Tensor::zeros([1, head.output_channels(), gh, gw]);
+        let mut objectness = Vec::new();
         // Background everywhere: objectness logit -10.
         for p in 0..2 {
             y.data_mut()[(p * per + 5) * gh * gw..(p * per + 6) * gh * gw].fill(-10.0);
@@ -306,9 +385,16 @@ mod tests {
             d[at(3)] = (b.h / head.prior_boxes[p][1]).ln() as f32;
             d[at(4)] = (t.distance as f64 / head.anchor_distances[p]).ln() as f32;
             d[at(5)] = 10.0;
+            objectness.push(at(5));
         }
+        (head, targets, y, objectness)
+    }
+
+    #[test]
+    fn a_perfect_output_scores_perfectly() {
+        let (head, targets, y, _) = perfect_output();
         let mut eval = Evaluator::default();
-        eval.add_image(&y, 0, &head, &targets, (w, h));
+        eval.add_image(&y, 0, &head, &targets, (416, 128));
         let r = eval.report();
         assert_eq!(r.association.count, 2);
         assert!(
@@ -322,5 +408,27 @@ mod tests {
             (det.ap - 1.0).abs() < 1e-12 && depth.count == 2 && depth.abs_rel < 1e-4,
             "{det:?} {depth:?}"
         );
+    }
+
+    /// An object whose cell has no detection (its predictor says background): the association
+    /// protocol still evaluates it with that predictor's estimate, the detection protocol
+    /// counts it missed, and the geometric baselines see both objects.
+    #[test]
+    fn an_object_without_a_detection_in_its_cell() {
+        let (head, targets, mut y, objectness) = perfect_output();
+        y.data_mut()[objectness[1]] = -10.0;
+        let mut eval = Evaluator::default();
+        eval.add_image(&y, 0, &head, &targets, (416, 128));
+        let r = eval.report();
+        assert_eq!(r.association.count, 2);
+        assert!(r.association.abs_rel < 1e-4, "{:?}", r.association);
+        let (det, depth) = &r.detection["hard"];
+        assert_eq!((det.precision, det.recall, det.objects), (1.0, 0.5, 2));
+        assert_eq!(depth.count, 1);
+        for key in ["ipm", "pinhole"] {
+            assert_eq!(r.baselines[key].count, 2, "{key}");
+            assert_eq!(r.bins[key].iter().map(|b| b.count).sum::<usize>(), 2);
+        }
+        assert_eq!(r.bins["model"][1].count + r.bins["model"][2].count, 2);
     }
 }

@@ -129,6 +129,96 @@ pub fn detection_metrics(
     }
 }
 
+/// Lower edges of the distance bins of error-against-distance tables (metres of true depth;
+/// the last bin is open): 0-10, 10-20, ..., 70+.
+pub const DISTANCE_BIN_EDGES: [f64; 8] = [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0];
+
+/// Statistics of the signed error `estimate - truth` along one axis.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AxisError {
+    /// Mean absolute error, metres.
+    pub mean_abs: f64,
+    /// Mean signed error (bias), metres.
+    pub mean: f64,
+    /// Standard deviation of the signed error, metres.
+    pub std: f64,
+    /// First quartile of the absolute error, metres.
+    pub q1_abs: f64,
+    /// Median absolute error, metres.
+    pub median_abs: f64,
+    /// Third quartile of the absolute error, metres.
+    pub q3_abs: f64,
+}
+
+/// The x and z errors of the objects whose true depth falls in `[lo, hi)`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BinErrors {
+    /// Lower edge, metres.
+    pub lo: f64,
+    /// Upper edge, metres (infinite for the last bin; `null` in JSON).
+    pub hi: f64,
+    /// Objects in the bin.
+    pub count: usize,
+    /// Lateral error.
+    pub x: AxisError,
+    /// Depth error.
+    pub z: AxisError,
+}
+
+fn axis_error(errors: &[f64]) -> AxisError {
+    if errors.is_empty() {
+        return AxisError::default();
+    }
+    let n = errors.len() as f64;
+    let mean = errors.iter().sum::<f64>() / n;
+    let mut abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
+    abs.sort_by(f64::total_cmp);
+    // Linear interpolation between order statistics (numpy's default).
+    let quantile = |q: f64| {
+        let at = q * (abs.len() - 1) as f64;
+        let (lo, hi) = (at.floor() as usize, at.ceil() as usize);
+        abs[lo] + (abs[hi] - abs[lo]) * (at - lo as f64)
+    };
+    AxisError {
+        mean_abs: abs.iter().sum::<f64>() / n,
+        mean,
+        std: (errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n).sqrt(),
+        q1_abs: quantile(0.25),
+        median_abs: quantile(0.5),
+        q3_abs: quantile(0.75),
+    }
+}
+
+/// x and z errors of `(true centre, estimated centre)` pairs in bins of true depth starting
+/// at `edges` (ascending; the last bin is open); pairs below the first edge or with a
+/// non-finite value are left out.
+pub fn binned_errors(
+    pairs: impl IntoIterator<Item = ([f64; 3], [f64; 3])>,
+    edges: &[f64],
+) -> Vec<BinErrors> {
+    let mut errors: Vec<(Vec<f64>, Vec<f64>)> = vec![Default::default(); edges.len()];
+    for (truth, estimate) in pairs {
+        if !truth.iter().chain(&estimate).all(|v| v.is_finite()) {
+            continue;
+        }
+        if let Some(bin) = edges.iter().rposition(|&lo| truth[2] >= lo) {
+            errors[bin].0.push(estimate[0] - truth[0]);
+            errors[bin].1.push(estimate[2] - truth[2]);
+        }
+    }
+    errors
+        .iter()
+        .enumerate()
+        .map(|(i, (x, z))| BinErrors {
+            lo: edges[i],
+            hi: edges.get(i + 1).copied().unwrap_or(f64::INFINITY),
+            count: x.len(),
+            x: axis_error(x),
+            z: axis_error(z),
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -145,6 +235,53 @@ mod tests {
         let want_log = (((1.1f64).ln().powi(2) + 1.5f64.ln().powi(2)) / 3.0).sqrt();
         assert!((m.rmse_log - want_log).abs() < 1e-12);
         assert_eq!(depth_metrics([]).count, 0);
+    }
+
+    #[test]
+    fn binned_errors_by_hand() {
+        let at = |x: f64, z: f64| [x, 1.0, z];
+        let bins = binned_errors(
+            [
+                (at(0.0, 5.0), at(1.0, 6.0)),   // 0-10: x +1, z +1
+                (at(0.0, 9.0), at(-1.0, 6.0)),  // 0-10: x -1, z -3
+                (at(2.0, 15.0), at(2.0, 15.5)), // 10-20
+                (at(0.0, 85.0), at(0.0, 70.0)), // 20+ (open)
+                (at(0.0, -1.0), at(0.0, 1.0)),  // below the first edge: left out
+                (at(0.0, 12.0), at(f64::NAN, 1.0)),
+            ],
+            &[0.0, 10.0, 20.0],
+        );
+        assert_eq!(bins.len(), 3);
+        assert_eq!(bins.iter().map(|b| b.count).collect::<Vec<_>>(), [2, 1, 1]);
+        assert_eq!(
+            (bins[0].lo, bins[0].hi, bins[2].hi),
+            (0.0, 10.0, f64::INFINITY)
+        );
+        assert_eq!(
+            bins[0].x,
+            AxisError {
+                mean_abs: 1.0,
+                mean: 0.0,
+                std: 1.0,
+                q1_abs: 1.0,
+                median_abs: 1.0,
+                q3_abs: 1.0
+            }
+        );
+        // |z errors| 1 and 3: quartiles 1.5, 2, 2.5.
+        assert_eq!(
+            bins[0].z,
+            AxisError {
+                mean_abs: 2.0,
+                mean: -1.0,
+                std: 2.0,
+                q1_abs: 1.5,
+                median_abs: 2.0,
+                q3_abs: 2.5
+            }
+        );
+        assert_eq!(bins[1].z.mean, 0.5);
+        assert_eq!(bins[2].z.mean_abs, 15.0);
     }
 
     #[test]

@@ -1,5 +1,7 @@
 //! Evaluation: the depth metrics of METHOD.md §7 and detection metrics.
 
 pub mod evaluate;
+pub mod figures;
+pub mod geometric;
 pub mod metrics;
 pub mod protocol;

@@ -230,4 +230,45 @@ mod tests {
         let m = match_detections(&[easy, hard], &dets, &[], Difficulty::Hard, 0.5);
         assert_eq!((m.objects, m.matches.len(), m.scored.len()), (2, 2, 4));
     }
+
+    #[test]
+    fn constructed_cases_missed_duplicate_and_no_predictor_in_the_cell() {
+        let object = |x, z| EvalObject {
+            bbox: bx(x, 0.5),
+            centre: [0.0, 1.0, z],
+            difficulty: Some(Difficulty::Easy),
+        };
+        let det = |x, score| EvalPrediction {
+            cell: [0; 3],
+            bbox: bx(x, 0.5),
+            centre: [0.0, 1.0, 10.0],
+            score,
+        };
+        let objects = [object(0.2, 10.0), object(0.7, 30.0)];
+        // Missed: one detection on the first object, none near the second.
+        let m = match_detections(&objects, &[det(0.2, 0.9)], &[], Difficulty::Hard, 0.5);
+        assert_eq!((m.objects, m.matches.clone()), (2, vec![(0, 0)]));
+        assert_eq!(m.scored, vec![(0.9, true)]);
+        // Duplicate: the lower-scored of two detections on one object is a false positive.
+        let m = match_detections(
+            &objects[..1],
+            &[det(0.2, 0.6), det(0.205, 0.8)],
+            &[],
+            Difficulty::Hard,
+            0.5,
+        );
+        assert_eq!(m.matches, vec![(0, 1)]);
+        assert_eq!(m.scored, vec![(0.8, true), (0.6, false)]);
+        // No predictor in its cell: the object is left out of the association rather than
+        // paired with a predictor of another cell; the other object is associated.
+        let pred = |cell: [usize; 3], z| EvalPrediction {
+            cell,
+            bbox: bx(0.2, 0.5),
+            centre: [0.0, 1.0, z],
+            score: 0.5,
+        };
+        let grid = (2, 4); // object 0 in cell (1, 0), object 1 in cell (1, 2)
+        let preds = [pred([1, 0, 0], 11.0), pred([1, 1, 0], 30.0)];
+        assert_eq!(associate(&objects, &preds, grid), vec![(0, 0)]);
+    }
 }

@@ -61,11 +61,13 @@ pub fn training_curves(log: &str) -> RgbImage {
                 name: &loss_name,
                 points: &smoothed,
                 color: Rgb([70, 120, 190]),
+                bars: &[],
             },
             Series {
                 name: "validation",
                 points: &val_loss,
                 color: Rgb([220, 90, 40]),
+                bars: &[],
             },
         ],
     );
@@ -91,6 +93,7 @@ pub fn training_curves(log: &str) -> RgbImage {
             name,
             points,
             color,
+            bars: &[],
         })
         .collect();
     let metrics = lines(&Chart::new("validation", "step", "value"), &series);

@@ -1,0 +1,146 @@
+//! The geometric baselines of METHOD.md §6, from a ground-truth 2D box and no learning:
+//! inverse perspective mapping of the box's bottom edge onto a flat ground, and pinhole
+//! projection of the class's mean 3D height.
+
+use crate::data::geometry::Intrinsics;
+use crate::data::kitti::BBox;
+
+/// The geometric baselines, by the names evaluation reports use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum GeometricBaseline {
+    /// Inverse perspective mapping: the bottom edge on a flat ground at the camera height.
+    InversePerspective,
+    /// Pinhole projection of the class's mean height: `z = f_y H / h_px`.
+    Pinhole,
+}
+
+impl GeometricBaseline {
+    /// Both baselines.
+    pub const ALL: [GeometricBaseline; 2] = [
+        GeometricBaseline::InversePerspective,
+        GeometricBaseline::Pinhole,
+    ];
+
+    /// The key in reports (`ipm`, `pinhole`).
+    pub fn key(self) -> &'static str {
+        match self {
+            GeometricBaseline::InversePerspective => "ipm",
+            GeometricBaseline::Pinhole => "pinhole",
+        }
+    }
+
+    /// The row label of tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            GeometricBaseline::InversePerspective => "IPM (true box)",
+            GeometricBaseline::Pinhole => "pinhole (true box)",
+        }
+    }
+
+    /// The estimated 3D centre (camera coordinates, y down) of an object of mean 3D height
+    /// `class_height` whose box, in the pixel coordinates of `camera`, is `bbox`; the camera
+    /// is `camera_height` metres over the ground. `None` where the geometry has no answer: a
+    /// bottom edge at or above the horizon (IPM) or a box without height (pinhole).
+    pub fn centre(
+        self,
+        camera: &Intrinsics,
+        bbox: &BBox,
+        camera_height: f64,
+        class_height: f64,
+    ) -> Option<[f64; 3]> {
+        let u = (bbox.left as f64 + bbox.right as f64) / 2.0;
+        let depth = match self {
+            GeometricBaseline::InversePerspective => {
+                let below_horizon = bbox.bottom as f64 - camera.cy;
+                (below_horizon > 0.0).then(|| camera.fy * camera_height / below_horizon)?
+            }
+            GeometricBaseline::Pinhole => {
+                let height_px = (bbox.bottom - bbox.top) as f64;
+                (height_px > 0.0).then(|| camera.fy * class_height / height_px)?
+            }
+        };
+        let x = (u - camera.cx) * depth / camera.fx;
+        let y = match self {
+            // The bottom point lies on the ground; the centre half the class height above.
+            GeometricBaseline::InversePerspective => camera_height - class_height / 2.0,
+            GeometricBaseline::Pinhole => {
+                let v = (bbox.top as f64 + bbox.bottom as f64) / 2.0;
+                (v - camera.cy) * depth / camera.fy
+            }
+        };
+        Some([x, y, depth])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera() -> Intrinsics {
+        Intrinsics {
+            fx: 700.0,
+            fy: 710.0,
+            cx: 600.0,
+            cy: 180.0,
+        }
+    }
+
+    /// The box of a 1.5 m tall, 1.6 m wide car whose bottom centre stands on the ground
+    /// 1.65 m below the camera, `x` across and `z` ahead.
+    fn box_of(x: f64, z: f64) -> BBox {
+        let k = camera();
+        let u = |x: f64| (k.fx * x / z + k.cx) as f32;
+        let v = |y: f64| (k.fy * y / z + k.cy) as f32;
+        BBox {
+            left: u(x - 0.8),
+            right: u(x + 0.8),
+            top: v(1.65 - 1.5),
+            bottom: v(1.65),
+        }
+    }
+
+    #[test]
+    fn both_recover_a_car_on_flat_ground() {
+        for (x, z) in [(-3.0, 8.0), (2.0, 25.0), (5.0, 60.0)] {
+            for baseline in GeometricBaseline::ALL {
+                let c = baseline
+                    .centre(&camera(), &box_of(x, z), 1.65, 1.5)
+                    .unwrap();
+                let want = [x, 1.65 - 0.75, z];
+                for i in 0..3 {
+                    assert!(
+                        (c[i] - want[i]).abs() < 1e-3 * z,
+                        "{baseline:?} {c:?} {want:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pinhole_scales_with_the_assumed_height_and_ipm_with_the_camera_height() {
+        let b = box_of(0.0, 20.0);
+        let k = camera();
+        let p = GeometricBaseline::Pinhole
+            .centre(&k, &b, 1.65, 3.0)
+            .unwrap();
+        assert!((p[2] - 40.0).abs() < 0.05, "{p:?}");
+        let i = GeometricBaseline::InversePerspective
+            .centre(&k, &b, 3.3, 1.5)
+            .unwrap();
+        assert!((i[2] - 40.0).abs() < 0.05, "{i:?}");
+    }
+
+    #[test]
+    fn no_answer_above_the_horizon_or_without_height() {
+        let k = camera();
+        let mut b = box_of(0.0, 20.0);
+        b.bottom = k.cy as f32 - 1.0;
+        assert_eq!(
+            GeometricBaseline::InversePerspective.centre(&k, &b, 1.65, 1.5),
+            None
+        );
+        b.top = b.bottom;
+        assert_eq!(GeometricBaseline::Pinhole.centre(&k, &b, 1.65, 1.5), None);
+    }
+}
