@@ -44,6 +44,8 @@ enum Command {
     Synth(cli::synth::Args),
     /// Draws a training run's loss and validation curves as a PNG.
     Curves(cli::curves::Args),
+    /// The ablation of METHOD.md §6: trains and evaluates every variant for each k; resumes.
+    Repro(cli::repro::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -62,6 +64,7 @@ fn main() -> std::process::ExitCode {
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, &threads),
         Command::Curves(args) => cli::curves::run(args),
+        Command::Repro(args) => cli::repro::run(args, &threads),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

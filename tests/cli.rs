@@ -84,10 +84,66 @@ fn demo_then_eval_and_detect() {
     ] {
         assert!(v["association"][key].is_number(), "{key} in {json}");
     }
-    assert!(
-        v["detection"]["moderate"][0]["precision"].is_number(),
-        "{json}"
-    );
+    for key in ["precision", "recall", "ap", "delta1", "rmse"] {
+        assert!(
+            v["detection"]["moderate"][key].is_number(),
+            "{key} in {json}"
+        );
+    }
+    for baseline in ["ipm", "pinhole"] {
+        assert!(v["baselines"][baseline]["rmse"].is_number(), "{json}");
+        assert_eq!(v["bins"][baseline].as_array().unwrap().len(), 8, "{json}");
+    }
+    assert!(v["fps"].as_f64().unwrap() > 0.0, "{json}");
+    for f in [
+        "metrics.md",
+        "metrics.csv",
+        "bins.csv",
+        "metrics.json",
+        "x_error.png",
+        "z_error.png",
+    ] {
+        assert!(
+            dir.join("run/model-eval").join(f).exists(),
+            "eval's {f} missing"
+        );
+    }
+
+    // The ablation on the demo's frames, k in {1, 2}, one format: trains 6 tiny models, then a
+    // second run trains none of them again.
+    let repro = format!("{out}/repro");
+    let repro_args = [
+        "repro",
+        "--data",
+        &format!("{out}/data"),
+        "--out",
+        &repro,
+        "--ks",
+        "1,2",
+        "--formats",
+        "squared",
+        "--batch",
+        "4",
+        "--threads",
+        "2",
+    ];
+    let log = anchordist(&repro_args);
+    let table = std::fs::read_to_string(dir.join("repro/ablation.md")).unwrap();
+    assert_eq!(table.lines().count(), 2 + 6 + 2, "{table}");
+    assert!(table.contains("anchor distance (squared)") && table.contains("IPM (true box)"));
+    let findings = std::fs::read_to_string(dir.join("repro/findings.md")).unwrap();
+    assert_eq!(findings.matches("overall").count(), 4, "{findings}");
+    for f in ["z_error_k1.png", "x_error_k2.png", "rmse_fps.png"] {
+        assert!(
+            dir.join("repro/figures").join(f).exists(),
+            "{f} missing: {log}"
+        );
+    }
+    let trained = dir.join("repro/runs/k2-anchor-distance-squared/model.adw");
+    let modified = || std::fs::metadata(&trained).unwrap().modified().unwrap();
+    let before = modified();
+    anchordist(&repro_args);
+    assert_eq!(modified(), before, "repro trained a finished model again");
 
     let frame = dir.join("data/training/image_2/000000.png");
     let json = anchordist(&[

@@ -9,6 +9,7 @@ pub mod demo;
 pub mod detect;
 pub mod eval;
 pub mod import;
+pub mod repro;
 pub mod synth;
 pub mod train;
 
