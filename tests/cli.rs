@@ -212,3 +212,35 @@ fn demo_then_eval_and_detect() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `bench infer` and `bench train` print the JSON lines `../shared/bench/compare.py` reads.
+#[test]
+fn bench_infer_and_train_print_json() {
+    let common = [
+        "--mult", "0.125", "--width", "96", "--height", "64", "--json",
+    ];
+    let infer = anchordist(&[&["bench", "infer", "--runs", "2"][..], &common].concat());
+    let v: serde_json::Value = serde_json::from_str(infer.trim()).unwrap();
+    for key in ["median_ms", "min_ms", "gflop", "gflops"] {
+        assert!(v[key].as_f64().unwrap() > 0.0, "{key} in {infer}");
+    }
+    let train = anchordist(
+        &[
+            &["bench", "train", "--batch", "2", "--steps", "2"][..],
+            &common,
+        ]
+        .concat(),
+    );
+    let v: serde_json::Value = serde_json::from_str(train.trim()).unwrap();
+    for key in [
+        "median_ms",
+        "median_s",
+        "ms_per_image",
+        "train_gflop",
+        "gflops",
+    ] {
+        assert!(v[key].as_f64().unwrap() > 0.0, "{key} in {train}");
+    }
+    let per_image = v["ms_per_image"].as_f64().unwrap();
+    assert!((per_image * 2.0 - v["median_ms"].as_f64().unwrap()).abs() < 1e-6 * per_image);
+}

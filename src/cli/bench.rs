@@ -3,11 +3,15 @@
 
 use anchordist::anchors::DistanceFormat;
 use anchordist::data::geometry::DistanceTo;
+use anchordist::head::ciou::CentreBox;
 use anchordist::head::decode::decode_image;
+use anchordist::head::loss::{GroundTruth, ImageTruth, LossWeights};
 use anchordist::head::{Assignment, DistancePrior, HeadConfig};
 use anchordist::layers::Mode;
 use anchordist::network::{DetectorShape, Network, NetworkSpec};
 use anchordist::tensor::Tensor;
+use anchordist::train::optim::{Adam, AdamConfig};
+use anchordist::train::step::train_step;
 use anchordist::Threads;
 use kernels::conv;
 use kernels::gemm::{self, MatView};
@@ -29,6 +33,36 @@ enum What {
     /// A full forward of darknet19 + head at inference (batch norm folded, decode included),
     /// after warm-up: median and min ms, FPS, GFLOP/s.
     Infer(InferArgs),
+    /// Training steps of darknet19 + head (forward in training mode, the detection loss,
+    /// backward, Adam) on a fixed random batch with a few objects per image, after 2 warm-up
+    /// steps: seconds per step and ms per image.
+    Train(TrainArgs),
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Input width (a multiple of 32).
+    #[arg(long, default_value_t = 416)]
+    width: usize,
+    /// Input height (a multiple of 32).
+    #[arg(long, default_value_t = 128)]
+    height: usize,
+    /// Width multiplier.
+    #[arg(long, default_value_t = 1.0)]
+    mult: f32,
+    /// Predictors per cell.
+    #[arg(long, default_value_t = 5)]
+    k: usize,
+    /// Images per batch.
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// Timed steps after 2 warm-up steps.
+    #[arg(long, default_value_t = 5)]
+    steps: usize,
+    /// Print one JSON line (the keys of ../shared/bench/torch_train.py, plus `median_ms` per
+    /// step for compare.py) instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -76,7 +110,113 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     match args.what {
         What::Kernels(k) => kernels_table(&k, threads),
         What::Infer(a) => infer(&a, threads),
+        What::Train(a) => train(&a, threads),
     }
+}
+
+/// The head `bench` decodes and trains with: k anchors 10 m apart; the priors only set scales.
+fn bench_head(k: usize) -> HeadConfig {
+    HeadConfig {
+        format: DistanceFormat::Squared,
+        anchor_distances: (1..=k).map(|i| 10.0 * i as f64).collect(),
+        prior_boxes: (1..=k).map(|i| [0.3 / i as f64, 0.4 / i as f64]).collect(),
+        classes: vec!["Car".into()],
+        assignment: Assignment::AnchorDistance,
+        distance_prior: DistancePrior::Anchor,
+        distance_to: DistanceTo::BottomCentre,
+    }
+}
+
+fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
+    if args.batch == 0 || args.steps == 0 {
+        anyhow::bail!("--batch and --steps must be positive");
+    }
+    let shape = DetectorShape {
+        width_multiplier: args.mult,
+        predictors: args.k,
+        classes: 0,
+        passthrough: false,
+    };
+    let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
+    let head = bench_head(args.k);
+    let (w, h, b) = (args.width, args.height, args.batch);
+    let mut rng = anchordist::rng::Rng::new(0);
+    let x = Tensor::from_vec(
+        [b, 3, h, w],
+        (0..b * 3 * h * w).map(|_| rng.uniform() as f32).collect(),
+    )?;
+    // Four cars per image at 8-60 m, boxes shrinking with distance, as in a street scene.
+    let truth: Vec<ImageTruth> = (0..b)
+        .map(|_| ImageTruth {
+            objects: (0..4)
+                .map(|_| {
+                    let distance = 8.0 + 52.0 * rng.uniform();
+                    GroundTruth {
+                        bbox: CentreBox {
+                            x: 0.1 + 0.8 * rng.uniform(),
+                            y: 0.45 + 0.2 * rng.uniform(),
+                            w: 6.0 / distance,
+                            h: 12.0 / distance,
+                        },
+                        distance,
+                        class: 0,
+                    }
+                })
+                .collect(),
+            ignore: Vec::new(),
+        })
+        .collect();
+    let gflop = 3.0 * net.forward_flops(x.shape())? * b as f64 / 1e9;
+    let mut adam = Adam::new(AdamConfig::default());
+    let mut grad = Tensor::default();
+    let weights = LossWeights::default();
+    let mut times = Vec::with_capacity(args.steps);
+    for step in 0..args.steps + 2 {
+        let start = Instant::now();
+        train_step(
+            &mut net, threads, &x, &truth, &head, &weights, &mut adam, &mut grad,
+        )
+        .map_err(|e| anyhow::anyhow!("training step {step}: {e}"))?;
+        if step >= 2 {
+            times.push(start.elapsed().as_secs_f64());
+        }
+    }
+    let min = times.iter().copied().fold(f64::INFINITY, f64::min);
+    let med = median(times.clone());
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "engine": "anchordist",
+                "version": env!("CARGO_PKG_VERSION"),
+                "width": w,
+                "height": h,
+                "mult": args.mult,
+                "batch": b,
+                "threads": threads.count(),
+                "steps": times.len(),
+                "median_s": med,
+                "min_s": min,
+                "median_ms": med * 1e3,
+                "ms_per_image": med / b as f64 * 1e3,
+                "train_gflop": gflop,
+                "gflops": gflop / med,
+            })
+        );
+    } else {
+        println!(
+            "training darknet19 + head {w}x{h}, mult {}, k {}, batch {b}, {} threads: median {:.3} s/step ({:.1} ms/image, {:.1} images/s), min {:.3} s, {gflop:.1} GFLOP/step, {:.0} GFLOP/s",
+            args.mult,
+            args.k,
+            threads.count(),
+            med,
+            med / b as f64 * 1e3,
+            b as f64 / med,
+            min,
+            gflop / med
+        );
+    }
+    Ok(())
 }
 
 /// Median time of `work`, after one warm-up call, over at least 3 calls and `seconds`.
@@ -257,18 +397,8 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
         passthrough: false,
     };
     let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
-    // Decoding reads the head's output as a trained model's would; the priors only set scales.
-    let head = HeadConfig {
-        format: DistanceFormat::Squared,
-        anchor_distances: (1..=args.k).map(|i| 10.0 * i as f64).collect(),
-        prior_boxes: (1..=args.k)
-            .map(|i| [0.3 / i as f64, 0.4 / i as f64])
-            .collect(),
-        classes: vec!["Car".into()],
-        assignment: Assignment::AnchorDistance,
-        distance_prior: DistancePrior::Anchor,
-        distance_to: DistanceTo::BottomCentre,
-    };
+    // Decoding reads the head's output as a trained model's would.
+    let head = bench_head(args.k);
     let (w, h) = (args.width, args.height);
     let x = Tensor::from_vec(
         [1, 3, h, w],
