@@ -77,6 +77,8 @@ fn demo_then_eval_and_detect() {
         "--data",
         &format!("{out}/data"),
         "--json",
+        "--out",
+        &format!("{out}/eval"),
     ]);
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
     for key in [
@@ -103,10 +105,7 @@ fn demo_then_eval_and_detect() {
         "x_error.png",
         "z_error.png",
     ] {
-        assert!(
-            dir.join("run/model-eval").join(f).exists(),
-            "eval's {f} missing"
-        );
+        assert!(dir.join("eval").join(f).exists(), "eval's {f} missing");
     }
 
     // The ablation on the demo's frames, k in {1, 2}, one format: trains 6 tiny models, then a

@@ -40,7 +40,7 @@ enum What {
 }
 
 #[derive(clap::Args)]
-struct TrainArgs {
+struct NetworkArgs {
     /// Input width (a multiple of 32).
     #[arg(long, default_value_t = 416)]
     width: usize,
@@ -53,6 +53,12 @@ struct TrainArgs {
     /// Predictors per cell.
     #[arg(long, default_value_t = 5)]
     k: usize,
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    #[command(flatten)]
+    net: NetworkArgs,
     /// Images per batch.
     #[arg(long, default_value_t = 8)]
     batch: usize,
@@ -67,18 +73,8 @@ struct TrainArgs {
 
 #[derive(clap::Args)]
 struct InferArgs {
-    /// Input width (a multiple of 32).
-    #[arg(long, default_value_t = 416)]
-    width: usize,
-    /// Input height (a multiple of 32).
-    #[arg(long, default_value_t = 128)]
-    height: usize,
-    /// Width multiplier.
-    #[arg(long, default_value_t = 1.0)]
-    mult: f32,
-    /// Predictors per cell.
-    #[arg(long, default_value_t = 5)]
-    k: usize,
+    #[command(flatten)]
+    net: NetworkArgs,
     /// Timed runs after 3 warm-up runs.
     #[arg(long, default_value_t = 20)]
     runs: usize,
@@ -132,14 +128,14 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
         anyhow::bail!("--batch and --steps must be positive");
     }
     let shape = DetectorShape {
-        width_multiplier: args.mult,
-        predictors: args.k,
+        width_multiplier: args.net.mult,
+        predictors: args.net.k,
         classes: 0,
         passthrough: false,
     };
     let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
-    let head = bench_head(args.k);
-    let (w, h, b) = (args.width, args.height, args.batch);
+    let head = bench_head(args.net.k);
+    let (w, h, b) = (args.net.width, args.net.height, args.batch);
     let mut rng = anchordist::rng::Rng::new(0);
     let x = Tensor::from_vec(
         [b, 3, h, w],
@@ -191,7 +187,7 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
                 "version": env!("CARGO_PKG_VERSION"),
                 "width": w,
                 "height": h,
-                "mult": args.mult,
+                "mult": args.net.mult,
                 "batch": b,
                 "threads": threads.count(),
                 "steps": times.len(),
@@ -206,8 +202,8 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
     } else {
         println!(
             "training darknet19 + head {w}x{h}, mult {}, k {}, batch {b}, {} threads: median {:.3} s/step ({:.1} ms/image, {:.1} images/s), min {:.3} s, {gflop:.1} GFLOP/step, {:.0} GFLOP/s",
-            args.mult,
-            args.k,
+            args.net.mult,
+            args.net.k,
             threads.count(),
             med,
             med / b as f64 * 1e3,
@@ -391,15 +387,15 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
     let shape = DetectorShape {
-        width_multiplier: args.mult,
-        predictors: args.k,
+        width_multiplier: args.net.mult,
+        predictors: args.net.k,
         classes: 0,
         passthrough: false,
     };
     let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
     // Decoding reads the head's output as a trained model's would.
-    let head = bench_head(args.k);
-    let (w, h) = (args.width, args.height);
+    let head = bench_head(args.net.k);
+    let (w, h) = (args.net.width, args.net.height);
     let x = Tensor::from_vec(
         [1, 3, h, w],
         (0..3 * h * w).map(|i| (i % 251) as f32 / 251.0).collect(),
@@ -437,8 +433,8 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
                 "version": env!("CARGO_PKG_VERSION"),
                 "width": w,
                 "height": h,
-                "mult": args.mult,
-                "k": args.k,
+                "mult": args.net.mult,
+                "k": args.net.k,
                 "threads": threads.count(),
                 "runs": totals.len(),
                 "median_ms": med * 1e3,
@@ -450,8 +446,8 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
     } else {
         println!(
             "darknet19 + head {w}x{h}, mult {}, k {}, {} threads: median {:.2} ms, min {:.2} ms, {:.1} FPS, {gflop:.3} GFLOP, {:.0} GFLOP/s ({found} boxes decoded)",
-            args.mult,
-            args.k,
+            args.net.mult,
+            args.net.k,
             threads.count(),
             med * 1e3,
             min * 1e3,

@@ -35,8 +35,8 @@ pub struct Args {
     /// Print one JSON object instead of the tables.
     #[arg(long)]
     json: bool,
-    /// Folder for metrics.md, metrics.csv, bins.csv and metrics.json (default: beside the
-    /// weights, `<weights>-eval/`).
+    /// Folder for metrics.md, metrics.csv, bins.csv, metrics.json and the error figures
+    /// (default: `runs/eval/<weights file name without extension>`).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Detections scoring at least this count for precision and recall (AP uses every score).
@@ -71,9 +71,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let loader = eval_loader(dataset, &model, 0)?;
     let (report, fps) = evaluate(&mut model, threads, &loader, args.score_threshold)?;
     let out = args.out.clone().unwrap_or_else(|| {
-        let mut name = args.weights.file_stem().unwrap_or_default().to_os_string();
-        name.push("-eval");
-        args.weights.with_file_name(name)
+        Path::new("runs/eval").join(args.weights.file_stem().unwrap_or_default())
     });
     write_report(&out, &report, Some(fps))?;
     if args.json {

@@ -429,13 +429,53 @@ fn mean_z_error(bins: &[BinErrors], lo: f64, hi: f64) -> f64 {
     sum / n.max(1) as f64
 }
 
+/// For each k and format, whether anchor distance's `measure` is below both 2D-anchor
+/// variants' (the lower of them), a line each and an overall line.
+fn anchor_distance_below_2d(
+    outcomes: &[Outcome],
+    ks: &[usize],
+    measure: impl Fn(&Outcome) -> f64,
+    what: &str,
+    against: &str,
+) -> String {
+    let mut s = String::new();
+    let mut all = true;
+    for &k in ks {
+        let of_k: Vec<&Outcome> = outcomes.iter().filter(|o| o.variant.k == k).collect();
+        let best_2d = of_k
+            .iter()
+            .filter(|o| o.variant.kind != "anchor-distance")
+            .map(|o| measure(o))
+            .fold(f64::INFINITY, f64::min);
+        for o in of_k.iter().filter(|o| o.variant.kind == "anchor-distance") {
+            let held = measure(o) < best_2d;
+            all &= held;
+            s += &format!(
+                "   - k = {k}, {}: {what} {:.2} m against {against} {:.2} m: {}\n",
+                o.variant.format,
+                measure(o),
+                best_2d,
+                verdict(held)
+            );
+        }
+    }
+    s + &format!("   - overall: {}\n", verdict(all))
+}
+
+fn verdict(held: bool) -> &'static str {
+    if held {
+        "**held**"
+    } else {
+        "**not held**"
+    }
+}
+
 /// `(k, format, nearest anchor distance, farthest)`.
 type AnchorRange = (usize, DistanceFormat, f64, f64);
 
 /// Each published finding of METHOD.md §6 checked against the outcomes and the anchors: what
 /// was compared and whether it held.
 pub fn findings(outcomes: &[Outcome], anchor_ranges: &[AnchorRange]) -> String {
-    let verdict = |held: bool| if held { "**held**" } else { "**not held**" };
     let mut s = String::new();
     let ks: Vec<usize> = {
         let mut ks: Vec<usize> = outcomes.iter().map(|o| o.variant.k).collect();
@@ -443,29 +483,8 @@ pub fn findings(outcomes: &[Outcome], anchor_ranges: &[AnchorRange]) -> String {
         ks
     };
     let rmse = |o: &Outcome| o.report.association.rmse;
-    // 1. Anchor distance beats both 2D-anchor variants at every k.
     s += "1. Anchor distance has a lower RMSE than both 2D-anchor variants at every k:\n";
-    let mut all = true;
-    for &k in &ks {
-        let of_k: Vec<&Outcome> = outcomes.iter().filter(|o| o.variant.k == k).collect();
-        let best_box = of_k
-            .iter()
-            .filter(|o| o.variant.kind != "anchor-distance")
-            .map(|o| rmse(o))
-            .fold(f64::INFINITY, f64::min);
-        for o in of_k.iter().filter(|o| o.variant.kind == "anchor-distance") {
-            let held = rmse(o) < best_box;
-            all &= held;
-            s += &format!(
-                "   - k = {k}, {}: RMSE {:.2} m against the better 2D variant's {:.2} m: {}\n",
-                o.variant.format,
-                rmse(o),
-                best_box,
-                verdict(held)
-            );
-        }
-    }
-    s += &format!("   - overall: {}\n", verdict(all));
+    s += &anchor_distance_below_2d(outcomes, &ks, rmse, "RMSE", "the better 2D variant's");
     // 2. Error falls as k grows.
     s += "2. The error falls as k grows (RMSE at each k, in the order given):\n";
     let mut all = true;
@@ -488,34 +507,13 @@ pub fn findings(outcomes: &[Outcome], anchor_ranges: &[AnchorRange]) -> String {
         s += &format!("   - {name}: {}: {}\n", text.join(", "), verdict(held));
     }
     s += &format!("   - overall: {}\n", verdict(all));
-    // 3. Anchor distance's error grows less with distance.
     s += "3. The error of anchor distance grows less with distance than the others' (mean |z \
           error| at 40 m and beyond minus that under 20 m, association protocol):\n";
-    let mut all = true;
-    for &k in &ks {
-        let growth = |o: &Outcome| {
-            let bins = &o.report.bins["model"];
-            mean_z_error(bins, 40.0, f64::INFINITY) - mean_z_error(bins, 0.0, 20.0)
-        };
-        let of_k: Vec<&Outcome> = outcomes.iter().filter(|o| o.variant.k == k).collect();
-        let least_box = of_k
-            .iter()
-            .filter(|o| o.variant.kind != "anchor-distance")
-            .map(|o| growth(o))
-            .fold(f64::INFINITY, f64::min);
-        for o in of_k.iter().filter(|o| o.variant.kind == "anchor-distance") {
-            let held = growth(o) < least_box;
-            all &= held;
-            s += &format!(
-                "   - k = {k}, {}: grows {:.2} m against at least {:.2} m for the 2D variants: {}\n",
-                o.variant.format,
-                growth(o),
-                least_box,
-                verdict(held)
-            );
-        }
-    }
-    s += &format!("   - overall: {}\n", verdict(all));
+    let growth = |o: &Outcome| {
+        let bins = &o.report.bins["model"];
+        mean_z_error(bins, 40.0, f64::INFINITY) - mean_z_error(bins, 0.0, 20.0)
+    };
+    s += &anchor_distance_below_2d(outcomes, &ks, growth, "grows", "at least");
     // 4. The squared format spans the widest range.
     s += "4. The squared format spans the widest range of anchor distances (metres from the \
           nearest anchor to the farthest; their ratio in brackets):\n";
