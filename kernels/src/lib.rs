@@ -20,6 +20,7 @@ pub mod peak;
 pub mod pool;
 pub mod reorg;
 pub mod softmax;
+pub mod winograd;
 
 pub use faer::Par;
 

@@ -16,6 +16,7 @@ use anchordist::Threads;
 use kernels::conv;
 use kernels::gemm::{self, MatView};
 use kernels::im2col::ConvGeometry;
+use kernels::winograd;
 use std::time::{Duration, Instant};
 
 /// Arguments of `anchordist bench`.
@@ -264,9 +265,9 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
     );
     println!();
     println!(
-        "| layer | conv | M | K | N | GEMM GFLOP/s | % peak | fwd GFLOP/s | fwd / GEMM | bwd GFLOP/s | % peak |"
+        "| layer | conv | M | K | N | GEMM GFLOP/s | % peak | fwd GFLOP/s | fwd / GEMM | Winograd fwd / fwd | Winograd error | bwd GFLOP/s | % peak |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let par = threads.par();
     let mut totals = [0.0f64; 3];
     for (name, g, filters) in &layers {
@@ -295,6 +296,28 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
                 conv::forward(par, g, 1, m, &x, &w, None, &mut y, &mut workspace)
             })
         });
+        // Winograd F(2x2, 3x3) where it applies: its time over im2col's, and its largest
+        // relative difference from the im2col output just computed.
+        let winograd_columns = if winograd::applies(g) {
+            let mut u = vec![0.0; winograd::weights_len(m, g.channels)];
+            winograd::transform_weights(&w, m, g.channels, &mut u);
+            let mut ws = vec![0.0; winograd::workspace_len(g, m)];
+            let mut y_w = vec![0.0; m * n];
+            let t = threads.install(|| {
+                median_time(args.seconds, || {
+                    winograd::forward(par, g, 1, m, &x, &u, None, &mut y_w, &mut ws)
+                })
+            });
+            let scale = y.iter().fold(0.0f32, |a, v| a.max(v.abs())).max(1e-30);
+            let err = y_w
+                .iter()
+                .zip(&y)
+                .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
+                / scale;
+            format!("{:.2} | {err:.1e}", t.as_secs_f64() / t_fwd.as_secs_f64())
+        } else {
+            "- | -".to_string()
+        };
         let (mut dx, mut dw) = (vec![0.0; x.len()], vec![0.0; w.len()]);
         let t_bwd = threads.install(|| {
             median_time(args.seconds, || {
@@ -318,7 +341,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         totals[2] += t_bwd.as_secs_f64();
         let rate = |t: Duration, f: f64| f / t.as_secs_f64() / 1e9;
         println!(
-            "| {name} | {0}x{0}/{1} {2}->{m} @{3}x{4} | {m} | {k} | {n} | {5:.0} | {6:.0}% | {7:.0} | {8:.2} | {9:.0} | {10:.0}% |",
+            "| {name} | {0}x{0}/{1} {2}->{m} @{3}x{4} | {m} | {k} | {n} | {5:.0} | {6:.0}% | {7:.0} | {8:.2} | {winograd_columns} | {9:.0} | {10:.0}% |",
             g.kernel,
             g.stride,
             g.channels,

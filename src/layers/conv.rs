@@ -7,6 +7,7 @@ use crate::rng::Rng;
 use crate::tensor::{Shape, ShapeError, Tensor};
 use kernels::conv;
 use kernels::im2col::ConvGeometry;
+use kernels::winograd;
 use kernels::Par;
 
 /// A convolution's parameters and their gradients.
@@ -137,6 +138,38 @@ impl Conv {
             self.filters,
             x.data(),
             weights,
+            bias,
+            y.data_mut(),
+            workspace,
+        );
+        Ok(())
+    }
+
+    /// `y = w * x + bias` by Winograd F(2x2, 3x3), with `transformed` the weights through
+    /// [`winograd::transform_weights`]; the geometry must be 3x3, stride 1, padding 1.
+    pub(crate) fn forward_winograd(
+        &self,
+        par: Par,
+        transformed: &[f32],
+        bias: Option<&[f32]>,
+        x: &Tensor,
+        y: &mut Tensor,
+        workspace: &mut Vec<f32>,
+    ) -> Result<(), ShapeError> {
+        let g = self.geometry(x.shape())?;
+        debug_assert!(winograd::applies(&g), "{g:?}");
+        y.resize(self.output_shape(x.shape())?);
+        let need = winograd::workspace_len(&g, self.filters);
+        if workspace.len() < need {
+            workspace.resize(need, 0.0);
+        }
+        winograd::forward(
+            par,
+            &g,
+            x.n(),
+            self.filters,
+            x.data(),
+            transformed,
             bias,
             y.data_mut(),
             workspace,

@@ -2,12 +2,15 @@
 //! Shapes: `[n, channels, h, w]` -> `[n, filters, h', w']` (see [`Conv`]).
 //!
 //! At inference the batch norm is folded into the convolution's weights and bias once (and
-//! again only after the parameters change), and the activation runs in place on the output,
-//! so one inference forward is one convolution and one pass over its output.
+//! again only after the parameters change), 3x3 stride-1 convolutions over enough channels
+//! take the Winograd F(2x2, 3x3) path with weights transformed at the same time, and the
+//! activation runs in place on the output, so one inference forward is one convolution and
+//! one pass over its output.
 
 use super::{expect_same, Activation, BatchNorm, Conv, Mode};
 use crate::tensor::{ShapeError, Tensor};
 use kernels::batch_norm::fold_into_conv;
+use kernels::winograd;
 use kernels::Par;
 
 /// A convolution with its normalisation and activation.
@@ -29,9 +32,16 @@ pub struct ConvBlock {
     folded_weights: Vec<f32>,
     /// Batch norm folded into the bias, for inference.
     folded_bias: Vec<f32>,
-    /// Whether the folded copies match the current parameters.
+    /// The folded weights transformed for [`kernels::winograd`], when the block takes that path.
+    winograd_weights: Vec<f32>,
+    /// Whether the folded and transformed copies match the current parameters.
     folded_fresh: bool,
 }
+
+/// Fewest input channels for which the Winograd path pays (`bench kernels` compares the two
+/// per layer): with fewer, its 16 products have too short an inner dimension for the GEMM to
+/// run well and its transforms dominate, and im2col's `9 x channels` is faster.
+pub const WINOGRAD_MIN_CHANNELS: usize = 128;
 
 impl ConvBlock {
     /// Assembles a block.
@@ -45,8 +55,15 @@ impl ConvBlock {
             grad_conv_out: Tensor::default(),
             folded_weights: Vec::new(),
             folded_bias: Vec::new(),
+            winograd_weights: Vec::new(),
             folded_fresh: false,
         }
+    }
+
+    /// Whether inference runs this block's convolution by Winograd F(2x2, 3x3).
+    pub fn uses_winograd(&self) -> bool {
+        let c = &self.conv;
+        c.size == 3 && c.stride == 1 && c.pad == 1 && c.channels >= WINOGRAD_MIN_CHANNELS
     }
 
     /// Darknet-style description, e.g. `conv3x3/1-64 bn leaky`.
@@ -64,8 +81,9 @@ impl ConvBlock {
         self.folded_fresh = false;
     }
 
-    fn refold(&mut self) {
-        let Some(bn) = &self.batch_norm else { return };
+    /// Folds batch norm into copies of the weights and bias (copies them as they are without
+    /// one), and transforms them for the Winograd path if the block takes it.
+    fn prepare_inference(&mut self) {
         self.folded_weights.clear();
         self.folded_weights.extend_from_slice(&self.conv.weights);
         self.folded_bias.clear();
@@ -73,13 +91,21 @@ impl ConvBlock {
             Some(bias) => self.folded_bias.extend_from_slice(bias),
             None => self.folded_bias.resize(self.conv.filters, 0.0),
         }
-        fold_into_conv(
-            &mut self.folded_weights,
-            &mut self.folded_bias,
-            &bn.params(),
-            &bn.running_mean,
-            &bn.running_var,
-        );
+        if let Some(bn) = &self.batch_norm {
+            fold_into_conv(
+                &mut self.folded_weights,
+                &mut self.folded_bias,
+                &bn.params(),
+                &bn.running_mean,
+                &bn.running_var,
+            );
+        }
+        if self.uses_winograd() {
+            let (f, c) = (self.conv.filters, self.conv.channels);
+            self.winograd_weights
+                .resize(winograd::weights_len(f, c), 0.0);
+            winograd::transform_weights(&self.folded_weights, f, c, &mut self.winograd_weights);
+        }
         self.folded_fresh = true;
     }
 
@@ -94,18 +120,24 @@ impl ConvBlock {
         workspace: &mut Vec<f32>,
     ) -> Result<(), ShapeError> {
         match (&mut self.batch_norm, mode) {
-            (None, _) => self.conv.forward(par, x, y, workspace)?,
+            (None, Mode::Train) => self.conv.forward(par, x, y, workspace)?,
             (Some(bn), Mode::Train) => {
                 self.conv.forward(par, x, &mut self.conv_out, workspace)?;
                 bn.forward(par, Mode::Train, &self.conv_out, y)?;
                 self.folded_fresh = false;
             }
-            (Some(_), Mode::Inference) => {
+            (_, Mode::Inference) => {
                 if !self.folded_fresh {
-                    self.refold();
+                    self.prepare_inference();
                 }
-                let (w, b) = (&self.folded_weights, &self.folded_bias);
-                self.conv.forward_with(par, w, Some(b), x, y, workspace)?;
+                let b = Some(self.folded_bias.as_slice());
+                if self.uses_winograd() {
+                    self.conv
+                        .forward_winograd(par, &self.winograd_weights, b, x, y, workspace)?;
+                } else {
+                    let w = &self.folded_weights;
+                    self.conv.forward_with(par, w, b, x, y, workspace)?;
+                }
             }
         }
         self.activation.forward_in_place(par, y);
@@ -161,38 +193,60 @@ mod tests {
         Tensor::from_vec(shape, (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect()).unwrap()
     }
 
-    #[test]
-    fn folded_inference_equals_conv_then_batch_norm_then_leaky() {
+    /// Inference (folded, and by Winograd where it applies) against the training path's
+    /// convolution, batch norm with running statistics and leaky ReLU, one by one.
+    fn check_inference(channels: usize, stride: usize, batch_norm: bool, winograd: bool) {
         let mut rng = Rng::new(4);
-        let mut bn = BatchNorm::new(6);
-        for c in 0..6 {
-            bn.gamma[c] = rng.range(0.5, 2.0) as f32;
-            bn.beta[c] = rng.range(-1.0, 1.0) as f32;
-            bn.running_mean[c] = rng.range(-1.0, 1.0) as f32;
-            bn.running_var[c] = rng.range(0.1, 3.0) as f32;
+        let filters = 6;
+        let mut bn = batch_norm.then(|| {
+            let mut bn = BatchNorm::new(filters);
+            for c in 0..filters {
+                bn.gamma[c] = rng.range(0.5, 2.0) as f32;
+                bn.beta[c] = rng.range(-1.0, 1.0) as f32;
+                bn.running_mean[c] = rng.range(-1.0, 1.0) as f32;
+                bn.running_var[c] = rng.range(0.1, 3.0) as f32;
+            }
+            bn
+        });
+        let mut conv = Conv::new(channels, filters, 3, stride, 1, !batch_norm, 1.0, &mut rng);
+        if let Some(bias) = &mut conv.bias {
+            bias.iter_mut()
+                .for_each(|b| *b = rng.range(-1.0, 1.0) as f32);
         }
-        let conv = Conv::new(5, 6, 3, 2, 1, false, 1.0, &mut rng);
-        let mut block = ConvBlock::new(conv.clone(), Some(bn.clone()), Activation::Leaky);
-        let x = random([2, 5, 9, 7], &mut rng);
+        let mut block = ConvBlock::new(conv.clone(), bn.clone(), Activation::Leaky);
+        assert_eq!(block.uses_winograd(), winograd);
+        let x = random([2, channels, 9, 7], &mut rng);
         let mut ws = Vec::new();
         let (mut z, mut want, mut got) = (Tensor::default(), Tensor::default(), Tensor::default());
         conv.forward(Par::Seq, &x, &mut z, &mut ws).unwrap();
-        bn.forward(Par::Seq, Mode::Inference, &z, &mut want)
-            .unwrap();
+        match &mut bn {
+            Some(bn) => bn
+                .forward(Par::Seq, Mode::Inference, &z, &mut want)
+                .unwrap(),
+            None => want = z.clone(),
+        }
         Activation::Leaky.forward_in_place(Par::Seq, &mut want);
-        block
-            .forward(Par::Seq, Mode::Inference, &x, &mut got, &mut ws)
-            .unwrap();
-        let err = got
-            .data()
-            .iter()
-            .zip(want.data())
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max);
-        assert!(err < 1e-5, "folded differs by {err}");
+        for par in [Par::Seq, Par::rayon(2)] {
+            block
+                .forward(par, Mode::Inference, &x, &mut got, &mut ws)
+                .unwrap();
+            let err = got
+                .data()
+                .iter()
+                .zip(want.data())
+                .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+                .fold(0.0, f32::max);
+            assert!(
+                err < 1e-5,
+                "{channels} channels, stride {stride}: differs by {err}"
+            );
+        }
 
-        // Changed parameters are folded again; unchanged ones are not stale.
-        block.batch_norm.as_mut().unwrap().beta[0] += 1.0;
+        // Changed parameters are prepared again; unchanged ones are not stale.
+        match &mut block.batch_norm {
+            Some(bn) => bn.beta[0] += 1.0,
+            None => block.conv.bias.as_mut().unwrap()[0] += 1.0,
+        }
         block.parameters_changed();
         block
             .forward(Par::Seq, Mode::Inference, &x, &mut got, &mut ws)
@@ -202,5 +256,17 @@ mod tests {
             .iter()
             .zip(&want.data()[..plane])
             .all(|(a, b)| a > b));
+    }
+
+    #[test]
+    fn folded_inference_equals_conv_then_batch_norm_then_leaky() {
+        check_inference(5, 2, true, false);
+        check_inference(5, 1, false, false);
+    }
+
+    #[test]
+    fn winograd_inference_equals_conv_then_batch_norm_then_leaky() {
+        check_inference(WINOGRAD_MIN_CHANNELS + 1, 1, true, true);
+        check_inference(WINOGRAD_MIN_CHANNELS, 1, false, true);
     }
 }
