@@ -36,6 +36,8 @@ pub struct ConvBlock {
     winograd_weights: Vec<f32>,
     /// Whether the folded and transformed copies match the current parameters.
     folded_fresh: bool,
+    /// Whether inference may take the Winograd path (on by default).
+    winograd_allowed: bool,
 }
 
 /// Fewest input channels for which the Winograd path pays (`bench kernels` compares the two
@@ -57,13 +59,24 @@ impl ConvBlock {
             folded_bias: Vec::new(),
             winograd_weights: Vec::new(),
             folded_fresh: false,
+            winograd_allowed: true,
         }
+    }
+
+    /// Allows or forbids the Winograd path, e.g. to compare it with the direct one.
+    pub fn allow_winograd(&mut self, allowed: bool) {
+        self.winograd_allowed = allowed;
+        self.folded_fresh = false;
     }
 
     /// Whether inference runs this block's convolution by Winograd F(2x2, 3x3).
     pub fn uses_winograd(&self) -> bool {
         let c = &self.conv;
-        c.size == 3 && c.stride == 1 && c.pad == 1 && c.channels >= WINOGRAD_MIN_CHANNELS
+        self.winograd_allowed
+            && c.size == 3
+            && c.stride == 1
+            && c.pad == 1
+            && c.channels >= WINOGRAD_MIN_CHANNELS
     }
 
     /// Darknet-style description, e.g. `conv3x3/1-64 bn leaky`.
@@ -268,5 +281,10 @@ mod tests {
     fn winograd_inference_equals_conv_then_batch_norm_then_leaky() {
         check_inference(WINOGRAD_MIN_CHANNELS + 1, 1, true, true);
         check_inference(WINOGRAD_MIN_CHANNELS, 1, false, true);
+        let mut rng = Rng::new(1);
+        let conv = Conv::new(WINOGRAD_MIN_CHANNELS, 4, 3, 1, 1, true, 1.0, &mut rng);
+        let mut block = ConvBlock::new(conv, None, Activation::Linear);
+        block.allow_winograd(false);
+        assert!(!block.uses_winograd());
     }
 }

@@ -207,6 +207,16 @@ impl Network {
         &self.layers
     }
 
+    /// Allows or forbids the Winograd path of every convolution block's inference (allowed
+    /// by default; see [`ConvBlock::allow_winograd`]).
+    pub fn allow_winograd(&mut self, allowed: bool) {
+        for layer in &mut self.layers {
+            if let Layer::Conv(b) = layer {
+                b.allow_winograd(allowed);
+            }
+        }
+    }
+
     /// The layers, mutably (for loading weights; a convolution block whose parameters are
     /// changed this way must be told, see [`ConvBlock::parameters_changed`]).
     pub fn layers_mut(&mut self) -> &mut [Layer] {
