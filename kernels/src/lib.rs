@@ -22,6 +22,43 @@ pub mod reorg;
 pub mod softmax;
 pub mod winograd;
 
+/// Defines `fn $name(args)` whose body is compiled three times, for AVX-512F, for AVX2 with
+/// FMA and for the baseline target, and dispatched at run time to the best this CPU has, so
+/// that the autovectorised loops of a release build without `target-cpu=native` still use the
+/// wide registers. The body must be safe code; its arguments are passed through unchanged.
+macro_rules! simd_dispatch {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                unsafe fn avx512($($arg: $ty),*) {
+                    body($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has the features the function was compiled for.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: as above.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            body($($arg),*)
+        }
+    };
+}
+pub(crate) use simd_dispatch;
+
 pub use faer::Par;
 
 /// The scalar types the reference kernels run on: f32 (what the engine uses) and f64 (for

@@ -68,6 +68,7 @@ pub fn transform_weights(weights: &[f32], filters: usize, channels: usize, u: &m
     }
 }
 
+crate::simd_dispatch! {
 /// `v = B^T d B` of the tiles `first..first + count` of one channel `x_c` (`height x width`),
 /// into `v[ξ * stride + t]` for the 16 positions ξ.
 fn transform_input(
@@ -119,6 +120,9 @@ fn transform_input(
     }
 }
 
+}
+
+crate::simd_dispatch! {
 /// `y = A^T m A + bias` of the tiles `first..first + count` of one filter, from
 /// `m[ξ * stride + t]`, into its output plane `y_f` (`height x width`), dropping the outputs
 /// of tiles that hang over the bottom or right edge.
@@ -156,6 +160,7 @@ fn transform_output(
             }
         }
     }
+}
 }
 
 /// `y = w * x + bias` for `batch` images, with `u` the [`transform_weights`] of `w`. `x`:

@@ -85,9 +85,9 @@ struct InferArgs {
     /// Also print each layer's median time, GFLOP/s and share of the total.
     #[arg(long)]
     layers: bool,
-    /// Time the direct (im2col) path everywhere instead of Winograd where it applies.
+    /// Time im2col everywhere instead of Winograd where it pays.
     #[arg(long)]
-    direct: bool,
+    im2col: bool,
 }
 
 #[derive(clap::Args)]
@@ -427,22 +427,18 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
         (0..3 * h * w).map(|i| (i % 251) as f32 / 251.0).collect(),
     )?;
     let gflop = net.forward_flops(x.shape())? / 1e9;
-    // How far the timed path's output is from the direct path's, relative to its largest value.
-    net.allow_winograd(false);
-    let direct = net.forward(threads, &x, Mode::Inference)?.clone();
-    net.allow_winograd(!args.direct);
+    // How far the timed paths' output is from im2col's, relative to its largest value.
+    net.allow_fast_paths(false);
+    let im2col = net.forward(threads, &x, Mode::Inference)?.clone();
+    net.allow_fast_paths(!args.im2col);
     let timed = net.forward(threads, &x, Mode::Inference)?;
-    let scale = direct
-        .data()
-        .iter()
-        .fold(0.0f32, |a, v| a.max(v.abs()))
-        .max(1e-30);
+    let largest = |t: &Tensor| t.data().iter().fold(0.0f32, |a, v| a.max(v.abs()));
     let difference = timed
         .data()
         .iter()
-        .zip(direct.data())
+        .zip(im2col.data())
         .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
-        / scale;
+        / largest(&im2col).max(1e-30);
     let layer_count = net.layers().len();
     let mut totals = Vec::with_capacity(args.runs);
     let mut per_layer: Vec<Vec<f64>> = vec![Vec::with_capacity(args.runs); layer_count];
@@ -483,17 +479,17 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
                 "min_ms": min * 1e3,
                 "gflop": gflop,
                 "gflops": gflop / med,
-                "winograd": !args.direct,
-                "max_rel_diff_from_direct": difference,
+                "fast_paths": !args.im2col,
+                "max_rel_diff_from_im2col": difference,
             })
         );
     } else {
         println!(
-            "darknet19 + head {w}x{h}, mult {}, k {}, {} threads, {}: median {:.2} ms, min {:.2} ms, {:.1} FPS, {gflop:.3} GFLOP, {:.0} GFLOP/s ({found} boxes decoded; output within {difference:.1e} of the direct path's largest value)",
+            "darknet19 + head {w}x{h}, mult {}, k {}, {} threads, {}: median {:.2} ms, min {:.2} ms, {:.1} FPS, {gflop:.3} GFLOP, {:.0} GFLOP/s ({found} boxes decoded; output within {difference:.1e} of im2col's largest value)",
             args.net.mult,
             args.net.k,
             threads.count(),
-            if args.direct { "direct convolutions" } else { "Winograd where it pays" },
+            if args.im2col { "im2col everywhere" } else { "Winograd where it pays" },
             med * 1e3,
             min * 1e3,
             1.0 / med,

@@ -2,10 +2,9 @@
 //! Shapes: `[n, channels, h, w]` -> `[n, filters, h', w']` (see [`Conv`]).
 //!
 //! At inference the batch norm is folded into the convolution's weights and bias once (and
-//! again only after the parameters change), 3x3 stride-1 convolutions over enough channels
-//! take the Winograd F(2x2, 3x3) path with weights transformed at the same time, and the
-//! activation runs in place on the output, so one inference forward is one convolution and
-//! one pass over its output.
+//! again only after the parameters change), a 3x3 stride-1 convolution takes the fastest of
+//! its paths ([`InferencePath`]), and the activation runs in place on the output, so one
+//! inference forward is one convolution and one pass over its output.
 
 use super::{expect_same, Activation, BatchNorm, Conv, Mode};
 use crate::tensor::{ShapeError, Tensor};
@@ -36,8 +35,18 @@ pub struct ConvBlock {
     winograd_weights: Vec<f32>,
     /// Whether the folded and transformed copies match the current parameters.
     folded_fresh: bool,
-    /// Whether inference may take the Winograd path (on by default).
-    winograd_allowed: bool,
+    /// Whether inference may take a path other than im2col (on by default).
+    fast_paths_allowed: bool,
+}
+
+/// How an inference forward computes a block's convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InferencePath {
+    /// im2col and GEMM (a GEMM alone for 1x1): every geometry, and training's path.
+    Im2col,
+    /// Winograd F(2x2, 3x3) ([`kernels::winograd`]): 3x3 stride 1 over at least
+    /// [`WINOGRAD_MIN_CHANNELS`] channels.
+    Winograd,
 }
 
 /// Fewest input channels for which the Winograd path pays (`bench kernels` compares the two
@@ -59,24 +68,25 @@ impl ConvBlock {
             folded_bias: Vec::new(),
             winograd_weights: Vec::new(),
             folded_fresh: false,
-            winograd_allowed: true,
+            fast_paths_allowed: true,
         }
     }
 
-    /// Allows or forbids the Winograd path, e.g. to compare it with the direct one.
-    pub fn allow_winograd(&mut self, allowed: bool) {
-        self.winograd_allowed = allowed;
+    /// Allows or forbids the paths other than im2col, e.g. to compare them with it.
+    pub fn allow_fast_paths(&mut self, allowed: bool) {
+        self.fast_paths_allowed = allowed;
         self.folded_fresh = false;
     }
 
-    /// Whether inference runs this block's convolution by Winograd F(2x2, 3x3).
-    pub fn uses_winograd(&self) -> bool {
+    /// The path inference takes for this block's convolution.
+    pub fn inference_path(&self) -> InferencePath {
         let c = &self.conv;
-        self.winograd_allowed
-            && c.size == 3
-            && c.stride == 1
-            && c.pad == 1
-            && c.channels >= WINOGRAD_MIN_CHANNELS
+        let winograd = c.size == 3 && c.stride == 1 && c.pad == 1;
+        if self.fast_paths_allowed && winograd && c.channels >= WINOGRAD_MIN_CHANNELS {
+            InferencePath::Winograd
+        } else {
+            InferencePath::Im2col
+        }
     }
 
     /// Darknet-style description, e.g. `conv3x3/1-64 bn leaky`.
@@ -113,7 +123,7 @@ impl ConvBlock {
                 &bn.running_var,
             );
         }
-        if self.uses_winograd() {
+        if self.inference_path() == InferencePath::Winograd {
             let (f, c) = (self.conv.filters, self.conv.channels);
             self.winograd_weights
                 .resize(winograd::weights_len(f, c), 0.0);
@@ -143,13 +153,13 @@ impl ConvBlock {
                 if !self.folded_fresh {
                     self.prepare_inference();
                 }
-                let b = Some(self.folded_bias.as_slice());
-                if self.uses_winograd() {
-                    self.conv
-                        .forward_winograd(par, &self.winograd_weights, b, x, y, workspace)?;
-                } else {
-                    let w = &self.folded_weights;
-                    self.conv.forward_with(par, w, b, x, y, workspace)?;
+                let (w, b) = (&self.folded_weights, Some(self.folded_bias.as_slice()));
+                match self.inference_path() {
+                    InferencePath::Winograd => {
+                        let u = &self.winograd_weights;
+                        self.conv.forward_winograd(par, u, b, x, y, workspace)?
+                    }
+                    InferencePath::Im2col => self.conv.forward_with(par, w, b, x, y, workspace)?,
                 }
             }
         }
@@ -206,9 +216,9 @@ mod tests {
         Tensor::from_vec(shape, (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect()).unwrap()
     }
 
-    /// Inference (folded, and by Winograd where it applies) against the training path's
-    /// convolution, batch norm with running statistics and leaky ReLU, one by one.
-    fn check_inference(channels: usize, stride: usize, batch_norm: bool, winograd: bool) {
+    /// Inference (folded, on the path it takes) against the training path's convolution,
+    /// batch norm with running statistics and leaky ReLU, one by one.
+    fn check_inference(channels: usize, stride: usize, batch_norm: bool, path: InferencePath) {
         let mut rng = Rng::new(4);
         let filters = 6;
         let mut bn = batch_norm.then(|| {
@@ -227,7 +237,7 @@ mod tests {
                 .for_each(|b| *b = rng.range(-1.0, 1.0) as f32);
         }
         let mut block = ConvBlock::new(conv.clone(), bn.clone(), Activation::Leaky);
-        assert_eq!(block.uses_winograd(), winograd);
+        assert_eq!(block.inference_path(), path);
         let x = random([2, channels, 9, 7], &mut rng);
         let mut ws = Vec::new();
         let (mut z, mut want, mut got) = (Tensor::default(), Tensor::default(), Tensor::default());
@@ -272,19 +282,17 @@ mod tests {
     }
 
     #[test]
-    fn folded_inference_equals_conv_then_batch_norm_then_leaky() {
-        check_inference(5, 2, true, false);
-        check_inference(5, 1, false, false);
-    }
-
-    #[test]
-    fn winograd_inference_equals_conv_then_batch_norm_then_leaky() {
-        check_inference(WINOGRAD_MIN_CHANNELS + 1, 1, true, true);
-        check_inference(WINOGRAD_MIN_CHANNELS, 1, false, true);
+    fn every_inference_path_equals_conv_then_batch_norm_then_leaky() {
+        check_inference(5, 2, true, InferencePath::Im2col);
+        check_inference(5, 1, false, InferencePath::Im2col);
+        check_inference(WINOGRAD_MIN_CHANNELS + 1, 1, true, InferencePath::Winograd);
+        check_inference(WINOGRAD_MIN_CHANNELS, 1, false, InferencePath::Winograd);
         let mut rng = Rng::new(1);
-        let conv = Conv::new(WINOGRAD_MIN_CHANNELS, 4, 3, 1, 1, true, 1.0, &mut rng);
-        let mut block = ConvBlock::new(conv, None, Activation::Linear);
-        block.allow_winograd(false);
-        assert!(!block.uses_winograd());
+        for channels in [3, WINOGRAD_MIN_CHANNELS] {
+            let conv = Conv::new(channels, 4, 3, 1, 1, true, 1.0, &mut rng);
+            let mut block = ConvBlock::new(conv, None, Activation::Linear);
+            block.allow_fast_paths(false);
+            assert_eq!(block.inference_path(), InferencePath::Im2col);
+        }
     }
 }

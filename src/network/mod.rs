@@ -207,12 +207,12 @@ impl Network {
         &self.layers
     }
 
-    /// Allows or forbids the Winograd path of every convolution block's inference (allowed
-    /// by default; see [`ConvBlock::allow_winograd`]).
-    pub fn allow_winograd(&mut self, allowed: bool) {
+    /// Allows or forbids the inference paths other than im2col in every convolution block
+    /// (allowed by default; see [`ConvBlock::inference_path`]).
+    pub fn allow_fast_paths(&mut self, allowed: bool) {
         for layer in &mut self.layers {
             if let Layer::Conv(b) = layer {
-                b.allow_winograd(allowed);
+                b.allow_fast_paths(allowed);
             }
         }
     }
