@@ -166,7 +166,8 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
             ignore: Vec::new(),
         })
         .collect();
-    let gflop = 3.0 * net.forward_flops(x.shape())? * b as f64 / 1e9;
+    // forward_flops counts the whole batch; backward is twice the forward (dX and dW).
+    let gflop = 3.0 * net.forward_flops(x.shape())? / 1e9;
     let mut adam = Adam::new(AdamConfig::default());
     let mut grad = Tensor::default();
     let weights = LossWeights::default();

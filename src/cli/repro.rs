@@ -16,6 +16,7 @@ use anchordist::eval::figures::{birds_eye_panels, error_against_distance, rmse_a
 use anchordist::eval::geometric::GeometricBaseline;
 use anchordist::eval::metrics::{BinErrors, DepthMetrics};
 use anchordist::files::write_atomic;
+use anchordist::layers::Mode;
 use anchordist::model::Model;
 use anchordist::network::DetectorShape;
 use anchordist::train::optim::AdamConfig;
@@ -124,7 +125,7 @@ pub struct Outcome {
     pub variant: Variant,
     /// Its evaluation on the validation split.
     pub report: EvalReport,
-    /// Network frames per second measured during the evaluation.
+    /// Frames per second of a batch-1 inference forward (median of 15 after 3 warm-up).
     pub fps: f64,
     /// Training steps it took.
     pub steps: u64,
@@ -282,7 +283,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
                 model_path.display()
             );
         }
-        let (report, fps) = super::eval::evaluate(&mut model, threads, val, 0.5)?;
+        let (report, _) = super::eval::evaluate(&mut model, threads, val, 0.5)?;
+        let fps = inference_fps(&mut model, threads)?;
         let steps = trained_steps(&run.join("metrics.jsonl"));
         let a = &report.association;
         println!(
@@ -319,6 +321,26 @@ fn is_model_of(trained: &ModelConfig, wanted: &ModelConfig) -> bool {
     let mut same_but_numbers = trained.clone();
     same_but_numbers.head.clone_from(&wanted.head);
     close && same_but_numbers == *wanted
+}
+
+/// Frames per second of `model`'s batch-1 inference forward at its input size: the median
+/// of 15 timed forwards after 3 warm-up ones (evaluation's own rate mixes in the loader).
+fn inference_fps(model: &mut Model, threads: &Threads) -> anyhow::Result<f64> {
+    let (w, h) = (model.config.width, model.config.height);
+    let x = anchordist::tensor::Tensor::from_vec(
+        [1, 3, h, w],
+        (0..3 * h * w).map(|i| (i % 251) as f32 / 251.0).collect(),
+    )?;
+    let mut times = Vec::with_capacity(15);
+    for run in 0..18 {
+        let start = std::time::Instant::now();
+        model.network.forward(threads, &x, Mode::Inference)?;
+        if run >= 3 {
+            times.push(start.elapsed().as_secs_f64());
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(1.0 / times[times.len() / 2])
 }
 
 /// The last step in a run's metrics log (0 if it has none).
@@ -602,11 +624,17 @@ fn write_results(
         }
         bins_md += &bins_table(k, &methods);
         bins_md += "\n";
-        let named: Vec<(&str, &[BinErrors])> =
-            methods.iter().map(|(n, b)| (n.as_str(), *b)).collect();
+        // IPM's far errors (hundreds of metres where a box's bottom nears the horizon) would
+        // flatten every other line; it stays in the tables.
+        let ipm = GeometricBaseline::InversePerspective.label();
+        let named: Vec<(&str, &[BinErrors])> = methods
+            .iter()
+            .filter(|(n, _)| n != ipm)
+            .map(|(n, b)| (n.as_str(), *b))
+            .collect();
         for (axis, name) in [(Axis::X, "x"), (Axis::Z, "z")] {
             let figure = error_against_distance(
-                &format!("{name} error against distance, k = {k}"),
+                &format!("{name} error against distance, k = {k} (IPM: see bins.md)"),
                 &named,
                 axis,
             );
@@ -626,7 +654,10 @@ fn write_results(
         .map(|(n, p)| (n.as_str(), p.clone()))
         .collect();
     save_png(
-        &rmse_against_fps("RMSE against frames per second (one point per k)", &named),
+        &rmse_against_fps(
+            "RMSE against frames per second (batch 1, one point per k)",
+            &named,
+        ),
         &figures.join("rmse_fps.png"),
     )?;
     // Bird's-eye views at the middle k of the first validation frames with several cars.
