@@ -114,6 +114,24 @@ impl Conv {
         ))
     }
 
+    /// The geometry of `x`, with `y` shaped for the output and `workspace` grown to
+    /// `workspace_len` of it (only on first use of a shape).
+    fn prepare(
+        &self,
+        x: &Tensor,
+        y: &mut Tensor,
+        workspace: &mut Vec<f32>,
+        workspace_len: impl Fn(&ConvGeometry) -> usize,
+    ) -> Result<ConvGeometry, ShapeError> {
+        let g = self.geometry(x.shape())?;
+        y.resize(self.output_shape(x.shape())?);
+        let need = workspace_len(&g);
+        if workspace.len() < need {
+            workspace.resize(need, 0.0);
+        }
+        Ok(g)
+    }
+
     /// `y = w * x + bias`, with `weights` and `bias` given so that the block can pass folded
     /// ones. `workspace` grows to what the shape needs on first use.
     pub(crate) fn forward_with(
@@ -125,12 +143,7 @@ impl Conv {
         y: &mut Tensor,
         workspace: &mut Vec<f32>,
     ) -> Result<(), ShapeError> {
-        let g = self.geometry(x.shape())?;
-        y.resize(self.output_shape(x.shape())?);
-        let need = conv::workspace_len(&g);
-        if workspace.len() < need {
-            workspace.resize(need, 0.0);
-        }
+        let g = self.prepare(x, y, workspace, conv::workspace_len)?;
         conv::forward(
             par,
             &g,
@@ -156,13 +169,9 @@ impl Conv {
         y: &mut Tensor,
         workspace: &mut Vec<f32>,
     ) -> Result<(), ShapeError> {
-        let g = self.geometry(x.shape())?;
+        let filters = self.filters;
+        let g = self.prepare(x, y, workspace, |g| winograd::workspace_len(g, filters))?;
         debug_assert!(winograd::applies(&g), "{g:?}");
-        y.resize(self.output_shape(x.shape())?);
-        let need = winograd::workspace_len(&g, self.filters);
-        if workspace.len() < need {
-            workspace.resize(need, 0.0);
-        }
         winograd::forward(
             par,
             &g,
