@@ -5,6 +5,7 @@
 
 use crate::gemm::{gemm, MatView};
 use crate::im2col::{col2im, im2col, ConvGeometry};
+use crate::packed::{self, Epilogue, PackedMatrix, Rhs};
 use crate::Par;
 
 /// Length of the workspace `forward` and `backward` need: one image's column matrix, or
@@ -25,13 +26,16 @@ fn check_lengths(
     x: usize,
     w: usize,
     y: usize,
-    col: usize,
+    col: Option<usize>,
 ) {
     debug_assert!(g.is_valid(), "{g:?}");
     debug_assert_eq!(x, batch * g.input_len(), "input length");
     debug_assert_eq!(w, filters * g.col_rows(), "weights length");
     debug_assert_eq!(y, batch * filters * g.col_cols(), "output length");
-    debug_assert!(col >= workspace_len(g), "workspace length");
+    debug_assert!(
+        col.is_none_or(|col| col >= workspace_len(g)),
+        "workspace length"
+    );
 }
 
 /// `y = w * x + bias` for `batch` images. `x`: `[batch][g.channels][g.height][g.width]`;
@@ -55,7 +59,7 @@ pub fn forward(
         x.len(),
         weights.len(),
         y.len(),
-        col.len(),
+        Some(col.len()),
     );
     let (k, n) = (g.col_rows(), g.col_cols());
     let w = MatView::dense(weights, filters, k);
@@ -72,6 +76,52 @@ pub fn forward(
             &col[..k * n]
         };
         gemm(par, w, MatView::dense(cols, k, n), y_b, n, bias.is_some());
+    }
+}
+
+/// As [`forward`] with the weights packed once (`weights` is [`PackedMatrix::pack`] of the
+/// `filters x col_rows` weight matrix), the column matrix read from the image as the product
+/// packs it (no workspace), and the activation fused into the product's store:
+/// `y = leaky(w * x + bias)` (or without the leaky ReLU when `leaky_slope` is `None`), in one
+/// pass over `y`. Needs [`packed::available`].
+#[allow(clippy::too_many_arguments)]
+pub fn forward_packed(
+    par: Par,
+    g: &ConvGeometry,
+    batch: usize,
+    weights: &PackedMatrix,
+    bias: Option<&[f32]>,
+    leaky_slope: Option<f32>,
+    x: &[f32],
+    y: &mut [f32],
+) {
+    let filters = weights.rows();
+    debug_assert_eq!(weights.cols(), g.col_rows(), "packed weights' columns");
+    check_lengths(
+        g,
+        batch,
+        filters,
+        x.len(),
+        filters * g.col_rows(),
+        y.len(),
+        None,
+    );
+    let n = g.col_cols();
+    let epilogue = Epilogue {
+        accumulate: false,
+        bias,
+        leaky_slope,
+    };
+    for (x_b, y_b) in x.chunks(g.input_len()).zip(y.chunks_mut(filters * n)) {
+        let cols = if g.is_pointwise() {
+            Rhs::View(MatView::dense(x_b, g.col_rows(), n))
+        } else {
+            Rhs::Im2col {
+                image: x_b,
+                geometry: g,
+            }
+        };
+        packed::gemm_packed(par, weights, cols, y_b, n, epilogue);
     }
 }
 
@@ -99,7 +149,7 @@ pub fn backward(
         x.len(),
         weights.len(),
         dy.len(),
-        col.len(),
+        Some(col.len()),
     );
     let (k, n) = (g.col_rows(), g.col_cols());
     let w = MatView::dense(weights, filters, k);
@@ -316,6 +366,36 @@ mod tests {
                 .map(|(i, v)| v + bias[(i / g.col_cols()) % filters])
                 .collect();
             assert!(max_rel_err(&shifted, &y_ref) < tol, "forward without bias");
+            if packed::available() {
+                let packed = PackedMatrix::pack(MatView::dense(&w, filters, g.col_rows()));
+                for leaky in [None, Some(0.1)] {
+                    let mut y_packed = vec![f32::NAN; dy.len()];
+                    forward_packed(
+                        par,
+                        &g,
+                        batch,
+                        &packed,
+                        Some(&bias),
+                        leaky,
+                        &x,
+                        &mut y_packed,
+                    );
+                    let want: Vec<f32> = y_ref
+                        .iter()
+                        .map(|&v| {
+                            if leaky.is_some() && v < 0.0 {
+                                0.1 * v
+                            } else {
+                                v
+                            }
+                        })
+                        .collect();
+                    assert!(
+                        max_rel_err(&y_packed, &want) < tol,
+                        "packed forward {g:?} b{batch} f{filters} leaky {leaky:?} {par:?}"
+                    );
+                }
+            }
             let (mut dx, mut dw, mut db) =
                 (vec![0.5; x.len()], vec![0.25; w.len()], vec![1.0; filters]);
             backward(

@@ -8,11 +8,11 @@ use rayon::prelude::*;
 /// transposed (which costs nothing: faer takes strides).
 #[derive(Debug, Clone, Copy)]
 pub struct MatView<'a> {
-    data: &'a [f32],
+    pub(crate) data: &'a [f32],
     stored_rows: usize,
     stored_cols: usize,
-    ld: usize,
-    transposed: bool,
+    pub(crate) ld: usize,
+    pub(crate) transposed: bool,
 }
 
 impl<'a> MatView<'a> {
@@ -115,27 +115,29 @@ impl<'a> MatView<'a> {
 /// it saves.
 const PARALLEL_FLOPS: f64 = 4e6;
 
-/// `C (m x n, row-major, leading dimension ldc) = A B`, or `+= A B` when `accumulate`.
+/// `C (m x n, row-major, leading dimension ldc) = A B`, or `+= A B` when `accumulate`: our
+/// own packed kernel ([`crate::packed`]) where the CPU has AVX-512F, faer's product
+/// ([`faer_gemm`]) elsewhere.
+pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
+    if crate::packed::available() {
+        let epilogue = crate::packed::Epilogue::plain(accumulate);
+        crate::packed::gemm(par, a, b, c, ldc, epilogue);
+    } else {
+        faer_gemm(par, a, b, c, ldc, accumulate);
+    }
+}
+
+/// As [`gemm`], always through faer's product.
 ///
 /// With a parallel setting, C is split into one band of rows per thread, each computed by a
 /// sequential faer product inside the caller's rayon pool. Every value of C is then summed
 /// in one order whatever the thread count's schedule (deterministic), and, unlike faer's own
 /// parallel product, nothing is allocated per call.
-pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
+pub fn faer_gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
     let (m, k, n) = (a.rows(), a.cols(), b.cols());
-    assert_eq!(
-        b.rows(),
-        k,
-        "GEMM inner dimensions differ: A is {m}x{k}, B is {}x{n}",
-        b.rows()
-    );
-    if m == 0 || n == 0 {
+    if !check_shapes(m, k, b.rows(), n, c.len(), ldc) {
         return;
     }
-    assert!(
-        c.len() >= (m - 1) * ldc + n && ldc >= n,
-        "C too small for {m}x{n} with ldc {ldc}"
-    );
     let threads = par.degree();
     if threads < 2 || m < 2 || flops(m, n, k) < PARALLEL_FLOPS {
         gemm_sequential(a, b, c, ldc, accumulate);
@@ -153,11 +155,36 @@ pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumul
         });
 }
 
+/// Panics unless an `m x k` by `b_rows x n` product fits a C of `c_len` values with leading
+/// dimension `ldc`; returns whether there is anything to compute.
+pub(crate) fn check_shapes(
+    m: usize,
+    k: usize,
+    b_rows: usize,
+    n: usize,
+    c_len: usize,
+    ldc: usize,
+) -> bool {
+    assert_eq!(
+        b_rows, k,
+        "GEMM inner dimensions differ: A is {m}x{k}, B is {b_rows}x{n}"
+    );
+    if m == 0 || n == 0 {
+        return false;
+    }
+    assert!(
+        c_len >= (m - 1) * ldc + n && ldc >= n,
+        "C too small for {m}x{n} with ldc {ldc}"
+    );
+    true
+}
+
 /// Runs one small product on the calling thread. faer's x86 kernels keep a packing buffer per
 /// thread (sized by the L3 cache), made on the thread's first product; a pool that calls this
 /// on each of its workers at start leaves no allocation to the steady state, whichever worker
 /// happens to run a band first.
 pub fn warm_up_thread() {
+    crate::packed::warm_up_thread();
     const SIDE: usize = 96;
     let a = vec![0.0f32; SIDE * SIDE];
     let mut c = vec![0.0f32; SIDE * SIDE];
@@ -265,13 +292,19 @@ mod tests {
             accumulate,
         );
         for par in pars() {
-            let mut got = base.clone();
-            gemm(par, a, b, &mut got, n, accumulate);
-            let tol = 1e-5 * (k as f32).sqrt().max(1.0);
-            assert!(
-                max_rel_err(&got, &want) < tol,
-                "m{m} n{n} k{k} ta{ta} tb{tb} acc{accumulate} {par:?}"
-            );
+            for faer in [false, true] {
+                let mut got = base.clone();
+                if faer {
+                    faer_gemm(par, a, b, &mut got, n, accumulate);
+                } else {
+                    gemm(par, a, b, &mut got, n, accumulate);
+                }
+                let tol = 1e-5 * (k as f32).sqrt().max(1.0);
+                assert!(
+                    max_rel_err(&got, &want) < tol,
+                    "m{m} n{n} k{k} ta{ta} tb{tb} acc{accumulate} faer{faer} {par:?}"
+                );
+            }
         }
     }
 

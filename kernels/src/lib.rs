@@ -16,6 +16,7 @@ pub mod concat;
 pub mod conv;
 pub mod gemm;
 pub mod im2col;
+pub mod packed;
 pub mod peak;
 pub mod pool;
 pub mod reorg;

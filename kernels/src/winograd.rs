@@ -12,6 +12,7 @@
 
 use crate::gemm::{gemm, MatView};
 use crate::im2col::ConvGeometry;
+use crate::packed::{self, Epilogue, PackedMatrix, Rhs};
 use crate::Par;
 use rayon::prelude::*;
 
@@ -63,6 +64,66 @@ pub fn transform_weights(weights: &[f32], filters: usize, channels: usize, u: &m
             let out = [a, 0.5 * (a + b + c), 0.5 * (a - b + c), c];
             for (j, v) in out.into_iter().enumerate() {
                 u[(i * 4 + j) * plane + fc] = v;
+            }
+        }
+    }
+}
+
+/// Transformed weights as [`forward`] reads them: the 16 `filters x channels` matrices of
+/// [`transform_weights`], packed once for [`crate::packed`] where the CPU has it (so that
+/// inference reads them as one stream and never copies them), else kept as they are.
+#[derive(Debug, Clone, Default)]
+pub struct TransformedWeights {
+    filters: usize,
+    channels: usize,
+    plain: Vec<f32>,
+    packed: Vec<PackedMatrix>,
+}
+
+impl TransformedWeights {
+    /// Transforms `weights` (`[filters][channels][3][3]`).
+    pub fn new(weights: &[f32], filters: usize, channels: usize) -> Self {
+        let mut u = Self::default();
+        u.update(weights, filters, channels);
+        u
+    }
+
+    /// Transforms `weights` anew into this value, reusing its allocations.
+    pub fn update(&mut self, weights: &[f32], filters: usize, channels: usize) {
+        self.update_with(weights, filters, channels, packed::available());
+    }
+
+    fn update_with(&mut self, weights: &[f32], filters: usize, channels: usize, pack: bool) {
+        self.filters = filters;
+        self.channels = channels;
+        self.plain.resize(weights_len(filters, channels), 0.0);
+        transform_weights(weights, filters, channels, &mut self.plain);
+        self.packed.clear();
+        if pack {
+            let plane = filters * channels;
+            self.packed.resize_with(16, PackedMatrix::default);
+            for (xi, p) in self.packed.iter_mut().enumerate() {
+                p.repack(MatView::dense(
+                    &self.plain[xi * plane..(xi + 1) * plane],
+                    filters,
+                    channels,
+                ));
+            }
+            self.plain = Vec::new();
+        }
+    }
+
+    /// `m = u[ξ] v` (`filters x channels` by `channels x tiles`).
+    fn multiply(&self, par: Par, xi: usize, v: MatView, m: &mut [f32], ldm: usize) {
+        match self.packed.get(xi) {
+            Some(u_xi) => {
+                packed::gemm_packed(par, u_xi, Rhs::View(v), m, ldm, Epilogue::plain(false))
+            }
+            None => {
+                let plane = self.filters * self.channels;
+                let u_xi = &self.plain[xi * plane..(xi + 1) * plane];
+                let u_xi = MatView::dense(u_xi, self.filters, self.channels);
+                gemm(par, u_xi, v, m, ldm, false);
             }
         }
     }
@@ -163,7 +224,7 @@ fn transform_output(
 }
 }
 
-/// `y = w * x + bias` for `batch` images, with `u` the [`transform_weights`] of `w`. `x`:
+/// `y = w * x + bias` for `batch` images, with `u` the [`TransformedWeights`] of `w`. `x`:
 /// `[batch][g.channels][g.height][g.width]`; `y`: `[batch][filters][g.height][g.width]`;
 /// `workspace`: at least [`workspace_len`]. Transforms run in parallel over channels and
 /// filters, each of the 16 products as one [`gemm`] split over bands of filters, so the result
@@ -175,14 +236,18 @@ pub fn forward(
     batch: usize,
     filters: usize,
     x: &[f32],
-    u: &[f32],
+    u: &TransformedWeights,
     bias: Option<&[f32]>,
     y: &mut [f32],
     workspace: &mut [f32],
 ) {
     debug_assert!(applies(g), "{g:?}");
     debug_assert_eq!(x.len(), batch * g.input_len(), "input length");
-    debug_assert_eq!(u.len(), weights_len(filters, g.channels), "weights length");
+    debug_assert_eq!(
+        (u.filters, u.channels),
+        (filters, g.channels),
+        "weights shape"
+    );
     debug_assert_eq!(
         y.len(),
         batch * filters * g.height * g.width,
@@ -214,9 +279,8 @@ pub fn forward(
             }
             // m[ξ][filter][tile] = u[ξ] (filters x channels) v[.][ξ][.] (channels x tiles).
             for (xi, m_xi) in m.chunks_mut(filters * count).enumerate() {
-                let u_xi = MatView::dense(&u[xi * filters * c..(xi + 1) * filters * c], filters, c);
                 let v_xi = MatView::row_major(&v[xi * count..], c, count, 16 * count);
-                gemm(par, u_xi, v_xi, m_xi, count, false);
+                u.multiply(par, xi, v_xi, m_xi, count);
             }
             let m = &*m;
             let output = |(f, y_f): (usize, &mut [f32])| {
@@ -270,38 +334,26 @@ mod tests {
             &mut want,
         );
         let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
-        let mut u = vec![f32::NAN; weights_len(filters, channels)];
-        transform_weights(&w, filters, channels, &mut u);
+        let mut plain = TransformedWeights::default();
+        plain.update_with(&w, filters, channels, false);
+        let mut both = vec![plain];
+        if packed::available() {
+            both.push(TransformedWeights::new(&w, filters, channels));
+            assert_eq!(both[1].packed.len(), 16);
+        }
         // The transform's error grows with the terms summed, like the direct path's.
         let tol = 1e-5 * ((9 * channels) as f32).sqrt().max(1.0);
-        for par in pars() {
+        for (par, u) in pars()
+            .into_iter()
+            .flat_map(|p| both.iter().map(move |u| (p, u)))
+        {
             let mut ws = vec![f32::NAN; workspace_len(&g, filters)];
             let mut y = vec![f32::NAN; want.len()];
-            forward(
-                par,
-                &g,
-                batch,
-                filters,
-                &x,
-                &u,
-                Some(&bias),
-                &mut y,
-                &mut ws,
-            );
+            forward(par, &g, batch, filters, &x, u, Some(&bias), &mut y, &mut ws);
             let err = max_rel_err(&y, &want);
             assert!(err < tol, "{g:?} b{batch} f{filters} {par:?}: error {err}");
             let mut y_nobias = vec![f32::NAN; want.len()];
-            forward(
-                par,
-                &g,
-                batch,
-                filters,
-                &x,
-                &u,
-                None,
-                &mut y_nobias,
-                &mut ws,
-            );
+            forward(par, &g, batch, filters, &x, u, None, &mut y_nobias, &mut ws);
             let plane = height * width;
             let shifted: Vec<f32> = y_nobias
                 .iter()
@@ -340,8 +392,7 @@ mod tests {
         // The centre tap alone: the output is the input.
         let mut w = vec![0.0f32; 9];
         w[4] = 1.0;
-        let mut u = vec![0.0; 16];
-        transform_weights(&w, 1, 1, &mut u);
+        let u = TransformedWeights::new(&w, 1, 1);
         let g = ConvGeometry {
             channels: 1,
             height: 5,

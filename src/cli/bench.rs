@@ -303,8 +303,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         // Winograd F(2x2, 3x3) where it applies: its time over im2col's, and its largest
         // relative difference from the im2col output just computed.
         let winograd_columns = if winograd::applies(g) {
-            let mut u = vec![0.0; winograd::weights_len(m, g.channels)];
-            winograd::transform_weights(&w, m, g.channels, &mut u);
+            let u = winograd::TransformedWeights::new(&w, m, g.channels);
             let mut ws = vec![0.0; winograd::workspace_len(g, m)];
             let mut y_w = vec![0.0; m * n];
             let t = threads.install(|| {
@@ -372,8 +371,8 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
     println!();
     println!("GEMM alone at the 640x192 network's distinct im2col shapes (M >= 256, K >= 1152 are the large ones):");
     println!();
-    println!("| layer | M | K | N | GEMM GFLOP/s | % peak |");
-    println!("|---|---|---|---|---|---|");
+    println!("| layer | M | K | N | GEMM GFLOP/s | % peak | faer GFLOP/s | GEMM / faer |");
+    println!("|---|---|---|---|---|---|---|---|");
     let mut seen: Vec<(usize, usize, usize)> = Vec::new();
     for (i, g, m) in net.conv_geometries(wide)? {
         let (k, n) = (g.col_rows(), g.col_cols());
@@ -386,22 +385,30 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
             pseudo_random(k * n, 3),
             vec![0.0; m * n],
         );
-        let t = threads.install(|| {
-            median_time(args.seconds, || {
-                gemm::gemm(
-                    par,
-                    MatView::dense(&w, m, k),
-                    MatView::dense(&col, k, n),
-                    &mut y,
-                    n,
-                    false,
-                )
-            })
+        let mut rates = [gemm::gemm, gemm::faer_gemm].map(|product| {
+            let t = threads.install(|| {
+                median_time(args.seconds, || {
+                    product(
+                        par,
+                        MatView::dense(&w, m, k),
+                        MatView::dense(&col, k, n),
+                        &mut y,
+                        n,
+                        false,
+                    )
+                })
+            });
+            gemm::flops(m, n, k) / t.as_secs_f64() / 1e9
         });
-        let rate = gemm::flops(m, n, k) / t.as_secs_f64() / 1e9;
+        if !kernels::packed::available() {
+            rates[0] = rates[1];
+        }
         println!(
-            "| L{i} | {m} | {k} | {n} | {rate:.0} | {:.0}% |",
-            100.0 * rate / peak
+            "| L{i} | {m} | {k} | {n} | {:.0} | {:.0}% | {:.0} | {:.2} |",
+            rates[0],
+            100.0 * rates[0] / peak,
+            rates[1],
+            rates[0] / rates[1]
         );
     }
     Ok(())

@@ -23,6 +23,11 @@ impl Activation {
         }
     }
 
+    /// The leaky ReLU's slope, for kernels that fuse it; `None` for the identity.
+    pub fn leaky_slope(self) -> Option<f32> {
+        (self == Activation::Leaky).then_some(LEAKY_SLOPE)
+    }
+
     /// Applies the activation to `y` in place.
     pub fn forward_in_place(self, par: Par, y: &mut Tensor) {
         if self == Activation::Leaky {

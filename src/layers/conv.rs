@@ -7,7 +7,8 @@ use crate::rng::Rng;
 use crate::tensor::{Shape, ShapeError, Tensor};
 use kernels::conv;
 use kernels::im2col::ConvGeometry;
-use kernels::winograd;
+use kernels::packed::PackedMatrix;
+use kernels::winograd::{self, TransformedWeights};
 use kernels::Par;
 
 /// A convolution's parameters and their gradients.
@@ -158,12 +159,39 @@ impl Conv {
         Ok(())
     }
 
+    /// `y = leaky(w * x + bias)` (no leaky ReLU without a slope) with the weights packed
+    /// once by [`PackedMatrix::pack`]; needs [`kernels::packed::available`].
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward_packed(
+        &self,
+        par: Par,
+        weights: &PackedMatrix,
+        bias: Option<&[f32]>,
+        leaky_slope: Option<f32>,
+        x: &Tensor,
+        y: &mut Tensor,
+        workspace: &mut Vec<f32>,
+    ) -> Result<(), ShapeError> {
+        let g = self.prepare(x, y, workspace, |_| 0)?;
+        conv::forward_packed(
+            par,
+            &g,
+            x.n(),
+            weights,
+            bias,
+            leaky_slope,
+            x.data(),
+            y.data_mut(),
+        );
+        Ok(())
+    }
+
     /// `y = w * x + bias` by Winograd F(2x2, 3x3), with `transformed` the weights through
-    /// [`winograd::transform_weights`]; the geometry must be 3x3, stride 1, padding 1.
+    /// [`TransformedWeights`]; the geometry must be 3x3, stride 1, padding 1.
     pub(crate) fn forward_winograd(
         &self,
         par: Par,
-        transformed: &[f32],
+        transformed: &TransformedWeights,
         bias: Option<&[f32]>,
         x: &Tensor,
         y: &mut Tensor,

@@ -9,7 +9,9 @@
 use super::{expect_same, Activation, BatchNorm, Conv, Mode};
 use crate::tensor::{ShapeError, Tensor};
 use kernels::batch_norm::fold_into_conv;
-use kernels::winograd;
+use kernels::gemm::MatView;
+use kernels::packed::{self, PackedMatrix};
+use kernels::winograd::TransformedWeights;
 use kernels::Par;
 
 /// A convolution with its normalisation and activation.
@@ -32,7 +34,10 @@ pub struct ConvBlock {
     /// Batch norm folded into the bias, for inference.
     folded_bias: Vec<f32>,
     /// The folded weights transformed for [`kernels::winograd`], when the block takes that path.
-    winograd_weights: Vec<f32>,
+    winograd_weights: TransformedWeights,
+    /// The folded weights packed for [`kernels::packed`], when the block takes the im2col path
+    /// on a CPU that has it.
+    packed_weights: PackedMatrix,
     /// Whether the folded and transformed copies match the current parameters.
     folded_fresh: bool,
     /// Whether inference may take a path other than im2col (on by default).
@@ -66,7 +71,8 @@ impl ConvBlock {
             grad_conv_out: Tensor::default(),
             folded_weights: Vec::new(),
             folded_bias: Vec::new(),
-            winograd_weights: Vec::new(),
+            winograd_weights: TransformedWeights::default(),
+            packed_weights: PackedMatrix::default(),
             folded_fresh: false,
             fast_paths_allowed: true,
         }
@@ -123,11 +129,17 @@ impl ConvBlock {
                 &bn.running_var,
             );
         }
-        if self.inference_path() == InferencePath::Winograd {
-            let (f, c) = (self.conv.filters, self.conv.channels);
-            self.winograd_weights
-                .resize(winograd::weights_len(f, c), 0.0);
-            winograd::transform_weights(&self.folded_weights, f, c, &mut self.winograd_weights);
+        let (f, c) = (self.conv.filters, self.conv.channels);
+        match self.inference_path() {
+            InferencePath::Winograd => {
+                self.winograd_weights.update(&self.folded_weights, f, c);
+            }
+            InferencePath::Im2col if packed::available() => {
+                let k = self.folded_weights.len() / f.max(1);
+                self.packed_weights
+                    .repack(MatView::dense(&self.folded_weights, f, k));
+            }
+            InferencePath::Im2col => {}
         }
         self.folded_fresh = true;
     }
@@ -158,6 +170,13 @@ impl ConvBlock {
                     InferencePath::Winograd => {
                         let u = &self.winograd_weights;
                         self.conv.forward_winograd(par, u, b, x, y, workspace)?
+                    }
+                    InferencePath::Im2col if packed::available() => {
+                        // The activation is fused into the product's store.
+                        let (packed, slope) = (&self.packed_weights, self.activation.leaky_slope());
+                        return self
+                            .conv
+                            .forward_packed(par, packed, b, slope, x, y, workspace);
                     }
                     InferencePath::Im2col => self.conv.forward_with(par, w, b, x, y, workspace)?,
                 }

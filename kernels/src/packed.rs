@@ -1,0 +1,823 @@
+//! Our own blocked GEMM for CPUs with AVX-512F: `C = A B`, `C += A B`, or for inference
+//! `C = leaky(A B + bias)` in one pass, with A optionally packed once ([`PackedMatrix`]).
+//! [`crate::gemm::gemm`] takes it where the CPU has AVX-512F and faer's product elsewhere.
+//!
+//! The blocking is the usual one (Goto / BLIS): for every block of [`KC`] steps of the inner
+//! dimension and [`NC`] columns, B is copied into panels of [`NR`] columns (`[panel][k][NR]`,
+//! zero-padded) that stay in L2, A into panels of [`MR`] rows (`[panel][k][MR]`), and an
+//! `MR x NR` micro-kernel keeps its tile of C in 16 vector registers for the whole block. A
+//! [`PackedMatrix`] holds A in exactly that layout, block after block, so inference reads
+//! its weights as one sequential stream and never copies them. Threads take bands of C
+//! (columns when C is wider than tall, else rows) and pack their own operands; each value
+//! of C is summed in the same order whatever the thread count, so results do not depend on it.
+
+use crate::gemm::MatView;
+use crate::im2col::ConvGeometry;
+use crate::Par;
+use rayon::prelude::*;
+use std::cell::RefCell;
+use std::ops::Range;
+
+/// Rows of A (and C) per micro-kernel tile.
+pub const MR: usize = 8;
+/// Columns of B (and C) per micro-kernel tile: two 16-lane vectors.
+pub const NR: usize = 32;
+/// Steps of the inner dimension per block: an A panel (`KC x MR`) stays in L1.
+pub const KC: usize = 128;
+/// Columns per packed block of B: `KC x NC` floats (1 MiB) stay in L2.
+const NC: usize = 2048;
+/// Rows per packed block of A when A is packed on the fly: `MC x KC` floats (128 KiB).
+const MC: usize = 256;
+/// Products smaller than this many FLOPs run on one thread.
+const PARALLEL_FLOPS: f64 = 4e6;
+
+/// Whether this CPU runs the micro-kernel (AVX-512F).
+pub fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// A matrix (inference weights, typically) packed once in the layout the micro-kernel reads:
+/// for each block of [`KC`] columns, its panels of [`MR`] rows one after another, each
+/// `[k][MR]` with the rows past the last zero.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PackedMatrix {
+    data: Vec<f32>,
+    rows: usize,
+    cols: usize,
+}
+
+impl PackedMatrix {
+    /// Packs `a`.
+    pub fn pack(a: MatView) -> Self {
+        let mut packed = Self::default();
+        packed.repack(a);
+        packed
+    }
+
+    /// Packs `a` into this matrix, reusing its allocation.
+    pub fn repack(&mut self, a: MatView) {
+        self.rows = a.rows();
+        self.cols = a.cols();
+        let padded_rows = self.rows.next_multiple_of(MR);
+        self.data.clear();
+        self.data.resize(padded_rows * self.cols, 0.0);
+        for k0 in (0..self.cols).step_by(KC) {
+            let kc = KC.min(self.cols - k0);
+            let block = &mut self.data[k0 * padded_rows..(k0 + kc) * padded_rows];
+            for (panel, out) in block.chunks_exact_mut(kc * MR).enumerate() {
+                pack_a_panel(a, panel * MR, k0, kc, out);
+            }
+        }
+    }
+
+    /// Rows of the matrix (before padding).
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Columns of the matrix.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// The `kc x MR` panel of rows `row0..row0 + MR` (`row0` a multiple of [`MR`]) in the
+    /// block of columns starting at `k0` (a multiple of [`KC`]).
+    fn panel(&self, row0: usize, k0: usize, kc: usize) -> &[f32] {
+        let start = k0 * self.rows.next_multiple_of(MR) + row0 * kc;
+        &self.data[start..start + kc * MR]
+    }
+}
+
+/// Copies rows `row0..row0 + MR` of `a`, columns `k0..k0 + kc`, into `out[p * MR + i]`,
+/// zero past the last row.
+fn pack_a_panel(a: MatView, row0: usize, k0: usize, kc: usize, out: &mut [f32]) {
+    let rows = MR.min(a.rows().saturating_sub(row0));
+    let out = &mut out[..kc * MR];
+    if rows < MR {
+        out.fill(0.0);
+    }
+    if a.transposed {
+        // Column p of the seen matrix is stored row k0 + p: MR values side by side.
+        for (p, out_p) in out.chunks_exact_mut(MR).enumerate() {
+            let start = (k0 + p) * a.ld + row0;
+            out_p[..rows].copy_from_slice(&a.data[start..start + rows]);
+        }
+    } else {
+        for i in 0..rows {
+            let row = &a.data[(row0 + i) * a.ld + k0..][..kc];
+            for (p, &v) in row.iter().enumerate() {
+                out[p * MR + i] = v;
+            }
+        }
+    }
+}
+
+/// Copies columns `col0..col0 + NR` of `b`, rows `k0..k0 + kc`, into `out[p * NR + j]`, zero
+/// past the last column.
+fn pack_b_panel(b: MatView, k0: usize, kc: usize, col0: usize, out: &mut [f32]) {
+    let cols = NR.min(b.cols() - col0);
+    let out = &mut out[..kc * NR];
+    if cols < NR {
+        out.fill(0.0);
+    }
+    if b.transposed {
+        for j in 0..cols {
+            let column = &b.data[(col0 + j) * b.ld + k0..][..kc];
+            for (p, &v) in column.iter().enumerate() {
+                out[p * NR + j] = v;
+            }
+        }
+    } else {
+        for (p, out_p) in out.chunks_exact_mut(NR).enumerate() {
+            let start = (k0 + p) * b.ld + col0;
+            out_p[..cols].copy_from_slice(&b.data[start..start + cols]);
+        }
+    }
+}
+
+/// The right operand of a product.
+#[derive(Debug, Clone, Copy)]
+pub enum Rhs<'a> {
+    /// A matrix.
+    View(MatView<'a>),
+    /// The column matrix of one image under a convolution (`col_rows x col_cols`, as
+    /// [`crate::im2col::im2col`] would write it), read from the image as B is packed so that
+    /// it is never stored.
+    Im2col {
+        /// One image, `[channels][height][width]`.
+        image: &'a [f32],
+        /// The convolution.
+        geometry: &'a ConvGeometry,
+    },
+}
+
+impl Rhs<'_> {
+    fn rows(&self) -> usize {
+        match self {
+            Rhs::View(b) => b.rows(),
+            Rhs::Im2col { geometry, .. } => geometry.col_rows(),
+        }
+    }
+
+    fn cols(&self) -> usize {
+        match self {
+            Rhs::View(b) => b.cols(),
+            Rhs::Im2col { geometry, .. } => geometry.col_cols(),
+        }
+    }
+
+    /// Copies rows `k0..k0 + kc`, columns `col0..col0 + NR` into `out[p * NR + j]`, zero
+    /// past the last column.
+    fn pack_panel(&self, k0: usize, kc: usize, col0: usize, out: &mut [f32]) {
+        match *self {
+            Rhs::View(b) => pack_b_panel(b, k0, kc, col0, out),
+            Rhs::Im2col { image, geometry } => {
+                pack_im2col_panel(image, geometry, k0, kc, col0, out)
+            }
+        }
+    }
+}
+
+/// A run of a panel's columns that lie on one output row: `len` columns from panel column
+/// `j`, at output row `oh` from output column `ow`.
+#[derive(Clone, Copy, Default)]
+struct Run {
+    j: usize,
+    oh: usize,
+    ow: usize,
+    len: usize,
+}
+
+/// [`Rhs::pack_panel`] of an image's column matrix: row `(c, ki, kj)`, column `(oh, ow)` is
+/// pixel `(oh stride + ki - pad, ow stride + kj - pad)` of channel `c`, zero in the padding.
+fn pack_im2col_panel(
+    image: &[f32],
+    g: &ConvGeometry,
+    k0: usize,
+    kc: usize,
+    col0: usize,
+    out: &mut [f32],
+) {
+    let (out_w, kernel) = (g.out_w(), g.kernel);
+    let cols = NR.min(g.col_cols() - col0);
+    let out = &mut out[..kc * NR];
+    if cols < NR {
+        out.fill(0.0);
+    }
+    // The panel's columns cut into runs along output rows, once for all its rows.
+    let mut runs = [Run::default(); NR];
+    let mut run_count = 0;
+    let (mut j, mut oh, mut ow) = (0, col0 / out_w, col0 % out_w);
+    while j < cols {
+        let len = (out_w - ow).min(cols - j);
+        runs[run_count] = Run { j, oh, ow, len };
+        run_count += 1;
+        j += len;
+        (oh, ow) = (oh + 1, 0);
+    }
+    let runs = &runs[..run_count];
+    let (mut c, mut ki, mut kj) = (k0 / (kernel * kernel), k0 / kernel % kernel, k0 % kernel);
+    for out_p in out.chunks_exact_mut(NR) {
+        let plane = &image[c * g.height * g.width..(c + 1) * g.height * g.width];
+        for run in runs {
+            let dst = &mut out_p[run.j..run.j + run.len];
+            let ih = (run.oh * g.stride + ki).wrapping_sub(g.pad);
+            if ih >= g.height {
+                dst.fill(0.0);
+                continue;
+            }
+            let row = &plane[ih * g.width..(ih + 1) * g.width];
+            // Input column of output column ow + t: (ow + t) stride + kj - pad.
+            let first = (run.ow * g.stride + kj) as isize - g.pad as isize;
+            if g.stride == 1 {
+                // One contiguous stretch, zero where it hangs over either edge.
+                let lead = (-first).clamp(0, run.len as isize) as usize;
+                let start = (first + lead as isize) as usize;
+                let inside = (run.len - lead).min(g.width.saturating_sub(start));
+                dst[..lead].fill(0.0);
+                if inside > 0 {
+                    dst[lead..lead + inside].copy_from_slice(&row[start..start + inside]);
+                }
+                dst[lead + inside..].fill(0.0);
+            } else {
+                for (t, v) in dst.iter_mut().enumerate() {
+                    let iw = first + (t * g.stride) as isize;
+                    *v = if (0..g.width as isize).contains(&iw) {
+                        row[iw as usize]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        }
+        kj += 1;
+        if kj == kernel {
+            kj = 0;
+            ki += 1;
+            if ki == kernel {
+                ki = 0;
+                c += 1;
+            }
+        }
+    }
+}
+
+/// What one product does with C besides adding `A B`.
+#[derive(Debug, Clone, Copy)]
+pub struct Epilogue<'a> {
+    /// Add C's previous values (`C += A B`) instead of overwriting them.
+    pub accumulate: bool,
+    /// Added to every value of row `i` of C: one per row.
+    pub bias: Option<&'a [f32]>,
+    /// Leaky ReLU with this slope applied last.
+    pub leaky_slope: Option<f32>,
+}
+
+impl Epilogue<'_> {
+    /// `C = A B`, or `C += A B` when `accumulate`.
+    pub fn plain(accumulate: bool) -> Self {
+        Self {
+            accumulate,
+            bias: None,
+            leaky_slope: None,
+        }
+    }
+}
+
+/// The left operand of a product.
+#[derive(Debug, Clone, Copy)]
+pub enum Lhs<'a> {
+    /// A matrix, packed as the product goes.
+    View(MatView<'a>),
+    /// A matrix packed once.
+    Packed(&'a PackedMatrix),
+}
+
+impl Lhs<'_> {
+    fn rows(&self) -> usize {
+        match self {
+            Lhs::View(a) => a.rows(),
+            Lhs::Packed(a) => a.rows,
+        }
+    }
+
+    fn cols(&self) -> usize {
+        match self {
+            Lhs::View(a) => a.cols(),
+            Lhs::Packed(a) => a.cols,
+        }
+    }
+}
+
+/// `C (m x n, row-major, leading dimension ldc) = A B` with `epilogue`. Panics unless this
+/// CPU is [`available`] and the shapes agree.
+pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, epilogue: Epilogue) {
+    product(par, Lhs::View(a), Rhs::View(b), c, ldc, epilogue);
+}
+
+/// As [`gemm`] with A packed beforehand and B a matrix or an image's column matrix.
+pub fn gemm_packed(
+    par: Par,
+    a: &PackedMatrix,
+    b: Rhs,
+    c: &mut [f32],
+    ldc: usize,
+    epilogue: Epilogue,
+) {
+    product(par, Lhs::Packed(a), b, c, ldc, epilogue);
+}
+
+/// C's base pointer, shared by the threads that each write their own band of it.
+#[derive(Clone, Copy)]
+struct SharedC(*mut f32);
+// SAFETY: the bands that threads write through it are disjoint (see `product`).
+unsafe impl Send for SharedC {}
+unsafe impl Sync for SharedC {}
+
+/// `C = A B` with `epilogue`, for any pair of operands; [`gemm`] and [`gemm_packed`] are its
+/// common cases.
+pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Epilogue) {
+    assert!(available(), "the packed GEMM needs AVX-512F");
+    let (m, k, n) = (a.rows(), a.cols(), b.cols());
+    if !crate::gemm::check_shapes(m, k, b.rows(), n, c.len(), ldc) {
+        return;
+    }
+    if let Some(bias) = epilogue.bias {
+        assert!(bias.len() >= m, "{} bias values for {m} rows", bias.len());
+    }
+    if k == 0 {
+        for (i, row) in c.chunks_mut(ldc).take(m).enumerate() {
+            for v in &mut row[..n] {
+                let base = if epilogue.accumulate { *v } else { 0.0 };
+                *v = finish(base + epilogue.bias.map_or(0.0, |b| b[i]), epilogue);
+            }
+        }
+        return;
+    }
+    let shared = SharedC(c.as_mut_ptr());
+    let threads = if crate::gemm::flops(m, n, k) < PARALLEL_FLOPS {
+        1
+    } else {
+        par.degree()
+    };
+    let band = |t: usize| -> (Range<usize>, Range<usize>) {
+        if n >= m {
+            let width = n.div_ceil(threads).next_multiple_of(NR);
+            (0..m, (t * width).min(n)..((t + 1) * width).min(n))
+        } else {
+            let height = m.div_ceil(threads).next_multiple_of(MR);
+            ((t * height).min(m)..((t + 1) * height).min(m), 0..n)
+        }
+    };
+    let compute = |t: usize| {
+        let (rows, cols) = band(t);
+        if rows.is_empty() || cols.is_empty() {
+            return;
+        }
+        with_buffers(|buffers| {
+            // SAFETY: `c` holds m x n with leading dimension ldc (checked above), and the
+            // bands of different threads are disjoint, so each value has one writer.
+            unsafe { run_band(a, b, shared, ldc, rows, cols, epilogue, buffers) }
+        });
+    };
+    if threads < 2 {
+        compute(0);
+    } else {
+        (0..threads).into_par_iter().for_each(compute);
+    }
+}
+
+fn finish(v: f32, epilogue: Epilogue) -> f32 {
+    match epilogue.leaky_slope {
+        Some(slope) if v <= 0.0 => v * slope,
+        _ => v,
+    }
+}
+
+/// Computes the band `rows x cols` of C, block by block.
+///
+/// # Safety
+/// `c` must hold the whole `m x n` C with leading dimension `ldc`, and no other thread may
+/// touch the band meanwhile. `rows.start` is a multiple of [`MR`] and `cols.start` of [`NR`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn run_band(
+    a: Lhs,
+    b: Rhs,
+    c: SharedC,
+    ldc: usize,
+    rows: Range<usize>,
+    cols: Range<usize>,
+    epilogue: Epilogue,
+    buffers: &mut Buffers,
+) {
+    let k = a.cols();
+    let (packed_a, packed_b) = buffers.split();
+    for k0 in (0..k).step_by(KC) {
+        let kc = KC.min(k - k0);
+        let store = TileStore {
+            accumulate: epilogue.accumulate || k0 > 0,
+            add_bias: k0 == 0 && epilogue.bias.is_some(),
+            leaky_slope: if k0 + kc == k {
+                epilogue.leaky_slope
+            } else {
+                None
+            },
+        };
+        for n0 in cols.clone().step_by(NC) {
+            let nc = NC.min(cols.end - n0);
+            for (q, out) in packed_b[..nc.div_ceil(NR) * kc * NR]
+                .chunks_exact_mut(kc * NR)
+                .enumerate()
+            {
+                b.pack_panel(k0, kc, n0 + q * NR, out);
+            }
+            for m0 in rows.clone().step_by(MC) {
+                let mc = MC.min(rows.end - m0);
+                if let Lhs::View(a) = a {
+                    for (r, out) in packed_a[..mc.div_ceil(MR) * kc * MR]
+                        .chunks_exact_mut(kc * MR)
+                        .enumerate()
+                    {
+                        pack_a_panel(a, m0 + r * MR, k0, kc, out);
+                    }
+                }
+                // Each B panel stays in L1 while the A panels of the block pass it.
+                for q in 0..nc.div_ceil(NR) {
+                    let col0 = n0 + q * NR;
+                    let b_panel = &packed_b[q * kc * NR..(q + 1) * kc * NR];
+                    for r in 0..mc.div_ceil(MR) {
+                        let row0 = m0 + r * MR;
+                        let a_panel = match a {
+                            Lhs::View(_) => &packed_a[r * kc * MR..(r + 1) * kc * MR],
+                            Lhs::Packed(p) => p.panel(row0, k0, kc),
+                        };
+                        let tile = Tile {
+                            rows: MR.min(rows.end - row0),
+                            cols: NR.min(cols.end - col0),
+                            ldc,
+                        };
+                        let bias = epilogue.bias.map(|b| &b[row0..row0 + tile.rows]);
+                        // SAFETY: the tile lies inside the band (rows and columns clipped).
+                        let c_tile = unsafe { c.0.add(row0 * ldc + col0) };
+                        // SAFETY: run only where `available` (asserted in `product`); the panels
+                        // hold kc x MR and kc x NR values; the tile is ours to write.
+                        unsafe { kernel(kc, a_panel, b_panel, c_tile, tile, bias, store) };
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Where a micro-kernel's tile of C lies: its size, clipped at C's edges.
+#[derive(Clone, Copy)]
+struct Tile {
+    rows: usize,
+    cols: usize,
+    ldc: usize,
+}
+
+/// How a micro-kernel stores its tile.
+#[derive(Clone, Copy)]
+struct TileStore {
+    accumulate: bool,
+    add_bias: bool,
+    leaky_slope: Option<f32>,
+}
+
+/// `C tile (op)= A panel x B panel` over `kc` steps.
+///
+/// # Safety
+/// The CPU has AVX-512F; `c` points at a tile of `tile.rows x tile.cols` values with leading
+/// dimension `tile.ldc` that nobody else touches; `a` and `b` hold `kc x MR` and `kc x NR`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn kernel(
+    kc: usize,
+    a: &[f32],
+    b: &[f32],
+    c: *mut f32,
+    tile: Tile,
+    bias: Option<&[f32]>,
+    store: TileStore,
+) {
+    use std::arch::x86_64::*;
+    debug_assert!(a.len() >= kc * MR && b.len() >= kc * NR);
+    let (a, b) = (a.as_ptr(), b.as_ptr());
+    let mut acc = [_mm512_setzero_ps(); 2 * MR];
+    for p in 0..kc {
+        // SAFETY: p < kc, and the panels hold kc steps; a prefetch past the end is harmless.
+        unsafe {
+            // A streams through once (from memory, for packed weights): ask for it early.
+            _mm_prefetch::<_MM_HINT_T0>(a.wrapping_add(p * MR + 8 * 16) as *const i8);
+            let b0 = _mm512_loadu_ps(b.add(p * NR));
+            let b1 = _mm512_loadu_ps(b.add(p * NR + 16));
+            for i in 0..MR {
+                let ai = _mm512_set1_ps(*a.add(p * MR + i));
+                acc[2 * i] = _mm512_fmadd_ps(ai, b0, acc[2 * i]);
+                acc[2 * i + 1] = _mm512_fmadd_ps(ai, b1, acc[2 * i + 1]);
+            }
+        }
+    }
+    let lanes = |n: usize| -> __mmask16 { ((1u32 << n.min(16)) - 1) as __mmask16 };
+    let (mask0, mask1) = (lanes(tile.cols), lanes(tile.cols.saturating_sub(16)));
+    // The constant bound keeps `acc` in registers; rows past the tile are skipped.
+    for i in 0..MR {
+        if i >= tile.rows {
+            break;
+        }
+        // SAFETY: row i < tile.rows lies in the tile; the masks stop at tile.cols.
+        unsafe {
+            let row = c.add(i * tile.ldc);
+            let (mut v0, mut v1) = (acc[2 * i], acc[2 * i + 1]);
+            if store.accumulate {
+                v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(mask0, row));
+                v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(mask1, row.add(16)));
+            }
+            if let (true, Some(bias)) = (store.add_bias, bias) {
+                let bv = _mm512_set1_ps(bias[i]);
+                v0 = _mm512_add_ps(v0, bv);
+                v1 = _mm512_add_ps(v1, bv);
+            }
+            if let Some(slope) = store.leaky_slope {
+                // max(v, slope v) is v above zero and slope v below, for a slope under 1.
+                let s = _mm512_set1_ps(slope);
+                v0 = _mm512_max_ps(v0, _mm512_mul_ps(v0, s));
+                v1 = _mm512_max_ps(v1, _mm512_mul_ps(v1, s));
+            }
+            _mm512_mask_storeu_ps(row, mask0, v0);
+            _mm512_mask_storeu_ps(row.add(16), mask1, v1);
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn kernel(
+    _kc: usize,
+    _a: &[f32],
+    _b: &[f32],
+    _c: *mut f32,
+    _tile: Tile,
+    _bias: Option<&[f32]>,
+    _store: TileStore,
+) {
+    unreachable!("`product` asserts `available`, which is false off x86_64")
+}
+
+/// One thread's packing buffers, at their full size from first use so that the steady state
+/// allocates nothing.
+struct Buffers {
+    storage: Vec<f32>,
+}
+
+/// Floats in one 64-byte cache line: the buffers start on one.
+const LINE: usize = 16;
+
+impl Buffers {
+    const A_LEN: usize = MC * KC;
+    const B_LEN: usize = NC * KC;
+
+    fn new() -> Self {
+        Self {
+            storage: vec![0.0; Self::A_LEN + Self::B_LEN + LINE],
+        }
+    }
+
+    fn split(&mut self) -> (&mut [f32], &mut [f32]) {
+        let skip = self.storage.as_ptr().align_offset(LINE * 4).min(LINE);
+        let (a, b) = self.storage[skip..].split_at_mut(Self::A_LEN);
+        (a, &mut b[..Self::B_LEN])
+    }
+}
+
+thread_local! {
+    static BUFFERS: RefCell<Option<Buffers>> = const { RefCell::new(None) };
+}
+
+fn with_buffers<R>(f: impl FnOnce(&mut Buffers) -> R) -> R {
+    BUFFERS.with(|cell| {
+        let mut slot = cell.borrow_mut();
+        f(slot.get_or_insert_with(Buffers::new))
+    })
+}
+
+/// Makes this thread's packing buffers now (see [`crate::gemm::warm_up_thread`]).
+pub fn warm_up_thread() {
+    with_buffers(|_| ());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gemm::reference;
+    use crate::testing::*;
+    use proptest::prelude::*;
+
+    fn skip() -> bool {
+        if !available() {
+            eprintln!("skipped: this CPU has no AVX-512F, so the packed GEMM is not used here");
+        }
+        !available()
+    }
+
+    fn view(store: &[f32], rows: usize, cols: usize, transposed: bool) -> MatView<'_> {
+        if transposed {
+            MatView::dense(&store[..rows * cols], cols, rows).t()
+        } else {
+            MatView::dense(&store[..rows * cols], rows, cols)
+        }
+    }
+
+    fn dense(v: MatView) -> Vec<f32> {
+        (0..v.rows())
+            .flat_map(|i| (0..v.cols()).map(move |j| v.at(i, j)))
+            .collect()
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn check(
+        m: usize,
+        n: usize,
+        k: usize,
+        ta: bool,
+        tb: bool,
+        accumulate: bool,
+        with_bias: bool,
+        leaky: bool,
+        seed: u64,
+    ) {
+        let a_store = random(m * k, seed);
+        let b_store = random(k * n, seed + 1);
+        let bias = random(m, seed + 2);
+        let (a, b) = (view(&a_store, m, k, ta), view(&b_store, k, n, tb));
+        let ldc = n + 3;
+        let base = random(m * ldc, seed + 3);
+        let mut want: Vec<f32> = (0..m * n).map(|i| base[i / n * ldc + i % n]).collect();
+        reference::gemm(m, n, k, &dense(a), &dense(b), &mut want, accumulate);
+        for (i, v) in want.iter_mut().enumerate() {
+            if with_bias {
+                *v += bias[i / n];
+            }
+            if leaky && *v < 0.0 {
+                *v *= 0.1;
+            }
+        }
+        let epilogue = Epilogue {
+            accumulate,
+            bias: with_bias.then_some(bias.as_slice()),
+            leaky_slope: leaky.then_some(0.1),
+        };
+        let packed = PackedMatrix::pack(a);
+        let tol = 1e-5 * (k as f32).sqrt().max(1.0);
+        for par in pars() {
+            for prepacked in [false, true] {
+                let mut got = base.clone();
+                if prepacked {
+                    gemm_packed(par, &packed, Rhs::View(b), &mut got, ldc, epilogue);
+                } else {
+                    gemm(par, a, b, &mut got, ldc, epilogue);
+                }
+                let seen: Vec<f32> = (0..m * n).map(|i| got[i / n * ldc + i % n]).collect();
+                let what = format!(
+                    "m{m} n{n} k{k} ta{ta} tb{tb} acc{accumulate} bias{with_bias} \
+                     leaky{leaky} prepacked{prepacked} {par:?}"
+                );
+                assert!(max_rel_err(&seen, &want) < tol, "{what}");
+                // The gap between rows (ldc > n) is never written.
+                for i in 0..m {
+                    assert_eq!(
+                        &got[i * ldc + n..(i + 1) * ldc],
+                        &base[i * ldc + n..(i + 1) * ldc]
+                    );
+                }
+            }
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn packed_gemm_matches_reference(
+            m in 1usize..40, n in 1usize..80, k in 0usize..40,
+            ta: bool, tb: bool, accumulate: bool, with_bias: bool, leaky: bool,
+            seed in any::<u64>(),
+        ) {
+            if !skip() {
+                check(m, n, k, ta, tb, accumulate, with_bias, leaky, seed);
+            }
+        }
+    }
+
+    #[test]
+    fn blocks_one_off_their_sizes() {
+        if skip() {
+            return;
+        }
+        // Straddle MR, NR, KC, MC and NC, and the thread bands, in every dimension.
+        for &(m, n, k) in &[
+            (MR + 1, NR - 1, KC + 1),
+            (MC + MR + 3, NR + 1, KC - 1),
+            (3, NC + NR + 5, 2 * KC + 7),
+            (MC * 2 + 1, 2 * NC + 1, 5),
+            (1, 1, KC * 3),
+        ] {
+            check(m, n, k, false, false, false, true, true, 5);
+            check(m, n, k, true, true, true, false, false, 6);
+        }
+    }
+
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        if skip() {
+            return;
+        }
+        let (m, n, k) = (200, 300, 600);
+        let a = random(m * k, 1);
+        let b = random(k * n, 2);
+        let mut outputs = Vec::new();
+        for par in [Par::Seq, Par::rayon(2), Par::rayon(3)] {
+            let mut c = vec![0.0; m * n];
+            gemm(
+                par,
+                MatView::dense(&a, m, k),
+                MatView::dense(&b, k, n),
+                &mut c,
+                n,
+                Epilogue::plain(false),
+            );
+            outputs.push(c);
+        }
+        assert!(outputs.windows(2).all(|w| w[0] == w[1]));
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn im2col_operand_equals_the_stored_column_matrix(
+            channels in 1usize..20, height in 1usize..40, width in 1usize..40,
+            kernel in prop::sample::select(vec![1usize, 3]), stride in 1usize..3,
+            pad in 0usize..2, filters in 1usize..20, seed in any::<u64>(),
+        ) {
+            let g = ConvGeometry { channels, height, width, kernel, stride, pad };
+            prop_assume!(g.is_valid() && !skip());
+            let (k, n) = (g.col_rows(), g.col_cols());
+            let image = random(g.input_len(), seed);
+            let mut col = vec![0.0; k * n];
+            crate::im2col::reference::im2col(&image, &g, &mut col);
+            let a = random(filters * k, seed + 1);
+            let packed = PackedMatrix::pack(MatView::dense(&a, filters, k));
+            let (mut want, mut got) = (vec![0.0; filters * n], vec![f32::NAN; filters * n]);
+            let plain = Epilogue::plain(false);
+            gemm(Par::Seq, MatView::dense(&a, filters, k), MatView::dense(&col, k, n), &mut want, n, plain);
+            for par in pars() {
+                let b = Rhs::Im2col { image: &image, geometry: &g };
+                gemm_packed(par, &packed, b, &mut got, n, plain);
+                prop_assert_eq!(&got, &want);
+            }
+        }
+    }
+
+    #[test]
+    fn regression_padded_pointwise_column() {
+        // Shrunk from the property above: a 1x1 kernel with padding over a one-pixel-wide
+        // image, where every run hangs over both edges.
+        if skip() {
+            return;
+        }
+        let g = ConvGeometry {
+            channels: 1,
+            height: 7,
+            width: 1,
+            kernel: 1,
+            stride: 1,
+            pad: 1,
+        };
+        let image = random(g.input_len(), 0);
+        let mut col = vec![0.0; g.col_len()];
+        crate::im2col::reference::im2col(&image, &g, &mut col);
+        let mut packed = vec![f32::NAN; NR];
+        let b = Rhs::Im2col {
+            image: &image,
+            geometry: &g,
+        };
+        b.pack_panel(0, 1, 0, &mut packed);
+        assert_eq!(&packed[..col.len()], &col[..]);
+        assert!(packed[col.len()..].iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn repacking_reuses_and_matches_a_fresh_pack() {
+        let a = random(21 * 300, 3);
+        let view = MatView::dense(&a, 21, 300);
+        let mut packed = PackedMatrix::pack(MatView::dense(&a[..5 * 7], 5, 7));
+        packed.repack(view);
+        assert_eq!(packed, PackedMatrix::pack(view));
+        assert_eq!((packed.rows(), packed.cols()), (21, 300));
+    }
+}
