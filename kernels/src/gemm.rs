@@ -115,25 +115,15 @@ impl<'a> MatView<'a> {
 /// it saves.
 const PARALLEL_FLOPS: f64 = 4e6;
 
-/// `C (m x n, row-major, leading dimension ldc) = A B`, or `+= A B` when `accumulate`: our
-/// own packed kernel ([`crate::packed`]) where the CPU has AVX-512F, faer's product
-/// ([`faer_gemm`]) elsewhere.
-pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
-    if crate::packed::available() {
-        let epilogue = crate::packed::Epilogue::plain(accumulate);
-        crate::packed::gemm(par, a, b, c, ldc, epilogue);
-    } else {
-        faer_gemm(par, a, b, c, ldc, accumulate);
-    }
-}
-
-/// As [`gemm`], always through faer's product.
+/// `C (m x n, row-major, leading dimension ldc) = A B`, or `+= A B` when `accumulate`,
+/// through faer's product (inference's convolutions take [`crate::packed`] instead, with
+/// their weights packed once).
 ///
 /// With a parallel setting, C is split into one band of rows per thread, each computed by a
 /// sequential faer product inside the caller's rayon pool. Every value of C is then summed
 /// in one order whatever the thread count's schedule (deterministic), and, unlike faer's own
 /// parallel product, nothing is allocated per call.
-pub fn faer_gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
+pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
     let (m, k, n) = (a.rows(), a.cols(), b.cols());
     if !check_shapes(m, k, b.rows(), n, c.len(), ldc) {
         return;
@@ -292,19 +282,13 @@ mod tests {
             accumulate,
         );
         for par in pars() {
-            for faer in [false, true] {
-                let mut got = base.clone();
-                if faer {
-                    faer_gemm(par, a, b, &mut got, n, accumulate);
-                } else {
-                    gemm(par, a, b, &mut got, n, accumulate);
-                }
-                let tol = 1e-5 * (k as f32).sqrt().max(1.0);
-                assert!(
-                    max_rel_err(&got, &want) < tol,
-                    "m{m} n{n} k{k} ta{ta} tb{tb} acc{accumulate} faer{faer} {par:?}"
-                );
-            }
+            let mut got = base.clone();
+            gemm(par, a, b, &mut got, n, accumulate);
+            let tol = 1e-5 * (k as f32).sqrt().max(1.0);
+            assert!(
+                max_rel_err(&got, &want) < tol,
+                "m{m} n{n} k{k} ta{ta} tb{tb} acc{accumulate} {par:?}"
+            );
         }
     }
 

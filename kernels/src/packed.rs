@@ -1,6 +1,9 @@
 //! Our own blocked GEMM for CPUs with AVX-512F: `C = A B`, `C += A B`, or for inference
-//! `C = leaky(A B + bias)` in one pass, with A optionally packed once ([`PackedMatrix`]).
-//! [`crate::gemm::gemm`] takes it where the CPU has AVX-512F and faer's product elsewhere.
+//! `C = leaky(A B + bias)` in one pass, with A optionally packed once ([`PackedMatrix`]) and
+//! B optionally an image's column matrix that is never stored ([`Rhs::Im2col`]).
+//! Inference's convolutions take it (weights packed at load); the general
+//! [`crate::gemm::gemm`] stays faer's product, which measured as fast or faster on training's
+//! products, where A would be packed per call.
 //!
 //! The blocking is the usual one (Goto / BLIS): for every block of [`KC`] steps of the inner
 //! dimension and [`NC`] columns, B is copied into panels of [`NR`] columns (`[panel][k][NR]`,
@@ -516,7 +519,7 @@ unsafe fn kernel(
         // SAFETY: p < kc, and the panels hold kc steps; a prefetch past the end is harmless.
         unsafe {
             // A streams through once (from memory, for packed weights): ask for it early.
-            _mm_prefetch::<_MM_HINT_T0>(a.wrapping_add(p * MR + 8 * 16) as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(a.wrapping_add((p + kc) * MR) as *const i8);
             let b0 = _mm512_loadu_ps(b.add(p * NR));
             let b1 = _mm512_loadu_ps(b.add(p * NR + 16));
             for i in 0..MR {

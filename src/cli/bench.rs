@@ -16,6 +16,7 @@ use anchordist::Threads;
 use kernels::conv;
 use kernels::gemm::{self, MatView};
 use kernels::im2col::ConvGeometry;
+use kernels::packed::{self, PackedMatrix};
 use kernels::winograd;
 use std::time::{Duration, Instant};
 
@@ -267,6 +268,14 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         args.mult,
         layers.len()
     );
+    println!(
+        "GEMM and fwd: inference's path ({}); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im)",
+        if packed::available() {
+            "our kernel with the weights packed once, fwd reading the column matrix from the image"
+        } else {
+            "faer's GEMM and im2col: this CPU has no AVX-512F for our kernel"
+        }
+    );
     println!();
     println!(
         "| layer | conv | M | K | N | GEMM GFLOP/s | % peak | fwd GFLOP/s | fwd / GEMM | Winograd fwd / fwd | Winograd error | bwd GFLOP/s | % peak |"
@@ -283,21 +292,28 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         let mut y = vec![0.0; m * n];
         let mut workspace = vec![0.0; conv::workspace_len(g)];
         let flops = gemm::flops(m, n, k);
+        // Inference's product and forward: weights packed once where our kernel runs.
+        let packed_w = packed::available().then(|| PackedMatrix::pack(MatView::dense(&w, m, k)));
         let t_gemm = threads.install(|| {
-            median_time(args.seconds, || {
-                gemm::gemm(
+            median_time(args.seconds, || match &packed_w {
+                Some(pw) => {
+                    let b = packed::Rhs::View(MatView::dense(&col, k, n));
+                    packed::gemm_packed(par, pw, b, &mut y, n, packed::Epilogue::plain(false))
+                }
+                None => gemm::gemm(
                     par,
                     MatView::dense(&w, m, k),
                     MatView::dense(&col, k, n),
                     &mut y,
                     n,
                     false,
-                )
+                ),
             })
         });
         let t_fwd = threads.install(|| {
-            median_time(args.seconds, || {
-                conv::forward(par, g, 1, m, &x, &w, None, &mut y, &mut workspace)
+            median_time(args.seconds, || match &packed_w {
+                Some(pw) => conv::forward_packed(par, g, 1, pw, None, None, &x, &mut y),
+                None => conv::forward(par, g, 1, m, &x, &w, None, &mut y, &mut workspace),
             })
         });
         // Winograd F(2x2, 3x3) where it applies: its time over im2col's, and its largest
@@ -369,10 +385,10 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
     // The same network at 640x192 (the kit's other GEMM table): bigger N at the deep layers.
     let wide = [1, 3, 192, 640];
     println!();
-    println!("GEMM alone at the 640x192 network's distinct im2col shapes (M >= 256, K >= 1152 are the large ones):");
+    println!("GEMM alone at the 640x192 network's distinct im2col shapes (M >= 256, K >= 1152 are the large ones): faer's (training's) and ours with the weights packed once (inference's):");
     println!();
-    println!("| layer | M | K | N | GEMM GFLOP/s | % peak | faer GFLOP/s | GEMM / faer |");
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("| layer | M | K | N | faer GFLOP/s | % peak | ours, packed weights | % peak | ours / faer |");
+    println!("|---|---|---|---|---|---|---|---|---|");
     let mut seen: Vec<(usize, usize, usize)> = Vec::new();
     for (i, g, m) in net.conv_geometries(wide)? {
         let (k, n) = (g.col_rows(), g.col_cols());
@@ -385,30 +401,29 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
             pseudo_random(k * n, 3),
             vec![0.0; m * n],
         );
-        let mut rates = [gemm::gemm, gemm::faer_gemm].map(|product| {
-            let t = threads.install(|| {
+        let b = MatView::dense(&col, k, n);
+        let rate = |t: Duration| gemm::flops(m, n, k) / t.as_secs_f64() / 1e9;
+        let faer = rate(threads.install(|| {
+            median_time(args.seconds, || {
+                gemm::gemm(par, MatView::dense(&w, m, k), b, &mut y, n, false)
+            })
+        }));
+        let ours = packed::available().then(|| {
+            let pw = PackedMatrix::pack(MatView::dense(&w, m, k));
+            let epilogue = packed::Epilogue::plain(false);
+            rate(threads.install(|| {
                 median_time(args.seconds, || {
-                    product(
-                        par,
-                        MatView::dense(&w, m, k),
-                        MatView::dense(&col, k, n),
-                        &mut y,
-                        n,
-                        false,
-                    )
+                    packed::gemm_packed(par, &pw, packed::Rhs::View(b), &mut y, n, epilogue)
                 })
-            });
-            gemm::flops(m, n, k) / t.as_secs_f64() / 1e9
+            }))
         });
-        if !kernels::packed::available() {
-            rates[0] = rates[1];
-        }
+        let ours = match ours {
+            Some(r) => format!("{r:.0} | {:.0}% | {:.2}", 100.0 * r / peak, r / faer),
+            None => "- | - | -".to_string(),
+        };
         println!(
-            "| L{i} | {m} | {k} | {n} | {:.0} | {:.0}% | {:.0} | {:.2} |",
-            rates[0],
-            100.0 * rates[0] / peak,
-            rates[1],
-            rates[0] / rates[1]
+            "| L{i} | {m} | {k} | {n} | {faer:.0} | {:.0}% | {ours} |",
+            100.0 * faer / peak
         );
     }
     Ok(())

@@ -7,7 +7,7 @@
 //! inference forward is one convolution and one pass over its output.
 
 use super::{expect_same, Activation, BatchNorm, Conv, Mode};
-use crate::tensor::{ShapeError, Tensor};
+use crate::tensor::{Shape, ShapeError, Tensor};
 use kernels::batch_norm::fold_into_conv;
 use kernels::gemm::MatView;
 use kernels::packed::{self, PackedMatrix};
@@ -38,8 +38,12 @@ pub struct ConvBlock {
     /// The folded weights packed for [`kernels::packed`], when the block takes the im2col path
     /// on a CPU that has it.
     packed_weights: PackedMatrix,
-    /// Whether the folded and transformed copies match the current parameters.
+    /// Whether the folded copies match the current parameters.
     folded_fresh: bool,
+    /// Whether the Winograd copy matches the folded weights.
+    winograd_fresh: bool,
+    /// Whether the packed copy matches the folded weights.
+    packed_fresh: bool,
     /// Whether inference may take a path other than im2col (on by default).
     fast_paths_allowed: bool,
 }
@@ -50,14 +54,19 @@ pub enum InferencePath {
     /// im2col and GEMM (a GEMM alone for 1x1): every geometry, and training's path.
     Im2col,
     /// Winograd F(2x2, 3x3) ([`kernels::winograd`]): 3x3 stride 1 over at least
-    /// [`WINOGRAD_MIN_CHANNELS`] channels.
+    /// [`WINOGRAD_MIN_CHANNELS`] channels and [`WINOGRAD_MIN_TILES`] tiles.
     Winograd,
 }
 
-/// Fewest input channels for which the Winograd path pays (`bench kernels` compares the two
-/// per layer): with fewer, its 16 products have too short an inner dimension for the GEMM to
-/// run well and its transforms dominate, and im2col's `9 x channels` is faster.
-pub const WINOGRAD_MIN_CHANNELS: usize = 128;
+/// Fewest input channels for which the Winograd path pays (`bench kernels` compares it with
+/// im2col per layer): with fewer, its 16 products have too short an inner dimension and its
+/// transforms dominate.
+pub const WINOGRAD_MIN_CHANNELS: usize = 256;
+
+/// Fewest 2x2 output tiles for which the Winograd path pays: with fewer, its 16 products are
+/// too narrow for the GEMM's 32-column tiles and reading its 16/9 times larger weights costs
+/// more than the multiplies it saves (the deepest layers at 416x128 have 14).
+pub const WINOGRAD_MIN_TILES: usize = 24;
 
 impl ConvBlock {
     /// Assembles a block.
@@ -74,6 +83,8 @@ impl ConvBlock {
             winograd_weights: TransformedWeights::default(),
             packed_weights: PackedMatrix::default(),
             folded_fresh: false,
+            winograd_fresh: false,
+            packed_fresh: false,
             fast_paths_allowed: true,
         }
     }
@@ -84,11 +95,16 @@ impl ConvBlock {
         self.folded_fresh = false;
     }
 
-    /// The path inference takes for this block's convolution.
-    pub fn inference_path(&self) -> InferencePath {
+    /// The path inference takes for this block's convolution on an input of `input`'s shape.
+    pub fn inference_path(&self, input: Shape) -> InferencePath {
         let c = &self.conv;
         let winograd = c.size == 3 && c.stride == 1 && c.pad == 1;
-        if self.fast_paths_allowed && winograd && c.channels >= WINOGRAD_MIN_CHANNELS {
+        let tiles = input[2].div_ceil(2) * input[3].div_ceil(2);
+        if self.fast_paths_allowed
+            && winograd
+            && c.channels >= WINOGRAD_MIN_CHANNELS
+            && tiles >= WINOGRAD_MIN_TILES
+        {
             InferencePath::Winograd
         } else {
             InferencePath::Im2col
@@ -111,8 +127,8 @@ impl ConvBlock {
     }
 
     /// Folds batch norm into copies of the weights and bias (copies them as they are without
-    /// one), and transforms them for the Winograd path if the block takes it.
-    fn prepare_inference(&mut self) {
+    /// one); the copies of each path follow when that path is first taken.
+    fn fold(&mut self) {
         self.folded_weights.clear();
         self.folded_weights.extend_from_slice(&self.conv.weights);
         self.folded_bias.clear();
@@ -129,19 +145,9 @@ impl ConvBlock {
                 &bn.running_var,
             );
         }
-        let (f, c) = (self.conv.filters, self.conv.channels);
-        match self.inference_path() {
-            InferencePath::Winograd => {
-                self.winograd_weights.update(&self.folded_weights, f, c);
-            }
-            InferencePath::Im2col if packed::available() => {
-                let k = self.folded_weights.len() / f.max(1);
-                self.packed_weights
-                    .repack(MatView::dense(&self.folded_weights, f, k));
-            }
-            InferencePath::Im2col => {}
-        }
         self.folded_fresh = true;
+        self.winograd_fresh = false;
+        self.packed_fresh = false;
     }
 
     /// One forward. Training caches what [`ConvBlock::backward`] needs and updates batch
@@ -163,15 +169,25 @@ impl ConvBlock {
             }
             (_, Mode::Inference) => {
                 if !self.folded_fresh {
-                    self.prepare_inference();
+                    self.fold();
                 }
+                let (f, c) = (self.conv.filters, self.conv.channels);
                 let (w, b) = (&self.folded_weights, Some(self.folded_bias.as_slice()));
-                match self.inference_path() {
+                match self.inference_path(x.shape()) {
                     InferencePath::Winograd => {
+                        if !self.winograd_fresh {
+                            self.winograd_weights.update(w, f, c);
+                            self.winograd_fresh = true;
+                        }
                         let u = &self.winograd_weights;
                         self.conv.forward_winograd(par, u, b, x, y, workspace)?
                     }
                     InferencePath::Im2col if packed::available() => {
+                        if !self.packed_fresh {
+                            let k = w.len() / f.max(1);
+                            self.packed_weights.repack(MatView::dense(w, f, k));
+                            self.packed_fresh = true;
+                        }
                         // The activation is fused into the product's store.
                         let (packed, slope) = (&self.packed_weights, self.activation.leaky_slope());
                         return self
@@ -256,8 +272,9 @@ mod tests {
                 .for_each(|b| *b = rng.range(-1.0, 1.0) as f32);
         }
         let mut block = ConvBlock::new(conv.clone(), bn.clone(), Activation::Leaky);
-        assert_eq!(block.inference_path(), path);
-        let x = random([2, channels, 9, 7], &mut rng);
+        // 5 x 6 tiles: enough for the Winograd path.
+        let x = random([2, channels, 9, 11], &mut rng);
+        assert_eq!(block.inference_path(x.shape()), path);
         let mut ws = Vec::new();
         let (mut z, mut want, mut got) = (Tensor::default(), Tensor::default(), Tensor::default());
         conv.forward(Par::Seq, &x, &mut z, &mut ws).unwrap();
@@ -310,8 +327,20 @@ mod tests {
         for channels in [3, WINOGRAD_MIN_CHANNELS] {
             let conv = Conv::new(channels, 4, 3, 1, 1, true, 1.0, &mut rng);
             let mut block = ConvBlock::new(conv, None, Activation::Linear);
+            let big = [1, channels, 16, 16];
+            let expected = if channels >= WINOGRAD_MIN_CHANNELS {
+                InferencePath::Winograd
+            } else {
+                InferencePath::Im2col
+            };
+            assert_eq!(block.inference_path(big), expected);
+            // Too few tiles for Winograd.
+            assert_eq!(
+                block.inference_path([1, channels, 8, 10]),
+                InferencePath::Im2col
+            );
             block.allow_fast_paths(false);
-            assert_eq!(block.inference_path(), InferencePath::Im2col);
+            assert_eq!(block.inference_path(big), InferencePath::Im2col);
         }
     }
 }
