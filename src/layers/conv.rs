@@ -28,7 +28,9 @@ pub struct Conv {
     pub weights: Vec<f32>,
     /// One per filter, or none (when batch norm follows, its shift plays the part).
     pub bias: Option<Vec<f32>>,
-    /// Gradient of `weights`, accumulated by [`Conv::backward`].
+    /// Gradient of `weights`, accumulated by [`Conv::backward`]; empty until the first
+    /// backward or [`Conv::allocate_grads`], so that a network used only for inference does
+    /// not hold a second copy of its weights.
     pub grad_weights: Vec<f32>,
     /// Gradient of `bias`.
     pub grad_bias: Option<Vec<f32>>,
@@ -59,10 +61,18 @@ impl Conv {
             size,
             stride,
             pad,
-            grad_weights: vec![0.0; weights.len()],
+            grad_weights: Vec::new(),
             weights,
             bias: with_bias.then(|| vec![0.0; filters]),
             grad_bias: with_bias.then(|| vec![0.0; filters]),
+        }
+    }
+
+    /// Makes `grad_weights` as long as `weights` (zero) if it is not.
+    pub fn allocate_grads(&mut self) {
+        if self.grad_weights.len() != self.weights.len() {
+            self.grad_weights.clear();
+            self.grad_weights.resize(self.weights.len(), 0.0);
         }
     }
 
@@ -250,6 +260,7 @@ impl Conv {
         if workspace.len() < need {
             workspace.resize(need, 0.0);
         }
+        self.allocate_grads();
         conv::backward(
             par,
             &g,

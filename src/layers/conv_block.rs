@@ -29,21 +29,19 @@ pub struct ConvBlock {
     grad_pre_activation: Tensor,
     /// Scratch of backward with batch norm: the gradient of the convolution's output.
     grad_conv_out: Tensor,
-    /// Batch norm folded into the weights, for inference.
-    folded_weights: Vec<f32>,
     /// Batch norm folded into the bias, for inference.
     folded_bias: Vec<f32>,
-    /// The folded weights transformed for [`kernels::winograd`], when the block takes that path.
-    winograd_weights: TransformedWeights,
-    /// The folded weights packed for [`kernels::packed`], when the block takes the im2col path
-    /// on a CPU that has it.
+    /// Batch norm folded into the weights, for the im2col path on a CPU without our kernel.
+    plain_weights: Vec<f32>,
+    /// The folded weights packed for [`kernels::packed`], for the im2col path on a CPU that
+    /// has it.
     packed_weights: PackedMatrix,
-    /// Whether the folded copies match the current parameters.
-    folded_fresh: bool,
-    /// Whether the Winograd copy matches the folded weights.
-    winograd_fresh: bool,
-    /// Whether the packed copy matches the folded weights.
-    packed_fresh: bool,
+    /// The folded weights transformed for [`kernels::winograd`], for that path.
+    winograd_weights: TransformedWeights,
+    /// Which of the copies above (and the folded bias with them) match the current
+    /// parameters, by [`WeightCopy`]. Each is made when its path is taken, straight from the
+    /// parameters, and the others are dropped then, so that inference holds one copy.
+    fresh: [bool; 3],
     /// Whether inference may take a path other than im2col (on by default).
     fast_paths_allowed: bool,
 }
@@ -55,6 +53,14 @@ pub enum InferencePath {
     Im2col,
     /// Winograd F(2x2, 3x3) ([`kernels::winograd`]): 3x3 stride 1 over at least
     /// [`WINOGRAD_MIN_CHANNELS`] channels and [`WINOGRAD_MIN_TILES`] tiles.
+    Winograd,
+}
+
+/// The copies of the weights that inference makes, one per way of computing.
+#[derive(Debug, Clone, Copy)]
+enum WeightCopy {
+    Plain,
+    Packed,
     Winograd,
 }
 
@@ -78,13 +84,11 @@ impl ConvBlock {
             conv_out: Tensor::default(),
             grad_pre_activation: Tensor::default(),
             grad_conv_out: Tensor::default(),
-            folded_weights: Vec::new(),
             folded_bias: Vec::new(),
-            winograd_weights: TransformedWeights::default(),
+            plain_weights: Vec::new(),
             packed_weights: PackedMatrix::default(),
-            folded_fresh: false,
-            winograd_fresh: false,
-            packed_fresh: false,
+            winograd_weights: TransformedWeights::default(),
+            fresh: [false; 3],
             fast_paths_allowed: true,
         }
     }
@@ -92,7 +96,7 @@ impl ConvBlock {
     /// Allows or forbids the paths other than im2col, e.g. to compare them with it.
     pub fn allow_fast_paths(&mut self, allowed: bool) {
         self.fast_paths_allowed = allowed;
-        self.folded_fresh = false;
+        self.parameters_changed();
     }
 
     /// The path inference takes for this block's convolution on an input of `input`'s shape.
@@ -123,31 +127,40 @@ impl ConvBlock {
 
     /// Declares the parameters changed, so that the next inference forward folds them anew.
     pub fn parameters_changed(&mut self) {
-        self.folded_fresh = false;
+        self.fresh = [false; 3];
     }
 
-    /// Folds batch norm into copies of the weights and bias (copies them as they are without
-    /// one); the copies of each path follow when that path is first taken.
-    fn fold(&mut self) {
-        self.folded_weights.clear();
-        self.folded_weights.extend_from_slice(&self.conv.weights);
+    /// Makes `copy` of the weights (and the folded bias) from the current parameters, with
+    /// batch norm folded in, unless it is fresh.
+    fn prepare(&mut self, copy: WeightCopy) {
+        if self.fresh[copy as usize] {
+            return;
+        }
+        let mut weights = self.conv.weights.clone();
         self.folded_bias.clear();
         match &self.conv.bias {
             Some(bias) => self.folded_bias.extend_from_slice(bias),
             None => self.folded_bias.resize(self.conv.filters, 0.0),
         }
         if let Some(bn) = &self.batch_norm {
-            fold_into_conv(
-                &mut self.folded_weights,
-                &mut self.folded_bias,
-                &bn.params(),
-                &bn.running_mean,
-                &bn.running_var,
-            );
+            let (mean, var) = (&bn.running_mean, &bn.running_var);
+            fold_into_conv(&mut weights, &mut self.folded_bias, &bn.params(), mean, var);
         }
-        self.folded_fresh = true;
-        self.winograd_fresh = false;
-        self.packed_fresh = false;
+        // One copy at a time: a network runs at one input size, where each block takes one path.
+        self.plain_weights = Vec::new();
+        self.packed_weights = PackedMatrix::default();
+        self.winograd_weights = TransformedWeights::default();
+        self.fresh = [false; 3];
+        let (f, c) = (self.conv.filters, self.conv.channels);
+        match copy {
+            WeightCopy::Plain => self.plain_weights = weights,
+            WeightCopy::Packed => {
+                let k = weights.len() / f.max(1);
+                self.packed_weights.repack(MatView::dense(&weights, f, k));
+            }
+            WeightCopy::Winograd => self.winograd_weights.update(&weights, f, c),
+        }
+        self.fresh[copy as usize] = true;
     }
 
     /// One forward. Training caches what [`ConvBlock::backward`] needs and updates batch
@@ -165,38 +178,27 @@ impl ConvBlock {
             (Some(bn), Mode::Train) => {
                 self.conv.forward(par, x, &mut self.conv_out, workspace)?;
                 bn.forward(par, Mode::Train, &self.conv_out, y)?;
-                self.folded_fresh = false;
+                self.parameters_changed();
             }
-            (_, Mode::Inference) => {
-                if !self.folded_fresh {
-                    self.fold();
+            (_, Mode::Inference) => match self.inference_path(x.shape()) {
+                InferencePath::Winograd => {
+                    self.prepare(WeightCopy::Winograd);
+                    let (u, b) = (&self.winograd_weights, Some(self.folded_bias.as_slice()));
+                    self.conv.forward_winograd(par, u, b, x, y, workspace)?
                 }
-                let (f, c) = (self.conv.filters, self.conv.channels);
-                let (w, b) = (&self.folded_weights, Some(self.folded_bias.as_slice()));
-                match self.inference_path(x.shape()) {
-                    InferencePath::Winograd => {
-                        if !self.winograd_fresh {
-                            self.winograd_weights.update(w, f, c);
-                            self.winograd_fresh = true;
-                        }
-                        let u = &self.winograd_weights;
-                        self.conv.forward_winograd(par, u, b, x, y, workspace)?
-                    }
-                    InferencePath::Im2col if packed::available() => {
-                        if !self.packed_fresh {
-                            let k = w.len() / f.max(1);
-                            self.packed_weights.repack(MatView::dense(w, f, k));
-                            self.packed_fresh = true;
-                        }
-                        // The activation is fused into the product's store.
-                        let (packed, slope) = (&self.packed_weights, self.activation.leaky_slope());
-                        return self
-                            .conv
-                            .forward_packed(par, packed, b, slope, x, y, workspace);
-                    }
-                    InferencePath::Im2col => self.conv.forward_with(par, w, b, x, y, workspace)?,
+                InferencePath::Im2col if packed::available() => {
+                    self.prepare(WeightCopy::Packed);
+                    let (w, b) = (&self.packed_weights, Some(self.folded_bias.as_slice()));
+                    // The activation is fused into the product's store.
+                    let slope = self.activation.leaky_slope();
+                    return self.conv.forward_packed(par, w, b, slope, x, y, workspace);
                 }
-            }
+                InferencePath::Im2col => {
+                    self.prepare(WeightCopy::Plain);
+                    let (w, b) = (&self.plain_weights, Some(self.folded_bias.as_slice()));
+                    self.conv.forward_with(par, w, b, x, y, workspace)?
+                }
+            },
         }
         self.activation.forward_in_place(par, y);
         Ok(())

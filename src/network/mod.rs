@@ -469,6 +469,7 @@ impl Network {
         for (layer, named) in self.layers.iter_mut().zip(&self.spec.layers) {
             let Layer::Conv(b) = layer else { continue };
             b.parameters_changed();
+            b.conv.allocate_grads();
             let name = &named.name;
             out.push(Parameter {
                 name: format!("{name}.conv.weight"),
@@ -536,6 +537,7 @@ impl Network {
         for (layer, named) in self.layers.iter_mut().zip(&self.spec.layers) {
             let Layer::Conv(b) = layer else { continue };
             b.parameters_changed();
+            b.conv.allocate_grads();
             let name = &named.name;
             let c = &mut b.conv;
             let shape = vec![c.filters, c.channels, c.size, c.size];
