@@ -101,13 +101,31 @@ fn pool_plane(g: &PoolGeometry, x: &[f32], y: &mut [f32], mut argmax: Option<&mu
                 &x[2 * oh * g.width..][..g.width],
                 &x[(2 * oh + 1) * g.width..][..g.width],
             );
-            for (ow, o) in out.iter_mut().enumerate() {
-                let (a, b, c, d) = (r0[2 * ow], r0[2 * ow + 1], r1[2 * ow], r1[2 * ow + 1]);
-                *o = a.max(b).max(c.max(d));
-            }
-            if let Some(argmax) = argmax.as_deref_mut() {
-                for ow in 0..ow_n {
-                    argmax[oh * ow_n + ow] = window_max(g, x, oh, ow).1;
+            match argmax.as_deref_mut() {
+                None => {
+                    for (ow, o) in out.iter_mut().enumerate() {
+                        let (a, b) = (r0[2 * ow], r0[2 * ow + 1]);
+                        let (c, d) = (r1[2 * ow], r1[2 * ow + 1]);
+                        *o = a.max(b).max(c.max(d));
+                    }
+                }
+                Some(argmax) => {
+                    let args = &mut argmax[oh * ow_n..(oh + 1) * ow_n];
+                    let (top, bottom) = (2 * oh * g.width, (2 * oh + 1) * g.width);
+                    for (ow, (o, arg)) in out.iter_mut().zip(args).enumerate() {
+                        // Scan order, the first maximum winning ties, as `window_max`.
+                        let mut best = (r0[2 * ow], top + 2 * ow);
+                        for candidate in [
+                            (r0[2 * ow + 1], top + 2 * ow + 1),
+                            (r1[2 * ow], bottom + 2 * ow),
+                            (r1[2 * ow + 1], bottom + 2 * ow + 1),
+                        ] {
+                            if candidate.0 > best.0 {
+                                best = candidate;
+                            }
+                        }
+                        (*o, *arg) = (best.0, best.1 as u32);
+                    }
                 }
             }
         } else {
