@@ -8,14 +8,34 @@ pub const LEAKY_SLOPE: f32 = 0.1;
 
 const CHUNK: usize = 1 << 14;
 
+crate::simd_dispatch! {
+fn forward_run(o: &mut [f32], i: &[f32], slope: f32) {
+    for (o, &v) in o.iter_mut().zip(i) {
+        *o = if v > 0.0 { v } else { v * slope };
+    }
+}
+}
+
+crate::simd_dispatch! {
+fn in_place_run(o: &mut [f32], slope: f32) {
+    for v in o {
+        *v = if *v > 0.0 { *v } else { *v * slope };
+    }
+}
+}
+
+crate::simd_dispatch! {
+fn backward_run(d: &mut [f32], g: &[f32], i: &[f32], slope: f32) {
+    for ((d, &g), &v) in d.iter_mut().zip(g).zip(i) {
+        *d += if v > 0.0 { g } else { g * slope };
+    }
+}
+}
+
 /// `y = leaky(x)`; `x` and `y` may be the same length only.
 pub fn leaky_forward(par: Par, x: &[f32], y: &mut [f32], slope: f32) {
     debug_assert_eq!(x.len(), y.len());
-    let apply = |(o, i): (&mut [f32], &[f32])| {
-        for (o, &v) in o.iter_mut().zip(i) {
-            *o = if v > 0.0 { v } else { v * slope };
-        }
-    };
+    let apply = |(o, i): (&mut [f32], &[f32])| forward_run(o, i, slope);
     if parallel(par, x.len()) {
         y.par_chunks_mut(CHUNK)
             .zip(x.par_chunks(CHUNK))
@@ -27,13 +47,7 @@ pub fn leaky_forward(par: Par, x: &[f32], y: &mut [f32], slope: f32) {
 
 /// In place: `x = leaky(x)`, for the fused inference path.
 pub fn leaky_in_place(par: Par, x: &mut [f32], slope: f32) {
-    let apply = |o: &mut [f32]| {
-        for v in o {
-            if *v <= 0.0 {
-                *v *= slope;
-            }
-        }
-    };
+    let apply = |o: &mut [f32]| in_place_run(o, slope);
     if parallel(par, x.len()) {
         x.par_chunks_mut(CHUNK).for_each(apply);
     } else {
@@ -44,11 +58,7 @@ pub fn leaky_in_place(par: Par, x: &mut [f32], slope: f32) {
 /// Adds `dy` where `x > 0` and `slope * dy` elsewhere into `dx`; `x` is the forward's input.
 pub fn leaky_backward(par: Par, x: &[f32], dy: &[f32], dx: &mut [f32], slope: f32) {
     debug_assert!(x.len() == dy.len() && dy.len() == dx.len());
-    let apply = |((d, g), i): ((&mut [f32], &[f32]), &[f32])| {
-        for ((d, &g), &v) in d.iter_mut().zip(g).zip(i) {
-            *d += if v > 0.0 { g } else { g * slope };
-        }
-    };
+    let apply = |((d, g), i): ((&mut [f32], &[f32]), &[f32])| backward_run(d, g, i, slope);
     if parallel(par, x.len()) {
         dx.par_chunks_mut(CHUNK)
             .zip(dy.par_chunks(CHUNK))

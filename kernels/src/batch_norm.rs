@@ -59,14 +59,28 @@ fn channel_stats(s: &BnShape, x: &[f32], c: usize) -> (f64, f64) {
     (mean, var)
 }
 
+crate::simd_dispatch! {
+fn scale_shift(out: &mut [f32], x: &[f32], scale: f32, shift: f32) {
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o = v * scale + shift;
+    }
+}
+}
+
+crate::simd_dispatch! {
+/// `out += k (dy - mean_dy - x_hat mean_dy_xhat)` over one plane.
+fn backward_run(out: &mut [f32], dy: &[f32], x_hat: &[f32], k: f32, mean_dy: f32, mean_dy_xhat: f32) {
+    for ((o, &d), &h) in out.iter_mut().zip(dy).zip(x_hat) {
+        *o += k * (d - mean_dy - h * mean_dy_xhat);
+    }
+}
+}
+
 /// Applies `y = x * scale[c] + shift[c]` plane by plane.
 fn affine(par: Par, s: &BnShape, x: &[f32], scale: &[f32], shift: &[f32], y: &mut [f32]) {
     let apply = |(i, out): (usize, &mut [f32])| {
         let c = i % s.channels;
-        let src = &x[i * s.plane..(i + 1) * s.plane];
-        for (o, &v) in out.iter_mut().zip(src) {
-            *o = v * scale[c] + shift[c];
-        }
+        scale_shift(out, &x[i * s.plane..(i + 1) * s.plane], scale[c], shift[c]);
     };
     if parallel(par, s.len()) {
         y.par_chunks_mut(s.plane).enumerate().for_each(apply);
@@ -164,13 +178,8 @@ pub fn backward(
         let (sd, sdx) = (sums[c].0 as f32 / m, sums[c].1 as f32 / m);
         let k = gamma[c] * inv_std[c];
         let off = i * s.plane;
-        for ((o, &d), &h) in out
-            .iter_mut()
-            .zip(&dy[off..off + s.plane])
-            .zip(&x_hat[off..off + s.plane])
-        {
-            *o += k * (d - sd - h * sdx);
-        }
+        let (dy, x_hat) = (&dy[off..off + s.plane], &x_hat[off..off + s.plane]);
+        backward_run(out, dy, x_hat, k, sd, sdx);
     };
     if parallel(par, s.len()) {
         dx.par_chunks_mut(s.plane).enumerate().for_each(apply);

@@ -128,6 +128,21 @@ pub mod reference {
     }
 }
 
+crate::simd_dispatch! {
+/// `dst[j * stride] += src[j]`.
+fn add_strided(dst: &mut [f32], src: &[f32], stride: usize) {
+    if stride == 1 {
+        for (d, &v) in dst.iter_mut().zip(src) {
+            *d += v;
+        }
+    } else {
+        for (d, &v) in dst.iter_mut().step_by(stride).zip(src) {
+            *d += v;
+        }
+    }
+}
+}
+
 /// The range of output columns `ow` whose input column `ow * stride + kj - pad` lies inside
 /// `0..width`.
 fn valid_columns(g: &ConvGeometry, kj: usize) -> (usize, usize) {
@@ -215,9 +230,7 @@ pub fn col2im(par: Par, col: &[f32], g: &ConvGeometry, dx: &mut [f32]) {
                     let dst = &mut plane[ih * g.width..(ih + 1) * g.width];
                     let src = &row[oh * ow_n + lo..oh * ow_n + hi];
                     let first = lo * g.stride + kj - g.pad;
-                    for (j, v) in src.iter().enumerate() {
-                        dst[first + j * g.stride] += *v;
-                    }
+                    add_strided(&mut dst[first..], src, g.stride);
                 }
             }
         }

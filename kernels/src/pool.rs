@@ -87,6 +87,15 @@ fn window_max(g: &PoolGeometry, plane: &[f32], oh: usize, ow: usize) -> (f32, u3
     (best, arg)
 }
 
+crate::simd_dispatch! {
+/// `out[j]` = the max of the 2x2 block at columns `2j, 2j + 1` of rows `r0` and `r1`.
+fn max_of_pairs(r0: &[f32], r1: &[f32], out: &mut [f32]) {
+    for ((o, a), b) in out.iter_mut().zip(r0.chunks_exact(2)).zip(r1.chunks_exact(2)) {
+        *o = a[0].max(a[1]).max(b[0].max(b[1]));
+    }
+}
+}
+
 fn pool_plane(g: &PoolGeometry, x: &[f32], y: &mut [f32], mut argmax: Option<&mut [u32]>) {
     let ow_n = g.out_w();
     let fast = g.size == 2
@@ -102,13 +111,7 @@ fn pool_plane(g: &PoolGeometry, x: &[f32], y: &mut [f32], mut argmax: Option<&mu
                 &x[(2 * oh + 1) * g.width..][..g.width],
             );
             match argmax.as_deref_mut() {
-                None => {
-                    for (ow, o) in out.iter_mut().enumerate() {
-                        let (a, b) = (r0[2 * ow], r0[2 * ow + 1]);
-                        let (c, d) = (r1[2 * ow], r1[2 * ow + 1]);
-                        *o = a.max(b).max(c.max(d));
-                    }
-                }
+                None => max_of_pairs(r0, r1, out),
                 Some(argmax) => {
                     let args = &mut argmax[oh * ow_n..(oh + 1) * ow_n];
                     let (top, bottom) = (2 * oh * g.width, (2 * oh + 1) * g.width);
