@@ -46,17 +46,64 @@ pub struct BnParams<'a> {
     pub eps: f32,
 }
 
+/// Partial sums kept apart and added in a fixed order at the end: one f64 sum of a plane
+/// waits on the adder's latency at every value; eight run side by side and vectorise.
+const LANES: usize = 8;
+
+crate::simd_dispatch! {
+/// `sums[0] += Σ (x - center)`, `sums[1] += Σ (x - center)²`, in f64.
+fn add_moments(x: &[f32], center: f64, sums: &mut [f64; 2]) {
+    let (mut first, mut second) = ([0.0f64; LANES], [0.0f64; LANES]);
+    let chunks = x.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for l in 0..LANES {
+            let v = chunk[l] as f64 - center;
+            first[l] += v;
+            second[l] += v * v;
+        }
+    }
+    for (l, &v) in rest.iter().enumerate() {
+        let v = v as f64 - center;
+        first[l] += v;
+        second[l] += v * v;
+    }
+    sums[0] += first.iter().sum::<f64>();
+    sums[1] += second.iter().sum::<f64>();
+}
+}
+
+crate::simd_dispatch! {
+/// `sums[0] += Σ dy`, `sums[1] += Σ dy x_hat`, in f64.
+fn add_gradient_sums(dy: &[f32], x_hat: &[f32], sums: &mut [f64; 2]) {
+    let (mut first, mut second) = ([0.0f64; LANES], [0.0f64; LANES]);
+    let chunks = dy.chunks_exact(LANES).zip(x_hat.chunks_exact(LANES));
+    let rest = dy.len() / LANES * LANES;
+    for (d, h) in chunks {
+        for l in 0..LANES {
+            first[l] += d[l] as f64;
+            second[l] += (d[l] * h[l]) as f64;
+        }
+    }
+    for (l, (&d, &h)) in dy[rest..].iter().zip(&x_hat[rest..]).enumerate() {
+        first[l] += d as f64;
+        second[l] += (d * h) as f64;
+    }
+    sums[0] += first.iter().sum::<f64>();
+    sums[1] += second.iter().sum::<f64>();
+}
+}
+
 /// Mean and biased variance of channel `c`, accumulated in f64 in two passes.
 fn channel_stats(s: &BnShape, x: &[f32], c: usize) -> (f64, f64) {
     let planes = || (0..s.batch).map(|b| &x[(b * s.channels + c) * s.plane..][..s.plane]);
     let count = s.per_channel() as f64;
-    let mean = planes().flatten().map(|&v| v as f64).sum::<f64>() / count;
-    let var = planes()
-        .flatten()
-        .map(|&v| (v as f64 - mean).powi(2))
-        .sum::<f64>()
-        / count;
-    (mean, var)
+    let mut sums = [0.0; 2];
+    planes().for_each(|p| add_moments(p, 0.0, &mut sums));
+    let mean = sums[0] / count;
+    let mut sums = [0.0; 2];
+    planes().for_each(|p| add_moments(p, mean, &mut sums));
+    (mean, sums[1] / count)
 }
 
 crate::simd_dispatch! {
@@ -150,18 +197,16 @@ pub fn backward(
 ) {
     debug_assert!(dy.len() == s.len() && x_hat.len() == s.len() && dx.len() == s.len());
     let sums = |c: usize| {
-        let (mut sum_dy, mut sum_dy_xhat) = (0.0f64, 0.0f64);
+        let mut sums = [0.0f64; 2];
         for b in 0..s.batch {
             let off = (b * s.channels + c) * s.plane;
-            for (&d, &h) in dy[off..off + s.plane]
-                .iter()
-                .zip(&x_hat[off..off + s.plane])
-            {
-                sum_dy += d as f64;
-                sum_dy_xhat += (d * h) as f64;
-            }
+            add_gradient_sums(
+                &dy[off..off + s.plane],
+                &x_hat[off..off + s.plane],
+                &mut sums,
+            );
         }
-        (sum_dy, sum_dy_xhat)
+        (sums[0], sums[1])
     };
     let sums: Vec<(f64, f64)> = if parallel(par, s.len()) {
         (0..s.channels).into_par_iter().map(sums).collect()
