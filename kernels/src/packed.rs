@@ -515,20 +515,8 @@ unsafe fn kernel(
     debug_assert!(a.len() >= kc * MR && b.len() >= kc * NR);
     let (a, b) = (a.as_ptr(), b.as_ptr());
     let mut acc = [_mm512_setzero_ps(); 2 * MR];
-    for p in 0..kc {
-        // SAFETY: p < kc, and the panels hold kc steps; a prefetch past the end is harmless.
-        unsafe {
-            // A streams through once (from memory, for packed weights): ask for it early.
-            _mm_prefetch::<_MM_HINT_T0>(a.wrapping_add((p + kc) * MR) as *const i8);
-            let b0 = _mm512_loadu_ps(b.add(p * NR));
-            let b1 = _mm512_loadu_ps(b.add(p * NR + 16));
-            for i in 0..MR {
-                let ai = _mm512_set1_ps(*a.add(p * MR + i));
-                acc[2 * i] = _mm512_fmadd_ps(ai, b0, acc[2 * i]);
-                acc[2 * i + 1] = _mm512_fmadd_ps(ai, b1, acc[2 * i + 1]);
-            }
-        }
-    }
+    // SAFETY: the panels hold kc >= 1 steps (a block is never empty); `acc` holds 2 MR vectors.
+    unsafe { accumulate(kc, a, b, acc.as_mut_ptr()) };
     let lanes = |n: usize| -> __mmask16 { ((1u32 << n.min(16)) - 1) as __mmask16 };
     let (mask0, mask1) = (lanes(tile.cols), lanes(tile.cols.saturating_sub(16)));
     // The constant bound keeps `acc` in registers; rows past the tile are skipped.
@@ -558,6 +546,84 @@ unsafe fn kernel(
             _mm512_mask_storeu_ps(row, mask0, v0);
             _mm512_mask_storeu_ps(row.add(16), mask1, v1);
         }
+    }
+}
+
+/// `acc[2 i + h] = Σ_p a[p MR + i] b[p NR + 16 h ..][..16]` over `kc` steps: the micro-kernel's
+/// loop, in assembly so that each of its 16 FMAs takes its broadcast of A straight from memory
+/// (`{1to16}`), which the compiler does not do for a broadcast that feeds two FMAs: 18 loads and
+/// no shuffles a step instead of 26 instructions (`bench kernels` and a loop in L1 both gained
+/// 10-30%). The A panel after this one is prefetched, since packed weights stream from memory.
+///
+/// # Safety
+/// The CPU has AVX-512F; `kc >= 1`; `a` holds `kc x MR` values, `b` `kc x NR`, `acc` 2 MR vectors.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate(kc: usize, a: *const f32, b: *const f32, acc: *mut std::arch::x86_64::__m512) {
+    const {
+        assert!(
+            MR == 8 && NR == 32,
+            "the assembly is written for 8 x 32 tiles"
+        )
+    };
+    debug_assert!(kc >= 1);
+    let next_panel = kc * MR * 4;
+    // SAFETY: as the caller promises; the loop reads kc steps of each panel and prefetches
+    // (which never faults) one panel ahead.
+    unsafe {
+        std::arch::asm!(
+            "vxorps zmm0, zmm0, zmm0", "vxorps zmm1, zmm1, zmm1",
+            "vxorps zmm2, zmm2, zmm2", "vxorps zmm3, zmm3, zmm3",
+            "vxorps zmm4, zmm4, zmm4", "vxorps zmm5, zmm5, zmm5",
+            "vxorps zmm6, zmm6, zmm6", "vxorps zmm7, zmm7, zmm7",
+            "vxorps zmm8, zmm8, zmm8", "vxorps zmm9, zmm9, zmm9",
+            "vxorps zmm10, zmm10, zmm10", "vxorps zmm11, zmm11, zmm11",
+            "vxorps zmm12, zmm12, zmm12", "vxorps zmm13, zmm13, zmm13",
+            "vxorps zmm14, zmm14, zmm14", "vxorps zmm15, zmm15, zmm15",
+            "2:",
+            "prefetcht0 [{a} + {ahead}]",
+            "vmovups zmm16, [{b}]",
+            "vmovups zmm17, [{b} + 64]",
+            "vfmadd231ps zmm0, zmm16, dword ptr [{a}]{{1to16}}",
+            "vfmadd231ps zmm1, zmm17, dword ptr [{a}]{{1to16}}",
+            "vfmadd231ps zmm2, zmm16, dword ptr [{a} + 4]{{1to16}}",
+            "vfmadd231ps zmm3, zmm17, dword ptr [{a} + 4]{{1to16}}",
+            "vfmadd231ps zmm4, zmm16, dword ptr [{a} + 8]{{1to16}}",
+            "vfmadd231ps zmm5, zmm17, dword ptr [{a} + 8]{{1to16}}",
+            "vfmadd231ps zmm6, zmm16, dword ptr [{a} + 12]{{1to16}}",
+            "vfmadd231ps zmm7, zmm17, dword ptr [{a} + 12]{{1to16}}",
+            "vfmadd231ps zmm8, zmm16, dword ptr [{a} + 16]{{1to16}}",
+            "vfmadd231ps zmm9, zmm17, dword ptr [{a} + 16]{{1to16}}",
+            "vfmadd231ps zmm10, zmm16, dword ptr [{a} + 20]{{1to16}}",
+            "vfmadd231ps zmm11, zmm17, dword ptr [{a} + 20]{{1to16}}",
+            "vfmadd231ps zmm12, zmm16, dword ptr [{a} + 24]{{1to16}}",
+            "vfmadd231ps zmm13, zmm17, dword ptr [{a} + 24]{{1to16}}",
+            "vfmadd231ps zmm14, zmm16, dword ptr [{a} + 28]{{1to16}}",
+            "vfmadd231ps zmm15, zmm17, dword ptr [{a} + 28]{{1to16}}",
+            "add {a}, 32",
+            "add {b}, 128",
+            "dec {k}",
+            "jnz 2b",
+            "vmovups [{acc}], zmm0", "vmovups [{acc} + 64], zmm1",
+            "vmovups [{acc} + 128], zmm2", "vmovups [{acc} + 192], zmm3",
+            "vmovups [{acc} + 256], zmm4", "vmovups [{acc} + 320], zmm5",
+            "vmovups [{acc} + 384], zmm6", "vmovups [{acc} + 448], zmm7",
+            "vmovups [{acc} + 512], zmm8", "vmovups [{acc} + 576], zmm9",
+            "vmovups [{acc} + 640], zmm10", "vmovups [{acc} + 704], zmm11",
+            "vmovups [{acc} + 768], zmm12", "vmovups [{acc} + 832], zmm13",
+            "vmovups [{acc} + 896], zmm14", "vmovups [{acc} + 960], zmm15",
+            a = inout(reg) a => _,
+            b = inout(reg) b => _,
+            k = inout(reg) kc => _,
+            ahead = in(reg) next_panel,
+            acc = in(reg) acc,
+            out("zmm0") _, out("zmm1") _, out("zmm2") _, out("zmm3") _,
+            out("zmm4") _, out("zmm5") _, out("zmm6") _, out("zmm7") _,
+            out("zmm8") _, out("zmm9") _, out("zmm10") _, out("zmm11") _,
+            out("zmm12") _, out("zmm13") _, out("zmm14") _, out("zmm15") _,
+            out("zmm16") _, out("zmm17") _,
+            options(nostack),
+        );
     }
 }
 
