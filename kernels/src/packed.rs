@@ -25,7 +25,8 @@ use std::ops::Range;
 pub const MR: usize = 8;
 /// Columns of B (and C) per micro-kernel tile: two 16-lane vectors.
 pub const NR: usize = 32;
-/// Steps of the inner dimension per block: an A panel (`KC x MR`) stays in L1.
+/// Steps of the inner dimension per block: a B panel (`KC x NR`, 16 KiB) stays in L1 with an
+/// A panel while the block's A panels pass it.
 pub const KC: usize = 128;
 /// Columns per packed block of B: `KC x NC` floats (1 MiB) stay in L2.
 const NC: usize = 2048;
