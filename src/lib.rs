@@ -3,6 +3,7 @@
 //! A YOLOv2-style single-shot detector on a darknet19 backbone in which each grid cell has k
 //! predictors, each specialised to a distance range by an *anchor distance*. See
 //! `../shared/docs/METHOD.md` for the method and `README.md` for the commands.
+#![warn(missing_docs)]
 
 pub mod anchors;
 pub mod config;

@@ -11,6 +11,7 @@
 //! detector from two threads at once; different detectors are independent.
 //!
 //! The header `include/anchordist.h` is generated from this file by cbindgen.
+#![warn(missing_docs)]
 
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr, CString};

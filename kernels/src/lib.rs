@@ -9,6 +9,7 @@
 //! Conventions: images are NCHW and contiguous; backward kernels *add* their input gradient
 //! into `dx` (so that a tensor consumed twice, as by a route, gathers both contributions), while
 //! forward kernels overwrite their output.
+#![warn(missing_docs)]
 
 pub mod activation;
 pub mod batch_norm;

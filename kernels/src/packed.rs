@@ -6,7 +6,7 @@
 //! products, where A would be packed per call.
 //!
 //! The blocking is the usual one (Goto / BLIS): for every block of [`KC`] steps of the inner
-//! dimension and [`NC`] columns, B is copied into panels of [`NR`] columns (`[panel][k][NR]`,
+//! dimension and `NC` columns, B is copied into panels of [`NR`] columns (`[panel][k][NR]`,
 //! zero-padded) that stay in L2, A into panels of [`MR`] rows (`[panel][k][MR]`), and an
 //! `MR x NR` micro-kernel keeps its tile of C in 16 vector registers for the whole block. A
 //! [`PackedMatrix`] holds A in exactly that layout, block after block, so inference reads

@@ -6,9 +6,13 @@ use std::time::Instant;
 /// The instruction set a peak was measured with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum VectorIsa {
+    /// x86-64 AVX-512F: 16 lanes.
     Avx512,
+    /// x86-64 AVX2 with FMA: 8 lanes.
     Avx2Fma,
+    /// AArch64 NEON: 4 lanes.
     Neon,
+    /// Scalar fused multiply-adds, where none of the above exists.
     Scalar,
 }
 
