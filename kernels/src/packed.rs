@@ -123,6 +123,14 @@ fn pack_a_panel(a: MatView, row0: usize, k0: usize, kc: usize, out: &mut [f32]) 
     }
 }
 
+/// `dst = src` for one panel row of exactly [`NR`] values.
+#[inline(always)]
+fn copy_row(dst: &mut [f32], src: &[f32]) {
+    let dst: &mut [f32; NR] = dst.try_into().expect("a panel row");
+    let src: &[f32; NR] = src.try_into().expect("a panel row");
+    *dst = *src;
+}
+
 /// Copies columns `col0..col0 + NR` of `b`, rows `k0..k0 + kc`, into `out[p * NR + j]`, zero
 /// past the last column.
 fn pack_b_panel(b: MatView, k0: usize, kc: usize, col0: usize, out: &mut [f32]) {
@@ -141,7 +149,11 @@ fn pack_b_panel(b: MatView, k0: usize, kc: usize, col0: usize, out: &mut [f32]) 
     } else {
         for (p, out_p) in out.chunks_exact_mut(NR).enumerate() {
             let start = (k0 + p) * b.ld + col0;
-            out_p[..cols].copy_from_slice(&b.data[start..start + cols]);
+            if cols == NR {
+                copy_row(out_p, &b.data[start..start + NR]);
+            } else {
+                out_p[..cols].copy_from_slice(&b.data[start..start + cols]);
+            }
         }
     }
 }
@@ -245,6 +257,12 @@ fn pack_im2col_panel(
                 let lead = (-first).clamp(0, run.len as isize) as usize;
                 let start = (first + lead as isize) as usize;
                 let inside = (run.len - lead).min(g.width.saturating_sub(start));
+                if inside == NR {
+                    // A whole panel row inside the image (the common case of a wide image): a
+                    // copy of known length, which compiles to a few vector moves, not a call.
+                    copy_row(dst, &row[start..start + NR]);
+                    continue;
+                }
                 dst[..lead].fill(0.0);
                 if inside > 0 {
                     dst[lead..lead + inside].copy_from_slice(&row[start..start + inside]);
