@@ -88,7 +88,7 @@ impl TransformedWeights {
         u
     }
 
-    /// Transforms `weights` anew into this value, reusing its allocations.
+    /// Transforms `weights` anew into this value, reusing its packed matrices' allocations.
     pub fn update(&mut self, weights: &[f32], filters: usize, channels: usize) {
         self.update_with(weights, filters, channels, packed::available());
     }

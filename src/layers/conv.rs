@@ -125,8 +125,15 @@ impl Conv {
         ))
     }
 
-    /// The geometry of `x`, with `y` shaped for the output and `workspace` grown to
-    /// `workspace_len` of it (only on first use of a shape).
+    /// The geometry of `x`, with `y` shaped for the output.
+    fn shape_output(&self, x: &Tensor, y: &mut Tensor) -> Result<ConvGeometry, ShapeError> {
+        let g = self.geometry(x.shape())?;
+        y.resize(self.output_shape(x.shape())?);
+        Ok(g)
+    }
+
+    /// [`Conv::shape_output`], with `workspace` grown to `workspace_len` of the geometry
+    /// (only on first use of a shape).
     fn prepare(
         &self,
         x: &Tensor,
@@ -134,8 +141,7 @@ impl Conv {
         workspace: &mut Vec<f32>,
         workspace_len: impl Fn(&ConvGeometry) -> usize,
     ) -> Result<ConvGeometry, ShapeError> {
-        let g = self.geometry(x.shape())?;
-        y.resize(self.output_shape(x.shape())?);
+        let g = self.shape_output(x, y)?;
         let need = workspace_len(&g);
         if workspace.len() < need {
             workspace.resize(need, 0.0);
@@ -170,8 +176,8 @@ impl Conv {
     }
 
     /// `y = leaky(w * x + bias)` (no leaky ReLU without a slope) with the weights packed
-    /// once by [`PackedMatrix::pack`]; needs [`kernels::packed::available`].
-    #[allow(clippy::too_many_arguments)]
+    /// once by [`PackedMatrix::pack`]; needs [`kernels::packed::available`]. No workspace:
+    /// the column matrix is read from `x` as the product packs it.
     pub(crate) fn forward_packed(
         &self,
         par: Par,
@@ -180,9 +186,8 @@ impl Conv {
         leaky_slope: Option<f32>,
         x: &Tensor,
         y: &mut Tensor,
-        workspace: &mut Vec<f32>,
     ) -> Result<(), ShapeError> {
-        let g = self.prepare(x, y, workspace, |_| 0)?;
+        let g = self.shape_output(x, y)?;
         conv::forward_packed(
             par,
             &g,

@@ -57,7 +57,7 @@ pub enum InferencePath {
 }
 
 /// The copies of the weights that inference makes, one per way of computing.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum WeightCopy {
     Plain,
     Packed,
@@ -146,11 +146,6 @@ impl ConvBlock {
             let (mean, var) = (&bn.running_mean, &bn.running_var);
             fold_into_conv(&mut weights, &mut self.folded_bias, &bn.params(), mean, var);
         }
-        // One copy at a time: a network runs at one input size, where each block takes one path.
-        self.plain_weights = Vec::new();
-        self.packed_weights = PackedMatrix::default();
-        self.winograd_weights = TransformedWeights::default();
-        self.fresh = [false; 3];
         let (f, c) = (self.conv.filters, self.conv.channels);
         match copy {
             WeightCopy::Plain => self.plain_weights = weights,
@@ -160,6 +155,18 @@ impl ConvBlock {
             }
             WeightCopy::Winograd => self.winograd_weights.update(&weights, f, c),
         }
+        // One copy at a time: a network runs at one input size, where each block takes one
+        // path. The refreshed copy keeps its allocation (re-preparing after training steps).
+        if copy != WeightCopy::Plain {
+            self.plain_weights = Vec::new();
+        }
+        if copy != WeightCopy::Packed {
+            self.packed_weights = PackedMatrix::default();
+        }
+        if copy != WeightCopy::Winograd {
+            self.winograd_weights = TransformedWeights::default();
+        }
+        self.fresh = [false; 3];
         self.fresh[copy as usize] = true;
     }
 
@@ -191,7 +198,7 @@ impl ConvBlock {
                     let (w, b) = (&self.packed_weights, Some(self.folded_bias.as_slice()));
                     // The activation is fused into the product's store.
                     let slope = self.activation.leaky_slope();
-                    return self.conv.forward_packed(par, w, b, slope, x, y, workspace);
+                    return self.conv.forward_packed(par, w, b, slope, x, y);
                 }
                 InferencePath::Im2col => {
                     self.prepare(WeightCopy::Plain);
