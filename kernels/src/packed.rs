@@ -11,8 +11,10 @@
 //! `MR x NR` micro-kernel keeps its tile of C in 16 vector registers for the whole block. A
 //! [`PackedMatrix`] holds A in exactly that layout, block after block, so inference reads
 //! its weights as one sequential stream and never copies them. Threads take bands of C
-//! (columns when C is wider than tall, else rows) and pack their own operands; each value
-//! of C is summed in the same order whatever the thread count, so results do not depend on it.
+//! (columns when C is wider than tall, else rows), a few per thread and each to the first
+//! free thread; bands of columns pack their own part of B, bands of rows share one packing of
+//! all of B made first. Each value of C is summed in the same order whatever the thread count
+//! or band, so results do not depend on the thread count.
 
 use crate::gemm::MatView;
 use crate::im2col::ConvGeometry;
@@ -20,6 +22,7 @@ use crate::Par;
 use rayon::prelude::*;
 use std::cell::RefCell;
 use std::ops::Range;
+use std::sync::Mutex;
 
 /// Rows of A (and C) per micro-kernel tile.
 pub const MR: usize = 8;
@@ -34,6 +37,11 @@ const NC: usize = 2048;
 const MC: usize = 256;
 /// Products smaller than this many FLOPs run on one thread.
 const PARALLEL_FLOPS: f64 = 4e6;
+/// Bands of C per thread, at most: the slack that lets a free thread take over a stalled
+/// one's work.
+const BANDS_PER_THREAD: usize = 4;
+/// FLOPs per band, at least, so that a band's work outweighs handing it to a thread.
+const BAND_FLOPS: f64 = 2e6;
 
 /// Whether this CPU runs the micro-kernel (AVX-512F).
 pub fn available() -> bool {
@@ -384,35 +392,85 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
         return;
     }
     let shared = SharedC(c.as_mut_ptr());
-    let threads = if crate::gemm::flops(m, n, k) < PARALLEL_FLOPS {
+    let flops = crate::gemm::flops(m, n, k);
+    let threads = if flops < PARALLEL_FLOPS {
         1
     } else {
         par.degree()
     };
-    let band = |t: usize| -> (Range<usize>, Range<usize>) {
-        if n >= m {
-            let width = n.div_ceil(threads).next_multiple_of(NR);
-            (0..m, (t * width).min(n)..((t + 1) * width).min(n))
-        } else {
-            let height = m.div_ceil(threads).next_multiple_of(MR);
-            ((t * height).min(m)..((t + 1) * height).min(m), 0..n)
-        }
-    };
-    let compute = |t: usize| {
-        let (rows, cols) = band(t);
-        if rows.is_empty() || cols.is_empty() {
-            return;
-        }
-        with_buffers(|buffers| {
-            // SAFETY: `c` holds m x n with leading dimension ldc (checked above), and the
-            // bands of different threads are disjoint, so each value has one writer.
-            unsafe { run_band(a, b, shared, ldc, rows, cols, epilogue, buffers) }
-        });
-    };
+    // SAFETY (all three calls): `c` holds m x n with leading dimension ldc (checked above),
+    // and the bands given to different tasks are disjoint, so each value has one writer.
     if threads < 2 {
-        compute(0);
+        with_buffers(|buffers| unsafe {
+            run_band(
+                a,
+                Source::Pack(b),
+                shared,
+                ldc,
+                0..m,
+                0..n,
+                epilogue,
+                buffers,
+            )
+        });
+        return;
+    }
+    // More bands than threads, taken as threads come free: on a shared machine one core can
+    // stall for milliseconds, and equal halves would make the other wait for it.
+    let bands = (threads * BANDS_PER_THREAD)
+        .min((flops / BAND_FLOPS) as usize)
+        .max(threads);
+    if n >= m {
+        let width = n.div_ceil(bands).next_multiple_of(NR);
+        (0..n.div_ceil(width)).into_par_iter().for_each(|t| {
+            let cols = t * width..((t + 1) * width).min(n);
+            with_buffers(|buffers| unsafe {
+                run_band(
+                    a,
+                    Source::Pack(b),
+                    shared,
+                    ldc,
+                    0..m,
+                    cols,
+                    epilogue,
+                    buffers,
+                )
+            });
+        });
     } else {
-        (0..threads).into_par_iter().for_each(compute);
+        // Bands of rows all read the whole of B: it is packed once, in parallel, for all.
+        let mut packed_b = SharedPacking::take(k * n.next_multiple_of(NR));
+        let panels = n.div_ceil(NR);
+        packed_b
+            .as_mut_slice()
+            .par_chunks_mut(KC * NR * panels)
+            .enumerate()
+            .for_each(|(block, out)| {
+                let (k0, kc) = (block * KC, KC.min(k - block * KC));
+                for (q, out) in out.chunks_exact_mut(kc * NR).enumerate() {
+                    b.pack_panel(k0, kc, q * NR, out);
+                }
+            });
+        let packed_b = packed_b.as_slice();
+        let height = m.div_ceil(bands).next_multiple_of(MR);
+        (0..m.div_ceil(height)).into_par_iter().for_each(|t| {
+            let rows = t * height..((t + 1) * height).min(m);
+            with_buffers(|buffers| unsafe {
+                run_band(
+                    a,
+                    Source::Packed {
+                        data: packed_b,
+                        cols: n,
+                    },
+                    shared,
+                    ldc,
+                    rows,
+                    0..n,
+                    epilogue,
+                    buffers,
+                )
+            });
+        });
     }
 }
 
@@ -420,6 +478,70 @@ fn finish(v: f32, epilogue: Epilogue) -> f32 {
     match epilogue.leaky_slope {
         Some(slope) if v <= 0.0 => v * slope,
         _ => v,
+    }
+}
+
+/// Where a band's B panels come from.
+#[derive(Clone, Copy)]
+enum Source<'a> {
+    /// Packed by the band itself, block by block, into its thread's buffer.
+    Pack(Rhs<'a>),
+    /// All of B packed beforehand: for each block of [`KC`] rows, its panels one after
+    /// another, as [`Rhs::pack_panel`] writes them.
+    Packed { data: &'a [f32], cols: usize },
+}
+
+impl Source<'_> {
+    fn cols(&self) -> usize {
+        match self {
+            Source::Pack(b) => b.cols(),
+            Source::Packed { cols, .. } => *cols,
+        }
+    }
+}
+
+/// Buffers for a B packed once for every band, kept between products so that the steady
+/// state allocates nothing; one per product running at the time.
+static SHARED_PACKINGS: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+
+/// A buffer taken from [`SHARED_PACKINGS`] and given back when dropped.
+struct SharedPacking {
+    storage: Vec<f32>,
+    len: usize,
+}
+
+impl SharedPacking {
+    fn take(len: usize) -> Self {
+        let pool = SHARED_PACKINGS.lock();
+        let mut storage = pool
+            .unwrap_or_else(|e| e.into_inner())
+            .pop()
+            .unwrap_or_default();
+        if storage.len() < len + LINE {
+            storage.resize(len + LINE, 0.0);
+        }
+        Self { storage, len }
+    }
+
+    fn skip(&self) -> usize {
+        self.storage.as_ptr().align_offset(LINE * 4).min(LINE)
+    }
+
+    fn as_slice(&self) -> &[f32] {
+        &self.storage[self.skip()..][..self.len]
+    }
+
+    fn as_mut_slice(&mut self) -> &mut [f32] {
+        let skip = self.skip();
+        &mut self.storage[skip..][..self.len]
+    }
+}
+
+impl Drop for SharedPacking {
+    fn drop(&mut self) {
+        let storage = std::mem::take(&mut self.storage);
+        let pool = SHARED_PACKINGS.lock();
+        pool.unwrap_or_else(|e| e.into_inner()).push(storage);
     }
 }
 
@@ -431,7 +553,7 @@ fn finish(v: f32, epilogue: Epilogue) -> f32 {
 #[allow(clippy::too_many_arguments)]
 unsafe fn run_band(
     a: Lhs,
-    b: Rhs,
+    b: Source,
     c: SharedC,
     ldc: usize,
     rows: Range<usize>,
@@ -439,7 +561,7 @@ unsafe fn run_band(
     epilogue: Epilogue,
     buffers: &mut Buffers,
 ) {
-    let k = a.cols();
+    let (k, b_cols) = (a.cols(), b.cols());
     let (packed_a, packed_b) = buffers.split();
     for k0 in (0..k).step_by(KC) {
         let kc = KC.min(k - k0);
@@ -454,12 +576,19 @@ unsafe fn run_band(
         };
         for n0 in cols.clone().step_by(NC) {
             let nc = NC.min(cols.end - n0);
-            for (q, out) in packed_b[..nc.div_ceil(NR) * kc * NR]
-                .chunks_exact_mut(kc * NR)
-                .enumerate()
-            {
-                b.pack_panel(k0, kc, n0 + q * NR, out);
-            }
+            let b_block: &[f32] = match b {
+                Source::Pack(b) => {
+                    let block = &mut packed_b[..nc.div_ceil(NR) * kc * NR];
+                    for (q, out) in block.chunks_exact_mut(kc * NR).enumerate() {
+                        b.pack_panel(k0, kc, n0 + q * NR, out);
+                    }
+                    block
+                }
+                Source::Packed { data: all, .. } => {
+                    let start = k0 * b_cols.next_multiple_of(NR) + n0 / NR * kc * NR;
+                    &all[start..start + nc.div_ceil(NR) * kc * NR]
+                }
+            };
             for m0 in rows.clone().step_by(MC) {
                 let mc = MC.min(rows.end - m0);
                 if let Lhs::View(a) = a {
@@ -473,7 +602,7 @@ unsafe fn run_band(
                 // Each B panel stays in L1 while the A panels of the block pass it.
                 for q in 0..nc.div_ceil(NR) {
                     let col0 = n0 + q * NR;
-                    let b_panel = &packed_b[q * kc * NR..(q + 1) * kc * NR];
+                    let b_panel = &b_block[q * kc * NR..(q + 1) * kc * NR];
                     for r in 0..mc.div_ceil(MR) {
                         let row0 = m0 + r * MR;
                         let a_panel = match a {
@@ -814,6 +943,8 @@ mod tests {
             (3, NC + NR + 5, 2 * KC + 7),
             (MC * 2 + 1, 2 * NC + 1, 5),
             (1, 1, KC * 3),
+            // Taller than wide and large enough for threads: bands of rows sharing one B.
+            (2 * MC + MR + 3, 2 * NR + 5, 2 * KC + 7),
         ] {
             check(m, n, k, false, false, false, true, true, 5);
             check(m, n, k, true, true, true, false, false, 6);
@@ -825,23 +956,66 @@ mod tests {
         if skip() {
             return;
         }
-        let (m, n, k) = (200, 300, 600);
-        let a = random(m * k, 1);
-        let b = random(k * n, 2);
-        let mut outputs = Vec::new();
-        for par in [Par::Seq, Par::rayon(2), Par::rayon(3)] {
-            let mut c = vec![0.0; m * n];
-            gemm(
-                par,
-                MatView::dense(&a, m, k),
-                MatView::dense(&b, k, n),
-                &mut c,
-                n,
-                Epilogue::plain(false),
-            );
-            outputs.push(c);
+        // Wider than tall (bands of columns) and taller than wide (bands of rows).
+        for (m, n, k) in [(200, 300, 600), (600, 70, 300)] {
+            let a = random(m * k, 1);
+            let b = random(k * n, 2);
+            let mut outputs = Vec::new();
+            for par in [Par::Seq, Par::rayon(2), Par::rayon(3)] {
+                let mut c = vec![0.0; m * n];
+                gemm(
+                    par,
+                    MatView::dense(&a, m, k),
+                    MatView::dense(&b, k, n),
+                    &mut c,
+                    n,
+                    Epilogue::plain(false),
+                );
+                outputs.push(c);
+            }
+            assert!(outputs.windows(2).all(|w| w[0] == w[1]), "m{m} n{n} k{k}");
         }
-        assert!(outputs.windows(2).all(|w| w[0] == w[1]));
+    }
+
+    #[test]
+    fn threaded_im2col_operand_matches_the_reference() {
+        if skip() {
+            return;
+        }
+        // A deep layer on a small image (bands of rows reading one shared packing of B) and a
+        // shallow one on a wide image (bands of columns each packing their own), both over
+        // the thread threshold, with a column count that is no multiple of NR.
+        for (channels, height, width, filters) in [(300, 5, 7, 600), (16, 23, 97, 24)] {
+            let g = ConvGeometry {
+                channels,
+                height,
+                width,
+                kernel: 3,
+                stride: 1,
+                pad: 1,
+            };
+            let (k, n) = (g.col_rows(), g.col_cols());
+            let image = random(g.input_len(), 7);
+            let mut col = vec![0.0; k * n];
+            crate::im2col::reference::im2col(&image, &g, &mut col);
+            let a = random(filters * k, 8);
+            let mut want = vec![0.0; filters * n];
+            reference::gemm(filters, n, k, &a, &col, &mut want, false);
+            let packed = PackedMatrix::pack(MatView::dense(&a, filters, k));
+            let mut outputs = Vec::new();
+            for par in [Par::Seq, Par::rayon(2), Par::rayon(3)] {
+                let mut got = vec![f32::NAN; filters * n];
+                let b = Rhs::Im2col {
+                    image: &image,
+                    geometry: &g,
+                };
+                gemm_packed(par, &packed, b, &mut got, n, Epilogue::plain(false));
+                let tol = 1e-5 * (k as f32).sqrt();
+                assert!(max_rel_err(&got, &want) < tol, "{g:?} {par:?}");
+                outputs.push(got);
+            }
+            assert!(outputs.windows(2).all(|w| w[0] == w[1]), "{g:?}");
+        }
     }
 
     proptest! {

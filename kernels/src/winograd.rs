@@ -113,17 +113,17 @@ impl TransformedWeights {
         }
     }
 
-    /// `m = u[ξ] v` (`filters x channels` by `channels x tiles`).
-    fn multiply(&self, par: Par, xi: usize, v: MatView, m: &mut [f32], ldm: usize) {
+    /// `m = u[ξ] v` (`filters x channels` by `channels x tiles`), on this thread.
+    fn multiply(&self, xi: usize, v: MatView, m: &mut [f32], ldm: usize) {
         match self.packed.get(xi) {
             Some(u_xi) => {
-                packed::gemm_packed(par, u_xi, Rhs::View(v), m, ldm, Epilogue::plain(false))
+                packed::gemm_packed(Par::Seq, u_xi, Rhs::View(v), m, ldm, Epilogue::plain(false))
             }
             None => {
                 let plane = self.filters * self.channels;
                 let u_xi = &self.plain[xi * plane..(xi + 1) * plane];
                 let u_xi = MatView::dense(u_xi, self.filters, self.channels);
-                gemm(par, u_xi, v, m, ldm, false);
+                gemm(Par::Seq, u_xi, v, m, ldm, false);
             }
         }
     }
@@ -227,8 +227,8 @@ fn transform_output(
 /// `y = w * x + bias` for `batch` images, with `u` the [`TransformedWeights`] of `w`. `x`:
 /// `[batch][g.channels][g.height][g.width]`; `y`: `[batch][filters][g.height][g.width]`;
 /// `workspace`: at least [`workspace_len`]. Transforms run in parallel over channels and
-/// filters, each of the 16 products as one [`gemm`] split over bands of filters, so the result
-/// is deterministic for a thread count.
+/// filters and the 16 products in parallel with each other, each on one thread, so the result
+/// does not depend on the thread count.
 #[allow(clippy::too_many_arguments)]
 pub fn forward(
     par: Par,
@@ -278,9 +278,19 @@ pub fn forward(
                 v.chunks_mut(16 * count).enumerate().for_each(input);
             }
             // m[ξ][filter][tile] = u[ξ] (filters x channels) v[.][ξ][.] (channels x tiles).
-            for (xi, m_xi) in m.chunks_mut(filters * count).enumerate() {
+            // With threads, the 16 products are 16 tasks, one thread each: a free thread takes
+            // the next, and there is no wait for all threads within each product.
+            let v = &*v;
+            let multiply = |(xi, m_xi): (usize, &mut [f32])| {
                 let v_xi = MatView::row_major(&v[xi * count..], c, count, 16 * count);
-                u.multiply(par, xi, v_xi, m_xi, count);
+                u.multiply(xi, v_xi, m_xi, count);
+            };
+            if parallel {
+                m.par_chunks_mut(filters * count)
+                    .enumerate()
+                    .for_each(multiply);
+            } else {
+                m.chunks_mut(filters * count).enumerate().for_each(multiply);
             }
             let m = &*m;
             let output = |(f, y_f): (usize, &mut [f32])| {
