@@ -221,18 +221,30 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Median time of `work`, after one warm-up call, over at least 3 calls and `seconds`.
-fn median_time(seconds: f64, mut work: impl FnMut()) -> Duration {
-    work();
-    let mut times = Vec::new();
-    let start = Instant::now();
-    while times.len() < 3 || (start.elapsed().as_secs_f64() < seconds && times.len() < 1000) {
-        let t = Instant::now();
+/// Median times of `works`, after one warm-up call each, called in turn (one of each per
+/// round) for at least 3 rounds and `seconds` per work: on a shared machine a slow spell then
+/// falls on all of them alike, so that their ratios hold even when their times do not.
+fn median_times(seconds: f64, works: &mut [&mut dyn FnMut()]) -> Vec<Duration> {
+    for work in works.iter_mut() {
         work();
-        times.push(t.elapsed());
     }
-    times.sort();
-    times[times.len() / 2]
+    let mut times = vec![Vec::new(); works.len()];
+    let start = Instant::now();
+    let budget = seconds * works.len() as f64;
+    while times[0].len() < 3 || (start.elapsed().as_secs_f64() < budget && times[0].len() < 1000) {
+        for (work, times) in works.iter_mut().zip(&mut times) {
+            let t = Instant::now();
+            work();
+            times.push(t.elapsed());
+        }
+    }
+    times
+        .into_iter()
+        .map(|mut t| {
+            t.sort();
+            t[t.len() / 2]
+        })
+        .collect()
 }
 
 fn pseudo_random(len: usize, seed: u32) -> Vec<f32> {
@@ -269,7 +281,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         layers.len()
     );
     println!(
-        "GEMM and fwd: inference's path ({}); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im)",
+        "GEMM and fwd: inference's path ({}); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im); each row's works timed in turn, round after round, so that its ratios hold on a shared machine",
         if packed::available() {
             "our kernel with the weights packed once, fwd reading the column matrix from the image"
         } else {
@@ -289,72 +301,84 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         let w = pseudo_random(m * k, 2);
         let col = pseudo_random(k * n, 3);
         let dy = pseudo_random(m * n, 4);
-        let mut y = vec![0.0; m * n];
-        let mut workspace = vec![0.0; conv::workspace_len(g)];
+        let (mut y_gemm, mut y_fwd, mut y_winograd) =
+            (vec![0.0; m * n], vec![0.0; m * n], vec![0.0; m * n]);
+        let (mut dx, mut dw) = (vec![0.0; x.len()], vec![0.0; w.len()]);
+        let mut fwd_workspace = vec![0.0; conv::workspace_len(g)];
+        let mut bwd_workspace = fwd_workspace.clone();
         let flops = gemm::flops(m, n, k);
         // Inference's product and forward: weights packed once where our kernel runs.
         let packed_w = packed::available().then(|| PackedMatrix::pack(MatView::dense(&w, m, k)));
-        let t_gemm = threads.install(|| {
-            median_time(args.seconds, || match &packed_w {
-                Some(pw) => {
-                    let b = packed::Rhs::View(MatView::dense(&col, k, n));
-                    packed::gemm_packed(par, pw, b, &mut y, n, packed::Epilogue::plain(false))
-                }
-                None => gemm::gemm(
-                    par,
-                    MatView::dense(&w, m, k),
-                    MatView::dense(&col, k, n),
-                    &mut y,
-                    n,
-                    false,
-                ),
-            })
+        let winograd_u =
+            winograd::applies(g).then(|| winograd::TransformedWeights::new(&w, m, g.channels));
+        let mut winograd_workspace = vec![0.0; winograd::workspace_len(g, m)];
+        let mut gemm_alone = || match &packed_w {
+            Some(pw) => {
+                let b = packed::Rhs::View(MatView::dense(&col, k, n));
+                packed::gemm_packed(par, pw, b, &mut y_gemm, n, packed::Epilogue::plain(false))
+            }
+            None => gemm::gemm(
+                par,
+                MatView::dense(&w, m, k),
+                MatView::dense(&col, k, n),
+                &mut y_gemm,
+                n,
+                false,
+            ),
+        };
+        let mut forward = || match &packed_w {
+            Some(pw) => conv::forward_packed(par, g, 1, pw, None, None, &x, &mut y_fwd),
+            None => conv::forward(par, g, 1, m, &x, &w, None, &mut y_fwd, &mut fwd_workspace),
+        };
+        let mut winograd_forward = || {
+            if let Some(u) = &winograd_u {
+                let ws = &mut winograd_workspace;
+                winograd::forward(par, g, 1, m, &x, u, None, &mut y_winograd, ws)
+            }
+        };
+        let mut backward = || {
+            conv::backward(
+                par,
+                g,
+                1,
+                m,
+                &x,
+                &w,
+                &dy,
+                Some(&mut dx),
+                &mut dw,
+                None,
+                &mut bwd_workspace,
+            )
+        };
+        let times = threads.install(|| {
+            median_times(
+                args.seconds,
+                &mut [
+                    &mut gemm_alone,
+                    &mut forward,
+                    &mut winograd_forward,
+                    &mut backward,
+                ],
+            )
         });
-        let t_fwd = threads.install(|| {
-            median_time(args.seconds, || match &packed_w {
-                Some(pw) => conv::forward_packed(par, g, 1, pw, None, None, &x, &mut y),
-                None => conv::forward(par, g, 1, m, &x, &w, None, &mut y, &mut workspace),
-            })
-        });
+        let [t_gemm, t_fwd, t_winograd, t_bwd] = times[..] else {
+            unreachable!("four works timed")
+        };
         // Winograd F(2x2, 3x3) where it applies: its time over im2col's, and its largest
-        // relative difference from the im2col output just computed.
-        let winograd_columns = if winograd::applies(g) {
-            let u = winograd::TransformedWeights::new(&w, m, g.channels);
-            let mut ws = vec![0.0; winograd::workspace_len(g, m)];
-            let mut y_w = vec![0.0; m * n];
-            let t = threads.install(|| {
-                median_time(args.seconds, || {
-                    winograd::forward(par, g, 1, m, &x, &u, None, &mut y_w, &mut ws)
-                })
-            });
-            let scale = y.iter().fold(0.0f32, |a, v| a.max(v.abs())).max(1e-30);
-            let err = y_w
+        // relative difference from the im2col output.
+        let winograd_columns = if winograd_u.is_some() {
+            let scale = y_fwd.iter().fold(0.0f32, |a, v| a.max(v.abs())).max(1e-30);
+            let err = y_winograd
                 .iter()
-                .zip(&y)
+                .zip(&y_fwd)
                 .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
                 / scale;
-            format!("{:.2} | {err:.1e}", t.as_secs_f64() / t_fwd.as_secs_f64())
+            let ratio = t_winograd.as_secs_f64() / t_fwd.as_secs_f64();
+            format!("{ratio:.2} | {err:.1e}")
         } else {
             "- | -".to_string()
         };
-        let (mut dx, mut dw) = (vec![0.0; x.len()], vec![0.0; w.len()]);
-        let t_bwd = threads.install(|| {
-            median_time(args.seconds, || {
-                conv::backward(
-                    par,
-                    g,
-                    1,
-                    m,
-                    &x,
-                    &w,
-                    &dy,
-                    Some(&mut dx),
-                    &mut dw,
-                    None,
-                    &mut workspace,
-                )
-            })
-        });
         totals[0] += t_gemm.as_secs_f64();
         totals[1] += t_fwd.as_secs_f64();
         totals[2] += t_bwd.as_secs_f64();
@@ -382,6 +406,8 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         totals[1] / totals[0],
         totals[2] * 1e3
     );
+    let (_, peak_after) = kernels::peak::fma_peak_gflops(threads.count());
+    println!("fp32 FMA peak measured again after the table: {peak_after:.0} GFLOP/s");
     // The same network at 640x192 (the kit's other GEMM table): bigger N at the deep layers.
     let wide = [1, 3, 192, 640];
     println!();
@@ -403,20 +429,19 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         );
         let b = MatView::dense(&col, k, n);
         let rate = |t: Duration| gemm::flops(m, n, k) / t.as_secs_f64() / 1e9;
-        let faer = rate(threads.install(|| {
-            median_time(args.seconds, || {
-                gemm::gemm(par, MatView::dense(&w, m, k), b, &mut y, n, false)
-            })
-        }));
-        let ours = packed::available().then(|| {
-            let pw = PackedMatrix::pack(MatView::dense(&w, m, k));
-            let epilogue = packed::Epilogue::plain(false);
-            rate(threads.install(|| {
-                median_time(args.seconds, || {
-                    packed::gemm_packed(par, &pw, packed::Rhs::View(b), &mut y, n, epilogue)
-                })
-            }))
-        });
+        let mut y_ours = y.clone();
+        let packed_w = packed::available().then(|| PackedMatrix::pack(MatView::dense(&w, m, k)));
+        let mut faer_gemm = || gemm::gemm(par, MatView::dense(&w, m, k), b, &mut y, n, false);
+        let mut our_gemm = || {
+            if let Some(pw) = &packed_w {
+                let epilogue = packed::Epilogue::plain(false);
+                packed::gemm_packed(par, pw, packed::Rhs::View(b), &mut y_ours, n, epilogue)
+            }
+        };
+        let times =
+            threads.install(|| median_times(args.seconds, &mut [&mut faer_gemm, &mut our_gemm]));
+        let faer = rate(times[0]);
+        let ours = packed_w.is_some().then(|| rate(times[1]));
         let ours = match ours {
             Some(r) => format!("{r:.0} | {:.0}% | {:.2}", 100.0 * r / peak, r / faer),
             None => "- | - | -".to_string(),
