@@ -125,9 +125,36 @@ pub fn forward_packed(
     }
 }
 
+/// Columns, at least, that backward's products take at once: the column matrices of as many
+/// images as reach it side by side. Deep layers of a small image have few columns each (52
+/// at 416x128), and one product per image would then pass the whole weight gradient through
+/// memory once per image for a short inner dimension.
+pub const BACKWARD_COLUMNS: usize = 384;
+
+/// Images that one backward product takes: one where an image has [`BACKWARD_COLUMNS`]
+/// columns or more.
+fn backward_group(g: &ConvGeometry, batch: usize) -> usize {
+    BACKWARD_COLUMNS
+        .div_ceil(g.col_cols().max(1))
+        .clamp(1, batch.max(1))
+}
+
+/// Length of the workspace [`backward`] needs for `batch` images and `filters` filters:
+/// [`workspace_len`] when it takes one image at a time, else room for a group's column
+/// matrices and output gradients side by side and one image's column matrix.
+pub fn backward_workspace_len(g: &ConvGeometry, batch: usize, filters: usize) -> usize {
+    let group = backward_group(g, batch);
+    if group == 1 {
+        workspace_len(g)
+    } else {
+        (g.col_rows() + filters) * group * g.col_cols() + g.col_len()
+    }
+}
+
 /// Gradients of [`forward`]: adds into `dw` (and `db`, and `dx` when given) from `dy`.
-/// Needs the forward's input `x`; recomputes its column matrix per image rather than keeping
-/// one per image, so that training memory does not grow by `kernel^2` times the activations.
+/// Needs the forward's input `x`; recomputes the column matrices rather than keeping one per
+/// image, so that training memory does not grow by `kernel^2` times the activations. `col`:
+/// at least [`backward_workspace_len`].
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
     par: Par,
@@ -142,14 +169,10 @@ pub fn backward(
     db: Option<&mut [f32]>,
     col: &mut [f32],
 ) {
-    check_lengths(
-        g,
-        batch,
-        filters,
-        x.len(),
-        weights.len(),
-        dy.len(),
-        Some(col.len()),
+    check_lengths(g, batch, filters, x.len(), weights.len(), dy.len(), None);
+    debug_assert!(
+        col.len() >= backward_workspace_len(g, batch, filters),
+        "workspace length"
     );
     let (k, n) = (g.col_rows(), g.col_cols());
     let w = MatView::dense(weights, filters, k);
@@ -159,6 +182,15 @@ pub fn backward(
                 *d += row.iter().sum::<f32>();
             }
         }
+    }
+    let group = backward_group(g, batch);
+    if group > 1 {
+        for first in (0..batch).step_by(group) {
+            let images = first..(first + group).min(batch);
+            let dx = dx.as_deref_mut();
+            backward_group_of_images(par, g, filters, images, x, w, dy, dx, dw, col);
+        }
+        return;
     }
     for (b, dy_b) in dy.chunks(filters * n).enumerate() {
         let x_b = &x[b * g.input_len()..(b + 1) * g.input_len()];
@@ -182,6 +214,64 @@ pub fn backward(
                 g,
                 &mut dx[b * g.input_len()..(b + 1) * g.input_len()],
             );
+        }
+    }
+}
+
+/// [`backward`]'s products for the images `images` at once: their column matrices side by
+/// side (`k x images * n`) and their output gradients likewise (`filters x images * n`).
+#[allow(clippy::too_many_arguments)]
+fn backward_group_of_images(
+    par: Par,
+    g: &ConvGeometry,
+    filters: usize,
+    images: std::ops::Range<usize>,
+    x: &[f32],
+    w: MatView,
+    dy: &[f32],
+    dx: Option<&mut [f32]>,
+    dw: &mut [f32],
+    workspace: &mut [f32],
+) {
+    let (k, n, input_len) = (g.col_rows(), g.col_cols(), g.input_len());
+    let wide = images.len() * n;
+    let (cols, rest) = workspace.split_at_mut(k * wide);
+    let (dys, rest) = rest.split_at_mut(filters * wide);
+    let one = &mut rest[..k * n];
+    for (j, b) in images.clone().enumerate() {
+        let x_b = &x[b * input_len..(b + 1) * input_len];
+        let col_b: &[f32] = if g.is_pointwise() {
+            x_b
+        } else {
+            im2col(par, x_b, g, one);
+            one
+        };
+        for (dst, src) in cols.chunks_exact_mut(wide).zip(col_b.chunks_exact(n)) {
+            dst[j * n..(j + 1) * n].copy_from_slice(src);
+        }
+        let dy_b = &dy[b * filters * n..(b + 1) * filters * n];
+        for (dst, src) in dys.chunks_exact_mut(wide).zip(dy_b.chunks_exact(n)) {
+            dst[j * n..(j + 1) * n].copy_from_slice(src);
+        }
+    }
+    let dys_m = MatView::dense(dys, filters, wide);
+    gemm(par, dys_m, MatView::dense(cols, k, wide).t(), dw, k, true);
+    let Some(dx) = dx else { return };
+    // The column matrices are spent: their gradients take their place.
+    gemm(par, w.t(), dys_m, cols, wide, false);
+    for (j, b) in images.enumerate() {
+        let dx_b = &mut dx[b * input_len..(b + 1) * input_len];
+        if g.is_pointwise() {
+            for (dst, src) in dx_b.chunks_exact_mut(n).zip(cols.chunks_exact(wide)) {
+                for (d, s) in dst.iter_mut().zip(&src[j * n..(j + 1) * n]) {
+                    *d += s;
+                }
+            }
+        } else {
+            for (dst, src) in one.chunks_exact_mut(n).zip(cols.chunks_exact(wide)) {
+                dst.copy_from_slice(&src[j * n..(j + 1) * n]);
+            }
+            col2im(par, one, g, dx_b);
         }
     }
 }
@@ -332,6 +422,7 @@ mod tests {
                 .max(1.0);
         for par in pars() {
             let mut col = vec![f32::NAN; workspace_len(&g)];
+            let mut bwd_col = vec![f32::NAN; backward_workspace_len(&g, batch, filters)];
             let mut y = vec![f32::NAN; dy.len()];
             forward(
                 par,
@@ -409,7 +500,7 @@ mod tests {
                 Some(&mut dx),
                 &mut dw,
                 Some(&mut db),
-                &mut col,
+                &mut bwd_col,
             );
             assert!(
                 max_rel_err(&dx, &dx_ref) < tol,
@@ -427,6 +518,25 @@ mod tests {
         #[test]
         fn conv_matches_reference((g, batch, filters) in geometry(), seed in any::<u64>()) {
             check(g, batch, filters, seed);
+        }
+    }
+
+    #[test]
+    fn backward_groups_small_images_and_takes_large_ones_alone() {
+        // 100 columns: groups of 4 images and a last group of 1 out of 5, for 3x3 and 1x1;
+        // 480 columns: one image per product even in a batch.
+        for (height, width, batch, kernel) in [(10, 10, 5, 3), (10, 10, 5, 1), (20, 24, 2, 3)] {
+            let g = ConvGeometry {
+                channels: 3,
+                height,
+                width,
+                kernel,
+                stride: 1,
+                pad: kernel / 2,
+            };
+            let expected_group = if g.col_cols() == 100 { 4 } else { 1 };
+            assert_eq!(backward_group(&g, batch), expected_group, "{g:?}");
+            check(g, batch, 5, 11);
         }
     }
 

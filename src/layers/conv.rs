@@ -113,7 +113,9 @@ impl Conv {
 
     /// The workspace [`Conv::forward`] and [`Conv::backward`] need, in values.
     pub fn workspace_len(&self, input: Shape) -> Result<usize, ShapeError> {
-        Ok(conv::workspace_len(&self.geometry(input)?))
+        let g = self.geometry(input)?;
+        let backward = conv::backward_workspace_len(&g, input[0], self.filters);
+        Ok(conv::workspace_len(&g).max(backward))
     }
 
     /// FLOPs of one forward (two per multiply-add).
@@ -261,7 +263,7 @@ impl Conv {
             }
             None => None,
         };
-        let need = conv::workspace_len(&g);
+        let need = conv::backward_workspace_len(&g, x.n(), self.filters);
         if workspace.len() < need {
             workspace.resize(need, 0.0);
         }
