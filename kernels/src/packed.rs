@@ -39,7 +39,7 @@ const MC: usize = 256;
 const PARALLEL_FLOPS: f64 = 4e6;
 /// Bands of C per thread, at most: the slack that lets a free thread take over a stalled
 /// one's work.
-const BANDS_PER_THREAD: usize = 4;
+const BANDS_PER_THREAD: usize = 8;
 /// FLOPs per band, at least, so that a band's work outweighs handing it to a thread.
 const BAND_FLOPS: f64 = 2e6;
 
