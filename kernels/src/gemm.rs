@@ -113,15 +113,45 @@ impl<'a> MatView<'a> {
 
 /// Products smaller than this many FLOPs run on one thread: splitting them costs more than
 /// it saves.
-const PARALLEL_FLOPS: f64 = 4e6;
+pub(crate) const PARALLEL_FLOPS: f64 = 4e6;
+/// Bands of C per thread, at most: the slack that lets a free thread take over a stalled
+/// one's work.
+const BANDS_PER_THREAD: usize = 8;
+/// FLOPs per band, at least, so that a band's work outweighs handing it to a thread.
+const BAND_FLOPS: f64 = 2e6;
+
+/// How many bands a product of `flops` splits into on `threads` threads: more than threads,
+/// taken as threads come free, since on a shared machine one core can stall for
+/// milliseconds and equal halves would make the other wait for it.
+pub(crate) fn band_count(threads: usize, flops: f64) -> usize {
+    (threads * BANDS_PER_THREAD)
+        .min((flops / BAND_FLOPS) as usize)
+        .max(threads)
+}
+
+/// C's base pointer, shared by the tasks that each write their own band of it.
+#[derive(Clone, Copy)]
+pub(crate) struct SharedC(pub(crate) *mut f32);
+// SAFETY: the bands that tasks write through it are disjoint (each user says why).
+unsafe impl Send for SharedC {}
+unsafe impl Sync for SharedC {}
+
+impl SharedC {
+    /// The value `offset` places past C's start (a method, so that closures capture the
+    /// whole `Send` wrapper rather than its raw pointer).
+    pub(crate) fn at(self, offset: usize) -> *mut f32 {
+        self.0.wrapping_add(offset)
+    }
+}
 
 /// `C (m x n, row-major, leading dimension ldc) = A B`, or `+= A B` when `accumulate`,
 /// through faer's product (inference's convolutions take [`crate::packed`] instead, with
 /// their weights packed once).
 ///
-/// With a parallel setting, C is split into one band of rows per thread, each computed by a
-/// sequential faer product inside the caller's rayon pool. Every value of C is then summed
-/// in one order whatever the thread count's schedule (deterministic), and, unlike faer's own
+/// With a parallel setting, C is split into bands of rows (or of columns, when C is wider
+/// than tall), a few per thread, each computed by a sequential faer product inside the
+/// caller's rayon pool by whichever thread is free. Every value of C is then summed in one
+/// order whatever the schedule (deterministic for a thread count), and, unlike faer's own
 /// parallel product, nothing is allocated per call.
 pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
     let (m, k, n) = (a.rows(), a.cols(), b.cols());
@@ -129,20 +159,30 @@ pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumul
         return;
     }
     let threads = par.degree();
-    if threads < 2 || m < 2 || flops(m, n, k) < PARALLEL_FLOPS {
-        gemm_sequential(a, b, c, ldc, accumulate);
+    let c = SharedC(c.as_mut_ptr());
+    if threads < 2 || flops(m, n, k) < PARALLEL_FLOPS {
+        // SAFETY: C holds m x n with leading dimension ldc (checked above).
+        unsafe { gemm_sequential(a, b, c.0, ldc, accumulate) };
         return;
     }
-    // Bands of a multiple of 4 rows keep faer's micro-kernel tiles whole.
-    let band = m.div_ceil(threads).next_multiple_of(4);
-    let c = &mut c[..(m - 1) * ldc + n];
-    c.par_chunks_mut(band * ldc)
-        .enumerate()
-        .for_each(|(t, c_band)| {
-            let first = t * band;
-            let rows = band.min(m - first);
-            gemm_sequential(a.row_band(first, rows), b, c_band, ldc, accumulate);
+    let bands = band_count(threads, flops(m, n, k));
+    // Bands of a multiple of 4 rows or 16 columns keep faer's micro-kernel tiles whole.
+    // SAFETY (both): each band is a part of C (checked above) that no other band touches.
+    if m >= n {
+        let height = m.div_ceil(bands).next_multiple_of(4);
+        (0..m.div_ceil(height)).into_par_iter().for_each(|t| {
+            let (first, rows) = (t * height, height.min(m - t * height));
+            let a = a.row_band(first, rows);
+            unsafe { gemm_sequential(a, b, c.at(first * ldc), ldc, accumulate) };
         });
+    } else {
+        let width = n.div_ceil(bands).next_multiple_of(16);
+        (0..n.div_ceil(width)).into_par_iter().for_each(|t| {
+            let (first, cols) = (t * width, width.min(n - t * width));
+            let b = b.t().row_band(first, cols).t();
+            unsafe { gemm_sequential(a, b, c.at(first), ldc, accumulate) };
+        });
+    }
 }
 
 /// Panics unless an `m x k` by `b_rows x n` product fits a C of `c_len` values with leading
@@ -179,14 +219,22 @@ pub fn warm_up_thread() {
     let a = vec![0.0f32; SIDE * SIDE];
     let mut c = vec![0.0f32; SIDE * SIDE];
     let view = MatView::dense(&a, SIDE, SIDE);
-    gemm_sequential(view, view, &mut c, SIDE, false);
+    // SAFETY: c holds SIDE x SIDE.
+    unsafe { gemm_sequential(view, view, c.as_mut_ptr(), SIDE, false) };
 }
 
-fn gemm_sequential(a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate: bool) {
+/// One faer product on the calling thread.
+///
+/// # Safety
+/// `c` points at an `m x n` C with leading dimension `ldc` that nobody else touches meanwhile.
+unsafe fn gemm_sequential(a: MatView, b: MatView, c: *mut f32, ldc: usize, accumulate: bool) {
     let (m, k, n) = (a.rows(), a.cols(), b.cols());
     if k == 0 {
         if !accumulate {
-            c.chunks_mut(ldc).take(m).for_each(|row| row[..n].fill(0.0));
+            for i in 0..m {
+                // SAFETY: row i of C, as the caller promises.
+                unsafe { std::slice::from_raw_parts_mut(c.add(i * ldc), n) }.fill(0.0);
+            }
         }
         return;
     }
@@ -194,7 +242,8 @@ fn gemm_sequential(a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumulate
     // row-major, e.g. for 1x5x1 or 47x49x63 products; with a column-major destination it is
     // right on every shape we tried. So compute C^T = B^T A^T, whose column-major layout is
     // exactly C's row-major one.
-    let c_transposed = MatMut::from_column_major_slice_with_stride_mut(c, n, m, ldc);
+    // SAFETY: n x m column-major with column stride ldc is C's row-major m x n, ours alone.
+    let c_transposed = unsafe { MatMut::from_raw_parts_mut(c, n, m, 1, ldc as isize) };
     let beta = if accumulate {
         Accum::Add
     } else {
@@ -311,6 +360,9 @@ mod tests {
             (49, 31, 65),
             (97, 129, 257),
             (1, 1000, 3),
+            // Over the thread threshold: bands of rows, and of columns (no multiple of 16).
+            (301, 67, 211),
+            (37, 1001, 129),
         ] {
             check(m, n, k, false, false, false, 7);
             check(m, n, k, true, true, true, 8);

@@ -16,7 +16,7 @@
 //! all of B made first. Each value of C is summed in the same order whatever the thread count
 //! or band, so results do not depend on the thread count.
 
-use crate::gemm::MatView;
+use crate::gemm::{band_count, MatView, SharedC, PARALLEL_FLOPS};
 use crate::im2col::ConvGeometry;
 use crate::Par;
 use rayon::prelude::*;
@@ -35,13 +35,6 @@ pub const KC: usize = 128;
 const NC: usize = 2048;
 /// Rows per packed block of A when A is packed on the fly: `MC x KC` floats (128 KiB).
 const MC: usize = 256;
-/// Products smaller than this many FLOPs run on one thread.
-const PARALLEL_FLOPS: f64 = 4e6;
-/// Bands of C per thread, at most: the slack that lets a free thread take over a stalled
-/// one's work.
-const BANDS_PER_THREAD: usize = 8;
-/// FLOPs per band, at least, so that a band's work outweighs handing it to a thread.
-const BAND_FLOPS: f64 = 2e6;
 
 /// Whether this CPU runs the micro-kernel (AVX-512F).
 pub fn available() -> bool {
@@ -364,13 +357,6 @@ pub fn gemm_packed(
     product(par, Lhs::Packed(a), b, c, ldc, epilogue);
 }
 
-/// C's base pointer, shared by the threads that each write their own band of it.
-#[derive(Clone, Copy)]
-struct SharedC(*mut f32);
-// SAFETY: the bands that threads write through it are disjoint (see `product`).
-unsafe impl Send for SharedC {}
-unsafe impl Sync for SharedC {}
-
 /// `C = A B` with `epilogue`, for any pair of operands; [`gemm`] and [`gemm_packed`] are its
 /// common cases.
 pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Epilogue) {
@@ -415,11 +401,7 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
         });
         return;
     }
-    // More bands than threads, taken as threads come free: on a shared machine one core can
-    // stall for milliseconds, and equal halves would make the other wait for it.
-    let bands = (threads * BANDS_PER_THREAD)
-        .min((flops / BAND_FLOPS) as usize)
-        .max(threads);
+    let bands = band_count(threads, flops);
     if n >= m {
         let width = n.div_ceil(bands).next_multiple_of(NR);
         (0..n.div_ceil(width)).into_par_iter().for_each(|t| {
