@@ -2,6 +2,8 @@
 //! published optimiser (Adam, learning rate 1e-4) plus the decay and warm-up of METHOD.md §5.
 
 use crate::layers::Parameter;
+use crate::Threads;
+use rayon::prelude::*;
 
 /// Adam's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -84,8 +86,9 @@ impl Adam {
         self.config.learning_rate * ramp * decay
     }
 
-    /// One update of every parameter from its gradient.
-    pub fn update(&mut self, parameters: Vec<Parameter<'_>>) {
+    /// One update of every parameter from its gradient, on `threads` (each value's update is
+    /// its own, so the result does not depend on them).
+    pub fn update(&mut self, threads: &Threads, parameters: Vec<Parameter<'_>>) {
         if self.first_moments.len() != parameters.len() {
             self.first_moments = parameters
                 .iter()
@@ -98,32 +101,42 @@ impl Adam {
         let c = self.config;
         let correction1 = 1.0 - c.beta1.powi(self.step.min(i32::MAX as u64) as i32);
         let correction2 = 1.0 - c.beta2.powi(self.step.min(i32::MAX as u64) as i32);
-        for ((p, m), v) in parameters
-            .into_iter()
-            .zip(&mut self.first_moments)
-            .zip(&mut self.second_moments)
-        {
-            let decay = if p.name.ends_with("conv.weight") {
-                c.weight_decay * lr
-            } else {
-                0.0
-            };
-            for (((x, &g), m), v) in p
-                .values
-                .iter_mut()
-                .zip(p.grad)
-                .zip(m.iter_mut())
-                .zip(v.iter_mut())
-            {
+        let run = |x: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], decay: f32| {
+            for (((x, &g), m), v) in x.iter_mut().zip(g).zip(m).zip(v) {
                 *m = c.beta1 * *m + (1.0 - c.beta1) * g;
                 *v = c.beta2 * *v + (1.0 - c.beta2) * g * g;
                 let m_hat = *m / correction1;
                 let v_hat = *v / correction2;
                 *x -= lr * m_hat / (v_hat.sqrt() + c.eps) + decay * *x;
             }
-        }
+        };
+        let (first, second) = (&mut self.first_moments, &mut self.second_moments);
+        threads.install(|| {
+            for ((p, m), v) in parameters.into_iter().zip(first).zip(second) {
+                let decay = if p.name.ends_with("conv.weight") {
+                    c.weight_decay * lr
+                } else {
+                    0.0
+                };
+                // Width 1 has 50 million values: a pass over four arrays of them, which one
+                // core's memory bandwidth does not cover.
+                if threads.count() > 1 && p.values.len() > UPDATE_CHUNK {
+                    p.values
+                        .par_chunks_mut(UPDATE_CHUNK)
+                        .zip(p.grad.par_chunks(UPDATE_CHUNK))
+                        .zip(m.par_chunks_mut(UPDATE_CHUNK))
+                        .zip(v.par_chunks_mut(UPDATE_CHUNK))
+                        .for_each(|(((x, g), m), v)| run(x, g, m, v, decay));
+                } else {
+                    run(p.values, p.grad, m, v, decay);
+                }
+            }
+        });
     }
 }
+
+/// Values per parallel task of [`Adam::update`].
+const UPDATE_CHUNK: usize = 1 << 15;
 
 #[cfg(test)]
 mod tests {
@@ -138,6 +151,26 @@ mod tests {
     }
 
     #[test]
+    fn threads_split_the_update_without_changing_it() {
+        let len = 3 * UPDATE_CHUNK + 17;
+        let grad: Vec<f32> = (0..len)
+            .map(|i| ((i * 37) % 101) as f32 / 50.0 - 1.0)
+            .collect();
+        let mut results = Vec::new();
+        for count in [1, 2] {
+            let threads = Threads::new(Some(count));
+            let mut adam = Adam::new(AdamConfig::default());
+            let mut x = vec![0.5f32; len];
+            for _ in 0..3 {
+                adam.update(&threads, vec![param("a.conv.weight", &mut x, &grad)]);
+            }
+            results.push(x);
+        }
+        assert!(results[0] != vec![0.5f32; len], "the update moved nothing");
+        assert_eq!(results[0], results[1]);
+    }
+
+    #[test]
     fn first_step_moves_each_value_by_the_learning_rate_against_its_gradient() {
         let mut adam = Adam::new(AdamConfig {
             learning_rate: 0.01,
@@ -146,7 +179,10 @@ mod tests {
             ..AdamConfig::default()
         });
         let mut x = [1.0f32, -2.0, 3.0];
-        adam.update(vec![param("a.conv.weight", &mut x, &[0.5, -3.0, 1e-3])]);
+        adam.update(
+            &Threads::new(Some(1)),
+            vec![param("a.conv.weight", &mut x, &[0.5, -3.0, 1e-3])],
+        );
         for (got, want) in x.iter().zip([0.99, -1.99, 2.99]) {
             assert!((got - want).abs() < 1e-5, "{x:?}");
         }
@@ -162,19 +198,25 @@ mod tests {
         });
         assert!((adam.learning_rate() - 0.025).abs() < 1e-7);
         let (mut w, mut b) = ([1.0f32], [1.0f32]);
-        adam.update(vec![
-            param("a.conv.weight", &mut w, &[0.0]),
-            param("a.conv.bias", &mut b, &[0.0]),
-        ]);
+        adam.update(
+            &Threads::new(Some(1)),
+            vec![
+                param("a.conv.weight", &mut w, &[0.0]),
+                param("a.conv.bias", &mut b, &[0.0]),
+            ],
+        );
         assert!(
             (w[0] - (1.0 - 0.5 * 0.025)).abs() < 1e-6 && b[0] == 1.0,
             "{w:?} {b:?}"
         );
         for _ in 0..10 {
-            adam.update(vec![
-                param("a.conv.weight", &mut w, &[0.0]),
-                param("a.conv.bias", &mut b, &[0.0]),
-            ]);
+            adam.update(
+                &Threads::new(Some(1)),
+                vec![
+                    param("a.conv.weight", &mut w, &[0.0]),
+                    param("a.conv.bias", &mut b, &[0.0]),
+                ],
+            );
         }
         assert!((adam.learning_rate() - 0.1).abs() < 1e-7);
     }
@@ -218,7 +260,10 @@ mod tests {
         let mut x = [3.0f32, -4.0];
         for _ in 0..600 {
             let grad = [2.0 * (x[0] - 1.0), 2.0 * (x[1] + 0.5)];
-            adam.update(vec![param("p.bn.weight", &mut x, &grad)]);
+            adam.update(
+                &Threads::new(Some(1)),
+                vec![param("p.bn.weight", &mut x, &grad)],
+            );
         }
         assert!(
             (x[0] - 1.0).abs() < 1e-2 && (x[1] + 0.5).abs() < 1e-2,

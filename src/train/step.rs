@@ -72,7 +72,7 @@ pub fn train_step(
     }
     net.zero_grads();
     net.backward(threads, grad)?;
-    adam.update(net.parameters());
+    adam.update(threads, net.parameters());
     Ok(terms)
 }
 
