@@ -65,14 +65,16 @@ enum WeightCopy {
 }
 
 /// Fewest input channels for which the Winograd path pays (`bench kernels` compares it with
-/// im2col per layer): with fewer, its 16 products have too short an inner dimension and its
-/// transforms dominate.
-pub const WINOGRAD_MIN_CHANNELS: usize = 256;
+/// im2col per layer): at 416x128 it takes 0.88x im2col's time over 128 channels and 1.2x
+/// over 64, where its 16 products have too short an inner dimension and its transforms
+/// dominate.
+pub const WINOGRAD_MIN_CHANNELS: usize = 128;
 
-/// Fewest 2x2 output tiles for which the Winograd path pays: with fewer, its 16 products are
-/// too narrow for the GEMM's 32-column tiles and reading its 16/9 times larger weights costs
-/// more than the multiplies it saves (the deepest layers at 416x128 have 14).
-pub const WINOGRAD_MIN_TILES: usize = 24;
+/// Fewest 2x2 output tiles for which the Winograd path has been measured to pay: the
+/// deepest layers at 416x128 have 14, where it takes 0.88-0.95x im2col's time now that its
+/// 16 products run as parallel tasks (it took 1.0-1.5x when each product was split over the
+/// threads); fewer tiles make its products narrower still.
+pub const WINOGRAD_MIN_TILES: usize = 14;
 
 impl ConvBlock {
     /// Assembles a block.
@@ -343,9 +345,9 @@ mod tests {
                 InferencePath::Im2col
             };
             assert_eq!(block.inference_path(big), expected);
-            // Too few tiles for Winograd.
+            // One tile too few for Winograd.
             assert_eq!(
-                block.inference_path([1, channels, 8, 10]),
+                block.inference_path([1, channels, 2, 2 * (WINOGRAD_MIN_TILES - 1)]),
                 InferencePath::Im2col
             );
             block.allow_fast_paths(false);
