@@ -117,15 +117,17 @@ pub(crate) const PARALLEL_FLOPS: f64 = 4e6;
 /// Bands of C per thread, at most: the slack that lets a free thread take over a stalled
 /// one's work.
 const BANDS_PER_THREAD: usize = 8;
-/// FLOPs per band, at least, so that a band's work outweighs handing it to a thread.
-const BAND_FLOPS: f64 = 2e6;
+/// FLOPs per band of faer's product, at least: each band packs the operand that is not split
+/// again, so faer's bands must be larger than those of [`crate::packed`] (training at width
+/// 1/4 took 0.87-0.92x the time with 2 bands per thread than with 8 of 2 MFLOP or more).
+const FAER_BAND_FLOPS: f64 = 16e6;
 
-/// How many bands a product of `flops` splits into on `threads` threads: more than threads,
-/// taken as threads come free, since on a shared machine one core can stall for
-/// milliseconds and equal halves would make the other wait for it.
-pub(crate) fn band_count(threads: usize, flops: f64) -> usize {
+/// How many bands a product of `flops` splits into on `threads` threads, each of at least
+/// `band_flops`: more than threads, taken as threads come free, since on a shared machine one
+/// core can stall for milliseconds and equal halves would make the other wait for it.
+pub(crate) fn band_count(threads: usize, flops: f64, band_flops: f64) -> usize {
     (threads * BANDS_PER_THREAD)
-        .min((flops / BAND_FLOPS) as usize)
+        .min((flops / band_flops) as usize)
         .max(threads)
 }
 
@@ -165,7 +167,7 @@ pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumul
         unsafe { gemm_sequential(a, b, c.0, ldc, accumulate) };
         return;
     }
-    let bands = band_count(threads, flops(m, n, k));
+    let bands = band_count(threads, flops(m, n, k), FAER_BAND_FLOPS);
     // Bands of a multiple of 4 rows or 16 columns keep faer's micro-kernel tiles whole.
     // SAFETY (both): each band is a part of C (checked above) that no other band touches.
     if m >= n {

@@ -35,6 +35,8 @@ pub const KC: usize = 128;
 const NC: usize = 2048;
 /// Rows per packed block of A when A is packed on the fly: `MC x KC` floats (128 KiB).
 const MC: usize = 256;
+/// FLOPs per band, at least, so that a band's work outweighs handing it to a thread.
+const BAND_FLOPS: f64 = 2e6;
 
 /// Whether this CPU runs the micro-kernel (AVX-512F).
 pub fn available() -> bool {
@@ -401,7 +403,7 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
         });
         return;
     }
-    let bands = band_count(threads, flops);
+    let bands = band_count(threads, flops, BAND_FLOPS);
     if n >= m {
         let width = n.div_ceil(bands).next_multiple_of(NR);
         (0..n.div_ceil(width)).into_par_iter().for_each(|t| {
