@@ -386,41 +386,24 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
     } else {
         par.degree()
     };
-    // SAFETY (all three calls): `c` holds m x n with leading dimension ldc (checked above),
-    // and the bands given to different tasks are disjoint, so each value has one writer.
-    if threads < 2 {
+    // SAFETY (both calls): `c` holds m x n with leading dimension ldc (checked above), and
+    // the bands given to different tasks are disjoint, so each value has one writer.
+    let column_band = |cols: Range<usize>| {
         with_buffers(|buffers| unsafe {
-            run_band(
-                a,
-                Source::Pack(b),
-                shared,
-                ldc,
-                0..m,
-                0..n,
-                epilogue,
-                buffers,
-            )
-        });
+            let source = Source::Pack(b);
+            run_band(a, source, shared, ldc, 0..m, cols, epilogue, buffers)
+        })
+    };
+    if threads < 2 {
+        column_band(0..n);
         return;
     }
     let bands = band_count(threads, flops, BAND_FLOPS);
     if n >= m {
         let width = n.div_ceil(bands).next_multiple_of(NR);
-        (0..n.div_ceil(width)).into_par_iter().for_each(|t| {
-            let cols = t * width..((t + 1) * width).min(n);
-            with_buffers(|buffers| unsafe {
-                run_band(
-                    a,
-                    Source::Pack(b),
-                    shared,
-                    ldc,
-                    0..m,
-                    cols,
-                    epilogue,
-                    buffers,
-                )
-            });
-        });
+        (0..n.div_ceil(width))
+            .into_par_iter()
+            .for_each(|t| column_band(t * width..((t + 1) * width).min(n)));
     } else {
         // Bands of rows all read the whole of B: it is packed once, in parallel, for all.
         let mut packed_b = SharedPacking::take(k * n.next_multiple_of(NR));
