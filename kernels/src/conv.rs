@@ -236,6 +236,12 @@ fn backward_group_of_images(
     let (k, n, input_len) = (g.col_rows(), g.col_cols(), g.input_len());
     let wide = images.len() * n;
     let (cols, rest) = workspace.split_at_mut(k * wide);
+    // Image j's columns are columns j n .. (j + 1) n of the group's matrices.
+    let place_block = |src: &[f32], dst: &mut [f32], j: usize| {
+        for (dst, src) in dst.chunks_exact_mut(wide).zip(src.chunks_exact(n)) {
+            dst[j * n..(j + 1) * n].copy_from_slice(src);
+        }
+    };
     let (dys, rest) = rest.split_at_mut(filters * wide);
     let one = &mut rest[..k * n];
     for (j, b) in images.clone().enumerate() {
@@ -246,13 +252,8 @@ fn backward_group_of_images(
             im2col(par, x_b, g, one);
             one
         };
-        for (dst, src) in cols.chunks_exact_mut(wide).zip(col_b.chunks_exact(n)) {
-            dst[j * n..(j + 1) * n].copy_from_slice(src);
-        }
-        let dy_b = &dy[b * filters * n..(b + 1) * filters * n];
-        for (dst, src) in dys.chunks_exact_mut(wide).zip(dy_b.chunks_exact(n)) {
-            dst[j * n..(j + 1) * n].copy_from_slice(src);
-        }
+        place_block(col_b, cols, j);
+        place_block(&dy[b * filters * n..(b + 1) * filters * n], dys, j);
     }
     let dys_m = MatView::dense(dys, filters, wide);
     gemm(par, dys_m, MatView::dense(cols, k, wide).t(), dw, k, true);

@@ -160,14 +160,14 @@ pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, accumul
     if !check_shapes(m, k, b.rows(), n, c.len(), ldc) {
         return;
     }
-    let threads = par.degree();
+    let (threads, flops) = (par.degree(), flops(m, n, k));
     let c = SharedC(c.as_mut_ptr());
-    if threads < 2 || flops(m, n, k) < PARALLEL_FLOPS {
+    if threads < 2 || flops < PARALLEL_FLOPS {
         // SAFETY: C holds m x n with leading dimension ldc (checked above).
         unsafe { gemm_sequential(a, b, c.0, ldc, accumulate) };
         return;
     }
-    let bands = band_count(threads, flops(m, n, k), FAER_BAND_FLOPS);
+    let bands = band_count(threads, flops, FAER_BAND_FLOPS);
     // Bands of a multiple of 4 rows or 16 columns keep faer's micro-kernel tiles whole.
     // SAFETY (both): each band is a part of C (checked above) that no other band touches.
     if m >= n {

@@ -192,6 +192,14 @@ impl Rhs<'_> {
         }
     }
 
+    /// Packs rows `k0..k0 + kc` into as many panels as `out` holds, the first at column
+    /// `col0` (a panel per `kc x NR` values of `out`).
+    fn pack_panels(&self, k0: usize, kc: usize, col0: usize, out: &mut [f32]) {
+        for (q, out) in out.chunks_exact_mut(kc * NR).enumerate() {
+            self.pack_panel(k0, kc, col0 + q * NR, out);
+        }
+    }
+
     /// Copies rows `k0..k0 + kc`, columns `col0..col0 + NR` into `out[p * NR + j]`, zero
     /// past the last column.
     fn pack_panel(&self, k0: usize, kc: usize, col0: usize, out: &mut [f32]) {
@@ -414,9 +422,7 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
             .enumerate()
             .for_each(|(block, out)| {
                 let (k0, kc) = (block * KC, KC.min(k - block * KC));
-                for (q, out) in out.chunks_exact_mut(kc * NR).enumerate() {
-                    b.pack_panel(k0, kc, q * NR, out);
-                }
+                b.pack_panels(k0, kc, 0, out);
             });
         let packed_b = packed_b.as_slice();
         let height = m.div_ceil(bands).next_multiple_of(MR);
@@ -546,9 +552,7 @@ unsafe fn run_band(
             let b_block: &[f32] = match b {
                 Source::Pack(b) => {
                     let block = &mut packed_b[..nc.div_ceil(NR) * kc * NR];
-                    for (q, out) in block.chunks_exact_mut(kc * NR).enumerate() {
-                        b.pack_panel(k0, kc, n0 + q * NR, out);
-                    }
+                    b.pack_panels(k0, kc, n0, block);
                     block
                 }
                 Source::Packed { data: all, .. } => {
