@@ -17,6 +17,7 @@ pub mod concat;
 pub mod conv;
 pub mod gemm;
 pub mod im2col;
+pub mod narrow;
 pub mod packed;
 pub mod peak;
 pub mod pool;

@@ -12,6 +12,7 @@
 
 use crate::gemm::{gemm, MatView};
 use crate::im2col::ConvGeometry;
+use crate::narrow::{self, NarrowMatrix};
 use crate::packed::{self, Epilogue, PackedMatrix, Rhs};
 use crate::Par;
 use rayon::prelude::*;
@@ -69,64 +70,144 @@ pub fn transform_weights(weights: &[f32], filters: usize, channels: usize, u: &m
     }
 }
 
+/// Tiles one of [`forward`]'s products multiplies at most, for an image of `height x width`:
+/// the columns of its B.
+pub fn tiles_per_product(height: usize, width: usize) -> usize {
+    (height.div_ceil(2) * width.div_ceil(2)).min(TILE_BLOCK)
+}
+
 /// Transformed weights as [`forward`] reads them: the 16 `filters x channels` matrices of
-/// [`transform_weights`], packed once for [`crate::packed`] where the CPU has it (so that
-/// inference reads them as one stream and never copies them), else kept as they are.
+/// [`transform_weights`], packed once for the product that suits the images' tile count
+/// where the CPU has our kernels (so that inference reads them as one stream and never
+/// copies them), else kept as they are.
 #[derive(Debug, Clone, Default)]
 pub struct TransformedWeights {
     filters: usize,
     channels: usize,
-    plain: Vec<f32>,
-    packed: Vec<PackedMatrix>,
+    matrices: Matrices,
+}
+
+/// The 16 matrices, in the layout of the product that multiplies them.
+#[derive(Debug, Clone)]
+enum Matrices {
+    /// Row-major, for faer's product: a CPU without AVX-512F.
+    Plain(Vec<f32>),
+    /// For [`crate::packed`]'s product.
+    Packed(Vec<PackedMatrix>),
+    /// For [`crate::narrow`]'s product: images of few tiles.
+    Narrow(Vec<NarrowMatrix>),
+}
+
+impl Default for Matrices {
+    fn default() -> Self {
+        Matrices::Plain(Vec::new())
+    }
+}
+
+/// Which of the [`Matrices`] layouts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Layout {
+    Plain,
+    Packed,
+    Narrow,
+}
+
+impl Layout {
+    /// The fastest on this CPU for products of `tiles` columns.
+    fn for_tiles(tiles: usize) -> Self {
+        if narrow::pays(tiles) {
+            Layout::Narrow
+        } else if packed::available() {
+            Layout::Packed
+        } else {
+            Layout::Plain
+        }
+    }
 }
 
 impl TransformedWeights {
-    /// Transforms `weights` (`[filters][channels][3][3]`).
-    pub fn new(weights: &[f32], filters: usize, channels: usize) -> Self {
+    /// Transforms `weights` (`[filters][channels][3][3]`) for products of `tiles` columns
+    /// ([`tiles_per_product`]).
+    pub fn new(weights: &[f32], filters: usize, channels: usize, tiles: usize) -> Self {
         let mut u = Self::default();
-        u.update(weights, filters, channels);
+        u.update(weights, filters, channels, tiles);
         u
     }
 
-    /// Transforms `weights` anew into this value, reusing its packed matrices' allocations.
-    pub fn update(&mut self, weights: &[f32], filters: usize, channels: usize) {
-        self.update_with(weights, filters, channels, packed::available());
+    /// Transforms `weights` anew into this value for products of `tiles` columns, reusing
+    /// its matrices' allocations where their layout stays.
+    pub fn update(&mut self, weights: &[f32], filters: usize, channels: usize, tiles: usize) {
+        self.update_with(weights, filters, channels, Layout::for_tiles(tiles));
     }
 
-    fn update_with(&mut self, weights: &[f32], filters: usize, channels: usize, pack: bool) {
+    /// Whether these weights are in the layout that suits products of `tiles` columns.
+    pub fn suits(&self, tiles: usize) -> bool {
+        self.layout() == Layout::for_tiles(tiles)
+    }
+
+    fn layout(&self) -> Layout {
+        match self.matrices {
+            Matrices::Plain(_) => Layout::Plain,
+            Matrices::Packed(_) => Layout::Packed,
+            Matrices::Narrow(_) => Layout::Narrow,
+        }
+    }
+
+    fn update_with(&mut self, weights: &[f32], filters: usize, channels: usize, layout: Layout) {
         self.filters = filters;
         self.channels = channels;
-        self.plain.resize(weights_len(filters, channels), 0.0);
-        transform_weights(weights, filters, channels, &mut self.plain);
-        self.packed.clear();
-        if pack {
-            let plane = filters * channels;
-            self.packed.resize_with(16, PackedMatrix::default);
-            for (xi, p) in self.packed.iter_mut().enumerate() {
-                p.repack(MatView::dense(
-                    &self.plain[xi * plane..(xi + 1) * plane],
-                    filters,
-                    channels,
-                ));
-            }
-            self.plain = Vec::new();
-        }
+        let (mut plain, packed, narrow) = match std::mem::take(&mut self.matrices) {
+            Matrices::Plain(plain) => (plain, Vec::new(), Vec::new()),
+            Matrices::Packed(packed) => (Vec::new(), packed, Vec::new()),
+            Matrices::Narrow(narrow) => (Vec::new(), Vec::new(), narrow),
+        };
+        plain.resize(weights_len(filters, channels), 0.0);
+        transform_weights(weights, filters, channels, &mut plain);
+        let plane = filters * channels;
+        let u = |xi: usize| MatView::dense(&plain[xi * plane..][..plane], filters, channels);
+        self.matrices = match layout {
+            Layout::Plain => Matrices::Plain(plain),
+            Layout::Packed => Matrices::Packed(repack_all(packed, u, PackedMatrix::repack)),
+            Layout::Narrow => Matrices::Narrow(repack_all(narrow, u, NarrowMatrix::repack)),
+        };
     }
 
     /// `m = u[ξ] v` (`filters x channels` by `channels x tiles`), on this thread.
     fn multiply(&self, xi: usize, v: MatView, m: &mut [f32], ldm: usize) {
-        match self.packed.get(xi) {
-            Some(u_xi) => {
-                packed::gemm_packed(Par::Seq, u_xi, Rhs::View(v), m, ldm, Epilogue::plain(false))
-            }
-            None => {
+        match &self.matrices {
+            Matrices::Packed(all) => packed::gemm_packed(
+                Par::Seq,
+                &all[xi],
+                Rhs::View(v),
+                m,
+                ldm,
+                Epilogue::plain(false),
+            ),
+            Matrices::Narrow(all) => narrow::gemm(&all[xi], v, m, ldm),
+            Matrices::Plain(plain) => {
                 let plane = self.filters * self.channels;
-                let u_xi = &self.plain[xi * plane..(xi + 1) * plane];
-                let u_xi = MatView::dense(u_xi, self.filters, self.channels);
+                let u_xi = MatView::dense(
+                    &plain[xi * plane..(xi + 1) * plane],
+                    self.filters,
+                    self.channels,
+                );
                 gemm(Par::Seq, u_xi, v, m, ldm, false);
             }
         }
     }
+}
+
+/// `all` made 16 matrices, the ξ-th repacked from `u(ξ)`, keeping the allocations it has.
+fn repack_all<'a, T: Default>(
+    mut all: Vec<T>,
+    u: impl Fn(usize) -> MatView<'a>,
+    repack: fn(&mut T, MatView),
+) -> Vec<T> {
+    all.resize_with(16, T::default);
+    for (xi, matrix) in all.iter_mut().enumerate() {
+        repack(matrix, u(xi));
+    }
+    all
 }
 
 crate::simd_dispatch! {
@@ -344,24 +425,31 @@ mod tests {
             &mut want,
         );
         let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
-        let mut plain = TransformedWeights::default();
-        plain.update_with(&w, filters, channels, false);
-        let mut both = vec![plain];
+        let mut layouts = vec![Layout::Plain];
         if packed::available() {
-            both.push(TransformedWeights::new(&w, filters, channels));
-            assert_eq!(both[1].packed.len(), 16);
+            layouts.extend([Layout::Packed, Layout::Narrow]);
         }
+        let all: Vec<TransformedWeights> = layouts
+            .into_iter()
+            .map(|layout| {
+                let mut u = TransformedWeights::default();
+                u.update_with(&w, filters, channels, layout);
+                assert_eq!(u.layout(), layout);
+                u
+            })
+            .collect();
         // The transform's error grows with the terms summed, like the direct path's.
         let tol = 1e-5 * ((9 * channels) as f32).sqrt().max(1.0);
         for (par, u) in pars()
             .into_iter()
-            .flat_map(|p| both.iter().map(move |u| (p, u)))
+            .flat_map(|p| all.iter().map(move |u| (p, u)))
         {
             let mut ws = vec![f32::NAN; workspace_len(&g, filters)];
             let mut y = vec![f32::NAN; want.len()];
             forward(par, &g, batch, filters, &x, u, Some(&bias), &mut y, &mut ws);
             let err = max_rel_err(&y, &want);
-            assert!(err < tol, "{g:?} b{batch} f{filters} {par:?}: error {err}");
+            let what = format!("{g:?} b{batch} f{filters} {par:?} {:?}", u.layout());
+            assert!(err < tol, "{what}: error {err}");
             let mut y_nobias = vec![f32::NAN; want.len()];
             forward(par, &g, batch, filters, &x, u, None, &mut y_nobias, &mut ws);
             let plane = height * width;
@@ -370,7 +458,7 @@ mod tests {
                 .enumerate()
                 .map(|(i, v)| v + bias[(i / plane) % filters])
                 .collect();
-            assert!(max_rel_err(&shifted, &want) < tol, "without bias {g:?}");
+            assert!(max_rel_err(&shifted, &want) < tol, "without bias {what}");
         }
     }
 
@@ -402,7 +490,7 @@ mod tests {
         // The centre tap alone: the output is the input.
         let mut w = vec![0.0f32; 9];
         w[4] = 1.0;
-        let u = TransformedWeights::new(&w, 1, 1);
+        let u = TransformedWeights::new(&w, 1, 1, tiles_per_product(5, 3));
         let g = ConvGeometry {
             channels: 1,
             height: 5,
@@ -422,5 +510,24 @@ mod tests {
             pad: 0,
             ..g
         }));
+    }
+
+    #[test]
+    fn the_layout_follows_the_tile_count() {
+        let w = random(4 * 3 * 9, 1);
+        let mut u = TransformedWeights::new(&w, 4, 3, 14);
+        if packed::available() {
+            // A 13x4 image's 14 tiles take the narrow product, a 52x16 image's 208 the packed.
+            assert_eq!(u.layout(), Layout::Narrow);
+            assert!(u.suits(tiles_per_product(4, 13)) && !u.suits(tiles_per_product(16, 52)));
+            u.update(&w, 4, 3, 208);
+            assert_eq!(u.layout(), Layout::Packed);
+            assert!(u.suits(TILE_BLOCK));
+        } else {
+            assert_eq!(u.layout(), Layout::Plain);
+            assert!(u.suits(208));
+        }
+        assert_eq!(tiles_per_product(1000, 1000), TILE_BLOCK);
+        assert_eq!(tiles_per_product(5, 3), 6);
     }
 }

@@ -11,7 +11,7 @@ use crate::tensor::{Shape, ShapeError, Tensor};
 use kernels::batch_norm::fold_into_conv;
 use kernels::gemm::MatView;
 use kernels::packed::{self, PackedMatrix};
-use kernels::winograd::TransformedWeights;
+use kernels::winograd::{self, TransformedWeights};
 use kernels::Par;
 
 /// A convolution with its normalisation and activation.
@@ -134,8 +134,11 @@ impl ConvBlock {
 
     /// Makes `copy` of the weights (and the folded bias) from the current parameters, with
     /// batch norm folded in, unless it is fresh.
-    fn prepare(&mut self, copy: WeightCopy) {
-        if self.fresh[copy as usize] {
+    /// `input` is the shape of the input it is for: Winograd's layout follows its tile count.
+    fn prepare(&mut self, copy: WeightCopy, input: Shape) {
+        let tiles = winograd::tiles_per_product(input[2], input[3]);
+        let layout_stale = copy == WeightCopy::Winograd && !self.winograd_weights.suits(tiles);
+        if self.fresh[copy as usize] && !layout_stale {
             return;
         }
         let mut weights = self.conv.weights.clone();
@@ -155,7 +158,7 @@ impl ConvBlock {
                 let k = weights.len() / f.max(1);
                 self.packed_weights.repack(MatView::dense(&weights, f, k));
             }
-            WeightCopy::Winograd => self.winograd_weights.update(&weights, f, c),
+            WeightCopy::Winograd => self.winograd_weights.update(&weights, f, c, tiles),
         }
         // One copy at a time: a network runs at one input size, where each block takes one
         // path. The refreshed copy keeps its allocation (re-preparing after training steps).
@@ -191,19 +194,19 @@ impl ConvBlock {
             }
             (_, Mode::Inference) => match self.inference_path(x.shape()) {
                 InferencePath::Winograd => {
-                    self.prepare(WeightCopy::Winograd);
+                    self.prepare(WeightCopy::Winograd, x.shape());
                     let (u, b) = (&self.winograd_weights, Some(self.folded_bias.as_slice()));
                     self.conv.forward_winograd(par, u, b, x, y, workspace)?
                 }
                 InferencePath::Im2col if packed::available() => {
-                    self.prepare(WeightCopy::Packed);
+                    self.prepare(WeightCopy::Packed, x.shape());
                     let (w, b) = (&self.packed_weights, Some(self.folded_bias.as_slice()));
                     // The activation is fused into the product's store.
                     let slope = self.activation.leaky_slope();
                     return self.conv.forward_packed(par, w, b, slope, x, y);
                 }
                 InferencePath::Im2col => {
-                    self.prepare(WeightCopy::Plain);
+                    self.prepare(WeightCopy::Plain, x.shape());
                     let (w, b) = (&self.plain_weights, Some(self.folded_bias.as_slice()));
                     self.conv.forward_with(par, w, b, x, y, workspace)?
                 }
@@ -352,6 +355,35 @@ mod tests {
             );
             block.allow_fast_paths(false);
             assert_eq!(block.inference_path(big), InferencePath::Im2col);
+        }
+    }
+
+    #[test]
+    fn winograd_weights_follow_the_input_size() {
+        // 14 tiles (the narrow product's layout where the CPU has it), then 256 (the packed
+        // one's), then 14 again: each forward equals the plain convolution.
+        let mut rng = Rng::new(2);
+        let channels = WINOGRAD_MIN_CHANNELS;
+        let conv = Conv::new(channels, 5, 3, 1, 1, true, 1.0, &mut rng);
+        let mut block = ConvBlock::new(conv.clone(), None, Activation::Linear);
+        let mut ws = Vec::new();
+        for (h, w) in [(4, 13), (32, 32), (4, 13)] {
+            let x = random([1, channels, h, w], &mut rng);
+            assert_eq!(block.inference_path(x.shape()), InferencePath::Winograd);
+            let (mut want, mut got) = (Tensor::default(), Tensor::default());
+            conv.forward(Par::Seq, &x, &mut want, &mut ws).unwrap();
+            block
+                .forward(Par::rayon(2), Mode::Inference, &x, &mut got, &mut ws)
+                .unwrap();
+            let err = got
+                .data()
+                .iter()
+                .zip(want.data())
+                .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+                .fold(0.0, f32::max);
+            assert!(err < 1e-5, "{h}x{w}: differs by {err}");
+            let tiles = winograd::tiles_per_product(h, w);
+            assert!(block.winograd_weights.suits(tiles), "{h}x{w}");
         }
     }
 }

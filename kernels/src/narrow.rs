@@ -1,0 +1,279 @@
+//! `C = A B` for a B of few columns, on CPUs with AVX-512F: C's rows in vectors and B's
+//! values broadcast, the transpose of [`crate::packed`]'s arrangement. With B 14 columns wide
+//! (the 2x2 tiles of a 13x4 image in Winograd's products) [`crate::packed`] fills 14 of its 32
+//! lanes of columns, so more than half of its multiplies are of padding; here every lane holds
+//! a row of A, and each value of A, which streams from memory, is read once and used for all
+//! of B's columns. Sixteen such 1024 x 1024 x 14 products (Winograd's, for a layer of 1024
+//! channels) on two threads took 0.50x the time of [`crate::packed`]'s (3.7 against 7.7 ms,
+//! about 18 GB/s of weights: near the machine's memory bandwidth), 0.72-0.85x at 16 to 24
+//! columns, and longer from about 28 (see [`MAX_COLUMNS`]).
+//!
+//! A is packed once ([`NarrowMatrix`]) in panels of [`PANEL_ROWS`] rows, `[k][PANEL_ROWS]`
+//! over the whole inner dimension. The micro-kernel keeps a `PANEL_ROWS x w` tile of C in
+//! `2 w` registers (`w <= MAX_TILE_COLUMNS`) for all of K, so each value of C is summed in
+//! one order, whatever the tiling.
+
+use crate::gemm::MatView;
+
+/// Rows of A (and C) per panel: two 16-lane vectors.
+pub const PANEL_ROWS: usize = 32;
+/// Columns of C per micro-kernel tile at most: 2 x 14 accumulators and the two vectors of A
+/// fill 30 of the 32 registers.
+pub const MAX_TILE_COLUMNS: usize = 14;
+/// Most columns of B for which this product is faster than [`crate::packed`]'s (measured at
+/// 1024 x 1024 on two threads: 0.50x its time at 14 columns, 0.72-0.85x at 16, 20 and 24,
+/// 1.06-1.24x at 28 and 30).
+pub const MAX_COLUMNS: usize = 24;
+/// Steps of A's panel prefetched ahead (4 KiB): A streams from memory.
+const PREFETCH_STEPS: usize = 32;
+
+/// Whether this product is the faster one for a B of `columns` columns on this CPU.
+pub fn pays(columns: usize) -> bool {
+    crate::packed::available() && columns <= MAX_COLUMNS
+}
+
+/// A matrix packed for [`gemm`]: for each panel of [`PANEL_ROWS`] rows, `[k][PANEL_ROWS]`,
+/// the rows past the last zero.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NarrowMatrix {
+    data: Vec<f32>,
+    rows: usize,
+    cols: usize,
+}
+
+impl NarrowMatrix {
+    /// Packs `a`.
+    pub fn pack(a: MatView) -> Self {
+        let mut packed = Self::default();
+        packed.repack(a);
+        packed
+    }
+
+    /// Packs `a` into this matrix, reusing its allocation.
+    pub fn repack(&mut self, a: MatView) {
+        (self.rows, self.cols) = (a.rows(), a.cols());
+        self.data.clear();
+        self.data
+            .resize(self.rows.next_multiple_of(PANEL_ROWS) * self.cols, 0.0);
+        for (panel, out) in self
+            .data
+            .chunks_exact_mut(PANEL_ROWS * self.cols.max(1))
+            .enumerate()
+        {
+            let rows = PANEL_ROWS.min(self.rows - panel * PANEL_ROWS);
+            for i in 0..rows {
+                for p in 0..self.cols {
+                    out[p * PANEL_ROWS + i] = a.at(panel * PANEL_ROWS + i, p);
+                }
+            }
+        }
+    }
+
+    /// Rows of the matrix (before padding).
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Columns of the matrix.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+}
+
+/// `C (m x n, row-major, leading dimension ldc) = A B` on the calling thread, with B a
+/// row-major view (not a transposed one). Panics unless this CPU has AVX-512F
+/// ([`crate::packed::available`]) and the shapes agree.
+pub fn gemm(a: &NarrowMatrix, b: MatView, c: &mut [f32], ldc: usize) {
+    assert!(crate::packed::available(), "the narrow GEMM needs AVX-512F");
+    assert!(!b.transposed, "the narrow GEMM reads B row by row");
+    let (m, k, n) = (a.rows, a.cols, b.cols());
+    if !crate::gemm::check_shapes(m, k, b.rows(), n, c.len(), ldc) {
+        return;
+    }
+    if k == 0 {
+        c.chunks_mut(ldc).take(m).for_each(|row| row[..n].fill(0.0));
+        return;
+    }
+    // Columns in tiles as even as possible, none wider than the registers hold.
+    let tiles = n.div_ceil(MAX_TILE_COLUMNS);
+    for (panel, a_panel) in a.data.chunks_exact(PANEL_ROWS * k).enumerate() {
+        let row0 = panel * PANEL_ROWS;
+        let rows = PANEL_ROWS.min(m - row0);
+        let mut col0 = 0;
+        for t in 0..tiles {
+            let width = (n - col0).div_ceil(tiles - t);
+            let mut tile = [[0.0f32; PANEL_ROWS]; MAX_TILE_COLUMNS];
+            // SAFETY: the CPU has AVX-512F (asserted); the panel holds k x PANEL_ROWS values;
+            // B's rows hold columns col0..col0 + width (checked by the view) for k rows.
+            unsafe {
+                TILE_KERNELS[width - 1](k, a_panel.as_ptr(), &b.data[col0..], b.ld, &mut tile)
+            };
+            for (i, row) in c[row0 * ldc..].chunks_mut(ldc).take(rows).enumerate() {
+                for (j, v) in row[col0..col0 + width].iter_mut().enumerate() {
+                    *v = tile[j][i];
+                }
+            }
+            col0 += width;
+        }
+    }
+}
+
+/// A micro-kernel for one width of tile.
+type TileKernel =
+    unsafe fn(usize, *const f32, &[f32], usize, &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS]);
+
+/// `TILE_KERNELS[w - 1]` computes tiles `w` columns wide.
+#[cfg(target_arch = "x86_64")]
+const TILE_KERNELS: [TileKernel; MAX_TILE_COLUMNS] = [
+    tile_kernel::<1>,
+    tile_kernel::<2>,
+    tile_kernel::<3>,
+    tile_kernel::<4>,
+    tile_kernel::<5>,
+    tile_kernel::<6>,
+    tile_kernel::<7>,
+    tile_kernel::<8>,
+    tile_kernel::<9>,
+    tile_kernel::<10>,
+    tile_kernel::<11>,
+    tile_kernel::<12>,
+    tile_kernel::<13>,
+    tile_kernel::<14>,
+];
+
+/// `tile[j][i] = Σ_p a[p PANEL_ROWS + i] b[p ldb + j]` over `k` steps, for `j < W`.
+///
+/// # Safety
+/// The CPU has AVX-512F; `a` points at `k x PANEL_ROWS` values; `b` holds `k` rows of at least
+/// `W` values, `ldb` apart.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn tile_kernel<const W: usize>(
+    k: usize,
+    a: *const f32,
+    b: &[f32],
+    ldb: usize,
+    tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
+) {
+    use std::arch::x86_64::*;
+    debug_assert!(W <= MAX_TILE_COLUMNS && b.len() >= (k - 1) * ldb + W);
+    let mut acc = [[_mm512_setzero_ps(); 2]; W];
+    for p in 0..k {
+        // SAFETY: step p < k of the panel; the prefetch never faults, and its address is
+        // formed with wrapping arithmetic since it may lie past the panel.
+        unsafe {
+            let a_p = a.add(p * PANEL_ROWS);
+            let ahead = a_p.wrapping_add(PREFETCH_STEPS * PANEL_ROWS);
+            _mm_prefetch::<_MM_HINT_T0>(ahead.cast());
+            _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(16).cast());
+            let (a0, a1) = (_mm512_loadu_ps(a_p), _mm512_loadu_ps(a_p.add(16)));
+            let b_p = b.as_ptr().add(p * ldb);
+            for (j, acc_j) in acc.iter_mut().enumerate() {
+                let x = _mm512_set1_ps(*b_p.add(j));
+                acc_j[0] = _mm512_fmadd_ps(a0, x, acc_j[0]);
+                acc_j[1] = _mm512_fmadd_ps(a1, x, acc_j[1]);
+            }
+        }
+    }
+    for (out, acc_j) in tile.iter_mut().zip(&acc) {
+        // SAFETY: each row of the tile holds PANEL_ROWS = 32 values.
+        unsafe {
+            _mm512_storeu_ps(out.as_mut_ptr(), acc_j[0]);
+            _mm512_storeu_ps(out.as_mut_ptr().add(16), acc_j[1]);
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+const TILE_KERNELS: [TileKernel; MAX_TILE_COLUMNS] = [unavailable; MAX_TILE_COLUMNS];
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn unavailable(
+    _k: usize,
+    _a: *const f32,
+    _b: &[f32],
+    _ldb: usize,
+    _tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
+) {
+    unreachable!("`gemm` asserts AVX-512F, which is absent off x86_64")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gemm::reference;
+    use crate::testing::*;
+    use proptest::prelude::*;
+
+    fn skip() -> bool {
+        if !crate::packed::available() {
+            eprintln!("skipped: this CPU has no AVX-512F, so the narrow GEMM is not used here");
+        }
+        !crate::packed::available()
+    }
+
+    fn check(m: usize, n: usize, k: usize, seed: u64) {
+        let a = random(m * k, seed);
+        let ldb = n + 2;
+        let b = random(k * ldb, seed + 1);
+        let ldc = n + 3;
+        let base = random(m * ldc, seed + 2);
+        let b_dense: Vec<f32> = (0..k * n).map(|i| b[i / n * ldb + i % n]).collect();
+        let mut want = vec![0.0; m * n];
+        reference::gemm(m, n, k, &a, &b_dense, &mut want, false);
+        let packed = NarrowMatrix::pack(MatView::dense(&a, m, k));
+        let mut got = base.clone();
+        gemm(&packed, MatView::row_major(&b, k, n, ldb), &mut got, ldc);
+        let seen: Vec<f32> = (0..m * n).map(|i| got[i / n * ldc + i % n]).collect();
+        let tol = 1e-5 * (k as f32).sqrt().max(1.0);
+        assert!(max_rel_err(&seen, &want) < tol, "m{m} n{n} k{k}");
+        // The gap between rows (ldc > n) is never written.
+        for i in 0..m {
+            let gap = i * ldc + n..(i + 1) * ldc;
+            assert_eq!(&got[gap.clone()], &base[gap], "m{m} n{n} k{k} row {i}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn narrow_gemm_matches_reference(
+            m in 1usize..100, n in 1usize..50, k in 0usize..300, seed in any::<u64>(),
+        ) {
+            if !skip() {
+                check(m, n, k, seed);
+            }
+        }
+    }
+
+    #[test]
+    fn tiles_one_off_their_sizes() {
+        if skip() {
+            return;
+        }
+        for &(m, n, k) in &[
+            (PANEL_ROWS - 1, MAX_TILE_COLUMNS, 1),
+            (PANEL_ROWS + 1, MAX_TILE_COLUMNS + 1, 33),
+            (
+                3 * PANEL_ROWS,
+                2 * MAX_TILE_COLUMNS - 1,
+                2 * PREFETCH_STEPS + 1,
+            ),
+            (1, 1, 1000),
+        ] {
+            check(m, n, k, 4);
+        }
+    }
+
+    #[test]
+    fn repacking_reuses_and_matches_a_fresh_pack() {
+        let a = random(37 * 50, 3);
+        let view = MatView::dense(&a, 37, 50);
+        let mut packed = NarrowMatrix::pack(MatView::dense(&a[..5 * 7], 5, 7));
+        packed.repack(view);
+        assert_eq!(packed, NarrowMatrix::pack(view));
+        assert_eq!((packed.rows(), packed.cols()), (37, 50));
+        // Rows past the last are zero: the padded panel contributes nothing.
+        let second_panel = &packed.data[PANEL_ROWS * 50..][..PANEL_ROWS];
+        assert!(second_panel[37 - PANEL_ROWS..].iter().all(|&v| v == 0.0));
+    }
+}
