@@ -199,7 +199,7 @@ pub fn backward(
             gemm(par, dy_m, MatView::dense(x_b, k, n).t(), dw, k, true);
             if let Some(dx) = dx.as_deref_mut() {
                 let dx_b = &mut dx[b * g.input_len()..(b + 1) * g.input_len()];
-                gemm(par, w.t(), dy_m, dx_b, n, true);
+                input_gradient_product(par, w, dy_m, dx_b, n, true);
             }
             continue;
         }
@@ -207,7 +207,7 @@ pub fn backward(
         im2col(par, x_b, g, col);
         gemm(par, dy_m, MatView::dense(col, k, n).t(), dw, k, true);
         if let Some(dx) = dx.as_deref_mut() {
-            gemm(par, w.t(), dy_m, col, n, false);
+            input_gradient_product(par, w, dy_m, col, n, false);
             col2im(
                 par,
                 col,
@@ -259,7 +259,7 @@ fn backward_group_of_images(
     gemm(par, dys_m, MatView::dense(cols, k, wide).t(), dw, k, true);
     let Some(dx) = dx else { return };
     // The column matrices are spent: their gradients take their place.
-    gemm(par, w.t(), dys_m, cols, wide, false);
+    input_gradient_product(par, w, dys_m, cols, wide, false);
     for (j, b) in images.enumerate() {
         let dx_b = &mut dx[b * input_len..(b + 1) * input_len];
         if g.is_pointwise() {
@@ -274,6 +274,26 @@ fn backward_group_of_images(
             }
             col2im(par, one, g, dx_b);
         }
+    }
+}
+
+/// `c = wᵀ dy` (`c += wᵀ dy` when `accumulate`), the input gradient's product: our kernel
+/// where the CPU has it, faer's product elsewhere. On training's shapes (two threads) ours
+/// had 1.03-1.3x faer's throughput, and 2.0x (133 against 65 GFLOP/s) at the deepest layers'
+/// 9216 x 1024 x 416 over a batch of 8; faer stays faster for the weight gradient, whose B is
+/// a transposed column matrix (1.4-2.3x ours).
+fn input_gradient_product(
+    par: Par,
+    w: MatView,
+    dy: MatView,
+    c: &mut [f32],
+    ldc: usize,
+    accumulate: bool,
+) {
+    if packed::available() {
+        packed::gemm(par, w.t(), dy, c, ldc, Epilogue::plain(accumulate));
+    } else {
+        gemm(par, w.t(), dy, c, ldc, accumulate);
     }
 }
 
