@@ -46,64 +46,83 @@ pub struct BnParams<'a> {
     pub eps: f32,
 }
 
-/// Partial sums kept apart and added in a fixed order at the end: one f64 sum of a plane
-/// waits on the adder's latency at every value; eight run side by side and vectorise.
-const LANES: usize = 8;
+/// Partial sums kept apart in f32 lanes and added in a fixed order: one running sum waits on
+/// the adder's latency at every value; these run side by side as two 16-lane vectors.
+const LANES: usize = 32;
+
+/// Values whose f32 partial sums are added into the f64 totals at a time: short enough that
+/// the f32 partials keep about 1e-6 of relative accuracy, long enough that the f64 adds cost
+/// nothing. (f64 lanes throughout took twice the time: the passes over a large activation
+/// were bound by the arithmetic, not by memory.)
+const BLOCK: usize = 1024;
 
 crate::simd_dispatch! {
-/// `sums[0] += Σ (x - center)`, `sums[1] += Σ (x - center)²`, in f64.
-fn add_moments(x: &[f32], center: f64, sums: &mut [f64; 2]) {
-    let (mut first, mut second) = ([0.0f64; LANES], [0.0f64; LANES]);
-    let chunks = x.chunks_exact(LANES);
-    let rest = chunks.remainder();
-    for chunk in chunks {
-        for l in 0..LANES {
-            let v = chunk[l] as f64 - center;
+/// `sums[0] += Σ (x - center)`, `sums[1] += Σ (x - center)²`.
+fn add_moments(x: &[f32], center: f32, sums: &mut [f64; 2]) {
+    for block in x.chunks(BLOCK) {
+        let (mut first, mut second) = ([0.0f32; LANES], [0.0f32; LANES]);
+        let chunks = block.chunks_exact(LANES);
+        let rest = chunks.remainder();
+        for chunk in chunks {
+            for l in 0..LANES {
+                let v = chunk[l] - center;
+                first[l] += v;
+                second[l] += v * v;
+            }
+        }
+        for (l, &v) in rest.iter().enumerate() {
+            let v = v - center;
             first[l] += v;
             second[l] += v * v;
         }
+        sums[0] += first.iter().sum::<f32>() as f64;
+        sums[1] += second.iter().sum::<f32>() as f64;
     }
-    for (l, &v) in rest.iter().enumerate() {
-        let v = v as f64 - center;
-        first[l] += v;
-        second[l] += v * v;
-    }
-    sums[0] += first.iter().sum::<f64>();
-    sums[1] += second.iter().sum::<f64>();
 }
 }
 
 crate::simd_dispatch! {
-/// `sums[0] += Σ dy`, `sums[1] += Σ dy x_hat`, in f64.
+/// `sums[0] += Σ dy`, `sums[1] += Σ dy x_hat`.
 fn add_gradient_sums(dy: &[f32], x_hat: &[f32], sums: &mut [f64; 2]) {
-    let (mut first, mut second) = ([0.0f64; LANES], [0.0f64; LANES]);
-    let chunks = dy.chunks_exact(LANES).zip(x_hat.chunks_exact(LANES));
-    let rest = dy.len() / LANES * LANES;
-    for (d, h) in chunks {
-        for l in 0..LANES {
-            first[l] += d[l] as f64;
-            second[l] += (d[l] * h[l]) as f64;
+    for (dy, x_hat) in dy.chunks(BLOCK).zip(x_hat.chunks(BLOCK)) {
+        let (mut first, mut second) = ([0.0f32; LANES], [0.0f32; LANES]);
+        let chunks = dy.chunks_exact(LANES).zip(x_hat.chunks_exact(LANES));
+        let rest = dy.len() / LANES * LANES;
+        for (d, h) in chunks {
+            for l in 0..LANES {
+                first[l] += d[l];
+                second[l] += d[l] * h[l];
+            }
         }
+        for (l, (&d, &h)) in dy[rest..].iter().zip(&x_hat[rest..]).enumerate() {
+            first[l] += d;
+            second[l] += d * h;
+        }
+        sums[0] += first.iter().sum::<f32>() as f64;
+        sums[1] += second.iter().sum::<f32>() as f64;
     }
-    for (l, (&d, &h)) in dy[rest..].iter().zip(&x_hat[rest..]).enumerate() {
-        first[l] += d as f64;
-        second[l] += (d * h) as f64;
-    }
-    sums[0] += first.iter().sum::<f64>();
-    sums[1] += second.iter().sum::<f64>();
 }
 }
 
-/// Mean and biased variance of channel `c`, accumulated in f64 in two passes.
+/// Mean and biased variance of channel `c`, in one pass: the moments about one of its values
+/// (the first), which for an activation lies a few standard deviations from the mean at
+/// most, so that `E[d²] - E[d]²` loses little to cancellation.
 fn channel_stats(s: &BnShape, x: &[f32], c: usize) -> (f64, f64) {
-    let planes = || (0..s.batch).map(|b| &x[(b * s.channels + c) * s.plane..][..s.plane]);
     let count = s.per_channel() as f64;
+    let center = x[c * s.plane];
     let mut sums = [0.0; 2];
-    planes().for_each(|p| add_moments(p, 0.0, &mut sums));
-    let mean = sums[0] / count;
-    let mut sums = [0.0; 2];
-    planes().for_each(|p| add_moments(p, mean, &mut sums));
-    (mean, sums[1] / count)
+    for b in 0..s.batch {
+        add_moments(
+            &x[(b * s.channels + c) * s.plane..][..s.plane],
+            center,
+            &mut sums,
+        );
+    }
+    let shift = sums[0] / count;
+    (
+        center as f64 + shift,
+        (sums[1] / count - shift * shift).max(0.0),
+    )
 }
 
 crate::simd_dispatch! {
@@ -177,8 +196,33 @@ pub fn train_forward(
         running_mean[c] = ((1.0 - m) * running_mean[c] as f64 + m * mean) as f32;
         running_var[c] = ((1.0 - m) * running_var[c] as f64 + m * var * unbias) as f32;
     }
-    affine(par, s, x, inv_std, &neg_mean_scaled, x_hat);
-    affine(par, s, x_hat, p.gamma, p.beta, y);
+    let apply = |(i, (x_hat, y)): (usize, (&mut [f32], &mut [f32]))| {
+        let c = i % s.channels;
+        let x = &x[i * s.plane..(i + 1) * s.plane];
+        let (normalise, scale) = ((inv_std[c], neg_mean_scaled[c]), (p.gamma[c], p.beta[c]));
+        normalise_run(x, x_hat, y, normalise, scale);
+    };
+    let plane = s.plane.max(1);
+    if parallel(par, s.len()) {
+        let planes = x_hat.par_chunks_mut(plane).zip(y.par_chunks_mut(plane));
+        planes.enumerate().for_each(apply);
+    } else {
+        let planes = x_hat.chunks_mut(plane).zip(y.chunks_mut(plane));
+        planes.enumerate().for_each(apply);
+    }
+}
+
+crate::simd_dispatch! {
+/// `x_hat = x a + b` and `y = x_hat g + h` over one plane, with `(a, b) = normalise` and
+/// `(g, h) = scale`: one pass for both.
+fn normalise_run(x: &[f32], x_hat: &mut [f32], y: &mut [f32], normalise: (f32, f32), scale: (f32, f32)) {
+    let ((a, b), (g, h)) = (normalise, scale);
+    for ((&v, x_hat), y) in x.iter().zip(x_hat.iter_mut()).zip(y.iter_mut()) {
+        let n = v * a + b;
+        *x_hat = n;
+        *y = n * g + h;
+    }
+}
 }
 
 /// Backward of [`train_forward`]: adds into `dx`, `dgamma`, `dbeta`.
@@ -509,6 +553,53 @@ mod tests {
         };
         assert!(parallel(Par::rayon(2), s.len()));
         check(s, 5);
+    }
+
+    #[test]
+    fn statistics_hold_over_several_blocks_and_a_distant_mean() {
+        // Planes of several summing blocks, and a mean 400 standard deviations from zero,
+        // where sums about zero would cancel away the variance in f32.
+        let s = BnShape {
+            batch: 2,
+            channels: 3,
+            plane: 2 * BLOCK + LANES + 5,
+        };
+        let x: Vec<f32> = random(s.len(), 4).iter().map(|v| 200.0 + 0.5 * v).collect();
+        let (mean, var) = reference::stats(&s, &to_f64(&x));
+        let count = s.per_channel() as f64;
+        let (gamma, beta) = (vec![1.0; 3], vec![0.0; 3]);
+        let p = BnParams {
+            gamma: &gamma,
+            beta: &beta,
+            eps: 0.0,
+        };
+        for par in pars() {
+            let (mut rm, mut rv, mut inv_std) = (vec![0.0; 3], vec![0.0; 3], vec![0.0; 3]);
+            let (mut x_hat, mut y) = (vec![0.0; s.len()], vec![0.0; s.len()]);
+            // Momentum 1: the running statistics are the batch's.
+            let (running_mean, running_var) = (&mut rm, &mut rv);
+            train_forward(
+                par,
+                &s,
+                &x,
+                &p,
+                1.0,
+                running_mean,
+                running_var,
+                &mut x_hat,
+                &mut inv_std,
+                &mut y,
+            );
+            for c in 0..3 {
+                let unbiased = var[c] * count / (count - 1.0);
+                assert!(
+                    (rm[c] as f64 - mean[c]).abs() < 1e-6 * mean[c],
+                    "mean {c} {par:?}"
+                );
+                let err = (rv[c] as f64 - unbiased).abs() / unbiased;
+                assert!(err < 1e-4, "variance {c} {par:?}: relative error {err}");
+            }
+        }
     }
 
     #[test]
