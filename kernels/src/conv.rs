@@ -7,6 +7,7 @@ use crate::gemm::{gemm, MatView};
 use crate::im2col::{col2im, im2col, ConvGeometry};
 use crate::packed::{self, Epilogue, PackedMatrix, Rhs};
 use crate::Par;
+use std::sync::{Mutex, PoisonError};
 
 /// Length of the workspace `forward` and `backward` need: one image's column matrix, or
 /// nothing for a pointwise (1x1, stride 1, unpadded) convolution, which multiplies the input
@@ -38,6 +39,25 @@ fn check_lengths(
     );
 }
 
+/// Filters, at most, of a layer for which [`forward`] reads the column matrix from the image
+/// as our kernel packs it (the weights packed for it on every call) rather than writing it
+/// out for faer's product: with few filters each value of the column matrix is used by few
+/// multiplies, and writing and reading it back cost as much as the product. Training at
+/// 416x128, batch 8 (compare.py against im2col for every layer): 0.91x the step's time at
+/// width 1/4 and 0.97x at width 1 with this bound; with the implicit path wherever an image
+/// had 4 columns per filter, 0.94x and 1.15x, the layers of 64 and 128 filters at width 1
+/// being faster through faer. A pointwise convolution has no column matrix to save.
+const IMPLICIT_MAX_FILTERS: usize = 32;
+
+/// Whether [`forward`] takes our kernel with the column matrix read from the image.
+fn implicit_forward_pays(g: &ConvGeometry, filters: usize) -> bool {
+    packed::available() && !g.is_pointwise() && filters <= IMPLICIT_MAX_FILTERS
+}
+
+/// Weights packed by [`forward`] for its implicit path, kept between calls so that the
+/// steady state allocates nothing; one per call running at the time.
+static PACKED_WEIGHTS: Mutex<Vec<PackedMatrix>> = Mutex::new(Vec::new());
+
 /// `y = w * x + bias` for `batch` images. `x`: `[batch][g.channels][g.height][g.width]`;
 /// `y`: `[batch][filters][out_h][out_w]`; `col`: at least [`workspace_len`].
 #[allow(clippy::too_many_arguments)]
@@ -61,6 +81,49 @@ pub fn forward(
         y.len(),
         Some(col.len()),
     );
+    if implicit_forward_pays(g, filters) {
+        forward_implicit(par, g, batch, filters, x, weights, bias, y);
+    } else {
+        forward_im2col(par, g, filters, x, weights, bias, y, col);
+    }
+}
+
+/// [`forward`] by our kernel, the weights packed for this call and the column matrix read
+/// from each image.
+#[allow(clippy::too_many_arguments)]
+fn forward_implicit(
+    par: Par,
+    g: &ConvGeometry,
+    batch: usize,
+    filters: usize,
+    x: &[f32],
+    weights: &[f32],
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+) {
+    let pool = || {
+        PACKED_WEIGHTS
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+    };
+    let mut packed = pool().pop().unwrap_or_default();
+    packed.repack(MatView::dense(weights, filters, g.col_rows()));
+    forward_packed(par, g, batch, &packed, bias, None, x, y);
+    pool().push(packed);
+}
+
+/// [`forward`] by im2col and faer's product, one image at a time.
+#[allow(clippy::too_many_arguments)]
+fn forward_im2col(
+    par: Par,
+    g: &ConvGeometry,
+    filters: usize,
+    x: &[f32],
+    weights: &[f32],
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    col: &mut [f32],
+) {
     let (k, n) = (g.col_rows(), g.col_cols());
     let w = MatView::dense(weights, filters, k);
     for (x_b, y_b) in x.chunks(g.input_len()).zip(y.chunks_mut(filters * n)) {
@@ -460,6 +523,15 @@ mod tests {
                 max_rel_err(&y, &y_ref) < tol,
                 "forward {g:?} b{batch} f{filters} {par:?}"
             );
+            // Both of forward's paths, whichever this shape takes.
+            let mut y_path = vec![f32::NAN; dy.len()];
+            forward_im2col(par, &g, filters, &x, &w, Some(&bias), &mut y_path, &mut col);
+            assert!(max_rel_err(&y_path, &y_ref) < tol, "im2col {g:?} {par:?}");
+            if packed::available() {
+                y_path.fill(f32::NAN);
+                forward_implicit(par, &g, batch, filters, &x, &w, Some(&bias), &mut y_path);
+                assert!(max_rel_err(&y_path, &y_ref) < tol, "implicit {g:?} {par:?}");
+            }
             let mut y_nobias = vec![f32::NAN; dy.len()];
             forward(
                 par,
