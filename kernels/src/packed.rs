@@ -1,9 +1,10 @@
 //! Our own blocked GEMM for CPUs with AVX-512F: `C = A B`, `C += A B`, or for inference
 //! `C = leaky(A B + bias)` in one pass, with A optionally packed once ([`PackedMatrix`]) and
 //! B optionally an image's column matrix that is never stored ([`Rhs::Im2col`]).
-//! Inference's convolutions take it (weights packed at load); the general
-//! [`crate::gemm::gemm`] stays faer's product, which measured as fast or faster on training's
-//! products, where A would be packed per call.
+//! Inference's convolutions take it (weights packed at load), and training's input gradients
+//! and the forward of its layers of few filters (see [`crate::conv`]); the general
+//! [`crate::gemm::gemm`] stays faer's product, which measured faster for the weight gradient,
+//! whose B is a transposed column matrix.
 //!
 //! The blocking is the usual one (Goto / BLIS): for every block of [`KC`] steps of the inner
 //! dimension and `NC` columns, B is copied into panels of [`NR`] columns (`[panel][k][NR]`,
