@@ -265,6 +265,15 @@ mod tests {
         Tensor::from_vec(shape, (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect()).unwrap()
     }
 
+    /// The largest difference of `got` from `want`, relative where `want` exceeds 1.
+    fn difference(got: &Tensor, want: &Tensor) -> f32 {
+        got.data()
+            .iter()
+            .zip(want.data())
+            .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+            .fold(0.0, f32::max)
+    }
+
     /// Inference (folded, on the path it takes) against the training path's convolution,
     /// batch norm with running statistics and leaky ReLU, one by one.
     fn check_inference(channels: usize, stride: usize, batch_norm: bool, path: InferencePath) {
@@ -303,12 +312,7 @@ mod tests {
             block
                 .forward(par, Mode::Inference, &x, &mut got, &mut ws)
                 .unwrap();
-            let err = got
-                .data()
-                .iter()
-                .zip(want.data())
-                .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
-                .fold(0.0, f32::max);
+            let err = difference(&got, &want);
             assert!(
                 err < 1e-5,
                 "{channels} channels, stride {stride}: differs by {err}"
@@ -375,12 +379,7 @@ mod tests {
             block
                 .forward(Par::rayon(2), Mode::Inference, &x, &mut got, &mut ws)
                 .unwrap();
-            let err = got
-                .data()
-                .iter()
-                .zip(want.data())
-                .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
-                .fold(0.0, f32::max);
+            let err = difference(&got, &want);
             assert!(err < 1e-5, "{h}x{w}: differs by {err}");
             let tiles = winograd::tiles_per_product(h, w);
             assert!(block.winograd_weights.suits(tiles), "{h}x{w}");
