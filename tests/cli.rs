@@ -243,3 +243,32 @@ fn bench_infer_and_train_print_json() {
     let per_image = v["ms_per_image"].as_f64().unwrap();
     assert!((per_image * 2.0 - v["median_ms"].as_f64().unwrap()).abs() < 1e-6 * per_image);
 }
+
+/// `bench train --layers` times every layer's forward and backward, and the shares add up.
+#[test]
+fn bench_train_layers_prints_every_layer() {
+    let out = anchordist(&[
+        "bench", "train", "--mult", "0.125", "--width", "96", "--height", "64", "--batch", "2",
+        "--steps", "2", "--layers",
+    ]);
+    let rows: Vec<Vec<&str>> = out
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| layer"))
+        .map(|l| l.trim_matches('|').split('|').map(str::trim).collect())
+        .collect();
+    let layers: Vec<&Vec<&str>> = rows.iter().filter(|r| !r[0].is_empty()).collect();
+    assert_eq!(layers.len(), 27, "{out}");
+    for (i, row) in layers.iter().enumerate() {
+        assert_eq!(row[0], i.to_string(), "{out}");
+        for ms in [row[3], row[4]] {
+            assert!(ms.parse::<f64>().unwrap() >= 0.0, "{out}");
+        }
+    }
+    assert!(layers[0][1].starts_with("conv3x3"), "{out}");
+    let share: f64 = rows
+        .iter()
+        .map(|r| r[5].trim_end_matches('%').parse::<f64>().unwrap())
+        .sum();
+    assert!((share - 100.0).abs() < 1.0, "shares add to {share}: {out}");
+    assert!(rows.iter().any(|r| r[1] == "loss") && rows.iter().any(|r| r[1] == "Adam's update"));
+}

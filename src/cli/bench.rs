@@ -9,9 +9,9 @@ use anchordist::head::loss::{GroundTruth, ImageTruth, LossWeights};
 use anchordist::head::{Assignment, DistancePrior, HeadConfig};
 use anchordist::layers::Mode;
 use anchordist::network::{DetectorShape, Network, NetworkSpec};
-use anchordist::tensor::Tensor;
+use anchordist::tensor::{Shape, Tensor};
 use anchordist::train::optim::{Adam, AdamConfig};
-use anchordist::train::step::train_step;
+use anchordist::train::step::{train_step_timed, StepTimes};
 use anchordist::Threads;
 use kernels::conv;
 use kernels::gemm::{self, MatView};
@@ -71,6 +71,9 @@ struct TrainArgs {
     /// step for compare.py) instead of text.
     #[arg(long)]
     json: bool,
+    /// Also print each layer's median forward and backward time and share of the step.
+    #[arg(long)]
+    layers: bool,
 }
 
 #[derive(clap::Args)]
@@ -173,14 +176,25 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
     let mut grad = Tensor::default();
     let weights = LossWeights::default();
     let mut times = Vec::with_capacity(args.steps);
+    let mut parts = Vec::with_capacity(args.steps);
+    let mut step_times = StepTimes::default();
     for step in 0..args.steps + 2 {
         let start = Instant::now();
-        train_step(
-            &mut net, threads, &x, &truth, &head, &weights, &mut adam, &mut grad,
+        train_step_timed(
+            &mut net,
+            threads,
+            &x,
+            &truth,
+            &head,
+            &weights,
+            &mut adam,
+            &mut grad,
+            &mut step_times,
         )
         .map_err(|e| anyhow::anyhow!("training step {step}: {e}"))?;
         if step >= 2 {
             times.push(start.elapsed().as_secs_f64());
+            parts.push(step_times.clone());
         }
     }
     let min = times.iter().copied().fold(f64::INFINITY, f64::min);
@@ -218,6 +232,51 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
             gflop / med
         );
     }
+    if args.layers {
+        print_step_layers(&net, x.shape(), &parts)?;
+    }
+    Ok(())
+}
+
+/// The table of `bench train --layers`: each layer's median forward and backward over the
+/// timed steps, and their share of the sum of the medians (the loss and Adam's update last).
+fn print_step_layers(net: &Network, input: Shape, steps: &[StepTimes]) -> anyhow::Result<()> {
+    let shapes = net.output_shapes(input)?;
+    let per_layer = |pick: fn(&StepTimes) -> &[f64], i: usize| {
+        median(steps.iter().map(|s| pick(s)[i]).collect())
+    };
+    let forward: Vec<f64> = (0..shapes.len())
+        .map(|i| per_layer(|s| &s.forward, i))
+        .collect();
+    let backward: Vec<f64> = (0..shapes.len())
+        .map(|i| per_layer(|s| &s.backward, i))
+        .collect();
+    let loss = median(steps.iter().map(|s| s.loss).collect());
+    let update = median(steps.iter().map(|s| s.update).collect());
+    let sum = forward.iter().chain(&backward).sum::<f64>() + loss + update;
+    println!("| layer | what | output | forward ms | backward ms | share |");
+    println!("|---|---|---|---|---|---|");
+    for (i, layer) in net.layers().iter().enumerate() {
+        let (f, b) = (forward[i], backward[i]);
+        println!(
+            "| {i} | {} | {:?} | {:.2} | {:.2} | {:.1}% |",
+            layer.describe(),
+            shapes[i],
+            f * 1e3,
+            b * 1e3,
+            100.0 * (f + b) / sum
+        );
+    }
+    println!(
+        "| | loss | | {:.2} | | {:.1}% |",
+        loss * 1e3,
+        100.0 * loss / sum
+    );
+    println!(
+        "| | Adam's update | | | {:.2} | {:.1}% |",
+        update * 1e3,
+        100.0 * update / sum
+    );
     Ok(())
 }
 

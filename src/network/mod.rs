@@ -372,6 +372,17 @@ impl Network {
     /// to the output is `d_output`, for the last forward, which must have been in training
     /// mode.
     pub fn backward(&mut self, threads: &Threads, d_output: &Tensor) -> Result<(), ShapeError> {
+        self.backward_observed(threads, d_output, |_| {})
+    }
+
+    /// [`Network::backward`], calling `after_layer(i)` as each layer's backward finishes (for
+    /// per-layer timings).
+    pub fn backward_observed(
+        &mut self,
+        threads: &Threads,
+        d_output: &Tensor,
+        mut after_layer: impl FnMut(usize) + Send,
+    ) -> Result<(), ShapeError> {
         let Some((Mode::Train, input_shape)) = self.last_forward else {
             return Err(ShapeError {
                 what: "network backward".into(),
@@ -440,6 +451,7 @@ impl Network {
                     }
                 }
                 .map_err(|e| (i, e))?;
+                after_layer(i);
             }
             Ok(())
         });

@@ -10,6 +10,7 @@ use crate::layers::Mode;
 use crate::network::Network;
 use crate::tensor::{ShapeError, Tensor};
 use crate::Threads;
+use std::time::Instant;
 
 /// Why a step did not update the network.
 #[derive(Debug, thiserror::Error)]
@@ -65,14 +66,61 @@ pub fn train_step(
     adam: &mut Adam,
     grad: &mut Tensor,
 ) -> Result<LossTerms, StepError> {
-    let y = net.forward(threads, images, Mode::Train)?;
+    let mut times = StepTimes::default();
+    train_step_timed(
+        net, threads, images, truth, head, weights, adam, grad, &mut times,
+    )
+}
+
+/// Seconds that the parts of one training step took.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StepTimes {
+    /// Each layer's forward, in order.
+    pub forward: Vec<f64>,
+    /// The loss and its gradient.
+    pub loss: f64,
+    /// Each layer's backward, by layer index (they run in reverse), with the zeroing of the
+    /// gradients before it counted in the last layer's.
+    pub backward: Vec<f64>,
+    /// Adam's update.
+    pub update: f64,
+}
+
+/// [`train_step`], timing its parts into `times` (for `bench train --layers`).
+#[allow(clippy::too_many_arguments)]
+pub fn train_step_timed(
+    net: &mut Network,
+    threads: &Threads,
+    images: &Tensor,
+    truth: &[ImageTruth],
+    head: &HeadConfig,
+    weights: &LossWeights,
+    adam: &mut Adam,
+    grad: &mut Tensor,
+    times: &mut StepTimes,
+) -> Result<LossTerms, StepError> {
+    let layers = net.layers().len();
+    times.forward.resize(layers, 0.0);
+    times.backward.resize(layers, 0.0);
+    let mut last = Instant::now();
+    let mut lap = move || {
+        let now = Instant::now();
+        let seconds = (now - last).as_secs_f64();
+        last = now;
+        seconds
+    };
+    let y = net.forward_observed(threads, images, Mode::Train, |i, _| {
+        times.forward[i] = lap()
+    })?;
     let terms = loss(y, truth, head, weights, grad)?;
     if !terms.total().is_finite() || grad.data().iter().any(|g| !g.is_finite()) {
         return Err(StepError::NonFinite { terms });
     }
+    times.loss = lap();
     net.zero_grads();
-    net.backward(threads, grad)?;
+    net.backward_observed(threads, grad, |i| times.backward[i] = lap())?;
     adam.update(threads, net.parameters());
+    times.update = lap();
     Ok(terms)
 }
 
