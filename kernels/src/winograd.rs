@@ -1,14 +1,17 @@
 //! 3x3 stride-1 convolution with one pixel of padding by Winograd's minimal filtering
-//! F(2x2, 3x3) (Lavin and Gray, 2016): each 2x2 output tile is 16 multiplies per channel pair
-//! instead of 36, as 16 GEMMs over tiles. The plain im2col path of [`crate::conv`] is the
-//! reference it is checked against.
+//! F(m x m, 3x3) (Lavin and Gray, 2016), for output tiles of 2x2 and 4x4 ([`Variant`]): each
+//! `m x m` output tile takes `(m + 2)^2` multiplies per channel pair instead of `9 m^2`, as
+//! `(m + 2)^2` GEMMs over tiles. The plain im2col path of [`crate::conv`] is the reference it
+//! is checked against.
 //!
-//! With `d` a 4x4 input tile, `g` a 3x3 filter and
-//! `B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1]`, `G = [1 0 0; .5 .5 .5; .5 -.5 .5; 0 0 1]`,
-//! `A^T = [1 1 1 0; 0 1 -1 -1]`, the output tile is `A^T [(G g G^T) .* (B^T d B)] A`. The
-//! elementwise product summed over channels is, for each of the 16 positions, one
-//! `filters x channels` by `channels x tiles` product. Tiles are taken in blocks of
-//! [`TILE_BLOCK`] so that the workspace stays small and in cache whatever the image size.
+//! With `d` an `α x α` input tile (`α = m + 2`), `g` a 3x3 filter and the matrices `B^T`
+//! (`α x α`), `G` (`α x 3`) and `A^T` (`m x α`) of [`Transforms`], the output tile is
+//! `A^T [(G g G^T) .* (B^T d B)] A`. The elementwise product summed over channels is, for
+//! each of the `α²` positions ξ, one `filters x channels` by `channels x tiles` product.
+//! Tiles are taken in blocks of [`TILE_BLOCK`] so that the workspace stays bounded whatever
+//! the image size. The transforms run along rows of tiles with the tiles in the vector lanes:
+//! each input row is split once into its `m` phases (pixels `m t + q`), after which every term
+//! of `B^T d B` is a contiguous run over the row's tiles, and the output the other way round.
 
 use crate::gemm::{gemm, MatView};
 use crate::im2col::ConvGeometry;
@@ -16,9 +19,56 @@ use crate::narrow::{self, NarrowMatrix};
 use crate::packed::{self, Epilogue, PackedMatrix, Rhs};
 use crate::Par;
 use rayon::prelude::*;
+use std::cell::RefCell;
 
 /// Tiles transformed and multiplied together.
 pub const TILE_BLOCK: usize = 256;
+
+/// Which of Winograd's algorithms: the side of its output tile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Variant {
+    /// F(2x2, 3x3): 4x4 input tiles, 16 multiplies for 4 outputs (2.25x fewer than direct),
+    /// transformed weights 16/9 the size of the direct ones.
+    #[default]
+    F2x2,
+    /// F(4x4, 3x3): 6x6 input tiles, 36 multiplies for 16 outputs (4x fewer), transformed
+    /// weights 4x the direct ones, and a little more rounding.
+    F4x4,
+}
+
+impl Variant {
+    /// Side of the output tile, `m`.
+    pub fn output_side(self) -> usize {
+        match self {
+            Variant::F2x2 => 2,
+            Variant::F4x4 => 4,
+        }
+    }
+
+    /// Side of the input tile, `α = m + 2`.
+    pub fn input_side(self) -> usize {
+        self.output_side() + 2
+    }
+
+    /// Products per block of tiles: `α²`.
+    pub fn positions(self) -> usize {
+        self.input_side() * self.input_side()
+    }
+
+    /// The one that suits an image of `height x width`: F(4x4) where the image has tiles
+    /// enough to feed its 36 products, F(2x2) on the small deep images, whose layers stream
+    /// their weights from memory and where F(4x4)'s would be 2.25x as large.
+    pub fn for_image(height: usize, width: usize) -> Self {
+        if height.div_ceil(4) * width.div_ceil(4) >= F4X4_MIN_TILES {
+            Variant::F4x4
+        } else {
+            Variant::F2x2
+        }
+    }
+}
+
+/// Fewest 4x4 output tiles for which [`Variant::for_image`] takes F(4x4).
+pub const F4X4_MIN_TILES: usize = 12;
 
 /// Whether the geometry is the one this path computes: 3x3, stride 1, padding 1.
 pub fn applies(g: &ConvGeometry) -> bool {
@@ -26,68 +76,140 @@ pub fn applies(g: &ConvGeometry) -> bool {
 }
 
 /// Values of the transformed weights of `filters` filters over `channels` channels.
-pub fn weights_len(filters: usize, channels: usize) -> usize {
-    16 * filters * channels
+pub fn weights_len(variant: Variant, filters: usize, channels: usize) -> usize {
+    variant.positions() * filters * channels
 }
 
-/// The workspace [`forward`] needs: one block of transformed input and of products.
-pub fn workspace_len(g: &ConvGeometry, filters: usize) -> usize {
-    16 * (g.channels + filters) * TILE_BLOCK.min(tiles(g).0 * tiles(g).1)
+/// The workspace [`forward`] needs: one block of transformed input (with [`LANES`] floats of
+/// room past each row) and of products.
+pub fn workspace_len(g: &ConvGeometry, filters: usize, variant: Variant) -> usize {
+    let block = tiles_per_product(g.height, g.width, variant);
+    variant.positions() * (g.channels * (block + LANES) + filters * block)
 }
 
 /// Tile rows and columns of an image.
-fn tiles(g: &ConvGeometry) -> (usize, usize) {
-    (g.height.div_ceil(2), g.width.div_ceil(2))
+fn tiles(g: &ConvGeometry, variant: Variant) -> (usize, usize) {
+    let m = variant.output_side();
+    (g.height.div_ceil(m), g.width.div_ceil(m))
 }
 
-/// `u = G g G^T` of every filter and channel, as 16 row-major `filters x channels` matrices.
-/// `weights`: `[filters][channels][3][3]`; `u`: [`weights_len`].
-pub fn transform_weights(weights: &[f32], filters: usize, channels: usize, u: &mut [f32]) {
+/// Tiles one of [`forward`]'s products multiplies at most, for an image of `height x width`:
+/// the columns of its B.
+pub fn tiles_per_product(height: usize, width: usize, variant: Variant) -> usize {
+    let m = variant.output_side();
+    (height.div_ceil(m) * width.div_ceil(m)).min(TILE_BLOCK)
+}
+
+/// The transform matrices of F(M x M, 3x3), `A = M + 2`.
+trait Transforms<const M: usize, const A: usize> {
+    /// Input transform `B^T`.
+    const BT: [[f32; A]; A];
+    /// Filter transform `G`.
+    const G: [[f64; 3]; A];
+    /// Output transform `A^T`.
+    const AT: [[f32; A]; M];
+}
+
+/// F(2x2, 3x3), interpolating at 0, 1, -1 and infinity.
+struct F2;
+
+impl Transforms<2, 4> for F2 {
+    const BT: [[f32; 4]; 4] = [
+        [1.0, 0.0, -1.0, 0.0],
+        [0.0, 1.0, 1.0, 0.0],
+        [0.0, -1.0, 1.0, 0.0],
+        [0.0, 1.0, 0.0, -1.0],
+    ];
+    const G: [[f64; 3]; 4] = [
+        [1.0, 0.0, 0.0],
+        [0.5, 0.5, 0.5],
+        [0.5, -0.5, 0.5],
+        [0.0, 0.0, 1.0],
+    ];
+    const AT: [[f32; 4]; 2] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
+}
+
+/// F(4x4, 3x3), interpolating at 0, 1, -1, 2, -2 and infinity.
+struct F4;
+
+impl Transforms<4, 6> for F4 {
+    const BT: [[f32; 6]; 6] = [
+        [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
+        [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
+        [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
+        [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
+        [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
+        [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
+    ];
+    const G: [[f64; 3]; 6] = [
+        [1.0 / 4.0, 0.0, 0.0],
+        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+        [0.0, 0.0, 1.0],
+    ];
+    const AT: [[f32; 6]; 4] = [
+        [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+        [0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
+        [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
+        [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
+    ];
+}
+
+/// `u = G g G^T` of every filter and channel, as `α²` row-major `filters x channels`
+/// matrices. `weights`: `[filters][channels][3][3]`; `u`: [`weights_len`].
+pub fn transform_weights(
+    variant: Variant,
+    weights: &[f32],
+    filters: usize,
+    channels: usize,
+    u: &mut [f32],
+) {
     debug_assert_eq!(weights.len(), filters * channels * 9, "weights length");
     debug_assert_eq!(
         u.len(),
-        weights_len(filters, channels),
+        weights_len(variant, filters, channels),
         "transformed length"
     );
-    let plane = filters * channels;
+    match variant {
+        Variant::F2x2 => weights_with::<2, 4, F2>(weights, filters * channels, u),
+        Variant::F4x4 => weights_with::<4, 6, F4>(weights, filters * channels, u),
+    }
+}
+
+fn weights_with<const M: usize, const A: usize, T: Transforms<M, A>>(
+    weights: &[f32],
+    plane: usize,
+    u: &mut [f32],
+) {
     for (fc, g) in weights.chunks_exact(9).enumerate() {
-        // t = G g (4x3), then u = t G^T (4x4).
-        let mut t = [[0.0f32; 3]; 4];
-        for j in 0..3 {
-            let (a, b, c) = (g[j], g[3 + j], g[6 + j]);
-            t[0][j] = a;
-            t[1][j] = 0.5 * (a + b + c);
-            t[2][j] = 0.5 * (a - b + c);
-            t[3][j] = c;
-        }
+        // t = G g (α x 3), then u = t G^T (α x α), in f64 since G's sixths are inexact.
+        let t: [[f64; 3]; A] = std::array::from_fn(|i| {
+            std::array::from_fn(|j| (0..3).map(|k| T::G[i][k] * g[3 * k + j] as f64).sum())
+        });
         for (i, row) in t.iter().enumerate() {
-            let [a, b, c] = *row;
-            let out = [a, 0.5 * (a + b + c), 0.5 * (a - b + c), c];
-            for (j, v) in out.into_iter().enumerate() {
-                u[(i * 4 + j) * plane + fc] = v;
+            for j in 0..A {
+                let value: f64 = (0..3).map(|k| row[k] * T::G[j][k]).sum();
+                u[(i * A + j) * plane + fc] = value as f32;
             }
         }
     }
 }
 
-/// Tiles one of [`forward`]'s products multiplies at most, for an image of `height x width`:
-/// the columns of its B.
-pub fn tiles_per_product(height: usize, width: usize) -> usize {
-    (height.div_ceil(2) * width.div_ceil(2)).min(TILE_BLOCK)
-}
-
-/// Transformed weights as [`forward`] reads them: the 16 `filters x channels` matrices of
+/// Transformed weights as [`forward`] reads them: the `α²` `filters x channels` matrices of
 /// [`transform_weights`], packed once for the product that suits the images' tile count
 /// where the CPU has our kernels (so that inference reads them as one stream and never
 /// copies them), else kept as they are.
 #[derive(Debug, Clone, Default)]
 pub struct TransformedWeights {
+    variant: Variant,
     filters: usize,
     channels: usize,
     matrices: Matrices,
 }
 
-/// The 16 matrices, in the layout of the product that multiplies them.
+/// The `α²` matrices, in the layout of the product that multiplies them.
 #[derive(Debug, Clone)]
 enum Matrices {
     /// Row-major, for faer's product: a CPU without AVX-512F.
@@ -126,23 +248,43 @@ impl Layout {
 }
 
 impl TransformedWeights {
-    /// Transforms `weights` (`[filters][channels][3][3]`) for products of `tiles` columns
-    /// ([`tiles_per_product`]).
-    pub fn new(weights: &[f32], filters: usize, channels: usize, tiles: usize) -> Self {
+    /// Transforms `weights` (`[filters][channels][3][3]`) for `variant`'s products of `tiles`
+    /// columns ([`tiles_per_product`]).
+    pub fn new(
+        weights: &[f32],
+        filters: usize,
+        channels: usize,
+        variant: Variant,
+        tiles: usize,
+    ) -> Self {
         let mut u = Self::default();
-        u.update(weights, filters, channels, tiles);
+        u.update(weights, filters, channels, variant, tiles);
         u
     }
 
-    /// Transforms `weights` anew into this value for products of `tiles` columns, reusing
-    /// its matrices' allocations where their layout stays.
-    pub fn update(&mut self, weights: &[f32], filters: usize, channels: usize, tiles: usize) {
-        self.update_with(weights, filters, channels, Layout::for_tiles(tiles));
+    /// Transforms `weights` anew into this value for `variant`'s products of `tiles`
+    /// columns, reusing its matrices' allocations where their layout stays.
+    pub fn update(
+        &mut self,
+        weights: &[f32],
+        filters: usize,
+        channels: usize,
+        variant: Variant,
+        tiles: usize,
+    ) {
+        let layout = Layout::for_tiles(tiles);
+        self.update_with(weights, filters, channels, variant, layout);
     }
 
-    /// Whether these weights are in the layout that suits products of `tiles` columns.
-    pub fn suits(&self, tiles: usize) -> bool {
-        self.layout() == Layout::for_tiles(tiles)
+    /// Whether these weights are `variant`'s, in the layout that suits its products of
+    /// `tiles` columns.
+    pub fn suits(&self, variant: Variant, tiles: usize) -> bool {
+        self.variant == variant && self.layout() == Layout::for_tiles(tiles)
+    }
+
+    /// The algorithm these weights are transformed for.
+    pub fn variant(&self) -> Variant {
+        self.variant
     }
 
     fn layout(&self) -> Layout {
@@ -153,7 +295,15 @@ impl TransformedWeights {
         }
     }
 
-    fn update_with(&mut self, weights: &[f32], filters: usize, channels: usize, layout: Layout) {
+    fn update_with(
+        &mut self,
+        weights: &[f32],
+        filters: usize,
+        channels: usize,
+        variant: Variant,
+        layout: Layout,
+    ) {
+        self.variant = variant;
         self.filters = filters;
         self.channels = channels;
         let (mut plain, packed, narrow) = match std::mem::take(&mut self.matrices) {
@@ -161,14 +311,18 @@ impl TransformedWeights {
             Matrices::Packed(packed) => (Vec::new(), packed, Vec::new()),
             Matrices::Narrow(narrow) => (Vec::new(), Vec::new(), narrow),
         };
-        plain.resize(weights_len(filters, channels), 0.0);
-        transform_weights(weights, filters, channels, &mut plain);
+        plain.resize(weights_len(variant, filters, channels), 0.0);
+        transform_weights(variant, weights, filters, channels, &mut plain);
         let plane = filters * channels;
         let u = |xi: usize| MatView::dense(&plain[xi * plane..][..plane], filters, channels);
         self.matrices = match layout {
             Layout::Plain => Matrices::Plain(plain),
-            Layout::Packed => Matrices::Packed(repack_all(packed, u, PackedMatrix::repack)),
-            Layout::Narrow => Matrices::Narrow(repack_all(narrow, u, NarrowMatrix::repack)),
+            Layout::Packed => {
+                Matrices::Packed(repack_all(packed, variant, u, PackedMatrix::repack))
+            }
+            Layout::Narrow => {
+                Matrices::Narrow(repack_all(narrow, variant, u, NarrowMatrix::repack))
+            }
         };
     }
 
@@ -197,79 +351,296 @@ impl TransformedWeights {
     }
 }
 
-/// `all` made 16 matrices, the ξ-th repacked from `u(ξ)`, keeping the allocations it has.
+/// `all` made `variant`'s `α²` matrices, the ξ-th repacked from `u(ξ)`, keeping the
+/// allocations it has.
 fn repack_all<'a, T: Default>(
     mut all: Vec<T>,
+    variant: Variant,
     u: impl Fn(usize) -> MatView<'a>,
     repack: fn(&mut T, MatView),
 ) -> Vec<T> {
-    all.resize_with(16, T::default);
+    all.resize_with(variant.positions(), T::default);
     for (xi, matrix) in all.iter_mut().enumerate() {
         repack(matrix, u(xi));
     }
     all
 }
 
+/// Tiles the transforms handle at once, one to a vector lane.
+const LANES: usize = 16;
+
+/// One value of each of [`LANES`] tiles.
+type Lanes = [f32; LANES];
+
+/// `Σ_c coefficients[c] values[c]`, lane by lane. The coefficients are the constant
+/// matrices': the zero terms are skipped and the unit ones come to plain additions.
+#[inline(always)]
+fn combine<const A: usize>(coefficients: &[f32; A], values: &[Lanes; A]) -> Lanes {
+    // -0 is the identity of addition (+0 is not, for -0).
+    let mut sum = [-0.0f32; LANES];
+    for (&k, v) in coefficients.iter().zip(values) {
+        if k != 0.0 {
+            for (s, x) in sum.iter_mut().zip(v) {
+                *s += k * x;
+            }
+        }
+    }
+    sum
+}
+
+/// The lanes `values[start..]`, of which the first `valid` count: the rest are whatever
+/// follows them, or zero past the end of `values`.
+#[inline(always)]
+fn load(values: &[f32], start: usize, valid: usize) -> Lanes {
+    let mut lanes = [0.0; LANES];
+    match values.get(start..start + LANES) {
+        // Whole vectors even where fewer lanes count: a short copy here (memcpy) followed by
+        // the vector's load stalls on store forwarding.
+        Some(all) => lanes.copy_from_slice(all),
+        None => lanes[..valid].copy_from_slice(&values[start..start + valid]),
+    }
+    lanes
+}
+
+/// A run of `len` tiles of one tile row, from tile column `col`, at `offset` in its block.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Segment {
+    row: usize,
+    col: usize,
+    len: usize,
+    offset: usize,
+}
+
+/// The tiles `first..first + count` (row-major over `tile_cols` columns), row by row.
+fn segments(tile_cols: usize, first: usize, count: usize) -> impl Iterator<Item = Segment> {
+    let (mut next, end) = (first, first + count);
+    std::iter::from_fn(move || {
+        (next < end).then(|| {
+            let (row, col) = (next / tile_cols, next % tile_cols);
+            let len = (tile_cols - col).min(end - next);
+            let segment = Segment {
+                row,
+                col,
+                len,
+                offset: next - first,
+            };
+            next += len;
+            segment
+        })
+    })
+}
+
+/// Floats of one thread's scratch: the phases of F(4x4)'s 6 input rows, the larger need.
+const SCRATCH_LEN: usize = 6 * 4 * (TILE_BLOCK + 2 + LANES);
+
+thread_local! {
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` on this thread's scratch of [`SCRATCH_LEN`] floats.
+fn with_scratch<R>(f: impl FnOnce(&mut [f32]) -> R) -> R {
+    SCRATCH.with(|scratch| {
+        let mut scratch = scratch.borrow_mut();
+        scratch.resize(SCRATCH_LEN, 0.0);
+        f(&mut scratch)
+    })
+}
+
+/// `phases[q * stride + t] = line[M (col + t - 1) + q]` for the `groups` groups of `M` pixels
+/// from the one before tile column `col`, zero off the line, or everywhere for a row off the
+/// image (`None`).
+#[inline(always)]
+fn split_phases<const M: usize>(
+    line: Option<&[f32]>,
+    col: usize,
+    groups: usize,
+    phases: &mut [f32],
+    stride: usize,
+) {
+    let Some(line) = line else {
+        for phase in phases.chunks_mut(stride).take(M) {
+            phase[..groups].fill(0.0);
+        }
+        return;
+    };
+    // The groups wholly on the line, `inside`, are split lane-wise; the rest pixel by pixel.
+    let first = usize::from(col == 0);
+    let end = (line.len() / M + 1)
+        .saturating_sub(col)
+        .clamp(first, groups);
+    for t in (0..first).chain(end..groups) {
+        for q in 0..M {
+            let x = (M * (col + t) + q).checked_sub(M);
+            phases[q * stride + t] = x.and_then(|x| line.get(x)).copied().unwrap_or(0.0);
+        }
+    }
+    let start = M * (col + first - 1);
+    let inside = &line[start..start + M * (end - first)];
+    for (q, phase) in phases.chunks_mut(stride).take(M).enumerate() {
+        for (p, group) in phase[first..end].iter_mut().zip(inside.chunks_exact(M)) {
+            *p = group[q];
+        }
+    }
+}
+
+/// `v[ξ * stride + offset + t] = (B^T d B)[ξ]` of the segment's tiles of channel `x_c`
+/// (`height x width`), through `phases` (at least `A M (len + 2 + LANES)`). Whole vectors are
+/// stored: each row of `v` needs [`LANES`] floats of room past its tiles, and what spills into
+/// the next segment's tiles is written over when that segment's turn comes.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn input_segment<const M: usize, const A: usize, T: Transforms<M, A>>(
+    x_c: &[f32],
+    height: usize,
+    width: usize,
+    segment: Segment,
+    v: &mut [f32],
+    stride: usize,
+    phases: &mut [f32],
+) {
+    let n = segment.len;
+    let phase_len = n + 2 + LANES;
+    for (r, rows) in phases.chunks_mut(M * phase_len).take(A).enumerate() {
+        let y = (M * segment.row + r).checked_sub(1).filter(|&y| y < height);
+        let line = y.map(|y| &x_c[y * width..(y + 1) * width]);
+        split_phases::<M>(line, segment.col, n + 2, rows, phase_len);
+    }
+    // Plain loops fill the arrays of lanes: `array::from_fn` is not inlined at this size,
+    // and out of line it loses the caller's vector features.
+    let mut d = [[[0.0f32; LANES]; A]; A];
+    let mut h = [[[0.0f32; LANES]; A]; A];
+    for t in (0..n).step_by(LANES) {
+        for (r, d_r) in d.iter_mut().enumerate() {
+            for (c, d_rc) in d_r.iter_mut().enumerate() {
+                // Pixel c of a tile's row is phase (c - 1) mod M of group t + 1 + (c - 1) div M.
+                let (q, group) = match c {
+                    0 => (M - 1, 0),
+                    _ => ((c - 1) % M, 1 + (c - 1) / M),
+                };
+                *d_rc = load(phases, (r * M + q) * phase_len + group + t, LANES);
+            }
+        }
+        // Along the rows first (h = d B), then down the columns (B^T h).
+        for (h_r, d_r) in h.iter_mut().zip(&d) {
+            for (h_rj, bt_row) in h_r.iter_mut().zip(&T::BT) {
+                *h_rj = combine(bt_row, d_r);
+            }
+        }
+        let mut column = [[0.0f32; LANES]; A];
+        for j in 0..A {
+            for (value, h_r) in column.iter_mut().zip(&h) {
+                *value = h_r[j];
+            }
+            for (i, bt_row) in T::BT.iter().enumerate() {
+                let start = (i * A + j) * stride + segment.offset + t;
+                v[start..start + LANES].copy_from_slice(&combine(bt_row, &column));
+            }
+        }
+    }
+}
+
+/// `y = A^T m A + bias` of the segment's tiles of one filter, from `m[ξ * stride + offset + t]`,
+/// into its output plane `y_f` (`height x width`), dropping what hangs over the bottom or right
+/// edge, through `rows` (at least `M M (len + LANES)`).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn output_segment<const M: usize, const A: usize, T: Transforms<M, A>>(
+    m: &[f32],
+    stride: usize,
+    segment: Segment,
+    bias: f32,
+    height: usize,
+    width: usize,
+    y_f: &mut [f32],
+    rows: &mut [f32],
+) {
+    let n = segment.len;
+    let row_len = n + LANES;
+    // Plain loops, as in `input_segment`.
+    let mut p = [[[0.0f32; LANES]; A]; A];
+    let mut s = [[[0.0f32; LANES]; A]; M];
+    let mut column = [[0.0f32; LANES]; A];
+    for t in (0..n).step_by(LANES) {
+        let valid = LANES.min(n - t);
+        for (i, p_i) in p.iter_mut().enumerate() {
+            for (j, p_ij) in p_i.iter_mut().enumerate() {
+                *p_ij = load(m, (i * A + j) * stride + segment.offset + t, valid);
+            }
+        }
+        // Down the columns first (s = A^T p), then along the rows (s A), plus the bias.
+        for j in 0..A {
+            for (value, p_i) in column.iter_mut().zip(&p) {
+                *value = p_i[j];
+            }
+            for (s_r, at_row) in s.iter_mut().zip(&T::AT) {
+                s_r[j] = combine(at_row, &column);
+            }
+        }
+        for (r, s_r) in s.iter().enumerate() {
+            for (q, at_row) in T::AT.iter().enumerate() {
+                let mut out = combine(at_row, s_r);
+                for value in &mut out {
+                    *value += bias;
+                }
+                let start = (r * M + q) * row_len + t;
+                rows[start..start + LANES].copy_from_slice(&out);
+            }
+        }
+    }
+    // Interleave the M phases of each output row into the plane.
+    let x0 = M * segment.col;
+    let cols = (M * n).min(width - x0);
+    for (r, phases) in rows.chunks(M * row_len).take(M).enumerate() {
+        let y = M * segment.row + r;
+        if y >= height {
+            break;
+        }
+        let line = &mut y_f[y * width + x0..y * width + x0 + cols];
+        let mut groups = line.chunks_exact_mut(M);
+        for (t, group) in groups.by_ref().enumerate() {
+            for (q, value) in group.iter_mut().enumerate() {
+                *value = phases[q * row_len + t];
+            }
+        }
+        let t = cols / M;
+        for (q, value) in groups.into_remainder().iter_mut().enumerate() {
+            *value = phases[q * row_len + t];
+        }
+    }
+}
+
 crate::simd_dispatch! {
 /// `v = B^T d B` of the tiles `first..first + count` of one channel `x_c` (`height x width`),
-/// into `v[ξ * stride + t]` for the 16 positions ξ.
+/// into `v[ξ * stride + t]` for the `α²` positions ξ (rows with [`LANES`] floats of room past
+/// the block's tiles), through `scratch` ([`SCRATCH_LEN`]).
+#[allow(clippy::too_many_arguments)]
 fn transform_input(
+    variant: Variant,
     x_c: &[f32],
     g: &ConvGeometry,
     first: usize,
     count: usize,
     v: &mut [f32],
     stride: usize,
+    scratch: &mut [f32],
 ) {
-    let (_, tile_cols) = tiles(g);
-    let (h, w) = (g.height as isize, g.width as isize);
-    for t in 0..count {
-        let (ti, tj) = ((first + t) / tile_cols, (first + t) % tile_cols);
-        let (top, left) = (2 * ti as isize - 1, 2 * tj as isize - 1);
-        let mut d = [[0.0f32; 4]; 4];
-        for (r, row) in d.iter_mut().enumerate() {
-            let y = top + r as isize;
-            if !(0..h).contains(&y) {
-                continue;
-            }
-            let line = &x_c[(y * w) as usize..((y + 1) * w) as usize];
-            for (c, value) in row.iter_mut().enumerate() {
-                let x = left + c as isize;
-                if (0..w).contains(&x) {
-                    *value = line[x as usize];
-                }
-            }
-        }
-        // s = B^T d (rows), then v = s B (columns).
-        let mut s = [[0.0f32; 4]; 4];
-        for j in 0..4 {
-            s[0][j] = d[0][j] - d[2][j];
-            s[1][j] = d[1][j] + d[2][j];
-            s[2][j] = d[2][j] - d[1][j];
-            s[3][j] = d[1][j] - d[3][j];
-        }
-        for (i, row) in s.iter().enumerate() {
-            let out = [
-                row[0] - row[2],
-                row[1] + row[2],
-                row[2] - row[1],
-                row[1] - row[3],
-            ];
-            for (j, value) in out.into_iter().enumerate() {
-                v[(i * 4 + j) * stride + t] = value;
-            }
+    let (h, w) = (g.height, g.width);
+    for segment in segments(tiles(g, variant).1, first, count) {
+        match variant {
+            Variant::F2x2 => input_segment::<2, 4, F2>(x_c, h, w, segment, v, stride, scratch),
+            Variant::F4x4 => input_segment::<4, 6, F4>(x_c, h, w, segment, v, stride, scratch),
         }
     }
 }
-
 }
 
 crate::simd_dispatch! {
 /// `y = A^T m A + bias` of the tiles `first..first + count` of one filter, from
-/// `m[ξ * stride + t]`, into its output plane `y_f` (`height x width`), dropping the outputs
-/// of tiles that hang over the bottom or right edge.
+/// `m[ξ * stride + t]`, into its output plane `y_f` (`height x width`), through `scratch`
+/// ([`SCRATCH_LEN`]).
 #[allow(clippy::too_many_arguments)]
 fn transform_output(
+    variant: Variant,
     m: &[f32],
     stride: usize,
     g: &ConvGeometry,
@@ -277,39 +648,23 @@ fn transform_output(
     count: usize,
     bias: f32,
     y_f: &mut [f32],
+    scratch: &mut [f32],
 ) {
-    let (_, tile_cols) = tiles(g);
     let (h, w) = (g.height, g.width);
-    for t in 0..count {
-        let (ti, tj) = ((first + t) / tile_cols, (first + t) % tile_cols);
-        let at = |i: usize, j: usize| m[(i * 4 + j) * stride + t];
-        // s = A^T m (2x4), then y = s A (2x2).
-        let s: [[f32; 4]; 2] = [
-            std::array::from_fn(|j| at(0, j) + at(1, j) + at(2, j)),
-            std::array::from_fn(|j| at(1, j) - at(2, j) - at(3, j)),
-        ];
-        for (r, row) in s.iter().enumerate() {
-            let y = 2 * ti + r;
-            if y >= h {
-                continue;
-            }
-            let out = [row[0] + row[1] + row[2], row[1] - row[2] - row[3]];
-            for (c, value) in out.into_iter().enumerate() {
-                let x = 2 * tj + c;
-                if x < w {
-                    y_f[y * w + x] = value + bias;
-                }
-            }
+    for s in segments(tiles(g, variant).1, first, count) {
+        match variant {
+            Variant::F2x2 => output_segment::<2, 4, F2>(m, stride, s, bias, h, w, y_f, scratch),
+            Variant::F4x4 => output_segment::<4, 6, F4>(m, stride, s, bias, h, w, y_f, scratch),
         }
     }
 }
 }
 
-/// `y = w * x + bias` for `batch` images, with `u` the [`TransformedWeights`] of `w`. `x`:
-/// `[batch][g.channels][g.height][g.width]`; `y`: `[batch][filters][g.height][g.width]`;
-/// `workspace`: at least [`workspace_len`]. Transforms run in parallel over channels and
-/// filters and the 16 products in parallel with each other, each on one thread, so the result
-/// does not depend on the thread count.
+/// `y = w * x + bias` for `batch` images, with `u` the [`TransformedWeights`] of `w` (whose
+/// [`Variant`] this follows). `x`: `[batch][g.channels][g.height][g.width]`; `y`:
+/// `[batch][filters][g.height][g.width]`; `workspace`: at least [`workspace_len`]. Transforms
+/// run in parallel over channels and filters and the `α²` products in parallel with each
+/// other, each on one thread, so the result does not depend on the thread count.
 #[allow(clippy::too_many_arguments)]
 pub fn forward(
     par: Par,
@@ -322,6 +677,7 @@ pub fn forward(
     y: &mut [f32],
     workspace: &mut [f32],
 ) {
+    let variant = u.variant;
     debug_assert!(applies(g), "{g:?}");
     debug_assert_eq!(x.len(), batch * g.input_len(), "input length");
     debug_assert_eq!(
@@ -335,35 +691,40 @@ pub fn forward(
         "output length"
     );
     debug_assert!(
-        workspace.len() >= workspace_len(g, filters),
+        workspace.len() >= workspace_len(g, filters, variant),
         "workspace length"
     );
     let c = g.channels;
+    let positions = variant.positions();
     let plane = g.height * g.width;
-    let (tile_rows, tile_cols) = tiles(g);
+    let (tile_rows, tile_cols) = tiles(g, variant);
     let all_tiles = tile_rows * tile_cols;
     let parallel = par.degree() > 1;
     for (x_b, y_b) in x.chunks(c * plane).zip(y.chunks_mut(filters * plane)) {
         for first in (0..all_tiles).step_by(TILE_BLOCK) {
             let count = TILE_BLOCK.min(all_tiles - first);
-            let (v, rest) = workspace.split_at_mut(16 * c * count);
-            let m = &mut rest[..16 * filters * count];
-            // v[channel][ξ][tile], so that each channel's transform writes its own run.
+            // v[channel][ξ][tile], so that each channel's transform writes its own run, with
+            // room for whole vectors past each row's tiles.
+            let row = count + LANES;
+            let (v, rest) = workspace.split_at_mut(positions * c * row);
+            let m = &mut rest[..positions * filters * count];
             let input = |(ch, v_c): (usize, &mut [f32])| {
                 let x_c = &x_b[ch * plane..(ch + 1) * plane];
-                transform_input(x_c, g, first, count, v_c, count)
+                with_scratch(|s| transform_input(variant, x_c, g, first, count, v_c, row, s))
             };
             if parallel {
-                v.par_chunks_mut(16 * count).enumerate().for_each(input);
+                v.par_chunks_mut(positions * row)
+                    .enumerate()
+                    .for_each(input);
             } else {
-                v.chunks_mut(16 * count).enumerate().for_each(input);
+                v.chunks_mut(positions * row).enumerate().for_each(input);
             }
             // m[ξ][filter][tile] = u[ξ] (filters x channels) v[.][ξ][.] (channels x tiles).
-            // With threads, the 16 products are 16 tasks, one thread each: a free thread takes
+            // With threads, the products are tasks of one thread each: a free thread takes
             // the next, and there is no wait for all threads within each product.
             let v = &*v;
             let multiply = |(xi, m_xi): (usize, &mut [f32])| {
-                let v_xi = MatView::row_major(&v[xi * count..], c, count, 16 * count);
+                let v_xi = MatView::row_major(&v[xi * row..], c, count, positions * row);
                 u.multiply(xi, v_xi, m_xi, count);
             };
             if parallel {
@@ -375,8 +736,9 @@ pub fn forward(
             }
             let m = &*m;
             let output = |(f, y_f): (usize, &mut [f32])| {
+                let (m_f, stride) = (&m[f * count..], filters * count);
                 let b = bias.map_or(0.0, |b| b[f]);
-                transform_output(&m[f * count..], filters * count, g, first, count, b, y_f)
+                with_scratch(|s| transform_output(variant, m_f, stride, g, first, count, b, y_f, s))
             };
             if parallel {
                 y_b.par_chunks_mut(plane).enumerate().for_each(output);
@@ -429,26 +791,36 @@ mod tests {
         if packed::available() {
             layouts.extend([Layout::Packed, Layout::Narrow]);
         }
-        let all: Vec<TransformedWeights> = layouts
+        let all: Vec<TransformedWeights> = [Variant::F2x2, Variant::F4x4]
             .into_iter()
-            .map(|layout| {
+            .flat_map(|variant| layouts.iter().map(move |&layout| (variant, layout)))
+            .map(|(variant, layout)| {
                 let mut u = TransformedWeights::default();
-                u.update_with(&w, filters, channels, layout);
-                assert_eq!(u.layout(), layout);
+                u.update_with(&w, filters, channels, variant, layout);
+                assert_eq!((u.variant(), u.layout()), (variant, layout));
                 u
             })
             .collect();
-        // The transform's error grows with the terms summed, like the direct path's.
-        let tol = 1e-5 * ((9 * channels) as f32).sqrt().max(1.0);
         for (par, u) in pars()
             .into_iter()
             .flat_map(|p| all.iter().map(move |u| (p, u)))
         {
-            let mut ws = vec![f32::NAN; workspace_len(&g, filters)];
+            // The transforms' error grows with the terms summed, like the direct path's, and
+            // with F(4x4)'s larger coefficients.
+            let scale = match u.variant() {
+                Variant::F2x2 => 1e-5,
+                Variant::F4x4 => 4e-5,
+            };
+            let tol = scale * ((9 * channels) as f32).sqrt().max(1.0);
+            let mut ws = vec![f32::NAN; workspace_len(&g, filters, u.variant())];
             let mut y = vec![f32::NAN; want.len()];
             forward(par, &g, batch, filters, &x, u, Some(&bias), &mut y, &mut ws);
             let err = max_rel_err(&y, &want);
-            let what = format!("{g:?} b{batch} f{filters} {par:?} {:?}", u.layout());
+            let what = format!(
+                "{g:?} b{batch} f{filters} {par:?} {:?} {:?}",
+                u.variant(),
+                u.layout()
+            );
             assert!(err < tol, "{what}: error {err}");
             let mut y_nobias = vec![f32::NAN; want.len()];
             forward(par, &g, batch, filters, &x, u, None, &mut y_nobias, &mut ws);
@@ -483,6 +855,29 @@ mod tests {
         // sizes so the last tile row and column hang over the edge.
         const { assert!(12 * 23 > TILE_BLOCK) };
         check(5, 23, 45, 2, 7, 9);
+        // 70 x 70: F(4x4)'s 18 x 18 = 324 tiles, blocks that start and end within a row.
+        check(3, 70, 70, 1, 4, 11);
+    }
+
+    #[test]
+    fn segments_cover_a_block_row_by_row() {
+        let all: Vec<Segment> = segments(7, 5, 17).collect();
+        let at = |row, col, len, offset| Segment {
+            row,
+            col,
+            len,
+            offset,
+        };
+        assert_eq!(
+            all,
+            [
+                at(0, 5, 2, 0),
+                at(1, 0, 7, 2),
+                at(2, 0, 7, 9),
+                at(3, 0, 1, 16)
+            ]
+        );
+        assert_eq!(segments(7, 0, 0).count(), 0);
     }
 
     #[test]
@@ -490,7 +885,6 @@ mod tests {
         // The centre tap alone: the output is the input.
         let mut w = vec![0.0f32; 9];
         w[4] = 1.0;
-        let u = TransformedWeights::new(&w, 1, 1, tiles_per_product(5, 3));
         let g = ConvGeometry {
             channels: 1,
             height: 5,
@@ -500,10 +894,13 @@ mod tests {
             pad: 1,
         };
         let x = random(15, 3);
-        let mut y = vec![0.0; 15];
-        let mut ws = vec![0.0; workspace_len(&g, 1)];
-        forward(Par::Seq, &g, 1, 1, &x, &u, None, &mut y, &mut ws);
-        assert!(max_rel_err(&y, &x) < 1e-6);
+        for variant in [Variant::F2x2, Variant::F4x4] {
+            let u = TransformedWeights::new(&w, 1, 1, variant, tiles_per_product(5, 3, variant));
+            let mut y = vec![0.0; 15];
+            let mut ws = vec![0.0; workspace_len(&g, 1, variant)];
+            forward(Par::Seq, &g, 1, 1, &x, &u, None, &mut y, &mut ws);
+            assert!(max_rel_err(&y, &x) < 1e-6, "{variant:?}");
+        }
         assert!(!applies(&ConvGeometry { stride: 2, ..g }));
         assert!(!applies(&ConvGeometry {
             kernel: 1,
@@ -514,20 +911,27 @@ mod tests {
 
     #[test]
     fn the_layout_follows_the_tile_count() {
+        let (f2, f4) = (Variant::F2x2, Variant::F4x4);
         let w = random(4 * 3 * 9, 1);
-        let mut u = TransformedWeights::new(&w, 4, 3, 14);
+        let mut u = TransformedWeights::new(&w, 4, 3, f2, 14);
         if packed::available() {
             // A 13x4 image's 14 tiles take the narrow product, a 52x16 image's 208 the packed.
             assert_eq!(u.layout(), Layout::Narrow);
-            assert!(u.suits(tiles_per_product(4, 13)) && !u.suits(tiles_per_product(16, 52)));
-            u.update(&w, 4, 3, 208);
+            assert!(u.suits(f2, tiles_per_product(4, 13, f2)));
+            assert!(!u.suits(f2, tiles_per_product(16, 52, f2)));
+            u.update(&w, 4, 3, f2, 208);
             assert_eq!(u.layout(), Layout::Packed);
-            assert!(u.suits(TILE_BLOCK));
+            assert!(u.suits(f2, TILE_BLOCK) && !u.suits(f4, TILE_BLOCK));
         } else {
             assert_eq!(u.layout(), Layout::Plain);
-            assert!(u.suits(208));
+            assert!(u.suits(f2, 208));
         }
-        assert_eq!(tiles_per_product(1000, 1000), TILE_BLOCK);
-        assert_eq!(tiles_per_product(5, 3), 6);
+        assert_eq!(tiles_per_product(1000, 1000, f2), TILE_BLOCK);
+        assert_eq!(tiles_per_product(5, 3, f2), 6);
+        assert_eq!(tiles_per_product(5, 3, f4), 2);
+        // F(4x4) from the images where its 4x4 tiles are many.
+        assert_eq!(Variant::for_image(4, 13), f2);
+        assert_eq!(Variant::for_image(8, 26), f4);
+        assert_eq!(Variant::for_image(32, 104), f4);
     }
 }

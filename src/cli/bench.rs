@@ -368,11 +368,12 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         let flops = gemm::flops(m, n, k);
         // Inference's product and forward: weights packed once where our kernel runs.
         let packed_w = packed::available().then(|| PackedMatrix::pack(MatView::dense(&w, m, k)));
+        let variant = winograd::Variant::for_image(g.height, g.width);
         let winograd_u = winograd::applies(g).then(|| {
-            let tiles = winograd::tiles_per_product(g.height, g.width);
-            winograd::TransformedWeights::new(&w, m, g.channels, tiles)
+            let tiles = winograd::tiles_per_product(g.height, g.width, variant);
+            winograd::TransformedWeights::new(&w, m, g.channels, variant, tiles)
         });
-        let mut winograd_workspace = vec![0.0; winograd::workspace_len(g, m)];
+        let mut winograd_workspace = vec![0.0; winograd::workspace_len(g, m, variant)];
         let mut gemm_alone = || match &packed_w {
             Some(pw) => {
                 let b = packed::Rhs::View(MatView::dense(&col, k, n));
@@ -426,8 +427,8 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         let [t_gemm, t_fwd, t_winograd, t_bwd] = times[..] else {
             unreachable!("four works timed")
         };
-        // Winograd F(2x2, 3x3) where it applies: its time over im2col's, and its largest
-        // relative difference from the im2col output.
+        // Winograd where it applies, in the variant inference takes at this size: its time
+        // over im2col's, and its largest relative difference from the im2col output.
         let winograd_columns = if winograd_u.is_some() {
             let scale = y_fwd.iter().fold(0.0f32, |a, v| a.max(v.abs())).max(1e-30);
             let err = y_winograd
@@ -436,7 +437,8 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
                 .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
                 / scale;
             let ratio = t_winograd.as_secs_f64() / t_fwd.as_secs_f64();
-            format!("{ratio:.2} | {err:.1e}")
+            let side = variant.output_side();
+            format!("{ratio:.2} F({side}x{side}) | {err:.1e}")
         } else {
             "- | -".to_string()
         };

@@ -203,7 +203,7 @@ impl Conv {
         Ok(())
     }
 
-    /// `y = w * x + bias` by Winograd F(2x2, 3x3), with `transformed` the weights through
+    /// `y = w * x + bias` by Winograd's F(2x2, 3x3) or F(4x4, 3x3), with `transformed` the weights through
     /// [`TransformedWeights`]; the geometry must be 3x3, stride 1, padding 1.
     pub(crate) fn forward_winograd(
         &self,
@@ -215,7 +215,10 @@ impl Conv {
         workspace: &mut Vec<f32>,
     ) -> Result<(), ShapeError> {
         let filters = self.filters;
-        let g = self.prepare(x, y, workspace, |g| winograd::workspace_len(g, filters))?;
+        let variant = transformed.variant();
+        let g = self.prepare(x, y, workspace, |g| {
+            winograd::workspace_len(g, filters, variant)
+        })?;
         debug_assert!(winograd::applies(&g), "{g:?}");
         winograd::forward(
             par,

@@ -11,7 +11,7 @@ use crate::tensor::{Shape, ShapeError, Tensor};
 use kernels::batch_norm::fold_into_conv;
 use kernels::gemm::MatView;
 use kernels::packed::{self, PackedMatrix};
-use kernels::winograd::{self, TransformedWeights};
+use kernels::winograd::{self, TransformedWeights, Variant};
 use kernels::Par;
 
 /// A convolution with its normalisation and activation.
@@ -51,8 +51,9 @@ pub struct ConvBlock {
 pub enum InferencePath {
     /// im2col and GEMM (a GEMM alone for 1x1): every geometry, and training's path.
     Im2col,
-    /// Winograd F(2x2, 3x3) ([`kernels::winograd`]): 3x3 stride 1 over at least
-    /// [`WINOGRAD_MIN_CHANNELS`] channels and [`WINOGRAD_MIN_TILES`] tiles.
+    /// Winograd F(4x4, 3x3) or F(2x2, 3x3) as [`Variant::for_image`] chooses
+    /// ([`kernels::winograd`]): 3x3 stride 1 over at least [`WINOGRAD_MIN_CHANNELS`] channels
+    /// and [`WINOGRAD_MIN_TILES`] 2x2 tiles.
     Winograd,
 }
 
@@ -65,10 +66,10 @@ enum WeightCopy {
 }
 
 /// Fewest input channels for which the Winograd path pays (`bench kernels` compares it with
-/// im2col per layer): at 416x128 it takes 0.88x im2col's time over 128 channels and 1.2x
-/// over 64, where its 16 products have too short an inner dimension and its transforms
-/// dominate.
-pub const WINOGRAD_MIN_CHANNELS: usize = 128;
+/// im2col per layer): at 416x128, with transforms that run along rows of tiles in the vector
+/// lanes, F(4x4) takes 0.74x im2col's time over 32 channels, 0.53-0.58x over 64 and 0.55x
+/// over 128; over the first layer's 3 its transforms dominate (3.5x).
+pub const WINOGRAD_MIN_CHANNELS: usize = 32;
 
 /// Fewest 2x2 output tiles for which the Winograd path has been measured to pay: the
 /// deepest layers at 416x128 have 14, where it takes 0.88-0.95x im2col's time now that its
@@ -136,8 +137,10 @@ impl ConvBlock {
     /// batch norm folded in, unless it is fresh.
     /// `input` is the shape of the input it is for: Winograd's layout follows its tile count.
     fn prepare(&mut self, copy: WeightCopy, input: Shape) {
-        let tiles = winograd::tiles_per_product(input[2], input[3]);
-        let layout_stale = copy == WeightCopy::Winograd && !self.winograd_weights.suits(tiles);
+        let variant = Variant::for_image(input[2], input[3]);
+        let tiles = winograd::tiles_per_product(input[2], input[3], variant);
+        let layout_stale =
+            copy == WeightCopy::Winograd && !self.winograd_weights.suits(variant, tiles);
         if self.fresh[copy as usize] && !layout_stale {
             return;
         }
@@ -158,7 +161,10 @@ impl ConvBlock {
                 let k = weights.len() / f.max(1);
                 self.packed_weights.repack(MatView::dense(&weights, f, k));
             }
-            WeightCopy::Winograd => self.winograd_weights.update(&weights, f, c, tiles),
+            WeightCopy::Winograd => {
+                let u = &mut self.winograd_weights;
+                u.update(&weights, f, c, variant, tiles)
+            }
         }
         // One copy at a time: a network runs at one input size, where each block takes one
         // path. The refreshed copy keeps its allocation (re-preparing after training steps).
@@ -364,8 +370,9 @@ mod tests {
 
     #[test]
     fn winograd_weights_follow_the_input_size() {
-        // 14 tiles (the narrow product's layout where the CPU has it), then 256 (the packed
-        // one's), then 14 again: each forward equals the plain convolution.
+        // F(2x2)'s 14 tiles (the narrow product's layout where the CPU has it), then F(4x4)'s
+        // 64 (the packed one's), then F(2x2)'s 14 again: each forward equals the plain
+        // convolution, within F(4x4)'s rounding.
         let mut rng = Rng::new(2);
         let channels = WINOGRAD_MIN_CHANNELS;
         let conv = Conv::new(channels, 5, 3, 1, 1, true, 1.0, &mut rng);
@@ -380,9 +387,10 @@ mod tests {
                 .forward(Par::rayon(2), Mode::Inference, &x, &mut got, &mut ws)
                 .unwrap();
             let err = difference(&got, &want);
-            assert!(err < 1e-5, "{h}x{w}: differs by {err}");
-            let tiles = winograd::tiles_per_product(h, w);
-            assert!(block.winograd_weights.suits(tiles), "{h}x{w}");
+            assert!(err < 1e-4, "{h}x{w}: differs by {err}");
+            let variant = Variant::for_image(h, w);
+            let tiles = winograd::tiles_per_product(h, w, variant);
+            assert!(block.winograd_weights.suits(variant, tiles), "{h}x{w}");
         }
     }
 }
