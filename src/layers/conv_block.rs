@@ -36,7 +36,8 @@ pub struct ConvBlock {
     /// The folded weights packed for [`kernels::packed`], for the im2col path on a CPU that
     /// has it.
     packed_weights: PackedMatrix,
-    /// The folded weights transformed for [`kernels::winograd`], for that path.
+    /// The folded weights transformed for [`kernels::winograd`], for that path; in training,
+    /// the weights as they are, transformed each forward (and never fresh).
     winograd_weights: TransformedWeights,
     /// Which of the copies above (and the folded bias with them) match the current
     /// parameters, by [`WeightCopy`]. Each is made when its path is taken, straight from the
@@ -76,6 +77,13 @@ pub const WINOGRAD_MIN_CHANNELS: usize = 32;
 /// 16 products run as parallel tasks (it took 1.0-1.5x when each product was split over the
 /// threads); fewer tiles make its products narrower still.
 pub const WINOGRAD_MIN_TILES: usize = 14;
+
+/// Fewest pixels over the batch for which training's forward takes the Winograd path: the
+/// weights' transform, made each step, costs as much whatever the batch, and the products
+/// it saves grow with the pixels. `bench train --layers` at width 1, batch 8: 0.6-0.8x
+/// im2col's forward at 104x32 and 208x64, the same at 52x16, and 2-5x at 26x8 and 13x4
+/// (their weights are the network's largest).
+pub const TRAINING_WINOGRAD_MIN_PIXELS: usize = 16384;
 
 impl ConvBlock {
     /// Assembles a block.
@@ -191,14 +199,20 @@ impl ConvBlock {
         y: &mut Tensor,
         workspace: &mut Vec<f32>,
     ) -> Result<(), ShapeError> {
+        let path = self.inference_path(x.shape());
         match (&mut self.batch_norm, mode) {
-            (None, Mode::Train) => self.conv.forward(par, x, y, workspace)?,
+            (None, Mode::Train) => {
+                let u = &mut self.winograd_weights;
+                train_convolution(&self.conv, u, path, par, x, y, workspace)?;
+                self.parameters_changed();
+            }
             (Some(bn), Mode::Train) => {
-                self.conv.forward(par, x, &mut self.conv_out, workspace)?;
+                let (u, out) = (&mut self.winograd_weights, &mut self.conv_out);
+                train_convolution(&self.conv, u, path, par, x, out, workspace)?;
                 bn.forward(par, Mode::Train, &self.conv_out, y)?;
                 self.parameters_changed();
             }
-            (_, Mode::Inference) => match self.inference_path(x.shape()) {
+            (_, Mode::Inference) => match path {
                 InferencePath::Winograd => {
                     self.prepare(WeightCopy::Winograd, x.shape());
                     let (u, b) = (&self.winograd_weights, Some(self.folded_bias.as_slice()));
@@ -258,6 +272,32 @@ impl ConvBlock {
                     .backward(par, x, &self.grad_conv_out, dx, workspace)
             }
         }
+    }
+}
+
+/// Training's convolution (`y = w * x + bias`, batch norm following as its own step):
+/// Winograd where inference takes it over at least [`TRAINING_WINOGRAD_MIN_PIXELS`] pixels,
+/// with the weights as they are, transformed anew into `transformed` since they change every
+/// step; im2col otherwise. Its backward is the same
+/// whichever path the forward took.
+fn train_convolution(
+    conv: &Conv,
+    transformed: &mut TransformedWeights,
+    path: InferencePath,
+    par: Par,
+    x: &Tensor,
+    y: &mut Tensor,
+    workspace: &mut Vec<f32>,
+) -> Result<(), ShapeError> {
+    let [n, _, h, w] = x.shape();
+    match path {
+        InferencePath::Winograd if n * h * w >= TRAINING_WINOGRAD_MIN_PIXELS => {
+            let variant = Variant::for_image(h, w);
+            let tiles = winograd::tiles_per_product(h, w, variant);
+            transformed.update(&conv.weights, conv.filters, conv.channels, variant, tiles);
+            conv.forward_winograd(par, transformed, conv.bias.as_deref(), x, y, workspace)
+        }
+        _ => conv.forward(par, x, y, workspace),
     }
 }
 
