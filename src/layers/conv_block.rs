@@ -409,6 +409,58 @@ mod tests {
     }
 
     #[test]
+    fn training_forward_takes_winograd_over_enough_pixels_and_keeps_its_backward() {
+        let mut rng = Rng::new(5);
+        let channels = WINOGRAD_MIN_CHANNELS;
+        let conv = Conv::new(channels, 4, 3, 1, 1, false, 1.0, &mut rng);
+        let block = ConvBlock::new(conv, Some(BatchNorm::new(4)), Activation::Leaky);
+        // One training step's forward and backward: the output, the gradients, and whether
+        // the forward transformed the weights for Winograd.
+        let step = |fast: bool, x: &Tensor| {
+            let mut block = block.clone();
+            block.allow_fast_paths(fast);
+            let (mut y, mut ws) = (Tensor::default(), Vec::new());
+            block
+                .forward(Par::rayon(2), Mode::Train, x, &mut y, &mut ws)
+                .unwrap();
+            let dy = y.data().iter().map(|v| 0.5 * v - 0.1).collect();
+            let dy = Tensor::from_vec(y.shape(), dy).unwrap();
+            let mut dx = Tensor::zeros(x.shape());
+            block
+                .backward(Par::rayon(2), x, &y, &dy, Some(&mut dx), &mut ws)
+                .unwrap();
+            let [_, _, h, w] = x.shape();
+            let variant = Variant::for_image(h, w);
+            let tiles = winograd::tiles_per_product(h, w, variant);
+            let transformed = block.winograd_weights.suits(variant, tiles);
+            (y, dx, block.conv.grad_weights, transformed)
+        };
+        // 2 x 96 x 96 pixels: at least TRAINING_WINOGRAD_MIN_PIXELS.
+        const { assert!(2 * 96 * 96 >= TRAINING_WINOGRAD_MIN_PIXELS) };
+        let x = random([2, channels, 96, 96], &mut rng);
+        let (y_w, dx_w, dw_w, winograd) = step(true, &x);
+        let (y_i, dx_i, dw_i, im2col_transformed) = step(false, &x);
+        assert!(winograd && !im2col_transformed);
+        assert!(
+            difference(&y_w, &y_i) < 1e-4,
+            "forward {}",
+            difference(&y_w, &y_i)
+        );
+        assert!(difference(&dx_w, &dx_i) < 1e-3, "input gradient");
+        let dw_difference = dw_w
+            .iter()
+            .zip(&dw_i)
+            .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+            .fold(0.0, f32::max);
+        assert!(dw_difference < 1e-3, "weight gradient {dw_difference}");
+        // Fewer pixels: im2col, though inference would take Winograd.
+        const { assert!(64 * 64 < TRAINING_WINOGRAD_MIN_PIXELS) };
+        let x = random([1, channels, 64, 64], &mut rng);
+        assert_eq!(block.inference_path(x.shape()), InferencePath::Winograd);
+        assert!(!step(true, &x).3);
+    }
+
+    #[test]
     fn winograd_weights_follow_the_input_size() {
         // F(2x2)'s 14 tiles (the narrow product's layout where the CPU has it), then F(4x4)'s
         // 64 (the packed one's), then F(2x2)'s 14 again: each forward equals the plain
