@@ -104,7 +104,7 @@ pub fn tiles_per_product(height: usize, width: usize, variant: Variant) -> usize
 trait Transforms<const M: usize, const A: usize> {
     /// Input transform `B^T`.
     const BT: [[f32; A]; A];
-    /// Filter transform `G`.
+    /// Filter transform `G` (written in f64 for its exact fractions, used in f32).
     const G: [[f64; 3]; A];
     /// Output transform `A^T`.
     const AT: [[f32; A]; M];
@@ -157,6 +157,7 @@ impl Transforms<4, 6> for F4 {
     ];
 }
 
+crate::simd_dispatch! {
 /// `u = G g G^T` of every filter and channel, as `α²` row-major `filters x channels`
 /// matrices. `weights`: `[filters][channels][3][3]`; `u`: [`weights_len`].
 pub fn transform_weights(
@@ -177,21 +178,41 @@ pub fn transform_weights(
         Variant::F4x4 => weights_with::<4, 6, F4>(weights, filters * channels, u),
     }
 }
+}
 
+#[inline(always)]
 fn weights_with<const M: usize, const A: usize, T: Transforms<M, A>>(
     weights: &[f32],
     plane: usize,
     u: &mut [f32],
 ) {
-    for (fc, g) in weights.chunks_exact(9).enumerate() {
-        // t = G g (α x 3), then u = t G^T (α x α), in f64 since G's sixths are inexact.
-        let t: [[f64; 3]; A] = std::array::from_fn(|i| {
-            std::array::from_fn(|j| (0..3).map(|k| T::G[i][k] * g[3 * k + j] as f64).sum())
-        });
-        for (i, row) in t.iter().enumerate() {
-            for j in 0..A {
-                let value: f64 = (0..3).map(|k| row[k] * T::G[j][k]).sum();
-                u[(i * A + j) * plane + fc] = value as f32;
+    // Filter-channel pairs in the vector lanes, [`LANES`] at a time, each of the `α²` values
+    // written as a contiguous run: a pair at a time, into `α²` places far apart, took 200-300
+    // ns a pair.
+    let g_rows: [[f32; 3]; A] = std::array::from_fn(|i| T::G[i].map(|v| v as f32));
+    let mut taps = [[0.0f32; LANES]; 9];
+    for start in (0..plane).step_by(LANES) {
+        let valid = LANES.min(plane - start);
+        for (lane, filter) in weights[9 * start..9 * (start + valid)]
+            .chunks_exact(9)
+            .enumerate()
+        {
+            for (tap, &value) in taps.iter_mut().zip(filter) {
+                tap[lane] = value;
+            }
+        }
+        for (i, g_i) in g_rows.iter().enumerate() {
+            // t = G g (row i of α x 3), then u = t G^T (row i of α x α).
+            let t: [Lanes; 3] =
+                std::array::from_fn(|l| combine(g_i, &[taps[l], taps[3 + l], taps[6 + l]]));
+            for (j, g_j) in g_rows.iter().enumerate() {
+                let value = combine(g_j, &t);
+                let at = (i * A + j) * plane + start;
+                if valid == LANES {
+                    u[at..at + LANES].copy_from_slice(&value);
+                } else {
+                    u[at..at + valid].copy_from_slice(&value[..valid]);
+                }
             }
         }
     }
