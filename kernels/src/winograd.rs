@@ -5,7 +5,7 @@
 //! is checked against.
 //!
 //! With `d` an `α x α` input tile (`α = m + 2`), `g` a 3x3 filter and the matrices `B^T`
-//! (`α x α`), `G` (`α x 3`) and `A^T` (`m x α`) of [`Transforms`], the output tile is
+//! (`α x α`), `G` (`α x 3`) and `A^T` (`m x α`) (Lavin and Gray's), the output tile is
 //! `A^T [(G g G^T) .* (B^T d B)] A`. The elementwise product summed over channels is, for
 //! each of the `α²` positions ξ, one `filters x channels` by `channels x tiles` product.
 //! Tiles are taken in blocks of [`TILE_BLOCK`] so that the workspace stays bounded whatever
@@ -80,7 +80,7 @@ pub fn weights_len(variant: Variant, filters: usize, channels: usize) -> usize {
     variant.positions() * filters * channels
 }
 
-/// The workspace [`forward`] needs: one block of transformed input (with [`LANES`] floats of
+/// The workspace [`forward`] needs: one block of transformed input (with 16 floats of
 /// room past each row) and of products.
 pub fn workspace_len(g: &ConvGeometry, filters: usize, variant: Variant) -> usize {
     let block = tiles_per_product(g.height, g.width, variant);
@@ -186,7 +186,7 @@ fn weights_with<const M: usize, const A: usize, T: Transforms<M, A>>(
     plane: usize,
     u: &mut [f32],
 ) {
-    // Filter-channel pairs in the vector lanes, [`LANES`] at a time, each of the `α²` values
+    // Filter-channel pairs in the vector lanes, `LANES` at a time, each of the `α²` values
     // written as a contiguous run: a pair at a time, into `α²` places far apart, took 200-300
     // ns a pair.
     let g_rows: [[f32; 3]; A] = std::array::from_fn(|i| T::G[i].map(|v| v as f32));

@@ -278,8 +278,7 @@ impl ConvBlock {
 /// Training's convolution (`y = w * x + bias`, batch norm following as its own step):
 /// Winograd where inference takes it over at least [`TRAINING_WINOGRAD_MIN_PIXELS`] pixels,
 /// with the weights as they are, transformed anew into `transformed` since they change every
-/// step; im2col otherwise. Its backward is the same
-/// whichever path the forward took.
+/// step; im2col otherwise. Its backward is the same whichever path the forward took.
 fn train_convolution(
     conv: &Conv,
     transformed: &mut TransformedWeights,
