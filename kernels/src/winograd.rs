@@ -67,7 +67,9 @@ impl Variant {
     }
 }
 
-/// Fewest 4x4 output tiles for which [`Variant::for_image`] takes F(4x4).
+/// Fewest 4x4 output tiles for which [`Variant::for_image`] takes F(4x4). Measured on two
+/// threads, F(2x2) against F(4x4) for darknet19's deep layers: 13x4 (4 tiles) 4.6 against 8.5
+/// ms, 20x6 (10) 8.1 against 10.6, 26x8 (14) 2.2 against 2.1, 40x12 (30) 30.1 against 18.5.
 pub const F4X4_MIN_TILES: usize = 12;
 
 /// Whether the geometry is the one this path computes: 3x3, stride 1, padding 1.
