@@ -271,38 +271,38 @@ impl Layout {
 }
 
 impl TransformedWeights {
-    /// Transforms `weights` (`[filters][channels][3][3]`) for `variant`'s products of `tiles`
-    /// columns ([`tiles_per_product`]).
+    /// Transforms `weights` (`[filters][channels][3][3]`) for images of `height x width`: in
+    /// the [`Variant`] and layout that suit them.
     pub fn new(
         weights: &[f32],
         filters: usize,
         channels: usize,
-        variant: Variant,
-        tiles: usize,
+        height: usize,
+        width: usize,
     ) -> Self {
         let mut u = Self::default();
-        u.update(weights, filters, channels, variant, tiles);
+        u.update(weights, filters, channels, height, width);
         u
     }
 
-    /// Transforms `weights` anew into this value for `variant`'s products of `tiles`
-    /// columns, reusing its matrices' allocations where their layout stays.
+    /// Transforms `weights` anew into this value for images of `height x width`, reusing
+    /// its matrices' allocations where their layout stays.
     pub fn update(
         &mut self,
         weights: &[f32],
         filters: usize,
         channels: usize,
-        variant: Variant,
-        tiles: usize,
+        height: usize,
+        width: usize,
     ) {
-        let layout = Layout::for_tiles(tiles);
+        let (variant, layout) = suited(height, width);
         self.update_with(weights, filters, channels, variant, layout);
     }
 
-    /// Whether these weights are `variant`'s, in the layout that suits its products of
-    /// `tiles` columns.
-    pub fn suits(&self, variant: Variant, tiles: usize) -> bool {
-        self.variant == variant && self.layout() == Layout::for_tiles(tiles)
+    /// Whether these weights are in the variant and layout that suit images of
+    /// `height x width`.
+    pub fn suits(&self, height: usize, width: usize) -> bool {
+        (self.variant, self.layout()) == suited(height, width)
     }
 
     /// The algorithm these weights are transformed for.
@@ -372,6 +372,14 @@ impl TransformedWeights {
             }
         }
     }
+}
+
+/// The variant and the layout of its matrices for images of `height x width`: the layout
+/// follows the tile count of the variant's products.
+fn suited(height: usize, width: usize) -> (Variant, Layout) {
+    let variant = Variant::for_image(height, width);
+    let tiles = tiles_per_product(height, width, variant);
+    (variant, Layout::for_tiles(tiles))
 }
 
 /// `all` made `variant`'s `α²` matrices, the ξ-th repacked from `u(ξ)`, keeping the
@@ -918,7 +926,8 @@ mod tests {
         };
         let x = random(15, 3);
         for variant in [Variant::F2x2, Variant::F4x4] {
-            let u = TransformedWeights::new(&w, 1, 1, variant, tiles_per_product(5, 3, variant));
+            let mut u = TransformedWeights::default();
+            u.update_with(&w, 1, 1, variant, Layout::Plain);
             let mut y = vec![0.0; 15];
             let mut ws = vec![0.0; workspace_len(&g, 1, variant)];
             forward(Par::Seq, &g, 1, 1, &x, &u, None, &mut y, &mut ws);
@@ -936,18 +945,19 @@ mod tests {
     fn the_layout_follows_the_tile_count() {
         let (f2, f4) = (Variant::F2x2, Variant::F4x4);
         let w = random(4 * 3 * 9, 1);
-        let mut u = TransformedWeights::new(&w, 4, 3, f2, 14);
+        // A 13x4 image: F(2x2)'s 14 tiles; a 52x16 image: F(4x4)'s 52.
+        let mut u = TransformedWeights::new(&w, 4, 3, 4, 13);
+        assert_eq!(u.variant(), f2);
+        assert!(u.suits(4, 13) && !u.suits(16, 52));
+        u.update(&w, 4, 3, 16, 52);
+        assert_eq!(u.variant(), f4);
+        assert!(u.suits(16, 52) && !u.suits(4, 13));
         if packed::available() {
-            // A 13x4 image's 14 tiles take the narrow product, a 52x16 image's 208 the packed.
-            assert_eq!(u.layout(), Layout::Narrow);
-            assert!(u.suits(f2, tiles_per_product(4, 13, f2)));
-            assert!(!u.suits(f2, tiles_per_product(16, 52, f2)));
-            u.update(&w, 4, 3, f2, 208);
+            // The narrow product for the 14 tiles, the packed one for the 52.
+            assert_eq!(suited(4, 13).1, Layout::Narrow);
             assert_eq!(u.layout(), Layout::Packed);
-            assert!(u.suits(f2, TILE_BLOCK) && !u.suits(f4, TILE_BLOCK));
         } else {
             assert_eq!(u.layout(), Layout::Plain);
-            assert!(u.suits(f2, 208));
         }
         assert_eq!(tiles_per_product(1000, 1000, f2), TILE_BLOCK);
         assert_eq!(tiles_per_product(5, 3, f2), 6);

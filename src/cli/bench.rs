@@ -368,11 +368,9 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         let flops = gemm::flops(m, n, k);
         // Inference's product and forward: weights packed once where our kernel runs.
         let packed_w = packed::available().then(|| PackedMatrix::pack(MatView::dense(&w, m, k)));
+        let winograd_u = winograd::applies(g)
+            .then(|| winograd::TransformedWeights::new(&w, m, g.channels, g.height, g.width));
         let variant = winograd::Variant::for_image(g.height, g.width);
-        let winograd_u = winograd::applies(g).then(|| {
-            let tiles = winograd::tiles_per_product(g.height, g.width, variant);
-            winograd::TransformedWeights::new(&w, m, g.channels, variant, tiles)
-        });
         let mut winograd_workspace = vec![0.0; winograd::workspace_len(g, m, variant)];
         let mut gemm_alone = || match &packed_w {
             Some(pw) => {

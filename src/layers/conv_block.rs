@@ -11,7 +11,7 @@ use crate::tensor::{Shape, ShapeError, Tensor};
 use kernels::batch_norm::fold_into_conv;
 use kernels::gemm::MatView;
 use kernels::packed::{self, PackedMatrix};
-use kernels::winograd::{self, TransformedWeights, Variant};
+use kernels::winograd::TransformedWeights;
 use kernels::Par;
 
 /// A convolution with its normalisation and activation.
@@ -52,7 +52,7 @@ pub struct ConvBlock {
 pub enum InferencePath {
     /// im2col and GEMM (a GEMM alone for 1x1): every geometry, and training's path.
     Im2col,
-    /// Winograd F(4x4, 3x3) or F(2x2, 3x3) as [`Variant::for_image`] chooses
+    /// Winograd F(4x4, 3x3) or F(2x2, 3x3) as [`kernels::winograd::Variant::for_image`] chooses
     /// ([`kernels::winograd`]): 3x3 stride 1 over at least [`WINOGRAD_MIN_CHANNELS`] channels
     /// and [`WINOGRAD_MIN_TILES`] 2x2 tiles.
     Winograd,
@@ -145,10 +145,8 @@ impl ConvBlock {
     /// batch norm folded in, unless it is fresh.
     /// `input` is the shape of the input it is for: Winograd's layout follows its tile count.
     fn prepare(&mut self, copy: WeightCopy, input: Shape) {
-        let variant = Variant::for_image(input[2], input[3]);
-        let tiles = winograd::tiles_per_product(input[2], input[3], variant);
-        let layout_stale =
-            copy == WeightCopy::Winograd && !self.winograd_weights.suits(variant, tiles);
+        let (h, w) = (input[2], input[3]);
+        let layout_stale = copy == WeightCopy::Winograd && !self.winograd_weights.suits(h, w);
         if self.fresh[copy as usize] && !layout_stale {
             return;
         }
@@ -169,10 +167,7 @@ impl ConvBlock {
                 let k = weights.len() / f.max(1);
                 self.packed_weights.repack(MatView::dense(&weights, f, k));
             }
-            WeightCopy::Winograd => {
-                let u = &mut self.winograd_weights;
-                u.update(&weights, f, c, variant, tiles)
-            }
+            WeightCopy::Winograd => self.winograd_weights.update(&weights, f, c, h, w),
         }
         // One copy at a time: a network runs at one input size, where each block takes one
         // path. The refreshed copy keeps its allocation (re-preparing after training steps).
@@ -291,9 +286,7 @@ fn train_convolution(
     let [n, _, h, w] = x.shape();
     match path {
         InferencePath::Winograd if n * h * w >= TRAINING_WINOGRAD_MIN_PIXELS => {
-            let variant = Variant::for_image(h, w);
-            let tiles = winograd::tiles_per_product(h, w, variant);
-            transformed.update(&conv.weights, conv.filters, conv.channels, variant, tiles);
+            transformed.update(&conv.weights, conv.filters, conv.channels, h, w);
             conv.forward_winograd(par, transformed, conv.bias.as_deref(), x, y, workspace)
         }
         _ => conv.forward(par, x, y, workspace),
@@ -429,9 +422,7 @@ mod tests {
                 .backward(Par::rayon(2), x, &y, &dy, Some(&mut dx), &mut ws)
                 .unwrap();
             let [_, _, h, w] = x.shape();
-            let variant = Variant::for_image(h, w);
-            let tiles = winograd::tiles_per_product(h, w, variant);
-            let transformed = block.winograd_weights.suits(variant, tiles);
+            let transformed = block.winograd_weights.suits(h, w);
             (y, dx, block.conv.grad_weights, transformed)
         };
         // 2 x 96 x 96 pixels: at least TRAINING_WINOGRAD_MIN_PIXELS.
@@ -479,9 +470,7 @@ mod tests {
                 .unwrap();
             let err = difference(&got, &want);
             assert!(err < 1e-4, "{h}x{w}: differs by {err}");
-            let variant = Variant::for_image(h, w);
-            let tiles = winograd::tiles_per_product(h, w, variant);
-            assert!(block.winograd_weights.suits(variant, tiles), "{h}x{w}");
+            assert!(block.winograd_weights.suits(h, w), "{h}x{w}");
         }
     }
 }
