@@ -66,7 +66,7 @@ fn conv_forward(bencher: Bencher, layer: usize) {
         values(m * g.col_rows()),
         vec![0.0; m * g.col_cols()],
     );
-    let mut workspace = vec![0.0; conv::workspace_len(&g)];
+    let mut workspace = vec![0.0; conv::workspace_len(&g, 1, m)];
     let threads = Threads::new(Some(2));
     let par = threads.par();
     bencher
@@ -85,7 +85,7 @@ fn conv_backward(bencher: Bencher, layer: usize) {
         values(m * g.col_cols()),
     );
     let (mut dx, mut dw) = (vec![0.0; x.len()], vec![0.0; w.len()]);
-    let mut workspace = vec![0.0; conv::workspace_len(&g)];
+    let mut workspace = vec![0.0; conv::backward_workspace_len(&g, 1, m)];
     let threads = Threads::new(Some(2));
     let par = threads.par();
     bencher

@@ -670,7 +670,7 @@ mod tests {
             beta: &beta,
             eps: 1e-5,
         };
-        let mut col = vec![0.0; conv::workspace_len(&g)];
+        let mut col = vec![0.0; conv::workspace_len(&g, batch, filters)];
         let mut z = vec![0.0; s.len()];
         conv::forward(
             Par::Seq,

@@ -3,16 +3,27 @@
 //! Weights are `[filters][channels][kernel][kernel]` (Darknet's and PyTorch's order), which
 //! read row-major is exactly the `filters x col_rows` GEMM operand.
 
+use crate::direct::{self, Pass};
 use crate::gemm::{gemm, MatView};
 use crate::im2col::{col2im, im2col, ConvGeometry};
 use crate::packed::{self, Epilogue, PackedMatrix, Rhs};
 use crate::Par;
 use std::sync::{Mutex, PoisonError};
 
-/// Length of the workspace `forward` and `backward` need: one image's column matrix, or
-/// nothing for a pointwise (1x1, stride 1, unpadded) convolution, which multiplies the input
-/// directly.
-pub fn workspace_len(g: &ConvGeometry) -> usize {
+/// Length of the workspace [`forward`] needs for `batch` images and `filters` filters: the
+/// direct path's ([`direct::workspace_len`]) where it takes that, else one image's column
+/// matrix, or nothing for a pointwise (1x1, stride 1, unpadded) convolution, which multiplies
+/// the input directly.
+pub fn workspace_len(g: &ConvGeometry, batch: usize, filters: usize) -> usize {
+    if direct::pays(Pass::Forward, g, filters) {
+        direct::workspace_len(g, batch, filters)
+    } else {
+        column_workspace_len(g)
+    }
+}
+
+/// One image's column matrix, or nothing for a pointwise convolution.
+fn column_workspace_len(g: &ConvGeometry) -> usize {
     if g.is_pointwise() {
         0
     } else {
@@ -34,7 +45,7 @@ fn check_lengths(
     debug_assert_eq!(w, filters * g.col_rows(), "weights length");
     debug_assert_eq!(y, batch * filters * g.col_cols(), "output length");
     debug_assert!(
-        col.is_none_or(|col| col >= workspace_len(g)),
+        col.is_none_or(|col| col >= workspace_len(g, batch, filters)),
         "workspace length"
     );
 }
@@ -58,8 +69,10 @@ fn implicit_forward_pays(g: &ConvGeometry, filters: usize) -> bool {
 /// steady state allocates nothing; one per call running at the time.
 static PACKED_WEIGHTS: Mutex<Vec<PackedMatrix>> = Mutex::new(Vec::new());
 
-/// `y = w * x + bias` for `batch` images. `x`: `[batch][g.channels][g.height][g.width]`;
-/// `y`: `[batch][filters][out_h][out_w]`; `col`: at least [`workspace_len`].
+/// `y = w * x + bias` for `batch` images: the direct path where it pays, else our kernel
+/// reading the column matrix from the image for few filters, else im2col and faer's
+/// product. `x`: `[batch][g.channels][g.height][g.width]`; `y`:
+/// `[batch][filters][out_h][out_w]`; `col`: at least [`workspace_len`].
 #[allow(clippy::too_many_arguments)]
 pub fn forward(
     par: Par,
@@ -81,7 +94,13 @@ pub fn forward(
         y.len(),
         Some(col.len()),
     );
-    if implicit_forward_pays(g, filters) {
+    if direct::pays(Pass::Forward, g, filters) {
+        let epilogue = Epilogue {
+            bias,
+            ..Epilogue::plain(false)
+        };
+        direct::forward(par, g, batch, filters, x, weights, epilogue, y, col);
+    } else if implicit_forward_pays(g, filters) {
         forward_implicit(par, g, batch, filters, x, weights, bias, y);
     } else {
         forward_im2col(par, g, filters, x, weights, bias, y, col);
@@ -207,14 +226,23 @@ fn backward_group(g: &ConvGeometry, batch: usize) -> usize {
 /// matrices and output gradients side by side and one image's column matrix.
 pub fn backward_workspace_len(g: &ConvGeometry, batch: usize, filters: usize) -> usize {
     let group = backward_group(g, batch);
-    if group == 1 {
-        workspace_len(g)
+    let products = if group == 1 {
+        column_workspace_len(g)
     } else {
         (g.col_rows() + filters) * group * g.col_cols() + g.col_len()
+    };
+    let direct_pass = [Pass::WeightGradient, Pass::InputGradient]
+        .into_iter()
+        .any(|pass| direct::pays(pass, g, filters));
+    if direct_pass {
+        products.max(direct::workspace_len(g, batch, filters))
+    } else {
+        products
     }
 }
 
-/// Gradients of [`forward`]: adds into `dw` (and `db`, and `dx` when given) from `dy`.
+/// Gradients of [`forward`]: adds into `dw` (and `db`, and `dx` when given) from `dy`, each
+/// gradient by the direct path where it pays, else by products over column matrices.
 /// Needs the forward's input `x`; recomputes the column matrices rather than keeping one per
 /// image, so that training memory does not grow by `kernel^2` times the activations. `col`:
 /// at least [`backward_workspace_len`].
@@ -246,11 +274,24 @@ pub fn backward(
             }
         }
     }
+    let mut dw = Some(dw);
+    if direct::pays(Pass::WeightGradient, g, filters) {
+        let dw = dw.take().expect("the weight gradient");
+        direct::weight_gradient(par, g, batch, filters, x, dy, dw, col);
+    }
+    if direct::pays(Pass::InputGradient, g, filters) {
+        if let Some(dx) = dx.take() {
+            direct::input_gradient(par, g, batch, filters, weights, dy, dx, col);
+        }
+    }
+    if dw.is_none() && dx.is_none() {
+        return;
+    }
     let group = backward_group(g, batch);
     if group > 1 {
         for first in (0..batch).step_by(group) {
             let images = first..(first + group).min(batch);
-            let dx = dx.as_deref_mut();
+            let (dx, dw) = (dx.as_deref_mut(), dw.as_deref_mut());
             backward_group_of_images(par, g, filters, images, x, w, dy, dx, dw, col);
         }
         return;
@@ -259,7 +300,9 @@ pub fn backward(
         let x_b = &x[b * g.input_len()..(b + 1) * g.input_len()];
         let dy_m = MatView::dense(dy_b, filters, n);
         if g.is_pointwise() {
-            gemm(par, dy_m, MatView::dense(x_b, k, n).t(), dw, k, true);
+            if let Some(dw) = dw.as_deref_mut() {
+                gemm(par, dy_m, MatView::dense(x_b, k, n).t(), dw, k, true);
+            }
             if let Some(dx) = dx.as_deref_mut() {
                 let dx_b = &mut dx[b * g.input_len()..(b + 1) * g.input_len()];
                 input_gradient_product(par, w, dy_m, dx_b, n, true);
@@ -268,7 +311,9 @@ pub fn backward(
         }
         let col = &mut col[..k * n];
         im2col(par, x_b, g, col);
-        gemm(par, dy_m, MatView::dense(col, k, n).t(), dw, k, true);
+        if let Some(dw) = dw.as_deref_mut() {
+            gemm(par, dy_m, MatView::dense(col, k, n).t(), dw, k, true);
+        }
         if let Some(dx) = dx.as_deref_mut() {
             input_gradient_product(par, w, dy_m, col, n, false);
             col2im(
@@ -282,7 +327,8 @@ pub fn backward(
 }
 
 /// [`backward`]'s products for the images `images` at once: their column matrices side by
-/// side (`k x images * n`) and their output gradients likewise (`filters x images * n`).
+/// side (`k x images * n`) and their output gradients likewise (`filters x images * n`); the
+/// weight gradient only when `dw` is given.
 #[allow(clippy::too_many_arguments)]
 fn backward_group_of_images(
     par: Par,
@@ -293,7 +339,7 @@ fn backward_group_of_images(
     w: MatView,
     dy: &[f32],
     dx: Option<&mut [f32]>,
-    dw: &mut [f32],
+    dw: Option<&mut [f32]>,
     workspace: &mut [f32],
 ) {
     let (k, n, input_len) = (g.col_rows(), g.col_cols(), g.input_len());
@@ -319,7 +365,9 @@ fn backward_group_of_images(
         place_block(&dy[b * filters * n..(b + 1) * filters * n], dys, j);
     }
     let dys_m = MatView::dense(dys, filters, wide);
-    gemm(par, dys_m, MatView::dense(cols, k, wide).t(), dw, k, true);
+    if let Some(dw) = dw {
+        gemm(par, dys_m, MatView::dense(cols, k, wide).t(), dw, k, true);
+    }
     let Some(dx) = dx else { return };
     // The column matrices are spent: their gradients take their place.
     input_gradient_product(par, w, dys_m, cols, wide, false);
@@ -505,7 +553,9 @@ mod tests {
                 .sqrt()
                 .max(1.0);
         for par in pars() {
-            let mut col = vec![f32::NAN; workspace_len(&g)];
+            // Room for the im2col path too, which the direct path's shapes do not take.
+            let col_len = workspace_len(&g, batch, filters).max(column_workspace_len(&g));
+            let mut col = vec![f32::NAN; col_len];
             let mut bwd_col = vec![f32::NAN; backward_workspace_len(&g, batch, filters)];
             let mut y = vec![f32::NAN; dy.len()];
             forward(

@@ -214,9 +214,11 @@ pub(crate) fn check_shapes(
 /// Runs one small product on the calling thread. faer's x86 kernels keep a packing buffer per
 /// thread (sized by the L3 cache), made on the thread's first product; a pool that calls this
 /// on each of its workers at start leaves no allocation to the steady state, whichever worker
-/// happens to run a band first.
+/// happens to run a band first. Makes our kernels' per-thread buffers likewise (packing, and
+/// Winograd's transform scratch).
 pub fn warm_up_thread() {
     crate::packed::warm_up_thread();
+    crate::winograd::warm_up_thread();
     const SIDE: usize = 96;
     let a = vec![0.0f32; SIDE * SIDE];
     let mut c = vec![0.0f32; SIDE * SIDE];

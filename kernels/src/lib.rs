@@ -15,6 +15,7 @@ pub mod activation;
 pub mod batch_norm;
 pub mod concat;
 pub mod conv;
+pub mod direct;
 pub mod gemm;
 pub mod im2col;
 pub mod narrow;

@@ -468,6 +468,11 @@ thread_local! {
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
+/// Makes this thread's transform scratch now (see [`crate::gemm::warm_up_thread`]).
+pub(crate) fn warm_up_thread() {
+    with_scratch(|_| ());
+}
+
 /// Runs `f` on this thread's scratch of [`SCRATCH_LEN`] floats.
 fn with_scratch<R>(f: impl FnOnce(&mut [f32]) -> R) -> R {
     SCRATCH.with(|scratch| {

@@ -13,11 +13,11 @@ use anchordist::tensor::{Shape, Tensor};
 use anchordist::train::optim::{Adam, AdamConfig};
 use anchordist::train::step::{train_step_timed, StepTimes};
 use anchordist::Threads;
-use kernels::conv;
 use kernels::gemm::{self, MatView};
 use kernels::im2col::ConvGeometry;
 use kernels::packed::{self, PackedMatrix};
 use kernels::winograd;
+use kernels::{conv, direct};
 use std::time::{Duration, Instant};
 
 /// Arguments of `anchordist bench`.
@@ -340,7 +340,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         layers.len()
     );
     println!(
-        "GEMM and fwd: inference's path ({}); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im); each row's works timed in turn, round after round, so that its ratios hold on a shared machine",
+        "GEMM and fwd: inference's path ({}; fwd by the direct convolution over at most 32 channels); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im); each row's works timed in turn, round after round, so that its ratios hold on a shared machine",
         if packed::available() {
             "our kernel with the weights packed once, fwd reading the column matrix from the image"
         } else {
@@ -363,8 +363,8 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         let (mut y_gemm, mut y_fwd, mut y_winograd) =
             (vec![0.0; m * n], vec![0.0; m * n], vec![0.0; m * n]);
         let (mut dx, mut dw) = (vec![0.0; x.len()], vec![0.0; w.len()]);
-        let mut fwd_workspace = vec![0.0; conv::workspace_len(g)];
-        let mut bwd_workspace = fwd_workspace.clone();
+        let mut fwd_workspace = vec![0.0; conv::workspace_len(g, 1, m)];
+        let mut bwd_workspace = vec![0.0; conv::backward_workspace_len(g, 1, m)];
         let flops = gemm::flops(m, n, k);
         // Inference's product and forward: weights packed once where our kernel runs.
         let packed_w = packed::available().then(|| PackedMatrix::pack(MatView::dense(&w, m, k)));
@@ -387,6 +387,9 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
             ),
         };
         let mut forward = || match &packed_w {
+            _ if direct::pays(direct::Pass::Forward, g, m) => {
+                conv::forward(par, g, 1, m, &x, &w, None, &mut y_fwd, &mut fwd_workspace)
+            }
             Some(pw) => conv::forward_packed(par, g, 1, pw, None, None, &x, &mut y_fwd),
             None => conv::forward(par, g, 1, m, &x, &w, None, &mut y_fwd, &mut fwd_workspace),
         };

@@ -6,8 +6,9 @@ use super::{expect_same, shape_error};
 use crate::rng::Rng;
 use crate::tensor::{Shape, ShapeError, Tensor};
 use kernels::conv;
+use kernels::direct;
 use kernels::im2col::ConvGeometry;
-use kernels::packed::PackedMatrix;
+use kernels::packed::{Epilogue, PackedMatrix};
 use kernels::winograd::{self, TransformedWeights};
 use kernels::Par;
 
@@ -115,7 +116,7 @@ impl Conv {
     pub fn workspace_len(&self, input: Shape) -> Result<usize, ShapeError> {
         let g = self.geometry(input)?;
         let backward = conv::backward_workspace_len(&g, input[0], self.filters);
-        Ok(conv::workspace_len(&g).max(backward))
+        Ok(conv::workspace_len(&g, input[0], self.filters).max(backward))
     }
 
     /// FLOPs of one forward (two per multiply-add).
@@ -162,7 +163,8 @@ impl Conv {
         y: &mut Tensor,
         workspace: &mut Vec<f32>,
     ) -> Result<(), ShapeError> {
-        let g = self.prepare(x, y, workspace, conv::workspace_len)?;
+        let (n, filters) = (x.n(), self.filters);
+        let g = self.prepare(x, y, workspace, |g| conv::workspace_len(g, n, filters))?;
         conv::forward(
             par,
             &g,
@@ -200,6 +202,32 @@ impl Conv {
             x.data(),
             y.data_mut(),
         );
+        Ok(())
+    }
+
+    /// `y = leaky(w * x + bias)` (no leaky ReLU without a slope) by the direct path, with
+    /// `weights` and `bias` given so that the block can pass folded ones; needs
+    /// [`direct::available`] and a geometry it [`direct::suits`].
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward_direct(
+        &self,
+        par: Par,
+        weights: &[f32],
+        bias: Option<&[f32]>,
+        leaky_slope: Option<f32>,
+        x: &Tensor,
+        y: &mut Tensor,
+        workspace: &mut Vec<f32>,
+    ) -> Result<(), ShapeError> {
+        let (n, filters) = (x.n(), self.filters);
+        let g = self.prepare(x, y, workspace, |g| direct::workspace_len(g, n, filters))?;
+        let epilogue = Epilogue {
+            accumulate: false,
+            bias,
+            leaky_slope,
+        };
+        let (x, y) = (x.data(), y.data_mut());
+        direct::forward(par, &g, n, filters, x, weights, epilogue, y, workspace);
         Ok(())
     }
 

@@ -9,6 +9,7 @@
 use super::{expect_same, Activation, BatchNorm, Conv, Mode};
 use crate::tensor::{Shape, ShapeError, Tensor};
 use kernels::batch_norm::fold_into_conv;
+use kernels::direct;
 use kernels::gemm::MatView;
 use kernels::packed::{self, PackedMatrix};
 use kernels::winograd::TransformedWeights;
@@ -52,6 +53,10 @@ pub struct ConvBlock {
 pub enum InferencePath {
     /// im2col and GEMM (a GEMM alone for 1x1): every geometry, and training's path.
     Im2col,
+    /// The direct convolution ([`kernels::direct`]): 3x3 stride 1 over few channels (at most
+    /// [`kernels::direct::Pass::max_depth`] taps per output), where a column matrix costs more
+    /// than its product, on a CPU that has it; the activation fused into its store.
+    Direct,
     /// Winograd F(4x4, 3x3) or F(2x2, 3x3) as [`kernels::winograd::Variant::for_image`] chooses
     /// ([`kernels::winograd`]): 3x3 stride 1 over at least [`WINOGRAD_MIN_CHANNELS`] channels
     /// and [`WINOGRAD_MIN_TILES`] 2x2 tiles.
@@ -115,7 +120,12 @@ impl ConvBlock {
         let c = &self.conv;
         let winograd = c.size == 3 && c.stride == 1 && c.pad == 1;
         let tiles = input[2].div_ceil(2) * input[3].div_ceil(2);
-        if self.fast_paths_allowed
+        let direct = c
+            .geometry(input)
+            .is_ok_and(|g| direct::pays(direct::Pass::Forward, &g, c.filters));
+        if self.fast_paths_allowed && direct {
+            InferencePath::Direct
+        } else if self.fast_paths_allowed
             && winograd
             && c.channels >= WINOGRAD_MIN_CHANNELS
             && tiles >= WINOGRAD_MIN_TILES
@@ -208,6 +218,12 @@ impl ConvBlock {
                 self.parameters_changed();
             }
             (_, Mode::Inference) => match path {
+                InferencePath::Direct => {
+                    self.prepare(WeightCopy::Plain, x.shape());
+                    let (w, b) = (&self.plain_weights, Some(self.folded_bias.as_slice()));
+                    let slope = self.activation.leaky_slope();
+                    return self.conv.forward_direct(par, w, b, slope, x, y, workspace);
+                }
                 InferencePath::Winograd => {
                     self.prepare(WeightCopy::Winograd, x.shape());
                     let (u, b) = (&self.winograd_weights, Some(self.folded_bias.as_slice()));
@@ -373,28 +389,45 @@ mod tests {
             .all(|(a, b)| a > b));
     }
 
+    /// Channels enough for Winograd and too many for the direct path.
+    const WINOGRAD_CHANNELS: usize = 64;
+    const _: () = assert!(
+        WINOGRAD_CHANNELS >= WINOGRAD_MIN_CHANNELS
+            && WINOGRAD_CHANNELS * 9 > direct::Pass::Forward.max_depth()
+    );
+
+    /// The path of a 3x3 stride-1 convolution over `channels` and enough tiles for Winograd.
+    fn same_3x3_path(channels: usize) -> InferencePath {
+        if direct::available() && channels * 9 <= direct::Pass::Forward.max_depth() {
+            InferencePath::Direct
+        } else if channels >= WINOGRAD_MIN_CHANNELS {
+            InferencePath::Winograd
+        } else {
+            InferencePath::Im2col
+        }
+    }
+
     #[test]
     fn every_inference_path_equals_conv_then_batch_norm_then_leaky() {
         check_inference(5, 2, true, InferencePath::Im2col);
-        check_inference(5, 1, false, InferencePath::Im2col);
-        check_inference(WINOGRAD_MIN_CHANNELS + 1, 1, true, InferencePath::Winograd);
-        check_inference(WINOGRAD_MIN_CHANNELS, 1, false, InferencePath::Winograd);
+        check_inference(5, 1, false, same_3x3_path(5));
+        check_inference(3, 1, true, same_3x3_path(3));
+        check_inference(WINOGRAD_CHANNELS + 1, 1, true, InferencePath::Winograd);
+        check_inference(WINOGRAD_CHANNELS, 1, false, InferencePath::Winograd);
+        check_inference(32, 1, true, same_3x3_path(32));
         let mut rng = Rng::new(1);
-        for channels in [3, WINOGRAD_MIN_CHANNELS] {
+        for channels in [3, WINOGRAD_MIN_CHANNELS, WINOGRAD_CHANNELS] {
             let conv = Conv::new(channels, 4, 3, 1, 1, true, 1.0, &mut rng);
             let mut block = ConvBlock::new(conv, None, Activation::Linear);
             let big = [1, channels, 16, 16];
-            let expected = if channels >= WINOGRAD_MIN_CHANNELS {
-                InferencePath::Winograd
-            } else {
-                InferencePath::Im2col
-            };
-            assert_eq!(block.inference_path(big), expected);
+            assert_eq!(block.inference_path(big), same_3x3_path(channels));
             // One tile too few for Winograd.
-            assert_eq!(
-                block.inference_path([1, channels, 2, 2 * (WINOGRAD_MIN_TILES - 1)]),
-                InferencePath::Im2col
-            );
+            let few_tiles = [1, channels, 2, 2 * (WINOGRAD_MIN_TILES - 1)];
+            let expected = match same_3x3_path(channels) {
+                InferencePath::Winograd => InferencePath::Im2col,
+                other => other,
+            };
+            assert_eq!(block.inference_path(few_tiles), expected);
             block.allow_fast_paths(false);
             assert_eq!(block.inference_path(big), InferencePath::Im2col);
         }
@@ -403,7 +436,7 @@ mod tests {
     #[test]
     fn training_forward_takes_winograd_over_enough_pixels_and_keeps_its_backward() {
         let mut rng = Rng::new(5);
-        let channels = WINOGRAD_MIN_CHANNELS;
+        let channels = WINOGRAD_CHANNELS;
         let conv = Conv::new(channels, 4, 3, 1, 1, false, 1.0, &mut rng);
         let block = ConvBlock::new(conv, Some(BatchNorm::new(4)), Activation::Leaky);
         // One training step's forward and backward: the output, the gradients, and whether
@@ -456,7 +489,7 @@ mod tests {
         // 64 (the packed one's), then F(2x2)'s 14 again: each forward equals the plain
         // convolution, within F(4x4)'s rounding.
         let mut rng = Rng::new(2);
-        let channels = WINOGRAD_MIN_CHANNELS;
+        let channels = WINOGRAD_CHANNELS;
         let conv = Conv::new(channels, 5, 3, 1, 1, true, 1.0, &mut rng);
         let mut block = ConvBlock::new(conv.clone(), None, Activation::Linear);
         let mut ws = Vec::new();

@@ -1,0 +1,689 @@
+//! Direct 3x3 stride-1 convolution ("same" padding) with output pixels in the vector lanes,
+//! and its two gradients: no column matrix.
+//!
+//! Over few channels a column matrix is 9x its image and each of its values feeds few
+//! multiplies (the first layer's has 27 rows for 53248 columns at 416x128), so writing it and
+//! reading it back cost more than the product. Here each output row is summed from shifted
+//! rows of a zero-padded copy of the input: [`FILTER_BLOCK`] filters by up to [`STRIP`]
+//! vectors of pixels in 24 accumulators, one broadcast weight feeding each vector.
+//! The input gradient is the same convolution of the output gradient, with the weights
+//! flipped and their filters and channels swapped; the weight gradient sums the output
+//! gradient against the same shifted rows.
+//!
+//! AVX-512 only ([`available`]); callers take im2col elsewhere. Checked against
+//! [`crate::conv::reference`].
+
+use crate::im2col::ConvGeometry;
+use crate::packed::Epilogue;
+use crate::{parallel, Par};
+use rayon::prelude::*;
+
+/// Pixels of one vector.
+const LANES: usize = 16;
+/// Filters one pass of the forward sums at once.
+const FILTER_BLOCK: usize = 8;
+/// Most vectors of pixels one pass of the forward sums at once.
+const STRIP: usize = 3;
+/// Kernel side: the path is for 3x3 "same" convolutions.
+const KERNEL: usize = 3;
+/// Taps of one channel.
+const TAPS: usize = KERNEL * KERNEL;
+/// Fewest tasks the batch is split into for the weight gradient, whatever the threads, so
+/// that its sums (one partial gradient per task, added in task order) do not depend on them.
+const GRADIENT_TASKS: usize = 8;
+
+/// One of the three computations of a convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pass {
+    /// The output from the input ([`forward`]).
+    Forward,
+    /// The weights' gradient ([`weight_gradient`]).
+    WeightGradient,
+    /// The input's gradient ([`input_gradient`]).
+    InputGradient,
+}
+
+impl Pass {
+    /// Most taps summed per output value (channels x 9, or filters x 9 for the input
+    /// gradient) for which this path beats the others, measured at darknet19's training
+    /// shapes (416x128, batch 8) and its inference shapes, two threads. Forward, against im2col:
+    /// 0.39x its time over 3 channels, 0.50x over 8, 0.56x over 16, 0.80x over 32 at 52x16 and
+    /// 0.58x at 208x64 (where it also takes 0.67x Winograd F(4x4)'s, 0.77x at batch 1); over 64
+    /// channels Winograd is faster. Weight gradient, against im2col and faer's product: 0.41x
+    /// over 3 channels, 0.53x over 8, 0.88x over 16, 1.5x over 32. Input gradient, against the
+    /// product and col2im: 0.32x from 16 filters, 0.41x from 64 at 52x16, a tie from 128.
+    pub const fn max_depth(self) -> usize {
+        match self {
+            Pass::Forward => 32 * TAPS,
+            Pass::WeightGradient => 16 * TAPS,
+            Pass::InputGradient => 64 * TAPS,
+        }
+    }
+}
+
+/// Whether this CPU has the direct kernels (AVX-512F).
+pub fn available() -> bool {
+    crate::packed::available()
+}
+
+/// Whether `g` is a convolution the direct kernels compute: 3x3, stride 1, padding 1.
+pub fn suits(g: &ConvGeometry) -> bool {
+    g.is_valid() && g.kernel == KERNEL && g.stride == 1 && g.pad == 1
+}
+
+/// Whether `pass` of a convolution of `g` with `filters` filters takes the direct path: it is
+/// available, suits `g`, and sums at most [`Pass::max_depth`] taps per value.
+pub fn pays(pass: Pass, g: &ConvGeometry, filters: usize) -> bool {
+    let depth = match pass {
+        Pass::InputGradient => filters * TAPS,
+        Pass::Forward | Pass::WeightGradient => g.channels * TAPS,
+    };
+    available() && suits(g) && depth <= pass.max_depth()
+}
+
+/// Floats of one padded row: the output row rounded up to whole vectors, and the two taps
+/// beyond it, so that every vector load of every tap stays inside the row.
+fn padded_row_len(g: &ConvGeometry) -> usize {
+    g.out_w().next_multiple_of(LANES) + KERNEL - 1
+}
+
+/// Floats of the zero-padded copy of `batch` images.
+fn padded_len(g: &ConvGeometry, batch: usize) -> usize {
+    batch * g.channels * (g.height + 2) * padded_row_len(g)
+}
+
+/// Floats of the forward's weights laid out by filter block.
+fn blocked_weights_len(channels: usize, filters: usize) -> usize {
+    filters.div_ceil(FILTER_BLOCK) * FILTER_BLOCK * channels * TAPS
+}
+
+/// Bands of rows each image is split into for [`weight_gradient`], and the rows of a band.
+fn gradient_bands(g: &ConvGeometry, batch: usize) -> (usize, usize) {
+    let rows = g.out_h();
+    let band_rows = rows.div_ceil(GRADIENT_TASKS.div_ceil(batch).min(rows));
+    (rows.div_ceil(band_rows), band_rows)
+}
+
+/// The input gradient's geometry: a convolution of the output gradient (`filters` channels)
+/// back to the input's size.
+fn transposed(g: &ConvGeometry, filters: usize) -> ConvGeometry {
+    ConvGeometry {
+        channels: filters,
+        height: g.out_h(),
+        width: g.out_w(),
+        ..*g
+    }
+}
+
+/// Floats of workspace that [`forward`], [`weight_gradient`] and [`input_gradient`] need
+/// for `batch` images of `g` and `filters` filters (the largest of the three).
+pub fn workspace_len(g: &ConvGeometry, batch: usize, filters: usize) -> usize {
+    let forward = padded_len(g, batch) + blocked_weights_len(g.channels, filters);
+    let tasks = batch * gradient_bands(g, batch).0;
+    let weight_gradient = padded_len(g, batch) + tasks * filters * g.col_rows();
+    let t = transposed(g, filters);
+    let input_gradient =
+        filters * g.col_rows() + padded_len(&t, batch) + blocked_weights_len(filters, g.channels);
+    forward.max(weight_gradient).max(input_gradient)
+}
+
+/// Copies `batch` images into `padded`, each row with a zero before it and zeros after, and
+/// a zero row above and below each channel.
+fn pad_images(par: Par, g: &ConvGeometry, x: &[f32], padded: &mut [f32]) {
+    let (h, w, row_len) = (g.height, g.width, padded_row_len(g));
+    let plane = (h + 2) * row_len;
+    let pad_plane = |(dst, src): (&mut [f32], &[f32])| {
+        dst[..row_len].fill(0.0);
+        dst[(h + 1) * row_len..].fill(0.0);
+        for (row, src) in dst[row_len..]
+            .chunks_exact_mut(row_len)
+            .zip(src.chunks_exact(w))
+        {
+            row[0] = 0.0;
+            row[1..=w].copy_from_slice(src);
+            row[w + 1..].fill(0.0);
+        }
+    };
+    if parallel(par, x.len()) {
+        let planes = padded.par_chunks_exact_mut(plane);
+        planes.zip(x.par_chunks_exact(h * w)).for_each(pad_plane);
+    } else {
+        let planes = padded.chunks_exact_mut(plane);
+        planes.zip(x.chunks_exact(h * w)).for_each(pad_plane);
+    }
+}
+
+/// `weights` (`[filters][channels][3][3]`) as blocks of [`FILTER_BLOCK`] filters, each
+/// `[channels][3][3][FILTER_BLOCK]`, zero for the filters past the last.
+fn block_weights(weights: &[f32], channels: usize, filters: usize, out: &mut [f32]) {
+    let depth = channels * TAPS;
+    for (block, out) in out.chunks_exact_mut(depth * FILTER_BLOCK).enumerate() {
+        for (tap, out) in out.chunks_exact_mut(FILTER_BLOCK).enumerate() {
+            for (i, o) in out.iter_mut().enumerate() {
+                let f = block * FILTER_BLOCK + i;
+                *o = if f < filters {
+                    weights[f * depth + tap]
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+}
+
+/// A pointer to an output that tasks write in disjoint parts.
+#[derive(Clone, Copy)]
+struct Output(*mut f32);
+// SAFETY: the tasks sharing one write disjoint parts of it (see `forward`).
+unsafe impl Send for Output {}
+// SAFETY: as above.
+unsafe impl Sync for Output {}
+
+impl Output {
+    /// The pointer `offset` floats on (a method, so that closures capture the whole `Output`).
+    ///
+    /// # Safety
+    /// `offset` lies inside the output.
+    unsafe fn at(self, offset: usize) -> *mut f32 {
+        // SAFETY: as the function's.
+        unsafe { self.0.add(offset) }
+    }
+}
+
+/// `y = act(w * x + bias)`, or `y += w * x` with `epilogue.accumulate`, for `batch` images.
+/// `x`: `[batch][g.channels][g.height][g.width]`; `weights`: `[filters][g.channels][3][3]`;
+/// `y`: `[batch][filters][height][width]`; `workspace`: at least [`workspace_len`]. Needs
+/// [`available`] and [`suits`].
+#[allow(clippy::too_many_arguments)]
+pub fn forward(
+    par: Par,
+    g: &ConvGeometry,
+    batch: usize,
+    filters: usize,
+    x: &[f32],
+    weights: &[f32],
+    epilogue: Epilogue,
+    y: &mut [f32],
+    workspace: &mut [f32],
+) {
+    assert!(available() && suits(g), "direct::forward on {g:?}");
+    assert_eq!(x.len(), batch * g.input_len(), "input length");
+    assert_eq!(weights.len(), filters * g.col_rows(), "weights length");
+    assert_eq!(y.len(), batch * filters * g.col_cols(), "output length");
+    assert!(
+        epilogue.bias.is_none_or(|b| b.len() >= filters),
+        "bias length"
+    );
+    let (padded, rest) = workspace.split_at_mut(padded_len(g, batch));
+    let blocked = &mut rest[..blocked_weights_len(g.channels, filters)];
+    pad_images(par, g, x, padded);
+    block_weights(weights, g.channels, filters, blocked);
+    let (padded, blocked) = (&*padded, &*blocked);
+
+    let blocks = filters.div_ceil(FILTER_BLOCK);
+    let rows = g.out_h();
+    // Enough tasks for the threads to share evenly even at batch 1.
+    let bands = (4 * par.degree()).div_ceil(batch * blocks).clamp(1, rows);
+    let band_rows = rows.div_ceil(bands);
+    let bands = rows.div_ceil(band_rows);
+    let out = Output(y.as_mut_ptr());
+    let task = |t: usize| {
+        let (image, block, band) = (t / (blocks * bands), t / bands % blocks, t % bands);
+        let task = Task {
+            g,
+            padded: &padded[image * padded_len(g, 1)..][..padded_len(g, 1)],
+            weights: &blocked[block * g.col_rows() * FILTER_BLOCK..][..g.col_rows() * FILTER_BLOCK],
+            first_filter: block * FILTER_BLOCK,
+            filters: (filters - block * FILTER_BLOCK).min(FILTER_BLOCK),
+            rows: band * band_rows..((band + 1) * band_rows).min(rows),
+            epilogue,
+        };
+        // SAFETY: `available`; the task writes rows `task.rows` of filters `first_filter..`
+        // `+ filters` of image `image`, which no other task writes, inside `y` (lengths
+        // asserted above).
+        unsafe { task.run(out.at(image * filters * g.col_cols())) };
+    };
+    let tasks = batch * blocks * bands;
+    if parallel(par, y.len()) {
+        (0..tasks).into_par_iter().for_each(task);
+    } else {
+        (0..tasks).for_each(task);
+    }
+}
+
+/// One task of [`forward`]: a band of rows of a block of filters of one image.
+struct Task<'a> {
+    g: &'a ConvGeometry,
+    /// The image, padded.
+    padded: &'a [f32],
+    /// The block's weights, `[channels][3][3][FILTER_BLOCK]`.
+    weights: &'a [f32],
+    first_filter: usize,
+    /// Filters of the block that exist (the rest have zero weights and are not stored).
+    filters: usize,
+    rows: std::ops::Range<usize>,
+    epilogue: Epilogue<'a>,
+}
+
+impl Task<'_> {
+    /// # Safety
+    /// The CPU has AVX-512F; `y` is the image's output, `[filters][out_h][out_w]`, of which
+    /// this task alone writes its rows of its filters.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn run(&self, y: *mut f32) {
+        let width = self.g.out_w();
+        for row in self.rows.clone() {
+            let mut start = 0;
+            while start < width {
+                let vectors = (width - start).div_ceil(LANES).min(STRIP);
+                // SAFETY: as this function's; the strip lies inside the row.
+                unsafe {
+                    match vectors {
+                        3 => self.strip::<3>(y, row, start),
+                        2 => self.strip::<2>(y, row, start),
+                        _ => self.strip::<1>(y, row, start),
+                    }
+                }
+                start += vectors * LANES;
+            }
+        }
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    unsafe fn run(&self, _y: *mut f32) {
+        unreachable!("direct kernels need AVX-512F")
+    }
+
+    /// Output pixels `start..start + 16 V` (those inside the row) of row `row` for the
+    /// block's filters.
+    ///
+    /// # Safety
+    /// As [`Task::run`]'s; `start < out_w`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn strip<const V: usize>(&self, y: *mut f32, row: usize, start: usize) {
+        use std::arch::x86_64::*;
+        let g = self.g;
+        let row_len = padded_row_len(g);
+        let plane = (g.height + 2) * row_len;
+        debug_assert!(self.padded.len() >= g.channels * plane);
+        debug_assert!(start + V * LANES + KERNEL - 1 <= row_len);
+        let mut acc = [[_mm512_setzero_ps(); V]; FILTER_BLOCK];
+        let (x, w) = (self.padded.as_ptr(), self.weights.as_ptr());
+        for c in 0..g.channels {
+            for ky in 0..KERNEL {
+                // SAFETY: row + ky < height + 2 rows of the channel's padded plane.
+                let x_row = unsafe { x.add(c * plane + (row + ky) * row_len + start) };
+                for kx in 0..KERNEL {
+                    // SAFETY: start + 16 V + 2 <= row_len (padded_row_len).
+                    let v: [__m512; V] = std::array::from_fn(|i| unsafe {
+                        _mm512_loadu_ps(x_row.add(i * LANES + kx))
+                    });
+                    let tap = (c * KERNEL + ky) * KERNEL + kx;
+                    for (f, acc) in acc.iter_mut().enumerate() {
+                        // SAFETY: the block holds channels x 9 x FILTER_BLOCK weights.
+                        let wf = _mm512_set1_ps(unsafe { *w.add(tap * FILTER_BLOCK + f) });
+                        for (a, v) in acc.iter_mut().zip(&v) {
+                            *a = _mm512_fmadd_ps(wf, *v, *a);
+                        }
+                    }
+                }
+            }
+        }
+        let width = g.out_w();
+        let plane_out = g.out_h() * width;
+        let Epilogue {
+            accumulate,
+            bias,
+            leaky_slope,
+        } = self.epilogue;
+        for (f, acc) in acc.iter().enumerate() {
+            if f >= self.filters {
+                break;
+            }
+            let filter = self.first_filter + f;
+            // SAFETY: the filter's row lies in this task's part of the output.
+            let out = unsafe { y.add(filter * plane_out + row * width + start) };
+            for (i, &a) in acc.iter().enumerate() {
+                let valid = width.saturating_sub(start + i * LANES).min(LANES);
+                let mask = ((1u32 << valid) - 1) as __mmask16;
+                let mut v = a;
+                // SAFETY: the mask keeps the load and store inside the row.
+                unsafe {
+                    let out = out.add(i * LANES);
+                    if accumulate {
+                        v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(mask, out));
+                    }
+                    if let Some(bias) = bias {
+                        v = _mm512_add_ps(v, _mm512_set1_ps(bias[filter]));
+                    }
+                    if let Some(slope) = leaky_slope {
+                        let negative = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, _mm512_setzero_ps());
+                        v = _mm512_mask_mul_ps(v, negative, v, _mm512_set1_ps(slope));
+                    }
+                    _mm512_mask_storeu_ps(out, mask, v);
+                }
+            }
+        }
+    }
+}
+
+/// `dw += Σ dy ⋆ x` over `batch` images: the weight gradient of [`forward`]. `dy`:
+/// `[batch][filters][height][width]`; `dw`: `[filters][g.channels][3][3]`; `workspace`: at
+/// least [`workspace_len`]. Needs [`available`] and [`suits`].
+#[allow(clippy::too_many_arguments)]
+pub fn weight_gradient(
+    par: Par,
+    g: &ConvGeometry,
+    batch: usize,
+    filters: usize,
+    x: &[f32],
+    dy: &[f32],
+    dw: &mut [f32],
+    workspace: &mut [f32],
+) {
+    assert!(available() && suits(g), "direct::weight_gradient on {g:?}");
+    assert_eq!(x.len(), batch * g.input_len(), "input length");
+    assert_eq!(
+        dy.len(),
+        batch * filters * g.col_cols(),
+        "output gradient length"
+    );
+    assert_eq!(dw.len(), filters * g.col_rows(), "weight gradient length");
+    let (padded, rest) = workspace.split_at_mut(padded_len(g, batch));
+    pad_images(par, g, x, padded);
+    let padded = &*padded;
+    let rows = g.out_h();
+    let (bands, band_rows) = gradient_bands(g, batch);
+    let partial_len = filters * g.col_rows();
+    let partials = &mut rest[..batch * bands * partial_len];
+    let task = |(t, partial): (usize, &mut [f32])| {
+        let (image, band) = (t / bands, t % bands);
+        let plane = g.col_cols();
+        partial.fill(0.0);
+        // SAFETY: `available`; the slices are the image's padded input and output gradient.
+        unsafe {
+            gradient_band(
+                g,
+                filters,
+                &padded[image * padded_len(g, 1)..][..padded_len(g, 1)],
+                &dy[image * filters * plane..][..filters * plane],
+                band * band_rows..((band + 1) * band_rows).min(rows),
+                partial,
+            )
+        }
+    };
+    if parallel(par, dy.len()) {
+        let tasks = partials.par_chunks_exact_mut(partial_len).enumerate();
+        tasks.for_each(task);
+    } else {
+        partials
+            .chunks_exact_mut(partial_len)
+            .enumerate()
+            .for_each(task);
+    }
+    for partial in partials.chunks_exact(partial_len) {
+        for (d, p) in dw.iter_mut().zip(partial) {
+            *d += p;
+        }
+    }
+}
+
+/// The weight gradient of rows `rows` of one image into `dw` (`[filters][channels][3][3]`):
+/// for each block of filters and each row of taps of a channel, 8 filters x 3 taps
+/// accumulated in the lanes over the band, then summed across them.
+///
+/// # Safety
+/// The CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn gradient_band(
+    g: &ConvGeometry,
+    filters: usize,
+    padded: &[f32],
+    dy: &[f32],
+    rows: std::ops::Range<usize>,
+    dw: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (width, row_len) = (g.out_w(), padded_row_len(g));
+    let (plane, plane_out) = ((g.height + 2) * row_len, g.out_h() * width);
+    debug_assert!(padded.len() >= g.channels * plane && dy.len() >= filters * plane_out);
+    let (x, dy_ptr) = (padded.as_ptr(), dy.as_ptr());
+    for first in (0..filters).step_by(FILTER_BLOCK) {
+        let block = (filters - first).min(FILTER_BLOCK);
+        for c in 0..g.channels {
+            for ky in 0..KERNEL {
+                let mut acc = [[_mm512_setzero_ps(); KERNEL]; FILTER_BLOCK];
+                for row in rows.clone() {
+                    // SAFETY: row + ky < height + 2 rows of the padded plane.
+                    let x_row = unsafe { x.add(c * plane + (row + ky) * row_len) };
+                    for start in (0..width).step_by(LANES) {
+                        let valid = (width - start).min(LANES);
+                        let mask = ((1u32 << valid) - 1) as __mmask16;
+                        // SAFETY: start + 16 + 2 <= row_len.
+                        let v: [__m512; KERNEL] = std::array::from_fn(|kx| unsafe {
+                            _mm512_loadu_ps(x_row.add(start + kx))
+                        });
+                        for (f, acc) in acc.iter_mut().enumerate().take(block) {
+                            // SAFETY: the mask keeps the load inside the filter's row; lanes
+                            // past the row are zero, so the padding beyond adds nothing.
+                            let d = unsafe {
+                                _mm512_maskz_loadu_ps(
+                                    mask,
+                                    dy_ptr.add((first + f) * plane_out + row * width + start),
+                                )
+                            };
+                            for (a, v) in acc.iter_mut().zip(&v) {
+                                *a = _mm512_fmadd_ps(d, *v, *a);
+                            }
+                        }
+                    }
+                }
+                for (f, acc) in acc.iter().enumerate().take(block) {
+                    let at = ((first + f) * g.channels + c) * TAPS + ky * KERNEL;
+                    for (d, a) in dw[at..at + KERNEL].iter_mut().zip(acc) {
+                        *d += _mm512_reduce_add_ps(*a);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn gradient_band(
+    _g: &ConvGeometry,
+    _filters: usize,
+    _padded: &[f32],
+    _dy: &[f32],
+    _rows: std::ops::Range<usize>,
+    _dw: &mut [f32],
+) {
+    unreachable!("direct kernels need AVX-512F")
+}
+
+/// `dx += wᵀ ⋆ dy`: the input gradient of [`forward`], as the forward of the output
+/// gradient through the weights flipped, filters and channels swapped. `dx`:
+/// `[batch][g.channels][g.height][g.width]`; `workspace`: at least [`workspace_len`].
+/// Needs [`available`] and [`suits`].
+#[allow(clippy::too_many_arguments)]
+pub fn input_gradient(
+    par: Par,
+    g: &ConvGeometry,
+    batch: usize,
+    filters: usize,
+    weights: &[f32],
+    dy: &[f32],
+    dx: &mut [f32],
+    workspace: &mut [f32],
+) {
+    assert_eq!(weights.len(), filters * g.col_rows(), "weights length");
+    let (flipped, rest) = workspace.split_at_mut(weights.len());
+    for (f, filter) in weights.chunks_exact(g.col_rows()).enumerate() {
+        for (c, taps) in filter.chunks_exact(TAPS).enumerate() {
+            let out = &mut flipped[(c * filters + f) * TAPS..][..TAPS];
+            for (o, &w) in out.iter_mut().zip(taps.iter().rev()) {
+                *o = w;
+            }
+        }
+    }
+    let t = transposed(g, filters);
+    let epilogue = Epilogue::plain(true);
+    forward(par, &t, batch, g.channels, dy, flipped, epilogue, dx, rest);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::conv::reference;
+    use crate::testing::{max_rel_err, pars, random};
+    use proptest::prelude::*;
+
+    fn geometry(channels: usize, height: usize, width: usize) -> ConvGeometry {
+        ConvGeometry {
+            channels,
+            height,
+            width,
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+        }
+    }
+
+    /// Forward (with each epilogue), both gradients, against the references.
+    fn check(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {
+        if !available() {
+            eprintln!("skipped: this CPU has no AVX-512F, which the direct kernels need");
+            return;
+        }
+        let x = random(batch * g.input_len(), seed);
+        let w = random(filters * g.col_rows(), seed + 1);
+        let bias = random(filters, seed + 2);
+        let dy = random(batch * filters * g.col_cols(), seed + 3);
+        let mut workspace = vec![f32::NAN; workspace_len(&g, batch, filters)];
+        let mut want = vec![0.0; dy.len()];
+        reference::forward(&g, batch, filters, &x, &w, Some(&bias), &mut want);
+        let (mut want_dx, mut want_dw) = (vec![0.5; x.len()], vec![0.25; w.len()]);
+        let mut want_db = vec![0.0; filters];
+        let (dx0, dw0) = (&mut want_dx, &mut want_dw);
+        reference::backward(&g, batch, filters, &x, &w, &dy, dx0, dw0, &mut want_db);
+        for par in pars() {
+            let mut y = vec![f32::NAN; dy.len()];
+            let epilogue = Epilogue {
+                accumulate: false,
+                bias: Some(&bias),
+                leaky_slope: None,
+            };
+            forward(
+                par,
+                &g,
+                batch,
+                filters,
+                &x,
+                &w,
+                epilogue,
+                &mut y,
+                &mut workspace,
+            );
+            assert!(max_rel_err(&y, &want) < 1e-5, "forward {g:?} {filters}");
+
+            let leaky = Epilogue {
+                leaky_slope: Some(0.1),
+                ..epilogue
+            };
+            forward(
+                par,
+                &g,
+                batch,
+                filters,
+                &x,
+                &w,
+                leaky,
+                &mut y,
+                &mut workspace,
+            );
+            let want_leaky: Vec<f32> = want
+                .iter()
+                .map(|&v| if v < 0.0 { 0.1 * v } else { v })
+                .collect();
+            assert!(max_rel_err(&y, &want_leaky) < 1e-5, "leaky {g:?}");
+
+            let mut sum = dy.clone();
+            let add = Epilogue::plain(true);
+            forward(
+                par,
+                &g,
+                batch,
+                filters,
+                &x,
+                &w,
+                add,
+                &mut sum,
+                &mut workspace,
+            );
+            let plane = g.col_cols();
+            for (i, (s, d)) in sum.iter().zip(&dy).enumerate() {
+                let expected = want[i] - bias[i / plane % filters] + d;
+                assert!(
+                    (s - expected).abs() <= 1e-5 * expected.abs().max(1.0),
+                    "accumulate"
+                );
+            }
+
+            let mut dw = vec![0.25; w.len()];
+            weight_gradient(par, &g, batch, filters, &x, &dy, &mut dw, &mut workspace);
+            assert!(max_rel_err(&dw, &want_dw) < 1e-4, "weight gradient {g:?}");
+
+            let mut dx = vec![0.5; x.len()];
+            input_gradient(par, &g, batch, filters, &w, &dy, &mut dx, &mut workspace);
+            assert!(max_rel_err(&dx, &want_dx) < 1e-5, "input gradient {g:?}");
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        #[test]
+        fn direct_matches_reference(
+            channels in prop::sample::select(vec![1usize, 3, 8, 17]),
+            height in 1usize..12,
+            width in 1usize..70,
+            batch in 1usize..4,
+            filters in 1usize..20,
+            seed in any::<u64>(),
+        ) {
+            check(geometry(channels, height, width), batch, filters, seed);
+        }
+    }
+
+    #[test]
+    fn first_layer_shapes() {
+        // Widths one either side of a vector and of a three-vector strip, and 416's 26.
+        for width in [15, 16, 17, 47, 48, 49, 104] {
+            check(geometry(3, 5, width), 2, 32, 7);
+        }
+        check(geometry(16, 9, 26), 3, 8, 8);
+    }
+
+    /// Shrunk by proptest: more images than weight-gradient tasks (3 bands each) outgrew the
+    /// partial gradients' room.
+    #[test]
+    fn regression_three_images_of_three_bands() {
+        check(geometry(8, 3, 1), 3, 1, 0);
+    }
+
+    #[test]
+    fn suits_only_same_3x3_stride_1() {
+        assert!(suits(&geometry(3, 4, 4)));
+        for (kernel, stride, pad) in [(1, 1, 0), (3, 2, 1), (3, 1, 0), (5, 1, 2)] {
+            let g = ConvGeometry {
+                kernel,
+                stride,
+                pad,
+                ..geometry(3, 8, 8)
+            };
+            assert!(!suits(&g), "{g:?}");
+        }
+    }
+}
