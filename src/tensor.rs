@@ -131,9 +131,9 @@ impl Tensor {
         self.data.extend_from_slice(&other.data);
     }
 
-    /// Sets every value to zero.
-    pub fn fill_zero(&mut self) {
-        self.data.fill(0.0);
+    /// Sets every value to zero, on `par`'s threads where the tensor is large.
+    pub fn fill_zero(&mut self, par: kernels::Par) {
+        kernels::zero(par, &mut self.data);
     }
 
     /// Fails with a [`ShapeError`] naming `what` unless the shape is `expected`, where

@@ -156,7 +156,9 @@ fn affine(par: Par, s: &BnShape, x: &[f32], scale: &[f32], shift: &[f32], y: &mu
 }
 
 /// Training forward. Writes `y`, the normalised input `x_hat` and `inv_std` (`1 / sqrt(var +
-/// eps)` per channel) that backward needs, and updates the running statistics.
+/// eps)` per channel) that backward needs, and updates the running statistics. With a
+/// `leaky_slope`, `y` is the leaky ReLU of the normalised output, in the same pass (the
+/// activation that follows a convolution's batch norm, without a pass of its own over `y`).
 #[allow(clippy::too_many_arguments)]
 pub fn train_forward(
     par: Par,
@@ -168,6 +170,7 @@ pub fn train_forward(
     running_var: &mut [f32],
     x_hat: &mut [f32],
     inv_std: &mut [f32],
+    leaky_slope: Option<f32>,
     y: &mut [f32],
 ) {
     debug_assert_eq!(x.len(), s.len());
@@ -200,7 +203,8 @@ pub fn train_forward(
         let c = i % s.channels;
         let x = &x[i * s.plane..(i + 1) * s.plane];
         let (normalise, scale) = ((inv_std[c], neg_mean_scaled[c]), (p.gamma[c], p.beta[c]));
-        normalise_run(x, x_hat, y, normalise, scale);
+        // A slope of 1 leaves every value as it is.
+        normalise_run(x, x_hat, y, normalise, scale, leaky_slope.unwrap_or(1.0));
     };
     let plane = s.plane.max(1);
     if parallel(par, s.len()) {
@@ -213,14 +217,15 @@ pub fn train_forward(
 }
 
 crate::simd_dispatch! {
-/// `x_hat = x a + b` and `y = x_hat g + h` over one plane, with `(a, b) = normalise` and
-/// `(g, h) = scale`: one pass for both.
-fn normalise_run(x: &[f32], x_hat: &mut [f32], y: &mut [f32], normalise: (f32, f32), scale: (f32, f32)) {
+/// `x_hat = x a + b` and `y = leaky(x_hat g + h)` over one plane, with `(a, b) = normalise`,
+/// `(g, h) = scale` and the leaky ReLU's `slope`: one pass for both.
+fn normalise_run(x: &[f32], x_hat: &mut [f32], y: &mut [f32], normalise: (f32, f32), scale: (f32, f32), slope: f32) {
     let ((a, b), (g, h)) = (normalise, scale);
     for ((&v, x_hat), y) in x.iter().zip(x_hat.iter_mut()).zip(y.iter_mut()) {
         let n = v * a + b;
         *x_hat = n;
-        *y = n * g + h;
+        let out = n * g + h;
+        *y = if out > 0.0 { out } else { out * slope };
     }
 }
 }
@@ -499,9 +504,36 @@ mod tests {
                 &mut rv,
                 &mut x_hat,
                 &mut inv_std,
+                None,
                 &mut y,
             );
             assert!(max_rel_err(&y, &y_ref) < 1e-4, "forward {s:?} {par:?}");
+            let mut y_leaky = vec![0.0; s.len()];
+            let (mut rm2, mut rv2) = (vec![0.0; s.channels], vec![1.0; s.channels]);
+            let (leaky_mean, leaky_var) = (&mut rm2, &mut rv2);
+            let (x_hat2, inv_std2) = (&mut x_hat.clone(), &mut inv_std.clone());
+            let slope = Some(0.1);
+            train_forward(
+                par,
+                &s,
+                &x,
+                &p,
+                0.1,
+                leaky_mean,
+                leaky_var,
+                x_hat2,
+                inv_std2,
+                slope,
+                &mut y_leaky,
+            );
+            let want: Vec<f32> = y_ref
+                .iter()
+                .map(|&v| if v > 0.0 { v } else { 0.1 * v })
+                .collect();
+            assert!(
+                max_rel_err(&y_leaky, &want) < 1e-4,
+                "forward with leaky {s:?} {par:?}"
+            );
             let (mean, var) = reference::stats(&s, &to_f64(&x));
             let count = s.per_channel() as f64;
             for c in 0..s.channels {
@@ -588,6 +620,7 @@ mod tests {
                 running_var,
                 &mut x_hat,
                 &mut inv_std,
+                None,
                 &mut y,
             );
             for c in 0..3 {

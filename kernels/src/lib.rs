@@ -121,6 +121,19 @@ macro_rules! impl_float {
 impl_float!(f32);
 impl_float!(f64);
 
+/// Sets every value of `x` to zero, on `par`'s threads where `x` is large: training clears
+/// its gradient buffers every step (tens of MB at 416x128, batch 8), which one thread writes
+/// at a fraction of the memory's bandwidth.
+pub fn zero(par: Par, x: &mut [f32]) {
+    use rayon::prelude::*;
+    const CHUNK: usize = 1 << 16;
+    if parallel(par, x.len()) {
+        x.par_chunks_mut(CHUNK).for_each(|c| c.fill(0.0));
+    } else {
+        x.fill(0.0);
+    }
+}
+
 /// Whether a kernel may use its rayon loops: only for a parallel setting, and only where the
 /// work is large enough to pay for the fork.
 pub(crate) fn parallel(par: Par, work: usize) -> bool {

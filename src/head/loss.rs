@@ -176,7 +176,8 @@ pub fn loss(
         });
     }
     grad.resize(y.shape());
-    grad.fill_zero();
+    // The head's output is small: no threads.
+    grad.fill_zero(kernels::Par::Seq);
     let (gh, gw, k) = (y.h(), y.w(), params.predictors());
     let per = params.values_per_predictor();
     let plane = gh * gw;

@@ -80,13 +80,15 @@ impl BatchNorm {
     }
 
     /// Normalises `x` into `y`: with the batch's statistics (caching what backward needs and
-    /// updating the running statistics) in training, with the running ones at inference.
+    /// updating the running statistics) in training, with the running ones at inference; with
+    /// a `leaky_slope`, the leaky ReLU of that (in training, in the same pass).
     pub fn forward(
         &mut self,
         par: Par,
         mode: Mode,
         x: &Tensor,
         y: &mut Tensor,
+        leaky_slope: Option<f32>,
     ) -> Result<(), ShapeError> {
         let s = self.shape(x.shape())?;
         y.resize(x.shape());
@@ -108,18 +110,24 @@ impl BatchNorm {
                     &mut self.running_var,
                     self.x_hat.data_mut(),
                     &mut self.inv_std,
+                    leaky_slope,
                     y.data_mut(),
                 );
             }
-            Mode::Inference => bn::inference_forward(
-                par,
-                &s,
-                x.data(),
-                &self.params(),
-                &self.running_mean,
-                &self.running_var,
-                y.data_mut(),
-            ),
+            Mode::Inference => {
+                bn::inference_forward(
+                    par,
+                    &s,
+                    x.data(),
+                    &self.params(),
+                    &self.running_mean,
+                    &self.running_var,
+                    y.data_mut(),
+                );
+                if let Some(slope) = leaky_slope {
+                    kernels::activation::leaky_in_place(par, y.data_mut(), slope);
+                }
+            }
         }
         Ok(())
     }

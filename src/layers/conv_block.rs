@@ -214,8 +214,11 @@ impl ConvBlock {
             (Some(bn), Mode::Train) => {
                 let (u, out) = (&mut self.winograd_weights, &mut self.conv_out);
                 train_convolution(&self.conv, u, path, par, x, out, workspace)?;
-                bn.forward(par, Mode::Train, &self.conv_out, y)?;
+                // The activation in batch norm's pass.
+                let slope = self.activation.leaky_slope();
+                bn.forward(par, Mode::Train, &self.conv_out, y, slope)?;
                 self.parameters_changed();
+                return Ok(());
             }
             (_, Mode::Inference) => match path {
                 InferencePath::Direct => {
@@ -267,7 +270,7 @@ impl ConvBlock {
             Activation::Linear => dy,
             Activation::Leaky => {
                 self.grad_pre_activation.resize(y.shape());
-                self.grad_pre_activation.fill_zero();
+                self.grad_pre_activation.fill_zero(par);
                 self.activation
                     .backward(par, y, dy, &mut self.grad_pre_activation);
                 &self.grad_pre_activation
@@ -277,7 +280,7 @@ impl ConvBlock {
             None => self.conv.backward(par, x, grad_pre, dx, workspace),
             Some(bn) => {
                 self.grad_conv_out.resize(y.shape());
-                self.grad_conv_out.fill_zero();
+                self.grad_conv_out.fill_zero(par);
                 bn.backward(par, grad_pre, &mut self.grad_conv_out)?;
                 self.conv
                     .backward(par, x, &self.grad_conv_out, dx, workspace)
@@ -357,7 +360,7 @@ mod tests {
         conv.forward(Par::Seq, &x, &mut z, &mut ws).unwrap();
         match &mut bn {
             Some(bn) => bn
-                .forward(Par::Seq, Mode::Inference, &z, &mut want)
+                .forward(Par::Seq, Mode::Inference, &z, &mut want, None)
                 .unwrap(),
             None => want = z.clone(),
         }

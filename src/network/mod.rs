@@ -410,10 +410,12 @@ impl Network {
             workspace,
             ..
         } = self;
-        for (g, y) in output_grads.iter_mut().zip(outputs.iter()) {
-            g.resize(y.shape());
-            g.fill_zero();
-        }
+        threads.install(|| {
+            for (g, y) in output_grads.iter_mut().zip(outputs.iter()) {
+                g.resize(y.shape());
+                g.fill_zero(par);
+            }
+        });
         output_grads
             .last_mut()
             .expect("a network has layers")
