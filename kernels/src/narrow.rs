@@ -52,18 +52,42 @@ impl NarrowMatrix {
     /// Packs `a` into this matrix, reusing its allocation.
     pub fn repack(&mut self, a: MatView) {
         (self.rows, self.cols) = (a.rows(), a.cols());
-        self.data.clear();
+        // Every value is written below but the padding rows', which only a short last panel
+        // has: clearing all of a repacked matrix first cost as much as the copy.
         self.data
             .resize(self.rows.next_multiple_of(PANEL_ROWS) * self.cols, 0.0);
+        if !self.rows.is_multiple_of(PANEL_ROWS) {
+            let last = self.rows / PANEL_ROWS * PANEL_ROWS * self.cols;
+            self.data[last..].fill(0.0);
+        }
         for (panel, out) in self
             .data
             .chunks_exact_mut(PANEL_ROWS * self.cols.max(1))
             .enumerate()
         {
-            let rows = PANEL_ROWS.min(self.rows - panel * PANEL_ROWS);
-            for i in 0..rows {
-                for p in 0..self.cols {
-                    out[p * PANEL_ROWS + i] = a.at(panel * PANEL_ROWS + i, p);
+            let (row0, rows) = (
+                panel * PANEL_ROWS,
+                PANEL_ROWS.min(self.rows - panel * PANEL_ROWS),
+            );
+            if a.transposed {
+                // Column p of the seen matrix is stored row p: the panel's rows side by side.
+                for (p, out_p) in out.chunks_exact_mut(PANEL_ROWS).enumerate() {
+                    out_p[..rows].copy_from_slice(&a.data[p * a.ld + row0..][..rows]);
+                }
+                continue;
+            }
+            // A transpose in blocks of columns, whose part of the panel (8 KiB) stays in L1:
+            // writing a whole row's values PANEL_ROWS apart took most of a Winograd layer's
+            // weight transform.
+            const COLUMNS: usize = 64;
+            for p0 in (0..self.cols).step_by(COLUMNS) {
+                let width = COLUMNS.min(self.cols - p0);
+                let block = &mut out[p0 * PANEL_ROWS..(p0 + width) * PANEL_ROWS];
+                for i in 0..rows {
+                    let row = &a.data[(row0 + i) * a.ld + p0..][..width];
+                    for (out_p, &v) in block.chunks_exact_mut(PANEL_ROWS).zip(row) {
+                        out_p[i] = v;
+                    }
                 }
             }
         }
@@ -271,6 +295,11 @@ mod tests {
         let mut packed = NarrowMatrix::pack(MatView::dense(&a[..5 * 7], 5, 7));
         packed.repack(view);
         assert_eq!(packed, NarrowMatrix::pack(view));
+        // And back to a smaller one, over the larger one's values: no stale value stays.
+        let small = MatView::dense(&a[..5 * 7], 5, 7);
+        let mut again = packed.clone();
+        again.repack(small);
+        assert_eq!(again, NarrowMatrix::pack(small));
         assert_eq!((packed.rows(), packed.cols()), (37, 50));
         // Rows past the last are zero: the padded panel contributes nothing.
         let second_panel = &packed.data[PANEL_ROWS * 50..][..PANEL_ROWS];

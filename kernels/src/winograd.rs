@@ -295,8 +295,23 @@ impl TransformedWeights {
         height: usize,
         width: usize,
     ) {
+        self.update_in(weights, filters, channels, height, width, &mut Vec::new());
+    }
+
+    /// [`TransformedWeights::update`] with `scratch` for the transform before its matrices
+    /// are packed (grown as needed, and kept by the caller): for weights transformed every
+    /// step, which would otherwise allocate and fault in the whole transform each time.
+    pub fn update_in(
+        &mut self,
+        weights: &[f32],
+        filters: usize,
+        channels: usize,
+        height: usize,
+        width: usize,
+        scratch: &mut Vec<f32>,
+    ) {
         let (variant, layout) = suited(height, width);
-        self.update_with(weights, filters, channels, variant, layout);
+        self.update_with(weights, filters, channels, variant, layout, scratch);
     }
 
     /// Whether these weights are in the variant and layout that suit images of
@@ -325,14 +340,15 @@ impl TransformedWeights {
         channels: usize,
         variant: Variant,
         layout: Layout,
+        scratch: &mut Vec<f32>,
     ) {
         self.variant = variant;
         self.filters = filters;
         self.channels = channels;
         let (mut plain, packed, narrow) = match std::mem::take(&mut self.matrices) {
             Matrices::Plain(plain) => (plain, Vec::new(), Vec::new()),
-            Matrices::Packed(packed) => (Vec::new(), packed, Vec::new()),
-            Matrices::Narrow(narrow) => (Vec::new(), Vec::new(), narrow),
+            Matrices::Packed(packed) => (std::mem::take(scratch), packed, Vec::new()),
+            Matrices::Narrow(narrow) => (std::mem::take(scratch), Vec::new(), narrow),
         };
         plain.resize(weights_len(variant, filters, channels), 0.0);
         transform_weights(variant, weights, filters, channels, &mut plain);
@@ -341,10 +357,14 @@ impl TransformedWeights {
         self.matrices = match layout {
             Layout::Plain => Matrices::Plain(plain),
             Layout::Packed => {
-                Matrices::Packed(repack_all(packed, variant, u, PackedMatrix::repack))
+                let all = repack_all(packed, variant, u, PackedMatrix::repack);
+                *scratch = plain;
+                Matrices::Packed(all)
             }
             Layout::Narrow => {
-                Matrices::Narrow(repack_all(narrow, variant, u, NarrowMatrix::repack))
+                let all = repack_all(narrow, variant, u, NarrowMatrix::repack);
+                *scratch = plain;
+                Matrices::Narrow(all)
             }
         };
     }
@@ -832,7 +852,7 @@ mod tests {
             .flat_map(|variant| layouts.iter().map(move |&layout| (variant, layout)))
             .map(|(variant, layout)| {
                 let mut u = TransformedWeights::default();
-                u.update_with(&w, filters, channels, variant, layout);
+                u.update_with(&w, filters, channels, variant, layout, &mut Vec::new());
                 assert_eq!((u.variant(), u.layout()), (variant, layout));
                 u
             })
@@ -932,7 +952,7 @@ mod tests {
         let x = random(15, 3);
         for variant in [Variant::F2x2, Variant::F4x4] {
             let mut u = TransformedWeights::default();
-            u.update_with(&w, 1, 1, variant, Layout::Plain);
+            u.update_with(&w, 1, 1, variant, Layout::Plain, &mut Vec::new());
             let mut y = vec![0.0; 15];
             let mut ws = vec![0.0; workspace_len(&g, 1, variant)];
             forward(Par::Seq, &g, 1, 1, &x, &u, None, &mut y, &mut ws);

@@ -40,6 +40,9 @@ pub struct ConvBlock {
     /// The folded weights transformed for [`kernels::winograd`], for that path; in training,
     /// the weights as they are, transformed each forward (and never fresh).
     winograd_weights: TransformedWeights,
+    /// Scratch of training's Winograd forward: its weights' transform before they are
+    /// packed, kept between steps.
+    transform_scratch: Vec<f32>,
     /// Which of the copies above (and the folded bias with them) match the current
     /// parameters, by [`WeightCopy`]. Each is made when its path is taken, straight from the
     /// parameters, and the others are dropped then, so that inference holds one copy.
@@ -85,10 +88,12 @@ pub const WINOGRAD_MIN_TILES: usize = 14;
 
 /// Fewest pixels over the batch for which training's forward takes the Winograd path: the
 /// weights' transform, made each step, costs as much whatever the batch, and the products
-/// it saves grow with the pixels. `bench train --layers` at width 1, batch 8: 0.6-0.8x
-/// im2col's forward at 104x32 and 208x64, the same at 52x16, and 2-5x at 26x8 and 13x4
-/// (their weights are the network's largest).
-pub const TRAINING_WINOGRAD_MIN_PIXELS: usize = 16384;
+/// it saves grow with the pixels. Batch 8 at 416x128 (1664 pixels at 26x8, 416 at 13x4):
+/// with the transform made in a kept scratch, 64 -> 128 channels at 26x8 took 2.2 ms against
+/// im2col's 3.3, 256 -> 512 the same as im2col, 256 -> 256 at 13x4 6.7 against 5.0, and
+/// 1024 -> 1024 at 13x4 2.3x im2col's time (the network's largest weights); `compare.py`
+/// against the bound of 16384 (104x32 and larger only): 0.943 at width 1/4 and 0.975 at width 1.
+pub const TRAINING_WINOGRAD_MIN_PIXELS: usize = 1024;
 
 impl ConvBlock {
     /// Assembles a block.
@@ -104,6 +109,7 @@ impl ConvBlock {
             plain_weights: Vec::new(),
             packed_weights: PackedMatrix::default(),
             winograd_weights: TransformedWeights::default(),
+            transform_scratch: Vec::new(),
             fresh: [false; 3],
             fast_paths_allowed: true,
         }
@@ -207,13 +213,13 @@ impl ConvBlock {
         let path = self.inference_path(x.shape());
         match (&mut self.batch_norm, mode) {
             (None, Mode::Train) => {
-                let u = &mut self.winograd_weights;
+                let u = (&mut self.winograd_weights, &mut self.transform_scratch);
                 train_convolution(&self.conv, u, path, par, x, y, workspace)?;
                 self.parameters_changed();
             }
             (Some(bn), Mode::Train) => {
-                let (u, out) = (&mut self.winograd_weights, &mut self.conv_out);
-                train_convolution(&self.conv, u, path, par, x, out, workspace)?;
+                let u = (&mut self.winograd_weights, &mut self.transform_scratch);
+                train_convolution(&self.conv, u, path, par, x, &mut self.conv_out, workspace)?;
                 // The activation in batch norm's pass.
                 let slope = self.activation.leaky_slope();
                 bn.forward(par, Mode::Train, &self.conv_out, y, slope)?;
@@ -292,10 +298,11 @@ impl ConvBlock {
 /// Training's convolution (`y = w * x + bias`, batch norm following as its own step):
 /// Winograd where inference takes it over at least [`TRAINING_WINOGRAD_MIN_PIXELS`] pixels,
 /// with the weights as they are, transformed anew into `transformed` since they change every
-/// step; im2col otherwise. Its backward is the same whichever path the forward took.
+/// step (through `scratch`); im2col otherwise. Its backward is the same whichever path the
+/// forward took.
 fn train_convolution(
     conv: &Conv,
-    transformed: &mut TransformedWeights,
+    (transformed, scratch): (&mut TransformedWeights, &mut Vec<f32>),
     path: InferencePath,
     par: Par,
     x: &Tensor,
@@ -305,7 +312,8 @@ fn train_convolution(
     let [n, _, h, w] = x.shape();
     match path {
         InferencePath::Winograd if n * h * w >= TRAINING_WINOGRAD_MIN_PIXELS => {
-            transformed.update(&conv.weights, conv.filters, conv.channels, h, w);
+            let (f, c) = (conv.filters, conv.channels);
+            transformed.update_in(&conv.weights, f, c, h, w, scratch);
             conv.forward_winograd(par, transformed, conv.bias.as_deref(), x, y, workspace)
         }
         _ => conv.forward(par, x, y, workspace),
@@ -480,8 +488,8 @@ mod tests {
             .fold(0.0, f32::max);
         assert!(dw_difference < 1e-3, "weight gradient {dw_difference}");
         // Fewer pixels: im2col, though inference would take Winograd.
-        const { assert!(64 * 64 < TRAINING_WINOGRAD_MIN_PIXELS) };
-        let x = random([1, channels, 64, 64], &mut rng);
+        const { assert!(16 * 16 < TRAINING_WINOGRAD_MIN_PIXELS) };
+        let x = random([1, channels, 16, 16], &mut rng);
         assert_eq!(block.inference_path(x.shape()), InferencePath::Winograd);
         assert!(!step(true, &x).3);
     }
