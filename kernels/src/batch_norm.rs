@@ -82,21 +82,26 @@ fn add_moments(x: &[f32], center: f32, sums: &mut [f64; 2]) {
 }
 
 crate::simd_dispatch! {
-/// `sums[0] += Σ dy`, `sums[1] += Σ dy x_hat`.
-fn add_gradient_sums(dy: &[f32], x_hat: &[f32], sums: &mut [f64; 2]) {
-    for (dy, x_hat) in dy.chunks(BLOCK).zip(x_hat.chunks(BLOCK)) {
+/// `sums[0] += Σ g`, `sums[1] += Σ g x_hat`, with `g = dy` where `y > 0` and `slope dy`
+/// elsewhere (a slope of 1: `g = dy`, whatever `y`).
+fn add_gradient_sums(dy: &[f32], y: &[f32], slope: f32, x_hat: &[f32], sums: &mut [f64; 2]) {
+    let blocks = dy.chunks(BLOCK).zip(y.chunks(BLOCK)).zip(x_hat.chunks(BLOCK));
+    for ((dy, y), x_hat) in blocks {
         let (mut first, mut second) = ([0.0f32; LANES], [0.0f32; LANES]);
-        let chunks = dy.chunks_exact(LANES).zip(x_hat.chunks_exact(LANES));
+        let chunks = dy.chunks_exact(LANES).zip(y.chunks_exact(LANES)).zip(x_hat.chunks_exact(LANES));
         let rest = dy.len() / LANES * LANES;
-        for (d, h) in chunks {
+        for ((d, v), h) in chunks {
             for l in 0..LANES {
-                first[l] += d[l];
-                second[l] += d[l] * h[l];
+                let g = if v[l] > 0.0 { d[l] } else { slope * d[l] };
+                first[l] += g;
+                second[l] += g * h[l];
             }
         }
-        for (l, (&d, &h)) in dy[rest..].iter().zip(&x_hat[rest..]).enumerate() {
-            first[l] += d;
-            second[l] += d * h;
+        let tail = dy[rest..].iter().zip(&y[rest..]).zip(&x_hat[rest..]);
+        for (l, ((&d, &v), &h)) in tail.enumerate() {
+            let g = if v > 0.0 { d } else { slope * d };
+            first[l] += g;
+            second[l] += g * h;
         }
         sums[0] += first.iter().sum::<f32>() as f64;
         sums[1] += second.iter().sum::<f32>() as f64;
@@ -134,10 +139,12 @@ fn scale_shift(out: &mut [f32], x: &[f32], scale: f32, shift: f32) {
 }
 
 crate::simd_dispatch! {
-/// `out += k (dy - mean_dy - x_hat mean_dy_xhat)` over one plane.
-fn backward_run(out: &mut [f32], dy: &[f32], x_hat: &[f32], k: f32, mean_dy: f32, mean_dy_xhat: f32) {
-    for ((o, &d), &h) in out.iter_mut().zip(dy).zip(x_hat) {
-        *o += k * (d - mean_dy - h * mean_dy_xhat);
+/// `out += k (g - mean_g - x_hat mean_g_xhat)` over one plane, `g` as in
+/// [`add_gradient_sums`].
+fn backward_run(out: &mut [f32], dy: &[f32], y: &[f32], slope: f32, x_hat: &[f32], k: f32, mean_g: f32, mean_g_xhat: f32) {
+    for (((o, &d), &v), &h) in out.iter_mut().zip(dy).zip(y).zip(x_hat) {
+        let g = if v > 0.0 { d } else { slope * d };
+        *o += k * (g - mean_g - h * mean_g_xhat);
     }
 }
 }
@@ -232,11 +239,14 @@ fn normalise_run(x: &[f32], x_hat: &mut [f32], y: &mut [f32], normalise: (f32, f
 
 /// Backward of [`train_forward`]: adds into `dx`, `dgamma`, `dbeta`.
 /// `dx = gamma inv_std / M (M dy - sum dy - x_hat sum(dy x_hat))`, `M = batch * plane`.
+/// With `leaky = Some((y, slope))`, `dy` is the gradient of the leaky ReLU's output `y` that
+/// [`train_forward`] fused in, taken back through it as it is read (no pass of its own).
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
     par: Par,
     s: &BnShape,
     dy: &[f32],
+    leaky: Option<(&[f32], f32)>,
     x_hat: &[f32],
     inv_std: &[f32],
     gamma: &[f32],
@@ -245,15 +255,15 @@ pub fn backward(
     dbeta: &mut [f32],
 ) {
     debug_assert!(dy.len() == s.len() && x_hat.len() == s.len() && dx.len() == s.len());
+    // Without an activation, a slope of 1 takes `dy` as it is, whatever the values beside it.
+    let (y, slope) = leaky.unwrap_or((dy, 1.0));
+    debug_assert_eq!(y.len(), s.len());
     let sums = |c: usize| {
         let mut sums = [0.0f64; 2];
         for b in 0..s.batch {
-            let off = (b * s.channels + c) * s.plane;
-            add_gradient_sums(
-                &dy[off..off + s.plane],
-                &x_hat[off..off + s.plane],
-                &mut sums,
-            );
+            let plane = (b * s.channels + c) * s.plane..(b * s.channels + c + 1) * s.plane;
+            let (dy, y, x_hat) = (&dy[plane.clone()], &y[plane.clone()], &x_hat[plane]);
+            add_gradient_sums(dy, y, slope, x_hat, &mut sums);
         }
         (sums[0], sums[1])
     };
@@ -271,9 +281,9 @@ pub fn backward(
         let c = i % s.channels;
         let (sd, sdx) = (sums[c].0 as f32 / m, sums[c].1 as f32 / m);
         let k = gamma[c] * inv_std[c];
-        let off = i * s.plane;
-        let (dy, x_hat) = (&dy[off..off + s.plane], &x_hat[off..off + s.plane]);
-        backward_run(out, dy, x_hat, k, sd, sdx);
+        let plane = i * s.plane..(i + 1) * s.plane;
+        let (dy, y, x_hat) = (&dy[plane.clone()], &y[plane.clone()], &x_hat[plane]);
+        backward_run(out, dy, y, slope, x_hat, k, sd, sdx);
     };
     if parallel(par, s.len()) {
         dx.par_chunks_mut(s.plane).enumerate().for_each(apply);
@@ -551,7 +561,7 @@ mod tests {
                 vec![0.3; s.channels],
             );
             backward(
-                par, &s, &dy, &x_hat, &inv_std, &gamma, &mut dx, &mut dg, &mut db,
+                par, &s, &dy, None, &x_hat, &inv_std, &gamma, &mut dx, &mut dg, &mut db,
             );
             // A channel of one value has zero variance: dx is then dominated by rounding.
             let tol = if s.per_channel() > 1 { 2e-3 } else { 1e-1 };
@@ -562,6 +572,25 @@ mod tests {
             );
             assert!(max_rel_err(&dg, &dg_ref) < 1e-4, "dgamma {s:?}");
             assert!(max_rel_err(&db, &db_ref) < 1e-5, "dbeta {s:?}");
+            // Through a fused leaky ReLU: the same as batch norm's backward of the gradient
+            // taken back through the activation first (whose output has the input's sign).
+            let leaky_dy: Vec<f32> = dy
+                .iter()
+                .zip(&y)
+                .map(|(&d, &v)| if v > 0.0 { d } else { 0.1 * d })
+                .collect();
+            let (mut want_dx, mut want_dg, mut want_db) = (dx.clone(), dg.clone(), db.clone());
+            let (wdx, wdg, wdb) = (&mut want_dx, &mut want_dg, &mut want_db);
+            backward(
+                par, &s, &leaky_dy, None, &x_hat, &inv_std, &gamma, wdx, wdg, wdb,
+            );
+            let leaky = Some((y.as_slice(), 0.1));
+            backward(
+                par, &s, &dy, leaky, &x_hat, &inv_std, &gamma, &mut dx, &mut dg, &mut db,
+            );
+            assert!(max_rel_err(&dx, &want_dx) < 1e-5, "leaky dx {s:?} {par:?}");
+            assert!(max_rel_err(&dg, &want_dg) < 1e-5, "leaky dgamma {s:?}");
+            assert!(max_rel_err(&db, &want_db) < 1e-5, "leaky dbeta {s:?}");
         }
     }
 

@@ -133,19 +133,30 @@ impl BatchNorm {
     }
 
     /// Adds the gradients of gamma and beta, and of the input into `dx`, for the last
-    /// training forward.
-    pub fn backward(&mut self, par: Par, dy: &Tensor, dx: &mut Tensor) -> Result<(), ShapeError> {
+    /// training forward. With `leaky = Some((y, slope))`, that forward fused the leaky ReLU in
+    /// (its output `y`), and `dy` is the gradient of `y`.
+    pub fn backward(
+        &mut self,
+        par: Par,
+        dy: &Tensor,
+        leaky: Option<(&Tensor, f32)>,
+        dx: &mut Tensor,
+    ) -> Result<(), ShapeError> {
         let s = self.shape(dy.shape())?;
         expect_same(
             "batch norm output gradient (against the cached forward)",
             self.x_hat.shape(),
             dy.shape(),
         )?;
+        if let Some((y, _)) = leaky {
+            expect_same("batch norm output", dy.shape(), y.shape())?;
+        }
         expect_same("batch norm input gradient", dy.shape(), dx.shape())?;
         bn::backward(
             par,
             &s,
             dy.data(),
+            leaky.map(|(y, slope)| (y.data(), slope)),
             self.x_hat.data(),
             &self.inv_std,
             &self.gamma,

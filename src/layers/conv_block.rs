@@ -26,7 +26,7 @@ pub struct ConvBlock {
     pub activation: Activation,
     /// Cached by a training forward with batch norm: the convolution's output.
     conv_out: Tensor,
-    /// Scratch of backward: the gradient before the activation.
+    /// Scratch of backward without batch norm: the gradient before the activation.
     grad_pre_activation: Tensor,
     /// Scratch of backward with batch norm: the gradient of the convolution's output.
     grad_conv_out: Tensor,
@@ -272,6 +272,16 @@ impl ConvBlock {
             y.shape(),
             dy.shape(),
         )?;
+        if let Some(bn) = &mut self.batch_norm {
+            // The activation was fused into batch norm's forward; its backward is fused likewise.
+            self.grad_conv_out.resize(y.shape());
+            self.grad_conv_out.fill_zero(par);
+            let leaky = self.activation.leaky_slope().map(|slope| (y, slope));
+            bn.backward(par, dy, leaky, &mut self.grad_conv_out)?;
+            return self
+                .conv
+                .backward(par, x, &self.grad_conv_out, dx, workspace);
+        }
         let grad_pre = match self.activation {
             Activation::Linear => dy,
             Activation::Leaky => {
@@ -282,16 +292,7 @@ impl ConvBlock {
                 &self.grad_pre_activation
             }
         };
-        match &mut self.batch_norm {
-            None => self.conv.backward(par, x, grad_pre, dx, workspace),
-            Some(bn) => {
-                self.grad_conv_out.resize(y.shape());
-                self.grad_conv_out.fill_zero(par);
-                bn.backward(par, grad_pre, &mut self.grad_conv_out)?;
-                self.conv
-                    .backward(par, x, &self.grad_conv_out, dx, workspace)
-            }
-        }
+        self.conv.backward(par, x, grad_pre, dx, workspace)
     }
 }
 
