@@ -498,44 +498,30 @@ mod tests {
             &mut db_ref,
         );
         for par in pars() {
-            let (mut rm, mut rv) = (vec![0.0; s.channels], vec![1.0; s.channels]);
-            let (mut x_hat, mut inv_std, mut y) = (
-                vec![0.0; s.len()],
-                vec![0.0; s.channels],
-                vec![0.0; s.len()],
-            );
-            train_forward(
-                par,
-                &s,
-                &x,
-                &p,
-                0.1,
-                &mut rm,
-                &mut rv,
-                &mut x_hat,
-                &mut inv_std,
-                None,
-                &mut y,
-            );
+            // The forward without and with the fused leaky ReLU, from fresh running statistics.
+            let forward = |leaky_slope: Option<f32>| {
+                let (mut rm, mut rv) = (vec![0.0; s.channels], vec![1.0; s.channels]);
+                let (mut x_hat, mut inv_std) = (vec![0.0; s.len()], vec![0.0; s.channels]);
+                let mut y = vec![0.0; s.len()];
+                let (rm_, rv_, x_hat_, inv_std_) = (&mut rm, &mut rv, &mut x_hat, &mut inv_std);
+                train_forward(
+                    par,
+                    &s,
+                    &x,
+                    &p,
+                    0.1,
+                    rm_,
+                    rv_,
+                    x_hat_,
+                    inv_std_,
+                    leaky_slope,
+                    &mut y,
+                );
+                (rm, rv, x_hat, inv_std, y)
+            };
+            let (rm, rv, x_hat, inv_std, y) = forward(None);
             assert!(max_rel_err(&y, &y_ref) < 1e-4, "forward {s:?} {par:?}");
-            let mut y_leaky = vec![0.0; s.len()];
-            let (mut rm2, mut rv2) = (vec![0.0; s.channels], vec![1.0; s.channels]);
-            let (leaky_mean, leaky_var) = (&mut rm2, &mut rv2);
-            let (x_hat2, inv_std2) = (&mut x_hat.clone(), &mut inv_std.clone());
-            let slope = Some(0.1);
-            train_forward(
-                par,
-                &s,
-                &x,
-                &p,
-                0.1,
-                leaky_mean,
-                leaky_var,
-                x_hat2,
-                inv_std2,
-                slope,
-                &mut y_leaky,
-            );
+            let y_leaky = forward(Some(0.1)).4;
             let want: Vec<f32> = y_ref
                 .iter()
                 .map(|&v| if v > 0.0 { v } else { 0.1 * v })
