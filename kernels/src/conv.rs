@@ -15,7 +15,7 @@ use std::sync::{Mutex, PoisonError};
 /// matrix, or nothing for a pointwise (1x1, stride 1, unpadded) convolution, which multiplies
 /// the input directly.
 pub fn workspace_len(g: &ConvGeometry, batch: usize, filters: usize) -> usize {
-    if direct::pays(Pass::Forward, g, filters) {
+    if direct::forward_pays(g, batch, filters) {
         direct::workspace_len(g, batch, filters)
     } else {
         column_workspace_len(g)
@@ -94,7 +94,7 @@ pub fn forward(
         y.len(),
         Some(col.len()),
     );
-    if direct::pays(Pass::Forward, g, filters) {
+    if direct::forward_pays(g, batch, filters) {
         let epilogue = Epilogue {
             bias,
             ..Epilogue::plain(false)

@@ -81,6 +81,27 @@ pub fn pays(pass: Pass, g: &ConvGeometry, filters: usize) -> bool {
     available() && suits(g) && depth <= pass.max_depth()
 }
 
+/// Most output pixels per image, and most weights, for which [`forward_pays`] takes the
+/// direct forward over any number of channels for a batch: over small images im2col's
+/// products are a few columns wide per image (52 at 13x4), where the direct forward sums all
+/// the batch's rows as tasks. Batch 8 at 416x128, two threads: 0.59x im2col's time for 128 ->
+/// 256 and 256 -> 256 channels at 13x4, 0.51x for 64 -> 128 at 26x8, 0.82x for 512 -> 1024 at
+/// 13x4; 1.05x for 1024 -> 1024 (9.4 M weights), and 2.1x at batch 1, where each filter
+/// block's weights are copied and read once for the image's few rows.
+const SMALL_IMAGE_PIXELS: usize = 256;
+const BATCH_MAX_WEIGHTS: usize = 512 * 1024 * TAPS;
+
+/// Whether [`forward`] is the faster forward for `batch` images of `g` and `filters` filters:
+/// where it [`pays`], and for a batch of small images whose weights are not too many.
+pub fn forward_pays(g: &ConvGeometry, batch: usize, filters: usize) -> bool {
+    pays(Pass::Forward, g, filters)
+        || (available()
+            && suits(g)
+            && batch >= 2
+            && g.col_cols() <= SMALL_IMAGE_PIXELS
+            && filters * g.col_rows() <= BATCH_MAX_WEIGHTS)
+}
+
 /// Floats of one padded row: the output row rounded up to whole vectors, and the two taps
 /// beyond it, so that every vector load of every tap stays inside the row.
 fn padded_row_len(g: &ConvGeometry) -> usize {
@@ -671,6 +692,22 @@ mod tests {
     #[test]
     fn regression_three_images_of_three_bands() {
         check(geometry(8, 3, 1), 3, 1, 0);
+    }
+
+    #[test]
+    fn batches_of_small_images_take_the_forward_over_any_channels() {
+        if !available() {
+            eprintln!("skipped: this CPU has no AVX-512F, which the direct kernels need");
+            return;
+        }
+        let small = geometry(256, 4, 13);
+        assert!(forward_pays(&small, 8, 256) && !forward_pays(&small, 1, 256));
+        assert!(!pays(Pass::Forward, &small, 256));
+        // Too many weights, or too large an image.
+        assert!(!forward_pays(&geometry(1024, 4, 13), 8, 1024));
+        assert!(!forward_pays(&geometry(256, 16, 52), 8, 256));
+        // Few channels: whatever the batch.
+        assert!(forward_pays(&geometry(3, 128, 416), 1, 32));
     }
 
     #[test]
