@@ -4,8 +4,8 @@
 //! Over few channels a column matrix is 9x its image and each of its values feeds few
 //! multiplies (the first layer's has 27 rows for 53248 columns at 416x128), so writing it and
 //! reading it back cost more than the product. Here each output row is summed from shifted
-//! rows of a zero-padded copy of the input: [`FILTER_BLOCK`] filters by up to [`STRIP`]
-//! vectors of pixels in 24 accumulators, one broadcast weight feeding each vector.
+//! rows of a zero-padded copy of the input: 8 filters by up to 3 vectors of pixels in 24
+//! accumulators, one broadcast weight feeding each vector.
 //! The input gradient is the same convolution of the output gradient, with the weights
 //! flipped and their filters and channels swapped; the weight gradient sums the output
 //! gradient against the same shifted rows.
