@@ -386,12 +386,13 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
                 false,
             ),
         };
+        // conv::forward takes the direct path where inference does.
+        let direct_forward = direct::pays(direct::Pass::Forward, g, m);
         let mut forward = || match &packed_w {
-            _ if direct::pays(direct::Pass::Forward, g, m) => {
-                conv::forward(par, g, 1, m, &x, &w, None, &mut y_fwd, &mut fwd_workspace)
+            Some(pw) if !direct_forward => {
+                conv::forward_packed(par, g, 1, pw, None, None, &x, &mut y_fwd)
             }
-            Some(pw) => conv::forward_packed(par, g, 1, pw, None, None, &x, &mut y_fwd),
-            None => conv::forward(par, g, 1, m, &x, &w, None, &mut y_fwd, &mut fwd_workspace),
+            _ => conv::forward(par, g, 1, m, &x, &w, None, &mut y_fwd, &mut fwd_workspace),
         };
         let mut winograd_forward = || {
             if let Some(u) = &winograd_u {
