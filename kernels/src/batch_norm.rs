@@ -83,25 +83,27 @@ fn add_moments(x: &[f32], center: f32, sums: &mut [f64; 2]) {
 
 crate::simd_dispatch! {
 /// `sums[0] += Σ g`, `sums[1] += Σ g x_hat`, with `g = dy` where `y > 0` and `slope dy`
-/// elsewhere (a slope of 1: `g = dy`, whatever `y`).
-fn add_gradient_sums(dy: &[f32], y: &[f32], slope: f32, x_hat: &[f32], sums: &mut [f64; 2]) {
-    let blocks = dy.chunks(BLOCK).zip(y.chunks(BLOCK)).zip(x_hat.chunks(BLOCK));
-    for ((dy, y), x_hat) in blocks {
+/// elsewhere (a slope of 1: `g = dy`, whatever `y`), and `x_hat = x a + b` with `(a, b) =
+/// normalise`.
+fn add_gradient_sums(dy: &[f32], y: &[f32], slope: f32, x: &[f32], normalise: (f32, f32), sums: &mut [f64; 2]) {
+    let (a, b) = normalise;
+    let blocks = dy.chunks(BLOCK).zip(y.chunks(BLOCK)).zip(x.chunks(BLOCK));
+    for ((dy, y), x) in blocks {
         let (mut first, mut second) = ([0.0f32; LANES], [0.0f32; LANES]);
-        let chunks = dy.chunks_exact(LANES).zip(y.chunks_exact(LANES)).zip(x_hat.chunks_exact(LANES));
+        let chunks = dy.chunks_exact(LANES).zip(y.chunks_exact(LANES)).zip(x.chunks_exact(LANES));
         let rest = dy.len() / LANES * LANES;
-        for ((d, v), h) in chunks {
+        for ((d, v), x) in chunks {
             for l in 0..LANES {
                 let g = if v[l] > 0.0 { d[l] } else { slope * d[l] };
                 first[l] += g;
-                second[l] += g * h[l];
+                second[l] += g * (x[l] * a + b);
             }
         }
-        let tail = dy[rest..].iter().zip(&y[rest..]).zip(&x_hat[rest..]);
-        for (l, ((&d, &v), &h)) in tail.enumerate() {
+        let tail = dy[rest..].iter().zip(&y[rest..]).zip(&x[rest..]);
+        for (l, ((&d, &v), &x)) in tail.enumerate() {
             let g = if v > 0.0 { d } else { slope * d };
             first[l] += g;
-            second[l] += g * h;
+            second[l] += g * (x * a + b);
         }
         sums[0] += first.iter().sum::<f32>() as f64;
         sums[1] += second.iter().sum::<f32>() as f64;
@@ -139,12 +141,21 @@ fn scale_shift(out: &mut [f32], x: &[f32], scale: f32, shift: f32) {
 }
 
 crate::simd_dispatch! {
-/// `out += k (g - mean_g - x_hat mean_g_xhat)` over one plane, `g` as in
-/// [`add_gradient_sums`].
-fn backward_run(out: &mut [f32], dy: &[f32], y: &[f32], slope: f32, x_hat: &[f32], k: f32, mean_g: f32, mean_g_xhat: f32) {
-    for (((o, &d), &v), &h) in out.iter_mut().zip(dy).zip(y).zip(x_hat) {
-        let g = if v > 0.0 { d } else { slope * d };
-        *o += k * (g - mean_g - h * mean_g_xhat);
+/// `out = k (g - mean_g - x_hat mean_g_xhat)` over one plane (`out +=` when `accumulate`),
+/// `g` and `x_hat` as in [`add_gradient_sums`].
+fn backward_run(out: &mut [f32], dy: &[f32], y: &[f32], slope: f32, x: &[f32], normalise: (f32, f32), k: f32, means: (f32, f32), accumulate: bool) {
+    let ((a, b), (mean_g, mean_g_xhat)) = (normalise, means);
+    let values = out.iter_mut().zip(dy).zip(y).zip(x);
+    if accumulate {
+        for (((o, &d), &v), &x) in values {
+            let g = if v > 0.0 { d } else { slope * d };
+            *o += k * (g - mean_g - (x * a + b) * mean_g_xhat);
+        }
+    } else {
+        for (((o, &d), &v), &x) in values {
+            let g = if v > 0.0 { d } else { slope * d };
+            *o = k * (g - mean_g - (x * a + b) * mean_g_xhat);
+        }
     }
 }
 }
@@ -162,8 +173,10 @@ fn affine(par: Par, s: &BnShape, x: &[f32], scale: &[f32], shift: &[f32], y: &mu
     }
 }
 
-/// Training forward. Writes `y`, the normalised input `x_hat` and `inv_std` (`1 / sqrt(var +
-/// eps)` per channel) that backward needs, and updates the running statistics. With a
+/// Training forward. Writes `y`, and per channel the normalisation `x_hat = x inv_std + shift`
+/// (`inv_std = 1 / sqrt(var + eps)`, `shift = -mean inv_std`) from which backward recomputes
+/// the normalised input rather than reading a copy of it, and updates the running
+/// statistics. With a
 /// `leaky_slope`, `y` is the leaky ReLU of the normalised output, in the same pass (the
 /// activation that follows a convolution's batch norm, without a pass of its own over `y`).
 #[allow(clippy::too_many_arguments)]
@@ -175,14 +188,14 @@ pub fn train_forward(
     momentum: f32,
     running_mean: &mut [f32],
     running_var: &mut [f32],
-    x_hat: &mut [f32],
     inv_std: &mut [f32],
+    shift: &mut [f32],
     leaky_slope: Option<f32>,
     y: &mut [f32],
 ) {
-    debug_assert_eq!(x.len(), s.len());
-    debug_assert!(y.len() == s.len() && x_hat.len() == s.len());
+    debug_assert!(x.len() == s.len() && y.len() == s.len());
     debug_assert!(p.gamma.len() == s.channels && inv_std.len() == s.channels);
+    debug_assert_eq!(shift.len(), s.channels);
     let stats: Vec<(f64, f64)> = if parallel(par, s.len()) {
         (0..s.channels)
             .into_par_iter()
@@ -197,47 +210,45 @@ pub fn train_forward(
     } else {
         1.0
     };
-    let mut neg_mean_scaled = vec![0.0f32; s.channels];
     for (c, &(mean, var)) in stats.iter().enumerate() {
         let is = 1.0 / (var + p.eps as f64).sqrt();
         inv_std[c] = is as f32;
-        neg_mean_scaled[c] = (-mean * is) as f32;
+        shift[c] = (-mean * is) as f32;
         let m = momentum as f64;
         running_mean[c] = ((1.0 - m) * running_mean[c] as f64 + m * mean) as f32;
         running_var[c] = ((1.0 - m) * running_var[c] as f64 + m * var * unbias) as f32;
     }
-    let apply = |(i, (x_hat, y)): (usize, (&mut [f32], &mut [f32]))| {
+    let (inv_std, shift) = (&*inv_std, &*shift);
+    let apply = |(i, y): (usize, &mut [f32])| {
         let c = i % s.channels;
         let x = &x[i * s.plane..(i + 1) * s.plane];
-        let (normalise, scale) = ((inv_std[c], neg_mean_scaled[c]), (p.gamma[c], p.beta[c]));
+        let (normalise, scale) = ((inv_std[c], shift[c]), (p.gamma[c], p.beta[c]));
         // A slope of 1 leaves every value as it is.
-        normalise_run(x, x_hat, y, normalise, scale, leaky_slope.unwrap_or(1.0));
+        normalise_run(x, y, normalise, scale, leaky_slope.unwrap_or(1.0));
     };
     let plane = s.plane.max(1);
     if parallel(par, s.len()) {
-        let planes = x_hat.par_chunks_mut(plane).zip(y.par_chunks_mut(plane));
-        planes.enumerate().for_each(apply);
+        y.par_chunks_mut(plane).enumerate().for_each(apply);
     } else {
-        let planes = x_hat.chunks_mut(plane).zip(y.chunks_mut(plane));
-        planes.enumerate().for_each(apply);
+        y.chunks_mut(plane).enumerate().for_each(apply);
     }
 }
 
 crate::simd_dispatch! {
-/// `x_hat = x a + b` and `y = leaky(x_hat g + h)` over one plane, with `(a, b) = normalise`,
-/// `(g, h) = scale` and the leaky ReLU's `slope`: one pass for both.
-fn normalise_run(x: &[f32], x_hat: &mut [f32], y: &mut [f32], normalise: (f32, f32), scale: (f32, f32), slope: f32) {
+/// `y = leaky(x_hat g + h)` over one plane, with `x_hat = x a + b`, `(a, b) = normalise`,
+/// `(g, h) = scale` and the leaky ReLU's `slope`.
+fn normalise_run(x: &[f32], y: &mut [f32], normalise: (f32, f32), scale: (f32, f32), slope: f32) {
     let ((a, b), (g, h)) = (normalise, scale);
-    for ((&v, x_hat), y) in x.iter().zip(x_hat.iter_mut()).zip(y.iter_mut()) {
-        let n = v * a + b;
-        *x_hat = n;
-        let out = n * g + h;
+    for (&v, y) in x.iter().zip(y.iter_mut()) {
+        let out = (v * a + b) * g + h;
         *y = if out > 0.0 { out } else { out * slope };
     }
 }
 }
 
-/// Backward of [`train_forward`]: adds into `dx`, `dgamma`, `dbeta`.
+/// Backward of [`train_forward`] of `x`, given the `inv_std` and `shift` it wrote: adds into
+/// `dgamma`, `dbeta`, and into `dx` when `accumulate` (else overwrites `dx`, so that a
+/// gradient with no other contribution needs no clearing first).
 /// `dx = gamma inv_std / M (M dy - sum dy - x_hat sum(dy x_hat))`, `M = batch * plane`.
 /// With `leaky = Some((y, slope))`, `dy` is the gradient of the leaky ReLU's output `y` that
 /// [`train_forward`] fused in, taken back through it as it is read (no pass of its own).
@@ -247,14 +258,14 @@ pub fn backward(
     s: &BnShape,
     dy: &[f32],
     leaky: Option<(&[f32], f32)>,
-    x_hat: &[f32],
-    inv_std: &[f32],
+    x: &[f32],
+    (inv_std, shift): (&[f32], &[f32]),
     gamma: &[f32],
-    dx: &mut [f32],
+    (dx, accumulate): (&mut [f32], bool),
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    debug_assert!(dy.len() == s.len() && x_hat.len() == s.len() && dx.len() == s.len());
+    debug_assert!(dy.len() == s.len() && x.len() == s.len() && dx.len() == s.len());
     // Without an activation, a slope of 1 takes `dy` as it is, whatever the values beside it.
     let (y, slope) = leaky.unwrap_or((dy, 1.0));
     debug_assert_eq!(y.len(), s.len());
@@ -262,8 +273,8 @@ pub fn backward(
         let mut sums = [0.0f64; 2];
         for b in 0..s.batch {
             let plane = (b * s.channels + c) * s.plane..(b * s.channels + c + 1) * s.plane;
-            let (dy, y, x_hat) = (&dy[plane.clone()], &y[plane.clone()], &x_hat[plane]);
-            add_gradient_sums(dy, y, slope, x_hat, &mut sums);
+            let (dy, y, x) = (&dy[plane.clone()], &y[plane.clone()], &x[plane]);
+            add_gradient_sums(dy, y, slope, x, (inv_std[c], shift[c]), &mut sums);
         }
         (sums[0], sums[1])
     };
@@ -279,11 +290,12 @@ pub fn backward(
     }
     let apply = |(i, out): (usize, &mut [f32])| {
         let c = i % s.channels;
-        let (sd, sdx) = (sums[c].0 as f32 / m, sums[c].1 as f32 / m);
+        let means = (sums[c].0 as f32 / m, sums[c].1 as f32 / m);
         let k = gamma[c] * inv_std[c];
         let plane = i * s.plane..(i + 1) * s.plane;
-        let (dy, y, x_hat) = (&dy[plane.clone()], &y[plane.clone()], &x_hat[plane]);
-        backward_run(out, dy, y, slope, x_hat, k, sd, sdx);
+        let (dy, y, x) = (&dy[plane.clone()], &y[plane.clone()], &x[plane]);
+        let normalise = (inv_std[c], shift[c]);
+        backward_run(out, dy, y, slope, x, normalise, k, means, accumulate);
     };
     if parallel(par, s.len()) {
         dx.par_chunks_mut(s.plane).enumerate().for_each(apply);
@@ -501,9 +513,9 @@ mod tests {
             // The forward without and with the fused leaky ReLU, from fresh running statistics.
             let forward = |leaky_slope: Option<f32>| {
                 let (mut rm, mut rv) = (vec![0.0; s.channels], vec![1.0; s.channels]);
-                let (mut x_hat, mut inv_std) = (vec![0.0; s.len()], vec![0.0; s.channels]);
+                let (mut inv_std, mut shift) = (vec![0.0; s.channels], vec![0.0; s.channels]);
                 let mut y = vec![0.0; s.len()];
-                let (rm_, rv_, x_hat_, inv_std_) = (&mut rm, &mut rv, &mut x_hat, &mut inv_std);
+                let (rm_, rv_, inv_std_, shift_) = (&mut rm, &mut rv, &mut inv_std, &mut shift);
                 train_forward(
                     par,
                     &s,
@@ -512,14 +524,15 @@ mod tests {
                     0.1,
                     rm_,
                     rv_,
-                    x_hat_,
                     inv_std_,
+                    shift_,
                     leaky_slope,
                     &mut y,
                 );
-                (rm, rv, x_hat, inv_std, y)
+                (rm, rv, inv_std, shift, y)
             };
-            let (rm, rv, x_hat, inv_std, y) = forward(None);
+            let (rm, rv, inv_std, shift, y) = forward(None);
+            let norm = (inv_std.as_slice(), shift.as_slice());
             assert!(max_rel_err(&y, &y_ref) < 1e-4, "forward {s:?} {par:?}");
             let y_leaky = forward(Some(0.1)).4;
             let want: Vec<f32> = y_ref
@@ -547,7 +560,16 @@ mod tests {
                 vec![0.3; s.channels],
             );
             backward(
-                par, &s, &dy, None, &x_hat, &inv_std, &gamma, &mut dx, &mut dg, &mut db,
+                par,
+                &s,
+                &dy,
+                None,
+                &x,
+                norm,
+                &gamma,
+                (&mut dx, true),
+                &mut dg,
+                &mut db,
             );
             // A channel of one value has zero variance: dx is then dominated by rounding.
             let tol = if s.per_channel() > 1 { 2e-3 } else { 1e-1 };
@@ -558,6 +580,15 @@ mod tests {
             );
             assert!(max_rel_err(&dg, &dg_ref) < 1e-4, "dgamma {s:?}");
             assert!(max_rel_err(&db, &db_ref) < 1e-5, "dbeta {s:?}");
+            // Overwriting: what accumulating added to dx's 0.1.
+            let mut fresh = vec![f32::NAN; s.len()];
+            let (mut dg2, mut db2) = (vec![0.0; s.channels], vec![0.0; s.channels]);
+            let out = (fresh.as_mut_slice(), false);
+            backward(
+                par, &s, &dy, None, &x, norm, &gamma, out, &mut dg2, &mut db2,
+            );
+            let added: Vec<f32> = dx.iter().map(|d| d - 0.1).collect();
+            assert!(max_rel_err(&fresh, &added) < 1e-5, "overwritten dx {s:?}");
             // Through a fused leaky ReLU: the same as batch norm's backward of the gradient
             // taken back through the activation first (whose output has the input's sign).
             let leaky_dy: Vec<f32> = dy
@@ -568,12 +599,20 @@ mod tests {
             let (mut want_dx, mut want_dg, mut want_db) = (dx.clone(), dg.clone(), db.clone());
             let (wdx, wdg, wdb) = (&mut want_dx, &mut want_dg, &mut want_db);
             backward(
-                par, &s, &leaky_dy, None, &x_hat, &inv_std, &gamma, wdx, wdg, wdb,
+                par,
+                &s,
+                &leaky_dy,
+                None,
+                &x,
+                norm,
+                &gamma,
+                (wdx, true),
+                wdg,
+                wdb,
             );
             let leaky = Some((y.as_slice(), 0.1));
-            backward(
-                par, &s, &dy, leaky, &x_hat, &inv_std, &gamma, &mut dx, &mut dg, &mut db,
-            );
+            let out = (dx.as_mut_slice(), true);
+            backward(par, &s, &dy, leaky, &x, norm, &gamma, out, &mut dg, &mut db);
             assert!(max_rel_err(&dx, &want_dx) < 1e-5, "leaky dx {s:?} {par:?}");
             assert!(max_rel_err(&dg, &want_dg) < 1e-5, "leaky dgamma {s:?}");
             assert!(max_rel_err(&db, &want_db) < 1e-5, "leaky dbeta {s:?}");
@@ -622,7 +661,7 @@ mod tests {
         };
         for par in pars() {
             let (mut rm, mut rv, mut inv_std) = (vec![0.0; 3], vec![0.0; 3], vec![0.0; 3]);
-            let (mut x_hat, mut y) = (vec![0.0; s.len()], vec![0.0; s.len()]);
+            let (mut shift, mut y) = (vec![0.0; 3], vec![0.0; s.len()]);
             // Momentum 1: the running statistics are the batch's.
             let (running_mean, running_var) = (&mut rm, &mut rv);
             train_forward(
@@ -633,8 +672,8 @@ mod tests {
                 1.0,
                 running_mean,
                 running_var,
-                &mut x_hat,
                 &mut inv_std,
+                &mut shift,
                 None,
                 &mut y,
             );

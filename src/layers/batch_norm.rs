@@ -30,10 +30,13 @@ pub struct BatchNorm {
     pub grad_gamma: Vec<f32>,
     /// Gradient of `beta`.
     pub grad_beta: Vec<f32>,
-    /// Cached by a training forward: the normalised input, `(x - mean) / sqrt(var + eps)`.
-    x_hat: Tensor,
+    /// Cached by a training forward: its input's shape.
+    train_shape: Option<Shape>,
     /// Cached by a training forward: `1 / sqrt(var + eps)` per channel.
     inv_std: Vec<f32>,
+    /// Cached by a training forward: `-mean / sqrt(var + eps)` per channel, so that backward
+    /// recomputes the normalised input `x inv_std + shift` from the input.
+    shift: Vec<f32>,
 }
 
 impl BatchNorm {
@@ -48,8 +51,9 @@ impl BatchNorm {
             eps: DEFAULT_EPS,
             grad_gamma: vec![0.0; channels],
             grad_beta: vec![0.0; channels],
-            x_hat: Tensor::default(),
+            train_shape: None,
             inv_std: vec![0.0; channels],
+            shift: vec![0.0; channels],
         }
     }
 
@@ -94,7 +98,7 @@ impl BatchNorm {
         y.resize(x.shape());
         match mode {
             Mode::Train => {
-                self.x_hat.resize(x.shape());
+                self.train_shape = Some(x.shape());
                 let p = BnParams {
                     gamma: &self.gamma,
                     beta: &self.beta,
@@ -108,8 +112,8 @@ impl BatchNorm {
                     self.momentum,
                     &mut self.running_mean,
                     &mut self.running_var,
-                    self.x_hat.data_mut(),
                     &mut self.inv_std,
+                    &mut self.shift,
                     leaky_slope,
                     y.data_mut(),
                 );
@@ -132,35 +136,46 @@ impl BatchNorm {
         Ok(())
     }
 
-    /// Adds the gradients of gamma and beta, and of the input into `dx`, for the last
-    /// training forward. With `leaky = Some((y, slope))`, that forward fused the leaky ReLU in
-    /// (its output `y`), and `dy` is the gradient of `y`.
+    /// Adds the gradients of gamma and beta, and writes the input's into `dx` (resized to
+    /// the input's shape: no clearing needed), for the last training forward, whose input was
+    /// `x`. With `leaky = Some((y, slope))`, that forward fused the leaky ReLU in (its output
+    /// `y`), and `dy` is the gradient of `y`.
     pub fn backward(
         &mut self,
         par: Par,
+        x: &Tensor,
         dy: &Tensor,
         leaky: Option<(&Tensor, f32)>,
         dx: &mut Tensor,
     ) -> Result<(), ShapeError> {
         let s = self.shape(dy.shape())?;
+        let Some(train_shape) = self.train_shape else {
+            return Err(ShapeError {
+                what: "batch norm backward".into(),
+                expected: "a training forward first".into(),
+                got: "none".into(),
+            });
+        };
+        let what = "batch norm output gradient (against the cached forward)";
+        expect_same(what, train_shape, dy.shape())?;
         expect_same(
-            "batch norm output gradient (against the cached forward)",
-            self.x_hat.shape(),
-            dy.shape(),
+            "batch norm input (against the cached forward)",
+            train_shape,
+            x.shape(),
         )?;
         if let Some((y, _)) = leaky {
             expect_same("batch norm output", dy.shape(), y.shape())?;
         }
-        expect_same("batch norm input gradient", dy.shape(), dx.shape())?;
+        dx.resize(dy.shape());
         bn::backward(
             par,
             &s,
             dy.data(),
             leaky.map(|(y, slope)| (y.data(), slope)),
-            self.x_hat.data(),
-            &self.inv_std,
+            x.data(),
+            (&self.inv_std, &self.shift),
             &self.gamma,
-            dx.data_mut(),
+            (dx.data_mut(), false),
             &mut self.grad_gamma,
             &mut self.grad_beta,
         );

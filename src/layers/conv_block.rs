@@ -274,10 +274,8 @@ impl ConvBlock {
         )?;
         if let Some(bn) = &mut self.batch_norm {
             // The activation was fused into batch norm's forward; its backward is fused likewise.
-            self.grad_conv_out.resize(y.shape());
-            self.grad_conv_out.fill_zero(par);
             let leaky = self.activation.leaky_slope().map(|slope| (y, slope));
-            bn.backward(par, dy, leaky, &mut self.grad_conv_out)?;
+            bn.backward(par, &self.conv_out, dy, leaky, &mut self.grad_conv_out)?;
             return self
                 .conv
                 .backward(par, x, &self.grad_conv_out, dx, workspace);
