@@ -410,18 +410,30 @@ impl Network {
             workspace,
             ..
         } = self;
-        threads.install(|| {
-            for (g, y) in output_grads.iter_mut().zip(outputs.iter()) {
-                g.resize(y.shape());
-                g.fill_zero(par);
-            }
-        });
+        // Each output's gradient is cleared just before the first layer (in backward's order)
+        // that adds into it: the next layer, or a later route that takes it. Still in cache
+        // when that layer writes, where clearing them all first would pass through memory.
+        let mut clear_before = vec![Vec::new(); layers.len()];
+        for j in 0..layers.len().saturating_sub(1) {
+            let routes = layers
+                .iter()
+                .enumerate()
+                .filter_map(|(r, layer)| match layer {
+                    Layer::Route(route) if route.sources.contains(&j) => Some(r),
+                    _ => None,
+                });
+            clear_before[routes.fold(j + 1, usize::max)].push(j);
+        }
         output_grads
             .last_mut()
             .expect("a network has layers")
             .copy_from(d_output);
         let result = threads.install(|| {
             for i in (0..layers.len()).rev() {
+                for &j in &clear_before[i] {
+                    output_grads[j].resize(outputs[j].shape());
+                    output_grads[j].fill_zero(par);
+                }
                 let (grads_before, grads_rest) = output_grads.split_at_mut(i);
                 let dy = &grads_rest[0];
                 let x = if i == 0 {
