@@ -96,6 +96,37 @@ fn max_of_pairs(r0: &[f32], r1: &[f32], out: &mut [f32]) {
 }
 }
 
+crate::simd_dispatch! {
+/// [`max_of_pairs`] and each max's index in the plane, `first` being that of `r0[0]` and
+/// `width` the distance to `r1[0]`; scan order, the first maximum winning ties, as
+/// `window_max`. Selects rather than branches, so that it vectorises.
+fn argmax_of_pairs(r0: &[f32], r1: &[f32], first: u32, width: u32, out: &mut [f32], args: &mut [u32]) {
+    let windows = out.iter_mut().zip(args).zip(r0.chunks_exact(2)).zip(r1.chunks_exact(2));
+    for (j, (((o, arg), a), b)) in windows.enumerate() {
+        let (mut best, mut at) = (a[0], 0);
+        for (v, offset) in [(a[1], 1), (b[0], width), (b[1], width + 1)] {
+            if v > best {
+                (best, at) = (v, offset);
+            }
+        }
+        (*o, *arg) = (best, first + 2 * j as u32 + at);
+    }
+}
+}
+
+crate::simd_dispatch! {
+/// The inverse of [`argmax_of_pairs`] for one row of windows: each `dy[j]` written where its
+/// max came from in the rows `top` and `bottom`, zero in the three other places.
+fn spread_pairs(dy: &[f32], args: &[u32], first: u32, width: u32, top: &mut [f32], bottom: &mut [f32]) {
+    let windows = dy.iter().zip(args).zip(top.chunks_exact_mut(2)).zip(bottom.chunks_exact_mut(2));
+    for (j, (((&d, &arg), t), b)) in windows.enumerate() {
+        let at = arg - first - 2 * j as u32;
+        let pick = |offset: u32| if at == offset { d } else { 0.0 };
+        (t[0], t[1], b[0], b[1]) = (pick(0), pick(1), pick(width), pick(width + 1));
+    }
+}
+}
+
 fn pool_plane(g: &PoolGeometry, x: &[f32], y: &mut [f32], mut argmax: Option<&mut [u32]>) {
     let ow_n = g.out_w();
     let fast = g.size == 2
@@ -114,21 +145,8 @@ fn pool_plane(g: &PoolGeometry, x: &[f32], y: &mut [f32], mut argmax: Option<&mu
                 None => max_of_pairs(r0, r1, out),
                 Some(argmax) => {
                     let args = &mut argmax[oh * ow_n..(oh + 1) * ow_n];
-                    let (top, bottom) = (2 * oh * g.width, (2 * oh + 1) * g.width);
-                    for (ow, (o, arg)) in out.iter_mut().zip(args).enumerate() {
-                        // Scan order, the first maximum winning ties, as `window_max`.
-                        let mut best = (r0[2 * ow], top + 2 * ow);
-                        for candidate in [
-                            (r0[2 * ow + 1], top + 2 * ow + 1),
-                            (r1[2 * ow], bottom + 2 * ow),
-                            (r1[2 * ow + 1], bottom + 2 * ow + 1),
-                        ] {
-                            if candidate.0 > best.0 {
-                                best = candidate;
-                            }
-                        }
-                        (*o, *arg) = (best.0, best.1 as u32);
-                    }
+                    let first = (2 * oh * g.width) as u32;
+                    argmax_of_pairs(r0, r1, first, g.width as u32, out, args);
                 }
             }
         } else {
@@ -187,7 +205,9 @@ pub fn max_pool_forward(
     }
 }
 
-/// Adds each output gradient onto the input its max came from.
+/// Adds each output gradient onto the input its max came from; without `accumulate`,
+/// overwrites `dx` with that (zero where no max came from), so that a gradient with no other
+/// contribution needs no clearing first.
 pub fn max_pool_backward(
     par: Par,
     g: &PoolGeometry,
@@ -195,11 +215,31 @@ pub fn max_pool_backward(
     argmax: &[u32],
     dy: &[f32],
     dx: &mut [f32],
+    accumulate: bool,
 ) {
     debug_assert_eq!(dx.len(), planes * g.in_len());
     debug_assert!(dy.len() == planes * g.out_len() && argmax.len() == dy.len());
     let (il, ol) = (g.in_len(), g.out_len());
+    // Windows that tile the plane: each written whole, the plane in one pass.
+    let tiles = g.size == 2
+        && g.stride == 2
+        && g.pad / 2 == 0
+        && g.height.is_multiple_of(2)
+        && g.width.is_multiple_of(2);
     let work = |((dx, dy), a): ((&mut [f32], &[f32]), &[u32])| {
+        if !accumulate && tiles {
+            let (w, ow_n) = (g.width, g.out_w());
+            let rows = dx.chunks_exact_mut(2 * w).zip(dy.chunks_exact(ow_n));
+            for (oh, (rows, dy)) in rows.enumerate() {
+                let (top, bottom) = rows.split_at_mut(w);
+                let a = &a[oh * ow_n..][..ow_n];
+                spread_pairs(dy, a, (2 * oh * w) as u32, w as u32, top, bottom);
+            }
+            return;
+        }
+        if !accumulate {
+            dx.fill(0.0);
+        }
         for (&d, &i) in dy.iter().zip(a) {
             dx[i as usize] += d;
         }
@@ -331,8 +371,12 @@ mod tests {
             max_pool_forward(par, &g, planes, &x, &mut y2, None);
             assert_eq!(y2, y_ref, "{g:?} without argmax");
             let mut dx = vec![0.5; x.len()];
-            max_pool_backward(par, &g, planes, &arg, &dy, &mut dx);
+            max_pool_backward(par, &g, planes, &arg, &dy, &mut dx, true);
             assert!(max_rel_err(&dx, &dx_ref) < 1e-6, "{g:?}");
+            let mut fresh = vec![f32::NAN; x.len()];
+            max_pool_backward(par, &g, planes, &arg, &dy, &mut fresh, false);
+            let added: Vec<f32> = dx_ref.iter().map(|d| d - 0.5).collect();
+            assert!(max_rel_err(&fresh, &added) < 1e-6, "{g:?} overwritten");
         }
     }
 

@@ -66,8 +66,14 @@ impl MaxPool {
     }
 
     /// Adds each output gradient onto the input its maximum came from in the last training
-    /// forward.
-    pub fn backward(&self, par: Par, dy: &Tensor, dx: &mut Tensor) -> Result<(), ShapeError> {
+    /// forward; without `accumulate`, overwrites `dx` with that (zero elsewhere).
+    pub fn backward(
+        &self,
+        par: Par,
+        dy: &Tensor,
+        dx: &mut Tensor,
+        accumulate: bool,
+    ) -> Result<(), ShapeError> {
         let g = self.geometry(dx.shape())?;
         expect_same(
             "maxpool output gradient",
@@ -82,7 +88,8 @@ impl MaxPool {
             ));
         }
         let planes = dx.n() * dx.c();
-        max_pool_backward(par, &g, planes, &self.argmax, dy.data(), dx.data_mut());
+        let (dy, dx) = (dy.data(), dx.data_mut());
+        max_pool_backward(par, &g, planes, &self.argmax, dy, dx, accumulate);
         Ok(())
     }
 }

@@ -413,7 +413,9 @@ impl Network {
         // Each output's gradient is cleared just before the first layer (in backward's order)
         // that adds into it: the next layer, or a later route that takes it. Still in cache
         // when that layer writes, where clearing them all first would pass through memory.
+        // A max pool that alone writes its input's gradient overwrites it instead.
         let mut clear_before = vec![Vec::new(); layers.len()];
+        let mut overwrites = vec![false; layers.len()];
         for j in 0..layers.len().saturating_sub(1) {
             let routes = layers
                 .iter()
@@ -422,7 +424,13 @@ impl Network {
                     Layer::Route(route) if route.sources.contains(&j) => Some(r),
                     _ => None,
                 });
-            clear_before[routes.fold(j + 1, usize::max)].push(j);
+            let first_writer = routes.fold(j + 1, usize::max);
+            if first_writer == j + 1 && matches!(layers[j + 1], Layer::MaxPool(_)) {
+                overwrites[j + 1] = true;
+                output_grads[j].resize(outputs[j].shape());
+            } else {
+                clear_before[first_writer].push(j);
+            }
         }
         output_grads
             .last_mut()
@@ -448,7 +456,10 @@ impl Network {
                 };
                 match &mut layers[i] {
                     Layer::Conv(b) => b.backward(par, x, &outputs[i], dy, dx, workspace),
-                    Layer::MaxPool(p) => dx.map_or(Ok(()), |dx| p.backward(par, dy, dx)),
+                    Layer::MaxPool(p) => {
+                        let accumulate = !overwrites[i];
+                        dx.map_or(Ok(()), |dx| p.backward(par, dy, dx, accumulate))
+                    }
                     Layer::Reorg(r) => dx.map_or(Ok(()), |dx| r.backward(dy, dx)),
                     Layer::GlobalAvgPool(g) => dx.map_or(Ok(()), |dx| g.backward(dy, dx)),
                     Layer::Softmax(s) => dx.map_or(Ok(()), |dx| s.backward(&outputs[i], dy, dx)),
