@@ -223,13 +223,13 @@ fn backward_group(g: &ConvGeometry, batch: usize) -> usize {
 
 /// Length of the workspace [`backward`] needs for `batch` images and `filters` filters:
 /// [`workspace_len`] when it takes one image at a time, else room for a group's column
-/// matrices and output gradients side by side and one image's column matrix.
+/// matrices and output gradients side by side.
 pub fn backward_workspace_len(g: &ConvGeometry, batch: usize, filters: usize) -> usize {
     let group = backward_group(g, batch);
     let products = if group == 1 {
         column_workspace_len(g)
     } else {
-        (g.col_rows() + filters) * group * g.col_cols() + g.col_len()
+        (g.col_rows() + filters) * group * g.col_cols()
     };
     let direct_pass = [Pass::WeightGradient, Pass::InputGradient]
         .into_iter()
@@ -345,24 +345,22 @@ fn backward_group_of_images(
     let (k, n, input_len) = (g.col_rows(), g.col_cols(), g.input_len());
     let wide = images.len() * n;
     let (cols, rest) = workspace.split_at_mut(k * wide);
+    let dys = &mut rest[..filters * wide];
     // Image j's columns are columns j n .. (j + 1) n of the group's matrices.
     let place_block = |src: &[f32], dst: &mut [f32], j: usize| {
         for (dst, src) in dst.chunks_exact_mut(wide).zip(src.chunks_exact(n)) {
             dst[j * n..(j + 1) * n].copy_from_slice(src);
         }
     };
-    let (dys, rest) = rest.split_at_mut(filters * wide);
-    let one = &mut rest[..k * n];
+    let x = &x[images.start * input_len..images.end * input_len];
     for (j, b) in images.clone().enumerate() {
-        let x_b = &x[b * input_len..(b + 1) * input_len];
-        let col_b: &[f32] = if g.is_pointwise() {
-            x_b
-        } else {
-            im2col(par, x_b, g, one);
-            one
-        };
-        place_block(col_b, cols, j);
+        if g.is_pointwise() {
+            place_block(&x[j * input_len..(j + 1) * input_len], cols, j);
+        }
         place_block(&dy[b * filters * n..(b + 1) * filters * n], dys, j);
+    }
+    if !g.is_pointwise() {
+        im2col(par, x, g, cols);
     }
     let dys_m = MatView::dense(dys, filters, wide);
     if let Some(dw) = dw {
@@ -371,19 +369,16 @@ fn backward_group_of_images(
     let Some(dx) = dx else { return };
     // The column matrices are spent: their gradients take their place.
     input_gradient_product(par, w, dys_m, cols, wide, false);
-    for (j, b) in images.enumerate() {
-        let dx_b = &mut dx[b * input_len..(b + 1) * input_len];
-        if g.is_pointwise() {
-            for (dst, src) in dx_b.chunks_exact_mut(n).zip(cols.chunks_exact(wide)) {
-                for (d, s) in dst.iter_mut().zip(&src[j * n..(j + 1) * n]) {
-                    *d += s;
-                }
+    let dx = &mut dx[images.start * input_len..images.end * input_len];
+    if !g.is_pointwise() {
+        col2im(par, cols, g, dx);
+        return;
+    }
+    for (j, dx_b) in dx.chunks_exact_mut(input_len).enumerate() {
+        for (dst, src) in dx_b.chunks_exact_mut(n).zip(cols.chunks_exact(wide)) {
+            for (d, s) in dst.iter_mut().zip(&src[j * n..(j + 1) * n]) {
+                *d += s;
             }
-        } else {
-            for (dst, src) in one.chunks_exact_mut(n).zip(cols.chunks_exact(wide)) {
-                dst.copy_from_slice(&src[j * n..(j + 1) * n]);
-            }
-            col2im(par, one, g, dx_b);
         }
     }
 }

@@ -187,40 +187,47 @@ fn im2col_row(plane: &[f32], g: &ConvGeometry, ki: usize, kj: usize, row: &mut [
 }
 
 /// Fast im2col: whole row segments copied at once, rows filled in parallel for `Par::Rayon`.
+/// Over several images (`x` holds `batch` of them), their column matrices side by side: `col`
+/// is `col_rows x batch col_cols`, image `b`'s columns `b col_cols..(b + 1) col_cols`.
 pub fn im2col(par: Par, x: &[f32], g: &ConvGeometry, col: &mut [f32]) {
     debug_assert!(g.is_valid());
-    debug_assert_eq!(x.len(), g.input_len());
-    debug_assert_eq!(col.len(), g.col_len());
+    let batch = x.len() / g.input_len();
+    debug_assert_eq!(x.len(), batch * g.input_len());
+    debug_assert_eq!(col.len(), batch * g.col_len());
     let k = g.kernel;
     let plane_len = g.height * g.width;
-    let row_len = g.col_cols();
+    let n = g.col_cols();
     let fill = |(row, out): (usize, &mut [f32])| {
         let c = row / (k * k);
         let (ki, kj) = ((row / k) % k, row % k);
-        im2col_row(&x[c * plane_len..(c + 1) * plane_len], g, ki, kj, out);
+        for (image, out) in x.chunks_exact(g.input_len()).zip(out.chunks_exact_mut(n)) {
+            im2col_row(&image[c * plane_len..(c + 1) * plane_len], g, ki, kj, out);
+        }
     };
     if parallel(par, col.len()) {
-        col.par_chunks_mut(row_len).enumerate().for_each(fill);
+        col.par_chunks_mut(batch * n).enumerate().for_each(fill);
     } else {
-        col.chunks_mut(row_len).enumerate().for_each(fill);
+        col.chunks_mut(batch * n).enumerate().for_each(fill);
     }
 }
 
-/// Fast col2im, accumulating into `dx`; channels in parallel for `Par::Rayon` (each channel's
-/// rows write only its own plane).
+/// Fast col2im, accumulating into `dx`; planes in parallel for `Par::Rayon` (each channel's
+/// rows of an image write only its own plane). Over several images (`dx` holds `batch` of
+/// them), `col` holds their column matrices side by side, as [`im2col`] writes them.
 pub fn col2im(par: Par, col: &[f32], g: &ConvGeometry, dx: &mut [f32]) {
     debug_assert!(g.is_valid());
-    debug_assert_eq!(dx.len(), g.input_len());
-    debug_assert_eq!(col.len(), g.col_len());
+    let batch = dx.len() / g.input_len();
+    debug_assert_eq!(dx.len(), batch * g.input_len());
+    debug_assert_eq!(col.len(), batch * g.col_len());
     let k = g.kernel;
     let (oh_n, ow_n) = (g.out_h(), g.out_w());
     let plane_len = g.height * g.width;
-    let rows_len = k * k * g.col_cols();
-    let scatter = |(c, plane): (usize, &mut [f32])| {
-        let rows = &col[c * rows_len..(c + 1) * rows_len];
+    let (n, wide) = (g.col_cols(), batch * g.col_cols());
+    let scatter = |(p, plane): (usize, &mut [f32])| {
+        let (image, c) = (p / g.channels, p % g.channels);
         for ki in 0..k {
             for kj in 0..k {
-                let row = &rows[(ki * k + kj) * oh_n * ow_n..][..oh_n * ow_n];
+                let row = &col[((c * k + ki) * k + kj) * wide + image * n..][..n];
                 let (lo, hi) = valid_columns(g, kj);
                 for oh in 0..oh_n {
                     let ih = (oh * g.stride + ki).wrapping_sub(g.pad);
@@ -270,27 +277,46 @@ mod tests {
             .prop_filter("window must fit", |g| g.is_valid())
     }
 
+    /// Image `b` of `batch` side-by-side column matrices, as its own matrix.
+    fn image_columns(g: &ConvGeometry, col: &[f32], batch: usize, b: usize) -> Vec<f32> {
+        let n = g.col_cols();
+        let rows = col.chunks_exact(batch * n);
+        rows.flat_map(|row| &row[b * n..(b + 1) * n])
+            .copied()
+            .collect()
+    }
+
+    /// One image, and a batch of 3 side by side.
     fn check_im2col(g: ConvGeometry, seed: u64) {
-        let x = random(g.input_len(), seed);
-        let mut slow = vec![f32::NAN; g.col_len()];
-        reference::im2col(&x, &g, &mut slow);
-        for par in pars() {
-            let mut fast = vec![f32::NAN; g.col_len()];
-            im2col(par, &x, &g, &mut fast);
-            assert_eq!(fast, slow, "{g:?} {par:?}");
+        for batch in [1, 3] {
+            let x = random(batch * g.input_len(), seed);
+            for par in pars() {
+                let mut fast = vec![f32::NAN; batch * g.col_len()];
+                im2col(par, &x, &g, &mut fast);
+                for (b, image) in x.chunks_exact(g.input_len()).enumerate() {
+                    let mut slow = vec![f32::NAN; g.col_len()];
+                    reference::im2col(image, &g, &mut slow);
+                    let fast = image_columns(&g, &fast, batch, b);
+                    assert_eq!(fast, slow, "{g:?} {par:?} image {b} of {batch}");
+                }
+            }
         }
     }
 
     fn check_col2im(g: ConvGeometry, seed: u64) {
-        let col = random(g.col_len(), seed);
-        let base = random(g.input_len(), seed + 1);
-        let mut slow = base.clone();
-        reference::col2im(&col, &g, &mut slow);
-        for par in pars() {
-            let mut fast = base.clone();
-            col2im(par, &col, &g, &mut fast);
-            // Same additions, possibly in another order: allow rounding.
-            assert!(max_rel_err(&fast, &slow) < 1e-6, "{g:?} {par:?}");
+        for batch in [1, 3] {
+            let col = random(batch * g.col_len(), seed);
+            let base = random(batch * g.input_len(), seed + 1);
+            let mut slow = base.clone();
+            for (b, image) in slow.chunks_exact_mut(g.input_len()).enumerate() {
+                reference::col2im(&image_columns(&g, &col, batch, b), &g, image);
+            }
+            for par in pars() {
+                let mut fast = base.clone();
+                col2im(par, &col, &g, &mut fast);
+                // Same additions, possibly in another order: allow rounding.
+                assert!(max_rel_err(&fast, &slow) < 1e-6, "{g:?} {par:?} {batch}");
+            }
         }
     }
 
