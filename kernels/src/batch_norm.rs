@@ -82,28 +82,29 @@ fn add_moments(x: &[f32], center: f32, sums: &mut [f64; 2]) {
 }
 
 crate::simd_dispatch! {
-/// `sums[0] += Σ g`, `sums[1] += Σ g x_hat`, with `g = dy` where `y > 0` and `slope dy`
-/// elsewhere (a slope of 1: `g = dy`, whatever `y`), and `x_hat = x a + b` with `(a, b) =
-/// normalise`.
-fn add_gradient_sums(dy: &[f32], y: &[f32], slope: f32, x: &[f32], normalise: (f32, f32), sums: &mut [f64; 2]) {
-    let (a, b) = normalise;
-    let blocks = dy.chunks(BLOCK).zip(y.chunks(BLOCK)).zip(x.chunks(BLOCK));
-    for ((dy, y), x) in blocks {
+/// `sums[0] += Σ g`, `sums[1] += Σ g x_hat` over one plane of a channel `c`, with `x_hat =
+/// x a + b`, and `g = dy` where the forward's output `x_hat gamma + beta` was positive, `slope
+/// dy` elsewhere (a slope of 1: `g = dy` throughout). `c = [a, b, gamma, beta]`: the output's
+/// sign is recomputed as the forward computed it rather than read.
+fn add_gradient_sums(dy: &[f32], x: &[f32], c: [f32; 4], slope: f32, sums: &mut [f64; 2]) {
+    let [a, b, gamma, beta] = c;
+    for (dy, x) in dy.chunks(BLOCK).zip(x.chunks(BLOCK)) {
         let (mut first, mut second) = ([0.0f32; LANES], [0.0f32; LANES]);
-        let chunks = dy.chunks_exact(LANES).zip(y.chunks_exact(LANES)).zip(x.chunks_exact(LANES));
+        let chunks = dy.chunks_exact(LANES).zip(x.chunks_exact(LANES));
         let rest = dy.len() / LANES * LANES;
-        for ((d, v), x) in chunks {
+        for (d, x) in chunks {
             for l in 0..LANES {
-                let g = if v[l] > 0.0 { d[l] } else { slope * d[l] };
+                let x_hat = x[l] * a + b;
+                let g = if x_hat * gamma + beta > 0.0 { d[l] } else { slope * d[l] };
                 first[l] += g;
-                second[l] += g * (x[l] * a + b);
+                second[l] += g * x_hat;
             }
         }
-        let tail = dy[rest..].iter().zip(&y[rest..]).zip(&x[rest..]);
-        for (l, ((&d, &v), &x)) in tail.enumerate() {
-            let g = if v > 0.0 { d } else { slope * d };
+        for (l, (&d, &x)) in dy[rest..].iter().zip(&x[rest..]).enumerate() {
+            let x_hat = x * a + b;
+            let g = if x_hat * gamma + beta > 0.0 { d } else { slope * d };
             first[l] += g;
-            second[l] += g * (x * a + b);
+            second[l] += g * x_hat;
         }
         sums[0] += first.iter().sum::<f32>() as f64;
         sums[1] += second.iter().sum::<f32>() as f64;
@@ -142,19 +143,21 @@ fn scale_shift(out: &mut [f32], x: &[f32], scale: f32, shift: f32) {
 
 crate::simd_dispatch! {
 /// `out = k (g - mean_g - x_hat mean_g_xhat)` over one plane (`out +=` when `accumulate`),
-/// `g` and `x_hat` as in [`add_gradient_sums`].
-fn backward_run(out: &mut [f32], dy: &[f32], y: &[f32], slope: f32, x: &[f32], normalise: (f32, f32), k: f32, means: (f32, f32), accumulate: bool) {
-    let ((a, b), (mean_g, mean_g_xhat)) = (normalise, means);
-    let values = out.iter_mut().zip(dy).zip(y).zip(x);
+/// `c`, `slope`, `g` and `x_hat` as in [`add_gradient_sums`].
+fn backward_run(out: &mut [f32], dy: &[f32], x: &[f32], c: [f32; 4], slope: f32, k: f32, means: (f32, f32), accumulate: bool) {
+    let ([a, b, gamma, beta], (mean_g, mean_g_xhat)) = (c, means);
+    let values = out.iter_mut().zip(dy).zip(x);
     if accumulate {
-        for (((o, &d), &v), &x) in values {
-            let g = if v > 0.0 { d } else { slope * d };
-            *o += k * (g - mean_g - (x * a + b) * mean_g_xhat);
+        for ((o, &d), &x) in values {
+            let x_hat = x * a + b;
+            let g = if x_hat * gamma + beta > 0.0 { d } else { slope * d };
+            *o += k * (g - mean_g - x_hat * mean_g_xhat);
         }
     } else {
-        for (((o, &d), &v), &x) in values {
-            let g = if v > 0.0 { d } else { slope * d };
-            *o = k * (g - mean_g - (x * a + b) * mean_g_xhat);
+        for ((o, &d), &x) in values {
+            let x_hat = x * a + b;
+            let g = if x_hat * gamma + beta > 0.0 { d } else { slope * d };
+            *o = k * (g - mean_g - x_hat * mean_g_xhat);
         }
     }
 }
@@ -250,31 +253,32 @@ fn normalise_run(x: &[f32], y: &mut [f32], normalise: (f32, f32), scale: (f32, f
 /// `dgamma`, `dbeta`, and into `dx` when `accumulate` (else overwrites `dx`, so that a
 /// gradient with no other contribution needs no clearing first).
 /// `dx = gamma inv_std / M (M dy - sum dy - x_hat sum(dy x_hat))`, `M = batch * plane`.
-/// With `leaky = Some((y, slope))`, `dy` is the gradient of the leaky ReLU's output `y` that
-/// [`train_forward`] fused in, taken back through it as it is read (no pass of its own).
+/// With a `leaky_slope`, `dy` is the gradient of the leaky ReLU's output that
+/// [`train_forward`] fused in, taken back through it as it is read (no pass of its own; the
+/// output's sign recomputed from `x`, not read).
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
     par: Par,
     s: &BnShape,
     dy: &[f32],
-    leaky: Option<(&[f32], f32)>,
+    leaky_slope: Option<f32>,
     x: &[f32],
     (inv_std, shift): (&[f32], &[f32]),
-    gamma: &[f32],
+    p: &BnParams,
     (dx, accumulate): (&mut [f32], bool),
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
     debug_assert!(dy.len() == s.len() && x.len() == s.len() && dx.len() == s.len());
-    // Without an activation, a slope of 1 takes `dy` as it is, whatever the values beside it.
-    let (y, slope) = leaky.unwrap_or((dy, 1.0));
-    debug_assert_eq!(y.len(), s.len());
+    // Without an activation, a slope of 1 takes `dy` as it is, whatever the output's sign.
+    let slope = leaky_slope.unwrap_or(1.0);
+    let channel = |c: usize| [inv_std[c], shift[c], p.gamma[c], p.beta[c]];
     let sums = |c: usize| {
         let mut sums = [0.0f64; 2];
         for b in 0..s.batch {
             let plane = (b * s.channels + c) * s.plane..(b * s.channels + c + 1) * s.plane;
-            let (dy, y, x) = (&dy[plane.clone()], &y[plane.clone()], &x[plane]);
-            add_gradient_sums(dy, y, slope, x, (inv_std[c], shift[c]), &mut sums);
+            let (dy, x) = (&dy[plane.clone()], &x[plane]);
+            add_gradient_sums(dy, x, channel(c), slope, &mut sums);
         }
         (sums[0], sums[1])
     };
@@ -291,11 +295,10 @@ pub fn backward(
     let apply = |(i, out): (usize, &mut [f32])| {
         let c = i % s.channels;
         let means = (sums[c].0 as f32 / m, sums[c].1 as f32 / m);
-        let k = gamma[c] * inv_std[c];
+        let k = p.gamma[c] * inv_std[c];
         let plane = i * s.plane..(i + 1) * s.plane;
-        let (dy, y, x) = (&dy[plane.clone()], &y[plane.clone()], &x[plane]);
-        let normalise = (inv_std[c], shift[c]);
-        backward_run(out, dy, y, slope, x, normalise, k, means, accumulate);
+        let (dy, x) = (&dy[plane.clone()], &x[plane]);
+        backward_run(out, dy, x, channel(c), slope, k, means, accumulate);
     };
     if parallel(par, s.len()) {
         dx.par_chunks_mut(s.plane).enumerate().for_each(apply);
@@ -566,7 +569,7 @@ mod tests {
                 None,
                 &x,
                 norm,
-                &gamma,
+                &p,
                 (&mut dx, true),
                 &mut dg,
                 &mut db,
@@ -584,9 +587,7 @@ mod tests {
             let mut fresh = vec![f32::NAN; s.len()];
             let (mut dg2, mut db2) = (vec![0.0; s.channels], vec![0.0; s.channels]);
             let out = (fresh.as_mut_slice(), false);
-            backward(
-                par, &s, &dy, None, &x, norm, &gamma, out, &mut dg2, &mut db2,
-            );
+            backward(par, &s, &dy, None, &x, norm, &p, out, &mut dg2, &mut db2);
             let added: Vec<f32> = dx.iter().map(|d| d - 0.1).collect();
             assert!(max_rel_err(&fresh, &added) < 1e-5, "overwritten dx {s:?}");
             // Through a fused leaky ReLU: the same as batch norm's backward of the gradient
@@ -605,14 +606,13 @@ mod tests {
                 None,
                 &x,
                 norm,
-                &gamma,
+                &p,
                 (wdx, true),
                 wdg,
                 wdb,
             );
-            let leaky = Some((y.as_slice(), 0.1));
             let out = (dx.as_mut_slice(), true);
-            backward(par, &s, &dy, leaky, &x, norm, &gamma, out, &mut dg, &mut db);
+            backward(par, &s, &dy, Some(0.1), &x, norm, &p, out, &mut dg, &mut db);
             assert!(max_rel_err(&dx, &want_dx) < 1e-5, "leaky dx {s:?} {par:?}");
             assert!(max_rel_err(&dg, &want_dg) < 1e-5, "leaky dgamma {s:?}");
             assert!(max_rel_err(&db, &want_db) < 1e-5, "leaky dbeta {s:?}");

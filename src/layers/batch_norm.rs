@@ -138,14 +138,14 @@ impl BatchNorm {
 
     /// Adds the gradients of gamma and beta, and writes the input's into `dx` (resized to
     /// the input's shape: no clearing needed), for the last training forward, whose input was
-    /// `x`. With `leaky = Some((y, slope))`, that forward fused the leaky ReLU in (its output
-    /// `y`), and `dy` is the gradient of `y`.
+    /// `x`. With a `leaky_slope`, that forward fused the leaky ReLU in, and `dy` is the
+    /// gradient of the activation's output.
     pub fn backward(
         &mut self,
         par: Par,
         x: &Tensor,
         dy: &Tensor,
-        leaky: Option<(&Tensor, f32)>,
+        leaky_slope: Option<f32>,
         dx: &mut Tensor,
     ) -> Result<(), ShapeError> {
         let s = self.shape(dy.shape())?;
@@ -163,18 +163,20 @@ impl BatchNorm {
             train_shape,
             x.shape(),
         )?;
-        if let Some((y, _)) = leaky {
-            expect_same("batch norm output", dy.shape(), y.shape())?;
-        }
         dx.resize(dy.shape());
+        let p = BnParams {
+            gamma: &self.gamma,
+            beta: &self.beta,
+            eps: self.eps,
+        };
         bn::backward(
             par,
             &s,
             dy.data(),
-            leaky.map(|(y, slope)| (y.data(), slope)),
+            leaky_slope,
             x.data(),
             (&self.inv_std, &self.shift),
-            &self.gamma,
+            &p,
             (dx.data_mut(), false),
             &mut self.grad_gamma,
             &mut self.grad_beta,

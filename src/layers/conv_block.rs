@@ -274,8 +274,8 @@ impl ConvBlock {
         )?;
         if let Some(bn) = &mut self.batch_norm {
             // The activation was fused into batch norm's forward; its backward is fused likewise.
-            let leaky = self.activation.leaky_slope().map(|slope| (y, slope));
-            bn.backward(par, &self.conv_out, dy, leaky, &mut self.grad_conv_out)?;
+            let slope = self.activation.leaky_slope();
+            bn.backward(par, &self.conv_out, dy, slope, &mut self.grad_conv_out)?;
             return self
                 .conv
                 .backward(par, x, &self.grad_conv_out, dx, workspace);
