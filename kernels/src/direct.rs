@@ -294,19 +294,46 @@ impl Task<'_> {
     #[target_feature(enable = "avx512f")]
     unsafe fn run(&self, y: *mut f32) {
         let width = self.g.out_w();
+        if width <= LANES {
+            // A row is one vector: a strip takes that of up to 3 rows, the band's rows split
+            // evenly among its strips.
+            let rows = self.rows.len();
+            let strips = rows.div_ceil(STRIP);
+            let mut row = self.rows.start;
+            for s in 0..strips {
+                let vectors = (rows - (row - self.rows.start)).div_ceil(strips - s);
+                let cells: [(usize, usize); STRIP] = std::array::from_fn(|i| (row + i, 0));
+                // SAFETY: as this function's; the strip's rows lie in the band.
+                unsafe { self.strip_of(vectors, y, cells) };
+                row += vectors;
+            }
+            return;
+        }
         for row in self.rows.clone() {
             let mut start = 0;
             while start < width {
                 let vectors = (width - start).div_ceil(LANES).min(STRIP);
+                let cells = std::array::from_fn(|i| (row, start + i * LANES));
                 // SAFETY: as this function's; the strip lies inside the row.
-                unsafe {
-                    match vectors {
-                        3 => self.strip::<3>(y, row, start),
-                        2 => self.strip::<2>(y, row, start),
-                        _ => self.strip::<1>(y, row, start),
-                    }
-                }
+                unsafe { self.strip_of(vectors, y, cells) };
                 start += vectors * LANES;
+            }
+        }
+    }
+
+    /// [`Task::strip`] of the first `vectors` of `cells`.
+    ///
+    /// # Safety
+    /// As [`Task::strip`]'s.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn strip_of(&self, vectors: usize, y: *mut f32, cells: [(usize, usize); STRIP]) {
+        // SAFETY: as this function's.
+        unsafe {
+            match vectors {
+                3 => self.strip::<3>(y, cells),
+                2 => self.strip::<2>(y, [cells[0], cells[1]]),
+                _ => self.strip::<1>(y, [cells[0]]),
             }
         }
     }
@@ -316,31 +343,34 @@ impl Task<'_> {
         unreachable!("direct kernels need AVX-512F")
     }
 
-    /// Output pixels `start..start + 16 V` (those inside the row) of row `row` for the
-    /// block's filters.
+    /// For the block's filters, the output pixels `start..start + 16` (those inside the row)
+    /// of row `row` for each `(row, start)` of `cells`: a vector each.
     ///
     /// # Safety
-    /// As [`Task::run`]'s; `start < out_w`.
+    /// As [`Task::run`]'s; each cell's row is one of the task's and `start < out_w`.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn strip<const V: usize>(&self, y: *mut f32, row: usize, start: usize) {
+    unsafe fn strip<const V: usize>(&self, y: *mut f32, cells: [(usize, usize); V]) {
         use std::arch::x86_64::*;
         let g = self.g;
         let row_len = padded_row_len(g);
         let plane = (g.height + 2) * row_len;
         debug_assert!(self.padded.len() >= g.channels * plane);
-        debug_assert!(start + V * LANES + KERNEL - 1 <= row_len);
+        debug_assert!(cells
+            .iter()
+            .all(|&(_, start)| start + LANES + KERNEL - 1 <= row_len));
         let mut acc = [[_mm512_setzero_ps(); V]; FILTER_BLOCK];
         let (x, w) = (self.padded.as_ptr(), self.weights.as_ptr());
         for c in 0..g.channels {
             for ky in 0..KERNEL {
                 // SAFETY: row + ky < height + 2 rows of the channel's padded plane.
-                let x_row = unsafe { x.add(c * plane + (row + ky) * row_len + start) };
+                let x_rows: [*const f32; V] = std::array::from_fn(|i| unsafe {
+                    x.add(c * plane + (cells[i].0 + ky) * row_len + cells[i].1)
+                });
                 for kx in 0..KERNEL {
-                    // SAFETY: start + 16 V + 2 <= row_len (padded_row_len).
-                    let v: [__m512; V] = std::array::from_fn(|i| unsafe {
-                        _mm512_loadu_ps(x_row.add(i * LANES + kx))
-                    });
+                    // SAFETY: start + 16 + 2 <= row_len (padded_row_len).
+                    let v: [__m512; V] =
+                        std::array::from_fn(|i| unsafe { _mm512_loadu_ps(x_rows[i].add(kx)) });
                     let tap = (c * KERNEL + ky) * KERNEL + kx;
                     for (f, acc) in acc.iter_mut().enumerate() {
                         // SAFETY: the block holds channels x 9 x FILTER_BLOCK weights.
@@ -364,15 +394,14 @@ impl Task<'_> {
                 break;
             }
             let filter = self.first_filter + f;
-            // SAFETY: the filter's row lies in this task's part of the output.
-            let out = unsafe { y.add(filter * plane_out + row * width + start) };
-            for (i, &a) in acc.iter().enumerate() {
-                let valid = width.saturating_sub(start + i * LANES).min(LANES);
+            for (&a, &(row, start)) in acc.iter().zip(&cells) {
+                // SAFETY: the filter's row lies in this task's part of the output.
+                let out = unsafe { y.add(filter * plane_out + row * width + start) };
+                let valid = width.saturating_sub(start).min(LANES);
                 let mask = ((1u32 << valid) - 1) as __mmask16;
                 let mut v = a;
                 // SAFETY: the mask keeps the load and store inside the row.
                 unsafe {
-                    let out = out.add(i * LANES);
                     if accumulate {
                         v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(mask, out));
                     }
