@@ -33,13 +33,19 @@ pub fn pays(columns: usize) -> bool {
 }
 
 /// A matrix packed for [`gemm`]: for each panel of [`PANEL_ROWS`] rows, `[k][PANEL_ROWS]`,
-/// the rows past the last zero.
+/// the rows past the last zero. Its values are f32, or IEEE half precision after
+/// [`NarrowMatrix::halve`].
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct NarrowMatrix {
     data: Vec<f32>,
+    /// The values as f16 bits, in `data`'s place, when halved.
+    half: Vec<u16>,
     rows: usize,
     cols: usize,
 }
+
+/// Largest finite f16.
+const HALF_MAX: f32 = 65504.0;
 
 impl NarrowMatrix {
     /// Packs `a`.
@@ -51,6 +57,7 @@ impl NarrowMatrix {
 
     /// Packs `a` into this matrix, reusing its allocation.
     pub fn repack(&mut self, a: MatView) {
+        self.half = Vec::new();
         (self.rows, self.cols) = (a.rows(), a.cols());
         // Every value is written below but the padding rows', which only a short last panel
         // has: clearing all of a repacked matrix first cost as much as the copy.
@@ -93,6 +100,31 @@ impl NarrowMatrix {
         }
     }
 
+    /// Stores the values in half precision (IEEE f16, rounded to nearest), which [`gemm`]
+    /// widens to f32 as it reads them: half the bytes for a product that streams them from
+    /// memory, at a relative rounding of up to 2^-11 per value. Returns whether it did: not
+    /// where a value lies beyond f16's range, nor on a CPU without AVX-512F.
+    pub fn halve(&mut self) -> bool {
+        if !self.half.is_empty() {
+            return true;
+        }
+        if !crate::packed::available() || self.data.iter().any(|v| v.is_nan() || v.abs() > HALF_MAX)
+        {
+            return false;
+        }
+        let mut half = vec![0u16; self.data.len()];
+        // SAFETY: AVX-512F (checked above).
+        unsafe { to_half(&self.data, &mut half) };
+        self.half = half;
+        self.data = Vec::new();
+        true
+    }
+
+    /// Whether the values are stored in half precision.
+    pub fn is_half(&self) -> bool {
+        !self.half.is_empty()
+    }
+
     /// Rows of the matrix (before padding).
     pub fn rows(&self) -> usize {
         self.rows
@@ -120,17 +152,26 @@ pub fn gemm(a: &NarrowMatrix, b: MatView, c: &mut [f32], ldc: usize) {
     }
     // Columns in tiles as even as possible, none wider than the registers hold.
     let tiles = n.div_ceil(MAX_TILE_COLUMNS);
-    for (panel, a_panel) in a.data.chunks_exact(PANEL_ROWS * k).enumerate() {
+    let panels = m.div_ceil(PANEL_ROWS);
+    for panel in 0..panels {
         let row0 = panel * PANEL_ROWS;
         let rows = PANEL_ROWS.min(m - row0);
         let mut col0 = 0;
         for t in 0..tiles {
             let width = (n - col0).div_ceil(tiles - t);
             let mut tile = [[0.0f32; PANEL_ROWS]; MAX_TILE_COLUMNS];
+            let (ldb, b) = (b.ld, &b.data[col0..]);
+            let at = panel * PANEL_ROWS * k;
             // SAFETY: the CPU has AVX-512F (asserted); the panel holds k x PANEL_ROWS values;
             // B's rows hold columns col0..col0 + width (checked by the view) for k rows.
             unsafe {
-                TILE_KERNELS[width - 1](k, a_panel.as_ptr(), &b.data[col0..], b.ld, &mut tile)
+                if a.is_half() {
+                    let a = a.half[at..][..PANEL_ROWS * k].as_ptr();
+                    HALF_TILE_KERNELS[width - 1](k, a, b, ldb, &mut tile)
+                } else {
+                    let a = a.data[at..][..PANEL_ROWS * k].as_ptr();
+                    TILE_KERNELS[width - 1](k, a, b, ldb, &mut tile)
+                }
             };
             for (i, row) in c[row0 * ldc..].chunks_mut(ldc).take(rows).enumerate() {
                 for (j, v) in row[col0..col0 + width].iter_mut().enumerate() {
@@ -142,28 +183,65 @@ pub fn gemm(a: &NarrowMatrix, b: MatView, c: &mut [f32], ldc: usize) {
     }
 }
 
-/// A micro-kernel for one width of tile.
-type TileKernel =
-    unsafe fn(usize, *const f32, &[f32], usize, &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS]);
+/// A micro-kernel for one width of tile, over A's values of type `E`.
+type TileKernel<E> =
+    unsafe fn(usize, *const E, &[f32], usize, &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS]);
 
-/// `TILE_KERNELS[w - 1]` computes tiles `w` columns wide.
+/// A type of A's values: f32, or f16 bits (`u16`) widened as they are read.
+trait Element: Copy {
+    /// The 16 values at `at` as f32.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; 16 values lie at `at`.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn load(at: *const Self) -> std::arch::x86_64::__m512;
+}
+
+impl Element for f32 {
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load(at: *const Self) -> std::arch::x86_64::__m512 {
+        // SAFETY: as the trait's.
+        unsafe { std::arch::x86_64::_mm512_loadu_ps(at) }
+    }
+}
+
+impl Element for u16 {
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load(at: *const Self) -> std::arch::x86_64::__m512 {
+        use std::arch::x86_64::*;
+        // SAFETY: as the trait's.
+        unsafe { _mm512_cvtph_ps(_mm256_loadu_si256(at.cast())) }
+    }
+}
+
+/// `KERNELS[w - 1]` computes tiles `w` columns wide, over A's values of type `$e`.
+macro_rules! tile_kernels {
+    ($e:ty) => {
+        [
+            tile_kernel::<1, $e>,
+            tile_kernel::<2, $e>,
+            tile_kernel::<3, $e>,
+            tile_kernel::<4, $e>,
+            tile_kernel::<5, $e>,
+            tile_kernel::<6, $e>,
+            tile_kernel::<7, $e>,
+            tile_kernel::<8, $e>,
+            tile_kernel::<9, $e>,
+            tile_kernel::<10, $e>,
+            tile_kernel::<11, $e>,
+            tile_kernel::<12, $e>,
+            tile_kernel::<13, $e>,
+            tile_kernel::<14, $e>,
+        ]
+    };
+}
+
 #[cfg(target_arch = "x86_64")]
-const TILE_KERNELS: [TileKernel; MAX_TILE_COLUMNS] = [
-    tile_kernel::<1>,
-    tile_kernel::<2>,
-    tile_kernel::<3>,
-    tile_kernel::<4>,
-    tile_kernel::<5>,
-    tile_kernel::<6>,
-    tile_kernel::<7>,
-    tile_kernel::<8>,
-    tile_kernel::<9>,
-    tile_kernel::<10>,
-    tile_kernel::<11>,
-    tile_kernel::<12>,
-    tile_kernel::<13>,
-    tile_kernel::<14>,
-];
+const TILE_KERNELS: [TileKernel<f32>; MAX_TILE_COLUMNS] = tile_kernels!(f32);
+#[cfg(target_arch = "x86_64")]
+const HALF_TILE_KERNELS: [TileKernel<u16>; MAX_TILE_COLUMNS] = tile_kernels!(u16);
 
 /// `tile[j][i] = Σ_p a[p PANEL_ROWS + i] b[p ldb + j]` over `k` steps, for `j < W`.
 ///
@@ -172,9 +250,9 @@ const TILE_KERNELS: [TileKernel; MAX_TILE_COLUMNS] = [
 /// `W` values, `ldb` apart.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn tile_kernel<const W: usize>(
+unsafe fn tile_kernel<const W: usize, E: Element>(
     k: usize,
-    a: *const f32,
+    a: *const E,
     b: &[f32],
     ldb: usize,
     tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
@@ -182,15 +260,18 @@ unsafe fn tile_kernel<const W: usize>(
     use std::arch::x86_64::*;
     debug_assert!(W <= MAX_TILE_COLUMNS && b.len() >= (k - 1) * ldb + W);
     let mut acc = [[_mm512_setzero_ps(); 2]; W];
+    // Cache lines per step of the panel: 2 for f32, 1 for f16.
+    let line_step = (PANEL_ROWS * std::mem::size_of::<E>()).div_ceil(64);
     for p in 0..k {
         // SAFETY: step p < k of the panel; the prefetch never faults, and its address is
         // formed with wrapping arithmetic since it may lie past the panel.
         unsafe {
             let a_p = a.add(p * PANEL_ROWS);
-            let ahead = a_p.wrapping_add(PREFETCH_STEPS * PANEL_ROWS);
-            _mm_prefetch::<_MM_HINT_T0>(ahead.cast());
-            _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(16).cast());
-            let (a0, a1) = (_mm512_loadu_ps(a_p), _mm512_loadu_ps(a_p.add(16)));
+            let ahead = a_p.wrapping_add(PREFETCH_STEPS * PANEL_ROWS).cast::<i8>();
+            for line in 0..line_step {
+                _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
+            }
+            let (a0, a1) = (E::load(a_p), E::load(a_p.add(16)));
             let b_p = b.as_ptr().add(p * ldb);
             for (j, acc_j) in acc.iter_mut().enumerate() {
                 let x = _mm512_set1_ps(*b_p.add(j));
@@ -208,13 +289,42 @@ unsafe fn tile_kernel<const W: usize>(
     }
 }
 
-#[cfg(not(target_arch = "x86_64"))]
-const TILE_KERNELS: [TileKernel; MAX_TILE_COLUMNS] = [unavailable; MAX_TILE_COLUMNS];
+/// `half[i] = f16(data[i])`, rounded to nearest even.
+///
+/// # Safety
+/// The CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn to_half(data: &[f32], half: &mut [u16]) {
+    use std::arch::x86_64::*;
+    debug_assert_eq!(data.len(), half.len());
+    for (src, dst) in data.chunks(16).zip(half.chunks_mut(16)) {
+        let mask = ((1u32 << src.len()) - 1) as __mmask16;
+        let mut bits = [0u16; 16];
+        // SAFETY: the mask keeps the load inside the chunk; `bits` holds 16 values.
+        unsafe {
+            let v = _mm512_maskz_loadu_ps(mask, src.as_ptr());
+            let h = _mm512_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v);
+            _mm256_storeu_si256(bits.as_mut_ptr().cast(), h);
+        }
+        dst.copy_from_slice(&bits[..dst.len()]);
+    }
+}
 
 #[cfg(not(target_arch = "x86_64"))]
-unsafe fn unavailable(
+unsafe fn to_half(_data: &[f32], _half: &mut [u16]) {
+    unreachable!("`halve` checks AVX-512F, which is absent off x86_64")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+const TILE_KERNELS: [TileKernel<f32>; MAX_TILE_COLUMNS] = [unavailable; MAX_TILE_COLUMNS];
+#[cfg(not(target_arch = "x86_64"))]
+const HALF_TILE_KERNELS: [TileKernel<u16>; MAX_TILE_COLUMNS] = [unavailable; MAX_TILE_COLUMNS];
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn unavailable<E>(
     _k: usize,
-    _a: *const f32,
+    _a: *const E,
     _b: &[f32],
     _ldb: usize,
     _tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
@@ -256,6 +366,60 @@ mod tests {
             let gap = i * ldc + n..(i + 1) * ldc;
             assert_eq!(&got[gap.clone()], &base[gap], "m{m} n{n} k{k} row {i}");
         }
+    }
+
+    /// The product of a halved matrix: A's values rounded to f16 (2^-11 relative), and a
+    /// sum in f32 as before.
+    fn check_half(m: usize, n: usize, k: usize, seed: u64) {
+        let a = random(m * k, seed);
+        let b = random(k * n, seed + 1);
+        let mut packed = NarrowMatrix::pack(MatView::dense(&a, m, k));
+        assert!(packed.halve() && packed.is_half());
+        // Against the product of A rounded as f16 holds it, exactly representable in f32.
+        let rounded: Vec<f32> = a
+            .iter()
+            .map(|&v| {
+                let mut one = NarrowMatrix::pack(MatView::dense(&[v], 1, 1));
+                one.halve();
+                let mut c = [0.0];
+                gemm(&one, MatView::dense(&[1.0], 1, 1), &mut c, 1);
+                c[0]
+            })
+            .collect();
+        for (&r, &v) in rounded.iter().zip(&a) {
+            assert!(
+                (r - v).abs() <= v.abs() * 2f32.powi(-11),
+                "{v} rounded to {r}"
+            );
+        }
+        let mut want = vec![0.0; m * n];
+        reference::gemm(m, n, k, &rounded, &b, &mut want, false);
+        let mut got = vec![f32::NAN; m * n];
+        gemm(&packed, MatView::dense(&b, k, n), &mut got, n);
+        let tol = 1e-5 * (k as f32).sqrt().max(1.0);
+        assert!(max_rel_err(&got, &want) < tol, "half m{m} n{n} k{k}");
+    }
+
+    proptest! {
+        #[test]
+        fn halved_narrow_gemm_matches_reference(
+            m in 1usize..70, n in 1usize..30, k in 1usize..200, seed in any::<u64>(),
+        ) {
+            if !skip() {
+                check_half(m, n, k, seed);
+            }
+        }
+    }
+
+    #[test]
+    fn values_beyond_half_range_stay_f32() {
+        if skip() {
+            return;
+        }
+        let mut packed = NarrowMatrix::pack(MatView::dense(&[1.0, 7e4, 2.0], 1, 3));
+        assert!(!packed.halve() && !packed.is_half());
+        let mut nan = NarrowMatrix::pack(MatView::dense(&[f32::NAN], 1, 1));
+        assert!(!nan.halve());
     }
 
     proptest! {

@@ -325,6 +325,25 @@ impl TransformedWeights {
         self.variant
     }
 
+    /// Stores the transformed weights in half precision where their layout has that form
+    /// (the narrow product's: the small deep images', whose products stream the weights from
+    /// memory; see [`NarrowMatrix::halve`]): half the bytes, each weight rounded by up to
+    /// 2^-11 relative. For inference; updating the weights makes them f32 again. Returns
+    /// whether every matrix was halved.
+    pub fn halve(&mut self) -> bool {
+        match &mut self.matrices {
+            // Every matrix tries, whether or not one before it could.
+            Matrices::Narrow(all) => {
+                all.iter_mut()
+                    .map(NarrowMatrix::halve)
+                    .filter(|h| !h)
+                    .count()
+                    == 0
+            }
+            _ => false,
+        }
+    }
+
     fn layout(&self) -> Layout {
         match self.matrices {
             Matrices::Plain(_) => Layout::Plain,

@@ -92,6 +92,11 @@ struct InferArgs {
     /// Time im2col everywhere instead of Winograd where it pays.
     #[arg(long)]
     im2col: bool,
+    /// Store the Winograd weights that the deep layers stream from memory in half precision
+    /// (f16, widened to f32 as they are read; sums in f32). The output's difference from
+    /// im2col's is printed as for the other paths.
+    #[arg(long)]
+    half_weights: bool,
 }
 
 #[derive(clap::Args)]
@@ -544,6 +549,7 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
     net.allow_fast_paths(false);
     let im2col = net.forward(threads, &x, Mode::Inference)?.clone();
     net.allow_fast_paths(!args.im2col);
+    net.use_half_weights(args.half_weights);
     let timed = net.forward(threads, &x, Mode::Inference)?;
     let largest = |t: &Tensor| t.data().iter().fold(0.0f32, |a, v| a.max(v.abs()));
     let difference = timed
@@ -552,6 +558,10 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
         .zip(im2col.data())
         .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
         / largest(&im2col).max(1e-30);
+    // And the difference's norm relative to the output's.
+    let norm = |v: &mut dyn Iterator<Item = f32>| v.map(|d| (d as f64).powi(2)).sum::<f64>().sqrt();
+    let rms_difference = norm(&mut timed.data().iter().zip(im2col.data()).map(|(p, q)| p - q))
+        / norm(&mut im2col.data().iter().copied()).max(1e-30);
     let layer_count = net.layers().len();
     let mut totals = Vec::with_capacity(args.runs);
     let mut per_layer: Vec<Vec<f64>> = vec![Vec::with_capacity(args.runs); layer_count];
@@ -593,16 +603,22 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
                 "gflop": gflop,
                 "gflops": gflop / med,
                 "fast_paths": !args.im2col,
+                "half_weights": args.half_weights,
                 "max_rel_diff_from_im2col": difference,
+                "rms_rel_diff_from_im2col": rms_difference,
             })
         );
     } else {
         println!(
-            "darknet19 + head {w}x{h}, mult {}, k {}, {} threads, {}: median {:.2} ms, min {:.2} ms, {:.1} FPS, {gflop:.3} GFLOP, {:.0} GFLOP/s ({found} boxes decoded; output within {difference:.1e} of im2col's largest value)",
+            "darknet19 + head {w}x{h}, mult {}, k {}, {} threads, {}: median {:.2} ms, min {:.2} ms, {:.1} FPS, {gflop:.3} GFLOP, {:.0} GFLOP/s ({found} boxes decoded; output within {difference:.1e} of im2col's largest value, {rms_difference:.1e} of its norm)",
             args.net.mult,
             args.net.k,
             threads.count(),
-            if args.im2col { "im2col everywhere" } else { "Winograd where it pays" },
+            match (args.im2col, args.half_weights) {
+                (true, _) => "im2col everywhere",
+                (false, false) => "Winograd where it pays",
+                (false, true) => "Winograd where it pays, its streamed weights in f16",
+            },
             med * 1e3,
             min * 1e3,
             1.0 / med,

@@ -49,6 +49,9 @@ pub struct ConvBlock {
     fresh: [bool; 3],
     /// Whether inference may take a path other than im2col (on by default).
     fast_paths_allowed: bool,
+    /// Whether inference stores the Winograd weights it streams in half precision (off by
+    /// default).
+    half_weights: bool,
 }
 
 /// How an inference forward computes a block's convolution.
@@ -112,7 +115,17 @@ impl ConvBlock {
             transform_scratch: Vec::new(),
             fresh: [false; 3],
             fast_paths_allowed: true,
+            half_weights: false,
         }
+    }
+
+    /// Stores the weights of inference's Winograd path in half precision (IEEE f16, widened
+    /// to f32 as they are read, sums in f32) where its products stream them from memory: the
+    /// small deep images' ([`TransformedWeights::halve`]). Half their bytes, and each weight
+    /// rounded by up to 2^-11 relative; off by default.
+    pub fn use_half_weights(&mut self, on: bool) {
+        self.half_weights = on;
+        self.parameters_changed();
     }
 
     /// Allows or forbids the paths other than im2col, e.g. to compare them with it.
@@ -183,7 +196,12 @@ impl ConvBlock {
                 let k = weights.len() / f.max(1);
                 self.packed_weights.repack(MatView::dense(&weights, f, k));
             }
-            WeightCopy::Winograd => self.winograd_weights.update(&weights, f, c, h, w),
+            WeightCopy::Winograd => {
+                self.winograd_weights.update(&weights, f, c, h, w);
+                if self.half_weights {
+                    self.winograd_weights.halve();
+                }
+            }
         }
         // One copy at a time: a network runs at one input size, where each block takes one
         // path. The refreshed copy keeps its allocation (re-preparing after training steps).
@@ -491,6 +509,41 @@ mod tests {
         let x = random([1, channels, 16, 16], &mut rng);
         assert_eq!(block.inference_path(x.shape()), InferencePath::Winograd);
         assert!(!step(true, &x).3);
+    }
+
+    #[test]
+    fn half_weights_round_the_streamed_winograd_weights_only() {
+        // A 13x4 image: F(2x2)'s narrow product, whose weights halve; 32x32: F(4x4)'s packed
+        // one, which keeps them f32 (the same output as without half weights).
+        let mut rng = Rng::new(3);
+        let channels = WINOGRAD_CHANNELS;
+        let conv = Conv::new(channels, 40, 3, 1, 1, true, 1.0, &mut rng);
+        let mut ws = Vec::new();
+        for (h, w) in [(4, 13), (32, 32)] {
+            let x = random([1, channels, h, w], &mut rng);
+            let outputs: Vec<Tensor> = [false, true]
+                .into_iter()
+                .map(|half| {
+                    let mut block = ConvBlock::new(conv.clone(), None, Activation::Leaky);
+                    block.use_half_weights(half);
+                    let mut y = Tensor::default();
+                    block
+                        .forward(Par::rayon(2), Mode::Inference, &x, &mut y, &mut ws)
+                        .unwrap();
+                    y
+                })
+                .collect();
+            let err = difference(&outputs[1], &outputs[0]);
+            if (h, w) == (4, 13) && packed::available() {
+                // Each weight rounded by at most 2^-11 relative; sums of 576 products.
+                assert!(
+                    err > 0.0 && err < 2e-3,
+                    "{h}x{w}: half weights differ by {err}"
+                );
+            } else {
+                assert_eq!(err, 0.0, "{h}x{w}");
+            }
+        }
     }
 
     #[test]

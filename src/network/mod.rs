@@ -217,6 +217,16 @@ impl Network {
         }
     }
 
+    /// Stores inference's streamed Winograd weights in half precision in every convolution
+    /// block (off by default; see [`ConvBlock::use_half_weights`]).
+    pub fn use_half_weights(&mut self, on: bool) {
+        for layer in &mut self.layers {
+            if let Layer::Conv(b) = layer {
+                b.use_half_weights(on);
+            }
+        }
+    }
+
     /// The layers, mutably (for loading weights; a convolution block whose parameters are
     /// changed this way must be told, see [`ConvBlock::parameters_changed`]).
     pub fn layers_mut(&mut self) -> &mut [Layer] {
