@@ -195,10 +195,30 @@ fn full_width_detector_runs_at_416x128_and_1280x384() {
             (flops - gflop).abs() / gflop < 0.03,
             "{w}x{h}: {flops} GFLOP, expected about {gflop}"
         );
-        let y = net.forward(&threads, &x, Mode::Inference).unwrap();
+        let y = net.forward(&threads, &x, Mode::Inference).unwrap().clone();
         assert_eq!(y.shape(), [1, 5 * 6, h / 32, w / 32]);
         assert!(y.data().iter().all(|v| v.is_finite()));
         assert!(y.data().iter().any(|&v| v != 0.0));
+        // Half-precision streamed weights in the layers over 512+ channels: within 1e-3 of
+        // the f32 output's largest value (#7's bound for a checked fast path).
+        net.use_half_weights(Some(512));
+        let half = net.forward(&threads, &x, Mode::Inference).unwrap();
+        let largest = y.data().iter().fold(0.0f32, |a, v| a.max(v.abs()));
+        let worst = half
+            .data()
+            .iter()
+            .zip(y.data())
+            .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()));
+        assert!(
+            worst <= 1e-3 * largest,
+            "{w}x{h}: half weights differ by {}",
+            worst / largest
+        );
+        eprintln!(
+            "{w}x{h}: half weights within {:.1e} of the largest output",
+            worst / largest
+        );
+        net.use_half_weights(None);
     }
 }
 

@@ -93,10 +93,11 @@ struct InferArgs {
     #[arg(long)]
     im2col: bool,
     /// Store the Winograd weights that the deep layers stream from memory in half precision
-    /// (f16, widened to f32 as they are read; sums in f32). The output's difference from
-    /// im2col's is printed as for the other paths.
-    #[arg(long)]
-    half_weights: bool,
+    /// (f16, widened to f32 as they are read; sums in f32) in the layers over at least this
+    /// many input channels (512 when no number is given: darknet19's six deepest 3x3 layers at
+    /// 416x128). The output's difference from im2col's is printed as for the other paths.
+    #[arg(long, value_name = "MIN_CHANNELS", num_args = 0..=1, default_missing_value = "512")]
+    half_weights: Option<usize>,
 }
 
 #[derive(clap::Args)]
@@ -603,7 +604,7 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
                 "gflop": gflop,
                 "gflops": gflop / med,
                 "fast_paths": !args.im2col,
-                "half_weights": args.half_weights,
+                "half_weights_from_channels": args.half_weights,
                 "max_rel_diff_from_im2col": difference,
                 "rms_rel_diff_from_im2col": rms_difference,
             })
@@ -615,9 +616,11 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
             args.net.k,
             threads.count(),
             match (args.im2col, args.half_weights) {
-                (true, _) => "im2col everywhere",
-                (false, false) => "Winograd where it pays",
-                (false, true) => "Winograd where it pays, its streamed weights in f16",
+                (true, _) => "im2col everywhere".to_string(),
+                (false, None) => "Winograd where it pays".to_string(),
+                (false, Some(c)) => format!(
+                    "Winograd where it pays, its streamed weights in f16 over {c}+ channels"
+                ),
             },
             med * 1e3,
             min * 1e3,

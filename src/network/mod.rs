@@ -217,12 +217,16 @@ impl Network {
         }
     }
 
-    /// Stores inference's streamed Winograd weights in half precision in every convolution
-    /// block (off by default; see [`ConvBlock::use_half_weights`]).
-    pub fn use_half_weights(&mut self, on: bool) {
+    /// Stores inference's streamed Winograd weights in half precision in the convolution
+    /// blocks over at least `min_channels` input channels, and in f32 in the others (all of
+    /// them with `None`, the default; see [`ConvBlock::use_half_weights`]). Each halved layer
+    /// adds its rounding to the output's: in darknet19 at 416x128 (`bench infer`), the output
+    /// moved by 5.1e-4 of its largest value over 1024+ channels (3 layers), 8.0e-4 over 512+
+    /// (6), 1.2e-3 over 256+ (9, the 26x8 layers' F(4x4) too).
+    pub fn use_half_weights(&mut self, min_channels: Option<usize>) {
         for layer in &mut self.layers {
             if let Layer::Conv(b) = layer {
-                b.use_half_weights(on);
+                b.use_half_weights(min_channels.is_some_and(|m| b.conv.channels >= m));
             }
         }
     }
