@@ -159,6 +159,14 @@ impl Detector {
         self.threads = Threads::new(Some(threads));
     }
 
+    /// Stores the streamed Winograd weights of the layers over at least `min_channels` input
+    /// channels in half precision (`None`: none, the default): faster on the deep layers of a
+    /// small input, the output moved by up to about 1e-3 of its largest value (see
+    /// [`crate::network::Network::use_half_weights`]).
+    pub fn use_half_weights(&mut self, min_channels: Option<usize>) {
+        self.model.network.use_half_weights(min_channels);
+    }
+
     /// The threads it runs on.
     pub fn threads(&self) -> usize {
         self.threads.count()

@@ -43,6 +43,11 @@ pub struct Args {
     /// Same-class boxes overlapping more than this are suppressed.
     #[arg(long, default_value_t = 0.45)]
     nms_iou: f64,
+    /// Store the streamed Winograd weights of the layers over at least this many input
+    /// channels in half precision (512 when no number is given), as `bench infer
+    /// --half-weights`.
+    #[arg(long, value_name = "MIN_CHANNELS", num_args = 0..=1, default_missing_value = "512")]
+    half_weights: Option<usize>,
 }
 
 fn kitti_line(d: &Detection, class_name: &str) -> String {
@@ -67,6 +72,7 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
     let mut detector = Detector::from_file(&args.weights, threads.count())?;
     detector.score_threshold = args.score_threshold;
     detector.nms_iou = args.nms_iou;
+    detector.use_half_weights(args.half_weights);
     let images: Vec<PathBuf> = match (&args.image, &args.dir) {
         (Some(i), _) => vec![i.clone()],
         (None, Some(d)) => {
