@@ -400,17 +400,6 @@ mod tests {
         assert!(max_rel_err(&got, &want) < tol, "half m{m} n{n} k{k}");
     }
 
-    proptest! {
-        #[test]
-        fn halved_narrow_gemm_matches_reference(
-            m in 1usize..70, n in 1usize..30, k in 1usize..200, seed in any::<u64>(),
-        ) {
-            if !skip() {
-                check_half(m, n, k, seed);
-            }
-        }
-    }
-
     #[test]
     fn values_beyond_half_range_stay_f32() {
         if skip() {
@@ -424,11 +413,14 @@ mod tests {
 
     proptest! {
         #[test]
-        fn narrow_gemm_matches_reference(
+        fn narrow_gemm_and_its_halved_form_match_reference(
             m in 1usize..100, n in 1usize..50, k in 0usize..300, seed in any::<u64>(),
         ) {
             if !skip() {
                 check(m, n, k, seed);
+                if k > 0 {
+                    check_half(m, n, k, seed);
+                }
             }
         }
     }
