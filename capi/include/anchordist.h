@@ -124,6 +124,15 @@ enum AdStatus ad_detector_from_bytes(const uint8_t *bytes,
 // `detector` is null or a live detector.
 enum AdStatus ad_detector_set_threads(struct AdDetector *detector, uint32_t threads);
 
+// Stores the weights that the deep layers of a small input stream from memory in half
+// precision (summing in f32) in the layers over at least `min_channels` input channels; 0
+// turns it off (the default). At 416x128, 512 takes 0.74-0.85x the time of f32 and moves the
+// output by up to 8e-4 of its largest value.
+//
+// # Safety
+// `detector` is null or a live detector.
+enum AdStatus ad_detector_use_half_weights(struct AdDetector *detector, uint32_t min_channels);
+
 // Sets the score below which detections are dropped (default 0.5) and the IoU above which
 // same-class boxes are suppressed (default 0.45), both in [0, 1].
 //

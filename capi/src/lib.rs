@@ -323,6 +323,26 @@ pub unsafe extern "C" fn ad_detector_set_threads(
     })
 }
 
+/// Stores the weights that the deep layers of a small input stream from memory in half
+/// precision (summing in f32) in the layers over at least `min_channels` input channels; 0
+/// turns it off (the default). At 416x128, 512 takes 0.74-0.85x the time of f32 and moves the
+/// output by up to 8e-4 of its largest value.
+///
+/// # Safety
+/// `detector` is null or a live detector.
+#[no_mangle]
+pub unsafe extern "C" fn ad_detector_use_half_weights(
+    detector: *mut AdDetector,
+    min_channels: u32,
+) -> AdStatus {
+    guard(|| {
+        let d = detector_mut(detector)?;
+        let min_channels = (min_channels > 0).then_some(min_channels as usize);
+        d.detector.use_half_weights(min_channels);
+        Ok(AdStatus::Ok)
+    })
+}
+
 /// Sets the score below which detections are dropped (default 0.5) and the IoU above which
 /// same-class boxes are suppressed (default 0.45), both in [0, 1].
 ///

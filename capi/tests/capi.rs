@@ -261,6 +261,13 @@ fn every_detector_function_rejects_bad_arguments() {
             "threads",
         );
         assert_eq!(ad_detector_set_threads(d, 2), AdStatus::Ok);
+        assert_fails(
+            ad_detector_use_half_weights(null_mut(), 512),
+            AdStatus::NullPointer,
+            "detector",
+        );
+        assert_eq!(ad_detector_use_half_weights(d, 512), AdStatus::Ok);
+        assert_eq!(ad_detector_use_half_weights(d, 0), AdStatus::Ok);
         for (score, iou) in [(-0.1, 0.5), (0.5, 1.5), (f64::NAN, 0.5), (0.5, f64::NAN)] {
             assert_fails(
                 ad_detector_set_thresholds(d, score, iou),
