@@ -24,8 +24,11 @@ pub const MAX_TILE_COLUMNS: usize = 14;
 /// 1024 x 1024 on two threads: 0.50x its time at 14 columns, 0.72-0.85x at 16, 20 and 24,
 /// 1.06-1.24x at 28 and 30).
 pub const MAX_COLUMNS: usize = 24;
-/// Steps of A's panel prefetched ahead (4 KiB): A streams from memory.
-const PREFETCH_STEPS: usize = 32;
+/// Steps of A's panel prefetched ahead, into L2 (12 KiB of f32): A streams from memory.
+/// Prefetching into L1 at 4 KiB ahead held the loads on L1's fill buffers; against it, at
+/// 416x128 (`compare.py`, inference): 0.985 into L2 at 32 steps, 0.952 and 0.891 at 96, 0.978
+/// at 160, 1.022 at 256; no prefetch 1.32.
+const PREFETCH_STEPS: usize = 96;
 
 /// Whether this product is the faster one for a B of `columns` columns on this CPU.
 pub fn pays(columns: usize) -> bool {
@@ -269,7 +272,7 @@ unsafe fn tile_kernel<const W: usize, E: Element>(
             let a_p = a.add(p * PANEL_ROWS);
             let ahead = a_p.wrapping_add(PREFETCH_STEPS * PANEL_ROWS).cast::<i8>();
             for line in 0..line_step {
-                _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
+                _mm_prefetch::<_MM_HINT_T1>(ahead.wrapping_add(64 * line));
             }
             let (a0, a1) = (E::load(a_p), E::load(a_p.add(16)));
             let b_p = b.as_ptr().add(p * ldb);
