@@ -161,6 +161,27 @@ fn demo_then_eval_and_detect() {
         first["distance"].is_number() && first["position"][2].is_number(),
         "{json}"
     );
+    // The same frame with half weights: the same first detection, to rounding.
+    let half = anchordist(&[
+        "detect",
+        "--weights",
+        model,
+        "--image",
+        frame.to_str().unwrap(),
+        "--json",
+        "--score-threshold",
+        "0.0",
+        "--half-weights",
+    ]);
+    let h: serde_json::Value = serde_json::from_str(half.lines().next().unwrap()).unwrap();
+    let (d, d_half) = (
+        first["distance"].as_f64(),
+        h["detections"][0]["distance"].as_f64(),
+    );
+    assert!(
+        (d.unwrap() - d_half.unwrap()).abs() <= 1e-2 * d.unwrap().abs(),
+        "{json} {half}"
+    );
 
     let kitti = Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -222,6 +243,24 @@ fn bench_infer_and_train_print_json() {
     let v: serde_json::Value = serde_json::from_str(infer.trim()).unwrap();
     for key in ["median_ms", "min_ms", "gflop", "gflops"] {
         assert!(v[key].as_f64().unwrap() > 0.0, "{key} in {infer}");
+    }
+    assert!(v["half_weights_from_channels"].is_null(), "{infer}");
+    // The half-weights flag and its key; the output's distance from im2col's either way.
+    let half = anchordist(
+        &[
+            &["bench", "infer", "--runs", "2", "--half-weights", "64"][..],
+            &common,
+        ]
+        .concat(),
+    );
+    let h: serde_json::Value = serde_json::from_str(half.trim()).unwrap();
+    assert_eq!(h["half_weights_from_channels"].as_u64(), Some(64), "{half}");
+    for v in [&v, &h] {
+        let (max, rms) = (
+            v["max_rel_diff_from_im2col"].as_f64(),
+            v["rms_rel_diff_from_im2col"].as_f64(),
+        );
+        assert!(max.unwrap() < 1e-3 && rms.unwrap() < 1e-3, "{v}");
     }
     let train = anchordist(
         &[
