@@ -145,35 +145,29 @@ fn demo_then_eval_and_detect() {
     assert_eq!(modified(), before, "repro trained a finished model again");
 
     let frame = dir.join("data/training/image_2/000000.png");
-    let json = anchordist(&[
-        "detect",
-        "--weights",
-        model,
-        "--image",
-        frame.to_str().unwrap(),
-        "--json",
-        "--score-threshold",
-        "0.0",
-    ]);
-    let v: serde_json::Value = serde_json::from_str(json.lines().next().unwrap()).unwrap();
+    let detect = |extra: &[&str]| {
+        let args = [
+            "detect",
+            "--weights",
+            model,
+            "--image",
+            frame.to_str().unwrap(),
+            "--json",
+            "--score-threshold",
+            "0.0",
+        ];
+        let json = anchordist(&[&args[..], extra].concat());
+        let first: serde_json::Value = serde_json::from_str(json.lines().next().unwrap()).unwrap();
+        (first, json)
+    };
+    let (v, json) = detect(&[]);
     let first = &v["detections"][0];
     assert!(
         first["distance"].is_number() && first["position"][2].is_number(),
         "{json}"
     );
     // The same frame with half weights: the same first detection, to rounding.
-    let half = anchordist(&[
-        "detect",
-        "--weights",
-        model,
-        "--image",
-        frame.to_str().unwrap(),
-        "--json",
-        "--score-threshold",
-        "0.0",
-        "--half-weights",
-    ]);
-    let h: serde_json::Value = serde_json::from_str(half.lines().next().unwrap()).unwrap();
+    let (h, half) = detect(&["--half-weights"]);
     let (d, d_half) = (
         first["distance"].as_f64(),
         h["detections"][0]["distance"].as_f64(),

@@ -378,17 +378,13 @@ mod tests {
         let b = random(k * n, seed + 1);
         let mut packed = NarrowMatrix::pack(MatView::dense(&a, m, k));
         assert!(packed.halve() && packed.is_half());
-        // Against the product of A rounded as f16 holds it, exactly representable in f32.
-        let rounded: Vec<f32> = a
-            .iter()
-            .map(|&v| {
-                let mut one = NarrowMatrix::pack(MatView::dense(&[v], 1, 1));
-                one.halve();
-                let mut c = [0.0];
-                gemm(&one, MatView::dense(&[1.0], 1, 1), &mut c, 1);
-                c[0]
-            })
+        // Against the product of A rounded as f16 holds it, read back exactly as its product
+        // with the identity (one nonzero term per sum).
+        let identity: Vec<f32> = (0..k * k)
+            .map(|i| if i / k == i % k { 1.0 } else { 0.0 })
             .collect();
+        let mut rounded = vec![f32::NAN; m * k];
+        gemm(&packed, MatView::dense(&identity, k, k), &mut rounded, k);
         for (&r, &v) in rounded.iter().zip(&a) {
             assert!(
                 (r - v).abs() <= v.abs() * 2f32.powi(-11),

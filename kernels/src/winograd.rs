@@ -332,14 +332,8 @@ impl TransformedWeights {
     /// whether every matrix was halved.
     pub fn halve(&mut self) -> bool {
         match &mut self.matrices {
-            // Every matrix tries, whether or not one before it could.
-            Matrices::Narrow(all) => {
-                all.iter_mut()
-                    .map(NarrowMatrix::halve)
-                    .filter(|h| !h)
-                    .count()
-                    == 0
-            }
+            // Every matrix tries (`&`, not `&&`), whether or not one before it could.
+            Matrices::Narrow(all) => all.iter_mut().fold(true, |all, m| m.halve() & all),
             _ => false,
         }
     }

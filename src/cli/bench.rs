@@ -560,9 +560,11 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
         .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
         / largest(&im2col).max(1e-30);
     // And the difference's norm relative to the output's.
-    let norm = |v: &mut dyn Iterator<Item = f32>| v.map(|d| (d as f64).powi(2)).sum::<f64>().sqrt();
-    let rms_difference = norm(&mut timed.data().iter().zip(im2col.data()).map(|(p, q)| p - q))
-        / norm(&mut im2col.data().iter().copied()).max(1e-30);
+    fn norm(values: impl Iterator<Item = f32>) -> f64 {
+        values.map(|v| (v as f64).powi(2)).sum::<f64>().sqrt()
+    }
+    let rms_difference = norm(timed.data().iter().zip(im2col.data()).map(|(p, q)| p - q))
+        / norm(im2col.data().iter().copied()).max(1e-30);
     let layer_count = net.layers().len();
     let mut totals = Vec::with_capacity(args.runs);
     let mut per_layer: Vec<Vec<f64>> = vec![Vec::with_capacity(args.runs); layer_count];

@@ -210,11 +210,8 @@ impl Network {
     /// Allows or forbids the inference paths other than im2col in every convolution block
     /// (allowed by default; see [`ConvBlock::inference_path`]).
     pub fn allow_fast_paths(&mut self, allowed: bool) {
-        for layer in &mut self.layers {
-            if let Layer::Conv(b) = layer {
-                b.allow_fast_paths(allowed);
-            }
-        }
+        self.conv_blocks_mut()
+            .for_each(|b| b.allow_fast_paths(allowed));
     }
 
     /// Stores inference's streamed Winograd weights in half precision in the convolution
@@ -224,11 +221,17 @@ impl Network {
     /// moved by 5.1e-4 of its largest value over 1024+ channels (3 layers), 8.0e-4 over 512+
     /// (6), 1.2e-3 over 256+ (9, the 26x8 layers' F(4x4) too).
     pub fn use_half_weights(&mut self, min_channels: Option<usize>) {
-        for layer in &mut self.layers {
-            if let Layer::Conv(b) = layer {
-                b.use_half_weights(min_channels.is_some_and(|m| b.conv.channels >= m));
-            }
+        for b in self.conv_blocks_mut() {
+            b.use_half_weights(min_channels.is_some_and(|m| b.conv.channels >= m));
         }
+    }
+
+    /// The convolution blocks, in order.
+    fn conv_blocks_mut(&mut self) -> impl Iterator<Item = &mut ConvBlock> {
+        self.layers.iter_mut().filter_map(|layer| match layer {
+            Layer::Conv(b) => Some(&mut **b),
+            _ => None,
+        })
     }
 
     /// The layers, mutably (for loading weights; a convolution block whose parameters are
@@ -499,16 +502,14 @@ impl Network {
 
     /// Sets every parameter gradient to zero.
     pub fn zero_grads(&mut self) {
-        for layer in &mut self.layers {
-            if let Layer::Conv(b) = layer {
-                b.conv.grad_weights.fill(0.0);
-                if let Some(g) = &mut b.conv.grad_bias {
-                    g.fill(0.0);
-                }
-                if let Some(bn) = &mut b.batch_norm {
-                    bn.grad_gamma.fill(0.0);
-                    bn.grad_beta.fill(0.0);
-                }
+        for b in self.conv_blocks_mut() {
+            b.conv.grad_weights.fill(0.0);
+            if let Some(g) = &mut b.conv.grad_bias {
+                g.fill(0.0);
+            }
+            if let Some(bn) = &mut b.batch_norm {
+                bn.grad_gamma.fill(0.0);
+                bn.grad_beta.fill(0.0);
             }
         }
     }
