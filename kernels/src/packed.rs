@@ -9,7 +9,7 @@
 //! The blocking is the usual one (Goto / BLIS): for every block of [`KC`] steps of the inner
 //! dimension and `NC` columns, B is copied into panels of [`NR`] columns (`[panel][k][NR]`,
 //! zero-padded) that stay in L2, A into panels of [`MR`] rows (`[panel][k][MR]`), and an
-//! `MR x NR` micro-kernel keeps its tile of C in 16 vector registers for the whole block. A
+//! `MR x NR` micro-kernel keeps its tile of C in 24 vector registers for the whole block. A
 //! [`PackedMatrix`] holds A in exactly that layout, block after block, so inference reads
 //! its weights as one sequential stream and never copies them. Threads take bands of C
 //! (columns when C is wider than tall, else rows), a few per thread and each to the first
@@ -26,7 +26,7 @@ use std::ops::Range;
 use std::sync::Mutex;
 
 /// Rows of A (and C) per micro-kernel tile.
-pub const MR: usize = 8;
+pub const MR: usize = 12;
 /// Columns of B (and C) per micro-kernel tile: two 16-lane vectors.
 pub const NR: usize = 32;
 /// Steps of the inner dimension per block: a B panel (`KC x NR`, 16 KiB) stays in L1 with an
@@ -34,8 +34,9 @@ pub const NR: usize = 32;
 pub const KC: usize = 128;
 /// Columns per packed block of B: `KC x NC` floats (1 MiB) stay in L2.
 const NC: usize = 2048;
-/// Rows per packed block of A when A is packed on the fly: `MC x KC` floats (128 KiB).
-const MC: usize = 256;
+/// Rows per packed block of A when A is packed on the fly, a multiple of [`MR`]: `MC x KC`
+/// floats (132 KiB).
+const MC: usize = 264;
 /// FLOPs per band, at least, so that a band's work outweighs handing it to a thread.
 const BAND_FLOPS: f64 = 2e6;
 
@@ -670,10 +671,12 @@ unsafe fn kernel(
 }
 
 /// `acc[2 i + h] = Σ_p a[p MR + i] b[p NR + 16 h ..][..16]` over `kc` steps: the micro-kernel's
-/// loop, in assembly so that each of its 16 FMAs takes its broadcast of A straight from memory
-/// (`{1to16}`), which the compiler does not do for a broadcast that feeds two FMAs: 18 loads and
-/// no shuffles a step instead of 26 instructions (`bench kernels` and a loop in L1 both gained
-/// 10-30%). The A panel after this one is prefetched, since packed weights stream from memory.
+/// loop, in assembly so that each broadcast of A is loaded once into a register and feeds its
+/// two FMAs (14 loads for 24 FMAs a step, 24 accumulators of the 32 registers). The 8 x 32 tile
+/// before it took 18 loads for 16 FMAs (a broadcast from memory in each FMA): a loop in L1 ran
+/// at 72% of one core's FMA peak against this one's 84%, and the large GEMMs of `bench kernels`
+/// gained 2-11%. The A panel after this one is prefetched, since packed weights stream from
+/// memory.
 ///
 /// # Safety
 /// The CPU has AVX-512F; `kc >= 1`; `a` holds `kc x MR` values, `b` `kc x NR`, `acc` 2 MR vectors.
@@ -682,8 +685,8 @@ unsafe fn kernel(
 unsafe fn accumulate(kc: usize, a: *const f32, b: *const f32, acc: *mut std::arch::x86_64::__m512) {
     const {
         assert!(
-            MR == 8 && NR == 32,
-            "the assembly is written for 8 x 32 tiles"
+            MR == 12 && NR == 32,
+            "the assembly is written for 12 x 32 tiles"
         )
     };
     debug_assert!(kc >= 1);
@@ -700,31 +703,55 @@ unsafe fn accumulate(kc: usize, a: *const f32, b: *const f32, acc: *mut std::arc
             "vxorps zmm10, zmm10, zmm10", "vxorps zmm11, zmm11, zmm11",
             "vxorps zmm12, zmm12, zmm12", "vxorps zmm13, zmm13, zmm13",
             "vxorps zmm14, zmm14, zmm14", "vxorps zmm15, zmm15, zmm15",
+            "vxorps zmm16, zmm16, zmm16", "vxorps zmm17, zmm17, zmm17",
+            "vxorps zmm18, zmm18, zmm18", "vxorps zmm19, zmm19, zmm19",
+            "vxorps zmm20, zmm20, zmm20", "vxorps zmm21, zmm21, zmm21",
+            "vxorps zmm22, zmm22, zmm22", "vxorps zmm23, zmm23, zmm23",
             "2:",
             "prefetcht0 [{a} + {ahead}]",
-            "vmovups zmm16, [{b}]",
-            "vmovups zmm17, [{b} + 64]",
-            "vfmadd231ps zmm0, zmm16, dword ptr [{a}]{{1to16}}",
-            "vfmadd231ps zmm1, zmm17, dword ptr [{a}]{{1to16}}",
-            "vfmadd231ps zmm2, zmm16, dword ptr [{a} + 4]{{1to16}}",
-            "vfmadd231ps zmm3, zmm17, dword ptr [{a} + 4]{{1to16}}",
-            "vfmadd231ps zmm4, zmm16, dword ptr [{a} + 8]{{1to16}}",
-            "vfmadd231ps zmm5, zmm17, dword ptr [{a} + 8]{{1to16}}",
-            "vfmadd231ps zmm6, zmm16, dword ptr [{a} + 12]{{1to16}}",
-            "vfmadd231ps zmm7, zmm17, dword ptr [{a} + 12]{{1to16}}",
-            "vfmadd231ps zmm8, zmm16, dword ptr [{a} + 16]{{1to16}}",
-            "vfmadd231ps zmm9, zmm17, dword ptr [{a} + 16]{{1to16}}",
-            "vfmadd231ps zmm10, zmm16, dword ptr [{a} + 20]{{1to16}}",
-            "vfmadd231ps zmm11, zmm17, dword ptr [{a} + 20]{{1to16}}",
-            "vfmadd231ps zmm12, zmm16, dword ptr [{a} + 24]{{1to16}}",
-            "vfmadd231ps zmm13, zmm17, dword ptr [{a} + 24]{{1to16}}",
-            "vfmadd231ps zmm14, zmm16, dword ptr [{a} + 28]{{1to16}}",
-            "vfmadd231ps zmm15, zmm17, dword ptr [{a} + 28]{{1to16}}",
-            "add {a}, 32",
+            "vmovups zmm24, [{b}]",
+            "vmovups zmm25, [{b} + 64]",
+            "vbroadcastss zmm26, dword ptr [{a} + 0]",
+            "vfmadd231ps zmm0, zmm24, zmm26",
+            "vfmadd231ps zmm1, zmm25, zmm26",
+            "vbroadcastss zmm27, dword ptr [{a} + 4]",
+            "vfmadd231ps zmm2, zmm24, zmm27",
+            "vfmadd231ps zmm3, zmm25, zmm27",
+            "vbroadcastss zmm26, dword ptr [{a} + 8]",
+            "vfmadd231ps zmm4, zmm24, zmm26",
+            "vfmadd231ps zmm5, zmm25, zmm26",
+            "vbroadcastss zmm27, dword ptr [{a} + 12]",
+            "vfmadd231ps zmm6, zmm24, zmm27",
+            "vfmadd231ps zmm7, zmm25, zmm27",
+            "vbroadcastss zmm26, dword ptr [{a} + 16]",
+            "vfmadd231ps zmm8, zmm24, zmm26",
+            "vfmadd231ps zmm9, zmm25, zmm26",
+            "vbroadcastss zmm27, dword ptr [{a} + 20]",
+            "vfmadd231ps zmm10, zmm24, zmm27",
+            "vfmadd231ps zmm11, zmm25, zmm27",
+            "vbroadcastss zmm26, dword ptr [{a} + 24]",
+            "vfmadd231ps zmm12, zmm24, zmm26",
+            "vfmadd231ps zmm13, zmm25, zmm26",
+            "vbroadcastss zmm27, dword ptr [{a} + 28]",
+            "vfmadd231ps zmm14, zmm24, zmm27",
+            "vfmadd231ps zmm15, zmm25, zmm27",
+            "vbroadcastss zmm26, dword ptr [{a} + 32]",
+            "vfmadd231ps zmm16, zmm24, zmm26",
+            "vfmadd231ps zmm17, zmm25, zmm26",
+            "vbroadcastss zmm27, dword ptr [{a} + 36]",
+            "vfmadd231ps zmm18, zmm24, zmm27",
+            "vfmadd231ps zmm19, zmm25, zmm27",
+            "vbroadcastss zmm26, dword ptr [{a} + 40]",
+            "vfmadd231ps zmm20, zmm24, zmm26",
+            "vfmadd231ps zmm21, zmm25, zmm26",
+            "vbroadcastss zmm27, dword ptr [{a} + 44]",
+            "vfmadd231ps zmm22, zmm24, zmm27",
+            "vfmadd231ps zmm23, zmm25, zmm27",
+            "add {a}, 48",
             "add {b}, 128",
             "dec {k}",
             "jnz 2b",
-            "vmovups [{acc}], zmm0", "vmovups [{acc} + 64], zmm1",
+            "vmovups [{acc} + 0], zmm0", "vmovups [{acc} + 64], zmm1",
             "vmovups [{acc} + 128], zmm2", "vmovups [{acc} + 192], zmm3",
             "vmovups [{acc} + 256], zmm4", "vmovups [{acc} + 320], zmm5",
             "vmovups [{acc} + 384], zmm6", "vmovups [{acc} + 448], zmm7",
@@ -732,6 +759,10 @@ unsafe fn accumulate(kc: usize, a: *const f32, b: *const f32, acc: *mut std::arc
             "vmovups [{acc} + 640], zmm10", "vmovups [{acc} + 704], zmm11",
             "vmovups [{acc} + 768], zmm12", "vmovups [{acc} + 832], zmm13",
             "vmovups [{acc} + 896], zmm14", "vmovups [{acc} + 960], zmm15",
+            "vmovups [{acc} + 1024], zmm16", "vmovups [{acc} + 1088], zmm17",
+            "vmovups [{acc} + 1152], zmm18", "vmovups [{acc} + 1216], zmm19",
+            "vmovups [{acc} + 1280], zmm20", "vmovups [{acc} + 1344], zmm21",
+            "vmovups [{acc} + 1408], zmm22", "vmovups [{acc} + 1472], zmm23",
             a = inout(reg) a => _,
             b = inout(reg) b => _,
             k = inout(reg) kc => _,
@@ -741,7 +772,9 @@ unsafe fn accumulate(kc: usize, a: *const f32, b: *const f32, acc: *mut std::arc
             out("zmm4") _, out("zmm5") _, out("zmm6") _, out("zmm7") _,
             out("zmm8") _, out("zmm9") _, out("zmm10") _, out("zmm11") _,
             out("zmm12") _, out("zmm13") _, out("zmm14") _, out("zmm15") _,
-            out("zmm16") _, out("zmm17") _,
+            out("zmm16") _, out("zmm17") _, out("zmm18") _, out("zmm19") _,
+            out("zmm20") _, out("zmm21") _, out("zmm22") _, out("zmm23") _,
+            out("zmm24") _, out("zmm25") _, out("zmm26") _, out("zmm27") _,
             options(nostack),
         );
     }
