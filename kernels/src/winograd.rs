@@ -1,17 +1,19 @@
 //! 3x3 stride-1 convolution with one pixel of padding by Winograd's minimal filtering
-//! F(m x m, 3x3) (Lavin and Gray, 2016), for output tiles of 2x2 and 4x4 ([`Variant`]): each
-//! `m x m` output tile takes `(m + 2)^2` multiplies per channel pair instead of `9 m^2`, as
-//! `(m + 2)^2` GEMMs over tiles. The plain im2col path of [`crate::conv`] is the reference it
-//! is checked against.
+//! F(m_y x m_x, 3x3) (Lavin and Gray, 2016), for output tiles of 1x2, 2x2 and 4x4
+//! ([`Variant`]): each `m_y x m_x` output tile takes `(m_y + 2)(m_x + 2)` multiplies per
+//! channel pair instead of `9 m_y m_x`, as that many GEMMs over tiles. The plain im2col path
+//! of [`crate::conv`] is the reference it is checked against.
 //!
-//! With `d` an `α x α` input tile (`α = m + 2`), `g` a 3x3 filter and the matrices `B^T`
-//! (`α x α`), `G` (`α x 3`) and `A^T` (`m x α`) (Lavin and Gray's), the output tile is
-//! `A^T [(G g G^T) .* (B^T d B)] A`. The elementwise product summed over channels is, for
-//! each of the `α²` positions ξ, one `filters x channels` by `channels x tiles` product.
-//! Tiles are taken in blocks of [`TILE_BLOCK`] so that the workspace stays bounded whatever
-//! the image size. The transforms run along rows of tiles with the tiles in the vector lanes:
-//! each input row is split once into its `m` phases (pixels `m t + q`), after which every term
-//! of `B^T d B` is a contiguous run over the row's tiles, and the output the other way round.
+//! With `d` an `α_y x α_x` input tile (`α = m + 2`), `g` a 3x3 filter and along each axis the
+//! matrices `B^T` (`α x α`), `G` (`α x 3`) and `A^T` (`m x α`) of F(m, 3) (Lavin and Gray's;
+//! F(1, 3)'s are the identity and a sum), the output tile is
+//! `A_y^T [(G_y g G_x^T) .* (B_y^T d B_x)] A_x`. The elementwise product summed over channels
+//! is, for each of the `α_y α_x` positions ξ, one `filters x channels` by `channels x tiles`
+//! product. Tiles are taken in blocks of [`TILE_BLOCK`] so that the workspace stays bounded
+//! whatever the image size. The transforms run along rows of tiles with the tiles in the
+//! vector lanes: each input row is split once into its `m_x` phases (pixels `m_x t + q`),
+//! after which every term of `B_y^T d B_x` is a contiguous run over the row's tiles, and the
+//! output the other way round.
 
 use crate::gemm::{gemm, MatView};
 use crate::im2col::ConvGeometry;
@@ -24,9 +26,12 @@ use std::cell::RefCell;
 /// Tiles transformed and multiplied together.
 pub const TILE_BLOCK: usize = 256;
 
-/// Which of Winograd's algorithms: the side of its output tile.
+/// Which of Winograd's algorithms: the rows and columns of its output tile.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Variant {
+    /// F(1x2, 3x3): Winograd along rows only, 3x4 input tiles, 12 multiplies for 2 outputs
+    /// (1.5x fewer than direct), transformed weights 4/3 the size of the direct ones.
+    F1x2,
     /// F(2x2, 3x3): 4x4 input tiles, 16 multiplies for 4 outputs (2.25x fewer than direct),
     /// transformed weights 16/9 the size of the direct ones.
     #[default]
@@ -37,32 +42,39 @@ pub enum Variant {
 }
 
 impl Variant {
-    /// Side of the output tile, `m`.
-    pub fn output_side(self) -> usize {
+    /// Rows and columns of the output tile, `(m_y, m_x)`.
+    pub fn output_tile(self) -> (usize, usize) {
         match self {
-            Variant::F2x2 => 2,
-            Variant::F4x4 => 4,
+            Variant::F1x2 => (1, 2),
+            Variant::F2x2 => (2, 2),
+            Variant::F4x4 => (4, 4),
         }
     }
 
-    /// Side of the input tile, `α = m + 2`.
-    pub fn input_side(self) -> usize {
-        self.output_side() + 2
+    /// Rows and columns of the input tile, `(m_y + 2, m_x + 2)`.
+    pub fn input_tile(self) -> (usize, usize) {
+        let (rows, cols) = self.output_tile();
+        (rows + 2, cols + 2)
     }
 
-    /// Products per block of tiles: `α²`.
+    /// Products per block of tiles: the input tile's values.
     pub fn positions(self) -> usize {
-        self.input_side() * self.input_side()
+        let (rows, cols) = self.input_tile();
+        rows * cols
     }
 
     /// The one that suits an image of `height x width`: F(4x4) where the image has tiles
-    /// enough to feed its 36 products, F(2x2) on the small deep images, whose layers stream
-    /// their weights from memory and where F(4x4)'s would be 2.25x as large.
+    /// enough to feed its 36 products; F(2x2) on the small deep images, whose layers stream
+    /// their weights from memory and where F(4x4)'s would be 2.25x as large; and F(1x2) on the
+    /// smallest, where F(2x2)'s products would have too few tiles to keep the multiplies busy
+    /// while its weights stream, and F(1x2)'s are 3/4 of its bytes for twice the tiles.
     pub fn for_image(height: usize, width: usize) -> Self {
         if height.div_ceil(4) * width.div_ceil(4) >= F4X4_MIN_TILES {
             Variant::F4x4
-        } else {
+        } else if height.div_ceil(2) * width.div_ceil(2) > F1X2_MAX_TILES {
             Variant::F2x2
+        } else {
+            Variant::F1x2
         }
     }
 }
@@ -71,6 +83,11 @@ impl Variant {
 /// threads, F(2x2) against F(4x4) for darknet19's deep layers: 13x4 (4 tiles) 4.6 against 8.5
 /// ms, 20x6 (10) 8.1 against 10.6, 26x8 (14) 2.2 against 2.1, 40x12 (30) 30.1 against 18.5.
 pub const F4X4_MIN_TILES: usize = 12;
+
+/// Most 2x2 output tiles for which [`Variant::for_image`] takes F(1x2): darknet19's 13x4
+/// images at 416x128 (14), where twelve 1024 x 1024 x 28 products on two threads took 0.70x
+/// the time of F(2x2)'s sixteen of 14 columns (2.7-2.9 against 3.7-4.2 ms).
+pub const F1X2_MAX_TILES: usize = 16;
 
 /// Whether the geometry is the one this path computes: 3x3, stride 1, padding 1.
 pub fn applies(g: &ConvGeometry) -> bool {
@@ -91,18 +108,19 @@ pub fn workspace_len(g: &ConvGeometry, filters: usize, variant: Variant) -> usiz
 
 /// Tile rows and columns of an image.
 fn tiles(g: &ConvGeometry, variant: Variant) -> (usize, usize) {
-    let m = variant.output_side();
-    (g.height.div_ceil(m), g.width.div_ceil(m))
+    let (rows, cols) = variant.output_tile();
+    (g.height.div_ceil(rows), g.width.div_ceil(cols))
 }
 
 /// Tiles one of [`forward`]'s products multiplies at most, for an image of `height x width`:
 /// the columns of its B.
 pub fn tiles_per_product(height: usize, width: usize, variant: Variant) -> usize {
-    let m = variant.output_side();
-    (height.div_ceil(m) * width.div_ceil(m)).min(TILE_BLOCK)
+    let (rows, cols) = variant.output_tile();
+    (height.div_ceil(rows) * width.div_ceil(cols)).min(TILE_BLOCK)
 }
 
-/// The transform matrices of F(M x M, 3x3), `A = M + 2`.
+/// The transform matrices of F(M, 3) along one axis, `A = M + 2`: F(M x N, 3x3) takes those
+/// of F(M, 3) down the columns and those of F(N, 3) along the rows.
 trait Transforms<const M: usize, const A: usize> {
     /// Input transform `B^T`.
     const BT: [[f32; A]; A];
@@ -112,7 +130,16 @@ trait Transforms<const M: usize, const A: usize> {
     const AT: [[f32; A]; M];
 }
 
-/// F(2x2, 3x3), interpolating at 0, 1, -1 and infinity.
+/// F(1, 3): no transform, the three taps' products summed.
+struct F1;
+
+impl Transforms<1, 3> for F1 {
+    const BT: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    const G: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    const AT: [[f32; 3]; 1] = [[1.0, 1.0, 1.0]];
+}
+
+/// F(2, 3), interpolating at 0, 1, -1 and infinity.
 struct F2;
 
 impl Transforms<2, 4> for F2 {
@@ -131,7 +158,7 @@ impl Transforms<2, 4> for F2 {
     const AT: [[f32; 4]; 2] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
 }
 
-/// F(4x4, 3x3), interpolating at 0, 1, -1, 2, -2 and infinity.
+/// F(4, 3), interpolating at 0, 1, -1, 2, -2 and infinity.
 struct F4;
 
 impl Transforms<4, 6> for F4 {
@@ -160,7 +187,7 @@ impl Transforms<4, 6> for F4 {
 }
 
 crate::simd_dispatch! {
-/// `u = G g G^T` of every filter and channel, as `α²` row-major `filters x channels`
+/// `u = G_y g G_x^T` of every filter and channel, as `α_y α_x` row-major `filters x channels`
 /// matrices. `weights`: `[filters][channels][3][3]`; `u`: [`weights_len`].
 pub fn transform_weights(
     variant: Variant,
@@ -175,23 +202,30 @@ pub fn transform_weights(
         weights_len(variant, filters, channels),
         "transformed length"
     );
+    let plane = filters * channels;
     match variant {
-        Variant::F2x2 => weights_with::<2, 4, F2>(weights, filters * channels, u),
-        Variant::F4x4 => weights_with::<4, 6, F4>(weights, filters * channels, u),
+        Variant::F1x2 => weights_with::<1, 3, F1, 2, 4, F2>(weights, plane, u),
+        Variant::F2x2 => weights_with::<2, 4, F2, 2, 4, F2>(weights, plane, u),
+        Variant::F4x4 => weights_with::<4, 6, F4, 4, 6, F4>(weights, plane, u),
     }
 }
 }
 
+/// `u = G_y g G_x^T` with `G_y` of `AY x 3` (down the columns) and `G_x` of `AX x 3`.
 #[inline(always)]
-fn weights_with<const M: usize, const A: usize, T: Transforms<M, A>>(
+fn weights_with<const MY: usize, const AY: usize, TY, const MX: usize, const AX: usize, TX>(
     weights: &[f32],
     plane: usize,
     u: &mut [f32],
-) {
-    // Filter-channel pairs in the vector lanes, `LANES` at a time, each of the `α²` values
-    // written as a contiguous run: a pair at a time, into `α²` places far apart, took 200-300
+) where
+    TY: Transforms<MY, AY>,
+    TX: Transforms<MX, AX>,
+{
+    // Filter-channel pairs in the vector lanes, `LANES` at a time, each of the `α_y α_x`
+    // values written as a contiguous run: a pair at a time, into as many places far apart, took 200-300
     // ns a pair.
-    let g_rows: [[f32; 3]; A] = std::array::from_fn(|i| T::G[i].map(|v| v as f32));
+    let gy_rows: [[f32; 3]; AY] = std::array::from_fn(|i| TY::G[i].map(|v| v as f32));
+    let gx_rows: [[f32; 3]; AX] = std::array::from_fn(|j| TX::G[j].map(|v| v as f32));
     let mut taps = [[0.0f32; LANES]; 9];
     for start in (0..plane).step_by(LANES) {
         let valid = LANES.min(plane - start);
@@ -203,13 +237,13 @@ fn weights_with<const M: usize, const A: usize, T: Transforms<M, A>>(
                 tap[lane] = value;
             }
         }
-        for (i, g_i) in g_rows.iter().enumerate() {
-            // t = G g (row i of α x 3), then u = t G^T (row i of α x α).
+        for (i, gy_i) in gy_rows.iter().enumerate() {
+            // t = G_y g (row i of AY x 3), then u = t G_x^T (row i of AY x AX).
             let t: [Lanes; 3] =
-                std::array::from_fn(|l| combine(g_i, &[taps[l], taps[3 + l], taps[6 + l]]));
-            for (j, g_j) in g_rows.iter().enumerate() {
-                let value = combine(g_j, &t);
-                let at = (i * A + j) * plane + start;
+                std::array::from_fn(|l| combine(gy_i, &[taps[l], taps[3 + l], taps[6 + l]]));
+            for (j, gx_j) in gx_rows.iter().enumerate() {
+                let value = combine(gx_j, &t);
+                let at = (i * AX + j) * plane + start;
                 if valid == LANES {
                     u[at..at + LANES].copy_from_slice(&value);
                 } else {
@@ -220,19 +254,21 @@ fn weights_with<const M: usize, const A: usize, T: Transforms<M, A>>(
     }
 }
 
-/// Transformed weights as [`forward`] reads them: the `α²` `filters x channels` matrices of
+/// Transformed weights as [`forward`] reads them: the `α_y α_x` `filters x channels` matrices of
 /// [`transform_weights`], packed once for the product that suits the images' tile count
 /// where the CPU has our kernels (so that inference reads them as one stream and never
 /// copies them), else kept as they are.
 #[derive(Debug, Clone, Default)]
 pub struct TransformedWeights {
     variant: Variant,
+    /// Transformed for half-precision storage ([`TransformedWeights::update_halved`]).
+    for_half: bool,
     filters: usize,
     channels: usize,
     matrices: Matrices,
 }
 
-/// The `α²` matrices, in the layout of the product that multiplies them.
+/// The `α_y α_x` matrices, in the layout of the product that multiplies them.
 #[derive(Debug, Clone)]
 enum Matrices {
     /// Row-major, for faer's product: a CPU without AVX-512F.
@@ -310,32 +346,43 @@ impl TransformedWeights {
         width: usize,
         scratch: &mut Vec<f32>,
     ) {
-        let (variant, layout) = suited(height, width);
+        let (variant, layout) = suited(height, width, false);
         self.update_with(weights, filters, channels, variant, layout, scratch);
+        self.for_half = false;
     }
 
-    /// Whether these weights are in the variant and layout that suit images of
-    /// `height x width`.
-    pub fn suits(&self, height: usize, width: usize) -> bool {
-        (self.variant, self.layout()) == suited(height, width)
-    }
-
-    /// The algorithm these weights are transformed for.
-    pub fn variant(&self) -> Variant {
-        self.variant
-    }
-
-    /// Stores the transformed weights in half precision where their layout has that form
-    /// (the narrow product's: the small deep images', whose products stream the weights from
-    /// memory; see [`NarrowMatrix::halve`]): half the bytes, each weight rounded by up to
-    /// 2^-11 relative. For inference; updating the weights makes them f32 again. Returns
-    /// whether every matrix was halved.
-    pub fn halve(&mut self) -> bool {
+    /// [`TransformedWeights::update`] for inference with the weights stored in half precision
+    /// where their layout has that form (the narrow product's: the small deep images', whose
+    /// products stream the weights from memory; see [`NarrowMatrix::halve`]): half the bytes,
+    /// each weight rounded by up to 2^-11 relative. The variant is the one that suits these
+    /// images in half precision. Returns whether every matrix was halved.
+    pub fn update_halved(
+        &mut self,
+        weights: &[f32],
+        filters: usize,
+        channels: usize,
+        height: usize,
+        width: usize,
+    ) -> bool {
+        let (variant, layout) = suited(height, width, true);
+        self.update_with(weights, filters, channels, variant, layout, &mut Vec::new());
+        self.for_half = true;
         match &mut self.matrices {
             // Every matrix tries (`&`, not `&&`), whether or not one before it could.
             Matrices::Narrow(all) => all.iter_mut().fold(true, |all, m| m.halve() & all),
             _ => false,
         }
+    }
+
+    /// Whether these weights are in the variant and layout that suit images of
+    /// `height x width` (in the precision they were transformed for).
+    pub fn suits(&self, height: usize, width: usize) -> bool {
+        (self.variant, self.layout()) == suited(height, width, self.for_half)
+    }
+
+    /// The algorithm these weights are transformed for.
+    pub fn variant(&self) -> Variant {
+        self.variant
     }
 
     fn layout(&self) -> Layout {
@@ -407,15 +454,21 @@ impl TransformedWeights {
     }
 }
 
-/// The variant and the layout of its matrices for images of `height x width`: the layout
-/// follows the tile count of the variant's products.
-fn suited(height: usize, width: usize) -> (Variant, Layout) {
-    let variant = Variant::for_image(height, width);
+/// The variant and the layout of its matrices for images of `height x width`, with the
+/// weights to be stored in half precision or not: the layout follows the tile count of the
+/// variant's products. F(1x2)'s products of twice F(2x2)'s tiles take the packed product,
+/// which keeps f32; halved on the narrow one, F(2x2)'s weights are 2/3 of F(1x2)'s bytes (at
+/// 416x128, 0.81x the f32 network's time against F(1x2)'s 0.97x).
+fn suited(height: usize, width: usize, half: bool) -> (Variant, Layout) {
+    let variant = match Variant::for_image(height, width) {
+        Variant::F1x2 if half => Variant::F2x2,
+        variant => variant,
+    };
     let tiles = tiles_per_product(height, width, variant);
     (variant, Layout::for_tiles(tiles))
 }
 
-/// `all` made `variant`'s `α²` matrices, the ξ-th repacked from `u(ξ)`, keeping the
+/// `all` made `variant`'s `α_y α_x` matrices, the ξ-th repacked from `u(ξ)`, keeping the
 /// allocations it has.
 fn repack_all<'a, T: Default>(
     mut all: Vec<T>,
@@ -552,13 +605,13 @@ fn split_phases<const M: usize>(
     }
 }
 
-/// `v[ξ * stride + offset + t] = (B^T d B)[ξ]` of the segment's tiles of channel `x_c`
-/// (`height x width`), through `phases` (at least `A M (len + 2 + LANES)`). Whole vectors are
-/// stored: each row of `v` needs [`LANES`] floats of room past its tiles, and what spills into
-/// the next segment's tiles is written over when that segment's turn comes.
+/// `v[ξ * stride + offset + t] = (B_y^T d B_x)[ξ]` of the segment's tiles of channel `x_c`
+/// (`height x width`), through `phases` (at least `AY MX (len + 2 + LANES)`). Whole vectors
+/// are stored: each row of `v` needs [`LANES`] floats of room past its tiles, and what spills
+/// into the next segment's tiles is written over when that segment's turn comes.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn input_segment<const M: usize, const A: usize, T: Transforms<M, A>>(
+fn input_segment<const MY: usize, const AY: usize, TY, const MX: usize, const AX: usize, TX>(
     x_c: &[f32],
     height: usize,
     width: usize,
@@ -566,54 +619,59 @@ fn input_segment<const M: usize, const A: usize, T: Transforms<M, A>>(
     v: &mut [f32],
     stride: usize,
     phases: &mut [f32],
-) {
+) where
+    TY: Transforms<MY, AY>,
+    TX: Transforms<MX, AX>,
+{
     let n = segment.len;
     let phase_len = n + 2 + LANES;
-    for (r, rows) in phases.chunks_mut(M * phase_len).take(A).enumerate() {
-        let y = (M * segment.row + r).checked_sub(1).filter(|&y| y < height);
+    for (r, rows) in phases.chunks_mut(MX * phase_len).take(AY).enumerate() {
+        let y = (MY * segment.row + r)
+            .checked_sub(1)
+            .filter(|&y| y < height);
         let line = y.map(|y| &x_c[y * width..(y + 1) * width]);
-        split_phases::<M>(line, segment.col, n + 2, rows, phase_len);
+        split_phases::<MX>(line, segment.col, n + 2, rows, phase_len);
     }
     // Plain loops fill the arrays of lanes: `array::from_fn` is not inlined at this size,
     // and out of line it loses the caller's vector features.
-    let mut d = [[[0.0f32; LANES]; A]; A];
-    let mut h = [[[0.0f32; LANES]; A]; A];
+    let mut d = [[[0.0f32; LANES]; AX]; AY];
+    let mut h = [[[0.0f32; LANES]; AX]; AY];
     for t in (0..n).step_by(LANES) {
         for (r, d_r) in d.iter_mut().enumerate() {
             for (c, d_rc) in d_r.iter_mut().enumerate() {
-                // Pixel c of a tile's row is phase (c - 1) mod M of group t + 1 + (c - 1) div M.
+                // Pixel c of a tile's row is phase (c - 1) mod MX of group t + 1 + (c - 1) div MX.
                 let (q, group) = match c {
-                    0 => (M - 1, 0),
-                    _ => ((c - 1) % M, 1 + (c - 1) / M),
+                    0 => (MX - 1, 0),
+                    _ => ((c - 1) % MX, 1 + (c - 1) / MX),
                 };
-                *d_rc = load(phases, (r * M + q) * phase_len + group + t, LANES);
+                *d_rc = load(phases, (r * MX + q) * phase_len + group + t, LANES);
             }
         }
-        // Along the rows first (h = d B), then down the columns (B^T h).
+        // Along the rows first (h = d B_x), then down the columns (B_y^T h).
         for (h_r, d_r) in h.iter_mut().zip(&d) {
-            for (h_rj, bt_row) in h_r.iter_mut().zip(&T::BT) {
+            for (h_rj, bt_row) in h_r.iter_mut().zip(&TX::BT) {
                 *h_rj = combine(bt_row, d_r);
             }
         }
-        let mut column = [[0.0f32; LANES]; A];
-        for j in 0..A {
+        let mut column = [[0.0f32; LANES]; AY];
+        for j in 0..AX {
             for (value, h_r) in column.iter_mut().zip(&h) {
                 *value = h_r[j];
             }
-            for (i, bt_row) in T::BT.iter().enumerate() {
-                let start = (i * A + j) * stride + segment.offset + t;
+            for (i, bt_row) in TY::BT.iter().enumerate() {
+                let start = (i * AX + j) * stride + segment.offset + t;
                 v[start..start + LANES].copy_from_slice(&combine(bt_row, &column));
             }
         }
     }
 }
 
-/// `y = A^T m A + bias` of the segment's tiles of one filter, from `m[ξ * stride + offset + t]`,
-/// into its output plane `y_f` (`height x width`), dropping what hangs over the bottom or right
-/// edge, through `rows` (at least `M M (len + LANES)`).
+/// `y = A_y^T m A_x + bias` of the segment's tiles of one filter, from
+/// `m[ξ * stride + offset + t]`, into its output plane `y_f` (`height x width`), dropping what
+/// hangs over the bottom or right edge, through `rows` (at least `MY MX (len + LANES)`).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn output_segment<const M: usize, const A: usize, T: Transforms<M, A>>(
+fn output_segment<const MY: usize, const AY: usize, TY, const MX: usize, const AX: usize, TX>(
     m: &[f32],
     stride: usize,
     segment: Segment,
@@ -622,56 +680,59 @@ fn output_segment<const M: usize, const A: usize, T: Transforms<M, A>>(
     width: usize,
     y_f: &mut [f32],
     rows: &mut [f32],
-) {
+) where
+    TY: Transforms<MY, AY>,
+    TX: Transforms<MX, AX>,
+{
     let n = segment.len;
     let row_len = n + LANES;
     // Plain loops, as in `input_segment`.
-    let mut p = [[[0.0f32; LANES]; A]; A];
-    let mut s = [[[0.0f32; LANES]; A]; M];
-    let mut column = [[0.0f32; LANES]; A];
+    let mut p = [[[0.0f32; LANES]; AX]; AY];
+    let mut s = [[[0.0f32; LANES]; AX]; MY];
+    let mut column = [[0.0f32; LANES]; AY];
     for t in (0..n).step_by(LANES) {
         let valid = LANES.min(n - t);
         for (i, p_i) in p.iter_mut().enumerate() {
             for (j, p_ij) in p_i.iter_mut().enumerate() {
-                *p_ij = load(m, (i * A + j) * stride + segment.offset + t, valid);
+                *p_ij = load(m, (i * AX + j) * stride + segment.offset + t, valid);
             }
         }
-        // Down the columns first (s = A^T p), then along the rows (s A), plus the bias.
-        for j in 0..A {
+        // Down the columns first (s = A_y^T p), then along the rows (s A_x), plus the bias.
+        for j in 0..AX {
             for (value, p_i) in column.iter_mut().zip(&p) {
                 *value = p_i[j];
             }
-            for (s_r, at_row) in s.iter_mut().zip(&T::AT) {
+            for (s_r, at_row) in s.iter_mut().zip(&TY::AT) {
                 s_r[j] = combine(at_row, &column);
             }
         }
         for (r, s_r) in s.iter().enumerate() {
-            for (q, at_row) in T::AT.iter().enumerate() {
+            for (q, at_row) in TX::AT.iter().enumerate() {
                 let mut out = combine(at_row, s_r);
                 for value in &mut out {
                     *value += bias;
                 }
-                let start = (r * M + q) * row_len + t;
+                let start = (r * MX + q) * row_len + t;
                 rows[start..start + LANES].copy_from_slice(&out);
             }
         }
     }
-    // Interleave the M phases of each output row into the plane.
-    let x0 = M * segment.col;
-    let cols = (M * n).min(width - x0);
-    for (r, phases) in rows.chunks(M * row_len).take(M).enumerate() {
-        let y = M * segment.row + r;
+    // Interleave the MX phases of each output row into the plane.
+    let x0 = MX * segment.col;
+    let cols = (MX * n).min(width - x0);
+    for (r, phases) in rows.chunks(MX * row_len).take(MY).enumerate() {
+        let y = MY * segment.row + r;
         if y >= height {
             break;
         }
         let line = &mut y_f[y * width + x0..y * width + x0 + cols];
-        let mut groups = line.chunks_exact_mut(M);
+        let mut groups = line.chunks_exact_mut(MX);
         for (t, group) in groups.by_ref().enumerate() {
             for (q, value) in group.iter_mut().enumerate() {
                 *value = phases[q * row_len + t];
             }
         }
-        let t = cols / M;
+        let t = cols / MX;
         for (q, value) in groups.into_remainder().iter_mut().enumerate() {
             *value = phases[q * row_len + t];
         }
@@ -679,8 +740,8 @@ fn output_segment<const M: usize, const A: usize, T: Transforms<M, A>>(
 }
 
 crate::simd_dispatch! {
-/// `v = B^T d B` of the tiles `first..first + count` of one channel `x_c` (`height x width`),
-/// into `v[ξ * stride + t]` for the `α²` positions ξ (rows with [`LANES`] floats of room past
+/// `v = B_y^T d B_x` of the tiles `first..first + count` of one channel `x_c` (`height x width`),
+/// into `v[ξ * stride + t]` for the `α_y α_x` positions ξ (rows with [`LANES`] floats of room past
 /// the block's tiles), through `scratch` ([`SCRATCH_LEN`]).
 #[allow(clippy::too_many_arguments)]
 fn transform_input(
@@ -696,15 +757,22 @@ fn transform_input(
     let (h, w) = (g.height, g.width);
     for segment in segments(tiles(g, variant).1, first, count) {
         match variant {
-            Variant::F2x2 => input_segment::<2, 4, F2>(x_c, h, w, segment, v, stride, scratch),
-            Variant::F4x4 => input_segment::<4, 6, F4>(x_c, h, w, segment, v, stride, scratch),
+            Variant::F1x2 => {
+                input_segment::<1, 3, F1, 2, 4, F2>(x_c, h, w, segment, v, stride, scratch)
+            }
+            Variant::F2x2 => {
+                input_segment::<2, 4, F2, 2, 4, F2>(x_c, h, w, segment, v, stride, scratch)
+            }
+            Variant::F4x4 => {
+                input_segment::<4, 6, F4, 4, 6, F4>(x_c, h, w, segment, v, stride, scratch)
+            }
         }
     }
 }
 }
 
 crate::simd_dispatch! {
-/// `y = A^T m A + bias` of the tiles `first..first + count` of one filter, from
+/// `y = A_y^T m A_x + bias` of the tiles `first..first + count` of one filter, from
 /// `m[ξ * stride + t]`, into its output plane `y_f` (`height x width`), through `scratch`
 /// ([`SCRATCH_LEN`]).
 #[allow(clippy::too_many_arguments)]
@@ -722,8 +790,15 @@ fn transform_output(
     let (h, w) = (g.height, g.width);
     for s in segments(tiles(g, variant).1, first, count) {
         match variant {
-            Variant::F2x2 => output_segment::<2, 4, F2>(m, stride, s, bias, h, w, y_f, scratch),
-            Variant::F4x4 => output_segment::<4, 6, F4>(m, stride, s, bias, h, w, y_f, scratch),
+            Variant::F1x2 => {
+                output_segment::<1, 3, F1, 2, 4, F2>(m, stride, s, bias, h, w, y_f, scratch)
+            }
+            Variant::F2x2 => {
+                output_segment::<2, 4, F2, 2, 4, F2>(m, stride, s, bias, h, w, y_f, scratch)
+            }
+            Variant::F4x4 => {
+                output_segment::<4, 6, F4, 4, 6, F4>(m, stride, s, bias, h, w, y_f, scratch)
+            }
         }
     }
 }
@@ -732,7 +807,7 @@ fn transform_output(
 /// `y = w * x + bias` for `batch` images, with `u` the [`TransformedWeights`] of `w` (whose
 /// [`Variant`] this follows). `x`: `[batch][g.channels][g.height][g.width]`; `y`:
 /// `[batch][filters][g.height][g.width]`; `workspace`: at least [`workspace_len`]. Transforms
-/// run in parallel over channels and filters and the `α²` products in parallel with each
+/// run in parallel over channels and filters and the `α_y α_x` products in parallel with each
 /// other, each on one thread, so the result does not depend on the thread count.
 #[allow(clippy::too_many_arguments)]
 pub fn forward(
@@ -860,7 +935,7 @@ mod tests {
         if packed::available() {
             layouts.extend([Layout::Packed, Layout::Narrow]);
         }
-        let all: Vec<TransformedWeights> = [Variant::F2x2, Variant::F4x4]
+        let all: Vec<TransformedWeights> = [Variant::F1x2, Variant::F2x2, Variant::F4x4]
             .into_iter()
             .flat_map(|variant| layouts.iter().map(move |&layout| (variant, layout)))
             .map(|(variant, layout)| {
@@ -877,7 +952,7 @@ mod tests {
             // The transforms' error grows with the terms summed, like the direct path's, and
             // with F(4x4)'s larger coefficients.
             let scale = match u.variant() {
-                Variant::F2x2 => 1e-5,
+                Variant::F1x2 | Variant::F2x2 => 1e-5,
                 Variant::F4x4 => 4e-5,
             };
             let tol = scale * ((9 * channels) as f32).sqrt().max(1.0);
@@ -963,7 +1038,7 @@ mod tests {
             pad: 1,
         };
         let x = random(15, 3);
-        for variant in [Variant::F2x2, Variant::F4x4] {
+        for variant in [Variant::F1x2, Variant::F2x2, Variant::F4x4] {
             let mut u = TransformedWeights::default();
             u.update_with(&w, 1, 1, variant, Layout::Plain, &mut Vec::new());
             let mut y = vec![0.0; 15];
@@ -981,27 +1056,40 @@ mod tests {
 
     #[test]
     fn the_layout_follows_the_tile_count() {
-        let (f2, f4) = (Variant::F2x2, Variant::F4x4);
+        let (f1, f2, f4) = (Variant::F1x2, Variant::F2x2, Variant::F4x4);
         let w = random(4 * 3 * 9, 1);
-        // A 13x4 image: F(2x2)'s 14 tiles; a 52x16 image: F(4x4)'s 52.
+        // A 13x4 image: F(1x2)'s 28 tiles; a 52x16 image: F(4x4)'s 52.
         let mut u = TransformedWeights::new(&w, 4, 3, 4, 13);
-        assert_eq!(u.variant(), f2);
+        assert_eq!(u.variant(), f1);
         assert!(u.suits(4, 13) && !u.suits(16, 52));
         u.update(&w, 4, 3, 16, 52);
         assert_eq!(u.variant(), f4);
         assert!(u.suits(16, 52) && !u.suits(4, 13));
+        // In half precision, F(2x2)'s 14 tiles at 13x4 (on the narrow product where it runs).
+        let halved = u.update_halved(&w, 4, 3, 4, 13);
+        assert_eq!(u.variant(), f2);
+        assert!(u.suits(4, 13) && !u.suits(16, 52));
+        assert_eq!(halved, packed::available());
         if packed::available() {
-            // The narrow product for the 14 tiles, the packed one for the 52.
-            assert_eq!(suited(4, 13).1, Layout::Narrow);
+            // The packed product for F(1x2)'s 28 tiles and the 52, the narrow one for 14.
+            assert_eq!(suited(4, 13, false).1, Layout::Packed);
+            assert_eq!(u.layout(), Layout::Narrow);
+            u.update(&w, 4, 3, 16, 52);
             assert_eq!(u.layout(), Layout::Packed);
+            assert!(
+                !u.update_halved(&w, 4, 3, 16, 52),
+                "no half-precision packed layout"
+            );
         } else {
             assert_eq!(u.layout(), Layout::Plain);
         }
         assert_eq!(tiles_per_product(1000, 1000, f2), TILE_BLOCK);
         assert_eq!(tiles_per_product(5, 3, f2), 6);
         assert_eq!(tiles_per_product(5, 3, f4), 2);
-        // F(4x4) from the images where its 4x4 tiles are many.
-        assert_eq!(Variant::for_image(4, 13), f2);
+        assert_eq!(tiles_per_product(5, 3, f1), 10);
+        // F(4x4) from the images where its 4x4 tiles are many, F(1x2) on the fewest.
+        assert_eq!(Variant::for_image(4, 13), f1);
+        assert_eq!(Variant::for_image(6, 20), f2);
         assert_eq!(Variant::for_image(8, 26), f4);
         assert_eq!(Variant::for_image(32, 104), f4);
     }

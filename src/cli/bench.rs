@@ -445,8 +445,8 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
                 .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
                 / scale;
             let ratio = t_winograd.as_secs_f64() / t_fwd.as_secs_f64();
-            let side = variant.output_side();
-            format!("{ratio:.2} F({side}x{side}) | {err:.1e}")
+            let (rows, cols) = variant.output_tile();
+            format!("{ratio:.2} F({rows}x{cols}) | {err:.1e}")
         } else {
             "- | -".to_string()
         };

@@ -231,7 +231,7 @@ impl Conv {
         Ok(())
     }
 
-    /// `y = w * x + bias` by Winograd's F(2x2, 3x3) or F(4x4, 3x3), with `transformed` the weights through
+    /// `y = w * x + bias` by Winograd's algorithm in the variant of `transformed`, the weights through
     /// [`TransformedWeights`]; the geometry must be 3x3, stride 1, padding 1.
     pub(crate) fn forward_winograd(
         &self,

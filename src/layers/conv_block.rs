@@ -63,7 +63,7 @@ pub enum InferencePath {
     /// [`kernels::direct::Pass::max_depth`] taps per output), where a column matrix costs more
     /// than its product, on a CPU that has it; the activation fused into its store.
     Direct,
-    /// Winograd F(4x4, 3x3) or F(2x2, 3x3) as [`kernels::winograd::Variant::for_image`] chooses
+    /// Winograd F(4x4, 3x3), F(2x2, 3x3) or F(1x2, 3x3) as [`kernels::winograd::Variant`] chooses
     /// ([`kernels::winograd`]): 3x3 stride 1 over at least [`WINOGRAD_MIN_CHANNELS`] channels
     /// and [`WINOGRAD_MIN_TILES`] 2x2 tiles.
     Winograd,
@@ -121,7 +121,7 @@ impl ConvBlock {
 
     /// Stores the weights of inference's Winograd path in half precision (IEEE f16, widened
     /// to f32 as they are read, sums in f32) where its products stream them from memory: the
-    /// small deep images' ([`TransformedWeights::halve`]). Half their bytes, and each weight
+    /// small deep images' ([`TransformedWeights::update_halved`]). Half their bytes, and each weight
     /// rounded by up to 2^-11 relative; off by default.
     pub fn use_half_weights(&mut self, on: bool) {
         self.half_weights = on;
@@ -197,9 +197,10 @@ impl ConvBlock {
                 self.packed_weights.repack(MatView::dense(&weights, f, k));
             }
             WeightCopy::Winograd => {
-                self.winograd_weights.update(&weights, f, c, h, w);
                 if self.half_weights {
-                    self.winograd_weights.halve();
+                    self.winograd_weights.update_halved(&weights, f, c, h, w);
+                } else {
+                    self.winograd_weights.update(&weights, f, c, h, w);
                 }
             }
         }
@@ -548,8 +549,8 @@ mod tests {
 
     #[test]
     fn winograd_weights_follow_the_input_size() {
-        // F(2x2)'s 14 tiles (the narrow product's layout where the CPU has it), then F(4x4)'s
-        // 64 (the packed one's), then F(2x2)'s 14 again: each forward equals the plain
+        // F(1x2)'s 28 tiles, then F(4x4)'s 64, then F(1x2)'s 28 again (the packed product's
+        // layout each, where the CPU has it): each forward equals the plain
         // convolution, within F(4x4)'s rounding.
         let mut rng = Rng::new(2);
         let channels = WINOGRAD_CHANNELS;
