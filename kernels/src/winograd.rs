@@ -81,8 +81,11 @@ impl Variant {
 
 /// Fewest 4x4 output tiles for which [`Variant::for_image`] takes F(4x4). Measured on two
 /// threads, F(2x2) against F(4x4) for darknet19's deep layers: 13x4 (4 tiles) 4.6 against 8.5
-/// ms, 20x6 (10) 8.1 against 10.6, 26x8 (14) 2.2 against 2.1, 40x12 (30) 30.1 against 18.5.
-pub const F4X4_MIN_TILES: usize = 12;
+/// ms, 20x6 (10) 8.1 against 10.6, 40x12 (30) 30.1 against 18.5; 26x8 (14) alone 2.2 against
+/// 2.1, but in the network at 416x128, where F(4x4)'s 18.9 MB of weights per 256 -> 512 layer
+/// stream from memory and F(2x2)'s are 8.4 MB, 1.30-1.32 ms against 1.49-2.03 (the whole
+/// forward 0.945x).
+pub const F4X4_MIN_TILES: usize = 15;
 
 /// Most 2x2 output tiles for which [`Variant::for_image`] takes F(1x2): darknet19's 13x4
 /// images at 416x128 (14), where twelve 1024 x 1024 x 28 products on two threads took 0.70x
@@ -1090,7 +1093,8 @@ mod tests {
         // F(4x4) from the images where its 4x4 tiles are many, F(1x2) on the fewest.
         assert_eq!(Variant::for_image(4, 13), f1);
         assert_eq!(Variant::for_image(6, 20), f2);
-        assert_eq!(Variant::for_image(8, 26), f4);
+        assert_eq!(Variant::for_image(8, 26), f2);
+        assert_eq!(Variant::for_image(12, 40), f4);
         assert_eq!(Variant::for_image(32, 104), f4);
     }
 }

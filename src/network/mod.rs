@@ -218,8 +218,8 @@ impl Network {
     /// blocks over at least `min_channels` input channels, and in f32 in the others (all of
     /// them with `None`, the default; see [`ConvBlock::use_half_weights`]). Each halved layer
     /// adds its rounding to the output's: in darknet19 at 416x128 (`bench infer`), the output
-    /// moved by 5.1e-4 of its largest value over 1024+ channels (3 layers), 8.0e-4 over 512+
-    /// (6), 1.2e-3 over 256+ (9, the 26x8 layers' F(4x4) too).
+    /// moved by 5.2e-4 of its largest value over 1024+ channels (3 layers) and 8.0e-4 over
+    /// 512+ (6, all the 13x4 layers: the 26x8 ones take F(2x2) on the packed product, in f32).
     pub fn use_half_weights(&mut self, min_channels: Option<usize>) {
         for b in self.conv_blocks_mut() {
             b.use_half_weights(min_channels.is_some_and(|m| b.conv.channels >= m));
