@@ -89,7 +89,8 @@ pub const F4X4_MIN_TILES: usize = 15;
 
 /// Most 2x2 output tiles for which [`Variant::for_image`] takes F(1x2): darknet19's 13x4
 /// images at 416x128 (14), where twelve 1024 x 1024 x 28 products on two threads took 0.70x
-/// the time of F(2x2)'s sixteen of 14 columns (2.7-2.9 against 3.7-4.2 ms).
+/// the time of F(2x2)'s sixteen of 14 columns (2.7-2.9 against 3.7-4.2 ms; the whole forward
+/// 0.968x).
 pub const F1X2_MAX_TILES: usize = 16;
 
 /// Whether the geometry is the one this path computes: 3x3, stride 1, padding 1.
