@@ -39,6 +39,12 @@ const NC: usize = 2048;
 const MC: usize = 264;
 /// FLOPs per band, at least, so that a band's work outweighs handing it to a thread.
 const BAND_FLOPS: f64 = 2e6;
+/// Bands of rows per thread at most: each band reads all of the shared packed B, which outgrows
+/// L2 at the large shapes, and uses each of its panels for as many A panels as it has. Against
+/// 16 bands of 36-72 rows on two threads, 8 of 72-132 rows took the products 512 x 2304 x 480,
+/// 1024 x 9216 x 120 and 1024 x 4608 x 120 from 220-249 to 258-275 GFLOP/s (medians; 4 and 2
+/// bands per thread the same).
+const ROW_BANDS_PER_THREAD: usize = 4;
 
 /// Whether this CPU runs the micro-kernel (AVX-512F).
 pub fn available() -> bool {
@@ -427,7 +433,9 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
                 b.pack_panels(k0, kc, 0, out);
             });
         let packed_b = packed_b.as_slice();
-        let height = m.div_ceil(bands).next_multiple_of(MR);
+        let height = m
+            .div_ceil(bands.min(threads * ROW_BANDS_PER_THREAD))
+            .next_multiple_of(MR);
         (0..m.div_ceil(height)).into_par_iter().for_each(|t| {
             let rows = t * height..((t + 1) * height).min(m);
             with_buffers(|buffers| unsafe {
