@@ -226,8 +226,8 @@ fn weights_with<const MY: usize, const AY: usize, TY, const MX: usize, const AX:
     TX: Transforms<MX, AX>,
 {
     // Filter-channel pairs in the vector lanes, `LANES` at a time, each of the `α_y α_x`
-    // values written as a contiguous run: a pair at a time, into as many places far apart, took 200-300
-    // ns a pair.
+    // values written as a contiguous run: a pair at a time, into as many places far apart,
+    // took 200-300 ns a pair.
     let gy_rows: [[f32; 3]; AY] = std::array::from_fn(|i| TY::G[i].map(|v| v as f32));
     let gx_rows: [[f32; 3]; AX] = std::array::from_fn(|j| TX::G[j].map(|v| v as f32));
     let mut taps = [[0.0f32; LANES]; 9];
@@ -744,9 +744,9 @@ fn output_segment<const MY: usize, const AY: usize, TY, const MX: usize, const A
 }
 
 crate::simd_dispatch! {
-/// `v = B_y^T d B_x` of the tiles `first..first + count` of one channel `x_c` (`height x width`),
-/// into `v[ξ * stride + t]` for the `α_y α_x` positions ξ (rows with [`LANES`] floats of room past
-/// the block's tiles), through `scratch` ([`SCRATCH_LEN`]).
+/// `v = B_y^T d B_x` of the tiles `first..first + count` of one channel `x_c`
+/// (`height x width`), into `v[ξ * stride + t]` for the `α_y α_x` positions ξ (rows with
+/// [`LANES`] floats of room past the block's tiles), through `scratch` ([`SCRATCH_LEN`]).
 #[allow(clippy::too_many_arguments)]
 fn transform_input(
     variant: Variant,

@@ -63,9 +63,9 @@ pub enum InferencePath {
     /// [`kernels::direct::Pass::max_depth`] taps per output), where a column matrix costs more
     /// than its product, on a CPU that has it; the activation fused into its store.
     Direct,
-    /// Winograd F(4x4, 3x3), F(2x2, 3x3) or F(1x2, 3x3) as [`kernels::winograd::Variant`] chooses
-    /// ([`kernels::winograd`]): 3x3 stride 1 over at least [`WINOGRAD_MIN_CHANNELS`] channels
-    /// and [`WINOGRAD_MIN_TILES`] 2x2 tiles.
+    /// Winograd F(4x4, 3x3), F(2x2, 3x3) or F(1x2, 3x3) as [`kernels::winograd::Variant`]
+    /// chooses ([`kernels::winograd`]): 3x3 stride 1 over at least [`WINOGRAD_MIN_CHANNELS`]
+    /// channels and [`WINOGRAD_MIN_TILES`] 2x2 tiles.
     Winograd,
 }
 
@@ -121,8 +121,8 @@ impl ConvBlock {
 
     /// Stores the weights of inference's Winograd path in half precision (IEEE f16, widened
     /// to f32 as they are read, sums in f32) where its products stream them from memory: the
-    /// small deep images' ([`TransformedWeights::update_halved`]). Half their bytes, and each weight
-    /// rounded by up to 2^-11 relative; off by default.
+    /// small deep images' ([`TransformedWeights::update_halved`]). Half their bytes, and each
+    /// weight rounded by up to 2^-11 relative; off by default.
     pub fn use_half_weights(&mut self, on: bool) {
         self.half_weights = on;
         self.parameters_changed();
@@ -550,8 +550,8 @@ mod tests {
     #[test]
     fn winograd_weights_follow_the_input_size() {
         // F(1x2)'s 28 tiles, then F(4x4)'s 64, then F(1x2)'s 28 again (the packed product's
-        // layout each, where the CPU has it): each forward equals the plain
-        // convolution, within F(4x4)'s rounding.
+        // layout each, where the CPU has it): each forward equals the plain convolution,
+        // within F(4x4)'s rounding.
         let mut rng = Rng::new(2);
         let channels = WINOGRAD_CHANNELS;
         let conv = Conv::new(channels, 5, 3, 1, 1, true, 1.0, &mut rng);
