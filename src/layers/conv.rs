@@ -231,8 +231,8 @@ impl Conv {
         Ok(())
     }
 
-    /// `y = w * x + bias` by Winograd's algorithm in the variant of `transformed`, the weights through
-    /// [`TransformedWeights`]; the geometry must be 3x3, stride 1, padding 1.
+    /// `y = w * x + bias` by Winograd's algorithm in the variant of `transformed`, the weights
+    /// through [`TransformedWeights`]; the geometry must be 3x3, stride 1, padding 1.
     pub(crate) fn forward_winograd(
         &self,
         par: Par,
