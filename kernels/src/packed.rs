@@ -11,11 +11,11 @@
 //! zero-padded) that stay in L2, A into panels of [`MR`] rows (`[panel][k][MR]`), and an
 //! `MR x NR` micro-kernel keeps its tile of C in 24 vector registers for the whole block. A
 //! [`PackedMatrix`] holds A in exactly that layout, block after block, so inference reads
-//! its weights as one sequential stream and never copies them. Threads take bands of C
-//! (columns when C is wider than tall, else rows), a few per thread and each to the first
-//! free thread; bands of columns pack their own part of B, bands of rows share one packing of
-//! all of B made first. Each value of C is summed in the same order whatever the thread count
-//! or band, so results do not depend on the thread count.
+//! its weights as one sequential stream and never copies them. Threads take bands of C:
+//! bands of columns when C is wider than tall, a few per thread and each to the first free
+//! thread, or else one band of rows per thread; every band packs the part of B it reads
+//! itself. Each value of C is summed in the same order whatever the thread count or band, so
+//! results do not depend on the thread count.
 
 use crate::gemm::{band_count, MatView, SharedC, PARALLEL_FLOPS};
 use crate::im2col::ConvGeometry;
@@ -23,7 +23,6 @@ use crate::Par;
 use rayon::prelude::*;
 use std::cell::RefCell;
 use std::ops::Range;
-use std::sync::Mutex;
 
 /// Rows of A (and C) per micro-kernel tile.
 pub const MR: usize = 12;
@@ -37,14 +36,8 @@ const NC: usize = 2048;
 /// Rows per packed block of A when A is packed on the fly, a multiple of [`MR`]: `MC x KC`
 /// floats (132 KiB).
 const MC: usize = 264;
-/// FLOPs per band, at least, so that a band's work outweighs handing it to a thread.
+/// FLOPs per band of columns, at least, so that a band's work outweighs handing it to a thread.
 const BAND_FLOPS: f64 = 2e6;
-/// Bands of rows per thread at most: each band reads all of the shared packed B, which outgrows
-/// L2 at the large shapes, and uses each of its panels for as many A panels as it has. Against
-/// 16 bands of 36-72 rows on two threads, 8 of 72-132 rows took the products 512 x 2304 x 480,
-/// 1024 x 9216 x 120 and 1024 x 4608 x 120 from 220-249 to 258-275 GFLOP/s (medians; 4 and 2
-/// bands per thread the same).
-const ROW_BANDS_PER_THREAD: usize = 4;
 
 /// Whether this CPU runs the micro-kernel (AVX-512F).
 pub fn available() -> bool {
@@ -402,58 +395,34 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
     } else {
         par.degree()
     };
-    // SAFETY (both calls): `c` holds m x n with leading dimension ldc (checked above), and
-    // the bands given to different tasks are disjoint, so each value has one writer.
-    let column_band = |cols: Range<usize>| {
+    // SAFETY: `c` holds m x n with leading dimension ldc (checked above), and the bands given
+    // to different tasks are disjoint, so each value has one writer.
+    let band = |rows: Range<usize>, cols: Range<usize>| {
         with_buffers(|buffers| unsafe {
-            let source = Source::Pack(b);
-            run_band(a, source, shared, ldc, 0..m, cols, epilogue, buffers)
+            run_band(a, b, shared, ldc, rows, cols, epilogue, buffers)
         })
     };
     if threads < 2 {
-        column_band(0..n);
+        band(0..m, 0..n);
         return;
     }
-    let bands = band_count(threads, flops, BAND_FLOPS);
     if n >= m {
-        let width = n.div_ceil(bands).next_multiple_of(NR);
+        let width = n
+            .div_ceil(band_count(threads, flops, BAND_FLOPS))
+            .next_multiple_of(NR);
         (0..n.div_ceil(width))
             .into_par_iter()
-            .for_each(|t| column_band(t * width..((t + 1) * width).min(n)));
+            .for_each(|t| band(0..m, t * width..((t + 1) * width).min(n)));
     } else {
-        // Bands of rows all read the whole of B: it is packed once, in parallel, for all.
-        let mut packed_b = SharedPacking::take(k * n.next_multiple_of(NR));
-        let panels = n.div_ceil(NR);
-        packed_b
-            .as_mut_slice()
-            .par_chunks_mut(KC * NR * panels)
-            .enumerate()
-            .for_each(|(block, out)| {
-                let (k0, kc) = (block * KC, KC.min(k - block * KC));
-                b.pack_panels(k0, kc, 0, out);
-            });
-        let packed_b = packed_b.as_slice();
-        let height = m
-            .div_ceil(bands.min(threads * ROW_BANDS_PER_THREAD))
-            .next_multiple_of(MR);
-        (0..m.div_ceil(height)).into_par_iter().for_each(|t| {
-            let rows = t * height..((t + 1) * height).min(m);
-            with_buffers(|buffers| unsafe {
-                run_band(
-                    a,
-                    Source::Packed {
-                        data: packed_b,
-                        cols: n,
-                    },
-                    shared,
-                    ldc,
-                    rows,
-                    0..n,
-                    epilogue,
-                    buffers,
-                )
-            });
-        });
+        // One band of rows per thread, each packing all of B again: on two threads of a shared
+        // 2-core VM, a B packed once for all bands (read back from L3, or from the other core)
+        // and 8 bands took 512 x 2304 x 480, 1024 x 9216 x 120 and 1024 x 4608 x 120 at
+        // 228-255 GFLOP/s, this at 278-284 (interleaved medians); 4 bands packing their own,
+        // or 2 packing panels lazily into one shared B, fell between.
+        let height = m.div_ceil(MR).div_ceil(threads) * MR;
+        (0..m.div_ceil(height))
+            .into_par_iter()
+            .for_each(|t| band(t * height..((t + 1) * height).min(m), 0..n));
     }
 }
 
@@ -461,70 +430,6 @@ fn finish(v: f32, epilogue: Epilogue) -> f32 {
     match epilogue.leaky_slope {
         Some(slope) if v <= 0.0 => v * slope,
         _ => v,
-    }
-}
-
-/// Where a band's B panels come from.
-#[derive(Clone, Copy)]
-enum Source<'a> {
-    /// Packed by the band itself, block by block, into its thread's buffer.
-    Pack(Rhs<'a>),
-    /// All of B packed beforehand: for each block of [`KC`] rows, its panels one after
-    /// another, as [`Rhs::pack_panel`] writes them.
-    Packed { data: &'a [f32], cols: usize },
-}
-
-impl Source<'_> {
-    fn cols(&self) -> usize {
-        match self {
-            Source::Pack(b) => b.cols(),
-            Source::Packed { cols, .. } => *cols,
-        }
-    }
-}
-
-/// Buffers for a B packed once for every band, kept between products so that the steady
-/// state allocates nothing; one per product running at the time.
-static SHARED_PACKINGS: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
-
-/// A buffer taken from [`SHARED_PACKINGS`] and given back when dropped.
-struct SharedPacking {
-    storage: Vec<f32>,
-    len: usize,
-}
-
-impl SharedPacking {
-    fn take(len: usize) -> Self {
-        let pool = SHARED_PACKINGS.lock();
-        let mut storage = pool
-            .unwrap_or_else(|e| e.into_inner())
-            .pop()
-            .unwrap_or_default();
-        if storage.len() < len + LINE {
-            storage.resize(len + LINE, 0.0);
-        }
-        Self { storage, len }
-    }
-
-    fn skip(&self) -> usize {
-        self.storage.as_ptr().align_offset(LINE * 4).min(LINE)
-    }
-
-    fn as_slice(&self) -> &[f32] {
-        &self.storage[self.skip()..][..self.len]
-    }
-
-    fn as_mut_slice(&mut self) -> &mut [f32] {
-        let skip = self.skip();
-        &mut self.storage[skip..][..self.len]
-    }
-}
-
-impl Drop for SharedPacking {
-    fn drop(&mut self) {
-        let storage = std::mem::take(&mut self.storage);
-        let pool = SHARED_PACKINGS.lock();
-        pool.unwrap_or_else(|e| e.into_inner()).push(storage);
     }
 }
 
@@ -536,7 +441,7 @@ impl Drop for SharedPacking {
 #[allow(clippy::too_many_arguments)]
 unsafe fn run_band(
     a: Lhs,
-    b: Source,
+    b: Rhs,
     c: SharedC,
     ldc: usize,
     rows: Range<usize>,
@@ -544,7 +449,7 @@ unsafe fn run_band(
     epilogue: Epilogue,
     buffers: &mut Buffers,
 ) {
-    let (k, b_cols) = (a.cols(), b.cols());
+    let k = a.cols();
     let (packed_a, packed_b) = buffers.split();
     for k0 in (0..k).step_by(KC) {
         let kc = KC.min(k - k0);
@@ -559,17 +464,8 @@ unsafe fn run_band(
         };
         for n0 in cols.clone().step_by(NC) {
             let nc = NC.min(cols.end - n0);
-            let b_block: &[f32] = match b {
-                Source::Pack(b) => {
-                    let block = &mut packed_b[..nc.div_ceil(NR) * kc * NR];
-                    b.pack_panels(k0, kc, n0, block);
-                    block
-                }
-                Source::Packed { data: all, .. } => {
-                    let start = k0 * b_cols.next_multiple_of(NR) + n0 / NR * kc * NR;
-                    &all[start..start + nc.div_ceil(NR) * kc * NR]
-                }
-            };
+            let b_block = &mut packed_b[..nc.div_ceil(NR) * kc * NR];
+            b.pack_panels(k0, kc, n0, b_block);
             for m0 in rows.clone().step_by(MC) {
                 let mc = MC.min(rows.end - m0);
                 if let Lhs::View(a) = a {
@@ -995,9 +891,9 @@ mod tests {
         if skip() {
             return;
         }
-        // A deep layer on a small image (bands of rows reading one shared packing of B) and a
-        // shallow one on a wide image (bands of columns each packing their own), both over
-        // the thread threshold, with a column count that is no multiple of NR.
+        // A deep layer on a small image (a band of rows per thread) and a shallow one on a
+        // wide image (bands of columns), both over the thread threshold, with a column count
+        // that is no multiple of NR.
         for (channels, height, width, filters) in [(300, 5, 7, 600), (16, 23, 97, 24)] {
             let g = ConvGeometry {
                 channels,
