@@ -1,5 +1,6 @@
 //! A small owned f32 tensor in NCHW layout, with shape checks and borrowed views.
 
+use kernels::aligned::AlignedVec;
 use std::fmt;
 
 /// A shape `[n, c, h, w]`: batch, channels, height, width.
@@ -22,11 +23,11 @@ pub fn shape_string(shape: Shape) -> String {
     format!("[{}, {}, {}, {}]", shape[0], shape[1], shape[2], shape[3])
 }
 
-/// Owned NCHW f32 data.
+/// Owned NCHW f32 data, starting on a cache line (see [`AlignedVec`]).
 #[derive(Clone, Default, PartialEq)]
 pub struct Tensor {
     shape: Shape,
-    data: Vec<f32>,
+    data: AlignedVec,
 }
 
 impl fmt::Debug for Tensor {
@@ -40,11 +41,12 @@ impl Tensor {
     pub fn zeros(shape: Shape) -> Self {
         Self {
             shape,
-            data: vec![0.0; shape.iter().product()],
+            data: AlignedVec::zeros(shape.iter().product()),
         }
     }
 
-    /// Wraps `data`, which must hold exactly `n * c * h * w` values.
+    /// A tensor of `data`, which must hold exactly `n * c * h * w` values (copied into
+    /// aligned storage).
     pub fn from_vec(shape: Shape, data: Vec<f32>) -> Result<Self, ShapeError> {
         if data.len() != shape.iter().product::<usize>() {
             return Err(ShapeError {
@@ -57,7 +59,10 @@ impl Tensor {
                 got: format!("{} values", data.len()),
             });
         }
-        Ok(Self { shape, data })
+        Ok(Self {
+            shape,
+            data: AlignedVec::from_slice(&data),
+        })
     }
 
     /// `[n, c, h, w]`.
@@ -102,7 +107,7 @@ impl Tensor {
 
     /// Consumes the tensor, returning its values.
     pub fn into_vec(self) -> Vec<f32> {
-        self.data
+        self.data.to_vec()
     }
 
     /// Image `i` of the batch as a `[c, h, w]` slice.

@@ -12,6 +12,7 @@
 #![warn(missing_docs)]
 
 pub mod activation;
+pub mod aligned;
 pub mod batch_norm;
 pub mod concat;
 pub mod conv;

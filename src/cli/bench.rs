@@ -13,6 +13,7 @@ use anchordist::tensor::{Shape, Tensor};
 use anchordist::train::optim::{Adam, AdamConfig};
 use anchordist::train::step::{train_step_timed, StepTimes};
 use anchordist::Threads;
+use kernels::aligned::AlignedVec;
 use kernels::gemm::{self, MatView};
 use kernels::im2col::ConvGeometry;
 use kernels::packed::{self, PackedMatrix};
@@ -312,10 +313,12 @@ fn median_times(seconds: f64, works: &mut [&mut dyn FnMut()]) -> Vec<Duration> {
         .collect()
 }
 
-fn pseudo_random(len: usize, seed: u32) -> Vec<f32> {
-    (0..len as u32)
+/// Deterministic values in [-1, 1], on a cache line as the engine's tensors are.
+fn pseudo_random(len: usize, seed: u32) -> AlignedVec {
+    let values: Vec<f32> = (0..len as u32)
         .map(|i| ((i.wrapping_mul(2_654_435_761) ^ seed) % 2001) as f32 / 1000.0 - 1.0)
-        .collect()
+        .collect();
+    AlignedVec::from_slice(&values)
 }
 
 fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
@@ -366,18 +369,21 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         let w = pseudo_random(m * k, 2);
         let col = pseudo_random(k * n, 3);
         let dy = pseudo_random(m * n, 4);
-        let (mut y_gemm, mut y_fwd, mut y_winograd) =
-            (vec![0.0; m * n], vec![0.0; m * n], vec![0.0; m * n]);
-        let (mut dx, mut dw) = (vec![0.0; x.len()], vec![0.0; w.len()]);
-        let mut fwd_workspace = vec![0.0; conv::workspace_len(g, 1, m)];
-        let mut bwd_workspace = vec![0.0; conv::backward_workspace_len(g, 1, m)];
+        let (mut y_gemm, mut y_fwd, mut y_winograd) = (
+            AlignedVec::zeros(m * n),
+            AlignedVec::zeros(m * n),
+            AlignedVec::zeros(m * n),
+        );
+        let (mut dx, mut dw) = (AlignedVec::zeros(x.len()), AlignedVec::zeros(w.len()));
+        let mut fwd_workspace = AlignedVec::zeros(conv::workspace_len(g, 1, m));
+        let mut bwd_workspace = AlignedVec::zeros(conv::backward_workspace_len(g, 1, m));
         let flops = gemm::flops(m, n, k);
         // Inference's product and forward: weights packed once where our kernel runs.
         let packed_w = packed::available().then(|| PackedMatrix::pack(MatView::dense(&w, m, k)));
         let winograd_u = winograd::applies(g)
             .then(|| winograd::TransformedWeights::new(&w, m, g.channels, g.height, g.width));
         let variant = winograd::Variant::for_image(g.height, g.width);
-        let mut winograd_workspace = vec![0.0; winograd::workspace_len(g, m, variant)];
+        let mut winograd_workspace = AlignedVec::zeros(winograd::workspace_len(g, m, variant));
         let mut gemm_alone = || match &packed_w {
             Some(pw) => {
                 let b = packed::Rhs::View(MatView::dense(&col, k, n));
@@ -496,7 +502,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         let (w, col, mut y) = (
             pseudo_random(m * k, 2),
             pseudo_random(k * n, 3),
-            vec![0.0; m * n],
+            AlignedVec::zeros(m * n),
         );
         let b = MatView::dense(&col, k, n);
         let rate = |t: Duration| gemm::flops(m, n, k) / t.as_secs_f64() / 1e9;

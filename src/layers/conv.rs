@@ -5,6 +5,7 @@
 use super::{expect_same, shape_error};
 use crate::rng::Rng;
 use crate::tensor::{Shape, ShapeError, Tensor};
+use kernels::aligned::AlignedVec;
 use kernels::conv;
 use kernels::direct;
 use kernels::im2col::ConvGeometry;
@@ -141,7 +142,7 @@ impl Conv {
         &self,
         x: &Tensor,
         y: &mut Tensor,
-        workspace: &mut Vec<f32>,
+        workspace: &mut AlignedVec,
         workspace_len: impl Fn(&ConvGeometry) -> usize,
     ) -> Result<ConvGeometry, ShapeError> {
         let g = self.shape_output(x, y)?;
@@ -161,7 +162,7 @@ impl Conv {
         bias: Option<&[f32]>,
         x: &Tensor,
         y: &mut Tensor,
-        workspace: &mut Vec<f32>,
+        workspace: &mut AlignedVec,
     ) -> Result<(), ShapeError> {
         let (n, filters) = (x.n(), self.filters);
         let g = self.prepare(x, y, workspace, |g| conv::workspace_len(g, n, filters))?;
@@ -217,7 +218,7 @@ impl Conv {
         leaky_slope: Option<f32>,
         x: &Tensor,
         y: &mut Tensor,
-        workspace: &mut Vec<f32>,
+        workspace: &mut AlignedVec,
     ) -> Result<(), ShapeError> {
         let (n, filters) = (x.n(), self.filters);
         let g = self.prepare(x, y, workspace, |g| direct::workspace_len(g, n, filters))?;
@@ -240,7 +241,7 @@ impl Conv {
         bias: Option<&[f32]>,
         x: &Tensor,
         y: &mut Tensor,
-        workspace: &mut Vec<f32>,
+        workspace: &mut AlignedVec,
     ) -> Result<(), ShapeError> {
         let filters = self.filters;
         let variant = transformed.variant();
@@ -268,7 +269,7 @@ impl Conv {
         par: Par,
         x: &Tensor,
         y: &mut Tensor,
-        workspace: &mut Vec<f32>,
+        workspace: &mut AlignedVec,
     ) -> Result<(), ShapeError> {
         self.forward_with(par, &self.weights, self.bias.as_deref(), x, y, workspace)
     }
@@ -281,7 +282,7 @@ impl Conv {
         x: &Tensor,
         dy: &Tensor,
         dx: Option<&mut Tensor>,
-        workspace: &mut Vec<f32>,
+        workspace: &mut AlignedVec,
     ) -> Result<(), ShapeError> {
         let g = self.geometry(x.shape())?;
         let what = format!("{} output gradient", self.describe());
@@ -326,7 +327,7 @@ mod tests {
         let x = Tensor::zeros([1, 4, 8, 8]);
         let mut y = Tensor::default();
         let e = conv
-            .forward(Par::Seq, &x, &mut y, &mut Vec::new())
+            .forward(Par::Seq, &x, &mut y, &mut AlignedVec::new())
             .unwrap_err()
             .to_string();
         assert!(
@@ -341,7 +342,7 @@ mod tests {
         let x = Tensor::zeros([2, 2, 5, 5]);
         let dy = Tensor::zeros([2, 4, 5, 4]);
         let e = conv
-            .backward(Par::Seq, &x, &dy, None, &mut Vec::new())
+            .backward(Par::Seq, &x, &dy, None, &mut AlignedVec::new())
             .unwrap_err()
             .to_string();
         assert!(

@@ -8,6 +8,7 @@
 
 use super::{expect_same, Activation, BatchNorm, Conv, Mode};
 use crate::tensor::{Shape, ShapeError, Tensor};
+use kernels::aligned::AlignedVec;
 use kernels::batch_norm::fold_into_conv;
 use kernels::direct;
 use kernels::gemm::MatView;
@@ -227,7 +228,7 @@ impl ConvBlock {
         mode: Mode,
         x: &Tensor,
         y: &mut Tensor,
-        workspace: &mut Vec<f32>,
+        workspace: &mut AlignedVec,
     ) -> Result<(), ShapeError> {
         let path = self.inference_path(x.shape());
         match (&mut self.batch_norm, mode) {
@@ -284,7 +285,7 @@ impl ConvBlock {
         y: &Tensor,
         dy: &Tensor,
         dx: Option<&mut Tensor>,
-        workspace: &mut Vec<f32>,
+        workspace: &mut AlignedVec,
     ) -> Result<(), ShapeError> {
         expect_same(
             &format!("{} output gradient", self.describe()),
@@ -325,7 +326,7 @@ fn train_convolution(
     par: Par,
     x: &Tensor,
     y: &mut Tensor,
-    workspace: &mut Vec<f32>,
+    workspace: &mut AlignedVec,
 ) -> Result<(), ShapeError> {
     let [n, _, h, w] = x.shape();
     match path {
@@ -381,7 +382,7 @@ mod tests {
         // 5 x 6 tiles: enough for the Winograd path.
         let x = random([2, channels, 9, 11], &mut rng);
         assert_eq!(block.inference_path(x.shape()), path);
-        let mut ws = Vec::new();
+        let mut ws = AlignedVec::new();
         let (mut z, mut want, mut got) = (Tensor::default(), Tensor::default(), Tensor::default());
         conv.forward(Par::Seq, &x, &mut z, &mut ws).unwrap();
         match &mut bn {
@@ -473,7 +474,7 @@ mod tests {
         let step = |fast: bool, x: &Tensor| {
             let mut block = block.clone();
             block.allow_fast_paths(fast);
-            let (mut y, mut ws) = (Tensor::default(), Vec::new());
+            let (mut y, mut ws) = (Tensor::default(), AlignedVec::new());
             block
                 .forward(Par::rayon(2), Mode::Train, x, &mut y, &mut ws)
                 .unwrap();
@@ -519,7 +520,7 @@ mod tests {
         let mut rng = Rng::new(3);
         let channels = WINOGRAD_CHANNELS;
         let conv = Conv::new(channels, 40, 3, 1, 1, true, 1.0, &mut rng);
-        let mut ws = Vec::new();
+        let mut ws = AlignedVec::new();
         for (h, w) in [(4, 13), (32, 32)] {
             let x = random([1, channels, h, w], &mut rng);
             let outputs: Vec<Tensor> = [false, true]
@@ -556,7 +557,7 @@ mod tests {
         let channels = WINOGRAD_CHANNELS;
         let conv = Conv::new(channels, 5, 3, 1, 1, true, 1.0, &mut rng);
         let mut block = ConvBlock::new(conv.clone(), None, Activation::Linear);
-        let mut ws = Vec::new();
+        let mut ws = AlignedVec::new();
         for (h, w) in [(4, 13), (32, 32), (4, 13)] {
             let x = random([1, channels, h, w], &mut rng);
             assert_eq!(block.inference_path(x.shape()), InferencePath::Winograd);

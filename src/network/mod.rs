@@ -17,6 +17,7 @@ use crate::layers::{
 use crate::rng::Rng;
 use crate::tensor::{shape_string, Shape, ShapeError, Tensor};
 use crate::Threads;
+use kernels::aligned::AlignedVec;
 use kernels::im2col::ConvGeometry;
 
 /// A layer of a built network.
@@ -74,7 +75,7 @@ pub struct Network {
     /// The input of the last training forward, which the first layer's backward needs.
     train_input: Tensor,
     /// im2col buffer shared by every convolution.
-    workspace: Vec<f32>,
+    workspace: AlignedVec,
     /// Mode and input shape of the last forward.
     last_forward: Option<(Mode, Shape)>,
     /// The input shape whose layer shapes were last checked.
@@ -191,7 +192,7 @@ impl Network {
             outputs: vec![Tensor::default(); n],
             output_grads: vec![Tensor::default(); n],
             train_input: Tensor::default(),
-            workspace: Vec::new(),
+            workspace: AlignedVec::new(),
             last_forward: None,
             checked_input: None,
         })
