@@ -6,15 +6,15 @@
 //! [`crate::gemm::gemm`] stays faer's product, which measured faster for the weight gradient,
 //! whose B is a transposed column matrix.
 //!
-//! The blocking is the usual one (Goto / BLIS): for every block of [`KC`] steps of the inner
-//! dimension and `NC` columns, B is copied into panels of [`NR`] columns (`[panel][k][NR]`,
-//! zero-padded) that stay in L2, A into panels of [`MR`] rows (`[panel][k][MR]`), and an
-//! `MR x NR` micro-kernel keeps its tile of C in 24 vector registers for the whole block. A
-//! [`PackedMatrix`] holds A in exactly that layout, block after block, so inference reads
-//! its weights as one sequential stream and never copies them. Threads take bands of C:
-//! bands of columns when C is wider than tall, a few per thread and each to the first free
-//! thread, or else one band of rows per thread; every band packs the part of B it reads
-//! itself. Each value of C is summed in the same order whatever the thread count or band, so
+//! The blocking is the usual one (Goto / BLIS): for every block of `NC` columns and, within
+//! it, of [`KC`] steps of the inner dimension, B is copied into panels of [`NR`] columns
+//! (`[panel][k][NR]`, zero-padded) that stay in L2, A into panels of [`MR`] rows
+//! (`[panel][k][MR]`), and an `MR x NR` micro-kernel keeps its tile of C in 24 vector
+//! registers for the whole block. A [`PackedMatrix`] holds A in exactly that layout, block
+//! after block, so inference reads its weights as one sequential stream and never copies
+//! them. Threads take bands of C: one band of rows per thread where each has at least
+//! `ROW_BAND_MIN_ROWS` rows or C is taller than wide, else bands of columns, a few per
+//! thread and each to the first free thread; every band packs the part of B it reads itself. Each value of C is summed in the same order whatever the thread count or band, so
 //! results do not depend on the thread count.
 
 use crate::gemm::{band_count, MatView, SharedC, PARALLEL_FLOPS};
@@ -31,8 +31,15 @@ pub const NR: usize = 32;
 /// Steps of the inner dimension per block: a B panel (`KC x NR`, 16 KiB) stays in L1 with an
 /// A panel while the block's A panels pass it.
 pub const KC: usize = 128;
-/// Columns per packed block of B: `KC x NC` floats (1 MiB) stay in L2.
-const NC: usize = 2048;
+/// Columns per packed block of B, a multiple of [`NR`]: `KC x NC` floats (256 KiB) stay in L2
+/// with the block's `rows x NC` of C, which takes all of the inner dimension before the next
+/// block. Against 2048 columns, 256 x 1152 x 1920 on one thread 129 -> 136 GFLOP/s.
+const NC: usize = 512;
+/// Rows per thread at least for C to be split into bands of rows even where it is wider than
+/// tall: 256 x 1152 x 1920 and 256 x 512 x 480 on two threads 2-3% faster in two bands of rows
+/// than in bands of columns (each of which reads all of A), 128 x 576 x 7680 and 128 x 256 x
+/// 1920 15-20% slower.
+const ROW_BAND_MIN_ROWS: usize = 128;
 /// Rows per packed block of A when A is packed on the fly, a multiple of [`MR`]: `MC x KC`
 /// floats (132 KiB).
 const MC: usize = 264;
@@ -406,7 +413,7 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
         band(0..m, 0..n);
         return;
     }
-    if n >= m {
+    if n >= m && m < threads * ROW_BAND_MIN_ROWS {
         let width = n
             .div_ceil(band_count(threads, flops, BAND_FLOPS))
             .next_multiple_of(NR);
@@ -451,19 +458,19 @@ unsafe fn run_band(
 ) {
     let k = a.cols();
     let (packed_a, packed_b) = buffers.split();
-    for k0 in (0..k).step_by(KC) {
-        let kc = KC.min(k - k0);
-        let store = TileStore {
-            accumulate: epilogue.accumulate || k0 > 0,
-            add_bias: k0 == 0 && epilogue.bias.is_some(),
-            leaky_slope: if k0 + kc == k {
-                epilogue.leaky_slope
-            } else {
-                None
-            },
-        };
-        for n0 in cols.clone().step_by(NC) {
-            let nc = NC.min(cols.end - n0);
+    for n0 in cols.clone().step_by(NC) {
+        let nc = NC.min(cols.end - n0);
+        for k0 in (0..k).step_by(KC) {
+            let kc = KC.min(k - k0);
+            let store = TileStore {
+                accumulate: epilogue.accumulate || k0 > 0,
+                add_bias: k0 == 0 && epilogue.bias.is_some(),
+                leaky_slope: if k0 + kc == k {
+                    epilogue.leaky_slope
+                } else {
+                    None
+                },
+            };
             let b_block = &mut packed_b[..nc.div_ceil(NR) * kc * NR];
             b.pack_panels(k0, kc, n0, b_block);
             for m0 in rows.clone().step_by(MC) {
@@ -852,8 +859,11 @@ mod tests {
             (3, NC + NR + 5, 2 * KC + 7),
             (MC * 2 + 1, 2 * NC + 1, 5),
             (1, 1, KC * 3),
-            // Taller than wide and large enough for threads: bands of rows sharing one B.
+            // Taller than wide and large enough for threads: a band of rows per thread.
             (2 * MC + MR + 3, 2 * NR + 5, 2 * KC + 7),
+            // Wider than tall with enough rows for bands of rows on two threads (not on three),
+            // and more than NC columns.
+            (2 * ROW_BAND_MIN_ROWS + MR + 1, NC + 2 * NR + 3, KC + 5),
         ] {
             check(m, n, k, false, false, false, true, true, 5);
             check(m, n, k, true, true, true, false, false, 6);
@@ -865,8 +875,9 @@ mod tests {
         if skip() {
             return;
         }
-        // Wider than tall (bands of columns) and taller than wide (bands of rows).
-        for (m, n, k) in [(200, 300, 600), (600, 70, 300)] {
+        // Wider than tall (bands of columns; of rows on two threads for the third) and taller
+        // than wide (bands of rows).
+        for (m, n, k) in [(200, 300, 600), (600, 70, 300), (300, 700, 200)] {
             let a = random(m * k, 1);
             let b = random(k * n, 2);
             let mut outputs = Vec::new();
