@@ -14,8 +14,9 @@
 //! after block, so inference reads its weights as one sequential stream and never copies
 //! them. Threads take bands of C: one band of rows per thread where each has at least
 //! `ROW_BAND_MIN_ROWS` rows or C is taller than wide, else bands of columns, a few per
-//! thread and each to the first free thread; every band packs the part of B it reads itself. Each value of C is summed in the same order whatever the thread count or band, so
-//! results do not depend on the thread count.
+//! thread and each to the first free thread; every band packs the part of B it reads itself.
+//! Each value of C is summed in the same order whatever the thread count or band, so results
+//! do not depend on the thread count.
 
 use crate::gemm::{band_count, MatView, SharedC, PARALLEL_FLOPS};
 use crate::im2col::ConvGeometry;
@@ -33,12 +34,13 @@ pub const NR: usize = 32;
 pub const KC: usize = 128;
 /// Columns per packed block of B, a multiple of [`NR`]: `KC x NC` floats (256 KiB) stay in L2
 /// with the block's `rows x NC` of C, which takes all of the inner dimension before the next
-/// block. Against 2048 columns, 256 x 1152 x 1920 on one thread 129 -> 136 GFLOP/s.
+/// block. Against 2048 columns, 256 x 1152 x 1920 on one thread 115 -> 131 GFLOP/s
+/// (interleaved runs of both builds).
 const NC: usize = 512;
 /// Rows per thread at least for C to be split into bands of rows even where it is wider than
 /// tall: 256 x 1152 x 1920 and 256 x 512 x 480 on two threads 2-3% faster in two bands of rows
-/// than in bands of columns (each of which reads all of A), 128 x 576 x 7680 and 128 x 256 x
-/// 1920 15-20% slower.
+/// than in bands of columns, each of which reads all of A (interleaved in one process; within
+/// the noise between two builds), 128 x 576 x 7680 and 128 x 256 x 1920 15-20% slower.
 const ROW_BAND_MIN_ROWS: usize = 128;
 /// Rows per packed block of A when A is packed on the fly, a multiple of [`MR`]: `MC x KC`
 /// floats (132 KiB).
@@ -861,7 +863,7 @@ mod tests {
             (1, 1, KC * 3),
             // Taller than wide and large enough for threads: a band of rows per thread.
             (2 * MC + MR + 3, 2 * NR + 5, 2 * KC + 7),
-            // Wider than tall with enough rows for bands of rows on two threads (not on three),
+            // Wider than tall with enough rows for a band of rows per thread on two threads,
             // and more than NC columns.
             (2 * ROW_BAND_MIN_ROWS + MR + 1, NC + 2 * NR + 3, KC + 5),
         ] {
