@@ -2,8 +2,9 @@
 //! read and write. The allocator places a large `Vec<f32>` 16 bytes past a page, so that each
 //! 32-float row of a tile of C spans three cache lines instead of two, and two threads' bands
 //! of columns share a line at their border: the packed GEMM at 256 x 1152 x 1920 ran 5-10%
-//! faster on aligned operands (interleaved, same run), and inference with its tensors and
-//! workspace aligned 2%, 1% and 6% faster at 416x128, 640x192 and 1280x384.
+//! faster on aligned operands (interleaved, same run), and inference at 1280x384 6% faster
+//! with its tensors and workspace aligned (0.940 and 0.941 in two runs; at 416x128 and
+//! 640x192 within the noise).
 
 use std::fmt;
 use std::ops::{Deref, DerefMut};
