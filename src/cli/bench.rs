@@ -356,13 +356,11 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
             "faer's GEMM and im2col: this CPU has no AVX-512F for our kernel"
         }
     );
-    println!();
-    println!(
-        "| layer | conv | M | K | N | GEMM GFLOP/s | % peak | fwd GFLOP/s | fwd / GEMM | Winograd fwd / fwd | Winograd error | bwd GFLOP/s | % peak |"
-    );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let par = threads.par();
     let mut totals = [0.0f64; 3];
+    // Each row: its first columns, then GEMM, fwd and bwd GFLOP/s and its last columns, printed
+    // once the peak after the table is known.
+    let mut rows: Vec<(String, f64, String, f64)> = Vec::new();
     for (name, g, filters) in &layers {
         let (m, k, n) = (*filters, g.col_rows(), g.col_cols());
         let x = pseudo_random(g.input_len(), 1);
@@ -460,19 +458,30 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         totals[1] += t_fwd.as_secs_f64();
         totals[2] += t_bwd.as_secs_f64();
         let rate = |t: Duration, f: f64| f / t.as_secs_f64() / 1e9;
-        println!(
-            "| {name} | {0}x{0}/{1} {2}->{m} @{3}x{4} | {m} | {k} | {n} | {5:.0} | {6:.0}% | {7:.0} | {8:.2} | {winograd_columns} | {9:.0} | {10:.0}% |",
-            g.kernel,
-            g.stride,
-            g.channels,
-            g.width,
-            g.height,
-            rate(t_gemm, flops),
-            100.0 * rate(t_gemm, flops) / peak,
+        let head = format!(
+            "| {name} | {0}x{0}/{1} {2}->{m} @{3}x{4} | {m} | {k} | {n}",
+            g.kernel, g.stride, g.channels, g.width, g.height,
+        );
+        let fwd = format!(
+            "{:.0} | {:.2} | {winograd_columns}",
             rate(t_fwd, flops),
-            t_fwd.as_secs_f64() / t_gemm.as_secs_f64(),
-            rate(t_bwd, 2.0 * flops),
-            100.0 * rate(t_bwd, 2.0 * flops) / peak,
+            t_fwd.as_secs_f64() / t_gemm.as_secs_f64()
+        );
+        rows.push((head, rate(t_gemm, flops), fwd, rate(t_bwd, 2.0 * flops)));
+    }
+    let (_, peak_after) = kernels::peak::fma_peak_gflops(threads.count());
+    let reference = peak.max(peak_after);
+    println!("fp32 FMA peak measured again after the table: {peak_after:.0} GFLOP/s; % peak is of the larger of the two, {reference:.0}");
+    println!();
+    println!(
+        "| layer | conv | M | K | N | GEMM GFLOP/s | % peak | fwd GFLOP/s | fwd / GEMM | Winograd fwd / fwd | Winograd error | bwd GFLOP/s | % peak |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for (head, gemm_rate, fwd, bwd_rate) in &rows {
+        println!(
+            "{head} | {gemm_rate:.0} | {:.0}% | {fwd} | {bwd_rate:.0} | {:.0}% |",
+            100.0 * gemm_rate / reference,
+            100.0 * bwd_rate / reference,
         );
     }
     println!();
@@ -483,15 +492,11 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         totals[1] / totals[0],
         totals[2] * 1e3
     );
-    let (_, peak_after) = kernels::peak::fma_peak_gflops(threads.count());
-    println!("fp32 FMA peak measured again after the table: {peak_after:.0} GFLOP/s");
     // The same network at 640x192 (the kit's other GEMM table): bigger N at the deep layers.
     let wide = [1, 3, 192, 640];
     println!();
     println!("GEMM alone at the 640x192 network's distinct im2col shapes (M >= 256, K >= 1152 are the large ones): faer's (training's) and ours with the weights packed once (inference's):");
-    println!();
-    println!("| layer | M | K | N | faer GFLOP/s | % peak | ours, packed weights | % peak | ours / faer |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    let mut wide_rows: Vec<(String, f64, Option<f64>)> = Vec::new();
     let mut seen: Vec<(usize, usize, usize)> = Vec::new();
     for (i, g, m) in net.conv_geometries(wide)? {
         let (k, n) = (g.col_rows(), g.col_cols());
@@ -517,15 +522,23 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         };
         let times =
             threads.install(|| median_times(args.seconds, &mut [&mut faer_gemm, &mut our_gemm]));
-        let faer = rate(times[0]);
         let ours = packed_w.is_some().then(|| rate(times[1]));
+        wide_rows.push((format!("| L{i} | {m} | {k} | {n}"), rate(times[0]), ours));
+    }
+    let (_, wide_after) = kernels::peak::fma_peak_gflops(threads.count());
+    let reference = peak_after.max(wide_after);
+    println!("fp32 FMA peak before this table {peak_after:.0} GFLOP/s, after it {wide_after:.0}; % peak is of the larger");
+    println!();
+    println!("| layer | M | K | N | faer GFLOP/s | % peak | ours, packed weights | % peak | ours / faer |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for (head, faer, ours) in &wide_rows {
         let ours = match ours {
-            Some(r) => format!("{r:.0} | {:.0}% | {:.2}", 100.0 * r / peak, r / faer),
+            Some(r) => format!("{r:.0} | {:.0}% | {:.2}", 100.0 * r / reference, r / faer),
             None => "- | - | -".to_string(),
         };
         println!(
-            "| L{i} | {m} | {k} | {n} | {faer:.0} | {:.0}% | {ours} |",
-            100.0 * faer / peak
+            "{head} | {faer:.0} | {:.0}% | {ours} |",
+            100.0 * faer / reference
         );
     }
     Ok(())
