@@ -23,6 +23,19 @@ pub fn shape_string(shape: Shape) -> String {
     format!("[{}, {}, {}, {}]", shape[0], shape[1], shape[2], shape[3])
 }
 
+/// Fails with a [`ShapeError`] naming `what` unless `len` values fill `shape`.
+fn check_length(what: &str, shape: Shape, len: usize) -> Result<(), ShapeError> {
+    let want = shape.iter().product::<usize>();
+    if len == want {
+        return Ok(());
+    }
+    Err(ShapeError {
+        what: what.into(),
+        expected: format!("{want} values for {}", shape_string(shape)),
+        got: format!("{len} values"),
+    })
+}
+
 /// Owned NCHW f32 data, starting on a cache line (see [`AlignedVec`]).
 #[derive(Clone, Default, PartialEq)]
 pub struct Tensor {
@@ -46,23 +59,16 @@ impl Tensor {
     }
 
     /// A tensor of `data`, which must hold exactly `n * c * h * w` values (copied into
-    /// aligned storage).
+    /// aligned storage; [`Tensor::from_aligned`] takes such storage as it is).
     pub fn from_vec(shape: Shape, data: Vec<f32>) -> Result<Self, ShapeError> {
-        if data.len() != shape.iter().product::<usize>() {
-            return Err(ShapeError {
-                what: "Tensor::from_vec".into(),
-                expected: format!(
-                    "{} values for {}",
-                    shape.iter().product::<usize>(),
-                    shape_string(shape)
-                ),
-                got: format!("{} values", data.len()),
-            });
-        }
-        Ok(Self {
-            shape,
-            data: AlignedVec::from_slice(&data),
-        })
+        check_length("Tensor::from_vec", shape, data.len())?;
+        Self::from_aligned(shape, AlignedVec::from_slice(&data))
+    }
+
+    /// A tensor of `data`, which must hold exactly `n * c * h * w` values.
+    pub fn from_aligned(shape: Shape, data: AlignedVec) -> Result<Self, ShapeError> {
+        check_length("Tensor::from_aligned", shape, data.len())?;
+        Ok(Self { shape, data })
     }
 
     /// `[n, c, h, w]`.
@@ -172,6 +178,10 @@ mod tests {
         assert!(Tensor::from_vec([1, 2, 2, 2], vec![0.0; 8]).is_ok());
         let e = Tensor::from_vec([1, 2, 2, 2], vec![0.0; 7]).unwrap_err();
         assert!(e.to_string().contains("[1, 2, 2, 2]"), "{e}");
+        let e = Tensor::from_aligned([1, 2, 2, 2], AlignedVec::zeros(9)).unwrap_err();
+        assert!(e.to_string().contains("from_aligned") && e.to_string().contains("9 values"));
+        let t = Tensor::from_aligned([1, 1, 2, 2], AlignedVec::from_slice(&[1.0, 2.0, 3.0, 4.0]));
+        assert_eq!(t.unwrap().data(), &[1.0, 2.0, 3.0, 4.0]);
     }
 
     #[test]

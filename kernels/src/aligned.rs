@@ -48,12 +48,17 @@ impl AlignedVec {
     /// is large enough.
     pub fn resize(&mut self, len: usize, value: f32) {
         let old = self.len;
-        self.lines
-            .resize(len.div_ceil(LINE_FLOATS), Line::default());
-        self.len = len;
+        self.set_len(len);
         if len > old {
             self[old..].fill(value);
         }
+    }
+
+    /// Sets the length to `len`; values past the old length are initialised but unspecified.
+    fn set_len(&mut self, len: usize) {
+        self.lines
+            .resize(len.div_ceil(LINE_FLOATS), Line::default());
+        self.len = len;
     }
 
     /// Sets the length to zero, keeping the allocation.
@@ -64,7 +69,7 @@ impl AlignedVec {
     /// Appends `values`.
     pub fn extend_from_slice(&mut self, values: &[f32]) {
         let old = self.len;
-        self.resize(old + values.len(), 0.0);
+        self.set_len(old + values.len());
         self[old..].copy_from_slice(values);
     }
 

@@ -5,6 +5,7 @@
 //! is drawn on the producer thread, in order, before any decoding starts; the decode threads only
 //! carry out those choices. A seed therefore fixes every batch, whatever the thread count.
 
+use kernels::aligned::AlignedVec;
 use std::collections::HashMap;
 use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::{Arc, Mutex};
@@ -361,7 +362,7 @@ fn make_batch(
         Some(pool) => pool.install(|| plan.samples.into_par_iter().map(one).collect()),
         None => plan.samples.into_iter().map(one).collect(),
     };
-    let mut data = Vec::new();
+    let mut data = AlignedVec::new();
     let mut targets = Vec::new();
     for (id, r) in results {
         let mut b = bad.lock().unwrap_or_else(|p| p.into_inner());
@@ -379,7 +380,7 @@ fn make_batch(
         size.height() as usize,
         size.width() as usize,
     ];
-    let images = Tensor::from_vec(shape, data).expect("each sample holds 3 * h * w values");
+    let images = Tensor::from_aligned(shape, data).expect("each sample holds 3 * h * w values");
     Ok(Some(Batch {
         images,
         targets,
