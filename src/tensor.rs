@@ -62,7 +62,8 @@ impl Tensor {
     /// aligned storage; [`Tensor::from_aligned`] takes such storage as it is).
     pub fn from_vec(shape: Shape, data: Vec<f32>) -> Result<Self, ShapeError> {
         check_length("Tensor::from_vec", shape, data.len())?;
-        Self::from_aligned(shape, AlignedVec::from_slice(&data))
+        let data = AlignedVec::from_slice(&data);
+        Ok(Self { shape, data })
     }
 
     /// A tensor of `data`, which must hold exactly `n * c * h * w` values.

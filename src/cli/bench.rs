@@ -315,10 +315,11 @@ fn median_times(seconds: f64, works: &mut [&mut dyn FnMut()]) -> Vec<Duration> {
 
 /// Deterministic values in [-1, 1], on a cache line as the engine's tensors are.
 fn pseudo_random(len: usize, seed: u32) -> AlignedVec {
-    let values: Vec<f32> = (0..len as u32)
-        .map(|i| ((i.wrapping_mul(2_654_435_761) ^ seed) % 2001) as f32 / 1000.0 - 1.0)
-        .collect();
-    AlignedVec::from_slice(&values)
+    let mut values = AlignedVec::zeros(len);
+    for (i, v) in (0u32..).zip(values.iter_mut()) {
+        *v = ((i.wrapping_mul(2_654_435_761) ^ seed) % 2001) as f32 / 1000.0 - 1.0;
+    }
+    values
 }
 
 fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
