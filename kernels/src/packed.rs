@@ -10,7 +10,9 @@
 //! it, of [`KC`] steps of the inner dimension, B is copied into panels of [`NR`] columns
 //! (`[panel][k][NR]`, zero-padded) that stay in L2, A into panels of [`MR`] rows
 //! (`[panel][k][MR]`), and an `MR x NR` micro-kernel keeps its tile of C in 24 vector
-//! registers for the whole block. A [`PackedMatrix`] holds A in exactly that layout, block
+//! registers for the whole block. The last panel of C takes a 16-column micro-kernel where it
+//! has at most 16 + `TAIL_COLS` columns, and its last few columns a kernel with rows in the
+//! vectors (`PanelSplit`). A [`PackedMatrix`] holds A in exactly that layout, block
 //! after block, so inference reads its weights as one sequential stream and never copies
 //! them. Threads take bands of C: one band of rows per thread where each has at least
 //! `ROW_BAND_MIN_ROWS` rows or C is taller than wide, else bands of columns, a few per
@@ -104,11 +106,11 @@ impl PackedMatrix {
         self.cols
     }
 
-    /// The `kc x MR` panel of rows `row0..row0 + MR` (`row0` a multiple of [`MR`]) in the
-    /// block of columns starting at `k0` (a multiple of [`KC`]).
-    fn panel(&self, row0: usize, k0: usize, kc: usize) -> &[f32] {
+    /// The `count` consecutive `kc x MR` panels from rows `row0` on (`row0` a multiple of
+    /// [`MR`]) in the block of columns starting at `k0` (a multiple of [`KC`]).
+    fn panels(&self, row0: usize, k0: usize, kc: usize, count: usize) -> &[f32] {
         let start = k0 * self.rows.next_multiple_of(MR) + row0 * kc;
-        &self.data[start..start + kc * MR]
+        &self.data[start..start + count * kc * MR]
     }
 }
 
@@ -360,7 +362,7 @@ impl Lhs<'_> {
 }
 
 /// `C (m x n, row-major, leading dimension ldc) = A B` with `epilogue`. Panics unless this
-/// CPU is [`available`] and the shapes agree.
+/// CPU is [`available`], the shapes agree and `ldc` is under `2^31 / MR`.
 pub fn gemm(par: Par, a: MatView, b: MatView, c: &mut [f32], ldc: usize, epilogue: Epilogue) {
     product(par, Lhs::View(a), Rhs::View(b), c, ldc, epilogue);
 }
@@ -388,6 +390,11 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
     if let Some(bias) = epilogue.bias {
         assert!(bias.len() >= m, "{} bias values for {m} rows", bias.len());
     }
+    // The tail kernel addresses its rows of C by 32-bit offsets.
+    assert!(
+        ldc <= i32::MAX as usize / MR,
+        "a leading dimension of {ldc}"
+    );
     if k == 0 {
         for (i, row) in c.chunks_mut(ldc).take(m).enumerate() {
             for v in &mut row[..n] {
@@ -459,7 +466,7 @@ unsafe fn run_band(
     buffers: &mut Buffers,
 ) {
     let k = a.cols();
-    let (packed_a, packed_b) = buffers.split();
+    let (packed_a, packed_b, tail_sums) = buffers.split(rows.len().div_ceil(MR));
     for n0 in cols.clone().step_by(NC) {
         let nc = NC.min(cols.end - n0);
         for k0 in (0..k).step_by(KC) {
@@ -485,30 +492,99 @@ unsafe fn run_band(
                         pack_a_panel(a, m0 + r * MR, k0, kc, out);
                     }
                 }
+                let panels = mc.div_ceil(MR);
+                // The A panels from `r` on, in this block.
+                let a_panels = |r: usize| match a {
+                    Lhs::View(_) => &packed_a[r * kc * MR..panels * kc * MR],
+                    Lhs::Packed(p) => p.panels(m0 + r * MR, k0, kc, panels - r),
+                };
                 // Each B panel stays in L1 while the A panels of the block pass it.
                 for q in 0..nc.div_ceil(NR) {
                     let col0 = n0 + q * NR;
                     let b_panel = &b_block[q * kc * NR..(q + 1) * kc * NR];
-                    for r in 0..mc.div_ceil(MR) {
+                    let split = PanelSplit::of(NR.min(cols.end - col0));
+                    for r in (0..panels).filter(|_| split.vectors > 0) {
                         let row0 = m0 + r * MR;
-                        let a_panel = match a {
-                            Lhs::View(_) => &packed_a[r * kc * MR..(r + 1) * kc * MR],
-                            Lhs::Packed(p) => p.panel(row0, k0, kc),
-                        };
                         let tile = Tile {
                             rows: MR.min(rows.end - row0),
-                            cols: NR.min(cols.end - col0),
+                            cols: split.vector_cols,
                             ldc,
                         };
                         let bias = epilogue.bias.map(|b| &b[row0..row0 + tile.rows]);
                         // SAFETY: the tile lies inside the band (rows and columns clipped).
                         let c_tile = unsafe { c.0.add(row0 * ldc + col0) };
+                        let a_panel = &a_panels(r)[..kc * MR];
                         // SAFETY: run only where `available` (asserted in `product`); the panels
                         // hold kc x MR and kc x NR values; the tile is ours to write.
-                        unsafe { kernel(kc, a_panel, b_panel, c_tile, tile, bias, store) };
+                        unsafe {
+                            if split.vectors == 2 {
+                                kernel::<2>(kc, a_panel, b_panel, c_tile, tile, bias, store)
+                            } else {
+                                kernel::<1>(kc, a_panel, b_panel, c_tile, tile, bias, store)
+                            }
+                        }
+                    }
+                    if split.tail_cols == 0 {
+                        continue;
+                    }
+                    let tail_col0 = col0 + split.vector_cols;
+                    for r in (0..panels).step_by(TAIL_PANELS) {
+                        let row0 = m0 + r * MR;
+                        let count = TAIL_PANELS.min(panels - r);
+                        let slot = (row0 - rows.start) / MR * TAIL_COLS * LINE;
+                        let tail = TailTile {
+                            rows: (count * MR).min(rows.end - row0),
+                            cols: split.tail_cols,
+                            ldc,
+                            first_block: k0 == 0,
+                            last_block: k0 + kc == k,
+                        };
+                        // SAFETY: as above; the tile's rows and tail columns lie in the band.
+                        unsafe {
+                            tail_kernel(
+                                kc,
+                                a_panels(r),
+                                count,
+                                &b_panel[split.vector_cols..],
+                                &mut tail_sums[slot..slot + count * TAIL_COLS * LINE],
+                                c.0.add(row0 * ldc + tail_col0),
+                                tail,
+                                epilogue.bias.map(|b| &b[row0..]),
+                                epilogue,
+                            )
+                        }
                     }
                 }
             }
+        }
+    }
+}
+
+/// How the columns of one B panel are computed: the first `vector_cols` by the micro-kernel
+/// in `vectors` (0, 1 or 2) vectors a row, and the next `tail_cols` (at most [`TAIL_COLS`]) by
+/// [`tail_kernel`], with rows in the vectors. A panel's last columns cost a whole vector a row
+/// in the micro-kernel however few they are: the deep layers at 416x128 have 52 columns, 32 +
+/// 20, which took 64 lanes, and take 48 and the tail as 32 + 16 + 4: 1024 x 9216 x 52, 1024
+/// x 4608 x 52 and 512 x 1024 x 52 9-11% faster on one thread, 6-10% on two; 512 x 2304 x
+/// 208 (32 x 6 + 16) 7% (interleaved in one process).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct PanelSplit {
+    vectors: usize,
+    vector_cols: usize,
+    tail_cols: usize,
+}
+
+impl PanelSplit {
+    fn of(cols: usize) -> Self {
+        let (vectors, vector_cols) = match cols {
+            0..=TAIL_COLS => (0, 0),
+            c if c <= 16 + TAIL_COLS => (1, c.min(16)),
+            c => (2, c),
+        };
+        Self {
+            vectors,
+            vector_cols,
+            tail_cols: cols - vector_cols,
         }
     }
 }
@@ -529,14 +605,16 @@ struct TileStore {
     leaky_slope: Option<f32>,
 }
 
-/// `C tile (op)= A panel x B panel` over `kc` steps.
+/// `C tile (op)= A panel x B panel` over `kc` steps, on the panel's first `VECTORS` (1 or 2)
+/// vectors of 16 columns.
 ///
 /// # Safety
-/// The CPU has AVX-512F; `c` points at a tile of `tile.rows x tile.cols` values with leading
-/// dimension `tile.ldc` that nobody else touches; `a` and `b` hold `kc x MR` and `kc x NR`.
+/// The CPU has AVX-512F; `c` points at a tile of `tile.rows x tile.cols` values
+/// (`tile.cols <= 16 VECTORS`) with leading dimension `tile.ldc` that nobody else touches;
+/// `a` and `b` hold `kc x MR` and `kc x NR`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn kernel(
+unsafe fn kernel<const VECTORS: usize>(
     kc: usize,
     a: &[f32],
     b: &[f32],
@@ -548,9 +626,16 @@ unsafe fn kernel(
     use std::arch::x86_64::*;
     debug_assert!(a.len() >= kc * MR && b.len() >= kc * NR);
     let (a, b) = (a.as_ptr(), b.as_ptr());
+    debug_assert!(tile.cols <= 16 * VECTORS);
     let mut acc = [_mm512_setzero_ps(); 2 * MR];
     // SAFETY: the panels hold kc >= 1 steps (a block is never empty); `acc` holds 2 MR vectors.
-    unsafe { accumulate(kc, a, b, acc.as_mut_ptr()) };
+    unsafe {
+        if VECTORS == 2 {
+            accumulate(kc, a, b, acc.as_mut_ptr())
+        } else {
+            accumulate_half(kc, a, b, acc.as_mut_ptr())
+        }
+    }
     let lanes = |n: usize| -> __mmask16 { ((1u32 << n.min(16)) - 1) as __mmask16 };
     let (mask0, mask1) = (lanes(tile.cols), lanes(tile.cols.saturating_sub(16)));
     // The constant bound keeps `acc` in registers; rows past the tile are skipped.
@@ -564,7 +649,9 @@ unsafe fn kernel(
             let (mut v0, mut v1) = (acc[2 * i], acc[2 * i + 1]);
             if store.accumulate {
                 v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(mask0, row));
-                v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(mask1, row.add(16)));
+                if VECTORS == 2 {
+                    v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(mask1, row.add(16)));
+                }
             }
             if let (true, Some(bias)) = (store.add_bias, bias) {
                 let bv = _mm512_set1_ps(bias[i]);
@@ -578,7 +665,9 @@ unsafe fn kernel(
                 v1 = _mm512_max_ps(v1, _mm512_mul_ps(v1, s));
             }
             _mm512_mask_storeu_ps(row, mask0, v0);
-            _mm512_mask_storeu_ps(row.add(16), mask1, v1);
+            if VECTORS == 2 {
+                _mm512_mask_storeu_ps(row.add(16), mask1, v1);
+            }
         }
     }
 }
@@ -693,8 +782,215 @@ unsafe fn accumulate(kc: usize, a: *const f32, b: *const f32, acc: *mut std::arc
     }
 }
 
+/// [`accumulate`] on the first 16 columns of the B panel into `acc[2 i]`: 12 FMAs a step, each
+/// with its broadcast of A from memory, since each feeds one FMA. A panel's last 5-20 columns
+/// took two vectors a row before, at about the same time a step.
+///
+/// # Safety
+/// As [`accumulate`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_half(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    acc: *mut std::arch::x86_64::__m512,
+) {
+    debug_assert!(kc >= 1);
+    let next_panel = kc * MR * 4;
+    // SAFETY: as the caller promises; the loop reads kc steps of each panel and prefetches
+    // (which never faults) one panel ahead.
+    unsafe {
+        std::arch::asm!(
+            "vxorps zmm0, zmm0, zmm0",
+            "vxorps zmm1, zmm1, zmm1",
+            "vxorps zmm2, zmm2, zmm2",
+            "vxorps zmm3, zmm3, zmm3",
+            "vxorps zmm4, zmm4, zmm4",
+            "vxorps zmm5, zmm5, zmm5",
+            "vxorps zmm6, zmm6, zmm6",
+            "vxorps zmm7, zmm7, zmm7",
+            "vxorps zmm8, zmm8, zmm8",
+            "vxorps zmm9, zmm9, zmm9",
+            "vxorps zmm10, zmm10, zmm10",
+            "vxorps zmm11, zmm11, zmm11",
+            "2:",
+            "prefetcht0 [{a} + {ahead}]",
+            "vmovups zmm24, [{b}]",
+            "vfmadd231ps zmm0, zmm24, dword ptr [{a} + 0]{{1to16}}",
+            "vfmadd231ps zmm1, zmm24, dword ptr [{a} + 4]{{1to16}}",
+            "vfmadd231ps zmm2, zmm24, dword ptr [{a} + 8]{{1to16}}",
+            "vfmadd231ps zmm3, zmm24, dword ptr [{a} + 12]{{1to16}}",
+            "vfmadd231ps zmm4, zmm24, dword ptr [{a} + 16]{{1to16}}",
+            "vfmadd231ps zmm5, zmm24, dword ptr [{a} + 20]{{1to16}}",
+            "vfmadd231ps zmm6, zmm24, dword ptr [{a} + 24]{{1to16}}",
+            "vfmadd231ps zmm7, zmm24, dword ptr [{a} + 28]{{1to16}}",
+            "vfmadd231ps zmm8, zmm24, dword ptr [{a} + 32]{{1to16}}",
+            "vfmadd231ps zmm9, zmm24, dword ptr [{a} + 36]{{1to16}}",
+            "vfmadd231ps zmm10, zmm24, dword ptr [{a} + 40]{{1to16}}",
+            "vfmadd231ps zmm11, zmm24, dword ptr [{a} + 44]{{1to16}}",
+            "add {a}, 48",
+            "add {b}, 128",
+            "dec {k}",
+            "jnz 2b",
+            "vmovups [{acc} + 0], zmm0",
+            "vmovups [{acc} + 128], zmm1",
+            "vmovups [{acc} + 256], zmm2",
+            "vmovups [{acc} + 384], zmm3",
+            "vmovups [{acc} + 512], zmm4",
+            "vmovups [{acc} + 640], zmm5",
+            "vmovups [{acc} + 768], zmm6",
+            "vmovups [{acc} + 896], zmm7",
+            "vmovups [{acc} + 1024], zmm8",
+            "vmovups [{acc} + 1152], zmm9",
+            "vmovups [{acc} + 1280], zmm10",
+            "vmovups [{acc} + 1408], zmm11",
+            a = inout(reg) a => _,
+            b = inout(reg) b => _,
+            k = inout(reg) kc => _,
+            ahead = in(reg) next_panel,
+            acc = in(reg) acc,
+            out("zmm0") _, out("zmm1") _, out("zmm2") _, out("zmm3") _,
+            out("zmm4") _, out("zmm5") _, out("zmm6") _, out("zmm7") _,
+            out("zmm8") _, out("zmm9") _, out("zmm10") _, out("zmm11") _,
+            out("zmm24") _,
+            options(nostack),
+        );
+    }
+}
+
+/// Panels of A per call of [`tail_kernel`]: 4 A vectors and 4 broadcasts of B feed 16 FMAs a step.
+const TAIL_PANELS: usize = 4;
+/// Columns of B, at most, that [`tail_kernel`] takes.
+const TAIL_COLS: usize = 4;
+
+/// Where a [`tail_kernel`] tile of C lies, and which block of the inner dimension this is.
+#[derive(Clone, Copy)]
+struct TailTile {
+    rows: usize,
+    cols: usize,
+    ldc: usize,
+    first_block: bool,
+    last_block: bool,
+}
+
+/// `C tile (op)= A panels x B columns` over `kc` steps for up to [`TAIL_COLS`] columns of B,
+/// with rows of A in the vectors (each panel's MR rows in 12 of 16 lanes): the columns that
+/// would fill a whole vector a row in the micro-kernel and use few of its lanes. The sums of
+/// the blocks before the last are kept in `sums` (`[panel][column][16]`), since a block's
+/// sums lie across the rows of C and C is written once, from the last block.
+///
+/// # Safety
+/// The CPU has AVX-512F; `a` holds `count <= TAIL_PANELS` panels of `kc x MR`, `b` a panel's
+/// `kc` rows of `NR` (read at columns `..TAIL_COLS`); `c` points at a tile of `tile.rows x
+/// tile.cols` values with leading dimension `tile.ldc` that nobody else touches; `bias` holds
+/// `tile.rows` values where given.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tail_kernel(
+    kc: usize,
+    a: &[f32],
+    count: usize,
+    b: &[f32],
+    sums: &mut [f32],
+    c: *mut f32,
+    tile: TailTile,
+    bias: Option<&[f32]>,
+    epilogue: Epilogue,
+) {
+    use std::arch::x86_64::*;
+    debug_assert!(a.len() >= count * kc * MR && b.len() >= (kc - 1) * NR + TAIL_COLS);
+    debug_assert!(sums.len() >= count * TAIL_COLS * LINE && tile.cols <= TAIL_COLS);
+    let mut acc = [_mm512_setzero_ps(); TAIL_PANELS * TAIL_COLS];
+    // SAFETY: `a` holds `count` panels of kc steps, `b` kc rows, as the caller promises.
+    unsafe {
+        match count {
+            1 => accumulate_tail::<1>(kc, a.as_ptr(), b.as_ptr(), &mut acc),
+            2 => accumulate_tail::<2>(kc, a.as_ptr(), b.as_ptr(), &mut acc),
+            3 => accumulate_tail::<3>(kc, a.as_ptr(), b.as_ptr(), &mut acc),
+            _ => accumulate_tail::<4>(kc, a.as_ptr(), b.as_ptr(), &mut acc),
+        }
+    }
+    let sums = &mut sums[..count * TAIL_COLS * LINE];
+    for (v, running) in acc.iter_mut().zip(sums.chunks_exact_mut(LINE)) {
+        // SAFETY: each chunk holds 16 floats.
+        unsafe {
+            if !tile.first_block {
+                *v = _mm512_add_ps(*v, _mm512_loadu_ps(running.as_ptr()));
+            }
+            if !tile.last_block {
+                _mm512_storeu_ps(running.as_mut_ptr(), *v);
+            }
+        }
+    }
+    if !tile.last_block {
+        return;
+    }
+    // Column j of panel p goes to rows 12 p.. of C, a row apart.
+    let offsets = _mm512_mullo_epi32(
+        _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 0, 0, 0, 0),
+        _mm512_set1_epi32(tile.ldc as i32),
+    );
+    for (p, columns) in acc.chunks_exact(TAIL_COLS).take(count).enumerate() {
+        let rows = tile.rows.saturating_sub(p * MR).min(MR);
+        let mask = ((1u32 << rows) - 1) as __mmask16;
+        // SAFETY: the masks keep to the tile's rows, which with its columns are ours; `bias`
+        // holds a value for each of them.
+        unsafe {
+            let bias = bias.map(|b| _mm512_maskz_loadu_ps(mask, b.as_ptr().add(p * MR)));
+            for (col, &sum) in columns.iter().enumerate().take(tile.cols) {
+                let out = c.add(p * MR * tile.ldc + col);
+                let mut v = sum;
+                if epilogue.accumulate {
+                    let old = _mm512_mask_i32gather_ps::<4>(sum, mask, offsets, out);
+                    v = _mm512_add_ps(v, old);
+                }
+                if let Some(bias) = bias {
+                    v = _mm512_add_ps(v, bias);
+                }
+                if let Some(slope) = epilogue.leaky_slope {
+                    v = _mm512_max_ps(v, _mm512_mul_ps(v, _mm512_set1_ps(slope)));
+                }
+                _mm512_mask_i32scatter_ps::<4>(out, mask, offsets, v);
+            }
+        }
+    }
+}
+
+/// `acc[TAIL_COLS p + j]` lane i `= Σ_k a[p kc MR + k MR + i] b[k NR + j]` for the `P` panels.
+///
+/// # Safety
+/// The CPU has AVX-512F; `a` holds `P` panels of `kc x MR`, `b` `kc` rows of `NR`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_tail<const P: usize>(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    acc: &mut [std::arch::x86_64::__m512; TAIL_PANELS * TAIL_COLS],
+) {
+    use std::arch::x86_64::*;
+    const ROWS: __mmask16 = (1 << MR) - 1;
+    let mut sums = [_mm512_setzero_ps(); TAIL_PANELS * TAIL_COLS];
+    for k in 0..kc {
+        // SAFETY: k < kc steps of each panel and row of B.
+        unsafe {
+            let b_row = b.add(k * NR);
+            let bj: [__m512; TAIL_COLS] = std::array::from_fn(|j| _mm512_set1_ps(*b_row.add(j)));
+            for p in 0..P {
+                let av = _mm512_maskz_loadu_ps(ROWS, a.add((p * kc + k) * MR));
+                for j in 0..TAIL_COLS {
+                    sums[p * TAIL_COLS + j] = _mm512_fmadd_ps(av, bj[j], sums[p * TAIL_COLS + j]);
+                }
+            }
+        }
+    }
+    *acc = sums;
+}
+
 #[cfg(not(target_arch = "x86_64"))]
-unsafe fn kernel(
+unsafe fn kernel<const VECTORS: usize>(
     _kc: usize,
     _a: &[f32],
     _b: &[f32],
@@ -706,10 +1002,28 @@ unsafe fn kernel(
     unreachable!("`product` asserts `available`, which is false off x86_64")
 }
 
+#[cfg(not(target_arch = "x86_64"))]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tail_kernel(
+    _kc: usize,
+    _a: &[f32],
+    _count: usize,
+    _b: &[f32],
+    _sums: &mut [f32],
+    _c: *mut f32,
+    _tile: TailTile,
+    _bias: Option<&[f32]>,
+    _epilogue: Epilogue,
+) {
+    unreachable!("`product` asserts `available`, which is false off x86_64")
+}
+
 /// One thread's packing buffers, at their full size from first use so that the steady state
 /// allocates nothing.
 struct Buffers {
     storage: Vec<f32>,
+    /// [`tail_kernel`]'s running sums for a band, grown to the tallest band seen.
+    tail_sums: Vec<f32>,
 }
 
 /// Floats in one 64-byte cache line: the buffers start on one.
@@ -722,13 +1036,19 @@ impl Buffers {
     fn new() -> Self {
         Self {
             storage: vec![0.0; Self::A_LEN + Self::B_LEN + LINE],
+            tail_sums: Vec::new(),
         }
     }
 
-    fn split(&mut self) -> (&mut [f32], &mut [f32]) {
+    /// The buffers for packing A and B, and the tail sums of a band of `panels` panels.
+    fn split(&mut self, panels: usize) -> (&mut [f32], &mut [f32], &mut [f32]) {
         let skip = self.storage.as_ptr().align_offset(LINE * 4).min(LINE);
         let (a, b) = self.storage[skip..].split_at_mut(Self::A_LEN);
-        (a, &mut b[..Self::B_LEN])
+        let tail_len = panels * TAIL_COLS * LINE;
+        if self.tail_sums.len() < tail_len {
+            self.tail_sums.resize(tail_len, 0.0);
+        }
+        (a, &mut b[..Self::B_LEN], &mut self.tail_sums[..tail_len])
     }
 }
 
@@ -866,6 +1186,12 @@ mod tests {
             // Wider than tall with enough rows for a band of rows per thread on two threads,
             // and more than NC columns.
             (2 * ROW_BAND_MIN_ROWS + MR + 1, NC + 2 * NR + 3, KC + 5),
+            // A last panel of 16 + TAIL_COLS columns (the tail kernel beside the half-width
+            // micro-kernel) over several blocks of K and of rows, with a group of fewer than
+            // TAIL_PANELS panels at the end of each block of rows.
+            (MC + 5 * MR + 1, NR + 16 + TAIL_COLS, 2 * KC + 3),
+            // Columns for the tail kernel alone, one whole panel before them.
+            (3 * MR, NR + TAIL_COLS, KC),
         ] {
             check(m, n, k, false, false, false, true, true, 5);
             check(m, n, k, true, true, true, false, false, 6);
@@ -878,8 +1204,14 @@ mod tests {
             return;
         }
         // Wider than tall (bands of columns; of rows on two threads for the third) and taller
-        // than wide (bands of rows).
-        for (m, n, k) in [(200, 300, 600), (600, 70, 300), (300, 700, 200)] {
+        // than wide (bands of rows), the last two with columns for the tail kernel.
+        for (m, n, k) in [
+            (200, 300, 600),
+            (600, 70, 300),
+            (300, 700, 200),
+            (600, 52, 300),
+            (600, 36, 300),
+        ] {
             let a = random(m * k, 1);
             let b = random(k * n, 2);
             let mut outputs = Vec::new();
@@ -993,6 +1325,31 @@ mod tests {
         b.pack_panel(0, 1, 0, &mut packed);
         assert_eq!(&packed[..col.len()], &col[..]);
         assert!(packed[col.len()..].iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn regression_tail_column_with_bias() {
+        // Shrunk from `packed_gemm_matches_reference` while the tail kernel was written: one
+        // column past a half-width tile, with a bias.
+        if !skip() {
+            check(1, 17, 1, false, false, false, true, false, 0);
+        }
+    }
+
+    #[test]
+    fn panel_columns_split_between_the_kernels() {
+        let split = |cols| {
+            let s = PanelSplit::of(cols);
+            (s.vectors, s.vector_cols, s.tail_cols)
+        };
+        assert_eq!(split(1), (0, 0, 1));
+        assert_eq!(split(TAIL_COLS), (0, 0, TAIL_COLS));
+        assert_eq!(split(TAIL_COLS + 1), (1, TAIL_COLS + 1, 0));
+        assert_eq!(split(16), (1, 16, 0));
+        assert_eq!(split(17), (1, 16, 1));
+        assert_eq!(split(16 + TAIL_COLS), (1, 16, TAIL_COLS));
+        assert_eq!(split(16 + TAIL_COLS + 1), (2, 16 + TAIL_COLS + 1, 0));
+        assert_eq!(split(NR), (2, NR, 0));
     }
 
     #[test]
