@@ -1,10 +1,10 @@
 //! Model configuration in Darknet's `.cfg` syntax, with the anchor-distance head's own
 //! `[anchor_distance]` section (METHOD.md §2-§6).
 //!
-//! [`cfg`] reads and writes the syntax; [`model`] gives it meaning as a [`ModelConfig`]: the
-//! input size, the network's layers ([`crate::network::NetworkSpec`]) and, for a detector,
-//! its [`HeadConfig`]. [`detector_cfg`] generates the text of a detector, which reads back to
-//! the same configuration and writes to the same text.
+//! [`cfg`](mod@cfg) reads and writes the syntax; [`model`] gives it meaning as a
+//! [`ModelConfig`]: the input size, the network's layers ([`crate::network::NetworkSpec`])
+//! and, for a detector, its [`HeadConfig`]. [`detector_cfg`] generates the text of a
+//! detector, which reads back to the same configuration and writes to the same text.
 //!
 //! # Syntax
 //!
