@@ -413,13 +413,16 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
     };
     // SAFETY: `c` holds m x n with leading dimension ldc (checked above), and the bands given
     // to different tasks are disjoint, so each value has one writer.
-    let band = |rows: Range<usize>, cols: Range<usize>| {
+    // Every band's thread sizes its tail sums for the tallest band of the product, so that
+    // whichever band a thread takes, a shape's second product allocates nothing.
+    let band = |rows: Range<usize>, cols: Range<usize>, tallest: usize| {
         with_buffers(|buffers| unsafe {
+            let buffers = buffers.split(tallest.div_ceil(MR));
             run_band(a, b, shared, ldc, rows, cols, epilogue, buffers)
         })
     };
     if threads < 2 {
-        band(0..m, 0..n);
+        band(0..m, 0..n, m);
         return;
     }
     if n >= m && m < threads * ROW_BAND_MIN_ROWS {
@@ -428,7 +431,7 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
             .next_multiple_of(NR);
         (0..n.div_ceil(width))
             .into_par_iter()
-            .for_each(|t| band(0..m, t * width..((t + 1) * width).min(n)));
+            .for_each(|t| band(0..m, t * width..((t + 1) * width).min(n), m));
     } else {
         // One band of rows per thread, each packing all of B again: on two threads of a shared
         // 2-core VM, a B packed once for all bands (read back from L3, or from the other core)
@@ -438,7 +441,7 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
         let height = m.div_ceil(MR).div_ceil(threads) * MR;
         (0..m.div_ceil(height))
             .into_par_iter()
-            .for_each(|t| band(t * height..((t + 1) * height).min(m), 0..n));
+            .for_each(|t| band(t * height..((t + 1) * height).min(m), 0..n, height));
     }
 }
 
@@ -463,10 +466,9 @@ unsafe fn run_band(
     rows: Range<usize>,
     cols: Range<usize>,
     epilogue: Epilogue,
-    buffers: &mut Buffers,
+    (packed_a, packed_b, tail_sums): BandBuffers,
 ) {
     let k = a.cols();
-    let (packed_a, packed_b, tail_sums) = buffers.split(rows.len().div_ceil(MR));
     for n0 in cols.clone().step_by(NC) {
         let nc = NC.min(cols.end - n0);
         for k0 in (0..k).step_by(KC) {
@@ -1022,9 +1024,18 @@ unsafe fn tail_kernel(
 /// allocates nothing.
 struct Buffers {
     storage: Vec<f32>,
-    /// [`tail_kernel`]'s running sums for a band, grown to the tallest band seen.
+    /// [`tail_kernel`]'s running sums for a band: for [`TAIL_RESERVED_ROWS`] from first use,
+    /// grown for a product whose bands are taller.
     tail_sums: Vec<f32>,
 }
+
+/// The buffers of one band: for packing A and B, and the tail sums.
+type BandBuffers<'a> = (&'a mut [f32], &'a mut [f32], &'a mut [f32]);
+
+/// Rows of C per band for which every thread makes its tail sums with its buffers (86 KiB),
+/// so that a thread needs no allocation when it first takes a band of a product whose bands
+/// are no taller: every product of inference (at most 1024 filters).
+const TAIL_RESERVED_ROWS: usize = 4096;
 
 /// Floats in one 64-byte cache line: the buffers start on one.
 const LINE: usize = 16;
@@ -1036,12 +1047,12 @@ impl Buffers {
     fn new() -> Self {
         Self {
             storage: vec![0.0; Self::A_LEN + Self::B_LEN + LINE],
-            tail_sums: Vec::new(),
+            tail_sums: vec![0.0; TAIL_RESERVED_ROWS.div_ceil(MR) * TAIL_COLS * LINE],
         }
     }
 
     /// The buffers for packing A and B, and the tail sums of a band of `panels` panels.
-    fn split(&mut self, panels: usize) -> (&mut [f32], &mut [f32], &mut [f32]) {
+    fn split(&mut self, panels: usize) -> BandBuffers<'_> {
         let skip = self.storage.as_ptr().align_offset(LINE * 4).min(LINE);
         let (a, b) = self.storage[skip..].split_at_mut(Self::A_LEN);
         let tail_len = panels * TAIL_COLS * LINE;
