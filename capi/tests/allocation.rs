@@ -2,35 +2,16 @@
 //! allocates nothing, on one thread or two. (Its own test binary: the counting allocator sees
 //! every thread of the process.)
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::ptr::null_mut;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anchordist::config::ModelConfig;
 use anchordist::data::geometry::Intrinsics;
 use anchordist::model::Model;
 use anchordist_c::*;
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+#[path = "../../tests/support/counting_allocator.rs"]
+mod counting_allocator;
+use counting_allocator::allocations;
 
 #[test]
 fn steady_state_detection_allocates_nothing() {
@@ -72,11 +53,11 @@ fn steady_state_detection_allocates_nothing() {
                 |count: &mut usize| ad_detector_detect(d, &image, &camera, out_ptr, 300, count);
             // The first frame of a size sizes every buffer.
             assert_eq!(detect(&mut count), AdStatus::Ok);
-            let before = ALLOCATIONS.load(Ordering::Relaxed);
+            let before = allocations();
             for _ in 0..5 {
                 assert_eq!(detect(&mut count), AdStatus::Ok);
             }
-            let during = ALLOCATIONS.load(Ordering::Relaxed) - before;
+            let during = allocations() - before;
             assert!(count > 0, "some detections were decoded");
             assert_eq!(
                 during, 0,
