@@ -426,20 +426,21 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
                 &mut bwd_workspace,
             )
         };
+        // The forward's works in turn, as inference runs them: each reads its weights from
+        // memory, not from cache, and nothing else writes meanwhile. The backward, which
+        // writes its input and weight gradients, is timed on its own: in turn with the
+        // others, their write-backs took the GEMM's bandwidth (1024 x 9216 x 52 on one
+        // thread at 59% of the peak against 63-64% with 96 MB read between products).
         let times = threads.install(|| {
             median_times(
                 args.seconds,
-                &mut [
-                    &mut gemm_alone,
-                    &mut forward,
-                    &mut winograd_forward,
-                    &mut backward,
-                ],
+                &mut [&mut gemm_alone, &mut forward, &mut winograd_forward],
             )
         });
-        let [t_gemm, t_fwd, t_winograd, t_bwd] = times[..] else {
-            unreachable!("four works timed")
+        let [t_gemm, t_fwd, t_winograd] = times[..] else {
+            unreachable!("three works timed")
         };
+        let t_bwd = threads.install(|| median_times(args.seconds, &mut [&mut backward]))[0];
         // Winograd where it applies, in the variant inference takes at this size: its time
         // over im2col's, and its largest relative difference from the im2col output.
         let winograd_columns = if winograd_u.is_some() {
