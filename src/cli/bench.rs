@@ -350,7 +350,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         layers.len()
     );
     println!(
-        "GEMM and fwd: inference's path ({}; fwd by the direct convolution over at most 32 channels); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im); each row's works timed in turn, round after round, so that its ratios hold on a shared machine",
+        "GEMM and fwd: inference's path ({}; fwd by the direct convolution over at most 32 channels); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im); each row's GEMM, fwd and Winograd timed in turn, round after round, so that their ratios hold on a shared machine, and its bwd after them (its gradients' write-backs would slow the products beside it)",
         if packed::available() {
             "our kernel with the weights packed once, fwd reading the column matrix from the image"
         } else {
