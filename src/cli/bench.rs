@@ -426,11 +426,11 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
                 &mut bwd_workspace,
             )
         };
-        // The forward's works in turn, as inference runs them: each reads its weights from
-        // memory, not from cache, and nothing else writes meanwhile. The backward, which
-        // writes its input and weight gradients, is timed on its own: in turn with the
-        // others, their write-backs took the GEMM's bandwidth (1024 x 9216 x 52 on one
-        // thread at 59% of the peak against 63-64% with 96 MB read between products).
+        // The forward's works in turn, with nothing between their products but their
+        // outputs written, as in inference. The backward, which writes an input and a weight
+        // gradient, is timed after them: in turn with them, its write-backs took the
+        // bandwidth the GEMM streams its weights with (1024 x 9216 x 52 at 57-61% of the
+        // peak in six runs, 60-65% in five with the backward apart).
         let times = threads.install(|| {
             median_times(
                 args.seconds,
