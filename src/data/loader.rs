@@ -183,26 +183,29 @@ struct Resized {
     labels: FrameLabels,
 }
 
-/// Resized frames by id and input size, up to a byte budget.
+/// Resized frames by input size and id, up to a byte budget.
 #[derive(Default)]
 struct FrameCache {
     budget: usize,
     used: usize,
-    frames: HashMap<(String, InputSize), Arc<Resized>>,
+    /// Keyed by size first, so that a lookup borrows the id instead of building a key.
+    frames: HashMap<InputSize, HashMap<String, Arc<Resized>>>,
 }
 
 impl FrameCache {
     fn get(&self, id: &str, size: InputSize) -> Option<Arc<Resized>> {
-        // A lookup by `(String, InputSize)` needs an owned key; ids are short.
-        self.frames.get(&(id.to_string(), size)).cloned()
+        self.frames.get(&size)?.get(id).cloned()
     }
 
     fn offer(&mut self, id: &str, size: InputSize, frame: &Arc<Resized>) {
         let bytes = frame.pixels.len() * std::mem::size_of::<f32>();
-        if self.used + bytes <= self.budget {
+        if self.used + bytes > self.budget {
+            return;
+        }
+        // Two decode threads may offer the same frame; it counts once.
+        let frames = self.frames.entry(size).or_default();
+        if frames.insert(id.to_string(), Arc::clone(frame)).is_none() {
             self.used += bytes;
-            self.frames
-                .insert((id.to_string(), size), Arc::clone(frame));
         }
     }
 }
@@ -513,5 +516,50 @@ impl Drop for Batches {
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(pixels: usize) -> Arc<Resized> {
+        Arc::new(Resized {
+            pixels: vec![0.0; pixels],
+            original_size: (1, 1),
+            calib: Calib {
+                p: [[0.0; 12]; 4],
+                r0_rect: [0.0; 9],
+                tr_velo_to_cam: [0.0; 12],
+                tr_imu_to_velo: [0.0; 12],
+            },
+            labels: FrameLabels {
+                objects: Vec::new(),
+                ignore: Vec::new(),
+                all: Vec::new(),
+            },
+        })
+    }
+
+    #[test]
+    fn frame_cache_keys_by_id_and_size_and_counts_a_frame_once() {
+        let small = InputSize::new(32, 32).unwrap();
+        let large = InputSize::new(64, 32).unwrap();
+        let mut cache = FrameCache {
+            budget: 3 * 100 * 4,
+            ..FrameCache::default()
+        };
+        let a = frame(100);
+        cache.offer("000001", small, &a);
+        cache.offer("000001", small, &a);
+        assert_eq!(cache.used, 400, "a frame offered twice counts once");
+        cache.offer("000001", large, &frame(100));
+        cache.offer("000002", small, &frame(100));
+        assert_eq!(cache.used, 1200);
+        cache.offer("000003", small, &frame(1));
+        assert!(cache.get("000003", small).is_none(), "past the budget");
+        assert!(Arc::ptr_eq(&cache.get("000001", small).unwrap(), &a));
+        assert!(!Arc::ptr_eq(&cache.get("000001", large).unwrap(), &a));
+        assert!(cache.get("000002", large).is_none());
     }
 }
