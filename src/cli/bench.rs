@@ -430,7 +430,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         // outputs written, as in inference. The backward, which writes an input and a weight
         // gradient, is timed after them: in turn with them, its write-backs took the
         // bandwidth the GEMM streams its weights with (1024 x 9216 x 52 at 57-61% of the
-        // peak in six runs, 60-65% in five with the backward apart).
+        // peak in six runs, 59.7-65% in eight with the backward apart).
         let times = threads.install(|| {
             median_times(
                 args.seconds,
