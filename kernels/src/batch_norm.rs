@@ -512,6 +512,18 @@ mod tests {
             &mut dg_ref,
             &mut db_ref,
         );
+        // f32 rounds x - mean to about |x| 2^-24, which normalising divides by the channel's
+        // deviation: a channel of few, close values (two values 1e-3 apart) amplifies it by
+        // thousands, so the tolerances against the f64 reference grow with that ratio.
+        let conditioning = {
+            let (_, var) = reference::stats(&s, &to_f64(&x));
+            let largest = x.iter().fold(0.0f64, |m, &v| m.max(v.abs() as f64));
+            let ratio = var
+                .iter()
+                .map(|v| largest / (v + 1e-5).sqrt())
+                .fold(0.0, f64::max);
+            (ratio / 100.0).max(1.0) as f32
+        };
         for par in pars() {
             // The forward without and with the fused leaky ReLU, from fresh running statistics.
             let forward = |leaky_slope: Option<f32>| {
@@ -536,14 +548,17 @@ mod tests {
             };
             let (rm, rv, inv_std, shift, y) = forward(None);
             let norm = (inv_std.as_slice(), shift.as_slice());
-            assert!(max_rel_err(&y, &y_ref) < 1e-4, "forward {s:?} {par:?}");
+            assert!(
+                max_rel_err(&y, &y_ref) < 1e-4 * conditioning,
+                "forward {s:?} {par:?}"
+            );
             let y_leaky = forward(Some(0.1)).4;
             let want: Vec<f32> = y_ref
                 .iter()
                 .map(|&v| if v > 0.0 { v } else { 0.1 * v })
                 .collect();
             assert!(
-                max_rel_err(&y_leaky, &want) < 1e-4,
+                max_rel_err(&y_leaky, &want) < 1e-4 * conditioning,
                 "forward with leaky {s:?} {par:?}"
             );
             let (mean, var) = reference::stats(&s, &to_f64(&x));
@@ -575,13 +590,16 @@ mod tests {
                 &mut db,
             );
             // A channel of one value has zero variance: dx is then dominated by rounding.
-            let tol = if s.per_channel() > 1 { 2e-3 } else { 1e-1 };
+            let tol = conditioning * if s.per_channel() > 1 { 2e-3 } else { 1e-1 };
             assert!(
                 max_rel_err(&dx, &dx_ref) < tol,
                 "dx {s:?} {par:?} {}",
                 max_rel_err(&dx, &dx_ref)
             );
-            assert!(max_rel_err(&dg, &dg_ref) < 1e-4, "dgamma {s:?}");
+            assert!(
+                max_rel_err(&dg, &dg_ref) < 1e-4 * conditioning,
+                "dgamma {s:?}"
+            );
             assert!(max_rel_err(&db, &db_ref) < 1e-5, "dbeta {s:?}");
             // Overwriting: what accumulating added to dx's 0.1.
             let mut fresh = vec![f32::NAN; s.len()];

@@ -1293,7 +1293,11 @@ mod tests {
             pad in 0usize..2, filters in 1usize..20, seed in any::<u64>(),
         ) {
             let g = ConvGeometry { channels, height, width, kernel, stride, pad };
-            prop_assume!(g.is_valid() && !skip());
+            prop_assume!(g.is_valid());
+            // Not `prop_assume!`: a CPU without the kernel would reject every case.
+            if skip() {
+                return Ok(());
+            }
             let (k, n) = (g.col_rows(), g.col_cols());
             let image = random(g.input_len(), seed);
             let mut col = vec![0.0; k * n];

@@ -462,10 +462,14 @@ impl TransformedWeights {
 /// weights to be stored in half precision or not: the layout follows the tile count of the
 /// variant's products. F(1x2)'s products of twice F(2x2)'s tiles take the packed product,
 /// which keeps f32; halved on the narrow one, F(2x2)'s weights are 2/3 of F(1x2)'s bytes (at
-/// 416x128, 0.81x the f32 network's time against F(1x2)'s 0.97x).
+/// 416x128, 0.81x the f32 network's time against F(1x2)'s 0.97x). Where F(2x2)'s products
+/// would not take the narrow product (a CPU without it), nothing can be halved and F(1x2)
+/// stays: half weights then change nothing.
 fn suited(height: usize, width: usize, half: bool) -> (Variant, Layout) {
+    let halves_as_f2x2 =
+        || Layout::for_tiles(tiles_per_product(height, width, Variant::F2x2)) == Layout::Narrow;
     let variant = match Variant::for_image(height, width) {
-        Variant::F1x2 if half => Variant::F2x2,
+        Variant::F1x2 if half && halves_as_f2x2() => Variant::F2x2,
         variant => variant,
     };
     let tiles = tiles_per_product(height, width, variant);
@@ -1069,9 +1073,11 @@ mod tests {
         u.update(&w, 4, 3, 16, 52);
         assert_eq!(u.variant(), f4);
         assert!(u.suits(16, 52) && !u.suits(4, 13));
-        // In half precision, F(2x2)'s 14 tiles at 13x4 (on the narrow product where it runs).
+        // In half precision, F(2x2)'s 14 tiles at 13x4 on the narrow product where it runs;
+        // elsewhere nothing halves and F(1x2) stays.
         let halved = u.update_halved(&w, 4, 3, 4, 13);
-        assert_eq!(u.variant(), f2);
+        let half_variant = if packed::available() { f2 } else { f1 };
+        assert_eq!(u.variant(), half_variant);
         assert!(u.suits(4, 13) && !u.suits(16, 52));
         assert_eq!(halved, packed::available());
         if packed::available() {
