@@ -63,7 +63,7 @@ impl Pass {
 
 /// Whether this CPU has the direct kernels (AVX-512F).
 pub fn available() -> bool {
-    crate::packed::available()
+    crate::simd::level() >= crate::simd::Level::Avx512
 }
 
 /// Whether `g` is a convolution the direct kernels compute: 3x3, stride 1, padding 1.

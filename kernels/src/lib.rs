@@ -24,6 +24,7 @@ pub mod packed;
 pub mod peak;
 pub mod pool;
 pub mod reorg;
+pub mod simd;
 pub mod softmax;
 pub mod winograd;
 

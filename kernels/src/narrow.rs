@@ -30,9 +30,14 @@ pub const MAX_COLUMNS: usize = 24;
 /// at 160, 1.022 at 256; no prefetch 1.32.
 const PREFETCH_STEPS: usize = 96;
 
+/// Whether this product runs at the SIMD level in use: its micro-kernel is AVX-512F's.
+pub fn available() -> bool {
+    crate::simd::level() >= crate::simd::Level::Avx512
+}
+
 /// Whether this product is the faster one for a B of `columns` columns on this CPU.
 pub fn pays(columns: usize) -> bool {
-    crate::packed::available() && columns <= MAX_COLUMNS
+    available() && columns <= MAX_COLUMNS
 }
 
 /// A matrix packed for [`gemm`]: for each panel of [`PANEL_ROWS`] rows, `[k][PANEL_ROWS]`,
@@ -111,8 +116,7 @@ impl NarrowMatrix {
         if !self.half.is_empty() {
             return true;
         }
-        if !crate::packed::available() || self.data.iter().any(|v| v.is_nan() || v.abs() > HALF_MAX)
-        {
+        if !available() || self.data.iter().any(|v| v.is_nan() || v.abs() > HALF_MAX) {
             return false;
         }
         let mut half = vec![0u16; self.data.len()];
@@ -141,9 +145,9 @@ impl NarrowMatrix {
 
 /// `C (m x n, row-major, leading dimension ldc) = A B` on the calling thread, with B a
 /// row-major view (not a transposed one). Panics unless this CPU has AVX-512F
-/// ([`crate::packed::available`]) and the shapes agree.
+/// ([`available`]) and the shapes agree.
 pub fn gemm(a: &NarrowMatrix, b: MatView, c: &mut [f32], ldc: usize) {
-    assert!(crate::packed::available(), "the narrow GEMM needs AVX-512F");
+    assert!(available(), "the narrow GEMM needs AVX-512F");
     assert!(!b.transposed, "the narrow GEMM reads B row by row");
     let (m, k, n) = (a.rows, a.cols, b.cols());
     if !crate::gemm::check_shapes(m, k, b.rows(), n, c.len(), ldc) {
@@ -343,10 +347,10 @@ mod tests {
     use proptest::prelude::*;
 
     fn skip() -> bool {
-        if !crate::packed::available() {
+        if !available() {
             eprintln!("skipped: this CPU has no AVX-512F, so the narrow GEMM is not used here");
         }
-        !crate::packed::available()
+        !available()
     }
 
     fn check(m: usize, n: usize, k: usize, seed: u64) {

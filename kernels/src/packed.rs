@@ -22,6 +22,7 @@
 
 use crate::gemm::{band_count, MatView, SharedC, PARALLEL_FLOPS};
 use crate::im2col::ConvGeometry;
+use crate::simd::{Level, Portable, Simd};
 use crate::Par;
 use rayon::prelude::*;
 use std::cell::RefCell;
@@ -50,16 +51,12 @@ const MC: usize = 264;
 /// FLOPs per band of columns, at least, so that a band's work outweighs handing it to a thread.
 const BAND_FLOPS: f64 = 2e6;
 
-/// Whether this CPU runs the micro-kernel (AVX-512F).
+/// Whether the engine takes this product at the SIMD level in use ([`crate::simd::level`]):
+/// where a vector micro-kernel exists (AVX-512F's in assembly, or the portable one on AVX2).
+/// The portable micro-kernel also runs at [`Level::Scalar`], where the engine takes faer's
+/// product instead.
 pub fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    crate::simd::level() >= Level::Avx2
 }
 
 /// A matrix (inference weights, typically) packed once in the layout the micro-kernel reads:
@@ -382,7 +379,8 @@ pub fn gemm_packed(
 /// `C = A B` with `epilogue`, for any pair of operands; [`gemm`] and [`gemm_packed`] are its
 /// common cases.
 pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Epilogue) {
-    assert!(available(), "the packed GEMM needs AVX-512F");
+    // One level for the whole product: the bands' threads do not see this thread's cap.
+    let level = crate::simd::level();
     let (m, k, n) = (a.rows(), a.cols(), b.cols());
     if !crate::gemm::check_shapes(m, k, b.rows(), n, c.len(), ldc) {
         return;
@@ -418,7 +416,7 @@ pub fn product(par: Par, a: Lhs, b: Rhs, c: &mut [f32], ldc: usize, epilogue: Ep
     let band = |rows: Range<usize>, cols: Range<usize>, tallest: usize| {
         with_buffers(|buffers| unsafe {
             let buffers = buffers.split(tallest.div_ceil(MR));
-            run_band(a, b, shared, ldc, rows, cols, epilogue, buffers)
+            run_band(level, a, b, shared, ldc, rows, cols, epilogue, buffers)
         })
     };
     if threads < 2 {
@@ -459,6 +457,7 @@ fn finish(v: f32, epilogue: Epilogue) -> f32 {
 /// touch the band meanwhile. `rows.start` is a multiple of [`MR`] and `cols.start` of [`NR`].
 #[allow(clippy::too_many_arguments)]
 unsafe fn run_band(
+    level: Level,
     a: Lhs,
     b: Rhs,
     c: SharedC,
@@ -504,7 +503,7 @@ unsafe fn run_band(
                 for q in 0..nc.div_ceil(NR) {
                     let col0 = n0 + q * NR;
                     let b_panel = &b_block[q * kc * NR..(q + 1) * kc * NR];
-                    let split = PanelSplit::of(NR.min(cols.end - col0));
+                    let split = PanelSplit::of(level, NR.min(cols.end - col0));
                     for r in (0..panels).filter(|_| split.vectors > 0) {
                         let row0 = m0 + r * MR;
                         let tile = Tile {
@@ -516,13 +515,23 @@ unsafe fn run_band(
                         // SAFETY: the tile lies inside the band (rows and columns clipped).
                         let c_tile = unsafe { c.0.add(row0 * ldc + col0) };
                         let a_panel = &a_panels(r)[..kc * MR];
-                        // SAFETY: run only where `available` (asserted in `product`); the panels
-                        // hold kc x MR and kc x NR values; the tile is ours to write.
+                        // SAFETY: each kernel runs only at its level, which this CPU has; the
+                        // panels hold kc x MR and kc x NR values; the tile is ours to write.
                         unsafe {
-                            if split.vectors == 2 {
-                                kernel::<2>(kc, a_panel, b_panel, c_tile, tile, bias, store)
-                            } else {
-                                kernel::<1>(kc, a_panel, b_panel, c_tile, tile, bias, store)
+                            match (level, split.vectors) {
+                                (Level::Avx512, 2) => {
+                                    kernel::<2>(kc, a_panel, b_panel, c_tile, tile, bias, store)
+                                }
+                                (Level::Avx512, _) => {
+                                    kernel::<1>(kc, a_panel, b_panel, c_tile, tile, bias, store)
+                                }
+                                (Level::Avx2, _) => {
+                                    avx2_kernel(kc, a_panel, b_panel, c_tile, tile, bias, store)
+                                }
+                                (Level::Scalar, _) => {
+                                    let args = (kc, a_panel, b_panel, c_tile, tile, bias, store);
+                                    portable_kernel(Portable, args)
+                                }
                             }
                         }
                     }
@@ -577,7 +586,16 @@ struct PanelSplit {
 }
 
 impl PanelSplit {
-    fn of(cols: usize) -> Self {
+    /// The split at `level`: the tail kernel and the 16-column micro-kernel are AVX-512's;
+    /// the portable micro-kernel takes any columns of a panel.
+    fn of(level: Level, cols: usize) -> Self {
+        if level < Level::Avx512 {
+            return Self {
+                vectors: 2,
+                vector_cols: cols,
+                tail_cols: 0,
+            };
+        }
         let (vectors, vector_cols) = match cols {
             0..=TAIL_COLS => (0, 0),
             c if c <= 16 + TAIL_COLS => (1, c.min(16)),
@@ -862,6 +880,115 @@ unsafe fn accumulate_half(
     }
 }
 
+/// Rows of C per tile of [`portable_kernel`]: with two vectors a row, 12 accumulators of
+/// AVX2's 16 registers, 2 loads of B and 6 broadcasts of A for 12 FMAs a step.
+const PORTABLE_ROWS: usize = 6;
+
+/// What a micro-kernel takes: the steps, the A and B panels, C's tile and how to store it.
+type KernelArgs<'a> = (
+    usize,
+    &'a [f32],
+    &'a [f32],
+    *mut f32,
+    Tile,
+    Option<&'a [f32]>,
+    TileStore,
+);
+
+/// [`kernel`] over [`Simd`]: `C tile (op)= A panel x B panel` over `kc` steps for a tile of up
+/// to `MR x NR`, in tiles of [`PORTABLE_ROWS`] rows by two vectors of columns, each summed over
+/// all of `kc` in registers. Rows and columns past the tile are computed from the panels'
+/// zero padding and never stored. The next A panel is prefetched, a line a step, as packed
+/// weights stream from memory.
+///
+/// # Safety
+/// As [`kernel`], with `S` a proof that the CPU runs its instructions, `tile.cols <= NR`.
+#[inline(always)]
+unsafe fn portable_kernel<S: Simd>(s: S, (kc, a, b, c, tile, bias, store): KernelArgs) {
+    const { assert!(MR.is_multiple_of(PORTABLE_ROWS)) };
+    let width = 2 * S::LANES;
+    debug_assert!(a.len() >= kc * MR && b.len() >= kc * NR && NR.is_multiple_of(width));
+    debug_assert!(tile.rows <= MR && tile.cols <= NR);
+    let (a, b) = (a.as_ptr(), b.as_ptr());
+    for r0 in (0..tile.rows).step_by(PORTABLE_ROWS) {
+        for c0 in (0..tile.cols).step_by(width) {
+            let mut acc = [[s.zero(); 2]; PORTABLE_ROWS];
+            let prefetch = r0 == 0 && c0 == 0;
+            for k in 0..kc {
+                // SAFETY: step k < kc of both panels: B's columns c0 + width <= NR, A's rows
+                // r0 + PORTABLE_ROWS <= MR. A prefetch never faults (`wrapping_add`).
+                unsafe {
+                    if prefetch {
+                        s.prefetch(a.wrapping_add((kc + k) * MR));
+                    }
+                    let b_row = b.add(k * NR + c0);
+                    let (b0, b1) = (s.load(b_row), s.load(b_row.add(S::LANES)));
+                    let a_col = a.add(k * MR + r0);
+                    for (i, acc) in acc.iter_mut().enumerate() {
+                        let ai = s.splat(*a_col.add(i));
+                        acc[0] = s.mul_add(ai, b0, acc[0]);
+                        acc[1] = s.mul_add(ai, b1, acc[1]);
+                    }
+                }
+            }
+            for (i, acc) in acc.iter().enumerate() {
+                if r0 + i >= tile.rows {
+                    break;
+                }
+                let cols = tile.cols - c0;
+                for (h, &sum) in acc.iter().enumerate() {
+                    let n = cols.saturating_sub(h * S::LANES).min(S::LANES);
+                    if n == 0 {
+                        break;
+                    }
+                    // SAFETY: row r0 + i and columns c0 + h LANES .. + n lie in the tile.
+                    unsafe {
+                        let out = c.add((r0 + i) * tile.ldc + c0 + h * S::LANES);
+                        let mut v = sum;
+                        if store.accumulate {
+                            let old = if n == S::LANES {
+                                s.load(out)
+                            } else {
+                                s.load_first(out, n)
+                            };
+                            v = s.add(v, old);
+                        }
+                        if let (true, Some(bias)) = (store.add_bias, bias) {
+                            v = s.add(v, s.splat(bias[r0 + i]));
+                        }
+                        if let Some(slope) = store.leaky_slope {
+                            v = s.leaky(v, slope);
+                        }
+                        s.store_first(out, v, n);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// [`portable_kernel`] on AVX2 with FMA.
+///
+/// # Safety
+/// As [`portable_kernel`]; the CPU has AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn avx2_kernel(
+    kc: usize,
+    a: &[f32],
+    b: &[f32],
+    c: *mut f32,
+    tile: Tile,
+    bias: Option<&[f32]>,
+    store: TileStore,
+) {
+    // SAFETY: as the caller promises; the CPU has AVX2 and FMA.
+    unsafe {
+        let s = crate::simd::Avx2::new_unchecked();
+        portable_kernel(s, (kc, a, b, c, tile, bias, store))
+    }
+}
+
 /// Panels of A per call of [`tail_kernel`]: 4 A vectors and 4 broadcasts of B feed 16 FMAs a step.
 const TAIL_PANELS: usize = 4;
 /// Columns of B, at most, that [`tail_kernel`] takes.
@@ -1002,7 +1129,20 @@ unsafe fn kernel<const VECTORS: usize>(
     _bias: Option<&[f32]>,
     _store: TileStore,
 ) {
-    unreachable!("`product` asserts `available`, which is false off x86_64")
+    unreachable!("the AVX-512 level is never detected off x86_64")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn avx2_kernel(
+    _kc: usize,
+    _a: &[f32],
+    _b: &[f32],
+    _c: *mut f32,
+    _tile: Tile,
+    _bias: Option<&[f32]>,
+    _store: TileStore,
+) {
+    unreachable!("the AVX2 level is never detected off x86_64")
 }
 
 #[cfg(not(target_arch = "x86_64"))]
@@ -1018,7 +1158,7 @@ unsafe fn tail_kernel(
     _bias: Option<&[f32]>,
     _epilogue: Epilogue,
 ) {
-    unreachable!("`product` asserts `available`, which is false off x86_64")
+    unreachable!("the AVX-512 level is never detected off x86_64")
 }
 
 /// One thread's packing buffers, at their full size from first use so that the steady state
@@ -1087,11 +1227,9 @@ mod tests {
     use crate::testing::*;
     use proptest::prelude::*;
 
-    fn skip() -> bool {
-        if !available() {
-            eprintln!("skipped: this CPU has no AVX-512F, so the packed GEMM is not used here");
-        }
-        !available()
+    /// Runs `check` at every SIMD level this CPU runs, reporting the others as not run.
+    fn at_each_level(what: &str, check: impl FnMut(Level)) {
+        crate::simd::for_each_runnable_level(&format!("packed GEMM: {what}"), check);
     }
 
     fn view(store: &[f32], rows: usize, cols: usize, transposed: bool) -> MatView<'_> {
@@ -1175,113 +1313,112 @@ mod tests {
             ta: bool, tb: bool, accumulate: bool, with_bias: bool, leaky: bool,
             seed in any::<u64>(),
         ) {
-            if !skip() {
-                check(m, n, k, ta, tb, accumulate, with_bias, leaky, seed);
+            for level in crate::simd::runnable() {
+                crate::simd::with_level(level, || {
+                    check(m, n, k, ta, tb, accumulate, with_bias, leaky, seed)
+                });
             }
         }
     }
 
     #[test]
     fn blocks_one_off_their_sizes() {
-        if skip() {
-            return;
-        }
-        // Straddle MR, NR, KC, MC and NC, and the thread bands, in every dimension.
-        for &(m, n, k) in &[
-            (MR + 1, NR - 1, KC + 1),
-            (MC + MR + 3, NR + 1, KC - 1),
-            (3, NC + NR + 5, 2 * KC + 7),
-            (MC * 2 + 1, 2 * NC + 1, 5),
-            (1, 1, KC * 3),
-            // Taller than wide and large enough for threads: a band of rows per thread.
-            (2 * MC + MR + 3, 2 * NR + 5, 2 * KC + 7),
-            // Wider than tall with enough rows for a band of rows per thread on two threads,
-            // and more than NC columns.
-            (2 * ROW_BAND_MIN_ROWS + MR + 1, NC + 2 * NR + 3, KC + 5),
-            // A last panel of 16 + TAIL_COLS columns (the tail kernel beside the half-width
-            // micro-kernel) over several blocks of K and of rows, with a group of fewer than
-            // TAIL_PANELS panels at the end of each block of rows.
-            (MC + 5 * MR + 1, NR + 16 + TAIL_COLS, 2 * KC + 3),
-            // Columns for the tail kernel alone, one whole panel before them.
-            (3 * MR, NR + TAIL_COLS, KC),
-        ] {
-            check(m, n, k, false, false, false, true, true, 5);
-            check(m, n, k, true, true, true, false, false, 6);
-        }
+        at_each_level("blocks one off their sizes", |_| {
+            // Straddle MR, NR, KC, MC and NC, and the thread bands, in every dimension.
+            for &(m, n, k) in &[
+                (MR + 1, NR - 1, KC + 1),
+                (MC + MR + 3, NR + 1, KC - 1),
+                (3, NC + NR + 5, 2 * KC + 7),
+                (MC * 2 + 1, 2 * NC + 1, 5),
+                (1, 1, KC * 3),
+                // Taller than wide and large enough for threads: a band of rows per thread.
+                (2 * MC + MR + 3, 2 * NR + 5, 2 * KC + 7),
+                // Wider than tall with enough rows for a band of rows per thread on two threads,
+                // and more than NC columns.
+                (2 * ROW_BAND_MIN_ROWS + MR + 1, NC + 2 * NR + 3, KC + 5),
+                // A last panel of 16 + TAIL_COLS columns (the tail kernel beside the half-width
+                // micro-kernel) over several blocks of K and of rows, with a group of fewer than
+                // TAIL_PANELS panels at the end of each block of rows.
+                (MC + 5 * MR + 1, NR + 16 + TAIL_COLS, 2 * KC + 3),
+                // Columns for the tail kernel alone, one whole panel before them.
+                (3 * MR, NR + TAIL_COLS, KC),
+            ] {
+                check(m, n, k, false, false, false, true, true, 5);
+                check(m, n, k, true, true, true, false, false, 6);
+            }
+        });
     }
 
     #[test]
     fn results_do_not_depend_on_the_thread_count() {
-        if skip() {
-            return;
-        }
-        // Wider than tall (bands of columns; of rows on two threads for the third) and taller
-        // than wide (bands of rows), the last two with columns for the tail kernel.
-        for (m, n, k) in [
-            (200, 300, 600),
-            (600, 70, 300),
-            (300, 700, 200),
-            (600, 52, 300),
-            (600, 36, 300),
-        ] {
-            let a = random(m * k, 1);
-            let b = random(k * n, 2);
-            let mut outputs = Vec::new();
-            for par in [Par::Seq, Par::rayon(2), Par::rayon(3)] {
-                let mut c = vec![0.0; m * n];
-                gemm(
-                    par,
-                    MatView::dense(&a, m, k),
-                    MatView::dense(&b, k, n),
-                    &mut c,
-                    n,
-                    Epilogue::plain(false),
-                );
-                outputs.push(c);
+        at_each_level("thread count", |_| {
+            // Wider than tall (bands of columns; of rows on two threads for the third) and taller
+            // than wide (bands of rows), the last two with columns for the tail kernel.
+            for (m, n, k) in [
+                (200, 300, 600),
+                (600, 70, 300),
+                (300, 700, 200),
+                (600, 52, 300),
+                (600, 36, 300),
+            ] {
+                let a = random(m * k, 1);
+                let b = random(k * n, 2);
+                let mut outputs = Vec::new();
+                for par in [Par::Seq, Par::rayon(2), Par::rayon(3)] {
+                    let mut c = vec![0.0; m * n];
+                    gemm(
+                        par,
+                        MatView::dense(&a, m, k),
+                        MatView::dense(&b, k, n),
+                        &mut c,
+                        n,
+                        Epilogue::plain(false),
+                    );
+                    outputs.push(c);
+                }
+                assert!(outputs.windows(2).all(|w| w[0] == w[1]), "m{m} n{n} k{k}");
             }
-            assert!(outputs.windows(2).all(|w| w[0] == w[1]), "m{m} n{n} k{k}");
-        }
+        });
     }
 
     #[test]
     fn threaded_im2col_operand_matches_the_reference() {
-        if skip() {
-            return;
-        }
-        // A deep layer on a small image (a band of rows per thread) and a shallow one on a
-        // wide image (bands of columns), both over the thread threshold, with a column count
-        // that is no multiple of NR.
-        for (channels, height, width, filters) in [(300, 5, 7, 600), (16, 23, 97, 24)] {
-            let g = ConvGeometry {
-                channels,
-                height,
-                width,
-                kernel: 3,
-                stride: 1,
-                pad: 1,
-            };
-            let (k, n) = (g.col_rows(), g.col_cols());
-            let image = random(g.input_len(), 7);
-            let mut col = vec![0.0; k * n];
-            crate::im2col::reference::im2col(&image, &g, &mut col);
-            let a = random(filters * k, 8);
-            let mut want = vec![0.0; filters * n];
-            reference::gemm(filters, n, k, &a, &col, &mut want, false);
-            let packed = PackedMatrix::pack(MatView::dense(&a, filters, k));
-            let mut outputs = Vec::new();
-            for par in [Par::Seq, Par::rayon(2), Par::rayon(3)] {
-                let mut got = vec![f32::NAN; filters * n];
-                let b = Rhs::Im2col {
-                    image: &image,
-                    geometry: &g,
+        at_each_level("threaded im2col operand", |_| {
+            // A deep layer on a small image (a band of rows per thread) and a shallow one on a
+            // wide image (bands of columns), both over the thread threshold, with a column count
+            // that is no multiple of NR.
+            for (channels, height, width, filters) in [(300, 5, 7, 600), (16, 23, 97, 24)] {
+                let g = ConvGeometry {
+                    channels,
+                    height,
+                    width,
+                    kernel: 3,
+                    stride: 1,
+                    pad: 1,
                 };
-                gemm_packed(par, &packed, b, &mut got, n, Epilogue::plain(false));
-                let tol = 1e-5 * (k as f32).sqrt();
-                assert!(max_rel_err(&got, &want) < tol, "{g:?} {par:?}");
-                outputs.push(got);
+                let (k, n) = (g.col_rows(), g.col_cols());
+                let image = random(g.input_len(), 7);
+                let mut col = vec![0.0; k * n];
+                crate::im2col::reference::im2col(&image, &g, &mut col);
+                let a = random(filters * k, 8);
+                let mut want = vec![0.0; filters * n];
+                reference::gemm(filters, n, k, &a, &col, &mut want, false);
+                let packed = PackedMatrix::pack(MatView::dense(&a, filters, k));
+                let mut outputs = Vec::new();
+                for par in [Par::Seq, Par::rayon(2), Par::rayon(3)] {
+                    let mut got = vec![f32::NAN; filters * n];
+                    let b = Rhs::Im2col {
+                        image: &image,
+                        geometry: &g,
+                    };
+                    gemm_packed(par, &packed, b, &mut got, n, Epilogue::plain(false));
+                    let tol = 1e-5 * (k as f32).sqrt();
+                    assert!(max_rel_err(&got, &want) < tol, "{g:?} {par:?}");
+                    outputs.push(got);
+                }
+                assert!(outputs.windows(2).all(|w| w[0] == w[1]), "{g:?}");
             }
-            assert!(outputs.windows(2).all(|w| w[0] == w[1]), "{g:?}");
-        }
+        });
     }
 
     proptest! {
@@ -1294,24 +1431,30 @@ mod tests {
         ) {
             let g = ConvGeometry { channels, height, width, kernel, stride, pad };
             prop_assume!(g.is_valid());
-            // Not `prop_assume!`: a CPU without the kernel would reject every case.
-            if skip() {
-                return Ok(());
+            for level in crate::simd::runnable() {
+                crate::simd::with_level(level, || im2col_operand_case(&g, filters, seed));
             }
-            let (k, n) = (g.col_rows(), g.col_cols());
-            let image = random(g.input_len(), seed);
-            let mut col = vec![0.0; k * n];
-            crate::im2col::reference::im2col(&image, &g, &mut col);
-            let a = random(filters * k, seed + 1);
-            let packed = PackedMatrix::pack(MatView::dense(&a, filters, k));
-            let (mut want, mut got) = (vec![0.0; filters * n], vec![f32::NAN; filters * n]);
-            let plain = Epilogue::plain(false);
-            gemm(Par::Seq, MatView::dense(&a, filters, k), MatView::dense(&col, k, n), &mut want, n, plain);
-            for par in pars() {
-                let b = Rhs::Im2col { image: &image, geometry: &g };
-                gemm_packed(par, &packed, b, &mut got, n, plain);
-                prop_assert_eq!(&got, &want);
-            }
+        }
+    }
+
+    fn im2col_operand_case(g: &ConvGeometry, filters: usize, seed: u64) {
+        let (k, n) = (g.col_rows(), g.col_cols());
+        let image = random(g.input_len(), seed);
+        let mut col = vec![0.0; k * n];
+        crate::im2col::reference::im2col(&image, g, &mut col);
+        let a = random(filters * k, seed + 1);
+        let packed = PackedMatrix::pack(MatView::dense(&a, filters, k));
+        let (mut want, mut got) = (vec![0.0; filters * n], vec![f32::NAN; filters * n]);
+        let plain = Epilogue::plain(false);
+        let (a, col) = (MatView::dense(&a, filters, k), MatView::dense(&col, k, n));
+        gemm(Par::Seq, a, col, &mut want, n, plain);
+        for par in pars() {
+            let b = Rhs::Im2col {
+                image: &image,
+                geometry: g,
+            };
+            gemm_packed(par, &packed, b, &mut got, n, plain);
+            assert_eq!(got, want, "{g:?} {par:?} at {}", crate::simd::level());
         }
     }
 
@@ -1319,9 +1462,6 @@ mod tests {
     fn regression_padded_pointwise_column() {
         // Shrunk from the property above: a 1x1 kernel with padding over a one-pixel-wide
         // image, where every run hangs over both edges.
-        if skip() {
-            return;
-        }
         let g = ConvGeometry {
             channels: 1,
             height: 7,
@@ -1347,17 +1487,23 @@ mod tests {
     fn regression_tail_column_with_bias() {
         // Shrunk from `packed_gemm_matches_reference` while the tail kernel was written: one
         // column past a half-width tile, with a bias.
-        if !skip() {
-            check(1, 17, 1, false, false, false, true, false, 0);
-        }
+        at_each_level("tail column with bias", |_| {
+            check(1, 17, 1, false, false, false, true, false, 0)
+        });
     }
 
     #[test]
     fn panel_columns_split_between_the_kernels() {
         let split = |cols| {
-            let s = PanelSplit::of(cols);
+            let s = PanelSplit::of(Level::Avx512, cols);
             (s.vectors, s.vector_cols, s.tail_cols)
         };
+        for level in [Level::Scalar, Level::Avx2] {
+            for cols in 1..=NR {
+                let s = PanelSplit::of(level, cols);
+                assert_eq!((s.vectors, s.vector_cols, s.tail_cols), (2, cols, 0));
+            }
+        }
         assert_eq!(split(1), (0, 0, 1));
         assert_eq!(split(TAIL_COLS), (0, 0, TAIL_COLS));
         assert_eq!(split(TAIL_COLS + 1), (1, TAIL_COLS + 1, 0));

@@ -908,7 +908,23 @@ mod tests {
     use crate::testing::*;
     use proptest::prelude::*;
 
+    /// [`check_at_level`] at every SIMD level this CPU runs: the layouts each level has.
     fn check(
+        channels: usize,
+        height: usize,
+        width: usize,
+        batch: usize,
+        filters: usize,
+        seed: u64,
+    ) {
+        for level in crate::simd::runnable() {
+            crate::simd::with_level(level, || {
+                check_at_level(channels, height, width, batch, filters, seed)
+            });
+        }
+    }
+
+    fn check_at_level(
         channels: usize,
         height: usize,
         width: usize,
@@ -941,7 +957,10 @@ mod tests {
         let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
         let mut layouts = vec![Layout::Plain];
         if packed::available() {
-            layouts.extend([Layout::Packed, Layout::Narrow]);
+            layouts.push(Layout::Packed);
+        }
+        if narrow::available() {
+            layouts.push(Layout::Narrow);
         }
         let all: Vec<TransformedWeights> = [Variant::F1x2, Variant::F2x2, Variant::F4x4]
             .into_iter()
@@ -1076,11 +1095,11 @@ mod tests {
         // In half precision, F(2x2)'s 14 tiles at 13x4 on the narrow product where it runs;
         // elsewhere nothing halves and F(1x2) stays.
         let halved = u.update_halved(&w, 4, 3, 4, 13);
-        let half_variant = if packed::available() { f2 } else { f1 };
+        let half_variant = if narrow::available() { f2 } else { f1 };
         assert_eq!(u.variant(), half_variant);
         assert!(u.suits(4, 13) && !u.suits(16, 52));
-        assert_eq!(halved, packed::available());
-        if packed::available() {
+        assert_eq!(halved, narrow::available());
+        if narrow::available() {
             // The packed product for F(1x2)'s 28 tiles and the 52, the narrow one for 14.
             assert_eq!(suited(4, 13, false).1, Layout::Packed);
             assert_eq!(u.layout(), Layout::Narrow);
@@ -1090,6 +1109,8 @@ mod tests {
                 !u.update_halved(&w, 4, 3, 16, 52),
                 "no half-precision packed layout"
             );
+        } else if packed::available() {
+            assert_eq!(u.layout(), Layout::Packed);
         } else {
             assert_eq!(u.layout(), Layout::Plain);
         }

@@ -536,7 +536,7 @@ mod tests {
                 })
                 .collect();
             let err = difference(&outputs[1], &outputs[0]);
-            if (h, w) == (4, 13) && packed::available() {
+            if (h, w) == (4, 13) && kernels::narrow::available() {
                 // Each weight rounded by at most 2^-11 relative; sums of 576 products.
                 assert!(
                     err > 0.0 && err < 2e-3,
