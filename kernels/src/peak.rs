@@ -1,5 +1,6 @@
-//! The machine's fp32 FMA peak, measured: independent FMA chains on the widest vector unit the
-//! processor reports at run time (AVX-512, AVX2+FMA, NEON; scalar otherwise).
+//! The machine's fp32 FMA peak, measured: independent FMA chains on the vector unit of the
+//! SIMD level the kernels use (AVX-512, AVX2+FMA, NEON; scalar otherwise), and the processor's
+//! name for reports.
 
 use std::time::Instant;
 
@@ -17,18 +18,14 @@ pub enum VectorIsa {
 }
 
 impl VectorIsa {
-    /// The widest FMA unit this processor has, detected at run time.
-    pub fn detect() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                return Self::Avx512;
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                return Self::Avx2Fma;
-            }
+    /// The FMA unit of the kernels' SIMD level in use ([`crate::simd::level`]): the peak their
+    /// fast paths can reach. At the scalar level on AArch64 that is NEON, which the compiler
+    /// uses for the portable code.
+    pub fn in_use() -> Self {
+        match crate::simd::level() {
+            crate::simd::Level::Avx512 => return Self::Avx512,
+            crate::simd::Level::Avx2 => return Self::Avx2Fma,
+            crate::simd::Level::Scalar => {}
         }
         #[cfg(target_arch = "aarch64")]
         {
@@ -136,7 +133,7 @@ mod arm {
 /// Measured peak fp32 FMA throughput of `threads` cores together, in GFLOP/s: the best of a few
 /// repetitions of about 50 ms each, every thread running its own chains.
 pub fn fma_peak_gflops(threads: usize) -> (VectorIsa, f64) {
-    let isa = VectorIsa::detect();
+    let isa = VectorIsa::in_use();
     let threads = threads.max(1);
     let iterations = 20_000_000u64;
     let mut best = 0.0f64;
@@ -163,4 +160,30 @@ mod tests {
         let (_, gflops) = fma_peak_gflops(1);
         assert!(gflops.is_finite() && gflops > 0.0);
     }
+}
+
+/// The processor's model name as the operating system reports it (`/proc/cpuinfo` on Linux),
+/// or "unknown CPU".
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, name)| name.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".to_string())
+}
+
+/// One line for benchmark reports: the CPU, and the SIMD level the kernels use against the
+/// one the CPU has.
+pub fn machine_line() -> String {
+    let (used, top) = (crate::simd::level(), crate::simd::detected());
+    let capped = if used < top {
+        format!(" (capped by ANCHORDIST_SIMD; the CPU has {top})")
+    } else {
+        String::new()
+    };
+    format!("CPU: {}; SIMD path: {used}{capped}", cpu_model())
 }

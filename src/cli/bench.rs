@@ -118,6 +118,8 @@ struct KernelArgs {
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    // On standard error, so that `--json` output stays one line a program reads.
+    eprintln!("{}", kernels::peak::machine_line());
     match args.what {
         What::Kernels(k) => kernels_table(&k, threads),
         What::Infer(a) => infer(&a, threads),
@@ -216,6 +218,8 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
                 "height": h,
                 "mult": args.net.mult,
                 "batch": b,
+                "cpu": kernels::peak::cpu_model(),
+                "simd": kernels::simd::level().name(),
                 "threads": threads.count(),
                 "steps": times.len(),
                 "median_s": med,
@@ -354,7 +358,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         if packed::available() {
             "our kernel with the weights packed once, fwd reading the column matrix from the image"
         } else {
-            "faer's GEMM and im2col: this CPU has no AVX-512F for our kernel"
+            "faer's GEMM and im2col: our kernels' vector paths are off at the scalar SIMD level"
         }
     );
     let par = threads.par();
@@ -620,6 +624,8 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
                 "height": h,
                 "mult": args.net.mult,
                 "k": args.net.k,
+                "cpu": kernels::peak::cpu_model(),
+                "simd": kernels::simd::level().name(),
                 "threads": threads.count(),
                 "runs": totals.len(),
                 "median_ms": med * 1e3,
