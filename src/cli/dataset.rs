@@ -28,6 +28,19 @@ enum What {
         #[arg(long, value_name = "FILE.png")]
         png: Option<PathBuf>,
     },
+    /// Whether every frame of the split has its image, labels and calibration, and each
+    /// reads: lists what is missing or malformed and exits non-zero if anything is.
+    Check {
+        #[command(flatten)]
+        data: DataArgs,
+        /// Decode every image too (else only its header is read): slower, and finds
+        /// truncated files.
+        #[arg(long)]
+        decode: bool,
+        /// Messages shown per kind of problem.
+        #[arg(long, default_value_t = 10)]
+        show: usize,
+    },
     /// A contact sheet of frames with their labels drawn.
     Show {
         #[command(flatten)]
@@ -135,10 +148,11 @@ fn print_bad(bad: &BadFrames) {
     }
 }
 
-/// Runs `anchordist dataset stats` or `anchordist dataset show`.
+/// Runs `anchordist dataset stats`, `check` or `show`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.what {
         What::Stats { data, png } => stats(&data, png.as_deref()),
+        What::Check { data, decode, show } => check(&data, decode, show),
         What::Show {
             data,
             frames,
@@ -147,6 +161,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             tile_width,
         } => show(&data, frames, &out, columns, tile_width),
     }
+}
+
+fn check(args: &DataArgs, decode: bool, show: usize) -> anyhow::Result<()> {
+    let dataset = args.open()?;
+    let bar = indicatif::ProgressBar::new(dataset.frames().len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames checked, eta {eta}")?,
+    );
+    let report =
+        anchordist::data::check::check(&dataset, decode, |done| bar.set_position(done as u64));
+    bar.finish_and_clear();
+    println!("dataset {}:", args.data.display());
+    for line in report.lines(show) {
+        println!("{line}");
+    }
+    if !report.is_whole() {
+        bail!(
+            "{} of {} frames of {} have missing or malformed files",
+            report.bad_frames(),
+            report.frames,
+            args.data.display()
+        );
+    }
+    Ok(())
 }
 
 fn stats(args: &DataArgs, png: Option<&Path>) -> anyhow::Result<()> {

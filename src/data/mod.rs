@@ -1,6 +1,7 @@
 //! Datasets in KITTI layout: reading, writing, synthesis, augmentation and batching.
 
 pub mod augment;
+pub mod check;
 pub mod dataset;
 pub mod geometry;
 pub mod kitti;
