@@ -150,18 +150,6 @@ pub fn fma_peak_gflops(threads: usize) -> (VectorIsa, f64) {
     (isa, best)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn every_isa_counts_the_same_work_for_scalar_fallback() {
-        assert_eq!(chains_scalar(10), 320.0);
-        let (_, gflops) = fma_peak_gflops(1);
-        assert!(gflops.is_finite() && gflops > 0.0);
-    }
-}
-
 /// The processor's model name as the operating system reports it (`/proc/cpuinfo` on Linux),
 /// or "unknown CPU".
 pub fn cpu_model() -> String {
@@ -186,4 +174,16 @@ pub fn machine_line() -> String {
         String::new()
     };
     format!("CPU: {}; SIMD path: {used}{capped}", cpu_model())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_isa_counts_the_same_work_for_scalar_fallback() {
+        assert_eq!(chains_scalar(10), 320.0);
+        let (_, gflops) = fma_peak_gflops(1);
+        assert!(gflops.is_finite() && gflops > 0.0);
+    }
 }
