@@ -8,6 +8,7 @@ use anchordist::config::ModelConfig;
 use anchordist::data::augment::{AugmentConfig, InputSize};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::loader::{Loader, LoaderConfig};
+use anchordist::data::sensor::SensorEffects;
 use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::model::Model;
 use anchordist::train::optim::AdamConfig;
@@ -23,6 +24,7 @@ fn setup(name: &str) -> (PathBuf, Loader, ModelConfig) {
         width: 416,
         height: 128,
         val_fraction: 0.0,
+        sensor: SensorEffects::none(),
     };
     write_dataset(&dir.join("data"), &spec, &Threads::single(), &|| {}).unwrap();
     let dataset = Dataset::open(&dir.join("data"), None, DatasetConfig::default()).unwrap();

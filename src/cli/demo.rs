@@ -9,6 +9,7 @@ use anchordist::config::{detector_cfg, ModelConfig};
 use anchordist::data::dataset::{read_image, Dataset, DatasetConfig, ImageLimits};
 use anchordist::data::geometry::{centre, DistanceTo, Intrinsics};
 use anchordist::data::kitti::{read_calib, read_labels};
+use anchordist::data::sensor::SensorEffects;
 use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::detector::Detector;
 use anchordist::files::write_atomic;
@@ -59,6 +60,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             width: 1242,
             height: 375,
             val_fraction: 0.25,
+            sensor: SensorEffects::none(),
         };
         let bar = indicatif::ProgressBar::new(args.frames as u64);
         let summary = write_dataset(&data, &spec, threads, &|| bar.inc(1))?;

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use anchordist::data::sensor::SensorEffects;
 use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::Threads;
 use anyhow::Context as _;
@@ -27,6 +28,11 @@ pub struct Args {
     /// Share of frames listed in `ImageSets/val.txt` (KITTI's usual split: about 0.5).
     #[arg(long, default_value_t = 0.5)]
     val_fraction: f64,
+    /// Camera effects drawn per frame onto the render: `all`, `none`, or a comma-separated
+    /// list of vignetting, chromatic, blur, motion-blur, exposure, white-balance, noise,
+    /// tone-curve, jpeg.
+    #[arg(long, default_value = "none", value_name = "EFFECTS")]
+    sensor: SensorEffects,
 }
 
 /// Generates the dataset with a progress bar, then prints what was written.
@@ -37,6 +43,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         width: args.width,
         height: args.height,
         val_fraction: args.val_fraction,
+        sensor: args.sensor,
     };
     let bar = indicatif::ProgressBar::new(args.frames as u64).with_style(
         indicatif::ProgressStyle::with_template(

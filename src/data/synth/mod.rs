@@ -30,6 +30,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 use crate::data::kitti::{write_calib, write_labels, Calib, DataError};
+use crate::data::sensor::{self, SensorEffects};
 use crate::rng::Rng;
 use crate::Threads;
 
@@ -93,13 +94,14 @@ impl SynthFrame {
     }
 }
 
-/// The independent random streams of frame `index`: `[layout, appearance]`. The layout
-/// stream alone decides the cars, so that [`sample_layout`] needs no rendering.
-fn frame_streams(seed: u64, index: u64) -> [Rng; 2] {
+/// The independent random streams of frame `index`: `[layout, appearance, sensor]`. The
+/// layout stream alone decides the cars, so that [`sample_layout`] needs no rendering; the
+/// sensor's comes last, so that the first two are those of datasets written without it.
+fn frame_streams(seed: u64, index: u64) -> [Rng; 3] {
     // Mixed twice: SplitMix64 seeds that differ by its increment would give shifted copies
     // of one stream.
     let mut r = Rng::new(Rng::new(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64());
-    [r.fork(), r.fork()]
+    [r.fork(), r.fork(), r.fork()]
 }
 
 /// Checks that a frame size can be rendered.
@@ -119,7 +121,7 @@ fn check_size(width: u32, height: u32) -> Result<(), SynthError> {
 /// regions or leave out when wholly hidden).
 pub fn sample_layout(seed: u64, index: u64, width: u32, height: u32) -> Result<Layout, SynthError> {
     check_size(width, height)?;
-    let [mut layout_rng, _] = frame_streams(seed, index);
+    let [mut layout_rng, _, _] = frame_streams(seed, index);
     let calib = camera::calib(width, height);
     Ok(scene::sample_layout(
         &mut layout_rng,
@@ -137,7 +139,7 @@ pub fn generate_frame(
     height: u32,
 ) -> Result<SynthFrame, SynthError> {
     check_size(width, height)?;
-    let [mut layout_rng, mut look] = frame_streams(seed, index);
+    let [mut layout_rng, mut look, _] = frame_streams(seed, index);
     let calib = camera::calib(width, height);
     let cam = camera::Camera::new(&calib, width, height);
     let layout = scene::sample_layout(&mut layout_rng, &cam.p2, width, height);
@@ -177,6 +179,9 @@ pub struct DatasetSpec {
     pub height: u32,
     /// Share of frames listed in `ImageSets/val.txt`; the others are in `train.txt`.
     pub val_fraction: f64,
+    /// The camera effects applied to each rendered frame, drawn per frame (none: the clean
+    /// render).
+    pub sensor: SensorEffects,
 }
 
 /// What a written dataset holds.
@@ -238,7 +243,14 @@ pub fn write_dataset(
         let frame = generate_frame(spec.seed, i as u64, spec.width, spec.height)?;
         let name = format!("{i:06}");
         let png = dirs[0].join(format!("{name}.png"));
-        write_png(&png, &frame.render.rgb, spec.width, spec.height)?;
+        if spec.sensor.any() {
+            let mut image = frame.image();
+            let [_, _, mut sensor_rng] = frame_streams(spec.seed, i as u64);
+            sensor::apply(&mut image, &spec.sensor, &mut sensor_rng);
+            write_png(&png, image.as_raw(), spec.width, spec.height)?;
+        } else {
+            write_png(&png, &frame.render.rgb, spec.width, spec.height)?;
+        }
         write_labels(dirs[1].join(format!("{name}.txt")), &frame.render.objects)?;
         write_calib(dirs[2].join(format!("{name}.txt")), &frame.calib)?;
         progress();

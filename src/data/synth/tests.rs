@@ -35,6 +35,7 @@ fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
         width: 320,
         height: 96,
         val_fraction: 0.5,
+        sensor: SensorEffects::none(),
     };
     let (one, two) = (temp_dir("synth-1"), temp_dir("synth-2"));
     let count = std::sync::atomic::AtomicUsize::new(0);
@@ -91,6 +92,45 @@ fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
 }
 
 #[test]
+fn sensor_effects_change_the_images_but_not_the_labels() {
+    let spec = DatasetSpec {
+        frames: 2,
+        seed: 3,
+        width: 320,
+        height: 96,
+        val_fraction: 0.5,
+        sensor: SensorEffects::none(),
+    };
+    let (clean, camera) = (temp_dir("synth-clean"), temp_dir("synth-sensor"));
+    write_dataset(&clean, &spec, &Threads::single(), &|| {}).unwrap();
+    let with_sensor = DatasetSpec {
+        sensor: SensorEffects::all(),
+        ..spec
+    };
+    write_dataset(&camera, &with_sensor, &Threads::single(), &|| {}).unwrap();
+    for id in ["000000", "000001"] {
+        let read = |root: &Path, dir: &str, ext: &str| {
+            std::fs::read(root.join(format!("training/{dir}/{id}.{ext}"))).unwrap()
+        };
+        assert_eq!(
+            read(&clean, "label_2", "txt"),
+            read(&camera, "label_2", "txt")
+        );
+        assert_eq!(read(&clean, "calib", "txt"), read(&camera, "calib", "txt"));
+        let image = |root: &Path| {
+            image::open(root.join(format!("training/image_2/{id}.png")))
+                .unwrap()
+                .to_rgb8()
+        };
+        let (a, b) = (image(&clean), image(&camera));
+        assert_eq!(a.dimensions(), b.dimensions());
+        assert_ne!(a, b, "frame {id}: the sensor changed nothing");
+    }
+    let _ = std::fs::remove_dir_all(&clean);
+    let _ = std::fs::remove_dir_all(&camera);
+}
+
+#[test]
 fn bad_specs_are_refused_with_a_reason() {
     let spec = DatasetSpec {
         frames: 1,
@@ -98,6 +138,7 @@ fn bad_specs_are_refused_with_a_reason() {
         width: 8,
         height: 96,
         val_fraction: 0.5,
+        sensor: SensorEffects::none(),
     };
     let dir = temp_dir("synth-bad");
     let e = write_dataset(&dir, &spec, &Threads::single(), &|| {}).unwrap_err();
