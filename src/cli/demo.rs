@@ -112,6 +112,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         batch: 8,
         sizes: &[],
         augment: true,
+        sensor: (SensorEffects::none(), 0.0),
         seed: args.seed,
         cache_mb: 1024,
     };

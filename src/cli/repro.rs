@@ -11,6 +11,7 @@ use anchordist::config::{DistancePrior, ModelConfig};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::geometry::DistanceTo;
 use anchordist::data::kitti::ObjectClass;
+use anchordist::data::sensor::SensorEffects;
 use anchordist::eval::evaluate::{Estimate, EvalReport};
 use anchordist::eval::figures::{birds_eye_panels, error_against_distance, rmse_against_fps, Axis};
 use anchordist::eval::geometric::GeometricBaseline;
@@ -248,6 +249,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
                 batch: args.batch,
                 sizes: &[],
                 augment: true,
+                sensor: (SensorEffects::none(), 0.0),
                 seed: args.seed,
                 cache_mb: args.cache_mb,
             })?;

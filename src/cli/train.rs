@@ -3,9 +3,10 @@
 use std::path::{Path, PathBuf};
 
 use anchordist::config::ModelConfig;
-use anchordist::data::augment::{AugmentConfig, InputSize};
+use anchordist::data::augment::{AugmentConfig, Chance, InputSize};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::loader::{Loader, LoaderConfig};
+use anchordist::data::sensor::SensorEffects;
 use anchordist::head::loss::LossWeights;
 use anchordist::model::Model;
 use anchordist::train::optim::AdamConfig;
@@ -75,6 +76,13 @@ pub struct Args {
     /// Turn off photometric augmentation.
     #[arg(long)]
     no_augment: bool,
+    /// Camera effects drawn onto training images as augmentation (as `synth --sensor`):
+    /// `all`, `none`, or a comma-separated list.
+    #[arg(long, default_value = "none", value_name = "EFFECTS")]
+    sensor_augment: SensorEffects,
+    /// Share of training images that get --sensor-augment's effects.
+    #[arg(long, default_value_t = 0.5, value_name = "P")]
+    sensor_augment_p: f64,
     /// MiB of resized frames the training loader (and the validation loader) keeps in memory
     /// after first reading them (0: read every frame every epoch).
     #[arg(long, default_value_t = 4096)]
@@ -122,6 +130,8 @@ pub struct LoaderSetup<'a> {
     pub sizes: &'a [String],
     /// Photometric augmentation on.
     pub augment: bool,
+    /// Camera effects as augmentation, and the share of images that get them.
+    pub sensor: (SensorEffects, f64),
     /// Seed.
     pub seed: u64,
     /// MiB of resized frames each loader keeps in memory.
@@ -152,10 +162,16 @@ pub fn loaders(s: &LoaderSetup) -> anyhow::Result<(Loader, Option<Loader>)> {
     let loader_config = LoaderConfig {
         batch_size: s.batch,
         sizes,
-        augment: if s.augment {
-            AugmentConfig::default()
-        } else {
-            AugmentConfig::none()
+        augment: match s.augment {
+            true => AugmentConfig {
+                sensor: Chance {
+                    probability: s.sensor.1,
+                    strength: 0.0,
+                },
+                sensor_effects: s.sensor.0,
+                ..AugmentConfig::default()
+            },
+            false => AugmentConfig::none(),
         },
         shuffle: true,
         seed: s.seed,
@@ -195,6 +211,12 @@ fn split_under(data: &Path, given: &Option<PathBuf>, default: &str) -> Option<Pa
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    if !(0.0..=1.0).contains(&args.sensor_augment_p) {
+        anyhow::bail!(
+            "--sensor-augment-p {} is not a probability in 0..=1",
+            args.sensor_augment_p
+        );
+    }
     let text = std::fs::read(&args.config)
         .with_context(|| format!("reading {}", args.config.display()))?;
     let config =
@@ -240,6 +262,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         batch: args.batch,
         sizes: &args.sizes,
         augment: !args.no_augment,
+        sensor: (args.sensor_augment, args.sensor_augment_p),
         seed: args.seed,
         cache_mb: args.cache_mb,
     })?;

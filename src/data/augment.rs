@@ -9,6 +9,7 @@
 //! distances. Images here are planar RGB f32 in [0, 1], `[3, h, w]`, the layout of one image
 //! of a batch tensor.
 
+use super::sensor::{self, SensorEffects};
 use crate::rng::Rng;
 
 /// The largest input side accepted, far beyond any real use, so that a typo cannot allocate
@@ -98,6 +99,12 @@ pub struct AugmentConfig {
     /// Horizontal flip, with the labels and the projection mirrored to match; strength
     /// unused. Default: p 0 (off), METHOD.md §5 being photometric only.
     pub flip: Chance,
+    /// A camera's effects ([`crate::data::sensor`]), those of `sensor_effects`, each drawn
+    /// per image; strength unused. Default: p 0 (off): they are for closing the gap between
+    /// synthetic and real frames, beyond the published set.
+    pub sensor: Chance,
+    /// Which camera effects `sensor` applies.
+    pub sensor_effects: SensorEffects,
 }
 
 impl Default for AugmentConfig {
@@ -123,6 +130,11 @@ impl Default for AugmentConfig {
                 probability: 0.0,
                 strength: 0.0,
             },
+            sensor: Chance {
+                probability: 0.0,
+                strength: 0.0,
+            },
+            sensor_effects: SensorEffects::none(),
         }
     }
 }
@@ -140,6 +152,8 @@ impl AugmentConfig {
             brightness: off,
             invert: off,
             flip: off,
+            sensor: off,
+            sensor_effects: SensorEffects::none(),
         }
     }
 
@@ -160,6 +174,15 @@ impl AugmentConfig {
         let (bri, uv) = decide(&self.brightness);
         let (inv, _) = decide(&self.invert);
         let (flip, _) = decide(&self.flip);
+        // Drawn only where the camera effects can happen, so that configurations without them
+        // draw what they drew before these existed.
+        let sensor = if self.sensor.probability > 0.0 && self.sensor_effects.any() {
+            let (hit, _) = decide(&self.sensor);
+            let seed = rng.next_u64();
+            hit.then_some((self.sensor_effects, seed))
+        } else {
+            None
+        };
         Augmentation {
             blur_sigma: (blur && self.blur.strength > 0.0)
                 .then_some((ub * self.blur.strength) as f32),
@@ -167,6 +190,7 @@ impl AugmentConfig {
             brightness: bri.then(|| log_factor(self.brightness.strength, uv)),
             invert: inv,
             flip,
+            sensor,
         }
     }
 }
@@ -184,14 +208,20 @@ pub struct Augmentation {
     pub invert: bool,
     /// Mirror left to right (the caller mirrors the labels and the projection to match).
     pub flip: bool,
+    /// Camera effects, drawn from a generator of this seed.
+    pub sensor: Option<(SensorEffects, u64)>,
 }
 
 impl Augmentation {
     /// Applies the changes to a planar `[3, height, width]` image in [0, 1], in the order
-    /// saturation, brightness, blur, inversion, flip. The result stays in [0, 1].
+    /// camera effects, saturation, brightness, blur, inversion, flip. The result stays in
+    /// [0, 1].
     pub fn apply(&self, chw: &mut [f32], width: usize, height: usize) {
         let n = width * height;
         assert_eq!(chw.len(), 3 * n, "Augmentation::apply: image length");
+        if let Some((effects, seed)) = self.sensor {
+            sensor::apply_planar(chw, width, height, &effects, &mut Rng::new(seed));
+        }
         if self.saturation.is_some() || self.brightness.is_some() {
             let (r, rest) = chw.split_at_mut(n);
             let (g, b) = rest.split_at_mut(n);
@@ -329,6 +359,41 @@ mod tests {
     }
 
     #[test]
+    fn camera_effects_apply_only_where_asked_and_keep_the_other_draws() {
+        let with_sensor = AugmentConfig {
+            sensor: Chance {
+                probability: 1.0,
+                strength: 0.0,
+            },
+            sensor_effects: SensorEffects::all(),
+            ..AugmentConfig::default()
+        };
+        // Off by default, and then the draws are those of a configuration without them.
+        let (mut a, mut b) = (Rng::new(4), Rng::new(4));
+        let plain = AugmentConfig::default().draw(&mut a);
+        assert_eq!(plain.sensor, None);
+        let drawn = with_sensor.draw(&mut b);
+        assert_eq!(
+            Augmentation {
+                sensor: None,
+                ..drawn
+            },
+            plain
+        );
+        let (w, h) = (24, 16);
+        let image: Vec<f32> = (0..3 * w * h).map(|i| (i % 37) as f32 / 40.0).collect();
+        let run = |aug: &Augmentation| {
+            let mut x = image.clone();
+            aug.apply(&mut x, w, h);
+            x
+        };
+        let changed = run(&drawn);
+        assert_eq!(changed, run(&drawn), "the same draw gives the same image");
+        assert_ne!(changed, run(&plain));
+        assert!(changed.iter().all(|v| (0.0..=1.0).contains(v)));
+    }
+
+    #[test]
     fn blur_keeps_the_mean_and_spreads_a_point() {
         let (w, h) = (21, 15);
         let mut plane = vec![0.0f32; w * h];
@@ -380,6 +445,7 @@ mod tests {
             saturation: Some(4.0),
             blur_sigma: Some(0.7),
             flip: false,
+            sensor: None,
         }
         .apply(&mut img, 2, 1);
         assert!(img.iter().all(|x| (0.0..=1.0).contains(x)), "{img:?}");

@@ -10,6 +10,7 @@
 
 use image::RgbImage;
 
+use super::augment::gaussian_blur;
 use crate::rng::Rng;
 
 /// One effect of [`apply`].
@@ -154,8 +155,8 @@ struct Linear {
     planes: [Vec<f32>; 3],
 }
 
-fn srgb_to_linear(v: u8) -> f32 {
-    let c = v as f32 / 255.0;
+fn srgb_to_linear(c: f32) -> f32 {
+    let c = c.clamp(0.0, 1.0);
     if c <= 0.04045 {
         c / 12.92
     } else {
@@ -173,15 +174,14 @@ fn linear_to_srgb(c: f32) -> f32 {
 }
 
 impl Linear {
-    fn from_image(image: &RgbImage) -> Self {
-        let (width, height) = (image.width() as usize, image.height() as usize);
-        let table: Vec<f32> = (0..=255u8).map(srgb_to_linear).collect();
-        let mut planes = [(); 3].map(|_| Vec::with_capacity(width * height));
-        for p in image.pixels() {
-            for (plane, &v) in planes.iter_mut().zip(&p.0) {
-                plane.push(table[v as usize]);
-            }
-        }
+    /// From planar sRGB values in 0..=1.
+    fn from_srgb(chw: &[f32], width: usize, height: usize) -> Self {
+        let planes = [0, 1, 2].map(|c| {
+            chw[c * width * height..(c + 1) * width * height]
+                .iter()
+                .map(|&v| srgb_to_linear(v))
+                .collect()
+        });
         Self {
             width,
             height,
@@ -206,10 +206,43 @@ impl Linear {
 /// Applies the `effects` that are on to `image`, each drawn from `rng`. The same effects,
 /// image and generator state give the same result.
 pub fn apply(image: &mut RgbImage, effects: &SensorEffects, rng: &mut Rng) {
-    if !effects.any() || image.width() == 0 || image.height() == 0 {
+    if !effects.any() {
         return;
     }
-    let mut img = Linear::from_image(image);
+    let (width, height) = (image.width() as usize, image.height() as usize);
+    let n = width * height;
+    let mut chw = vec![0.0f32; 3 * n];
+    for (i, p) in image.pixels().enumerate() {
+        for (c, &v) in p.0.iter().enumerate() {
+            chw[c * n + i] = v as f32 / 255.0;
+        }
+    }
+    apply_planar(&mut chw, width, height, effects, rng);
+    for (i, p) in image.pixels_mut().enumerate() {
+        for (c, v) in p.0.iter_mut().enumerate() {
+            *v = (chw[c * n + i] * 255.0).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+}
+
+/// [`apply`] on a planar `[3, height, width]` sRGB image with values in 0..=1 (a network
+/// input), which stays in 0..=1.
+pub fn apply_planar(
+    chw: &mut [f32],
+    width: usize,
+    height: usize,
+    effects: &SensorEffects,
+    rng: &mut Rng,
+) {
+    assert_eq!(
+        chw.len(),
+        3 * width * height,
+        "sensor::apply_planar: image length"
+    );
+    if !effects.any() || width == 0 || height == 0 {
+        return;
+    }
+    let mut img = Linear::from_srgb(chw, width, height);
     // Every effect draws its parameters whether it is on or not, so that switching one off
     // leaves the others' draws as they were (each measured on its own).
     let vignetting = rng.range(0.0, 0.45) as f32;
@@ -236,8 +269,8 @@ pub fn apply(image: &mut RgbImage, effects: &SensorEffects, rng: &mut Rng) {
         chromatic_shift(&mut img, chromatic.map(|c| c as f32));
     }
     if on(Effect::Blur) {
-        for plane in 0..3 {
-            gaussian_blur(&mut img, plane, sigma);
+        for plane in &mut img.planes {
+            gaussian_blur(plane, img.width, img.height, sigma);
         }
     }
     if on(Effect::MotionBlur) {
@@ -279,9 +312,9 @@ pub fn apply(image: &mut RgbImage, effects: &SensorEffects, rng: &mut Rng) {
     if on(Effect::Jpeg) {
         jpeg_blocks(&mut encoded, img.width, img.height, quality);
     }
-    for (i, p) in image.pixels_mut().enumerate() {
-        for (c, v) in p.0.iter_mut().enumerate() {
-            *v = (encoded[c][i] * 255.0).round().clamp(0.0, 255.0) as u8;
+    for (out, plane) in chw.chunks_exact_mut(width * height).zip(&encoded) {
+        for (o, &v) in out.iter_mut().zip(plane) {
+            *o = v.clamp(0.0, 1.0);
         }
     }
 }
@@ -319,36 +352,6 @@ fn chromatic_shift(img: &mut Linear, scales: [f32; 2]) {
             })
             .collect();
         img.planes[plane] = out;
-    }
-}
-
-/// Separable Gaussian of `sigma` pixels, edges clamped.
-fn gaussian_blur(img: &mut Linear, plane: usize, sigma: f32) {
-    let radius = (3.0 * sigma).ceil() as isize;
-    let weights: Vec<f32> = (-radius..=radius)
-        .map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp())
-        .collect();
-    let total: f32 = weights.iter().sum();
-    let weights: Vec<f32> = weights.iter().map(|w| w / total).collect();
-    let (w, h) = (img.width as isize, img.height as isize);
-    let src = &img.planes[plane];
-    let mut rows = vec![0.0; src.len()];
-    for y in 0..h {
-        for x in 0..w {
-            rows[(y * w + x) as usize] = (-radius..=radius)
-                .zip(&weights)
-                .map(|(d, wt)| wt * src[(y * w + (x + d).clamp(0, w - 1)) as usize])
-                .sum();
-        }
-    }
-    let out = &mut img.planes[plane];
-    for y in 0..h {
-        for x in 0..w {
-            out[(y * w + x) as usize] = (-radius..=radius)
-                .zip(&weights)
-                .map(|(d, wt)| wt * rows[((y + d).clamp(0, h - 1) * w + x) as usize])
-                .sum();
-        }
     }
 }
 
