@@ -30,6 +30,8 @@ enum Command {
     Export(cli::import::ExportArgs),
     /// Trains a detector: Adam, checkpoints, validation, resume.
     Train(cli::train::Args),
+    /// A model's batch-norm statistics measured on unlabelled frames of a new domain.
+    Adapt(cli::adapt::Args),
     /// Runs a detector on images: detections, annotated and bird's-eye PNGs, KITTI results.
     Detect(cli::detect::Args),
     /// The whole method on embedded defaults: synthesise, cluster, train, evaluate, draw.
@@ -57,6 +59,7 @@ fn main() -> std::process::ExitCode {
         Command::Import(args) => cli::import::import(args),
         Command::Export(args) => cli::import::export(args),
         Command::Train(args) => cli::train::run(args, &threads),
+        Command::Adapt(args) => cli::adapt::run(args, &threads),
         Command::Detect(args) => cli::detect::run(args, &threads),
         Command::Demo(args) => cli::demo::run(args, &threads),
         Command::Eval(args) => cli::eval::run(args, &threads),

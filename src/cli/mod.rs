@@ -1,5 +1,6 @@
 //! Subcommands of the `anchordist` binary, one file each.
 
+pub mod adapt;
 pub mod anchors;
 pub mod bench;
 pub mod config;

@@ -136,6 +136,18 @@ impl BatchNorm {
         Ok(())
     }
 
+    /// The mean and the (biased) variance per channel of the batch that the last training
+    /// forward normalised, or `None` before any.
+    pub fn batch_statistics(&self) -> Option<(Vec<f32>, Vec<f32>)> {
+        self.train_shape?;
+        let mean = self.shift.iter().zip(&self.inv_std).map(|(s, i)| -s / i);
+        let var = self
+            .inv_std
+            .iter()
+            .map(|i| (1.0 / (i * i) - self.eps).max(0.0));
+        Some((mean.collect(), var.collect()))
+    }
+
     /// Adds the gradients of gamma and beta, and writes the input's into `dx` (resized to
     /// the input's shape: no clearing needed), for the last training forward, whose input was
     /// `x`. With a `leaky_slope`, that forward fused the leaky ReLU in, and `dy` is the

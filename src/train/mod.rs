@@ -1,5 +1,6 @@
 //! Training: the optimiser, and (with the detector) the training loop.
 
+pub mod adapt;
 pub mod curves;
 pub mod optim;
 pub mod step;

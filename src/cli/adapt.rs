@@ -1,0 +1,97 @@
+//! `anchordist adapt`: a model's batch-norm statistics measured on unlabelled frames of a new
+//! domain (real photographs, another camera), written as a new model.
+
+use std::path::PathBuf;
+
+use anchordist::data::augment::InputSize;
+use anchordist::data::dataset::{read_image, Dataset, DatasetConfig};
+use anchordist::data::resize::resize_into;
+use anchordist::model::Model;
+use anchordist::tensor::Tensor;
+use anchordist::train::adapt::BatchNormAdapter;
+use anchordist::Threads;
+use anyhow::{bail, Context as _};
+
+/// Arguments of `anchordist adapt`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The model to adapt (`.adw`).
+    #[arg(long)]
+    weights: PathBuf,
+    /// Frames of the new domain: a folder in KITTI layout (its `image_2`; labels are not
+    /// read, and need not exist).
+    #[arg(long, value_name = "DIR")]
+    data: PathBuf,
+    /// A split file of the frame ids to measure (default: every image); a relative path not
+    /// found from here is looked for under --data.
+    #[arg(long, value_name = "FILE")]
+    split: Option<PathBuf>,
+    /// At most this many frames, the first of the split.
+    #[arg(long, default_value_t = 500)]
+    frames: usize,
+    /// The adapted model to write (never the input).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Measures, adapts and writes the model, printing how far each layer's statistics moved.
+pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    let same = |a: &PathBuf, b: &PathBuf| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if same(&args.weights, &args.out) {
+        bail!(
+            "--out {} is the model being adapted; write the adapted model elsewhere",
+            args.out.display()
+        );
+    }
+    let mut model = Model::load(&args.weights)?;
+    let size = InputSize::new(model.config.width as u32, model.config.height as u32)?;
+    let split = args.split.as_ref().map(|split| {
+        let under_data = args.data.join(split);
+        if split.is_relative() && !split.exists() && under_data.exists() {
+            under_data
+        } else {
+            split.clone()
+        }
+    });
+    let dataset = Dataset::open(&args.data, split.as_deref(), DatasetConfig::default())?;
+    let ids: Vec<&String> = dataset.frames().iter().take(args.frames).collect();
+    if ids.is_empty() {
+        bail!("{} lists no frames to measure", args.data.display());
+    }
+    let bar = indicatif::ProgressBar::new(ids.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames measured, eta {eta}")?,
+    );
+    let mut adapter = BatchNormAdapter::new();
+    let (w, h) = (size.width() as usize, size.height() as usize);
+    let mut input = Tensor::from_vec([1, 3, h, w], vec![0.0; 3 * w * h])?;
+    for id in ids {
+        let path = dataset.image_path(id);
+        let image = read_image(&path, &dataset.config().limits)?;
+        resize_into(&image, size, input.data_mut());
+        adapter
+            .observe(&mut model.network, threads, &input)
+            .with_context(|| format!("measuring {}", path.display()))?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let report = adapter.finish(&mut model.network);
+    model.save(&args.out)?;
+    let shifts: Vec<String> = report
+        .mean_shift
+        .iter()
+        .map(|s| format!("{s:.2}"))
+        .collect();
+    println!(
+        "adapted {} batch-norm layers of {} on {} frames of {}; mean shift per layer, in old standard deviations: {}",
+        report.layers,
+        args.weights.display(),
+        report.images,
+        args.data.display(),
+        shifts.join(" ")
+    );
+    println!("wrote {}", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,88 @@
+//! `anchordist adapt` through the binary: the committed model's batch-norm statistics
+//! measured on three shared real frames, written as a model that loads and differs from the
+//! input only in those statistics; and the input is never the output.
+
+use std::process::Command;
+
+use anchordist::model::Model;
+
+fn adapt(args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
+        .arg("adapt")
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+#[test]
+fn adapts_the_statistics_and_never_overwrites_its_input() {
+    let model = "models/synth-car-k5-mult0.25-416x128.adw";
+    if !std::path::Path::new("../shared/data/kitti/training/image_2/000000.png").exists() {
+        eprintln!("skipped: ../shared/data/kitti is absent");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("anchordist-adapt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let split = dir.join("three.txt");
+    std::fs::write(&split, "000001\n000002\n000003\n").unwrap();
+    let out = dir.join("adapted.adw");
+    let common = [
+        "--data",
+        "../shared/data/kitti",
+        "--split",
+        split.to_str().unwrap(),
+    ];
+    let (ok, text) = adapt(
+        &[
+            &["--weights", model, "--out", out.to_str().unwrap()][..],
+            &common,
+        ]
+        .concat(),
+    );
+    assert!(ok, "{text}");
+    assert!(text.contains("on 3 frames"), "{text}");
+    let (before, after) = (
+        Model::load(model.as_ref()).unwrap(),
+        Model::load(&out).unwrap(),
+    );
+    let tensors = |m: &Model| {
+        m.network
+            .named_tensors()
+            .iter()
+            .map(|t| (t.name.clone(), t.values.to_vec()))
+            .collect::<Vec<_>>()
+    };
+    let mut changed = 0;
+    for ((name, a), (other, b)) in tensors(&before).into_iter().zip(tensors(&after)) {
+        assert_eq!(name, other);
+        if a != b {
+            assert!(name.contains("running"), "{name} changed");
+            changed += 1;
+        }
+    }
+    assert!(changed > 0, "no statistics moved");
+    let copy = dir.join("model.adw");
+    std::fs::copy(model, &copy).unwrap();
+    let (ok, text) = adapt(
+        &[
+            &[
+                "--weights",
+                copy.to_str().unwrap(),
+                "--out",
+                copy.to_str().unwrap(),
+            ][..],
+            &common,
+        ]
+        .concat(),
+    );
+    let untouched = std::fs::read(&copy).unwrap() == std::fs::read(model).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(!ok && text.contains("is the model being adapted"), "{text}");
+    assert!(untouched, "the input was overwritten");
+}
