@@ -11,7 +11,7 @@ use crate::network::{Layer, Network};
 use crate::tensor::{ShapeError, Tensor};
 use crate::Threads;
 
-/// What [`adapt_batch_norm`] changed.
+/// What [`BatchNormAdapter::finish`] changed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Adaptation {
     /// Images measured.
