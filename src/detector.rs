@@ -74,8 +74,11 @@ impl Detection {
 #[derive(Debug, thiserror::Error)]
 pub enum DetectError {
     /// The model is not a detector (it has no `[anchor_distance]` head).
-    #[error("the model has no [anchor_distance] head: it is not a detector")]
-    NotADetector,
+    #[error("{origin}: the model has no [anchor_distance] head: it is not a detector")]
+    NotADetector {
+        /// The model's file (or `model` when it was given loaded).
+        origin: String,
+    },
     /// An empty image.
     #[error("the image is empty ({width}x{height})")]
     EmptyImage {
@@ -115,8 +118,15 @@ impl Detector {
     /// A detector over a loaded model, running on `threads` threads (0 or 1: only the
     /// caller's).
     pub fn new(model: Model, threads: usize) -> Result<Self, DetectError> {
+        Self::with_origin(model, threads, "model")
+    }
+
+    /// [`Detector::new`], errors naming the model by `origin`.
+    fn with_origin(model: Model, threads: usize, origin: &str) -> Result<Self, DetectError> {
         if model.config.head.is_none() {
-            return Err(DetectError::NotADetector);
+            return Err(DetectError::NotADetector {
+                origin: origin.into(),
+            });
         }
         InputSize::new(model.config.width as u32, model.config.height as u32)
             .map_err(|e| DetectError::InputSize(e.to_string()))?;
@@ -140,12 +150,17 @@ impl Detector {
 
     /// Loads a model file.
     pub fn from_file(path: &Path, threads: usize) -> Result<Self, DetectError> {
-        Self::new(Model::load(path).map_err(Box::new)?, threads)
+        let origin = path.display().to_string();
+        Self::with_origin(Model::load(path).map_err(Box::new)?, threads, &origin)
     }
 
     /// Loads a model from bytes (e.g. `include_bytes!`).
     pub fn from_bytes(bytes: &[u8], threads: usize) -> Result<Self, DetectError> {
-        Self::new(Model::from_bytes(bytes).map_err(Box::new)?, threads)
+        Self::with_origin(
+            Model::from_bytes(bytes).map_err(Box::new)?,
+            threads,
+            "model bytes",
+        )
     }
 
     /// The model.

@@ -1,36 +1,12 @@
 //! Writing result files so that an interrupted run never leaves a half-written one.
 
-use std::io::Write;
 use std::path::Path;
 
 /// Writes `bytes` to `path` through a temporary file in the same folder, synced and renamed
-/// over the target: readers see the old file or the new one, never a torn one.
+/// over the target: readers see the old file or the new one, never a torn one
+/// ([`weights_format::write_atomic`], which also removes the temporaries of killed writers).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let name = path.file_name().ok_or_else(|| {
-        std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            format!("{} names no file", path.display()),
-        )
-    })?;
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let result = (|| {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    weights_format::write_atomic(path, |w| w.write_all(bytes))
 }
 
 /// Encodes `image` as a PNG and writes it with [`write_atomic`].

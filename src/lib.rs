@@ -16,6 +16,7 @@ pub mod head;
 pub mod layers;
 pub mod model;
 pub mod network;
+pub mod paths;
 pub mod plot;
 pub mod rng;
 pub mod tensor;

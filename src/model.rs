@@ -18,52 +18,52 @@ use weights_format::{AdwError, AdwReader, AlignedBytes, Anchor, DType, NonFinite
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     /// The configuration text is invalid.
-    #[error("{origin}: model configuration: {source}")]
+    #[error("{origin}: model configuration: {error}")]
     Config {
         /// The file (or `configuration` when built in memory).
         origin: String,
         /// What is wrong.
-        source: Box<ConfigError>,
+        error: Box<ConfigError>,
     },
     /// The configuration describes no buildable network.
-    #[error("{origin}: {source}")]
+    #[error("{origin}: {error}")]
     Spec {
         /// The file.
         origin: String,
         /// What is wrong.
-        source: SpecError,
+        error: SpecError,
     },
     /// The container is malformed.
-    #[error("{origin}: {source}")]
+    #[error("{origin}: {error}")]
     File {
         /// The file.
         origin: String,
         /// What is wrong.
-        source: Box<AdwError>,
+        error: Box<AdwError>,
     },
     /// The tensors do not fit the network.
-    #[error("{origin}: {source}")]
+    #[error("{origin}: {error}")]
     Weights {
         /// The file.
         origin: String,
         /// What is wrong.
-        source: Box<WeightsError>,
+        error: Box<WeightsError>,
     },
     /// A weight is NaN or infinite.
-    #[error("{origin}: {source}")]
+    #[error("{origin}: {error}")]
     NonFinite {
         /// The file.
         origin: String,
         /// Which value.
-        source: NonFinite,
+        error: NonFinite,
     },
     /// The file could not be read.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The system's error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
 }
 
@@ -82,7 +82,7 @@ impl Model {
         let network =
             Network::new(config.network.clone(), seed).map_err(|source| ModelError::Spec {
                 origin: "configuration".into(),
-                source,
+                error: source,
             })?;
         Ok(Self { config, network })
     }
@@ -118,7 +118,7 @@ impl Model {
             .save(path)
             .map_err(|source| ModelError::File {
                 origin: path.display().to_string(),
-                source: Box::new(source),
+                error: Box::new(source),
             })
     }
 
@@ -129,18 +129,18 @@ impl Model {
         let config =
             ModelConfig::from_cfg(reader.config_text()).map_err(|source| ModelError::Config {
                 origin: origin.into(),
-                source: Box::new(source),
+                error: Box::new(source),
             })?;
         reader
             .check_finite()
             .map_err(|source| ModelError::NonFinite {
                 origin: origin.into(),
-                source,
+                error: source,
             })?;
         let mut model = Self::new(config, 0).map_err(|e| match e {
-            ModelError::Spec { source, .. } => ModelError::Spec {
+            ModelError::Spec { error, .. } => ModelError::Spec {
                 origin: origin.into(),
-                source,
+                error,
             },
             other => other,
         })?;
@@ -149,7 +149,7 @@ impl Model {
         })
         .map_err(|source| ModelError::Weights {
             origin: origin.into(),
-            source: Box::new(source),
+            error: Box::new(source),
         })?;
         Ok(model)
     }
@@ -158,7 +158,7 @@ impl Model {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
         let reader = AdwReader::parse(bytes).map_err(|source| ModelError::File {
             origin: "model bytes".into(),
-            source: Box::new(source),
+            error: Box::new(source),
         })?;
         Self::from_adw(&reader, "model bytes")
     }
@@ -167,12 +167,12 @@ impl Model {
     pub fn load(path: &Path) -> Result<Self, ModelError> {
         let bytes = AlignedBytes::read(path).map_err(|source| ModelError::Io {
             path: path.to_path_buf(),
-            source,
+            error: source,
         })?;
         let origin = path.display().to_string();
         let reader = AdwReader::parse(bytes.as_bytes()).map_err(|source| ModelError::File {
             origin: origin.clone(),
-            source: Box::new(source),
+            error: Box::new(source),
         })?;
         Self::from_adw(&reader, &origin)
     }

@@ -11,7 +11,7 @@ use weights_format::{DType, DarknetError, DarknetHeader, DarknetWeights, Tensor,
 pub enum WeightsError {
     /// The file's Darknet stream is malformed or does not fit the network.
     #[error("Darknet weights: {0}")]
-    Darknet(#[from] DarknetError),
+    Darknet(DarknetError),
     /// A tensor the network needs is not in the file.
     #[error("tensor `{name}` (shape {shape:?}) is missing from the file: it was saved from a different network")]
     Missing {
@@ -46,6 +46,14 @@ pub enum WeightsError {
         /// One of them.
         example: String,
     },
+}
+
+// By hand rather than `#[from]`: the message already holds the Darknet error, so it is not
+// also this error's source (an error chain would print it twice).
+impl From<DarknetError> for WeightsError {
+    fn from(error: DarknetError) -> Self {
+        Self::Darknet(error)
+    }
 }
 
 /// Every tensor of the network as an f32 container tensor.

@@ -1,6 +1,7 @@
 //! Training end to end on a small synthetic dataset: resuming from a checkpoint gives the
 //! same weights as the uninterrupted run, a NaN loss stops the run with its last good
-//! checkpoint intact, and a corrupt checkpoint is a clear error.
+//! checkpoint intact, a corrupt checkpoint is a clear error, a resumed run keeps its best
+//! model against a worse one, and a fresh start does not replace a run unless told to.
 
 use std::path::{Path, PathBuf};
 
@@ -12,8 +13,11 @@ use anchordist::data::sensor::SensorEffects;
 use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::model::Model;
 use anchordist::train::optim::AdamConfig;
-use anchordist::train::trainer::{train, TrainError, TrainOptions};
+use anchordist::train::trainer::{
+    train, BestValidation, TrainError, TrainOptions, BEST_ABS_REL, BEST_STEP,
+};
 use anchordist::Threads;
+use weights_format::{AdwReader, MetaValue, WeightFile};
 
 fn setup(name: &str) -> (PathBuf, Loader, ModelConfig) {
     let dir = std::env::temp_dir().join(format!("anchordist-train-{name}-{}", std::process::id()));
@@ -172,5 +176,113 @@ fn resume_after_a_nan_stop_matches_the_uninterrupted_run() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("last.adw"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Rewrites the best-validation record of a checkpoint: `Some(abs_rel)` records it at step 3,
+/// `None` removes it (as in checkpoints of older versions).
+fn set_best_record(path: &Path, abs_rel: Option<f64>) {
+    let mut file = WeightFile::from_bytes(&std::fs::read(path).unwrap()).unwrap();
+    file.metadata.remove(BEST_ABS_REL);
+    file.metadata.remove(BEST_STEP);
+    if let Some(abs_rel) = abs_rel {
+        file.metadata
+            .insert(BEST_ABS_REL.into(), MetaValue::F64(abs_rel));
+        file.metadata.insert(BEST_STEP.into(), MetaValue::U64(3));
+    }
+    file.save(path).unwrap();
+}
+
+fn best_record(path: &Path) -> Option<BestValidation> {
+    let bytes = std::fs::read(path).unwrap();
+    BestValidation::from_reader(&AdwReader::parse(&bytes).unwrap())
+}
+
+#[test]
+fn a_resumed_run_replaces_best_adw_only_with_a_better_model() {
+    let (dir, loader, config) = setup("best");
+    let val = Loader::new(
+        Dataset::open(&dir.join("data"), None, DatasetConfig::default()).unwrap(),
+        LoaderConfig {
+            batch_size: 4,
+            sizes: vec![InputSize::new(416, 128).unwrap()],
+            augment: AugmentConfig::none(),
+            shuffle: false,
+            decode_threads: 1,
+            ..LoaderConfig::default()
+        },
+    )
+    .unwrap();
+    let threads = Threads::new(Some(2));
+    let run = dir.join("run");
+    let (last, best) = (run.join("last.adw"), run.join("best.adw"));
+    let resume = |epochs: u64| {
+        let mut model = Model::new(config.clone(), 1).unwrap();
+        train(
+            &mut model,
+            &threads,
+            &loader,
+            Some(&val),
+            &run,
+            &options(epochs),
+            epochs > 1,
+            |_| {},
+        )
+        .unwrap();
+    };
+    resume(1);
+    let first = best_record(&best).expect("best.adw records its validation");
+    assert_eq!(first.step, 3);
+
+    // A record better than any validation here (as after a longer run): the resumed run's
+    // validation is worse and leaves best.adw alone, whether the checkpoint or best.adw
+    // holds the record.
+    for (epochs, in_last, in_best) in [(2, Some(1e-9), None), (3, None, Some(1e-9))] {
+        set_best_record(&last, in_last);
+        set_best_record(&best, in_best);
+        let before = std::fs::read(&best).unwrap();
+        resume(epochs);
+        assert!(
+            std::fs::read(&best).unwrap() == before,
+            "epoch {epochs}: a worse model replaced best.adw"
+        );
+        let kept = best_record(&last).unwrap();
+        assert_eq!((kept.abs_rel, kept.step), (1e-9, 3));
+    }
+
+    // A checkpoint of an older version, without the record: the first validation sets it.
+    set_best_record(&last, None);
+    set_best_record(&best, None);
+    resume(4);
+    assert_eq!(best_record(&best).map(|b| b.step), Some(12));
+
+    // A fresh start where a run's models lie is refused, naming them, unless overwriting.
+    std::fs::remove_file(&last).unwrap();
+    let fresh = |overwrite: bool| {
+        train(
+            &mut Model::new(config.clone(), 1).unwrap(),
+            &threads,
+            &loader,
+            None,
+            &run,
+            &TrainOptions {
+                overwrite,
+                ..options(1)
+            },
+            false,
+            |_| {},
+        )
+    };
+    let before = std::fs::read(&best).unwrap();
+    let e = fresh(false).unwrap_err().to_string();
+    assert!(
+        e.contains("best.adw") && e.contains("model.adw") && e.contains("--force"),
+        "{e}"
+    );
+    assert!(std::fs::read(&best).unwrap() == before);
+    fresh(true).unwrap();
+    assert!(!best.exists(), "the replaced run's best.adw is left");
+    let log = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    assert_eq!(log.lines().count(), 3, "{log}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

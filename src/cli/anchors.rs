@@ -50,6 +50,9 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(out) = &args.out {
+        args.data.check_output("--out", out)?;
+    }
     let dataset = args.data.open()?;
     let (objects, frames, bad) =
         anchor_objects(&dataset, args.data.distance_to(), args.image_size)?;

@@ -44,6 +44,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(out) = &args.out {
+        anchordist::paths::check_output(("--out", out), &[("--anchors", &args.anchors)], &[])?;
+    }
     let text = std::fs::read_to_string(&args.anchors)
         .with_context(|| format!("reading {}", args.anchors.display()))?;
     let anchors: Anchors = serde_json::from_str(&text)

@@ -140,6 +140,18 @@ impl DataArgs {
         });
         Ok(Dataset::open(&self.data, split.as_deref(), config)?)
     }
+
+    /// Refuses `output` (named by `flag`) over the dataset or the split file.
+    pub fn check_output(&self, flag: &str, output: &Path) -> anyhow::Result<()> {
+        let split: Vec<_> = self
+            .split
+            .as_deref()
+            .map(|p| ("--split", p))
+            .into_iter()
+            .collect();
+        anchordist::paths::check_output((flag, output), &split, &[("--data", &self.data)])?;
+        Ok(())
+    }
 }
 
 fn print_bad(bad: &BadFrames) {
@@ -151,7 +163,12 @@ fn print_bad(bad: &BadFrames) {
 /// Runs `anchordist dataset stats`, `check` or `show`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.what {
-        What::Stats { data, png } => stats(&data, png.as_deref()),
+        What::Stats { data, png } => {
+            if let Some(png) = &png {
+                data.check_output("--png", png)?;
+            }
+            stats(&data, png.as_deref())
+        }
         What::Check { data, decode, show } => check(&data, decode, show),
         What::Show {
             data,
@@ -159,7 +176,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             out,
             columns,
             tile_width,
-        } => show(&data, frames, &out, columns, tile_width),
+        } => {
+            data.check_output("--out", &out)?;
+            show(&data, frames, &out, columns, tile_width)
+        }
     }
 }
 

@@ -10,6 +10,7 @@ use anchordist::detector::{Detection, Detector};
 
 use super::save_png;
 use anchordist::files::write_atomic;
+use anchordist::paths::check_output;
 use anchordist::visualize::{annotate, birds_eye};
 use anyhow::{bail, Context};
 
@@ -69,6 +70,18 @@ fn kitti_line(d: &Detection, class_name: &str) -> String {
 }
 
 pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
+    let mut inputs = vec![("--weights", args.weights.as_path())];
+    inputs.extend(args.image.as_deref().map(|p| ("--image", p)));
+    inputs.extend(args.dir.as_deref().map(|p| ("--dir", p)));
+    inputs.extend(args.calib.as_deref().map(|p| ("--calib", p)));
+    for (flag, out) in [
+        ("--out", &args.out),
+        ("--kitti-results", &args.kitti_results),
+    ] {
+        if let Some(out) = out {
+            check_output((flag, out), &inputs, &[])?;
+        }
+    }
     let mut detector = Detector::from_file(&args.weights, threads.count())?;
     detector.score_threshold = args.score_threshold;
     detector.nms_iou = args.nms_iou;
@@ -150,7 +163,9 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
                 .zip(&names)
                 .map(|(d, name)| kitti_line(d, name) + "\n")
                 .collect();
-            write_atomic(&dir.join(format!("{stem}.txt")), text.as_bytes())?;
+            let path = dir.join(format!("{stem}.txt"));
+            write_atomic(&path, text.as_bytes())
+                .with_context(|| format!("writing {}", path.display()))?;
         }
     }
     Ok(())

@@ -13,6 +13,7 @@ use anchordist::eval::metrics::{BinErrors, DepthMetrics, DetectionMetrics};
 use anchordist::files::write_atomic;
 use anchordist::layers::Mode;
 use anchordist::model::Model;
+use anchordist::paths::check_output;
 use anchordist::train::trainer::head_classes;
 use anchordist::Threads;
 use anyhow::Context;
@@ -45,15 +46,21 @@ pub struct Args {
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
-    let mut model = Model::load(&args.weights)?;
-    if model.config.head.is_none() {
-        anyhow::bail!("{} is not a detector", args.weights.display());
-    }
+    let out = args.out.clone().unwrap_or_else(|| {
+        Path::new("runs/eval").join(args.weights.file_stem().unwrap_or_default())
+    });
     let split = match &args.split {
         Some(s) if s.is_relative() && !s.exists() => Some(args.data.join(s)),
         Some(s) => Some(s.clone()),
         None => Some(args.data.join("ImageSets/val.txt")).filter(|p| p.exists()),
     };
+    let mut inputs = vec![("--weights", args.weights.as_path())];
+    inputs.extend(split.as_deref().map(|p| ("--split", p)));
+    check_output(("--out", &out), &inputs, &[("--data", &args.data)])?;
+    let mut model = Model::load(&args.weights)?;
+    if model.config.head.is_none() {
+        anyhow::bail!("{} is not a detector", args.weights.display());
+    }
     let dataset = Dataset::open(
         &args.data,
         split.as_deref(),
@@ -70,9 +77,6 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     }
     let loader = eval_loader(dataset, &model, 0)?;
     let (report, fps) = evaluate(&mut model, threads, &loader, args.score_threshold)?;
-    let out = args.out.clone().unwrap_or_else(|| {
-        Path::new("runs/eval").join(args.weights.file_stem().unwrap_or_default())
-    });
     write_report(&out, &report, Some(fps))?;
     if args.json {
         println!("{}", report_json(&report, Some(fps)));

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anchordist::config::ModelConfig;
 use anchordist::model::Model;
+use anchordist::paths::{check_output, check_replace, Role};
 use anchordist::weights::{copy_backbone, load_darknet, load_tensors, to_tensors};
 use anyhow::{bail, Context};
 use weights_format::{safetensors, AlignedBytes, DType, SafetensorsReader};
@@ -38,6 +39,9 @@ enum From {
         /// The model file to write.
         #[arg(long)]
         out: PathBuf,
+        /// Overwrite --out if it exists.
+        #[arg(long)]
+        force: bool,
     },
     /// A safetensors file with our tensor names (see weights_format/FORMAT.md), for a model
     /// trained elsewhere.
@@ -51,6 +55,9 @@ enum From {
         /// The model file to write.
         #[arg(long)]
         out: PathBuf,
+        /// Overwrite --out if it exists.
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -71,6 +78,9 @@ enum To {
         /// The safetensors file to write.
         #[arg(long)]
         out: PathBuf,
+        /// Overwrite --out if it exists.
+        #[arg(long)]
+        force: bool,
     },
     /// A plain model file: configuration, anchors and weights, without a checkpoint's optimiser
     /// state, in f32 or halved to f16 or bf16 (widened back to f32 on loading).
@@ -84,7 +94,17 @@ enum To {
         /// The model file to write.
         #[arg(long)]
         out: PathBuf,
+        /// Overwrite --out if it exists.
+        #[arg(long)]
+        force: bool,
     },
+}
+
+/// Refuses an `--out` that is one of `inputs` or an existing file (unless `force`).
+fn check_out(out: &Path, inputs: &[Role<'_>], force: bool) -> anyhow::Result<()> {
+    check_output(("--out", out), inputs, &[])?;
+    check_replace(out, "a model file", force)?;
+    Ok(())
 }
 
 fn read_config(path: &Path) -> anyhow::Result<ModelConfig> {
@@ -100,7 +120,11 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
             backbone_into,
             seed,
             out,
+            force,
         } => {
+            let mut inputs = vec![("--cfg", cfg.as_path()), ("--weights", &weights)];
+            inputs.extend(backbone_into.as_deref().map(|p| ("--backbone-into", p)));
+            check_out(&out, &inputs, force)?;
             let mut model = Model::new(read_config(&cfg)?, 0)?;
             let bytes = AlignedBytes::read(&weights)
                 .with_context(|| format!("reading {}", weights.display()))?;
@@ -140,7 +164,13 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
             config,
             weights,
             out,
+            force,
         } => {
+            check_out(
+                &out,
+                &[("--config", config.as_path()), ("--weights", &weights)],
+                force,
+            )?;
             let mut model = Model::new(read_config(&config)?, 0)?;
             let bytes = AlignedBytes::read(&weights)
                 .with_context(|| format!("reading {}", weights.display()))?;
@@ -162,7 +192,12 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
 
 pub fn export(args: ExportArgs) -> anyhow::Result<()> {
     match args.to {
-        To::Safetensors { weights, out } => {
+        To::Safetensors {
+            weights,
+            out,
+            force,
+        } => {
+            check_out(&out, &[("--weights", weights.as_path())], force)?;
             let model = Model::load(&weights)?;
             let tensors = to_tensors(&model.network);
             let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
@@ -178,6 +213,7 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
             weights,
             dtype,
             out,
+            force,
         } => {
             let dtype = match dtype.as_str() {
                 "f32" => DType::F32,
@@ -185,6 +221,7 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
                 "bf16" => DType::BF16,
                 other => bail!("--dtype {other}: expected f32, f16 or bf16"),
             };
+            check_out(&out, &[("--weights", weights.as_path())], force)?;
             let model = Model::load(&weights)?;
             model
                 .to_weight_file_as(dtype)

@@ -172,6 +172,13 @@ fn anchors_for(
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    let config: Vec<_> = args
+        .config
+        .as_deref()
+        .map(|p| ("--config", p))
+        .into_iter()
+        .collect();
+    anchordist::paths::check_output(("--out", &args.out), &config, &[("--data", &args.data)])?;
     let formats: Vec<DistanceFormat> = args
         .formats
         .iter()

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anchordist::data::sensor::SensorEffects;
 use anchordist::data::synth::{write_dataset, DatasetSpec};
+use anchordist::paths::{check_output, check_replace};
 use anchordist::Threads;
 use anyhow::Context as _;
 
@@ -33,10 +34,15 @@ pub struct Args {
     /// tone-curve, jpeg.
     #[arg(long, default_value = "none", value_name = "EFFECTS")]
     sensor: SensorEffects,
+    /// Write into --out even if it is not empty (an existing dataset's frames are replaced).
+    #[arg(long)]
+    force: bool,
 }
 
 /// Generates the dataset with a progress bar, then prints what was written.
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    check_output(("--out", &args.out), &[], &[])?;
+    check_replace(&args.out, "a non-empty folder", args.force)?;
     let spec = DatasetSpec {
         frames: args.frames,
         seed: args.seed,

@@ -9,8 +9,9 @@ use anchordist::data::loader::{Loader, LoaderConfig};
 use anchordist::data::sensor::SensorEffects;
 use anchordist::head::loss::LossWeights;
 use anchordist::model::Model;
+use anchordist::paths::check_output;
 use anchordist::train::optim::AdamConfig;
-use anchordist::train::trainer::{head_classes, train, Event, TrainOptions};
+use anchordist::train::trainer::{check_fresh_start, head_classes, train, Event, TrainOptions};
 use anchordist::Threads;
 use anyhow::{bail, Context};
 
@@ -63,6 +64,9 @@ pub struct Args {
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Start afresh even if --out holds a run (its models are replaced).
+    #[arg(long, conflicts_with = "resume")]
+    force: bool,
     /// Steps between validations (0: each epoch's end).
     #[arg(long, default_value_t = 0)]
     val_every: u64,
@@ -185,9 +189,11 @@ pub fn loaders(s: &LoaderSetup) -> anyhow::Result<(Loader, Option<Loader>)> {
         Some(split) => {
             let mut ids = anchordist::data::dataset::read_split(split)?;
             ids.truncate(s.val_frames);
-            std::fs::create_dir_all(s.run)?;
+            std::fs::create_dir_all(s.run)
+                .with_context(|| format!("creating {}", s.run.display()))?;
             let short = s.run.join("val-split.txt");
-            anchordist::files::write_atomic(&short, (ids.join("\n") + "\n").as_bytes())?;
+            anchordist::files::write_atomic(&short, (ids.join("\n") + "\n").as_bytes())
+                .with_context(|| format!("writing {}", short.display()))?;
             let dataset = Dataset::open(s.data, Some(&short), dataset_config)?;
             let config = LoaderConfig {
                 sizes: vec![own_size],
@@ -217,6 +223,14 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             args.sensor_augment_p
         );
     }
+    let train_split = split_under(&args.data, &args.split, "ImageSets/train.txt");
+    let val_split = split_under(&args.data, &args.val_split, "ImageSets/val.txt");
+    let mut inputs = vec![("--config", args.config.as_path())];
+    inputs.extend(args.init.as_deref().map(|p| ("--init", p)));
+    inputs.extend(train_split.as_deref().map(|p| ("--split", p)));
+    inputs.extend(val_split.as_deref().map(|p| ("--val-split", p)));
+    check_output(("--out", &args.out), &inputs, &[("--data", &args.data)])?;
+    check_fresh_start(&args.out, args.resume, args.force)?;
     let text = std::fs::read(&args.config)
         .with_context(|| format!("reading {}", args.config.display()))?;
     let config =
@@ -253,8 +267,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     }
     let (loader, val) = loaders(&LoaderSetup {
         data: &args.data,
-        train_split: split_under(&args.data, &args.split, "ImageSets/train.txt"),
-        val_split: split_under(&args.data, &args.val_split, "ImageSets/val.txt"),
+        train_split,
+        val_split,
         val_frames: args.val_frames,
         run: &args.out,
         config: &config,
@@ -292,6 +306,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         time_budget: args
             .minutes
             .map(|m| std::time::Duration::from_secs_f64(m * 60.0)),
+        overwrite: args.force,
     };
     let report = train_with_progress(
         &mut model,

@@ -369,7 +369,7 @@ pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), DataE
             .into_dimensions()
             .map_err(|source| DataError::Image {
                 path: path.to_path_buf(),
-                source,
+                error: source,
             })?,
     };
     if width > limits.max_width || height > limits.max_height {
@@ -390,7 +390,7 @@ pub fn read_image(path: &Path, limits: &ImageLimits) -> Result<RgbImage, DataErr
     let (width, height) = image_size(path, limits)?;
     let image_err = |source| DataError::Image {
         path: path.to_path_buf(),
-        source,
+        error: source,
     };
     let mut reader = image::ImageReader::open(path).map_err(|e| io_error(path, "image", e))?;
     let mut decoder_limits = image::Limits::default();

@@ -385,12 +385,12 @@ pub enum DataError {
         what: &'static str,
     },
     /// Reading or writing failed for another reason.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The operating system's error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A file is larger than the configured limit.
     #[error("{}: {size} bytes, more than the limit of {limit} bytes", path.display())]
@@ -409,22 +409,22 @@ pub enum DataError {
         path: PathBuf,
     },
     /// A malformed label line.
-    #[error("{}:{line}: {source}", file.display())]
+    #[error("{}:{line}: {error}", file.display())]
     Label {
         /// The label file.
         file: PathBuf,
         /// 1-based line number.
         line: usize,
         /// What is wrong.
-        source: LabelFieldError,
+        error: LabelFieldError,
     },
     /// A malformed calibration file.
-    #[error("{}: {source}", file.display())]
+    #[error("{}: {error}", file.display())]
     Calib {
         /// The calibration file.
         file: PathBuf,
         /// What is wrong.
-        source: CalibFieldError,
+        error: CalibFieldError,
     },
     /// A malformed split file line.
     #[error("{}:{line}: expected a frame id (letters, digits, `_` or `-`), found {text:?}", file.display())]
@@ -451,12 +451,12 @@ pub enum DataError {
         max_height: u32,
     },
     /// An image that does not decode (truncated, corrupt, not a PNG).
-    #[error("{}: cannot decode image: {source}", path.display())]
+    #[error("{}: cannot decode image: {error}", path.display())]
     Image {
         /// The image file.
         path: PathBuf,
         /// The decoder's error.
-        source: image::ImageError,
+        error: image::ImageError,
     },
 }
 
@@ -633,7 +633,7 @@ pub(crate) fn io_error(path: &Path, what: &'static str, e: std::io::Error) -> Da
     } else {
         DataError::Io {
             path: path.to_path_buf(),
-            source: e,
+            error: e,
         }
     }
 }
@@ -648,7 +648,7 @@ pub fn parse_labels(text: &str, path: &Path) -> Result<Vec<Object>, DataError> {
             parse_label_line(l).map_err(|source| DataError::Label {
                 file: path.to_path_buf(),
                 line: i + 1,
-                source,
+                error: source,
             })
         })
         .collect()
@@ -696,7 +696,7 @@ impl Calib {
     pub fn parse(text: &str, path: &Path) -> Result<Calib, DataError> {
         let err = |source| DataError::Calib {
             file: path.to_path_buf(),
-            source,
+            error: source,
         };
         let mut values: [Option<Vec<f64>>; 7] = Default::default();
         for (i, line) in text.lines().enumerate() {

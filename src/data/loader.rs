@@ -82,12 +82,12 @@ pub enum LoaderError {
     #[error("at least one input size is needed")]
     NoSizes,
     /// The decode threads could not be started.
-    #[error("starting {threads} decode threads: {source}")]
+    #[error("starting {threads} decode threads: {error}")]
     Threads {
         /// Threads asked for.
         threads: usize,
         /// The reason.
-        source: rayon::ThreadPoolBuildError,
+        error: rayon::ThreadPoolBuildError,
     },
     /// The prefetch thread could not be started.
     #[error("starting the prefetch thread: {0}")]
@@ -241,7 +241,10 @@ impl Loader {
                 .num_threads(threads)
                 .thread_name(|i| format!("anchordist-decode-{i}"))
                 .build()
-                .map_err(|source| LoaderError::Threads { threads, source })?;
+                .map_err(|source| LoaderError::Threads {
+                    threads,
+                    error: source,
+                })?;
             Some(Arc::new(pool))
         } else {
             None

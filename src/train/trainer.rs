@@ -5,7 +5,9 @@
 //! position in the epoch), `best.adw` (the checkpoint of the best validation so far, by
 //! AbsRel under the association protocol), `model.adw` (the final model),
 //! `metrics.jsonl` (one JSON object per step and per validation) and `curves.png` (its
-//! picture, redrawn at each validation and at the end).
+//! picture, redrawn at each validation and at the end). Every checkpoint records the best
+//! validation so far and its step, so that a resumed run replaces `best.adw` only with a
+//! better model.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -26,6 +28,13 @@ use weights_format::{AdwReader, AlignedBytes, MetaRef, MetaValue, Tensor as File
 
 /// Metadata key: the index of the next batch of the current epoch.
 pub const BATCH_IN_EPOCH: &str = "train.batch_in_epoch";
+/// Metadata key: the best validation AbsRel of the run so far (`F64`; absent before the first
+/// validation that counted objects, and in checkpoints of older versions).
+pub const BEST_ABS_REL: &str = "train.best_abs_rel";
+/// Metadata key: the step of the validation that gave [`BEST_ABS_REL`] (`U64`).
+pub const BEST_STEP: &str = "train.best_step";
+/// The files in a run folder that a fresh run would replace.
+pub const RUN_FILES: [&str; 3] = ["last.adw", "best.adw", "model.adw"];
 
 /// How to train.
 #[derive(Debug, Clone, PartialEq)]
@@ -45,6 +54,9 @@ pub struct TrainOptions {
     /// Stop after the step during which this much wall time has passed since the start
     /// (then checkpoint, validate and save as at a normal end).
     pub time_budget: Option<std::time::Duration>,
+    /// Start afresh even when the folder holds a run's models (they are replaced); without
+    /// it, a fresh start in such a folder is refused.
+    pub overwrite: bool,
 }
 
 impl Default for TrainOptions {
@@ -57,6 +69,7 @@ impl Default for TrainOptions {
             val_every: 0,
             inject_nan_at: None,
             time_budget: None,
+            overwrite: false,
         }
     }
 }
@@ -134,12 +147,12 @@ pub enum TrainError {
         message: String,
     },
     /// The run folder or its log.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The system's error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// Shapes disagree (a model and data that do not fit).
     #[error(transparent)]
@@ -149,7 +162,7 @@ pub enum TrainError {
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
     move |source| TrainError::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     }
 }
 
@@ -168,11 +181,54 @@ pub fn head_classes(model: &Model) -> Vec<ObjectClass> {
         .unwrap_or_default()
 }
 
+/// The best validation of a run: its AbsRel under the association protocol and its step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BestValidation {
+    /// AbsRel (lower is better).
+    pub abs_rel: f64,
+    /// The step it was measured at.
+    pub step: u64,
+}
+
+impl BestValidation {
+    /// The best validation a checkpoint records, if it records one.
+    pub fn from_reader(reader: &AdwReader<'_>) -> Option<Self> {
+        match (reader.meta(BEST_ABS_REL), reader.meta(BEST_STEP)) {
+            (Some(MetaRef::F64(abs_rel)), Some(MetaRef::U64(step))) if abs_rel.is_finite() => {
+                Some(Self { abs_rel, step })
+            }
+            _ => None,
+        }
+    }
+
+    /// The better of two, either possibly absent.
+    fn better(a: Option<Self>, b: Option<Self>) -> Option<Self> {
+        match (a, b) {
+            (Some(a), Some(b)) => Some(if b.abs_rel < a.abs_rel { b } else { a }),
+            (a, b) => a.or(b),
+        }
+    }
+}
+
+/// What a checkpoint holds besides the model: where the run stands.
+pub struct Checkpoint {
+    /// The model.
+    pub model: Model,
+    /// The optimiser, its step included.
+    pub adam: Adam,
+    /// Epochs completed.
+    pub epoch: u64,
+    /// The next batch of the current epoch.
+    pub batch_in_epoch: u64,
+    /// The best validation up to the checkpoint (`None` in checkpoints of older versions).
+    pub best: Option<BestValidation>,
+}
+
 fn write_checkpoint(
     model: &Model,
     adam: &Adam,
-    epoch: u64,
-    batch_in_epoch: u64,
+    (epoch, batch_in_epoch): (u64, u64),
+    best: Option<BestValidation>,
     path: &Path,
 ) -> Result<(), TrainError> {
     let mut file = model.to_weight_file();
@@ -200,17 +256,20 @@ fn write_checkpoint(
     state.store(&mut file);
     file.metadata
         .insert(BATCH_IN_EPOCH.into(), MetaValue::U64(batch_in_epoch));
+    if let Some(best) = best {
+        file.metadata
+            .insert(BEST_ABS_REL.into(), MetaValue::F64(best.abs_rel));
+        file.metadata
+            .insert(BEST_STEP.into(), MetaValue::U64(best.step));
+    }
     file.save(path).map_err(|e| TrainError::Checkpoint {
         path: path.to_path_buf(),
         message: e.to_string(),
     })
 }
 
-/// Loads a checkpoint: the model, the optimiser's state and the position `(epoch, batch)`.
-pub fn read_checkpoint(
-    path: &Path,
-    adam_config: AdamConfig,
-) -> Result<(Model, Adam, u64, u64), TrainError> {
+/// Loads a checkpoint: the model, the optimiser's state, the position and the best validation.
+pub fn read_checkpoint(path: &Path, adam_config: AdamConfig) -> Result<Checkpoint, TrainError> {
     let bytes = AlignedBytes::read(path).map_err(io(path))?;
     let fail = |message: String| TrainError::Checkpoint {
         path: path.to_path_buf(),
@@ -249,7 +308,47 @@ pub fn read_checkpoint(
             moments.push(values.into_owned());
         }
     }
-    Ok((model, adam, state.epoch, batch))
+    Ok(Checkpoint {
+        model,
+        adam,
+        epoch: state.epoch,
+        batch_in_epoch: batch,
+        best: BestValidation::from_reader(&reader),
+    })
+}
+
+/// The best validation that `best.adw` in `out` records, if it is readable and records one.
+fn best_in_folder(out: &Path) -> Option<BestValidation> {
+    let bytes = AlignedBytes::read(out.join("best.adw")).ok()?;
+    BestValidation::from_reader(&AdwReader::parse(bytes.as_bytes()).ok()?)
+}
+
+/// Refuses a fresh start (not `resume`, not `overwrite`) in a folder that holds a run's
+/// models, naming them; nothing is written.
+pub fn check_fresh_start(out: &Path, resume: bool, overwrite: bool) -> Result<(), TrainError> {
+    if resume || overwrite {
+        return Ok(());
+    }
+    let found: Vec<&str> = RUN_FILES
+        .into_iter()
+        .filter(|f| out.join(f).exists())
+        .collect();
+    if found.is_empty() {
+        return Ok(());
+    }
+    let continue_it = if found.contains(&"last.adw") {
+        "pass --resume to continue it, "
+    } else {
+        ""
+    };
+    Err(TrainError::Checkpoint {
+        path: out.to_path_buf(),
+        message: format!(
+            "a run is already in this folder ({}): {continue_it}pass --force to replace it, \
+             or choose another --out",
+            found.join(", ")
+        ),
+    })
 }
 
 /// Validation loss per image and metrics over one pass of `val`.
@@ -311,7 +410,7 @@ struct RunLog<'a> {
     out: &'a Path,
     log: std::fs::File,
     log_path: PathBuf,
-    best: f64,
+    best: Option<BestValidation>,
 }
 
 impl RunLog<'_> {
@@ -346,15 +445,12 @@ impl RunLog<'_> {
                 "abs_rel": a.abs_rel, "rmse": a.rmse, "detection": report.detection}),
         )?;
         self.draw_curves()?;
-        if a.count > 0 && a.abs_rel < self.best {
-            self.best = a.abs_rel;
-            write_checkpoint(
-                model,
-                adam,
-                position.0,
-                position.1,
-                &self.out.join("best.adw"),
-            )?;
+        if a.count > 0 && self.best.is_none_or(|best| a.abs_rel < best.abs_rel) {
+            self.best = Some(BestValidation {
+                abs_rel: a.abs_rel,
+                step: adam.step,
+            });
+            write_checkpoint(model, adam, position, self.best, &self.out.join("best.adw"))?;
         }
         on_event(Event::Validation {
             step: adam.step,
@@ -367,6 +463,7 @@ impl RunLog<'_> {
 
 /// Trains `model` on `train`, validating on `val`, writing into `out`; with `resume`,
 /// continues from `out/last.adw` exactly as the uninterrupted run would (same thread count).
+/// A fresh start in a folder that holds a run is refused unless `options.overwrite`.
 /// Returns the final model's validation report, if any.
 pub fn train(
     model: &mut Model,
@@ -381,34 +478,49 @@ pub fn train(
     std::fs::create_dir_all(out).map_err(io(out))?;
     let last = out.join("last.adw");
     let log_path = out.join("metrics.jsonl");
+    check_fresh_start(out, resume, options.overwrite)?;
     let (mut adam, mut epoch, mut skip) = (Adam::new(options.adam), 0u64, 0u64);
+    let mut best = None;
     if resume {
-        let (m, a, e, b) = read_checkpoint(&last, options.adam)?;
-        if m.config != model.config {
+        let checkpoint = read_checkpoint(&last, options.adam)?;
+        if checkpoint.model.config != model.config {
             return Err(TrainError::Checkpoint {
                 path: last.clone(),
                 message: "the checkpoint is of another model configuration than the one given"
                     .into(),
             });
         }
-        (*model, adam, epoch, skip) = (m, a, e, b);
+        // `best.adw` may record a better validation than the checkpoint when it was written
+        // after it (a validation right after a checkpoint).
+        best = BestValidation::better(checkpoint.best, best_in_folder(out));
+        (*model, adam, epoch, skip) = (
+            checkpoint.model,
+            checkpoint.adam,
+            checkpoint.epoch,
+            checkpoint.batch_in_epoch,
+        );
         truncate_log(&log_path, adam.step)?;
-    } else if last.exists() {
-        return Err(TrainError::Checkpoint {
-            path: last,
-            message: "a run is already in this folder: pass --resume to continue it, or choose another --out".into(),
-        });
+    } else {
+        // A fresh start replaces what an earlier run left (refused above unless `overwrite`).
+        for file in RUN_FILES {
+            let path = out.join(file);
+            if path.exists() {
+                std::fs::remove_file(&path).map_err(io(&path))?;
+            }
+        }
     }
     let log = std::fs::OpenOptions::new()
         .create(true)
-        .append(true)
+        .append(resume)
+        .write(true)
+        .truncate(!resume)
         .open(&log_path)
         .map_err(io(&log_path))?;
     let mut run_log = RunLog {
         out,
         log,
         log_path,
-        best: f64::INFINITY,
+        best,
     };
     let classes = head_classes(model);
     let head = model.config.head.clone().expect("a detector");
@@ -482,7 +594,7 @@ pub fn train(
             let next = batch.index as u64 + 1;
             next_in_epoch = next;
             if options.checkpoint_every > 0 && adam.step % options.checkpoint_every == 0 {
-                write_checkpoint(model, &adam, epoch, next, &last)?;
+                write_checkpoint(model, &adam, (epoch, next), run_log.best, &last)?;
                 on_event(Event::Checkpoint(&last));
             }
             if let Some(val) =
@@ -501,7 +613,7 @@ pub fn train(
         }
         if out_of_time() && next_in_epoch < per_epoch {
             // Stopped inside the epoch: the checkpoint resumes from the next batch.
-            write_checkpoint(model, &adam, epoch, next_in_epoch, &last)?;
+            write_checkpoint(model, &adam, (epoch, next_in_epoch), run_log.best, &last)?;
             on_event(Event::Checkpoint(&last));
             if let Some(val) = val {
                 final_report = Some(run_log.validate(
@@ -518,7 +630,7 @@ pub fn train(
         }
         epoch += 1;
         skip = 0;
-        write_checkpoint(model, &adam, epoch, 0, &last)?;
+        write_checkpoint(model, &adam, (epoch, 0), run_log.best, &last)?;
         on_event(Event::Checkpoint(&last));
         if let Some(val) = val.filter(|_| options.val_every == 0) {
             final_report = Some(run_log.validate(

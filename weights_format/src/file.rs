@@ -1,9 +1,11 @@
 //! Reading a whole file into aligned memory, and replacing a file atomically.
 
+use std::collections::BTreeSet;
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
 
 /// A file's bytes in memory aligned to 8 bytes, so that the 64-byte-aligned tensors of an
 /// `.adw` file can be viewed as `f32` or `u64` without a copy.
@@ -72,7 +74,8 @@ impl AlignedBytes {
 /// temporary file in the same directory, which is flushed to disk (fsync), renamed over
 /// `path`, and then the directory is flushed so that the rename itself survives a power cut.
 /// If `write` or any step fails, the temporary file is removed and whatever was at `path`
-/// before is left untouched; readers never see a half-written file.
+/// before is left untouched; readers never see a half-written file. The first write of a
+/// process into a folder removes the temporaries that killed writers left there.
 ///
 /// ```
 /// let dir = std::env::temp_dir().join(format!("adw-doc-{}", std::process::id()));
@@ -99,6 +102,7 @@ pub fn write_atomic(
     let file_name = path
         .file_name()
         .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "the path names no file"))?;
+    remove_stale_temporaries(&dir);
     static COUNTER: AtomicU64 = AtomicU64::new(0);
     let mut tmp_name = std::ffi::OsString::from(".");
     tmp_name.push(file_name);
@@ -125,6 +129,55 @@ pub fn write_atomic(
     result
 }
 
+/// Removes from `dir` the temporaries of [`write_atomic`] whose writer no longer runs (one
+/// killed between creating its temporary and renaming it), the first time this process
+/// writes into `dir`. A temporary is `.<file>.<pid>-<n>.tmp`; only one whose process is known
+/// to be gone is removed, so where that cannot be known nothing is.
+fn remove_stale_temporaries(dir: &Path) {
+    static CLEANED: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
+    let first = CLEANED
+        .lock()
+        .map(|mut cleaned| cleaned.insert(dir.to_path_buf()))
+        .unwrap_or(false);
+    if !first {
+        return;
+    }
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let writer = name.to_str().and_then(temporary_writer);
+        if writer.is_some_and(|pid| pid != std::process::id() && process_is_gone(pid)) {
+            let _ = fs::remove_file(entry.path());
+        }
+    }
+}
+
+/// The process id in the name of a temporary of [`write_atomic`], `.<file>.<pid>-<n>.tmp`.
+fn temporary_writer(name: &str) -> Option<u32> {
+    let stem = name.strip_prefix('.')?.strip_suffix(".tmp")?;
+    let (file, tag) = stem.rsplit_once('.')?;
+    let (pid, n) = tag.split_once('-')?;
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    if file.is_empty() || !digits(pid) || !digits(n) {
+        return None;
+    }
+    pid.parse().ok()
+}
+
+/// Whether process `pid` is known not to run: on Linux, it has no `/proc/<pid>` while `/proc`
+/// is mounted.
+#[cfg(target_os = "linux")]
+fn process_is_gone(pid: u32) -> bool {
+    Path::new("/proc/self").exists() && !Path::new(&format!("/proc/{pid}")).exists()
+}
+
+#[cfg(not(target_os = "linux"))]
+fn process_is_gone(_pid: u32) -> bool {
+    false
+}
+
 #[cfg(unix)]
 fn sync_dir(dir: &Path) -> io::Result<()> {
     File::open(dir)?.sync_all()
@@ -134,4 +187,47 @@ fn sync_dir(dir: &Path) -> io::Result<()> {
 #[cfg(not(unix))]
 fn sync_dir(_dir: &Path) -> io::Result<()> {
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn temporaries_are_recognised_by_their_name() {
+        assert_eq!(temporary_writer(".last.adw.4242-7.tmp"), Some(4242));
+        assert_eq!(temporary_writer(".a.b.c.1-0.tmp"), Some(1));
+        for other in [
+            "last.adw.4242-7.tmp",
+            ".last.adw.4242-7",
+            "..4242-7.tmp",
+            ".last.adw.42x-7.tmp",
+            ".last.adw.+42-7.tmp",
+            ".last.adw.42-.tmp",
+            ".last.adw.tmp",
+        ] {
+            assert_eq!(temporary_writer(other), None, "{other}");
+        }
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn the_first_write_into_a_folder_removes_temporaries_of_dead_writers_only() {
+        let dir = std::env::temp_dir().join(format!("adw-stale-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        // No process has an id above the kernel's limit of 2^22.
+        let dead = dir.join(".last.adw.4999999-0.tmp");
+        let alive = dir.join(format!(".last.adw.{}-99.tmp", std::process::id()));
+        let init = dir.join(".best.adw.1-0.tmp");
+        let unrelated = dir.join(".notes.tmp");
+        for path in [&dead, &alive, &init, &unrelated] {
+            fs::write(path, b"partial").unwrap();
+        }
+        write_atomic(dir.join("last.adw"), |w| w.write_all(b"whole")).unwrap();
+        assert!(!dead.exists());
+        assert!(alive.exists() && init.exists() && unrelated.exists());
+        assert_eq!(fs::read(dir.join("last.adw")).unwrap(), b"whole");
+        fs::remove_dir_all(&dir).unwrap();
+    }
 }

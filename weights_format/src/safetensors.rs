@@ -53,12 +53,12 @@ const OTHER_DTYPES: [&str; 16] = [
 #[non_exhaustive]
 pub enum SafetensorsError {
     /// The operating system refused to read or write `path`.
-    #[error("cannot access `{}`: {source}", path.display())]
+    #[error("cannot access `{}`: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The operating system's error.
-        source: io::Error,
+        error: io::Error,
     },
     /// Fewer than 8 bytes.
     #[error("the file is {len} bytes, too short for a safetensors header length (8 bytes)")]
@@ -82,7 +82,7 @@ pub enum SafetensorsError {
     },
     /// The header is not a JSON object of the expected shape.
     #[error("the header is not valid safetensors JSON: {0}")]
-    Json(#[source] serde_json::Error),
+    Json(serde_json::Error),
     /// The header does not start with `{`.
     #[error("the header starts with byte {0:#04x}, not `{{`: this is not a safetensors file")]
     NotAnObject(u8),
@@ -498,6 +498,6 @@ pub fn save(
     let bytes = to_bytes(tensors, metadata)?;
     crate::write_atomic(path, |w| w.write_all(&bytes)).map_err(|source| SafetensorsError::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     })
 }

@@ -51,20 +51,20 @@ pub enum SynthError {
     #[error("invalid synthetic dataset: {0}")]
     Invalid(String),
     /// A directory or list file could not be written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file or directory.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// An image could not be encoded or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Image {
         /// The PNG file.
         path: PathBuf,
         /// The cause.
-        source: image::ImageError,
+        error: image::ImageError,
     },
     /// A label or calib file could not be written.
     #[error(transparent)]
@@ -236,7 +236,7 @@ pub fn write_dataset(
     for dir in dirs.iter().chain([&out.join("ImageSets")]) {
         std::fs::create_dir_all(dir).map_err(|source| SynthError::Io {
             path: dir.clone(),
-            source,
+            error: source,
         })?;
     }
     let one = |i: usize| -> Result<(usize, usize), SynthError> {
@@ -276,7 +276,10 @@ pub fn write_dataset(
     for (list, name) in [(&train, "train.txt"), (&val, "val.txt")] {
         let path = out.join("ImageSets").join(name);
         let text: String = list.iter().map(|i| format!("{i:06}\n")).collect();
-        std::fs::write(&path, text).map_err(|source| SynthError::Io { path, source })?;
+        std::fs::write(&path, text).map_err(|source| SynthError::Io {
+            path,
+            error: source,
+        })?;
     }
     Ok(DatasetSummary {
         frames: spec.frames,
@@ -293,11 +296,11 @@ pub fn write_png(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<(),
     use image::ImageEncoder as _;
     let err = |source| SynthError::Image {
         path: path.to_path_buf(),
-        source,
+        error: source,
     };
     let file = std::fs::File::create(path).map_err(|source| SynthError::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     })?;
     let encoder = PngEncoder::new_with_quality(
         std::io::BufWriter::new(file),

@@ -19,16 +19,16 @@ pub enum AdwError {
         error: Box<AdwError>,
     },
     /// The operating system refused to read or write `path`.
-    #[error("cannot access `{}`: {source}", path.display())]
+    #[error("cannot access `{}`: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The operating system's error.
-        source: io::Error,
+        error: io::Error,
     },
     /// Writing to a stream failed.
     #[error("cannot write the .adw file: {0}")]
-    Write(#[source] io::Error),
+    Write(io::Error),
     /// The input has no bytes at all.
     #[error("the file is empty: expected an .adw weight file")]
     Empty,

@@ -220,7 +220,7 @@ impl WeightFile {
         let path = path.as_ref();
         let bytes = crate::AlignedBytes::read(path).map_err(|source| AdwError::Io {
             path: path.to_path_buf(),
-            source,
+            error: source,
         })?;
         Self::from_bytes(bytes.as_bytes()).map_err(|e| e.in_file(path))
     }

@@ -192,7 +192,7 @@ impl WeightFile {
         crate::write_atomic(path, |w| self.write_layout(&layout, w)).map_err(|source| {
             AdwError::Io {
                 path: path.to_path_buf(),
-                source,
+                error: source,
             }
         })
     }
