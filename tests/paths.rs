@@ -267,6 +267,12 @@ fn synth_train_eval_and_repro_refuse_to_replace_data_or_a_run() {
     let (code, text) = anchordist(&[&synth[..], &["--force"]].concat());
     assert_eq!(code, Some(0), "{text}");
 
+    refused(
+        &dir,
+        &["demo", "--out", s(&data.join("training"))],
+        &["--out", "KITTI dataset"],
+    );
+
     // A fresh run where a run's models lie (but no checkpoint) is refused; nothing is written.
     let run = dir.join("run");
     std::fs::create_dir_all(&run).unwrap();

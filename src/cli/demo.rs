@@ -46,6 +46,7 @@ pub struct Args {
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let out = &args.out;
+    anchordist::paths::check_output(("--out", out), &[], &[])?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let data = out.join("data");
     println!(
