@@ -83,6 +83,6 @@ fn adapts_the_statistics_and_never_overwrites_its_input() {
     );
     let untouched = std::fs::read(&copy).unwrap() == std::fs::read(model).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
-    assert!(!ok && text.contains("is the model being adapted"), "{text}");
+    assert!(!ok && text.contains("is the same as --weights"), "{text}");
     assert!(untouched, "the input was overwritten");
 }

@@ -7,6 +7,7 @@ use anchordist::data::augment::InputSize;
 use anchordist::data::dataset::{read_image, Dataset, DatasetConfig};
 use anchordist::data::resize::resize_into;
 use anchordist::model::Model;
+use anchordist::paths::check_output;
 use anchordist::tensor::Tensor;
 use anchordist::train::adapt::BatchNormAdapter;
 use anchordist::Threads;
@@ -36,18 +37,6 @@ pub struct Args {
 
 /// Measures, adapts and writes the model, printing how far each layer's statistics moved.
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
-    let same = |a: &PathBuf, b: &PathBuf| match (a.canonicalize(), b.canonicalize()) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => false,
-    };
-    if same(&args.weights, &args.out) {
-        bail!(
-            "--out {} is the model being adapted; write the adapted model elsewhere",
-            args.out.display()
-        );
-    }
-    let mut model = Model::load(&args.weights)?;
-    let size = InputSize::new(model.config.width as u32, model.config.height as u32)?;
     let split = args.split.as_ref().map(|split| {
         let under_data = args.data.join(split);
         if split.is_relative() && !split.exists() && under_data.exists() {
@@ -56,6 +45,11 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             split.clone()
         }
     });
+    let mut inputs = vec![("--weights", args.weights.as_path())];
+    inputs.extend(split.as_deref().map(|p| ("--split", p)));
+    check_output(("--out", &args.out), &inputs, &[("--data", &args.data)])?;
+    let mut model = Model::load(&args.weights)?;
+    let size = InputSize::new(model.config.width as u32, model.config.height as u32)?;
     let dataset = Dataset::open(&args.data, split.as_deref(), DatasetConfig::default())?;
     let ids: Vec<&String> = dataset.frames().iter().take(args.frames).collect();
     if ids.is_empty() {
