@@ -349,6 +349,56 @@ fn oversized_and_corrupt_images_are_refused_with_their_file_named() {
     }
 }
 
+#[test]
+fn jpeg_frames_are_found_read_and_limited_like_png_ones() {
+    let dir = TempDir::new("jpeg");
+    write_frames(&dir, 3);
+    // Frame 000001 as a JPEG (written by the image crate's encoder), 000002 as a `.JPEG`.
+    for (id, name) in [("000001", "000001.jpg"), ("000002", "000002.jpeg")] {
+        std::fs::remove_file(dir.file("image_2", &format!("{id}.png"))).unwrap();
+        picture(99).save(dir.file("image_2", name)).unwrap();
+    }
+    let ds = open(&dir, DatasetConfig::default());
+    assert_eq!(ds.image_path("000001"), dir.file("image_2", "000001.jpg"));
+    assert_eq!(ds.image_path("000002"), dir.file("image_2", "000002.jpeg"));
+    for id in ["000000", "000001", "000002"] {
+        let frame = ds.load(id).unwrap();
+        assert_eq!(frame.image.dimensions(), (WIDTH, HEIGHT), "{id}");
+    }
+    // JPEG is lossy: the halves stay dark and bright.
+    let frame = ds.load("000001").unwrap();
+    assert!(frame.image.get_pixel(4, 20)[1] < 60 && frame.image.get_pixel(WIDTH - 4, 20)[1] > 190);
+
+    // The size limits hold for JPEG headers too, and the error names the file.
+    let small = ImageLimits {
+        max_width: 100,
+        ..ImageLimits::default()
+    };
+    let e = image_size(&dir.file("image_2", "000001.jpg"), &small)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("000001.jpg")
+            && e.ends_with("image is 128x40, larger than the limit of 100x4096"),
+        "{e}"
+    );
+    // A broken JPEG is an error naming it, not a panic.
+    std::fs::write(
+        dir.file("image_2", "000001.jpg"),
+        b"\xff\xd8\xff\xe0 truncated",
+    )
+    .unwrap();
+    let e = ds.load("000001").unwrap_err().to_string();
+    assert!(e.contains("000001.jpg"), "{e}");
+
+    // Without labels, the frames are every image's stem, whatever its format.
+    std::fs::remove_dir_all(dir.0.join("training/label_2")).unwrap();
+    assert_eq!(
+        open(&dir, DatasetConfig::default()).frames(),
+        ["000000", "000001", "000002"]
+    );
+}
+
 fn loader_config(seed: u64, decode_threads: usize) -> LoaderConfig {
     LoaderConfig {
         batch_size: 3,

@@ -8,7 +8,7 @@ use super::kitti::{read_calib, read_labels};
 /// The file of a frame that a problem is about.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum FrameFile {
-    /// `image_2/ID.png`.
+    /// `image_2/ID.png` (or `.jpg`, `.jpeg`).
     Image,
     /// `label_2/ID.txt`.
     Labels,

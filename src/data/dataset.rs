@@ -158,13 +158,51 @@ pub fn read_split(path: &Path) -> Result<Vec<String>, DataError> {
     Ok(ids)
 }
 
-/// The sorted stems of the files in `dir` ending in `.ext`.
-fn list_stems(dir: &Path, ext: &str) -> Result<Vec<String>, DataError> {
+/// The file extensions of the image formats read, in the order a frame's image is looked for:
+/// PNG (KITTI's), then JPEG (what most cameras and other datasets give).
+pub const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
+
+/// Whether `path` names an image by its extension (any case).
+pub fn is_image_path(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)))
+}
+
+/// The images of a folder, sorted, and the other files in it (skipped, sorted); sub-folders are
+/// neither. A folder without any image is an error naming it.
+pub fn list_images(dir: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>), DataError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| io_error(dir, "folder", e))?;
+    let (mut images, mut skipped) = (Vec::new(), Vec::new());
+    for entry in entries {
+        let path = entry.map_err(|e| io_error(dir, "folder", e))?.path();
+        if path.is_dir() {
+            continue;
+        }
+        if is_image_path(&path) {
+            images.push(path);
+        } else {
+            skipped.push(path);
+        }
+    }
+    if images.is_empty() {
+        return Err(DataError::Missing {
+            path: dir.to_path_buf(),
+            what: "image (.png, .jpg or .jpeg) in the folder",
+        });
+    }
+    images.sort();
+    skipped.sort();
+    Ok((images, skipped))
+}
+
+/// The sorted, distinct stems of the frame files in `dir` that `wanted` accepts.
+fn list_stems(dir: &Path, wanted: impl Fn(&Path) -> bool) -> Result<Vec<String>, DataError> {
     let entries = std::fs::read_dir(dir).map_err(|e| io_error(dir, "folder", e))?;
     let mut ids = Vec::new();
     for entry in entries {
         let path = entry.map_err(|e| io_error(dir, "folder", e))?.path();
-        if path.extension().is_some_and(|e| e == ext) {
+        if wanted(&path) {
             if let Some(stem) = path.file_stem().and_then(|s| s.to_str()) {
                 if is_frame_id(stem) {
                     ids.push(stem.to_string());
@@ -173,12 +211,13 @@ fn list_stems(dir: &Path, ext: &str) -> Result<Vec<String>, DataError> {
         }
     }
     ids.sort();
+    ids.dedup();
     Ok(ids)
 }
 
 impl Dataset {
     /// Opens the dataset at `root`. Its frames are those of `split` when given, else every
-    /// `label_2/*.txt` (or `image_2/*.png` when there are no labels), sorted. Only the layout
+    /// `label_2/*.txt` (or every image of `image_2` when there are no labels), sorted. Only the layout
     /// is checked here; each frame's files are checked when they are read.
     pub fn open(
         root: &Path,
@@ -203,8 +242,10 @@ impl Dataset {
         }
         let frames = match split {
             Some(split) => read_split(split)?,
-            None if label_dir.is_dir() => list_stems(&label_dir, "txt")?,
-            None => list_stems(&image_dir, "png")?,
+            None if label_dir.is_dir() => {
+                list_stems(&label_dir, |p| p.extension().is_some_and(|e| e == "txt"))?
+            }
+            None => list_stems(&image_dir, is_image_path)?,
         };
         Ok(Dataset {
             image_dir,
@@ -230,9 +271,15 @@ impl Dataset {
         self.label_dir.join(format!("{id}.txt"))
     }
 
-    /// `image_2/ID.png`.
+    /// The image of frame `id`: the first of `image_2/ID.png`, `ID.jpg`, `ID.jpeg` that exists
+    /// ([`IMAGE_EXTENSIONS`]), else `image_2/ID.png`, so that the error of reading it names the
+    /// file KITTI's layout expects.
     pub fn image_path(&self, id: &str) -> PathBuf {
-        self.image_dir.join(format!("{id}.png"))
+        IMAGE_EXTENSIONS
+            .iter()
+            .map(|ext| self.image_dir.join(format!("{id}.{ext}")))
+            .find(|path| path.is_file())
+            .unwrap_or_else(|| self.image_dir.join(format!("{id}.png")))
     }
 
     /// `calib/ID.txt`.
@@ -349,8 +396,8 @@ fn png_header_size(path: &Path) -> Result<Option<(u32, u32)>, DataError> {
     Ok(Some((word(16), word(20))))
 }
 
-/// Width and height of an image, checked against `limits` (file size, then the dimensions in
-/// the PNG header) without decoding any pixel.
+/// Width and height of an image (PNG or JPEG, told by its content), checked against `limits`
+/// (file size, then the dimensions in its header) without decoding any pixel.
 pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), DataError> {
     let meta = std::fs::metadata(path).map_err(|e| io_error(path, "image", e))?;
     if meta.len() > limits.max_bytes {
@@ -392,11 +439,15 @@ pub fn read_image(path: &Path, limits: &ImageLimits) -> Result<RgbImage, DataErr
         path: path.to_path_buf(),
         error: source,
     };
-    let mut reader = image::ImageReader::open(path).map_err(|e| io_error(path, "image", e))?;
+    let mut reader = image::ImageReader::open(path)
+        .map_err(|e| io_error(path, "image", e))?
+        .with_guessed_format()
+        .map_err(|e| io_error(path, "image", e))?;
     let mut decoder_limits = image::Limits::default();
     decoder_limits.max_image_width = Some(limits.max_width);
     decoder_limits.max_image_height = Some(limits.max_height);
-    // 16-bit RGBA is the widest PNG; allow its buffer and the RGB copy made from it.
+    // 16-bit RGBA is the widest PNG (a JPEG decodes to at most 4 bytes a pixel); allow its
+    // buffer and the RGB copy made from it.
     decoder_limits.max_alloc = Some(width as u64 * height as u64 * 8 * 2 + (1 << 20));
     reader.limits(decoder_limits);
     Ok(reader.decode().map_err(image_err)?.to_rgb8())
