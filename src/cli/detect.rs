@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anchordist::data::dataset::{read_image, ImageLimits};
+use anchordist::data::dataset::{list_images, read_image, ImageLimits};
 use anchordist::data::geometry::Intrinsics;
 use anchordist::data::kitti::{format_label_line, read_calib, Object, ObjectClass};
 use anchordist::data::synth::camera::calib as kitti_calib;
@@ -23,7 +23,7 @@ pub struct Args {
     /// One image.
     #[arg(long, conflicts_with = "dir")]
     image: Option<PathBuf>,
-    /// Every PNG in a folder.
+    /// Every image (PNG or JPEG) in a folder; other files are reported and skipped.
     #[arg(long)]
     dir: Option<PathBuf>,
     /// A KITTI calib file for the camera (default: KITTI's usual P2, scaled to the image).
@@ -69,6 +69,17 @@ fn kitti_line(d: &Detection, class_name: &str) -> String {
     format_label_line(&object)
 }
 
+/// What `detect` says once when no `--calib` is given: distances and positions are only right
+/// for the camera the model assumes.
+fn default_camera_warning(camera: &Intrinsics, width: u32, height: u32) -> String {
+    format!(
+        "warning: no --calib given: assuming KITTI's camera scaled to each image \
+         (for {width}x{height}: fx {:.1}, fy {:.1}, cx {:.1}, cy {:.1}); distances are only \
+         right for that camera: give --calib FILE (a KITTI calib file) for yours",
+        camera.fx, camera.fy, camera.cx, camera.cy
+    )
+}
+
 pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
     let mut inputs = vec![("--weights", args.weights.as_path())];
     inputs.extend(args.image.as_deref().map(|p| ("--image", p)));
@@ -89,13 +100,14 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
     let images: Vec<PathBuf> = match (&args.image, &args.dir) {
         (Some(i), _) => vec![i.clone()],
         (None, Some(d)) => {
-            let mut v: Vec<PathBuf> = std::fs::read_dir(d)
-                .with_context(|| format!("reading {}", d.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")))
-                .collect();
-            v.sort();
-            v
+            let (images, skipped) = list_images(d)?;
+            for path in &skipped {
+                eprintln!(
+                    "warning: skipped {}: not a PNG or JPEG image",
+                    path.display()
+                );
+            }
+            images
         }
         (None, None) => bail!("give --image FILE or --dir DIR"),
     };
@@ -106,12 +118,20 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
     for dir in [&args.out, &args.kitti_results].into_iter().flatten() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
+    let mut warned_default_camera = false;
     for path in &images {
         let image = read_image(path, &ImageLimits::default())?;
         let (w, h) = image.dimensions();
         let camera = match &calib {
             Some(c) => Intrinsics::from_projection(c.p2()),
-            None => Intrinsics::from_projection(kitti_calib(w, h).p2()),
+            None => {
+                let camera = Intrinsics::from_projection(kitti_calib(w, h).p2());
+                if !warned_default_camera {
+                    warned_default_camera = true;
+                    eprintln!("{}", default_camera_warning(&camera, w, h));
+                }
+                camera
+            }
         };
         let detections = detector.detect(&image, &camera)?.to_vec();
         let names: Vec<&str> = detections
