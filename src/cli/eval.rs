@@ -76,7 +76,17 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         );
     }
     let loader = eval_loader(dataset, &model, 0)?;
-    let (report, fps) = evaluate(&mut model, threads, &loader, args.score_threshold)?;
+    // On stderr (indicatif's default, hidden when it is not a terminal): `--json` keeps stdout.
+    let bar = indicatif::ProgressBar::new(loader.frames_per_epoch() as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}",
+        )
+        .context("progress bar template")?,
+    );
+    let (report, fps) = evaluate(&mut model, threads, &loader, args.score_threshold, &|n| {
+        bar.inc(n as u64)
+    })?;
+    bar.finish_and_clear();
     write_report(&out, &report, Some(fps))?;
     if args.json {
         println!("{}", report_json(&report, Some(fps)));
@@ -316,12 +326,14 @@ pub fn eval_loader(dataset: Dataset, model: &Model, cache_mb: usize) -> anyhow::
 
 /// Evaluates `model` on one epoch of `loader` with detections of at least `score_threshold`
 /// counted for precision and recall; returns the report and the network's frames per second
-/// (forward passes only, at the loader's batch size).
+/// (forward passes only, at the loader's batch size). `progress` is told the number of frames
+/// of each batch once it is evaluated.
 pub fn evaluate(
     model: &mut Model,
     threads: &Threads,
     loader: &Loader,
     score_threshold: f64,
+    progress: &dyn Fn(usize),
 ) -> anyhow::Result<(EvalReport, f64)> {
     let head = model
         .config
@@ -342,6 +354,7 @@ pub fn evaluate(
         for (b, t) in batch.targets.iter().enumerate() {
             evaluator.add_image(y, b, &head, t, input);
         }
+        progress(batch.targets.len());
     }
     let report = evaluator.report();
     let fps = report.images as f64 / network_seconds.max(1e-9);

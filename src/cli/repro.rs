@@ -292,7 +292,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
                 model_path.display()
             );
         }
-        let (report, _) = super::eval::evaluate(&mut model, threads, val, 0.5)?;
+        let (report, _) = super::eval::evaluate(&mut model, threads, val, 0.5, &|_| {})?;
         let fps = inference_fps(&mut model, threads)?;
         let steps = trained_steps(&run.join("metrics.jsonl"));
         let a = &report.association;
