@@ -70,8 +70,9 @@ impl Detection {
     }
 }
 
-/// Why a detection failed.
+/// Why a detection failed. Later versions may add reasons: match with a `_` arm.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum DetectError {
     /// The model is not a detector (it has no `[anchor_distance]` head).
     #[error("{origin}: the model has no [anchor_distance] head: it is not a detector")]

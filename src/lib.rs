@@ -3,6 +3,27 @@
 //! A YOLOv2-style single-shot detector on a darknet19 backbone in which each grid cell has k
 //! predictors, each specialised to a distance range by an *anchor distance*. See
 //! `../shared/docs/METHOD.md` for the method and `README.md` for the commands.
+//!
+//! # Start here
+//!
+//! A robot needs [`Detector`]: load a model, give it an RGB image and the camera's
+//! [`Intrinsics`], get each [`Detection`] with its class, score, box, distance and 3D position.
+//! Errors are [`DetectError`]s; [`Model`] is the network when it is built or trained in code.
+//!
+//! ```no_run
+//! use anchordist::{Detector, Intrinsics};
+//!
+//! let mut detector = Detector::from_file("runs/car/model.adw".as_ref(), 2)?; // or Detector::from_bytes(include_bytes!(..), 2)
+//! let image = image::open("frame.png")?.to_rgb8();
+//! let camera = Intrinsics { fx: 721.5, fy: 721.5, cx: 609.6, cy: 172.9 };
+//! for d in detector.detect(&image, &camera)?.to_vec() {
+//!     let class = detector.class_name(d.class);
+//!     println!("{class} {:.2}: {:.1} m at {:?}", d.score, d.distance, d.position);
+//! }
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! [`detector`] has an example that runs, with a camera driver's padded BGR buffer.
 #![warn(missing_docs)]
 
 pub mod anchors;
@@ -25,4 +46,7 @@ pub mod train;
 pub mod visualize;
 pub mod weights;
 
+pub use data::geometry::Intrinsics;
+pub use detector::{DetectError, Detection, Detector};
+pub use model::Model;
 pub use threads::Threads;
