@@ -40,7 +40,7 @@ fn gemm_alone(bencher: Bencher, layer: usize) {
     let (g, m) = layers()[layer];
     let (k, n) = (g.col_rows(), g.col_cols());
     let (w, col, mut y) = (values(m * k), values(k * n), vec![0.0; m * n]);
-    let threads = Threads::new(Some(2));
+    let threads = Threads::new(Some(2)).unwrap();
     let par = threads.par();
     bencher
         .counter(ItemsCount::new(gemm::flops(m, n, k) as u64))
@@ -67,7 +67,7 @@ fn conv_forward(bencher: Bencher, layer: usize) {
         vec![0.0; m * g.col_cols()],
     );
     let mut workspace = vec![0.0; conv::workspace_len(&g, 1, m)];
-    let threads = Threads::new(Some(2));
+    let threads = Threads::new(Some(2)).unwrap();
     let par = threads.par();
     bencher
         .counter(ItemsCount::new(conv::forward_flops(&g, 1, m) as u64))
@@ -86,7 +86,7 @@ fn conv_backward(bencher: Bencher, layer: usize) {
     );
     let (mut dx, mut dw) = (vec![0.0; x.len()], vec![0.0; w.len()]);
     let mut workspace = vec![0.0; conv::backward_workspace_len(&g, 1, m)];
-    let threads = Threads::new(Some(2));
+    let threads = Threads::new(Some(2)).unwrap();
     let par = threads.par();
     bencher
         .counter(ItemsCount::new(2 * conv::forward_flops(&g, 1, m) as u64))

@@ -97,6 +97,9 @@ pub enum DetectError {
     /// The model's input size cannot be a detector's.
     #[error("the model's input size: {0}")]
     InputSize(String),
+    /// The worker threads could not be made.
+    #[error(transparent)]
+    Threads(#[from] crate::threads::ThreadsError),
 }
 
 /// A loaded detector with its buffers, reused from call to call: once it has seen a frame of a
@@ -139,7 +142,7 @@ impl Detector {
         ]);
         Ok(Self {
             model,
-            threads: Threads::new(Some(threads)),
+            threads: Threads::new(Some(threads))?,
             input,
             resizer: Resizer::new(),
             predictions: Vec::new(),
@@ -170,9 +173,10 @@ impl Detector {
     }
 
     /// Runs on `threads` threads from now on (0 or 1: only the caller's); the old pool's
-    /// threads end.
-    pub fn set_threads(&mut self, threads: usize) {
-        self.threads = Threads::new(Some(threads));
+    /// threads end. On an error the detector keeps its threads.
+    pub fn set_threads(&mut self, threads: usize) -> Result<(), crate::threads::ThreadsError> {
+        self.threads = Threads::new(Some(threads))?;
+        Ok(())
     }
 
     /// Stores the streamed Winograd weights of the layers over at least `min_channels` input

@@ -11,8 +11,9 @@ use clap::{Parser, Subcommand};
     about = "Monocular multi-object distance estimation with anchor distances"
 )]
 struct Cli {
-    /// Worker threads for the whole run (default: all cores). 1 is truly single-threaded.
-    #[arg(long, global = true)]
+    /// Worker threads for the whole run, 1 to 256 (default: all cores, at most 256). 1 is truly
+    /// single-threaded.
+    #[arg(long, global = true, value_parser = cli::values::threads)]
     threads: Option<usize>,
     #[command(subcommand)]
     command: Command,
@@ -52,28 +53,33 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    let threads = anchordist::Threads::new(cli.threads);
-    let result = match cli.command {
-        Command::Anchors(args) => cli::anchors::run(args),
-        Command::Config(args) => cli::config::run(args),
-        Command::Import(args) => cli::import::import(args),
-        Command::Export(args) => cli::import::export(args),
-        Command::Train(args) => cli::train::run(args, &threads),
-        Command::Adapt(args) => cli::adapt::run(args, &threads),
-        Command::Detect(args) => cli::detect::run(args, &threads),
-        Command::Demo(args) => cli::demo::run(args, &threads),
-        Command::Eval(args) => cli::eval::run(args, &threads),
-        Command::Bench(args) => cli::bench::run(args, &threads),
-        Command::Dataset(args) => cli::dataset::run(args),
-        Command::Synth(args) => cli::synth::run(args, &threads),
-        Command::Curves(args) => cli::curves::run(args),
-        Command::Repro(args) => cli::repro::run(args, &threads),
-    };
+    let result = anchordist::Threads::new(cli.threads)
+        .map_err(anyhow::Error::from)
+        .and_then(|threads| run(cli.command, &threads));
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+fn run(command: Command, threads: &anchordist::Threads) -> anyhow::Result<()> {
+    match command {
+        Command::Anchors(args) => cli::anchors::run(args),
+        Command::Config(args) => cli::config::run(args),
+        Command::Import(args) => cli::import::import(args),
+        Command::Export(args) => cli::import::export(args),
+        Command::Train(args) => cli::train::run(args, threads),
+        Command::Adapt(args) => cli::adapt::run(args, threads),
+        Command::Detect(args) => cli::detect::run(args, threads),
+        Command::Demo(args) => cli::demo::run(args, threads),
+        Command::Eval(args) => cli::eval::run(args, threads),
+        Command::Bench(args) => cli::bench::run(args, threads),
+        Command::Dataset(args) => cli::dataset::run(args),
+        Command::Synth(args) => cli::synth::run(args, threads),
+        Command::Curves(args) => cli::curves::run(args),
+        Command::Repro(args) => cli::repro::run(args, threads),
     }
 }

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use crate::config::{ConfigError, ModelConfig};
 use crate::network::{Network, SpecError};
-use crate::weights::{load_tensors, to_tensors_as, WeightsError};
+use crate::weights::{load_tensors, to_tensors, to_tensors_as, WeightsError};
 use weights_format::checkpoint::split_optim_name;
 use weights_format::{AdwError, AdwReader, AlignedBytes, Anchor, DType, NonFinite, WeightFile};
 
@@ -89,12 +89,22 @@ impl Model {
 
     /// The container holding this model: configuration text, anchors and f32 tensors.
     pub fn to_weight_file(&self) -> WeightFile {
-        self.to_weight_file_as(DType::F32)
+        let mut file = self.weight_file_without_tensors();
+        file.tensors = to_tensors(&self.network);
+        file
     }
 
     /// [`Model::to_weight_file`] with the tensors stored as `dtype` (F16 or BF16 halve the
-    /// file; loading widens them back to f32).
-    pub fn to_weight_file_as(&self, dtype: DType) -> WeightFile {
+    /// file; loading widens them back to f32); refuses non-finite values, negative batch norm
+    /// variances and values `dtype` cannot hold, naming the tensor.
+    pub fn to_weight_file_as(&self, dtype: DType) -> Result<WeightFile, WeightsError> {
+        let mut file = self.weight_file_without_tensors();
+        file.tensors = to_tensors_as(&self.network, dtype)?;
+        Ok(file)
+    }
+
+    /// The configuration text and the anchors.
+    fn weight_file_without_tensors(&self) -> WeightFile {
         let mut file = WeightFile::new(self.config.to_cfg());
         if let Some(head) = &self.config.head {
             file.anchors = head
@@ -108,7 +118,6 @@ impl Model {
                 })
                 .collect();
         }
-        file.tensors = to_tensors_as(&self.network, dtype);
         file
     }
 

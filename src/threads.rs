@@ -6,6 +6,26 @@
 
 use std::sync::Arc;
 
+/// The most threads one setting may hold (the C ABI's `AD_MAX_THREADS` too): beyond any
+/// machine the engine runs on, and few enough that a typo cannot exhaust the process's threads.
+pub const MAX_THREADS: usize = 256;
+
+/// Why a thread setting could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ThreadsError {
+    /// More threads than [`MAX_THREADS`] were asked for.
+    #[error("{0} threads: at most {MAX_THREADS}")]
+    TooMany(usize),
+    /// The operating system refused to start the worker threads.
+    #[error("starting {count} worker threads: {message}")]
+    Spawn {
+        /// The threads asked for.
+        count: usize,
+        /// What the thread pool reported.
+        message: String,
+    },
+}
+
 /// How many threads the engine may use, and the pool that holds them.
 #[derive(Clone)]
 pub struct Threads {
@@ -22,27 +42,42 @@ impl std::fmt::Debug for Threads {
 }
 
 impl Threads {
-    /// `Some(n)` threads (0 or 1: single-threaded), or `None` for all available cores.
-    pub fn new(requested: Option<usize>) -> Self {
-        let count = requested
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-            .max(1);
-        let pool = (count > 1).then(|| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(count)
-                .thread_name(|i| format!("anchordist-{i}"))
-                .build()
-                .expect("spawning worker threads");
-            // Every worker's per-thread GEMM buffer now, not on a later frame.
-            pool.broadcast(|_| kernels::gemm::warm_up_thread());
-            Arc::new(pool)
-        });
-        Self { count, pool }
+    /// `Some(n)` threads (0 or 1: single-threaded), or `None` for all available cores (at
+    /// most [`MAX_THREADS`]); an error when more than [`MAX_THREADS`] are asked for or the
+    /// threads cannot be started.
+    pub fn new(requested: Option<usize>) -> Result<Self, ThreadsError> {
+        let count = match requested {
+            Some(n) if n > MAX_THREADS => return Err(ThreadsError::TooMany(n)),
+            Some(n) => n.max(1),
+            None => std::thread::available_parallelism()
+                .map_or(1, |n| n.get())
+                .min(MAX_THREADS),
+        };
+        if count == 1 {
+            return Ok(Self::single());
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(count)
+            .thread_name(|i| format!("anchordist-{i}"))
+            .build()
+            .map_err(|e| ThreadsError::Spawn {
+                count,
+                message: e.to_string(),
+            })?;
+        // Every worker's per-thread GEMM buffer now, not on a later frame.
+        pool.broadcast(|_| kernels::gemm::warm_up_thread());
+        Ok(Self {
+            count,
+            pool: Some(Arc::new(pool)),
+        })
     }
 
     /// A single-threaded setting: no pool, no threads beyond the caller's.
     pub fn single() -> Self {
-        Self::new(Some(1))
+        Self {
+            count: 1,
+            pool: None,
+        }
     }
 
     /// The number of threads.

@@ -38,6 +38,40 @@ pub enum WeightsError {
         /// What went wrong.
         message: String,
     },
+    /// A value is NaN or infinite.
+    #[error("tensor `{name}`: value {index} is {value}: weights must be finite")]
+    NonFinite {
+        /// The tensor's name.
+        name: String,
+        /// The value's index in row-major order.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
+    /// A batch norm's running variance is negative (its square root would be NaN).
+    #[error("tensor `{name}`: variance {index} is {value}: a batch norm's running variance cannot be negative")]
+    NegativeVariance {
+        /// The tensor's name.
+        name: String,
+        /// The channel.
+        index: usize,
+        /// The variance.
+        value: f32,
+    },
+    /// A value is beyond the range of the type it is to be stored as.
+    #[error("tensor `{name}`: value {index} is {value}, beyond the largest {dtype:?} ({max}): store the model as f32 or bf16")]
+    Overflow {
+        /// The tensor's name.
+        name: String,
+        /// The value's index in row-major order.
+        index: usize,
+        /// The value.
+        value: f32,
+        /// The type asked for.
+        dtype: DType,
+        /// The largest finite value of that type.
+        max: f32,
+    },
     /// The file has tensors the network does not.
     #[error("the file has {count} tensors the network does not, e.g. `{example}`: it was saved from a different network")]
     Unexpected {
@@ -58,18 +92,76 @@ impl From<DarknetError> for WeightsError {
 
 /// Every tensor of the network as an f32 container tensor.
 pub fn to_tensors(net: &Network) -> Vec<Tensor> {
-    to_tensors_as(net, DType::F32)
-}
-
-/// Every tensor of the network stored as `dtype` (F32, F16 or BF16; rounded to nearest).
-pub fn to_tensors_as(net: &Network, dtype: DType) -> Vec<Tensor> {
     net.named_tensors()
         .into_iter()
         .map(|t| {
-            Tensor::from_f32_as(t.name, t.shape, t.values, dtype)
-                .expect("a float dtype and matching shape")
+            Tensor::from_f32_as(t.name, t.shape, t.values, DType::F32)
+                .expect("f32 and a matching shape")
         })
         .collect()
+}
+
+/// Every tensor of the network stored as `dtype` (F32, F16 or BF16; rounded to nearest).
+/// Refuses a network whose values [`check_values`] refuses, or one with a value that `dtype`
+/// cannot hold (beyond f16's 65504), naming the tensor: the file would not load.
+pub fn to_tensors_as(net: &Network, dtype: DType) -> Result<Vec<Tensor>, WeightsError> {
+    check_values(net)?;
+    net.named_tensors()
+        .into_iter()
+        .map(|t| {
+            let tensor =
+                Tensor::from_f32_as(t.name.clone(), t.shape, t.values, dtype).map_err(|e| {
+                    WeightsError::Values {
+                        name: t.name.clone(),
+                        message: e.to_string(),
+                    }
+                })?;
+            match tensor.view().first_non_finite() {
+                None => Ok(tensor),
+                Some(found) => Err(WeightsError::Overflow {
+                    name: t.name,
+                    index: found.index,
+                    value: t.values[found.index],
+                    dtype,
+                    max: largest_finite(dtype),
+                }),
+            }
+        })
+        .collect()
+}
+
+/// The largest finite value of a float storage type.
+fn largest_finite(dtype: DType) -> f32 {
+    match dtype {
+        DType::F16 => 65504.0,
+        DType::BF16 => f32::from_bits(0x7f7f_0000),
+        _ => f32::MAX,
+    }
+}
+
+/// Checks that every value of the network is finite and that every batch norm's running
+/// variance is at least 0; a network failing this detects nothing (its outputs are NaN), so
+/// importers refuse it, naming the first bad tensor.
+pub fn check_values(net: &Network) -> Result<(), WeightsError> {
+    for t in net.named_tensors() {
+        if let Some((index, &value)) = t.values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(WeightsError::NonFinite {
+                name: t.name,
+                index,
+                value,
+            });
+        }
+        if t.name.ends_with("running_var") {
+            if let Some((index, &value)) = t.values.iter().enumerate().find(|(_, v)| **v < 0.0) {
+                return Err(WeightsError::NegativeVariance {
+                    name: t.name,
+                    index,
+                    value,
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Loads every network tensor from `file` by name, checking shapes; with `exact`, a file
@@ -117,7 +209,7 @@ pub fn load_tensors<'a>(
             });
         }
     }
-    Ok(())
+    check_values(net)
 }
 
 /// Reads a Darknet `.weights` stream into the network's convolutions, in layer order: per
@@ -153,6 +245,7 @@ pub fn load_darknet(net: &mut Network, bytes: &[u8]) -> Result<DarknetHeader, We
         stream.read_into(&mut block.conv.weights)?;
     }
     stream.finish()?;
+    check_values(net)?;
     Ok(header)
 }
 

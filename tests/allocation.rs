@@ -18,7 +18,7 @@ fn steady_state_inference_allocates_nothing() {
         ..DetectorShape::published()
     };
     for count in [1, 2] {
-        let threads = Threads::new(Some(count));
+        let threads = Threads::new(Some(count)).unwrap();
         let mut net = Network::new(NetworkSpec::detector(&shape), 1).unwrap();
         let x = Tensor::from_vec(
             [1, 3, 128, 416],

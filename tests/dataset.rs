@@ -530,7 +530,11 @@ fn a_bad_frame_is_left_out_of_its_batch_and_counted_once() {
     let dir = TempDir::new("loader-bad");
     write_frames(&dir, 4);
     std::fs::remove_file(dir.file("calib", "000002.txt")).unwrap();
-    let loader = Loader::new(open(&dir, DatasetConfig::default()), loader_config(5, 2)).unwrap();
+    let allowing = LoaderConfig {
+        max_bad_frames: 0.25,
+        ..loader_config(5, 2)
+    };
+    let loader = Loader::new(open(&dir, DatasetConfig::default()), allowing).unwrap();
     for e in 0..2 {
         let n: usize = loader
             .epoch(e)
@@ -552,6 +556,17 @@ fn a_bad_frame_is_left_out_of_its_batch_and_counted_once() {
     let results: Vec<_> = loader.epoch(0).unwrap().collect();
     let e = results.last().unwrap().as_ref().unwrap_err().to_string();
     assert!(e.ends_with("000002.txt: calib file not found"), "{e}");
+    // More than the fraction allowed (by default 1%, here one of four): the epoch ends with
+    // an error naming the frame and its reason.
+    let loader = Loader::new(open(&dir, DatasetConfig::default()), loader_config(5, 2)).unwrap();
+    let results: Vec<_> = loader.epoch(0).unwrap().collect();
+    let e = results.last().unwrap().as_ref().unwrap_err().to_string();
+    assert!(
+        e.starts_with("1 of 4 frames are bad, more than the 1.000% allowed")
+            && e.contains("frame 000002: ")
+            && e.ends_with("000002.txt: calib file not found"),
+        "{e}"
+    );
 }
 
 #[test]

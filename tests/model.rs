@@ -125,7 +125,7 @@ fn a_model_stored_as_f16_keeps_its_outputs_within_a_tolerance() {
         .unwrap()
         .clone();
     for dtype in [weights_format::DType::F16, weights_format::DType::BF16] {
-        let bytes = model.to_weight_file_as(dtype).to_bytes().unwrap();
+        let bytes = model.to_weight_file_as(dtype).unwrap().to_bytes().unwrap();
         assert!(bytes.len() < model.to_weight_file().to_bytes().unwrap().len() * 6 / 10);
         let mut half = Model::from_bytes(&bytes).unwrap();
         let got = half.network.forward(&threads, &x, Mode::Inference).unwrap();

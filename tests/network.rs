@@ -180,7 +180,7 @@ fn classifier_layers_have_matching_gradients_and_a_distribution_out() {
 
 #[test]
 fn full_width_detector_runs_at_416x128_and_1280x384() {
-    let threads = Threads::new(None);
+    let threads = Threads::new(None).unwrap();
     let shape = DetectorShape::published();
     let mut net = Network::new(NetworkSpec::detector(&shape), 1).unwrap();
     for (w, h, gflop) in [(416, 128, 8.8), (1280, 384, 80.9)] {
@@ -256,7 +256,7 @@ fn passthrough_detector_and_classifier_build_with_the_right_shapes() {
 
 #[test]
 fn width_one_eighth_detector_learns_a_fixed_batch() {
-    let threads = Threads::new(Some(2));
+    let threads = Threads::new(Some(2)).unwrap();
     let shape = DetectorShape {
         width_multiplier: 0.125,
         ..DetectorShape::published()
@@ -379,13 +379,16 @@ fn results_are_deterministic_for_a_thread_count() {
         (y, grads, inference)
     };
     for count in [1, 2] {
-        let threads = Threads::new(Some(count));
+        let threads = Threads::new(Some(count)).unwrap();
         assert!(
             run(&threads) == run(&threads),
             "{count} threads: two runs differ"
         );
     }
-    let (one, two) = (run(&Threads::single()), run(&Threads::new(Some(2))));
+    let (one, two) = (
+        run(&Threads::single()),
+        run(&Threads::new(Some(2)).unwrap()),
+    );
     let err = one
         .0
         .data()

@@ -77,7 +77,7 @@ fn values(model: &Model) -> Vec<u32> {
 #[test]
 fn resume_after_a_nan_stop_matches_the_uninterrupted_run() {
     let (dir, loader, config) = setup("resume");
-    let threads = Threads::new(Some(2));
+    let threads = Threads::new(Some(2)).unwrap();
     // Uninterrupted: 2 epochs of 3 batches.
     let mut straight = Model::new(config.clone(), 1).unwrap();
     train(
@@ -213,7 +213,7 @@ fn a_resumed_run_replaces_best_adw_only_with_a_better_model() {
         },
     )
     .unwrap();
-    let threads = Threads::new(Some(2));
+    let threads = Threads::new(Some(2)).unwrap();
     let run = dir.join("run");
     let (last, best) = (run.join("last.adw"), run.join("best.adw"));
     let resume = |epochs: u64| {

@@ -194,6 +194,7 @@ fn guard(body: impl FnOnce() -> Result<AdStatus, Failure>) -> AdStatus {
 fn model_failure(error: DetectError) -> Failure {
     let status = match &error {
         DetectError::Model(e) if matches!(**e, ModelError::Io { .. }) => AdStatus::Io,
+        DetectError::Threads(_) => AdStatus::InvalidArgument,
         _ => AdStatus::BadModel,
     };
     failure(status, error.to_string())
@@ -318,7 +319,9 @@ pub unsafe extern "C" fn ad_detector_set_threads(
     guard(|| {
         let d = detector_mut(detector)?;
         let threads = check_threads(threads)?;
-        d.detector.set_threads(threads);
+        d.detector
+            .set_threads(threads)
+            .map_err(|e| failure(AdStatus::InvalidArgument, e.to_string()))?;
         Ok(AdStatus::Ok)
     })
 }

@@ -78,7 +78,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         .iter()
         .map(|s| format!("{s:.2}"))
         .collect();
-    println!(
+    outln!(
         "adapted {} batch-norm layers of {} on {} frames of {}; mean shift per layer, in old standard deviations: {}",
         report.layers,
         args.weights.display(),
@@ -86,6 +86,6 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         args.data.display(),
         shifts.join(" ")
     );
-    println!("wrote {}", args.out.display());
+    outln!("wrote {}", args.out.display());
     Ok(())
 }

@@ -58,8 +58,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         anchor_objects(&dataset, args.data.distance_to(), args.image_size)?;
     let anchors = compute_anchors(&objects, args.k, args.format, args.seed)
         .with_context(|| format!("clustering the objects of {}", args.data.data.display()))?;
-    println!("{} frames ({} skipped as bad)", frames, bad);
-    print!(
+    outln!("{} frames ({} skipped as bad)", frames, bad);
+    out!(
         "{}",
         anchors.table(args.image_size.0 as f64, args.image_size.1 as f64)
     );
@@ -67,7 +67,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let json = serde_json::to_string_pretty(&anchors)?;
         write_atomic(out, (json + "\n").as_bytes())
             .with_context(|| format!("writing {}", out.display()))?;
-        println!("wrote {}", out.display());
+        outln!("wrote {}", out.display());
     }
     Ok(())
 }

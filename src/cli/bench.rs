@@ -21,6 +21,8 @@ use kernels::winograd;
 use kernels::{conv, direct};
 use std::time::{Duration, Instant};
 
+use super::values;
+
 /// Arguments of `anchordist bench`.
 #[derive(clap::Args)]
 pub struct Args {
@@ -45,13 +47,13 @@ enum What {
 #[derive(clap::Args)]
 struct NetworkArgs {
     /// Input width (a multiple of 32).
-    #[arg(long, default_value_t = 416)]
+    #[arg(long, default_value_t = 416, value_parser = values::input_side)]
     width: usize,
     /// Input height (a multiple of 32).
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = 128, value_parser = values::input_side)]
     height: usize,
     /// Width multiplier.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = values::width_multiplier)]
     mult: f32,
     /// Predictors per cell.
     #[arg(long, default_value_t = 5)]
@@ -63,7 +65,7 @@ struct TrainArgs {
     #[command(flatten)]
     net: NetworkArgs,
     /// Images per batch.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = values::batch)]
     batch: usize,
     /// Timed steps after 2 warm-up steps.
     #[arg(long, default_value_t = 5)]
@@ -104,16 +106,16 @@ struct InferArgs {
 #[derive(clap::Args)]
 struct KernelArgs {
     /// Input width of the network whose layers are timed.
-    #[arg(long, default_value_t = 416)]
+    #[arg(long, default_value_t = 416, value_parser = values::input_side)]
     width: usize,
     /// Input height.
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = 128, value_parser = values::input_side)]
     height: usize,
     /// Width multiplier of the network.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = values::width_multiplier)]
     mult: f32,
     /// Seconds spent timing each row (at least 3 repetitions).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = 0.3, value_parser = values::finite_positive_f64)]
     seconds: f64,
 }
 
@@ -209,7 +211,7 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
     let min = times.iter().copied().fold(f64::INFINITY, f64::min);
     let med = median(times.clone());
     if args.json {
-        println!(
+        outln!(
             "{}",
             serde_json::json!({
                 "engine": "anchordist",
@@ -231,7 +233,7 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
             })
         );
     } else {
-        println!(
+        outln!(
             "training darknet19 + head {w}x{h}, mult {}, k {}, batch {b}, {} threads: median {:.3} s/step ({:.1} ms/image, {:.1} images/s), min {:.3} s, {gflop:.1} GFLOP/step, {:.0} GFLOP/s",
             args.net.mult,
             args.net.k,
@@ -265,11 +267,11 @@ fn print_step_layers(net: &Network, input: Shape, steps: &[StepTimes]) -> anyhow
     let loss = median(steps.iter().map(|s| s.loss).collect());
     let update = median(steps.iter().map(|s| s.update).collect());
     let sum = forward.iter().chain(&backward).sum::<f64>() + loss + update;
-    println!("| layer | what | output | forward ms | backward ms | share |");
-    println!("|---|---|---|---|---|---|");
+    outln!("| layer | what | output | forward ms | backward ms | share |");
+    outln!("|---|---|---|---|---|---|");
     for (i, layer) in net.layers().iter().enumerate() {
         let (f, b) = (forward[i], backward[i]);
-        println!(
+        outln!(
             "| {i} | {} | {:?} | {:.2} | {:.2} | {:.1}% |",
             layer.describe(),
             shapes[i],
@@ -278,12 +280,12 @@ fn print_step_layers(net: &Network, input: Shape, steps: &[StepTimes]) -> anyhow
             100.0 * (f + b) / sum
         );
     }
-    println!(
+    outln!(
         "| | loss | | {:.2} | | {:.1}% |",
         loss * 1e3,
         100.0 * loss / sum
     );
-    println!(
+    outln!(
         "| | Adam's update | | | {:.2} | {:.1}% |",
         update * 1e3,
         100.0 * update / sum
@@ -328,7 +330,7 @@ fn pseudo_random(len: usize, seed: u32) -> AlignedVec {
 
 fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
     let (isa, peak) = kernels::peak::fma_peak_gflops(threads.count());
-    println!(
+    outln!(
         "fp32 FMA peak ({}, {} thread{}): {peak:.0} GFLOP/s, measured now",
         isa.name(),
         threads.count(),
@@ -346,14 +348,14 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
             layers.push((format!("L{i}"), g, filters));
         }
     }
-    println!(
+    outln!(
         "darknet19 + head at {}x{}, mult {}, batch 1: {} distinct conv layers",
         args.width,
         args.height,
         args.mult,
         layers.len()
     );
-    println!(
+    outln!(
         "GEMM and fwd: inference's path ({}; fwd by the direct convolution over at most 32 channels); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im); each row's GEMM, fwd and Winograd timed in turn, round after round, so that their ratios hold on a shared machine, and its bwd after them (its gradients' write-backs would slow the products beside it)",
         if packed::available() {
             "our kernel with the weights packed once, fwd reading the column matrix from the image"
@@ -477,21 +479,21 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
     }
     let (_, peak_after) = kernels::peak::fma_peak_gflops(threads.count());
     let reference = peak.max(peak_after);
-    println!("fp32 FMA peak measured again after the table: {peak_after:.0} GFLOP/s; % peak is of the larger of the two, {reference:.0}");
-    println!();
-    println!(
+    outln!("fp32 FMA peak measured again after the table: {peak_after:.0} GFLOP/s; % peak is of the larger of the two, {reference:.0}");
+    outln!();
+    outln!(
         "| layer | conv | M | K | N | GEMM GFLOP/s | % peak | fwd GFLOP/s | fwd / GEMM | Winograd fwd / fwd | Winograd error | bwd GFLOP/s | % peak |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    outln!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (head, gemm_rate, fwd, bwd_rate) in &rows {
-        println!(
+        outln!(
             "{head} | {gemm_rate:.0} | {:.0}% | {fwd} | {bwd_rate:.0} | {:.0}% |",
             100.0 * gemm_rate / reference,
             100.0 * bwd_rate / reference,
         );
     }
-    println!();
-    println!(
+    outln!();
+    outln!(
         "sum over distinct layers: GEMM {:.1} ms, conv forward {:.1} ms ({:.2}x), conv backward {:.1} ms",
         totals[0] * 1e3,
         totals[1] * 1e3,
@@ -500,8 +502,8 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
     );
     // The same network at 640x192 (the kit's other GEMM table): bigger N at the deep layers.
     let wide = [1, 3, 192, 640];
-    println!();
-    println!("GEMM alone at the 640x192 network's distinct im2col shapes (M >= 256, K >= 1152 are the large ones): faer's (training's) and ours with the weights packed once (inference's):");
+    outln!();
+    outln!("GEMM alone at the 640x192 network's distinct im2col shapes (M >= 256, K >= 1152 are the large ones): faer's (training's) and ours with the weights packed once (inference's):");
     let mut wide_rows: Vec<(String, f64, Option<f64>)> = Vec::new();
     let mut seen: Vec<(usize, usize, usize)> = Vec::new();
     for (i, g, m) in net.conv_geometries(wide)? {
@@ -533,16 +535,16 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
     }
     let (_, wide_after) = kernels::peak::fma_peak_gflops(threads.count());
     let reference = peak_after.max(wide_after);
-    println!("fp32 FMA peak before this table {peak_after:.0} GFLOP/s, after it {wide_after:.0}; % peak is of the larger");
-    println!();
-    println!("| layer | M | K | N | faer GFLOP/s | % peak | ours, packed weights | % peak | ours / faer |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    outln!("fp32 FMA peak before this table {peak_after:.0} GFLOP/s, after it {wide_after:.0}; % peak is of the larger");
+    outln!();
+    outln!("| layer | M | K | N | faer GFLOP/s | % peak | ours, packed weights | % peak | ours / faer |");
+    outln!("|---|---|---|---|---|---|---|---|---|");
     for (head, faer, ours) in &wide_rows {
         let ours = match ours {
             Some(r) => format!("{r:.0} | {:.0}% | {:.2}", 100.0 * r / reference, r / faer),
             None => "- | - | -".to_string(),
         };
-        println!(
+        outln!(
             "{head} | {faer:.0} | {:.0}% | {ours} |",
             100.0 * faer / reference
         );
@@ -615,7 +617,7 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
     let min = totals.iter().copied().fold(f64::INFINITY, f64::min);
     let med = median(totals.clone());
     if args.json {
-        println!(
+        outln!(
             "{}",
             serde_json::json!({
                 "engine": "anchordist",
@@ -639,7 +641,7 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
             })
         );
     } else {
-        println!(
+        outln!(
             "darknet19 + head {w}x{h}, mult {}, k {}, {} threads, {}: median {:.2} ms, min {:.2} ms, {:.1} FPS, {gflop:.3} GFLOP, {:.0} GFLOP/s ({found} boxes decoded; output within {difference:.1e} of im2col's largest value, {rms_difference:.1e} of its norm)",
             args.net.mult,
             args.net.k,
@@ -661,8 +663,8 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
         let shapes = net.output_shapes(x.shape())?;
         let layer_medians: Vec<f64> = per_layer.into_iter().map(median).collect();
         let sum: f64 = layer_medians.iter().sum();
-        println!("| layer | what | output | median ms | GFLOP/s | share |");
-        println!("|---|---|---|---|---|---|");
+        outln!("| layer | what | output | median ms | GFLOP/s | share |");
+        outln!("|---|---|---|---|---|---|");
         for (i, (layer, t)) in net.layers().iter().zip(&layer_medians).enumerate() {
             let input = if i == 0 { x.shape() } else { shapes[i - 1] };
             let flops = match layer {
@@ -674,7 +676,7 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
             } else {
                 "-".into()
             };
-            println!(
+            outln!(
                 "| {i} | {} | {:?} | {:.3} | {rate} | {:.1}% |",
                 layer.describe(),
                 shapes[i],

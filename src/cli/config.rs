@@ -17,13 +17,13 @@ pub struct Args {
     #[arg(long, value_name = "anchors.json")]
     anchors: PathBuf,
     /// Width multiplier of every layer (1, 0.5, 0.25, 0.125).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = super::values::width_multiplier)]
     mult: f32,
     /// Input width, a multiple of 32.
-    #[arg(long, default_value_t = 1280)]
+    #[arg(long, default_value_t = 1280, value_parser = super::values::input_side)]
     width: usize,
     /// Input height, a multiple of 32.
-    #[arg(long, default_value_t = 384)]
+    #[arg(long, default_value_t = 384, value_parser = super::values::input_side)]
     height: usize,
     /// YOLOv2's passthrough layer.
     #[arg(long)]
@@ -63,7 +63,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     match &args.out {
         Some(out) => write_atomic(out, cfg.as_bytes())
             .with_context(|| format!("writing {}", out.display()))?,
-        None => print!("{cfg}"),
+        None => out!("{cfg}"),
     }
     Ok(())
 }

@@ -26,6 +26,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let out = args.out.unwrap_or_else(|| log.with_file_name("curves.png"));
     anchordist::paths::check_output(("--out", &out), &[("the log", &log)], &[])?;
     super::save_png(&anchordist::train::curves::training_curves(&text), &out)?;
-    println!("wrote {}", out.display());
+    outln!("wrote {}", out.display());
     Ok(())
 }

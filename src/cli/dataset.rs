@@ -212,25 +212,25 @@ fn stats(args: &DataArgs, png: Option<&Path>) -> anyhow::Result<()> {
     print_bad(&bad);
     let to = args.distance_to();
     let s = LabelStats::new(frames.iter().map(|(_, l)| l), to);
-    println!(
+    outln!(
         "dataset {}: {} frames listed, {} read, {} skipped",
         args.data.display(),
         dataset.frames().len(),
         s.frames,
         bad.len()
     );
-    println!("objects per class (all label lines):");
+    outln!("objects per class (all label lines):");
     for c in ObjectClass::ALL {
-        println!("  {:<15} {:>7}", c.name(), s.count(c));
+        outln!("  {:<15} {:>7}", c.name(), s.count(c));
     }
-    println!(
+    outln!(
         "  {:<15} {:>7}",
         "total",
         s.class_counts.values().sum::<usize>()
     );
     let names: Vec<&str> = args.classes.iter().map(|c| c.name()).collect();
     let selected = names.join(",");
-    println!("selected classes {selected}: {} objects", s.distances.len());
+    outln!("selected classes {selected}: {} objects", s.distances.len());
     let what = match to {
         DistanceTo::BottomCentre => "to the bottom centre",
         DistanceTo::Centre => "to the 3D centre",
@@ -242,21 +242,25 @@ fn stats(args: &DataArgs, png: Option<&Path>) -> anyhow::Result<()> {
         .map(|p| percentile(v, p).map_or("-".to_string(), |x| format!("{x:.1}")))
         .join(" ")
     };
-    println!(
+    outln!(
         "distance (m, {what}) min, deciles, max: {}",
         pct(&s.distances)
     );
     let dist = Histogram::uniform(&s.distances, 0.0, 100.0, 5.0);
-    print!("{}", dist.to_text("m", 40));
-    println!("depth z (m) min, deciles, max: {}", pct(&s.depths));
+    out!("{}", dist.to_text("m", 40));
+    outln!("depth z (m) min, deciles, max: {}", pct(&s.depths));
     let depth = Histogram::uniform(&s.depths, 0.0, 100.0, 5.0);
-    print!("{}", depth.to_text("m", 40));
+    out!("{}", depth.to_text("m", 40));
     for (name, v) in [("width", &s.box_widths), ("height", &s.box_heights)] {
         let p = [5.0, 25.0, 50.0, 75.0, 95.0]
             .map(|q| percentile(v, q).map_or("-".to_string(), |x| format!("{x:.1}")));
-        println!(
+        outln!(
             "box {name} (px) p5 {} p25 {} p50 {} p75 {} p95 {}",
-            p[0], p[1], p[2], p[3], p[4]
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            p[4]
         );
     }
     let dims = &s.dimensions;
@@ -269,8 +273,8 @@ fn stats(args: &DataArgs, png: Option<&Path>) -> anyhow::Result<()> {
         ("length", dims.iter().map(|d| d.length).collect()),
     ] {
         match mean_and_sd(values.into_iter().map(f64::from)) {
-            Some((mean, sd)) => println!("3D {name} (m) mean {mean:.3} sd {sd:.3}"),
-            None => println!("3D {name} (m) -"),
+            Some((mean, sd)) => outln!("3D {name} (m) mean {mean:.3} sd {sd:.3}"),
+            None => outln!("3D {name} (m) -"),
         }
     }
     if let Some(path) = png {
@@ -322,7 +326,7 @@ fn stats(args: &DataArgs, png: Option<&Path>) -> anyhow::Result<()> {
             );
         }
         super::save_png(&img, path)?;
-        println!("wrote {}", path.display());
+        outln!("wrote {}", path.display());
     }
     Ok(())
 }
@@ -366,7 +370,7 @@ fn show(
     };
     let sheet = contact_sheet(&frames, &opts);
     super::save_png(&sheet, out)?;
-    println!(
+    outln!(
         "wrote {} ({} frames, {}x{}; {} skipped)",
         out.display(),
         frames.len(),

@@ -23,6 +23,7 @@ use anyhow::Context;
 
 use super::save_png;
 use super::train::{loaders, train_with_progress, LoaderSetup};
+use super::values;
 
 /// Arguments of `anchordist demo`.
 #[derive(clap::Args)]
@@ -34,10 +35,10 @@ pub struct Args {
     #[arg(long, default_value_t = 600)]
     frames: usize,
     /// Minutes of training.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = values::minutes)]
     minutes: f64,
     /// Width multiplier of the detector.
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = 0.25, value_parser = values::width_multiplier)]
     mult: f32,
     /// Seed of everything.
     #[arg(long, default_value_t = 0)]
@@ -49,7 +50,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     anchordist::paths::check_output(("--out", out), &[], &[])?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let data = out.join("data");
-    println!(
+    outln!(
         "1/5 synthesising {} KITTI-like frames into {}",
         args.frames,
         data.display()
@@ -66,13 +67,15 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         let bar = indicatif::ProgressBar::new(args.frames as u64);
         let summary = write_dataset(&data, &spec, threads, &|| bar.inc(1))?;
         bar.finish_and_clear();
-        println!(
+        outln!(
             "   {} train and {} val frames, {} cars",
-            summary.train, summary.val, summary.cars
+            summary.train,
+            summary.val,
+            summary.cars
         );
     }
 
-    println!("2/5 anchor distances (k = 5, squared) from the training labels");
+    outln!("2/5 anchor distances (k = 5, squared) from the training labels");
     let dataset = Dataset::open(
         &data,
         Some(&data.join("ImageSets/train.txt")),
@@ -81,7 +84,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let (objects, _, _) =
         super::anchors::anchor_objects(&dataset, DistanceTo::BottomCentre, (1242, 375))?;
     let anchors = compute_anchors(&objects, 5, DistanceFormat::Squared, args.seed)?;
-    print!("{}", anchors.table(1242.0, 375.0));
+    out!("{}", anchors.table(1242.0, 375.0));
     let head = super::config::head_config(&anchors, "anchor-distance", "Car", false)?;
     let shape = DetectorShape {
         width_multiplier: args.mult,
@@ -93,7 +96,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     write_atomic(&out.join("model.cfg"), cfg.as_bytes())?;
     let config = ModelConfig::from_cfg(&cfg)?;
 
-    println!(
+    outln!(
         "3/5 training a width-{} detector at 416x128 for {} minutes on {} threads",
         args.mult,
         args.minutes,
@@ -116,6 +119,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         sensor: (SensorEffects::none(), 0.0),
         seed: args.seed,
         cache_mb: 1024,
+        max_bad_frames: anchordist::data::dataset::DEFAULT_MAX_BAD_FRAMES,
     };
     let (loader, val) = loaders(&setup)?;
     let options = TrainOptions {
@@ -126,7 +130,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             ..AdamConfig::default()
         },
         checkpoint_every: 100,
-        time_budget: Some(std::time::Duration::from_secs_f64(args.minutes * 60.0)),
+        time_budget: Some(values::minutes_duration(args.minutes)),
         ..TrainOptions::default()
     };
     train_with_progress(
@@ -138,18 +142,19 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         &options,
         resume,
     )?;
+    super::report_bad_frames("training", &loader);
     // Evaluate and draw with the checkpoint of the best validation, as a user would deploy.
     let best = run.join("best.adw");
     if best.exists() {
         model = Model::load(&best)?;
     }
     let val = val.context("the demo always has validation frames")?;
-    println!(
+    outln!(
         "4/5 evaluation of {} on the validation frames",
         best.display()
     );
     let frames_dir = out.join("frames");
-    println!(
+    outln!(
         "5/5 annotated frames and bird's-eye views in {}",
         frames_dir.display()
     );
@@ -167,7 +172,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let committed = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(COMMITTED_MODEL);
     if committed.exists() {
         let dir = out.join("committed");
-        println!(
+        outln!(
             "and {} (44 minutes of training on the synthetic benchmark) on the same frames, into {}",
             COMMITTED_MODEL,
             dir.display()
@@ -194,12 +199,12 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             &dir.join("frames"),
         )?;
     } else {
-        println!(
+        outln!(
             "({} is not here: skipping the committed model)",
             committed.display()
         );
     }
-    println!("done: {}", out.display());
+    outln!("done: {}", out.display());
     Ok(())
 }
 
@@ -218,8 +223,8 @@ fn evaluate_and_draw(
     frames_dir: &std::path::Path,
 ) -> anyhow::Result<()> {
     let (_, report) = validate(&mut model, threads, val, weights)?;
-    println!("   {} validation frames", report.images);
-    print!("{}", super::eval::metrics_table(&report, None));
+    outln!("   {} validation frames", report.images);
+    out!("{}", super::eval::metrics_table(&report, None));
     super::eval::write_report(out, &report, None)?;
     std::fs::create_dir_all(frames_dir)?;
     let mut detector = Detector::new(model, threads.count())?;

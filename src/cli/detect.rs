@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anchordist::data::dataset::{list_images, read_image, ImageLimits};
+use anchordist::data::dataset::{list_images, read_image, BadFrames, ImageLimits};
 use anchordist::data::geometry::Intrinsics;
 use anchordist::data::kitti::{format_label_line, read_calib, Object, ObjectClass};
 use anchordist::data::synth::camera::calib as kitti_calib;
@@ -38,12 +38,14 @@ pub struct Args {
     /// Write KITTI result files (16 fields; class-mean dimensions, no yaw) here.
     #[arg(long)]
     kitti_results: Option<PathBuf>,
-    /// Detections below this score are dropped.
-    #[arg(long, default_value_t = 0.5)]
+    /// Detections below this score are dropped, in [0, 1].
+    #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
     score_threshold: f64,
-    /// Same-class boxes overlapping more than this are suppressed.
-    #[arg(long, default_value_t = 0.45)]
+    /// Same-class boxes overlapping more than this are suppressed, in [0, 1].
+    #[arg(long, default_value_t = 0.45, value_parser = super::values::fraction_0_1)]
     nms_iou: f64,
+    #[command(flatten)]
+    bad_frames: super::values::BadFramesArg,
     /// Store the streamed Winograd weights of the layers over at least this many input
     /// channels in half precision (512 when no number is given), as `bench infer
     /// --half-weights`.
@@ -119,8 +121,17 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let mut warned_default_camera = false;
+    let mut bad = BadFrames::default();
     for path in &images {
-        let image = read_image(path, &ImageLimits::default())?;
+        let image = match read_image(path, &ImageLimits::default()) {
+            Ok(image) => image,
+            Err(e) => {
+                eprintln!("warning: skipped image {}: {e}", path.display());
+                bad.skipped
+                    .push((path.display().to_string(), e.to_string()));
+                continue;
+            }
+        };
         let (w, h) = image.dimensions();
         let camera = match &calib {
             Some(c) => Intrinsics::from_projection(c.p2()),
@@ -143,7 +154,7 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default();
         if args.json {
-            println!(
+            outln!(
                 "{}",
                 serde_json::json!({
                     "image": path.display().to_string(),
@@ -155,9 +166,9 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
                 })
             );
         } else {
-            println!("{}: {} detections", path.display(), detections.len());
+            outln!("{}: {} detections", path.display(), detections.len());
             for (d, name) in detections.iter().zip(&names) {
-                println!(
+                outln!(
                     "  {} {:.2} box [{:.0}, {:.0}, {:.0}, {:.0}] distance {:.1} m at x {:.2} y {:.2} z {:.2}",
                     name, d.score, d.bbox[0], d.bbox[1], d.bbox[2], d.bbox[3], d.distance, d.position[0], d.position[1], d.position[2]
                 );
@@ -188,5 +199,14 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
                 .with_context(|| format!("writing {}", path.display()))?;
         }
     }
+    if !bad.is_empty() {
+        eprintln!(
+            "warning: {} of {} images were bad and skipped",
+            bad.len(),
+            images.len()
+        );
+    }
+    // After every readable image: one bad image does not stop the others.
+    bad.check(images.len(), args.bad_frames.max_bad_frames)?;
     Ok(())
 }

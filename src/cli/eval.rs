@@ -41,8 +41,10 @@ pub struct Args {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Detections scoring at least this count for precision and recall (AP uses every score).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
     score_threshold: f64,
+    #[command(flatten)]
+    bad_frames: super::values::BadFramesArg,
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
@@ -69,13 +71,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             ..DatasetConfig::default()
         },
     )?;
-    if !(0.0..=1.0).contains(&args.score_threshold) {
-        anyhow::bail!(
-            "--score-threshold {}: must be in [0, 1]",
-            args.score_threshold
-        );
-    }
-    let loader = eval_loader(dataset, &model, 0)?;
+    let loader = eval_loader(dataset, &model, 0, args.bad_frames.max_bad_frames)?;
     // On stderr (indicatif's default, hidden when it is not a terminal): `--json` keeps stdout.
     let bar = indicatif::ProgressBar::new(loader.frames_per_epoch() as u64).with_style(
         indicatif::ProgressStyle::with_template(
@@ -87,9 +83,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         bar.inc(n as u64)
     })?;
     bar.finish_and_clear();
+    super::report_bad_frames("evaluation", &loader);
     write_report(&out, &report, Some(fps))?;
     if args.json {
-        println!("{}", report_json(&report, Some(fps)));
+        outln!("{}", report_json(&report, Some(fps)));
         return Ok(());
     }
     let table = metrics_table(&report, Some(fps));
@@ -106,7 +103,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         })
         .map(|(_, l)| l)
         .collect();
-    println!(
+    outln!(
         "{} on {} frames of {} ({:.1} frames/s, network at batch 8, {} threads)",
         args.weights.display(),
         report.images,
@@ -114,11 +111,11 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         fps,
         threads.count()
     );
-    println!();
-    println!("{}", lines.join("\n"));
-    println!();
-    print!("{}", bins_table(&report));
-    println!("\nwrote {}", out.display());
+    outln!();
+    outln!("{}", lines.join("\n"));
+    outln!();
+    out!("{}", bins_table(&report));
+    outln!("\nwrote {}", out.display());
     Ok(())
 }
 
@@ -302,8 +299,14 @@ pub fn write_report(out: &Path, r: &EvalReport, fps: Option<f64>) -> anyhow::Res
 }
 
 /// The unaugmented, unshuffled loader of `dataset` at `model`'s input size, keeping up to
-/// `cache_mb` MiB of resized frames for later epochs.
-pub fn eval_loader(dataset: Dataset, model: &Model, cache_mb: usize) -> anyhow::Result<Loader> {
+/// `cache_mb` MiB of resized frames for later epochs and failing when more than the fraction
+/// `max_bad_frames` of them are bad.
+pub fn eval_loader(
+    dataset: Dataset,
+    model: &Model,
+    cache_mb: usize,
+    max_bad_frames: f64,
+) -> anyhow::Result<Loader> {
     let head = model
         .config
         .head
@@ -319,6 +322,7 @@ pub fn eval_loader(dataset: Dataset, model: &Model, cache_mb: usize) -> anyhow::
             decode_threads: 1,
             distance_to: head.distance_to,
             cache_bytes: cache_mb.saturating_mul(1 << 20),
+            max_bad_frames,
             ..LoaderConfig::default()
         },
     )?)

@@ -130,7 +130,7 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
                 .with_context(|| format!("reading {}", weights.display()))?;
             let header = load_darknet(&mut model.network, bytes.as_bytes())
                 .with_context(|| format!("{} does not fit {}", weights.display(), cfg.display()))?;
-            println!(
+            outln!(
                 "read {} (Darknet {}.{}.{}, {} images seen): {} parameters",
                 weights.display(),
                 header.major,
@@ -150,7 +150,7 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
                     if copied == 0 {
                         bail!("{} has no backbone.* tensors to copy", cfg.display());
                     }
-                    println!(
+                    outln!(
                         "copied {copied} backbone tensors into {}",
                         detector_cfg.display()
                     );
@@ -158,7 +158,7 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
                 }
             };
             model.save(&out)?;
-            println!("wrote {}", out.display());
+            outln!("wrote {}", out.display());
         }
         From::Safetensors {
             config,
@@ -180,7 +180,7 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
                 || format!("{} does not fit {}", weights.display(), config.display()),
             )?;
             model.save(&out)?;
-            println!(
+            outln!(
                 "wrote {} ({} parameters)",
                 out.display(),
                 model.network.parameter_count()
@@ -207,7 +207,7 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
             ]);
             safetensors::save(&out, &views, &metadata)
                 .with_context(|| format!("writing {}", out.display()))?;
-            println!("wrote {} ({} tensors)", out.display(), views.len());
+            outln!("wrote {} ({} tensors)", out.display(), views.len());
         }
         To::Adw {
             weights,
@@ -225,9 +225,10 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
             let model = Model::load(&weights)?;
             model
                 .to_weight_file_as(dtype)
+                .with_context(|| format!("{}: cannot be stored as {dtype:?}", weights.display()))?
                 .save(&out)
                 .with_context(|| format!("writing {}", out.display()))?;
-            println!(
+            outln!(
                 "wrote {} ({} parameters as {dtype:?})",
                 out.display(),
                 model.network.parameter_count()

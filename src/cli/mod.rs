@@ -1,5 +1,22 @@
 //! Subcommands of the `anchordist` binary, one file each.
 
+/// `print!` to stdout through [`write_stdout`]: a closed stdout ends the program quietly.
+macro_rules! out {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(format_args!($($arg)*))
+    };
+}
+
+/// `println!` to stdout through [`write_stdout`]: a closed stdout ends the program quietly.
+macro_rules! outln {
+    () => {
+        $crate::cli::write_stdout(format_args!("\n"))
+    };
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(format_args!("{}\n", format_args!($($arg)*)))
+    };
+}
+
 pub mod adapt;
 pub mod anchors;
 pub mod bench;
@@ -13,10 +30,46 @@ pub mod import;
 pub mod repro;
 pub mod synth;
 pub mod train;
+pub mod values;
 
 /// Writes `image` as a PNG atomically, the error naming the file.
 pub fn save_png(image: &image::RgbImage, path: &std::path::Path) -> anyhow::Result<()> {
     use anyhow::Context;
     anchordist::files::write_png_atomic(path, image)
         .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Warns on stderr of the frames `loader` skipped as bad (the first few, with their reasons,
+/// and a count), saying which `what` (e.g. `training`) they were missing from.
+pub fn report_bad_frames(what: &str, loader: &anchordist::data::loader::Loader) {
+    let bad = loader.bad_frames();
+    if bad.is_empty() {
+        return;
+    }
+    eprintln!(
+        "warning: {} of {} {what} frames were bad and left out:",
+        bad.len(),
+        loader.frames_per_epoch()
+    );
+    for line in bad.warnings(5) {
+        eprintln!("{line}");
+    }
+}
+
+/// The exit status of a command whose stdout was closed before it finished (`| head`): the
+/// shell's status of a process ended by SIGPIPE, without dying of the signal.
+pub const CLOSED_STDOUT_STATUS: i32 = 141;
+
+/// Writes to stdout, the one way every command prints its results. A closed stdout (the
+/// reader of a pipe gone) ends the program at once, quietly, with [`CLOSED_STDOUT_STATUS`]:
+/// nobody reads what is left; another write error ends it with a message and status 1.
+pub fn write_stdout(text: std::fmt::Arguments) {
+    use std::io::Write;
+    if let Err(e) = std::io::stdout().lock().write_fmt(text) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(CLOSED_STDOUT_STATUS);
+        }
+        eprintln!("error: writing to stdout: {e}");
+        std::process::exit(1);
+    }
 }

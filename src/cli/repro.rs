@@ -27,6 +27,7 @@ use anyhow::{bail, Context};
 
 use super::save_png;
 use super::train::{loaders, train_with_progress, LoaderSetup};
+use super::values;
 
 /// Arguments of `anchordist repro`.
 #[derive(clap::Args)]
@@ -48,7 +49,7 @@ pub struct Args {
     epochs_per_model: u64,
     /// Also stop a model's training after this many minutes (a wall-clock cap: a model it
     /// stops has seen fewer images than the others, which the table then says).
-    #[arg(long)]
+    #[arg(long, value_parser = values::minutes)]
     minutes_per_model: Option<f64>,
     /// A detector cfg whose network shape (width multiplier, passthrough, input size) every
     /// variant takes; its head is replaced. Default: width 1/4 with passthrough at 416x128.
@@ -58,14 +59,16 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Images per batch.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = values::batch)]
     batch: usize,
     /// Adam's peak learning rate (half-cosine decay over the budget).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, value_parser = values::finite_positive_f32)]
     lr: f32,
     /// MiB of resized training frames kept in memory, shared by every model's training.
     #[arg(long, default_value_t = 2048)]
     cache_mb: usize,
+    #[command(flatten)]
+    bad_frames: values::BadFramesArg,
 }
 
 /// One learned variant of §6.
@@ -215,7 +218,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     )?;
     let (objects, frames, _) =
         super::anchors::anchor_objects(&train_set, DistanceTo::BottomCentre, (1242, 375))?;
-    println!(
+    outln!(
         "anchors from {} objects of {frames} training frames",
         objects.len()
     );
@@ -236,7 +239,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         };
         let config = ModelConfig::detector(&shape, width, height, head)?;
         let run = args.out.join("runs").join(variant.folder());
-        println!(
+        outln!(
             "[{}/{}] {} k={} in {}",
             n + 1,
             all.len(),
@@ -259,6 +262,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
                 sensor: (SensorEffects::none(), 0.0),
                 seed: args.seed,
                 cache_mb: args.cache_mb,
+                max_bad_frames: args.bad_frames.max_bad_frames,
             })?;
             shared = Some((train, val.expect("a val split")));
         }
@@ -277,9 +281,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
                     ..AdamConfig::default()
                 },
                 checkpoint_every: 100,
-                time_budget: args
-                    .minutes_per_model
-                    .map(|m| std::time::Duration::from_secs_f64(m * 60.0)),
+                time_budget: args.minutes_per_model.map(values::minutes_duration),
                 ..TrainOptions::default()
             };
             train_with_progress(&mut model, threads, train, None, &run, &options, resume)?;
@@ -296,7 +298,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         let fps = inference_fps(&mut model, threads)?;
         let steps = trained_steps(&run.join("metrics.jsonl"));
         let a = &report.association;
-        println!(
+        outln!(
             "    delta1 {:.3} AbsRel {:.3} RMSE {:.2} m over {} objects ({} steps, {fps:.0} frames/s)",
             a.delta1, a.abs_rel, a.rmse, a.count, steps
         );
@@ -306,6 +308,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             fps,
             steps,
         });
+    }
+    if let Some((train, val)) = &shared {
+        super::report_bad_frames("training", train);
+        super::report_bad_frames("validation", val);
     }
     write_results(&args, &outcomes, &formats)
 }
@@ -733,7 +739,7 @@ fn write_results(
         write_atomic(&path, text.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    println!("\n{table}\n{detection}\n{anchors_table}\n{checked}");
-    println!("wrote {}", args.out.display());
+    outln!("\n{table}\n{detection}\n{anchors_table}\n{checked}");
+    outln!("wrote {}", args.out.display());
     Ok(())
 }

@@ -62,7 +62,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         .with_context(|| format!("writing a synthetic dataset to {}", args.out.display()))?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
-    println!(
+    outln!(
         "{}: {} frames of {}x{} ({} train, {} val), {} Car and {} DontCare labels, \
          {:.1} frames/s on {} threads",
         args.out.display(),

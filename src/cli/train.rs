@@ -15,6 +15,8 @@ use anchordist::train::trainer::{check_fresh_start, head_classes, train, Event, 
 use anchordist::Threads;
 use anyhow::{bail, Context};
 
+use super::values;
+
 /// Arguments of `anchordist train`.
 #[derive(clap::Args)]
 pub struct Args {
@@ -44,13 +46,13 @@ pub struct Args {
     #[arg(long, default_value_t = 10)]
     epochs: u64,
     /// Images per batch.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = values::batch)]
     batch: usize,
     /// Adam's learning rate (the published 1e-4).
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = 1e-4, value_parser = values::finite_positive_f32)]
     lr: f32,
     /// Decoupled weight decay.
-    #[arg(long, default_value_t = 5e-4)]
+    #[arg(long, default_value_t = 5e-4, value_parser = values::finite_non_negative_f32)]
     weight_decay: f32,
     /// Warm-up steps.
     #[arg(long, default_value_t = 100)]
@@ -75,8 +77,8 @@ pub struct Args {
     checkpoint_every: u64,
     /// Input sizes to draw from per batch (multi-resolution), e.g. 416x128,480x160; default:
     /// the configuration's.
-    #[arg(long, value_delimiter = ',')]
-    sizes: Vec<String>,
+    #[arg(long, value_delimiter = ',', value_parser = values::input_size)]
+    sizes: Vec<InputSize>,
     /// Turn off photometric augmentation.
     #[arg(long)]
     no_augment: bool,
@@ -92,20 +94,22 @@ pub struct Args {
     #[arg(long, default_value_t = 4096)]
     cache_mb: usize,
     /// Stop after this many minutes of training (checkpoint, validate and save first).
-    #[arg(long)]
+    #[arg(long, value_parser = values::minutes)]
     minutes: Option<f64>,
     /// Weight of the CIoU box loss.
-    #[arg(long, default_value_t = LossWeights::default().bbox)]
+    #[arg(long, default_value_t = LossWeights::default().bbox, value_parser = values::finite_non_negative_f64)]
     bbox_weight: f64,
     /// Weight of the distance loss.
-    #[arg(long, default_value_t = LossWeights::default().distance)]
+    #[arg(long, default_value_t = LossWeights::default().distance, value_parser = values::finite_non_negative_f64)]
     distance_weight: f64,
     /// Weight of the objectness loss of assigned predictors.
-    #[arg(long, default_value_t = LossWeights::default().objectness)]
+    #[arg(long, default_value_t = LossWeights::default().objectness, value_parser = values::finite_non_negative_f64)]
     objectness_weight: f64,
     /// Weight of the objectness loss of background predictors.
-    #[arg(long, default_value_t = LossWeights::default().no_objectness)]
+    #[arg(long, default_value_t = LossWeights::default().no_objectness, value_parser = values::finite_non_negative_f64)]
     no_objectness_weight: f64,
+    #[command(flatten)]
+    bad_frames: values::BadFramesArg,
     /// Fault injection for the recovery tests: make this step's loss NaN.
     #[arg(long, hide = true)]
     inject_nan_at: Option<u64>,
@@ -131,7 +135,7 @@ pub struct LoaderSetup<'a> {
     /// Images per batch.
     pub batch: usize,
     /// Multi-resolution input sizes (empty: the configuration's).
-    pub sizes: &'a [String],
+    pub sizes: &'a [InputSize],
     /// Photometric augmentation on.
     pub augment: bool,
     /// Camera effects as augmentation, and the share of images that get them.
@@ -140,6 +144,8 @@ pub struct LoaderSetup<'a> {
     pub seed: u64,
     /// MiB of resized frames each loader keeps in memory.
     pub cache_mb: usize,
+    /// The fraction of each loader's frames that may be bad.
+    pub max_bad_frames: f64,
 }
 
 /// The training loader and, with a validation split, the validation loader.
@@ -158,10 +164,7 @@ pub fn loaders(s: &LoaderSetup) -> anyhow::Result<(Loader, Option<Loader>)> {
     let sizes = if s.sizes.is_empty() {
         vec![own_size]
     } else {
-        s.sizes
-            .iter()
-            .map(|x| x.parse::<InputSize>().map_err(anyhow::Error::msg))
-            .collect::<anyhow::Result<_>>()?
+        s.sizes.to_vec()
     };
     let loader_config = LoaderConfig {
         batch_size: s.batch,
@@ -183,6 +186,7 @@ pub fn loaders(s: &LoaderSetup) -> anyhow::Result<(Loader, Option<Loader>)> {
         prefetch: 2,
         distance_to: head.distance_to,
         cache_bytes: s.cache_mb.saturating_mul(1 << 20),
+        max_bad_frames: s.max_bad_frames,
     };
     let loader = Loader::new(dataset, loader_config.clone())?;
     let val = match &s.val_split {
@@ -279,6 +283,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         sensor: (args.sensor_augment, args.sensor_augment_p),
         seed: args.seed,
         cache_mb: args.cache_mb,
+        max_bad_frames: args.bad_frames.max_bad_frames,
     })?;
     let options = TrainOptions {
         epochs: args.epochs,
@@ -303,9 +308,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             no_objectness: args.no_objectness_weight,
             ..LossWeights::default()
         },
-        time_budget: args
-            .minutes
-            .map(|m| std::time::Duration::from_secs_f64(m * 60.0)),
+        time_budget: args.minutes.map(values::minutes_duration),
         overwrite: args.force,
     };
     let report = train_with_progress(
@@ -317,9 +320,13 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         &options,
         args.resume,
     )?;
-    println!("wrote {}", args.out.join("model.adw").display());
+    super::report_bad_frames("training", &loader);
+    if let Some(val) = &val {
+        super::report_bad_frames("validation", val);
+    }
+    outln!("wrote {}", args.out.join("model.adw").display());
     if let Some(r) = report {
-        println!("{}", serde_json::to_string(&r)?);
+        outln!("{}", serde_json::to_string(&r)?);
     }
     Ok(())
 }

@@ -83,6 +83,11 @@ pub struct Frame {
     pub labels: FrameLabels,
 }
 
+/// The fraction of a dataset's frames that may be bad (skipped) by default before the work
+/// that reads them fails: 1%, so that a few unreadable frames of a large dataset do not stop a
+/// run while a broken dataset (wrong label format, missing folder) does.
+pub const DEFAULT_MAX_BAD_FRAMES: f64 = 0.01;
+
 /// Frames that were skipped, with the reason for each.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct BadFrames {
@@ -99,6 +104,41 @@ impl BadFrames {
     /// Whether no frame was skipped.
     pub fn is_empty(&self) -> bool {
         self.skipped.is_empty()
+    }
+
+    /// Whether these, out of `total` frames, are more than `max_fraction` of them, or all of
+    /// them (nothing is left to work on, whatever the fraction allowed).
+    pub fn too_many(&self, total: usize, max_fraction: f64) -> bool {
+        let n = self.len();
+        n > 0 && (n >= total || n as f64 > max_fraction * total as f64)
+    }
+
+    /// [`DataError::TooManyBadFrames`] when [`BadFrames::too_many`], naming the first frames
+    /// and their reasons.
+    pub fn check(&self, total: usize, max_fraction: f64) -> Result<(), DataError> {
+        if !self.too_many(total, max_fraction) {
+            return Ok(());
+        }
+        Err(DataError::TooManyBadFrames {
+            skipped: self.len(),
+            total,
+            max_fraction,
+            first: self.summary(3),
+        })
+    }
+
+    /// The first `max` frames with their reasons on one line, and a count of the rest.
+    pub fn summary(&self, max: usize) -> String {
+        let mut s: Vec<String> = self
+            .skipped
+            .iter()
+            .take(max)
+            .map(|(id, e)| format!("frame {id}: {e}"))
+            .collect();
+        if self.len() > max {
+            s.push(format!("and {} more", self.len() - max));
+        }
+        s.join("; ")
     }
 
     /// Warning lines for a terminal: the first `max` reasons and a count of the rest.

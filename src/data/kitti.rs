@@ -371,6 +371,19 @@ pub enum CalibFieldError {
         /// The text of the value.
         text: String,
     },
+    /// The camera's projection has a focal length that is not positive: 0 puts every point at
+    /// infinity, a negative one mirrors the image.
+    #[error(
+        "line {line}: key P2: focal lengths fx {fx} and fy {fy} (values 1 and 6) must be positive"
+    )]
+    FocalLength {
+        /// 1-based line number.
+        line: usize,
+        /// fx, value 1 of `P2`.
+        fx: f64,
+        /// fy, value 6 of `P2`.
+        fy: f64,
+    },
 }
 
 /// An error reading or writing a dataset file; every message names the file.
@@ -457,6 +470,21 @@ pub enum DataError {
         path: PathBuf,
         /// The decoder's error.
         error: image::ImageError,
+    },
+    /// More frames were bad (and skipped) than allowed, or every frame was.
+    #[error(
+        "{} of {total} frames are bad, more than the {:.3}% allowed (--max-bad-frames {max_fraction}): {first}",
+        skipped, max_fraction * 100.0
+    )]
+    TooManyBadFrames {
+        /// Frames skipped so far.
+        skipped: usize,
+        /// Frames in the dataset.
+        total: usize,
+        /// The fraction allowed.
+        max_fraction: f64,
+        /// The first skipped frames with their reasons.
+        first: String,
     },
 }
 
@@ -699,6 +727,7 @@ impl Calib {
             error: source,
         };
         let mut values: [Option<Vec<f64>>; 7] = Default::default();
+        let mut p2_line = 0;
         for (i, line) in text.lines().enumerate() {
             let line_no = i + 1;
             if line.trim().is_empty() {
@@ -748,7 +777,20 @@ impl Calib {
                     }
                 }
             }
+            if name == "P2" {
+                p2_line = line_no;
+            }
             values[k] = Some(row);
+        }
+        if let Some(p2) = &values[2] {
+            let (fx, fy) = (p2[0], p2[5]);
+            if fx <= 0.0 || fy <= 0.0 {
+                return Err(err(CalibFieldError::FocalLength {
+                    line: p2_line,
+                    fx,
+                    fy,
+                }));
+            }
         }
         let mut take = |k: usize| {
             values[k].take().ok_or_else(|| {
@@ -937,7 +979,12 @@ mod tests {
             s.push_str(k);
             s.push(':');
             for i in 0..n {
-                let _ = write!(s, " {}.000000000000e+00", i);
+                // A positive focal length first, as every projection has.
+                if i == 0 {
+                    s.push_str(" 7.215000000000e+02");
+                } else {
+                    let _ = write!(s, " {}.000000000000e+00", i);
+                }
             }
             s.push('\n');
         }
@@ -975,6 +1022,22 @@ mod tests {
             .contains("line 1: expected `KEY: values`"));
         let aliased = calib_text().replace("R0_rect", "R_rect");
         assert_eq!(Calib::parse(&aliased, p).unwrap(), c);
+        for (from, to) in [
+            ("P2: 7.215000000000e+02", "P2: 0"),
+            ("P2: 7.215000000000e+02", "P2: -721.5"),
+            (
+                "P2: 7.215000000000e+02 1.000000000000e+00 2.000000000000e+00 3.000000000000e+00 4.000000000000e+00 5.000000000000e+00",
+                "P2: 721.5 1 2 3 4 -0",
+            ),
+        ] {
+            let text = calib_text().replacen(from, to, 1);
+            assert_ne!(text, calib_text());
+            let e = Calib::parse(&text, p).unwrap_err().to_string();
+            assert!(
+                e.starts_with("calib/000001.txt: line 3: key P2: focal lengths fx"),
+                "{e}"
+            );
+        }
     }
 
     fn finite() -> impl Strategy<Value = f32> {
@@ -1064,8 +1127,13 @@ mod tests {
         fn calib_write_then_read_is_bit_exact(v in prop::collection::vec(
             any::<f64>().prop_filter("finite", |x| x.is_finite()), 81)) {
             let p12 = |o: usize| -> [f64; 12] { v[o..o + 12].try_into().unwrap() };
+            // The camera's focal lengths positive, as parsing requires.
+            let positive = |x: f64| if x == 0.0 { 1.0 } else { x.abs() };
+            let mut p2 = p12(24);
+            p2[0] = positive(p2[0]);
+            p2[5] = positive(p2[5]);
             let c = Calib {
-                p: [p12(0), p12(12), p12(24), p12(36)],
+                p: [p12(0), p12(12), p2, p12(36)],
                 r0_rect: v[48..57].try_into().unwrap(),
                 tr_velo_to_cam: p12(57),
                 tr_imu_to_velo: p12(69),

@@ -14,7 +14,7 @@ use std::thread::JoinHandle;
 use rayon::prelude::*;
 
 use super::augment::{AugmentConfig, Augmentation, InputSize};
-use super::dataset::{BadFrames, Dataset, FrameLabels};
+use super::dataset::{BadFrames, Dataset, FrameLabels, DEFAULT_MAX_BAD_FRAMES};
 use super::geometry::{
     depth, mirror_angle, mirror_bbox, mirror_point, mirror_projection, object_distance,
     scale_coordinate, scale_projection, DistanceTo, Intrinsics,
@@ -51,6 +51,10 @@ pub struct LoaderConfig {
     /// image, so a dataset that fits is read once. Frames past the budget are read each time.
     /// Batches are the same with or without it. Default 0.
     pub cache_bytes: usize,
+    /// The fraction of the frames that may be bad (skipped, see
+    /// [`Dataset::policy`]); one more, or every frame, ends the epoch with
+    /// [`DataError::TooManyBadFrames`]. Default [`DEFAULT_MAX_BAD_FRAMES`].
+    pub max_bad_frames: f64,
 }
 
 impl Default for LoaderConfig {
@@ -65,6 +69,7 @@ impl Default for LoaderConfig {
             prefetch: 2,
             distance_to: DistanceTo::default(),
             cache_bytes: 0,
+            max_bad_frames: DEFAULT_MAX_BAD_FRAMES,
         }
     }
 }
@@ -262,6 +267,11 @@ impl Loader {
         })
     }
 
+    /// How it makes batches.
+    pub fn config(&self) -> &LoaderConfig {
+        &self.config
+    }
+
     /// Batches in each epoch (before bad frames are left out): the length of a progress bar.
     pub fn batches_per_epoch(&self) -> usize {
         self.dataset.frames().len().div_ceil(self.config.batch_size)
@@ -376,6 +386,10 @@ fn make_batch(
             data.extend_from_slice(&sample.pixels);
             targets.push(sample.targets);
         }
+        b.check(
+            sources.dataset.frames().len(),
+            sources.config.max_bad_frames,
+        )?;
     }
     if targets.is_empty() {
         return Ok(None);

@@ -144,7 +144,7 @@ mod tests {
     #[test]
     fn first_layer_statistics_become_the_new_domains() {
         let mut net = tiny();
-        let threads = Threads::new(Some(1));
+        let threads = Threads::single();
         let images: Vec<Tensor> = (0..4).map(|s| image(s, 0.3, 0.5)).collect();
         let report = adapt_batch_norm(&mut net, &threads, &images);
         assert_eq!(report.images, 4);
@@ -172,7 +172,7 @@ mod tests {
 
     #[test]
     fn a_shifted_domain_moves_the_statistics_and_the_same_one_does_not() {
-        let threads = Threads::new(Some(1));
+        let threads = Threads::single();
         let source: Vec<Tensor> = (0..3).map(|s| image(s, 0.2, 0.5)).collect();
         let mut net = tiny();
         adapt_batch_norm(&mut net, &threads, &source);

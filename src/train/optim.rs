@@ -158,7 +158,7 @@ mod tests {
             .collect();
         let mut results = Vec::new();
         for count in [1, 2] {
-            let threads = Threads::new(Some(count));
+            let threads = Threads::new(Some(count)).unwrap();
             let mut adam = Adam::new(AdamConfig::default());
             let mut x = vec![0.5f32; len];
             for _ in 0..3 {
@@ -180,7 +180,7 @@ mod tests {
         });
         let mut x = [1.0f32, -2.0, 3.0];
         adam.update(
-            &Threads::new(Some(1)),
+            &Threads::single(),
             vec![param("a.conv.weight", &mut x, &[0.5, -3.0, 1e-3])],
         );
         for (got, want) in x.iter().zip([0.99, -1.99, 2.99]) {
@@ -199,7 +199,7 @@ mod tests {
         assert!((adam.learning_rate() - 0.025).abs() < 1e-7);
         let (mut w, mut b) = ([1.0f32], [1.0f32]);
         adam.update(
-            &Threads::new(Some(1)),
+            &Threads::single(),
             vec![
                 param("a.conv.weight", &mut w, &[0.0]),
                 param("a.conv.bias", &mut b, &[0.0]),
@@ -211,7 +211,7 @@ mod tests {
         );
         for _ in 0..10 {
             adam.update(
-                &Threads::new(Some(1)),
+                &Threads::single(),
                 vec![
                     param("a.conv.weight", &mut w, &[0.0]),
                     param("a.conv.bias", &mut b, &[0.0]),
@@ -261,7 +261,7 @@ mod tests {
         for _ in 0..600 {
             let grad = [2.0 * (x[0] - 1.0), 2.0 * (x[1] + 0.5)];
             adam.update(
-                &Threads::new(Some(1)),
+                &Threads::single(),
                 vec![param("p.bn.weight", &mut x, &grad)],
             );
         }

@@ -185,7 +185,7 @@ mod tests {
     #[test]
     fn loss_falls_on_a_fixed_batch() {
         let (mut net, head, images, truth) = setup();
-        let threads = Threads::new(Some(2));
+        let threads = Threads::new(Some(2)).unwrap();
         let mut adam = Adam::new(AdamConfig {
             learning_rate: 2e-3,
             warmup_steps: 5,

@@ -15,6 +15,7 @@ use std::time::Instant;
 
 use super::optim::{Adam, AdamConfig};
 use super::step::{ground_truth, train_step, StepError};
+use crate::data::augment::InputSize;
 use crate::data::kitti::{DataError, ObjectClass};
 use crate::data::loader::{Loader, LoaderError};
 use crate::eval::evaluate::{EvalReport, Evaluator};
@@ -35,6 +36,57 @@ pub const BEST_ABS_REL: &str = "train.best_abs_rel";
 pub const BEST_STEP: &str = "train.best_step";
 /// The files in a run folder that a fresh run would replace.
 pub const RUN_FILES: [&str; 3] = ["last.adw", "best.adw", "model.adw"];
+
+/// The most memory a training run may be estimated to need for a batch's activations
+/// ([`training_memory`]): 16 GiB, above what the published network needs at 1280x384 with 8
+/// images per batch (about 9 GiB), so that an input size or batch typed wrong is refused
+/// before the first step instead of failing to allocate in it.
+pub const MAX_TRAINING_MEMORY: u64 = 16 << 30;
+
+/// Bytes a training step holds per value of the layers' outputs: the f32 output and what the
+/// backward pass keeps and computes beside it (batch norm's input and normalised values, the
+/// activation's input, gradients, im2col panels), about eight copies as measured.
+const TRAINING_BYTES_PER_OUTPUT: u64 = 4 * 8;
+
+/// The memory a training step of `model` on batches of `batch` images of `size` needs for its
+/// activations (an estimate from the layers' output shapes; the weights come on top).
+pub fn training_memory(
+    model: &Model,
+    size: InputSize,
+    batch: usize,
+) -> Result<u64, crate::tensor::ShapeError> {
+    let input = [
+        batch,
+        model.config.channels,
+        size.height() as usize,
+        size.width() as usize,
+    ];
+    let outputs: u64 = model
+        .network
+        .output_shapes(input)?
+        .iter()
+        .map(|s| s.iter().map(|&d| d as u64).product::<u64>())
+        .sum();
+    Ok(outputs.saturating_mul(TRAINING_BYTES_PER_OUTPUT))
+}
+
+/// Refuses to train `model` on `loader`'s largest input size when [`training_memory`] is
+/// beyond [`MAX_TRAINING_MEMORY`].
+fn check_training_memory(model: &Model, loader: &Loader) -> Result<(), TrainError> {
+    let config = loader.config();
+    for &size in &config.sizes {
+        let bytes = training_memory(model, size, config.batch_size)?;
+        if bytes > MAX_TRAINING_MEMORY {
+            return Err(TrainError::TooLarge {
+                width: size.width(),
+                height: size.height(),
+                batch: config.batch_size,
+                bytes,
+            });
+        }
+    }
+    Ok(())
+}
 
 /// How to train.
 #[derive(Debug, Clone, PartialEq)]
@@ -157,6 +209,22 @@ pub enum TrainError {
     /// Shapes disagree (a model and data that do not fit).
     #[error(transparent)]
     Shape(#[from] crate::tensor::ShapeError),
+    /// A batch's activations would need more memory than [`MAX_TRAINING_MEMORY`].
+    #[error(
+        "training at {width}x{height} with {batch} images per batch needs about {} MiB for \
+         its activations, more than the limit of {} MiB: use a smaller input size or batch",
+        bytes >> 20, MAX_TRAINING_MEMORY >> 20
+    )]
+    TooLarge {
+        /// The input width.
+        width: u32,
+        /// The input height.
+        height: u32,
+        /// Images per batch.
+        batch: usize,
+        /// The estimated bytes.
+        bytes: u64,
+    },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
@@ -475,6 +543,7 @@ pub fn train(
     resume: bool,
     mut on_event: impl FnMut(Event<'_>),
 ) -> Result<Option<EvalReport>, TrainError> {
+    check_training_memory(model, train)?;
     std::fs::create_dir_all(out).map_err(io(out))?;
     let last = out.join("last.adw");
     let log_path = out.join("metrics.jsonl");

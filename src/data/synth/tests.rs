@@ -43,7 +43,7 @@ fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
         count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     };
     let s1 = write_dataset(&one, &spec, &Threads::single(), &tick).unwrap();
-    let s2 = write_dataset(&two, &spec, &Threads::new(Some(2)), &tick).unwrap();
+    let s2 = write_dataset(&two, &spec, &Threads::new(Some(2)).unwrap(), &tick).unwrap();
     assert_eq!(s1, s2);
     assert_eq!(count.into_inner(), 12);
     assert_eq!((s1.frames, s1.train, s1.val), (6, 3, 3));
