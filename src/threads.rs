@@ -102,3 +102,17 @@ impl Threads {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn more_threads_than_the_limit_are_an_error_and_zero_is_one() {
+        let e = Threads::new(Some(MAX_THREADS + 1)).unwrap_err();
+        assert_eq!(e.to_string(), "257 threads: at most 256");
+        assert_eq!(Threads::new(Some(0)).unwrap().count(), 1);
+        assert_eq!(Threads::new(Some(2)).unwrap().count(), 2);
+        assert!(Threads::new(None).unwrap().count() <= MAX_THREADS);
+    }
+}

@@ -69,3 +69,22 @@ fn shipped_configs_build_and_match_the_generator() {
     }
     assert_eq!(seen, 7);
 }
+
+#[test]
+fn the_published_network_trains_within_the_memory_limit_and_a_huge_input_does_not() {
+    use anchordist::data::augment::InputSize;
+    use anchordist::train::trainer::{training_memory, MAX_TRAINING_MEMORY};
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/anchordist-1280x384.cfg"
+    );
+    let config = ModelConfig::from_cfg(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let model = anchordist::model::Model::new(config, 0).unwrap();
+    let published = training_memory(&model, InputSize::new(1280, 384).unwrap(), 8).unwrap();
+    assert!(
+        published > (4 << 30) && published < MAX_TRAINING_MEMORY,
+        "{published} bytes"
+    );
+    let huge = training_memory(&model, InputSize::new(8192, 8192).unwrap(), 1).unwrap();
+    assert!(huge > MAX_TRAINING_MEMORY, "{huge} bytes");
+}

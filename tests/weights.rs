@@ -245,3 +245,43 @@ fn named_tensors_round_trip_through_adw_and_safetensors() {
     })
     .unwrap();
 }
+
+#[test]
+fn darknet_import_refuses_non_finite_weights_and_negative_variances_naming_the_tensor() {
+    // a: beta 4, gamma 4, mean 4, var 4, weights 108; b: bias 2, weights 8 (as above).
+    let floats: Vec<f32> = (0..134).map(|i| i as f32).collect();
+    for (index, value, expected) in [
+        (12, -1.0, "tensor `a.bn.running_var`: variance 0 is -1"),
+        (20, f32::NAN, "tensor `a.conv.weight`: value 4 is NaN"),
+        (125, f32::INFINITY, "tensor `b.conv.bias`: value 1 is inf"),
+    ] {
+        let mut bad = floats.clone();
+        bad[index] = value;
+        let bytes = weights_format::darknet::to_bytes(&HEADER, &bad).unwrap();
+        let e = load_darknet(&mut tiny(), &bytes).unwrap_err().to_string();
+        assert!(e.starts_with(expected), "{e}");
+    }
+    let mut net = tiny();
+    randomise(&mut net, 1);
+    anchordist::weights::check_values(&net).unwrap();
+}
+
+#[test]
+fn storing_as_f16_refuses_what_f16_cannot_hold_naming_the_tensor() {
+    let mut net = tiny();
+    randomise(&mut net, 2);
+    let as_f16 =
+        |net: &Network| anchordist::weights::to_tensors_as(net, weights_format::DType::F16);
+    as_f16(&net).unwrap();
+    for t in net.named_tensors_mut() {
+        if t.name == "b.conv.weight" {
+            t.values[5] = -65536.0;
+        }
+    }
+    let e = as_f16(&net).unwrap_err().to_string();
+    assert!(
+        e.starts_with("tensor `b.conv.weight`: value 5 is -65536, beyond the largest F16 (65504)"),
+        "{e}"
+    );
+    anchordist::weights::to_tensors_as(&net, weights_format::DType::BF16).unwrap();
+}

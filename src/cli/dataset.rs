@@ -191,9 +191,9 @@ fn check(args: &DataArgs, decode: bool, show: usize) -> anyhow::Result<()> {
     let report =
         anchordist::data::check::check(&dataset, decode, |done| bar.set_position(done as u64));
     bar.finish_and_clear();
-    println!("dataset {}:", args.data.display());
+    outln!("dataset {}:", args.data.display());
     for line in report.lines(show) {
-        println!("{line}");
+        outln!("{line}");
     }
     if !report.is_whole() {
         bail!(
