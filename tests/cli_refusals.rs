@@ -105,6 +105,8 @@ fn numeric_flags_out_of_range_are_usage_errors_that_write_nothing() {
         ("--lr", "0"),
         ("--weight-decay", "nan"),
         ("--batch", "0"),
+        ("--epochs", "0"),
+        ("--epochs", "18446744073709551615"),
         ("--bbox-weight", "-1"),
         ("--max-bad-frames", "1.5"),
         ("--sizes", "416x100"),
@@ -124,6 +126,7 @@ fn numeric_flags_out_of_range_are_usage_errors_that_write_nothing() {
         ("repro", "--minutes-per-model", "nan"),
         ("repro", "--minutes-per-model", "1e300"),
         ("repro", "--lr", "-1"),
+        ("repro", "--epochs-per-model", "0"),
     ] {
         let arg = format!("{flag}={value}");
         let data: &[&str] = if cmd == "repro" {

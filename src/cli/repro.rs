@@ -45,7 +45,7 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', default_value = "normal,log,squared")]
     formats: Vec<String>,
     /// Epochs of training per model: the budget every variant gets.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = values::epochs)]
     epochs_per_model: u64,
     /// Also stop a model's training after this many minutes (a wall-clock cap: a model it
     /// stops has seen fewer images than the others, which the table then says).

@@ -43,7 +43,7 @@ pub struct Args {
     #[arg(long, default_value_t = 500)]
     val_frames: usize,
     /// Epochs in all.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = values::epochs)]
     epochs: u64,
     /// Images per batch.
     #[arg(long, default_value_t = 8, value_parser = values::batch)]

@@ -19,6 +19,10 @@ pub const MAX_WIDTH_MULTIPLIER: f32 = 4.0;
 /// The most images per batch.
 pub const MAX_BATCH: usize = 1024;
 
+/// The most epochs of a run: far beyond any schedule, and few enough that the steps of a run
+/// (epochs times batches) cannot overflow.
+pub const MAX_EPOCHS: u64 = 1_000_000;
+
 fn number<T: std::str::FromStr>(s: &str) -> Result<T, String> {
     s.trim()
         .parse::<T>()
@@ -110,6 +114,16 @@ pub fn threads(s: &str) -> Result<usize, String> {
     }
 }
 
+/// Epochs of training: 1 to [`MAX_EPOCHS`].
+pub fn epochs(s: &str) -> Result<u64, String> {
+    let n: u64 = number(s)?;
+    if (1..=MAX_EPOCHS).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!("{s}: from 1 to {MAX_EPOCHS} epochs"))
+    }
+}
+
 /// Images per batch: 1 to [`MAX_BATCH`].
 pub fn batch(s: &str) -> Result<usize, String> {
     let n: usize = number(s)?;
@@ -185,6 +199,8 @@ mod tests {
         }
         assert_eq!(threads("256"), Ok(256));
         assert!(batch("0").is_err() && batch("1025").is_err());
+        assert!(epochs("0").is_err() && epochs("18446744073709551615").is_err());
+        assert_eq!(epochs("20"), Ok(20));
         for bad in ["0", "nan", "-0.25", "0.01", "5", "inf"] {
             assert!(width_multiplier(bad).is_err(), "{bad}");
         }
