@@ -221,6 +221,20 @@ fn an_input_size_too_large_to_train_is_refused_before_any_step() {
     assert!(t.contains("more than the limit"), "{t}");
     assert!(!dir.path("run/model.adw").exists());
     assert!(!dir.path("run/last.adw").exists());
+    expect(
+        &[
+            "bench",
+            "train",
+            "--width",
+            "8192",
+            "--height",
+            "8192",
+            "--threads",
+            "1",
+        ],
+        1,
+        "more than the limit",
+    );
 }
 
 /// Starts `args` with its stdout a pipe whose reading end is closed at once, and returns its

@@ -80,11 +80,11 @@ fn the_published_network_trains_within_the_memory_limit_and_a_huge_input_does_no
     );
     let config = ModelConfig::from_cfg(&std::fs::read_to_string(path).unwrap()).unwrap();
     let model = anchordist::model::Model::new(config, 0).unwrap();
-    let published = training_memory(&model, InputSize::new(1280, 384).unwrap(), 8).unwrap();
+    let published = training_memory(&model.network, InputSize::new(1280, 384).unwrap(), 8).unwrap();
     assert!(
         published > (4 << 30) && published < MAX_TRAINING_MEMORY,
         "{published} bytes"
     );
-    let huge = training_memory(&model, InputSize::new(8192, 8192).unwrap(), 1).unwrap();
+    let huge = training_memory(&model.network, InputSize::new(8192, 8192).unwrap(), 1).unwrap();
     assert!(huge > MAX_TRAINING_MEMORY, "{huge} bytes");
 }

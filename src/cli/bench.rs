@@ -155,6 +155,11 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
     let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
     let head = bench_head(args.net.k);
     let (w, h, b) = (args.net.width, args.net.height, args.batch);
+    anchordist::train::trainer::check_training_memory(
+        &net,
+        anchordist::data::augment::InputSize::new(w as u32, h as u32)?,
+        b,
+    )?;
     let mut rng = anchordist::rng::Rng::new(0);
     let x = Tensor::from_vec(
         [b, 3, h, w],

@@ -22,6 +22,7 @@ use crate::eval::evaluate::{EvalReport, Evaluator};
 use crate::head::loss::{loss, LossTerms, LossWeights};
 use crate::layers::Mode;
 use crate::model::{Model, ModelError};
+use crate::network::Network;
 use crate::tensor::Tensor;
 use crate::Threads;
 use weights_format::checkpoint::{optim_name, TrainState};
@@ -48,21 +49,20 @@ pub const MAX_TRAINING_MEMORY: u64 = 16 << 30;
 /// activation's input, gradients, im2col panels), about eight copies as measured.
 const TRAINING_BYTES_PER_OUTPUT: u64 = 4 * 8;
 
-/// The memory a training step of `model` on batches of `batch` images of `size` needs for its
-/// activations (an estimate from the layers' output shapes; the weights come on top).
+/// The memory a training step of `network` on batches of `batch` images of `size` needs for
+/// its activations (an estimate from the layers' output shapes; the weights come on top).
 pub fn training_memory(
-    model: &Model,
+    network: &Network,
     size: InputSize,
     batch: usize,
 ) -> Result<u64, crate::tensor::ShapeError> {
     let input = [
         batch,
-        model.config.channels,
+        network.spec().input_channels,
         size.height() as usize,
         size.width() as usize,
     ];
-    let outputs: u64 = model
-        .network
+    let outputs: u64 = network
         .output_shapes(input)?
         .iter()
         .map(|s| s.iter().map(|&d| d as u64).product::<u64>())
@@ -70,20 +70,21 @@ pub fn training_memory(
     Ok(outputs.saturating_mul(TRAINING_BYTES_PER_OUTPUT))
 }
 
-/// Refuses to train `model` on `loader`'s largest input size when [`training_memory`] is
-/// beyond [`MAX_TRAINING_MEMORY`].
-fn check_training_memory(model: &Model, loader: &Loader) -> Result<(), TrainError> {
-    let config = loader.config();
-    for &size in &config.sizes {
-        let bytes = training_memory(model, size, config.batch_size)?;
-        if bytes > MAX_TRAINING_MEMORY {
-            return Err(TrainError::TooLarge {
-                width: size.width(),
-                height: size.height(),
-                batch: config.batch_size,
-                bytes,
-            });
-        }
+/// Refuses to train `network` on batches of `batch` images of `size` when
+/// [`training_memory`] is beyond [`MAX_TRAINING_MEMORY`].
+pub fn check_training_memory(
+    network: &Network,
+    size: InputSize,
+    batch: usize,
+) -> Result<(), TrainError> {
+    let bytes = training_memory(network, size, batch)?;
+    if bytes > MAX_TRAINING_MEMORY {
+        return Err(TrainError::TooLarge {
+            width: size.width(),
+            height: size.height(),
+            batch,
+            bytes,
+        });
     }
     Ok(())
 }
@@ -543,7 +544,9 @@ pub fn train(
     resume: bool,
     mut on_event: impl FnMut(Event<'_>),
 ) -> Result<Option<EvalReport>, TrainError> {
-    check_training_memory(model, train)?;
+    for &size in &train.config().sizes {
+        check_training_memory(&model.network, size, train.config().batch_size)?;
+    }
     std::fs::create_dir_all(out).map_err(io(out))?;
     let last = out.join("last.adw");
     let log_path = out.join("metrics.jsonl");
