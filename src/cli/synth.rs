@@ -27,7 +27,7 @@ pub struct Args {
     #[arg(long, default_value_t = 375)]
     height: u32,
     /// Share of frames listed in `ImageSets/val.txt` (KITTI's usual split: about 0.5).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
     val_fraction: f64,
     /// Camera effects drawn per frame onto the render: `all`, `none`, or a comma-separated
     /// list of vignetting, chromatic, blur, motion-blur, exposure, white-balance, noise,

@@ -87,7 +87,7 @@ pub struct Args {
     #[arg(long, default_value = "none", value_name = "EFFECTS")]
     sensor_augment: SensorEffects,
     /// Share of training images that get --sensor-augment's effects.
-    #[arg(long, default_value_t = 0.5, value_name = "P")]
+    #[arg(long, default_value_t = 0.5, value_name = "P", value_parser = values::fraction_0_1)]
     sensor_augment_p: f64,
     /// MiB of resized frames the training loader (and the validation loader) keeps in memory
     /// after first reading them (0: read every frame every epoch).
@@ -221,12 +221,6 @@ fn split_under(data: &Path, given: &Option<PathBuf>, default: &str) -> Option<Pa
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
-    if !(0.0..=1.0).contains(&args.sensor_augment_p) {
-        anyhow::bail!(
-            "--sensor-augment-p {} is not a probability in 0..=1",
-            args.sensor_augment_p
-        );
-    }
     let train_split = split_under(&args.data, &args.split, "ImageSets/train.txt");
     let val_split = split_under(&args.data, &args.val_split, "ImageSets/val.txt");
     let mut inputs = vec![("--config", args.config.as_path())];
