@@ -39,6 +39,7 @@ use crate::head::position::centre_from_ray;
 use crate::head::HeadConfig;
 use crate::layers::Mode;
 use crate::model::{Model, ModelError};
+use crate::network::AllocationError;
 use crate::tensor::{ShapeError, Tensor};
 use crate::Threads;
 
@@ -100,6 +101,9 @@ pub enum DetectError {
     /// The worker threads could not be made.
     #[error(transparent)]
     Threads(#[from] crate::threads::ThreadsError),
+    /// The buffers of an inference could not be allocated.
+    #[error(transparent)]
+    Memory(#[from] AllocationError),
 }
 
 /// A loaded detector with its buffers, reused from call to call: once it has seen a frame of a
@@ -120,13 +124,14 @@ pub struct Detector {
 
 impl Detector {
     /// A detector over a loaded model, running on `threads` threads (0 or 1: only the
-    /// caller's).
+    /// caller's). The buffers of an inference at the model's input size are allocated here,
+    /// fallibly: not enough memory is an error, not an abort in the first detection.
     pub fn new(model: Model, threads: usize) -> Result<Self, DetectError> {
         Self::with_origin(model, threads, "model")
     }
 
     /// [`Detector::new`], errors naming the model by `origin`.
-    fn with_origin(model: Model, threads: usize, origin: &str) -> Result<Self, DetectError> {
+    fn with_origin(mut model: Model, threads: usize, origin: &str) -> Result<Self, DetectError> {
         if model.config.head.is_none() {
             return Err(DetectError::NotADetector {
                 origin: origin.into(),
@@ -134,12 +139,19 @@ impl Detector {
         }
         InputSize::new(model.config.width as u32, model.config.height as u32)
             .map_err(|e| DetectError::InputSize(e.to_string()))?;
-        let input = Tensor::zeros([
+        let shape = [
             1,
             model.config.channels,
             model.config.height,
             model.config.width,
-        ]);
+        ];
+        let mut input = Tensor::default();
+        input.try_reserve(shape).map_err(|_| AllocationError {
+            what: "the network's input".into(),
+            bytes: 4 * shape.iter().product::<usize>() as u64,
+        })?;
+        input.resize(shape);
+        model.network.reserve_inference(shape)?;
         Ok(Self {
             model,
             threads: Threads::new(Some(threads))?,

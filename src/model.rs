@@ -8,11 +8,25 @@
 
 use std::path::{Path, PathBuf};
 
+use std::collections::HashMap;
+use std::io::Read;
+
 use crate::config::{ConfigError, ModelConfig};
+use crate::network::memory::format_bytes;
 use crate::network::{Network, SpecError};
-use crate::weights::{load_tensors, to_tensors, to_tensors_as, WeightsError};
+use crate::weights::{load_darknet, load_tensors, to_tensors, to_tensors_as, WeightsError};
 use weights_format::checkpoint::split_optim_name;
-use weights_format::{AdwError, AdwReader, AlignedBytes, Anchor, DType, NonFinite, WeightFile};
+use weights_format::{
+    AdwError, AdwFile, AdwHeader, AdwReader, AlignedBytes, Anchor, DType, DarknetError,
+    DarknetHeader, NonFinite, WeightFile,
+};
+
+/// Bytes of the narrowest float a model file may store its tensors as (F16 or BF16): a file
+/// holding fewer than this many bytes per declared parameter cannot be that model.
+const SMALLEST_FLOAT_BYTES: u64 = 2;
+
+/// The longest Darknet `.weights` header, in bytes.
+const DARKNET_HEADER_MAX: u64 = 20;
 
 /// Why a model could not be built, loaded or saved.
 #[derive(Debug, thiserror::Error)]
@@ -56,6 +70,24 @@ pub enum ModelError {
         origin: String,
         /// Which value.
         error: NonFinite,
+    },
+    /// The configuration declares more parameters than the file has bytes for (so some
+    /// tensors are missing).
+    #[error(
+        "{origin}: the configuration declares {parameters} parameters ({} even as 16-bit \
+         floats), but the file holds {data_bytes} bytes of tensor data (no tensor `{missing}`, \
+         for one): the file does not hold this configuration's model",
+        format_bytes(parameters.saturating_mul(SMALLEST_FLOAT_BYTES))
+    )]
+    Undersized {
+        /// The file.
+        origin: String,
+        /// Values of every tensor the configuration declares.
+        parameters: u64,
+        /// Bytes after the file's header.
+        data_bytes: u64,
+        /// The first declared tensor the file lacks.
+        missing: String,
     },
     /// The file could not be read.
     #[error("{path}: {error}")]
@@ -131,15 +163,68 @@ impl Model {
             })
     }
 
-    /// Reads a model (or the model of a checkpoint) from an `.adw` file's bytes; `origin`
-    /// names it in errors. Every tensor of the network must be present with its shape and
-    /// finite; optimiser state is passed over.
-    pub fn from_adw(reader: &AdwReader<'_>, origin: &str) -> Result<Self, ModelError> {
+    /// The configuration of a model file's header, checked against the file before any
+    /// network is built: the configuration within the documented limits (see
+    /// [`crate::config`]: its parameters and the memory of one inference at its input size),
+    /// the file big enough for the parameters it declares, and every tensor of the network in
+    /// the tensor table with its shape. So a file whose configuration was changed (a larger
+    /// input, wider layers) is refused at once, naming the field or the tensor, without
+    /// allocating for what it declares. `origin` names the file in errors.
+    pub fn check_header(header: &AdwHeader<'_>, origin: &str) -> Result<ModelConfig, ModelError> {
         let config =
-            ModelConfig::from_cfg(reader.config_text()).map_err(|source| ModelError::Config {
+            ModelConfig::from_cfg(header.config_text()).map_err(|source| ModelError::Config {
                 origin: origin.into(),
                 error: Box::new(source),
             })?;
+        let declared = config
+            .network
+            .declared_tensors()
+            .map_err(|source| ModelError::Spec {
+                origin: origin.into(),
+                error: source,
+            })?;
+        let table: HashMap<&str, &[usize]> = header.table().map(|t| (t.name, t.shape)).collect();
+        let parameters = declared.iter().fold(0u64, |n, t| n.saturating_add(t.len()));
+        let data_bytes = header.file_len().saturating_sub(header.header_len());
+        for t in declared {
+            let weights_error = |source| ModelError::Weights {
+                origin: origin.into(),
+                error: Box::new(source),
+            };
+            match table.get(t.name.as_str()) {
+                None if parameters.saturating_mul(SMALLEST_FLOAT_BYTES) > data_bytes => {
+                    return Err(ModelError::Undersized {
+                        origin: origin.into(),
+                        parameters,
+                        data_bytes,
+                        missing: t.name,
+                    })
+                }
+                None => {
+                    return Err(weights_error(WeightsError::Missing {
+                        name: t.name,
+                        shape: t.shape,
+                    }))
+                }
+                Some(&found) if found != t.shape.as_slice() => {
+                    return Err(weights_error(WeightsError::Shape {
+                        name: t.name,
+                        expected: t.shape,
+                        found: found.to_vec(),
+                    }))
+                }
+                Some(_) => {}
+            }
+        }
+        Ok(config)
+    }
+
+    /// Reads a model (or the model of a checkpoint) from an `.adw` file's bytes; `origin`
+    /// names it in errors. The header is checked first ([`Model::check_header`]); every tensor
+    /// of the network must be present with its shape and finite; optimiser state is passed
+    /// over.
+    pub fn from_adw(reader: &AdwReader<'_>, origin: &str) -> Result<Self, ModelError> {
+        let config = Self::check_header(reader.header(), origin)?;
         reader
             .check_finite()
             .map_err(|source| ModelError::NonFinite {
@@ -147,9 +232,9 @@ impl Model {
                 error: source,
             })?;
         let mut model = Self::new(config, 0).map_err(|e| match e {
-            ModelError::Spec { error, .. } => ModelError::Spec {
+            ModelError::Spec { error: source, .. } => ModelError::Spec {
                 origin: origin.into(),
-                error,
+                error: source,
             },
             other => other,
         })?;
@@ -172,17 +257,104 @@ impl Model {
         Self::from_adw(&reader, "model bytes")
     }
 
-    /// Reads a model from a file.
+    /// The bytes of the model file (or checkpoint) at `path`, for [`AdwReader::parse`] and
+    /// [`Model::from_adw`]: its header is read and checked ([`Model::check_header`]) before
+    /// its body is read, so that a file is refused for what it declares without reading (or
+    /// allocating) its size.
+    pub fn read_file(path: &Path) -> Result<AlignedBytes, ModelError> {
+        let origin = path.display().to_string();
+        let file = AdwFile::open(path).map_err(|e| file_error(&origin, e))?;
+        Self::check_header(&file.header(), &origin)?;
+        file.read_all().map_err(|e| file_error(&origin, e))
+    }
+
+    /// Reads a model from a file (see [`Model::read_file`]).
     pub fn load(path: &Path) -> Result<Self, ModelError> {
-        let bytes = AlignedBytes::read(path).map_err(|source| ModelError::Io {
+        let bytes = Self::read_file(path)?;
+        let origin = path.display().to_string();
+        let reader = AdwReader::parse(bytes.as_bytes()).map_err(|e| file_error(&origin, e))?;
+        Self::from_adw(&reader, &origin)
+    }
+}
+
+impl Model {
+    /// A model of `config` with the weights of the Darknet `.weights` file at `path` (see
+    /// [`load_darknet`] for the order). The file's header is read first and the floats the
+    /// configuration declares are compared with the file's size before the network is built
+    /// or the body read, so that a `.cfg` that does not match the file is refused at once,
+    /// without allocating for what either declares.
+    pub fn from_darknet(
+        config: ModelConfig,
+        path: &Path,
+    ) -> Result<(Self, DarknetHeader), ModelError> {
+        let origin = path.display().to_string();
+        let io = |source| ModelError::Io {
             path: path.to_path_buf(),
             error: source,
-        })?;
-        let origin = path.display().to_string();
-        let reader = AdwReader::parse(bytes.as_bytes()).map_err(|source| ModelError::File {
+        };
+        let darknet = |e: DarknetError| ModelError::Weights {
             origin: origin.clone(),
-            error: Box::new(source),
+            error: Box::new(WeightsError::Darknet(e)),
+        };
+        let spec_error = |source| ModelError::Spec {
+            origin: origin.clone(),
+            error: source,
+        };
+        let mut file = std::fs::File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        let mut head = Vec::new();
+        (&mut file)
+            .take(DARKNET_HEADER_MAX)
+            .read_to_end(&mut head)
+            .map_err(io)?;
+        drop(file);
+        let header = DarknetHeader::parse(&head).map_err(darknet)?;
+        let available = header.floats_after(len).map_err(darknet)?;
+        let needed = config
+            .network
+            .declared_tensors()
+            .map_err(spec_error)?
+            .iter()
+            .fold(0u64, |n, t| n.saturating_add(t.len()));
+        let size = |n: u64| usize::try_from(n).unwrap_or(usize::MAX);
+        if needed > available {
+            return Err(darknet(DarknetError::RanOut {
+                available: size(available),
+                needed: size(needed),
+            }));
+        }
+        if needed < available {
+            return Err(darknet(DarknetError::Leftover {
+                leftover: size(available - needed),
+                total: size(available),
+            }));
+        }
+        let mut model = Self::new(config, 0).map_err(|e| match e {
+            ModelError::Spec { error, .. } => spec_error(error),
+            other => other,
         })?;
-        Self::from_adw(&reader, &origin)
+        let bytes = AlignedBytes::read(path).map_err(io)?;
+        let header = load_darknet(&mut model.network, bytes.as_bytes()).map_err(|source| {
+            ModelError::Weights {
+                origin: origin.clone(),
+                error: Box::new(source),
+            }
+        })?;
+        Ok((model, header))
+    }
+}
+
+/// A container error of the file `origin`, which names it once.
+fn file_error(origin: &str, error: AdwError) -> ModelError {
+    match error {
+        AdwError::Io { path, error } => ModelError::Io { path, error },
+        AdwError::InFile { error, .. } => ModelError::File {
+            origin: origin.into(),
+            error,
+        },
+        other => ModelError::File {
+            origin: origin.into(),
+            error: Box::new(other),
+        },
     }
 }

@@ -136,6 +136,12 @@ impl Tensor {
         self.data.resize(shape.iter().product(), 0.0);
     }
 
+    /// Makes room for `shape`'s values, so that [`Tensor::resize`] to it allocates nothing;
+    /// fails, instead of aborting, when the memory cannot be had.
+    pub fn try_reserve(&mut self, shape: Shape) -> Result<(), std::collections::TryReserveError> {
+        self.data.try_reserve(shape.iter().product())
+    }
+
     /// Copies `other`'s shape and values into this tensor, reusing its allocation.
     pub fn copy_from(&mut self, other: &Tensor) {
         self.shape = other.shape;

@@ -7,7 +7,10 @@
 //!
 //! Every function answers an [`AdStatus`]; on an error [`ad_last_error_message`] says what went
 //! wrong, on the calling thread. Nothing unwinds into C: a panic is caught at the boundary and
-//! becomes [`AdStatus::Panic`]. Functions taking an `AdDetector` must not be called on the same
+//! becomes [`AdStatus::Panic`]. Nothing aborts for want of memory either: a model file's
+//! header and configuration are checked against the file and the documented limits before
+//! anything is allocated for them, and the buffers they size are allocated fallibly when the
+//! detector is made, so that too little memory is [`AdStatus::OutOfMemory`]. Functions taking an `AdDetector` must not be called on the same
 //! detector from two threads at once; different detectors are independent.
 //!
 //! The header `include/anchordist.h` is generated from this file by cbindgen.
@@ -15,6 +18,7 @@
 
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr, CString};
+use std::io::ErrorKind;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
@@ -44,6 +48,9 @@ pub enum AdStatus {
     BufferTooSmall = 5,
     /// A bug in anchordist (a caught panic); the detector should be freed.
     Panic = 6,
+    /// The memory the model needs could not be allocated (checked before it is used, so
+    /// nothing aborts); free other memory or use a smaller model.
+    OutOfMemory = 7,
 }
 
 /// Bytes in the order red, green, blue.
@@ -193,7 +200,14 @@ fn guard(body: impl FnOnce() -> Result<AdStatus, Failure>) -> AdStatus {
 
 fn model_failure(error: DetectError) -> Failure {
     let status = match &error {
-        DetectError::Model(e) if matches!(**e, ModelError::Io { .. }) => AdStatus::Io,
+        DetectError::Model(e) => match &**e {
+            ModelError::Io { error, .. } if error.kind() == ErrorKind::OutOfMemory => {
+                AdStatus::OutOfMemory
+            }
+            ModelError::Io { .. } => AdStatus::Io,
+            _ => AdStatus::BadModel,
+        },
+        DetectError::Memory(_) => AdStatus::OutOfMemory,
         DetectError::Threads(_) => AdStatus::InvalidArgument,
         _ => AdStatus::BadModel,
     };

@@ -61,6 +61,15 @@ impl AlignedVec {
         self.len = len;
     }
 
+    /// Makes room for `len` values in all without changing the length, so that growing to
+    /// `len` later allocates nothing; fails, instead of aborting, when the memory cannot be
+    /// had (for buffers whose size comes from a file or a configuration).
+    pub fn try_reserve(&mut self, len: usize) -> Result<(), std::collections::TryReserveError> {
+        let lines = len.div_ceil(LINE_FLOATS);
+        self.lines
+            .try_reserve_exact(lines.saturating_sub(self.lines.len()))
+    }
+
     /// Sets the length to zero, keeping the allocation.
     pub fn clear(&mut self) {
         self.len = 0;

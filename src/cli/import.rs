@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anchordist::config::ModelConfig;
 use anchordist::model::Model;
 use anchordist::paths::{check_output, check_replace, Role};
-use anchordist::weights::{copy_backbone, load_darknet, load_tensors, to_tensors};
+use anchordist::weights::{copy_backbone, load_tensors, to_tensors};
 use anyhow::{bail, Context};
 use weights_format::{safetensors, AlignedBytes, DType, SafetensorsReader};
 
@@ -125,10 +125,7 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
             let mut inputs = vec![("--cfg", cfg.as_path()), ("--weights", &weights)];
             inputs.extend(backbone_into.as_deref().map(|p| ("--backbone-into", p)));
             check_out(&out, &inputs, force)?;
-            let mut model = Model::new(read_config(&cfg)?, 0)?;
-            let bytes = AlignedBytes::read(&weights)
-                .with_context(|| format!("reading {}", weights.display()))?;
-            let header = load_darknet(&mut model.network, bytes.as_bytes())
+            let (model, header) = Model::from_darknet(read_config(&cfg)?, &weights)
                 .with_context(|| format!("{} does not fit {}", weights.display(), cfg.display()))?;
             outln!(
                 "read {} (Darknet {}.{}.{}, {} images seen): {} parameters",

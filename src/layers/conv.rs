@@ -2,6 +2,8 @@
 //! Shapes: `[n, channels, h, w]` -> `[n, filters, (h + 2 pad - size) / stride + 1, ...]`,
 //! weights `[filters, channels, size, size]`, bias `[filters]`.
 
+use std::collections::TryReserveError;
+
 use super::{expect_same, shape_error};
 use crate::rng::Rng;
 use crate::tensor::{Shape, ShapeError, Tensor};
@@ -40,7 +42,8 @@ pub struct Conv {
 
 impl Conv {
     /// A convolution with He-normal weights (`std = sqrt(2 / fan_in)`, right for leaky ReLU)
-    /// scaled by `gain`, and zero bias when it has one.
+    /// scaled by `gain`, and zero bias when it has one. Fails, instead of aborting, when the
+    /// weights cannot be allocated (their count comes from a configuration).
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         channels: usize,
@@ -51,13 +54,13 @@ impl Conv {
         with_bias: bool,
         gain: f32,
         rng: &mut Rng,
-    ) -> Self {
+    ) -> Result<Self, TryReserveError> {
         let fan_in = channels * size * size;
         let std = gain * (2.0 / fan_in.max(1) as f64).sqrt() as f32;
-        let weights: Vec<f32> = (0..filters * fan_in)
-            .map(|_| rng.normal() as f32 * std)
-            .collect();
-        Self {
+        let mut weights: Vec<f32> = Vec::new();
+        weights.try_reserve_exact(filters * fan_in)?;
+        weights.extend((0..filters * fan_in).map(|_| rng.normal() as f32 * std));
+        Ok(Self {
             channels,
             filters,
             size,
@@ -67,7 +70,7 @@ impl Conv {
             weights,
             bias: with_bias.then(|| vec![0.0; filters]),
             grad_bias: with_bias.then(|| vec![0.0; filters]),
-        }
+        })
     }
 
     /// Makes `grad_weights` as long as `weights` (zero) if it is not.
@@ -323,7 +326,7 @@ mod tests {
 
     #[test]
     fn wrong_channel_count_is_an_error_naming_both_shapes() {
-        let conv = Conv::new(3, 8, 3, 1, 1, true, 1.0, &mut Rng::new(1));
+        let conv = Conv::new(3, 8, 3, 1, 1, true, 1.0, &mut Rng::new(1)).unwrap();
         let x = Tensor::zeros([1, 4, 8, 8]);
         let mut y = Tensor::default();
         let e = conv
@@ -338,7 +341,7 @@ mod tests {
 
     #[test]
     fn wrong_gradient_shape_is_an_error() {
-        let mut conv = Conv::new(2, 4, 1, 1, 0, false, 1.0, &mut Rng::new(1));
+        let mut conv = Conv::new(2, 4, 1, 1, 0, false, 1.0, &mut Rng::new(1)).unwrap();
         let x = Tensor::zeros([2, 2, 5, 5]);
         let dy = Tensor::zeros([2, 4, 5, 4]);
         let e = conv

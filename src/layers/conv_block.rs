@@ -373,7 +373,8 @@ mod tests {
             }
             bn
         });
-        let mut conv = Conv::new(channels, filters, 3, stride, 1, !batch_norm, 1.0, &mut rng);
+        let mut conv =
+            Conv::new(channels, filters, 3, stride, 1, !batch_norm, 1.0, &mut rng).unwrap();
         if let Some(bias) = &mut conv.bias {
             bias.iter_mut()
                 .for_each(|b| *b = rng.range(-1.0, 1.0) as f32);
@@ -447,7 +448,7 @@ mod tests {
         check_inference(32, 1, true, same_3x3_path(32));
         let mut rng = Rng::new(1);
         for channels in [3, WINOGRAD_MIN_CHANNELS, WINOGRAD_CHANNELS] {
-            let conv = Conv::new(channels, 4, 3, 1, 1, true, 1.0, &mut rng);
+            let conv = Conv::new(channels, 4, 3, 1, 1, true, 1.0, &mut rng).unwrap();
             let mut block = ConvBlock::new(conv, None, Activation::Linear);
             let big = [1, channels, 16, 16];
             assert_eq!(block.inference_path(big), same_3x3_path(channels));
@@ -467,7 +468,7 @@ mod tests {
     fn training_forward_takes_winograd_over_enough_pixels_and_keeps_its_backward() {
         let mut rng = Rng::new(5);
         let channels = WINOGRAD_CHANNELS;
-        let conv = Conv::new(channels, 4, 3, 1, 1, false, 1.0, &mut rng);
+        let conv = Conv::new(channels, 4, 3, 1, 1, false, 1.0, &mut rng).unwrap();
         let block = ConvBlock::new(conv, Some(BatchNorm::new(4)), Activation::Leaky);
         // One training step's forward and backward: the output, the gradients, and whether
         // the forward transformed the weights for Winograd.
@@ -519,7 +520,7 @@ mod tests {
         // one, which keeps them f32 (the same output as without half weights).
         let mut rng = Rng::new(3);
         let channels = WINOGRAD_CHANNELS;
-        let conv = Conv::new(channels, 40, 3, 1, 1, true, 1.0, &mut rng);
+        let conv = Conv::new(channels, 40, 3, 1, 1, true, 1.0, &mut rng).unwrap();
         let mut ws = AlignedVec::new();
         for (h, w) in [(4, 13), (32, 32)] {
             let x = random([1, channels, h, w], &mut rng);
@@ -555,7 +556,7 @@ mod tests {
         // within F(4x4)'s rounding.
         let mut rng = Rng::new(2);
         let channels = WINOGRAD_CHANNELS;
-        let conv = Conv::new(channels, 5, 3, 1, 1, true, 1.0, &mut rng);
+        let conv = Conv::new(channels, 5, 3, 1, 1, true, 1.0, &mut rng).unwrap();
         let mut block = ConvBlock::new(conv.clone(), None, Activation::Linear);
         let mut ws = AlignedVec::new();
         for (h, w) in [(4, 13), (32, 32), (4, 13)] {

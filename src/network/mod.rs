@@ -6,8 +6,10 @@
 //! allocates nothing. All work runs inside the [`Threads`] pool: convolutions parallelise
 //! inside the GEMM over one image at a time, never over the batch as well.
 
+pub mod memory;
 pub mod spec;
 
+pub use memory::{AllocationError, DeclaredTensor, InferenceMemory, MAX_INFERENCE_BYTES};
 pub use spec::{DetectorShape, LayerSpec, NamedLayer, NetworkSpec, MAX_ROUTE_SOURCES};
 
 use crate::layers::{
@@ -108,21 +110,15 @@ impl Network {
     /// identity batch norms; the last convolution starts small so that early outputs stay
     /// near zero).
     pub fn new(spec: NetworkSpec, seed: u64) -> Result<Self, SpecError> {
+        let channels = spec.channels()?;
         let mut rng = Rng::new(seed);
         let mut layers = Vec::with_capacity(spec.layers.len());
-        let mut channels: Vec<usize> = Vec::with_capacity(spec.layers.len());
         let last_conv = spec
             .layers
             .iter()
             .rposition(|l| matches!(l.spec, LayerSpec::Conv { .. }));
-        for (index, named) in spec.layers.iter().enumerate() {
-            let fail = |problem: String| SpecError {
-                index,
-                name: named.name.clone(),
-                problem,
-            };
-            let in_channels = channels.last().copied().unwrap_or(spec.input_channels);
-            let (layer, out_channels) = match &named.spec {
+        for (index, (named, &(in_channels, _))) in spec.layers.iter().zip(&channels).enumerate() {
+            let layer = match &named.spec {
                 &LayerSpec::Conv {
                     filters,
                     size,
@@ -131,9 +127,6 @@ impl Network {
                     batch_norm,
                     activation,
                 } => {
-                    if filters == 0 || size == 0 || stride == 0 {
-                        return Err(fail("filters, size and stride must be at least 1".into()));
-                    }
                     let gain = if Some(index) == last_conv { 0.1 } else { 1.0 };
                     let mut layer_rng = rng.fork();
                     let conv = Conv::new(
@@ -145,45 +138,33 @@ impl Network {
                         !batch_norm,
                         gain,
                         &mut layer_rng,
-                    );
+                    )
+                    .map_err(|e| SpecError {
+                        index,
+                        name: named.name.clone(),
+                        problem: format!(
+                            "cannot allocate the {} weights of a {filters}-filter \
+                             {size}x{size} convolution over {in_channels} channels: {e}",
+                            memory::format_bytes(4 * (filters * in_channels * size * size) as u64)
+                        ),
+                    })?;
                     let bn = batch_norm.then(|| BatchNorm::new(filters));
-                    (
-                        Layer::Conv(Box::new(ConvBlock::new(conv, bn, activation))),
-                        filters,
-                    )
+                    Layer::Conv(Box::new(ConvBlock::new(conv, bn, activation)))
                 }
-                &LayerSpec::MaxPool { size, stride } => {
-                    if size == 0 || stride == 0 {
-                        return Err(fail("size and stride must be at least 1".into()));
-                    }
-                    (Layer::MaxPool(MaxPool::new(size, stride)), in_channels)
-                }
-                &LayerSpec::Reorg { stride, kind } => {
-                    if stride == 0 {
-                        return Err(fail("stride must be at least 1".into()));
-                    }
-                    (
-                        Layer::Reorg(Reorg::new(stride, kind)),
-                        in_channels * stride * stride,
-                    )
-                }
+                &LayerSpec::MaxPool { size, stride } => Layer::MaxPool(MaxPool::new(size, stride)),
+                &LayerSpec::Reorg { stride, kind } => Layer::Reorg(Reorg::new(stride, kind)),
                 LayerSpec::Route { layers: sources } => {
-                    let sources = resolve_route(index, sources).map_err(fail)?;
-                    let out = sources.iter().map(|&s| channels[s]).sum();
-                    (Layer::Route(Route::new(sources)), out)
+                    let sources = resolve_route(index, sources).map_err(|problem| SpecError {
+                        index,
+                        name: named.name.clone(),
+                        problem,
+                    })?;
+                    Layer::Route(Route::new(sources))
                 }
-                LayerSpec::GlobalAvgPool => (Layer::GlobalAvgPool(GlobalAvgPool), in_channels),
-                LayerSpec::Softmax => (Layer::Softmax(Softmax), in_channels),
+                LayerSpec::GlobalAvgPool => Layer::GlobalAvgPool(GlobalAvgPool),
+                LayerSpec::Softmax => Layer::Softmax(Softmax),
             };
             layers.push(layer);
-            channels.push(out_channels);
-        }
-        if layers.is_empty() {
-            return Err(SpecError {
-                index: 0,
-                name: "network".into(),
-                problem: "a network needs at least one layer".into(),
-            });
         }
         let n = layers.len();
         Ok(Self {
@@ -278,6 +259,33 @@ impl Network {
             shapes.push(out);
         }
         Ok(shapes)
+    }
+
+    /// Allocates, fallibly, the buffers an inference forward of `input` grows: every layer's
+    /// output and the shared workspace, so that a first forward whose memory cannot be had
+    /// is an error here instead of an abort there. An input that does not fit the network is
+    /// left to [`Network::forward`], which names the layer.
+    pub fn reserve_inference(&mut self, input: Shape) -> Result<(), AllocationError> {
+        let Ok(shapes) = self.output_shapes(input) else {
+            return Ok(());
+        };
+        let workspace = self
+            .spec
+            .inference_memory(input)
+            .map_or(0, |m| m.workspace_bytes / 4);
+        for (i, (output, &shape)) in self.outputs.iter_mut().zip(&shapes).enumerate() {
+            output.try_reserve(shape).map_err(|_| AllocationError {
+                what: format!("layer {i} ({})'s output", self.spec.layers[i].name),
+                bytes: 4 * shape.iter().product::<usize>() as u64,
+            })?;
+        }
+        let values = usize::try_from(workspace).unwrap_or(usize::MAX);
+        self.workspace
+            .try_reserve(values)
+            .map_err(|_| AllocationError {
+                what: "the convolutions' workspace".into(),
+                bytes: workspace.saturating_mul(4),
+            })
     }
 
     fn locate(&self, i: usize, mut e: ShapeError) -> ShapeError {
@@ -590,7 +598,6 @@ impl Network {
         for (layer, named) in self.layers.iter_mut().zip(&self.spec.layers) {
             let Layer::Conv(b) = layer else { continue };
             b.parameters_changed();
-            b.conv.allocate_grads();
             let name = &named.name;
             let c = &mut b.conv;
             let shape = vec![c.filters, c.channels, c.size, c.size];

@@ -339,7 +339,7 @@ fn write_checkpoint(
 
 /// Loads a checkpoint: the model, the optimiser's state, the position and the best validation.
 pub fn read_checkpoint(path: &Path, adam_config: AdamConfig) -> Result<Checkpoint, TrainError> {
-    let bytes = AlignedBytes::read(path).map_err(io(path))?;
+    let bytes = Model::read_file(path)?;
     let fail = |message: String| TrainError::Checkpoint {
         path: path.to_path_buf(),
         message,

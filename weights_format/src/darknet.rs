@@ -69,6 +69,52 @@ impl DarknetHeader {
             16
         }
     }
+
+    /// Reads the header from a file's first bytes (20 are enough; more are ignored), so that
+    /// the size of the stream can be checked against a `.cfg` before the file is read.
+    pub fn parse(bytes: &[u8]) -> Result<Self, DarknetError> {
+        let mut c = Cursor::new(bytes, 0, bytes.len());
+        let short = |needed| DarknetError::TooShort {
+            len: bytes.len(),
+            needed,
+        };
+        let word = |c: &mut Cursor<'_>| c.array().map(i32::from_le_bytes);
+        let (Some(major), Some(minor), Some(revision)) = (word(&mut c), word(&mut c), word(&mut c))
+        else {
+            return Err(short(16));
+        };
+        if major < 0 || minor < 0 || revision < 0 {
+            return Err(DarknetError::NotDarknet {
+                major,
+                minor,
+                revision,
+            });
+        }
+        let mut header = DarknetHeader {
+            major,
+            minor,
+            revision,
+            seen: 0,
+        };
+        header.seen = if header.seen_is_u64() {
+            c.u64().ok_or_else(|| short(20))?
+        } else {
+            u64::from(c.u32().ok_or_else(|| short(16))?)
+        };
+        Ok(header)
+    }
+
+    /// Floats that follow this header in a file of `file_len` bytes; an error unless they are
+    /// a whole number.
+    pub fn floats_after(&self, file_len: u64) -> Result<u64, DarknetError> {
+        let len = file_len.saturating_sub(self.byte_len() as u64);
+        if !len.is_multiple_of(4) {
+            return Err(DarknetError::PartialFloat {
+                len: usize::try_from(len).unwrap_or(usize::MAX),
+            });
+        }
+        Ok(len / 4)
+    }
 }
 
 /// Why a Darknet weights file could not be read.
@@ -168,41 +214,11 @@ pub struct DarknetWeights<'a> {
 impl<'a> DarknetWeights<'a> {
     /// Reads the header and checks that a whole number of floats follows.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, DarknetError> {
-        let mut c = Cursor::new(bytes, 0, bytes.len());
-        let short = |needed| DarknetError::TooShort {
-            len: bytes.len(),
-            needed,
-        };
-        let word = |c: &mut Cursor<'_>| c.array().map(i32::from_le_bytes);
-        let (Some(major), Some(minor), Some(revision)) = (word(&mut c), word(&mut c), word(&mut c))
-        else {
-            return Err(short(16));
-        };
-        if major < 0 || minor < 0 || revision < 0 {
-            return Err(DarknetError::NotDarknet {
-                major,
-                minor,
-                revision,
-            });
-        }
-        let mut header = DarknetHeader {
-            major,
-            minor,
-            revision,
-            seen: 0,
-        };
-        header.seen = if header.seen_is_u64() {
-            c.u64().ok_or_else(|| short(20))?
-        } else {
-            u64::from(c.u32().ok_or_else(|| short(16))?)
-        };
-        let floats = &bytes[header.byte_len()..];
-        if !floats.len().is_multiple_of(4) {
-            return Err(DarknetError::PartialFloat { len: floats.len() });
-        }
+        let header = DarknetHeader::parse(bytes)?;
+        header.floats_after(bytes.len() as u64)?;
         Ok(DarknetWeights {
             header,
-            floats,
+            floats: &bytes[header.byte_len()..],
             consumed: 0,
         })
     }

@@ -1,4 +1,5 @@
-//! Reading a whole file into aligned memory, and replacing a file atomically.
+//! Reading a whole file into aligned memory (an `.adw` file header first), and replacing a
+//! file atomically.
 
 use std::collections::BTreeSet;
 use std::fs::{self, File, OpenOptions};
@@ -6,6 +7,8 @@ use std::io::{self, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
+
+use crate::{AdwError, AdwHeader};
 
 /// A file's bytes in memory aligned to 8 bytes, so that the 64-byte-aligned tensors of an
 /// `.adw` file can be viewed as `f32` or `u64` without a copy.
@@ -32,26 +35,43 @@ impl std::fmt::Debug for AlignedBytes {
 }
 
 impl AlignedBytes {
-    /// Reads the whole file at `path`. Allocates the file's size as reported by the operating
-    /// system, and fails if the file changes size while it is read.
-    pub fn read(path: impl AsRef<Path>) -> io::Result<Self> {
-        let mut f = File::open(path)?;
-        let len = usize::try_from(f.metadata()?.len()).map_err(|_| {
+    /// `len` zero bytes, or an error of kind [`io::ErrorKind::OutOfMemory`] naming the size
+    /// when they cannot be allocated (sizes come from files, so this must not abort).
+    fn zeroed(len: usize) -> io::Result<Self> {
+        let mut words = Vec::new();
+        words.try_reserve_exact(len.div_ceil(8)).map_err(|_| {
             io::Error::new(
-                io::ErrorKind::InvalidData,
-                "the file does not fit in memory",
+                io::ErrorKind::OutOfMemory,
+                format!("cannot allocate {len} bytes to read the file into"),
             )
         })?;
-        let mut words = vec![0u64; len.div_ceil(8)];
-        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut words);
-        f.read_exact(&mut bytes[..len])?;
+        words.resize(len.div_ceil(8), 0u64);
+        Ok(AlignedBytes { words, len })
+    }
+
+    /// Reads the whole file at `path`. Allocates the file's size as reported by the operating
+    /// system (an error, not an abort, when that cannot be had), and fails if the file changes
+    /// size while it is read.
+    pub fn read(path: impl AsRef<Path>) -> io::Result<Self> {
+        let mut f = File::open(path)?;
+        let len = file_len(&f)?;
+        let mut bytes = Self::zeroed(len)?;
+        bytes.fill_from(&mut f, 0)?;
+        Ok(bytes)
+    }
+
+    /// Reads bytes `from..` of the buffer from `f`, then checks that `f` has nothing more.
+    fn fill_from(&mut self, f: &mut File, from: usize) -> io::Result<()> {
+        let len = self.len;
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut self.words);
+        f.read_exact(&mut bytes[from..len])?;
         if f.read(&mut [0u8; 1])? != 0 {
             return Err(io::Error::new(
                 io::ErrorKind::InvalidData,
                 "the file grew while it was read",
             ));
         }
-        Ok(AlignedBytes { words, len })
+        Ok(())
     }
 
     /// A copy of `bytes` in aligned memory.
@@ -67,6 +87,120 @@ impl AlignedBytes {
     /// The bytes.
     pub fn as_bytes(&self) -> &[u8] {
         &bytemuck::cast_slice(&self.words)[..self.len]
+    }
+}
+
+/// The size of an open file, as an in-memory length.
+fn file_len(f: &File) -> io::Result<usize> {
+    usize::try_from(f.metadata()?.len()).map_err(|_| {
+        io::Error::new(
+            io::ErrorKind::InvalidData,
+            "the file does not fit in memory",
+        )
+    })
+}
+
+/// Bytes read at first from an `.adw` file: enough for the preamble and the magic's hints,
+/// and for a small header whole.
+const FIRST_READ: usize = 4096;
+
+/// An `.adw` file whose header has been read and checked, and whose tensor data has not: the
+/// caller checks what the header declares (the configuration against the tensor table and the
+/// file's size, say) before [`AdwFile::read_all`] allocates and reads the body. So a corrupt
+/// or hostile file is refused after reading its first bytes, whatever its size.
+///
+/// ```
+/// use weights_format::{AdwFile, AdwReader, Tensor, WeightFile};
+/// # let dir = std::env::temp_dir().join(format!("wf-adwfile-{}", std::process::id()));
+/// # std::fs::create_dir_all(&dir).unwrap();
+/// # let path = dir.join("model.adw");
+/// let mut model = WeightFile::new("[net]\n");
+/// model.tensors.push(Tensor::from_f32("b", vec![2], &[0.5, 1.5]).unwrap());
+/// model.save(&path).unwrap();
+///
+/// let file = AdwFile::open(&path).unwrap(); // reads and checks the header only
+/// let header = file.header();
+/// assert_eq!(header.table().map(|t| t.shape.iter().product::<usize>()).sum::<usize>(), 2);
+/// let bytes = file.read_all().unwrap(); // then the body
+/// let reader = AdwReader::parse(bytes.as_bytes()).unwrap();
+/// assert_eq!(reader.tensor("b").unwrap().to_f32().unwrap()[1], 1.5);
+/// # std::fs::remove_dir_all(&dir).unwrap();
+/// ```
+#[derive(Debug)]
+pub struct AdwFile {
+    path: PathBuf,
+    file: File,
+    /// The file's first bytes: at least its header.
+    head: Vec<u8>,
+    len: usize,
+}
+
+impl AdwFile {
+    /// Opens the file at `path` and reads and checks its header ([`AdwHeader::parse`]),
+    /// reading no more than the header length its preamble records (or a few kilobytes when
+    /// that is less). Errors name the path.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, AdwError> {
+        let path = path.as_ref();
+        let io_error = |source| AdwError::Io {
+            path: path.to_path_buf(),
+            error: source,
+        };
+        let mut file = File::open(path).map_err(io_error)?;
+        let len = file_len(&file).map_err(io_error)?;
+        let mut head = Vec::new();
+        (&mut file)
+            .take(FIRST_READ.min(len) as u64)
+            .read_to_end(&mut head)
+            .map_err(io_error)?;
+        if head.len() >= 16 {
+            let header_len = u32::from_le_bytes(head[12..16].try_into().expect("4 bytes")) as usize;
+            // A header length past the file's end is refused by the parse below.
+            if header_len > head.len() && header_len <= len {
+                (&mut file)
+                    .take((header_len - head.len()) as u64)
+                    .read_to_end(&mut head)
+                    .map_err(io_error)?;
+            }
+        }
+        AdwHeader::parse(&head, len as u64).map_err(|e| e.in_file(path))?;
+        Ok(AdwFile {
+            path: path.to_path_buf(),
+            file,
+            head,
+            len,
+        })
+    }
+
+    /// The checked header.
+    pub fn header(&self) -> AdwHeader<'_> {
+        AdwHeader::parse(&self.head, self.len as u64).expect("checked by AdwFile::open")
+    }
+
+    /// The file's size in bytes.
+    pub fn len(&self) -> u64 {
+        self.len as u64
+    }
+
+    /// Whether the file is empty (never, once opened: an empty file has no header).
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Reads the whole file into aligned memory, for [`AdwReader::parse`], which checks the
+    /// tensor data. The allocation is the size checked by [`AdwFile::open`]; failing to get it
+    /// is an error, as is a file that changed size.
+    pub fn read_all(mut self) -> Result<AlignedBytes, AdwError> {
+        let io_error = |source| AdwError::Io {
+            path: self.path.clone(),
+            error: source,
+        };
+        let mut bytes = AlignedBytes::zeroed(self.len).map_err(io_error)?;
+        let have = self.head.len().min(self.len);
+        bytemuck::cast_slice_mut::<u64, u8>(&mut bytes.words)[..have]
+            .copy_from_slice(&self.head[..have]);
+        self.head = Vec::new();
+        bytes.fill_from(&mut self.file, have).map_err(io_error)?;
+        Ok(bytes)
     }
 }
 

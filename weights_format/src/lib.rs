@@ -3,8 +3,10 @@
 //! checking every input as untrusted.
 //!
 //! - [`WeightFile`] is a whole `.adw` file in memory (configuration text, anchors, typed
-//!   metadata, tensors); [`AdwReader`] is a checked, zero-copy view of one. The byte layout is
-//!   specified in `FORMAT.md` beside this crate's `Cargo.toml`.
+//!   metadata, tensors); [`AdwReader`] is a checked, zero-copy view of one, and [`AdwFile`]
+//!   reads one from a path header first, so that what the header declares can be checked
+//!   before the body is read. The byte layout is specified in `FORMAT.md` beside this crate's
+//!   `Cargo.toml`.
 //! - [`DarknetWeights`] reads Darknet's header and hands out its float stream.
 //! - [`safetensors`] reads and writes the safetensors format.
 //! - [`check_finite`] finds the first NaN or infinity, by tensor name and index.
@@ -60,10 +62,11 @@ pub mod safetensors;
 mod tensor;
 
 pub use adw::{
-    AdwError, AdwReader, Anchor, MetaRef, MetaValue, WeightFile, ALIGNMENT, FORMAT_VERSION, MAGIC,
+    AdwError, AdwHeader, AdwReader, Anchor, MetaRef, MetaValue, TableEntry, WeightFile, ALIGNMENT,
+    FORMAT_VERSION, MAGIC,
 };
 pub use crc32c::crc32c;
 pub use darknet::{DarknetError, DarknetHeader, DarknetWeights};
-pub use file::{write_atomic, AlignedBytes};
+pub use file::{write_atomic, AdwFile, AlignedBytes};
 pub use safetensors::{SafetensorsError, SafetensorsReader};
 pub use tensor::{check_finite, DType, NonFinite, Tensor, TensorError, TensorView};

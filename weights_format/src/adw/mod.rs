@@ -7,7 +7,7 @@ mod read;
 mod write;
 
 pub use error::AdwError;
-pub use read::AdwReader;
+pub use read::{AdwHeader, AdwReader, TableEntry};
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -215,13 +215,11 @@ impl WeightFile {
         Ok(AdwReader::parse(bytes)?.to_weight_file())
     }
 
-    /// Reads and checks the file at `path`; errors name the path.
+    /// Reads and checks the file at `path`, its header before its body (see
+    /// [`crate::AdwFile`]); errors name the path.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, AdwError> {
         let path = path.as_ref();
-        let bytes = crate::AlignedBytes::read(path).map_err(|source| AdwError::Io {
-            path: path.to_path_buf(),
-            error: source,
-        })?;
+        let bytes = crate::AdwFile::open(path)?.read_all()?;
         Self::from_bytes(bytes.as_bytes()).map_err(|e| e.in_file(path))
     }
 }

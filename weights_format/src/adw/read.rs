@@ -23,8 +23,49 @@ struct Entry<'a> {
     dtype: DType,
     dims: Range<usize>,
     offset: usize,
-    bytes: &'a [u8],
+    len: usize,
     crc: u32,
+}
+
+impl Entry<'_> {
+    fn end(&self) -> usize {
+        self.offset + self.len
+    }
+}
+
+/// The checked header of an `.adw` file: everything but the tensor data, which it describes.
+///
+/// [`AdwHeader::parse`] needs only the file's first bytes (up to the header length recorded in
+/// its preamble) and the file's size, so that a reader can check a file's header, and what it
+/// declares, before reading (and allocating for) its body: see [`crate::AdwFile`]. It checks
+/// the header checksum, the version, the file length, every section, and every tensor's
+/// shape, range and place in the layout against the file's size; [`AdwReader::parse`] adds
+/// the padding and the data checksums.
+#[derive(Debug)]
+pub struct AdwHeader<'a> {
+    version: (u16, u16),
+    header_len: usize,
+    file_len: usize,
+    config_text: &'a str,
+    anchors: Vec<Anchor>,
+    metadata: Vec<(&'a str, MetaRef<'a>)>,
+    entries: Vec<Entry<'a>>,
+    dims: Vec<usize>,
+}
+
+/// One entry of the tensor table: a tensor's name, type, shape and place in the file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TableEntry<'a> {
+    /// The tensor's name.
+    pub name: &'a str,
+    /// Its element type.
+    pub dtype: DType,
+    /// Its shape, outermost dimension first.
+    pub shape: &'a [usize],
+    /// Offset of its data from the start of the file.
+    pub offset: u64,
+    /// Bytes of its data.
+    pub byte_len: u64,
 }
 
 /// A checked, zero-copy view of an `.adw` file in memory.
@@ -35,12 +76,8 @@ struct Entry<'a> {
 /// a small multiple of the header's size. Tensor data is then borrowed, not copied.
 #[derive(Debug)]
 pub struct AdwReader<'a> {
-    version: (u16, u16),
-    config_text: &'a str,
-    anchors: Vec<Anchor>,
-    metadata: Vec<(&'a str, MetaRef<'a>)>,
-    entries: Vec<Entry<'a>>,
-    dims: Vec<usize>,
+    header: AdwHeader<'a>,
+    bytes: &'a [u8],
 }
 
 fn malformed(at: usize, what: impl Into<String>) -> AdwError {
@@ -68,14 +105,18 @@ fn magic_hint(bytes: &[u8]) -> &'static str {
     ""
 }
 
-impl<'a> AdwReader<'a> {
-    /// Parses and checks an `.adw` file held in memory.
-    pub fn parse(bytes: &'a [u8]) -> Result<Self, AdwError> {
-        let len = bytes.len();
+impl<'a> AdwHeader<'a> {
+    /// Parses and checks the header of an `.adw` file of `file_len` bytes from `prefix`, its
+    /// first bytes: at least the header length recorded in its preamble, or the whole file if
+    /// that is shorter (more may be given, up to the whole file). Errors are those that
+    /// [`AdwReader::parse`] gives for the whole file, but for the data's padding and checksums.
+    pub fn parse(prefix: &'a [u8], file_len: u64) -> Result<Self, AdwError> {
+        let len = usize::try_from(file_len).unwrap_or(usize::MAX);
+        let bytes = &prefix[..prefix.len().min(len)];
         if len == 0 {
             return Err(AdwError::Empty);
         }
-        let m = len.min(MAGIC.len());
+        let m = len.min(MAGIC.len()).min(bytes.len());
         if bytes[..m] != MAGIC[..m] {
             return Err(AdwError::NotAdw {
                 found: bytes[..m]
@@ -103,6 +144,13 @@ impl<'a> AdwReader<'a> {
                 len,
             });
         }
+        if bytes.len() < header_len {
+            // The caller's prefix stops inside the header it says the file has.
+            return Err(AdwError::Truncated {
+                recorded: header_len as u64,
+                len: bytes.len(),
+            });
+        }
         let crc_at = header_len - CRC_LEN;
         let stored = u32::from_le_bytes(bytes[crc_at..header_len].try_into().expect("4 bytes"));
         let computed = crc32c(&bytes[..crc_at]);
@@ -120,24 +168,20 @@ impl<'a> AdwReader<'a> {
                 format!("header length {header_len} is below the minimum 28"),
             ));
         }
-        let file_len = Cursor::new(bytes, 16, 24).u64().expect("header_len >= 28");
+        let recorded = Cursor::new(bytes, 16, 24).u64().expect("header_len >= 28");
         // Checked before the sections so that a cut-off file is reported as truncated, not by
         // the first tensor whose data happens to be missing.
-        if file_len > len as u64 {
-            return Err(AdwError::Truncated {
-                recorded: file_len,
-                len,
-            });
+        if recorded > len as u64 {
+            return Err(AdwError::Truncated { recorded, len });
         }
-        if file_len < len as u64 {
-            return Err(AdwError::TrailingBytes {
-                recorded: file_len,
-                len,
-            });
+        if recorded < len as u64 {
+            return Err(AdwError::TrailingBytes { recorded, len });
         }
 
-        let mut r = AdwReader {
+        let mut r = AdwHeader {
             version: (major, minor),
+            header_len,
+            file_len: len,
             config_text: "",
             anchors: Vec::new(),
             metadata: Vec::new(),
@@ -175,7 +219,7 @@ impl<'a> AdwReader<'a> {
                 tag::CONFIG => r.config_text = utf8(body_bytes, body_at, "the configuration text")?,
                 tag::ANCHORS => r.parse_anchors(body)?,
                 tag::METADATA => r.parse_metadata(body)?,
-                _ => r.parse_tensors(body, bytes)?,
+                _ => r.parse_tensors(body)?,
             }
         }
         for (i, name) in ["configuration", "anchors", "metadata", "tensors"]
@@ -189,17 +233,7 @@ impl<'a> AdwReader<'a> {
                 ));
             }
         }
-        r.check_layout(bytes, header_len)?;
-        for e in &r.entries {
-            let computed = crc32c(e.bytes);
-            if e.crc != computed {
-                return Err(AdwError::DataChecksum {
-                    name: e.name.to_string(),
-                    stored: e.crc,
-                    computed,
-                });
-            }
-        }
+        r.check_layout(None)?;
         Ok(r)
     }
 
@@ -283,7 +317,7 @@ impl<'a> AdwReader<'a> {
         Ok(())
     }
 
-    fn parse_tensors(&mut self, mut c: Cursor<'a>, file: &'a [u8]) -> Result<(), AdwError> {
+    fn parse_tensors(&mut self, mut c: Cursor<'a>) -> Result<(), AdwError> {
         let at = c.pos();
         let count = c
             .u32()
@@ -323,23 +357,22 @@ impl<'a> AdwReader<'a> {
                 });
             }
             let end = offset.saturating_add(length);
-            if end > file.len() as u64 {
+            if end > self.file_len as u64 {
                 return Err(AdwError::TensorPastEnd {
                     name: name.to_string(),
                     begin: offset,
                     end,
-                    len: file.len(),
+                    len: self.file_len,
                 });
             }
-            let (offset, end) = (offset as usize, end as usize);
             let start = self.dims.len();
             self.dims.extend(dims.expect("checked with the length"));
             self.entries.push(Entry {
                 name,
                 dtype,
                 dims: start..self.dims.len(),
-                offset,
-                bytes: &file[offset..end],
+                offset: offset as usize,
+                len: length as usize,
                 crc,
             });
         }
@@ -364,14 +397,15 @@ impl<'a> AdwReader<'a> {
 
     /// Each tensor, in order of offset (empty ones first on a tie), starts at the first
     /// multiple of 64 at or after the end of the data before it; the file ends with the last.
-    fn check_layout(&self, file: &[u8], header_len: usize) -> Result<(), AdwError> {
+    /// With the file's bytes, the padding between tensors must be zero too.
+    fn check_layout(&self, file: Option<&[u8]>) -> Result<(), AdwError> {
         let mut order: Vec<usize> = (0..self.entries.len()).collect();
-        order.sort_by_key(|&i| (self.entries[i].offset, self.entries[i].bytes.len()));
-        let mut prev_end = header_len;
+        order.sort_by_key(|&i| (self.entries[i].offset, self.entries[i].len));
+        let mut prev_end = self.header_len;
         let mut prev: Option<&str> = None;
         for &i in &order {
             let e = &self.entries[i];
-            let (begin, end) = (e.offset, e.offset + e.bytes.len());
+            let (begin, end) = (e.offset, e.end());
             if begin % super::ALIGNMENT != 0 {
                 return Err(AdwError::Misaligned {
                     name: e.name.to_string(),
@@ -395,20 +429,22 @@ impl<'a> AdwReader<'a> {
                     expected: expected as u64,
                 });
             }
-            if let Some(at) = (prev_end..begin).find(|&j| file[j] != 0) {
-                return Err(AdwError::NonzeroPadding {
-                    at,
-                    value: file[at],
-                });
+            if let Some(file) = file {
+                if let Some(at) = (prev_end..begin).find(|&j| file[j] != 0) {
+                    return Err(AdwError::NonzeroPadding {
+                        at,
+                        value: file[at],
+                    });
+                }
             }
             prev_end = end;
             prev = Some(e.name);
         }
-        if prev_end != file.len() {
+        if prev_end != self.file_len {
             // Bytes after the last tensor would be covered by no checksum.
             return Err(malformed(16, format!(
                 "the header records a file length of {} bytes, but the data ends at byte {prev_end}",
-                file.len()
+                self.file_len
             )));
         }
         Ok(())
@@ -437,6 +473,16 @@ impl<'a> AdwReader<'a> {
         self.version
     }
 
+    /// The file's size in bytes, as recorded in its preamble (and checked).
+    pub fn file_len(&self) -> u64 {
+        self.file_len as u64
+    }
+
+    /// The header's size in bytes: where the tensor data may start.
+    pub fn header_len(&self) -> u64 {
+        self.header_len as u64
+    }
+
     /// The model configuration text.
     pub fn config_text(&self) -> &'a str {
         self.config_text
@@ -460,14 +506,75 @@ impl<'a> AdwReader<'a> {
             .map(|&(_, v)| v)
     }
 
+    /// The tensor table, in table order.
+    pub fn table(&self) -> impl Iterator<Item = TableEntry<'_>> + '_ {
+        self.entries.iter().map(|e| TableEntry {
+            name: e.name,
+            dtype: e.dtype,
+            shape: &self.dims[e.dims.clone()],
+            offset: e.offset as u64,
+            byte_len: e.len as u64,
+        })
+    }
+}
+
+impl<'a> AdwReader<'a> {
+    /// Parses and checks an `.adw` file held in memory.
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, AdwError> {
+        let header = AdwHeader::parse(bytes, bytes.len() as u64)?;
+        header.check_layout(Some(bytes))?;
+        for e in &header.entries {
+            let computed = crc32c(&bytes[e.offset..e.end()]);
+            if e.crc != computed {
+                return Err(AdwError::DataChecksum {
+                    name: e.name.to_string(),
+                    stored: e.crc,
+                    computed,
+                });
+            }
+        }
+        Ok(AdwReader { header, bytes })
+    }
+
+    /// The checked header: configuration, anchors, metadata and the tensor table.
+    pub fn header(&self) -> &AdwHeader<'a> {
+        &self.header
+    }
+
+    /// The file's format version, `(major, minor)`.
+    pub fn version(&self) -> (u16, u16) {
+        self.header.version
+    }
+
+    /// The model configuration text.
+    pub fn config_text(&self) -> &'a str {
+        self.header.config_text
+    }
+
+    /// The anchors, in predictor order.
+    pub fn anchors(&self) -> &[Anchor] {
+        &self.header.anchors
+    }
+
+    /// The metadata entries, in file order.
+    pub fn metadata(&self) -> impl Iterator<Item = (&'a str, MetaRef<'a>)> + '_ {
+        self.header.metadata()
+    }
+
+    /// The metadata value with this key.
+    pub fn meta(&self, key: &str) -> Option<MetaRef<'a>> {
+        self.header.meta(key)
+    }
+
     /// The tensors, in table order.
     pub fn tensors(&self) -> impl Iterator<Item = TensorView<'_>> + '_ {
-        self.entries.iter().map(|e| self.view(e))
+        self.header.entries.iter().map(|e| self.view(e))
     }
 
     /// The tensor with this name.
     pub fn tensor(&self, name: &str) -> Option<TensorView<'_>> {
-        self.entries
+        self.header
+            .entries
             .iter()
             .find(|e| e.name == name)
             .map(|e| self.view(e))
@@ -481,11 +588,10 @@ impl<'a> AdwReader<'a> {
     /// An owned copy of the whole file.
     pub fn to_weight_file(&self) -> WeightFile {
         WeightFile {
-            config_text: self.config_text.to_string(),
-            anchors: self.anchors.clone(),
+            config_text: self.config_text().to_string(),
+            anchors: self.anchors().to_vec(),
             metadata: self
-                .metadata
-                .iter()
+                .metadata()
                 .map(|(k, v)| (k.to_string(), v.to_value()))
                 .collect(),
             tensors: self.tensors().map(|t| t.to_tensor()).collect(),
@@ -493,7 +599,8 @@ impl<'a> AdwReader<'a> {
     }
 
     fn view(&self, e: &Entry<'a>) -> TensorView<'_> {
-        TensorView::checked(e.name, e.dtype, &self.dims[e.dims.clone()], e.bytes)
+        let dims = &self.header.dims[e.dims.clone()];
+        TensorView::checked(e.name, e.dtype, dims, &self.bytes[e.offset..e.end()])
     }
 }
 
