@@ -38,6 +38,9 @@ typedef enum AdStatus {
   AD_STATUS_BUFFER_TOO_SMALL = 5,
   // A bug in anchordist (a caught panic); the detector should be freed.
   AD_STATUS_PANIC = 6,
+  // The memory the model needs could not be allocated (checked before it is used, so
+  // nothing aborts); free other memory or use a smaller model.
+  AD_STATUS_OUT_OF_MEMORY = 7,
 } AdStatus;
 
 // A loaded detector (opaque).
