@@ -145,6 +145,16 @@ impl Detector {
             model.config.height,
             model.config.width,
         ];
+        let excess = model
+            .config
+            .network
+            .inference_memory(shape)
+            .ok()
+            .and_then(|m| m.excess());
+        if let Some(excess) = excess {
+            let (w, h) = (model.config.width, model.config.height);
+            return Err(DetectError::InputSize(format!("{w}x{h}: {excess}")));
+        }
         let mut input = Tensor::default();
         input.try_reserve(shape).map_err(|_| AllocationError {
             what: "the network's input".into(),

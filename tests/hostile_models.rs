@@ -399,3 +399,17 @@ fn import_darknet_refuses_a_cfg_larger_than_its_weights() {
     assert!(!out.exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_detector_refuses_a_model_whose_input_was_enlarged_in_memory() {
+    let _serial = serial();
+    let mut model = Model::load(Path::new(COMMITTED)).unwrap();
+    (model.config.width, model.config.height) = (8192, 8192);
+    let (result, peak) = peak_of(|| Detector::new(model, 1));
+    let message = result.unwrap_err().to_string();
+    assert!(
+        message.contains("8192x8192") && message.contains("more than the 3.0 GiB"),
+        "{message}"
+    );
+    assert!(peak < MIB, "refusing cost {peak} bytes");
+}

@@ -13,7 +13,10 @@
 //! twice in a section, a key a section does not take and a section this engine does not know
 //! are errors, so that a typo cannot silently change a model. Input over
 //! [`cfg::MAX_CFG_BYTES`] (1 MiB) and values past the limits in [`model`] (filters, kernel
-//! sizes, strides, layers, channels, total weights, k, classes) are errors too. Every error is
+//! sizes, strides, layers, channels, total weights, k, classes) are errors too, as is a network
+//! whose inference at the `[net]` size would need more than
+//! [`crate::network::MAX_INFERENCE_BYTES`] (computed from the layers before anything is
+//! allocated: [`crate::network::NetworkSpec::inference_memory`]). Every error is
 //! a [`ConfigError`] naming the line, the section and the key, e.g.
 //! `line 12, [convolutional] key "size": expected a positive integer (at most 31), got "3x"`.
 //!

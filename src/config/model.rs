@@ -9,10 +9,7 @@ use crate::anchors::DistanceFormat;
 use crate::data::geometry::DistanceTo;
 use crate::layers::reorg::ReorgKind;
 use crate::layers::Activation;
-use crate::network::memory::format_bytes;
-use crate::network::{
-    DetectorShape, LayerSpec, NamedLayer, NetworkSpec, MAX_INFERENCE_BYTES, MAX_ROUTE_SOURCES,
-};
+use crate::network::{DetectorShape, LayerSpec, NamedLayer, NetworkSpec, MAX_ROUTE_SOURCES};
 
 /// Largest input width or height.
 pub const MAX_SIDE: usize = 8192;
@@ -756,33 +753,24 @@ fn layer_names(specs: &[LayerSpec]) -> Vec<String> {
 }
 
 /// Refuses a network whose inference at the `[net]` section's input would need more than
-/// [`MAX_INFERENCE_BYTES`]. An input that does not fit the layers is left to
+/// [`crate::network::MAX_INFERENCE_BYTES`]. An input that does not fit the layers is left to
 /// [`crate::network::Network::output_shapes`], which names the layer.
 fn check_inference_memory(
     net: &Section,
     network: &NetworkSpec,
     input: [usize; 4],
 ) -> Result<(), ConfigError> {
-    let Ok(memory) = network.inference_memory(input) else {
+    let Some(excess) = network
+        .inference_memory(input)
+        .ok()
+        .and_then(|m| m.excess())
+    else {
         return Ok(());
     };
-    if memory.total() <= MAX_INFERENCE_BYTES {
-        return Ok(());
-    }
     let [_, _, height, width] = input;
     Err(structure(
         net,
-        format!(
-            "width={width}, height={height}: one inference at this input needs {} ({} of \
-             parameters, {} of weight copies, {} of layer outputs, {} of workspace), more than \
-             the {} a model may use; lower width and height",
-            format_bytes(memory.total()),
-            format_bytes(memory.parameter_bytes),
-            format_bytes(memory.weight_copy_bytes),
-            format_bytes(memory.activation_bytes),
-            format_bytes(memory.workspace_bytes),
-            format_bytes(MAX_INFERENCE_BYTES),
-        ),
+        format!("width={width}, height={height}: {excess}; lower width and height"),
     ))
 }
 

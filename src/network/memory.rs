@@ -82,6 +82,25 @@ impl InferenceMemory {
     }
 }
 
+impl InferenceMemory {
+    /// What exceeds [`MAX_INFERENCE_BYTES`], for a message (`one inference needs 9.6 GiB (...),
+    /// more than the 3.0 GiB a model may use`), or `None` within it.
+    pub fn excess(&self) -> Option<String> {
+        (self.total() > MAX_INFERENCE_BYTES).then(|| {
+            format!(
+                "one inference needs {} ({} of parameters, {} of weight copies, {} of layer \
+                 outputs, {} of workspace), more than the {} a model may use",
+                format_bytes(self.total()),
+                format_bytes(self.parameter_bytes),
+                format_bytes(self.weight_copy_bytes),
+                format_bytes(self.activation_bytes),
+                format_bytes(self.workspace_bytes),
+                format_bytes(MAX_INFERENCE_BYTES),
+            )
+        })
+    }
+}
+
 /// Bytes of `values` f32 values.
 fn f32_bytes(values: u64) -> u64 {
     values.saturating_mul(F32_BYTES)
