@@ -186,9 +186,9 @@ impl AdwFile {
         self.len == 0
     }
 
-    /// Reads the whole file into aligned memory, for [`crate::AdwReader::parse`], which checks the
-    /// tensor data. The allocation is the size checked by [`AdwFile::open`]; failing to get it
-    /// is an error, as is a file that changed size.
+    /// Reads the whole file into aligned memory, for [`crate::AdwReader::parse`], which
+    /// checks the tensor data. The allocation is the size checked by [`AdwFile::open`];
+    /// failing to get it is an error, as is a file that changed size.
     pub fn read_all(mut self) -> Result<AlignedBytes, AdwError> {
         let io_error = |source| AdwError::Io {
             path: self.path.clone(),
