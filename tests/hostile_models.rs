@@ -298,10 +298,9 @@ fn loading_costs_about_the_parameters_and_a_first_inference_what_the_budget_says
         cx: 609.6,
         cy: 172.9,
     };
-    // The GEMM library's scratch, made once per thread whatever the model, comes first.
-    let small =
-        ModelConfig::from_cfg(include_str!("../configs/anchordist-mult0.125-416x128.cfg")).unwrap();
-    let mut warm_up = Detector::new(Model::new(small, 0).unwrap(), 1).unwrap();
+    // The GEMM library's per-thread scratch, made on its first use and kept, is no part of the
+    // model's cost: a first detection on a copy makes it.
+    let mut warm_up = Detector::new(model.clone(), 1).unwrap();
     warm_up.detect(&image, &camera).unwrap();
     drop(warm_up);
     let (_, detect_peak) = peak_of(|| {

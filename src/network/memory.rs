@@ -65,7 +65,8 @@ pub struct InferenceMemory {
     pub parameter_bytes: u64,
     /// The copy of each convolution's weights that inference folds batch norm into (the
     /// largest form of its paths: plain, packed or Winograd-transformed), and the transient
-    /// copy the largest layer is folded through.
+    /// copies the largest layer is made through (its folded weights and the transform before
+    /// it is packed).
     pub weight_copy_bytes: u64,
     /// The input and every layer's output.
     pub activation_bytes: u64,
@@ -232,7 +233,7 @@ impl NetworkSpec {
             });
         }
         let mut shapes: Vec<Shape> = Vec::with_capacity(self.layers.len());
-        let (mut workspace, mut largest_layer) = (0u64, 0u64);
+        let (mut workspace, mut transient) = (0u64, 0u64);
         for (index, named) in self.layers.iter().enumerate() {
             let x = shapes.last().copied().unwrap_or(input);
             let fail = |problem: String| SpecError {
@@ -270,7 +271,6 @@ impl NetworkSpec {
                     let per_filter = if batch_norm { 4 } else { 1 };
                     let values = weights.saturating_add(per_filter * filters as u64);
                     memory.parameters = memory.parameters.saturating_add(values);
-                    largest_layer = largest_layer.max(weights);
                     let packed = (filters.next_multiple_of(packed::MR) as u64)
                         .saturating_mul(weights / filters as u64);
                     let mut copy = weights.max(packed);
@@ -284,6 +284,7 @@ impl NetworkSpec {
                         copy = copy.max(transformed as u64);
                         need = need.max(winograd::workspace_len(&g, filters, variant) as u64);
                     }
+                    transient = transient.max(weights.saturating_add(copy));
                     // The folded bias beside the copy.
                     copy = copy.saturating_add(filters as u64);
                     memory.weight_copy_bytes =
@@ -316,7 +317,7 @@ impl NetworkSpec {
         memory.parameter_bytes = f32_bytes(memory.parameters);
         memory.weight_copy_bytes = memory
             .weight_copy_bytes
-            .saturating_add(f32_bytes(largest_layer));
+            .saturating_add(f32_bytes(transient));
         memory.workspace_bytes = f32_bytes(workspace);
         Ok(memory)
     }
