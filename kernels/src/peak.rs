@@ -47,11 +47,12 @@ impl VectorIsa {
     }
 }
 
-/// Runs `iterations` rounds of 16 independent FMA chains; returns the FLOPs done.
+/// Runs `iterations` rounds of independent FMA chains (16, or 12 on AVX2); returns the FLOPs
+/// done.
 fn fma_chains(isa: VectorIsa, iterations: u64) -> f64 {
     match isa {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: `detect` found the feature on this processor.
+        // SAFETY: `in_use` found the feature on this processor.
         VectorIsa::Avx512 => unsafe { x86::chains_avx512(iterations) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
@@ -96,18 +97,22 @@ mod x86 {
         (iterations * 16 * 16 * 2) as f64
     }
 
+    /// 12 chains, not 16: with `a` and `b` they fill 14 of AVX2's 16 registers, where 16
+    /// spilled to the stack and measured half the FMA peak; 12 still cover the FMA latency
+    /// of both pipes (5 cycles on Zen 2, 4 on Skylake).
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn chains_avx2(iterations: u64) -> f64 {
+        const CHAINS: u64 = 12;
         let a = _mm256_set1_ps(std::hint::black_box(0.999_999));
         let b = _mm256_set1_ps(std::hint::black_box(1e-7));
-        let mut acc = [_mm256_set1_ps(1.0); 16];
+        let mut acc = [_mm256_set1_ps(1.0); CHAINS as usize];
         for _ in 0..iterations {
             for x in &mut acc {
                 *x = _mm256_fmadd_ps(*x, a, b);
             }
         }
         std::hint::black_box(acc);
-        (iterations * 16 * 8 * 2) as f64
+        (iterations * CHAINS * 8 * 2) as f64
     }
 }
 
