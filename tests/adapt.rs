@@ -2,22 +2,14 @@
 //! measured on three shared real frames, written as a model that loads and differs from the
 //! input only in those statistics; and the input is never the output.
 
-use std::process::Command;
-
 use anchordist::model::Model;
 
+#[path = "support/binary.rs"]
+mod binary;
+
 fn adapt(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
-        .arg("adapt")
-        .args(args)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out.status.success(), text)
+    let run = binary::run(std::iter::once(&"adapt").chain(args));
+    (run.ok(), run.text())
 }
 
 #[test]

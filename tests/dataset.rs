@@ -600,16 +600,12 @@ fn loader_refuses_what_it_cannot_do() {
 
 /// Runs the `anchordist` binary; returns (success, stdout, stderr).
 fn anchordist(args: &[&str]) -> (bool, String, String) {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_anchordist"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    let run = binary::run(args);
+    (run.ok(), run.stdout, run.stderr)
 }
+
+#[path = "support/binary.rs"]
+mod binary;
 
 #[test]
 fn dataset_stats_counts_warns_about_bad_frames_and_fails_on_them_when_strict() {

@@ -2,27 +2,22 @@
 //! frames that are whole passes; one that names frames whose images are not shared fails and
 //! names them.
 
+use std::ffi::OsStr;
 use std::path::Path;
-use std::process::Command;
+
+#[path = "support/binary.rs"]
+mod binary;
 
 fn check(split: &Path) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
-        .args([
-            "dataset",
-            "check",
-            "--data",
-            "../shared/data/kitti",
-            "--split",
-        ])
-        .arg(split)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out.status.success(), text)
+    let args = [
+        "dataset",
+        "check",
+        "--data",
+        "../shared/data/kitti",
+        "--split",
+    ];
+    let run = binary::run(args.iter().map(OsStr::new).chain([split.as_os_str()]));
+    (run.ok(), run.text())
 }
 
 #[test]

@@ -4,7 +4,6 @@
 //! counting allocator sees every thread of the process.)
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use anchordist::config::ModelConfig;
@@ -80,17 +79,12 @@ fn bare_model(dir: &Path, cfg: &str) -> PathBuf {
     path
 }
 
+#[path = "support/binary.rs"]
+mod binary;
+
 fn anchordist(args: &[&str]) -> (i32, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
-        .args(args)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out.status.code().unwrap_or(-1), text)
+    let run = binary::run(args);
+    (run.code.unwrap_or(-1), run.text())
 }
 
 #[test]

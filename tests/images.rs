@@ -3,7 +3,6 @@
 //! `--calib`, and refuses a folder without any image, naming it.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use anchordist::data::synth::generate_frame;
 
@@ -14,16 +13,12 @@ const MODEL: &str = concat!(
 
 /// Runs the binary: its exit code, stdout and stderr.
 fn anchordist(args: &[&str]) -> (Option<i32>, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    let run = binary::run(args);
+    (run.code, run.stdout, run.stderr)
 }
+
+#[path = "support/binary.rs"]
+mod binary;
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("anchordist-images-{name}-{}", std::process::id()));

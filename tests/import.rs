@@ -2,7 +2,6 @@
 //! detector, a safetensors round trip and a half-precision model file.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use anchordist::config::ModelConfig;
 use anchordist::model::Model;
@@ -11,19 +10,12 @@ use anchordist::rng::Rng;
 use anchordist::weights::to_darknet;
 use weights_format::DarknetHeader;
 
+#[path = "support/binary.rs"]
+mod binary;
+
 fn anchordist(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        format!(
-            "{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        ),
-    )
+    let run = binary::run(args);
+    (run.ok(), run.text())
 }
 
 fn temp_dir() -> PathBuf {

@@ -6,7 +6,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use anchordist::config::ModelConfig;
 use anchordist::model::Model;
@@ -21,18 +20,13 @@ const CONFIG: &str = concat!(
     "/configs/anchordist-mult0.125-416x128.cfg"
 );
 
+#[path = "support/binary.rs"]
+mod binary;
+
 /// Runs the binary: its exit code and its stdout and stderr together.
 fn anchordist(args: &[&str]) -> (Option<i32>, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
-        .args(args)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out.status.code(), text)
+    let run = binary::run(args);
+    (run.code, run.text())
 }
 
 fn s(p: &Path) -> &str {
