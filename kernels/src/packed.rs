@@ -515,6 +515,7 @@ unsafe fn run_band(
                         // SAFETY: the tile lies inside the band (rows and columns clipped).
                         let c_tile = unsafe { c.0.add(row0 * ldc + col0) };
                         let a_panel = &a_panels(r)[..kc * MR];
+                        let portable_args = (kc, a_panel, b_panel, c_tile, tile, bias, store);
                         // SAFETY: each kernel runs only at its level, which this CPU has; the
                         // panels hold kc x MR and kc x NR values; the tile is ours to write.
                         unsafe {
@@ -525,13 +526,8 @@ unsafe fn run_band(
                                 (Level::Avx512, _) => {
                                     kernel::<1>(kc, a_panel, b_panel, c_tile, tile, bias, store)
                                 }
-                                (Level::Avx2, _) => {
-                                    avx2_kernel(kc, a_panel, b_panel, c_tile, tile, bias, store)
-                                }
-                                (Level::Scalar, _) => {
-                                    let args = (kc, a_panel, b_panel, c_tile, tile, bias, store);
-                                    portable_kernel(Portable, args)
-                                }
+                                (Level::Avx2, _) => avx2_kernel(portable_args),
+                                (Level::Scalar, _) => portable_kernel(Portable, portable_args),
                             }
                         }
                     }
@@ -973,20 +969,9 @@ unsafe fn portable_kernel<S: Simd>(s: S, (kc, a, b, c, tile, bias, store): Kerne
 /// As [`portable_kernel`]; the CPU has AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn avx2_kernel(
-    kc: usize,
-    a: &[f32],
-    b: &[f32],
-    c: *mut f32,
-    tile: Tile,
-    bias: Option<&[f32]>,
-    store: TileStore,
-) {
+unsafe fn avx2_kernel(args: KernelArgs) {
     // SAFETY: as the caller promises; the CPU has AVX2 and FMA.
-    unsafe {
-        let s = crate::simd::Avx2::new_unchecked();
-        portable_kernel(s, (kc, a, b, c, tile, bias, store))
-    }
+    unsafe { portable_kernel(crate::simd::Avx2::new_unchecked(), args) }
 }
 
 /// Panels of A per call of [`tail_kernel`]: 4 A vectors and 4 broadcasts of B feed 16 FMAs a step.
@@ -1133,15 +1118,7 @@ unsafe fn kernel<const VECTORS: usize>(
 }
 
 #[cfg(not(target_arch = "x86_64"))]
-unsafe fn avx2_kernel(
-    _kc: usize,
-    _a: &[f32],
-    _b: &[f32],
-    _c: *mut f32,
-    _tile: Tile,
-    _bias: Option<&[f32]>,
-    _store: TileStore,
-) {
+unsafe fn avx2_kernel(_args: KernelArgs) {
     unreachable!("the AVX2 level is never detected off x86_64")
 }
 

@@ -97,9 +97,9 @@ mod x86 {
         (iterations * 16 * 16 * 2) as f64
     }
 
-    /// 12 chains, not 16: with `a` and `b` they fill 14 of AVX2's 16 registers, where 16
-    /// spilled to the stack and measured half the FMA peak; 12 still cover the FMA latency
-    /// of both pipes (5 cycles on Zen 2, 4 on Skylake).
+    /// 12 chains, not 16: with `a` and `b` they fill 14 of AVX2's 16 registers, so none
+    /// spills to the stack (which would time the spills' loads and stores, not the FMAs);
+    /// 12 still cover the FMA latency of both pipes (5 cycles on Zen 2, 4 on Skylake).
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn chains_avx2(iterations: u64) -> f64 {
         const CHAINS: u64 = 12;

@@ -16,8 +16,8 @@ const F32_BYTES: u64 = 4;
 /// The most bytes one inference may need (parameters, the weight copies inference makes,
 /// every layer's output and the shared workspace), so that a model whose embedded
 /// configuration asks for an input of 8192x8192 is refused with a message instead of dying in
-/// an allocation. The published network at 1280x384 is estimated at 1.25 GiB, most of it the
-/// Winograd-transformed weights (four times the direct ones).
+/// an allocation. Set above the published network's estimate at 1280x384, whose largest part
+/// is the Winograd-transformed weights (BENCHMARKS.md, "Memory limits", has the figures).
 pub const MAX_INFERENCE_BYTES: u64 = 3 << 30;
 
 /// Memory that could not be allocated.

@@ -39,14 +39,15 @@ pub const BEST_STEP: &str = "train.best_step";
 pub const RUN_FILES: [&str; 3] = ["last.adw", "best.adw", "model.adw"];
 
 /// The most memory a training run may be estimated to need for a batch's activations
-/// ([`training_memory`]): 16 GiB, above what the published network needs at 1280x384 with 8
-/// images per batch (about 9 GiB), so that an input size or batch typed wrong is refused
-/// before the first step instead of failing to allocate in it.
+/// ([`training_memory`]): above what the published network needs at 1280x384 with 8 images
+/// per batch (BENCHMARKS.md, "Memory limits"), so that an input size or batch typed wrong is
+/// refused before the first step instead of failing to allocate in it.
 pub const MAX_TRAINING_MEMORY: u64 = 16 << 30;
 
 /// Bytes a training step holds per value of the layers' outputs: the f32 output and what the
 /// backward pass keeps and computes beside it (batch norm's input and normalised values, the
-/// activation's input, gradients, im2col panels), about eight copies as measured.
+/// activation's input, gradients, im2col panels): eight copies, from the peak memory of
+/// training steps (BENCHMARKS.md, "Memory limits").
 const TRAINING_BYTES_PER_OUTPUT: u64 = 4 * 8;
 
 /// The memory a training step of `network` on batches of `batch` images of `size` needs for
