@@ -10,7 +10,7 @@ use anchordist::data::augment::{AugmentConfig, InputSize};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::loader::{Loader, LoaderConfig};
 use anchordist::data::sensor::SensorEffects;
-use anchordist::data::synth::{write_dataset, DatasetSpec};
+use anchordist::data::synth::{write_dataset, DatasetSpec, SceneDetail};
 use anchordist::model::Model;
 use anchordist::train::optim::AdamConfig;
 use anchordist::train::trainer::{
@@ -29,6 +29,7 @@ fn setup(name: &str) -> (PathBuf, Loader, ModelConfig) {
         height: 128,
         val_fraction: 0.0,
         sensor: SensorEffects::none(),
+        detail: SceneDetail::default(),
     };
     write_dataset(&dir.join("data"), &spec, &Threads::single(), &|| {}).unwrap();
     let dataset = Dataset::open(&dir.join("data"), None, DatasetConfig::default()).unwrap();

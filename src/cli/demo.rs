@@ -10,7 +10,7 @@ use anchordist::data::dataset::{read_image, Dataset, DatasetConfig, ImageLimits}
 use anchordist::data::geometry::{centre, DistanceTo, Intrinsics};
 use anchordist::data::kitti::{read_calib, read_labels};
 use anchordist::data::sensor::SensorEffects;
-use anchordist::data::synth::{write_dataset, DatasetSpec};
+use anchordist::data::synth::{write_dataset, DatasetSpec, SceneDetail};
 use anchordist::detector::Detector;
 use anchordist::files::write_atomic;
 use anchordist::model::Model;
@@ -63,6 +63,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             height: 375,
             val_fraction: 0.25,
             sensor: SensorEffects::none(),
+            detail: SceneDetail::default(),
         };
         let bar = indicatif::ProgressBar::new(args.frames as u64);
         let summary = write_dataset(&data, &spec, threads, &|| bar.inc(1))?;

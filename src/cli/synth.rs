@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anchordist::data::sensor::SensorEffects;
-use anchordist::data::synth::{write_dataset, DatasetSpec};
+use anchordist::data::synth::{write_dataset, DatasetSpec, SceneDetail};
 use anchordist::paths::{check_output, check_replace};
 use anchordist::Threads;
 use anyhow::Context as _;
@@ -34,6 +34,11 @@ pub struct Args {
     /// tone-curve, jpeg.
     #[arg(long, default_value = "none", value_name = "EFFECTS")]
     sensor: SensorEffects,
+    /// Richer scene details drawn per frame: `all`, `none`, or a comma-separated list of
+    /// shadows (sun and contact shadows on the ground), textures (noise on walls, foliage,
+    /// bark, poles), boundaries (hedges, fences and low walls along the pavements).
+    #[arg(long, default_value = "none", value_name = "DETAILS")]
+    detail: SceneDetail,
     /// Write into --out even if it is not empty (an existing dataset's frames are replaced).
     #[arg(long)]
     force: bool,
@@ -50,6 +55,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         height: args.height,
         val_fraction: args.val_fraction,
         sensor: args.sensor,
+        detail: args.detail,
     };
     let bar = indicatif::ProgressBar::new(args.frames as u64).with_style(
         indicatif::ProgressStyle::with_template(

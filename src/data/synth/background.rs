@@ -4,6 +4,7 @@
 use super::camera::Camera;
 use super::scene::{Pose, Road};
 use super::shading::Lighting;
+use super::shadow::Shadows;
 
 /// Ground further than this (metres along the ray) is lost in the haze and painted as sky,
 /// which also keeps the texture from aliasing at the horizon.
@@ -102,20 +103,21 @@ impl Ground {
     }
 }
 
-/// Linear RGB of every pixel of a `camera.width x camera.height` frame, row-major.
+/// Linear RGB of every pixel of a `camera.width x camera.height` frame, row-major, with
+/// `shadows` on the ground (none: [`Shadows::default`]).
 pub fn paint(
     camera: &Camera,
     pose: &Pose,
     road: &Road,
     ground: &Ground,
     lighting: &Lighting,
+    shadows: &Shadows,
 ) -> Vec<[f32; 3]> {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let origin = {
         let o = pose.rotate_back(camera.centre());
         [o[0], o[1] - super::scene::CAMERA_HEIGHT, o[2]]
     };
-    let e = lighting.irradiance(lighting.up);
     let mut out = Vec::with_capacity(w * h);
     for v in 0..h {
         for u in 0..w {
@@ -134,6 +136,8 @@ pub fn paint(
             }
             let (x, z) = (origin[0] + t * r[0], origin[2] + t * r[2]);
             let a = ground.albedo(road, x, z);
+            let [sky, sun] = shadows.light_at(x, z);
+            let e = lighting.shadowed_irradiance(lighting.up, sky, sun);
             let haze = 1.0 - (-(t * len) / HAZE).exp() as f32;
             out.push(std::array::from_fn(|k| {
                 a[k] * e[k] * (1.0 - haze) + lighting.horizon[k] * haze
@@ -152,6 +156,23 @@ pub fn value_noise(x: f64, z: f64, salt: u64) -> f32 {
     let a = hash(i, j, salt) + (hash(i + 1, j, salt) - hash(i, j, salt)) * sx;
     let b = hash(i, j + 1, salt) + (hash(i + 1, j + 1, salt) - hash(i, j + 1, salt)) * sx;
     a + (b - a) * sz
+}
+
+/// Smooth value noise in [0, 1) over space: [`value_noise`] on the two lattice planes about
+/// `p[2]`, interpolated with the same smoothstep.
+pub fn value_noise3(p: [f64; 3], salt: u64) -> f32 {
+    let k = floor(p[2]);
+    let t = (p[2] - k as f64) as f32;
+    let t = t * t * (3.0 - 2.0 * t);
+    let plane = |k: i64| {
+        value_noise(
+            p[0],
+            p[1],
+            salt ^ (k as u64).wrapping_mul(0xA24B_AED4_963E_E407),
+        )
+    };
+    let (a, b) = (plane(k), plane(k + 1));
+    a + (b - a) * t
 }
 
 /// `floor(x)` as an integer, without the libm call that `f64::floor` is on baseline x86-64
@@ -196,6 +217,11 @@ mod tests {
             let b = value_noise(x + 1e-4, 2.5 * x, 9);
             assert!((0.0..1.0).contains(&a));
             assert!((a - b).abs() < 1e-2, "{a} {b}");
+            let p = [x, 0.7 * x, -1.3 * x];
+            let c = value_noise3(p, 9);
+            let d = value_noise3([p[0], p[1], p[2] + 1e-4], 9);
+            assert!((0.0..1.0).contains(&c));
+            assert!((c - d).abs() < 1e-2, "{c} {d}");
         }
     }
 }

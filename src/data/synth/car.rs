@@ -8,7 +8,7 @@
 //! reaches in height but not in length or width; from a camera near roof height that costs a
 //! fraction of a pixel beyond 10 m.
 
-use super::mesh::{add, cross, scale, sub, Material, Mesh, Surface};
+use super::mesh::{add, cross, scale, sub, Grain, Material, Mesh, Surface};
 use crate::rng::Rng;
 
 /// Height of the sill that fills the footprint, metres.
@@ -107,14 +107,17 @@ const TRIM: Material = Material::matte([0.06, 0.06, 0.065]);
 const GLASS: Material = Material {
     albedo: [0.04, 0.05, 0.06],
     surface: Surface::Glass,
+    grain: Grain::NONE,
 };
 const HEADLAMP: Material = Material {
     albedo: [0.85, 0.85, 0.8],
     surface: Surface::Lamp,
+    grain: Grain::NONE,
 };
 const TAIL_LAMP: Material = Material {
     albedo: [0.55, 0.03, 0.02],
     surface: Surface::Lamp,
+    grain: Grain::NONE,
 };
 
 impl Car {
@@ -156,6 +159,7 @@ impl Car {
         let paint = Material {
             albedo: self.paint,
             surface: Surface::Paint,
+            grain: Grain::NONE,
         };
         let mut m = Mesh::default();
         let (hl, hw) = (l / 2.0, w / 2.0);

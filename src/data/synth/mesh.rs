@@ -13,21 +13,50 @@ pub enum Surface {
     Lamp,
 }
 
-/// A surface's colour (linear RGB albedo, 0..1) and reflection model.
+/// A surface's texture: its colour scaled by value noise over its points in space, two octaves
+/// (drawn only when the frame's [`crate::data::synth::SceneDetail`] asks for textures).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grain {
+    /// Contrast: the colour is scaled by a factor in `1 - amplitude ..= 1 + amplitude`.
+    pub amplitude: f32,
+    /// Size of the coarser octave's noise cells, metres (the finer one's is a quarter).
+    pub cell: f64,
+}
+
+impl Grain {
+    /// No texture.
+    pub const NONE: Grain = Grain {
+        amplitude: 0.0,
+        cell: 1.0,
+    };
+}
+
+/// A surface's colour (linear RGB albedo, 0..1), reflection model and texture.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Material {
     /// Linear RGB reflectance.
     pub albedo: [f32; 3],
     /// Reflection model.
     pub surface: Surface,
+    /// Texture.
+    pub grain: Grain,
 }
 
 impl Material {
-    /// A diffuse material.
+    /// A diffuse material without texture.
     pub const fn matte(albedo: [f32; 3]) -> Material {
         Material {
             albedo,
             surface: Surface::Matte,
+            grain: Grain::NONE,
+        }
+    }
+
+    /// This material with texture `grain`.
+    pub const fn with_grain(self, amplitude: f32, cell: f64) -> Material {
+        Material {
+            grain: Grain { amplitude, cell },
+            ..self
         }
     }
 }

@@ -18,12 +18,14 @@ mod background;
 pub mod camera;
 pub mod car;
 mod clutter;
+mod detail;
 pub mod kitti_stats;
 pub mod mesh;
 pub mod raster;
 mod render;
 pub mod scene;
 pub mod shading;
+mod shadow;
 
 use std::path::{Path, PathBuf};
 
@@ -34,6 +36,7 @@ use crate::data::sensor::{self, SensorEffects};
 use crate::rng::Rng;
 use crate::Threads;
 
+pub use detail::SceneDetail;
 pub use render::{Render, MIN_BOX_HEIGHT, MIN_VISIBLE_FRACTION, OCCLUSION_LEVELS};
 pub use scene::Layout;
 
@@ -94,14 +97,15 @@ impl SynthFrame {
     }
 }
 
-/// The independent random streams of frame `index`: `[layout, appearance, sensor]`. The
-/// layout stream alone decides the cars, so that [`sample_layout`] needs no rendering; the
-/// sensor's comes last, so that the first two are those of datasets written without it.
-fn frame_streams(seed: u64, index: u64) -> [Rng; 3] {
+/// The independent random streams of frame `index`: `[layout, appearance, sensor, detail]`.
+/// The layout stream alone decides the cars, so that [`sample_layout`] needs no rendering;
+/// the sensor's and the scene details' come after, so that the first two are those of
+/// datasets written without them.
+fn frame_streams(seed: u64, index: u64) -> [Rng; 4] {
     // Mixed twice: SplitMix64 seeds that differ by its increment would give shifted copies
     // of one stream.
     let mut r = Rng::new(Rng::new(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64());
-    [r.fork(), r.fork(), r.fork()]
+    [r.fork(), r.fork(), r.fork(), r.fork()]
 }
 
 /// Checks that a frame size can be rendered.
@@ -121,7 +125,7 @@ fn check_size(width: u32, height: u32) -> Result<(), SynthError> {
 /// regions or leave out when wholly hidden).
 pub fn sample_layout(seed: u64, index: u64, width: u32, height: u32) -> Result<Layout, SynthError> {
     check_size(width, height)?;
-    let [mut layout_rng, _, _] = frame_streams(seed, index);
+    let [mut layout_rng, ..] = frame_streams(seed, index);
     let calib = camera::calib(width, height);
     Ok(scene::sample_layout(
         &mut layout_rng,
@@ -131,15 +135,17 @@ pub fn sample_layout(seed: u64, index: u64, width: u32, height: u32) -> Result<L
     ))
 }
 
-/// Generates frame `index` of the dataset of `seed` at `width x height` pixels.
+/// Generates frame `index` of the dataset of `seed` at `width x height` pixels, with the scene
+/// details `detail` (none: the frame of a dataset written without them).
 pub fn generate_frame(
     seed: u64,
     index: u64,
     width: u32,
     height: u32,
+    detail: &SceneDetail,
 ) -> Result<SynthFrame, SynthError> {
     check_size(width, height)?;
-    let [mut layout_rng, mut look, _] = frame_streams(seed, index);
+    let [mut layout_rng, mut look, _, mut detail_rng] = frame_streams(seed, index);
     let calib = camera::calib(width, height);
     let cam = camera::Camera::new(&calib, width, height);
     let layout = scene::sample_layout(&mut layout_rng, &cam.p2, width, height);
@@ -147,12 +153,39 @@ pub fn generate_frame(
     let lighting = shading::Lighting::sample(&mut look.fork(), up);
     let ground = background::Ground::sample(&mut look.fork(), &layout.road);
     let footprints: Vec<_> = layout.cars.iter().map(scene::footprint).collect();
-    let clutter = clutter::sample(&mut look.fork(), &layout.road, &layout.pose, &footprints);
-    let bg = background::paint(&cam, &layout.pose, &layout.road, &ground, &lighting);
+    let mut clutter = clutter::sample(&mut look.fork(), &layout.road, &layout.pose, &footprints);
+    if detail.boundaries {
+        let (road, pose) = (&layout.road, &layout.pose);
+        clutter.extend(clutter::sample_boundaries(
+            &mut detail_rng.fork(),
+            road,
+            pose,
+            &footprints,
+        ));
+    }
+    let shadows = if detail.shadows {
+        let cars: Vec<mesh::Mesh> = layout.cars.iter().map(car::Car::mesh).collect();
+        let casting: Vec<&mesh::Mesh> = clutter.iter().chain(&cars).collect();
+        shadow::Shadows::new(&casting, &layout.cars, &layout.pose, &lighting)
+    } else {
+        shadow::Shadows::default()
+    };
+    let bg = background::paint(
+        &cam,
+        &layout.pose,
+        &layout.road,
+        &ground,
+        &lighting,
+        &shadows,
+    );
+    let texture = detail
+        .textures
+        .then(|| raster::Texture::new(&cam.p2, detail_rng.next_u64()));
     let render = render::render(
         &cam,
         &lighting,
         bg,
+        texture,
         &clutter,
         &layout.cars,
         &mut look.fork(),
@@ -182,6 +215,8 @@ pub struct DatasetSpec {
     /// The camera effects applied to each rendered frame, drawn per frame (none: the clean
     /// render).
     pub sensor: SensorEffects,
+    /// The scene details drawn (none: the scenes of datasets written without them).
+    pub detail: SceneDetail,
 }
 
 /// What a written dataset holds.
@@ -240,12 +275,12 @@ pub fn write_dataset(
         })?;
     }
     let one = |i: usize| -> Result<(usize, usize), SynthError> {
-        let frame = generate_frame(spec.seed, i as u64, spec.width, spec.height)?;
+        let frame = generate_frame(spec.seed, i as u64, spec.width, spec.height, &spec.detail)?;
         let name = format!("{i:06}");
         let png = dirs[0].join(format!("{name}.png"));
         if spec.sensor.any() {
             let mut image = frame.image();
-            let [_, _, mut sensor_rng] = frame_streams(spec.seed, i as u64);
+            let [_, _, mut sensor_rng, _] = frame_streams(spec.seed, i as u64);
             sensor::apply(&mut image, &spec.sensor, &mut sensor_rng);
             write_png(&png, image.as_raw(), spec.width, spec.height)?;
         } else {

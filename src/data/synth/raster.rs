@@ -5,7 +5,8 @@
 //! rule, so triangles that share an edge cover each pixel along it exactly once: a mesh has no
 //! cracks and no double coverage, which the pixel counts of the labels rely on.
 
-use super::mesh::{Mesh, Triangle};
+use super::background::value_noise3;
+use super::mesh::{Grain, Mesh, Triangle};
 
 /// Homogeneous depth (metres) at which geometry is clipped: the nearest a synthetic object
 /// can come to the camera and still be drawn.
@@ -134,9 +135,42 @@ pub struct Frame {
     pub id: Vec<u16>,
     /// Linear RGB per pixel, when an image is wanted.
     pub colour: Option<Vec<[f32; 3]>>,
+    /// How textured materials are drawn; `None` draws every surface flat.
+    pub texture: Option<Texture>,
     /// Id of the last object that touched each pixel, so that an object's own overlapping
     /// triangles are counted once in its silhouette.
     stamp: Vec<u16>,
+}
+
+/// Textures in space: the camera's intrinsics, to lift a pixel and its depth back to the point
+/// it shows, and the frame's noise seed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Texture {
+    /// Focal lengths and principal point, pixels, of the projection drawn with.
+    pub intrinsics: [f64; 4],
+    /// Seed of the noise.
+    pub salt: u64,
+}
+
+impl Texture {
+    /// A texture for projection `p` (row-major 3x4, KITTI's `P2` layout).
+    pub fn new(p: &[f64; 12], salt: u64) -> Texture {
+        Texture {
+            intrinsics: [p[0], p[5], p[2], p[6]],
+            salt,
+        }
+    }
+
+    /// The factor that scales the colour of pixel `(u, v)` at inverse depth `inverse_depth`
+    /// on a surface of texture `grain`.
+    fn factor(&self, grain: &Grain, u: usize, v: usize, inverse_depth: f32) -> f32 {
+        let [fx, fy, cx, cy] = self.intrinsics;
+        let z = 1.0 / inverse_depth.max(1e-6) as f64;
+        let p = [(u as f64 - cx) * z / fx, (v as f64 - cy) * z / fy, z].map(|c| c / grain.cell);
+        let coarse = value_noise3(p, self.salt);
+        let fine = value_noise3(p.map(|c| c * 4.0), self.salt ^ 0x5EED);
+        1.0 + grain.amplitude * (2.0 * (0.65 * coarse + 0.35 * fine) - 1.0)
+    }
 }
 
 /// What drawing one object's mesh found out about its projection.
@@ -161,6 +195,7 @@ impl Frame {
             inverse_depth: vec![0.0; n],
             id: vec![0; n],
             colour,
+            texture: None,
             stamp: vec![0; n],
         }
     }
@@ -183,8 +218,10 @@ impl Frame {
             f64::NEG_INFINITY,
         ];
         let mut count = 0u64;
+        let texture = self.texture;
         for (k, t) in mesh.triangles.iter().enumerate() {
             let colour = colours.map(|c| c[k]);
+            let grain = texture.filter(|_| t.material.grain.amplitude > 0.0);
             project_clipped(p, t, |s| {
                 for v in &s {
                     extent = [
@@ -205,7 +242,13 @@ impl Frame {
                         depth[i] = d;
                         ids[i] = id;
                         if let (Some(img), Some(c)) = (image.as_deref_mut(), colour) {
-                            img[i] = c;
+                            img[i] = match grain {
+                                Some(tex) => {
+                                    let f = tex.factor(&t.material.grain, i % width, i / width, d);
+                                    c.map(|x| x * f)
+                                }
+                                None => c,
+                            };
                         }
                     }
                 });

@@ -4,7 +4,7 @@
 use super::camera::Camera;
 use super::car::Car;
 use super::mesh::Mesh;
-use super::raster::{outside_fraction, Footprint, Frame};
+use super::raster::{outside_fraction, Footprint, Frame, Texture};
 use super::scene::wrap;
 use super::shading::Lighting;
 use crate::data::kitti::{BBox, Dimensions, Object, ObjectClass};
@@ -42,18 +42,20 @@ pub struct Render {
     pub object_ids: Vec<u16>,
 }
 
-/// Renders `cars` and `clutter` over `background` (linear RGB per pixel) and measures the
-/// labels on the render; `rng` drives the sensor.
+/// Renders `cars` and `clutter` over `background` (linear RGB per pixel), textured materials
+/// with `texture` (none: flat), and measures the labels on the render; `rng` drives the sensor.
 pub fn render(
     camera: &Camera,
     lighting: &Lighting,
     background: Vec<[f32; 3]>,
+    texture: Option<Texture>,
     clutter: &[Mesh],
     cars: &[Car],
     rng: &mut Rng,
 ) -> Render {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let mut frame = Frame::new(w, h, Some(background));
+    frame.texture = texture;
     let eye = camera.centre();
     let shade = |m: &Mesh| -> Vec<[f32; 3]> {
         m.triangles.iter().map(|t| lighting.shade(t, eye)).collect()

@@ -71,8 +71,19 @@ impl Lighting {
 
     /// Light arriving on a surface with unit normal `normal` (sun and sky), before albedo.
     pub fn irradiance(&self, normal: [f64; 3]) -> [f32; 3] {
-        let sun = dot(normal, self.sun_direction).max(0.0) as f32;
-        let sky = (0.6 + 0.4 * dot(normal, self.up)) as f32;
+        self.shadowed_irradiance(normal, 1.0, 1.0)
+    }
+
+    /// [`Lighting::irradiance`] with the sky's light scaled by `sky_visible` and the sun's by
+    /// `sun_visible` (both 0..=1: shadows).
+    pub fn shadowed_irradiance(
+        &self,
+        normal: [f64; 3],
+        sky_visible: f32,
+        sun_visible: f32,
+    ) -> [f32; 3] {
+        let sun = dot(normal, self.sun_direction).max(0.0) as f32 * sun_visible;
+        let sky = (0.6 + 0.4 * dot(normal, self.up)) as f32 * sky_visible;
         std::array::from_fn(|k| self.ambient[k] * sky + self.sun[k] * sun)
     }
 

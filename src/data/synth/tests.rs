@@ -16,12 +16,12 @@ fn temp_dir(name: &str) -> PathBuf {
 
 #[test]
 fn a_frame_depends_on_seed_and_index_alone() {
-    let a = generate_frame(7, 3, 320, 96).unwrap();
-    let b = generate_frame(7, 3, 320, 96).unwrap();
+    let a = generate_frame(7, 3, 320, 96, &SceneDetail::default()).unwrap();
+    let b = generate_frame(7, 3, 320, 96, &SceneDetail::default()).unwrap();
     assert_eq!(a, b);
-    let c = generate_frame(7, 4, 320, 96).unwrap();
+    let c = generate_frame(7, 4, 320, 96, &SceneDetail::default()).unwrap();
     assert_ne!(a.render.rgb, c.render.rgb);
-    let d = generate_frame(8, 3, 320, 96).unwrap();
+    let d = generate_frame(8, 3, 320, 96, &SceneDetail::default()).unwrap();
     assert_ne!(a.render.rgb, d.render.rgb);
     // The layout alone is the one the render used.
     assert_eq!(sample_layout(7, 3, 320, 96).unwrap(), a.layout);
@@ -36,6 +36,7 @@ fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
         height: 96,
         val_fraction: 0.5,
         sensor: SensorEffects::none(),
+        detail: SceneDetail::default(),
     };
     let (one, two) = (temp_dir("synth-1"), temp_dir("synth-2"));
     let count = std::sync::atomic::AtomicUsize::new(0);
@@ -72,7 +73,14 @@ fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
     assert_eq!(f1, files(&two));
     let mut cars = 0;
     for i in 0..spec.frames {
-        let frame = generate_frame(spec.seed, i as u64, spec.width, spec.height).unwrap();
+        let frame = generate_frame(
+            spec.seed,
+            i as u64,
+            spec.width,
+            spec.height,
+            &SceneDetail::default(),
+        )
+        .unwrap();
         let labels = read_labels(one.join(format!("training/label_2/{i:06}.txt"))).unwrap();
         assert_eq!(labels, frame.render.objects);
         let calib = read_calib(one.join(format!("training/calib/{i:06}.txt"))).unwrap();
@@ -100,11 +108,13 @@ fn sensor_effects_change_the_images_but_not_the_labels() {
         height: 96,
         val_fraction: 0.5,
         sensor: SensorEffects::none(),
+        detail: SceneDetail::default(),
     };
     let (clean, camera) = (temp_dir("synth-clean"), temp_dir("synth-sensor"));
     write_dataset(&clean, &spec, &Threads::single(), &|| {}).unwrap();
     let with_sensor = DatasetSpec {
         sensor: SensorEffects::all(),
+        detail: SceneDetail::default(),
         ..spec
     };
     write_dataset(&camera, &with_sensor, &Threads::single(), &|| {}).unwrap();
@@ -130,6 +140,57 @@ fn sensor_effects_change_the_images_but_not_the_labels() {
     let _ = std::fs::remove_dir_all(&camera);
 }
 
+/// FNV-1a of a byte string.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// Without scene details a frame is, bit for bit, the one the generator wrote before they
+/// existed (the hash of the RGB bytes of commit 40ed977's frame), so that datasets and the
+/// models trained on them stay reproducible.
+#[test]
+fn frames_without_scene_details_are_unchanged() {
+    let frame = generate_frame(7, 3, 320, 96, &SceneDetail::default()).unwrap();
+    assert_eq!(fnv1a(&frame.render.rgb), FRAME_7_3_HASH);
+}
+
+/// See [`frames_without_scene_details_are_unchanged`].
+const FRAME_7_3_HASH: u64 = 7892913286402966079;
+
+/// Each scene detail changes the images of a few frames; shadows and textures change nothing
+/// else (boundaries may hide cars, so they may change labels).
+#[test]
+fn each_scene_detail_changes_the_image_and_shadows_and_textures_keep_the_labels() {
+    let details = SceneDetail::parse("shadows").unwrap();
+    let textures = SceneDetail::parse("textures").unwrap();
+    let boundaries = SceneDetail::parse("boundaries").unwrap();
+    for (detail, keeps_labels) in [(details, true), (textures, true), (boundaries, false)] {
+        let mut changed = 0;
+        for index in 0..4 {
+            let plain = generate_frame(5, index, 320, 96, &SceneDetail::default()).unwrap();
+            let rich = generate_frame(5, index, 320, 96, &detail).unwrap();
+            assert_eq!(plain.layout, rich.layout);
+            assert_eq!(plain.calib, rich.calib);
+            if keeps_labels {
+                assert_eq!(
+                    plain.render.objects,
+                    rich.render.objects,
+                    "{}",
+                    detail.names()
+                );
+            }
+            changed += usize::from(plain.render.rgb != rich.render.rgb);
+        }
+        assert!(
+            changed >= 2,
+            "{}: {changed} of 4 frames changed",
+            detail.names()
+        );
+    }
+}
+
 #[test]
 fn bad_specs_are_refused_with_a_reason() {
     let spec = DatasetSpec {
@@ -139,6 +200,7 @@ fn bad_specs_are_refused_with_a_reason() {
         height: 96,
         val_fraction: 0.5,
         sensor: SensorEffects::none(),
+        detail: SceneDetail::default(),
     };
     let dir = temp_dir("synth-bad");
     let e = write_dataset(&dir, &spec, &Threads::single(), &|| {}).unwrap_err();
@@ -182,7 +244,7 @@ fn boxes_are_the_extent_of_the_visible_pixels() {
         .take(24)
         .enumerate()
     {
-        let frame = generate_frame(3, index as u64, w, h).unwrap();
+        let frame = generate_frame(3, index as u64, w, h, &SceneDetail::default()).unwrap();
         let r = &frame.render;
         assert_eq!(r.objects.len(), r.object_ids.len());
         for (o, &id) in r.objects.iter().zip(&r.object_ids) {
@@ -222,7 +284,7 @@ fn unoccluded_untruncated_boxes_match_the_projected_3d_box() {
     let (w, h) = (1242, 375);
     let mut ious = Vec::new();
     for index in 0..12 {
-        let frame = generate_frame(5, index, w, h).unwrap();
+        let frame = generate_frame(5, index, w, h, &SceneDetail::default()).unwrap();
         for o in &frame.render.objects {
             if o.is_dont_care() || o.truncated > 0.0 || o.occluded > 0 {
                 continue;
