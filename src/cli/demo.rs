@@ -118,6 +118,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         sizes: &[],
         augment: true,
         sensor: (SensorEffects::none(), 0.0),
+        flip: 0.0,
         seed: args.seed,
         cache_mb: 1024,
         max_bad_frames: anchordist::data::dataset::DEFAULT_MAX_BAD_FRAMES,

@@ -260,6 +260,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
                 sizes: &[],
                 augment: true,
                 sensor: (SensorEffects::none(), 0.0),
+                flip: 0.0,
                 seed: args.seed,
                 cache_mb: args.cache_mb,
                 max_bad_frames: args.bad_frames.max_bad_frames,

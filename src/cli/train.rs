@@ -89,6 +89,10 @@ pub struct Args {
     /// Share of training images that get --sensor-augment's effects.
     #[arg(long, default_value_t = 0.5, value_name = "P", value_parser = values::fraction_0_1)]
     sensor_augment_p: f64,
+    /// Share of training images mirrored left to right, with their labels and camera (a
+    /// mirror keeps every distance). Off by default: METHOD.md's augmentation is photometric.
+    #[arg(long, default_value_t = 0.0, value_name = "P", value_parser = values::fraction_0_1)]
+    flip: f64,
     /// MiB of resized frames the training loader (and the validation loader) keeps in memory
     /// after first reading them (0: read every frame every epoch).
     #[arg(long, default_value_t = 4096)]
@@ -140,6 +144,8 @@ pub struct LoaderSetup<'a> {
     pub augment: bool,
     /// Camera effects as augmentation, and the share of images that get them.
     pub sensor: (SensorEffects, f64),
+    /// The share of images mirrored left to right (labels and camera with them).
+    pub flip: f64,
     /// Seed.
     pub seed: u64,
     /// MiB of resized frames each loader keeps in memory.
@@ -176,6 +182,10 @@ pub fn loaders(s: &LoaderSetup) -> anyhow::Result<(Loader, Option<Loader>)> {
                     strength: 0.0,
                 },
                 sensor_effects: s.sensor.0,
+                flip: Chance {
+                    probability: s.flip,
+                    strength: 0.0,
+                },
                 ..AugmentConfig::default()
             },
             false => AugmentConfig::none(),
@@ -275,6 +285,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         sizes: &args.sizes,
         augment: !args.no_augment,
         sensor: (args.sensor_augment, args.sensor_augment_p),
+        flip: args.flip,
         seed: args.seed,
         cache_mb: args.cache_mb,
         max_bad_frames: args.bad_frames.max_bad_frames,
