@@ -1,7 +1,7 @@
 //! Synthetic frame generation at KITTI's 1242x375 on one core (issue: at least 20 frames/s),
 //! rendering only and rendering plus PNG encoding as `anchordist synth` writes it.
 
-use anchordist::data::synth::{generate_frame, SceneDetail};
+use anchordist::data::synth::{generate_frame, FrameCamera, SceneDetail};
 
 fn main() {
     divan::main();
@@ -12,7 +12,13 @@ fn render_1242x375(bencher: divan::Bencher) {
     let mut index = 0;
     bencher.bench_local(|| {
         index += 1;
-        generate_frame(7, index, 1242, 375, &SceneDetail::default()).unwrap()
+        generate_frame(
+            7,
+            index,
+            &FrameCamera::kitti(1242, 375),
+            &SceneDetail::default(),
+        )
+        .unwrap()
     });
 }
 
@@ -24,7 +30,13 @@ fn render_and_encode_png_1242x375(bencher: divan::Bencher) {
     let path = dir.join("frame.png");
     bencher.bench_local(|| {
         index += 1;
-        let frame = generate_frame(7, index, 1242, 375, &SceneDetail::default()).unwrap();
+        let frame = generate_frame(
+            7,
+            index,
+            &FrameCamera::kitti(1242, 375),
+            &SceneDetail::default(),
+        )
+        .unwrap();
         anchordist::data::synth::write_png(&path, &frame.render.rgb, frame.width, frame.height)
             .unwrap();
     });

@@ -274,8 +274,10 @@ impl Detector {
             &mut self.predictions,
         );
         let (w, h) = (width as f64, height as f64);
+        let scale = head.distance_scale(camera.fy / h);
         self.detections.clear();
         for p in &self.predictions {
+            let distance = p.distance / scale;
             let class_height = head
                 .classes
                 .get(p.class)
@@ -294,8 +296,8 @@ impl Detector {
                     (p.bbox.x + p.bbox.w / 2.0) * w - 0.5,
                     (p.bbox.y + p.bbox.h / 2.0) * h - 0.5,
                 ],
-                distance: p.distance,
-                position: centre_from_ray(camera, u, v, p.distance, head.distance_to, class_height),
+                distance,
+                position: centre_from_ray(camera, u, v, distance, head.distance_to, class_height),
             });
         }
         Ok(&self.detections)

@@ -6,7 +6,7 @@
 
 use anchordist::data::geometry::{object_distance, DistanceTo, Intrinsics};
 use anchordist::data::kitti::BBox;
-use anchordist::data::synth::{generate_frame, SceneDetail};
+use anchordist::data::synth::{generate_frame, FrameCamera, SceneDetail};
 use anchordist::detector::Detector;
 use anchordist::eval::protocol::Difficulty;
 
@@ -58,7 +58,13 @@ fn recall_and_median_error(detector: &mut Detector) -> (f64, f64) {
     let (mut cars, mut errors) = (0, Vec::new());
     for index in 0..24 {
         // Seed 777: the benchmark's frames come from seed 0.
-        let frame = generate_frame(777, index, 1242, 375, &SceneDetail::default()).unwrap();
+        let frame = generate_frame(
+            777,
+            index,
+            &FrameCamera::kitti(1242, 375),
+            &SceneDetail::default(),
+        )
+        .unwrap();
         let camera = Intrinsics::from_projection(frame.calib.p2());
         let detections = detector.detect(&frame.image(), &camera).unwrap().to_vec();
         for car in frame.render.objects.iter().filter(|o| o.class == "Car") {

@@ -27,6 +27,7 @@ fn head(k: usize, classes: &[&str]) -> HeadConfig {
         assignment: Assignment::AnchorDistance,
         distance_prior: DistancePrior::Anchor,
         distance_to: DistanceTo::BottomCentre,
+        reference_focal: None,
     }
 }
 
@@ -359,6 +360,43 @@ fn head_errors_name_line_and_key() {
         .contains("key \"distance_to\": expected one of bottom, centre"));
     assert!(error(&edit(0, "k=5", "k=65"))
         .contains("key \"k\": expected a positive integer (at most 64)"));
+}
+
+/// The canonical camera of a head: absent in older files (metric distances), written and read
+/// back exactly when present, refused outside (0, 100].
+#[test]
+fn reference_focal_is_optional_round_trips_and_is_checked() {
+    let plain = ModelConfig::from_cfg(&published_cfg()).unwrap();
+    assert_eq!(plain.head.as_ref().unwrap().reference_focal, None);
+    assert!(!published_cfg().contains("reference_focal"));
+    let mut head = head(5, &["Car"]);
+    head.reference_focal = Some(707.0493 / 375.0);
+    let cfg = detector_cfg(&DetectorShape::published(), 1280, 384, &head).unwrap();
+    let config = ModelConfig::from_cfg(&cfg).unwrap();
+    assert_eq!(
+        config.head.as_ref().unwrap().reference_focal,
+        head.reference_focal
+    );
+    assert_round_trips(&config);
+    let scaled = config
+        .head
+        .as_ref()
+        .unwrap()
+        .distance_scale(2.0 * 707.0493 / 375.0);
+    assert!((scaled - 0.5).abs() < 1e-15);
+    assert_eq!(plain.head.as_ref().unwrap().distance_scale(3.0), 1.0);
+    for bad in ["0", "-1", "NaN", "101", "1,2"] {
+        let text = cfg.replace(
+            &format!("reference_focal={}", 707.0493 / 375.0),
+            &format!("reference_focal={bad}"),
+        );
+        assert!(
+            error(&text)
+                .contains("key \"reference_focal\": expected a focal length per image height"),
+            "{bad}: {}",
+            error(&text)
+        );
+    }
 }
 
 #[test]

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anchordist::data::synth::{generate_frame, SceneDetail};
+use anchordist::data::synth::{generate_frame, FrameCamera, SceneDetail};
 
 const MODEL: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -36,7 +36,13 @@ fn detect_dir_detects_in_png_and_jpeg_frames_and_names_what_it_skips() {
     let dir = scratch("mixed");
     // Synthetic frames with cars, from a seed the committed model was not trained on.
     for (index, name) in [(0, "a.png"), (1, "b.jpg"), (2, "c.JPEG")] {
-        let frame = generate_frame(777, index, 1242, 375, &SceneDetail::default()).unwrap();
+        let frame = generate_frame(
+            777,
+            index,
+            &FrameCamera::kitti(1242, 375),
+            &SceneDetail::default(),
+        )
+        .unwrap();
         frame.image().save(dir.join(name)).unwrap();
     }
     std::fs::write(dir.join("notes.txt"), "not an image").unwrap();

@@ -27,6 +27,7 @@ fn setup(name: &str) -> (PathBuf, Loader, ModelConfig) {
         seed: 3,
         width: 416,
         height: 128,
+        focal_scale: 1.0,
         val_fraction: 0.0,
         sensor: SensorEffects::none(),
         detail: SceneDetail::default(),

@@ -21,7 +21,13 @@ fn steady_state_detection_allocates_nothing() {
     .unwrap();
     let model = Model::new(config, 3).unwrap();
     let bytes = model.to_weight_file().to_bytes().unwrap();
-    let frame = anchordist::data::synth::generate_frame(5, 2, 1242, 375).unwrap();
+    let frame = anchordist::data::synth::generate_frame(
+        5,
+        2,
+        &anchordist::data::synth::FrameCamera::kitti(1242, 375),
+        &anchordist::data::synth::SceneDetail::default(),
+    )
+    .unwrap();
     let k = Intrinsics::from_projection(frame.calib.p2());
     let camera = AdIntrinsics {
         fx: k.fx,

@@ -45,7 +45,13 @@ fn detector(bytes: &[u8], threads: u32) -> *mut AdDetector {
 
 /// A synthetic KITTI-like frame and its intrinsics.
 fn frame() -> (image::RgbImage, Intrinsics) {
-    let f = anchordist::data::synth::generate_frame(3, 11, 1242, 375).unwrap();
+    let f = anchordist::data::synth::generate_frame(
+        3,
+        11,
+        &anchordist::data::synth::FrameCamera::kitti(1242, 375),
+        &anchordist::data::synth::SceneDetail::default(),
+    )
+    .unwrap();
     (f.image(), Intrinsics::from_projection(f.calib.p2()))
 }
 

@@ -29,6 +29,10 @@ pub struct Args {
     /// come without images; its frames are about 1242x375).
     #[arg(long, default_value = "1242x375", value_parser = parse_size)]
     image_size: (u32, u32),
+    /// The canonical camera the distances are clustered in (`kitti`, `none` or fy / height):
+    /// each object's distance times this over its frame's fy / height. Give `config` the same.
+    #[arg(long, default_value = "kitti", value_parser = super::values::reference_focal)]
+    reference_focal: super::values::ReferenceFocal,
     /// Write the clusters as JSON here.
     #[arg(long, value_name = "anchors.json")]
     out: Option<PathBuf>,
@@ -54,8 +58,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.data.check_output("--out", out)?;
     }
     let dataset = args.data.open()?;
-    let (objects, frames, bad) =
-        anchor_objects(&dataset, args.data.distance_to(), args.image_size)?;
+    let (objects, frames, bad) = anchor_objects(
+        &dataset,
+        args.data.distance_to(),
+        args.image_size,
+        args.reference_focal.0,
+    )?;
     let anchors = compute_anchors(&objects, args.k, args.format, args.seed)
         .with_context(|| format!("clustering the objects of {}", args.data.data.display()))?;
     outln!("{} frames ({} skipped as bad)", frames, bad);
@@ -74,11 +82,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// Every target object of a dataset as the clustering sees it, with the number of frames
 /// read and skipped; box sizes are relative to each frame's image, or to `fallback_size`
-/// where a frame has none.
+/// where a frame has none. With a `reference_focal`, distances are those of the canonical
+/// camera (`HeadConfig::distance_scale`), from each frame's calibration where it has one.
 pub fn anchor_objects(
     dataset: &Dataset,
     distance_to: DistanceTo,
     fallback_size: (u32, u32),
+    reference_focal: Option<f64>,
 ) -> anyhow::Result<(Vec<AnchorObject>, usize, usize)> {
     let (frames, bad) = dataset.all_labels()?;
     for w in bad.warnings(10) {
@@ -93,10 +103,18 @@ pub fn anchor_objects(
         } else {
             fallback_size
         };
+        let scale = match reference_focal {
+            Some(reference) if dataset.calib_path(id).exists() => {
+                let fy = dataset.calib(id)?.p2()[5];
+                reference / (fy / h as f64)
+            }
+            _ => 1.0,
+        };
         for o in &labels.objects {
             let location = o.location.map(f64::from);
+            let distance = object_distance(location, o.dimensions.height as f64, distance_to);
             objects.push(AnchorObject {
-                distance: object_distance(location, o.dimensions.height as f64, distance_to),
+                distance: distance * scale,
                 size: [
                     o.bbox.width() as f64 / w as f64,
                     o.bbox.height() as f64 / h as f64,

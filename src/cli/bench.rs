@@ -139,6 +139,7 @@ fn bench_head(k: usize) -> HeadConfig {
         assignment: Assignment::AnchorDistance,
         distance_prior: DistancePrior::Anchor,
         distance_to: DistanceTo::BottomCentre,
+        reference_focal: None,
     }
 }
 

@@ -38,6 +38,11 @@ pub struct Args {
     /// Measure distances to the 3D centre instead of the bottom centre.
     #[arg(long)]
     centre: bool,
+    /// The canonical camera of the model's distances: `kitti`, `none` (metric distances,
+    /// as models made before it), or a focal length per image height (fy / height).
+    /// Detection scales distances by the ratio of this to the camera given.
+    #[arg(long, default_value = "kitti", value_parser = super::values::reference_focal)]
+    reference_focal: super::values::ReferenceFocal,
     /// Where to write the cfg (default: stdout).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -51,8 +56,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("reading {}", args.anchors.display()))?;
     let anchors: Anchors = serde_json::from_str(&text)
         .with_context(|| format!("{}: not an anchors file", args.anchors.display()))?;
-    let head = head_config(&anchors, &args.variant, &args.classes, args.centre)
+    let mut head = head_config(&anchors, &args.variant, &args.classes, args.centre)
         .with_context(|| format!("{}", args.anchors.display()))?;
+    head.reference_focal = args.reference_focal.0;
     let shape = DetectorShape {
         width_multiplier: args.mult,
         predictors: head.predictors(),
@@ -117,5 +123,6 @@ pub fn head_config(
         } else {
             DistanceTo::BottomCentre
         },
+        reference_focal: None,
     })
 }

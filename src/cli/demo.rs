@@ -61,6 +61,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             seed: args.seed,
             width: 1242,
             height: 375,
+            focal_scale: 1.0,
             val_fraction: 0.25,
             sensor: SensorEffects::none(),
             detail: SceneDetail::default(),
@@ -83,7 +84,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         DatasetConfig::default(),
     )?;
     let (objects, _, _) =
-        super::anchors::anchor_objects(&dataset, DistanceTo::BottomCentre, (1242, 375))?;
+        super::anchors::anchor_objects(&dataset, DistanceTo::BottomCentre, (1242, 375), None)?;
     let anchors = compute_anchors(&objects, 5, DistanceFormat::Squared, args.seed)?;
     out!("{}", anchors.table(1242.0, 375.0));
     let head = super::config::head_config(&anchors, "anchor-distance", "Car", false)?;

@@ -91,6 +91,11 @@ enum To {
         /// f32, f16 or bf16.
         #[arg(long, default_value = "f32")]
         dtype: String,
+        /// Declare the canonical camera of the model's distances (`kitti`, `none` or fy /
+        /// height): for a model trained on one camera, the camera it was trained on, so that
+        /// detection with another camera scales its distances. Default: the model's own.
+        #[arg(long, value_parser = super::values::reference_focal)]
+        reference_focal: Option<super::values::ReferenceFocal>,
         /// The model file to write.
         #[arg(long)]
         out: PathBuf,
@@ -209,6 +214,7 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
         To::Adw {
             weights,
             dtype,
+            reference_focal,
             out,
             force,
         } => {
@@ -219,7 +225,10 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
                 other => bail!("--dtype {other}: expected f32, f16 or bf16"),
             };
             check_out(&out, &[("--weights", weights.as_path())], force)?;
-            let model = Model::load(&weights)?;
+            let mut model = Model::load(&weights)?;
+            if let (Some(focal), Some(head)) = (reference_focal, model.config.head.as_mut()) {
+                head.reference_focal = focal.0;
+            }
             model
                 .to_weight_file_as(dtype)
                 .with_context(|| format!("{}: cannot be stored as {dtype:?}", weights.display()))?

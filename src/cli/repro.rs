@@ -217,7 +217,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         },
     )?;
     let (objects, frames, _) =
-        super::anchors::anchor_objects(&train_set, DistanceTo::BottomCentre, (1242, 375))?;
+        super::anchors::anchor_objects(&train_set, DistanceTo::BottomCentre, (1242, 375), None)?;
     outln!(
         "anchors from {} objects of {frames} training frames",
         objects.len()

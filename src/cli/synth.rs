@@ -26,6 +26,11 @@ pub struct Args {
     /// Frame height in pixels.
     #[arg(long, default_value_t = 375)]
     height: u32,
+    /// Focal lengths relative to KITTI's camera at this size, about the same principal point
+    /// (2: a lens of twice the focal length, half the field of view), written into each
+    /// frame's calib file; 0.25 to 4.
+    #[arg(long, default_value_t = 1.0, value_parser = super::values::finite_positive_f64)]
+    focal_scale: f64,
     /// Share of frames listed in `ImageSets/val.txt` (KITTI's usual split: about 0.5).
     #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
     val_fraction: f64,
@@ -53,6 +58,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         seed: args.seed,
         width: args.width,
         height: args.height,
+        focal_scale: args.focal_scale,
         val_fraction: args.val_fraction,
         sensor: args.sensor,
         detail: args.detail,

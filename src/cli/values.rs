@@ -2,8 +2,10 @@
 //! parsed (clap's `value_parser`), so that no command starts on a value it cannot use: a
 //! refusal is clap's usage error (exit 2) naming the flag.
 
+use anchordist::config::model::MAX_REFERENCE_FOCAL;
 use anchordist::data::augment::{InputSize, MAX_INPUT_SIDE};
 use anchordist::data::dataset::DEFAULT_MAX_BAD_FRAMES;
+use anchordist::data::kitti::KITTI_FOCAL_PER_HEIGHT;
 
 /// The most minutes a time budget may give: far beyond any run (about 19 years), and small
 /// enough that its duration in seconds is exact.
@@ -22,6 +24,29 @@ pub const MAX_BATCH: usize = 1024;
 /// The most epochs of a run: far beyond any schedule, and few enough that the steps of a run
 /// (epochs times batches) cannot overflow.
 pub const MAX_EPOCHS: u64 = 1_000_000;
+
+/// The canonical camera of a model's distances, as a focal length per image height; `None`:
+/// metric distances whatever the camera (see `HeadConfig::distance_scale`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceFocal(pub Option<f64>);
+
+/// `kitti` (KITTI's camera), `none`, or a focal length per image height (`fy / height`) in
+/// (0, 100].
+pub fn reference_focal(s: &str) -> Result<ReferenceFocal, String> {
+    match s.trim() {
+        "kitti" => Ok(ReferenceFocal(Some(KITTI_FOCAL_PER_HEIGHT))),
+        "none" => Ok(ReferenceFocal(None)),
+        _ => {
+            let x = finite_positive_f64(s)?;
+            if x > MAX_REFERENCE_FOCAL {
+                return Err(format!(
+                    "{s}: at most {MAX_REFERENCE_FOCAL} (fy / image height)"
+                ));
+            }
+            Ok(ReferenceFocal(Some(x)))
+        }
+    }
+}
 
 fn number<T: std::str::FromStr>(s: &str) -> Result<T, String> {
     s.trim()

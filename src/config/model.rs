@@ -147,9 +147,35 @@ pub struct HeadConfig {
     pub distance_prior: DistancePrior,
     /// The point of an object its distance is measured to.
     pub distance_to: DistanceTo,
+    /// The focal length per image height (`fy / height`) of the canonical camera whose
+    /// distances the network learns and predicts ([`HeadConfig::distance_scale`]); `None`
+    /// (files written before it existed): distances are metric whatever the camera.
+    pub reference_focal: Option<f64>,
 }
 
+/// The largest `reference_focal` read: a focal length of 100 image heights, a field of view of
+/// a third of a degree.
+pub const MAX_REFERENCE_FOCAL: f64 = 100.0;
+
 impl HeadConfig {
+    /// The factor from metric distances to the network's, for a camera of focal length per
+    /// image height `focal` (its `fy` over the image's height, which resizing keeps): the
+    /// reference focal over `focal`, or 1 without a reference.
+    ///
+    /// An object of height H at distance Z is `fy H / Z` pixels tall: what the network sees
+    /// depends on `Z / (fy / height)` alone. Learning `Z * reference / focal` (the distance at
+    /// which the reference camera would see the object as large) makes the network's task the
+    /// same for every camera, and dividing its output by this factor gives metres for the
+    /// camera at hand: canonical camera space, as in monocular metric depth (Metric3D, Yin et
+    /// al. 2023). It does not undo a different camera height or pitch, which move where
+    /// objects stand in the image, nor lens distortion.
+    pub fn distance_scale(&self, focal: f64) -> f64 {
+        match self.reference_focal {
+            Some(reference) if focal > 0.0 && focal.is_finite() => reference / focal,
+            _ => 1.0,
+        }
+    }
+
     /// k, the predictors per cell.
     pub fn predictors(&self) -> usize {
         self.anchor_distances.len()
@@ -232,6 +258,7 @@ const HEAD_KEYS: &[&str] = &[
     "distance_prior",
     "box_mean_distances",
     "distance_to",
+    "reference_focal",
 ];
 
 fn section_list() -> String {
@@ -645,6 +672,20 @@ fn read_head(s: &Section) -> Result<HeadConfig, ConfigError> {
         ("centre", DistanceTo::Centre),
     ];
     let distance_to = choice(s, "distance_to", &targets, Some(DistanceTo::BottomCentre))?;
+    let reference_focal = match s.get("reference_focal") {
+        None => None,
+        Some(_) => Some(
+            numbers(
+                s,
+                "reference_focal",
+                1,
+                &format!(
+                    "a focal length per image height (fy / height), in (0, {MAX_REFERENCE_FOCAL}]"
+                ),
+                |v| v > 0.0 && v <= MAX_REFERENCE_FOCAL,
+            )?[0],
+        ),
+    };
     Ok(HeadConfig {
         format,
         anchor_distances,
@@ -653,6 +694,7 @@ fn read_head(s: &Section) -> Result<HeadConfig, ConfigError> {
         assignment,
         distance_prior,
         distance_to,
+        reference_focal,
     })
 }
 
@@ -1182,6 +1224,9 @@ fn head_section(h: &HeadConfig) -> Section {
             DistanceTo::Centre => "centre",
         },
     );
+    if let Some(focal) = h.reference_focal {
+        s.push("reference_focal", focal);
+    }
     s
 }
 

@@ -12,6 +12,13 @@ use std::path::{Path, PathBuf};
 /// from exhausting memory.
 pub const MAX_TEXT_FILE_BYTES: u64 = 16 << 20;
 
+/// The focal length per image height (`fy / height`) of KITTI frame 000000's left colour
+/// camera, `P2`'s 707.0493 pixels over 375 rows: the synthetic generator's camera and the
+/// canonical camera of new models ([`crate::config::HeadConfig::distance_scale`]). Of the
+/// object benchmark's 7481 frames, 770 have this focal length and 6057 one of 721.5377 (2%
+/// longer), which the canonical scaling corrects for.
+pub const KITTI_FOCAL_PER_HEIGHT: f64 = 707.0493 / 375.0;
+
 /// One line of a KITTI `label_2` file: 15 fields, plus a 16th (score) in result files.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Object {

@@ -129,6 +129,7 @@ impl Evaluator {
             pred.bbox.x * input.0 as f64 - 0.5,
             pred.bbox.y * input.1 as f64 - 0.5,
         );
+        let scale = head.distance_scale(targets.intrinsics.fy / input.1 as f64);
         EvalPrediction {
             cell: pred.cell,
             bbox: pred.bbox,
@@ -136,7 +137,7 @@ impl Evaluator {
                 &targets.intrinsics,
                 u,
                 v,
-                pred.distance,
+                pred.distance / scale,
                 head.distance_to,
                 class_height,
             ),
@@ -303,6 +304,7 @@ mod tests {
             assignment: Assignment::AnchorDistance,
             distance_prior: DistancePrior::Anchor,
             distance_to: DistanceTo::BottomCentre,
+            reference_focal: None,
         };
         let (w, h) = (416usize, 128usize);
         let camera = Intrinsics {

@@ -155,6 +155,7 @@ mod tests {
             assignment: Assignment::AnchorDistance,
             distance_prior: DistancePrior::Anchor,
             distance_to: DistanceTo::BottomCentre,
+            reference_focal: None,
         }
     }
 

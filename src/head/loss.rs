@@ -286,6 +286,7 @@ mod tests {
             assignment,
             distance_prior: DistancePrior::Anchor,
             distance_to: DistanceTo::BottomCentre,
+            reference_focal: None,
         }
     }
 

@@ -2,7 +2,7 @@
 
 use super::optim::Adam;
 use crate::data::kitti::ObjectClass;
-use crate::data::loader::ImageTargets;
+use crate::data::loader::Batch;
 use crate::head::ciou::CentreBox;
 use crate::head::loss::{loss, GroundTruth, ImageTruth, LossTerms, LossWeights};
 use crate::head::HeadConfig;
@@ -27,9 +27,12 @@ pub enum StepError {
 }
 
 /// The head's ground truth for a batch's targets; `classes` gives each class its index (a
-/// target of another class is left out).
-pub fn ground_truth(targets: &[ImageTargets], classes: &[ObjectClass]) -> Vec<ImageTruth> {
-    targets
+/// target of another class is left out). Distances are those the head learns: metric, times
+/// the head's [`HeadConfig::distance_scale`] for each image's camera.
+pub fn ground_truth(batch: &Batch, classes: &[ObjectClass], head: &HeadConfig) -> Vec<ImageTruth> {
+    let input_height = batch.size.height() as f64;
+    batch
+        .targets
         .iter()
         .map(|t| ImageTruth {
             objects: t
@@ -37,9 +40,10 @@ pub fn ground_truth(targets: &[ImageTargets], classes: &[ObjectClass]) -> Vec<Im
                 .iter()
                 .filter_map(|o| {
                     let class = classes.iter().position(|&c| c == o.class)?;
+                    let scale = head.distance_scale(t.intrinsics.fy / input_height);
                     (o.distance > 0.0).then(|| GroundTruth {
                         bbox: CentreBox::from_edges(&o.bbox_normalised),
-                        distance: o.distance as f64,
+                        distance: o.distance as f64 * scale,
                         class,
                     })
                 })
@@ -143,6 +147,7 @@ mod tests {
             assignment: Assignment::AnchorDistance,
             distance_prior: DistancePrior::Anchor,
             distance_to: DistanceTo::BottomCentre,
+            reference_focal: None,
         };
         let shape = DetectorShape {
             width_multiplier: 0.125,

@@ -438,7 +438,7 @@ pub fn validate(
         let y = model
             .network
             .forward(threads, &batch.images, Mode::Inference)?;
-        let truth = ground_truth(&batch.targets, &classes);
+        let truth = ground_truth(&batch, &classes, &head);
         total += loss(y, &truth, &head, weights, &mut grad)?.total() * truth.len() as f64;
         images += truth.len();
         let input = (batch.size.width() as usize, batch.size.height() as usize);
@@ -617,7 +617,7 @@ pub fn train(
                 continue;
             }
             let start = Instant::now();
-            let truth = ground_truth(&batch.targets, &classes);
+            let truth = ground_truth(&batch, &classes, &head);
             let lr = adam.learning_rate();
             let mut images = batch.images;
             if options.inject_nan_at == Some(adam.step + 1) {

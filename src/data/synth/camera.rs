@@ -113,13 +113,59 @@ const KITTI_CALIB: Calib = Calib {
 /// with every projection rescaled from 1242x375 (the field of view is kept, as when a KITTI
 /// image is resized).
 pub fn calib(width: u32, height: u32) -> Calib {
-    let sx = width as f64 / KITTI_WIDTH as f64;
-    let sy = height as f64 / KITTI_HEIGHT as f64;
-    let mut c = KITTI_CALIB;
-    for p in &mut c.p {
-        *p = scale_projection(p, sx, sy);
+    FrameCamera::kitti(width, height).calib()
+}
+
+/// The camera a synthetic frame is taken with: KITTI's, rescaled to the frame's size, with its
+/// focal lengths scaled by `focal_scale` about the same principal point (a longer or shorter
+/// lens on the same sensor).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameCamera {
+    /// Frame width, pixels.
+    pub width: u32,
+    /// Frame height, pixels.
+    pub height: u32,
+    /// Focal lengths relative to KITTI's at this frame size.
+    pub focal_scale: f64,
+}
+
+impl FrameCamera {
+    /// KITTI's camera at `width x height`.
+    pub fn kitti(width: u32, height: u32) -> FrameCamera {
+        FrameCamera {
+            width,
+            height,
+            focal_scale: 1.0,
+        }
     }
-    c
+
+    /// The calibration: every projection rescaled from 1242x375, then its focal lengths (and
+    /// the baseline terms they multiply) scaled by `focal_scale`.
+    pub fn calib(&self) -> Calib {
+        let sx = self.width as f64 / KITTI_WIDTH as f64;
+        let sy = self.height as f64 / KITTI_HEIGHT as f64;
+        let mut c = KITTI_CALIB;
+        for p in &mut c.p {
+            *p = scale_projection(p, sx, sy);
+            if self.focal_scale != 1.0 {
+                *p = scale_focal(p, self.focal_scale);
+            }
+        }
+        c
+    }
+}
+
+/// Projection `p` with its focal lengths scaled by `s` about its principal point: rows u and
+/// v become `s * row + (1 - s) * c * row_w`, which scales `fx`, `fy` and their baseline terms
+/// and keeps `cx`, `cy`.
+fn scale_focal(p: &[f64; 12], s: f64) -> [f64; 12] {
+    let (cx, cy) = (p[2] / p[10].max(1e-12), p[6] / p[10].max(1e-12));
+    let mut q = *p;
+    for k in 0..4 {
+        q[k] = s * p[k] + (1.0 - s) * cx * p[8 + k];
+        q[4 + k] = s * p[4 + k] + (1.0 - s) * cy * p[8 + k];
+    }
+    q
 }
 
 /// The camera that renders `image_2`: projection `P2` from the rectified reference frame (the
@@ -227,5 +273,40 @@ mod tests {
             "{:?}",
             cam.centre()
         );
+        let p2 = KITTI_CALIB.p2();
+        assert_eq!(p2[5] / 375.0, crate::data::kitti::KITTI_FOCAL_PER_HEIGHT);
+    }
+
+    /// A longer lens on the same sensor: a point's offset from the principal point grows by
+    /// the focal scale, and the principal point stays.
+    #[test]
+    fn focal_scale_magnifies_about_the_principal_point() {
+        let plain = Camera::new(&calib(640, 192), 640, 192);
+        let camera = FrameCamera {
+            width: 640,
+            height: 192,
+            focal_scale: 2.0,
+        };
+        let long = Camera::new(&camera.calib(), 640, 192);
+        let project = |p: &[f64; 12], x: [f64; 3]| {
+            let w = p[8] * x[0] + p[9] * x[1] + p[10] * x[2] + p[11];
+            [
+                (p[0] * x[0] + p[1] * x[1] + p[2] * x[2] + p[3]) / w,
+                (p[4] * x[0] + p[5] * x[1] + p[6] * x[2] + p[7]) / w,
+            ]
+        };
+        // The principal point: where the optical axis' far points project.
+        let centre = [plain.p2[2] / plain.p2[10], plain.p2[6] / plain.p2[10]];
+        for x in [[2.0, 1.0, 15.0], [-5.0, 1.6, 40.0], [0.3, -0.5, 7.0]] {
+            let (a, b) = (project(&plain.p2, x), project(&long.p2, x));
+            for k in 0..2 {
+                let grown = 2.0 * (a[k] - centre[k]) + centre[k];
+                assert!(
+                    (b[k] - grown).abs() < 1e-6 * (1.0 + grown.abs()),
+                    "{x:?}: {a:?} {b:?}"
+                );
+            }
+        }
+        assert_eq!(FrameCamera::kitti(640, 192).calib(), calib(640, 192));
     }
 }

@@ -36,6 +36,7 @@ use crate::data::sensor::{self, SensorEffects};
 use crate::rng::Rng;
 use crate::Threads;
 
+pub use camera::FrameCamera;
 pub use detail::SceneDetail;
 pub use render::{Render, MIN_BOX_HEIGHT, MIN_VISIBLE_FRACTION, OCCLUSION_LEVELS};
 pub use scene::Layout;
@@ -108,45 +109,57 @@ fn frame_streams(seed: u64, index: u64) -> [Rng; 4] {
     [r.fork(), r.fork(), r.fork(), r.fork()]
 }
 
-/// Checks that a frame size can be rendered.
-fn check_size(width: u32, height: u32) -> Result<(), SynthError> {
+/// The focal scales a frame may be taken with: a field of view from a quarter of KITTI's
+/// (a telephoto lens) to four times its tangent (a wide angle).
+pub const FOCAL_SCALES: std::ops::RangeInclusive<f64> = 0.25..=4.0;
+
+/// Checks that a frame size and camera can be rendered.
+fn check_camera(camera: &FrameCamera) -> Result<(), SynthError> {
+    let (width, height) = (camera.width, camera.height);
     let ok = |s: u32| (MIN_SIDE..=MAX_SIDE).contains(&s);
-    if ok(width) && ok(height) {
-        Ok(())
-    } else {
-        Err(SynthError::Invalid(format!(
+    if !(ok(width) && ok(height)) {
+        return Err(SynthError::Invalid(format!(
             "frame size {width}x{height}: each side must be {MIN_SIDE}..={MAX_SIDE} pixels"
-        )))
+        )));
     }
+    if !FOCAL_SCALES.contains(&camera.focal_scale) {
+        return Err(SynthError::Invalid(format!(
+            "focal scale {}: must be in {}..={}",
+            camera.focal_scale,
+            FOCAL_SCALES.start(),
+            FOCAL_SCALES.end()
+        )));
+    }
+    Ok(())
 }
 
-/// The layout of frame `index` of the dataset of `seed`, without rendering it: the same
-/// cars that [`generate_frame`] renders (some of which the render may turn into `DontCare`
-/// regions or leave out when wholly hidden).
-pub fn sample_layout(seed: u64, index: u64, width: u32, height: u32) -> Result<Layout, SynthError> {
-    check_size(width, height)?;
+/// The layout of frame `index` of the dataset of `seed` taken with `camera`, without rendering
+/// it: the same cars that [`generate_frame`] renders (some of which the render may turn into
+/// `DontCare` regions or leave out when wholly hidden).
+pub fn sample_layout(seed: u64, index: u64, camera: &FrameCamera) -> Result<Layout, SynthError> {
+    check_camera(camera)?;
     let [mut layout_rng, ..] = frame_streams(seed, index);
-    let calib = camera::calib(width, height);
+    let calib = camera.calib();
     Ok(scene::sample_layout(
         &mut layout_rng,
         calib.p2(),
-        width,
-        height,
+        camera.width,
+        camera.height,
     ))
 }
 
-/// Generates frame `index` of the dataset of `seed` at `width x height` pixels, with the scene
+/// Generates frame `index` of the dataset of `seed` taken with `camera`, with the scene
 /// details `detail` (none: the frame of a dataset written without them).
 pub fn generate_frame(
     seed: u64,
     index: u64,
-    width: u32,
-    height: u32,
+    camera: &FrameCamera,
     detail: &SceneDetail,
 ) -> Result<SynthFrame, SynthError> {
-    check_size(width, height)?;
+    check_camera(camera)?;
+    let (width, height) = (camera.width, camera.height);
     let [mut layout_rng, mut look, _, mut detail_rng] = frame_streams(seed, index);
-    let calib = camera::calib(width, height);
+    let calib = camera.calib();
     let cam = camera::Camera::new(&calib, width, height);
     let layout = scene::sample_layout(&mut layout_rng, &cam.p2, width, height);
     let up = layout.pose.rotate([0.0, -1.0, 0.0]);
@@ -210,6 +223,8 @@ pub struct DatasetSpec {
     pub width: u32,
     /// Frame height, pixels (KITTI: 375).
     pub height: u32,
+    /// Focal lengths relative to KITTI's camera at this size ([`FrameCamera::focal_scale`]).
+    pub focal_scale: f64,
     /// Share of frames listed in `ImageSets/val.txt`; the others are in `train.txt`.
     pub val_fraction: f64,
     /// The camera effects applied to each rendered frame, drawn per frame (none: the clean
@@ -259,7 +274,12 @@ pub fn write_dataset(
     threads: &Threads,
     progress: &(dyn Fn() + Sync),
 ) -> Result<DatasetSummary, SynthError> {
-    check_size(spec.width, spec.height)?;
+    let camera = FrameCamera {
+        width: spec.width,
+        height: spec.height,
+        focal_scale: spec.focal_scale,
+    };
+    check_camera(&camera)?;
     if !(0.0..=1.0).contains(&spec.val_fraction) {
         return Err(SynthError::Invalid(format!(
             "val fraction {} is not in 0..=1",
@@ -275,7 +295,7 @@ pub fn write_dataset(
         })?;
     }
     let one = |i: usize| -> Result<(usize, usize), SynthError> {
-        let frame = generate_frame(spec.seed, i as u64, spec.width, spec.height, &spec.detail)?;
+        let frame = generate_frame(spec.seed, i as u64, &camera, &spec.detail)?;
         let name = format!("{i:06}");
         let png = dirs[0].join(format!("{name}.png"));
         if spec.sensor.any() {

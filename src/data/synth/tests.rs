@@ -16,15 +16,18 @@ fn temp_dir(name: &str) -> PathBuf {
 
 #[test]
 fn a_frame_depends_on_seed_and_index_alone() {
-    let a = generate_frame(7, 3, 320, 96, &SceneDetail::default()).unwrap();
-    let b = generate_frame(7, 3, 320, 96, &SceneDetail::default()).unwrap();
+    let a = generate_frame(7, 3, &FrameCamera::kitti(320, 96), &SceneDetail::default()).unwrap();
+    let b = generate_frame(7, 3, &FrameCamera::kitti(320, 96), &SceneDetail::default()).unwrap();
     assert_eq!(a, b);
-    let c = generate_frame(7, 4, 320, 96, &SceneDetail::default()).unwrap();
+    let c = generate_frame(7, 4, &FrameCamera::kitti(320, 96), &SceneDetail::default()).unwrap();
     assert_ne!(a.render.rgb, c.render.rgb);
-    let d = generate_frame(8, 3, 320, 96, &SceneDetail::default()).unwrap();
+    let d = generate_frame(8, 3, &FrameCamera::kitti(320, 96), &SceneDetail::default()).unwrap();
     assert_ne!(a.render.rgb, d.render.rgb);
     // The layout alone is the one the render used.
-    assert_eq!(sample_layout(7, 3, 320, 96).unwrap(), a.layout);
+    assert_eq!(
+        sample_layout(7, 3, &FrameCamera::kitti(320, 96)).unwrap(),
+        a.layout
+    );
 }
 
 #[test]
@@ -34,6 +37,7 @@ fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
         seed: 21,
         width: 320,
         height: 96,
+        focal_scale: 1.0,
         val_fraction: 0.5,
         sensor: SensorEffects::none(),
         detail: SceneDetail::default(),
@@ -76,8 +80,7 @@ fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
         let frame = generate_frame(
             spec.seed,
             i as u64,
-            spec.width,
-            spec.height,
+            &FrameCamera::kitti(spec.width, spec.height),
             &SceneDetail::default(),
         )
         .unwrap();
@@ -106,6 +109,7 @@ fn sensor_effects_change_the_images_but_not_the_labels() {
         seed: 3,
         width: 320,
         height: 96,
+        focal_scale: 1.0,
         val_fraction: 0.5,
         sensor: SensorEffects::none(),
         detail: SceneDetail::default(),
@@ -152,7 +156,8 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 /// models trained on them stay reproducible.
 #[test]
 fn frames_without_scene_details_are_unchanged() {
-    let frame = generate_frame(7, 3, 320, 96, &SceneDetail::default()).unwrap();
+    let frame =
+        generate_frame(7, 3, &FrameCamera::kitti(320, 96), &SceneDetail::default()).unwrap();
     assert_eq!(fnv1a(&frame.render.rgb), FRAME_7_3_HASH);
 }
 
@@ -169,8 +174,14 @@ fn each_scene_detail_changes_the_image_and_shadows_and_textures_keep_the_labels(
     for (detail, keeps_labels) in [(details, true), (textures, true), (boundaries, false)] {
         let mut changed = 0;
         for index in 0..4 {
-            let plain = generate_frame(5, index, 320, 96, &SceneDetail::default()).unwrap();
-            let rich = generate_frame(5, index, 320, 96, &detail).unwrap();
+            let plain = generate_frame(
+                5,
+                index,
+                &FrameCamera::kitti(320, 96),
+                &SceneDetail::default(),
+            )
+            .unwrap();
+            let rich = generate_frame(5, index, &FrameCamera::kitti(320, 96), &detail).unwrap();
             assert_eq!(plain.layout, rich.layout);
             assert_eq!(plain.calib, rich.calib);
             if keeps_labels {
@@ -198,6 +209,7 @@ fn bad_specs_are_refused_with_a_reason() {
         seed: 0,
         width: 8,
         height: 96,
+        focal_scale: 1.0,
         val_fraction: 0.5,
         sensor: SensorEffects::none(),
         detail: SceneDetail::default(),
@@ -244,7 +256,13 @@ fn boxes_are_the_extent_of_the_visible_pixels() {
         .take(24)
         .enumerate()
     {
-        let frame = generate_frame(3, index as u64, w, h, &SceneDetail::default()).unwrap();
+        let frame = generate_frame(
+            3,
+            index as u64,
+            &FrameCamera::kitti(w, h),
+            &SceneDetail::default(),
+        )
+        .unwrap();
         let r = &frame.render;
         assert_eq!(r.objects.len(), r.object_ids.len());
         for (o, &id) in r.objects.iter().zip(&r.object_ids) {
@@ -284,7 +302,8 @@ fn unoccluded_untruncated_boxes_match_the_projected_3d_box() {
     let (w, h) = (1242, 375);
     let mut ious = Vec::new();
     for index in 0..12 {
-        let frame = generate_frame(5, index, w, h, &SceneDetail::default()).unwrap();
+        let frame =
+            generate_frame(5, index, &FrameCamera::kitti(w, h), &SceneDetail::default()).unwrap();
         for o in &frame.render.objects {
             if o.is_dont_care() || o.truncated > 0.0 || o.occluded > 0 {
                 continue;
@@ -325,7 +344,11 @@ fn kitti_cdf(d: f64) -> f64 {
 #[test]
 fn distances_of_2000_sampled_frames_follow_kittis_histogram() {
     let mut d: Vec<f64> = (0..2000)
-        .flat_map(|i| sample_layout(17, i, 1242, 375).unwrap().cars)
+        .flat_map(|i| {
+            sample_layout(17, i, &FrameCamera::kitti(1242, 375))
+                .unwrap()
+                .cars
+        })
         .map(|c| distance(c.location))
         .collect();
     d.sort_by(f64::total_cmp);
