@@ -1,5 +1,6 @@
-//! Drawing on RGB images: rectangles, lines, alpha blending, hatching and text in a small
-//! embedded 5x7 bitmap font. For contact sheets, charts and debugging views, not for speed.
+//! Drawing on RGB images: rectangles, lines (thin, or antialiased of any width), plot markers,
+//! alpha blending and hatching; text is [`crate::text`]'s. For contact sheets, charts and
+//! debugging views, not for speed.
 //!
 //! Coordinates are pixel indices (`i64`, so that shapes may start off the canvas); everything
 //! is clipped to the image, and the work done is bounded by the image size, whatever the
@@ -140,166 +141,183 @@ pub fn paste(dst: &mut RgbImage, src: &RgbImage, x: i64, y: i64) {
     image::imageops::replace(dst, src, x, y);
 }
 
-/// Glyph cell width at scale 1: 5 columns of glyph and 1 of spacing.
-pub const GLYPH_ADVANCE: i64 = 6;
-/// Glyph cell height at scale 1: 7 rows of glyph and 1 of spacing.
-pub const GLYPH_HEIGHT: i64 = 8;
-
-/// 5x7 glyphs, one byte per row, bit 4 the leftmost column (the classic character-LCD font).
-const FONT: &[(char, [u8; 7])] = &[
-    (' ', [0, 0, 0, 0, 0, 0, 0]),
-    ('0', [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E]),
-    ('1', [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E]),
-    ('2', [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F]),
-    ('3', [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E]),
-    ('4', [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02]),
-    ('5', [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E]),
-    ('6', [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E]),
-    ('7', [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08]),
-    ('8', [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E]),
-    ('9', [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C]),
-    ('A', [0x0E, 0x11, 0x11, 0x11, 0x1F, 0x11, 0x11]),
-    ('B', [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E]),
-    ('C', [0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E]),
-    ('D', [0x1C, 0x12, 0x11, 0x11, 0x11, 0x12, 0x1C]),
-    ('E', [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F]),
-    ('F', [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10]),
-    ('G', [0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F]),
-    ('H', [0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11]),
-    ('I', [0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E]),
-    ('J', [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C]),
-    ('K', [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11]),
-    ('L', [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F]),
-    ('M', [0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11]),
-    ('N', [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11]),
-    ('O', [0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E]),
-    ('P', [0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10]),
-    ('Q', [0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D]),
-    ('R', [0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11]),
-    ('S', [0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E]),
-    ('T', [0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04]),
-    ('U', [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E]),
-    ('V', [0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04]),
-    ('W', [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A]),
-    ('X', [0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11]),
-    ('Y', [0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04]),
-    ('Z', [0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F]),
-    ('a', [0x00, 0x00, 0x0E, 0x01, 0x0F, 0x11, 0x0F]),
-    ('b', [0x10, 0x10, 0x16, 0x19, 0x11, 0x11, 0x1E]),
-    ('c', [0x00, 0x00, 0x0E, 0x10, 0x10, 0x11, 0x0E]),
-    ('d', [0x01, 0x01, 0x0D, 0x13, 0x11, 0x11, 0x0F]),
-    ('e', [0x00, 0x00, 0x0E, 0x11, 0x1F, 0x10, 0x0E]),
-    ('f', [0x06, 0x09, 0x08, 0x1C, 0x08, 0x08, 0x08]),
-    ('g', [0x00, 0x0F, 0x11, 0x11, 0x0F, 0x01, 0x0E]),
-    ('h', [0x10, 0x10, 0x16, 0x19, 0x11, 0x11, 0x11]),
-    ('i', [0x04, 0x00, 0x0C, 0x04, 0x04, 0x04, 0x0E]),
-    ('j', [0x02, 0x00, 0x06, 0x02, 0x02, 0x12, 0x0C]),
-    ('k', [0x10, 0x10, 0x12, 0x14, 0x18, 0x14, 0x12]),
-    ('l', [0x0C, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E]),
-    ('m', [0x00, 0x00, 0x1A, 0x15, 0x15, 0x11, 0x11]),
-    ('n', [0x00, 0x00, 0x16, 0x19, 0x11, 0x11, 0x11]),
-    ('o', [0x00, 0x00, 0x0E, 0x11, 0x11, 0x11, 0x0E]),
-    ('p', [0x00, 0x00, 0x1E, 0x11, 0x1E, 0x10, 0x10]),
-    ('q', [0x00, 0x00, 0x0D, 0x13, 0x0F, 0x01, 0x01]),
-    ('r', [0x00, 0x00, 0x16, 0x19, 0x10, 0x10, 0x10]),
-    ('s', [0x00, 0x00, 0x0E, 0x10, 0x0E, 0x01, 0x1E]),
-    ('t', [0x08, 0x08, 0x1C, 0x08, 0x08, 0x09, 0x06]),
-    ('u', [0x00, 0x00, 0x11, 0x11, 0x11, 0x13, 0x0D]),
-    ('v', [0x00, 0x00, 0x11, 0x11, 0x11, 0x0A, 0x04]),
-    ('w', [0x00, 0x00, 0x11, 0x11, 0x15, 0x15, 0x0A]),
-    ('x', [0x00, 0x00, 0x11, 0x0A, 0x04, 0x0A, 0x11]),
-    ('y', [0x00, 0x00, 0x11, 0x11, 0x0F, 0x01, 0x0E]),
-    ('z', [0x00, 0x00, 0x1F, 0x02, 0x04, 0x08, 0x1F]),
-    ('.', [0x00, 0x00, 0x00, 0x00, 0x00, 0x0C, 0x0C]),
-    (',', [0x00, 0x00, 0x00, 0x00, 0x0C, 0x04, 0x08]),
-    (':', [0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x0C, 0x00]),
-    (';', [0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x04, 0x08]),
-    ('-', [0x00, 0x00, 0x00, 0x1F, 0x00, 0x00, 0x00]),
-    ('+', [0x00, 0x04, 0x04, 0x1F, 0x04, 0x04, 0x00]),
-    ('=', [0x00, 0x00, 0x1F, 0x00, 0x1F, 0x00, 0x00]),
-    ('_', [0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x1F]),
-    ('%', [0x18, 0x19, 0x02, 0x04, 0x08, 0x13, 0x03]),
-    ('/', [0x00, 0x01, 0x02, 0x04, 0x08, 0x10, 0x00]),
-    ('(', [0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02]),
-    (')', [0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08]),
-    ('[', [0x0E, 0x08, 0x08, 0x08, 0x08, 0x08, 0x0E]),
-    (']', [0x0E, 0x02, 0x02, 0x02, 0x02, 0x02, 0x0E]),
-    ('<', [0x02, 0x04, 0x08, 0x10, 0x08, 0x04, 0x02]),
-    ('>', [0x08, 0x04, 0x02, 0x01, 0x02, 0x04, 0x08]),
-    ('#', [0x0A, 0x0A, 0x1F, 0x0A, 0x1F, 0x0A, 0x0A]),
-    ('*', [0x00, 0x04, 0x15, 0x0E, 0x15, 0x04, 0x00]),
-    ('!', [0x04, 0x04, 0x04, 0x04, 0x04, 0x00, 0x04]),
-    ('?', [0x0E, 0x11, 0x01, 0x02, 0x04, 0x00, 0x04]),
-    ('\'', [0x0C, 0x04, 0x08, 0x00, 0x00, 0x00, 0x00]),
-    ('"', [0x0A, 0x0A, 0x0A, 0x00, 0x00, 0x00, 0x00]),
-    ('|', [0x04, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04]),
-    ('~', [0x00, 0x00, 0x08, 0x15, 0x02, 0x00, 0x00]),
-];
-
-/// Drawn for characters the font lacks, so that they are visible rather than silently dropped.
-const MISSING_GLYPH: [u8; 7] = [0x1F, 0x11, 0x11, 0x11, 0x11, 0x11, 0x1F];
-
-fn glyph(c: char) -> &'static [u8; 7] {
-    FONT.iter()
-        .find(|(g, _)| *g == c)
-        .map_or(&MISSING_GLYPH, |(_, rows)| rows)
+/// An inclusive rectangle of pixels `[left, right] x [top, bottom]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rect {
+    /// Leftmost column.
+    pub left: i64,
+    /// Top row.
+    pub top: i64,
+    /// Rightmost column.
+    pub right: i64,
+    /// Bottom row.
+    pub bottom: i64,
 }
 
-/// The largest text scale: a glyph 64 times its size already fills a large chart, and the bound
-/// keeps every coordinate computed from a scale far from overflow.
-pub const MAX_TEXT_SCALE: i64 = 64;
+impl Rect {
+    /// The rectangle with these corners.
+    pub const fn new(left: i64, top: i64, right: i64, bottom: i64) -> Rect {
+        Rect {
+            left,
+            top,
+            right,
+            bottom,
+        }
+    }
 
-/// `scale` limited to `1..=MAX_TEXT_SCALE`, as every text function uses it.
-fn text_scale(scale: i64) -> i64 {
-    scale.clamp(1, MAX_TEXT_SCALE)
+    /// Columns covered (0 when empty).
+    pub fn width(&self) -> i64 {
+        (self.right - self.left + 1).max(0)
+    }
+
+    /// Rows covered (0 when empty).
+    pub fn height(&self) -> i64 {
+        (self.bottom - self.top + 1).max(0)
+    }
+
+    /// Whether the pixel `(x, y)` lies inside.
+    pub fn contains(&self, x: i64, y: i64) -> bool {
+        (self.left..=self.right).contains(&x) && (self.top..=self.bottom).contains(&y)
+    }
+
+    /// Pixels that both rectangles cover.
+    pub fn overlap_area(&self, other: &Rect) -> i64 {
+        let w = self.right.min(other.right) - self.left.max(other.left) + 1;
+        let h = self.bottom.min(other.bottom) - self.top.max(other.top) + 1;
+        w.max(0) * h.max(0)
+    }
+
+    /// Grown by `by` pixels on every side (shrunk for a negative `by`).
+    pub fn grown(&self, by: i64) -> Rect {
+        Rect::new(
+            self.left - by,
+            self.top - by,
+            self.right + by,
+            self.bottom + by,
+        )
+    }
 }
 
-/// Width and height in pixels of `text` drawn at `scale` (one line; no trailing spacing).
-pub fn text_size(text: &str, scale: i64) -> (i64, i64) {
-    let n = text.chars().count() as i64;
-    let s = text_scale(scale);
-    ((n * GLYPH_ADVANCE - 1).max(0) * s, (GLYPH_HEIGHT - 1) * s)
+/// Distance from `(px, py)` to the segment from `a` to `b`.
+fn segment_distance(px: f64, py: f64, a: (f64, f64), b: (f64, f64)) -> f64 {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let length2 = dx * dx + dy * dy;
+    let t = if length2 > 0.0 {
+        (((px - a.0) * dx + (py - a.1) * dy) / length2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (px - a.0 - t * dx).hypot(py - a.1 - t * dy)
 }
 
-/// Draws `text` with its top-left corner at `(x, y)`, each font pixel a `scale` x `scale`
-/// square.
-pub fn text(img: &mut RgbImage, x: i64, y: i64, text: &str, scale: i64, color: Rgb<u8>) {
-    let s = text_scale(scale);
-    let advance = GLYPH_ADVANCE * s;
-    // Characters wholly left or right of the image are not visited, so that a huge string or
-    // far-off position costs nothing.
-    let first = (x.saturating_neg() / advance).max(0) as usize;
-    let end = ((img.width() as i64).saturating_sub(x) / advance + 1).max(0) as usize;
-    for (i, c) in text.chars().enumerate().take(end).skip(first) {
-        let gx = x + i as i64 * advance;
-        for (row, bits) in glyph(c).iter().enumerate() {
-            for col in 0..5 {
-                if bits & (0x10 >> col) != 0 {
-                    let px = gx + col * s;
-                    let py = y + row as i64 * s;
-                    fill_rect(img, px, py, px + s - 1, py + s - 1, color, 1.0);
-                }
+/// An antialiased line `width` pixels wide from `(x0, y0)` to `(x1, y1)` (pixel centres at
+/// whole coordinates): each pixel is blended by how much of it the line covers. The pixels
+/// visited are those of the line's bounding box inside the image.
+pub fn stroke(img: &mut RgbImage, x0: f64, y0: f64, x1: f64, y1: f64, width: f64, color: Rgb<u8>) {
+    if ![x0, y0, x1, y1, width].iter().all(|v| v.is_finite()) || width <= 0.0 {
+        return;
+    }
+    let half = width / 2.0;
+    let reach = half + 1.0;
+    let (w, h) = (img.width() as f64, img.height() as f64);
+    let xa = (x0.min(x1) - reach).floor().max(0.0);
+    let xb = (x0.max(x1) + reach).ceil().min(w - 1.0);
+    let ya = (y0.min(y1) - reach).floor().max(0.0);
+    let yb = (y0.max(y1) + reach).ceil().min(h - 1.0);
+    if xa > xb || ya > yb {
+        return;
+    }
+    for y in ya as i64..=yb as i64 {
+        for x in xa as i64..=xb as i64 {
+            let d = segment_distance(x as f64, y as f64, (x0, y0), (x1, y1));
+            let coverage = (half + 0.5 - d).clamp(0.0, 1.0);
+            if coverage > 0.0 {
+                blend_pixel(img, x, y, color, coverage as f32);
             }
         }
     }
 }
 
-/// Draws `text` on a filled background box with a margin of `scale` pixels, for legibility
-/// over a photograph; returns the box's size.
-pub fn label(
-    img: &mut RgbImage,
-    x: i64,
-    y: i64,
-    text_str: &str,
-    scale: i64,
-    fg: Rgb<u8>,
-    bg: Rgb<u8>,
-) -> (i64, i64) {
-    let (w, h) = text_size(text_str, scale);
-    let m = text_scale(scale);
-    fill_rect(img, x, y, x + w + 2 * m - 1, y + h + 2 * m - 1, bg, 0.75);
-    text(img, x + m, y + m, text_str, scale, fg);
-    (w + 2 * m, h + 2 * m)
+/// The shape of the marker drawn at each point of a plotted series.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Marker {
+    /// A filled disc.
+    Circle,
+    /// A filled square.
+    Square,
+    /// A filled triangle, point up.
+    TriangleUp,
+    /// A filled square on its corner.
+    Diamond,
+    /// A filled triangle, point down.
+    TriangleDown,
+    /// An upright cross, `+`.
+    Plus,
+    /// A diagonal cross, `x`.
+    Cross,
+}
+
+/// Every marker shape, in the order series take them.
+pub const MARKERS: [Marker; 7] = [
+    Marker::Circle,
+    Marker::Square,
+    Marker::TriangleUp,
+    Marker::Diamond,
+    Marker::TriangleDown,
+    Marker::Plus,
+    Marker::Cross,
+];
+
+impl Marker {
+    /// Whether `(u, v)`, an offset from the centre in units of the marker's radius (v down),
+    /// lies inside the shape.
+    fn covers(self, u: f64, v: f64) -> bool {
+        let (au, av) = (u.abs(), v.abs());
+        match self {
+            Marker::Circle => u * u + v * v <= 1.0,
+            Marker::Square => au <= 0.85 && av <= 0.85,
+            Marker::Diamond => au + av <= 1.15,
+            Marker::TriangleUp => v <= 0.75 && v >= -1.0 + 1.85 * au,
+            Marker::TriangleDown => v >= -0.75 && v <= 1.0 - 1.85 * au,
+            Marker::Plus => (au <= 0.25 && av <= 1.0) || (av <= 0.25 && au <= 1.0),
+            Marker::Cross => {
+                au <= 0.9 && av <= 0.9 && ((u - v).abs() <= 0.36 || (u + v).abs() <= 0.36)
+            }
+        }
+    }
+}
+
+/// Samples per pixel side when measuring how much of a pixel a marker covers.
+const MARKER_SAMPLES: usize = 4;
+
+/// Draws `shape` centred on `(cx, cy)`, `radius` pixels from the centre to its edge
+/// (limited to 1..=64), antialiased.
+pub fn marker(img: &mut RgbImage, cx: f64, cy: f64, radius: f64, shape: Marker, color: Rgb<u8>) {
+    if !(cx.is_finite() && cy.is_finite() && radius.is_finite()) {
+        return;
+    }
+    let r = radius.clamp(1.0, 64.0);
+    let (w, h) = (img.width() as f64, img.height() as f64);
+    if cx + r < -1.0 || cy + r < -1.0 || cx - r > w || cy - r > h {
+        return;
+    }
+    let n = MARKER_SAMPLES as f64;
+    for y in (cy - r - 1.0).floor() as i64..=(cy + r + 1.0).ceil() as i64 {
+        for x in (cx - r - 1.0).floor() as i64..=(cx + r + 1.0).ceil() as i64 {
+            let mut hits = 0usize;
+            for sy in 0..MARKER_SAMPLES {
+                for sx in 0..MARKER_SAMPLES {
+                    let u = (x as f64 - 0.5 + (sx as f64 + 0.5) / n - cx) / r;
+                    let v = (y as f64 - 0.5 + (sy as f64 + 0.5) / n - cy) / r;
+                    hits += usize::from(shape.covers(u, v));
+                }
+            }
+            if hits > 0 {
+                let coverage = hits as f32 / (MARKER_SAMPLES * MARKER_SAMPLES) as f32;
+                blend_pixel(img, x, y, color, coverage);
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -311,42 +329,6 @@ mod tests {
     }
 
     const WHITE: Rgb<u8> = Rgb([255, 255, 255]);
-
-    #[test]
-    fn font_has_each_character_once_and_distinct_glyphs() {
-        for (i, (c, rows)) in FONT.iter().enumerate() {
-            for (d, other) in &FONT[i + 1..] {
-                assert_ne!(c, d, "{c:?} twice");
-                assert_ne!(rows, other, "{c:?} and {d:?} look the same");
-            }
-            assert!(rows.iter().all(|r| r & !0x1F == 0), "{c:?} wider than 5");
-        }
-        for c in "0123456789.-m:%ABCXYZabcxyz".chars() {
-            assert_ne!(glyph(c), &MISSING_GLYPH, "{c:?}");
-        }
-    }
-
-    #[test]
-    fn text_draws_the_glyph_pixels_scaled() {
-        let mut img = RgbImage::new(40, 20);
-        text(&mut img, 1, 1, "8", 2, WHITE);
-        let lit: u32 = glyph('8').iter().map(|r| r.count_ones()).sum();
-        assert_eq!(count(&img, WHITE), 4 * lit as usize);
-        assert_eq!(text_size("12.5m", 1), (29, 7));
-        // Off-canvas and enormous text is clipped, not a panic or a long loop.
-        text(&mut img, i64::MAX / 4, 0, "overflow?", 1, WHITE);
-        text(&mut img, i64::MIN, i64::MIN, "overflow?", i64::MAX, WHITE);
-        assert_eq!(
-            count(&img, WHITE),
-            4 * lit as usize,
-            "off-canvas text draws nothing"
-        );
-        text(&mut img, -1000, -5, &"x".repeat(1_000_000), 3, WHITE);
-        assert!(
-            count(&img, WHITE) > 4 * lit as usize,
-            "the visible part is drawn"
-        );
-    }
 
     #[test]
     fn shapes_are_clipped_and_outlines_stay_inside() {
@@ -365,6 +347,42 @@ mod tests {
         let mut img = RgbImage::new(4, 1);
         blend_pixel(&mut img, 0, 0, WHITE, 0.5);
         assert_eq!(img.get_pixel(0, 0).0, [128, 128, 128]);
+    }
+
+    #[test]
+    fn strokes_and_markers_are_antialiased_and_clipped() {
+        let mut img = RgbImage::new(40, 40);
+        stroke(&mut img, 5.0, 20.0, 35.0, 20.0, 2.0, WHITE);
+        let ink: f64 = img.pixels().map(|p| p.0[0] as f64 / 255.0).sum();
+        assert!(
+            (60.0..=68.0).contains(&ink),
+            "a 2-pixel line 30 long: {ink}"
+        );
+        let mut img = RgbImage::new(40, 40);
+        stroke(&mut img, 3.0, 3.0, 36.0, 30.0, 1.5, WHITE);
+        let partial = img.pixels().filter(|p| p.0[0] > 0 && p.0[0] < 255).count();
+        assert!(partial > 30, "a slanted line has blended edges");
+        let mut img = RgbImage::new(10, 10);
+        stroke(&mut img, -1e12, 5.0, 1e12, 5.0, 1.0, WHITE);
+        stroke(&mut img, f64::NAN, 0.0, 3.0, 3.0, 1.0, WHITE);
+        assert_eq!(count(&img, WHITE), 10);
+        // Each marker is a distinct shape of about the expected area.
+        let shapes: Vec<RgbImage> = MARKERS
+            .iter()
+            .map(|&m| {
+                let mut img = RgbImage::new(30, 30);
+                marker(&mut img, 15.0, 15.0, 8.0, m, WHITE);
+                marker(&mut img, -1e9, f64::NAN, 8.0, m, WHITE);
+                img
+            })
+            .collect();
+        for (i, a) in shapes.iter().enumerate() {
+            let lit = a.pixels().filter(|p| p.0[0] > 127).count();
+            assert!((40..=260).contains(&lit), "{:?}: {lit}", MARKERS[i]);
+            for b in &shapes[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
     }
 
     #[test]

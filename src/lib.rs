@@ -41,6 +41,7 @@ pub mod paths;
 pub mod plot;
 pub mod rng;
 pub mod tensor;
+pub mod text;
 pub mod threads;
 pub mod train;
 pub mod visualize;

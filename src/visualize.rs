@@ -4,83 +4,221 @@
 use image::{Rgb, RgbImage};
 
 use crate::detector::Detection;
-use crate::draw;
+use crate::draw::{self, Rect};
+use crate::plot::nice_ticks;
+use crate::text::{self, LabelColors, LabelPlacer, Style};
 
 const ESTIMATE: Rgb<u8> = Rgb([255, 200, 0]);
 const TRUTH: Rgb<u8> = Rgb([0, 220, 90]);
+const BEV_BACKGROUND: Rgb<u8> = Rgb([24, 24, 28]);
+const BEV_GRID: Rgb<u8> = Rgb([70, 70, 80]);
+const BEV_TEXT: Rgb<u8> = Rgb([225, 225, 232]);
 
-/// The image with every detection's box and `distance m (score)` label.
-pub fn annotate(image: &RgbImage, detections: &[Detection]) -> RgbImage {
-    let mut out = image.clone();
-    let thickness = (image.width() as i64 / 600).max(1) + 1;
-    for d in detections {
-        let [l, t, r, b] = d.bbox.map(|v| v.round() as i64);
-        draw::rect_outline(&mut out, l, t, r, b, thickness, ESTIMATE);
-        let text = format!("{:.1}m {:.2}", d.distance, d.score);
-        draw::label(
-            &mut out,
-            l,
-            (t - 12).max(0),
-            &text,
-            1,
-            Rgb([0, 0, 0]),
-            ESTIMATE,
-        );
-    }
-    out
+/// The text size of the labels on an image: readable at 100% on a small frame, in proportion
+/// on a large one.
+fn label_style(image: &RgbImage) -> Style {
+    Style::regular((image.height() as f32 / 26.0).clamp(11.0, 22.0))
 }
 
+/// The image with every detection's box and `distance m  score` label.
+pub fn annotate(image: &RgbImage, detections: &[Detection]) -> RgbImage {
+    annotate_with_labels(image, detections).0
+}
+
+/// [`annotate`], and the box of each detection's label, in the order of `detections`.
+///
+/// Labels never overlap one another: the nearest objects' labels are placed first, each above
+/// its box if that is free, else below it, else inside its top, else moved up or down to the
+/// nearest free place, with a line to its box when it does not touch it.
+pub fn annotate_with_labels(image: &RgbImage, detections: &[Detection]) -> (RgbImage, Vec<Rect>) {
+    let mut out = image.clone();
+    let thickness = (image.width() as i64 / 600).max(1) + 1;
+    let boxes: Vec<Rect> = detections
+        .iter()
+        .map(|d| {
+            let [l, t, r, b] = d.bbox.map(|v| v.round() as i64);
+            Rect::new(l, t, r, b)
+        })
+        .collect();
+    for b in &boxes {
+        draw::rect_outline(
+            &mut out, b.left, b.top, b.right, b.bottom, thickness, ESTIMATE,
+        );
+    }
+    let style = label_style(image);
+    let texts: Vec<String> = detections
+        .iter()
+        .map(|d| format!("{:.1} m  {:.2}", d.distance, d.score))
+        .collect();
+    let mut order: Vec<usize> = (0..detections.len()).collect();
+    order.sort_by(|&a, &b| detections[a].distance.total_cmp(&detections[b].distance));
+    let mut placer = LabelPlacer::for_image(image);
+    let mut labels = vec![Rect::new(0, 0, 0, 0); detections.len()];
+    for &i in &order {
+        let (w, h) = text::label_size(&texts[i], style);
+        let b = boxes[i];
+        labels[i] = placer.place(
+            (w, h),
+            &[
+                (b.left, b.top - h),
+                (b.left, b.bottom + 1),
+                (b.left + thickness, b.top + thickness),
+            ],
+        );
+    }
+    for (label, b) in labels.iter().zip(&boxes) {
+        if label.overlap_area(&b.grown(2)) == 0 {
+            let (cx, cy) = (
+                (label.left + label.right) / 2,
+                (label.top + label.bottom) / 2,
+            );
+            let (bx, by) = (cx.clamp(b.left, b.right), cy.clamp(b.top, b.bottom));
+            let (lx, ly) = (
+                bx.clamp(label.left, label.right),
+                by.clamp(label.top, label.bottom),
+            );
+            draw::line(
+                &mut out, lx as f64, ly as f64, bx as f64, by as f64, ESTIMATE,
+            );
+        }
+    }
+    let colors = LabelColors {
+        text: Rgb([0, 0, 0]),
+        background: ESTIMATE,
+        opacity: 0.85,
+    };
+    for (label, s) in labels.iter().zip(&texts) {
+        text::label(&mut out, label.left, label.top, s, style, colors);
+    }
+    (out, labels)
+}
+
+/// True positions (`[x, z]`) for a bird's-eye view, and which estimate goes with which.
+#[derive(Debug, Clone, Copy)]
+pub struct Truth<'a> {
+    /// True positions, drawn as outlined squares.
+    pub positions: &'a [[f64; 2]],
+    /// `(estimate, truth)` index pairs, each joined by a line; pairs out of range are passed
+    /// over.
+    pub pairs: &'a [(usize, usize)],
+}
+
+const LEGEND: Style = Style::regular(13.0);
+const RING_LABEL: Style = Style::regular(12.0);
+
 /// A top-down view, camera at the bottom centre looking up: x across (`half_width` metres
-/// each side), z up to `depth` metres, rings every 10 m; estimates as filled squares, true
-/// positions (`[x, z]`) as outlined ones, each estimate joined to its truth when paired.
+/// each side, labelled every 10 m along the bottom), z up to `depth` metres (rings every 10 m,
+/// labelled); estimates (`[x, z]`) as filled squares, true positions, when there are any to
+/// show, as outlined ones, each estimate joined to its truth when paired. The legend names
+/// only what is drawn: without `truth`, no truth entry.
 pub fn birds_eye(
     estimates: &[[f64; 2]],
-    truth: &[[f64; 2]],
-    pairs: &[(usize, usize)],
+    truth: Option<Truth>,
     half_width: f64,
     depth: f64,
 ) -> RgbImage {
     let (w, h) = (480u32, 640u32);
-    let mut img = RgbImage::from_pixel(w, h, Rgb([24, 24, 28]));
+    let mut img = RgbImage::from_pixel(w, h, BEV_BACKGROUND);
     let px = |x: f64, z: f64| {
         (
             (w as f64 / 2.0 + x / half_width * (w as f64 / 2.0)).round() as i64,
             (h as f64 - 1.0 - z / depth * (h as f64 - 1.0)).round() as i64,
         )
     };
-    let grid = Rgb([70, 70, 80]);
+    let ring_colors = LabelColors {
+        text: BEV_TEXT,
+        background: BEV_BACKGROUND,
+        opacity: 0.85,
+    };
     let mut z = 10.0;
     while z < depth {
         let (_, y) = px(0.0, z);
-        draw::line(&mut img, 0.0, y as f64, w as f64 - 1.0, y as f64, grid);
-        draw::text(&mut img, 4, y - 10, &format!("{z:.0} m"), 1, grid);
+        draw::line(&mut img, 0.0, y as f64, w as f64 - 1.0, y as f64, BEV_GRID);
+        let (_, lh) = text::label_size("0", RING_LABEL);
+        text::label(
+            &mut img,
+            2,
+            y - lh / 2,
+            &format!("{z:.0} m"),
+            RING_LABEL,
+            ring_colors,
+        );
         z += 10.0;
     }
     let (cx, cy) = px(0.0, 0.0);
-    draw::line(&mut img, cx as f64, cy as f64, cx as f64, 0.0, grid);
-    for &(e, t) in pairs {
-        let (a, b) = (
-            px(estimates[e][0], estimates[e][1]),
-            px(truth[t][0], truth[t][1]),
-        );
-        draw::line(
+    draw::line(&mut img, cx as f64, cy as f64, cx as f64, 0.0, BEV_GRID);
+    let (_, lh) = text::label_size("0", RING_LABEL);
+    for x in nice_ticks(-half_width, half_width, 4) {
+        let (tx, _) = px(x, 0.0);
+        draw::fill_rect(&mut img, tx, h as i64 - 6, tx, h as i64 - 1, BEV_TEXT, 1.0);
+        let s = if x < 0.0 {
+            format!("\u{2212}{:.0} m", -x)
+        } else {
+            format!("{x:.0} m")
+        };
+        let (tw, _) = text::label_size(&s, RING_LABEL);
+        let left = (tx - tw / 2).clamp(0, w as i64 - tw);
+        text::label(
             &mut img,
-            a.0 as f64,
-            a.1 as f64,
-            b.0 as f64,
-            b.1 as f64,
-            Rgb([150, 150, 150]),
+            left,
+            h as i64 - 7 - lh,
+            &s,
+            RING_LABEL,
+            ring_colors,
         );
     }
-    for p in truth {
-        let (x, y) = px(p[0], p[1]);
-        draw::rect_outline(&mut img, x - 4, y - 4, x + 4, y + 4, 2, TRUTH);
+    if let Some(truth) = truth {
+        for &(e, t) in truth.pairs {
+            let (Some(e), Some(t)) = (estimates.get(e), truth.positions.get(t)) else {
+                continue;
+            };
+            let (a, b) = (px(e[0], e[1]), px(t[0], t[1]));
+            let grey = Rgb([150, 150, 150]);
+            draw::line(
+                &mut img, a.0 as f64, a.1 as f64, b.0 as f64, b.1 as f64, grey,
+            );
+        }
+        for p in truth.positions {
+            let (x, y) = px(p[0], p[1]);
+            draw::rect_outline(&mut img, x - 4, y - 4, x + 4, y + 4, 2, TRUTH);
+        }
     }
     for p in estimates {
         let (x, y) = px(p[0], p[1]);
         draw::fill_rect(&mut img, x - 3, y - 3, x + 3, y + 3, ESTIMATE, 1.0);
     }
-    draw::label(&mut img, 4, 4, "estimate", 1, Rgb([0, 0, 0]), ESTIMATE);
-    draw::label(&mut img, 90, 4, "truth", 1, Rgb([0, 0, 0]), TRUTH);
+    bev_legend(&mut img, truth.is_some());
     img
+}
+
+/// The bird's-eye view's legend, top left: the estimate's mark, and the truth's when shown.
+fn bev_legend(img: &mut RgbImage, with_truth: bool) {
+    let entries: &[&str] = if with_truth {
+        &["estimate", "truth"]
+    } else {
+        &["estimate"]
+    };
+    let (_, row_h) = text::size("Ag", LEGEND);
+    let text_w = entries
+        .iter()
+        .map(|e| text::size(e, LEGEND).0)
+        .max()
+        .unwrap_or(0);
+    let (x, y) = (6i64, 6i64);
+    let (w, h) = (
+        8 + 12 + 6 + text_w + 8,
+        6 + entries.len() as i64 * (row_h + 2) + 4,
+    );
+    draw::fill_rect(img, x, y, x + w - 1, y + h - 1, Rgb([44, 44, 52]), 0.92);
+    draw::rect_outline(img, x, y, x + w - 1, y + h - 1, 1, BEV_GRID);
+    for (i, entry) in entries.iter().enumerate() {
+        let top = y + 6 + i as i64 * (row_h + 2);
+        let (mx, my) = (x + 8 + 5, top + row_h / 2);
+        if i == 0 {
+            draw::fill_rect(img, mx - 3, my - 3, mx + 3, my + 3, ESTIMATE, 1.0);
+        } else {
+            draw::rect_outline(img, mx - 4, my - 4, mx + 4, my + 4, 2, TRUTH);
+        }
+        text::draw(img, x + 8 + 12 + 6, top, entry, LEGEND, BEV_TEXT);
+    }
 }

@@ -17,7 +17,7 @@ use anchordist::model::Model;
 use anchordist::network::DetectorShape;
 use anchordist::train::optim::AdamConfig;
 use anchordist::train::trainer::{head_classes, validate, TrainOptions};
-use anchordist::visualize::{annotate, birds_eye};
+use anchordist::visualize::{annotate, birds_eye, Truth};
 use anchordist::Threads;
 use anyhow::Context;
 
@@ -258,7 +258,15 @@ fn evaluate_and_draw(
             .map(|d| [d.position[0], d.position[2]])
             .collect();
         save_png(
-            &birds_eye(&est, &truth, &[], 20.0, 80.0),
+            &birds_eye(
+                &est,
+                Some(Truth {
+                    positions: &truth,
+                    pairs: &[],
+                }),
+                20.0,
+                80.0,
+            ),
             &frames_dir.join(format!("{id}_bev.png")),
         )?;
     }

@@ -184,7 +184,7 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
                 .map(|d| [d.position[0], d.position[2]])
                 .collect();
             save_png(
-                &birds_eye(&xz, &[], &[], 20.0, 80.0),
+                &birds_eye(&xz, None, 20.0, 80.0),
                 &out.join(format!("{stem}_bev.png")),
             )?;
         }

@@ -13,7 +13,9 @@ use anchordist::data::geometry::DistanceTo;
 use anchordist::data::kitti::ObjectClass;
 use anchordist::data::sensor::SensorEffects;
 use anchordist::eval::evaluate::{Estimate, EvalReport};
-use anchordist::eval::figures::{birds_eye_panels, error_against_distance, rmse_against_fps, Axis};
+use anchordist::eval::figures::{
+    birds_eye_panels, error_against_distance, rmse_against_fps, Axis, SpeedPoint,
+};
 use anchordist::eval::geometric::GeometricBaseline;
 use anchordist::eval::metrics::{BinErrors, DepthMetrics};
 use anchordist::files::write_atomic;
@@ -640,32 +642,32 @@ fn write_results(
         }
         bins_md += &bins_table(k, &methods);
         bins_md += "\n";
-        // IPM's far errors (hundreds of metres where a box's bottom nears the horizon) would
-        // flatten every other line; it stays in the tables.
-        let ipm = GeometricBaseline::InversePerspective.label();
-        let named: Vec<(&str, &[BinErrors])> = methods
-            .iter()
-            .filter(|(n, _)| n != ipm)
-            .map(|(n, b)| (n.as_str(), *b))
-            .collect();
+        // IPM's far errors (hundreds of metres where a box's bottom nears the horizon) put
+        // the figures on a log axis, where every method's curve stays readable.
+        let named: Vec<(&str, &[BinErrors])> =
+            methods.iter().map(|(n, b)| (n.as_str(), *b)).collect();
         for (axis, name) in [(Axis::X, "x"), (Axis::Z, "z")] {
             let figure = error_against_distance(
-                &format!("{name} error against distance, k = {k} (IPM: see bins.md)"),
+                &format!("{name} error against distance, k = {k}"),
                 &named,
                 axis,
             );
             save_png(&figure, &figures.join(format!("{name}_error_k{k}.png")))?;
         }
     }
-    let mut by_method: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    let mut by_method: Vec<(String, Vec<SpeedPoint>)> = Vec::new();
     for o in outcomes {
-        let point = (o.fps, o.report.association.rmse);
+        let point = SpeedPoint {
+            k: o.variant.k,
+            fps: o.fps,
+            rmse: o.report.association.rmse,
+        };
         match by_method.iter_mut().find(|(m, _)| *m == o.variant.method()) {
             Some((_, points)) => points.push(point),
             None => by_method.push((o.variant.method(), vec![point])),
         }
     }
-    let named: Vec<(&str, Vec<(f64, f64)>)> = by_method
+    let named: Vec<(&str, Vec<SpeedPoint>)> = by_method
         .iter()
         .map(|(n, p)| (n.as_str(), p.clone()))
         .collect();

@@ -9,7 +9,8 @@ use super::geometry::{
     BOX_EDGES,
 };
 use super::kitti::{Object, ObjectClass};
-use crate::draw;
+use crate::draw::{self, Rect};
+use crate::text::{self, LabelColors, LabelPlacer, Style};
 
 /// The colour a class is drawn in, the same everywhere (sheets, synthetic previews, evaluation).
 pub fn class_color(class: ObjectClass) -> Rgb<u8> {
@@ -33,8 +34,8 @@ pub struct SheetOptions {
     pub columns: usize,
     /// Width of each frame on the sheet, pixels; frames are scaled to it. Default 800.
     pub tile_width: u32,
-    /// Scale of the text (1 = 5x7 pixel glyphs). Default 2.
-    pub text_scale: i64,
+    /// Height of a line of text, pixels. Default 18.
+    pub text_px: f32,
     /// What the written distances measure.
     pub distance_to: DistanceTo,
 }
@@ -44,7 +45,7 @@ impl Default for SheetOptions {
         SheetOptions {
             columns: 2,
             tile_width: 800,
-            text_scale: 2,
+            text_px: 18.0,
             distance_to: DistanceTo::default(),
         }
     }
@@ -58,7 +59,8 @@ fn wireframe_color(class: ObjectClass) -> Rgb<u8> {
 
 /// Draws `objects` on `img`, an image scaled by `(sx, sy)` from the one they were labelled on:
 /// DontCare regions hatched and dimmed, other objects as 2D boxes in their class colour with
-/// their distance in metres written above (or, at the top border, inside) the box. With the
+/// their distance in metres written above the box (or below, or inside its top, or moved to
+/// the nearest place where it covers no other label, nearest objects first). With the
 /// frame's `P2`, each object's 3D box is drawn too, projected, so that labels whose 3D and 2D
 /// boxes disagree stand out.
 pub fn draw_objects(
@@ -108,29 +110,27 @@ pub fn draw_objects(
         let (l, t, r, b) = rect(o);
         draw::rect_outline(img, l, t, r, b, 2, class_color(class));
     }
-    for o in shown {
+    let style = Style::regular(opts.text_px);
+    let mut placer = LabelPlacer::for_image(img);
+    for o in shown.iter().rev() {
         let Some(class) = o.object_class() else {
             continue;
         };
-        let (l, t, _, _) = rect(o);
+        let (l, t, _, b) = rect(o);
         let d = object_distance(
             o.location.map(f64::from),
             o.dimensions.height.into(),
             opts.distance_to,
         );
-        let text = format!("{d:.1}m");
-        let (_, th) = draw::text_size(&text, opts.text_scale);
-        let h = th + 2 * opts.text_scale;
-        let y = if t - h >= 0 { t - h } else { t + 2 };
-        draw::label(
-            img,
-            l,
-            y,
-            &text,
-            opts.text_scale,
-            class_color(class),
-            Rgb([0, 0, 0]),
-        );
+        let label = format!("{d:.1} m");
+        let (w, h) = text::label_size(&label, style);
+        let at: Rect = placer.place((w, h), &[(l, t - h), (l, b + 1), (l + 2, t + 2)]);
+        let colors = LabelColors {
+            text: class_color(class),
+            background: Rgb([0, 0, 0]),
+            opacity: 0.75,
+        };
+        text::label(img, at.left, at.top, &label, style, colors);
     }
 }
 
@@ -152,8 +152,9 @@ pub fn contact_sheet(frames: &[Frame], opts: &SheetOptions) -> RgbImage {
         .unwrap_or(tile_w / 4)
         .max(1);
     let rows = frames.len().div_ceil(columns).max(1) as u32;
-    let s = opts.text_scale.max(1);
-    let legend_h = (draw::GLYPH_HEIGHT * s + 4 * s) as u32;
+    let style = Style::regular(opts.text_px);
+    let (_, line_h) = text::size("Ag", style);
+    let legend_h = (line_h + 12) as u32;
     let width = columns as u32 * (tile_w + gap) + gap;
     let height = rows * (tile_h + gap) + gap + legend_h;
     let mut sheet = RgbImage::from_pixel(width, height, Rgb([24, 24, 24]));
@@ -181,16 +182,13 @@ pub fn contact_sheet(frames: &[Frame], opts: &SheetOptions) -> RgbImage {
             .filter(|o| !o.is_dont_care())
             .count();
         let title = format!("{}  {n} object{}", frame.id, if n == 1 { "" } else { "s" });
-        let (_, lh) = draw::text_size(&title, s);
-        draw::label(
-            &mut tile,
-            0,
-            th as i64 - lh - 2 * s,
-            &title,
-            s,
-            Rgb([255, 255, 255]),
-            Rgb([0, 0, 0]),
-        );
+        let (_, lh) = text::label_size(&title, style);
+        let colors = LabelColors {
+            text: Rgb([255, 255, 255]),
+            background: Rgb([0, 0, 0]),
+            opacity: 0.75,
+        };
+        text::label(&mut tile, 0, th as i64 - lh, &title, style, colors);
         let (c, r) = ((i % columns) as u32, (i / columns) as u32);
         draw::paste(
             &mut sheet,
@@ -200,26 +198,20 @@ pub fn contact_sheet(frames: &[Frame], opts: &SheetOptions) -> RgbImage {
         );
     }
     let mut x = gap as i64;
-    let y = (height - legend_h) as i64 + s;
+    let y = (height - legend_h) as i64 + 6;
+    let sw = line_h;
     for class in ObjectClass::ALL {
         let color = class_color(class);
-        let sw = draw::GLYPH_HEIGHT * s;
+        let (bottom, right) = (y + sw - 2, x + sw);
         if class == ObjectClass::DontCare {
-            draw::fill_rect(&mut sheet, x, y, x + sw, y + sw - s, Rgb([90, 90, 90]), 1.0);
-            draw::hatch_rect(&mut sheet, x, y, x + sw, y + sw - s, 5, color, 0.0);
+            draw::fill_rect(&mut sheet, x, y, right, bottom, Rgb([90, 90, 90]), 1.0);
+            draw::hatch_rect(&mut sheet, x, y, right, bottom, 5, color, 0.0);
         } else {
-            draw::rect_outline(&mut sheet, x, y, x + sw, y + sw - s, 2, color);
+            draw::rect_outline(&mut sheet, x, y, right, bottom, 2, color);
         }
-        x += sw + 2 * s;
-        draw::text(
-            &mut sheet,
-            x,
-            y + s / 2,
-            class.name(),
-            s,
-            Rgb([230, 230, 230]),
-        );
-        x += draw::text_size(class.name(), s).0 + 6 * s;
+        x += sw + 6;
+        text::draw(&mut sheet, x, y, class.name(), style, Rgb([230, 230, 230]));
+        x += text::size(class.name(), style).0 + 16;
     }
     sheet
 }

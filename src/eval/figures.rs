@@ -6,9 +6,10 @@ use image::{Rgb, RgbImage};
 
 use super::evaluate::Estimate;
 use super::metrics::BinErrors;
-use crate::draw;
-use crate::plot::{lines, Chart, Series};
-use crate::visualize::birds_eye;
+use crate::draw::MARKERS;
+use crate::plot::{lines, Chart, Scale, Series};
+use crate::text::{self, Style};
+use crate::visualize::{birds_eye, Truth};
 
 /// Distinct line colours, taken in turn.
 pub const PALETTE: [Rgb<u8>; 8] = [
@@ -31,10 +32,30 @@ pub enum Axis {
     Z,
 }
 
+/// How many times the largest error of one method may exceed another's before the error
+/// figures switch to a logarithmic axis, so that the smaller curve is not a flat line at the
+/// bottom.
+pub const LOG_SCALE_RATIO: f64 = 4.0;
+
+/// The y axis for curves whose largest values are `maxima`: logarithmic when one exceeds
+/// another [`LOG_SCALE_RATIO`] times (only positive finite maxima count).
+pub fn error_scale(maxima: impl IntoIterator<Item = f64>) -> Scale {
+    let (lo, hi) = maxima
+        .into_iter()
+        .filter(|m| m.is_finite() && *m > 0.0)
+        .fold((f64::MAX, 0.0f64), |(lo, hi), m| (lo.min(m), hi.max(m)));
+    if hi > LOG_SCALE_RATIO * lo {
+        Scale::Log
+    } else {
+        Scale::Linear
+    }
+}
+
 /// Mean absolute error against true depth, one line per `(name, bins)` method, each bin's
 /// point at its middle (the open last bin 5 m past its edge) with a bar from the first to the
 /// third quartile of the absolute error; methods are offset a little along x so that their
-/// bars stay apart, and empty bins break the line.
+/// bars stay apart, and empty bins break the line. The y axis is logarithmic (and says so)
+/// when one method's errors dwarf another's ([`error_scale`]).
 pub fn error_against_distance(
     title: &str,
     methods: &[(&str, &[BinErrors])],
@@ -43,15 +64,6 @@ pub fn error_against_distance(
     let name = match axis {
         Axis::X => "x",
         Axis::Z => "z",
-    };
-    let chart = Chart {
-        width: 800,
-        height: 480,
-        ..Chart::new(
-            title,
-            "true depth (m)",
-            &format!("mean |{name} error| (m); bars: quartiles of |{name} error|"),
-        )
     };
     // Per method: its points and their quartile bars.
     type PointsAndBars = (Vec<(f64, f64)>, Vec<(f64, f64)>);
@@ -80,40 +92,92 @@ pub fn error_against_distance(
                 .unzip()
         })
         .collect();
+    let y_scale = error_scale(data.iter().map(|(points, _)| {
+        points
+            .iter()
+            .map(|p| p.1)
+            .filter(|y| y.is_finite())
+            .fold(f64::NAN, f64::max)
+    }));
+    let scale_note = match y_scale {
+        Scale::Log => ", log scale",
+        Scale::Linear => "",
+    };
+    let chart = Chart {
+        width: 800,
+        height: 480,
+        y_scale,
+        ..Chart::new(
+            title,
+            "true depth (m)",
+            &format!("mean |{name} error| (m{scale_note}); bars: quartiles of |{name} error|"),
+        )
+    };
     let series: Vec<Series> = methods
         .iter()
         .zip(&data)
         .enumerate()
         .map(|(i, ((name, _), (points, bars)))| Series {
-            name,
-            points,
-            color: PALETTE[i % PALETTE.len()],
             bars,
+            ..Series::new(
+                name,
+                points,
+                PALETTE[i % PALETTE.len()],
+                MARKERS[i % MARKERS.len()],
+            )
         })
         .collect();
     lines(&chart, &series)
 }
 
-/// RMSE against frames per second, one line per `(name, points)` method (its points in the
-/// given order, e.g. by k).
-pub fn rmse_against_fps(title: &str, methods: &[(&str, Vec<(f64, f64)>)]) -> RgbImage {
+/// One model variant's point on the RMSE against speed figure.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpeedPoint {
+    /// Its number of anchors, written beside the point as `k=...`.
+    pub k: usize,
+    /// Frames per second.
+    pub fps: f64,
+    /// Depth RMSE, metres.
+    pub rmse: f64,
+}
+
+/// RMSE against frames per second, one line and marker shape per `(name, points)` method (its
+/// points joined in the given order, e.g. by k), each point labelled with its k.
+pub fn rmse_against_fps(title: &str, methods: &[(&str, Vec<SpeedPoint>)]) -> RgbImage {
     let chart = Chart {
         width: 800,
         height: 480,
-        ..Chart::new(title, "frames per second", "RMSE (m)")
+        ..Chart::new(title, "frames per second (batch 1)", "RMSE (m)")
     };
+    // Per method: its points and their labels.
+    type PointsAndLabels = (Vec<(f64, f64)>, Vec<String>);
+    let data: Vec<PointsAndLabels> = methods
+        .iter()
+        .map(|(_, points)| {
+            points
+                .iter()
+                .map(|p| ((p.fps, p.rmse), format!("k={}", p.k)))
+                .unzip()
+        })
+        .collect();
     let series: Vec<Series> = methods
         .iter()
+        .zip(&data)
         .enumerate()
-        .map(|(i, (name, points))| Series {
-            name,
-            points,
-            color: PALETTE[i % PALETTE.len()],
-            bars: &[],
+        .map(|(i, ((name, _), (points, labels)))| Series {
+            labels,
+            ..Series::new(
+                name,
+                points,
+                PALETTE[i % PALETTE.len()],
+                MARKERS[i % MARKERS.len()],
+            )
         })
         .collect();
     lines(&chart, &series)
 }
+
+const PANEL_TITLE: Style = Style::bold(15.0);
 
 /// Bird's-eye views of one image side by side, one per `(title, estimates)` method: every
 /// estimate of `image` joined to its truth, within `half_width` metres across and `depth`
@@ -134,13 +198,18 @@ pub fn birds_eye_panels(
                 .collect();
             let truth: Vec<[f64; 2]> = mine.iter().map(|e| [e.truth[0], e.truth[2]]).collect();
             let pairs: Vec<(usize, usize)> = (0..mine.len()).map(|i| (i, i)).collect();
-            (*title, birds_eye(&est, &truth, &pairs, half_width, depth))
+            let truth = Truth {
+                positions: &truth,
+                pairs: &pairs,
+            };
+            (*title, birds_eye(&est, Some(truth), half_width, depth))
         })
         .collect();
     let (w, h) = views
         .first()
         .map_or((1, 1), |(_, v)| (v.width(), v.height()));
-    let title_band = 22;
+    let (_, title_h) = text::size("Ag", PANEL_TITLE);
+    let title_band = title_h as u32 + 10;
     let mut out = RgbImage::from_pixel(
         (w + 4) * views.len().max(1) as u32,
         h + title_band,
@@ -148,8 +217,8 @@ pub fn birds_eye_panels(
     );
     for (i, (title, view)) in views.iter().enumerate() {
         let x = i as i64 * (w as i64 + 4);
-        draw::paste(&mut out, view, x, title_band as i64);
-        draw::text(&mut out, x + 4, 6, title, 1, Rgb([30, 30, 30]));
+        image::imageops::replace(&mut out, view, x, title_band as i64);
+        text::draw(&mut out, x + 6, 5, title, PANEL_TITLE, Rgb([30, 30, 30]));
     }
     out
 }
@@ -194,9 +263,9 @@ mod tests {
         };
         let estimates = [e(0, 20.0), e(1, 30.0), e(0, 40.0)];
         let img = birds_eye_panels(0, &[("a", &estimates), ("b", &estimates[..1])], 20.0, 80.0);
-        let single = birds_eye(&[], &[], &[], 20.0, 80.0);
+        let single = birds_eye(&[], None, 20.0, 80.0);
         assert_eq!(img.width(), 2 * (single.width() + 4));
-        assert_eq!(img.height(), single.height() + 22);
+        assert!(img.height() > single.height() + 15 && img.height() < single.height() + 40);
     }
 
     #[test]
@@ -204,8 +273,29 @@ mod tests {
         let img = rmse_against_fps(
             "t",
             &[
-                ("a", vec![(30.0, 2.0), (28.0, 1.8)]),
-                ("b", vec![(29.0, 3.0)]),
+                (
+                    "a",
+                    vec![
+                        SpeedPoint {
+                            k: 3,
+                            fps: 30.0,
+                            rmse: 2.0,
+                        },
+                        SpeedPoint {
+                            k: 5,
+                            fps: 28.0,
+                            rmse: 1.8,
+                        },
+                    ],
+                ),
+                (
+                    "b",
+                    vec![SpeedPoint {
+                        k: 3,
+                        fps: 29.0,
+                        rmse: 3.0,
+                    }],
+                ),
             ],
         );
         assert!(count(&img, PALETTE[0]) > 50 && count(&img, PALETTE[1]) > 0);

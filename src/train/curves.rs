@@ -5,6 +5,7 @@
 
 use image::{Rgb, RgbImage};
 
+use crate::draw::{Marker, MARKERS};
 use crate::plot::{lines, Chart, Series};
 
 /// Training-loss points averaged together, at most, so that the curve shows the trend.
@@ -55,20 +56,10 @@ pub fn training_curves(log: &str) -> RgbImage {
         .collect();
     let loss_name = format!("training (mean of {window} steps)");
     let losses = lines(
-        &Chart::new("loss", "step", "loss per image"),
+        &Chart::new("loss", "training step", "loss per image"),
         &[
-            Series {
-                name: &loss_name,
-                points: &smoothed,
-                color: Rgb([70, 120, 190]),
-                bars: &[],
-            },
-            Series {
-                name: "validation",
-                points: &val_loss,
-                color: Rgb([220, 90, 40]),
-                bars: &[],
-            },
+            Series::new(&loss_name, &smoothed, Rgb([70, 120, 190]), Marker::Circle),
+            Series::new("validation", &val_loss, Rgb([220, 90, 40]), Marker::Square),
         ],
     );
     let names = [
@@ -89,14 +80,17 @@ pub fn training_curves(log: &str) -> RgbImage {
         .iter()
         .zip(&val)
         .zip(colors)
-        .map(|((name, points), color)| Series {
-            name,
-            points,
-            color,
-            bars: &[],
-        })
+        .zip(MARKERS)
+        .map(|(((name, points), color), marker)| Series::new(name, points, color, marker))
         .collect();
-    let metrics = lines(&Chart::new("validation", "step", "value"), &series);
+    let metrics = lines(
+        &Chart::new(
+            "validation",
+            "training step",
+            "value (AbsRel: relative error)",
+        ),
+        &series,
+    );
     let mut out = RgbImage::from_pixel(
         losses.width() + metrics.width(),
         losses.height().max(metrics.height()),
