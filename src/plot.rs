@@ -788,6 +788,34 @@ mod tests {
     }
 
     #[test]
+    fn legend_box_hides_the_lines_behind_it() {
+        let red = Rgb([220, 0, 0]);
+        let mut img = RgbImage::from_pixel(300, 120, BACKGROUND);
+        for y in (0..120).step_by(3) {
+            draw::stroke(
+                &mut img,
+                0.0,
+                y as f64,
+                299.0,
+                y as f64 + 20.0,
+                LINE_WIDTH,
+                red,
+            );
+        }
+        let rect = Rect::new(20, 20, 260, 80);
+        let series = [Series::new("a name", &[], Rgb([0, 0, 200]), Marker::Circle)];
+        draw_legend(&mut img, &rect, &series);
+        let text_column = (rect.left + LEGEND_MARGIN + SWATCH + 2)..rect.right;
+        let reddest = text_column
+            .flat_map(|x| (rect.top + 1..rect.bottom).map(move |y| (x, y)))
+            .map(|(x, y)| img.get_pixel(x as u32, y as u32).0)
+            .map(|[r, g, _]| r as i32 - g as i32)
+            .max()
+            .expect("a box");
+        assert!(reddest < 20, "lines show through the legend: {reddest}");
+    }
+
+    #[test]
     fn log_axis_leaves_out_what_it_cannot_show_and_spreads_small_values() {
         let red = Rgb([220, 0, 0]);
         let blue = Rgb([0, 0, 220]);
