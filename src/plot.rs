@@ -113,7 +113,7 @@ const POINT_LABEL: Style = Style::regular(12.0);
 const LINE_WIDTH: f64 = 1.8;
 const MARKER_RADIUS: f64 = 4.0;
 /// A series with more points than this has markers at about this many of them.
-const MAX_MARKERS: usize = 40;
+const MAX_MARKERS: usize = 30;
 /// The opacity of the legend's box: lines behind it show only as a trace.
 const LEGEND_OPACITY: f32 = 0.94;
 /// Legend's inner margin, and its distance from the axes.
@@ -221,7 +221,7 @@ enum Ticks {
 fn y_ticks(y: (f64, f64), scale: Scale) -> Vec<(f64, String)> {
     match scale {
         Scale::Linear => {
-            let t = nice_ticks(y.0, y.1, 6);
+            let t = nice_ticks(y.0, y.1, 8);
             let step = if t.len() > 1 { t[1] - t[0] } else { 1.0 };
             t.into_iter().map(|v| (v, tick_text(v, step))).collect()
         }

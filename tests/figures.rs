@@ -237,3 +237,51 @@ fn birds_eye_legend_names_only_what_is_drawn() {
         "ring label readable"
     );
 }
+
+#[path = "support/binary.rs"]
+mod binary;
+
+#[test]
+fn detect_draws_no_truth_where_it_has_none() {
+    let dir = out_dir("detect");
+    let _ = std::fs::remove_dir_all(dir.join("out"));
+    let plain = anchordist::data::synth::SceneDetail::default();
+    let frame =
+        anchordist::data::synth::generate_frame(778, 0, 1242, 375, &plain).expect("a frame");
+    let image = dir.join("frame.png");
+    frame.image().save(&image).expect("save frame");
+    let model = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/synth-car-k5-mult0.25-416x128.adw"
+    );
+    let out = dir.join("out");
+    let run = binary::run([
+        "detect",
+        "--weights",
+        model,
+        "--image",
+        image.to_str().expect("utf-8"),
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(run.ok(), "{}", run.text());
+    let annotated = image::open(out.join("frame.png"))
+        .expect("annotated png")
+        .to_rgb8();
+    assert_eq!(annotated.dimensions(), (1242, 375));
+    let amber = Rgb([255, 200, 0]);
+    assert!(
+        annotated.pixels().any(|p| *p == amber),
+        "no box drawn: {}",
+        run.text()
+    );
+    let bev = image::open(out.join("frame_bev.png"))
+        .expect("bev png")
+        .to_rgb8();
+    assert_eq!(bev.dimensions(), (480, 640));
+    assert!(bev.pixels().any(|p| *p == amber), "no estimate drawn");
+    assert!(
+        !bev.pixels().any(|p| near(*p, Rgb([0, 220, 90]), 30)),
+        "detect's bird's-eye view shows a truth it does not have"
+    );
+}

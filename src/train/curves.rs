@@ -87,7 +87,7 @@ pub fn training_curves(log: &str) -> RgbImage {
         &Chart::new(
             "validation",
             "training step",
-            "value (AbsRel: relative error)",
+            "fraction (AbsRel: relative error)",
         ),
         &series,
     );
