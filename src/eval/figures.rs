@@ -6,7 +6,7 @@ use image::{Rgb, RgbImage};
 
 use super::evaluate::Estimate;
 use super::metrics::BinErrors;
-use crate::draw::MARKERS;
+use crate::draw::{self, MARKERS};
 use crate::plot::{lines, Chart, Scale, Series};
 use crate::text::{self, Style};
 use crate::visualize::{birds_eye, Truth};
@@ -217,7 +217,7 @@ pub fn birds_eye_panels(
     );
     for (i, (title, view)) in views.iter().enumerate() {
         let x = i as i64 * (w as i64 + 4);
-        image::imageops::replace(&mut out, view, x, title_band as i64);
+        draw::paste(&mut out, view, x, title_band as i64);
         text::draw(&mut out, x + 6, 5, title, PANEL_TITLE, Rgb([30, 30, 30]));
     }
     out
