@@ -213,11 +213,6 @@ impl LabelPlacer {
         self.taken.push(rect);
     }
 
-    /// The rectangles placed or blocked so far, in order.
-    pub fn taken(&self) -> &[Rect] {
-        &self.taken
-    }
-
     /// Places a `(width, height)` label at one of the top-left corners in `wanted` (in order
     /// of preference), moved inside the bounds, and returns its rectangle, which is now taken.
     /// With no wanted position it goes at the bounds' top-left corner.
