@@ -246,8 +246,13 @@ fn detect_draws_no_truth_where_it_has_none() {
     let dir = out_dir("detect");
     let _ = std::fs::remove_dir_all(dir.join("out"));
     let plain = anchordist::data::synth::SceneDetail::default();
-    let frame =
-        anchordist::data::synth::generate_frame(778, 0, 1242, 375, &plain).expect("a frame");
+    let frame = anchordist::data::synth::generate_frame(
+        778,
+        0,
+        &anchordist::data::synth::FrameCamera::kitti(1242, 375),
+        &plain,
+    )
+    .expect("a frame");
     let image = dir.join("frame.png");
     frame.image().save(&image).expect("save frame");
     let model = concat!(
