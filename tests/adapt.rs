@@ -74,7 +74,42 @@ fn adapts_the_statistics_and_never_overwrites_its_input() {
         .concat(),
     );
     let untouched = std::fs::read(&copy).unwrap() == std::fs::read(model).unwrap();
-    std::fs::remove_dir_all(&dir).unwrap();
     assert!(!ok && text.contains("is the same as --weights"), "{text}");
     assert!(untouched, "the input was overwritten");
+
+    // A frame without an image: skipped and reported, and the command fails unless the
+    // fraction of bad frames allowed covers it.
+    let gappy = dir.join("gappy.txt");
+    std::fs::write(
+        &gappy,
+        "000001
+999999
+000003
+",
+    )
+    .unwrap();
+    let with_gap = |extra: &[&str]| {
+        let out = dir.join("gappy.adw");
+        let mut args = vec![
+            "--weights",
+            model,
+            "--out",
+            out.to_str().unwrap(),
+            "--data",
+            "../shared/data/kitti",
+            "--split",
+            gappy.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        adapt(&args)
+    };
+    let (ok, text) = with_gap(&[]);
+    assert!(!ok && text.contains("999999"), "{text}");
+    let (ok, text) = with_gap(&["--max-bad-frames", "0.5"]);
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(ok, "{text}");
+    assert!(
+        text.contains("skipped frame 999999") && text.contains("on 2 frames"),
+        "{text}"
+    );
 }

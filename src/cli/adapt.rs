@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anchordist::data::augment::InputSize;
-use anchordist::data::dataset::{read_image, Dataset, DatasetConfig};
+use anchordist::data::dataset::{read_image, BadFrames, Dataset, DatasetConfig};
 use anchordist::data::resize::resize_into;
 use anchordist::model::Model;
 use anchordist::paths::check_output;
@@ -33,6 +33,8 @@ pub struct Args {
     /// The adapted model to write (never the input).
     #[arg(long)]
     out: PathBuf,
+    #[command(flatten)]
+    bad_frames: super::values::BadFramesArg,
 }
 
 /// Measures, adapts and writes the model, printing how far each layer's statistics moved.
@@ -61,9 +63,18 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let mut adapter = BatchNormAdapter::new();
     let (w, h) = (size.width() as usize, size.height() as usize);
     let mut input = Tensor::from_vec([1, 3, h, w], vec![0.0; 3 * w * h])?;
+    let total = ids.len();
+    let mut bad = BadFrames::default();
     for id in ids {
         let path = dataset.image_path(id);
-        let image = read_image(&path, &dataset.config().limits)?;
+        let image = match read_image(&path, &dataset.config().limits) {
+            Ok(image) => image,
+            Err(e) => {
+                bad.skipped.push((id.clone(), e.to_string()));
+                bar.inc(1);
+                continue;
+            }
+        };
         resize_into(&image, size, input.data_mut());
         adapter
             .observe(&mut model.network, threads, &input)
@@ -71,6 +82,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
+    for w in bad.warnings(5) {
+        eprintln!("{w}");
+    }
+    bad.check(total, args.bad_frames.max_bad_frames)?;
     let report = adapter.finish(&mut model.network);
     model.save(&args.out)?;
     let shifts: Vec<String> = report
