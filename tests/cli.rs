@@ -86,11 +86,19 @@ fn demo_then_eval_and_detect() {
     ] {
         assert!(v["association"][key].is_number(), "{key} in {json}");
     }
-    for key in ["precision", "recall", "ap", "delta1", "rmse"] {
-        assert!(
-            v["detection"]["moderate"][key].is_number(),
-            "{key} in {json}"
-        );
+    assert_eq!(v["schema"], "anchordist.metrics/1", "{json}");
+    let moderate = &v["detection"]["moderate"];
+    for key in [
+        "precision",
+        "recall",
+        "ap_all_points_iou50",
+        "ap_r40_iou50",
+        "ap_r40_iou70",
+    ] {
+        assert!(moderate[key].is_number(), "{key} in {json}");
+    }
+    for key in ["delta1", "rmse"] {
+        assert!(moderate["depth"][key].is_number(), "{key} in {json}");
     }
     for baseline in ["ipm", "pinhole"] {
         assert!(v["baselines"][baseline]["rmse"].is_number(), "{json}");

@@ -5,7 +5,9 @@
 use std::path::{Path, PathBuf};
 
 use anchordist::data::augment::{AugmentConfig, Chance, InputSize};
-use anchordist::data::dataset::{image_size, Dataset, DatasetConfig, ImageLimits};
+use anchordist::data::dataset::{
+    image_size, Dataset, DatasetConfig, IgnoreKind, IgnoreRegion, ImageLimits,
+};
 use anchordist::data::geometry::{box_corners, projected_bbox, DistanceTo};
 use anchordist::data::kitti::{
     write_calib, write_labels, BBox, Calib, Dimensions, Object, ObjectClass,
@@ -177,7 +179,18 @@ fn class_filter_keeps_targets_and_turns_dont_care_and_neighbours_into_ignore_reg
     .unwrap();
     assert_eq!(people.objects.len(), 1);
     assert_eq!(people.objects[0].class, "Pedestrian");
-    assert_eq!(people.ignore, vec![dont_care(2.0, 9.0).bbox]);
+    assert_eq!(
+        people.ignore,
+        vec![IgnoreRegion {
+            bbox: dont_care(2.0, 9.0).bbox,
+            kind: IgnoreKind::DontCare
+        }]
+    );
+    assert_eq!(
+        cars.ignore.iter().map(|r| r.kind).collect::<Vec<_>>(),
+        [IgnoreKind::Neighbour, IgnoreKind::DontCare],
+        "in the label file's order"
+    );
 }
 
 #[test]

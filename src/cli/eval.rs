@@ -6,10 +6,11 @@ use std::time::Instant;
 use anchordist::data::augment::{AugmentConfig, InputSize};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::loader::{Loader, LoaderConfig};
+use anchordist::eval::evaluate::LevelReport;
 use anchordist::eval::evaluate::{EvalReport, Evaluator};
 use anchordist::eval::figures::{error_against_distance, Axis};
 use anchordist::eval::geometric::GeometricBaseline;
-use anchordist::eval::metrics::{BinErrors, DepthMetrics, DetectionMetrics};
+use anchordist::eval::metrics::{BinErrors, DepthMetrics};
 use anchordist::files::write_atomic;
 use anchordist::layers::Mode;
 use anchordist::model::Model;
@@ -86,7 +87,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     super::report_bad_frames("evaluation", &loader);
     write_report(&out, &report, Some(fps))?;
     if args.json {
-        outln!("{}", report_json(&report, Some(fps)));
+        outln!("{}", report.to_json(Some(fps)));
         return Ok(());
     }
     let table = metrics_table(&report, Some(fps));
@@ -120,11 +121,13 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
 }
 
 /// The metrics of every protocol and baseline as markdown: the model under the association
-/// protocol and the detection protocol per difficulty, and the geometric baselines on the
-/// association protocol's objects; `fps` fills the model's FPS column.
+/// protocol and the detection protocol per difficulty (precision and recall at the score
+/// threshold; AP all-point and over 40 recall points, each with its matching IoU), and the
+/// geometric baselines on the association protocol's objects; `fps` fills the model's FPS
+/// column.
 pub fn metrics_table(r: &EvalReport, fps: Option<f64>) -> String {
-    let mut s = String::from("| protocol | objects | FPS | delta1 | delta2 | delta3 | AbsRel | SqRel | RMSE (m) | RMSE_log | precision | recall | AP |\n");
-    s += "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+    let mut s = format!("| protocol | objects | FPS | delta1 | delta2 | delta3 | AbsRel | SqRel | RMSE (m) | RMSE_log | precision (score >= {0}) | recall (score >= {0}) | AP all points, IoU 0.5 | AP R40, IoU 0.5 | AP R40, IoU 0.7 |\n", r.score_threshold);
+    s += "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     let fps = fps.map_or("-".to_string(), |f| format!("{f:.1}"));
     let depth = |m: &DepthMetrics| {
         format!(
@@ -133,19 +136,22 @@ pub fn metrics_table(r: &EvalReport, fps: Option<f64>) -> String {
         )
     };
     let (a, count_fps) = (&r.association, fps.as_str());
-    let mut row = |name: &str, m: &DepthMetrics, fps: &str, det: Option<&DetectionMetrics>| {
+    let mut row = |name: &str, m: &DepthMetrics, fps: &str, det: Option<&LevelReport>| {
         let d = depth(m);
         let (count, rest) = d.split_once(" | ").expect("formatted above");
         let count = det.map_or(count.to_string(), |d| d.objects.to_string());
-        let det = det.map_or("- | - | -".to_string(), |d| {
-            format!("{:.3} | {:.3} | {:.3}", d.precision, d.recall, d.ap)
+        let det = det.map_or("- | - | - | - | -".to_string(), |d| {
+            format!(
+                "{:.3} | {:.3} | {:.3} | {:.3} | {:.3}",
+                d.precision, d.recall, d.ap_all_points_iou50, d.ap_r40_iou50, d.ap_r40_iou70
+            )
         });
         s += &format!("| {name} | {count} | {fps} | {rest} | {det} |\n");
     };
     row("association", a, count_fps, None);
     for level in ["easy", "moderate", "hard"] {
-        if let Some((d, m)) = r.detection.get(level) {
-            row(&format!("detection, {level}"), m, count_fps, Some(d));
+        if let Some(d) = r.detection.get(level) {
+            row(&format!("detection, {level}"), &d.depth, count_fps, Some(d));
         }
     }
     for baseline in GeometricBaseline::ALL {
@@ -199,44 +205,13 @@ pub fn bins_table(r: &EvalReport) -> String {
     s
 }
 
-/// The report as one JSON object: per protocol the metrics under the keys `delta1`,
-/// `delta2`, `delta3`, `abs_rel`, `sq_rel`, `rmse`, `rmse_log` (and for detection, per
-/// difficulty, `precision`, `recall`, `ap`, `objects`), the baselines, the distance bins and
-/// `fps`.
-pub fn report_json(r: &EvalReport, fps: Option<f64>) -> serde_json::Value {
-    let detection: serde_json::Map<String, serde_json::Value> = r
-        .detection
-        .iter()
-        .map(|(level, (d, m))| {
-            let mut v = serde_json::to_value(m).expect("plain numbers");
-            for (key, value) in [
-                ("precision", d.precision),
-                ("recall", d.recall),
-                ("ap", d.ap),
-            ] {
-                v[key] = serde_json::json!(value);
-            }
-            v["objects"] = serde_json::json!(d.objects);
-            (level.clone(), v)
-        })
-        .collect();
-    serde_json::json!({
-        "images": r.images,
-        "fps": fps,
-        "association": r.association,
-        "detection": detection,
-        "baselines": r.baselines,
-        "bins": r.bins,
-    })
-}
-
 /// Writes `metrics.md` (both tables), `metrics.csv` (a row per protocol and baseline),
 /// `bins.csv` (a row per method and distance bin), `metrics.json`, and the error-against-
 /// distance figures `x_error.png` and `z_error.png` (model and baselines) into `out`.
 pub fn write_report(out: &Path, r: &EvalReport, fps: Option<f64>) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut csv = String::from(
-        "method,protocol,level,objects,delta1,delta2,delta3,abs_rel,sq_rel,rmse,rmse_log,precision,recall,ap\n",
+        "method,protocol,level,objects,delta1,delta2,delta3,abs_rel,sq_rel,rmse,rmse_log,precision,recall,ap_all_points_iou50,ap_r40_iou50,ap_r40_iou70\n",
     );
     let depth = |m: &DepthMetrics| {
         format!(
@@ -245,19 +220,21 @@ pub fn write_report(out: &Path, r: &EvalReport, fps: Option<f64>) -> anyhow::Res
         )
     };
     let a = &r.association;
-    csv += &format!("model,association,,{},{},,,\n", a.count, depth(a));
-    for (level, (d, m)) in &r.detection {
+    csv += &format!("model,association,,{},{},,,,,\n", a.count, depth(a));
+    for (level, d) in &r.detection {
         csv += &format!(
-            "model,detection,{level},{},{},{},{},{}\n",
+            "model,detection,{level},{},{},{},{},{},{},{}\n",
             d.objects,
-            depth(m),
+            depth(&d.depth),
             d.precision,
             d.recall,
-            d.ap
+            d.ap_all_points_iou50,
+            d.ap_r40_iou50,
+            d.ap_r40_iou70
         );
     }
     for (key, m) in &r.baselines {
-        csv += &format!("{key},association,,{},{},,,\n", m.count, depth(m));
+        csv += &format!("{key},association,,{},{},,,,,\n", m.count, depth(m));
     }
     let mut bins =
         String::from("method,lo_m,hi_m,objects,x_mean_abs,x_mean,x_std,z_mean_abs,z_mean,z_std\n");
@@ -284,7 +261,7 @@ pub fn write_report(out: &Path, r: &EvalReport, fps: Option<f64>) -> anyhow::Res
         super::save_png(&figure, &out.join(format!("{name}_error.png")))?;
     }
     let markdown = metrics_table(r, fps) + "\n" + &bins_table(r);
-    let json = serde_json::to_string_pretty(&report_json(r, fps))? + "\n";
+    let json = serde_json::to_string_pretty(&r.to_json(fps))? + "\n";
     for (name, text) in [
         ("metrics.md", markdown),
         ("metrics.csv", csv),

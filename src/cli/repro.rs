@@ -407,17 +407,20 @@ pub fn ablation_table(outcomes: &[Outcome]) -> String {
 /// The detection protocol's moderate-difficulty metrics of every variant.
 pub fn detection_table(outcomes: &[Outcome]) -> String {
     let mut s = String::from(
-        "| method | k | precision | recall | AP | delta1 | AbsRel | RMSE (m) | matched |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| method | k | precision | recall | AP all points, IoU 0.5 | AP R40, IoU 0.5 | AP R40, IoU 0.7 | delta1 | AbsRel | RMSE (m) | matched |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for o in outcomes {
-        if let Some((d, m)) = o.report.detection.get("moderate") {
+        if let Some(d) = o.report.detection.get("moderate") {
+            let m = &d.depth;
             s += &format!(
-                "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {} |\n",
+                "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {} |\n",
                 o.variant.method(),
                 o.variant.k,
                 d.precision,
                 d.recall,
-                d.ap,
+                d.ap_all_points_iou50,
+                d.ap_r40_iou50,
+                d.ap_r40_iou70,
                 m.delta1,
                 m.abs_rel,
                 m.rmse,
@@ -725,7 +728,7 @@ fn write_results(
             serde_json::json!({
                 "method": o.variant.method(), "k": o.variant.k, "variant": o.variant.kind,
                 "format": o.variant.format.to_string(), "fps": o.fps, "steps": o.steps,
-                "metrics": super::eval::report_json(&o.report, Some(o.fps)),
+                "metrics": o.report.to_json(Some(o.fps)),
             })
         })
         .collect();

@@ -331,7 +331,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     }
     outln!("wrote {}", args.out.join("model.adw").display());
     if let Some(r) = report {
-        outln!("{}", serde_json::to_string(&r)?);
+        outln!("{}", r.to_json(None));
     }
     Ok(())
 }

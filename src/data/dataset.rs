@@ -59,13 +59,33 @@ impl Default for DatasetConfig {
     }
 }
 
+/// What an ignore region stands for; KITTI's evaluation overlaps a detection with each
+/// differently.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IgnoreKind {
+    /// A `DontCare` box: a region whose objects are not labelled.
+    DontCare,
+    /// An object of a class KITTI counts as a neighbour of a selected one (Van for Car,
+    /// Person_sitting for Pedestrian).
+    Neighbour,
+}
+
+/// A region that neither training nor evaluation counts against the model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IgnoreRegion {
+    /// Its box.
+    pub bbox: BBox,
+    /// What it stands for.
+    pub kind: IgnoreKind,
+}
+
 /// The labels of one frame after the class filter.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameLabels {
     /// Objects of the selected classes.
     pub objects: Vec<Object>,
     /// Regions to ignore: DontCare boxes, and neighbour classes when configured.
-    pub ignore: Vec<BBox>,
+    pub ignore: Vec<IgnoreRegion>,
     /// Every line of the file, unfiltered (for statistics over all classes).
     pub all: Vec<Object>,
 }
@@ -340,13 +360,19 @@ impl Dataset {
             let Some(class) = o.object_class() else {
                 continue;
             };
+            let kind = if class == ObjectClass::DontCare {
+                Some(IgnoreKind::DontCare)
+            } else if self.config.neighbours_as_ignore
+                && neighbour(class).is_some_and(|n| self.config.classes.contains(&n))
+            {
+                Some(IgnoreKind::Neighbour)
+            } else {
+                None
+            };
             if self.config.classes.contains(&class) {
                 objects.push(o.clone());
-            } else if class == ObjectClass::DontCare
-                || (self.config.neighbours_as_ignore
-                    && neighbour(class).is_some_and(|n| self.config.classes.contains(&n)))
-            {
-                ignore.push(o.bbox);
+            } else if let Some(kind) = kind {
+                ignore.push(IgnoreRegion { bbox: o.bbox, kind });
             }
         }
         FrameLabels {

@@ -14,7 +14,7 @@ use std::thread::JoinHandle;
 use rayon::prelude::*;
 
 use super::augment::{AugmentConfig, Augmentation, InputSize};
-use super::dataset::{BadFrames, Dataset, FrameLabels, DEFAULT_MAX_BAD_FRAMES};
+use super::dataset::{BadFrames, Dataset, FrameLabels, IgnoreRegion, DEFAULT_MAX_BAD_FRAMES};
 use super::geometry::{
     depth, mirror_angle, mirror_bbox, mirror_point, mirror_projection, object_distance,
     scale_coordinate, scale_projection, DistanceTo, Intrinsics,
@@ -134,9 +134,9 @@ pub struct ImageTargets {
     /// The objects of the selected classes.
     pub objects: Vec<Target>,
     /// Regions to ignore (DontCare, neighbour classes), in input pixels.
-    pub ignore: Vec<BBox>,
+    pub ignore: Vec<IgnoreRegion>,
     /// The same regions as fractions of the input.
-    pub ignore_normalised: Vec<BBox>,
+    pub ignore_normalised: Vec<IgnoreRegion>,
     /// The camera intrinsics of the resized (and possibly flipped) input.
     pub intrinsics: Intrinsics,
     /// `P2` of the resized (and possibly flipped) input: it projects [`Target::location`]
@@ -494,7 +494,15 @@ fn load_sample(
             })
         })
         .collect();
-    let ignore: Vec<BBox> = frame.labels.ignore.iter().map(place).collect();
+    let ignore: Vec<IgnoreRegion> = frame
+        .labels
+        .ignore
+        .iter()
+        .map(|r| IgnoreRegion {
+            bbox: place(&r.bbox),
+            ..*r
+        })
+        .collect();
     let mut projection = scale_projection(frame.calib.p2(), sx, sy);
     if flip {
         projection = mirror_projection(&projection, w as f64);
@@ -502,7 +510,13 @@ fn load_sample(
     let targets = ImageTargets {
         frame: id.to_string(),
         objects,
-        ignore_normalised: ignore.iter().map(normalise).collect(),
+        ignore_normalised: ignore
+            .iter()
+            .map(|r| IgnoreRegion {
+                bbox: normalise(&r.bbox),
+                ..*r
+            })
+            .collect(),
         ignore,
         intrinsics: Intrinsics::from_projection(&projection),
         projection,

@@ -5,10 +5,11 @@ use std::collections::BTreeMap;
 
 use super::geometric::GeometricBaseline;
 use super::metrics::{
-    binned_errors, depth_metrics, detection_metrics, BinErrors, DepthMetrics, DetectionMetrics,
-    DISTANCE_BIN_EDGES,
+    binned_errors, depth_metrics, detection_metrics, BinErrors, DepthMetrics, DISTANCE_BIN_EDGES,
 };
-use super::protocol::{associate, match_detections, Difficulty, EvalObject, EvalPrediction};
+use super::protocol::{
+    associate, match_detections, Difficulty, EvalIgnore, EvalObject, EvalPrediction,
+};
 use crate::data::kitti::ObjectClass;
 use crate::data::loader::ImageTargets;
 use crate::head::ciou::CentreBox;
@@ -20,16 +21,51 @@ use crate::tensor::Tensor;
 /// Scores above which decoded predictors enter the AP computation.
 pub const AP_MIN_SCORE: f64 = 0.01;
 
+/// The detection protocol's matching IoU for precision, recall, the depth metrics of matched
+/// detections and the AP figures labelled `iou50` (PASCAL VOC's, and KITTI's for pedestrians
+/// and cyclists).
+pub const MATCH_IOU: f64 = 0.5;
+
+/// The stricter matching IoU of the AP figures labelled `iou70`: KITTI's for cars.
+pub const STRICT_MATCH_IOU: f64 = 0.7;
+
+/// The `schema` of every metrics document ([`EvalReport::to_json`]), documented in
+/// `docs/schemas.md`.
+pub const METRICS_SCHEMA: &str = "anchordist.metrics/1";
+
+/// The detection protocol's figures for one KITTI difficulty level, each AP labelled with its
+/// definition (all-point or 40 recall points) and matching IoU.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct LevelReport {
+    /// Objects of the level that count, found or missed (matched at IoU 0.5).
+    pub objects: usize,
+    /// Precision at IoU 0.5 of the detections scoring at least the operating threshold.
+    pub precision: f64,
+    /// Recall at IoU 0.5 of the detections scoring at least the operating threshold.
+    pub recall: f64,
+    /// All-point interpolated AP at IoU 0.5 ([`ap_all_points`](super::metrics::DetectionMetrics::ap_all_points)).
+    pub ap_all_points_iou50: f64,
+    /// AP over 40 recall points at IoU 0.5 ([`ap_r40`](super::metrics::DetectionMetrics::ap_r40)).
+    pub ap_r40_iou50: f64,
+    /// AP over 40 recall points at IoU 0.7, KITTI's figure for cars.
+    pub ap_r40_iou70: f64,
+    /// Depth metrics of the detections matched at IoU 0.5 scoring at least the operating
+    /// threshold.
+    pub depth: DepthMetrics,
+}
+
 /// What an evaluation reports.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct EvalReport {
     /// Images evaluated.
     pub images: usize,
+    /// Detections scoring at least this count for precision, recall and the depth metrics of
+    /// the detection protocol.
+    pub score_threshold: f64,
     /// Association protocol: every ground-truth object with its cell's best predictor.
     pub association: DepthMetrics,
-    /// Detection protocol per KITTI difficulty: precision, recall and AP at IoU 0.5, and the
-    /// depth metrics over the matched pairs.
-    pub detection: BTreeMap<String, (DetectionMetrics, DepthMetrics)>,
+    /// Detection protocol per KITTI difficulty (by [`Difficulty::name`]).
+    pub detection: BTreeMap<String, LevelReport>,
     /// The geometric baselines (by [`GeometricBaseline::key`]) on the same ground-truth
     /// objects as the association protocol, from their true 2D boxes.
     pub baselines: BTreeMap<String, DepthMetrics>,
@@ -42,6 +78,29 @@ pub struct EvalReport {
     /// Every object a baseline had an answer for, by baseline key.
     #[serde(skip)]
     pub baseline_estimates: BTreeMap<String, Vec<Estimate>>,
+}
+
+/// A metrics document: the report under the `schema` [`METRICS_SCHEMA`] with the network's
+/// frames per second, if measured.
+#[derive(serde::Serialize)]
+struct MetricsDocument<'a> {
+    schema: &'static str,
+    fps: Option<f64>,
+    #[serde(flatten)]
+    report: &'a EvalReport,
+}
+
+impl EvalReport {
+    /// The report as the metrics document every command writes (`eval --json`,
+    /// `metrics.json`, `train`'s last line), with `fps` when the network was timed.
+    pub fn to_json(&self, fps: Option<f64>) -> serde_json::Value {
+        serde_json::to_value(MetricsDocument {
+            schema: METRICS_SCHEMA,
+            fps,
+            report: self,
+        })
+        .expect("plain numbers and strings")
+    }
 }
 
 /// One ground-truth object and an estimate of its 3D centre (camera coordinates, metres).
@@ -73,8 +132,6 @@ pub struct Evaluator {
     pub operating_threshold: f64,
     /// Same-class boxes overlapping more than this are suppressed.
     pub nms_iou: f64,
-    /// Matching IoU of the detection protocol.
-    pub match_iou: f64,
     /// Camera height over the ground for the inverse-perspective baseline, metres (KITTI's
     /// and the synthetic data's 1.65).
     pub camera_height: f64,
@@ -87,10 +144,14 @@ pub struct Evaluator {
 /// What the detection protocol gathers for one difficulty level.
 #[derive(Debug, Clone, Default)]
 struct LevelTally {
-    /// `(score, true positive)` of every counted detection.
+    /// `(score, true positive)` of every counted detection, matched at [`MATCH_IOU`].
     scored: Vec<(f64, bool)>,
-    /// Objects of the level.
+    /// Objects of the level that count at [`MATCH_IOU`].
     objects: usize,
+    /// The same at [`STRICT_MATCH_IOU`].
+    strict_scored: Vec<(f64, bool)>,
+    /// The same at [`STRICT_MATCH_IOU`].
+    strict_objects: usize,
     /// `(true, estimated)` depths of matches at the operating threshold.
     depths: Vec<(f64, f64)>,
 }
@@ -100,7 +161,6 @@ impl Default for Evaluator {
         Self {
             operating_threshold: 0.5,
             nms_iou: 0.45,
-            match_iou: 0.5,
             camera_height: 1.65,
             images: 0,
             association: Vec::new(),
@@ -214,14 +274,23 @@ impl Evaluator {
             .iter()
             .map(|p| Self::to_eval(p, head, targets, input))
             .collect();
-        let ignore: Vec<CentreBox> = targets
+        let ignore: Vec<EvalIgnore> = targets
             .ignore_normalised
             .iter()
-            .map(CentreBox::from_edges)
+            .map(|r| EvalIgnore {
+                bbox: CentreBox::from_edges(&r.bbox),
+                kind: r.kind,
+            })
             .collect();
+        let image_height_px = targets.original_size.1 as f64;
         for level in Difficulty::ALL {
-            let m = match_detections(&objects, &detections, &ignore, level, self.match_iou);
+            let matching =
+                |iou| match_detections(&objects, &detections, &ignore, level, iou, image_height_px);
+            let strict = matching(STRICT_MATCH_IOU);
+            let m = matching(MATCH_IOU);
             let tally = self.levels.entry(level).or_default();
+            tally.strict_scored.extend(strict.scored);
+            tally.strict_objects += strict.objects;
             tally.scored.extend(m.scored);
             tally.objects += m.objects;
             for (o, d) in m.matches {
@@ -248,6 +317,7 @@ impl Evaluator {
         bins.insert("model".into(), bins_of(&self.association));
         EvalReport {
             images: self.images,
+            score_threshold: self.operating_threshold,
             association: depth_metrics_of(&self.association),
             baselines: baseline_estimates
                 .iter()
@@ -258,17 +328,23 @@ impl Evaluator {
                 .levels
                 .iter()
                 .map(|(level, t)| {
-                    (
-                        level.name().to_string(),
-                        (
-                            detection_metrics(
-                                t.scored.clone(),
-                                t.objects,
-                                self.operating_threshold,
-                            ),
-                            depth_metrics(t.depths.iter().copied()),
-                        ),
-                    )
+                    let loose =
+                        detection_metrics(t.scored.clone(), t.objects, self.operating_threshold);
+                    let strict = detection_metrics(
+                        t.strict_scored.clone(),
+                        t.strict_objects,
+                        self.operating_threshold,
+                    );
+                    let report = LevelReport {
+                        objects: loose.objects,
+                        precision: loose.precision,
+                        recall: loose.recall,
+                        ap_all_points_iou50: loose.ap_all_points,
+                        ap_r40_iou50: loose.ap_r40,
+                        ap_r40_iou70: strict.ap_r40,
+                        depth: depth_metrics(t.depths.iter().copied()),
+                    };
+                    (level.name().to_string(), report)
                 })
                 .collect(),
             association_estimates: self.association.clone(),
@@ -404,12 +480,30 @@ mod tests {
             "{:?}",
             r.association
         );
-        let (det, depth) = &r.detection["hard"];
+        let det = &r.detection["hard"];
         assert_eq!((det.precision, det.recall, det.objects), (1.0, 1.0, 2));
-        assert!(
-            (det.ap - 1.0).abs() < 1e-12 && depth.count == 2 && depth.abs_rel < 1e-4,
-            "{det:?} {depth:?}"
+        assert_eq!(
+            (det.ap_all_points_iou50, det.ap_r40_iou50, det.ap_r40_iou70),
+            (1.0, 1.0, 1.0)
         );
+        assert!(det.depth.count == 2 && det.depth.abs_rel < 1e-4, "{det:?}");
+    }
+
+    /// One detection half again as wide as its object (IoU 2/3) and less sure than the other,
+    /// exact one: a true positive at IoU 0.5, a false positive at 0.7.
+    #[test]
+    fn a_loose_box_counts_at_iou_05_not_at_07() {
+        let (head, targets, mut y, objectness) = perfect_output();
+        let plane = y.h() * y.w();
+        y.data_mut()[objectness[1] - 3 * plane] += 1.5f32.ln();
+        y.data_mut()[objectness[1]] = 5.0;
+        let mut eval = Evaluator::default();
+        eval.add_image(&y, 0, &head, &targets, (416, 128));
+        let det = eval.report().detection["hard"];
+        assert_eq!((det.precision, det.recall), (1.0, 1.0));
+        assert_eq!((det.ap_all_points_iou50, det.ap_r40_iou50), (1.0, 1.0));
+        // At 0.7: PR points (1/2, 1), (1/2, 1/2); recall 1/40 .. 20/40 at precision 1.
+        assert!((det.ap_r40_iou70 - 0.5).abs() < 1e-12, "{det:?}");
     }
 
     /// An object whose cell has no detection (its predictor says background): the association
@@ -424,9 +518,9 @@ mod tests {
         let r = eval.report();
         assert_eq!(r.association.count, 2);
         assert!(r.association.abs_rel < 1e-4, "{:?}", r.association);
-        let (det, depth) = &r.detection["hard"];
+        let det = &r.detection["hard"];
         assert_eq!((det.precision, det.recall, det.objects), (1.0, 0.5, 2));
-        assert_eq!(depth.count, 1);
+        assert_eq!(det.depth.count, 1);
         for key in ["ipm", "pinhole"] {
             assert_eq!(r.baselines[key].count, 2, "{key}");
             assert_eq!(r.bins[key].iter().map(|b| b.count).sum::<usize>(), 2);

@@ -1,5 +1,5 @@
 //! Depth metrics (METHOD.md §7, Zhu et al. ICCV 2019) and detection precision, recall and
-//! average precision.
+//! average precision (all-point and KITTI's 40 recall points).
 
 /// The depth metrics over a set of (truth, estimate) pairs.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -54,16 +54,23 @@ pub fn depth_metrics(pairs: impl IntoIterator<Item = (f64, f64)>) -> DepthMetric
     m
 }
 
-/// Precision, recall and average precision of scored detections.
+/// Recall points of KITTI's AP|R40 (Simonelli et al., ICCV 2019): 1/40, 2/40, ..., 1.
+pub const R40_POINTS: usize = 40;
+
+/// Precision, recall and average precision of scored detections, matched at one IoU.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DetectionMetrics {
     /// True positives at the operating threshold over detections kept there.
     pub precision: f64,
     /// True positives at the operating threshold over ground-truth objects.
     pub recall: f64,
-    /// Area under the precision-recall curve over all scores (all-point interpolation, as
-    /// PASCAL VOC since 2010 and KITTI's 40-point variant approximate).
-    pub ap: f64,
+    /// Area under the precision-recall curve over all scores, all-point interpolation
+    /// (PASCAL VOC since 2010): the precision made monotone from the right, integrated over
+    /// recall.
+    pub ap_all_points: f64,
+    /// KITTI's AP over 40 recall points: the mean over r in {1/40, 2/40, ..., 1} of the
+    /// highest precision at a recall of at least r (0 where the recall is never reached).
+    pub ap_r40: f64,
     /// Ground-truth objects.
     pub objects: usize,
 }
@@ -77,7 +84,8 @@ pub fn detection_metrics(
 ) -> DetectionMetrics {
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     let (mut tp, mut fp) = (0usize, 0usize);
-    let mut curve: Vec<(f64, f64)> = Vec::with_capacity(scored.len());
+    // (true positives, precision) after each detection, by falling score.
+    let mut curve: Vec<(usize, f64)> = Vec::with_capacity(scored.len());
     let (mut tp_at, mut kept_at) = (0usize, 0usize);
     for &(score, hit) in &scored {
         if hit {
@@ -89,42 +97,46 @@ pub fn detection_metrics(
             tp_at = tp;
             kept_at = tp + fp;
         }
-        let recall = if objects > 0 {
-            tp as f64 / objects as f64
-        } else {
-            0.0
-        };
-        curve.push((recall, tp as f64 / (tp + fp) as f64));
+        curve.push((tp, tp as f64 / (tp + fp) as f64));
     }
-    // All-point interpolation: precision made monotone from the right, integrated over recall.
-    let mut ap = 0.0;
+    let ratio = |n: usize, d: usize| if d > 0 { n as f64 / d as f64 } else { 0.0 };
+    // The envelope: at each point, the highest precision at this recall or beyond.
     let mut best = 0.0f64;
-    let mut prev_recall = 0.0;
-    let mut envelope: Vec<(f64, f64)> = curve
+    let mut envelope: Vec<(usize, f64)> = curve
         .iter()
         .rev()
-        .map(|&(r, p)| {
+        .map(|&(tp, p)| {
             best = best.max(p);
-            (r, best)
+            (tp, best)
         })
         .collect();
     envelope.reverse();
-    for (r, p) in envelope {
-        ap += (r - prev_recall) * p;
-        prev_recall = r;
+    let mut ap_all_points = 0.0;
+    let mut prev_tp = 0;
+    for &(tp, p) in &envelope {
+        ap_all_points += ratio(tp - prev_tp, objects) * p;
+        prev_tp = tp;
+    }
+    // The envelope's first point with recall tp / objects >= k / 40 (compared in integers)
+    // carries the highest precision at that recall or beyond.
+    let mut ap_r40 = 0.0;
+    if objects > 0 {
+        let mut at = 0;
+        for k in 1..=R40_POINTS {
+            while at < envelope.len() && envelope[at].0 * R40_POINTS < k * objects {
+                at += 1;
+            }
+            if let Some(&(_, p)) = envelope.get(at) {
+                ap_r40 += p;
+            }
+        }
+        ap_r40 /= R40_POINTS as f64;
     }
     DetectionMetrics {
-        precision: if kept_at > 0 {
-            tp_at as f64 / kept_at as f64
-        } else {
-            0.0
-        },
-        recall: if objects > 0 {
-            tp_at as f64 / objects as f64
-        } else {
-            0.0
-        },
-        ap,
+        precision: ratio(tp_at, kept_at),
+        recall: ratio(tp_at, objects),
+        ap_all_points,
+        ap_r40,
         objects,
     }
 }
@@ -293,13 +305,45 @@ mod tests {
             0.5,
         );
         assert!((m.precision - 2.0 / 3.0).abs() < 1e-12 && (m.recall - 2.0 / 3.0).abs() < 1e-12);
-        // PR points: (1/3, 1), (1/3, 1/2), (2/3, 2/3), (1, 3/4); envelope 1, 3/4, 3/4, 3/4.
-        let want = 1.0 / 3.0 * 1.0 + 1.0 / 3.0 * 0.75 + 1.0 / 3.0 * 0.75;
-        assert!((m.ap - want).abs() < 1e-12, "{}", m.ap);
+        // PR points (recall, precision): (1/3, 1), (1/3, 1/2), (2/3, 2/3), (1, 3/4); the
+        // envelope (best precision at that recall or beyond) 1, 3/4, 3/4, 3/4.
+        // All points: 1/3 * 1 + 1/3 * 3/4 + 1/3 * 3/4 = 5/6.
+        // R40: r = 1/40 .. 13/40 (<= 1/3) see 1, r = 14/40 .. 40/40 see 3/4:
+        // (13 * 1 + 27 * 3/4) / 40 = 33.25 / 40 = 0.83125.
+        assert!((m.ap_all_points - 5.0 / 6.0).abs() < 1e-12, "{m:?}");
+        assert!((m.ap_r40 - 0.83125).abs() < 1e-12, "{m:?}");
         let perfect = detection_metrics(vec![(0.9, true), (0.8, true)], 2, 0.5);
         assert_eq!(
-            (perfect.precision, perfect.recall, perfect.ap),
-            (1.0, 1.0, 1.0)
+            (
+                perfect.precision,
+                perfect.recall,
+                perfect.ap_all_points,
+                perfect.ap_r40
+            ),
+            (1.0, 1.0, 1.0, 1.0)
         );
+    }
+
+    #[test]
+    fn ap_r40_counts_unreached_recall_as_zero() {
+        // 3 objects, recall stops at 2/3: PR points (1/3, 1), (1/3, 1/2), (2/3, 2/3).
+        // All points: 1/3 * 1 + 1/3 * 2/3 = 5/9 = 0.5556.
+        // R40: r = 1/40 .. 13/40 see 1; r = 14/40 .. 26/40 (<= 2/3) see 2/3; r = 27/40 .. 1
+        // are never reached, 0: (13 + 13 * 2/3) / 40 = 0.541667.
+        let m = detection_metrics(vec![(0.9, true), (0.8, false), (0.6, true)], 3, 0.5);
+        assert!((m.ap_all_points - 5.0 / 9.0).abs() < 1e-12, "{m:?}");
+        assert!(
+            (m.ap_r40 - (13.0 + 13.0 * 2.0 / 3.0) / 40.0).abs() < 1e-12,
+            "{m:?}"
+        );
+        // A recall of exactly k/40 reaches the point k/40: 40 objects, the first found at
+        // precision 1, then nothing but false positives; only r = 1/40 scores.
+        let mut scored = vec![(1.0, true)];
+        scored.extend((0..5).map(|i| (0.5 - 0.01 * i as f64, false)));
+        let m = detection_metrics(scored, 40, 0.5);
+        assert!((m.ap_r40 - 1.0 / 40.0).abs() < 1e-12, "{m:?}");
+        // No objects, or no detections: 0.
+        assert_eq!(detection_metrics(vec![(0.9, false)], 0, 0.5).ap_r40, 0.0);
+        assert_eq!(detection_metrics(vec![], 3, 0.5).ap_r40, 0.0);
     }
 }

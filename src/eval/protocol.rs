@@ -1,17 +1,19 @@
 //! The two evaluation protocols of METHOD.md §7: association (every ground-truth object with
 //! the best predictor of its cell) and detection (thresholded, NMS, greedy IoU matching), and
-//! KITTI's difficulty levels.
+//! KITTI's difficulty levels, with the ignore rules of KITTI's object devkit
+//! (`cpp/evaluate_object.cpp`).
 
+pub use crate::data::dataset::IgnoreKind;
 use crate::head::ciou::CentreBox;
 
 /// KITTI's difficulty levels; each includes the easier ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize)]
 pub enum Difficulty {
-    /// Box height >= 40 px, fully visible, truncation <= 15%.
+    /// Box height > 40 px, fully visible, truncation <= 15%.
     Easy,
-    /// Box height >= 25 px, partly occluded at most, truncation <= 30%.
+    /// Box height > 25 px, partly occluded at most, truncation <= 30%.
     Moderate,
-    /// Box height >= 25 px, largely occluded at most, truncation <= 50%.
+    /// Box height > 25 px, largely occluded at most, truncation <= 50%.
     Hard,
 }
 
@@ -21,16 +23,26 @@ impl Difficulty {
 
     /// The easiest level an object belongs to, from its box height in pixels of the original
     /// image, KITTI occlusion (0..3) and truncation (0..1); `None` if too small, occluded or
-    /// truncated for any.
+    /// truncated for any. As the devkit, a box exactly at the level's minimum height is too
+    /// small for it.
     pub fn of(box_height_px: f64, occluded: i32, truncated: f64) -> Option<Difficulty> {
-        let limits = [(40.0, 0, 0.15), (25.0, 1, 0.30), (25.0, 2, 0.50)];
-        Self::ALL
-            .into_iter()
-            .zip(limits)
-            .find(|&(_, (h, occ, trunc))| {
-                box_height_px >= h && (0..=occ).contains(&occluded) && truncated <= trunc
-            })
-            .map(|(d, _)| d)
+        Self::ALL.into_iter().find(|&d| {
+            let (occ, trunc) = match d {
+                Difficulty::Easy => (0, 0.15),
+                Difficulty::Moderate => (1, 0.30),
+                Difficulty::Hard => (2, 0.50),
+            };
+            box_height_px > d.min_height_px() && (0..=occ).contains(&occluded) && truncated <= trunc
+        })
+    }
+
+    /// The level's minimum box height in pixels of the original image: objects must be
+    /// taller, detections at least this tall to count.
+    pub fn min_height_px(self) -> f64 {
+        match self {
+            Difficulty::Easy => 40.0,
+            Difficulty::Moderate | Difficulty::Hard => 25.0,
+        }
     }
 
     /// The name KITTI's tables use.
@@ -100,55 +112,97 @@ pub fn associate(
         .collect()
 }
 
+/// A region of an image that evaluation does not count against the model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EvalIgnore {
+    /// 2D box relative to the image.
+    pub bbox: CentreBox,
+    /// What it stands for, which decides how a detection is overlapped with it.
+    pub kind: IgnoreKind,
+}
+
 /// The outcome of matching one image's detections for one difficulty level.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Matching {
-    /// `(score, true positive)` of every detection that counts (those matched to an object
-    /// outside the level, or lying on an ignore region, do not).
+    /// `(score, true positive)` of every detection that counts (see [`match_detections`]
+    /// for those that do not).
     pub scored: Vec<(f64, bool)>,
     /// `(object index, detection index)` of the true positives.
     pub matches: Vec<(usize, usize)>,
-    /// Objects of the level.
+    /// Objects of the level that count (found or missed).
     pub objects: usize,
 }
 
-/// Detection protocol: detections (already thresholded and suppressed) matched greedily by
-/// score to the unmatched object of highest 2D IoU, if at least `min_iou`. Objects outside
-/// `level` neither count as missed nor turn a detection into a false positive; nor do
-/// unmatched detections over an `ignore` region (IoU >= `min_iou`).
+/// Detection protocol, with the rules of KITTI's devkit: detections (already thresholded and
+/// suppressed) taken by falling score, each matched to the unmatched object or neighbour
+/// region of highest 2D IoU above `min_iou`. What counts neither way:
+/// - an object outside `level` (or of no level), a neighbour-class region (Van for Car), and
+///   the detection matched to either;
+/// - a detection not as tall as the level's [`Difficulty::min_height_px`] (in pixels of an
+///   original image `image_height_px` high), and the object of the level it is matched to.
+///   Such detections are matched after all others, as the devkit prefers a detection that
+///   counts; the object is then left out at every score threshold (the devkit does so at the
+///   thresholds the detection passes);
+/// - an unmatched detection lying inside a DontCare region: more than `min_iou` of its area
+///   covered by it.
 pub fn match_detections(
     objects: &[EvalObject],
     detections: &[EvalPrediction],
-    ignore: &[CentreBox],
+    ignore: &[EvalIgnore],
     level: Difficulty,
     min_iou: f64,
+    image_height_px: f64,
 ) -> Matching {
     let in_level = |o: &EvalObject| o.difficulty.is_some_and(|d| d <= level);
+    let neighbours: Vec<&CentreBox> = ignore
+        .iter()
+        .filter(|r| r.kind == IgnoreKind::Neighbour)
+        .map(|r| &r.bbox)
+        .collect();
+    let tall_enough = |d: &EvalPrediction| d.bbox.h * image_height_px >= level.min_height_px();
+    // Counted detections by falling score, then the too small ones.
     let mut order: Vec<usize> = (0..detections.len()).collect();
-    order.sort_by(|&a, &b| detections[b].score.total_cmp(&detections[a].score));
-    let mut taken = vec![false; objects.len()];
+    order.sort_by(|&a, &b| {
+        let (a, b) = (&detections[a], &detections[b]);
+        tall_enough(b)
+            .cmp(&tall_enough(a))
+            .then(b.score.total_cmp(&a.score))
+    });
+    // Candidates: the objects, then the neighbour regions.
+    let mut taken = vec![false; objects.len() + neighbours.len()];
+    let candidate = |c: usize| {
+        objects
+            .get(c)
+            .map_or_else(|| neighbours[c - objects.len()], |o| &o.bbox)
+    };
     let mut out = Matching {
         objects: objects.iter().filter(|o| in_level(o)).count(),
         ..Matching::default()
     };
     for d in order {
         let det = &detections[d];
-        let best = objects
-            .iter()
-            .enumerate()
-            .filter(|(o, _)| !taken[*o])
-            .map(|(o, obj)| (o, obj.bbox.iou(&det.bbox)))
-            .filter(|&(_, iou)| iou >= min_iou)
+        let best = (0..taken.len())
+            .filter(|&c| !taken[c])
+            .map(|c| (c, candidate(c).iou(&det.bbox)))
+            .filter(|&(_, iou)| iou > min_iou)
             .max_by(|a, b| a.1.total_cmp(&b.1));
+        let counts = tall_enough(det);
         match best {
-            Some((o, _)) => {
-                taken[o] = true;
-                if in_level(&objects[o]) {
-                    out.scored.push((det.score, true));
-                    out.matches.push((o, d));
+            Some((c, _)) => {
+                taken[c] = true;
+                match objects.get(c) {
+                    Some(object) if in_level(object) && counts => {
+                        out.scored.push((det.score, true));
+                        out.matches.push((c, d));
+                    }
+                    Some(object) if in_level(object) => out.objects -= 1,
+                    _ => {}
                 }
             }
-            None if ignore.iter().any(|r| r.iou(&det.bbox) >= min_iou) => {}
+            None if !counts => {}
+            None if ignore.iter().any(|r| {
+                r.kind == IgnoreKind::DontCare && det.bbox.covered_by(&r.bbox) > min_iou
+            }) => {}
             None => out.scored.push((det.score, false)),
         }
     }
@@ -158,6 +212,9 @@ pub fn match_detections(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An image height at which the tests' boxes (a tenth of it) are 100 px tall.
+    const TALL: f64 = 1000.0;
 
     fn bx(x: f64, y: f64) -> CentreBox {
         CentreBox {
@@ -175,6 +232,127 @@ mod tests {
         assert_eq!(Difficulty::of(45.0, 2, 0.1), Some(Difficulty::Hard));
         assert_eq!(Difficulty::of(20.0, 0, 0.0), None);
         assert_eq!(Difficulty::of(50.0, 3, 0.0), None);
+        // The devkit's boundaries: a height of exactly the minimum is too small, a truncation
+        // of exactly the maximum is allowed.
+        assert_eq!(Difficulty::of(40.0, 0, 0.15), Some(Difficulty::Moderate));
+        assert_eq!(Difficulty::of(25.0, 0, 0.0), None);
+        assert_eq!(Difficulty::of(25.5, 2, 0.5), Some(Difficulty::Hard));
+        assert_eq!(Difficulty::of(45.0, 0, 0.51), None);
+    }
+
+    fn object(b: CentreBox, difficulty: Option<Difficulty>) -> EvalObject {
+        EvalObject {
+            bbox: b,
+            centre: [0.0; 3],
+            difficulty,
+        }
+    }
+
+    fn detection(b: CentreBox, score: f64) -> EvalPrediction {
+        EvalPrediction {
+            cell: [0; 3],
+            bbox: b,
+            centre: [0.0; 3],
+            score,
+        }
+    }
+
+    #[test]
+    fn dont_care_covers_a_detection_by_its_area_a_neighbour_by_iou() {
+        // A detection a quarter the size of a region, inside it: IoU 1/4, covered entirely.
+        let region = CentreBox {
+            x: 0.5,
+            y: 0.5,
+            w: 0.4,
+            h: 0.4,
+        };
+        let small = CentreBox {
+            w: 0.2,
+            h: 0.2,
+            ..region
+        };
+        let ignore = |kind| [EvalIgnore { bbox: region, kind }];
+        let m = |kind| {
+            match_detections(
+                &[],
+                &[detection(small, 0.9)],
+                &ignore(kind),
+                Difficulty::Hard,
+                0.5,
+                TALL,
+            )
+        };
+        assert_eq!(m(IgnoreKind::DontCare).scored, vec![]);
+        assert_eq!(m(IgnoreKind::Neighbour).scored, vec![(0.9, false)]);
+        // A neighbour (a Van for cars) absorbs the one detection matched to it, as an object
+        // would; a second one on it is a false positive.
+        let dets = [detection(region, 0.9), detection(region, 0.8)];
+        let m = match_detections(
+            &[],
+            &dets,
+            &ignore(IgnoreKind::Neighbour),
+            Difficulty::Hard,
+            0.5,
+            TALL,
+        );
+        assert_eq!(m.scored, vec![(0.8, false)]);
+    }
+
+    #[test]
+    fn detections_too_small_for_the_level_count_neither_way() {
+        // In a 400 px high image, short boxes are 36 px tall: under easy's 40, over moderate's
+        // 25; the others 40 px, enough for a detection at easy.
+        let (image, easy) = (400.0, Some(Difficulty::Easy));
+        let short = |x| CentreBox {
+            x,
+            y: 0.5,
+            w: 0.1,
+            h: 0.09,
+        };
+        // Unmatched and 36 px tall: no false positive at easy, one at moderate.
+        let lone = [detection(short(0.8), 0.9)];
+        let easy_m = match_detections(&[], &lone, &[], Difficulty::Easy, 0.5, image);
+        let moderate_m = match_detections(&[], &lone, &[], Difficulty::Moderate, 0.5, image);
+        assert_eq!(easy_m.scored, vec![]);
+        assert_eq!(moderate_m.scored, vec![(0.9, false)]);
+        // Matched to an easy object: at easy, neither a true positive nor a missed object.
+        let objects = [object(bx(0.3, 0.5), easy)];
+        let m = match_detections(
+            &objects,
+            &[detection(short(0.3), 0.9)],
+            &[],
+            Difficulty::Easy,
+            0.5,
+            image,
+        );
+        assert_eq!((m.objects, m.scored.clone()), (0, vec![]));
+        // A detection tall enough wins the object over a higher-scored short one, which is
+        // then unmatched and ignored.
+        let dets = [detection(short(0.3), 0.9), detection(bx(0.31, 0.5), 0.5)];
+        let m = match_detections(&objects, &dets, &[], Difficulty::Easy, 0.5, image);
+        assert_eq!(
+            (m.objects, m.scored, m.matches),
+            (1, vec![(0.5, true)], vec![(0, 1)])
+        );
+    }
+
+    #[test]
+    fn iou_07_and_05_match_differently() {
+        // Shifted by a fifth of its width: IoU = 0.8 / 1.2 = 2/3, a match at 0.5, not at 0.7,
+        // where the detection is a false positive and the object missed.
+        let objects = [object(bx(0.5, 0.5), Some(Difficulty::Easy))];
+        let dets = [detection(bx(0.52, 0.5), 0.9)];
+        let at = |iou| match_detections(&objects, &dets, &[], Difficulty::Easy, iou, TALL);
+        assert!((objects[0].bbox.iou(&dets[0].bbox) - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(
+            (at(0.5).scored, at(0.5).matches),
+            (vec![(0.9, true)], vec![(0, 0)])
+        );
+        assert_eq!(
+            (at(0.7).scored, at(0.7).matches),
+            (vec![(0.9, false)], vec![])
+        );
+        assert_eq!(at(0.7).objects, 1);
     }
 
     #[test]
@@ -222,12 +400,23 @@ mod tests {
             det(bx(0.6, 0.6), 0.7),
             det(bx(0.9, 0.9), 0.6),
         ];
-        let m = match_detections(&[easy, hard], &dets, &[bx(0.9, 0.9)], Difficulty::Easy, 0.5);
+        let dont_care = EvalIgnore {
+            bbox: bx(0.9, 0.9),
+            kind: IgnoreKind::DontCare,
+        };
+        let m = match_detections(
+            &[easy, hard],
+            &dets,
+            &[dont_care],
+            Difficulty::Easy,
+            0.5,
+            TALL,
+        );
         // 0.9 matches easy; 0.8 is a duplicate (false positive); 0.7 matches the hard object,
         // which does not count at the easy level; 0.6 lies on an ignore region.
         assert_eq!(m.objects, 1);
         assert_eq!(m.scored, vec![(0.9, true), (0.8, false)]);
-        let m = match_detections(&[easy, hard], &dets, &[], Difficulty::Hard, 0.5);
+        let m = match_detections(&[easy, hard], &dets, &[], Difficulty::Hard, 0.5, TALL);
         assert_eq!((m.objects, m.matches.len(), m.scored.len()), (2, 2, 4));
     }
 
@@ -246,7 +435,7 @@ mod tests {
         };
         let objects = [object(0.2, 10.0), object(0.7, 30.0)];
         // Missed: one detection on the first object, none near the second.
-        let m = match_detections(&objects, &[det(0.2, 0.9)], &[], Difficulty::Hard, 0.5);
+        let m = match_detections(&objects, &[det(0.2, 0.9)], &[], Difficulty::Hard, 0.5, TALL);
         assert_eq!((m.objects, m.matches.clone()), (2, vec![(0, 0)]));
         assert_eq!(m.scored, vec![(0.9, true)]);
         // Duplicate: the lower-scored of two detections on one object is a false positive.
@@ -256,6 +445,7 @@ mod tests {
             &[],
             Difficulty::Hard,
             0.5,
+            TALL,
         );
         assert_eq!(m.matches, vec![(0, 1)]);
         assert_eq!(m.scored, vec![(0.8, true), (0.6, false)]);

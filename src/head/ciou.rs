@@ -39,13 +39,28 @@ impl CentreBox {
         )
     }
 
-    /// Intersection over union.
-    pub fn iou(&self, other: &CentreBox) -> f64 {
+    /// The area of the overlap.
+    fn intersection(&self, other: &CentreBox) -> f64 {
         let (l1, t1, r1, b1) = self.edges();
         let (l2, t2, r2, b2) = other.edges();
         let iw = (r1.min(r2) - l1.max(l2)).max(0.0);
         let ih = (b1.min(b2) - t1.max(t2)).max(0.0);
-        let inter = iw * ih;
+        iw * ih
+    }
+
+    /// The share of this box's area that `other` covers (0 for an empty box).
+    pub fn covered_by(&self, other: &CentreBox) -> f64 {
+        let area = self.w * self.h;
+        if area > 0.0 {
+            self.intersection(other) / area
+        } else {
+            0.0
+        }
+    }
+
+    /// Intersection over union.
+    pub fn iou(&self, other: &CentreBox) -> f64 {
+        let inter = self.intersection(other);
         let union = self.w * self.h + other.w * other.h - inter;
         if union > 0.0 {
             inter / union

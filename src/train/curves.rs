@@ -1,6 +1,7 @@
 //! The picture of a run, drawn from its metrics log: the training loss (smoothed) and the
 //! validation loss against steps, beside the validation metrics (association delta1 and
-//! AbsRel; detection precision, recall and AP for moderate cars). Rewritten at every
+//! AbsRel; detection precision, recall and AP, all-point and over 40 recall points at IoU
+//! 0.5, for moderate cars). Rewritten at every
 //! validation, so a run can be judged at a glance while it goes.
 
 use image::{Rgb, RgbImage};
@@ -16,7 +17,7 @@ const SMOOTHING_POINTS: usize = 200;
 pub fn training_curves(log: &str) -> RgbImage {
     let mut train = Vec::new();
     let mut val_loss = Vec::new();
-    let mut val: [Vec<(f64, f64)>; 5] = Default::default();
+    let mut val: [Vec<(f64, f64)>; 6] = Default::default();
     for value in log
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
@@ -28,13 +29,20 @@ pub fn training_curves(log: &str) -> RgbImage {
             Some("step") => train.push((step, loss)),
             Some("val") => {
                 val_loss.push((step, loss));
-                let moderate = &value["detection"]["moderate"][0];
+                let moderate = &value["detection"]["moderate"];
+                // Logs written before AP was labelled hold `[detection, depth]` pairs whose
+                // `ap` is the all-point AP at IoU 0.5.
+                let (moderate, all_points) = match moderate.get(0) {
+                    Some(old) => (old, &old["ap"]),
+                    None => (moderate, &moderate["ap_all_points_iou50"]),
+                };
                 let metrics = [
                     value["delta1"].as_f64(),
                     value["abs_rel"].as_f64(),
                     moderate["precision"].as_f64(),
                     moderate["recall"].as_f64(),
-                    moderate["ap"].as_f64(),
+                    all_points.as_f64(),
+                    moderate["ap_r40_iou50"].as_f64(),
                 ];
                 for (series, m) in val.iter_mut().zip(metrics) {
                     series.push((step, m.unwrap_or(f64::NAN)));
@@ -67,7 +75,8 @@ pub fn training_curves(log: &str) -> RgbImage {
         "AbsRel (association)",
         "precision (moderate)",
         "recall (moderate)",
-        "AP (moderate)",
+        "AP all points, IoU 0.5 (moderate)",
+        "AP R40, IoU 0.5 (moderate)",
     ];
     let colors = [
         Rgb([40, 160, 80]),
@@ -75,6 +84,7 @@ pub fn training_curves(log: &str) -> RgbImage {
         Rgb([70, 120, 190]),
         Rgb([150, 90, 190]),
         Rgb([30, 30, 30]),
+        Rgb([230, 150, 30]),
     ];
     let series: Vec<Series> = names
         .iter()
@@ -116,7 +126,8 @@ mod tests {
             if step % 150 == 0 {
                 log += &format!(
                     "{{\"kind\":\"val\",\"step\":{step},\"loss\":2.0,\"delta1\":0.9,\"abs_rel\":0.1,\
-                     \"detection\":{{\"moderate\":[{{\"precision\":0.5,\"recall\":0.6,\"ap\":0.55}}]}}}}\n"
+                     \"detection\":{{\"moderate\":{{\"precision\":0.5,\"recall\":0.6,\
+                     \"ap_all_points_iou50\":0.55,\"ap_r40_iou50\":0.54}}}}}}\n"
                 );
             }
         }

@@ -51,7 +51,7 @@ pub fn ground_truth(batch: &Batch, classes: &[ObjectClass], head: &HeadConfig) -
             ignore: t
                 .ignore_normalised
                 .iter()
-                .map(CentreBox::from_edges)
+                .map(|r| CentreBox::from_edges(&r.bbox))
                 .collect(),
         })
         .collect()
