@@ -40,6 +40,7 @@ pub mod network;
 pub mod paths;
 pub mod plot;
 pub mod rng;
+pub mod schemas;
 pub mod tensor;
 pub mod text;
 pub mod threads;

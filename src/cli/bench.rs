@@ -70,8 +70,8 @@ struct TrainArgs {
     /// Timed steps after 2 warm-up steps.
     #[arg(long, default_value_t = 5)]
     steps: usize,
-    /// Print one JSON line (the keys of ../shared/bench/torch_train.py, plus `median_ms` per
-    /// step for compare.py) instead of text.
+    /// Print one JSON line instead of text (`anchordist.bench/1`, docs/schemas.md: the keys
+    /// of ../shared/bench/torch_train.py, plus `median_ms` per step for compare.py).
     #[arg(long)]
     json: bool,
     /// Also print each layer's median forward and backward time and share of the step.
@@ -86,7 +86,8 @@ struct InferArgs {
     /// Timed runs after 3 warm-up runs.
     #[arg(long, default_value_t = 20)]
     runs: usize,
-    /// Print one JSON line (the keys of ../shared/bench/ort_infer.py) instead of text.
+    /// Print one JSON line instead of text (`anchordist.bench/1`, docs/schemas.md: the keys
+    /// of ../shared/bench/ort_infer.py).
     #[arg(long)]
     json: bool,
     /// Also print each layer's median time, GFLOP/s and share of the total.
@@ -220,6 +221,8 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
         outln!(
             "{}",
             serde_json::json!({
+                "schema": anchordist::schemas::BENCH,
+                "kind": "train",
                 "engine": "anchordist",
                 "version": env!("CARGO_PKG_VERSION"),
                 "width": w,
@@ -626,6 +629,8 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
         outln!(
             "{}",
             serde_json::json!({
+                "schema": anchordist::schemas::BENCH,
+                "kind": "infer",
                 "engine": "anchordist",
                 "version": env!("CARGO_PKG_VERSION"),
                 "width": w,

@@ -7,6 +7,7 @@ use anchordist::data::geometry::Intrinsics;
 use anchordist::data::kitti::{format_label_line, read_calib, Object, ObjectClass};
 use anchordist::data::synth::camera::calib as kitti_calib;
 use anchordist::detector::{Detection, Detector};
+use anchordist::schemas::detections_json;
 
 use super::save_png;
 use anchordist::files::write_atomic;
@@ -32,7 +33,7 @@ pub struct Args {
     /// Write annotated and bird's-eye PNGs here.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Print one JSON line per image.
+    /// Print one JSON line per image (`anchordist.detections/1`, docs/schemas.md).
     #[arg(long)]
     json: bool,
     /// Write KITTI result files (16 fields; class-mean dimensions, no yaw) here.
@@ -156,14 +157,8 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
         if args.json {
             outln!(
                 "{}",
-                serde_json::json!({
-                    "image": path.display().to_string(),
-                    "detections": detections.iter().zip(&names).map(|(d, name)| {
-                        let mut v = serde_json::json!(d);
-                        v["class"] = serde_json::json!(name);
-                        v
-                    }).collect::<Vec<_>>()
-                })
+                detections_json(&path.display().to_string(), &detections, |c| detector
+                    .class_name(c))
             );
         } else {
             outln!("{}: {} detections", path.display(), detections.len());

@@ -29,10 +29,6 @@ pub const MATCH_IOU: f64 = 0.5;
 /// The stricter matching IoU of the AP figures labelled `iou70`: KITTI's for cars.
 pub const STRICT_MATCH_IOU: f64 = 0.7;
 
-/// The `schema` of every metrics document ([`EvalReport::to_json`]), documented in
-/// `docs/schemas.md`.
-pub const METRICS_SCHEMA: &str = "anchordist.metrics/1";
-
 /// The detection protocol's figures for one KITTI difficulty level, each AP labelled with its
 /// definition (all-point or 40 recall points) and matching IoU.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
@@ -80,8 +76,8 @@ pub struct EvalReport {
     pub baseline_estimates: BTreeMap<String, Vec<Estimate>>,
 }
 
-/// A metrics document: the report under the `schema` [`METRICS_SCHEMA`] with the network's
-/// frames per second, if measured.
+/// A metrics document: the report under the `schema` [`crate::schemas::METRICS`] with the
+/// network's frames per second, if measured.
 #[derive(serde::Serialize)]
 struct MetricsDocument<'a> {
     schema: &'static str,
@@ -95,7 +91,7 @@ impl EvalReport {
     /// `metrics.json`, `train`'s last line), with `fps` when the network was timed.
     pub fn to_json(&self, fps: Option<f64>) -> serde_json::Value {
         serde_json::to_value(MetricsDocument {
-            schema: METRICS_SCHEMA,
+            schema: crate::schemas::METRICS,
             fps,
             report: self,
         })
