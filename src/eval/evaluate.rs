@@ -50,7 +50,8 @@ pub struct LevelReport {
     pub depth: DepthMetrics,
 }
 
-/// What an evaluation reports.
+/// What an evaluation reports. Written as JSON by [`EvalReport::to_json`], which adds the
+/// schema.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct EvalReport {
     /// Images evaluated.
