@@ -255,6 +255,30 @@ fn eval_and_train_write_metrics_documents() {
     );
     let written = std::fs::read_to_string(dir.0.join("eval/metrics.json")).unwrap();
     check("metrics-1.json", &written);
+    // The tables name each AP by its definition.
+    let table = run_ok(&[
+        "eval",
+        "--weights",
+        MODEL,
+        "--data",
+        &data,
+        "--out",
+        &out,
+        "--threads",
+        "1",
+    ]);
+    assert!(
+        table.contains("| AP all points, IoU 0.5 | AP R40, IoU 0.5 | AP R40, IoU 0.7 |"),
+        "{table}"
+    );
+    let csv = std::fs::read_to_string(dir.0.join("eval/metrics.csv")).unwrap();
+    assert!(
+        csv.lines()
+            .next()
+            .unwrap()
+            .ends_with(",ap_all_points_iou50,ap_r40_iou50,ap_r40_iou70"),
+        "{csv}"
+    );
     // `train`'s last line: a tiny network, one epoch of the two training frames.
     let config = dir.path("model.cfg");
     let anchors = repo().join("models/synth-car-k5-squared-anchors.json");

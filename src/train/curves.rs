@@ -12,6 +12,27 @@ use crate::plot::{lines, Chart, Series};
 /// Training-loss points averaged together, at most, so that the curve shows the trend.
 const SMOOTHING_POINTS: usize = 200;
 
+/// The metrics a validation line of the log holds, in the order of the chart's series:
+/// delta1, AbsRel, and for moderate cars precision, recall, all-point AP and AP over 40 recall
+/// points (both at IoU 0.5).
+fn validation_metrics(value: &serde_json::Value) -> [Option<f64>; 6] {
+    let moderate = &value["detection"]["moderate"];
+    // Logs written before AP was labelled hold `[detection, depth]` pairs whose `ap` is the
+    // all-point AP at IoU 0.5.
+    let (moderate, all_points) = match moderate.get(0) {
+        Some(old) => (old, &old["ap"]),
+        None => (moderate, &moderate["ap_all_points_iou50"]),
+    };
+    [
+        value["delta1"].as_f64(),
+        value["abs_rel"].as_f64(),
+        moderate["precision"].as_f64(),
+        moderate["recall"].as_f64(),
+        all_points.as_f64(),
+        moderate["ap_r40_iou50"].as_f64(),
+    ]
+}
+
 /// The two charts side by side, from the text of a `metrics.jsonl`; lines that are not
 /// metrics are passed over.
 pub fn training_curves(log: &str) -> RgbImage {
@@ -29,22 +50,7 @@ pub fn training_curves(log: &str) -> RgbImage {
             Some("step") => train.push((step, loss)),
             Some("val") => {
                 val_loss.push((step, loss));
-                let moderate = &value["detection"]["moderate"];
-                // Logs written before AP was labelled hold `[detection, depth]` pairs whose
-                // `ap` is the all-point AP at IoU 0.5.
-                let (moderate, all_points) = match moderate.get(0) {
-                    Some(old) => (old, &old["ap"]),
-                    None => (moderate, &moderate["ap_all_points_iou50"]),
-                };
-                let metrics = [
-                    value["delta1"].as_f64(),
-                    value["abs_rel"].as_f64(),
-                    moderate["precision"].as_f64(),
-                    moderate["recall"].as_f64(),
-                    all_points.as_f64(),
-                    moderate["ap_r40_iou50"].as_f64(),
-                ];
-                for (series, m) in val.iter_mut().zip(metrics) {
+                for (series, m) in val.iter_mut().zip(validation_metrics(&value)) {
                     series.push((step, m.unwrap_or(f64::NAN)));
                 }
             }
@@ -114,6 +120,27 @@ pub fn training_curves(log: &str) -> RgbImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn validation_lines_of_both_layouts_are_read() {
+        let line = |text: &str| serde_json::from_str::<serde_json::Value>(text).unwrap();
+        let labelled = line(
+            r#"{"delta1": 0.9, "abs_rel": 0.1, "detection": {"moderate": {"precision": 0.5,
+                "recall": 0.6, "ap_all_points_iou50": 0.55, "ap_r40_iou50": 0.54}}}"#,
+        );
+        assert_eq!(
+            validation_metrics(&labelled),
+            [0.9, 0.1, 0.5, 0.6, 0.55, 0.54].map(Some)
+        );
+        let pairs = line(
+            r#"{"delta1": 0.9, "abs_rel": 0.1, "detection": {"moderate": [{"precision": 0.5,
+                "recall": 0.6, "ap": 0.55}, {"delta1": 0.8}]}}"#,
+        );
+        assert_eq!(
+            validation_metrics(&pairs),
+            [Some(0.9), Some(0.1), Some(0.5), Some(0.6), Some(0.55), None]
+        );
+    }
 
     #[test]
     fn draws_both_charts_and_passes_over_lines_that_are_not_metrics() {
