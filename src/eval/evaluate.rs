@@ -33,7 +33,7 @@ pub const STRICT_MATCH_IOU: f64 = 0.7;
 /// definition (all-point or 40 recall points) and matching IoU.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct LevelReport {
-    /// Objects of the level that count, found or missed (matched at IoU 0.5).
+    /// Objects of the level, found or missed.
     pub objects: usize,
     /// Precision at IoU 0.5 of the detections scoring at least the operating threshold.
     pub precision: f64,
@@ -143,12 +143,10 @@ pub struct Evaluator {
 struct LevelTally {
     /// `(score, true positive)` of every counted detection, matched at [`MATCH_IOU`].
     scored: Vec<(f64, bool)>,
-    /// Objects of the level that count at [`MATCH_IOU`].
+    /// Objects of the level.
     objects: usize,
-    /// The same at [`STRICT_MATCH_IOU`].
+    /// `(score, true positive)` of every counted detection, matched at [`STRICT_MATCH_IOU`].
     strict_scored: Vec<(f64, bool)>,
-    /// The same at [`STRICT_MATCH_IOU`].
-    strict_objects: usize,
     /// `(true, estimated)` depths of matches at the operating threshold.
     depths: Vec<(f64, f64)>,
 }
@@ -287,7 +285,6 @@ impl Evaluator {
             let m = matching(MATCH_IOU);
             let tally = self.levels.entry(level).or_default();
             tally.strict_scored.extend(strict.scored);
-            tally.strict_objects += strict.objects;
             tally.scored.extend(m.scored);
             tally.objects += m.objects;
             for (o, d) in m.matches {
@@ -329,7 +326,7 @@ impl Evaluator {
                         detection_metrics(t.scored.clone(), t.objects, self.operating_threshold);
                     let strict = detection_metrics(
                         t.strict_scored.clone(),
-                        t.strict_objects,
+                        t.objects,
                         self.operating_threshold,
                     );
                     let report = LevelReport {

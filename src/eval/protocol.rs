@@ -129,7 +129,7 @@ pub struct Matching {
     pub scored: Vec<(f64, bool)>,
     /// `(object index, detection index)` of the true positives.
     pub matches: Vec<(usize, usize)>,
-    /// Objects of the level that count (found or missed).
+    /// Objects of the level, found or missed.
     pub objects: usize,
 }
 
@@ -139,10 +139,8 @@ pub struct Matching {
 /// - an object outside `level` (or of no level), a neighbour-class region (Van for Car), and
 ///   the detection matched to either;
 /// - a detection not as tall as the level's [`Difficulty::min_height_px`] (in pixels of an
-///   original image `image_height_px` high), and the object of the level it is matched to.
-///   Such detections are matched after all others, as the devkit prefers a detection that
-///   counts; the object is then left out at every score threshold (the devkit does so at the
-///   thresholds the detection passes);
+///   original image `image_height_px` high); an object only such a detection finds is missed,
+///   as in the devkit's AP;
 /// - an unmatched detection lying inside a DontCare region: more than `min_iou` of its area
 ///   covered by it.
 pub fn match_detections(
@@ -160,14 +158,10 @@ pub fn match_detections(
         .map(|r| &r.bbox)
         .collect();
     let tall_enough = |d: &EvalPrediction| d.bbox.h * image_height_px >= level.min_height_px();
-    // Counted detections by falling score, then the too small ones.
-    let mut order: Vec<usize> = (0..detections.len()).collect();
-    order.sort_by(|&a, &b| {
-        let (a, b) = (&detections[a], &detections[b]);
-        tall_enough(b)
-            .cmp(&tall_enough(a))
-            .then(b.score.total_cmp(&a.score))
-    });
+    let mut order: Vec<usize> = (0..detections.len())
+        .filter(|&d| tall_enough(&detections[d]))
+        .collect();
+    order.sort_by(|&a, &b| detections[b].score.total_cmp(&detections[a].score));
     // Candidates: the objects, then the neighbour regions.
     let mut taken = vec![false; objects.len() + neighbours.len()];
     let candidate = |c: usize| {
@@ -186,20 +180,14 @@ pub fn match_detections(
             .map(|c| (c, candidate(c).iou(&det.bbox)))
             .filter(|&(_, iou)| iou > min_iou)
             .max_by(|a, b| a.1.total_cmp(&b.1));
-        let counts = tall_enough(det);
         match best {
             Some((c, _)) => {
                 taken[c] = true;
-                match objects.get(c) {
-                    Some(object) if in_level(object) && counts => {
-                        out.scored.push((det.score, true));
-                        out.matches.push((c, d));
-                    }
-                    Some(object) if in_level(object) => out.objects -= 1,
-                    _ => {}
+                if objects.get(c).is_some_and(in_level) {
+                    out.scored.push((det.score, true));
+                    out.matches.push((c, d));
                 }
             }
-            None if !counts => {}
             None if ignore.iter().any(|r| {
                 r.kind == IgnoreKind::DontCare && det.bbox.covered_by(&r.bbox) > min_iou
             }) => {}
@@ -315,7 +303,7 @@ mod tests {
         let moderate_m = match_detections(&[], &lone, &[], Difficulty::Moderate, 0.5, image);
         assert_eq!(easy_m.scored, vec![]);
         assert_eq!(moderate_m.scored, vec![(0.9, false)]);
-        // Matched to an easy object: at easy, neither a true positive nor a missed object.
+        // The only detection of an easy object: at easy, the object is missed.
         let objects = [object(bx(0.3, 0.5), easy)];
         let m = match_detections(
             &objects,
@@ -325,9 +313,8 @@ mod tests {
             0.5,
             image,
         );
-        assert_eq!((m.objects, m.scored.clone()), (0, vec![]));
-        // A detection tall enough wins the object over a higher-scored short one, which is
-        // then unmatched and ignored.
+        assert_eq!((m.objects, m.scored.clone()), (1, vec![]));
+        // Beside a lower-scored detection tall enough, which finds it.
         let dets = [detection(short(0.3), 0.9), detection(bx(0.31, 0.5), 0.5)];
         let m = match_detections(&objects, &dets, &[], Difficulty::Easy, 0.5, image);
         assert_eq!(
