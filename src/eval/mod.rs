@@ -5,3 +5,6 @@ pub mod figures;
 pub mod geometric;
 pub mod metrics;
 pub mod protocol;
+
+#[cfg(test)]
+mod devkit_oracle;
