@@ -69,7 +69,8 @@ fn detect_dir_detects_in_png_and_jpeg_frames_and_names_what_it_skips() {
     assert_eq!(stderr.matches("no --calib given").count(), 1, "{stderr}");
     assert!(
         stderr.contains("fx 707.0, fy 707.0, cx 604.1, cy 180.5")
-            && stderr.contains("--calib FILE"),
+            && stderr.contains("--calib FILE")
+            && stderr.contains("--camera FX,FY,CX,CY"),
         "{stderr}"
     );
 
@@ -92,6 +93,26 @@ fn detect_dir_detects_in_png_and_jpeg_frames_and_names_what_it_skips() {
     ]);
     assert_eq!(code, Some(0), "{stdout}{stderr}");
     assert!(!stderr.contains("--calib"), "{stderr}");
+
+    // --camera FX,FY,CX,CY is the same camera as the calib file's P2.
+    let json = |camera: &[&str]| {
+        let mut args = vec!["detect", "--weights", MODEL, "--image", s(&image), "--json"];
+        args.extend(camera);
+        anchordist(&args)
+    };
+    let p2 = anchordist::data::synth::camera::calib(1242, 375);
+    let k = anchordist::data::geometry::Intrinsics::from_projection(p2.p2());
+    let given = format!("{},{},{},{}", k.fx, k.fy, k.cx, k.cy);
+    let (code, by_camera, stderr) = json(&["--camera", &given]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(!stderr.contains("no --calib"), "{stderr}");
+    let (_, by_calib, _) = json(&["--calib", s(&calib)]);
+    assert_eq!(by_camera, by_calib);
+    for bad in ["700,700,600", "0,700,600,180", "700,nan,600,180"] {
+        let (code, _, stderr) = json(&["--camera", bad]);
+        assert_eq!(code, Some(2), "{bad}: {stderr}");
+        assert!(stderr.contains("--camera"), "{stderr}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -28,8 +28,12 @@ pub struct Args {
     #[arg(long)]
     dir: Option<PathBuf>,
     /// A KITTI calib file for the camera (default: KITTI's usual P2, scaled to the image).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "camera")]
     calib: Option<PathBuf>,
+    /// The camera's intrinsics in the images' pixels, `fx,fy,cx,cy` (instead of a KITTI calib
+    /// file).
+    #[arg(long, value_name = "FX,FY,CX,CY", value_parser = super::values::intrinsics)]
+    camera: Option<Intrinsics>,
     /// Write annotated and bird's-eye PNGs here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -78,7 +82,8 @@ fn default_camera_warning(camera: &Intrinsics, width: u32, height: u32) -> Strin
     format!(
         "warning: no --calib given: assuming KITTI's camera scaled to each image \
          (for {width}x{height}: fx {:.1}, fy {:.1}, cx {:.1}, cy {:.1}); distances are only \
-         right for that camera: give --calib FILE (a KITTI calib file) for yours",
+         right for that camera: give yours with --camera FX,FY,CX,CY or --calib FILE (a KITTI \
+         calib file)",
         camera.fx, camera.fy, camera.cx, camera.cy
     )
 }
@@ -114,9 +119,9 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
         }
         (None, None) => bail!("give --image FILE or --dir DIR"),
     };
-    let calib = match &args.calib {
-        Some(c) => Some(read_calib(c)?),
-        None => None,
+    let given = match (&args.calib, args.camera) {
+        (Some(c), _) => Some(Intrinsics::from_projection(read_calib(c)?.p2())),
+        (None, camera) => camera,
     };
     for dir in [&args.out, &args.kitti_results].into_iter().flatten() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -134,8 +139,8 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
             }
         };
         let (w, h) = image.dimensions();
-        let camera = match &calib {
-            Some(c) => Intrinsics::from_projection(c.p2()),
+        let camera = match given {
+            Some(camera) => camera,
             None => {
                 let camera = Intrinsics::from_projection(kitti_calib(w, h).p2());
                 if !warned_default_camera {

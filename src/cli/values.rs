@@ -5,6 +5,7 @@
 use anchordist::config::model::MAX_REFERENCE_FOCAL;
 use anchordist::data::augment::{InputSize, MAX_INPUT_SIDE};
 use anchordist::data::dataset::DEFAULT_MAX_BAD_FRAMES;
+use anchordist::data::geometry::Intrinsics;
 use anchordist::data::kitti::KITTI_FOCAL_PER_HEIGHT;
 
 /// The most minutes a time budget may give: far beyond any run (about 19 years), and small
@@ -46,6 +47,21 @@ pub fn reference_focal(s: &str) -> Result<ReferenceFocal, String> {
             Ok(ReferenceFocal(Some(x)))
         }
     }
+}
+
+/// A camera's intrinsics, `fx,fy,cx,cy` in pixels: focal lengths finite and positive, the
+/// principal point finite.
+pub fn intrinsics(s: &str) -> Result<Intrinsics, String> {
+    let v: Vec<&str> = s.split(',').collect();
+    let [fx, fy, cx, cy] = v[..] else {
+        return Err(format!("{s:?} is not fx,fy,cx,cy (four numbers)"));
+    };
+    Ok(Intrinsics {
+        fx: finite_positive_f64(fx)?,
+        fy: finite_positive_f64(fy)?,
+        cx: finite_f64(cx)?,
+        cy: finite_f64(cy)?,
+    })
 }
 
 fn number<T: std::str::FromStr>(s: &str) -> Result<T, String> {
