@@ -5,6 +5,7 @@ pub mod figures;
 pub mod geometric;
 pub mod metrics;
 pub mod protocol;
+pub mod svr;
 
 #[cfg(test)]
 mod devkit_oracle;
