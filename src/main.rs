@@ -23,6 +23,8 @@ struct Cli {
 enum Command {
     /// Anchor distances and prior boxes by k-means over a dataset's objects.
     Anchors(cli::anchors::Args),
+    /// Fits a learned baseline of the published comparison (the SVR on the 2D box).
+    Baseline(cli::baseline::Args),
     /// Writes a detector's .cfg from anchors (a method variant, width, input size).
     Config(cli::config::Args),
     /// Models from Darknet (.cfg + .weights) or safetensors files.
@@ -68,6 +70,7 @@ fn main() -> std::process::ExitCode {
 fn run(command: Command, threads: &anchordist::Threads) -> anyhow::Result<()> {
     match command {
         Command::Anchors(args) => cli::anchors::run(args),
+        Command::Baseline(args) => cli::baseline::run(args, threads),
         Command::Config(args) => cli::config::run(args),
         Command::Import(args) => cli::import::import(args),
         Command::Export(args) => cli::import::export(args),

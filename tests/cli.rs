@@ -136,10 +136,18 @@ fn demo_then_eval_and_detect() {
     ];
     let log = anchordist(&repro_args);
     let table = std::fs::read_to_string(dir.join("repro/ablation.md")).unwrap();
-    assert_eq!(table.lines().count(), 2 + 6 + 2, "{table}");
-    assert!(table.contains("anchor distance (squared)") && table.contains("IPM (true box)"));
+    assert_eq!(table.lines().count(), 2 + 6 + 3, "{table}");
+    for row in [
+        "anchor distance (squared)",
+        "IPM (true box)",
+        "SVR (true box)",
+    ] {
+        assert!(table.contains(row), "{row} missing: {table}");
+    }
     let findings = std::fs::read_to_string(dir.join("repro/findings.md")).unwrap();
-    assert_eq!(findings.matches("overall").count(), 4, "{findings}");
+    assert_eq!(findings.matches("overall").count(), 5, "{findings}");
+    assert!(findings.contains("than the SVR"), "{findings}");
+    assert!(dir.join("repro/svr.json").exists());
     for f in ["z_error_k1.png", "x_error_k2.png", "rmse_fps.png"] {
         assert!(
             dir.join("repro/figures").join(f).exists(),

@@ -6,10 +6,10 @@ use std::time::Instant;
 use anchordist::data::augment::{AugmentConfig, InputSize};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::loader::{Loader, LoaderConfig};
-use anchordist::eval::evaluate::{EvalReport, Evaluator, LevelReport};
+use anchordist::eval::evaluate::{baselines, EvalReport, Evaluator, LevelReport};
 use anchordist::eval::figures::{error_against_distance, Axis};
-use anchordist::eval::geometric::GeometricBaseline;
 use anchordist::eval::metrics::{BinErrors, DepthMetrics};
+use anchordist::eval::svr::SvrModel;
 use anchordist::files::write_atomic;
 use anchordist::layers::Mode;
 use anchordist::model::Model;
@@ -43,6 +43,10 @@ pub struct Args {
     /// Detections scoring at least this count for precision and recall (AP uses every score).
     #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
     score_threshold: f64,
+    /// An SVR baseline fitted by `anchordist baseline svr`, evaluated on the true 2D boxes
+    /// beside the geometric baselines.
+    #[arg(long, value_name = "svr.json")]
+    svr: Option<PathBuf>,
     #[command(flatten)]
     bad_frames: super::values::BadFramesArg,
 }
@@ -58,11 +62,26 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     };
     let mut inputs = vec![("--weights", args.weights.as_path())];
     inputs.extend(split.as_deref().map(|p| ("--split", p)));
+    inputs.extend(args.svr.as_deref().map(|p| ("--svr", p)));
     check_output(("--out", &out), &inputs, &[("--data", &args.data)])?;
     let mut model = Model::load(&args.weights)?;
     if model.config.head.is_none() {
         anyhow::bail!("{} is not a detector", args.weights.display());
     }
+    let svr = match &args.svr {
+        Some(path) => {
+            let svr = SvrModel::read(path)?;
+            if !head_classes(&model).into_iter().any(|c| svr.estimates(c)) {
+                anyhow::bail!(
+                    "{}: the SVR estimates {} and the model detects none of them",
+                    path.display(),
+                    svr.classes.join(", ")
+                );
+            }
+            Some(svr)
+        }
+        None => None,
+    };
     let dataset = Dataset::open(
         &args.data,
         split.as_deref(),
@@ -79,9 +98,14 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         )
         .context("progress bar template")?,
     );
-    let (report, fps) = evaluate(&mut model, threads, &loader, args.score_threshold, &|n| {
-        bar.inc(n as u64)
-    })?;
+    let (report, fps) = evaluate(
+        &mut model,
+        threads,
+        &loader,
+        args.score_threshold,
+        svr,
+        &|n| bar.inc(n as u64),
+    )?;
     bar.finish_and_clear();
     super::report_bad_frames("evaluation", &loader);
     write_report(&out, &report, Some(fps))?;
@@ -122,8 +146,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
 /// The metrics of every protocol and baseline as markdown: the model under the association
 /// protocol and the detection protocol per difficulty (precision and recall at the score
 /// threshold; AP all-point and over 40 recall points, each with its matching IoU), and the
-/// geometric baselines on the association protocol's objects; `fps` fills the model's FPS
-/// column.
+/// baselines on the association protocol's objects; `fps` fills the model's FPS column.
 pub fn metrics_table(r: &EvalReport, fps: Option<f64>) -> String {
     let mut s = format!("| protocol | objects | FPS | delta1 | delta2 | delta3 | AbsRel | SqRel | RMSE (m) | RMSE_log | precision (score >= {0}) | recall (score >= {0}) | AP all points, IoU 0.5 | AP R40, IoU 0.5 | AP R40, IoU 0.7 |\n", r.score_threshold);
     s += "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
@@ -153,9 +176,9 @@ pub fn metrics_table(r: &EvalReport, fps: Option<f64>) -> String {
             row(&format!("detection, {level}"), &d.depth, count_fps, Some(d));
         }
     }
-    for baseline in GeometricBaseline::ALL {
-        if let Some(m) = r.baselines.get(baseline.key()) {
-            row(baseline.label(), m, "-", None);
+    for (key, label) in baselines() {
+        if let Some(m) = r.baselines.get(key) {
+            row(label, m, "-", None);
         }
     }
     s
@@ -163,7 +186,7 @@ pub fn metrics_table(r: &EvalReport, fps: Option<f64>) -> String {
 
 fn bins_of(r: &EvalReport) -> Vec<(&'static str, &[BinErrors])> {
     std::iter::once(("model", "model (association)"))
-        .chain(GeometricBaseline::ALL.map(|b| (b.key(), b.label())))
+        .chain(baselines())
         .filter_map(|(key, label)| r.bins.get(key).map(|b| (label, b.as_slice())))
         .collect()
 }
@@ -305,14 +328,15 @@ pub fn eval_loader(
 }
 
 /// Evaluates `model` on one epoch of `loader` with detections of at least `score_threshold`
-/// counted for precision and recall; returns the report and the network's frames per second
-/// (forward passes only, at the loader's batch size). `progress` is told the number of frames
-/// of each batch once it is evaluated.
+/// counted for precision and recall, and `svr` among the baselines when given; returns the
+/// report and the network's frames per second (forward passes only, at the loader's batch
+/// size). `progress` is told the number of frames of each batch once it is evaluated.
 pub fn evaluate(
     model: &mut Model,
     threads: &Threads,
     loader: &Loader,
     score_threshold: f64,
+    svr: Option<SvrModel>,
     progress: &dyn Fn(usize),
 ) -> anyhow::Result<(EvalReport, f64)> {
     let head = model
@@ -323,6 +347,7 @@ pub fn evaluate(
     let input = (model.config.width, model.config.height);
     let mut evaluator = Evaluator::default();
     evaluator.operating_threshold = score_threshold;
+    evaluator.svr = svr;
     let mut network_seconds = 0.0;
     for batch in loader.epoch(0)? {
         let batch = batch?;

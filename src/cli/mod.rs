@@ -19,6 +19,7 @@ macro_rules! outln {
 
 pub mod adapt;
 pub mod anchors;
+pub mod baseline;
 pub mod bench;
 pub mod config;
 pub mod curves;

@@ -1,8 +1,10 @@
 //! `anchordist repro`: the ablation of METHOD.md §6. Trains every learned variant (2D anchors
 //! without a distance prior, 2D anchors with their cluster's mean distance, anchor distance in
 //! each format) for each k on the same data, seed and budget, evaluates them all on the
-//! validation split and writes the tables and figures. Interrupted, it resumes: a variant whose
-//! `model.adw` exists is not trained again, one with only a checkpoint continues from it.
+//! validation split beside the baselines (the geometric ones and the SVR, fitted on the training
+//! split's true boxes into `svr.json`) and writes the tables and figures. Interrupted, it
+//! resumes: a variant whose `model.adw` exists is not trained again, one with only a checkpoint
+//! continues from it, and an existing `svr.json` is used as it is.
 
 use std::path::{Path, PathBuf};
 
@@ -12,12 +14,12 @@ use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::geometry::DistanceTo;
 use anchordist::data::kitti::ObjectClass;
 use anchordist::data::sensor::SensorEffects;
-use anchordist::eval::evaluate::{Estimate, EvalReport};
+use anchordist::eval::evaluate::{baselines, Estimate, EvalReport};
 use anchordist::eval::figures::{
     birds_eye_panels, error_against_distance, rmse_against_fps, Axis, SpeedPoint,
 };
-use anchordist::eval::geometric::GeometricBaseline;
 use anchordist::eval::metrics::{BinErrors, DepthMetrics};
+use anchordist::eval::svr::{self, SvrModel};
 use anchordist::files::write_atomic;
 use anchordist::layers::Mode;
 use anchordist::model::Model;
@@ -224,6 +226,13 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         "anchors from {} objects of {frames} training frames",
         objects.len()
     );
+    let svr = svr_for(
+        &args.out,
+        &train_set,
+        args.seed,
+        args.bad_frames.max_bad_frames,
+        threads,
+    )?;
     let all = variants(&args.ks, &formats);
     let mut outcomes = Vec::new();
     // One loader pair for every model, so that its frame cache spans them all.
@@ -297,7 +306,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
                 model_path.display()
             );
         }
-        let (report, _) = super::eval::evaluate(&mut model, threads, val, 0.5, &|_| {})?;
+        let (report, _) =
+            super::eval::evaluate(&mut model, threads, val, 0.5, Some(svr.clone()), &|_| {})?;
         let fps = inference_fps(&mut model, threads)?;
         let steps = trained_steps(&run.join("metrics.jsonl"));
         let a = &report.association;
@@ -317,6 +327,34 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         super::report_bad_frames("validation", val);
     }
     write_results(&args, &outcomes, &formats)
+}
+
+/// The SVR baseline of `out/svr.json`, fitted on the true boxes of `train_set` with `seed`
+/// and written there if the file does not exist yet.
+fn svr_for(
+    out: &Path,
+    train_set: &Dataset,
+    seed: u64,
+    max_bad_frames: f64,
+    threads: &Threads,
+) -> anyhow::Result<SvrModel> {
+    let path = out.join("svr.json");
+    if path.exists() {
+        return Ok(SvrModel::read(&path)?);
+    }
+    let (model, _) = svr::fit_dataset(train_set, seed, max_bad_frames, threads)
+        .context("fitting the SVR baseline on the training split")?;
+    write_atomic(&path, model.to_json()?.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    outln!(
+        "SVR baseline: {} support vectors from {} training boxes (C {}, gamma {}, epsilon {})",
+        model.support_vectors.len(),
+        model.selection.fit_samples,
+        model.params.c,
+        model.params.gamma,
+        model.params.epsilon
+    );
+    Ok(model)
 }
 
 /// Whether a trained model's configuration is `wanted`, allowing its anchors to differ in
@@ -372,8 +410,8 @@ fn trained_steps(log: &Path) -> u64 {
         .unwrap_or(0)
 }
 
-/// The ablation table in the published layout (association protocol), with the geometric
-/// baselines on the same objects.
+/// The ablation table in the published layout (association protocol), with the baselines
+/// on the same objects.
 pub fn ablation_table(outcomes: &[Outcome]) -> String {
     let mut s = String::from(
         "| method | FPS | k | delta1 | delta2 | AbsRel | SqRel | RMSE (m) | RMSE_log | objects | steps |\n",
@@ -395,9 +433,9 @@ pub fn ablation_table(outcomes: &[Outcome]) -> String {
         );
     }
     if let Some(first) = outcomes.first() {
-        for baseline in GeometricBaseline::ALL {
-            if let Some(m) = first.report.baselines.get(baseline.key()) {
-                s += &row(baseline.label(), "-", "-", m, "-");
+        for (key, label) in baselines() {
+            if let Some(m) = first.report.baselines.get(key) {
+                s += &row(label, "-", "-", m, "-");
             }
         }
     }
@@ -589,6 +627,30 @@ pub fn findings(outcomes: &[Outcome], anchor_ranges: &[AnchorRange]) -> String {
         s += &format!("   - k = {k}: {}: {}\n", text.join(", "), verdict(held));
     }
     s += &format!("   - overall: {}\n", verdict(all));
+    if let Some(svr_rmse) = outcomes
+        .first()
+        .and_then(|o| o.report.baselines.get(svr::KEY))
+        .map(|m| m.rmse)
+    {
+        s += "5. Anchor distance has a lower RMSE than the SVR on the true 2D boxes (Gokce et \
+              al., 2015) at every k:\n";
+        let mut all = true;
+        for o in outcomes
+            .iter()
+            .filter(|o| o.variant.kind == "anchor-distance")
+        {
+            let held = rmse(o) < svr_rmse;
+            all &= held;
+            s += &format!(
+                "   - k = {}, {}: RMSE {:.2} m against the SVR's {svr_rmse:.2} m: {}\n",
+                o.variant.k,
+                o.variant.format,
+                rmse(o),
+                verdict(held)
+            );
+        }
+        s += &format!("   - overall: {}\n", verdict(all));
+    }
     s
 }
 
@@ -637,9 +699,9 @@ fn write_results(
             .map(|o| (o.variant.method(), o.report.bins["model"].as_slice()))
             .collect();
         if let Some(o) = outcomes.iter().find(|o| o.variant.k == k) {
-            for baseline in GeometricBaseline::ALL {
-                if let Some(b) = o.report.bins.get(baseline.key()) {
-                    methods.push((baseline.label().to_string(), b.as_slice()));
+            for (key, label) in baselines() {
+                if let Some(b) = o.report.bins.get(key) {
+                    methods.push((label.to_string(), b.as_slice()));
                 }
             }
         }

@@ -10,6 +10,7 @@ use super::metrics::{
 use super::protocol::{
     associate, match_detections, Difficulty, EvalIgnore, EvalObject, EvalPrediction,
 };
+use super::svr::{self, SvrModel};
 use crate::data::kitti::ObjectClass;
 use crate::data::loader::ImageTargets;
 use crate::head::ciou::CentreBox;
@@ -17,6 +18,15 @@ use crate::head::decode::{decode_image, Prediction};
 use crate::head::position::centre_from_ray;
 use crate::head::HeadConfig;
 use crate::tensor::Tensor;
+
+/// Every baseline's report key and table label, in table order: the geometric ones, then the
+/// SVR (present in a report only when the evaluator had one).
+pub fn baselines() -> impl Iterator<Item = (&'static str, &'static str)> {
+    GeometricBaseline::ALL
+        .iter()
+        .map(|b| (b.key(), b.label()))
+        .chain(std::iter::once((svr::KEY, svr::LABEL)))
+}
 
 /// Scores above which decoded predictors enter the AP computation.
 pub const AP_MIN_SCORE: f64 = 0.01;
@@ -63,8 +73,8 @@ pub struct EvalReport {
     pub association: DepthMetrics,
     /// Detection protocol per KITTI difficulty (by [`Difficulty::name`]).
     pub detection: BTreeMap<String, LevelReport>,
-    /// The geometric baselines (by [`GeometricBaseline::key`]) on the same ground-truth
-    /// objects as the association protocol, from their true 2D boxes.
+    /// The baselines (by the keys of [`baselines`]) on the same ground-truth objects as the
+    /// association protocol, from their true 2D boxes.
     pub baselines: BTreeMap<String, DepthMetrics>,
     /// x and z errors in bins of true depth ([`DISTANCE_BIN_EDGES`]): `model` (association
     /// protocol) and each baseline.
@@ -132,9 +142,12 @@ pub struct Evaluator {
     /// Camera height over the ground for the inverse-perspective baseline, metres (KITTI's
     /// and the synthetic data's 1.65).
     pub camera_height: f64,
+    /// The SVR baseline to evaluate beside the geometric ones, on the objects of its classes.
+    pub svr: Option<SvrModel>,
     images: usize,
     association: Vec<Estimate>,
     baselines: BTreeMap<GeometricBaseline, Vec<Estimate>>,
+    svr_estimates: Vec<Estimate>,
     levels: BTreeMap<Difficulty, LevelTally>,
 }
 
@@ -157,9 +170,11 @@ impl Default for Evaluator {
             operating_threshold: 0.5,
             nms_iou: 0.45,
             camera_height: 1.65,
+            svr: None,
             images: 0,
             association: Vec::new(),
             baselines: BTreeMap::new(),
+            svr_estimates: Vec::new(),
             levels: BTreeMap::new(),
         }
     }
@@ -264,6 +279,20 @@ impl Evaluator {
                 }
             }
         }
+        if let Some(svr) = &self.svr {
+            for (t, object) in targets.objects.iter().zip(&objects) {
+                if !svr.estimates(t.class) {
+                    continue;
+                }
+                if let Some(estimate) = svr.centre(&targets.intrinsics, &t.bbox) {
+                    self.svr_estimates.push(Estimate {
+                        image,
+                        truth: object.centre,
+                        estimate,
+                    });
+                }
+            }
+        }
         // Detection: thresholded for AP, suppressed, matched per level.
         let detections: Vec<EvalPrediction> = decode_image(y, head, b, AP_MIN_SCORE, self.nms_iou)
             .iter()
@@ -299,11 +328,14 @@ impl Evaluator {
 
     /// The report over every image added.
     pub fn report(&self) -> EvalReport {
-        let baseline_estimates: BTreeMap<String, Vec<Estimate>> = self
+        let mut baseline_estimates: BTreeMap<String, Vec<Estimate>> = self
             .baselines
             .iter()
             .map(|(b, e)| (b.key().to_string(), e.clone()))
             .collect();
+        if self.svr.is_some() {
+            baseline_estimates.insert(svr::KEY.into(), self.svr_estimates.clone());
+        }
         let mut bins: BTreeMap<String, Vec<BinErrors>> = baseline_estimates
             .iter()
             .map(|(k, e)| (k.clone(), bins_of(e)))

@@ -10,22 +10,30 @@
 //! are standardised (mean 0, standard deviation 1 over the fitting samples), the
 //! standardisation stored with the model.
 //!
-//! **Target.** The logarithm of the object's camera depth z, the quantity the depth metrics
-//! compare and the pinhole baseline estimates; the estimated 3D centre lies on the ray through
-//! the box centre at that depth. The logarithm makes the problem nearly linear (an object of
-//! fixed height has `ln z = ln(f H) - ln h`, linear in the log-height feature, which an RBF
-//! expansion follows closely inside the training range) and makes the epsilon tube and the
-//! linear loss beyond it relative errors, as the AbsRel metric measures them: fitting z itself
-//! would let the far objects, whose errors are metres, dominate the fit of the many near ones.
+//! **Target.** The object's camera depth z (the quantity the depth metrics compare and the
+//! pinhole baseline estimates; the estimated 3D centre lies on the ray through the box centre
+//! at that depth), regressed as `ln(z h / f_y)`: the log of the depth times the box's height
+//! in normalised image coordinates, the height in metres that a pinhole camera would give the
+//! object ([`TARGET`]). It is nearly constant (a car is about 1.5 m tall whatever its
+//! distance), so the kernel expansion models only how the effective height varies with the
+//! box's shape and position (truncation, occlusion, aspect) and does not have to bend a `1 / h`
+//! curve; a box smaller or larger than any seen in training still gets the pinhole answer of
+//! the height learned for its neighbours, where an RBF expansion of z or ln z falls back to a
+//! constant depth far from its support vectors (on KITTI's held-out training frames, within
+//! the training range, ln z and this target reach the same AbsRel to 0.001); and the
+//! logarithm makes the epsilon tube and the linear loss beyond it relative errors, as AbsRel
+//! measures them, where fitting z itself would let the far objects, whose errors are metres,
+//! dominate the fit of the many near ones.
 //!
 //! **Solver.** Sequential minimal optimisation of the dual in LIBSVM's form (Chang and Lin),
 //! with the second-order working-set selection of Fan, Chen and Lin (2005, WSS2), without
-//! shrinking; deterministic. The kernel matrix is held whole, so fitting uses at most
-//! [`MAX_FIT_SAMPLES`] samples, drawn by seed (72 MB of kernel at that size).
+//! shrinking; deterministic. The kernel matrix is held whole, so a fit uses at most
+//! [`MAX_FIT_SAMPLES`] samples, drawn by seed (72 MB of kernel at that size), and each fit of
+//! the grid at most [`MAX_GRID_SAMPLES`].
 //!
 //! **Hyper-parameters.** C, gamma and epsilon are chosen on a grid ([`GRID_C`], [`GRID_GAMMA`],
 //! [`GRID_EPSILON`]) by the AbsRel of the depth on a held-out fifth of the training split's
-//! frames (drawn by seed); the chosen model is then fitted again on all the training split's
+//! frames (drawn by seed); the chosen point is then fitted again on all the training split's
 //! samples (up to the cap) and stored with its grid in a versioned JSON file.
 
 use std::io::Read as _;
@@ -35,6 +43,8 @@ use crate::data::dataset::{BadFrames, Dataset};
 use crate::data::geometry::Intrinsics;
 use crate::data::kitti::{BBox, DataError, ObjectClass};
 use crate::rng::Rng;
+use crate::Threads;
+use rayon::prelude::*;
 
 /// Features per box.
 pub const FEATURES: usize = 5;
@@ -48,8 +58,11 @@ pub const FEATURE_NAMES: [&str; FEATURES] = [
     "centre_y",
 ];
 
-/// The most samples one fit uses: its kernel matrix holds their square in f64.
+/// The most samples the final fit uses: its kernel matrix holds their square in f64.
 pub const MAX_FIT_SAMPLES: usize = 3000;
+
+/// The most samples each fit of the hyper-parameter grid uses.
+pub const MAX_GRID_SAMPLES: usize = 1500;
 
 /// The most support vectors a model file may hold.
 pub const MAX_SUPPORT_VECTORS: usize = 100_000;
@@ -61,13 +74,15 @@ pub const MAX_FILE_BYTES: u64 = 64 << 20;
 pub const HELD_OUT_FRACTION: f64 = 0.2;
 
 /// The box constraints C of the grid.
-pub const GRID_C: [f64; 3] = [1.0, 10.0, 100.0];
+pub const GRID_C: [f64; 3] = [1.0, 3.0, 10.0];
 
 /// The RBF widths gamma of the grid (on standardised features; 1 / FEATURES = 0.2 is
 /// LIBSVM's default).
 pub const GRID_GAMMA: [f64; 3] = [0.05, 0.2, 1.0];
 
 /// The tube half-widths epsilon of the grid, in log depth (about 1% and 5% of the depth).
+/// Larger C than the grid's (100) fitted KITTI's boxes a few percent better in AbsRel but took
+/// SMO some ten times the iterations.
 pub const GRID_EPSILON: [f64; 2] = [0.01, 0.05];
 
 /// The `format` field of a model file.
@@ -75,6 +90,20 @@ pub const FILE_FORMAT: &str = "anchordist-svr";
 
 /// The `version` field this build writes and reads.
 pub const FILE_VERSION: u32 = 1;
+
+/// The regressed quantity, as the model file names it: `ln(z h / f_y)`, the log of the depth
+/// times the box's height in normalised image coordinates (the module's doc).
+pub const TARGET: &str = "log_depth_times_height";
+
+/// The regression target of a sample of depth `depth` and features `features`.
+fn target(depth: f64, features: &[f64; FEATURES]) -> f64 {
+    depth.ln() + features[1]
+}
+
+/// The depth of a regressed `value` for a box of features `features` ([`target`]'s inverse).
+fn depth_of(value: f64, features: &[f64; FEATURES]) -> f64 {
+    (value - features[1]).exp()
+}
 
 /// The key of the SVR in evaluation reports.
 pub const KEY: &str = "svr";
@@ -164,6 +193,7 @@ pub fn solve_dual(k: &[f64], y: &[f64], params: SvrParams, tolerance: f64) -> Du
     let c = params.c;
     let sign = |t: usize| if t < n { 1.0 } else { -1.0 };
     let kernel = |t: usize, u: usize| k[(t % n) * n + u % n];
+    let diagonal: Vec<f64> = (0..n).map(|i| k[i * n + i]).collect();
     let mut alpha = vec![0.0f64; l];
     let mut grad: Vec<f64> = (0..l)
         .map(|t| {
@@ -178,12 +208,18 @@ pub fn solve_dual(k: &[f64], y: &[f64], params: SvrParams, tolerance: f64) -> Du
     let mut iterations = 0;
     let mut converged = false;
     while iterations < max_iterations {
-        // i: the most violating variable that may move up in s_t alpha_t.
+        // i: the most violating variable that may move up in s_t alpha_t (alpha^+ below C,
+        // alpha^- above 0).
         let (mut g_max, mut i) = (f64::NEG_INFINITY, usize::MAX);
-        for t in 0..l {
-            let up = if t < n { alpha[t] < c } else { alpha[t] > 0.0 };
-            if up && -sign(t) * grad[t] >= g_max {
-                g_max = -sign(t) * grad[t];
+        for t in 0..n {
+            if alpha[t] < c && -grad[t] >= g_max {
+                g_max = -grad[t];
+                i = t;
+            }
+        }
+        for t in n..l {
+            if alpha[t] > 0.0 && grad[t] >= g_max {
+                g_max = grad[t];
                 i = t;
             }
         }
@@ -192,24 +228,29 @@ pub fn solve_dual(k: &[f64], y: &[f64], params: SvrParams, tolerance: f64) -> Du
             break;
         }
         // j: of those that may move down, the one whose pair with i decreases the objective
-        // the most to second order.
+        // the most to second order: -(grad_diff^2) / (K_ii + K_tt - 2 s_i s_t K_it).
+        let (row, s_i, k_ii) = (&k[(i % n) * n..][..n], sign(i), diagonal[i % n]);
         let (mut g_max2, mut j, mut best) = (f64::NEG_INFINITY, usize::MAX, f64::INFINITY);
-        for t in 0..l {
-            let down = if t < n { alpha[t] > 0.0 } else { alpha[t] < c };
-            if !down {
-                continue;
-            }
-            let value = sign(t) * grad[t];
+        let mut consider = |t: usize, value: f64, s_t_k: f64, k_tt: f64| {
             g_max2 = g_max2.max(value);
             let grad_diff = g_max + value;
             if grad_diff > 0.0 {
-                let quad = 2.0 - 2.0 * sign(i) * sign(t) * kernel(i, t);
-                let quad = if quad > 0.0 { quad } else { TAU };
-                let decrease = -grad_diff * grad_diff / quad;
+                let quad = k_ii + k_tt - 2.0 * s_i * s_t_k;
+                let decrease = -grad_diff * grad_diff / if quad > 0.0 { quad } else { TAU };
                 if decrease <= best {
                     best = decrease;
                     j = t;
                 }
+            }
+        };
+        for t in 0..n {
+            if alpha[t] > 0.0 {
+                consider(t, grad[t], row[t], diagonal[t]);
+            }
+        }
+        for t in n..l {
+            if alpha[t] < c {
+                consider(t, -grad[t], -row[t - n], diagonal[t - n]);
             }
         }
         if g_max + g_max2 < tolerance || j == usize::MAX {
@@ -219,8 +260,9 @@ pub fn solve_dual(k: &[f64], y: &[f64], params: SvrParams, tolerance: f64) -> Du
         iterations += 1;
         let (old_i, old_j) = (alpha[i], alpha[j]);
         let q_ij = sign(i) * sign(j) * kernel(i, j);
+        let k_sum = diagonal[i % n] + diagonal[j % n];
         if sign(i) != sign(j) {
-            let quad = (2.0 + 2.0 * q_ij).max(TAU);
+            let quad = (k_sum + 2.0 * q_ij).max(TAU);
             let delta = (-grad[i] - grad[j]) / quad;
             let diff = alpha[i] - alpha[j];
             alpha[i] += delta;
@@ -244,7 +286,7 @@ pub fn solve_dual(k: &[f64], y: &[f64], params: SvrParams, tolerance: f64) -> Du
                 alpha[i] = c + diff;
             }
         } else {
-            let quad = (2.0 - 2.0 * q_ij).max(TAU);
+            let quad = (k_sum - 2.0 * q_ij).max(TAU);
             let delta = (grad[i] - grad[j]) / quad;
             let sum = alpha[i] + alpha[j];
             alpha[i] -= delta;
@@ -396,11 +438,11 @@ pub struct SvrModel {
     pub feature_mean: Vec<f64>,
     /// Per feature, the standard deviation divided by.
     pub feature_std: Vec<f64>,
-    /// The regressed quantity: `log_depth`.
+    /// The regressed quantity: [`TARGET`].
     pub target: String,
     /// The chosen hyper-parameters.
     pub params: SvrParams,
-    /// The expansion's bias (in log depth).
+    /// The expansion's bias (in the target's units).
     pub bias: f64,
     /// Support vectors, standardised features.
     pub support_vectors: Vec<Vec<f64>>,
@@ -477,19 +519,20 @@ impl Standardise {
     /// Of `samples`; a constant feature keeps standard deviation 1.
     fn of(samples: &[SvrSample]) -> Standardise {
         let n = samples.len().max(1) as f64;
-        let mut mean = [0.0; FEATURES];
-        let mut std = [0.0; FEATURES];
-        for s in samples {
-            for f in 0..FEATURES {
-                mean[f] += s.features[f] / n;
+        let mean: [f64; FEATURES] =
+            std::array::from_fn(|f| samples.iter().map(|s| s.features[f]).sum::<f64>() / n);
+        let std = std::array::from_fn(|f| {
+            let variance = samples
+                .iter()
+                .map(|s| (s.features[f] - mean[f]).powi(2))
+                .sum::<f64>()
+                / n;
+            if variance.sqrt() > 1e-12 {
+                variance.sqrt()
+            } else {
+                1.0
             }
-        }
-        for s in samples {
-            for f in 0..FEATURES {
-                std[f] += (s.features[f] - mean[f]).powi(2) / n;
-            }
-        }
-        let std = std.map(|v| if v.sqrt() > 1e-12 { v.sqrt() } else { 1.0 });
+        });
         Standardise { mean, std }
     }
 
@@ -498,7 +541,7 @@ impl Standardise {
     }
 }
 
-/// Samples prepared for fitting: standardised features and log depths.
+/// Samples prepared for fitting: standardised features and [`target`]s.
 struct Problem {
     x: Vec<[f64; FEATURES]>,
     y: Vec<f64>,
@@ -511,24 +554,27 @@ impl Problem {
                 .iter()
                 .map(|s| standardise.apply(&s.features))
                 .collect(),
-            y: samples.iter().map(|s| s.depth.ln()).collect(),
+            y: samples
+                .iter()
+                .map(|s| target(s.depth, &s.features))
+                .collect(),
         }
     }
 
-    /// The expansions fitted with each of `params`, all of one `gamma` (one kernel matrix).
-    fn fit(
-        &self,
-        gamma: f64,
-        params: impl Iterator<Item = SvrParams>,
-    ) -> Vec<(SvrParams, Expansion)> {
+    /// The expansions fitted with each of `params`, all of one `gamma` (one kernel matrix),
+    /// in parallel on `threads` (each fit is the same on any thread).
+    fn fit(&self, gamma: f64, params: &[SvrParams], threads: &Threads) -> Vec<Expansion> {
         let k = kernel_matrix(&self.x, gamma);
-        params
-            .map(|p| {
-                debug_assert_eq!(p.gamma, gamma);
-                let solution = solve_dual(&k, &self.y, p, TOLERANCE);
-                (p, Expansion::of(&self.x, &solution, gamma))
-            })
-            .collect()
+        threads.install(|| {
+            params
+                .par_iter()
+                .map(|p| {
+                    debug_assert_eq!(p.gamma, gamma);
+                    let solution = solve_dual(&k, &self.y, *p, TOLERANCE);
+                    Expansion::of(&self.x, &solution, gamma)
+                })
+                .collect()
+        })
     }
 }
 
@@ -537,7 +583,8 @@ fn abs_rel(expansion: &Expansion, standardise: &Standardise, samples: &[SvrSampl
     let sum: f64 = samples
         .iter()
         .map(|s| {
-            let estimate = expansion.value(&standardise.apply(&s.features)).exp();
+            let value = expansion.value(&standardise.apply(&s.features));
+            let estimate = depth_of(value, &s.features);
             (estimate - s.depth).abs() / s.depth
         })
         .sum();
@@ -551,26 +598,29 @@ fn shuffle<T>(v: &mut [T], rng: &mut Rng) {
     }
 }
 
-/// At most [`MAX_FIT_SAMPLES`] of `samples`, drawn by `rng`, in their original order.
-fn capped(samples: &[SvrSample], rng: &mut Rng) -> Vec<SvrSample> {
-    if samples.len() <= MAX_FIT_SAMPLES {
+/// At most `max` of `samples`, drawn by `rng`, in their original order.
+fn capped(samples: &[SvrSample], max: usize, rng: &mut Rng) -> Vec<SvrSample> {
+    if samples.len() <= max {
         return samples.to_vec();
     }
     let mut index: Vec<usize> = (0..samples.len()).collect();
     shuffle(&mut index, rng);
-    index.truncate(MAX_FIT_SAMPLES);
+    index.truncate(max);
     index.sort_unstable();
     index.into_iter().map(|i| samples[i]).collect()
 }
 
 impl SvrModel {
     /// Fits the SVR to `samples` of `classes`: chooses C, gamma and epsilon on the grid by the
-    /// held-out AbsRel (a [`HELD_OUT_FRACTION`] of the frames, drawn by `seed`, at least one),
-    /// then fits the chosen point on every sample (up to [`MAX_FIT_SAMPLES`], drawn by `seed`).
+    /// held-out AbsRel (a [`HELD_OUT_FRACTION`] of the frames, drawn by `seed`, at least one;
+    /// each grid point fitted on up to [`MAX_GRID_SAMPLES`] of the others), then fits the
+    /// chosen point on every sample (up to [`MAX_FIT_SAMPLES`], drawn by `seed`). The grid's
+    /// fits run in parallel on `threads`; the model is the same for any thread count.
     pub fn fit(
         samples: &[SvrSample],
         classes: &[ObjectClass],
         seed: u64,
+        threads: &Threads,
     ) -> Result<SvrModel, SvrError> {
         let mut frames: Vec<usize> = samples.iter().map(|s| s.frame).collect();
         frames.sort_unstable();
@@ -590,19 +640,22 @@ impl SvrModel {
         let (held_out, fitting): (Vec<SvrSample>, Vec<SvrSample>) = samples
             .iter()
             .partition(|s| held.binary_search(&s.frame).is_ok());
-        let fitting = capped(&fitting, &mut rng);
+        let fitting = capped(&fitting, MAX_GRID_SAMPLES, &mut rng);
         let standardise = Standardise::of(&fitting);
         let problem = Problem::of(&fitting, &standardise);
         let mut grid = Vec::new();
         for gamma in GRID_GAMMA {
-            let points = GRID_C.iter().flat_map(|&c| {
-                GRID_EPSILON
-                    .iter()
-                    .map(move |&epsilon| SvrParams { c, gamma, epsilon })
-            });
-            for (params, expansion) in problem.fit(gamma, points) {
+            let points: Vec<SvrParams> = GRID_C
+                .iter()
+                .flat_map(|&c| {
+                    GRID_EPSILON
+                        .iter()
+                        .map(move |&epsilon| SvrParams { c, gamma, epsilon })
+                })
+                .collect();
+            for (params, expansion) in points.iter().zip(problem.fit(gamma, &points, threads)) {
                 grid.push(GridPoint {
-                    params,
+                    params: *params,
                     held_out_abs_rel: abs_rel(&expansion, &standardise, &held_out),
                 });
             }
@@ -614,10 +667,10 @@ impl SvrModel {
                 _ => Some(*p),
             })
             .expect("a non-empty grid");
-        let all = capped(samples, &mut rng);
+        let all = capped(samples, MAX_FIT_SAMPLES, &mut rng);
         let standardise = Standardise::of(&all);
-        let (_, expansion) = Problem::of(&all, &standardise)
-            .fit(best.params.gamma, std::iter::once(best.params))
+        let expansion = Problem::of(&all, &standardise)
+            .fit(best.params.gamma, &[best.params], threads)
             .pop()
             .expect("one fit");
         Ok(SvrModel {
@@ -627,7 +680,7 @@ impl SvrModel {
             features: FEATURE_NAMES.iter().map(|s| s.to_string()).collect(),
             feature_mean: standardise.mean.to_vec(),
             feature_std: standardise.std.to_vec(),
-            target: "log_depth".into(),
+            target: TARGET.into(),
             params: best.params,
             bias: expansion.bias,
             support_vectors: expansion
@@ -656,7 +709,8 @@ impl SvrModel {
     /// The estimated depth of an object whose box, in the pixel coordinates of `camera`, is
     /// `bbox`; `None` for a box without width or height.
     pub fn depth(&self, camera: &Intrinsics, bbox: &BBox) -> Option<f64> {
-        let x = self.standardise().apply(&box_features(camera, bbox)?);
+        let features = box_features(camera, bbox)?;
+        let x = self.standardise().apply(&features);
         let value: f64 = self
             .support_vectors
             .iter()
@@ -667,7 +721,7 @@ impl SvrModel {
             })
             .sum::<f64>()
             + self.bias;
-        Some(value.exp()).filter(|d| d.is_finite() && *d > 0.0)
+        Some(depth_of(value, &features)).filter(|d| d.is_finite() && *d > 0.0)
     }
 
     /// The estimated 3D centre (camera coordinates, y down): on the ray through the box
@@ -742,8 +796,8 @@ impl SvrModel {
                 ),
             );
         }
-        if self.target != "log_depth" {
-            return fail("target", format!("{:?}, not \"log_depth\"", self.target));
+        if self.target != TARGET {
+            return fail("target", format!("{:?}, not {TARGET:?}", self.target));
         }
         if self.features != FEATURE_NAMES {
             return fail(
@@ -820,6 +874,21 @@ impl SvrModel {
         }
         Ok(())
     }
+}
+
+/// The SVR fitted to the true boxes of `dataset`'s target classes with `seed`
+/// ([`training_samples`], [`SvrModel::fit`]), and the frames skipped as bad; fails when more
+/// than the fraction `max_bad_frames` of the frames are.
+pub fn fit_dataset(
+    dataset: &Dataset,
+    seed: u64,
+    max_bad_frames: f64,
+    threads: &Threads,
+) -> Result<(SvrModel, BadFrames), SvrError> {
+    let (samples, bad) = training_samples(dataset)?;
+    bad.check(dataset.frames().len(), max_bad_frames)?;
+    let model = SvrModel::fit(&samples, &dataset.config().classes, seed, threads)?;
+    Ok((model, bad))
 }
 
 /// Every usable object of `dataset`'s target classes as an SVR sample: its true box in the
@@ -899,19 +968,46 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn recovers_the_pinhole_depth_of_box_height_on_held_out_boxes() {
+    /// A depth that departs from the pinhole depth `z` of a box's height smoothly, by up to 20%.
+    fn wavy(z: f64) -> f64 {
+        z * (1.0 + 0.2 * (2.0 * z.ln()).sin())
+    }
+
+    /// Fits the SVR to the boxes of `pinhole_samples` with true depths `truth(z)` and returns
+    /// its AbsRel on other boxes of the same kind.
+    fn held_out_abs_rel(truth: impl Fn(f64) -> f64) -> (f64, SvrModel) {
         let (camera, train) = pinhole_samples(400, 1);
-        let model = SvrModel::fit(&samples_of(&camera, &train), &[ObjectClass::Car], 0).unwrap();
+        let train: Vec<(BBox, f64)> = train.into_iter().map(|(b, z)| (b, truth(z))).collect();
+        let model = SvrModel::fit(
+            &samples_of(&camera, &train),
+            &[ObjectClass::Car],
+            0,
+            &Threads::single(),
+        )
+        .unwrap();
         let (_, test) = pinhole_samples(300, 2);
         let abs_rel = test
             .iter()
-            .map(|(b, z)| (model.depth(&camera, b).unwrap() - z).abs() / z)
+            .map(|(b, z)| (model.depth(&camera, b).unwrap() - truth(*z)).abs() / truth(*z))
             .sum::<f64>()
             / test.len() as f64;
-        assert!(abs_rel < 0.02, "AbsRel {abs_rel}: {:?}", model.params);
-        assert_eq!(model.selection.grid.len(), 18);
-        assert!(model.support_vectors.len() <= 400);
+        (abs_rel, model)
+    }
+
+    #[test]
+    fn recovers_smooth_functions_of_box_height_on_held_out_boxes() {
+        // The pinhole depth of the box height, and one that departs from it smoothly.
+        let functions: [(&str, &dyn Fn(f64) -> f64); 2] = [("pinhole", &|z| z), ("wavy", &wavy)];
+        for (name, truth) in functions {
+            let (abs_rel, model) = held_out_abs_rel(truth);
+            assert!(
+                abs_rel < 0.02,
+                "{name}: AbsRel {abs_rel}: {:?}",
+                model.params
+            );
+            assert_eq!(model.selection.grid.len(), 18);
+            assert!(model.support_vectors.len() <= 400);
+        }
     }
 
     /// The features of a box and of the same box in an image resized by 1/3 horizontally and
@@ -1043,7 +1139,14 @@ mod tests {
 
     fn small_model() -> SvrModel {
         let (camera, train) = pinhole_samples(60, 4);
-        SvrModel::fit(&samples_of(&camera, &train), &[ObjectClass::Car], 5).unwrap()
+        let train: Vec<(BBox, f64)> = train.into_iter().map(|(b, z)| (b, wavy(z))).collect();
+        SvrModel::fit(
+            &samples_of(&camera, &train),
+            &[ObjectClass::Car],
+            5,
+            &Threads::single(),
+        )
+        .unwrap()
     }
 
     #[test]
@@ -1058,7 +1161,8 @@ mod tests {
     fn broken_model_files_are_refused_naming_the_field() {
         let model = small_model();
         let good: serde_json::Value = serde_json::from_str(&model.to_json().unwrap()).unwrap();
-        let cases: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>)> = vec![
+        type Break = Box<dyn Fn(&mut serde_json::Value)>;
+        let cases: Vec<(&str, Break)> = vec![
             ("format", Box::new(|v| v["format"] = "other".into())),
             ("version", Box::new(|v| v["version"] = 2.into())),
             ("classes[0]", Box::new(|v| v["classes"][0] = "Boat".into())),
@@ -1122,7 +1226,13 @@ mod tests {
     #[test]
     fn too_few_samples_are_refused() {
         let (camera, boxes) = pinhole_samples(5, 6);
-        let e = SvrModel::fit(&samples_of(&camera, &boxes), &[ObjectClass::Car], 0).unwrap_err();
+        let e = SvrModel::fit(
+            &samples_of(&camera, &boxes),
+            &[ObjectClass::Car],
+            0,
+            &Threads::single(),
+        )
+        .unwrap_err();
         assert!(
             matches!(e, SvrError::TooFewSamples { samples: 5, .. }),
             "{e}"
