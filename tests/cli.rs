@@ -159,6 +159,16 @@ fn demo_then_eval_and_detect() {
     let before = modified();
     anchordist(&repro_args);
     assert_eq!(modified(), before, "repro trained a finished model again");
+    // Its SVR baseline is kept too, and one of another seed is refused.
+    let other_seed = Command::new(env!("CARGO_BIN_EXE_anchordist"))
+        .args(repro_args.iter().chain(&["--seed", "1"]))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&other_seed.stderr);
+    assert!(
+        !other_seed.status.success() && stderr.contains("svr.json") && stderr.contains("seed 0"),
+        "{stderr}"
+    );
 
     let frame = dir.join("data/training/image_2/000000.png");
     let detect = |extra: &[&str]| {

@@ -330,7 +330,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
 }
 
 /// The SVR baseline of `out/svr.json`, fitted on the true boxes of `train_set` with `seed`
-/// and written there if the file does not exist yet.
+/// and written there if the file does not exist yet; an existing one of another seed is
+/// refused.
 fn svr_for(
     out: &Path,
     train_set: &Dataset,
@@ -340,7 +341,15 @@ fn svr_for(
 ) -> anyhow::Result<SvrModel> {
     let path = out.join("svr.json");
     if path.exists() {
-        return Ok(SvrModel::read(&path)?);
+        let model = SvrModel::read(&path)?;
+        if model.selection.seed != seed {
+            bail!(
+                "{} was fitted with seed {}, not --seed {seed}: move it away to fit it again",
+                path.display(),
+                model.selection.seed
+            );
+        }
+        return Ok(model);
     }
     let (model, _) = svr::fit_dataset(train_set, seed, max_bad_frames, threads)
         .context("fitting the SVR baseline on the training split")?;
