@@ -73,16 +73,16 @@ pub const MAX_FILE_BYTES: u64 = 64 << 20;
 /// The fraction of the training split's frames held out to choose the hyper-parameters.
 pub const HELD_OUT_FRACTION: f64 = 0.2;
 
-/// The box constraints C of the grid.
+/// The box constraints C of the grid. C = 100 fitted KITTI's boxes a few percent better in
+/// AbsRel than 10 but took SMO some ten times the iterations.
 pub const GRID_C: [f64; 3] = [1.0, 3.0, 10.0];
 
 /// The RBF widths gamma of the grid (on standardised features; 1 / FEATURES = 0.2 is
 /// LIBSVM's default).
 pub const GRID_GAMMA: [f64; 3] = [0.05, 0.2, 1.0];
 
-/// The tube half-widths epsilon of the grid, in log depth (about 1% and 5% of the depth).
-/// Larger C than the grid's (100) fitted KITTI's boxes a few percent better in AbsRel but took
-/// SMO some ten times the iterations.
+/// The tube half-widths epsilon of the grid, in the target's log units (about 1% and 5% of
+/// the depth).
 pub const GRID_EPSILON: [f64; 2] = [0.01, 0.05];
 
 /// The `format` field of a model file.
@@ -660,12 +660,9 @@ impl SvrModel {
                 });
             }
         }
-        let best = grid
+        let best = *grid
             .iter()
-            .fold(None::<GridPoint>, |best, p| match best {
-                Some(b) if b.held_out_abs_rel <= p.held_out_abs_rel => Some(b),
-                _ => Some(*p),
-            })
+            .min_by(|a, b| a.held_out_abs_rel.total_cmp(&b.held_out_abs_rel))
             .expect("a non-empty grid");
         let all = capped(samples, MAX_FIT_SAMPLES, &mut rng);
         let standardise = Standardise::of(&all);
