@@ -67,8 +67,8 @@ pub const MAX_GRID_SAMPLES: usize = 1500;
 /// The most support vectors a model file may hold.
 pub const MAX_SUPPORT_VECTORS: usize = 100_000;
 
-/// The largest model file read, bytes.
-pub const MAX_FILE_BYTES: u64 = 64 << 20;
+/// The largest model file read, bytes: [`MAX_SUPPORT_VECTORS`] of them take about 11 MB.
+pub const MAX_FILE_BYTES: u64 = 16 << 20;
 
 /// The fraction of the training split's frames held out to choose the hyper-parameters.
 pub const HELD_OUT_FRACTION: f64 = 0.2;
@@ -1147,6 +1147,20 @@ mod tests {
     }
 
     #[test]
+    fn the_fit_is_the_same_on_any_thread_count() {
+        let (camera, train) = pinhole_samples(60, 4);
+        let train: Vec<(BBox, f64)> = train.into_iter().map(|(b, z)| (b, wavy(z))).collect();
+        let threads = Threads::new(Some(3)).unwrap();
+        let model = SvrModel::fit(
+            &samples_of(&camera, &train),
+            &[ObjectClass::Car],
+            5,
+            &threads,
+        );
+        assert_eq!(model.unwrap(), small_model());
+    }
+
+    #[test]
     fn the_model_file_round_trips() {
         let model = small_model();
         let text = model.to_json().unwrap();
@@ -1218,6 +1232,24 @@ mod tests {
             let e = SvrModel::from_json(bytes, Path::new("svr.json")).unwrap_err();
             assert!(e.to_string().contains("svr.json"), "{e}");
         }
+    }
+
+    #[test]
+    fn missing_and_oversized_files_are_refused_naming_them() {
+        let dir = std::env::temp_dir().join(format!("anchordist-svr-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let missing = dir.join("missing.json");
+        let e = SvrModel::read(&missing).unwrap_err().to_string();
+        assert!(e.contains("missing.json"), "{e}");
+        let big = dir.join("big.json");
+        let file = std::fs::File::create(&big).unwrap();
+        file.set_len(MAX_FILE_BYTES + 1).unwrap();
+        let e = SvrModel::read(&big).unwrap_err();
+        assert!(
+            matches!(e, SvrError::TooLarge { .. }) && e.to_string().contains("big.json"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
