@@ -7,7 +7,7 @@ use crate::detector::Detection;
 
 /// Evaluation metrics: `eval --json`, `metrics.json`, `train`'s last line and each entry of
 /// `repro`'s `results.json` ([`crate::eval::evaluate::EvalReport::to_json`]).
-pub const METRICS: &str = "anchordist.metrics/2";
+pub const METRICS: &str = "anchordist.metrics/1";
 
 /// One image's detections: each line of `detect --json` ([`detections_json`]).
 pub const DETECTIONS: &str = "anchordist.detections/1";

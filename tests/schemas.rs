@@ -163,7 +163,7 @@ fn the_checker_finds_missing_mistyped_and_undocumented_fields() {
         );
     }
     // Map keys and oneOf.
-    let metrics = schema("metrics-2.json");
+    let metrics = schema("metrics-1.json");
     let levels = serde_json::json!({"extreme": {}});
     let found = violations(&metrics, &metrics["properties"]["detection"], &levels, "$");
     assert!(found
@@ -246,7 +246,7 @@ fn eval_and_train_write_metrics_documents() {
         "--threads",
         "1",
     ]);
-    check("metrics-2.json", &json);
+    check("metrics-1.json", &json);
     let v: Value = serde_json::from_str(json.trim()).unwrap();
     assert_eq!(
         v["detection"].as_object().unwrap().len(),
@@ -254,7 +254,7 @@ fn eval_and_train_write_metrics_documents() {
         "every level: {json}"
     );
     let written = std::fs::read_to_string(dir.0.join("eval/metrics.json")).unwrap();
-    check("metrics-2.json", &written);
+    check("metrics-1.json", &written);
     // With the SVR baseline too.
     let svr = dir.path("svr.json");
     run_ok(&[
@@ -281,7 +281,7 @@ fn eval_and_train_write_metrics_documents() {
         "--threads",
         "1",
     ]);
-    check("metrics-2.json", &json);
+    check("metrics-1.json", &json);
     let v: Value = serde_json::from_str(json.trim()).unwrap();
     assert!(v["baselines"]["svr"]["rmse"].is_number(), "{json}");
     // The tables name each AP by its definition.
@@ -339,7 +339,7 @@ fn eval_and_train_write_metrics_documents() {
         "--threads",
         "1",
     ]);
-    check("metrics-2.json", log.lines().last().unwrap());
+    check("metrics-1.json", log.lines().last().unwrap());
 }
 
 #[test]
@@ -476,7 +476,7 @@ fn fields_table(s: &Value) -> String {
 /// description, its fields and each definition's.
 fn schema_tables() -> String {
     let mut md = String::new();
-    for file in ["metrics-2.json", "detections-1.json", "bench-1.json"] {
+    for file in ["metrics-1.json", "detections-1.json", "bench-1.json"] {
         let s = schema(file);
         md += &format!(
             "### {}\n\n[`docs/schemas/{file}`](schemas/{file}). {}\n\n",

@@ -33,7 +33,7 @@ pub struct Args {
     /// Which protocol's rows the table shows: association, detection or both.
     #[arg(long, default_value = "both", value_parser = ["association", "detection", "both"])]
     protocol: String,
-    /// Print one JSON object instead of the tables (`anchordist.metrics/2`, docs/schemas.md).
+    /// Print one JSON object instead of the tables (`anchordist.metrics/1`, docs/schemas.md).
     #[arg(long)]
     json: bool,
     /// Folder for metrics.md, metrics.csv, bins.csv, metrics.json and the error figures
