@@ -83,10 +83,11 @@ fn darknet_classifier_backbone_and_safetensors() {
     std::fs::write(&weights, to_darknet(&classifier, &header).unwrap()).unwrap();
 
     let imported = dir.join("classifier.adw");
+    // `--config`, the spelling of every command; `--cfg` below, its old one, still works.
     let (ok, out) = anchordist(&[
         "import",
         "darknet",
-        "--cfg",
+        "--config",
         s(&cfg),
         "--weights",
         s(&weights),

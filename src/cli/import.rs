@@ -22,8 +22,8 @@ pub struct ImportArgs {
 enum From {
     /// A Darknet `.cfg` and `.weights` pair (darknet19, darknet19_448, yolov2-voc, ...).
     Darknet {
-        /// The Darknet configuration.
-        #[arg(long)]
+        /// The Darknet configuration (`--cfg`, its old spelling, still works).
+        #[arg(long = "config", alias = "cfg")]
         cfg: PathBuf,
         /// The Darknet weights.
         #[arg(long)]
@@ -127,7 +127,7 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
             out,
             force,
         } => {
-            let mut inputs = vec![("--cfg", cfg.as_path()), ("--weights", &weights)];
+            let mut inputs = vec![("--config", cfg.as_path()), ("--weights", &weights)];
             inputs.extend(backbone_into.as_deref().map(|p| ("--backbone-into", p)));
             check_out(&out, &inputs, force)?;
             let (model, header) = Model::from_darknet(read_config(&cfg)?, &weights)
