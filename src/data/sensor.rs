@@ -128,16 +128,23 @@ impl SensorEffects {
 
     /// The names of the effects that are on, comma-separated (`none` for none).
     pub fn names(&self) -> String {
-        let on: Vec<&str> = Effect::ALL
-            .iter()
-            .filter(|&&e| self.has(e))
-            .map(|e| e.name())
-            .collect();
-        if on.is_empty() {
-            "none".to_string()
-        } else {
-            on.join(",")
-        }
+        switch_list(
+            Effect::ALL
+                .iter()
+                .filter(|&&e| self.has(e))
+                .map(|e| e.name()),
+        )
+    }
+}
+
+/// A list of switches that are on as its flags spell it: the names comma-separated, `none`
+/// for none (the form [`SensorEffects::parse`] and the scene details' parser read back).
+pub(crate) fn switch_list<'a>(on: impl Iterator<Item = &'a str>) -> String {
+    let on: Vec<&str> = on.collect();
+    if on.is_empty() {
+        "none".to_string()
+    } else {
+        on.join(",")
     }
 }
 

@@ -68,11 +68,7 @@ impl SceneDetail {
             .filter(|(_, flag)| *flag(&mut copy))
             .map(|(n, _)| *n)
             .collect();
-        if on.is_empty() {
-            "none".to_string()
-        } else {
-            on.join(",")
-        }
+        crate::data::sensor::switch_list(on.into_iter())
     }
 }
 
