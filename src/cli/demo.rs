@@ -12,17 +12,20 @@ use anchordist::data::kitti::{read_calib, read_labels};
 use anchordist::data::sensor::SensorEffects;
 use anchordist::data::synth::{write_dataset, DatasetSpec, SceneDetail};
 use anchordist::detector::Detector;
+use anchordist::eval::report::{metrics_table, write_report};
+use anchordist::eval::run::{evaluate, EvalOptions};
 use anchordist::files::write_atomic;
 use anchordist::model::Model;
 use anchordist::network::DetectorShape;
 use anchordist::train::optim::AdamConfig;
-use anchordist::train::trainer::{head_classes, validate, TrainOptions};
+use anchordist::train::setup::{loaders, LoaderSetup};
+use anchordist::train::trainer::{head_classes, TrainOptions};
 use anchordist::visualize::{annotate, birds_eye, Truth};
 use anchordist::Threads;
 use anyhow::Context;
 
 use super::save_png;
-use super::train::{loaders, train_with_progress, LoaderSetup};
+use super::train::train_with_progress;
 use super::values;
 
 /// Arguments of `anchordist demo`.
@@ -161,15 +164,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         "5/5 annotated frames and bird's-eye views in {}",
         frames_dir.display()
     );
-    evaluate_and_draw(
-        model,
-        threads,
-        &val,
-        &options.weights,
-        &data,
-        out,
-        &frames_dir,
-    )?;
+    evaluate_and_draw(model, threads, &val, &data, out, &frames_dir)?;
 
     // The model trained longer on the synthetic benchmark (models/README.md), on the same frames.
     let committed = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(COMMITTED_MODEL);
@@ -192,15 +187,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             ..setup.clone()
         })?;
         let own_val = own_val.context("the demo always has validation frames")?;
-        evaluate_and_draw(
-            model,
-            threads,
-            &own_val,
-            &options.weights,
-            &data,
-            &dir,
-            &dir.join("frames"),
-        )?;
+        evaluate_and_draw(model, threads, &own_val, &data, &dir, &dir.join("frames"))?;
     } else {
         outln!(
             "({} is not here: skipping the committed model)",
@@ -220,15 +207,21 @@ fn evaluate_and_draw(
     mut model: Model,
     threads: &Threads,
     val: &anchordist::data::loader::Loader,
-    weights: &anchordist::head::loss::LossWeights,
     data: &std::path::Path,
     out: &std::path::Path,
     frames_dir: &std::path::Path,
 ) -> anyhow::Result<()> {
-    let (_, report) = validate(&mut model, threads, val, weights)?;
+    let report = evaluate(
+        &mut model,
+        threads,
+        val,
+        EvalOptions::default(),
+        &mut |_| {},
+    )?
+    .report;
     outln!("   {} validation frames", report.images);
-    out!("{}", super::eval::metrics_table(&report, None));
-    super::eval::write_report(out, &report, None)?;
+    out!("{}", metrics_table(&report, None));
+    write_report(out, &report, None)?;
     std::fs::create_dir_all(frames_dir)?;
     let mut detector = Detector::new(model, threads.count())?;
     let val_ids = anchordist::data::dataset::read_split(&data.join("ImageSets/val.txt"))?;

@@ -19,18 +19,20 @@ use anchordist::eval::figures::{
     birds_eye_panels, error_against_distance, rmse_against_fps, Axis, SpeedPoint,
 };
 use anchordist::eval::metrics::{BinErrors, DepthMetrics};
+use anchordist::eval::run::{evaluate, EvalOptions};
 use anchordist::eval::svr::{self, SvrModel};
 use anchordist::files::write_atomic;
 use anchordist::layers::Mode;
 use anchordist::model::Model;
 use anchordist::network::DetectorShape;
 use anchordist::train::optim::AdamConfig;
+use anchordist::train::setup::{loaders, run_steps, LoaderSetup};
 use anchordist::train::trainer::TrainOptions;
 use anchordist::Threads;
 use anyhow::{bail, Context};
 
 use super::save_png;
-use super::train::{loaders, train_with_progress, LoaderSetup};
+use super::train::train_with_progress;
 use super::values;
 
 /// Arguments of `anchordist repro`.
@@ -283,7 +285,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         if !model_path.exists() {
             let resume = run.join("last.adw").exists();
             let mut model = Model::new(config.clone(), args.seed)?;
-            let steps = args.epochs_per_model * train.batches_per_epoch() as u64;
+            let steps = run_steps(args.epochs_per_model, train);
             let options = TrainOptions {
                 epochs: args.epochs_per_model,
                 adam: AdamConfig {
@@ -306,8 +308,11 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
                 model_path.display()
             );
         }
-        let (report, _) =
-            super::eval::evaluate(&mut model, threads, val, 0.5, Some(svr.clone()), &|_| {})?;
+        let options = EvalOptions {
+            svr: Some(svr.clone()),
+            ..EvalOptions::default()
+        };
+        let report = evaluate(&mut model, threads, val, options, &mut |_| {})?.report;
         let fps = inference_fps(&mut model, threads)?;
         let steps = trained_steps(&run.join("metrics.jsonl"));
         let a = &report.association;

@@ -3,14 +3,14 @@
 use std::path::{Path, PathBuf};
 
 use anchordist::config::ModelConfig;
-use anchordist::data::augment::{AugmentConfig, Chance, InputSize};
-use anchordist::data::dataset::{Dataset, DatasetConfig};
-use anchordist::data::loader::{Loader, LoaderConfig};
+use anchordist::data::augment::InputSize;
+use anchordist::data::loader::Loader;
 use anchordist::data::sensor::SensorEffects;
 use anchordist::head::loss::LossWeights;
 use anchordist::model::Model;
 use anchordist::paths::check_output;
 use anchordist::train::optim::AdamConfig;
+use anchordist::train::setup::{loaders, run_steps, split_under, LoaderSetup};
 use anchordist::train::trainer::{check_fresh_start, head_classes, train, Event, TrainOptions};
 use anchordist::Threads;
 use anyhow::{bail, Context};
@@ -119,117 +119,6 @@ pub struct Args {
     inject_nan_at: Option<u64>,
 }
 
-/// Where the data for a run is and how to batch it.
-#[derive(Clone)]
-pub struct LoaderSetup<'a> {
-    /// Dataset root.
-    pub data: &'a Path,
-    /// Training split, or every frame.
-    pub train_split: Option<PathBuf>,
-    /// Validation split, if any.
-    pub val_split: Option<PathBuf>,
-    /// At most this many validation frames.
-    pub val_frames: usize,
-    /// The run folder (the shortened validation split is written there).
-    pub run: &'a Path,
-    /// The model's configuration.
-    pub config: &'a ModelConfig,
-    /// Target classes.
-    pub classes: Vec<anchordist::data::kitti::ObjectClass>,
-    /// Images per batch.
-    pub batch: usize,
-    /// Multi-resolution input sizes (empty: the configuration's).
-    pub sizes: &'a [InputSize],
-    /// Photometric augmentation on.
-    pub augment: bool,
-    /// Camera effects as augmentation, and the share of images that get them.
-    pub sensor: (SensorEffects, f64),
-    /// The share of images mirrored left to right (labels and camera with them).
-    pub flip: f64,
-    /// Seed.
-    pub seed: u64,
-    /// MiB of resized frames each loader keeps in memory.
-    pub cache_mb: usize,
-    /// The fraction of each loader's frames that may be bad.
-    pub max_bad_frames: f64,
-}
-
-/// The training loader and, with a validation split, the validation loader.
-pub fn loaders(s: &LoaderSetup) -> anyhow::Result<(Loader, Option<Loader>)> {
-    let head = s
-        .config
-        .head
-        .as_ref()
-        .context("the configuration has no head")?;
-    let dataset_config = DatasetConfig {
-        classes: s.classes.clone(),
-        ..DatasetConfig::default()
-    };
-    let dataset = Dataset::open(s.data, s.train_split.as_deref(), dataset_config.clone())?;
-    let own_size = InputSize::new(s.config.width as u32, s.config.height as u32)?;
-    let sizes = if s.sizes.is_empty() {
-        vec![own_size]
-    } else {
-        s.sizes.to_vec()
-    };
-    let loader_config = LoaderConfig {
-        batch_size: s.batch,
-        sizes,
-        augment: match s.augment {
-            true => AugmentConfig {
-                sensor: Chance {
-                    probability: s.sensor.1,
-                    strength: 0.0,
-                },
-                sensor_effects: s.sensor.0,
-                flip: Chance {
-                    probability: s.flip,
-                    strength: 0.0,
-                },
-                ..AugmentConfig::default()
-            },
-            false => AugmentConfig::none(),
-        },
-        shuffle: true,
-        seed: s.seed,
-        decode_threads: 1,
-        prefetch: 2,
-        distance_to: head.distance_to,
-        cache_bytes: s.cache_mb.saturating_mul(1 << 20),
-        max_bad_frames: s.max_bad_frames,
-    };
-    let loader = Loader::new(dataset, loader_config.clone())?;
-    let val = match &s.val_split {
-        Some(split) => {
-            let mut ids = anchordist::data::dataset::read_split(split)?;
-            ids.truncate(s.val_frames);
-            std::fs::create_dir_all(s.run)
-                .with_context(|| format!("creating {}", s.run.display()))?;
-            let short = s.run.join("val-split.txt");
-            anchordist::files::write_atomic(&short, (ids.join("\n") + "\n").as_bytes())
-                .with_context(|| format!("writing {}", short.display()))?;
-            let dataset = Dataset::open(s.data, Some(&short), dataset_config)?;
-            let config = LoaderConfig {
-                sizes: vec![own_size],
-                augment: AugmentConfig::none(),
-                shuffle: false,
-                ..loader_config
-            };
-            Some(Loader::new(dataset, config)?)
-        }
-        None => None,
-    };
-    Ok((loader, val))
-}
-
-fn split_under(data: &Path, given: &Option<PathBuf>, default: &str) -> Option<PathBuf> {
-    match given {
-        Some(p) if p.is_relative() && !p.exists() && data.join(p).exists() => Some(data.join(p)),
-        Some(p) => Some(p.clone()),
-        None => Some(data.join(default)).filter(|p| p.exists()),
-    }
-}
-
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let train_split = split_under(&args.data, &args.split, "ImageSets/train.txt");
     let val_split = split_under(&args.data, &args.val_split, "ImageSets/val.txt");
@@ -297,7 +186,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             weight_decay: args.weight_decay,
             warmup_steps: args.warmup,
             cosine_steps: if args.cosine {
-                args.epochs * loader.batches_per_epoch() as u64
+                run_steps(args.epochs, &loader)
             } else {
                 0
             },

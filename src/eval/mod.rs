@@ -6,6 +6,8 @@ pub mod figures;
 pub mod geometric;
 pub mod metrics;
 pub mod protocol;
+pub mod report;
+pub mod run;
 pub mod svr;
 
 #[cfg(test)]

@@ -3,5 +3,6 @@
 pub mod adapt;
 pub mod curves;
 pub mod optim;
+pub mod setup;
 pub mod step;
 pub mod trainer;

@@ -18,9 +18,9 @@ use super::step::{ground_truth, train_step, StepError};
 use crate::data::augment::InputSize;
 use crate::data::kitti::{DataError, ObjectClass};
 use crate::data::loader::{Loader, LoaderError};
-use crate::eval::evaluate::{EvalReport, Evaluator};
-use crate::head::loss::{loss, LossTerms, LossWeights};
-use crate::layers::Mode;
+use crate::eval::evaluate::EvalReport;
+use crate::eval::run::{evaluate, EvalError, EvalOptions};
+use crate::head::loss::{LossTerms, LossWeights};
 use crate::model::{Model, ModelError};
 use crate::network::Network;
 use crate::tensor::Tensor;
@@ -208,6 +208,9 @@ pub enum TrainError {
         /// The system's error.
         error: std::io::Error,
     },
+    /// An evaluation (validation) failed.
+    #[error(transparent)]
+    Eval(#[from] EvalError),
     /// Shapes disagree (a model and data that do not fit).
     #[error(transparent)]
     Shape(#[from] crate::tensor::ShapeError),
@@ -428,25 +431,12 @@ pub fn validate(
     val: &Loader,
     weights: &LossWeights,
 ) -> Result<(f64, EvalReport), TrainError> {
-    let head = model.config.head.clone().expect("a detector");
-    let classes = head_classes(model);
-    let mut evaluator = Evaluator::default();
-    let (mut total, mut images) = (0.0, 0usize);
-    let mut grad = Tensor::default();
-    for batch in val.epoch(0)? {
-        let batch = batch?;
-        let y = model
-            .network
-            .forward(threads, &batch.images, Mode::Inference)?;
-        let truth = ground_truth(&batch, &classes, &head);
-        total += loss(y, &truth, &head, weights, &mut grad)?.total() * truth.len() as f64;
-        images += truth.len();
-        let input = (batch.size.width() as usize, batch.size.height() as usize);
-        for (b, t) in batch.targets.iter().enumerate() {
-            evaluator.add_image(y, b, &head, t, input);
-        }
-    }
-    Ok((total / images.max(1) as f64, evaluator.report()))
+    let options = EvalOptions {
+        loss: Some(weights),
+        ..EvalOptions::default()
+    };
+    let evaluation = evaluate(model, threads, val, options, &mut |_| {})?;
+    Ok((evaluation.loss.unwrap_or_default(), evaluation.report))
 }
 
 fn log_line(

@@ -1,0 +1,323 @@
+//! The data pipeline of a training run: where its splits are, the training loader (shuffled,
+//! augmented as asked, at the run's input sizes) and the validation loader (unaugmented, in
+//! split order, at the model's own size), the loader an evaluation reads, and the length of
+//! the learning-rate schedule.
+
+use std::path::{Path, PathBuf};
+
+use crate::config::ModelConfig;
+use crate::data::augment::{AugmentConfig, Chance, InputSize, InputSizeError};
+use crate::data::dataset::{read_split, Dataset, DatasetConfig};
+use crate::data::kitti::{DataError, ObjectClass};
+use crate::data::loader::{Loader, LoaderConfig, LoaderError};
+use crate::data::sensor::SensorEffects;
+use crate::model::Model;
+
+/// Where the data for a run is and how to batch it.
+#[derive(Clone, Debug)]
+pub struct LoaderSetup<'a> {
+    /// Dataset root.
+    pub data: &'a Path,
+    /// Training split, or every frame.
+    pub train_split: Option<PathBuf>,
+    /// Validation split, if any.
+    pub val_split: Option<PathBuf>,
+    /// At most this many validation frames.
+    pub val_frames: usize,
+    /// The run folder (the shortened validation split is written there).
+    pub run: &'a Path,
+    /// The model's configuration.
+    pub config: &'a ModelConfig,
+    /// Target classes.
+    pub classes: Vec<ObjectClass>,
+    /// Images per batch.
+    pub batch: usize,
+    /// Multi-resolution input sizes (empty: the configuration's).
+    pub sizes: &'a [InputSize],
+    /// Photometric augmentation on.
+    pub augment: bool,
+    /// Camera effects as augmentation, and the share of images that get them.
+    pub sensor: (SensorEffects, f64),
+    /// The share of images mirrored left to right (labels and camera with them).
+    pub flip: f64,
+    /// Seed.
+    pub seed: u64,
+    /// MiB of resized frames each loader keeps in memory.
+    pub cache_mb: usize,
+    /// The fraction of each loader's frames that may be bad.
+    pub max_bad_frames: f64,
+}
+
+/// Why a run's loaders could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SetupError {
+    /// The model configuration has no detection head.
+    #[error("the configuration has no head")]
+    NoHead,
+    /// The configuration's input size is not one a loader can produce.
+    #[error(transparent)]
+    InputSize(#[from] InputSizeError),
+    /// A split or the dataset could not be read.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// A loader could not be built as configured.
+    #[error(transparent)]
+    Loader(#[from] LoaderError),
+    /// The run folder or the shortened validation split could not be written.
+    #[error("{action} {}: {error}", path.display())]
+    Io {
+        /// What was being done (`creating`, `writing`).
+        action: &'static str,
+        /// The file or folder.
+        path: PathBuf,
+        /// The system's error.
+        error: std::io::Error,
+    },
+}
+
+/// The split file `given`, else `default` under `data` if it exists. A relative `given` that
+/// does not exist as it stands but does under `data` is taken from there.
+pub fn split_under(data: &Path, given: &Option<PathBuf>, default: &str) -> Option<PathBuf> {
+    match given {
+        Some(p) if p.is_relative() && !p.exists() && data.join(p).exists() => Some(data.join(p)),
+        Some(p) => Some(p.clone()),
+        None => Some(data.join(default)).filter(|p| p.exists()),
+    }
+}
+
+/// The training loader and, with a validation split, the validation loader; the first
+/// `val_frames` ids of the validation split are written to `run/val-split.txt`, the split the
+/// validation loader reads.
+pub fn loaders(s: &LoaderSetup) -> Result<(Loader, Option<Loader>), SetupError> {
+    let head = s.config.head.as_ref().ok_or(SetupError::NoHead)?;
+    let dataset_config = DatasetConfig {
+        classes: s.classes.clone(),
+        ..DatasetConfig::default()
+    };
+    let dataset = Dataset::open(s.data, s.train_split.as_deref(), dataset_config.clone())?;
+    let own_size = InputSize::new(s.config.width as u32, s.config.height as u32)?;
+    let sizes = if s.sizes.is_empty() {
+        vec![own_size]
+    } else {
+        s.sizes.to_vec()
+    };
+    let loader_config = LoaderConfig {
+        batch_size: s.batch,
+        sizes,
+        augment: match s.augment {
+            true => AugmentConfig {
+                sensor: Chance {
+                    probability: s.sensor.1,
+                    strength: 0.0,
+                },
+                sensor_effects: s.sensor.0,
+                flip: Chance {
+                    probability: s.flip,
+                    strength: 0.0,
+                },
+                ..AugmentConfig::default()
+            },
+            false => AugmentConfig::none(),
+        },
+        shuffle: true,
+        seed: s.seed,
+        decode_threads: 1,
+        prefetch: 2,
+        distance_to: head.distance_to,
+        cache_bytes: s.cache_mb.saturating_mul(1 << 20),
+        max_bad_frames: s.max_bad_frames,
+    };
+    let loader = Loader::new(dataset, loader_config.clone())?;
+    let val = match &s.val_split {
+        Some(split) => {
+            let mut ids = read_split(split)?;
+            ids.truncate(s.val_frames);
+            std::fs::create_dir_all(s.run).map_err(|error| SetupError::Io {
+                action: "creating",
+                path: s.run.to_path_buf(),
+                error,
+            })?;
+            let short = s.run.join("val-split.txt");
+            crate::files::write_atomic(&short, (ids.join("\n") + "\n").as_bytes()).map_err(
+                |error| SetupError::Io {
+                    action: "writing",
+                    path: short.clone(),
+                    error,
+                },
+            )?;
+            let dataset = Dataset::open(s.data, Some(&short), dataset_config)?;
+            let config = LoaderConfig {
+                sizes: vec![own_size],
+                augment: AugmentConfig::none(),
+                shuffle: false,
+                ..loader_config
+            };
+            Some(Loader::new(dataset, config)?)
+        }
+        None => None,
+    };
+    Ok((loader, val))
+}
+
+/// The unaugmented, unshuffled loader of `dataset` at `model`'s input size, keeping up to
+/// `cache_mb` MiB of resized frames for later epochs and failing when more than the fraction
+/// `max_bad_frames` of them are bad.
+pub fn eval_loader(
+    dataset: Dataset,
+    model: &Model,
+    cache_mb: usize,
+    max_bad_frames: f64,
+) -> Result<Loader, SetupError> {
+    let head = model.config.head.as_ref().ok_or(SetupError::NoHead)?;
+    let size = InputSize::new(model.config.width as u32, model.config.height as u32)?;
+    Ok(Loader::new(
+        dataset,
+        LoaderConfig {
+            sizes: vec![size],
+            augment: AugmentConfig::none(),
+            shuffle: false,
+            decode_threads: 1,
+            distance_to: head.distance_to,
+            cache_bytes: cache_mb.saturating_mul(1 << 20),
+            max_bad_frames,
+            ..LoaderConfig::default()
+        },
+    )?)
+}
+
+/// The optimiser steps of `epochs` epochs of `loader`: the length of a learning-rate schedule
+/// that decays over the whole run.
+pub fn run_steps(epochs: u64, loader: &Loader) -> u64 {
+    epochs.saturating_mul(loader.batches_per_epoch() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::synth::{write_dataset, DatasetSpec, SceneDetail};
+    use crate::Threads;
+
+    /// A synthetic dataset of 8 frames (4 train, 4 val) in a fresh folder, and the smallest
+    /// committed detector configuration.
+    fn fixture(name: &str) -> (PathBuf, ModelConfig) {
+        let dir =
+            std::env::temp_dir().join(format!("anchordist-setup-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let spec = DatasetSpec {
+            frames: 8,
+            seed: 4,
+            width: 416,
+            height: 128,
+            focal_scale: 1.0,
+            val_fraction: 0.5,
+            sensor: SensorEffects::none(),
+            detail: SceneDetail::default(),
+        };
+        write_dataset(&dir.join("data"), &spec, &Threads::single(), &|| {}).unwrap();
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/anchordist-mult0.125-416x128.cfg");
+        let config = ModelConfig::from_cfg(&std::fs::read_to_string(path).unwrap()).unwrap();
+        (dir, config)
+    }
+
+    fn setup<'a>(dir: &'a Path, data: &'a Path, config: &'a ModelConfig) -> LoaderSetup<'a> {
+        LoaderSetup {
+            data,
+            train_split: split_under(data, &None, "ImageSets/train.txt"),
+            val_split: split_under(data, &None, "ImageSets/val.txt"),
+            val_frames: 3,
+            run: dir,
+            config,
+            classes: vec![ObjectClass::Car],
+            batch: 2,
+            sizes: &[],
+            augment: true,
+            sensor: (SensorEffects::all(), 0.25),
+            flip: 0.5,
+            seed: 1,
+            cache_mb: 0,
+            max_bad_frames: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_train_loader_augments_as_asked_and_the_validation_loader_not_at_all() {
+        let (dir, config) = fixture("augment");
+        let (data, run) = (dir.join("data"), dir.join("run"));
+        let (train, val) = loaders(&setup(&run, &data, &config)).unwrap();
+        let augment = &train.config().augment;
+        assert_eq!(augment.flip.probability, 0.5);
+        assert_eq!(augment.sensor.probability, 0.25);
+        assert_eq!(augment.sensor_effects, SensorEffects::all());
+        assert_eq!(augment.blur, AugmentConfig::default().blur);
+        assert!(train.config().shuffle);
+        let val = val.expect("a validation split");
+        assert_eq!(val.config().augment, AugmentConfig::none());
+        assert!(!val.config().shuffle);
+        assert_eq!(val.config().sizes, vec![InputSize::new(416, 128).unwrap()]);
+        // Without augmentation the training loader gets none either.
+        let plain = LoaderSetup {
+            augment: false,
+            ..setup(&run, &data, &config)
+        };
+        assert_eq!(
+            loaders(&plain).unwrap().0.config().augment,
+            AugmentConfig::none()
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_validation_split_is_shortened_into_the_run_folder() {
+        let (dir, config) = fixture("val-split");
+        let (data, run) = (dir.join("data"), dir.join("run"));
+        let (_, val) = loaders(&setup(&run, &data, &config)).unwrap();
+        let full = read_split(&data.join("ImageSets/val.txt")).unwrap();
+        let short = read_split(&run.join("val-split.txt")).unwrap();
+        assert_eq!(short, full[..3]);
+        assert_eq!(val.unwrap().frames_per_epoch(), 3);
+        // No validation split: no validation loader and nothing written.
+        let (dir2, run2) = (dir.join("other"), dir.join("other/run"));
+        let none = LoaderSetup {
+            val_split: None,
+            run: &run2,
+            ..setup(&run, &data, &config)
+        };
+        assert!(loaders(&none).unwrap().1.is_none());
+        assert!(!dir2.exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_split_is_found_under_the_data_folder_or_by_default() {
+        let (dir, _) = fixture("split");
+        let data = dir.join("data");
+        let default = split_under(&data, &None, "ImageSets/train.txt");
+        assert_eq!(default, Some(data.join("ImageSets/train.txt")));
+        assert_eq!(split_under(&data, &None, "ImageSets/none.txt"), None);
+        let relative = Some(PathBuf::from("ImageSets/val.txt"));
+        assert_eq!(
+            split_under(&data, &relative, "x"),
+            Some(data.join("ImageSets/val.txt"))
+        );
+        let missing = Some(PathBuf::from("nowhere.txt"));
+        assert_eq!(split_under(&data, &missing, "x"), missing);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_schedule_over_the_run_counts_every_batch_of_every_epoch() {
+        let (dir, config) = fixture("steps");
+        let (data, run) = (dir.join("data"), dir.join("run"));
+        // 4 training frames in batches of 2, and of 3 (the last batch short).
+        let (train, _) = loaders(&setup(&run, &data, &config)).unwrap();
+        assert_eq!(run_steps(10, &train), 20);
+        let three = LoaderSetup {
+            batch: 3,
+            ..setup(&run, &data, &config)
+        };
+        assert_eq!(run_steps(10, &loaders(&three).unwrap().0), 20);
+        assert_eq!(run_steps(u64::MAX, &train), u64::MAX);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
