@@ -144,6 +144,7 @@ fn numeric_flags_out_of_range_are_usage_errors_that_write_nothing() {
         ("--width", "100"),
         ("--height", "0"),
         ("--width", "1000000"),
+        ("--variant", "box"),
     ] {
         let arg = format!("{flag}={value}");
         expect(

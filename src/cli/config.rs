@@ -3,12 +3,13 @@
 
 use std::path::PathBuf;
 
-use anchordist::anchors::{Anchors, DistanceFormat};
-use anchordist::config::{detector_cfg, Assignment, DistancePrior, HeadConfig};
+use anchordist::anchors::Anchors;
+use anchordist::config::detector_cfg;
 use anchordist::data::geometry::DistanceTo;
 use anchordist::files::write_atomic;
+use anchordist::head::method::Method;
 use anchordist::network::DetectorShape;
-use anyhow::{bail, Context};
+use anyhow::Context;
 
 /// Arguments of `anchordist config`.
 #[derive(clap::Args)]
@@ -31,7 +32,7 @@ pub struct Args {
     /// The variant of METHOD.md §6: anchor-distance (the method), box-no-prior (2D anchors
     /// without a distance prior) or box-mean (2D anchors with their cluster's mean distance).
     #[arg(long, default_value = "anchor-distance")]
-    variant: String,
+    variant: Method,
     /// Class names, comma-separated (one name: a single class).
     #[arg(long, default_value = "Car")]
     classes: String,
@@ -56,7 +57,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("reading {}", args.anchors.display()))?;
     let anchors: Anchors = serde_json::from_str(&text)
         .with_context(|| format!("{}: not an anchors file", args.anchors.display()))?;
-    let mut head = head_config(&anchors, &args.variant, &args.classes, args.centre)
+    let classes = args.classes.split(',').map(|c| c.trim().to_string());
+    let distance_to = if args.centre {
+        DistanceTo::Centre
+    } else {
+        DistanceTo::BottomCentre
+    };
+    let mut head = args
+        .variant
+        .head(&anchors, classes.collect(), distance_to)
         .with_context(|| format!("{}", args.anchors.display()))?;
     head.reference_focal = args.reference_focal.0;
     let shape = DetectorShape {
@@ -72,57 +81,4 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => out!("{cfg}"),
     }
     Ok(())
-}
-
-/// The head of a method variant (`anchor-distance`, `box-no-prior`, `box-mean`) from
-/// clustered anchors.
-pub fn head_config(
-    anchors: &Anchors,
-    variant: &str,
-    classes: &str,
-    centre: bool,
-) -> anyhow::Result<HeadConfig> {
-    let format = DistanceFormat::parse(&anchors.format)
-        .with_context(|| format!("unknown distance format {:?}", anchors.format))?;
-    let distances: Vec<f64> = anchors
-        .distance_clusters
-        .iter()
-        .map(|c| c.distance)
-        .collect();
-    let (prior_boxes, assignment, distance_prior) = match variant {
-        "anchor-distance" => (
-            anchors
-                .distance_clusters
-                .iter()
-                .map(|c| c.prior_box)
-                .collect(),
-            Assignment::AnchorDistance,
-            DistancePrior::Anchor,
-        ),
-        "box-no-prior" => (
-            anchors.box_clusters.iter().map(|c| c.prior_box).collect(),
-            Assignment::BoxIou,
-            DistancePrior::NoPrior,
-        ),
-        "box-mean" => (
-            anchors.box_clusters.iter().map(|c| c.prior_box).collect(),
-            Assignment::BoxIou,
-            DistancePrior::BoxMean(anchors.box_clusters.iter().map(|c| c.distance).collect()),
-        ),
-        other => bail!("unknown variant {other:?}: anchor-distance, box-no-prior or box-mean"),
-    };
-    Ok(HeadConfig {
-        format,
-        anchor_distances: distances,
-        prior_boxes,
-        classes: classes.split(',').map(|c| c.trim().to_string()).collect(),
-        assignment,
-        distance_prior,
-        distance_to: if centre {
-            DistanceTo::Centre
-        } else {
-            DistanceTo::BottomCentre
-        },
-        reference_focal: None,
-    })
 }

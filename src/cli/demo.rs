@@ -15,6 +15,7 @@ use anchordist::detector::Detector;
 use anchordist::eval::report::{metrics_table, write_report};
 use anchordist::eval::run::{evaluate, EvalOptions};
 use anchordist::files::write_atomic;
+use anchordist::head::method::Method;
 use anchordist::model::Model;
 use anchordist::network::DetectorShape;
 use anchordist::train::optim::AdamConfig;
@@ -90,7 +91,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         super::anchors::anchor_objects(&dataset, DistanceTo::BottomCentre, (1242, 375), None)?;
     let anchors = compute_anchors(&objects, 5, DistanceFormat::Squared, args.seed)?;
     out!("{}", anchors.table(1242.0, 375.0));
-    let head = super::config::head_config(&anchors, "anchor-distance", "Car", false)?;
+    let head =
+        Method::AnchorDistance.head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre)?;
     let shape = DetectorShape {
         width_multiplier: args.mult,
         predictors: 5,

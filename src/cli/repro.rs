@@ -22,6 +22,7 @@ use anchordist::eval::metrics::{BinErrors, DepthMetrics};
 use anchordist::eval::run::{evaluate, EvalOptions};
 use anchordist::eval::svr::{self, SvrModel};
 use anchordist::files::write_atomic;
+use anchordist::head::method::Method;
 use anchordist::layers::Mode;
 use anchordist::model::Model;
 use anchordist::network::DetectorShape;
@@ -82,8 +83,8 @@ pub struct Args {
 pub struct Variant {
     /// Predictors per cell.
     pub k: usize,
-    /// `box-no-prior`, `box-mean` or `anchor-distance`.
-    pub kind: &'static str,
+    /// The method variant.
+    pub kind: Method,
     /// The distance format (the clustering's for anchor distance; normal for the baselines).
     pub format: DistanceFormat,
 }
@@ -92,16 +93,16 @@ impl Variant {
     /// The row label of the published table.
     pub fn method(&self) -> String {
         match self.kind {
-            "box-no-prior" => "2D anchors, no distance prior".into(),
-            "box-mean" => "2D anchors + average distance".into(),
-            _ => format!("anchor distance ({})", self.format),
+            Method::BoxNoPrior => "2D anchors, no distance prior".into(),
+            Method::BoxMean => "2D anchors + average distance".into(),
+            Method::AnchorDistance => format!("anchor distance ({})", self.format),
         }
     }
 
     /// The run folder's name.
     pub fn folder(&self) -> String {
         match self.kind {
-            "anchor-distance" => format!("k{}-anchor-distance-{}", self.k, self.format),
+            Method::AnchorDistance => format!("k{}-anchor-distance-{}", self.k, self.format),
             kind => format!("k{}-{kind}", self.k),
         }
     }
@@ -111,7 +112,7 @@ impl Variant {
 pub fn variants(ks: &[usize], formats: &[DistanceFormat]) -> Vec<Variant> {
     let mut out = Vec::new();
     for &k in ks {
-        for kind in ["box-no-prior", "box-mean"] {
+        for kind in [Method::BoxNoPrior, Method::BoxMean] {
             out.push(Variant {
                 k,
                 kind,
@@ -121,7 +122,7 @@ pub fn variants(ks: &[usize], formats: &[DistanceFormat]) -> Vec<Variant> {
         for &format in formats {
             out.push(Variant {
                 k,
-                kind: "anchor-distance",
+                kind: Method::AnchorDistance,
                 format,
             });
         }
@@ -244,7 +245,9 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     )> = None;
     for (n, variant) in all.iter().enumerate() {
         let anchors = anchors_for(&args.out, &objects, variant.k, variant.format, args.seed)?;
-        let head = super::config::head_config(&anchors, variant.kind, "Car", false)?;
+        let head = variant
+            .kind
+            .head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre)?;
         let shape = DetectorShape {
             predictors: head.predictors(),
             classes: head.score_channels(),
@@ -539,10 +542,13 @@ fn anchor_distance_below_2d(
         let of_k: Vec<&Outcome> = outcomes.iter().filter(|o| o.variant.k == k).collect();
         let best_2d = of_k
             .iter()
-            .filter(|o| o.variant.kind != "anchor-distance")
+            .filter(|o| o.variant.kind != Method::AnchorDistance)
             .map(|o| measure(o))
             .fold(f64::INFINITY, f64::min);
-        for o in of_k.iter().filter(|o| o.variant.kind == "anchor-distance") {
+        for o in of_k
+            .iter()
+            .filter(|o| o.variant.kind == Method::AnchorDistance)
+        {
             let held = measure(o) < best_2d;
             all &= held;
             s += &format!(
@@ -651,7 +657,7 @@ pub fn findings(outcomes: &[Outcome], anchor_ranges: &[AnchorRange]) -> String {
         let mut all = true;
         for o in outcomes
             .iter()
-            .filter(|o| o.variant.kind == "anchor-distance")
+            .filter(|o| o.variant.kind == Method::AnchorDistance)
         {
             let held = rmse(o) < svr_rmse;
             all &= held;
@@ -802,7 +808,7 @@ fn write_results(
         .iter()
         .map(|o| {
             serde_json::json!({
-                "method": o.variant.method(), "k": o.variant.k, "variant": o.variant.kind,
+                "method": o.variant.method(), "k": o.variant.k, "variant": o.variant.kind.name(),
                 "format": o.variant.format.to_string(), "fps": o.fps, "steps": o.steps,
                 "metrics": o.report.to_json(Some(o.fps)),
             })

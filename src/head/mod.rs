@@ -8,6 +8,7 @@
 pub mod ciou;
 pub mod decode;
 pub mod loss;
+pub mod method;
 pub mod position;
 
 /// Values per predictor before the class scores: 4 box terms, distance, objectness.
