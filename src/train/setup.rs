@@ -194,57 +194,70 @@ pub fn run_steps(epochs: u64, loader: &Loader) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::synth::{write_dataset, DatasetSpec, SceneDetail};
+    use crate::data::synth::{write_dataset, DatasetSpec};
     use crate::Threads;
 
-    /// A synthetic dataset of 8 frames (4 train, 4 val) in a fresh folder, and the smallest
-    /// committed detector configuration.
-    fn fixture(name: &str) -> (PathBuf, ModelConfig) {
-        let dir =
-            std::env::temp_dir().join(format!("anchordist-setup-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let spec = DatasetSpec {
-            frames: 8,
-            seed: 4,
-            width: 416,
-            height: 128,
-            focal_scale: 1.0,
-            val_fraction: 0.5,
-            sensor: SensorEffects::none(),
-            detail: SceneDetail::default(),
-        };
-        write_dataset(&dir.join("data"), &spec, &Threads::single(), &|| {}).unwrap();
-        let path =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/anchordist-mult0.125-416x128.cfg");
-        let config = ModelConfig::from_cfg(&std::fs::read_to_string(path).unwrap()).unwrap();
-        (dir, config)
+    /// A synthetic dataset of 8 frames (4 train, 4 val) in a fresh folder, a run folder
+    /// beside it, and the smallest committed detector configuration; removed when dropped.
+    struct Fixture {
+        dir: PathBuf,
+        data: PathBuf,
+        run: PathBuf,
+        config: ModelConfig,
     }
 
-    fn setup<'a>(dir: &'a Path, data: &'a Path, config: &'a ModelConfig) -> LoaderSetup<'a> {
-        LoaderSetup {
-            data,
-            train_split: split_under(data, &None, "ImageSets/train.txt"),
-            val_split: split_under(data, &None, "ImageSets/val.txt"),
-            val_frames: 3,
-            run: dir,
-            config,
-            classes: vec![ObjectClass::Car],
-            batch: 2,
-            sizes: &[],
-            augment: true,
-            sensor: (SensorEffects::all(), 0.25),
-            flip: 0.5,
-            seed: 1,
-            cache_mb: 0,
-            max_bad_frames: 0.0,
+    impl Fixture {
+        fn new(name: &str) -> Fixture {
+            let dir = std::env::temp_dir()
+                .join(format!("anchordist-setup-{name}-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            let spec = DatasetSpec {
+                seed: 4,
+                ..DatasetSpec::clean(8, 416, 128)
+            };
+            write_dataset(&dir.join("data"), &spec, &Threads::single(), &|| {}).unwrap();
+            let cfg = include_str!("../../configs/anchordist-mult0.125-416x128.cfg");
+            Fixture {
+                data: dir.join("data"),
+                run: dir.join("run"),
+                config: ModelConfig::from_cfg(cfg).unwrap(),
+                dir,
+            }
+        }
+
+        /// Both default splits, 3 validation frames, batches of 2, flip and sensor
+        /// augmentation.
+        fn setup(&self) -> LoaderSetup<'_> {
+            LoaderSetup {
+                data: &self.data,
+                train_split: split_under(&self.data, &None, "ImageSets/train.txt"),
+                val_split: split_under(&self.data, &None, "ImageSets/val.txt"),
+                val_frames: 3,
+                run: &self.run,
+                config: &self.config,
+                classes: vec![ObjectClass::Car],
+                batch: 2,
+                sizes: &[],
+                augment: true,
+                sensor: (SensorEffects::all(), 0.25),
+                flip: 0.5,
+                seed: 1,
+                cache_mb: 0,
+                max_bad_frames: 0.0,
+            }
+        }
+    }
+
+    impl Drop for Fixture {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.dir);
         }
     }
 
     #[test]
     fn the_train_loader_augments_as_asked_and_the_validation_loader_not_at_all() {
-        let (dir, config) = fixture("augment");
-        let (data, run) = (dir.join("data"), dir.join("run"));
-        let (train, val) = loaders(&setup(&run, &data, &config)).unwrap();
+        let f = Fixture::new("augment");
+        let (train, val) = loaders(&f.setup()).unwrap();
         let augment = &train.config().augment;
         assert_eq!(augment.flip.probability, 0.5);
         assert_eq!(augment.sensor.probability, 0.25);
@@ -258,66 +271,59 @@ mod tests {
         // Without augmentation the training loader gets none either.
         let plain = LoaderSetup {
             augment: false,
-            ..setup(&run, &data, &config)
+            ..f.setup()
         };
         assert_eq!(
             loaders(&plain).unwrap().0.config().augment,
             AugmentConfig::none()
         );
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn the_validation_split_is_shortened_into_the_run_folder() {
-        let (dir, config) = fixture("val-split");
-        let (data, run) = (dir.join("data"), dir.join("run"));
-        let (_, val) = loaders(&setup(&run, &data, &config)).unwrap();
-        let full = read_split(&data.join("ImageSets/val.txt")).unwrap();
-        let short = read_split(&run.join("val-split.txt")).unwrap();
+        let f = Fixture::new("val-split");
+        let (_, val) = loaders(&f.setup()).unwrap();
+        let full = read_split(&f.data.join("ImageSets/val.txt")).unwrap();
+        let short = read_split(&f.run.join("val-split.txt")).unwrap();
         assert_eq!(short, full[..3]);
         assert_eq!(val.unwrap().frames_per_epoch(), 3);
         // No validation split: no validation loader and nothing written.
-        let (dir2, run2) = (dir.join("other"), dir.join("other/run"));
+        let other = f.dir.join("other");
         let none = LoaderSetup {
             val_split: None,
-            run: &run2,
-            ..setup(&run, &data, &config)
+            run: &other,
+            ..f.setup()
         };
         assert!(loaders(&none).unwrap().1.is_none());
-        assert!(!dir2.exists());
-        let _ = std::fs::remove_dir_all(&dir);
+        assert!(!other.exists());
     }
 
     #[test]
     fn a_split_is_found_under_the_data_folder_or_by_default() {
-        let (dir, _) = fixture("split");
-        let data = dir.join("data");
-        let default = split_under(&data, &None, "ImageSets/train.txt");
-        assert_eq!(default, Some(data.join("ImageSets/train.txt")));
-        assert_eq!(split_under(&data, &None, "ImageSets/none.txt"), None);
+        let f = Fixture::new("split");
+        let default = split_under(&f.data, &None, "ImageSets/train.txt");
+        assert_eq!(default, Some(f.data.join("ImageSets/train.txt")));
+        assert_eq!(split_under(&f.data, &None, "ImageSets/none.txt"), None);
         let relative = Some(PathBuf::from("ImageSets/val.txt"));
         assert_eq!(
-            split_under(&data, &relative, "x"),
-            Some(data.join("ImageSets/val.txt"))
+            split_under(&f.data, &relative, "x"),
+            Some(f.data.join("ImageSets/val.txt"))
         );
         let missing = Some(PathBuf::from("nowhere.txt"));
-        assert_eq!(split_under(&data, &missing, "x"), missing);
-        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(split_under(&f.data, &missing, "x"), missing);
     }
 
     #[test]
     fn a_schedule_over_the_run_counts_every_batch_of_every_epoch() {
-        let (dir, config) = fixture("steps");
-        let (data, run) = (dir.join("data"), dir.join("run"));
+        let f = Fixture::new("steps");
         // 4 training frames in batches of 2, and of 3 (the last batch short).
-        let (train, _) = loaders(&setup(&run, &data, &config)).unwrap();
+        let (train, _) = loaders(&f.setup()).unwrap();
         assert_eq!(run_steps(10, &train), 20);
         let three = LoaderSetup {
             batch: 3,
-            ..setup(&run, &data, &config)
+            ..f.setup()
         };
         assert_eq!(run_steps(10, &loaders(&three).unwrap().0), 20);
         assert_eq!(run_steps(u64::MAX, &train), u64::MAX);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -234,6 +234,23 @@ pub struct DatasetSpec {
     pub detail: SceneDetail,
 }
 
+impl DatasetSpec {
+    /// `frames` clean frames of `width` x `height` at KITTI's focal length, half of them in
+    /// the validation split, seed 0: no camera effects, no scene details.
+    pub fn clean(frames: usize, width: u32, height: u32) -> Self {
+        DatasetSpec {
+            frames,
+            seed: 0,
+            width,
+            height,
+            focal_scale: 1.0,
+            val_fraction: 0.5,
+            sensor: SensorEffects::none(),
+            detail: SceneDetail::default(),
+        }
+    }
+}
+
 /// What a written dataset holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct DatasetSummary {
