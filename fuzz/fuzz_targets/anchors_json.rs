@@ -1,0 +1,32 @@
+//! `anchordist config`'s reading of an anchors JSON file: the serde `Anchors` reader, the
+//! head of each method variant (`Anchors::head_config`) and the detector configuration built
+//! from it must give `Ok` or `Err`, never a panic; a configuration built writes text that
+//! reads back.
+
+#![no_main]
+
+use anchordist::anchors::Anchors;
+use anchordist::config::ModelConfig;
+use anchordist::network::DetectorShape;
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    let Ok(anchors) = serde_json::from_slice::<Anchors>(data) else {
+        return;
+    };
+    let _ = anchors.table(416.0, 128.0);
+    for variant in ["anchor-distance", "box-no-prior", "box-mean"] {
+        let Ok(head) = anchors.head_config(variant, "Car", false) else {
+            continue;
+        };
+        let shape = DetectorShape {
+            width_multiplier: 0.125,
+            predictors: head.predictors(),
+            classes: head.score_channels(),
+            passthrough: false,
+        };
+        if let Ok(config) = ModelConfig::detector(&shape, 416, 128, head) {
+            ModelConfig::from_cfg(&config.to_cfg()).expect("a built configuration reads back");
+        }
+    }
+});
