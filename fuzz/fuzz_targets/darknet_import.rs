@@ -34,7 +34,11 @@ fuzz_target!(|data: &[u8]| {
             .map(|d| d.iter().fold(0u64, |n, t| n.saturating_add(t.len())))
             .unwrap_or(u64::MAX);
         if floats <= MAX_PADDED_FLOATS && !weights.is_empty() {
-            let header = if weights.len() >= 4 && weights[..4] == [0, 0, 0, 0] { 16 } else { 20 };
+            let header = if weights.len() >= 4 && weights[..4] == [0, 0, 0, 0] {
+                16
+            } else {
+                20
+            };
             let len = header + 4 * floats as usize;
             weights = weights.iter().copied().cycle().take(len).collect();
         }

@@ -12,7 +12,10 @@ fuzz_target!(|data: &[u8]| {
     let text = String::from_utf8_lossy(data);
     let path = Path::new("fuzz.txt");
     if let Ok(objects) = parse_labels(&text, path) {
-        let written: String = objects.iter().map(|o| format_label_line(o) + "\n").collect();
+        let written: String = objects
+            .iter()
+            .map(|o| format_label_line(o) + "\n")
+            .collect();
         let back = parse_labels(&written, path).expect("written labels parse");
         assert_eq!(back.len(), objects.len());
     }

@@ -38,7 +38,11 @@ fuzz_target!(|data: &[u8]| {
         .unwrap_or_default();
     let total = declared.iter().fold(0u64, |n, t| n.saturating_add(t.len()));
     if total <= MAX_WRITTEN_VALUES {
-        let dtype = if flags & 8 != 0 { DType::F16 } else { DType::F32 };
+        let dtype = if flags & 8 != 0 {
+            DType::F16
+        } else {
+            DType::F32
+        };
         for (i, t) in declared.iter().enumerate() {
             let mut shape = t.shape.clone();
             if flags & 2 != 0 && i == 0 {
@@ -80,7 +84,12 @@ fuzz_target!(|data: &[u8]| {
     let Ok(mut model) = loaded else {
         return;
     };
-    let input = [1, model.config.channels, model.config.height, model.config.width];
+    let input = [
+        1,
+        model.config.channels,
+        model.config.height,
+        model.config.width,
+    ];
     let small = model
         .config
         .network
@@ -88,6 +97,8 @@ fuzz_target!(|data: &[u8]| {
         .is_ok_and(|m| m.total() <= MAX_RUN_BYTES);
     if small && model.network.reserve_inference(input).is_ok() {
         let x = Tensor::zeros(input);
-        let _ = model.network.forward(&Threads::single(), &x, Mode::Inference);
+        let _ = model
+            .network
+            .forward(&Threads::single(), &x, Mode::Inference);
     }
 });
