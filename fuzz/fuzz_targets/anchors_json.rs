@@ -1,5 +1,5 @@
 //! `anchordist config`'s reading of an anchors JSON file: the serde `Anchors` reader, the
-//! head of each method variant (`Anchors::head_config`) and the detector configuration built
+//! head of each method (`Method::head`) and the detector configuration built
 //! from it must give `Ok` or `Err`, never a panic; a configuration built writes text that
 //! reads back.
 
@@ -7,6 +7,8 @@
 
 use anchordist::anchors::Anchors;
 use anchordist::config::ModelConfig;
+use anchordist::data::geometry::DistanceTo;
+use anchordist::head::method::Method;
 use anchordist::network::DetectorShape;
 use libfuzzer_sys::fuzz_target;
 
@@ -15,8 +17,8 @@ fuzz_target!(|data: &[u8]| {
         return;
     };
     let _ = anchors.table(416.0, 128.0);
-    for variant in ["anchor-distance", "box-no-prior", "box-mean"] {
-        let Ok(head) = anchors.head_config(variant, "Car", false) else {
+    for method in Method::ALL {
+        let Ok(head) = method.head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre) else {
             continue;
         };
         let shape = DetectorShape {
