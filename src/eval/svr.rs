@@ -73,8 +73,8 @@ pub const MAX_FILE_BYTES: u64 = 16 << 20;
 /// The fraction of the training split's frames held out to choose the hyper-parameters.
 pub const HELD_OUT_FRACTION: f64 = 0.2;
 
-/// The box constraints C of the grid. C = 100 fitted KITTI's boxes a few percent better in
-/// AbsRel than 10 but took SMO some ten times the iterations.
+/// The box constraints C of the grid: larger ones fit KITTI's boxes only a little better for
+/// many times SMO's iterations (BENCHMARKS.md, "SVR baseline").
 pub const GRID_C: [f64; 3] = [1.0, 3.0, 10.0];
 
 /// The RBF widths gamma of the grid (on standardised features; 1 / FEATURES = 0.2 is

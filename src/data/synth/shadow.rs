@@ -39,14 +39,11 @@ impl Polygon {
         let turn = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
             (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
         };
+        // The lower chain left to right, then the upper chain right to left.
         let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * points.len());
-        for pass in 0..2 {
+        let reversed: Vec<[f64; 2]> = points.iter().rev().copied().collect();
+        for ordered in [&points, &reversed] {
             let start = hull.len();
-            let ordered: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
-                Box::new(points.iter())
-            } else {
-                Box::new(points.iter().rev())
-            };
             for &p in ordered {
                 while hull.len() >= start + 2
                     && turn(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
