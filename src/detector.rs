@@ -55,6 +55,9 @@ pub struct Detection {
     pub bbox: [f64; 4],
     /// Distance in metres, measured as the model's configuration says (`distance_to`).
     pub distance: f64,
+    /// The distance's standard deviation in metres, from a model whose head predicts it
+    /// (`distance_uncertainty=1`); `None` otherwise.
+    pub distance_sigma: Option<f64>,
     /// 3D centre in camera coordinates (x right, y down, z forward), metres.
     pub position: [f64; 3],
 }
@@ -224,6 +227,12 @@ impl Detector {
         self.classes().get(class).map_or("", String::as_str)
     }
 
+    /// Whether the model predicts a standard deviation for every distance
+    /// ([`Detection::distance_sigma`]).
+    pub fn predicts_distance_sigma(&self) -> bool {
+        self.head().distance_uncertainty
+    }
+
     fn head(&self) -> &HeadConfig {
         self.model
             .config
@@ -297,6 +306,7 @@ impl Detector {
                     (p.bbox.y + p.bbox.h / 2.0) * h - 0.5,
                 ],
                 distance,
+                distance_sigma: p.distance_sigma.map(|sigma| sigma / scale),
                 position: centre_from_ray(camera, u, v, distance, head.distance_to, class_height),
             });
         }

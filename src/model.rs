@@ -12,6 +12,8 @@ use std::collections::HashMap;
 use std::io::Read;
 
 use crate::config::{ConfigError, ModelConfig};
+use crate::head::INITIAL_LOG_VARIANCE;
+use crate::network::LayerSpec;
 use crate::network::memory::format_bytes;
 use crate::network::{Network, SpecError};
 use crate::weights::{load_darknet, load_tensors, to_tensors, to_tensors_as, WeightsError};
@@ -109,13 +111,24 @@ pub struct Model {
 }
 
 impl Model {
-    /// A model with freshly initialised weights.
+    /// A model with freshly initialised weights; a head's distance log-variances start at
+    /// [`INITIAL_LOG_VARIANCE`].
     pub fn new(config: ModelConfig, seed: u64) -> Result<Self, ModelError> {
-        let network =
+        let mut network =
             Network::new(config.network.clone(), seed).map_err(|source| ModelError::Spec {
                 origin: "configuration".into(),
                 error: source,
             })?;
+        if let Some(head) = config.head.as_ref().filter(|h| h.distance_uncertainty) {
+            let first = head.log_variance_channel(0).expect("the head has log-variances");
+            if let Some(bias) = network
+                .named_tensors_mut()
+                .into_iter()
+                .rfind(|t| t.name.ends_with(".conv.bias"))
+            {
+                bias.values[first..].fill(INITIAL_LOG_VARIANCE);
+            }
+        }
         Ok(Self { config, network })
     }
 
@@ -274,6 +287,52 @@ impl Model {
         let origin = path.display().to_string();
         let reader = AdwReader::parse(bytes.as_bytes()).map_err(|e| file_error(&origin, e))?;
         Self::from_adw(&reader, &origin)
+    }
+}
+
+impl Model {
+    /// This model's weights in a model of `config`, which is this model's configuration with
+    /// distance log-variances added to its head, to train them from where this model stands:
+    /// every tensor is copied, and the head's last convolution gains one output per predictor
+    /// with zero weights and the bias [`INITIAL_LOG_VARIANCE`], so that every predictor starts
+    /// from one sigma for every object. `None` unless `config` is that (the same layers but
+    /// the last convolution's filters, a head of as many predictors and classes with the
+    /// log-variances this model lacks); the head's other values are `config`'s, as with any
+    /// initialisation from a model.
+    pub fn with_distance_uncertainty(&self, config: ModelConfig) -> Option<Model> {
+        let (mine, theirs) = (self.config.head.as_ref()?, config.head.as_ref()?);
+        let adds_log_variances = !mine.distance_uncertainty
+            && theirs.distance_uncertainty
+            && mine.predictors() == theirs.predictors()
+            && mine.score_channels() == theirs.score_channels();
+        let mut network = self.config.network.clone();
+        if let Some(LayerSpec::Conv { filters, .. }) = network.layers.last_mut().map(|l| &mut l.spec)
+        {
+            *filters = theirs.output_channels();
+        }
+        if !adds_log_variances || network != config.network {
+            return None;
+        }
+        let kept = mine.output_channels();
+        let mut widened = Model::new(config, 0).ok()?;
+        let last = widened.config.network.layers.last()?.name.clone();
+        let sources = self.network.named_tensors();
+        for target in widened.network.named_tensors_mut() {
+            let source = sources.iter().find(|t| t.name == target.name)?;
+            if source.shape == target.shape {
+                target.values.copy_from_slice(source.values);
+            } else if target.name == format!("{last}.conv.weight") {
+                let row = source.values.len() / kept;
+                target.values[..source.values.len()].copy_from_slice(source.values);
+                target.values[kept * row..].fill(0.0);
+            } else if target.name == format!("{last}.conv.bias") {
+                target.values[..kept].copy_from_slice(source.values);
+                target.values[kept..].fill(INITIAL_LOG_VARIANCE);
+            } else {
+                return None;
+            }
+        }
+        Some(widened)
     }
 }
 

@@ -7,10 +7,10 @@ use crate::detector::Detection;
 
 /// Evaluation metrics: `eval --json`, `metrics.json`, `train`'s last line and each entry of
 /// `repro`'s `results.json` ([`crate::eval::evaluate::EvalReport::to_json`]).
-pub const METRICS: &str = "anchordist.metrics/1";
+pub const METRICS: &str = "anchordist.metrics/2";
 
 /// One image's detections: each line of `detect --json` ([`detections_json`]).
-pub const DETECTIONS: &str = "anchordist.detections/1";
+pub const DETECTIONS: &str = "anchordist.detections/2";
 
 /// One speed measurement: `bench infer --json` and `bench train --json`.
 pub const BENCH: &str = "anchordist.bench/1";
@@ -29,6 +29,7 @@ struct DetectionFields {
     score: f64,
     bbox: [f64; 4],
     distance: f64,
+    distance_sigma: Option<f64>,
     position: [f64; 3],
 }
 
@@ -47,6 +48,7 @@ pub fn detections_json<'a>(
                 score: d.score,
                 bbox: d.bbox,
                 distance: d.distance,
+                distance_sigma: d.distance_sigma,
                 position: d.position,
             },
         })
@@ -69,14 +71,15 @@ mod tests {
             score: 0.75,
             bbox: [1.0, 2.0, 3.0, 4.0],
             distance: 12.5,
+            distance_sigma: Some(0.75),
             position: [0.5, 1.5, 12.0],
         };
         let v = detections_json("a.png", &[d], |c| ["Car", "Pedestrian"][c]);
         assert_eq!(
             v,
-            serde_json::json!({"schema": "anchordist.detections/1", "image": "a.png",
+            serde_json::json!({"schema": "anchordist.detections/2", "image": "a.png",
                 "detections": [{"class": "Pedestrian", "score": 0.75, "bbox": [1.0, 2.0, 3.0, 4.0],
-                    "distance": 12.5, "position": [0.5, 1.5, 12.0]}]})
+                    "distance": 12.5, "distance_sigma": 0.75, "position": [0.5, 1.5, 12.0]}]})
         );
     }
 }

@@ -9,6 +9,7 @@ use crate::plot::nice_ticks;
 use crate::text::{self, LabelColors, LabelPlacer, Style};
 
 const ESTIMATE: Rgb<u8> = Rgb([255, 200, 0]);
+const SIGMA_BAR: Rgb<u8> = Rgb([255, 140, 60]);
 const TRUTH: Rgb<u8> = Rgb([0, 220, 90]);
 const BEV_BACKGROUND: Rgb<u8> = Rgb([24, 24, 28]);
 const BEV_GRID: Rgb<u8> = Rgb([70, 70, 80]);
@@ -48,7 +49,10 @@ pub fn annotate_with_labels(image: &RgbImage, detections: &[Detection]) -> (RgbI
     let style = label_style(image);
     let texts: Vec<String> = detections
         .iter()
-        .map(|d| format!("{:.1} m  {:.2}", d.distance, d.score))
+        .map(|d| match d.distance_sigma {
+            Some(sigma) => format!("{:.1}\u{b1}{sigma:.1} m  {:.2}", d.distance, d.score),
+            None => format!("{:.1} m  {:.2}", d.distance, d.score),
+        })
         .collect();
     let mut order: Vec<usize> = (0..detections.len()).collect();
     order.sort_by(|&a, &b| detections[a].distance.total_cmp(&detections[b].distance));
@@ -93,6 +97,26 @@ pub fn annotate_with_labels(image: &RgbImage, detections: &[Detection]) -> (RgbI
     (out, labels)
 }
 
+/// An estimated position (`[x, z]`, metres) for a bird's-eye view, with its distance's
+/// sigma over the distance when the model predicts one: drawn as a bar of one sigma each side
+/// along the ray from the camera, the direction a distance error moves the estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BevEstimate {
+    /// Lateral x and depth z, metres.
+    pub position: [f64; 2],
+    /// The distance's standard deviation over the distance.
+    pub relative_sigma: Option<f64>,
+}
+
+impl From<&Detection> for BevEstimate {
+    fn from(d: &Detection) -> Self {
+        Self {
+            position: [d.position[0], d.position[2]],
+            relative_sigma: d.distance_sigma.map(|s| s / d.distance),
+        }
+    }
+}
+
 /// True positions (`[x, z]`) for a bird's-eye view, and which estimate goes with which.
 #[derive(Debug, Clone, Copy)]
 pub struct Truth<'a> {
@@ -108,11 +132,11 @@ const RING_LABEL: Style = Style::regular(12.0);
 
 /// A top-down view, camera at the bottom centre looking up: x across (`half_width` metres
 /// each side, labelled every 10 m along the bottom), z up to `depth` metres (rings every 10 m,
-/// labelled); estimates (`[x, z]`) as filled squares, true positions, when there are any to
-/// show, as outlined ones, each estimate joined to its truth when paired. The legend names
-/// only what is drawn: without `truth`, no truth entry.
+/// labelled); estimates as filled squares with their sigma bars, true positions, when there
+/// are any to show, as outlined ones, each estimate joined to its truth when paired. The
+/// legend names only what is drawn: without `truth`, no truth entry; without sigmas, no bar.
 pub fn birds_eye(
-    estimates: &[[f64; 2]],
+    estimates: &[BevEstimate],
     truth: Option<Truth>,
     half_width: f64,
     depth: f64,
@@ -169,7 +193,8 @@ pub fn birds_eye(
     }
     if let Some(truth) = truth {
         for &(e, t) in truth.pairs {
-            let (Some(e), Some(t)) = (estimates.get(e), truth.positions.get(t)) else {
+            let (Some(e), Some(t)) = (estimates.get(e).map(|e| e.position), truth.positions.get(t))
+            else {
                 continue;
             };
             let (a, b) = (px(e[0], e[1]), px(t[0], t[1]));
@@ -183,25 +208,48 @@ pub fn birds_eye(
             draw::rect_outline(&mut img, x - 4, y - 4, x + 4, y + 4, 2, TRUTH);
         }
     }
-    for p in estimates {
-        let (x, y) = px(p[0], p[1]);
+    for e in estimates {
+        let [x, z] = e.position;
+        if let Some(r) = e.relative_sigma {
+            let (near, far) = (px(x * (1.0 - r), z * (1.0 - r)), px(x * (1.0 + r), z * (1.0 + r)));
+            sigma_bar(&mut img, near, far);
+        }
+    }
+    for e in estimates {
+        let (x, y) = px(e.position[0], e.position[1]);
         draw::fill_rect(&mut img, x - 3, y - 3, x + 3, y + 3, ESTIMATE, 1.0);
     }
-    bev_legend(&mut img, truth.is_some());
+    let with_sigma = estimates.iter().any(|e| e.relative_sigma.is_some());
+    bev_legend(&mut img, truth.is_some(), with_sigma);
     img
 }
 
-/// The bird's-eye view's legend, top left: the estimate's mark, and the truth's when shown.
-fn bev_legend(img: &mut RgbImage, with_truth: bool) {
-    let entries: &[&str] = if with_truth {
-        &["estimate", "truth"]
-    } else {
-        &["estimate"]
-    };
+/// A bar from `a` to `b` (pixels) with short caps across it at both ends.
+fn sigma_bar(img: &mut RgbImage, a: (i64, i64), b: (i64, i64)) {
+    let (ax, ay, bx, by) = (a.0 as f64, a.1 as f64, b.0 as f64, b.1 as f64);
+    draw::line(img, ax, ay, bx, by, SIGMA_BAR);
+    let length = ((bx - ax).powi(2) + (by - ay).powi(2)).sqrt().max(1e-9);
+    // Caps 4 px each side, across the bar.
+    let (nx, ny) = (-(by - ay) / length * 4.0, (bx - ax) / length * 4.0);
+    for (x, y) in [(ax, ay), (bx, by)] {
+        draw::line(img, x - nx, y - ny, x + nx, y + ny, SIGMA_BAR);
+    }
+}
+
+/// The bird's-eye view's legend, top left: the estimate's mark, the truth's and the sigma
+/// bar's when shown.
+fn bev_legend(img: &mut RgbImage, with_truth: bool, with_sigma: bool) {
+    let mut entries = vec![LegendEntry::Estimate];
+    if with_truth {
+        entries.push(LegendEntry::Truth);
+    }
+    if with_sigma {
+        entries.push(LegendEntry::Sigma);
+    }
     let (_, row_h) = text::size("Ag", LEGEND);
     let text_w = entries
         .iter()
-        .map(|e| text::size(e, LEGEND).0)
+        .map(|e| text::size(e.label(), LEGEND).0)
         .max()
         .unwrap_or(0);
     let (x, y) = (6i64, 6i64);
@@ -214,11 +262,31 @@ fn bev_legend(img: &mut RgbImage, with_truth: bool) {
     for (i, entry) in entries.iter().enumerate() {
         let top = y + 6 + i as i64 * (row_h + 2);
         let (mx, my) = (x + 8 + 5, top + row_h / 2);
-        if i == 0 {
-            draw::fill_rect(img, mx - 3, my - 3, mx + 3, my + 3, ESTIMATE, 1.0);
-        } else {
-            draw::rect_outline(img, mx - 4, my - 4, mx + 4, my + 4, 2, TRUTH);
+        match entry {
+            LegendEntry::Estimate => {
+                draw::fill_rect(img, mx - 3, my - 3, mx + 3, my + 3, ESTIMATE, 1.0)
+            }
+            LegendEntry::Truth => draw::rect_outline(img, mx - 4, my - 4, mx + 4, my + 4, 2, TRUTH),
+            LegendEntry::Sigma => sigma_bar(img, (mx - 5, my), (mx + 5, my)),
         }
-        text::draw(img, x + 8 + 12 + 6, top, entry, LEGEND, BEV_TEXT);
+        text::draw(img, x + 8 + 12 + 6, top, entry.label(), LEGEND, BEV_TEXT);
+    }
+}
+
+/// What a bird's-eye legend row shows.
+#[derive(Clone, Copy)]
+enum LegendEntry {
+    Estimate,
+    Truth,
+    Sigma,
+}
+
+impl LegendEntry {
+    fn label(self) -> &'static str {
+        match self {
+            LegendEntry::Estimate => "estimate",
+            LegendEntry::Truth => "truth",
+            LegendEntry::Sigma => "\u{b1}1\u{3c3} distance",
+        }
     }
 }

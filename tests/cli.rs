@@ -86,7 +86,7 @@ fn demo_then_eval_and_detect() {
     ] {
         assert!(v["association"][key].is_number(), "{key} in {json}");
     }
-    assert_eq!(v["schema"], "anchordist.metrics/1", "{json}");
+    assert_eq!(v["schema"], "anchordist.metrics/2", "{json}");
     let moderate = &v["detection"]["moderate"];
     for key in [
         "precision",

@@ -28,6 +28,7 @@ fn head(k: usize, classes: &[&str]) -> HeadConfig {
         distance_prior: DistancePrior::Anchor,
         distance_to: DistanceTo::BottomCentre,
         reference_focal: None,
+        distance_uncertainty: false,
     }
 }
 
@@ -125,6 +126,7 @@ fn yolov2_voc_is_the_detector_with_passthrough_and_keeps_its_region() {
         predictors: 1,
         classes: 0,
         passthrough: true,
+        distance_uncertainty: false,
     };
     assert_eq!(
         names(&config.network),
@@ -183,6 +185,7 @@ fn scaled_variants_and_baselines_round_trip() {
             predictors: k,
             classes: head.score_channels(),
             passthrough,
+            distance_uncertainty: false,
         };
         let config = ModelConfig::detector(&shape, w, h, head).unwrap();
         assert_round_trips(&config);
@@ -491,6 +494,7 @@ fn corpus() -> Vec<String> {
         predictors: 3,
         classes: 2,
         passthrough: true,
+        distance_uncertainty: false,
     };
     vec![
         darknet("darknet19.cfg"),

@@ -23,6 +23,10 @@ fn shipped_configs_build_and_match_the_generator() {
             ModelConfig::from_cfg(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let head = config.head.as_ref().expect("a detector");
         assert_eq!(head.predictors(), 5);
+        let name = path.file_stem().unwrap().to_string_lossy().to_string();
+        // The published network has no distance log-variances; the others one per predictor.
+        let published = name == "anchordist-1280x384";
+        assert_eq!(head.distance_uncertainty, !published, "{name}");
         let net = Network::new(config.network.clone(), 0).unwrap();
         let out = net
             .output_shapes([1, 3, config.height, config.width])
@@ -31,12 +35,16 @@ fn shipped_configs_build_and_match_the_generator() {
             .unwrap();
         assert_eq!(
             out,
-            [1, 30, config.height / 32, config.width / 32],
+            [
+                1,
+                if published { 30 } else { 35 },
+                config.height / 32,
+                config.width / 32
+            ],
             "{}",
             path.display()
         );
 
-        let name = path.file_stem().unwrap().to_string_lossy().to_string();
         let mult = name
             .strip_prefix("anchordist-mult")
             .and_then(|r| r.split('-').next())
@@ -53,6 +61,7 @@ fn shipped_configs_build_and_match_the_generator() {
                 "--height",
                 &config.height.to_string(),
             ])
+            .args(published.then_some("--no-distance-uncertainty"))
             .output()
             .unwrap();
         assert!(

@@ -10,7 +10,7 @@ use anchordist::draw::{Marker, Rect};
 use anchordist::eval::figures::{error_against_distance, rmse_against_fps, Axis, SpeedPoint};
 use anchordist::eval::metrics::{binned_errors, DISTANCE_BIN_EDGES};
 use anchordist::plot::{lines_with_layout, Chart, Series};
-use anchordist::visualize::{annotate_with_labels, birds_eye, Truth};
+use anchordist::visualize::{annotate_with_labels, birds_eye, BevEstimate, Truth};
 use image::{Rgb, RgbImage};
 
 fn out_dir(name: &str) -> PathBuf {
@@ -168,6 +168,7 @@ fn detection(bbox: [f64; 4], distance: f64) -> Detection {
         score: 0.9,
         bbox,
         distance,
+        distance_sigma: Some(distance * 0.05),
         position: [bbox[0] / 20.0 - 10.0, 1.0, distance],
     }
 }
@@ -206,12 +207,42 @@ fn annotated_frame_labels_do_not_collide() {
 fn birds_eye_legend_names_only_what_is_drawn() {
     let dir = out_dir("bev");
     let truth_green = Rgb([0, 220, 90]);
-    let estimates = [[-3.0, 12.0], [2.0, 25.0], [5.0, 60.0]];
+    let sigma_orange = Rgb([255, 140, 60]);
+    let estimate = |x, z| BevEstimate {
+        position: [x, z],
+        relative_sigma: None,
+    };
+    let estimates = [estimate(-3.0, 12.0), estimate(2.0, 25.0), estimate(5.0, 60.0)];
     let without = round_trip(&birds_eye(&estimates, None, 20.0, 80.0), &dir, "bev.png");
     assert_eq!(without.dimensions(), (480, 640));
     assert!(
         !without.pixels().any(|p| near(*p, truth_green, 30)),
         "no truth given, yet something is drawn in the truth's colour"
+    );
+    assert!(
+        !without.pixels().any(|p| near(*p, sigma_orange, 10)),
+        "no sigma given, yet a sigma bar is drawn"
+    );
+    // A 10% sigma at 60 m: a bar 12 m long on the ray, +-48 px on the 80 m / 640 px view.
+    let far = BevEstimate {
+        relative_sigma: Some(0.1),
+        ..estimates[2]
+    };
+    let with_sigma = round_trip(&birds_eye(&[far], None, 20.0, 80.0), &dir, "bev_sigma.png");
+    let bar: Vec<u32> = with_sigma
+        .enumerate_pixels()
+        .filter(|(x, _, p)| *x > 200 && near(**p, sigma_orange, 10))
+        .map(|(_, y, _)| y)
+        .collect();
+    let (top, bottom) = (bar.iter().min().unwrap(), bar.iter().max().unwrap());
+    assert!(
+        (bottom - top).abs_diff(96) <= 3,
+        "bar from row {top} to {bottom}"
+    );
+    let legend = Rect::new(0, 0, 160, 60);
+    assert!(
+        pixels_in(&with_sigma, &legend).any(|p| near(p, sigma_orange, 10)),
+        "the legend shows the sigma bar"
     );
     let truth = [[-3.5, 13.0], [2.5, 24.0], [4.0, 58.0]];
     let pairs = [(0, 0), (1, 1), (2, 2), (7, 9)];

@@ -135,10 +135,10 @@ fn check(name: &str, text: &str) {
 
 #[test]
 fn the_checker_finds_missing_mistyped_and_undocumented_fields() {
-    let root = schema("detections-1.json");
-    let good = serde_json::json!({"schema": "anchordist.detections/1", "image": "a.png",
+    let root = schema("detections-2.json");
+    let good = serde_json::json!({"schema": "anchordist.detections/2", "image": "a.png",
         "detections": [{"class": "Car", "score": 0.5, "bbox": [1, 2, 3, 4], "distance": 9.5,
-            "position": [0, 1, 9]}]});
+            "distance_sigma": null, "position": [0, 1, 9]}]});
     assert_eq!(violations(&root, &root, &good, "$"), Vec::<String>::new());
     let mut bad = good.clone();
     bad["detections"][0]
@@ -148,14 +148,14 @@ fn the_checker_finds_missing_mistyped_and_undocumented_fields() {
     bad["detections"][0]["bbox"] = serde_json::json!([1, 2, 3]);
     bad["detections"][0]["score"] = serde_json::json!("high");
     bad["extra"] = serde_json::json!(1);
-    bad["schema"] = serde_json::json!("anchordist.detections/2");
+    bad["schema"] = serde_json::json!("anchordist.detections/1");
     let found = violations(&root, &root, &bad, "$");
     for wanted in [
         "$.detections[0]: required field distance missing",
         "$.detections[0].bbox: 3 items",
         "$.detections[0].score: \"high\" is not number",
         "$.extra: undocumented field",
-        "$.schema: \"anchordist.detections/2\" is not \"anchordist.detections/1\"",
+        "$.schema: \"anchordist.detections/1\" is not \"anchordist.detections/2\"",
     ] {
         assert!(
             found.iter().any(|f| f == wanted),
@@ -163,7 +163,7 @@ fn the_checker_finds_missing_mistyped_and_undocumented_fields() {
         );
     }
     // Map keys and oneOf.
-    let metrics = schema("metrics-1.json");
+    let metrics = schema("metrics-2.json");
     let levels = serde_json::json!({"extreme": {}});
     let found = violations(&metrics, &metrics["properties"]["detection"], &levels, "$");
     assert!(found
@@ -246,7 +246,7 @@ fn eval_and_train_write_metrics_documents() {
         "--threads",
         "1",
     ]);
-    check("metrics-1.json", &json);
+    check("metrics-2.json", &json);
     let v: Value = serde_json::from_str(json.trim()).unwrap();
     assert_eq!(
         v["detection"].as_object().unwrap().len(),
@@ -254,7 +254,7 @@ fn eval_and_train_write_metrics_documents() {
         "every level: {json}"
     );
     let written = std::fs::read_to_string(dir.0.join("eval/metrics.json")).unwrap();
-    check("metrics-1.json", &written);
+    check("metrics-2.json", &written);
     // With the SVR baseline too.
     let svr = dir.path("svr.json");
     run_ok(&[
@@ -281,7 +281,7 @@ fn eval_and_train_write_metrics_documents() {
         "--threads",
         "1",
     ]);
-    check("metrics-1.json", &json);
+    check("metrics-2.json", &json);
     let v: Value = serde_json::from_str(json.trim()).unwrap();
     assert!(v["baselines"]["svr"]["rmse"].is_number(), "{json}");
     // The tables name each AP by its definition.
@@ -339,7 +339,7 @@ fn eval_and_train_write_metrics_documents() {
         "--threads",
         "1",
     ]);
-    check("metrics-1.json", log.lines().last().unwrap());
+    check("metrics-2.json", log.lines().last().unwrap());
 }
 
 #[test]
@@ -360,7 +360,7 @@ fn detect_prints_a_detections_document_per_image() {
     ]);
     assert_eq!(json.lines().count(), 4, "{json}");
     for line in json.lines() {
-        check("detections-1.json", line);
+        check("detections-2.json", line);
     }
     assert!(
         json.contains("\"class\":\"Car\""),
@@ -409,6 +409,13 @@ fn type_name(s: &Value) -> String {
     }
     if let Some(c) = s.get("const") {
         return format!("`{c}`");
+    }
+    if let Some(branches) = s["oneOf"].as_array() {
+        return branches
+            .iter()
+            .map(type_name)
+            .collect::<Vec<_>>()
+            .join(" or ");
     }
     let base = match &s["type"] {
         Value::String(t) => t.clone(),
@@ -476,7 +483,7 @@ fn fields_table(s: &Value) -> String {
 /// description, its fields and each definition's.
 fn schema_tables() -> String {
     let mut md = String::new();
-    for file in ["metrics-1.json", "detections-1.json", "bench-1.json"] {
+    for file in ["metrics-2.json", "detections-2.json", "bench-1.json"] {
         let s = schema(file);
         md += &format!(
             "### {}\n\n[`docs/schemas/{file}`](schemas/{file}). {}\n\n",

@@ -98,6 +98,8 @@ typedef struct AdDetection {
   double y;
   // z forward.
   double z;
+  // The distance's standard deviation, metres; NaN where the model predicts none.
+  double distance_sigma;
 } AdDetection;
 
 #ifdef __cplusplus

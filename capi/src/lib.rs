@@ -118,6 +118,8 @@ pub struct AdDetection {
     pub y: f64,
     /// z forward.
     pub z: f64,
+    /// The distance's standard deviation, metres; NaN where the model predicts none.
+    pub distance_sigma: f64,
 }
 
 impl From<&Detection> for AdDetection {
@@ -135,6 +137,7 @@ impl From<&Detection> for AdDetection {
             x,
             y,
             z,
+            distance_sigma: d.distance_sigma.unwrap_or(f64::NAN),
         }
     }
 }

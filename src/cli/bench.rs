@@ -141,6 +141,7 @@ fn bench_head(k: usize) -> HeadConfig {
         distance_prior: DistancePrior::Anchor,
         distance_to: DistanceTo::BottomCentre,
         reference_focal: None,
+        distance_uncertainty: false,
     }
 }
 
@@ -153,6 +154,7 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
         predictors: args.net.k,
         classes: 0,
         passthrough: false,
+        distance_uncertainty: false,
     };
     let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
     let head = bench_head(args.net.k);
@@ -572,6 +574,7 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
         predictors: args.net.k,
         classes: 0,
         passthrough: false,
+        distance_uncertainty: false,
     };
     let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
     // Decoding reads the head's output as a trained model's would.

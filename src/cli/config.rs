@@ -44,6 +44,10 @@ pub struct Args {
     /// Detection scales distances by the ratio of this to the camera given.
     #[arg(long, default_value = "kitti", value_parser = super::values::reference_focal)]
     reference_focal: super::values::ReferenceFocal,
+    /// Leave out the distance log-variances (`distance_uncertainty=0`), as the published
+    /// configuration does: detections then have no distance sigma.
+    #[arg(long)]
+    no_distance_uncertainty: bool,
     /// Where to write the cfg (default: stdout).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -68,11 +72,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .head(&anchors, classes.collect(), distance_to)
         .with_context(|| format!("{}", args.anchors.display()))?;
     head.reference_focal = args.reference_focal.0;
+    head.distance_uncertainty = !args.no_distance_uncertainty;
     let shape = DetectorShape {
         width_multiplier: args.mult,
         predictors: head.predictors(),
         classes: head.score_channels(),
         passthrough: args.passthrough,
+        distance_uncertainty: head.distance_uncertainty,
     };
     let cfg = detector_cfg(&shape, args.width, args.height, &head)?;
     match &args.out {

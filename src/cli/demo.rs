@@ -21,7 +21,7 @@ use anchordist::network::DetectorShape;
 use anchordist::train::optim::AdamConfig;
 use anchordist::train::setup::{loaders, LoaderSetup};
 use anchordist::train::trainer::{head_classes, TrainOptions};
-use anchordist::visualize::{annotate, birds_eye, Truth};
+use anchordist::visualize::{annotate, birds_eye, BevEstimate, Truth};
 use anchordist::Threads;
 use anyhow::Context;
 
@@ -98,6 +98,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         predictors: 5,
         classes: 0,
         passthrough: true,
+        distance_uncertainty: false,
     };
     let cfg = detector_cfg(&shape, 416, 128, &head)?;
     write_atomic(&out.join("model.cfg"), cfg.as_bytes())?;
@@ -248,10 +249,7 @@ fn evaluate_and_draw(
                 [c[0], c[2]]
             })
             .collect();
-        let est: Vec<[f64; 2]> = detections
-            .iter()
-            .map(|d| [d.position[0], d.position[2]])
-            .collect();
+        let est: Vec<BevEstimate> = detections.iter().map(BevEstimate::from).collect();
         save_png(
             &birds_eye(
                 &est,

@@ -12,7 +12,7 @@ use anchordist::schemas::detections_json;
 use super::save_png;
 use anchordist::files::write_atomic;
 use anchordist::paths::check_output;
-use anchordist::visualize::{annotate, birds_eye};
+use anchordist::visualize::{annotate, birds_eye, BevEstimate};
 use anyhow::{bail, Context};
 
 /// Arguments of `anchordist detect`.
@@ -37,10 +37,13 @@ pub struct Args {
     /// Write annotated and bird's-eye PNGs here.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Print one JSON line per image (`anchordist.detections/1`, docs/schemas.md).
+    /// Print one JSON line per image (`anchordist.detections/2`, docs/schemas.md).
     #[arg(long)]
     json: bool,
-    /// Write KITTI result files (16 fields; class-mean dimensions, no yaw) here.
+    /// Write KITTI result files (16 fields; class-mean dimensions, no yaw) here; with a model
+    /// that predicts distance sigmas, also `distance_sigma/{id}.txt` under it: per detection,
+    /// in the result file's order, its distance and sigma in metres (a subfolder, so that
+    /// KITTI's tools, which read every `.txt` of the folder, see only results).
     #[arg(long)]
     kitti_results: Option<PathBuf>,
     /// Detections below this score are dropped, in [0, 1].
@@ -168,8 +171,12 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
         } else {
             outln!("{}: {} detections", path.display(), detections.len());
             for (d, name) in detections.iter().zip(&names) {
+                let sigma = d
+                    .distance_sigma
+                    .map(|s| format!(" \u{b1} {s:.1}"))
+                    .unwrap_or_default();
                 outln!(
-                    "  {} {:.2} box [{:.0}, {:.0}, {:.0}, {:.0}] distance {:.1} m at x {:.2} y {:.2} z {:.2}",
+                    "  {} {:.2} box [{:.0}, {:.0}, {:.0}, {:.0}] distance {:.1}{sigma} m at x {:.2} y {:.2} z {:.2}",
                     name, d.score, d.bbox[0], d.bbox[1], d.bbox[2], d.bbox[3], d.distance, d.position[0], d.position[1], d.position[2]
                 );
             }
@@ -179,12 +186,9 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
                 &annotate(&image, &detections),
                 &out.join(format!("{stem}.png")),
             )?;
-            let xz: Vec<[f64; 2]> = detections
-                .iter()
-                .map(|d| [d.position[0], d.position[2]])
-                .collect();
+            let estimates: Vec<BevEstimate> = detections.iter().map(BevEstimate::from).collect();
             save_png(
-                &birds_eye(&xz, None, 20.0, 80.0),
+                &birds_eye(&estimates, None, 20.0, 80.0),
                 &out.join(format!("{stem}_bev.png")),
             )?;
         }
@@ -197,6 +201,21 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
             let path = dir.join(format!("{stem}.txt"));
             write_atomic(&path, text.as_bytes())
                 .with_context(|| format!("writing {}", path.display()))?;
+            if detector.predicts_distance_sigma() {
+                let sigmas: String = detections
+                    .iter()
+                    .map(|d| {
+                        let sigma = d.distance_sigma.unwrap_or(f64::NAN);
+                        format!("{:.3} {sigma:.3}\n", d.distance)
+                    })
+                    .collect();
+                let folder = dir.join("distance_sigma");
+                std::fs::create_dir_all(&folder)
+                    .with_context(|| format!("creating {}", folder.display()))?;
+                let path = folder.join(format!("{stem}.txt"));
+                write_atomic(&path, sigmas.as_bytes())
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
         }
     }
     if !bad.is_empty() {

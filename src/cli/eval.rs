@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anchordist::data::dataset::{Dataset, DatasetConfig};
-use anchordist::eval::report::{bins_table, metrics_table, write_report};
+use anchordist::eval::report::{bins_table, calibration_table, metrics_table, write_report};
 use anchordist::eval::run::{evaluate, EvalOptions};
 use anchordist::eval::svr::SvrModel;
 use anchordist::model::Model;
@@ -28,7 +28,7 @@ pub struct Args {
     /// Which protocol's rows the table shows: association, detection or both.
     #[arg(long, default_value = "both", value_parser = ["association", "detection", "both"])]
     protocol: String,
-    /// Print one JSON object instead of the tables (`anchordist.metrics/1`, docs/schemas.md).
+    /// Print one JSON object instead of the tables (`anchordist.metrics/2`, docs/schemas.md).
     #[arg(long)]
     json: bool,
     /// Folder for metrics.md, metrics.csv, bins.csv, metrics.json and the error figures
@@ -135,6 +135,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     outln!("{}", lines.join("\n"));
     outln!();
     out!("{}", bins_table(&report));
+    if let Some(c) = &report.calibration {
+        outln!();
+        out!("{}", calibration_table(c));
+    }
     outln!("\nwrote {}", out.display());
     Ok(())
 }

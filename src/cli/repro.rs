@@ -149,6 +149,7 @@ fn base_shape(config: &Option<PathBuf>) -> anyhow::Result<(DetectorShape, usize,
             predictors: 5,
             classes: 1,
             passthrough: true,
+            distance_uncertainty: false,
         };
         return Ok((shape, 416, 128));
     };

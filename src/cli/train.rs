@@ -27,7 +27,8 @@ pub struct Args {
     #[arg(long)]
     config: PathBuf,
     /// Start from this model's weights instead of a fresh initialisation (e.g. one made by
-    /// `import darknet --backbone-into`).
+    /// `import darknet --backbone-into`); a model without distance log-variances can start a
+    /// configuration that adds them (`config` writes them by default).
     #[arg(long)]
     init: Option<PathBuf>,
     /// The run folder: checkpoints, metrics log, final model.
@@ -112,6 +113,9 @@ pub struct Args {
     /// Weight of the objectness loss of background predictors.
     #[arg(long, default_value_t = LossWeights::default().no_objectness, value_parser = values::finite_non_negative_f64)]
     no_objectness_weight: f64,
+    /// Weight of the distance log-variances' likelihood (heads with distance_uncertainty=1).
+    #[arg(long, default_value_t = LossWeights::default().uncertainty, value_parser = values::finite_non_negative_f64)]
+    uncertainty_weight: f64,
     #[command(flatten)]
     bad_frames: values::BadFramesArg,
     /// Fault injection for the recovery tests: make this step's loss NaN.
@@ -141,16 +145,20 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let mut model = match &args.init {
         Some(init) => {
             let m = Model::load(init)?;
-            if m.config.network != config.network {
-                bail!(
-                    "{} is not a model of {}",
-                    init.display(),
-                    args.config.display()
-                );
-            }
-            Model {
-                config: config.clone(),
-                network: m.network,
+            if m.config.network == config.network {
+                Model {
+                    config: config.clone(),
+                    network: m.network,
+                }
+            } else {
+                m.with_distance_uncertainty(config.clone()).with_context(|| {
+                    format!(
+                        "{} is not a model of {} (nor the same with distance log-variances \
+                         added to its head)",
+                        init.display(),
+                        args.config.display()
+                    )
+                })?
             }
         }
         None => Model::new(config.clone(), args.seed)?,
@@ -200,6 +208,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             distance: args.distance_weight,
             objectness: args.objectness_weight,
             no_objectness: args.no_objectness_weight,
+            uncertainty: args.uncertainty_weight,
             ..LossWeights::default()
         },
         time_budget: args.minutes.map(values::minutes_duration),
@@ -257,8 +266,13 @@ pub fn train_with_progress(
                 let r = s.images as f64 / s.seconds.max(1e-9);
                 rate = if rate == 0.0 { r } else { 0.9 * rate + 0.1 * r };
                 let t = &s.terms;
+                let uncertainty = if t.uncertainty != 0.0 {
+                    format!(" unc {:.3}", t.uncertainty)
+                } else {
+                    String::new()
+                };
                 bar.set_message(format!(
-                    "loss {:.3} (box {:.3} dist {:.3} obj {:.3} noobj {:.3}) {rate:.1} img/s",
+                    "loss {:.3} (box {:.3} dist {:.3} obj {:.3} noobj {:.3}{uncertainty}) {rate:.1} img/s",
                     t.total(),
                     t.bbox,
                     t.distance,

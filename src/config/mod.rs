@@ -45,11 +45,14 @@
 //!   to the image, in (0, 1]), `classes` (comma-separated names; one name means C = 0 score
 //!   channels), `assignment=anchor_distance|box_iou` (anchor_distance),
 //!   `distance_prior=anchor|none|box_mean` (anchor; `box_mean` needs `box_mean_distances`, k
-//!   values), `distance_to=bottom|centre` (bottom). All combinations of assignment and prior
+//!   values), `distance_to=bottom|centre` (bottom), `reference_focal` (the canonical camera's
+//!   `fy / height`; absent: metric distances), `distance_uncertainty=0|1` (0: whether each
+//!   predictor also outputs its distance's log-variance). All combinations of assignment and prior
 //!   are accepted: METHOD.md §6's baselines are `box_iou` with `none` or `box_mean`. Anchor
 //!   distances are required even for baselines that do not use them as priors (the loss
 //!   normalises by them). The network before it must end in a linear `[convolutional]` with
-//!   `k (4 + 1 + 1 + C)` filters, and `width` and `height` must be multiples of 32.
+//!   `k (4 + 1 + 1 + C)` filters (`k (4 + 1 + 1 + C + 1)` with `distance_uncertainty=1`),
+//!   and `width` and `height` must be multiples of 32.
 //!
 //! Defaults in parentheses are Darknet's (or ours for our keys). The writer writes every key,
 //! defaults included.

@@ -9,6 +9,7 @@ use crate::anchors::DistanceFormat;
 use crate::data::geometry::DistanceTo;
 use crate::layers::reorg::ReorgKind;
 use crate::layers::Activation;
+use crate::network::spec::head_output_channels;
 use crate::network::{DetectorShape, LayerSpec, NamedLayer, NetworkSpec, MAX_ROUTE_SOURCES};
 
 /// Largest input width or height.
@@ -151,6 +152,10 @@ pub struct HeadConfig {
     /// distances the network learns and predicts ([`HeadConfig::distance_scale`]); `None`
     /// (files written before it existed): distances are metric whatever the camera.
     pub reference_focal: Option<f64>,
+    /// Whether each predictor also outputs the log-variance of its distance error
+    /// ([`head_output_channels`] has the layout); off in files written before it
+    /// existed and in the published configuration.
+    pub distance_uncertainty: bool,
 }
 
 /// The largest `reference_focal` read: a focal length of 100 image heights, a field of view of
@@ -190,9 +195,13 @@ impl HeadConfig {
         }
     }
 
-    /// Channels the head's last convolution must have: `k (4 + 1 + 1 + C)`.
+    /// Channels the head's last convolution must have ([`head_output_channels`]).
     pub fn output_channels(&self) -> usize {
-        self.predictors() * (4 + 1 + 1 + self.score_channels())
+        head_output_channels(
+            self.predictors(),
+            self.score_channels(),
+            self.distance_uncertainty,
+        )
     }
 }
 
@@ -259,6 +268,7 @@ const HEAD_KEYS: &[&str] = &[
     "box_mean_distances",
     "distance_to",
     "reference_focal",
+    "distance_uncertainty",
 ];
 
 fn section_list() -> String {
@@ -686,6 +696,7 @@ fn read_head(s: &Section) -> Result<HeadConfig, ConfigError> {
             )?[0],
         ),
     };
+    let distance_uncertainty = flag(s, "distance_uncertainty")?;
     Ok(HeadConfig {
         format,
         anchor_distances,
@@ -695,6 +706,7 @@ fn read_head(s: &Section) -> Result<HeadConfig, ConfigError> {
         distance_prior,
         distance_to,
         reference_focal,
+        distance_uncertainty,
     })
 }
 
@@ -778,6 +790,7 @@ fn layer_names(specs: &[LayerSpec]) -> Vec<String> {
             predictors: 1,
             classes: 0,
             passthrough,
+            distance_uncertainty: false,
         })
     };
     let templates = [
@@ -1098,6 +1111,7 @@ impl ModelConfig {
                 predictors: head.predictors(),
                 classes: head.score_channels(),
                 passthrough,
+                distance_uncertainty: head.distance_uncertainty,
             };
             let template: Vec<LayerSpec> = NetworkSpec::detector(&shape)
                 .layers
@@ -1110,7 +1124,7 @@ impl ModelConfig {
 }
 
 /// Checks that the network ends the way the head needs: a linear convolution with
-/// `k (4 + 1 + 1 + C)` filters.
+/// [`HeadConfig::output_channels`] filters.
 fn check_head_fits(h: &HeadConfig, hs: &Section, layers: &LayerReader) -> Result<(), ConfigError> {
     let last = layers.infos.last().expect("checked non-empty").section;
     let spec = layers.specs.last().expect("checked non-empty");
@@ -1134,13 +1148,19 @@ fn check_head_fits(h: &HeadConfig, hs: &Section, layers: &LayerReader) -> Result
             last,
             e,
             format!(
-                "k (4 + 1 + 1 + C) = {} x {} = {} filters, for k = {} and C = {} class \
-                 scores ([{HEAD_SECTION}] on line {})",
+                "k (4 + 1 + 1 + C{}) = {} x {} = {} filters, for k = {} and C = {} class \
+                 scores{} ([{HEAD_SECTION}] on line {})",
+                if h.distance_uncertainty { " + 1" } else { "" },
                 h.predictors(),
-                6 + h.score_channels(),
+                h.output_channels() / h.predictors(),
                 h.output_channels(),
                 h.predictors(),
                 h.score_channels(),
+                if h.distance_uncertainty {
+                    " and a distance log-variance"
+                } else {
+                    ""
+                },
                 hs.line
             ),
         ));
@@ -1226,6 +1246,9 @@ fn head_section(h: &HeadConfig) -> Section {
     );
     if let Some(focal) = h.reference_focal {
         s.push("reference_focal", focal);
+    }
+    if h.distance_uncertainty {
+        s.push("distance_uncertainty", 1);
     }
     s
 }

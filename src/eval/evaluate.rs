@@ -3,6 +3,7 @@
 
 use std::collections::BTreeMap;
 
+use super::calibration::{calibration, CalibrationReport, DistanceSample};
 use super::geometric::GeometricBaseline;
 use super::metrics::{
     binned_errors, depth_metrics, detection_metrics, BinErrors, DepthMetrics, DISTANCE_BIN_EDGES,
@@ -79,6 +80,9 @@ pub struct EvalReport {
     /// x and z errors in bins of true depth ([`DISTANCE_BIN_EDGES`]): `model` (association
     /// protocol) and each baseline.
     pub bins: BTreeMap<String, Vec<BinErrors>>,
+    /// The calibration of the predicted distance sigmas over the associated objects; `None`
+    /// for a model without them.
+    pub calibration: Option<CalibrationReport>,
     /// Every associated object (for figures).
     #[serde(skip)]
     pub association_estimates: Vec<Estimate>,
@@ -119,6 +123,8 @@ pub struct Estimate {
     pub truth: [f64; 3],
     /// The estimated centre.
     pub estimate: [f64; 3],
+    /// The estimate's predicted distance sigma over its distance, if the method gives one.
+    pub relative_sigma: Option<f64>,
 }
 
 fn depth_metrics_of(estimates: &[Estimate]) -> DepthMetrics {
@@ -148,6 +154,7 @@ pub struct Evaluator {
     association: Vec<Estimate>,
     baselines: BTreeMap<GeometricBaseline, Vec<Estimate>>,
     svr_estimates: Vec<Estimate>,
+    distance_samples: Vec<DistanceSample>,
     levels: BTreeMap<Difficulty, LevelTally>,
 }
 
@@ -175,6 +182,7 @@ impl Default for Evaluator {
             association: Vec::new(),
             baselines: BTreeMap::new(),
             svr_estimates: Vec::new(),
+            distance_samples: Vec::new(),
             levels: BTreeMap::new(),
         }
     }
@@ -245,21 +253,34 @@ impl Evaluator {
             })
             .collect();
         // Association: every predictor, unthresholded.
-        let mut all = Vec::with_capacity(y.h() * y.w() * head.predictors());
+        let mut raw = Vec::with_capacity(y.h() * y.w() * head.predictors());
         for i in 0..y.h() {
             for j in 0..y.w() {
                 for p in 0..head.predictors() {
-                    let pred = crate::head::decode::decode_one(y, head, b, i, j, p);
-                    all.push(Self::to_eval(&pred, head, targets, input));
+                    raw.push(crate::head::decode::decode_one(y, head, b, i, j, p));
                 }
             }
         }
+        let all: Vec<EvalPrediction> = raw
+            .iter()
+            .map(|pred| Self::to_eval(pred, head, targets, input))
+            .collect();
+        let scale = head.distance_scale(targets.intrinsics.fy / input.1 as f64);
         for (o, p) in associate(&objects, &all, (y.h(), y.w())) {
+            let pred = &raw[p];
             self.association.push(Estimate {
                 image,
                 truth: objects[o].centre,
                 estimate: all[p].centre,
+                relative_sigma: pred.distance_sigma.map(|s| s / pred.distance),
             });
+            if let Some(sigma) = pred.distance_sigma {
+                self.distance_samples.push(DistanceSample {
+                    truth: targets.objects[o].distance as f64,
+                    predicted: pred.distance / scale,
+                    sigma: sigma / scale,
+                });
+            }
         }
         for baseline in GeometricBaseline::ALL {
             let estimates = self.baselines.entry(baseline).or_default();
@@ -275,6 +296,7 @@ impl Evaluator {
                         image,
                         truth: object.centre,
                         estimate,
+                        relative_sigma: None,
                     });
                 }
             }
@@ -289,6 +311,7 @@ impl Evaluator {
                         image,
                         truth: object.centre,
                         estimate,
+                        relative_sigma: None,
                     });
                 }
             }
@@ -373,6 +396,7 @@ impl Evaluator {
                     (level.name().to_string(), report)
                 })
                 .collect(),
+            calibration: calibration(&self.distance_samples),
             association_estimates: self.association.clone(),
             baseline_estimates,
         }
@@ -407,6 +431,7 @@ mod tests {
             distance_prior: DistancePrior::Anchor,
             distance_to: DistanceTo::BottomCentre,
             reference_focal: None,
+            distance_uncertainty: false,
         };
         let (w, h) = (416usize, 128usize);
         let camera = Intrinsics {

@@ -9,7 +9,7 @@ use super::metrics::BinErrors;
 use crate::draw::{self, MARKERS};
 use crate::plot::{lines, Chart, Scale, Series};
 use crate::text::{self, Style};
-use crate::visualize::{birds_eye, Truth};
+use crate::visualize::{birds_eye, BevEstimate, Truth};
 
 /// Distinct line colours, taken in turn.
 pub const PALETTE: [Rgb<u8>; 8] = [
@@ -192,9 +192,12 @@ pub fn birds_eye_panels(
         .iter()
         .map(|(title, estimates)| {
             let mine: Vec<&Estimate> = estimates.iter().filter(|e| e.image == image).collect();
-            let est: Vec<[f64; 2]> = mine
+            let est: Vec<BevEstimate> = mine
                 .iter()
-                .map(|e| [e.estimate[0], e.estimate[2]])
+                .map(|e| BevEstimate {
+                    position: [e.estimate[0], e.estimate[2]],
+                    relative_sigma: e.relative_sigma,
+                })
                 .collect();
             let truth: Vec<[f64; 2]> = mine.iter().map(|e| [e.truth[0], e.truth[2]]).collect();
             let pairs: Vec<(usize, usize)> = (0..mine.len()).map(|i| (i, i)).collect();
@@ -260,6 +263,7 @@ mod tests {
             image,
             truth: [1.0, 1.0, z],
             estimate: [1.5, 1.0, z + 2.0],
+            relative_sigma: Some(0.1),
         };
         let estimates = [e(0, 20.0), e(1, 30.0), e(0, 40.0)];
         let img = birds_eye_panels(0, &[("a", &estimates), ("b", &estimates[..1])], 20.0, 80.0);

@@ -1,6 +1,7 @@
 //! Evaluation: the depth metrics of METHOD.md §7 and detection metrics.
 
 pub mod box_fit;
+pub mod calibration;
 pub mod evaluate;
 pub mod figures;
 pub mod geometric;

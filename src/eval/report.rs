@@ -1,8 +1,10 @@
 //! The report files of an evaluation: markdown tables, CSV rows, the JSON document
-//! (`anchordist.metrics/1`) and the error-against-distance figures.
+//! (`anchordist.metrics/2`), the error-against-distance figures and, for a model that
+//! predicts distance sigmas, their calibration table and reliability diagram.
 
 use std::path::{Path, PathBuf};
 
+use super::calibration::{reliability_diagram, CalibrationReport, ONE_SIGMA, TWO_SIGMA};
 use super::evaluate::{baselines, EvalReport, LevelReport};
 use super::figures::{error_against_distance, Axis};
 use super::metrics::{BinErrors, DepthMetrics};
@@ -116,9 +118,41 @@ pub fn bins_table(r: &EvalReport) -> String {
     s
 }
 
-/// Writes `metrics.md` (both tables), `metrics.csv` (a row per protocol and baseline),
-/// `bins.csv` (a row per method and distance bin), `metrics.json`, and the error-against-
-/// distance figures `x_error.png` and `z_error.png` (model and baselines) into `out`.
+/// The calibration of the predicted sigmas as markdown: the shares within one and two sigma
+/// overall and per bin of true distance, and the expected normalised calibration error.
+pub fn calibration_table(c: &CalibrationReport) -> String {
+    let mut s = format!(
+        "Distance sigma calibration (association protocol): {} objects, {:.1}% within 1 sigma \
+         ({:.1}% if calibrated), {:.1}% within 2 sigma ({:.1}%), ENCE {:.3} over {} sigma bins.\n\n",
+        c.objects,
+        100.0 * c.within_1_sigma,
+        100.0 * ONE_SIGMA,
+        100.0 * c.within_2_sigma,
+        100.0 * TWO_SIGMA,
+        c.ence,
+        c.sigma_bins.len()
+    );
+    s += "| true distance | objects | within 1 sigma | within 2 sigma |\n|---|---|---|---|\n";
+    for b in c.distance_bins.iter().filter(|b| b.objects > 0) {
+        let name = if b.hi.is_finite() {
+            format!("{:.0}-{:.0} m", b.lo, b.hi)
+        } else {
+            format!("{:.0}+ m", b.lo)
+        };
+        s += &format!(
+            "| {name} | {} | {:.1}% | {:.1}% |\n",
+            b.objects,
+            100.0 * b.within_1_sigma,
+            100.0 * b.within_2_sigma
+        );
+    }
+    s
+}
+
+/// Writes `metrics.md` (the tables), `metrics.csv` (a row per protocol and baseline),
+/// `bins.csv` (a row per method and distance bin), `metrics.json`, the error-against-
+/// distance figures `x_error.png` and `z_error.png` (model and baselines), and with sigmas
+/// the reliability diagram `calibration.png`, into `out`.
 pub fn write_report(out: &Path, r: &EvalReport, fps: Option<f64>) -> Result<(), ReportError> {
     std::fs::create_dir_all(out).map_err(ReportError::at("creating", out))?;
     let mut csv = String::from(
@@ -172,7 +206,13 @@ pub fn write_report(out: &Path, r: &EvalReport, fps: Option<f64>) -> Result<(), 
         let path = out.join(format!("{name}_error.png"));
         write_png_atomic(&path, &figure).map_err(ReportError::at("writing", &path))?;
     }
-    let markdown = metrics_table(r, fps) + "\n" + &bins_table(r);
+    let mut markdown = metrics_table(r, fps) + "\n" + &bins_table(r);
+    if let Some(c) = &r.calibration {
+        markdown += &format!("\n{}", calibration_table(c));
+        let figure = reliability_diagram(&format!("{} images", r.images), c);
+        let path = out.join("calibration.png");
+        write_png_atomic(&path, &figure).map_err(ReportError::at("writing", &path))?;
+    }
     let json = serde_json::to_string_pretty(&r.to_json(fps))
         .map_err(|e| ReportError::at("writing", &out.join("metrics.json"))(e.into()))?
         + "\n";

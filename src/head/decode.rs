@@ -5,6 +5,10 @@ use super::ciou::CentreBox;
 use super::{sigmoid, HeadConfig};
 use crate::tensor::Tensor;
 
+/// The log-variances decoded and trained are clamped to +-this: standard deviations from
+/// e^-10 to e^10 times the distance, beyond any error a distance can have.
+pub const LOG_VARIANCE_LIMIT: f64 = 20.0;
+
 /// One decoded predictor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Prediction {
@@ -14,6 +18,10 @@ pub struct Prediction {
     pub bbox: CentreBox,
     /// Distance, metres.
     pub distance: f64,
+    /// The standard deviation of the distance, metres, with the head's log-variances:
+    /// `distance * exp(ts / 2)`, the predicted spread of the relative error turned into
+    /// metres at the predicted distance (first order in the spread, for every format).
+    pub distance_sigma: Option<f64>,
     /// `sigmoid(to)`.
     pub objectness: f64,
     /// The most likely class (0 for a single class).
@@ -57,6 +65,10 @@ pub fn decode_one(
         h: params.prior_boxes[p][1] * t(3).clamp(-20.0, 20.0).exp(),
     };
     let distance = params.distance_prior_of(p) * t(4).clamp(-20.0, 20.0).exp();
+    let distance_sigma = params.log_variance_channel(p).map(|c| {
+        let ts = y.data()[(b * y.c() + c) * plane + i * y.w() + j] as f64;
+        distance * (0.5 * ts.clamp(-LOG_VARIANCE_LIMIT, LOG_VARIANCE_LIMIT)).exp()
+    });
     let objectness = sigmoid(t(5));
     let (class, p_class) = if params.score_channels() == 0 {
         (0, 1.0)
@@ -75,6 +87,7 @@ pub fn decode_one(
         cell: [i, j, p],
         bbox,
         distance,
+        distance_sigma,
         objectness,
         class,
         score: objectness * p_class,
@@ -156,6 +169,7 @@ mod tests {
             distance_prior: DistancePrior::Anchor,
             distance_to: DistanceTo::BottomCentre,
             reference_focal: None,
+            distance_uncertainty: false,
         }
     }
 
@@ -208,6 +222,36 @@ mod tests {
     }
 
     #[test]
+    fn log_variances_follow_every_block_and_give_sigma_in_metres() {
+        let plain = head(3);
+        let head = HeadConfig {
+            distance_uncertainty: true,
+            ..plain.clone()
+        };
+        assert_eq!(head.output_channels(), plain.output_channels() + 2);
+        let mut y = output(&head, 0.0);
+        set(&mut y, &head, [1, 2, 1], &[0.0, 0.0, 0.0, 0.0, 1.5f32.ln()]);
+        // ts of predictor 1: channel 2 (6 + 3) + 1; ln 0.01 is a relative sigma of 0.1.
+        let c = head.log_variance_channel(1).unwrap();
+        assert_eq!(c, 19);
+        y.data_mut()[c * 6 + 5] = 0.01f32.ln();
+        let p = decode_one(&y, &head, 0, 1, 2, 1);
+        assert!((p.distance - 60.0).abs() < 1e-4, "{}", p.distance);
+        let sigma = p.distance_sigma.unwrap();
+        assert!((sigma - 6.0).abs() < 1e-4, "{sigma}");
+        // The other predictor's ts is 0: a sigma of one distance.
+        let q = decode_one(&y, &head, 0, 1, 2, 0);
+        assert!((q.distance_sigma.unwrap() - q.distance).abs() < 1e-9);
+        // Without log-variances the same leading channels decode the same, with no sigma.
+        let mut z = output(&plain, 0.0);
+        z.data_mut()
+            .copy_from_slice(&y.data()[..plain.output_channels() * 6]);
+        let r = decode_one(&z, &plain, 0, 1, 2, 1);
+        assert_eq!(r.distance_sigma, None);
+        assert_eq!(Prediction { distance_sigma: None, ..p }, r);
+    }
+
+    #[test]
     fn class_score_is_objectness_times_the_softmax_maximum() {
         let head = head(3);
         let mut y = output(&head, 0.0);
@@ -234,6 +278,7 @@ mod tests {
                 h: 0.2,
             },
             distance: 10.0,
+            distance_sigma: None,
             objectness: score,
             class,
             score,

@@ -14,10 +14,17 @@
 //! `(d' - d) / d` near the truth: normal `(d' - d) / d`, log `ln d' - ln d`, squared
 //! `(d'^2 - d^2) / (2 d^2)`.
 //!
+//! Distance uncertainty (with [`HeadConfig::distance_uncertainty`]): an assigned predictor's
+//! log-variance `ts` gets the Gaussian negative log-likelihood of that normalised error e,
+//! `(e^2 e^-ts + ts) / 2` (Kendall and Gal 2017), beside the L2 term rather than instead of
+//! it. The likelihood trains `ts` alone: its e is the L2 term's, held fixed (a stop-gradient),
+//! so the distance itself is learned exactly as the published loss learns it, and the
+//! log-variance converges to the log of the expected squared error, `ln E[e^2]`.
+//!
 //! Every term is summed over predictors and objects and divided by the number of images.
 
 use super::ciou::{ciou_loss, CentreBox};
-use super::decode::{decode_one, predictor_base};
+use super::decode::{decode_one, predictor_base, LOG_VARIANCE_LIMIT};
 use super::{sigmoid, Assignment, HeadConfig};
 use crate::anchors::kmeans::size_iou;
 use crate::anchors::DistanceFormat;
@@ -56,12 +63,16 @@ pub struct LossWeights {
     pub no_objectness: f64,
     /// Class cross-entropy.
     pub class: f64,
+    /// Negative log-likelihood of the distance error under the predicted log-variance.
+    pub uncertainty: f64,
     /// Predictors whose box overlaps ground truth by more than this are not background.
     pub ignore_iou: f64,
 }
 
 impl Default for LossWeights {
-    /// Box 5, distance 5, objectness 5, background 1, class 1, ignore IoU 0.6. The box weight
+    /// Box 5, distance 5, objectness 5, background 1, class 1, uncertainty 1, ignore IoU 0.6.
+    /// The uncertainty term trains only the log-variances, so its weight sets their learning
+    /// rate and nothing else. The box weight
     /// is 5 rather than YOLOv2's 1: with 1 the shared features followed the objectness terms
     /// and boxes of far cars stayed loose (models/README.md has the runs).
     fn default() -> Self {
@@ -71,6 +82,7 @@ impl Default for LossWeights {
             objectness: 5.0,
             no_objectness: 1.0,
             class: 1.0,
+            uncertainty: 1.0,
             ignore_iou: 0.6,
         }
     }
@@ -89,6 +101,8 @@ pub struct LossTerms {
     pub no_objectness: f64,
     /// Class term.
     pub class: f64,
+    /// Distance log-likelihood term (0 without log-variances).
+    pub uncertainty: f64,
     /// Objects assigned to a predictor.
     pub assigned: usize,
     /// Objects left out because a nearer one claimed their predictor.
@@ -100,7 +114,12 @@ pub struct LossTerms {
 impl LossTerms {
     /// The sum of the terms.
     pub fn total(&self) -> f64 {
-        self.bbox + self.distance + self.objectness + self.no_objectness + self.class
+        self.bbox
+            + self.distance
+            + self.objectness
+            + self.no_objectness
+            + self.class
+            + self.uncertainty
     }
 }
 
@@ -115,6 +134,20 @@ pub fn distance_error(format: DistanceFormat, predicted: f64, truth: f64) -> (f6
             ((predicted * predicted - t2) / (2.0 * t2), predicted / t2)
         }
     }
+}
+
+/// The Gaussian negative log-likelihood `(e^2 e^-ts + ts) / 2` of the normalised distance
+/// error `e` under the log-variance `ts` (clamped to [`LOG_VARIANCE_LIMIT`], as decoding does),
+/// and its derivative with respect to `ts` (0 where the clamp holds).
+pub fn gaussian_nll(e: f64, ts: f64) -> (f64, f64) {
+    let s = ts.clamp(-LOG_VARIANCE_LIMIT, LOG_VARIANCE_LIMIT);
+    let precision_error = e * e * (-s).exp();
+    let slope = if s == ts {
+        0.5 * (1.0 - precision_error)
+    } else {
+        0.0
+    };
+    (0.5 * (precision_error + s), slope)
 }
 
 /// `ln(1 + e^x)`, without overflow.
@@ -240,6 +273,12 @@ pub fn loss(
                     let (e, de) = distance_error(params.format, pred.distance, object.distance);
                     terms.distance += weights.distance * e * e * scale;
                     add(4, weights.distance * 2.0 * e * de * pred.distance);
+                    // Its log-variance, with e held fixed.
+                    if let Some(c) = params.log_variance_channel(p) {
+                        let (nll, slope) = gaussian_nll(e, t(c - p * per));
+                        terms.uncertainty += weights.uncertainty * nll * scale;
+                        add(c - p * per, weights.uncertainty * slope);
+                    }
                     // Objectness towards 1.
                     let to = t(5);
                     terms.objectness += weights.objectness * softplus(-to) * scale;
@@ -287,6 +326,7 @@ mod tests {
             distance_prior: DistancePrior::Anchor,
             distance_to: DistanceTo::BottomCentre,
             reference_focal: None,
+            distance_uncertainty: false,
         }
     }
 
@@ -319,34 +359,60 @@ mod tests {
 
     #[test]
     fn gradient_matches_finite_differences() {
-        for (classes, assignment, format, prior) in [
+        for (classes, assignment, format, prior, uncertainty) in [
             (
                 0,
                 Assignment::AnchorDistance,
                 DistanceFormat::Squared,
                 DistancePrior::Anchor,
+                false,
             ),
             (
                 3,
                 Assignment::AnchorDistance,
                 DistanceFormat::Log,
                 DistancePrior::Anchor,
+                false,
             ),
             (
                 2,
                 Assignment::BoxIou,
                 DistanceFormat::Normal,
                 DistancePrior::BoxMean(vec![40.0, 20.0, 9.0]),
+                false,
             ),
             (
                 0,
                 Assignment::BoxIou,
                 DistanceFormat::Normal,
                 DistancePrior::NoPrior,
+                false,
+            ),
+            (
+                0,
+                Assignment::AnchorDistance,
+                DistanceFormat::Squared,
+                DistancePrior::Anchor,
+                true,
+            ),
+            (
+                2,
+                Assignment::AnchorDistance,
+                DistanceFormat::Log,
+                DistancePrior::Anchor,
+                true,
+            ),
+            (
+                0,
+                Assignment::AnchorDistance,
+                DistanceFormat::Normal,
+                DistancePrior::Anchor,
+                true,
             ),
         ] {
             let mut p = params(classes, assignment, format);
             p.distance_prior = prior;
+            p.distance_uncertainty = uncertainty;
             // Never ignore, so that no decision flips under a perturbation.
             let w = LossWeights {
                 ignore_iou: 2.0,
@@ -357,16 +423,30 @@ mod tests {
             let mut grad = Tensor::default();
             let terms = loss(&y, &truth, &p, &w, &mut grad).unwrap();
             assert!(terms.assigned > 0 && terms.total().is_finite());
+            assert_eq!(terms.uncertainty != 0.0, uncertainty);
+            let plane = y.h() * y.w();
+            let first_log_variance = p.predictors() * p.values_per_predictor();
             let mut scratch = Tensor::default();
             let mut worst = 0.0f64;
             for idx in 0..y.data().len() {
+                // The likelihood holds the distance error fixed (a stop-gradient): every other
+                // output's gradient is that of the loss without it.
+                let is_log_variance = (idx / plane) % y.c() >= first_log_variance;
+                let mut objective = |y: &Tensor| {
+                    let t = loss(y, &truth, &p, &w, &mut scratch).unwrap();
+                    if is_log_variance {
+                        t.total()
+                    } else {
+                        t.total() - t.uncertainty
+                    }
+                };
                 let orig = y.data()[idx];
                 let h = 1e-3f32;
                 y.data_mut()[idx] = orig + h;
-                let up = loss(&y, &truth, &p, &w, &mut scratch).unwrap().total();
+                let up = objective(&y);
                 let hi = y.data()[idx];
                 y.data_mut()[idx] = orig - h;
-                let down = loss(&y, &truth, &p, &w, &mut scratch).unwrap().total();
+                let down = objective(&y);
                 let lo = y.data()[idx];
                 y.data_mut()[idx] = orig;
                 let numeric = (up - down) / (hi - lo) as f64;
@@ -375,9 +455,24 @@ mod tests {
             }
             assert!(
                 worst < 2e-3,
-                "{classes} classes {assignment:?} {format}: worst error {worst}"
+                "{classes} classes {assignment:?} {format} uncertainty {uncertainty}: worst error {worst}"
             );
         }
+    }
+
+    #[test]
+    fn the_likelihood_is_least_at_the_log_of_the_squared_error() {
+        for e in [0.02, 0.1, 0.5] {
+            let best = (e * e as f64).ln();
+            let (at, slope) = gaussian_nll(e, best);
+            assert!(slope.abs() < 1e-12, "{slope}");
+            for ts in [best - 0.5, best + 0.5] {
+                assert!(gaussian_nll(e, ts).0 > at);
+            }
+        }
+        // Beyond the clamp the value stays finite and the log-variance gets no push.
+        let (value, slope) = gaussian_nll(1.0, -1e6);
+        assert!(value.is_finite() && slope == 0.0);
     }
 
     #[test]

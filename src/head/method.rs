@@ -82,6 +82,7 @@ impl Method {
             distance_prior,
             distance_to,
             reference_focal: None,
+            distance_uncertainty: false,
         })
     }
 }

@@ -1,9 +1,12 @@
 //! The anchor-distance head: decoding predictors (METHOD.md §3) and the training loss with
 //! its hand-written gradient (§5), including the baselines' assignment and priors (§6).
 //!
-//! The network's output is `[n, k (6 + C), gh, gw]`: for predictor p of the cell in row i,
-//! column j, channels `p (6 + C) + 0..6` hold `tx, ty, tw, th, td, to` and the next C the
-//! class scores.
+//! The network's output is `[n, k (6 + C) (+ k), gh, gw]`: for predictor p of the cell in
+//! row i, column j, channels `p (6 + C) + 0..6` hold `tx, ty, tw, th, td, to` and the next C
+//! the class scores; with [`HeadConfig::distance_uncertainty`], channel `k (6 + C) + p` holds
+//! `ts`, the log-variance of the predictor's distance error ([`loss`]). The log-variances
+//! come after every predictor's block so that a decoder of the layout without them reads a
+//! model with them unchanged.
 
 pub mod ciou;
 pub mod decode;
@@ -11,15 +14,23 @@ pub mod loss;
 pub mod method;
 pub mod position;
 
-/// Values per predictor before the class scores: 4 box terms, distance, objectness.
-pub const BOX_DISTANCE_OBJECTNESS: usize = 6;
+pub use crate::network::spec::BOX_DISTANCE_OBJECTNESS;
 
+/// The log-variance that new distance log-variance outputs start from (their bias): a
+/// relative sigma of e^-2 = 0.135, the order of a trained model's relative error.
+pub const INITIAL_LOG_VARIANCE: f32 = -4.0;
 pub use crate::config::model::{Assignment, DistancePrior, HeadConfig};
 
 impl HeadConfig {
-    /// Channels per predictor: box, distance, objectness, then the class scores.
+    /// Channels per predictor's block: box, distance, objectness, then the class scores.
     pub fn values_per_predictor(&self) -> usize {
         BOX_DISTANCE_OBJECTNESS + self.score_channels()
+    }
+
+    /// The channel of predictor p's distance log-variance, if the head has them.
+    pub fn log_variance_channel(&self, p: usize) -> Option<usize> {
+        self.distance_uncertainty
+            .then(|| self.predictors() * self.values_per_predictor() + p)
     }
 
     /// The distance `exp(td)` is multiplied by for predictor p.

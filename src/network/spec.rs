@@ -83,6 +83,17 @@ pub struct DetectorShape {
     /// YOLOv2's passthrough: the stride-16 features, reorganised, concatenated before the
     /// third head convolution.
     pub passthrough: bool,
+    /// Whether each predictor also outputs its distance's log-variance.
+    pub distance_uncertainty: bool,
+}
+
+/// Values per predictor before the class scores: 4 box terms, distance, objectness.
+pub const BOX_DISTANCE_OBJECTNESS: usize = 6;
+
+/// Channels of the detector head's output for k `predictors` of `classes` class scores:
+/// `k (6 + C)` predictor values, then k distance log-variances with `distance_uncertainty`.
+pub fn head_output_channels(predictors: usize, classes: usize, distance_uncertainty: bool) -> usize {
+    predictors * (BOX_DISTANCE_OBJECTNESS + classes + usize::from(distance_uncertainty))
 }
 
 impl DetectorShape {
@@ -93,17 +104,13 @@ impl DetectorShape {
             predictors: 5,
             classes: 0,
             passthrough: false,
+            distance_uncertainty: false,
         }
     }
 
-    /// Values each predictor outputs: 4 box terms, distance, objectness, C class scores.
-    pub fn values_per_predictor(&self) -> usize {
-        4 + 1 + 1 + self.classes
-    }
-
-    /// Channels of the head's output: `k * (4 + 1 + 1 + C)`.
+    /// Channels of the head's output ([`head_output_channels`]).
     pub fn output_channels(&self) -> usize {
-        self.predictors * self.values_per_predictor()
+        head_output_channels(self.predictors, self.classes, self.distance_uncertainty)
     }
 }
 
@@ -183,7 +190,7 @@ fn backbone(multiplier: f32) -> Vec<NamedLayer> {
 
 impl NetworkSpec {
     /// darknet19 and the anchor-distance head of METHOD.md §2: three conv3x3-1024 (batch norm,
-    /// leaky) and a conv1x1 with bias and no activation giving `k (4 + 1 + 1 + C)` channels;
+    /// leaky) and a conv1x1 with bias and no activation giving [`head_output_channels`] channels;
     /// with `passthrough`, YOLOv2's route, conv1x1-64 and reorg of the stride-16 features,
     /// concatenated before the third head conv (Darknet's reorg, as in `yolov2-voc.cfg`).
     pub fn detector(shape: &DetectorShape) -> Self {

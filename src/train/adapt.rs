@@ -129,6 +129,7 @@ mod tests {
             predictors: 2,
             classes: 0,
             passthrough: false,
+            distance_uncertainty: false,
         };
         Network::new(NetworkSpec::detector(&shape), 1).unwrap()
     }

@@ -148,12 +148,14 @@ mod tests {
             distance_prior: DistancePrior::Anchor,
             distance_to: DistanceTo::BottomCentre,
             reference_focal: None,
+            distance_uncertainty: false,
         };
         let shape = DetectorShape {
             width_multiplier: 0.125,
             predictors: 2,
             classes: 0,
             passthrough: false,
+            distance_uncertainty: false,
         };
         let net = Network::new(NetworkSpec::detector(&shape), 3).unwrap();
         let mut rng = Rng::new(1);

@@ -650,7 +650,8 @@ pub fn train(
                 &run_log.log_path,
                 serde_json::json!({"kind": "step", "step": report.step, "epoch": epoch, "loss": terms.total(),
                     "bbox": terms.bbox, "distance": terms.distance, "objectness": terms.objectness,
-                    "no_objectness": terms.no_objectness, "class": terms.class, "mean_iou": terms.mean_iou,
+                    "no_objectness": terms.no_objectness, "class": terms.class, "uncertainty": terms.uncertainty,
+                    "mean_iou": terms.mean_iou,
                     "lr": lr, "images_per_s": report.images as f64 / report.seconds}),
             )?;
             on_event(Event::Step(&report));
