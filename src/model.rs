@@ -13,8 +13,8 @@ use std::io::Read;
 
 use crate::config::{ConfigError, ModelConfig};
 use crate::head::INITIAL_LOG_VARIANCE;
-use crate::network::LayerSpec;
 use crate::network::memory::format_bytes;
+use crate::network::LayerSpec;
 use crate::network::{Network, SpecError};
 use crate::weights::{load_darknet, load_tensors, to_tensors, to_tensors_as, WeightsError};
 use weights_format::checkpoint::split_optim_name;
@@ -120,7 +120,9 @@ impl Model {
                 error: source,
             })?;
         if let Some(head) = config.head.as_ref().filter(|h| h.distance_uncertainty) {
-            let first = head.log_variance_channel(0).expect("the head has log-variances");
+            let first = head
+                .log_variance_channel(0)
+                .expect("the head has log-variances");
             if let Some(bias) = network
                 .named_tensors_mut()
                 .into_iter()
@@ -306,7 +308,8 @@ impl Model {
             && mine.predictors() == theirs.predictors()
             && mine.score_channels() == theirs.score_channels();
         let mut network = self.config.network.clone();
-        if let Some(LayerSpec::Conv { filters, .. }) = network.layers.last_mut().map(|l| &mut l.spec)
+        if let Some(LayerSpec::Conv { filters, .. }) =
+            network.layers.last_mut().map(|l| &mut l.spec)
         {
             *filters = theirs.output_channels();
         }

@@ -211,7 +211,10 @@ pub fn birds_eye(
     for e in estimates {
         let [x, z] = e.position;
         if let Some(r) = e.relative_sigma {
-            let (near, far) = (px(x * (1.0 - r), z * (1.0 - r)), px(x * (1.0 + r), z * (1.0 + r)));
+            let (near, far) = (
+                px(x * (1.0 - r), z * (1.0 - r)),
+                px(x * (1.0 + r), z * (1.0 + r)),
+            );
             sigma_bar(&mut img, near, far);
         }
     }

@@ -212,7 +212,11 @@ fn birds_eye_legend_names_only_what_is_drawn() {
         position: [x, z],
         relative_sigma: None,
     };
-    let estimates = [estimate(-3.0, 12.0), estimate(2.0, 25.0), estimate(5.0, 60.0)];
+    let estimates = [
+        estimate(-3.0, 12.0),
+        estimate(2.0, 25.0),
+        estimate(5.0, 60.0),
+    ];
     let without = round_trip(&birds_eye(&estimates, None, 20.0, 80.0), &dir, "bev.png");
     assert_eq!(without.dimensions(), (480, 640));
     assert!(

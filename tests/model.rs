@@ -154,19 +154,23 @@ fn a_model_stored_as_f16_keeps_its_outputs_within_a_tolerance() {
 #[test]
 fn a_tensor_whose_shape_disagrees_with_the_cfg_is_named() {
     let model = small_model();
+    let channels = model.config.head.as_ref().unwrap().output_channels();
     let mut file = model.to_weight_file();
     let i = file
         .tensors
         .iter()
         .position(|t| t.name() == "head.3.conv.bias")
         .unwrap();
+    let wrong = vec![0.0; channels + 1];
     file.tensors[i] =
-        weights_format::Tensor::from_f32("head.3.conv.bias", vec![31], &[0.0; 31]).unwrap();
+        weights_format::Tensor::from_f32("head.3.conv.bias", vec![channels + 1], &wrong).unwrap();
     let e = Model::from_bytes(&file.to_bytes().unwrap())
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("head.3.conv.bias") && e.contains("[31]") && e.contains("[30]"),
+        e.contains("head.3.conv.bias")
+            && e.contains(&format!("[{}]", channels + 1))
+            && e.contains(&format!("[{channels}]")),
         "{e}"
     );
 }

@@ -151,14 +151,15 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
                     network: m.network,
                 }
             } else {
-                m.with_distance_uncertainty(config.clone()).with_context(|| {
-                    format!(
-                        "{} is not a model of {} (nor the same with distance log-variances \
+                m.with_distance_uncertainty(config.clone())
+                    .with_context(|| {
+                        format!(
+                            "{} is not a model of {} (nor the same with distance log-variances \
                          added to its head)",
-                        init.display(),
-                        args.config.display()
-                    )
-                })?
+                            init.display(),
+                            args.config.display()
+                        )
+                    })?
             }
         }
         None => Model::new(config.clone(), args.seed)?,

@@ -108,7 +108,10 @@ pub fn calibration(samples: &[DistanceSample]) -> Option<CalibrationReport> {
         .iter()
         .enumerate()
         .map(|(b, &lo)| {
-            let hi = DISTANCE_BIN_EDGES.get(b + 1).copied().unwrap_or(f64::INFINITY);
+            let hi = DISTANCE_BIN_EDGES
+                .get(b + 1)
+                .copied()
+                .unwrap_or(f64::INFINITY);
             let inside: Vec<DistanceSample> = samples
                 .iter()
                 .copied()
@@ -226,17 +229,17 @@ mod tests {
     #[test]
     fn honest_sigmas_cover_as_a_gaussian_does_and_wrong_ones_do_not() {
         let honest = calibration(&samples(1.0, 20_000)).unwrap();
-        assert!((honest.within_1_sigma - ONE_SIGMA).abs() < 0.01, "{honest:?}");
+        assert!(
+            (honest.within_1_sigma - ONE_SIGMA).abs() < 0.01,
+            "{honest:?}"
+        );
         assert!((honest.within_2_sigma - TWO_SIGMA).abs() < 0.006);
         assert!(honest.ence < 0.04, "{}", honest.ence);
         for bin in honest.distance_bins.iter().filter(|b| b.objects >= 1000) {
             assert!((bin.within_1_sigma - ONE_SIGMA).abs() < 0.04, "{bin:?}");
         }
         assert_eq!(honest.sigma_bins.len(), SIGMA_BINS);
-        assert!(honest
-            .sigma_bins
-            .windows(2)
-            .all(|w| w[0].rmv <= w[1].rmv));
+        assert!(honest.sigma_bins.windows(2).all(|w| w[0].rmv <= w[1].rmv));
         // Sigmas half the true spread: too few within, an ENCE near 1.
         let overconfident = calibration(&samples(2.0, 20_000)).unwrap();
         assert!(overconfident.within_1_sigma < 0.45, "{overconfident:?}");

@@ -248,7 +248,13 @@ mod tests {
             .copy_from_slice(&y.data()[..plain.output_channels() * 6]);
         let r = decode_one(&z, &plain, 0, 1, 2, 1);
         assert_eq!(r.distance_sigma, None);
-        assert_eq!(Prediction { distance_sigma: None, ..p }, r);
+        assert_eq!(
+            Prediction {
+                distance_sigma: None,
+                ..p
+            },
+            r
+        );
     }
 
     #[test]

@@ -92,7 +92,11 @@ pub const BOX_DISTANCE_OBJECTNESS: usize = 6;
 
 /// Channels of the detector head's output for k `predictors` of `classes` class scores:
 /// `k (6 + C)` predictor values, then k distance log-variances with `distance_uncertainty`.
-pub fn head_output_channels(predictors: usize, classes: usize, distance_uncertainty: bool) -> usize {
+pub fn head_output_channels(
+    predictors: usize,
+    classes: usize,
+    distance_uncertainty: bool,
+) -> usize {
     predictors * (BOX_DISTANCE_OBJECTNESS + classes + usize::from(distance_uncertainty))
 }
 
