@@ -41,6 +41,8 @@ enum Command {
     Demo(cli::demo::Args),
     /// Depth metrics (both protocols) and detection precision, recall and AP of a model.
     Eval(cli::eval::Args),
+    /// Makes a model's distance sigmas honest on held-out frames; writes the calibrated model.
+    Calibrate(cli::calibrate::Args),
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
     /// Statistics and contact sheets of a dataset in KITTI layout.
@@ -79,6 +81,7 @@ fn run(command: Command, threads: &anchordist::Threads) -> anyhow::Result<()> {
         Command::Detect(args) => cli::detect::run(args, threads),
         Command::Demo(args) => cli::demo::run(args, threads),
         Command::Eval(args) => cli::eval::run(args, threads),
+        Command::Calibrate(args) => cli::calibrate::run(args, threads),
         Command::Bench(args) => cli::bench::run(args, threads),
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, threads),

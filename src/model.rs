@@ -293,6 +293,33 @@ impl Model {
 }
 
 impl Model {
+    /// Adds `offsets[p]` to predictor p's distance log-variance (the bias of its output
+    /// channel), scaling its sigmas by `exp(offsets[p] / 2)`; `false`, changing nothing,
+    /// unless the model's head has log-variances and `offsets` one per predictor.
+    pub fn shift_log_variances(&mut self, offsets: &[f64]) -> bool {
+        let Some(head) = self.config.head.as_ref() else {
+            return false;
+        };
+        if !head.distance_uncertainty || offsets.len() != head.predictors() {
+            return false;
+        }
+        let first = head
+            .log_variance_channel(0)
+            .expect("the head has log-variances");
+        let Some(bias) = self
+            .network
+            .named_tensors_mut()
+            .into_iter()
+            .rfind(|t| t.name.ends_with(".conv.bias"))
+        else {
+            return false;
+        };
+        for (b, offset) in bias.values[first..].iter_mut().zip(offsets) {
+            *b += *offset as f32;
+        }
+        true
+    }
+
     /// This model's weights in a model of `config`, which is this model's configuration with
     /// distance log-variances added to its head, to train them from where this model stands:
     /// every tensor is copied, and the head's last convolution gains one output per predictor

@@ -21,6 +21,7 @@ pub mod adapt;
 pub mod anchors;
 pub mod baseline;
 pub mod bench;
+pub mod calibrate;
 pub mod config;
 pub mod curves;
 pub mod dataset;

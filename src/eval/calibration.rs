@@ -11,6 +11,11 @@
 
 use image::RgbImage;
 
+use super::run::{evaluate, EvalError, EvalOptions};
+use crate::data::loader::Loader;
+use crate::model::Model;
+use crate::Threads;
+
 use super::figures::PALETTE;
 use super::metrics::DISTANCE_BIN_EDGES;
 use crate::draw::Marker;
@@ -25,9 +30,16 @@ pub const TWO_SIGMA: f64 = 0.954_499_736_103_641_6;
 /// Bins of predicted sigma for the expected normalised calibration error.
 pub const SIGMA_BINS: usize = 10;
 
-/// One object's distance: true, predicted, and the predicted standard deviation (metres).
+/// Detections of one predictor below which [`log_variance_offsets`] gives it the offset of
+/// all predictors together rather than its own.
+pub const MIN_PREDICTOR_SAMPLES: usize = 30;
+
+/// One object's distance: true, predicted, and the predicted standard deviation (metres), and
+/// the predictor that gave it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DistanceSample {
+    /// The predictor's index in its cell.
+    pub predictor: usize,
     /// The true distance.
     pub truth: f64,
     /// The predicted distance.
@@ -157,6 +169,110 @@ pub fn calibration(samples: &[DistanceSample]) -> Option<CalibrationReport> {
     })
 }
 
+/// What to add to each of `predictors` predictors' log-variances so that the sigmas of
+/// `samples` become honest: `ln mean(z^2)` over the predictor's samples, z being the error in
+/// predicted sigmas (the variance scale that maximises their Gaussian likelihood), or over
+/// all samples for a predictor with fewer than [`MIN_PREDICTOR_SAMPLES`]. Each predictor
+/// covers a range of distances, so one offset each corrects a spread that grows with
+/// distance faster or slower than the network learnt. `None` without usable samples.
+pub fn log_variance_offsets(samples: &[DistanceSample], predictors: usize) -> Option<Vec<f64>> {
+    let usable: Vec<&DistanceSample> = samples
+        .iter()
+        .filter(|s| s.sigma > 0.0 && s.sigma.is_finite())
+        .collect();
+    let offset = |of: &[&DistanceSample]| {
+        (of.iter().map(|s| s.z().powi(2)).sum::<f64>() / of.len() as f64)
+            .max(f64::MIN_POSITIVE)
+            .ln()
+    };
+    if usable.is_empty() {
+        return None;
+    }
+    let all = offset(&usable);
+    Some(
+        (0..predictors)
+            .map(|p| {
+                let mine: Vec<&DistanceSample> = usable
+                    .iter()
+                    .copied()
+                    .filter(|s| s.predictor == p)
+                    .collect();
+                if mine.len() >= MIN_PREDICTOR_SAMPLES {
+                    offset(&mine)
+                } else {
+                    all
+                }
+            })
+            .collect(),
+    )
+}
+
+/// What [`calibrate`] did: the calibration before and after, and the offsets it added.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibrated {
+    /// Before, on the calibration frames.
+    pub before: CalibrationReport,
+    /// After, on the same frames (the frames it was fitted on).
+    pub after: CalibrationReport,
+    /// What each predictor's log-variance got ([`log_variance_offsets`]).
+    pub offsets: Vec<f64>,
+}
+
+/// Why [`calibrate`] could not calibrate.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    /// The evaluation failed.
+    #[error(transparent)]
+    Eval(#[from] EvalError),
+    /// The model predicts no sigmas.
+    #[error("the model predicts no distance sigmas (its head has distance_uncertainty=0)")]
+    NoSigmas,
+    /// No detection matched an object.
+    #[error("no detection scoring at least {0} matched an object: nothing to calibrate on")]
+    NoMatches(f64),
+}
+
+/// Makes `model`'s distance sigmas honest on the frames of `loader` (frames it was not
+/// trained on, such as a validation split, as temperature scaling does for class scores):
+/// evaluates it, adds [`log_variance_offsets`] of the detections scoring at least
+/// `score_threshold` to its log-variances, and evaluates again. `progress` is told the
+/// frames of each batch of both passes.
+pub fn calibrate(
+    model: &mut Model,
+    threads: &Threads,
+    loader: &Loader,
+    score_threshold: f64,
+    progress: &mut dyn FnMut(usize),
+) -> Result<Calibrated, CalibrateError> {
+    let head = model.config.head.clone().ok_or(EvalError::NotADetector)?;
+    if !head.distance_uncertainty {
+        return Err(CalibrateError::NoSigmas);
+    }
+    let options = EvalOptions {
+        score_threshold,
+        ..EvalOptions::default()
+    };
+    let first = evaluate(model, threads, loader, options.clone(), progress)?.report;
+    let (Some(before), Some(offsets)) = (
+        first.calibration,
+        log_variance_offsets(&first.distance_samples, head.predictors()),
+    ) else {
+        return Err(CalibrateError::NoMatches(score_threshold));
+    };
+    if !model.shift_log_variances(&offsets) {
+        return Err(CalibrateError::NoSigmas);
+    }
+    let after = evaluate(model, threads, loader, options, progress)?
+        .report
+        .calibration
+        .ok_or(CalibrateError::NoMatches(score_threshold))?;
+    Ok(Calibrated {
+        before,
+        after,
+        offsets,
+    })
+}
+
 /// The reliability diagram of `report`: each sigma bin's RMSE against its RMV (metres),
 /// beside the diagonal of a calibrated model; points under the diagonal claim more spread
 /// than the model has, points over it less.
@@ -218,6 +334,7 @@ mod tests {
                 let (u, v) = (rng.range(1e-12, 1.0), rng.range(0.0, 1.0));
                 let normal = (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos();
                 DistanceSample {
+                    predictor: (truth / 20.0) as usize,
                     truth,
                     predicted: truth + honesty * sigma * normal,
                     sigma,
@@ -250,9 +367,41 @@ mod tests {
     }
 
     #[test]
+    fn offsets_make_each_predictors_sigmas_honest() {
+        // Predictor 0 (under 20 m) claims half its spread, predictor 1 twice, the others are
+        // honest; predictor 9 has no samples and takes the overall offset.
+        let mut samples = samples(1.0, 20_000);
+        for s in &mut samples {
+            match s.predictor {
+                0 => s.sigma /= 2.0,
+                1 => s.sigma *= 2.0,
+                _ => {}
+            }
+        }
+        let offsets = log_variance_offsets(&samples, 10).unwrap();
+        let overall = samples.iter().map(|s| s.z().powi(2)).sum::<f64>() / samples.len() as f64;
+        assert!((offsets[9] - overall.ln()).abs() < 1e-12);
+        assert!((offsets[0] - 4f64.ln()).abs() < 0.1, "{offsets:?}");
+        assert!((offsets[1] - 0.25f64.ln()).abs() < 0.1, "{offsets:?}");
+        assert!(offsets[2].abs() < 0.1 && offsets[3].abs() < 0.1);
+        let before = calibration(&samples).unwrap();
+        for s in &mut samples {
+            s.sigma *= (0.5 * offsets[s.predictor]).exp();
+        }
+        let after = calibration(&samples).unwrap();
+        assert!(
+            after.ence < 0.05 && before.ence > 0.2,
+            "{before:?} {after:?}"
+        );
+        assert!((after.within_1_sigma - ONE_SIGMA).abs() < 0.01);
+        assert_eq!(log_variance_offsets(&[], 3), None);
+    }
+
+    #[test]
     fn no_sigmas_no_report_and_degenerate_sigmas_are_left_out() {
         assert_eq!(calibration(&[]), None);
         let bad = DistanceSample {
+            predictor: 0,
             truth: 10.0,
             predicted: 11.0,
             sigma: 0.0,

@@ -80,9 +80,14 @@ pub struct EvalReport {
     /// x and z errors in bins of true depth ([`DISTANCE_BIN_EDGES`]): `model` (association
     /// protocol) and each baseline.
     pub bins: BTreeMap<String, Vec<BinErrors>>,
-    /// The calibration of the predicted distance sigmas over the associated objects; `None`
-    /// for a model without them.
+    /// The calibration of the predicted distance sigmas over the detections that score at
+    /// least the operating threshold matched at IoU 0.5 to objects of any difficulty level;
+    /// `None` for a model without sigmas.
     pub calibration: Option<CalibrationReport>,
+    /// The detections [`EvalReport::calibration`] is made of (what
+    /// [`super::calibration::log_variance_offsets`] fits).
+    #[serde(skip)]
+    pub distance_samples: Vec<DistanceSample>,
     /// Every associated object (for figures).
     #[serde(skip)]
     pub association_estimates: Vec<Estimate>,
@@ -265,7 +270,6 @@ impl Evaluator {
             .iter()
             .map(|pred| Self::to_eval(pred, head, targets, input))
             .collect();
-        let scale = head.distance_scale(targets.intrinsics.fy / input.1 as f64);
         for (o, p) in associate(&objects, &all, (y.h(), y.w())) {
             let pred = &raw[p];
             self.association.push(Estimate {
@@ -274,13 +278,6 @@ impl Evaluator {
                 estimate: all[p].centre,
                 relative_sigma: pred.distance_sigma.map(|s| s / pred.distance),
             });
-            if let Some(sigma) = pred.distance_sigma {
-                self.distance_samples.push(DistanceSample {
-                    truth: targets.objects[o].distance as f64,
-                    predicted: pred.distance / scale,
-                    sigma: sigma / scale,
-                });
-            }
         }
         for baseline in GeometricBaseline::ALL {
             let estimates = self.baselines.entry(baseline).or_default();
@@ -317,10 +314,12 @@ impl Evaluator {
             }
         }
         // Detection: thresholded for AP, suppressed, matched per level.
-        let detections: Vec<EvalPrediction> = decode_image(y, head, b, AP_MIN_SCORE, self.nms_iou)
+        let decoded = decode_image(y, head, b, AP_MIN_SCORE, self.nms_iou);
+        let detections: Vec<EvalPrediction> = decoded
             .iter()
             .map(|p| Self::to_eval(p, head, targets, input))
             .collect();
+        let scale = head.distance_scale(targets.intrinsics.fy / input.1 as f64);
         let ignore: Vec<EvalIgnore> = targets
             .ignore_normalised
             .iter()
@@ -340,10 +339,21 @@ impl Evaluator {
             tally.scored.extend(m.scored);
             tally.objects += m.objects;
             for (o, d) in m.matches {
-                if detections[d].score >= self.operating_threshold {
-                    tally
-                        .depths
-                        .push((objects[o].centre[2], detections[d].centre[2]));
+                if detections[d].score < self.operating_threshold {
+                    continue;
+                }
+                tally
+                    .depths
+                    .push((objects[o].centre[2], detections[d].centre[2]));
+                // Calibration over what a robot gets: the detections it would act on,
+                // matched to the objects of every level.
+                if let (Difficulty::Hard, Some(sigma)) = (level, decoded[d].distance_sigma) {
+                    self.distance_samples.push(DistanceSample {
+                        predictor: decoded[d].cell[2],
+                        truth: targets.objects[o].distance as f64,
+                        predicted: decoded[d].distance / scale,
+                        sigma: sigma / scale,
+                    });
                 }
             }
         }
@@ -397,6 +407,7 @@ impl Evaluator {
                 })
                 .collect(),
             calibration: calibration(&self.distance_samples),
+            distance_samples: self.distance_samples.clone(),
             association_estimates: self.association.clone(),
             baseline_estimates,
         }

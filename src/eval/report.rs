@@ -122,7 +122,7 @@ pub fn bins_table(r: &EvalReport) -> String {
 /// overall and per bin of true distance, and the expected normalised calibration error.
 pub fn calibration_table(c: &CalibrationReport) -> String {
     let mut s = format!(
-        "Distance sigma calibration (association protocol): {} objects, {:.1}% within 1 sigma \
+        "Distance sigma calibration (detections scoring at least the threshold, matched at IoU 0.5): {} objects, {:.1}% within 1 sigma \
          ({:.1}% if calibrated), {:.1}% within 2 sigma ({:.1}%), ENCE {:.3} over {} sigma bins.\n\n",
         c.objects,
         100.0 * c.within_1_sigma,

@@ -462,8 +462,8 @@ mod tests {
 
     #[test]
     fn the_likelihood_is_least_at_the_log_of_the_squared_error() {
-        for e in [0.02, 0.1, 0.5] {
-            let best = (e * e as f64).ln();
+        for e in [0.02f64, 0.1, 0.5] {
+            let best = (e * e).ln();
             let (at, slope) = gaussian_nll(e, best);
             assert!(slope.abs() < 1e-12, "{slope}");
             for ts in [best - 0.5, best + 0.5] {

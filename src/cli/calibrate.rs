@@ -1,0 +1,94 @@
+//! `anchordist calibrate`: makes a model's distance sigmas honest on frames it was not
+//! trained on (`eval::calibration::calibrate`), and writes the calibrated model.
+
+use std::path::PathBuf;
+
+use anchordist::data::dataset::{Dataset, DatasetConfig};
+use anchordist::eval::calibration::{calibrate, CalibrationReport};
+use anchordist::model::Model;
+use anchordist::paths::check_output;
+use anchordist::train::setup::{eval_loader, split_under};
+use anchordist::train::trainer::head_classes;
+use anchordist::Threads;
+use anyhow::Context;
+
+/// Arguments of `anchordist calibrate`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The model (its head must predict distance sigmas: `distance_uncertainty=1`).
+    #[arg(long)]
+    weights: PathBuf,
+    /// Dataset root in KITTI layout.
+    #[arg(long)]
+    data: PathBuf,
+    /// Frames to calibrate on, which the model was not trained on (default:
+    /// ImageSets/val.txt under --data if present, else all).
+    #[arg(long)]
+    split: Option<PathBuf>,
+    /// Detections scoring at least this are the ones calibrated, as `eval` counts them.
+    #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
+    score_threshold: f64,
+    /// The calibrated model to write (not --weights itself).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    bad_frames: super::values::BadFramesArg,
+}
+
+pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    let split = split_under(&args.data, &args.split, "ImageSets/val.txt");
+    let mut inputs = vec![("--weights", args.weights.as_path())];
+    inputs.extend(split.as_deref().map(|p| ("--split", p)));
+    check_output(("--out", &args.out), &inputs, &[("--data", &args.data)])?;
+    let mut model = Model::load(&args.weights)?;
+    let dataset = Dataset::open(
+        &args.data,
+        split.as_deref(),
+        DatasetConfig {
+            classes: head_classes(&model),
+            ..DatasetConfig::default()
+        },
+    )?;
+    let loader = eval_loader(dataset, &model, 0, args.bad_frames.max_bad_frames)?;
+    let bar = indicatif::ProgressBar::new(2 * loader.frames_per_epoch() as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} frames (two passes), {per_sec}, eta {eta}",
+        )
+        .context("progress bar template")?,
+    );
+    let result = calibrate(
+        &mut model,
+        threads,
+        &loader,
+        args.score_threshold,
+        &mut |n| bar.inc(n as u64),
+    )
+    .with_context(|| args.weights.display().to_string())?;
+    bar.finish_and_clear();
+    super::report_bad_frames("calibration", &loader);
+    model.save(&args.out)?;
+    let line = |name: &str, c: &CalibrationReport| {
+        format!(
+            "{name}: {:.1}% within 1 sigma, {:.1}% within 2 sigma, ENCE {:.3}",
+            100.0 * c.within_1_sigma,
+            100.0 * c.within_2_sigma,
+            c.ence
+        )
+    };
+    outln!(
+        "{} detections of {} frames of {}",
+        result.before.objects,
+        loader.frames_per_epoch(),
+        args.data.display()
+    );
+    outln!("{}", line("before", &result.before));
+    outln!("{}", line("after", &result.after));
+    let scales: Vec<String> = result
+        .offsets
+        .iter()
+        .map(|o| format!("{:.2}", (0.5 * o).exp()))
+        .collect();
+    outln!("sigma scale per predictor: {}", scales.join(", "));
+    outln!("wrote {}", args.out.display());
+    Ok(())
+}
