@@ -1,6 +1,12 @@
 //! Distance uncertainty: a model file written before the log-variances existed loads and
 //! detects as it did, with no sigma; the same model widened for training them predicts the
-//! same boxes and distances, with the initial sigma on every detection.
+//! same boxes and distances, with the initial sigma on every detection; `calibrate` makes
+//! those sigmas honest on held-out frames, and `detect` and `eval` report them.
+
+#[path = "support/binary.rs"]
+mod binary;
+
+use std::path::PathBuf;
 
 use anchordist::data::geometry::Intrinsics;
 use anchordist::data::synth::{generate_frame, FrameCamera, SceneDetail};
@@ -84,4 +90,199 @@ fn a_model_without_log_variances_detects_as_before_and_widened_adds_one_sigma() 
             a.distance
         );
     }
+}
+
+/// A temporary folder, removed on drop.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> TempDir {
+        let dir = std::env::temp_dir().join(format!(
+            "anchordist-uncertainty-{name}-{}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        TempDir(dir)
+    }
+
+    fn path(&self, rest: &str) -> String {
+        self.0.join(rest).to_string_lossy().into_owned()
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn run_ok(args: &[&str]) -> String {
+    let run = binary::run(args);
+    assert!(run.ok(), "anchordist {args:?}:\n{}", run.text());
+    run.stdout
+}
+
+#[test]
+fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
+    let dir = TempDir::new("calibrate");
+    let data = dir.path("data");
+    run_ok(&[
+        "synth",
+        "--out",
+        &data,
+        "--frames",
+        "24",
+        "--seed",
+        "31",
+        "--val-fraction",
+        "1",
+    ]);
+    let model = committed();
+    let widened_path = dir.path("widened.adw");
+    model
+        .with_distance_uncertainty(with_log_variances(&model))
+        .unwrap()
+        .save(widened_path.as_ref())
+        .unwrap();
+    // The committed model has no sigmas to calibrate; the output may not be the input.
+    let plain = binary::run([
+        "calibrate",
+        "--weights",
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/models/synth-car-k5-mult0.25-416x128.adw"
+        ),
+        "--data",
+        &data,
+        "--out",
+        &dir.path("x.adw"),
+    ]);
+    assert!(
+        !plain.ok() && plain.text().contains("predicts no distance sigmas"),
+        "{}",
+        plain.text()
+    );
+    let same = binary::run([
+        "calibrate",
+        "--weights",
+        &widened_path,
+        "--data",
+        &data,
+        "--out",
+        &widened_path,
+    ]);
+    assert!(!same.ok(), "{}", same.text());
+
+    let calibrated = dir.path("calibrated.adw");
+    let said = run_ok(&[
+        "calibrate",
+        "--weights",
+        &widened_path,
+        "--data",
+        &data,
+        "--out",
+        &calibrated,
+    ]);
+    assert!(
+        said.contains("before: ") && said.contains("after: "),
+        "{said}"
+    );
+    // One initial sigma for every object is far from honest; the fit brings it nearer.
+    let line = |start: &str| said.lines().find(|l| l.starts_with(start)).unwrap();
+    let share = |start: &str| -> f64 {
+        let words: Vec<&str> = line(start).split_whitespace().collect();
+        words[1].trim_end_matches('%').parse().unwrap()
+    };
+    let ence = |start: &str| -> f64 { line(start).rsplit(' ').next().unwrap().parse().unwrap() };
+    assert!(ence("after:") < ence("before:"), "{said}");
+    assert!((share("after:") - 68.3).abs() < 15.0, "{said}");
+    // Few detections per predictor here: every predictor gets the overall scale.
+    let scales: Vec<f64> = line("sigma scale per predictor: ")
+        .trim_start_matches("sigma scale per predictor: ")
+        .split(", ")
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert_eq!(scales.len(), 5);
+    assert!(scales.iter().all(|&s| s == scales[0] && s != 1.0), "{said}");
+    let metrics = run_ok(&[
+        "eval",
+        "--weights",
+        &calibrated,
+        "--data",
+        &data,
+        "--json",
+        "--out",
+        &dir.path("eval"),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(metrics.trim()).unwrap();
+    let c = &v["calibration"];
+    assert!(c["objects"].as_u64().unwrap() > 10, "{c}");
+    assert!((c["within_1_sigma"].as_f64().unwrap() * 100.0 - share("after:")).abs() < 0.06);
+    assert!(std::path::Path::new(&dir.path("eval/calibration.png")).exists());
+    let plain_metrics = run_ok(&[
+        "eval",
+        "--weights",
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/models/synth-car-k5-mult0.25-416x128.adw"
+        ),
+        "--data",
+        &data,
+        "--json",
+        "--out",
+        &dir.path("eval-plain"),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(plain_metrics.trim()).unwrap();
+    assert!(v["calibration"].is_null());
+
+    // detect: sigma in the JSON, the text, and a side file beside the KITTI results.
+    let image = format!("{data}/training/image_2/000000.png");
+    let calib = format!("{data}/training/calib/000000.txt");
+    let json = run_ok(&[
+        "detect",
+        "--weights",
+        &calibrated,
+        "--image",
+        &image,
+        "--calib",
+        &calib,
+        "--json",
+        "--kitti-results",
+        &dir.path("results"),
+    ]);
+    let d: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    let first = &d["detections"][0];
+    let (distance, sigma) = (
+        first["distance"].as_f64().unwrap(),
+        first["distance_sigma"].as_f64().unwrap(),
+    );
+    let initial = (0.5 * INITIAL_LOG_VARIANCE as f64).exp();
+    assert!(
+        (sigma / distance / (initial * scales[0]) - 1.0).abs() < 0.01,
+        "{first}: sigma {sigma} at {distance}, scale {}",
+        scales[0]
+    );
+    let side = std::fs::read_to_string(dir.path("results/distance_sigma/000000.txt")).unwrap();
+    let first_line: Vec<f64> = side
+        .lines()
+        .next()
+        .unwrap()
+        .split(' ')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert!((first_line[0] - distance).abs() < 1e-3 && (first_line[1] - sigma).abs() < 1e-3);
+    let text = run_ok(&[
+        "detect",
+        "--weights",
+        &calibrated,
+        "--image",
+        &image,
+        "--calib",
+        &calib,
+    ]);
+    assert!(
+        text.contains(&format!("distance {distance:.1} \u{b1} {sigma:.1} m")),
+        "{text}"
+    );
 }
