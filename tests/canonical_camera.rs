@@ -37,6 +37,7 @@ fn write_pair(root: &Path) {
             width: 1242,
             height: 375,
             focal_scale,
+            ..FrameCamera::kitti(1242, 375)
         };
         // Along the same ray: x, y and z all scale with the distance.
         let line = format!(

@@ -28,6 +28,7 @@ fn setup(name: &str) -> (PathBuf, Loader, ModelConfig) {
         width: 416,
         height: 128,
         focal_scale: 1.0,
+        mount: anchordist::data::synth::camera::MountRange::KITTI,
         val_fraction: 0.0,
         sensor: SensorEffects::none(),
         detail: SceneDetail::default(),

@@ -66,6 +66,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             width: 1242,
             height: 375,
             focal_scale: 1.0,
+            mount: anchordist::data::synth::camera::MountRange::KITTI,
             val_fraction: 0.25,
             sensor: SensorEffects::none(),
             detail: SceneDetail::default(),

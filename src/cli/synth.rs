@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use anchordist::data::sensor::SensorEffects;
+use anchordist::data::synth::camera::MountRange;
 use anchordist::data::synth::{write_dataset, DatasetSpec, SceneDetail};
 use anchordist::paths::{check_output, check_replace};
 use anchordist::Threads;
@@ -31,6 +32,15 @@ pub struct Args {
     /// frame's calib file; 0.25 to 4.
     #[arg(long, default_value_t = 1.0, value_parser = super::values::finite_positive_f64)]
     focal_scale: f64,
+    /// The camera's height over the road, metres, drawn per frame from `MIN..MAX` (or one
+    /// value); 0.3 to 4. Written into each calib file as `camera_height` when not KITTI's.
+    #[arg(long, default_value = "1.65", value_name = "METRES", value_parser = super::values::range)]
+    camera_height: [f64; 2],
+    /// The camera's pitch beyond each frame's jitter of a few tenths of a degree, degrees
+    /// (positive: looking down), drawn per frame from `MIN..MAX` (or one value); within +-10.
+    /// Written into each calib file (with the jitter, radians) as `camera_pitch` when not 0.
+    #[arg(long, default_value = "0", value_name = "DEGREES", allow_hyphen_values = true, value_parser = super::values::range)]
+    pitch: [f64; 2],
     /// Share of frames listed in `ImageSets/val.txt` (KITTI's usual split: about 0.5).
     #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
     val_fraction: f64,
@@ -59,6 +69,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         width: args.width,
         height: args.height,
         focal_scale: args.focal_scale,
+        mount: MountRange {
+            height: args.camera_height,
+            pitch: args.pitch.map(f64::to_radians),
+        },
         val_fraction: args.val_fraction,
         sensor: args.sensor,
         detail: args.detail,

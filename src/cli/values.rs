@@ -64,6 +64,23 @@ pub fn intrinsics(s: &str) -> Result<Intrinsics, String> {
     })
 }
 
+/// `MIN..MAX` or one value: a closed range of finite numbers, lowest first.
+pub fn range(s: &str) -> Result<[f64; 2], String> {
+    let (lo, hi) = match s.split_once("..") {
+        Some((lo, hi)) => (finite_f64(lo.trim())?, finite_f64(hi.trim())?),
+        None => {
+            let v = finite_f64(s.trim())?;
+            (v, v)
+        }
+    };
+    if lo > hi {
+        return Err(format!(
+            "{s:?}: expected MIN..MAX with MIN <= MAX, or one value"
+        ));
+    }
+    Ok([lo, hi])
+}
+
 fn number<T: std::str::FromStr>(s: &str) -> Result<T, String> {
     s.trim()
         .parse::<T>()

@@ -116,7 +116,7 @@ pub fn paint(
     let (w, h) = (camera.width as usize, camera.height as usize);
     let origin = {
         let o = pose.rotate_back(camera.centre());
-        [o[0], o[1] - super::scene::CAMERA_HEIGHT, o[2]]
+        [o[0], o[1] - pose.height, o[2]]
     };
     let mut out = Vec::with_capacity(w * h);
     for v in 0..h {

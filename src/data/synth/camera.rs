@@ -1,7 +1,9 @@
 //! The synthetic camera: the calibration of a real KITTI frame, scaled to the output size.
 
+use super::scene::Mount;
 use crate::data::geometry::scale_projection;
 use crate::data::kitti::Calib;
+use crate::rng::Rng;
 
 /// Width of the KITTI frames whose calibration is embedded.
 pub const KITTI_WIDTH: u32 = 1242;
@@ -127,6 +129,8 @@ pub struct FrameCamera {
     pub height: u32,
     /// Focal lengths relative to KITTI's at this frame size.
     pub focal_scale: f64,
+    /// Where each frame's camera is mounted.
+    pub mount: MountRange,
 }
 
 impl FrameCamera {
@@ -136,6 +140,7 @@ impl FrameCamera {
             width,
             height,
             focal_scale: 1.0,
+            mount: MountRange::KITTI,
         }
     }
 
@@ -152,6 +157,70 @@ impl FrameCamera {
             }
         }
         c
+    }
+}
+
+/// The ranges each frame's camera mount is drawn from, uniformly; a range of one value draws
+/// nothing, so that frames of KITTI's mount are those of datasets written before mounts could
+/// change.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MountRange {
+    /// Heights over the road, metres, lowest first.
+    pub height: [f64; 2],
+    /// Pitches beyond each frame's jitter, radians, lowest first (positive: looking down).
+    pub pitch: [f64; 2],
+}
+
+/// The heights a camera may be mounted at, metres: from a small robot's to a lorry's cab.
+pub const MOUNT_HEIGHTS: std::ops::RangeInclusive<f64> = 0.3..=4.0;
+
+/// The largest pitch a camera may be mounted at, radians each way (10 degrees).
+pub const MAX_MOUNT_PITCH: f64 = 10.0 * std::f64::consts::PI / 180.0;
+
+impl MountRange {
+    /// KITTI's mount, 1.65 m and level, for every frame.
+    pub const KITTI: MountRange = MountRange {
+        height: [Mount::KITTI.height; 2],
+        pitch: [Mount::KITTI.pitch; 2],
+    };
+
+    /// Whether every frame gets KITTI's mount.
+    pub fn is_kitti(&self) -> bool {
+        *self == MountRange::KITTI
+    }
+
+    /// One frame's mount.
+    pub fn sample(&self, rng: &mut Rng) -> Mount {
+        let draw =
+            |[lo, hi]: [f64; 2], rng: &mut Rng| if lo == hi { lo } else { rng.range(lo, hi) };
+        Mount {
+            height: draw(self.height, rng),
+            pitch: draw(self.pitch, rng),
+        }
+    }
+
+    /// Why the ranges cannot be rendered, if they cannot.
+    pub fn problem(&self) -> Option<String> {
+        let ordered = |[lo, hi]: [f64; 2]| lo.is_finite() && hi.is_finite() && lo <= hi;
+        if !ordered(self.height)
+            || !MOUNT_HEIGHTS.contains(&self.height[0])
+            || !MOUNT_HEIGHTS.contains(&self.height[1])
+        {
+            return Some(format!(
+                "camera heights {:?} m: expected MIN <= MAX, each in {}..={} m",
+                self.height,
+                MOUNT_HEIGHTS.start(),
+                MOUNT_HEIGHTS.end()
+            ));
+        }
+        if !ordered(self.pitch) || self.pitch.iter().any(|p| p.abs() > MAX_MOUNT_PITCH) {
+            return Some(format!(
+                "camera pitches {:?} degrees: expected MIN <= MAX, each within +-{:.0} degrees",
+                self.pitch.map(f64::to_degrees),
+                MAX_MOUNT_PITCH.to_degrees()
+            ));
+        }
+        None
     }
 }
 
@@ -286,6 +355,7 @@ mod tests {
             width: 640,
             height: 192,
             focal_scale: 2.0,
+            mount: MountRange::KITTI,
         };
         let long = Camera::new(&camera.calib(), 640, 192);
         let project = |p: &[f64; 12], x: [f64; 3]| {

@@ -2,7 +2,8 @@
 //! with labels measured on the render rather than approximated.
 //!
 //! The camera is a real KITTI camera (the calibration of frame 000000, rescaled to the output
-//! size) 1.65 m over a flat road, with small pitch, roll and heading jitter. A frame shows a
+//! size, optionally of another focal length) 1.65 m over a flat road (or mounted at another
+//! height and pitch, [`camera::MountRange`]), with small pitch, roll and heading jitter. A frame shows a
 //! sky gradient, a road with lane markings, parking strips and pavements, ground texture, and
 //! unlabelled clutter (buildings, lamp posts, trees), under sunny to overcast light. Cars are
 //! shaded meshes (body, cabin, windows, wheels, lamps) whose sizes, yaws and distances follow
@@ -98,15 +99,15 @@ impl SynthFrame {
     }
 }
 
-/// The independent random streams of frame `index`: `[layout, appearance, sensor, detail]`.
-/// The layout stream alone decides the cars, so that [`sample_layout`] needs no rendering;
-/// the sensor's and the scene details' come after, so that the first two are those of
-/// datasets written without them.
-fn frame_streams(seed: u64, index: u64) -> [Rng; 4] {
+/// The independent random streams of frame `index`: `[layout, appearance, sensor, detail,
+/// mount]`. The layout stream (with the mount's) alone decides the cars, so that
+/// [`sample_layout`] needs no rendering; the sensor's, the scene details' and the mount's
+/// come after, so that the first two are those of datasets written without them.
+fn frame_streams(seed: u64, index: u64) -> [Rng; 5] {
     // Mixed twice: SplitMix64 seeds that differ by its increment would give shifted copies
     // of one stream.
     let mut r = Rng::new(Rng::new(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64());
-    [r.fork(), r.fork(), r.fork(), r.fork()]
+    [r.fork(), r.fork(), r.fork(), r.fork(), r.fork()]
 }
 
 /// The focal scales a frame may be taken with: a field of view from a quarter of KITTI's
@@ -121,6 +122,9 @@ fn check_camera(camera: &FrameCamera) -> Result<(), SynthError> {
         return Err(SynthError::Invalid(format!(
             "frame size {width}x{height}: each side must be {MIN_SIDE}..={MAX_SIDE} pixels"
         )));
+    }
+    if let Some(problem) = camera.mount.problem() {
+        return Err(SynthError::Invalid(problem));
     }
     if !FOCAL_SCALES.contains(&camera.focal_scale) {
         return Err(SynthError::Invalid(format!(
@@ -138,13 +142,14 @@ fn check_camera(camera: &FrameCamera) -> Result<(), SynthError> {
 /// `DontCare` regions or leave out when wholly hidden).
 pub fn sample_layout(seed: u64, index: u64, camera: &FrameCamera) -> Result<Layout, SynthError> {
     check_camera(camera)?;
-    let [mut layout_rng, ..] = frame_streams(seed, index);
+    let [mut layout_rng, _, _, _, mut mount_rng] = frame_streams(seed, index);
     let calib = camera.calib();
     Ok(scene::sample_layout(
         &mut layout_rng,
         calib.p2(),
         camera.width,
         camera.height,
+        camera.mount.sample(&mut mount_rng),
     ))
 }
 
@@ -158,10 +163,11 @@ pub fn generate_frame(
 ) -> Result<SynthFrame, SynthError> {
     check_camera(camera)?;
     let (width, height) = (camera.width, camera.height);
-    let [mut layout_rng, mut look, _, mut detail_rng] = frame_streams(seed, index);
+    let [mut layout_rng, mut look, _, mut detail_rng, mut mount_rng] = frame_streams(seed, index);
     let calib = camera.calib();
     let cam = camera::Camera::new(&calib, width, height);
-    let layout = scene::sample_layout(&mut layout_rng, &cam.p2, width, height);
+    let mount = camera.mount.sample(&mut mount_rng);
+    let layout = scene::sample_layout(&mut layout_rng, &cam.p2, width, height, mount);
     let up = layout.pose.rotate([0.0, -1.0, 0.0]);
     let lighting = shading::Lighting::sample(&mut look.fork(), up);
     let ground = background::Ground::sample(&mut look.fork(), &layout.road);
@@ -225,6 +231,8 @@ pub struct DatasetSpec {
     pub height: u32,
     /// Focal lengths relative to KITTI's camera at this size ([`FrameCamera::focal_scale`]).
     pub focal_scale: f64,
+    /// Where each frame's camera is mounted ([`FrameCamera::mount`]).
+    pub mount: camera::MountRange,
     /// Share of frames listed in `ImageSets/val.txt`; the others are in `train.txt`.
     pub val_fraction: f64,
     /// The camera effects applied to each rendered frame, drawn per frame (none: the clean
@@ -244,6 +252,7 @@ impl DatasetSpec {
             width,
             height,
             focal_scale: 1.0,
+            mount: camera::MountRange::KITTI,
             val_fraction: 0.5,
             sensor: SensorEffects::none(),
             detail: SceneDetail::default(),
@@ -295,6 +304,7 @@ pub fn write_dataset(
         width: spec.width,
         height: spec.height,
         focal_scale: spec.focal_scale,
+        mount: spec.mount,
     };
     check_camera(&camera)?;
     if !(0.0..=1.0).contains(&spec.val_fraction) {
@@ -317,14 +327,30 @@ pub fn write_dataset(
         let png = dirs[0].join(format!("{name}.png"));
         if spec.sensor.any() {
             let mut image = frame.image();
-            let [_, _, mut sensor_rng, _] = frame_streams(spec.seed, i as u64);
+            let [_, _, mut sensor_rng, _, _] = frame_streams(spec.seed, i as u64);
             sensor::apply(&mut image, &spec.sensor, &mut sensor_rng);
             write_png(&png, image.as_raw(), spec.width, spec.height)?;
         } else {
             write_png(&png, &frame.render.rgb, spec.width, spec.height)?;
         }
         write_labels(dirs[1].join(format!("{name}.txt")), &frame.render.objects)?;
-        write_calib(dirs[2].join(format!("{name}.txt")), &frame.calib)?;
+        let calib_path = dirs[2].join(format!("{name}.txt"));
+        if spec.mount.is_kitti() {
+            write_calib(calib_path, &frame.calib)?;
+        } else {
+            // KITTI's calib keys cannot say where the camera is; readers ignore other keys.
+            let pose = &frame.layout.pose;
+            let text = format!(
+                "{}camera_height: {}\ncamera_pitch: {}\n",
+                frame.calib.to_text(),
+                pose.height,
+                pose.pitch
+            );
+            std::fs::write(&calib_path, text).map_err(|source| SynthError::Io {
+                path: calib_path.clone(),
+                error: source,
+            })?;
+        }
         progress();
         let cars = frame
             .render

@@ -26,24 +26,46 @@ const PLACEMENT_TRIES: usize = 40;
 /// The rigid motion from the road frame to the camera frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pose {
-    /// Rotation, row-major: `camera = rotation * (road + (0, CAMERA_HEIGHT, 0))`.
+    /// Rotation, row-major: `camera = rotation * (road + (0, height, 0))`.
     pub rotation: [f64; 9],
+    /// The camera's height over the road, metres.
+    pub height: f64,
+    /// Its pitch about its x axis, radians (positive: looking down).
+    pub pitch: f64,
+}
+
+/// Where the camera is mounted on the car: its height over the road and its pitch, beyond
+/// the jitter of every frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mount {
+    /// Height over the road, metres.
+    pub height: f64,
+    /// Pitch added to the jitter, radians (positive: looking down).
+    pub pitch: f64,
+}
+
+impl Mount {
+    /// KITTI's: 1.65 m, level.
+    pub const KITTI: Mount = Mount {
+        height: CAMERA_HEIGHT,
+        pitch: 0.0,
+    };
 }
 
 impl Pose {
-    /// A pose with KITTI-like jitter: pitch and roll of a few tenths of a degree (suspension,
-    /// road camber) and a heading within a few degrees of the road's.
-    pub fn sample(rng: &mut Rng) -> Pose {
+    /// A pose on `mount` with KITTI-like jitter: pitch and roll of a few tenths of a degree
+    /// (suspension, road camber) and a heading within a few degrees of the road's.
+    pub fn sample(rng: &mut Rng, mount: Mount) -> Pose {
         let deg = std::f64::consts::PI / 180.0;
         let pitch = (0.6 * rng.normal()).clamp(-1.5, 1.5) * deg;
         let roll = (0.4 * rng.normal()).clamp(-1.0, 1.0) * deg;
         let yaw = (2.0 * rng.normal()).clamp(-5.0, 5.0) * deg;
-        Pose::from_angles(pitch, roll, yaw)
+        Pose::from_angles(mount.height, mount.pitch + pitch, roll, yaw)
     }
 
-    /// The pose turned by `yaw` about the road's normal, then `pitch` about the camera's x axis
-    /// and `roll` about its z axis, radians.
-    pub fn from_angles(pitch: f64, roll: f64, yaw: f64) -> Pose {
+    /// The pose `height` metres over the road, turned by `yaw` about the road's normal, then
+    /// `pitch` about the camera's x axis and `roll` about its z axis, radians.
+    pub fn from_angles(height: f64, pitch: f64, roll: f64, yaw: f64) -> Pose {
         let (sp, cp) = pitch.sin_cos();
         let (sr, cr) = roll.sin_cos();
         let (sy, cy) = yaw.sin_cos();
@@ -52,12 +74,14 @@ impl Pose {
         let ry = [cy, 0.0, sy, 0.0, 1.0, 0.0, -sy, 0.0, cy];
         Pose {
             rotation: mul3(&rz, &mul3(&rx, &ry)),
+            height,
+            pitch,
         }
     }
 
     /// A road-frame point in camera coordinates.
     pub fn to_camera(&self, p: [f64; 3]) -> [f64; 3] {
-        self.rotate([p[0], p[1] + CAMERA_HEIGHT, p[2]])
+        self.rotate([p[0], p[1] + self.height, p[2]])
     }
 
     /// A road-frame direction in camera coordinates.
@@ -181,8 +205,14 @@ pub struct Layout {
 /// first, and a farther car prefers a place where the boxes of nearer ones cover at most
 /// [`MAX_COVER`] of its own: otherwise far cars would vanish behind near ones more often than
 /// KITTI's, and the labelled distances would come out short.
-pub fn sample_layout(rng: &mut Rng, p2: &[f64; 12], width: u32, height: u32) -> Layout {
-    let pose = Pose::sample(rng);
+pub fn sample_layout(
+    rng: &mut Rng,
+    p2: &[f64; 12],
+    width: u32,
+    height: u32,
+    mount: Mount,
+) -> Layout {
+    let pose = Pose::sample(rng, mount);
     let road = Road::sample(rng);
     let count = sample_car_count(rng);
     let mut order: Vec<(f64, Rng)> = (0..count)
@@ -298,7 +328,7 @@ fn place_car(
         } else {
             rng.range(road.left_edge + 1.0, road.right_edge() - 1.0)
         };
-        let z2 = distance * distance - x * x - CAMERA_HEIGHT * CAMERA_HEIGHT;
+        let z2 = distance * distance - x * x - pose.height * pose.height;
         if z2 <= 0.0 {
             continue;
         }
@@ -383,30 +413,40 @@ mod tests {
 
     #[test]
     fn pose_keeps_the_camera_at_its_height_and_inverts() {
-        let pose = Pose::sample(&mut Rng::new(4));
+        let pose = Pose::sample(&mut Rng::new(4), Mount::KITTI);
         let below = pose.to_camera([0.0; 3]);
         let norm = below.iter().map(|x| x * x).sum::<f64>().sqrt();
         assert!((norm - CAMERA_HEIGHT).abs() < 1e-12);
         let d = [0.3, -0.2, 0.9];
         let back = pose.rotate_back(pose.rotate(d));
         assert!(d.iter().zip(back).all(|(a, b)| (a - b).abs() < 1e-12));
-        let straight = Pose::from_angles(0.0, 0.0, 0.0);
+        let straight = Pose::from_angles(CAMERA_HEIGHT, 0.0, 0.0, 0.0);
         assert!((straight.road_yaw() + std::f64::consts::FRAC_PI_2).abs() < 1e-12);
     }
 
     #[test]
     fn cars_stand_on_the_road_at_their_distance_without_overlapping() {
         let c = calib(1242, 375);
-        let mut rng = Rng::new(11);
-        for _ in 0..50 {
-            let layout = sample_layout(&mut rng, c.p2(), 1242, 375);
-            let down = layout.pose.rotate([0.0, 1.0, 0.0]);
-            for (i, car) in layout.cars.iter().enumerate() {
-                // On the road plane: CAMERA_HEIGHT below the camera along the road's normal.
-                let h: f64 = (0..3).map(|k| down[k] * car.location[k]).sum();
-                assert!((h - CAMERA_HEIGHT).abs() < 1e-5, "{h}");
-                for other in &layout.cars[i + 1..] {
-                    assert!(!overlap(&footprint(car), &footprint(other), 0.0));
+        let low_and_down = Mount {
+            height: 0.8,
+            pitch: 6f64.to_radians(),
+        };
+        for mount in [Mount::KITTI, low_and_down] {
+            let mut rng = Rng::new(11);
+            for _ in 0..50 {
+                let layout = sample_layout(&mut rng, c.p2(), 1242, 375, mount);
+                assert_eq!(layout.pose.height, mount.height);
+                // The jitter is a few tenths of a degree about the mount's pitch.
+                assert!((layout.pose.pitch - mount.pitch).abs() <= 1.5f64.to_radians());
+                let down = layout.pose.rotate([0.0, 1.0, 0.0]);
+                for (i, car) in layout.cars.iter().enumerate() {
+                    // On the road plane: the mount's height below the camera along the
+                    // road's normal, at the distance drawn.
+                    let h: f64 = (0..3).map(|k| down[k] * car.location[k]).sum();
+                    assert!((h - mount.height).abs() < 1e-5, "{h}");
+                    for other in &layout.cars[i + 1..] {
+                        assert!(!overlap(&footprint(car), &footprint(other), 0.0));
+                    }
                 }
             }
         }

@@ -5,7 +5,7 @@
 
 use super::car::Car;
 use super::mesh::Mesh;
-use super::scene::{Pose, CAMERA_HEIGHT};
+use super::scene::Pose;
 use super::shading::Lighting;
 
 /// Width of a cast shadow's soft edge (penumbra), metres.
@@ -110,7 +110,7 @@ impl Shadows {
     pub fn new(meshes: &[&Mesh], cars: &[Car], pose: &Pose, lighting: &Lighting) -> Shadows {
         let to_road = |p: [f64; 3]| {
             let q = pose.rotate_back(p);
-            [q[0], q[1] - CAMERA_HEIGHT, q[2]]
+            [q[0], q[1] - pose.height, q[2]]
         };
         let sun = pose.rotate_back(lighting.sun_direction);
         // The road frame's y points down: a sun above the road has sun[1] < 0.
@@ -207,7 +207,7 @@ mod tests {
     /// with soft edges, and nothing on the other side.
     #[test]
     fn a_block_casts_its_height_away_from_a_45_degree_sun() {
-        let pose = Pose::from_angles(0.0, 0.0, 0.0);
+        let pose = Pose::from_angles(crate::data::synth::scene::CAMERA_HEIGHT, 0.0, 0.0, 0.0);
         let up = pose.rotate([0.0, -1.0, 0.0]);
         let mut lighting = Lighting::sample(&mut crate::rng::Rng::new(3), up);
         let s = std::f64::consts::FRAC_1_SQRT_2;
@@ -240,7 +240,7 @@ mod tests {
     /// footprint.
     #[test]
     fn cars_darken_the_ground_under_them() {
-        let pose = Pose::from_angles(0.0, 0.0, 0.0);
+        let pose = Pose::from_angles(crate::data::synth::scene::CAMERA_HEIGHT, 0.0, 0.0, 0.0);
         let up = pose.rotate([0.0, -1.0, 0.0]);
         let lighting = Lighting::sample(&mut crate::rng::Rng::new(3), up);
         let mut rng = crate::rng::Rng::new(4);

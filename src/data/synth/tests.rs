@@ -38,6 +38,7 @@ fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
         width: 320,
         height: 96,
         focal_scale: 1.0,
+        mount: super::camera::MountRange::KITTI,
         val_fraction: 0.5,
         sensor: SensorEffects::none(),
         detail: SceneDetail::default(),
@@ -103,6 +104,70 @@ fn datasets_are_identical_on_one_and_two_threads_and_read_back() {
 }
 
 #[test]
+fn other_mounts_move_the_scene_and_are_written_into_the_calib_files() {
+    let mount = super::camera::MountRange {
+        height: [1.0, 2.5],
+        pitch: [-4f64.to_radians(), 4f64.to_radians()],
+    };
+    let spec = DatasetSpec {
+        frames: 3,
+        seed: 21,
+        width: 320,
+        height: 96,
+        focal_scale: 1.0,
+        mount,
+        val_fraction: 0.5,
+        sensor: SensorEffects::none(),
+        detail: SceneDetail::default(),
+    };
+    let dir = temp_dir("synth-mount");
+    write_dataset(&dir, &spec, &Threads::single(), &|| {}).unwrap();
+    let camera = FrameCamera {
+        mount,
+        ..FrameCamera::kitti(320, 96)
+    };
+    let mut heights = Vec::new();
+    for i in 0..3u64 {
+        let frame = generate_frame(21, i, &camera, &SceneDetail::default()).unwrap();
+        let pose = &frame.layout.pose;
+        assert!((1.0..=2.5).contains(&pose.height), "{}", pose.height);
+        assert!(pose.pitch.abs() <= (4.0f64 + 1.5).to_radians());
+        heights.push(pose.height);
+        let path = dir.join(format!("training/calib/{i:06}.txt"));
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.contains(&format!("camera_height: {}\n", pose.height)),
+            "{text}"
+        );
+        assert!(
+            text.contains(&format!("camera_pitch: {}\n", pose.pitch)),
+            "{text}"
+        );
+        // KITTI's keys read as ever beside the new ones.
+        assert_eq!(read_calib(&path).unwrap(), frame.calib);
+        let kitti =
+            generate_frame(21, i, &FrameCamera::kitti(320, 96), &SceneDetail::default()).unwrap();
+        assert_ne!(kitti.render.rgb, frame.render.rgb);
+        assert_eq!(
+            kitti.layout.road, frame.layout.road,
+            "the mount draws from its own stream"
+        );
+    }
+    assert!(heights.windows(2).any(|w| w[0] != w[1]), "{heights:?}");
+    // Ranges outside what can be rendered are refused, naming them.
+    let low = FrameCamera {
+        mount: super::camera::MountRange {
+            height: [0.1, 1.0],
+            ..mount
+        },
+        ..camera
+    };
+    let e = generate_frame(21, 0, &low, &SceneDetail::default()).unwrap_err();
+    assert!(e.to_string().contains("camera heights"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn sensor_effects_change_the_images_but_not_the_labels() {
     let spec = DatasetSpec {
         frames: 2,
@@ -110,6 +175,7 @@ fn sensor_effects_change_the_images_but_not_the_labels() {
         width: 320,
         height: 96,
         focal_scale: 1.0,
+        mount: super::camera::MountRange::KITTI,
         val_fraction: 0.5,
         sensor: SensorEffects::none(),
         detail: SceneDetail::default(),
@@ -210,6 +276,7 @@ fn bad_specs_are_refused_with_a_reason() {
         width: 8,
         height: 96,
         focal_scale: 1.0,
+        mount: super::camera::MountRange::KITTI,
         val_fraction: 0.5,
         sensor: SensorEffects::none(),
         detail: SceneDetail::default(),
