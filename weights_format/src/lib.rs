@@ -1,4 +1,5 @@
-//! Weight files for anchordist: our own `.adw` container, Darknet `.weights` and safetensors.
+//! Weight files for anchordist: our own `.adw` container, Darknet `.weights`, safetensors and
+//! ONNX (written only).
 //! Knows no numerics and nothing of the engine: it reads and writes named tensors of bytes,
 //! checking every input as untrusted.
 //!
@@ -9,6 +10,8 @@
 //!   `Cargo.toml`.
 //! - [`DarknetWeights`] reads Darknet's header and hands out its float stream.
 //! - [`safetensors`] reads and writes the safetensors format.
+//! - [`onnx`] writes ONNX model files (a hand-written protobuf encoder of the few messages
+//!   a graph of dense tensors needs).
 //! - [`check_finite`] finds the first NaN or infinity, by tensor name and index.
 //! - [`write_atomic`] replaces a file so that readers never see it half-written.
 //! - [`checkpoint`] names the training state that a checkpoint keeps in an `.adw` file.
@@ -58,6 +61,7 @@ pub mod darknet;
 mod file;
 pub mod floats;
 pub mod fuzz;
+pub mod onnx;
 pub mod safetensors;
 mod tensor;
 
