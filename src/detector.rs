@@ -252,12 +252,8 @@ impl Detector {
         self.detect_pixels(&PixelView::rgb(image), camera)
     }
 
-    /// [`Detector::detect`] on a borrowed 8-bit RGB or BGR buffer with any row stride.
-    pub fn detect_pixels(
-        &mut self,
-        image: &PixelView,
-        camera: &Intrinsics,
-    ) -> Result<&[Detection], DetectError> {
+    /// Resizes `image` into the network's input and runs the network.
+    fn run(&mut self, image: &PixelView) -> Result<(), DetectError> {
         let (width, height) = (image.width(), image.height());
         if width == 0 || height == 0 {
             return Err(DetectError::EmptyImage {
@@ -268,12 +264,39 @@ impl Detector {
         let config = &self.model.config;
         let size = InputSize::new(config.width as u32, config.height as u32)
             .expect("checked at construction");
-        let head = config.head.as_ref().expect("checked at construction");
         self.resizer.resize(image, size, self.input.data_mut());
-        let y = self
-            .model
+        self.model
             .network
             .forward(&self.threads, &self.input, Mode::Inference)?;
+        Ok(())
+    }
+
+    /// The network's input and raw output for `image`, before decoding: what another engine
+    /// running the model's ONNX graph ([`crate::onnx`]) must reproduce. Valid until the next
+    /// call.
+    pub fn forward_raw(&mut self, image: &PixelView) -> Result<RawOutput<'_>, DetectError> {
+        self.run(image)?;
+        Ok(RawOutput {
+            input: &self.input,
+            pred: self.model.network.output(),
+        })
+    }
+
+    /// [`Detector::detect`] on a borrowed 8-bit RGB or BGR buffer with any row stride.
+    pub fn detect_pixels(
+        &mut self,
+        image: &PixelView,
+        camera: &Intrinsics,
+    ) -> Result<&[Detection], DetectError> {
+        self.run(image)?;
+        let (width, height) = (image.width(), image.height());
+        let head = self
+            .model
+            .config
+            .head
+            .as_ref()
+            .expect("checked at construction");
+        let y = self.model.network.output();
         decode_image_into(
             y,
             head,
@@ -311,5 +334,30 @@ impl Detector {
             });
         }
         Ok(&self.detections)
+    }
+}
+
+/// The network's input and raw output of one image ([`Detector::forward_raw`]).
+#[derive(Debug, Clone, Copy)]
+pub struct RawOutput<'a> {
+    /// `[1, 3, height, width]`: the image resized, planar RGB in [0, 1].
+    pub input: &'a Tensor,
+    /// The network's last layer, `[1, k (6 + C), height / 32, width / 32]` for a detector.
+    pub pred: &'a Tensor,
+}
+
+impl RawOutput<'_> {
+    /// Writes both as a safetensors file (F32 tensors `input` and `pred`), atomically.
+    pub fn save_safetensors(&self, path: &Path) -> Result<(), weights_format::SafetensorsError> {
+        let tensor = |name: &str, t: &Tensor| {
+            weights_format::Tensor::from_f32(name, t.shape().to_vec(), t.data())
+                .expect("a tensor's values fill its shape")
+        };
+        let tensors = [
+            tensor(crate::onnx::INPUT, self.input),
+            tensor(crate::onnx::OUTPUT, self.pred),
+        ];
+        let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
+        weights_format::safetensors::save(path, &views, &Default::default())
     }
 }

@@ -37,6 +37,7 @@ pub mod head;
 pub mod layers;
 pub mod model;
 pub mod network;
+pub mod onnx;
 pub mod paths;
 pub mod plot;
 pub mod rng;

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anchordist::data::dataset::{list_images, read_image, BadFrames, ImageLimits};
 use anchordist::data::geometry::Intrinsics;
 use anchordist::data::kitti::{format_label_line, read_calib, Object, ObjectClass};
+use anchordist::data::resize::PixelView;
 use anchordist::data::synth::camera::calib as kitti_calib;
 use anchordist::detector::{Detection, Detector};
 use anchordist::schemas::detections_json;
@@ -52,6 +53,10 @@ pub struct Args {
     /// Same-class boxes overlapping more than this are suppressed, in [0, 1].
     #[arg(long, default_value_t = 0.45, value_parser = super::values::fraction_0_1)]
     nms_iou: f64,
+    /// Write each image's network input and raw output, before decoding (F32 tensors `input`
+    /// and `pred` of `export onnx`'s graph), as `DIR/NAME.safetensors`.
+    #[arg(long, value_name = "DIR")]
+    raw_out: Option<PathBuf>,
     #[command(flatten)]
     bad_frames: super::values::BadFramesArg,
     /// Store the streamed Winograd weights of the layers over at least this many input
@@ -99,6 +104,7 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
     for (flag, out) in [
         ("--out", &args.out),
         ("--kitti-results", &args.kitti_results),
+        ("--raw-out", &args.raw_out),
     ] {
         if let Some(out) = out {
             check_output((flag, out), &inputs, &[])?;
@@ -126,7 +132,10 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
         (Some(c), _) => Some(Intrinsics::from_projection(read_calib(c)?.p2())),
         (None, camera) => camera,
     };
-    for dir in [&args.out, &args.kitti_results].into_iter().flatten() {
+    for dir in [&args.out, &args.kitti_results, &args.raw_out]
+        .into_iter()
+        .flatten()
+    {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let mut warned_default_camera = false;
@@ -153,15 +162,21 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
                 camera
             }
         };
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        if let Some(dir) = &args.raw_out {
+            let file = dir.join(format!("{stem}.safetensors"));
+            detector
+                .forward_raw(&PixelView::rgb(&image))?
+                .save_safetensors(&file)?;
+        }
         let detections = detector.detect(&image, &camera)?.to_vec();
         let names: Vec<&str> = detections
             .iter()
             .map(|d| detector.class_name(d.class))
             .collect();
-        let stem = path
-            .file_stem()
-            .map(|s| s.to_string_lossy().to_string())
-            .unwrap_or_default();
         if args.json {
             outln!(
                 "{}",

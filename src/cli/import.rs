@@ -1,5 +1,5 @@
 //! `anchordist import` and `anchordist export`: models from Darknet and safetensors files,
-//! and models to safetensors or to plain (optionally half-precision) model files.
+//! and models to safetensors, ONNX or plain (optionally half-precision) model files.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -76,6 +76,20 @@ enum To {
         #[arg(long)]
         weights: PathBuf,
         /// The safetensors file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Overwrite --out if it exists.
+        #[arg(long)]
+        force: bool,
+    },
+    /// An ONNX graph (opset 17) at the model's input size: input `input` [1, 3, H, W], planar
+    /// RGB in [0, 1]; output `pred`, the head's raw output before decoding; batch norm folded
+    /// (README, "Deploying elsewhere").
+    Onnx {
+        /// The model (or checkpoint) to export.
+        #[arg(long)]
+        weights: PathBuf,
+        /// The ONNX file to write.
         #[arg(long)]
         out: PathBuf,
         /// Overwrite --out if it exists.
@@ -210,6 +224,31 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
             safetensors::save(&out, &views, &metadata)
                 .with_context(|| format!("writing {}", out.display()))?;
             outln!("wrote {} ({} tensors)", out.display(), views.len());
+        }
+        To::Onnx {
+            weights,
+            out,
+            force,
+        } => {
+            check_out(&out, &[("--weights", weights.as_path())], force)?;
+            let model = Model::load(&weights)?;
+            anchordist::onnx::export(&model, &out)
+                .with_context(|| format!("exporting {}", weights.display()))?;
+            let c = &model.config;
+            outln!(
+                "wrote {} (input `{}` [1, {}, {}, {}], output `{}` {:?})",
+                out.display(),
+                anchordist::onnx::INPUT,
+                c.channels,
+                c.height,
+                c.width,
+                anchordist::onnx::OUTPUT,
+                model
+                    .network
+                    .output_shapes([1, c.channels, c.height, c.width])?
+                    .last()
+                    .expect("a network has layers")
+            );
         }
         To::Adw {
             weights,

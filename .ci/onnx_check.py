@@ -1,0 +1,155 @@
+#!/usr/bin/env python3
+"""`anchordist export onnx` checked with ONNX Runtime (called by .ci/onnx).
+
+    python .ci/onnx_check.py ANCHORDIST_BINARY WORK_DIR
+
+For the committed models and two made here (width 1/8 with YOLOv2's passthrough, its reorg in
+Darknet's order and as space-to-depth, two classes, trained a few steps so that batch norm has
+statistics): exports each, runs `onnx.checker.check_model`, and compares ONNX Runtime's `pred`
+on our exact network input (`detect --raw-out`) with ours, within 1e-4 (and 1e-4 of the largest
+value when that is below 1), on a synthetic frame and
+on a real KITTI frame (../shared/data/kitti, skipped with a message when absent). Then checks
+examples/onnx/detect.py: its resize against our network input, its decoding of our `pred`
+against `detect --json`.
+"""
+
+import json
+import os
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.dont_write_bytecode = True  # no __pycache__ in the clone
+sys.path.insert(0, str(ROOT / "examples" / "onnx"))
+import detect as reference  # noqa: E402  (examples/onnx/detect.py)
+
+TOLERANCE = 1e-4
+
+
+def run(*args):
+    return subprocess.run([str(a) for a in args], check=True, capture_output=True, text=True).stdout
+
+
+def read_safetensors(path):
+    data = Path(path).read_bytes()
+    (n,) = struct.unpack("<Q", data[:8])
+    header = json.loads(data[8:8 + n])
+    out = {}
+    for name, t in header.items():
+        if name == "__metadata__":
+            continue
+        assert t["dtype"] == "F32", t
+        lo, hi = t["data_offsets"]
+        out[name] = np.frombuffer(data[8 + n + lo:8 + n + hi], np.float32).reshape(t["shape"])
+    return out
+
+
+def make_models(binary, work):
+    """The passthrough models: a config with each reorg kind, trained a few steps."""
+    cfg = work / "passthrough.cfg"
+    run(binary, "config", "--anchors", ROOT / "models" / "synth-car-k5-squared-anchors.json",
+        "--mult", "0.125", "--width", "192", "--height", "96", "--passthrough",
+        "--classes", "Car,Pedestrian", "--out", cfg)
+    text = cfg.read_text()
+    assert "[reorg]\n" in text, "the passthrough config has a reorg"
+    s2d_cfg = work / "passthrough-s2d.cfg"
+    s2d_cfg.write_text(text.replace("[reorg]\n", "[reorg]\nkind=space_to_depth\n"))
+    models = []
+    for label, config in [("Darknet reorg", cfg), ("space_to_depth reorg", s2d_cfg)]:
+        out = work / config.stem
+        run(binary, "train", "--data", work / "synth", "--config", config, "--out", out,
+            "--epochs", "2", "--batch", "2", "--lr", "1e-3", "--warmup", "0", "--threads", "2")
+        models.append((f"{config.stem}.adw ({label})", out / "model.adw"))
+    return models
+
+
+def main(binary, work):
+    binary, work = Path(binary).resolve(), Path(work).resolve()
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    run(binary, "synth", "--out", work / "synth", "--frames", "4", "--seed", "7")
+    frames = [("synthetic 000000", work / "synth" / "training" / "image_2" / "000000.png",
+               work / "synth" / "training" / "calib" / "000000.txt")]
+    kitti = ROOT.parent / "shared" / "data" / "kitti" / "training"
+    if (kitti / "image_2" / "000000.png").exists():
+        frames.append(("KITTI 000000", kitti / "image_2" / "000000.png",
+                       kitti / "calib" / "000000.txt"))
+    else:
+        print(f"skipped the real frame: {kitti}/image_2/000000.png is absent")
+    models = [(p.name, p) for p in sorted((ROOT / "models").glob("*.adw"))]
+    models += make_models(binary, work)
+    failures = []
+    print(f"{'model':<44} {'frame':<18} {'max |ours - ORT|':>16} {'max |pred|':>10}")
+    for label, weights in models:
+        out = work / (weights.parent.name + "-" + weights.stem + ".onnx")
+        run(binary, "export", "onnx", "--weights", weights, "--out", out)
+        proto = onnx.load(str(out))
+        onnx.checker.check_model(proto, full_check=True)
+        assert proto.opset_import[0].version == 17
+        assert [i.name for i in proto.graph.input] == ["input"]
+        assert [o.name for o in proto.graph.output] == ["pred"]
+        assert "BatchNormalization" not in {n.op_type for n in proto.graph.node}
+        session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+        head = json.loads(session.get_modelmeta().custom_metadata_map["anchordist.head"])
+        for frame, image, calib in frames:
+            raw = out.with_suffix("") / frame.split()[0]
+            report = run(binary, "detect", "--weights", weights, "--image", image, "--calib",
+                         calib, "--raw-out", raw, "--json", "--score-threshold", "0.3",
+                         "--threads", "2")
+            ours = read_safetensors(raw / (image.stem + ".safetensors"))
+            (pred,) = session.run(["pred"], {"input": ours["input"]})
+            diff = float(np.abs(pred - ours["pred"]).max())
+            largest = float(np.abs(ours["pred"]).max())
+            print(f"{label:<44} {frame:<18} {diff:>16.3e} {largest:>10.3f}")
+            # Absolute, and relative to the largest value for outputs below 1 (the briefly
+            # trained models' are small, and a misordered reorg moves them by about 1e-2).
+            if not diff <= TOLERANCE * min(1.0, largest):
+                failures.append(f"{label} on {frame}: {diff:.3e} > {TOLERANCE} x min(1, {largest})")
+            check_reference(ours, head, image, calib, json.loads(report), failures, label, frame)
+    if failures:
+        print("FAILED:\n  " + "\n  ".join(failures))
+        sys.exit(1)
+    print(f"ONNX export: {len(models)} models x {len(frames)} frames within {TOLERANCE} of ours")
+
+
+def camera_of(calib):
+    for line in Path(calib).read_text().splitlines():
+        if line.startswith("P2:"):
+            p = [float(v) for v in line.split()[1:]]
+            return p[0], p[5], p[2], p[6]
+    raise ValueError(f"{calib}: no P2")
+
+
+def check_reference(ours, head, image, calib, report, failures, label, frame):
+    """examples/onnx/detect.py against the engine: its resize against our network input, its
+    decoding of our `pred` against `detect --json`."""
+    rgb = reference.read_image(image)
+    _, _, height, width = ours["input"].shape
+    resized = float(np.abs(reference.resize(rgb, width, height) - ours["input"]).max())
+    if not resized <= 1e-4:
+        failures.append(f"{label} on {frame}: detect.py's resize is {resized:.3e} off ours")
+    camera = camera_of(calib)
+    decoded = [reference.to_camera(d, head, rgb.shape[1], rgb.shape[0], camera)
+               for d in reference.decode(ours["pred"], head, 0.3, 0.45)]
+    want = report["detections"]
+    if len(decoded) != len(want):
+        failures.append(f"{label} on {frame}: detect.py found {len(decoded)}, ours {len(want)}")
+        return
+    for got, w in zip(decoded, want):
+        values = lambda d: [d["score"], d["distance"], *d["bbox"], *d["position"]]
+        off = max(abs(a - b) for a, b in zip(values(got), values(w)))
+        if got["class"] != w["class"] or not off <= 1e-6 * max(1.0, *map(abs, values(w))):
+            failures.append(f"{label} on {frame}: detect.py decoded {got}, ours {w}")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3:
+        sys.exit(__doc__)
+    main(*sys.argv[1:])
