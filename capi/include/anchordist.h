@@ -10,6 +10,12 @@
 #include <stdint.h>
 #include <stdlib.h>
 
+// The ABI version of this header, the shared library's soname's number
+// (`libanchordist_c.so.1`): it increases with every change that breaks programs built against
+// an earlier header (a removed or changed function, type or constant). `build.rs` reads it
+// from this line.
+#define AD_ABI_VERSION 1
+
 // Bytes in the order red, green, blue.
 #define AD_PIXEL_FORMAT_RGB8 0
 
@@ -108,12 +114,18 @@ extern "C" {
 
 // Loads a detector from a model file (`.adw`) and writes it to `*out` (null on failure).
 //
+// Thread safety: any thread, concurrently with any call; the new detector may then be used
+// from any thread, one call at a time.
+//
 // # Safety
 // `path` is null or a NUL-terminated string; `out` is null or points to writable storage.
 enum AdStatus ad_detector_from_file(const char *path, uint32_t threads, struct AdDetector **out);
 
 // Loads a detector from the `size` bytes of a model at `bytes` (e.g. one linked into the
 // program) and writes it to `*out` (null on failure). The bytes are not kept.
+//
+// Thread safety: any thread, concurrently with any call; the new detector may then be used
+// from any thread, one call at a time.
 //
 // # Safety
 // `bytes` is null or points to `size` readable bytes; `out` is null or points to writable
@@ -125,6 +137,9 @@ enum AdStatus ad_detector_from_bytes(const uint8_t *bytes,
 
 // Runs the detector on `threads` threads from now on (0 or 1: only the caller's).
 //
+// Thread safety: not concurrently with another call on the same detector; other detectors
+// may be used at the same time from other threads.
+//
 // # Safety
 // `detector` is null or a live detector.
 enum AdStatus ad_detector_set_threads(struct AdDetector *detector, uint32_t threads);
@@ -134,12 +149,18 @@ enum AdStatus ad_detector_set_threads(struct AdDetector *detector, uint32_t thre
 // turns it off (the default). At 416x128, 512 takes 0.74-0.85x the time of f32 and moves the
 // output by up to 8e-4 of its largest value.
 //
+// Thread safety: not concurrently with another call on the same detector; other detectors
+// may be used at the same time from other threads.
+//
 // # Safety
 // `detector` is null or a live detector.
 enum AdStatus ad_detector_use_half_weights(struct AdDetector *detector, uint32_t min_channels);
 
 // Sets the score below which detections are dropped (default 0.5) and the IoU above which
 // same-class boxes are suppressed (default 0.45), both in [0, 1].
+//
+// Thread safety: not concurrently with another call on the same detector; other detectors
+// may be used at the same time from other threads.
 //
 // # Safety
 // `detector` is null or a live detector.
@@ -149,6 +170,9 @@ enum AdStatus ad_detector_set_thresholds(struct AdDetector *detector,
 
 // Writes the model's input size (what frames are resized to) to `*width` and `*height`.
 //
+// Thread safety: not concurrently with another call on the same detector; other detectors
+// may be used at the same time from other threads.
+//
 // # Safety
 // `detector` is null or a live detector; `width` and `height` are null or writable.
 enum AdStatus ad_detector_input_size(struct AdDetector *detector,
@@ -157,12 +181,18 @@ enum AdStatus ad_detector_input_size(struct AdDetector *detector,
 
 // Writes the number of classes to `*count`.
 //
+// Thread safety: not concurrently with another call on the same detector; other detectors
+// may be used at the same time from other threads.
+//
 // # Safety
 // `detector` is null or a live detector; `count` is null or writable.
 enum AdStatus ad_detector_class_count(struct AdDetector *detector, uint32_t *count);
 
 // Writes to `*name` the NUL-terminated name of class `class_id`, owned by the detector and
 // valid until it is freed.
+//
+// Thread safety: not concurrently with another call on the same detector; other detectors
+// may be used at the same time from other threads.
 //
 // # Safety
 // `detector` is null or a live detector; `name` is null or writable.
@@ -174,6 +204,9 @@ enum AdStatus ad_detector_class_name(struct AdDetector *detector,
 // them, best first, to `detections`; `*count` receives how many were found. When more were
 // found than fit, the array holds the best `capacity` and the answer is
 // `AD_STATUS_BUFFER_TOO_SMALL`. `detections` may be null when `capacity` is 0.
+//
+// Thread safety: not concurrently with another call on the same detector; other detectors
+// may be used at the same time from other threads.
 //
 // # Safety
 // `detector` is null or a live detector; `image` and `camera` are null or readable, and
@@ -188,12 +221,25 @@ enum AdStatus ad_detector_detect(struct AdDetector *detector,
 
 // The message of the calling thread's last failed call, or an empty string after a success.
 // Valid until the next call on this thread.
+//
+// Thread safety: any thread; each thread has its own last error.
 const char *ad_last_error_message(void);
 
 // The library's version, e.g. "0.1.0".
+//
+// Thread safety: any thread, at any time.
 const char *ad_version(void);
 
+// The ABI version of the library, to compare with the `AD_ABI_VERSION` of the header a
+// program was compiled with: they differ only when the program runs with a library it was not
+// built for (the soname prevents that for the shared library).
+//
+// Thread safety: any thread, at any time.
+uint32_t ad_abi_version(void);
+
 // Frees a detector and ends its threads; null is ignored.
+//
+// Thread safety: not concurrently with another call on the same detector (nor any after it).
 //
 // # Safety
 // `detector` is null or a live detector, not used again.

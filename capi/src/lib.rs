@@ -10,8 +10,16 @@
 //! becomes [`AdStatus::Panic`]. Nothing aborts for want of memory either: a model file's
 //! header and configuration are checked against the file and the documented limits before
 //! anything is allocated for them, and the buffers they size are allocated fallibly when the
-//! detector is made, so that too little memory is [`AdStatus::OutOfMemory`]. Functions taking an `AdDetector` must not be called on the same
-//! detector from two threads at once; different detectors are independent.
+//! detector is made, so that too little memory is [`AdStatus::OutOfMemory`].
+//!
+//! Threads: a detector may be used from any thread, one call at a time: functions taking an
+//! `AdDetector` must not be called on the same detector from two threads at once; different
+//! detectors are independent. Every function's documentation (and so the header) says so
+//! again under "Thread safety".
+//!
+//! Versions: [`ad_version`] is the library's release, [`AD_ABI_VERSION`] the ABI of the header
+//! a program was compiled with and [`ad_abi_version`] that of the library it runs with; the
+//! shared library's soname is `libanchordist_c.so.<AD_ABI_VERSION>` (`build.rs`).
 //!
 //! The header `include/anchordist.h` is generated from this file by cbindgen.
 #![warn(missing_docs)]
@@ -52,6 +60,12 @@ pub enum AdStatus {
     /// nothing aborts); free other memory or use a smaller model.
     OutOfMemory = 7,
 }
+
+/// The ABI version of this header, the shared library's soname's number
+/// (`libanchordist_c.so.1`): it increases with every change that breaks programs built against
+/// an earlier header (a removed or changed function, type or constant). `build.rs` reads it
+/// from this line.
+pub const AD_ABI_VERSION: u32 = 1;
 
 /// Bytes in the order red, green, blue.
 pub const AD_PIXEL_FORMAT_RGB8: u32 = 0;
@@ -255,6 +269,9 @@ fn create(
 
 /// Loads a detector from a model file (`.adw`) and writes it to `*out` (null on failure).
 ///
+/// Thread safety: any thread, concurrently with any call; the new detector may then be used
+/// from any thread, one call at a time.
+///
 /// # Safety
 /// `path` is null or a NUL-terminated string; `out` is null or points to writable storage.
 #[no_mangle]
@@ -287,6 +304,9 @@ pub unsafe extern "C" fn ad_detector_from_file(
 
 /// Loads a detector from the `size` bytes of a model at `bytes` (e.g. one linked into the
 /// program) and writes it to `*out` (null on failure). The bytes are not kept.
+///
+/// Thread safety: any thread, concurrently with any call; the new detector may then be used
+/// from any thread, one call at a time.
 ///
 /// # Safety
 /// `bytes` is null or points to `size` readable bytes; `out` is null or points to writable
@@ -326,6 +346,9 @@ unsafe fn detector_mut<'a>(detector: *mut AdDetector) -> Result<&'a mut AdDetect
 
 /// Runs the detector on `threads` threads from now on (0 or 1: only the caller's).
 ///
+/// Thread safety: not concurrently with another call on the same detector; other detectors
+/// may be used at the same time from other threads.
+///
 /// # Safety
 /// `detector` is null or a live detector.
 #[no_mangle]
@@ -348,6 +371,9 @@ pub unsafe extern "C" fn ad_detector_set_threads(
 /// turns it off (the default). At 416x128, 512 takes 0.74-0.85x the time of f32 and moves the
 /// output by up to 8e-4 of its largest value.
 ///
+/// Thread safety: not concurrently with another call on the same detector; other detectors
+/// may be used at the same time from other threads.
+///
 /// # Safety
 /// `detector` is null or a live detector.
 #[no_mangle]
@@ -365,6 +391,9 @@ pub unsafe extern "C" fn ad_detector_use_half_weights(
 
 /// Sets the score below which detections are dropped (default 0.5) and the IoU above which
 /// same-class boxes are suppressed (default 0.45), both in [0, 1].
+///
+/// Thread safety: not concurrently with another call on the same detector; other detectors
+/// may be used at the same time from other threads.
 ///
 /// # Safety
 /// `detector` is null or a live detector.
@@ -392,6 +421,9 @@ pub unsafe extern "C" fn ad_detector_set_thresholds(
 
 /// Writes the model's input size (what frames are resized to) to `*width` and `*height`.
 ///
+/// Thread safety: not concurrently with another call on the same detector; other detectors
+/// may be used at the same time from other threads.
+///
 /// # Safety
 /// `detector` is null or a live detector; `width` and `height` are null or writable.
 #[no_mangle]
@@ -414,6 +446,9 @@ pub unsafe extern "C" fn ad_detector_input_size(
 
 /// Writes the number of classes to `*count`.
 ///
+/// Thread safety: not concurrently with another call on the same detector; other detectors
+/// may be used at the same time from other threads.
+///
 /// # Safety
 /// `detector` is null or a live detector; `count` is null or writable.
 #[no_mangle]
@@ -433,6 +468,9 @@ pub unsafe extern "C" fn ad_detector_class_count(
 
 /// Writes to `*name` the NUL-terminated name of class `class_id`, owned by the detector and
 /// valid until it is freed.
+///
+/// Thread safety: not concurrently with another call on the same detector; other detectors
+/// may be used at the same time from other threads.
 ///
 /// # Safety
 /// `detector` is null or a live detector; `name` is null or writable.
@@ -521,6 +559,9 @@ fn intrinsics(camera: &AdIntrinsics) -> Result<Intrinsics, Failure> {
 /// found than fit, the array holds the best `capacity` and the answer is
 /// `AD_STATUS_BUFFER_TOO_SMALL`. `detections` may be null when `capacity` is 0.
 ///
+/// Thread safety: not concurrently with another call on the same detector; other detectors
+/// may be used at the same time from other threads.
+///
 /// # Safety
 /// `detector` is null or a live detector; `image` and `camera` are null or readable, and
 /// `image->data` points to `image->size` readable bytes; `detections` is null or points to
@@ -572,6 +613,8 @@ pub unsafe extern "C" fn ad_detector_detect(
 
 /// The message of the calling thread's last failed call, or an empty string after a success.
 /// Valid until the next call on this thread.
+///
+/// Thread safety: any thread; each thread has its own last error.
 #[no_mangle]
 pub extern "C" fn ad_last_error_message() -> *const c_char {
     LAST_ERROR.with(|e| match &*e.borrow() {
@@ -581,6 +624,8 @@ pub extern "C" fn ad_last_error_message() -> *const c_char {
 }
 
 /// The library's version, e.g. "0.1.0".
+///
+/// Thread safety: any thread, at any time.
 #[no_mangle]
 pub extern "C" fn ad_version() -> *const c_char {
     const VERSION: &CStr =
@@ -591,7 +636,19 @@ pub extern "C" fn ad_version() -> *const c_char {
     VERSION.as_ptr()
 }
 
+/// The ABI version of the library, to compare with the `AD_ABI_VERSION` of the header a
+/// program was compiled with: they differ only when the program runs with a library it was not
+/// built for (the soname prevents that for the shared library).
+///
+/// Thread safety: any thread, at any time.
+#[no_mangle]
+pub extern "C" fn ad_abi_version() -> u32 {
+    AD_ABI_VERSION
+}
+
 /// Frees a detector and ends its threads; null is ignored.
+///
+/// Thread safety: not concurrently with another call on the same detector (nor any after it).
 ///
 /// # Safety
 /// `detector` is null or a live detector, not used again.

@@ -420,3 +420,18 @@ fn header_is_current() {
          ANCHORDIST_BLESS=1 cargo test --release -p anchordist-capi header_is_current"
     );
 }
+
+#[test]
+fn a_detector_may_move_to_another_thread() {
+    // The header promises that a detector may be used from any thread, one call at a time.
+    fn send<T: Send>() {}
+    send::<anchordist_c::AdDetector>();
+}
+
+#[test]
+fn abi_version_is_the_headers() {
+    assert_eq!(anchordist_c::ad_abi_version(), anchordist_c::AD_ABI_VERSION);
+    let header = include_str!("../include/anchordist.h");
+    let define = format!("#define AD_ABI_VERSION {}", anchordist_c::AD_ABI_VERSION);
+    assert!(header.contains(&define), "the header lacks {define}");
+}
