@@ -51,8 +51,99 @@ def read_safetensors(path):
     return out
 
 
+# Every layer kind and option the cfg parser reads, in a detector (k = 5, two classes): convs
+# with and without batch norm, strided, with Darknet's pad flag and explicit padding, leaky and
+# linear; max pools 2/2, 2/1 ("same") and 3/2; routes of one and two layers, relative and
+# absolute; both reorgs in a row.
+EVERY_KIND = """[net]
+width=128
+height=64
+channels=3
+
+[convolutional]
+filters=8
+size=3
+pad=1
+batch_normalize=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=2
+
+[convolutional]
+filters=16
+size=3
+stride=2
+padding=1
+batch_normalize=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=1
+
+[convolutional]
+filters=16
+size=1
+activation=leaky
+
+[maxpool]
+size=3
+stride=2
+
+[convolutional]
+filters=32
+size=3
+pad=1
+batch_normalize=1
+activation=leaky
+
+[route]
+layers=-1
+
+[convolutional]
+filters=32
+size=3
+stride=2
+padding=1
+batch_normalize=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=2
+
+[route]
+layers=6
+
+[reorg]
+stride=2
+kind=space_to_depth
+
+[reorg]
+stride=2
+
+[route]
+layers=-1,9
+
+[convolutional]
+filters=24
+size=1
+batch_normalize=1
+activation=linear
+
+[convolutional]
+filters=40
+size=1
+activation=linear
+
+"""
+
+
 def make_models(binary, work):
-    """The passthrough models: a config with each reorg kind, trained a few steps."""
+    """The passthrough models (each reorg kind) and one of every layer kind, trained a few
+    steps so that batch norm has statistics."""
     cfg = work / "passthrough.cfg"
     run(binary, "config", "--anchors", ROOT / "models" / "synth-car-k5-squared-anchors.json",
         "--mult", "0.125", "--width", "192", "--height", "96", "--passthrough",
@@ -61,8 +152,12 @@ def make_models(binary, work):
     assert "[reorg]\n" in text, "the passthrough config has a reorg"
     s2d_cfg = work / "passthrough-s2d.cfg"
     s2d_cfg.write_text(text.replace("[reorg]\n", "[reorg]\nkind=space_to_depth\n"))
+    every_kind = work / "every-kind.cfg"
+    head = text[text.index("[anchor_distance]"):]
+    every_kind.write_text(EVERY_KIND + head)
     models = []
-    for label, config in [("Darknet reorg", cfg), ("space_to_depth reorg", s2d_cfg)]:
+    for label, config in [("Darknet reorg", cfg), ("space_to_depth reorg", s2d_cfg),
+                          ("every layer option", every_kind)]:
         out = work / config.stem
         run(binary, "train", "--data", work / "synth", "--config", config, "--out", out,
             "--epochs", "2", "--batch", "2", "--lr", "1e-3", "--warmup", "0", "--threads", "2")
@@ -86,7 +181,7 @@ def main(binary, work):
     models = [(p.name, p) for p in sorted((ROOT / "models").glob("*.adw"))]
     models += make_models(binary, work)
     failures = []
-    print(f"{'model':<44} {'frame':<18} {'max |ours - ORT|':>16} {'max |pred|':>10}")
+    print(f"{'model':<48} {'frame':<18} {'max |ours - ORT|':>16} {'max |pred|':>10}")
     for label, weights in models:
         out = work / (weights.parent.name + "-" + weights.stem + ".onnx")
         run(binary, "export", "onnx", "--weights", weights, "--out", out)
@@ -107,16 +202,82 @@ def main(binary, work):
             (pred,) = session.run(["pred"], {"input": ours["input"]})
             diff = float(np.abs(pred - ours["pred"]).max())
             largest = float(np.abs(ours["pred"]).max())
-            print(f"{label:<44} {frame:<18} {diff:>16.3e} {largest:>10.3f}")
+            print(f"{label:<48} {frame:<18} {diff:>16.3e} {largest:>10.3f}")
             # Absolute, and relative to the largest value for outputs below 1 (the briefly
             # trained models' are small, and a misordered reorg moves them by about 1e-2).
             if not diff <= TOLERANCE * min(1.0, largest):
                 failures.append(f"{label} on {frame}: {diff:.3e} > {TOLERANCE} x min(1, {largest})")
             check_reference(ours, head, image, calib, json.loads(report), failures, label, frame)
+    check_classifier(binary, work, failures)
     if failures:
         print("FAILED:\n  " + "\n  ".join(failures))
         sys.exit(1)
     print(f"ONNX export: {len(models)} models x {len(frames)} frames within {TOLERANCE} of ours")
+
+
+CLASSIFIER = """[net]
+width=64
+height=64
+channels=3
+
+[convolutional]
+filters=8
+size=3
+pad=1
+batch_normalize=1
+activation=leaky
+
+[maxpool]
+size=2
+stride=2
+
+[convolutional]
+filters=10
+size=1
+activation=linear
+
+[avgpool]
+
+[softmax]
+"""
+
+
+def check_classifier(binary, work, failures):
+    """The classifier's layers (`[avgpool]`, `[softmax]`), which no detector has: a model
+    imported from Darknet weights made here, exported; ONNX Runtime's `pred` must be the
+    softmax over channels of the plane means of the graph's value before them."""
+    cfg = work / "classifier.cfg"
+    cfg.write_text(CLASSIFIER)
+    rng = np.random.default_rng(0)
+    floats = []
+    for filters, inputs, size, batch_norm in [(8, 3, 3, True), (10, 8, 1, False)]:
+        floats.append(rng.normal(0, 0.1, filters))  # bias, or batch norm's beta
+        if batch_norm:
+            floats += [rng.uniform(0.5, 1.5, filters), rng.normal(0, 0.1, filters),
+                       rng.uniform(0.5, 2.0, filters)]  # gamma, running mean and variance
+        floats.append(rng.normal(0, (2 / (inputs * size * size)) ** 0.5, filters * inputs * size * size))
+    weights = work / "classifier.weights"
+    weights.write_bytes(struct.pack("<iiiQ", 0, 2, 0, 0)
+                        + np.concatenate(floats).astype("<f4").tobytes())
+    model = work / "classifier.adw"
+    run(binary, "import", "darknet", "--config", cfg, "--weights", weights, "--out", model)
+    out = work / "classifier.onnx"
+    run(binary, "export", "onnx", "--weights", model, "--out", out)
+    proto = onnx.load(str(out))
+    onnx.checker.check_model(proto, full_check=True)
+    pool = next(n for n in proto.graph.node if n.op_type == "GlobalAveragePool")
+    assert [n.op_type for n in proto.graph.node][-1] == "Softmax"
+    proto.graph.output.append(onnx.helper.make_tensor_value_info(pool.input[0], onnx.TensorProto.FLOAT, None))
+    session = ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"])
+    x = rng.uniform(0, 1, (1, 3, 64, 64)).astype(np.float32)
+    pred, before = session.run(["pred", pool.input[0]], {"input": x})
+    means = before.astype(np.float64).mean(axis=(2, 3), keepdims=True)
+    want = np.exp(means - means.max(axis=1, keepdims=True))
+    want /= want.sum(axis=1, keepdims=True)
+    diff = float(np.abs(pred - want).max())
+    print(f"{'classifier (avgpool, softmax)':<48} {'random input':<18} {diff:>16.3e} {float(pred.max()):>10.3f}")
+    if pred.shape != (1, 10, 1, 1) or not diff <= 1e-6:
+        failures.append(f"classifier: pred {pred.shape} is {diff:.3e} off softmax(mean(x))")
 
 
 def camera_of(calib):
