@@ -134,7 +134,7 @@ batch_normalize=1
 activation=linear
 
 [convolutional]
-filters=40
+filters={head_filters}
 size=1
 activation=linear
 
@@ -154,7 +154,9 @@ def make_models(binary, work):
     s2d_cfg.write_text(text.replace("[reorg]\n", "[reorg]\nkind=space_to_depth\n"))
     every_kind = work / "every-kind.cfg"
     head = text[text.index("[anchor_distance]"):]
-    every_kind.write_text(EVERY_KIND + head)
+    # k (6 + C) for k = 5 and two classes, and k log-variances with distance uncertainty.
+    head_filters = 5 * 8 + (5 if "distance_uncertainty=1" in head else 0)
+    every_kind.write_text(EVERY_KIND.format(head_filters=head_filters) + head)
     models = []
     for label, config in [("Darknet reorg", cfg), ("space_to_depth reorg", s2d_cfg),
                           ("every layer option", every_kind)]:
@@ -304,7 +306,12 @@ def check_reference(ours, head, image, calib, report, failures, label, frame):
         failures.append(f"{label} on {frame}: detect.py found {len(decoded)}, ours {len(want)}")
         return
     for got, w in zip(decoded, want):
-        values = lambda d: [d["score"], d["distance"], *d["bbox"], *d["position"]]
+        if (got["distance_sigma"] is None) != (w.get("distance_sigma") is None):
+            failures.append(f"{label} on {frame}: detect.py's sigma {got['distance_sigma']}, "
+                            f"ours {w.get('distance_sigma')}")
+            return
+        sigma = lambda d: [] if d.get("distance_sigma") is None else [d["distance_sigma"]]
+        values = lambda d: [d["score"], d["distance"], *sigma(d), *d["bbox"], *d["position"]]
         off = max(abs(a - b) for a, b in zip(values(got), values(w)))
         if got["class"] != w["class"] or not off <= 1e-6 * max(1.0, *map(abs, values(w))):
             failures.append(f"{label} on {frame}: detect.py decoded {got}, ours {w}")

@@ -342,7 +342,8 @@ impl Detector {
 pub struct RawOutput<'a> {
     /// `[1, 3, height, width]`: the image resized, planar RGB in [0, 1].
     pub input: &'a Tensor,
-    /// The network's last layer, `[1, k (6 + C), height / 32, width / 32]` for a detector.
+    /// The network's last layer, `[1, k (6 + C) (+ k log-variances), height / 32, width /
+    /// 32]` for a detector ([`crate::onnx`] has the layout).
     pub pred: &'a Tensor,
 }
 

@@ -4,9 +4,11 @@
 //! input size: planar RGB in [0, 1], the image resized as [`crate::data::resize`] does. It
 //! gives one output, `pred`: the network's last layer before any decoding, `[1, k (6 + C),
 //! height / 32, width / 32]` for a detector, where predictor `p` of grid cell `(i, j)` holds
-//! `[tx, ty, tw, th, td, to, class logits...]` in channels `p (6 + C) + t` (see
-//! [`crate::head::decode`]). The model's configuration and what decoding needs (prior boxes,
-//! distance priors, classes, the canonical camera) go into the file's metadata
+//! `[tx, ty, tw, th, td, to, class logits...]` in channels `p (6 + C) + t`, followed, for a
+//! head with `distance_uncertainty`, by k more channels: predictor `p`'s distance
+//! log-variance in channel `k (6 + C) + p` (see [`crate::head::decode`]). The model's
+//! configuration and what decoding needs (prior boxes, distance priors, classes, the
+//! canonical camera, the log-variance channels) go into the file's metadata
 //! (`anchordist.config`, `anchordist.head`).
 //!
 //! Layers map one to one: batch norm folded into each convolution (`Conv` with bias, as
@@ -145,7 +147,8 @@ pub fn to_onnx(model: &Model) -> Result<weights_format::onnx::Model, OnnxError> 
         config.width,
         if config.head.is_some() {
             ", channel p (6 + C) + t of predictor p holding [tx, ty, tw, th, td, to, class \
-             logits...][t]"
+             logits...][t], then with distance uncertainty channel k (6 + C) + p its distance \
+             log-variance"
         } else {
             ""
         }
@@ -246,9 +249,13 @@ fn head_json(head: &HeadConfig) -> serde_json::Value {
     let predictors = head.predictors();
     serde_json::json!({
         "layout": "pred[0, p * values_per_predictor + t, i, j] for predictor p of grid cell \
-                   (row i, column j); t: 0 tx, 1 ty, 2 tw, 3 th, 4 td, 5 to, 6.. class logits",
+                   (row i, column j); t: 0 tx, 1 ty, 2 tw, 3 th, 4 td, 5 to, 6.. class logits; \
+                   pred[0, log_variance_channels[p], i, j]: its distance log-variance",
         "predictors": predictors,
         "values_per_predictor": head.values_per_predictor(),
+        "log_variance_channels": (0..predictors)
+            .filter_map(|p| head.log_variance_channel(p))
+            .collect::<Vec<_>>(),
         "classes": head.classes,
         "class_heights": head.classes.iter().map(|c| {
             ObjectClass::parse(c).unwrap_or(ObjectClass::Car).mean_height()

@@ -11,10 +11,13 @@ what another runtime (TensorRT, a robot's C++) must do around the graph:
   planar RGB scaled to [0, 1], shape [1, 3, H, W];
 - pred: [1, k (6 + C), H / 32, W / 32]; predictor p of grid cell (row i, column j) holds
   t = pred[0, p (6 + C) : (p + 1) (6 + C), i, j] = [tx, ty, tw, th, td, to, class logits...];
+  a model with distance uncertainty has k more channels, ts = pred[0, k (6 + C) + p, i, j],
+  predictor p's distance log-variance;
 - box centre ((j + sigmoid(tx)) / gw, (i + sigmoid(ty)) / gh), size prior_box[p] * exp(tw, th)
   relative to the image; distance distance_prior[p] * exp(td); score sigmoid(to) times the
-  largest class softmax probability (1 for a single class); then greedy NMS per class;
-- with a canonical camera (`reference_focal`), distances are divided by reference_focal /
+  largest class softmax probability (1 for a single class); the distance's standard deviation
+  distance exp(ts / 2) (ts clamped to [-20, 20]); then greedy NMS per class;
+- with a canonical camera (`reference_focal`), distances and sigmas are divided by reference_focal /
   (fy / image height); the 3D position lies on the ray through the box centre.
 
 The model's metadata (`anchordist.head`, JSON) holds the prior boxes, distance priors, classes,
@@ -72,11 +75,13 @@ def iou(a, b):
 def decode(pred, head, score_threshold=0.5, nms_iou=0.45):
     """Predictions of `pred` ([1, k (6 + C), gh, gw]) scoring at least `score_threshold`,
     after greedy per-class NMS, best first: dicts of cell (i, j, p), box (cx, cy, w, h relative
-    to the image), distance (in the canonical camera), class and score."""
+    to the image), distance and its sigma (None without log-variances; both in the canonical
+    camera), class and score."""
     k, per = head["predictors"], head["values_per_predictor"]
+    log_variances = head.get("log_variance_channels", [])
     _, channels, gh, gw = pred.shape
-    assert channels == k * per, (channels, k, per)
-    t = pred[0].astype(np.float64).reshape(k, per, gh, gw)
+    assert channels == k * per + len(log_variances), (channels, k, per, log_variances)
+    t = pred[0, :k * per].astype(np.float64).reshape(k, per, gh, gw)
     clamp = lambda v: np.clip(v, -20.0, 20.0)
     priors = np.array(head["prior_boxes"], dtype=np.float64)
     distance_priors = np.array(head["distance_priors"], dtype=np.float64)
@@ -85,6 +90,9 @@ def decode(pred, head, score_threshold=0.5, nms_iou=0.45):
     w = priors[:, 0, None, None] * np.exp(clamp(t[:, 2]))
     h = priors[:, 1, None, None] * np.exp(clamp(t[:, 3]))
     distance = distance_priors[:, None, None] * np.exp(clamp(t[:, 4]))
+    sigma = None
+    if log_variances:
+        sigma = distance * np.exp(0.5 * clamp(pred[0, log_variances].astype(np.float64)))
     score = sigmoid(t[:, 5])
     cls = np.zeros_like(score, dtype=np.int64)
     if per > 6:
@@ -97,6 +105,7 @@ def decode(pred, head, score_threshold=0.5, nms_iou=0.45):
             "cell": (int(i), int(j), int(p)),
             "box": (cx[p, i, j], cy[p, i, j], w[p, i, j], h[p, i, j]),
             "distance": float(distance[p, i, j]),
+            "distance_sigma": None if sigma is None else float(sigma[p, i, j]),
             "class": int(cls[p, i, j]),
             "score": float(score[p, i, j]),
         })
@@ -110,8 +119,8 @@ def decode(pred, head, score_threshold=0.5, nms_iou=0.45):
 
 def to_camera(detection, head, width, height, camera):
     """A decoded detection in an image of width x height pixels taken with camera (fx, fy, cx,
-    cy): its box [x0, y0, x1, y1] in pixels, metric distance and 3D position (x right, y down,
-    z forward), as anchordist's Detector gives them."""
+    cy): its box [x0, y0, x1, y1] in pixels, metric distance and its sigma, and 3D position (x
+    right, y down, z forward), as anchordist's Detector gives them."""
     fx, fy, cx0, cy0 = camera
     bx, by, bw, bh = detection["box"]
     reference = head.get("reference_focal")
@@ -132,6 +141,8 @@ def to_camera(detection, head, width, height, camera):
         "bbox": [(bx - bw / 2) * width - 0.5, (by - bh / 2) * height - 0.5,
                  (bx + bw / 2) * width - 0.5, (by + bh / 2) * height - 0.5],
         "distance": distance,
+        "distance_sigma": None if detection["distance_sigma"] is None
+        else detection["distance_sigma"] / scale,
         "position": list(ray * s),
     }
 
@@ -179,8 +190,9 @@ def main(argv):
     for d in decode(pred, head, args.score, args.nms):
         d = to_camera(d, head, rgb.shape[1], rgb.shape[0], args.camera)
         x, y, z = d["position"]
+        sigma = "" if d["distance_sigma"] is None else f" \u00b1 {d['distance_sigma']:.1f}"
         print(f"{d['class']} {d['score']:.2f} box [{d['bbox'][0]:.0f}, {d['bbox'][1]:.0f}, "
-              f"{d['bbox'][2]:.0f}, {d['bbox'][3]:.0f}] distance {d['distance']:.1f} m "
+              f"{d['bbox'][2]:.0f}, {d['bbox'][3]:.0f}] distance {d['distance']:.1f}{sigma} m "
               f"at x {x:.2f} y {y:.2f} z {z:.2f}")
 
 
