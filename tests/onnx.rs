@@ -45,14 +45,12 @@ fn export_onnx_writes_the_folded_graph_and_refuses_to_overwrite() {
     }
     assert!(!contains(&bytes, b"BatchNormalization"));
     assert!(contains(&bytes, b"anchordist.head") && contains(&bytes, b"prior_boxes"));
-    // Every float of the folded weights is there: the file is at least that long.
-    let values: usize = model
-        .network
-        .named_tensors()
-        .iter()
+    // Every convolution's weights are there.
+    let weights: usize = (model.network.named_tensors().iter())
+        .filter(|t| t.name.ends_with("conv.weight"))
         .map(|t| t.values.len())
         .sum();
-    assert!(bytes.len() > 4 * values / 2, "{} bytes", bytes.len());
+    assert!(bytes.len() > 4 * weights, "{} bytes", bytes.len());
 
     let again = binary::run(["export", "onnx", "--weights", MODEL, "--out", s(&out)]);
     assert!(
