@@ -190,13 +190,14 @@ fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
     );
     // One initial sigma for every object is far from honest; the fit brings it nearer.
     let line = |start: &str| said.lines().find(|l| l.starts_with(start)).unwrap();
-    let share = |start: &str| -> f64 {
+    let shares = |start: &str| -> (f64, f64) {
         let words: Vec<&str> = line(start).split_whitespace().collect();
-        words[1].trim_end_matches('%').parse().unwrap()
+        let percent = |w: &str| w.trim_end_matches('%').parse::<f64>().unwrap();
+        (percent(words[1]), percent(words[5]))
     };
-    let ence = |start: &str| -> f64 { line(start).rsplit(' ').next().unwrap().parse().unwrap() };
-    assert!(ence("after:") < ence("before:"), "{said}");
-    assert!((share("after:") - 68.3).abs() < 15.0, "{said}");
+    let miss = |(one, two): (f64, f64)| (one - 68.27).powi(2) + (two - 95.45).powi(2);
+    assert!(miss(shares("after:")) < miss(shares("before:")), "{said}");
+    assert!((shares("after:").0 - 68.3).abs() < 15.0, "{said}");
     // Few detections per predictor here: every predictor gets the overall scale.
     let scales: Vec<f64> = line("sigma scale per predictor: ")
         .trim_start_matches("sigma scale per predictor: ")
@@ -218,7 +219,7 @@ fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
     let v: serde_json::Value = serde_json::from_str(metrics.trim()).unwrap();
     let c = &v["calibration"];
     assert!(c["objects"].as_u64().unwrap() > 10, "{c}");
-    assert!((c["within_1_sigma"].as_f64().unwrap() * 100.0 - share("after:")).abs() < 0.06);
+    assert!((c["within_1_sigma"].as_f64().unwrap() * 100.0 - shares("after:").0).abs() < 0.06);
     assert!(std::path::Path::new(&dir.path("eval/calibration.png")).exists());
     let plain_metrics = run_ok(&[
         "eval",

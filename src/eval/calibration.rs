@@ -169,22 +169,47 @@ pub fn calibration(samples: &[DistanceSample]) -> Option<CalibrationReport> {
     })
 }
 
+/// The sigma scales [`interval_scale`] tries: 2^(i/100) for i in -400..=400, from 1/16 to 16.
+const SCALE_STEPS: i32 = 400;
+
+/// The factor c by which `samples`' sigmas are multiplied so that their one- and two-sigma
+/// intervals hold as many true distances as a Gaussian's do: the c of the grid 2^(i/100),
+/// from 1/16 to 16, least in `(share within c - 68.27%)^2 + (share within 2c - 95.45%)^2`
+/// of the errors |z| in predicted sigmas (the first of equals). The likelihood's own scale,
+/// `sqrt(mean z^2)`, is pulled up by the few large errors of a distribution with heavier
+/// tails than a Gaussian's (occluded or mismatched cars), and then claims too wide an
+/// interval for most objects; fitting both intervals is what a tracker that gates on them
+/// needs.
+fn interval_scale(samples: &[&DistanceSample]) -> f64 {
+    let mut errors: Vec<f64> = samples.iter().map(|s| s.z().abs()).collect();
+    errors.sort_by(f64::total_cmp);
+    let n = errors.len().max(1) as f64;
+    let within = |bound: f64| errors.partition_point(|&e| e <= bound) as f64 / n;
+    let miss = |c: f64| (within(c) - ONE_SIGMA).powi(2) + (within(2.0 * c) - TWO_SIGMA).powi(2);
+    (-SCALE_STEPS..=SCALE_STEPS)
+        .map(|i| 2f64.powf(i as f64 / 100.0))
+        .fold((f64::MAX, 1.0), |(best, at), c| {
+            let m = miss(c);
+            if m < best {
+                (m, c)
+            } else {
+                (best, at)
+            }
+        })
+        .1
+}
+
 /// What to add to each of `predictors` predictors' log-variances so that the sigmas of
-/// `samples` become honest: `ln mean(z^2)` over the predictor's samples, z being the error in
-/// predicted sigmas (the variance scale that maximises their Gaussian likelihood), or over
-/// all samples for a predictor with fewer than [`MIN_PREDICTOR_SAMPLES`]. Each predictor
-/// covers a range of distances, so one offset each corrects a spread that grows with
-/// distance faster or slower than the network learnt. `None` without usable samples.
+/// `samples` become honest: `2 ln c` of [`interval_scale`] over the predictor's samples, or
+/// over all samples for a predictor with fewer than [`MIN_PREDICTOR_SAMPLES`]. Each
+/// predictor covers a range of distances, so one offset each corrects a spread that grows
+/// with distance faster or slower than the network learnt. `None` without usable samples.
 pub fn log_variance_offsets(samples: &[DistanceSample], predictors: usize) -> Option<Vec<f64>> {
     let usable: Vec<&DistanceSample> = samples
         .iter()
         .filter(|s| s.sigma > 0.0 && s.sigma.is_finite())
         .collect();
-    let offset = |of: &[&DistanceSample]| {
-        (of.iter().map(|s| s.z().powi(2)).sum::<f64>() / of.len() as f64)
-            .max(f64::MIN_POSITIVE)
-            .ln()
-    };
+    let offset = |of: &[&DistanceSample]| 2.0 * interval_scale(of).ln();
     if usable.is_empty() {
         return None;
     }
@@ -379,8 +404,8 @@ mod tests {
             }
         }
         let offsets = log_variance_offsets(&samples, 10).unwrap();
-        let overall = samples.iter().map(|s| s.z().powi(2)).sum::<f64>() / samples.len() as f64;
-        assert!((offsets[9] - overall.ln()).abs() < 1e-12);
+        let all: Vec<&DistanceSample> = samples.iter().collect();
+        assert_eq!(offsets[9], 2.0 * interval_scale(&all).ln());
         assert!((offsets[0] - 4f64.ln()).abs() < 0.1, "{offsets:?}");
         assert!((offsets[1] - 0.25f64.ln()).abs() < 0.1, "{offsets:?}");
         assert!(offsets[2].abs() < 0.1 && offsets[3].abs() < 0.1);
@@ -395,6 +420,55 @@ mod tests {
         );
         assert!((after.within_1_sigma - ONE_SIGMA).abs() < 0.01);
         assert_eq!(log_variance_offsets(&[], 3), None);
+    }
+
+    #[test]
+    fn heavy_tails_get_honest_intervals_where_the_likelihoods_scale_is_too_wide() {
+        // Laplace errors of scale b (sqrt(mean z^2) = sqrt(2) b) with sigma = b: the
+        // likelihood's scale would cover 1 - e^-sqrt(2) = 76% within one sigma.
+        let mut rng = Rng::new(9);
+        let samples: Vec<DistanceSample> = (0..20_000)
+            .map(|_| {
+                let u = rng.range(-0.5, 0.5);
+                let laplace = -u.signum() * (1.0 - 2.0 * u.abs()).max(1e-300).ln();
+                DistanceSample {
+                    predictor: 0,
+                    truth: 30.0 + laplace,
+                    predicted: 30.0,
+                    sigma: 1.0,
+                }
+            })
+            .collect();
+        let c = interval_scale(&samples.iter().collect::<Vec<_>>());
+        let likelihood = (samples.iter().map(|s| s.z().powi(2)).sum::<f64>() / 20_000.0).sqrt();
+        assert!((likelihood - 2f64.sqrt()).abs() < 0.05, "{likelihood}");
+        assert!(c < likelihood - 0.1, "{c} vs {likelihood}");
+        let scaled = |c: f64| -> CalibrationReport {
+            let samples: Vec<DistanceSample> = samples
+                .iter()
+                .map(|s| DistanceSample {
+                    sigma: s.sigma * c,
+                    ..*s
+                })
+                .collect();
+            calibration(&samples).unwrap()
+        };
+        let miss = |r: &CalibrationReport| {
+            (r.within_1_sigma - ONE_SIGMA).powi(2) + (r.within_2_sigma - TWO_SIGMA).powi(2)
+        };
+        // No one scale gives a Laplace both Gaussian shares; the fit misses both by less than
+        // the likelihood's scale misses the one-sigma share.
+        let (fitted, wide) = (scaled(c), scaled(likelihood));
+        assert!(wide.within_1_sigma > ONE_SIGMA + 0.06, "{wide:?}");
+        assert!(miss(&fitted) < miss(&wide) / 2.0, "{fitted:?} {wide:?}");
+        assert!(
+            (fitted.within_1_sigma - ONE_SIGMA).abs() < 0.03,
+            "{fitted:?}"
+        );
+        assert!(
+            (fitted.within_2_sigma - TWO_SIGMA).abs() < 0.05,
+            "{fitted:?}"
+        );
     }
 
     #[test]
