@@ -1,6 +1,8 @@
 //! The committed models of the synthetic benchmark (models/README.md) still see what they were
-//! measured to see (and the sigma model's sigmas hold about as many true distances as measured): on synthetic frames of a seed they were not trained on, they find most cars of
-//! KITTI's moderate difficulty with a box at IoU 0.5 and their distance within a few percent.
+//! measured to see: on synthetic frames of a seed they were not trained on, they find most cars
+//! of KITTI's moderate difficulty with a box at IoU 0.5 and their distance within a few
+//! percent, and the sigma model's one- and two-sigma intervals hold about as many true
+//! distances as a Gaussian's.
 //! This fails on a damaged model file, and on a change to the engine's numerics, the decoding,
 //! the resizing or the generator that costs accuracy.
 
