@@ -1,5 +1,5 @@
 /* Detects cars in a binary PPM (P6) frame with anchordist's C API and prints each one's class,
- * score, box, distance and 3D position.
+ * score, box, distance (with its sigma when the model predicts one) and 3D position.
  *
  *   detect MODEL.adw FRAME.ppm FX FY CX CY [THREADS]
  *
@@ -7,6 +7,7 @@
  *   cc -O2 -Icapi/include examples/c/detect.c target/release/libanchordist_c.a \
  *      -lpthread -ldl -lm -o target/detect-c
  */
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -83,9 +84,12 @@ int main(int argc, char **argv) {
   for (size_t i = 0; i < count && i < 64; i++) {
     const char *name = "?";
     ad_detector_class_name(detector, found[i].class_id, &name);
-    printf("%s %.2f box [%.0f, %.0f, %.0f, %.0f] distance %.1f m at x %.2f y %.2f z %.2f\n", name,
-           found[i].score, found[i].left, found[i].top, found[i].right, found[i].bottom,
-           found[i].distance, found[i].x, found[i].y, found[i].z);
+    printf("%s %.2f box [%.0f, %.0f, %.0f, %.0f] distance %.1f", name, found[i].score,
+           found[i].left, found[i].top, found[i].right, found[i].bottom, found[i].distance);
+    if (!isnan(found[i].distance_sigma)) {
+      printf(" +- %.1f", found[i].distance_sigma);
+    }
+    printf(" m at x %.2f y %.2f z %.2f\n", found[i].x, found[i].y, found[i].z);
   }
   free(pixels);
   ad_detector_free(detector);
