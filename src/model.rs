@@ -320,6 +320,42 @@ impl Model {
         true
     }
 
+    /// Divides every predictor's objectness logit by `temperature` (its output channel's
+    /// weights and bias: the head is linear), so that scores are `sigmoid(to / temperature)`;
+    /// `false`, changing nothing, for a model without a head or a temperature that is not
+    /// positive and finite.
+    pub fn scale_objectness(&mut self, temperature: f64) -> bool {
+        let Some(head) = self.config.head.as_ref() else {
+            return false;
+        };
+        if !(temperature > 0.0 && temperature.is_finite()) {
+            return false;
+        }
+        let (k, per, channels) = (
+            head.predictors(),
+            head.values_per_predictor(),
+            head.output_channels(),
+        );
+        let Some(last) = self.config.network.layers.last().map(|l| l.name.clone()) else {
+            return false;
+        };
+        let head_tensors = [format!("{last}.conv.weight"), format!("{last}.conv.bias")];
+        for t in self.network.named_tensors_mut() {
+            if !head_tensors.contains(&t.name) {
+                continue;
+            }
+            // One row of weights (or one bias) per output channel.
+            let row = t.values.len() / channels;
+            for p in 0..k {
+                let objectness = p * per + 5;
+                for v in &mut t.values[objectness * row..(objectness + 1) * row] {
+                    *v /= temperature as f32;
+                }
+            }
+        }
+        true
+    }
+
     /// This model's weights in a model of `config`, which is this model's configuration with
     /// distance log-variances added to its head, to train them from where this model stands:
     /// every tensor is copied, and the head's last convolution gains one output per predictor

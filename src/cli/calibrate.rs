@@ -1,5 +1,6 @@
-//! `anchordist calibrate`: makes a model's distance sigmas honest on frames it was not
-//! trained on (`eval::calibration::calibrate`), and writes the calibrated model.
+//! `anchordist calibrate`: makes a model's distance sigmas (and with `--scores` its detection
+//! scores) honest on frames it was not trained on (`eval::calibration::calibrate`), and writes
+//! the calibrated model.
 
 use std::path::PathBuf;
 
@@ -28,6 +29,11 @@ pub struct Args {
     /// Detections scoring at least this are the ones calibrated, as `eval` counts them.
     #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
     score_threshold: f64,
+    /// Also fit a temperature to the objectness logits, so that a detection of score s is a
+    /// true one about s of the time (the ranking, and so AP, stays; precision and recall at a
+    /// fixed threshold move).
+    #[arg(long)]
+    scores: bool,
     /// The calibrated model to write (not --weights itself).
     #[arg(long)]
     out: PathBuf,
@@ -61,34 +67,51 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         threads,
         &loader,
         args.score_threshold,
+        args.scores,
         &mut |n| bar.inc(n as u64),
     )
     .with_context(|| args.weights.display().to_string())?;
     bar.finish_and_clear();
     super::report_bad_frames("calibration", &loader);
     model.save(&args.out)?;
-    let line = |name: &str, c: &CalibrationReport| {
-        format!(
-            "{name}: {:.1}% within 1 sigma, {:.1}% within 2 sigma, ENCE {:.3}",
-            100.0 * c.within_1_sigma,
-            100.0 * c.within_2_sigma,
-            c.ence
-        )
-    };
     outln!(
-        "{} detections of {} frames of {}",
-        result.before.objects,
+        "{} frames of {}",
         loader.frames_per_epoch(),
         args.data.display()
     );
-    outln!("{}", line("before", &result.before));
-    outln!("{}", line("after", &result.after));
-    let scales: Vec<String> = result
-        .offsets
-        .iter()
-        .map(|o| format!("{:.2}", (0.5 * o).exp()))
-        .collect();
-    outln!("sigma scale per predictor: {}", scales.join(", "));
+    if let Some(sigmas) = &result.sigmas {
+        let line = |name: &str, c: &CalibrationReport| {
+            format!(
+                "{name}: {:.1}% within 1 sigma, {:.1}% within 2 sigma, ENCE {:.3}",
+                100.0 * c.within_1_sigma,
+                100.0 * c.within_2_sigma,
+                c.ence
+            )
+        };
+        outln!(
+            "distance sigmas of {} detections scoring at least {}:",
+            sigmas.before.objects,
+            args.score_threshold
+        );
+        outln!("{}", line("before", &sigmas.before));
+        outln!("{}", line("after", &sigmas.after));
+        let scales: Vec<String> = sigmas
+            .offsets
+            .iter()
+            .map(|o| format!("{:.2}", (0.5 * o).exp()))
+            .collect();
+        outln!("sigma scale per predictor: {}", scales.join(", "));
+    }
+    if let Some(scores) = &result.scores {
+        outln!(
+            "scores of {} detections: expected calibration error {:.3} before, {:.3} after \
+             (objectness temperature {:.2})",
+            scores.before.detections,
+            scores.before.ece,
+            scores.after.ece,
+            scores.temperature
+        );
+    }
     outln!("wrote {}", args.out.display());
     Ok(())
 }

@@ -139,6 +139,14 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         outln!();
         out!("{}", calibration_table(c));
     }
+    if let Some(c) = &report.score_calibration {
+        outln!(
+            "\nScore calibration: expected calibration error {:.3} over {} detections \
+             (score_calibration.png)",
+            c.ece,
+            c.detections
+        );
+    }
     outln!("\nwrote {}", out.display());
     Ok(())
 }

@@ -8,9 +8,15 @@
 //! `|RMV - RMSE| / RMV` over the bins (Levi et al., "Evaluating and calibrating uncertainty
 //! prediction in regression tasks", 2022), 0 for a calibrated model; the bins are the points
 //! of the reliability diagram ([`reliability_diagram`]).
+//!
+//! Detection scores are calibrated when a detection of score s is a true one with probability
+//! s: [`score_calibration`] bins the detections by score and compares each bin's precision with
+//! its mean score (the expected calibration error of classifiers, Guo et al. 2017), and
+//! [`calibrate`] can fit a temperature to the objectness logits as they do.
 
 use image::RgbImage;
 
+use super::evaluate::AP_MIN_SCORE;
 use super::run::{evaluate, EvalError, EvalOptions};
 use crate::data::loader::Loader;
 use crate::model::Model;
@@ -200,7 +206,9 @@ fn interval_scale(samples: &[&DistanceSample]) -> f64 {
 }
 
 /// What to add to each of `predictors` predictors' log-variances so that the sigmas of
-/// `samples` become honest: `2 ln c` of [`interval_scale`] over the predictor's samples, or
+/// `samples` become honest: `2 ln c` of the interval scale (the factor c by which the sigmas
+/// are multiplied so that their one- and two-sigma intervals hold as many errors as a
+/// Gaussian's) over the predictor's samples, or
 /// over all samples for a predictor with fewer than [`MIN_PREDICTOR_SAMPLES`]. Each
 /// predictor covers a range of distances, so one offset each corrects a spread that grows
 /// with distance faster or slower than the network learnt. `None` without usable samples.
@@ -232,15 +240,132 @@ pub fn log_variance_offsets(samples: &[DistanceSample], predictors: usize) -> Op
     )
 }
 
-/// What [`calibrate`] did: the calibration before and after, and the offsets it added.
+/// Bins of detection score, each a tenth of [0, 1], for [`score_calibration`].
+pub const SCORE_BINS: usize = 10;
+
+/// The detections of one bin of score.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ScoreBin {
+    /// Lower edge of the bin's scores.
+    pub lo: f64,
+    /// Detections in the bin.
+    pub detections: usize,
+    /// Their mean score (0 for an empty bin).
+    pub mean_score: f64,
+    /// The share of them that are true (0 for an empty bin).
+    pub precision: f64,
+}
+
+/// How well detection scores say how likely a detection is true.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ScoreCalibration {
+    /// Detections counted.
+    pub detections: usize,
+    /// The expected calibration error: the mean over bins, weighted by their detections, of
+    /// `|precision - mean score|`.
+    pub ece: f64,
+    /// The [`SCORE_BINS`] bins, lowest scores first.
+    pub bins: Vec<ScoreBin>,
+}
+
+/// The calibration of `(score, true)` detections; `None` without any.
+pub fn score_calibration(scored: &[(f64, bool)]) -> Option<ScoreCalibration> {
+    if scored.is_empty() {
+        return None;
+    }
+    let bins: Vec<ScoreBin> = (0..SCORE_BINS)
+        .map(|b| {
+            let lo = b as f64 / SCORE_BINS as f64;
+            let inside: Vec<&(f64, bool)> = scored
+                .iter()
+                .filter(|(s, _)| ((s * SCORE_BINS as f64) as usize).min(SCORE_BINS - 1) == b)
+                .collect();
+            let n = inside.len().max(1) as f64;
+            ScoreBin {
+                lo,
+                detections: inside.len(),
+                mean_score: inside.iter().map(|(s, _)| s).sum::<f64>() / n,
+                precision: inside.iter().filter(|(_, t)| *t).count() as f64 / n,
+            }
+        })
+        .collect();
+    let ece = bins
+        .iter()
+        .map(|b| b.detections as f64 * (b.precision - b.mean_score).abs())
+        .sum::<f64>()
+        / scored.len() as f64;
+    Some(ScoreCalibration {
+        detections: scored.len(),
+        ece,
+        bins,
+    })
+}
+
+/// The temperature T that makes `sigmoid(logit(s) / T)` of `(score, true)` detections most
+/// likely (least binary cross-entropy), from the grid 2^(i/100), 1/8 to 8; 1 without
+/// detections.
+pub fn score_temperature(scored: &[(f64, bool)]) -> f64 {
+    let logits: Vec<(f64, bool)> = scored
+        .iter()
+        .map(|&(s, t)| {
+            let s = s.clamp(1e-7, 1.0 - 1e-7);
+            ((s / (1.0 - s)).ln(), t)
+        })
+        .collect();
+    let cross_entropy = |temperature: f64| -> f64 {
+        logits
+            .iter()
+            .map(|&(l, t)| {
+                let z = l / temperature;
+                // -ln sigmoid(z) for a true detection, -ln(1 - sigmoid(z)) for a false one.
+                let x = if t { -z } else { z };
+                x.max(0.0) + (-x.abs()).exp().ln_1p()
+            })
+            .sum()
+    };
+    (-300..=300)
+        .map(|i| 2f64.powf(i as f64 / 100.0))
+        .fold((f64::MAX, 1.0), |(best, at), t| {
+            let c = cross_entropy(t);
+            if c < best {
+                (c, t)
+            } else {
+                (best, at)
+            }
+        })
+        .1
+}
+
+/// What [`calibrate`] did to the distance sigmas: before and after on the calibration frames
+/// (after: on the frames it was fitted on), and the offsets it added.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Calibrated {
-    /// Before, on the calibration frames.
+pub struct SigmaCalibrated {
+    /// Before.
     pub before: CalibrationReport,
-    /// After, on the same frames (the frames it was fitted on).
+    /// After.
     pub after: CalibrationReport,
     /// What each predictor's log-variance got ([`log_variance_offsets`]).
     pub offsets: Vec<f64>,
+}
+
+/// What [`calibrate`] did to the detection scores.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScoresCalibrated {
+    /// Before.
+    pub before: ScoreCalibration,
+    /// After, on the same frames.
+    pub after: ScoreCalibration,
+    /// The objectness logits' temperature ([`score_temperature`]).
+    pub temperature: f64,
+}
+
+/// What [`calibrate`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibrated {
+    /// The distance sigmas, for a model that predicts them.
+    pub sigmas: Option<SigmaCalibrated>,
+    /// The scores, when asked for.
+    pub scores: Option<ScoresCalibrated>,
 }
 
 /// Why [`calibrate`] could not calibrate.
@@ -249,8 +374,11 @@ pub enum CalibrateError {
     /// The evaluation failed.
     #[error(transparent)]
     Eval(#[from] EvalError),
-    /// The model predicts no sigmas.
-    #[error("the model predicts no distance sigmas (its head has distance_uncertainty=0)")]
+    /// Nothing to calibrate: no sigmas and no scores asked for.
+    #[error(
+        "the model predicts no distance sigmas (its head has distance_uncertainty=0) and the \
+         scores were not asked for"
+    )]
     NoSigmas,
     /// No detection matched an object.
     #[error("no detection scoring at least {0} matched an object: nothing to calibrate on")]
@@ -258,19 +386,22 @@ pub enum CalibrateError {
 }
 
 /// Makes `model`'s distance sigmas honest on the frames of `loader` (frames it was not
-/// trained on, such as a validation split, as temperature scaling does for class scores):
-/// evaluates it, adds [`log_variance_offsets`] of the detections scoring at least
-/// `score_threshold` to its log-variances, and evaluates again. `progress` is told the
-/// frames of each batch of both passes.
+/// trained on, such as a validation split): evaluates it, adds [`log_variance_offsets`] of the
+/// detections scoring at least `score_threshold` to its log-variances, and, with `scores`,
+/// divides its objectness logits by the [`score_temperature`] of every detection counted for
+/// AP (temperature scaling, Guo et al. 2017: the ranking, and so AP, stays); then evaluates
+/// again. The sigmas are fitted on the detections of the scores as they were. `progress` is
+/// told the frames of each batch of both passes.
 pub fn calibrate(
     model: &mut Model,
     threads: &Threads,
     loader: &Loader,
     score_threshold: f64,
+    scores: bool,
     progress: &mut dyn FnMut(usize),
 ) -> Result<Calibrated, CalibrateError> {
     let head = model.config.head.clone().ok_or(EvalError::NotADetector)?;
-    if !head.distance_uncertainty {
+    if !head.distance_uncertainty && !scores {
         return Err(CalibrateError::NoSigmas);
     }
     let options = EvalOptions {
@@ -278,24 +409,86 @@ pub fn calibrate(
         ..EvalOptions::default()
     };
     let first = evaluate(model, threads, loader, options.clone(), progress)?.report;
-    let (Some(before), Some(offsets)) = (
-        first.calibration,
-        log_variance_offsets(&first.distance_samples, head.predictors()),
-    ) else {
-        return Err(CalibrateError::NoMatches(score_threshold));
+    let sigma_fit = if head.distance_uncertainty {
+        let (Some(before), Some(offsets)) = (
+            first.calibration.clone(),
+            log_variance_offsets(&first.distance_samples, head.predictors()),
+        ) else {
+            return Err(CalibrateError::NoMatches(score_threshold));
+        };
+        model.shift_log_variances(&offsets);
+        Some((before, offsets))
+    } else {
+        None
     };
-    if !model.shift_log_variances(&offsets) {
-        return Err(CalibrateError::NoSigmas);
-    }
-    let after = evaluate(model, threads, loader, options, progress)?
-        .report
-        .calibration
-        .ok_or(CalibrateError::NoMatches(score_threshold))?;
-    Ok(Calibrated {
-        before,
-        after,
-        offsets,
-    })
+    let score_fit = if scores {
+        let before = first
+            .score_calibration
+            .clone()
+            .ok_or(CalibrateError::NoMatches(AP_MIN_SCORE))?;
+        let temperature = score_temperature(&first.scored_detections);
+        model.scale_objectness(temperature);
+        Some((before, temperature))
+    } else {
+        None
+    };
+    let second = evaluate(model, threads, loader, options, progress)?.report;
+    let sigmas = match (sigma_fit, second.calibration) {
+        (Some((before, offsets)), Some(after)) => Some(SigmaCalibrated {
+            before,
+            after,
+            offsets,
+        }),
+        (Some(_), None) => return Err(CalibrateError::NoMatches(score_threshold)),
+        _ => None,
+    };
+    let scores = match (score_fit, second.score_calibration) {
+        (Some((before, temperature)), Some(after)) => Some(ScoresCalibrated {
+            before,
+            after,
+            temperature,
+        }),
+        (Some(_), None) => return Err(CalibrateError::NoMatches(AP_MIN_SCORE)),
+        _ => None,
+    };
+    Ok(Calibrated { sigmas, scores })
+}
+
+/// The reliability diagram of `scores`: each bin's precision against its mean score, beside
+/// the diagonal of calibrated scores.
+pub fn score_reliability_diagram(title: &str, scores: &ScoreCalibration) -> RgbImage {
+    let points: Vec<(f64, f64)> = scores
+        .bins
+        .iter()
+        .filter(|b| b.detections > 0)
+        .map(|b| (b.mean_score, b.precision))
+        .collect();
+    let labels: Vec<String> = scores
+        .bins
+        .iter()
+        .filter(|b| b.detections > 0)
+        .map(|b| b.detections.to_string())
+        .collect();
+    let diagonal = [(0.0, 0.0), (1.0, 1.0)];
+    let caption = format!(
+        "{title}: {} detections, ECE {:.3}",
+        scores.detections, scores.ece
+    );
+    let chart = Chart::new(
+        &caption,
+        "mean score of the bin",
+        "precision of the bin (IoU 0.5)",
+    );
+    lines(
+        &chart,
+        &[
+            Series::new("calibrated", &diagonal, PALETTE[5], Marker::Plus),
+            Series {
+                labels: &labels,
+                ..Series::new("detections (per bin)", &points, PALETTE[1], Marker::Square)
+            },
+        ],
+    )
 }
 
 /// The reliability diagram of `report`: each sigma bin's RMSE against its RMV (metres),
@@ -469,6 +662,45 @@ mod tests {
             (fitted.within_2_sigma - TWO_SIGMA).abs() < 0.05,
             "{fitted:?}"
         );
+    }
+
+    #[test]
+    fn scores_temperature_undoes_overconfidence() {
+        // Detections whose true chance is sigmoid(l / 2) but whose score is sigmoid(l).
+        let mut rng = Rng::new(13);
+        let sigmoid = |x: f64| 1.0 / (1.0 + (-x).exp());
+        let scored: Vec<(f64, bool)> = (0..20_000)
+            .map(|_| {
+                let l = rng.range(-6.0, 6.0);
+                (sigmoid(l), rng.uniform() < sigmoid(l / 2.0))
+            })
+            .collect();
+        let before = score_calibration(&scored).unwrap();
+        let t = score_temperature(&scored);
+        assert!((t - 2.0).abs() < 0.1, "{t}");
+        let after: Vec<(f64, bool)> = scored
+            .iter()
+            .map(|&(s, true_one)| (sigmoid((s / (1.0 - s)).ln() / t), true_one))
+            .collect();
+        let after = score_calibration(&after).unwrap();
+        assert!(
+            before.ece > 0.08 && after.ece < 0.02,
+            "{} -> {}",
+            before.ece,
+            after.ece
+        );
+        assert_eq!(after.bins.len(), SCORE_BINS);
+        assert_eq!(
+            after.bins.iter().map(|b| b.detections).sum::<usize>(),
+            scored.len()
+        );
+        // Honest scores keep a temperature of about 1.
+        let honest: Vec<(f64, bool)> = scored
+            .iter()
+            .map(|&(s, _)| (s, rng.uniform() < s))
+            .collect();
+        assert!((score_temperature(&honest) - 1.0).abs() < 0.06);
+        assert_eq!(score_calibration(&[]), None);
     }
 
     #[test]

@@ -3,7 +3,9 @@
 
 use std::collections::BTreeMap;
 
-use super::calibration::{calibration, CalibrationReport, DistanceSample};
+use super::calibration::{
+    calibration, score_calibration, CalibrationReport, DistanceSample, ScoreCalibration,
+};
 use super::geometric::GeometricBaseline;
 use super::metrics::{
     binned_errors, depth_metrics, detection_metrics, BinErrors, DepthMetrics, DISTANCE_BIN_EDGES,
@@ -84,6 +86,12 @@ pub struct EvalReport {
     /// least the operating threshold matched at IoU 0.5 to objects of any difficulty level;
     /// `None` for a model without sigmas.
     pub calibration: Option<CalibrationReport>,
+    /// How well the detection scores say how likely each detection is true, over every
+    /// detection counted for AP (score above 0.01) matched at IoU 0.5 to objects of any level.
+    pub score_calibration: Option<ScoreCalibration>,
+    /// The `(score, true)` detections [`EvalReport::score_calibration`] is made of.
+    #[serde(skip)]
+    pub scored_detections: Vec<(f64, bool)>,
     /// The detections [`EvalReport::calibration`] is made of (what
     /// [`super::calibration::log_variance_offsets`] fits).
     #[serde(skip)]
@@ -407,6 +415,15 @@ impl Evaluator {
                 })
                 .collect(),
             calibration: calibration(&self.distance_samples),
+            score_calibration: self
+                .levels
+                .get(&Difficulty::Hard)
+                .and_then(|t| score_calibration(&t.scored)),
+            scored_detections: self
+                .levels
+                .get(&Difficulty::Hard)
+                .map(|t| t.scored.clone())
+                .unwrap_or_default(),
             distance_samples: self.distance_samples.clone(),
             association_estimates: self.association.clone(),
             baseline_estimates,

@@ -4,7 +4,10 @@
 
 use std::path::{Path, PathBuf};
 
-use super::calibration::{reliability_diagram, CalibrationReport, ONE_SIGMA, TWO_SIGMA};
+use super::calibration::{
+    reliability_diagram, score_reliability_diagram, CalibrationReport, ScoreCalibration, ONE_SIGMA,
+    TWO_SIGMA,
+};
 use super::evaluate::{baselines, EvalReport, LevelReport};
 use super::figures::{error_against_distance, Axis};
 use super::metrics::{BinErrors, DepthMetrics};
@@ -149,10 +152,32 @@ pub fn calibration_table(c: &CalibrationReport) -> String {
     s
 }
 
+/// The calibration of the detection scores as markdown: the expected calibration error and
+/// each score bin's precision.
+pub fn score_calibration_table(c: &ScoreCalibration) -> String {
+    let mut s = format!(
+        "Score calibration ({} detections scoring above 0.01, matched at IoU 0.5): expected \
+         calibration error {:.3}.\n\n| score | detections | mean score | precision |\n|---|---|---|---|\n",
+        c.detections, c.ece
+    );
+    for b in c.bins.iter().filter(|b| b.detections > 0) {
+        s += &format!(
+            "| {:.1}-{:.1} | {} | {:.3} | {:.3} |\n",
+            b.lo,
+            b.lo + 1.0 / c.bins.len() as f64,
+            b.detections,
+            b.mean_score,
+            b.precision
+        );
+    }
+    s
+}
+
 /// Writes `metrics.md` (the tables), `metrics.csv` (a row per protocol and baseline),
 /// `bins.csv` (a row per method and distance bin), `metrics.json`, the error-against-
 /// distance figures `x_error.png` and `z_error.png` (model and baselines), and with sigmas
-/// the reliability diagram `calibration.png`, into `out`.
+/// the reliability diagram `calibration.png`, and the scores' `score_calibration.png`, into
+/// `out`.
 pub fn write_report(out: &Path, r: &EvalReport, fps: Option<f64>) -> Result<(), ReportError> {
     std::fs::create_dir_all(out).map_err(ReportError::at("creating", out))?;
     let mut csv = String::from(
@@ -211,6 +236,12 @@ pub fn write_report(out: &Path, r: &EvalReport, fps: Option<f64>) -> Result<(), 
         markdown += &format!("\n{}", calibration_table(c));
         let figure = reliability_diagram(&format!("{} images", r.images), c);
         let path = out.join("calibration.png");
+        write_png_atomic(&path, &figure).map_err(ReportError::at("writing", &path))?;
+    }
+    if let Some(c) = &r.score_calibration {
+        markdown += &format!("\n{}", score_calibration_table(c));
+        let figure = score_reliability_diagram(&format!("{} images", r.images), c);
+        let path = out.join("score_calibration.png");
         write_png_atomic(&path, &figure).map_err(ReportError::at("writing", &path))?;
     }
     let json = serde_json::to_string_pretty(&r.to_json(fps))
