@@ -43,6 +43,8 @@ enum Command {
     Eval(cli::eval::Args),
     /// Makes a model's distance sigmas honest on held-out frames; writes the calibrated model.
     Calibrate(cli::calibrate::Args),
+    /// Internals for checking other implementations: `debug dump` writes one training step.
+    Debug(cli::debug::Args),
     /// Microbenchmarks of the engine's kernels and of whole networks.
     Bench(cli::bench::Args),
     /// Statistics and contact sheets of a dataset in KITTI layout.
@@ -82,6 +84,7 @@ fn run(command: Command, threads: &anchordist::Threads) -> anyhow::Result<()> {
         Command::Demo(args) => cli::demo::run(args, threads),
         Command::Eval(args) => cli::eval::run(args, threads),
         Command::Calibrate(args) => cli::calibrate::run(args, threads),
+        Command::Debug(args) => cli::debug::run(args, threads),
         Command::Bench(args) => cli::bench::run(args, threads),
         Command::Dataset(args) => cli::dataset::run(args),
         Command::Synth(args) => cli::synth::run(args, threads),

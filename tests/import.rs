@@ -166,6 +166,44 @@ fn darknet_classifier_backbone_and_safetensors() {
     ]);
     assert!(ok, "{out}");
     assert_same_weights(&Model::load(&back).unwrap(), &detector_model, 0.0);
+    // The file's own configuration, from its metadata, when --config is left out.
+    let own = dir.join("own.adw");
+    let (ok, out) = anchordist(&[
+        "import",
+        "safetensors",
+        "--weights",
+        s(&st),
+        "--out",
+        s(&own),
+    ]);
+    assert!(ok, "{out}");
+    let own_model = Model::load(&own).unwrap();
+    assert_eq!(own_model.config, detector_model.config);
+    assert_same_weights(&own_model, &detector_model, 0.0);
+    let file = std::fs::read(&st).unwrap();
+    let reader = weights_format::SafetensorsReader::parse(&file).unwrap();
+    let anchors: serde_json::Value = serde_json::from_str(&reader.metadata()["anchors"]).unwrap();
+    let head = detector_model.config.head.as_ref().unwrap();
+    assert_eq!(anchors.as_array().unwrap().len(), head.predictors());
+    assert_eq!(anchors[0]["distance"], head.anchor_distances[0]);
+    // A file without a configuration needs --config, and says so.
+    let bare = dir.join("bare.safetensors");
+    let tensors = anchordist::weights::to_tensors(&detector_model.network);
+    let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
+    weights_format::safetensors::save(&bare, &views, &Default::default()).unwrap();
+    let (ok, out) = anchordist(&[
+        "import",
+        "safetensors",
+        "--weights",
+        s(&bare),
+        "--out",
+        s(&dir.join("bare.adw")),
+    ]);
+    assert!(
+        !ok && out.contains("bare.safetensors") && out.contains("--config"),
+        "{out}"
+    );
+    assert!(!dir.join("bare.adw").exists());
 
     // A weights file for another network: an error naming both files.
     let (ok, out) = anchordist(&[

@@ -44,11 +44,12 @@ enum From {
         force: bool,
     },
     /// A safetensors file with our tensor names (see weights_format/FORMAT.md), for a model
-    /// trained elsewhere.
+    /// trained elsewhere; its configuration is the `config` of the file's metadata (what
+    /// `export safetensors` and the PyTorch twin write) unless --config is given.
     Safetensors {
-        /// The model's configuration.
+        /// The model's configuration, overriding the file's own.
         #[arg(long)]
-        config: PathBuf,
+        config: Option<PathBuf>,
         /// The safetensors file.
         #[arg(long)]
         weights: PathBuf,
@@ -131,6 +132,19 @@ fn read_config(path: &Path) -> anyhow::Result<ModelConfig> {
     ModelConfig::from_cfg_bytes(&text).with_context(|| format!("{}", path.display()))
 }
 
+/// The head's anchors as the safetensors metadata's `anchors`: a JSON list of
+/// `{"distance": metres, "prior_box": [w, h]}` (the same values as the configuration's
+/// `[anchor_distance]` section, for readers that do not parse cfg text).
+fn anchors_json(head: &anchordist::head::HeadConfig) -> String {
+    let anchors: Vec<serde_json::Value> = head
+        .anchor_distances
+        .iter()
+        .zip(&head.prior_boxes)
+        .map(|(d, b)| serde_json::json!({"distance": d, "prior_box": b}))
+        .collect();
+    serde_json::Value::from(anchors).to_string()
+}
+
 pub fn import(args: ImportArgs) -> anyhow::Result<()> {
     match args.from {
         From::Darknet {
@@ -182,19 +196,32 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
             out,
             force,
         } => {
-            check_out(
-                &out,
-                &[("--config", config.as_path()), ("--weights", &weights)],
-                force,
-            )?;
-            let mut model = Model::new(read_config(&config)?, 0)?;
+            let mut inputs = vec![("--weights", weights.as_path())];
+            inputs.extend(config.as_deref().map(|p| ("--config", p)));
+            check_out(&out, &inputs, force)?;
             let bytes = AlignedBytes::read(&weights)
                 .with_context(|| format!("reading {}", weights.display()))?;
             let reader = SafetensorsReader::parse(bytes.as_bytes())
                 .with_context(|| format!("{}", weights.display()))?;
-            load_tensors(&mut model.network, reader.tensors(), true, |_| false).with_context(
-                || format!("{} does not fit {}", weights.display(), config.display()),
-            )?;
+            let (model_config, config_origin) = match &config {
+                Some(path) => (read_config(path)?, path.display().to_string()),
+                None => {
+                    let Some(text) = reader.metadata().get("config") else {
+                        bail!(
+                            "{} has no `config` in its metadata; give the model's \
+                             configuration with --config",
+                            weights.display()
+                        );
+                    };
+                    let config = ModelConfig::from_cfg(text).with_context(|| {
+                        format!("the `config` in the metadata of {}", weights.display())
+                    })?;
+                    (config, "its own metadata's configuration".to_string())
+                }
+            };
+            let mut model = Model::new(model_config, 0)?;
+            load_tensors(&mut model.network, reader.tensors(), true, |_| false)
+                .with_context(|| format!("{} does not fit {config_origin}", weights.display()))?;
             model.save(&out)?;
             outln!(
                 "wrote {} ({} parameters)",
@@ -217,10 +244,13 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
             let model = Model::load(&weights)?;
             let tensors = to_tensors(&model.network);
             let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
-            let metadata = BTreeMap::from([
+            let mut metadata = BTreeMap::from([
                 ("format".to_string(), "anchordist".to_string()),
                 ("config".to_string(), model.config.to_cfg()),
             ]);
+            if let Some(head) = &model.config.head {
+                metadata.insert("anchors".to_string(), anchors_json(head));
+            }
             safetensors::save(&out, &views, &metadata)
                 .with_context(|| format!("writing {}", out.display()))?;
             outln!("wrote {} ({} tensors)", out.display(), views.len());

@@ -25,6 +25,7 @@ pub mod calibrate;
 pub mod config;
 pub mod curves;
 pub mod dataset;
+pub mod debug;
 pub mod demo;
 pub mod detect;
 pub mod eval;

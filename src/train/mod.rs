@@ -2,6 +2,7 @@
 
 pub mod adapt;
 pub mod curves;
+pub mod debug;
 pub mod optim;
 pub mod setup;
 pub mod step;

@@ -1,0 +1,182 @@
+//! `anchordist debug`: internals for checking other implementations against this one.
+//! `debug dump` writes one training step on a fixed batch ([`anchordist::train::debug`]) as
+//! a safetensors file.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anchordist::head::loss::LossWeights;
+use anchordist::model::Model;
+use anchordist::paths::{check_output, check_replace};
+use anchordist::train::debug::dump_step;
+use anchordist::Threads;
+use anyhow::Context;
+use weights_format::{safetensors, DType, Tensor};
+
+/// Arguments of `anchordist debug`.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    command: Debug,
+}
+
+#[derive(clap::Subcommand)]
+enum Debug {
+    /// One training step on the first --frames frames, unaugmented and in order, as a
+    /// safetensors file: `images`, `inference_output` (running statistics), `output` (the
+    /// training forward's raw head output), `output_grad`, `grad.{parameter}` for every
+    /// parameter and `running.{layer}.bn.running_mean|var` after the step's forward; the
+    /// metadata holds the loss terms (`terms`), the ground truth (`truth`), the frame ids
+    /// (`frames`) and the model's configuration (`config`), as JSON and cfg text.
+    Dump {
+        /// The model (`.adw`).
+        #[arg(long)]
+        weights: PathBuf,
+        /// Dataset root in KITTI layout.
+        #[arg(long, value_name = "DIR")]
+        data: PathBuf,
+        /// Split file of the frames (default: every labelled frame, sorted); a relative path
+        /// not found from here is looked for under --data.
+        #[arg(long, value_name = "FILE")]
+        split: Option<PathBuf>,
+        /// Frames in the batch.
+        #[arg(long, default_value_t = 2)]
+        frames: usize,
+        /// The safetensors file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Overwrite --out if it exists.
+        #[arg(long)]
+        force: bool,
+    },
+}
+
+fn tensor(name: String, shape: Vec<usize>, values: &[f32]) -> anyhow::Result<Tensor> {
+    Tensor::from_f32_as(name.clone(), shape, values, DType::F32)
+        .with_context(|| format!("tensor {name}"))
+}
+
+pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    let Debug::Dump {
+        weights,
+        data,
+        split,
+        frames,
+        out,
+        force,
+    } = args.command;
+    let split = split
+        .as_ref()
+        .and_then(|_| anchordist::train::setup::split_under(&data, &split, ""));
+    let mut inputs = vec![("--weights", weights.as_path())];
+    inputs.extend(split.as_deref().map(|p| ("--split", p)));
+    check_output(("--out", &out), &inputs, &[("--data", &data)])?;
+    check_replace(&out, "a dump", force)?;
+    let mut model = Model::load(&weights)?;
+    let dump = dump_step(
+        &mut model,
+        &data,
+        split.as_deref(),
+        frames,
+        &LossWeights::default(),
+        threads,
+    )
+    .with_context(|| {
+        format!(
+            "dumping a step of {} on {}",
+            weights.display(),
+            data.display()
+        )
+    })?;
+    let mut tensors = vec![
+        tensor(
+            "images".into(),
+            dump.images.shape().to_vec(),
+            dump.images.data(),
+        )?,
+        tensor(
+            "inference_output".into(),
+            dump.inference_output.shape().to_vec(),
+            dump.inference_output.data(),
+        )?,
+        tensor(
+            "output".into(),
+            dump.output.shape().to_vec(),
+            dump.output.data(),
+        )?,
+        tensor(
+            "output_grad".into(),
+            dump.output_grad.shape().to_vec(),
+            dump.output_grad.data(),
+        )?,
+    ];
+    for g in &dump.gradients {
+        tensors.push(tensor(
+            format!("grad.{}", g.name),
+            g.shape.clone(),
+            &g.values,
+        )?);
+    }
+    for r in &dump.running_statistics {
+        tensors.push(tensor(
+            format!("running.{}", r.name),
+            r.shape.clone(),
+            &r.values,
+        )?);
+    }
+    let t = &dump.terms;
+    let terms = serde_json::json!({
+        "bbox": t.bbox,
+        "distance": t.distance,
+        "objectness": t.objectness,
+        "no_objectness": t.no_objectness,
+        "class": t.class,
+        "total": t.total(),
+        "assigned": t.assigned,
+        "conflicts": t.conflicts,
+        "mean_iou": t.mean_iou,
+    });
+    let truth: Vec<serde_json::Value> = dump
+        .truth
+        .iter()
+        .map(|image| {
+            let b = |b: &anchordist::head::ciou::CentreBox| [b.x, b.y, b.w, b.h];
+            serde_json::json!({
+                "objects": image.objects.iter().map(|o| serde_json::json!({
+                    "bbox": b(&o.bbox),
+                    "distance": o.distance,
+                    "class": o.class,
+                })).collect::<Vec<_>>(),
+                "ignore": image.ignore.iter().map(b).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let metadata = BTreeMap::from([
+        ("format".to_string(), "anchordist-debug-dump/1".to_string()),
+        ("config".to_string(), model.config.to_cfg()),
+        ("terms".to_string(), terms.to_string()),
+        (
+            "truth".to_string(),
+            serde_json::Value::from(truth).to_string(),
+        ),
+        (
+            "frames".to_string(),
+            serde_json::to_string(&dump.frames).expect("strings serialise"),
+        ),
+    ]);
+    let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
+    safetensors::save(&out, &views, &metadata)
+        .with_context(|| format!("writing {}", out.display()))?;
+    outln!(
+        "wrote {} ({} frames, loss {:.6}: box {:.6}, distance {:.6}, objectness {:.6}, background {:.6}, class {:.6})",
+        out.display(),
+        dump.frames.len(),
+        t.total(),
+        t.bbox,
+        t.distance,
+        t.objectness,
+        t.no_objectness,
+        t.class
+    );
+    Ok(())
+}

@@ -1,0 +1,264 @@
+//! One training step on a fixed batch, taken apart: the inputs, the raw head output, every
+//! loss term and the gradient of every parameter, for comparing this engine with another
+//! implementation of the same method (the PyTorch twin in `python/` checks its parity against
+//! [`dump_step`], which `anchordist debug dump` writes).
+//!
+//! Deterministic: the first `frames` frames of the split (or of the sorted dataset) in order,
+//! at the model's own input size, without augmentation; a frame that cannot be read is an
+//! error rather than skipped, so that both sides see the same batch. Nothing is updated but
+//! the batch norms' running statistics, which the training forward moves as in training.
+
+use std::path::Path;
+
+use crate::data::augment::{AugmentConfig, InputSize, InputSizeError};
+use crate::data::dataset::{Dataset, DatasetConfig};
+use crate::data::kitti::DataError;
+use crate::data::loader::{Loader, LoaderConfig, LoaderError};
+use crate::head::loss::{loss, ImageTruth, LossTerms, LossWeights};
+use crate::layers::Mode;
+use crate::model::Model;
+use crate::tensor::{ShapeError, Tensor};
+use crate::train::step::ground_truth;
+use crate::train::trainer::head_classes;
+use crate::Threads;
+
+/// A parameter's name, shape and values (or gradient).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NamedValues {
+    /// `{layer}.conv.weight`, `{layer}.bn.running_mean`, ...
+    pub name: String,
+    /// Outermost dimension first.
+    pub shape: Vec<usize>,
+    /// Row-major values.
+    pub values: Vec<f32>,
+}
+
+/// What one training step on a fixed batch computes.
+#[derive(Debug, Clone)]
+pub struct StepDump {
+    /// The frame ids of the batch, in order.
+    pub frames: Vec<String>,
+    /// The network input `[n, 3, h, w]`, RGB in [0, 1].
+    pub images: Tensor,
+    /// The head's ground truth of each image.
+    pub truth: Vec<ImageTruth>,
+    /// The raw head output of the inference forward (running statistics), before training.
+    pub inference_output: Tensor,
+    /// The raw head output of the training forward (batch statistics).
+    pub output: Tensor,
+    /// The loss terms of the training forward's output.
+    pub terms: LossTerms,
+    /// The loss gradient with respect to [`StepDump::output`].
+    pub output_grad: Tensor,
+    /// The gradient of every trainable parameter, named as the parameter.
+    pub gradients: Vec<NamedValues>,
+    /// Every batch norm's running statistics after the training forward.
+    pub running_statistics: Vec<NamedValues>,
+}
+
+/// Why a step could not be dumped.
+#[derive(Debug, thiserror::Error)]
+pub enum DumpError {
+    /// The model has no detection head.
+    #[error("the model has no anchor-distance head")]
+    NoHead,
+    /// No frames were asked for.
+    #[error("at least one frame is needed")]
+    NoFrames,
+    /// The dataset has fewer frames than asked for.
+    #[error("the dataset lists {found} frames, fewer than the {wanted} asked for")]
+    TooFewFrames {
+        /// Frames asked for.
+        wanted: usize,
+        /// Frames listed.
+        found: usize,
+    },
+    /// The model's input size cannot be loaded.
+    #[error(transparent)]
+    InputSize(#[from] InputSizeError),
+    /// A frame or the split could not be read.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// The loader could not be built.
+    #[error(transparent)]
+    Loader(#[from] LoaderError),
+    /// The batch does not fit the network.
+    #[error(transparent)]
+    Shape(#[from] ShapeError),
+}
+
+/// Runs the model on the first `frames` frames of `data` (through `split` when given): an
+/// inference forward, then a training forward, the loss with `weights`, and the backward
+/// pass, returning every intermediate result. See the module documentation.
+pub fn dump_step(
+    model: &mut Model,
+    data: &Path,
+    split: Option<&Path>,
+    frames: usize,
+    weights: &LossWeights,
+    threads: &Threads,
+) -> Result<StepDump, DumpError> {
+    let head = model.config.head.clone().ok_or(DumpError::NoHead)?;
+    if frames == 0 {
+        return Err(DumpError::NoFrames);
+    }
+    let classes = head_classes(model);
+    let dataset = Dataset::open(
+        data,
+        split,
+        DatasetConfig {
+            classes: classes.clone(),
+            strict: true,
+            ..DatasetConfig::default()
+        },
+    )?;
+    let found = dataset.frames().len();
+    if found < frames {
+        return Err(DumpError::TooFewFrames {
+            wanted: frames,
+            found,
+        });
+    }
+    let size = InputSize::new(model.config.width as u32, model.config.height as u32)?;
+    let loader = Loader::new(
+        dataset,
+        LoaderConfig {
+            batch_size: frames,
+            sizes: vec![size],
+            augment: AugmentConfig::none(),
+            shuffle: false,
+            decode_threads: 1,
+            prefetch: 1,
+            distance_to: head.distance_to,
+            ..LoaderConfig::default()
+        },
+    )?;
+    let batch = loader
+        .epoch(0)?
+        .next()
+        .expect("a dataset with frames gives a first batch")?;
+    let truth = ground_truth(&batch, &classes, &head);
+    let net = &mut model.network;
+    let inference_output = net
+        .forward(threads, &batch.images, Mode::Inference)?
+        .clone();
+    let output = net.forward(threads, &batch.images, Mode::Train)?.clone();
+    let mut output_grad = Tensor::default();
+    let terms = loss(&output, &truth, &head, weights, &mut output_grad)?;
+    net.zero_grads();
+    net.backward(threads, &output_grad)?;
+    let gradients = net
+        .parameters()
+        .into_iter()
+        .map(|p| NamedValues {
+            name: p.name,
+            shape: vec![p.grad.len()],
+            values: p.grad.to_vec(),
+        })
+        .collect::<Vec<_>>();
+    // The parameters' shapes are those of the named tensors of the same names.
+    let shapes: Vec<(String, Vec<usize>)> = net
+        .named_tensors()
+        .into_iter()
+        .map(|t| (t.name, t.shape))
+        .collect();
+    let gradients = gradients
+        .into_iter()
+        .map(|mut g| {
+            if let Some((_, shape)) = shapes.iter().find(|(n, _)| *n == g.name) {
+                g.shape = shape.clone();
+            }
+            g
+        })
+        .collect();
+    let running_statistics = net
+        .named_tensors()
+        .into_iter()
+        .filter(|t| t.name.ends_with(".running_mean") || t.name.ends_with(".running_var"))
+        .map(|t| NamedValues {
+            name: t.name,
+            shape: t.shape,
+            values: t.values.to_vec(),
+        })
+        .collect();
+    Ok(StepDump {
+        frames: batch.targets.iter().map(|t| t.frame.clone()).collect(),
+        images: batch.images,
+        truth,
+        inference_output,
+        output,
+        terms,
+        output_grad,
+        gradients,
+        running_statistics,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::synth::{write_dataset, DatasetSpec};
+
+    #[test]
+    fn a_dump_is_deterministic_and_its_gradients_are_the_steps() {
+        let dir = std::env::temp_dir().join(format!("anchordist-dump-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let spec = DatasetSpec::clean(3, 128, 64);
+        write_dataset(&dir, &spec, &Threads::single(), &|| {}).unwrap();
+        let text = crate::config::detector_cfg(
+            &crate::network::DetectorShape {
+                width_multiplier: 0.125,
+                predictors: 2,
+                classes: 0,
+                passthrough: true,
+                distance_uncertainty: false,
+            },
+            64,
+            32,
+            &crate::head::HeadConfig {
+                format: crate::anchors::DistanceFormat::Log,
+                anchor_distances: vec![10.0, 30.0],
+                prior_boxes: vec![[0.3, 0.4], [0.1, 0.12]],
+                classes: vec!["Car".into()],
+                assignment: crate::head::Assignment::AnchorDistance,
+                distance_prior: crate::head::DistancePrior::Anchor,
+                distance_to: crate::data::geometry::DistanceTo::BottomCentre,
+                reference_focal: Some(707.0493 / 375.0),
+                distance_uncertainty: false,
+            },
+        )
+        .unwrap();
+        let config = crate::config::ModelConfig::from_cfg(&text).unwrap();
+        let threads = Threads::single();
+        let dump = |frames| {
+            let mut model = Model::new(config.clone(), 3).unwrap();
+            dump_step(
+                &mut model,
+                &dir,
+                None,
+                frames,
+                &LossWeights::default(),
+                &threads,
+            )
+        };
+        let a = dump(2).unwrap();
+        let b = dump(2).unwrap();
+        assert_eq!(a.frames, b.frames);
+        assert_eq!(a.output.data(), b.output.data());
+        assert_eq!(a.terms, b.terms);
+        assert_eq!(a.output.shape(), [2, 12, 1, 2]);
+        assert_eq!(a.gradients.len(), b.gradients.len());
+        assert!(a
+            .gradients
+            .iter()
+            .all(|g| g.values.len() == g.shape.iter().product::<usize>()));
+        assert!(a
+            .gradients
+            .iter()
+            .any(|g| g.values.iter().any(|&v| v != 0.0)));
+        assert!(a.terms.total().is_finite() && a.terms.total() > 0.0);
+        assert!(matches!(dump(4), Err(DumpError::TooFewFrames { .. })));
+        assert!(matches!(dump(0), Err(DumpError::NoFrames)));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
