@@ -24,7 +24,8 @@ pub struct Args {
 enum Debug {
     /// One training step on the first --frames frames, unaugmented and in order, as a
     /// safetensors file: `images`, `inference_output` (running statistics), `output` (the
-    /// training forward's raw head output), `output_grad`, `grad.{parameter}` for every
+    /// training forward's raw head output), `layer.{i}` (every layer's output of that
+    /// forward), `output_grad`, `grad.{parameter}` for every
     /// parameter and `running.{layer}.bn.running_mean|var` after the step's forward; the
     /// metadata holds the loss terms (`terms`), the ground truth (`truth`), the frame ids
     /// (`frames`) and the model's configuration (`config`), as JSON and cfg text.
@@ -110,6 +111,9 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             dump.output_grad.data(),
         )?,
     ];
+    for (i, y) in dump.layer_outputs.iter().enumerate() {
+        tensors.push(tensor(format!("layer.{i}"), y.shape().to_vec(), y.data())?);
+    }
     for g in &dump.gradients {
         tensors.push(tensor(
             format!("grad.{}", g.name),

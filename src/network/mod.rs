@@ -394,6 +394,11 @@ impl Network {
         self.outputs.last().expect("a network has layers")
     }
 
+    /// Every layer's output of the last forward, in order.
+    pub fn layer_outputs(&self) -> &[Tensor] {
+        &self.outputs
+    }
+
     /// Adds to every parameter's gradient the gradient of a loss whose gradient with respect
     /// to the output is `d_output`, for the last forward, which must have been in training
     /// mode.

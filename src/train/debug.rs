@@ -46,6 +46,9 @@ pub struct StepDump {
     pub inference_output: Tensor,
     /// The raw head output of the training forward (batch statistics).
     pub output: Tensor,
+    /// Every layer's output of the training forward, in order (the last is [`Self::output`]):
+    /// what decided each leaky ReLU's slope and each max pool's position.
+    pub layer_outputs: Vec<Tensor>,
     /// The loss terms of the training forward's output.
     pub terms: LossTerms,
     /// The loss gradient with respect to [`StepDump::output`].
@@ -143,6 +146,7 @@ pub fn dump_step(
         .forward(threads, &batch.images, Mode::Inference)?
         .clone();
     let output = net.forward(threads, &batch.images, Mode::Train)?.clone();
+    let layer_outputs = net.layer_outputs().to_vec();
     let mut output_grad = Tensor::default();
     let terms = loss(&output, &truth, &head, weights, &mut output_grad)?;
     net.zero_grads();
@@ -187,6 +191,7 @@ pub fn dump_step(
         truth,
         inference_output,
         output,
+        layer_outputs,
         terms,
         output_grad,
         gradients,
@@ -247,6 +252,8 @@ mod tests {
         assert_eq!(a.output.data(), b.output.data());
         assert_eq!(a.terms, b.terms);
         assert_eq!(a.output.shape(), [2, 12, 1, 2]);
+        assert_eq!(a.layer_outputs.len(), config.network.layers.len());
+        assert_eq!(a.layer_outputs.last(), Some(&a.output));
         assert_eq!(a.gradients.len(), b.gradients.len());
         assert!(a
             .gradients

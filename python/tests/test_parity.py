@@ -1,0 +1,109 @@
+"""Parity of the twin with the engine on a fixed batch of synthetic frames: the input, the raw
+head outputs, every loss term, the loss gradient and every parameter's gradient, at width 1/8,
+with and without passthrough, for the three distance formats, with class scores and with the
+2D-anchor assignment; and checks that a change on one side (a loss weight, the reorg order,
+the resize filter, an anchor) is caught."""
+
+import copy
+import unittest
+
+import numpy as np
+import torch
+
+import common
+from anchordist_torch import data, loss, network
+
+CASES = [
+    # (name, cfg options)
+    ("normal", dict(fmt="normal")),
+    ("log", dict(fmt="log")),
+    ("squared", dict(fmt="squared")),
+    ("normal-passthrough", dict(fmt="normal", passthrough=True)),
+    ("log-passthrough", dict(fmt="log", passthrough=True)),
+    ("squared-passthrough", dict(fmt="squared", passthrough=True)),
+    ("log-classes", dict(fmt="log", classes="Car,Pedestrian", passthrough=True)),
+    ("normal-box-mean", dict(fmt="normal", variant="box-mean")),
+]
+
+
+def setUpModule():
+    global WS
+    torch.set_num_threads(1)
+    WS = common.Workspace()
+
+
+def tearDownModule():
+    WS.close()
+
+
+class Parity(unittest.TestCase):
+    def test_every_case_matches_the_engine(self):
+        for seed, (name, options) in enumerate(CASES):
+            with self.subTest(case=name):
+                net = common.random_model(WS.config(**options), seed)
+                dump = common.rust_dump(WS, net, name)
+                errors = common.compare(net, dump, WS)
+                common.report(name, errors)
+                self.assertGreater(errors["assigned"], 0, "the batch assigns no object")
+                self.assertEqual(common.within(errors), [], f"{name}: {errors}")
+
+
+class ChangesAreCaught(unittest.TestCase):
+    """Each change on the twin's side alone must break parity."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.cfg = WS.config(fmt="squared", passthrough=True)
+        cls.net = common.random_model(cls.cfg, 11)
+        cls.state = copy.deepcopy(cls.net.state_dict())
+        cls.dump = common.rust_dump(WS, cls.net, "negative")
+
+    def errors(self, net=None, **kwargs):
+        net = net or self.net
+        net.load_state_dict(self.state)
+        return common.compare(net, self.dump, WS, **kwargs)
+
+    def test_unchanged_matches(self):
+        self.assertEqual(common.within(self.errors()), [])
+
+    def test_a_loss_weight(self):
+        weights = loss.LossWeights(distance=5.05)
+        self.assertIn("terms", common.within(self.errors(loss_weights=weights)))
+
+    def test_the_reorg_order(self):
+        net = common.random_model(self.cfg, 11)
+        for layer in net.layers:
+            if isinstance(layer, network.Reorg):
+                layer.kind = "space_to_depth"
+        bad = common.within(self.errors(net=net))
+        self.assertIn("output", bad)
+        self.assertIn("gradients", bad)
+
+    def test_the_resize_filter(self):
+        original = data.resize
+
+        def bilinear(image, width, height):
+            x = torch.from_numpy(image.astype(np.float32) / 255.0).permute(2, 0, 1)[None]
+            y = torch.nn.functional.interpolate(x, size=(height, width), mode="bilinear",
+                                                align_corners=False, antialias=True)
+            return y[0].clamp(0, 1).numpy()
+
+        data.resize = bilinear
+        try:
+            bad = common.within(self.errors())
+        finally:
+            data.resize = original
+        self.assertIn("images", bad)
+        self.assertIn("output", bad)
+
+    def test_an_anchor(self):
+        net = common.random_model(self.cfg, 11)
+        head = copy.deepcopy(net.config.head)
+        head.anchor_distances[1] *= 1.02
+        net.config.head = head
+        bad = common.within(self.errors(net=net))
+        self.assertTrue({"terms", "output_grad"} & set(bad), bad)
+
+
+if __name__ == "__main__":
+    unittest.main()
