@@ -179,12 +179,12 @@ class LossTerms:
 
     def as_floats(self) -> dict:
         return {
-            "bbox": float(self.bbox),
-            "distance": float(self.distance),
-            "objectness": float(self.objectness),
-            "no_objectness": float(self.no_objectness),
-            "class": float(self.classes),
-            "total": float(self.total),
+            "bbox": float(self.bbox.detach()),
+            "distance": float(self.distance.detach()),
+            "objectness": float(self.objectness.detach()),
+            "no_objectness": float(self.no_objectness.detach()),
+            "class": float(self.classes.detach()),
+            "total": float(self.total.detach()),
             "assigned": self.assigned,
             "conflicts": self.conflicts,
             "mean_iou": self.mean_iou,

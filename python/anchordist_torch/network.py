@@ -87,16 +87,17 @@ class _GroupSum(torch.autograd.Function):
     """A sum over the process group, differentiable: the gradient is summed the same way."""
 
     @staticmethod
-    def forward(ctx, t):
+    def forward(ctx, t, group):
+        ctx.group = group
         t = t.clone()
-        torch.distributed.all_reduce(t)
+        torch.distributed.all_reduce(t, group=group)
         return t
 
     @staticmethod
     def backward(ctx, g):
         g = g.clone()
-        torch.distributed.all_reduce(g)
-        return g
+        torch.distributed.all_reduce(g, group=ctx.group)
+        return g, None
 
 
 class BatchNorm(nn.BatchNorm2d):
@@ -108,6 +109,7 @@ class BatchNorm(nn.BatchNorm2d):
     def __init__(self, channels):
         super().__init__(channels, eps=BN_EPS, momentum=BN_MOMENTUM)
         self.sync = False
+        self.group = None  # the process group of `sync` (None: the default group)
 
     def forward(self, x):
         if not self.training:
@@ -120,8 +122,8 @@ class BatchNorm(nn.BatchNorm2d):
         if self.sync:
             # One centre for the whole group: the mean of every process's.
             centre = centre.clone()
-            torch.distributed.all_reduce(centre)
-            centre /= torch.distributed.get_world_size()
+            torch.distributed.all_reduce(centre, group=self.group)
+            centre /= torch.distributed.get_world_size(self.group)
         d = x64 - centre[None, :, None, None]
         local = torch.stack(
             [
@@ -131,7 +133,7 @@ class BatchNorm(nn.BatchNorm2d):
             ]
         )
         if self.sync:
-            local = _GroupSum.apply(local)
+            local = _GroupSum.apply(local, self.group)
         count = local[2]
         shift = local[0] / count
         mean64 = centre + shift
@@ -240,10 +242,11 @@ class Network(nn.Module):
             outputs.append(y)
         return outputs[-1]
 
-    def set_sync_batch_norm(self, sync: bool):
+    def set_sync_batch_norm(self, sync: bool, group=None):
+        """Batch statistics over the process group ``group`` (data-parallel training)."""
         for m in self.modules():
             if isinstance(m, BatchNorm):
-                m.sync = sync
+                m.sync, m.group = sync, group
 
     def named_engine_tensors(self, trainable_only=False):
         """``[(engine name, tensor)]`` in the engine's order (``Network::named_tensors``):
