@@ -214,6 +214,11 @@ def report(name: str, errors: dict):
     line = {"case": name, **{k: errors[k] for k in TOLERANCES},
             "engine_vs_f64": errors["engine_vs_f64"], "loss": errors["loss"],
             "assigned": errors["assigned"]}
+    record(line)
+
+
+def record(line: dict):
+    """Prints a line of figures, and appends it to $ANCHORDIST_PARITY_REPORT if set."""
     print(json.dumps(line), file=sys.stderr)
     path = os.environ.get("ANCHORDIST_PARITY_REPORT")
     if path:

@@ -58,8 +58,8 @@ class DataParallel(unittest.TestCase):
         one = train(WS.path("one"), 1, 4)
         two = train(WS.path("two"), 2, 2)
         diff = largest_difference(WS.path("one"), WS.path("two"))
-        print(f'{{"ddp_max_parameter_difference": {diff}, "seconds_1_process": {one:.1f}, '
-              f'"seconds_2_processes": {two:.1f}}}', file=sys.stderr)
+        common.record({"case": "ddp-2-processes-3-steps", "max_parameter_difference": diff,
+                       "seconds_1_process": round(one, 1), "seconds_2_processes": round(two, 1)})
         self.assertLess(diff, 1e-5)
         train(WS.path("start"), 1, 4, steps=0)
         self.assertGreater(largest_difference(WS.path("one"), WS.path("start")), 1e-4)
