@@ -169,7 +169,11 @@ def main(argv=None):
         images = images.to(ctx.device)
         terms = loss.head_loss(model(images), truth, config.head)
         total_loss = terms.total
-        if not torch.isfinite(total_loss):
+        finite = torch.tensor(float(torch.isfinite(total_loss.detach())), device=ctx.device)
+        if ctx.world > 1:
+            # Every process stops together, so that none waits for the others' gradients.
+            dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+        if not finite.item():
             checkpoint()
             sys.exit(f"error: step {step}: the loss is not finite ({terms.as_floats()}); "
                      f"{last} holds the last good state")
