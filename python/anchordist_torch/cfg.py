@@ -76,6 +76,8 @@ class HeadConfig:
     box_mean_distances: list | None = None
     distance_to: str = "bottom"  # or "centre"
     reference_focal: float | None = None
+    # A distance log-variance per predictor, in k channels after every predictor's block.
+    distance_uncertainty: bool = False
 
     @property
     def predictors(self) -> int:
@@ -91,7 +93,13 @@ class HeadConfig:
 
     @property
     def output_channels(self) -> int:
-        return self.predictors * self.values_per_predictor
+        return self.predictors * (self.values_per_predictor + int(self.distance_uncertainty))
+
+    def log_variance_channel(self, p: int):
+        """The channel of predictor p's distance log-variance, or None without them."""
+        if not self.distance_uncertainty:
+            return None
+        return self.predictors * self.values_per_predictor + p
 
     def distance_prior_of(self, p: int) -> float:
         if self.distance_prior == "anchor":
@@ -204,6 +212,7 @@ def _read_head(entries, line) -> HeadConfig:
         box_mean_distances=box_mean,
         distance_to=entries.get("distance_to", ("bottom", line))[0],
         reference_focal=float(focal[0]) if focal else None,
+        distance_uncertainty=entries.get("distance_uncertainty", ("0", line))[0] == "1",
     )
 
 

@@ -3,6 +3,9 @@ with greedy per-class non-maximum suppression: the reference decoder of the raw 
 ``[n, k (6 + C), gh, gw]``, whose channels ``p (6 + C) + 0..6`` hold ``tx, ty, tw, th, td,
 to`` of predictor p and the next C its class scores.
 
+With ``distance_uncertainty``, k log-variances ``ts`` follow the predictors' blocks, and a
+distance's standard deviation is ``d exp(ts / 2)`` (``ts`` clamped to [-20, 20]).
+
 Decoding: ``bx = (j + sigmoid(tx)) / gw``, ``by = (i + sigmoid(ty)) / gh``, ``bw = w_p
 exp(tw)``, ``bh = h_p exp(th)`` (exponents clamped to [-20, 20]), ``d = prior_p exp(td)``,
 objectness ``sigmoid(to)``, score ``objectness * max softmax(classes)``. Distances are those
@@ -21,12 +24,25 @@ from .cfg import HeadConfig
 EXP_CLAMP = 20.0
 
 
+LOG_VARIANCE_LIMIT = 20.0
+
+
 def split_output(y: torch.Tensor, head: HeadConfig) -> torch.Tensor:
-    """``[n, k (6 + C), gh, gw]`` as ``[n, k, 6 + C, gh, gw]``."""
+    """The predictors' blocks of ``[n, k (6 + C) (+ k), gh, gw]`` as ``[n, k, 6 + C, gh,
+    gw]`` (without the log-variances that may follow them)."""
     n, c, gh, gw = y.shape
     if c != head.output_channels:
         raise ValueError(f"head output has {c} channels, the head needs {head.output_channels}")
-    return y.reshape(n, head.predictors, head.values_per_predictor, gh, gw)
+    k, per = head.predictors, head.values_per_predictor
+    return y[:, : k * per].reshape(n, k, per, gh, gw)
+
+
+def log_variances(y: torch.Tensor, head: HeadConfig):
+    """The distance log-variances ``[n, k, gh, gw]``, or None for a head without them."""
+    if not head.distance_uncertainty:
+        return None
+    k, per = head.predictors, head.values_per_predictor
+    return y[:, k * per : k * per + k]
 
 
 @dataclass
@@ -41,6 +57,7 @@ class Decoded:
     objectness: torch.Tensor
     class_index: torch.Tensor
     score: torch.Tensor
+    distance_sigma: torch.Tensor | None = None  # metres: distance exp(ts / 2)
 
 
 def decode(y: torch.Tensor, head: HeadConfig) -> Decoded:
@@ -66,7 +83,11 @@ def decode(y: torch.Tensor, head: HeadConfig) -> Decoded:
     else:
         p_class = torch.ones_like(objectness)
         class_index = torch.zeros_like(objectness, dtype=torch.long)
-    return Decoded(x, yy, w, h, distance, objectness, class_index, objectness * p_class)
+    ts = log_variances(y.double(), head)
+    sigma = None
+    if ts is not None:
+        sigma = distance * torch.exp(0.5 * ts.clamp(-LOG_VARIANCE_LIMIT, LOG_VARIANCE_LIMIT))
+    return Decoded(x, yy, w, h, distance, objectness, class_index, objectness * p_class, sigma)
 
 
 def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -91,6 +112,7 @@ class Detection:
     objectness: float
     class_index: int
     score: float
+    distance_sigma: float | None = None
 
 
 def non_maximum_suppression(found: list, iou: float) -> list:
@@ -130,6 +152,7 @@ def decode_image(y: torch.Tensor, head: HeadConfig, b: int, threshold: float, nm
                 objectness=d.objectness[0, p, i, j].item(),
                 class_index=int(d.class_index[0, p, i, j].item()),
                 score=d.score[0, p, i, j].item(),
+                distance_sigma=None if d.distance_sigma is None else d.distance_sigma[0, p, i, j].item(),
             )
         )
     return non_maximum_suppression(found, nms_iou)

@@ -5,7 +5,8 @@ Per image: each ground-truth object goes to the cell holding its box centre and 
 predictor there (nearest anchor distance in the distance format, or best prior-box IoU for
 the 2D-anchor baselines); when two objects claim one predictor the nearer wins and the other
 is left out for the step. Assigned predictors get the CIoU box loss, the distance loss,
-objectness BCE towards 1 and class cross-entropy; the others objectness BCE towards 0, unless
+objectness BCE towards 1, class cross-entropy and, with log-variances, the Gaussian
+negative log-likelihood of the distance error with the error held fixed; the others objectness BCE towards 0, unless
 their decoded box overlaps a ground-truth box or an ignore region by more than the ignore
 IoU, in which case they get no loss. Every term is weighted, summed over predictors and
 divided by the number of images. Each term is one function below, so that a new one is one
@@ -20,7 +21,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .cfg import HeadConfig
-from .head import box_iou, decode, split_output
+from .head import LOG_VARIANCE_LIMIT, box_iou, decode, log_variances, split_output
 
 
 @dataclass
@@ -32,6 +33,7 @@ class LossWeights:
     objectness: float = 5.0
     no_objectness: float = 1.0
     classes: float = 1.0
+    uncertainty: float = 1.0
     ignore_iou: float = 0.6
 
 
@@ -145,6 +147,15 @@ def distance_term(predicted, truth, fmt: str, weights: LossWeights, scale: float
     return weights.distance * (e * e).sum() * scale
 
 
+def uncertainty_term(e, ts, weights: LossWeights, scale: float):
+    """The Gaussian negative log-likelihood ``(e^2 e^-ts + ts) / 2`` of the normalised
+    distance error ``e`` under the log-variance ``ts`` (clamped to [-20, 20]), with ``e``
+    held fixed: it trains the log-variances alone (``gaussian_nll``)."""
+    s = ts.clamp(-LOG_VARIANCE_LIMIT, LOG_VARIANCE_LIMIT)
+    e = e.detach()
+    return weights.uncertainty * (0.5 * (e * e * torch.exp(-s) + s)).sum() * scale
+
+
 def objectness_term(to, weights: LossWeights, scale: float):
     return weights.objectness * softplus(-to).sum() * scale
 
@@ -169,13 +180,15 @@ class LossTerms:
     objectness: torch.Tensor
     no_objectness: torch.Tensor
     classes: torch.Tensor
+    uncertainty: torch.Tensor
     assigned: int
     conflicts: int
     mean_iou: float
 
     @property
     def total(self) -> torch.Tensor:
-        return self.bbox + self.distance + self.objectness + self.no_objectness + self.classes
+        return (self.bbox + self.distance + self.objectness + self.no_objectness + self.classes
+                + self.uncertainty)
 
     def as_floats(self) -> dict:
         return {
@@ -184,6 +197,7 @@ class LossTerms:
             "objectness": float(self.objectness.detach()),
             "no_objectness": float(self.no_objectness.detach()),
             "class": float(self.classes.detach()),
+            "uncertainty": float(self.uncertainty.detach()),
             "total": float(self.total.detach()),
             "assigned": self.assigned,
             "conflicts": self.conflicts,
@@ -226,7 +240,7 @@ def head_loss(
     no_objectness = no_objectness_term(t[:, :, 5][background], weights, scale)
 
     if not owners:
-        return LossTerms(zero, zero, zero, no_objectness, zero, 0, conflicts, 0.0)
+        return LossTerms(zero, zero, zero, no_objectness, zero, zero, 0, conflicts, 0.0)
     bi, pi, ii, ji = (torch.tensor([o[q] for o in owners], device=dev) for q in range(4))
     objects = [o[4] for o in owners]
     pred_boxes = torch.stack(
@@ -236,12 +250,18 @@ def head_loss(
     targets = torch.tensor([o.bbox for o in objects], dtype=torch.float64, device=dev)
     bbox, iou = box_term(pred_boxes, targets, weights, scale)
     truth_d = torch.tensor([o.distance for o in objects], dtype=torch.float64, device=dev)
-    distance = distance_term(dec.distance[bi, pi, ii, ji], truth_d, head.format, weights, scale)
+    predicted_d = dec.distance[bi, pi, ii, ji]
+    distance = distance_term(predicted_d, truth_d, head.format, weights, scale)
+    ts = log_variances(y.double(), head)
+    uncertainty = zero
+    if ts is not None:
+        e = distance_error(head.format, predicted_d, truth_d)
+        uncertainty = uncertainty_term(e, ts[bi, pi, ii, ji], weights, scale)
     objectness = objectness_term(t[bi, pi, 5, ii, ji], weights, scale)
     logits = t[bi, pi, 6:, ii, ji]
     classes = torch.tensor([o.class_index for o in objects], device=dev)
     class_loss = class_term(logits, classes, weights, scale)
     return LossTerms(
-        bbox, distance, objectness, no_objectness, class_loss, len(owners), conflicts,
+        bbox, distance, objectness, no_objectness, class_loss, uncertainty, len(owners), conflicts,
         float(iou.detach().mean()),
     )

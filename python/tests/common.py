@@ -73,9 +73,10 @@ class Workspace:
         return os.path.join(self.root, name)
 
     def config(self, fmt="log", k=3, passthrough=False, variant="anchor-distance",
-               classes="Car", mult=0.125, size=INPUT_SIZE) -> str:
+               classes="Car", mult=0.125, size=INPUT_SIZE, uncertainty=True) -> str:
         """Writes anchors and a detector cfg with `anchordist anchors` and `config`."""
-        name = f"{fmt}-k{k}-{variant}-{classes.replace(',', '_')}-{int(passthrough)}-{size[0]}x{size[1]}"
+        name = (f"{fmt}-k{k}-{variant}-{classes.replace(',', '_')}-{int(passthrough)}"
+                f"-{int(uncertainty)}-{size[0]}x{size[1]}")
         anchors = self.path(f"{name}.anchors.json")
         if not os.path.exists(anchors):
             run("anchors", "--data", self.data, "--k", k, "--format", fmt, "--out", anchors)
@@ -84,6 +85,8 @@ class Workspace:
                 "--height", size[1], "--variant", variant, "--classes", classes, "--out", cfg]
         if passthrough:
             args.append("--passthrough")
+        if not uncertainty:
+            args.append("--no-distance-uncertainty")
         run(*args)
         return cfg
 
@@ -178,7 +181,7 @@ def compare(net: network.Network, dump, ws: Workspace, loss_weights=None, datase
     rust_terms = json.loads(meta["terms"])
     mine = terms.as_floats()
     worst = 0.0
-    for key in ("bbox", "distance", "objectness", "no_objectness", "class"):
+    for key in ("bbox", "distance", "objectness", "no_objectness", "class", "uncertainty"):
         ref = rust_terms[key]
         err = abs(mine[key] - ref) / abs(ref) if ref != 0 else abs(mine[key])
         worst = max(worst, err)

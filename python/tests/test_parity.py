@@ -14,15 +14,18 @@ import common
 from anchordist_torch import data, loss, network
 
 CASES = [
-    # (name, cfg options)
-    ("normal", dict(fmt="normal")),
-    ("log", dict(fmt="log")),
-    ("squared", dict(fmt="squared")),
-    ("normal-passthrough", dict(fmt="normal", passthrough=True)),
-    ("log-passthrough", dict(fmt="log", passthrough=True)),
-    ("squared-passthrough", dict(fmt="squared", passthrough=True)),
-    ("log-classes", dict(fmt="log", classes="Car,Pedestrian", passthrough=True)),
-    ("normal-box-mean", dict(fmt="normal", variant="box-mean")),
+    # (name, cfg options); `anchordist config` adds distance log-variances unless told not to.
+    ("normal", dict(fmt="normal", uncertainty=False)),
+    ("log", dict(fmt="log", uncertainty=False)),
+    ("squared", dict(fmt="squared", uncertainty=False)),
+    ("normal-passthrough", dict(fmt="normal", passthrough=True, uncertainty=False)),
+    ("log-passthrough", dict(fmt="log", passthrough=True, uncertainty=False)),
+    ("squared-passthrough", dict(fmt="squared", passthrough=True, uncertainty=False)),
+    ("normal-uncertainty", dict(fmt="normal")),
+    ("log-passthrough-uncertainty", dict(fmt="log", passthrough=True)),
+    ("squared-uncertainty", dict(fmt="squared")),
+    ("log-classes-uncertainty", dict(fmt="log", classes="Car,Pedestrian", passthrough=True)),
+    ("normal-box-mean", dict(fmt="normal", variant="box-mean", uncertainty=False)),
 ]
 
 

@@ -135,6 +135,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         "objectness": t.objectness,
         "no_objectness": t.no_objectness,
         "class": t.class,
+        "uncertainty": t.uncertainty,
         "total": t.total(),
         "assigned": t.assigned,
         "conflicts": t.conflicts,
@@ -172,7 +173,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     safetensors::save(&out, &views, &metadata)
         .with_context(|| format!("writing {}", out.display()))?;
     outln!(
-        "wrote {} ({} frames, loss {:.6}: box {:.6}, distance {:.6}, objectness {:.6}, background {:.6}, class {:.6})",
+        "wrote {} ({} frames, loss {:.6}: box {:.6}, distance {:.6}, objectness {:.6}, background {:.6}, class {:.6}, uncertainty {:.6})",
         out.display(),
         dump.frames.len(),
         t.total(),
@@ -180,7 +181,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         t.distance,
         t.objectness,
         t.no_objectness,
-        t.class
+        t.class,
+        t.uncertainty
     );
     Ok(())
 }
