@@ -29,11 +29,13 @@ def tearDownModule():
 def train(out, processes, batch, *extra, steps=STEPS):
     """Runs the trainer; returns its wall time in seconds."""
     env = dict(os.environ, PYTHONPATH=os.path.dirname(common.HERE), OMP_NUM_THREADS="1")
-    # No warm-up and the published rate, 1e-4, so that 3 steps move the parameters by about
-    # 3e-4, far more than the tolerance.
+    # No warm-up and a rate of 3e-5: 3 steps move the parameters by about 9e-5, 9 times the
+    # tolerance. Adam moves a parameter by about the rate whatever its gradient, so one whose
+    # gradient is within rounding of zero may move either way in each run; a smaller rate
+    # keeps that below the tolerance (the published 1e-4 gives up to 6.5e-6).
     args = ["-m", "anchordist_torch.train", "--data", WS.data, "--config", CFG, "--out", out,
             "--batch", str(batch), "--steps", str(steps), "--threads", "1", "--seed", "2",
-            "--lr", "1e-4", "--warmup", "0", *extra]
+            "--lr", "3e-5", "--warmup", "0", *extra]
     if processes == 1:
         command = [sys.executable, *args]
     else:
@@ -62,7 +64,7 @@ class DataParallel(unittest.TestCase):
                        "seconds_1_process": round(one, 1), "seconds_2_processes": round(two, 1)})
         self.assertLess(diff, 1e-5)
         train(WS.path("start"), 1, 4, steps=0)
-        self.assertGreater(largest_difference(WS.path("one"), WS.path("start")), 1e-4)
+        self.assertGreater(largest_difference(WS.path("one"), WS.path("start")), 5e-5)
 
     def test_per_process_statistics_are_a_different_step(self):
         if not os.path.exists(WS.path("one/model.safetensors")):
