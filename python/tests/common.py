@@ -63,11 +63,11 @@ def run(*args, cwd=None) -> str:
 class Workspace:
     """A temporary folder with synthetic frames; removed by :meth:`close`."""
 
-    def __init__(self, frames=FRAMES, seed=3, size=FRAME_SIZE):
+    def __init__(self, frames=FRAMES, seed=3, size=FRAME_SIZE, focal_scale=1.0):
         self.root = tempfile.mkdtemp(prefix="anchordist-twin-")
         self.data = os.path.join(self.root, "data")
         run("synth", "--out", self.data, "--frames", frames, "--seed", seed,
-            "--width", size[0], "--height", size[1])
+            "--width", size[0], "--height", size[1], "--focal-scale", focal_scale)
 
     def path(self, name):
         return os.path.join(self.root, name)

@@ -51,6 +51,19 @@ class Parity(unittest.TestCase):
                 self.assertEqual(common.within(errors), [], f"{name}: {errors}")
 
 
+    def test_a_camera_of_twice_the_focal_length(self):
+        # Targets scaled by reference_focal / (fy / height), about 0.5 here.
+        ws = common.Workspace(seed=4, focal_scale=2.0)
+        try:
+            net = common.random_model(ws.config(fmt="log", passthrough=True), 20)
+            errors = common.compare(net, common.rust_dump(ws, net, "focal2"), ws)
+            common.report("log-passthrough-uncertainty-focal2", errors)
+            self.assertGreater(errors["assigned"], 0)
+            self.assertEqual(common.within(errors), [], errors)
+        finally:
+            ws.close()
+
+
 class ChangesAreCaught(unittest.TestCase):
     """Each change on the twin's side alone must break parity."""
 
