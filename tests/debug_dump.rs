@@ -84,6 +84,36 @@ fn dump_holds_a_whole_step_and_is_deterministic() {
     let frames: Vec<String> = serde_json::from_str(&reader.metadata()["frames"]).unwrap();
     assert_eq!(frames, ["000000", "000001"]);
 
+    // With an augmentation seed the images change and the metadata says how.
+    let augmented = path("augmented.safetensors");
+    let (ok, out) = anchordist(&[
+        "--threads",
+        "1",
+        "debug",
+        "dump",
+        "--weights",
+        model_path(),
+        "--data",
+        &s(&data),
+        "--frames",
+        "2",
+        "--augment-seed",
+        "16",
+        "--out",
+        &s(&augmented),
+    ]);
+    assert!(ok, "{out}");
+    let bytes = std::fs::read(&augmented).unwrap();
+    let other = SafetensorsReader::parse(&bytes).unwrap();
+    assert_ne!(
+        other.tensor("images").unwrap().to_f32().unwrap(),
+        reader.tensor("images").unwrap().to_f32().unwrap()
+    );
+    let changes: serde_json::Value =
+        serde_json::from_str(&other.metadata()["augmentations"]).unwrap();
+    assert_eq!(changes.as_array().unwrap().len(), 2);
+    assert!(changes[0]["brightness"].is_number(), "{changes}");
+
     // More frames than the dataset has, and an existing output without --force.
     let (ok, out) = anchordist(&[
         "debug",

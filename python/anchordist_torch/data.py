@@ -182,8 +182,9 @@ class Augment:
     brightness: tuple = (0.5, 1.5)
     invert: float = 0.05
 
-    def apply(self, chw: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Saturation, brightness, blur, inversion, in the engine's order."""
+    def draw(self, rng: np.random.Generator) -> dict:
+        """The changes for one image, as ``AugmentConfig::draw`` decides them (two draws per
+        change whatever the outcome), from numpy's generator."""
         def decide(p):
             return rng.uniform() < p, rng.uniform()
 
@@ -194,17 +195,32 @@ class Augment:
         sat, us = decide(self.saturation[0])
         bri, uv = decide(self.brightness[0])
         inv, _ = decide(self.invert)
-        x = chw.copy()
-        if sat:
-            x = scale_saturation(x, factor(self.saturation[1], us))
-        if bri:
-            x = scale_value(x, factor(self.brightness[1], uv))
-        if blur and self.blur[1] > 0:
-            sigma = F32(ub * self.blur[1])
-            x = np.stack([gaussian_blur(plane, sigma) for plane in x])
-        if inv:
-            x = F32(1.0) - x
-        return x.astype(F32)
+        return {
+            "blur_sigma": F32(ub * self.blur[1]) if blur and self.blur[1] > 0 else None,
+            "saturation": factor(self.saturation[1], us) if sat else None,
+            "brightness": factor(self.brightness[1], uv) if bri else None,
+            "invert": bool(inv),
+        }
+
+    def apply(self, chw: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return apply_augmentation(chw, self.draw(rng))
+
+
+def apply_augmentation(chw: np.ndarray, changes: dict) -> np.ndarray:
+    """Saturation, brightness, blur, inversion of a planar image, in the engine's order
+    (``Augmentation::apply``); ``changes`` as :meth:`Augment.draw` gives them or as the
+    engine's ``debug dump`` records them."""
+    x = chw.copy()
+    if changes.get("saturation") is not None:
+        x = scale_saturation(x, F32(changes["saturation"]))
+    if changes.get("brightness") is not None:
+        x = scale_value(x, F32(changes["brightness"]))
+    if changes.get("blur_sigma") is not None:
+        sigma = F32(changes["blur_sigma"])
+        x = np.stack([gaussian_blur(plane, sigma) for plane in x])
+    if changes.get("invert"):
+        x = F32(1.0) - x
+    return x.astype(F32)
 
 
 def scale_saturation(x, k):
@@ -268,7 +284,10 @@ class KittiDataset:
                 return path
         return os.path.join(self.image_dir, f"{frame}.png")
 
-    def sample(self, index: int, augment: Augment | None = None, rng=None) -> Sample:
+    def sample(self, index: int, augment: Augment | None = None, rng=None,
+               changes: dict | None = None) -> Sample:
+        """Frame ``index`` resized, augmented by ``augment`` drawing from ``rng`` or by the
+        given ``changes``, with its targets."""
         frame = self.frames[index]
         labels = read_labels(os.path.join(self.label_dir, f"{frame}.txt"))
         p2 = read_p2(os.path.join(self.calib_dir, f"{frame}.txt"))
@@ -276,7 +295,9 @@ class KittiDataset:
         h0, w0, _ = image.shape
         w, h = self.width, self.height
         pixels = resize(image, w, h)
-        if augment is not None:
+        if changes is not None:
+            pixels = apply_augmentation(pixels, changes)
+        elif augment is not None:
             pixels = augment.apply(pixels, rng)
         sx, sy = w / w0, h / h0
 

@@ -5,6 +5,7 @@ with and without passthrough, for the three distance formats, with class scores 
 the resize filter, an anchor) is caught."""
 
 import copy
+import json
 import unittest
 
 import numpy as np
@@ -62,6 +63,24 @@ class Parity(unittest.TestCase):
             self.assertEqual(common.within(errors), [], errors)
         finally:
             ws.close()
+
+
+    def test_photometric_augmentation_applies_the_engines_changes_alike(self):
+        # Seed 16 gives the 4 frames every change: saturation, brightness, blur and inversion.
+        net = common.random_model(WS.config(fmt="log", uncertainty=False), 30)
+        tensors, meta = common.rust_dump(WS, net, "augmented", augment_seed=16)
+        changes = json.loads(meta["augmentations"])
+        for kind in ("saturation", "brightness", "blur_sigma", "invert"):
+            self.assertTrue(any(c[kind] not in (None, False) for c in changes), kind)
+        ds = data.KittiDataset(WS.data, net.config.head, net.config.width, net.config.height)
+        frames = json.loads(meta["frames"])
+        mine = np.stack([ds.sample(ds.frames.index(f), changes=c).image
+                         for f, c in zip(frames, changes)])
+        plain = np.stack([ds.sample(ds.frames.index(f)).image for f in frames])
+        diff = float(np.abs(mine - tensors["images"].numpy()).max())
+        common.record({"case": "photometric-augmentation", "max_pixel_difference": diff})
+        self.assertLess(diff, 1e-5)
+        self.assertGreater(float(np.abs(plain - tensors["images"].numpy()).max()), 0.1)
 
 
 class ChangesAreCaught(unittest.TestCase):

@@ -28,7 +28,8 @@ enum Debug {
     /// forward), `output_grad`, `grad.{parameter}` for every
     /// parameter and `running.{layer}.bn.running_mean|var` after the step's forward; the
     /// metadata holds the loss terms (`terms`), the ground truth (`truth`), the frame ids
-    /// (`frames`) and the model's configuration (`config`), as JSON and cfg text.
+    /// (`frames`), each image's photometric changes (`augmentations`) and the model's
+    /// configuration (`config`), as JSON and cfg text.
     Dump {
         /// The model (`.adw`).
         #[arg(long)]
@@ -43,6 +44,10 @@ enum Debug {
         /// Frames in the batch.
         #[arg(long, default_value_t = 2)]
         frames: usize,
+        /// Augment the frames as training does by default (photometric changes), drawn from
+        /// this seed; the metadata's `augmentations` says what each image got. Default: none.
+        #[arg(long, value_name = "SEED")]
+        augment_seed: Option<u64>,
         /// The safetensors file to write.
         #[arg(long)]
         out: PathBuf,
@@ -63,6 +68,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         data,
         split,
         frames,
+        augment_seed,
         out,
         force,
     } = args.command;
@@ -79,6 +85,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         &data,
         split.as_deref(),
         frames,
+        augment_seed,
         &LossWeights::default(),
         threads,
     )
@@ -156,7 +163,25 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             })
         })
         .collect();
+    let augmentations: Vec<serde_json::Value> = dump
+        .augmentations
+        .iter()
+        .map(|a| {
+            serde_json::json!({
+                "blur_sigma": a.blur_sigma,
+                "saturation": a.saturation,
+                "brightness": a.brightness,
+                "invert": a.invert,
+                "flip": a.flip,
+                "sensor": a.sensor.is_some(),
+            })
+        })
+        .collect();
     let metadata = BTreeMap::from([
+        (
+            "augmentations".to_string(),
+            serde_json::Value::from(augmentations).to_string(),
+        ),
         ("format".to_string(), "anchordist-debug-dump/1".to_string()),
         ("config".to_string(), model.config.to_cfg()),
         ("terms".to_string(), terms.to_string()),

@@ -4,13 +4,15 @@
 //! [`dump_step`], which `anchordist debug dump` writes).
 //!
 //! Deterministic: the first `frames` frames of the split (or of the sorted dataset) in order,
-//! at the model's own input size, without augmentation; a frame that cannot be read is an
-//! error rather than skipped, so that both sides see the same batch. Nothing is updated but
+//! at the model's own input size, without augmentation unless a seed for it is given (then
+//! the training default's photometric changes, drawn from that seed, each image's recorded in
+//! [`StepDump::augmentations`]); a frame that cannot be read is an error rather than skipped,
+//! so that both sides see the same batch. Nothing is updated but
 //! the batch norms' running statistics, which the training forward moves as in training.
 
 use std::path::Path;
 
-use crate::data::augment::{AugmentConfig, InputSize, InputSizeError};
+use crate::data::augment::{AugmentConfig, Augmentation, InputSize, InputSizeError};
 use crate::data::dataset::{Dataset, DatasetConfig};
 use crate::data::kitti::DataError;
 use crate::data::loader::{Loader, LoaderConfig, LoaderError};
@@ -42,6 +44,8 @@ pub struct StepDump {
     pub images: Tensor,
     /// The head's ground truth of each image.
     pub truth: Vec<ImageTruth>,
+    /// The photometric changes applied to each image (none without an augmentation seed).
+    pub augmentations: Vec<Augmentation>,
     /// The raw head output of the inference forward (running statistics), before training.
     pub inference_output: Tensor,
     /// The raw head output of the training forward (batch statistics).
@@ -90,14 +94,16 @@ pub enum DumpError {
     Shape(#[from] ShapeError),
 }
 
-/// Runs the model on the first `frames` frames of `data` (through `split` when given): an
-/// inference forward, then a training forward, the loss with `weights`, and the backward
-/// pass, returning every intermediate result. See the module documentation.
+/// Runs the model on the first `frames` frames of `data` (through `split` when given),
+/// augmented as training's default draws from `augment_seed` if given: an inference
+/// forward, then a training forward, the loss with `weights`, and the backward pass,
+/// returning every intermediate result. See the module documentation.
 pub fn dump_step(
     model: &mut Model,
     data: &Path,
     split: Option<&Path>,
     frames: usize,
+    augment_seed: Option<u64>,
     weights: &LossWeights,
     threads: &Threads,
 ) -> Result<StepDump, DumpError> {
@@ -128,7 +134,11 @@ pub fn dump_step(
         LoaderConfig {
             batch_size: frames,
             sizes: vec![size],
-            augment: AugmentConfig::none(),
+            augment: match augment_seed {
+                Some(_) => AugmentConfig::default(),
+                None => AugmentConfig::none(),
+            },
+            seed: augment_seed.unwrap_or(0),
             shuffle: false,
             decode_threads: 1,
             prefetch: 1,
@@ -187,6 +197,7 @@ pub fn dump_step(
         .collect();
     Ok(StepDump {
         frames: batch.targets.iter().map(|t| t.frame.clone()).collect(),
+        augmentations: batch.targets.iter().map(|t| t.augmentation).collect(),
         images: batch.images,
         truth,
         inference_output,
@@ -242,6 +253,7 @@ mod tests {
                 &dir,
                 None,
                 frames,
+                None,
                 &LossWeights::default(),
                 &threads,
             )
