@@ -144,7 +144,10 @@ def main(argv=None):
     split = args.split
     if split is None and os.path.exists(os.path.join(args.data, "ImageSets", "val.txt")):
         split = os.path.join(args.data, "ImageSets", "val.txt")
-    net = weights.load(args.weights)
+    try:
+        net = weights.load(args.weights)
+    except (OSError, ValueError, KeyError) as e:
+        raise SystemExit(f"error: {args.weights}: {e}")
     c = net.config
     dataset = data.KittiDataset(args.data, c.head, c.width, c.height, split)
     print(json.dumps({"association": association(net, dataset)}))

@@ -52,6 +52,8 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--checkpoint-every", type=int, default=100)
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
+    p.add_argument("--force", action="store_true",
+                   help="start afresh in a run folder that already holds a run")
     p.add_argument("--threads", type=int, help="CPU threads per process")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--local-batch-norm", action="store_true",
@@ -108,7 +110,13 @@ def atomic_save(obj, path):
 
 
 def main(argv=None):
-    args = parse_args(argv)
+    try:
+        run(parse_args(argv))
+    except (OSError, cfgmod.ConfigError, data.DataError, KeyError, ValueError) as e:
+        sys.exit(f"error: {e}")
+
+
+def run(args):
     ctx = Context(args.device)
     torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) // int(
         os.environ.get("LOCAL_WORLD_SIZE", "1"))))
@@ -134,7 +142,15 @@ def main(argv=None):
     os.makedirs(args.out, exist_ok=True)
     last = os.path.join(args.out, "last.pt")
     step = 0
+    if not args.resume and not args.force and os.path.exists(last):
+        raise FileExistsError(f"{last} exists: continue it with --resume or start afresh with --force")
+    if args.force and not args.resume and ctx.main:
+        for name in ("last.pt", "metrics.jsonl", "model.safetensors"):
+            if os.path.exists(os.path.join(args.out, name)):
+                os.remove(os.path.join(args.out, name))
     if args.resume:
+        if not os.path.exists(last):
+            raise FileNotFoundError(f"--resume: {last} does not exist")
         state = torch.load(last, map_location=ctx.device, weights_only=False)
         net.load_engine_state(state["model"])
         optimiser.load_state_dict(state["optimiser"])

@@ -1,7 +1,8 @@
 """Data-parallel training: ``torchrun --nproc_per_node 2`` (gloo on localhost) for 3 steps
 gives the parameters of one process trained with the doubled batch, within 1e-5; with each
 process normalising over its own frames (``--local-batch-norm``) it does not, which shows
-that the test can tell. Also: ``--resume`` continues a run as if it had not stopped."""
+that the test can tell. Also: ``--resume`` continues a run as if it had not stopped, and a
+run folder is not started afresh without ``--force``."""
 
 import os
 import subprocess
@@ -77,6 +78,9 @@ class DataParallel(unittest.TestCase):
         train(WS.path("halves"), 1, 2, "--checkpoint-every", "2", steps=2)
         train(WS.path("halves"), 1, 2, "--resume", steps=4)
         self.assertEqual(largest_difference(WS.path("straight"), WS.path("halves")), 0.0)
+        # A run folder holding a run is not started afresh without --force.
+        with self.assertRaisesRegex(RuntimeError, "--resume or start afresh with --force"):
+            train(WS.path("halves"), 1, 2, steps=1)
 
 
 if __name__ == "__main__":
