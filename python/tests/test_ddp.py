@@ -27,8 +27,11 @@ def tearDownModule():
     WS.close()
 
 
-def train(out, processes, batch, *extra, steps=STEPS):
-    """Runs the trainer; returns its wall time in seconds."""
+def train(out, processes, batch, *extra, steps=STEPS, force=True):
+    """Runs the trainer (afresh, unless resuming or told not to force); returns its wall time
+    in seconds."""
+    if force and "--resume" not in extra:
+        extra = (*extra, "--force")
     env = dict(os.environ, PYTHONPATH=os.path.dirname(common.HERE), OMP_NUM_THREADS="1")
     # No warm-up and a rate of 3e-5: 3 steps move the parameters by about 9e-5, 9 times the
     # tolerance. Adam moves a parameter by about the rate whatever its gradient, so one whose
@@ -80,7 +83,7 @@ class DataParallel(unittest.TestCase):
         self.assertEqual(largest_difference(WS.path("straight"), WS.path("halves")), 0.0)
         # A run folder holding a run is not started afresh without --force.
         with self.assertRaisesRegex(RuntimeError, "--resume or start afresh with --force"):
-            train(WS.path("halves"), 1, 2, steps=1)
+            train(WS.path("halves"), 1, 2, steps=1, force=False)
 
 
 if __name__ == "__main__":
