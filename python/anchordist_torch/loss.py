@@ -207,16 +207,16 @@ class LossTerms:
 
 def head_loss(
     y: torch.Tensor, truth: list, head: HeadConfig, weights: LossWeights | None = None,
-    images: int | None = None,
 ) -> LossTerms:
-    """The loss of the raw head output ``y`` ``[n, k (6 + C), gh, gw]`` against ``truth``
-    (one :class:`ImageTruth` per image). ``images`` is what the terms are divided by (the
-    number of images by default; data-parallel training passes its global batch)."""
+    """The loss of the raw head output ``y`` ``[n, k (6 + C) (+ k), gh, gw]`` against
+    ``truth`` (one :class:`ImageTruth` per image), each term divided by the images. (Under
+    DDP each process divides by its own images and the gradients are averaged: the loss of
+    the global batch.)"""
     weights = weights or LossWeights()
     n, _, gh, gw = y.shape
     if len(truth) != n:
         raise ValueError(f"{n} images but {len(truth)} ground truths")
-    scale = 1.0 / max(images if images is not None else n, 1)
+    scale = 1.0 / max(n, 1)
     t = split_output(y.double(), head)
     dec = decode(y, head)
     dev = y.device
