@@ -20,7 +20,7 @@ use crate::weights::{load_darknet, load_tensors, to_tensors, to_tensors_as, Weig
 use weights_format::checkpoint::split_optim_name;
 use weights_format::{
     AdwError, AdwFile, AdwHeader, AdwReader, AlignedBytes, Anchor, DType, DarknetError,
-    DarknetHeader, NonFinite, WeightFile,
+    DarknetHeader, NonFinite, TensorView, WeightFile,
 };
 
 /// Bytes of the narrowest float a model file may store its tensors as (F16 or BF16): a file
@@ -201,36 +201,21 @@ impl Model {
         let table: HashMap<&str, &[usize]> = header.table().map(|t| (t.name, t.shape)).collect();
         let parameters = declared.iter().fold(0u64, |n, t| n.saturating_add(t.len()));
         let data_bytes = header.file_len().saturating_sub(header.header_len());
-        for t in declared {
-            let weights_error = |source| ModelError::Weights {
-                origin: origin.into(),
-                error: Box::new(source),
-            };
-            match table.get(t.name.as_str()) {
-                None if parameters.saturating_mul(SMALLEST_FLOAT_BYTES) > data_bytes => {
-                    return Err(ModelError::Undersized {
-                        origin: origin.into(),
-                        parameters,
-                        data_bytes,
-                        missing: t.name,
-                    })
+        compare_declared(declared, &table, origin, |name, shape| {
+            if parameters.saturating_mul(SMALLEST_FLOAT_BYTES) > data_bytes {
+                ModelError::Undersized {
+                    origin: origin.into(),
+                    parameters,
+                    data_bytes,
+                    missing: name,
                 }
-                None => {
-                    return Err(weights_error(WeightsError::Missing {
-                        name: t.name,
-                        shape: t.shape,
-                    }))
+            } else {
+                ModelError::Weights {
+                    origin: origin.into(),
+                    error: Box::new(WeightsError::Missing { name, shape }),
                 }
-                Some(&found) if found != t.shape.as_slice() => {
-                    return Err(weights_error(WeightsError::Shape {
-                        name: t.name,
-                        expected: t.shape,
-                        found: found.to_vec(),
-                    }))
-                }
-                Some(_) => {}
             }
-        }
+        })?;
         Ok(config)
     }
 
@@ -356,6 +341,30 @@ impl Model {
         true
     }
 
+    /// Checks, before any network is built, that `file` holds every tensor `config` declares
+    /// with its shape, so that a configuration that does not match the file is refused
+    /// without allocating for what it declares (`origin` names the file in errors).
+    pub fn check_tensors<'a>(
+        config: &ModelConfig,
+        file: impl Iterator<Item = TensorView<'a>>,
+        origin: &str,
+    ) -> Result<(), ModelError> {
+        let declared = config
+            .network
+            .declared_tensors()
+            .map_err(|source| ModelError::Spec {
+                origin: origin.into(),
+                error: source,
+            })?;
+        let table: HashMap<&str, &[usize]> = file.map(|t| (t.name(), t.shape())).collect();
+        compare_declared(declared, &table, origin, |name, shape| {
+            ModelError::Weights {
+                origin: origin.into(),
+                error: Box::new(WeightsError::Missing { name, shape }),
+            }
+        })
+    }
+
     /// This model's weights in a model of `config`, which is this model's configuration with
     /// distance log-variances added to its head, to train them from where this model stands:
     /// every tensor is copied, and the head's last convolution gains one output per predictor
@@ -400,6 +409,33 @@ impl Model {
         }
         Some(widened)
     }
+}
+
+/// Checks that `table` (a file's tensor names and shapes) holds every `declared` tensor with
+/// its shape; a missing one is the error `missing` makes of its name and shape.
+fn compare_declared(
+    declared: Vec<crate::network::DeclaredTensor>,
+    table: &HashMap<&str, &[usize]>,
+    origin: &str,
+    missing: impl Fn(String, Vec<usize>) -> ModelError,
+) -> Result<(), ModelError> {
+    for t in declared {
+        match table.get(t.name.as_str()) {
+            None => return Err(missing(t.name, t.shape)),
+            Some(&found) if found != t.shape.as_slice() => {
+                return Err(ModelError::Weights {
+                    origin: origin.into(),
+                    error: Box::new(WeightsError::Shape {
+                        name: t.name,
+                        expected: t.shape,
+                        found: found.to_vec(),
+                    }),
+                })
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(())
 }
 
 impl Model {

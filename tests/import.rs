@@ -252,3 +252,62 @@ fn darknet_classifier_backbone_and_safetensors() {
     assert!(!ok && out.contains("--dtype f8"), "{out}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A safetensors file whose metadata declares another, larger network than its tensors hold
+/// is refused, naming a missing tensor, before a network of the declared size is built.
+#[test]
+fn import_refuses_a_metadata_configuration_its_tensors_do_not_fill_before_building_it() {
+    let dir = temp_dir().join("metadata-mismatch");
+    std::fs::create_dir_all(&dir).unwrap();
+    let model = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/synth-car-k5-mult0.25-416x128.adw"
+    );
+    let exported = dir.join("small.safetensors");
+    let (ok, text) = anchordist(&[
+        "export",
+        "safetensors",
+        "--weights",
+        model,
+        "--out",
+        s(&exported),
+    ]);
+    assert!(ok, "{text}");
+    // The same tensors under the published network's configuration (50 M parameters).
+    let published = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/anchordist-1280x384.cfg"
+    ))
+    .unwrap();
+    let bytes = weights_format::AlignedBytes::read(&exported).unwrap();
+    let reader = weights_format::SafetensorsReader::parse(bytes.as_bytes()).unwrap();
+    let views: Vec<_> = reader.tensors().collect();
+    let mut metadata = reader.metadata().clone();
+    metadata.insert("config".into(), published.clone());
+    let hostile = dir.join("hostile.safetensors");
+    weights_format::safetensors::save(&hostile, &views, &metadata).unwrap();
+
+    let config = ModelConfig::from_cfg(&published).unwrap();
+    let e = Model::check_tensors(&config, reader.tensors(), "hostile.safetensors")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("hostile.safetensors") && e.contains("has shape"),
+        "{e}"
+    );
+    let out = dir.join("m.adw");
+    let (ok, text) = anchordist(&[
+        "import",
+        "safetensors",
+        "--weights",
+        s(&hostile),
+        "--out",
+        s(&out),
+    ]);
+    assert!(
+        !ok && text.contains("does not fit its own metadata's configuration"),
+        "{text}"
+    );
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

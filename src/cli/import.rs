@@ -219,6 +219,12 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
                     (config, "its own metadata's configuration".to_string())
                 }
             };
+            Model::check_tensors(
+                &model_config,
+                reader.tensors(),
+                &weights.display().to_string(),
+            )
+            .with_context(|| format!("{} does not fit {config_origin}", weights.display()))?;
             let mut model = Model::new(model_config, 0)?;
             load_tensors(&mut model.network, reader.tensors(), true, |_| false)
                 .with_context(|| format!("{} does not fit {config_origin}", weights.display()))?;
