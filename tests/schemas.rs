@@ -340,6 +340,27 @@ fn eval_and_train_write_metrics_documents() {
         "1",
     ]);
     check("metrics-2.json", log.lines().last().unwrap());
+    // Without validation (`--val-frames 0`) it trains and prints no metrics document.
+    let log = run_ok(&[
+        "train",
+        "--data",
+        &data,
+        "--config",
+        &config,
+        "--out",
+        &dir.path("run-no-val"),
+        "--epochs",
+        "1",
+        "--batch",
+        "2",
+        "--threads",
+        "1",
+        "--val-frames",
+        "0",
+    ]);
+    assert!(!log.contains("anchordist.metrics"), "{log}");
+    assert!(std::path::Path::new(&dir.path("run-no-val/model.adw")).exists());
+    assert!(!std::path::Path::new(&dir.path("run-no-val/val-split.txt")).exists());
 }
 
 #[test]

@@ -40,7 +40,7 @@ pub struct Args {
     /// Validation split (default: ImageSets/val.txt under --data if present).
     #[arg(long)]
     val_split: Option<PathBuf>,
-    /// Validate on at most this many frames of the validation split.
+    /// Validate on at most this many frames of the validation split (0: no validation).
     #[arg(long, default_value_t = 500)]
     val_frames: usize,
     /// Epochs in all.

@@ -85,9 +85,9 @@ pub fn split_under(data: &Path, given: &Option<PathBuf>, default: &str) -> Optio
     }
 }
 
-/// The training loader and, with a validation split, the validation loader; the first
-/// `val_frames` ids of the validation split are written to `run/val-split.txt`, the split the
-/// validation loader reads.
+/// The training loader and, with a validation split and `val_frames` above 0, the validation
+/// loader; the first `val_frames` ids of the validation split are written to
+/// `run/val-split.txt`, the split the validation loader reads.
 pub fn loaders(s: &LoaderSetup) -> Result<(Loader, Option<Loader>), SetupError> {
     let head = s.config.head.as_ref().ok_or(SetupError::NoHead)?;
     let dataset_config = DatasetConfig {
@@ -128,7 +128,7 @@ pub fn loaders(s: &LoaderSetup) -> Result<(Loader, Option<Loader>), SetupError> 
         max_bad_frames: s.max_bad_frames,
     };
     let loader = Loader::new(dataset, loader_config.clone())?;
-    let val = match &s.val_split {
+    let val = match s.val_split.as_ref().filter(|_| s.val_frames > 0) {
         Some(split) => {
             let mut ids = read_split(split)?;
             ids.truncate(s.val_frames);
