@@ -8,6 +8,11 @@ use std::process::{Command, Output, Stdio};
 
 use anchordist::model::Model;
 
+#[path = "support/temp_dir.rs"]
+mod temp_dir;
+
+use temp_dir::TempDir;
+
 const SMALL_CFG: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/configs/anchordist-mult0.125-416x128.cfg"
@@ -44,32 +49,6 @@ fn expect(args: &[&str], code: i32, needle: &str) -> String {
     t
 }
 
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let dir =
-            std::env::temp_dir().join(format!("anchordist-refusals-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-
-    fn path(&self, sub: &str) -> PathBuf {
-        self.0.join(sub)
-    }
-
-    fn str(&self, sub: &str) -> String {
-        self.path(sub).to_str().unwrap().to_string()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// A synthetic dataset of 8 frames (4 train, 4 val) in `dir/data`.
 fn synth(dir: &TempDir) -> String {
     let data = dir.str("data");
@@ -90,7 +69,7 @@ fn frame_file(data: &str, folder: &str, id: &str, ext: &str) -> PathBuf {
 
 #[test]
 fn numeric_flags_out_of_range_are_usage_errors_that_write_nothing() {
-    let dir = TempDir::new("flags");
+    let dir = TempDir::new("refusals-flags");
     let out = dir.str("out");
     let train = [
         "train", "--data", "nowhere", "--config", SMALL_CFG, "--out", &out,
@@ -199,7 +178,7 @@ fn numeric_flags_out_of_range_are_usage_errors_that_write_nothing() {
 
 #[test]
 fn an_input_size_too_large_to_train_is_refused_before_any_step() {
-    let dir = TempDir::new("sizes");
+    let dir = TempDir::new("refusals-sizes");
     let data = synth(&dir);
     let run_dir = dir.str("run");
     let t = expect(
@@ -257,7 +236,7 @@ fn with_closed_stdout(args: &[&str]) -> (Option<i32>, String) {
 
 #[test]
 fn a_closed_stdout_ends_the_program_quietly() {
-    let dir = TempDir::new("pipe");
+    let dir = TempDir::new("refusals-pipe");
     let data = synth(&dir);
     let images = format!("{data}/training/image_2");
     for args in [
@@ -293,7 +272,7 @@ fn a_closed_stdout_ends_the_program_quietly() {
 
 #[test]
 fn with_every_label_garbage_train_fails_and_writes_no_model() {
-    let dir = TempDir::new("garbage");
+    let dir = TempDir::new("refusals-garbage");
     let data = synth(&dir);
     for entry in std::fs::read_dir(Path::new(&data).join("training/label_2")).unwrap() {
         std::fs::write(entry.unwrap().path(), "garbage\n").unwrap();
@@ -327,7 +306,7 @@ fn with_every_label_garbage_train_fails_and_writes_no_model() {
 
 #[test]
 fn bad_frames_are_reported_by_train_and_eval_and_fail_them_above_the_limit() {
-    let dir = TempDir::new("bad");
+    let dir = TempDir::new("refusals-bad");
     let data = synth(&dir);
     let train_ids = std::fs::read_to_string(format!("{data}/ImageSets/train.txt")).unwrap();
     let val_ids = std::fs::read_to_string(format!("{data}/ImageSets/val.txt")).unwrap();
@@ -414,7 +393,7 @@ fn bad_frames_are_reported_by_train_and_eval_and_fail_them_above_the_limit() {
 
 #[test]
 fn detect_reports_a_bad_image_and_goes_on_with_the_others() {
-    let dir = TempDir::new("detect-dir");
+    let dir = TempDir::new("refusals-detect-dir");
     let images = dir.path("images");
     std::fs::create_dir_all(&images).unwrap();
     let frame = image::RgbImage::from_pixel(416, 128, image::Rgb([90, 100, 110]));
@@ -459,7 +438,7 @@ fn detect_reports_a_bad_image_and_goes_on_with_the_others() {
 
 #[test]
 fn a_calibration_without_a_positive_focal_length_is_refused_naming_the_file() {
-    let dir = TempDir::new("calib");
+    let dir = TempDir::new("refusals-calib");
     let image = dir.path("frame.png");
     image::RgbImage::from_pixel(416, 128, image::Rgb([90, 100, 110]))
         .save(&image)
@@ -498,7 +477,7 @@ fn a_calibration_without_a_positive_focal_length_is_refused_naming_the_file() {
 
 #[test]
 fn export_to_f16_refuses_a_weight_beyond_its_range_naming_the_tensor() {
-    let dir = TempDir::new("f16");
+    let dir = TempDir::new("refusals-f16");
     let mut model = Model::load(Path::new(MODEL)).unwrap();
     let name = {
         let mut tensors = model.network.named_tensors_mut();
@@ -547,7 +526,7 @@ fn export_to_f16_refuses_a_weight_beyond_its_range_naming_the_tensor() {
 
 #[test]
 fn importers_refuse_non_finite_weights_and_negative_variances_naming_the_tensor() {
-    let dir = TempDir::new("import");
+    let dir = TempDir::new("refusals-import");
     let cfg = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/models/synth-car-k5-mult0.25-416x128.cfg"

@@ -9,8 +9,12 @@
 
 #[path = "support/binary.rs"]
 mod binary;
+#[path = "support/temp_dir.rs"]
+mod temp_dir;
 
-use std::path::{Path, PathBuf};
+use temp_dir::TempDir;
+
+use std::path::Path;
 
 use serde_json::Value;
 
@@ -178,29 +182,6 @@ fn the_checker_finds_missing_mistyped_and_undocumented_fields() {
     );
 }
 
-/// A temporary folder, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let dir =
-            std::env::temp_dir().join(format!("anchordist-schemas-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-
-    fn path(&self, rest: &str) -> String {
-        self.0.join(rest).to_string_lossy().into_owned()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn run_ok(args: &[&str]) -> String {
     let run = binary::run(args);
     assert!(run.ok(), "anchordist {args:?}:\n{}", run.text());
@@ -214,7 +195,7 @@ const MODEL: &str = concat!(
 
 /// Four synthetic frames (two train, two validation) in `dir/data`.
 fn synth(dir: &TempDir) -> String {
-    let data = dir.path("data");
+    let data = dir.str("data");
     run_ok(&[
         "synth",
         "--out",
@@ -231,9 +212,9 @@ fn synth(dir: &TempDir) -> String {
 
 #[test]
 fn eval_and_train_write_metrics_documents() {
-    let dir = TempDir::new("metrics");
+    let dir = TempDir::new("schemas-metrics");
     let data = synth(&dir);
-    let out = dir.path("eval");
+    let out = dir.str("eval");
     let json = run_ok(&[
         "eval",
         "--weights",
@@ -253,10 +234,10 @@ fn eval_and_train_write_metrics_documents() {
         3,
         "every level: {json}"
     );
-    let written = std::fs::read_to_string(dir.0.join("eval/metrics.json")).unwrap();
+    let written = std::fs::read_to_string(dir.path("eval/metrics.json")).unwrap();
     check("metrics-2.json", &written);
     // With the SVR baseline too.
-    let svr = dir.path("svr.json");
+    let svr = dir.str("svr.json");
     run_ok(&[
         "baseline",
         "svr",
@@ -277,7 +258,7 @@ fn eval_and_train_write_metrics_documents() {
         &svr,
         "--json",
         "--out",
-        &dir.path("eval-svr"),
+        &dir.str("eval-svr"),
         "--threads",
         "1",
     ]);
@@ -300,7 +281,7 @@ fn eval_and_train_write_metrics_documents() {
         table.contains("| AP all points, IoU 0.5 | AP R40, IoU 0.5 | AP R40, IoU 0.7 |"),
         "{table}"
     );
-    let csv = std::fs::read_to_string(dir.0.join("eval/metrics.csv")).unwrap();
+    let csv = std::fs::read_to_string(dir.path("eval/metrics.csv")).unwrap();
     assert!(
         csv.lines()
             .next()
@@ -309,7 +290,7 @@ fn eval_and_train_write_metrics_documents() {
         "{csv}"
     );
     // `train`'s last line: a tiny network, one epoch of the two training frames.
-    let config = dir.path("model.cfg");
+    let config = dir.str("model.cfg");
     let anchors = repo().join("models/synth-car-k5-squared-anchors.json");
     run_ok(&[
         "config",
@@ -331,7 +312,7 @@ fn eval_and_train_write_metrics_documents() {
         "--config",
         &config,
         "--out",
-        &dir.path("run"),
+        &dir.str("run"),
         "--epochs",
         "1",
         "--batch",
@@ -348,7 +329,7 @@ fn eval_and_train_write_metrics_documents() {
         "--config",
         &config,
         "--out",
-        &dir.path("run-no-val"),
+        &dir.str("run-no-val"),
         "--epochs",
         "1",
         "--batch",
@@ -359,13 +340,13 @@ fn eval_and_train_write_metrics_documents() {
         "0",
     ]);
     assert!(!log.contains("anchordist.metrics"), "{log}");
-    assert!(std::path::Path::new(&dir.path("run-no-val/model.adw")).exists());
-    assert!(!std::path::Path::new(&dir.path("run-no-val/val-split.txt")).exists());
+    assert!(std::path::Path::new(&dir.str("run-no-val/model.adw")).exists());
+    assert!(!std::path::Path::new(&dir.str("run-no-val/val-split.txt")).exists());
 }
 
 #[test]
 fn detect_prints_a_detections_document_per_image() {
-    let dir = TempDir::new("detect");
+    let dir = TempDir::new("schemas-detect");
     let data = synth(&dir);
     let json = run_ok(&[
         "detect",

@@ -5,8 +5,10 @@
 
 #[path = "support/binary.rs"]
 mod binary;
+#[path = "support/temp_dir.rs"]
+mod temp_dir;
 
-use std::path::PathBuf;
+use temp_dir::TempDir;
 
 use anchordist::data::geometry::Intrinsics;
 use anchordist::data::synth::{generate_frame, FrameCamera, SceneDetail};
@@ -15,12 +17,14 @@ use anchordist::head::INITIAL_LOG_VARIANCE;
 use anchordist::model::Model;
 use anchordist::network::LayerSpec;
 
+/// The committed 416x128 model, without log-variances.
+const COMMITTED: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/synth-car-k5-mult0.25-416x128.adw"
+);
+
 fn committed() -> Model {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/synth-car-k5-mult0.25-416x128.adw"
-    );
-    Model::load(path.as_ref()).unwrap()
+    Model::load(COMMITTED.as_ref()).unwrap()
 }
 
 /// `model`'s configuration with distance log-variances in its head.
@@ -92,31 +96,6 @@ fn a_model_without_log_variances_detects_as_before_and_widened_adds_one_sigma() 
     }
 }
 
-/// A temporary folder, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let dir = std::env::temp_dir().join(format!(
-            "anchordist-uncertainty-{name}-{}",
-            std::process::id()
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-
-    fn path(&self, rest: &str) -> String {
-        self.0.join(rest).to_string_lossy().into_owned()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn run_ok(args: &[&str]) -> String {
     let run = binary::run(args);
     assert!(run.ok(), "anchordist {args:?}:\n{}", run.text());
@@ -125,8 +104,8 @@ fn run_ok(args: &[&str]) -> String {
 
 #[test]
 fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
-    let dir = TempDir::new("calibrate");
-    let data = dir.path("data");
+    let dir = TempDir::new("uncertainty-calibrate");
+    let data = dir.str("data");
     run_ok(&[
         "synth",
         "--out",
@@ -139,7 +118,7 @@ fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
         "1",
     ]);
     let model = committed();
-    let widened_path = dir.path("widened.adw");
+    let widened_path = dir.str("widened.adw");
     model
         .with_distance_uncertainty(with_log_variances(&model))
         .unwrap()
@@ -149,14 +128,11 @@ fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
     let plain = binary::run([
         "calibrate",
         "--weights",
-        concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/models/synth-car-k5-mult0.25-416x128.adw"
-        ),
+        COMMITTED,
         "--data",
         &data,
         "--out",
-        &dir.path("x.adw"),
+        &dir.str("x.adw"),
     ]);
     assert!(
         !plain.ok() && plain.text().contains("predicts no distance sigmas"),
@@ -174,7 +150,7 @@ fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
     ]);
     assert!(!same.ok(), "{}", same.text());
 
-    let calibrated = dir.path("calibrated.adw");
+    let calibrated = dir.str("calibrated.adw");
     let said = run_ok(&[
         "calibrate",
         "--weights",
@@ -214,25 +190,22 @@ fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
         &data,
         "--json",
         "--out",
-        &dir.path("eval"),
+        &dir.str("eval"),
     ]);
     let v: serde_json::Value = serde_json::from_str(metrics.trim()).unwrap();
     let c = &v["calibration"];
     assert!(c["objects"].as_u64().unwrap() > 10, "{c}");
     assert!((c["within_1_sigma"].as_f64().unwrap() * 100.0 - shares("after:").0).abs() < 0.06);
-    assert!(std::path::Path::new(&dir.path("eval/calibration.png")).exists());
+    assert!(std::path::Path::new(&dir.str("eval/calibration.png")).exists());
     let plain_metrics = run_ok(&[
         "eval",
         "--weights",
-        concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/models/synth-car-k5-mult0.25-416x128.adw"
-        ),
+        COMMITTED,
         "--data",
         &data,
         "--json",
         "--out",
-        &dir.path("eval-plain"),
+        &dir.str("eval-plain"),
     ]);
     let v: serde_json::Value = serde_json::from_str(plain_metrics.trim()).unwrap();
     assert!(v["calibration"].is_null());
@@ -250,7 +223,7 @@ fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
         &calib,
         "--json",
         "--kitti-results",
-        &dir.path("results"),
+        &dir.str("results"),
     ]);
     let d: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
     let first = &d["detections"][0];
@@ -264,7 +237,7 @@ fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
         "{first}: sigma {sigma} at {distance}, scale {}",
         scales[0]
     );
-    let side = std::fs::read_to_string(dir.path("results/distance_sigma/000000.txt")).unwrap();
+    let side = std::fs::read_to_string(dir.str("results/distance_sigma/000000.txt")).unwrap();
     let first_line: Vec<f64> = side
         .lines()
         .next()
