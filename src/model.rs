@@ -305,15 +305,15 @@ impl Model {
         true
     }
 
-    /// Divides every predictor's objectness logit by `temperature` (its output channel's
-    /// weights and bias: the head is linear), so that scores are `sigmoid(to / temperature)`;
-    /// `false`, changing nothing, for a model without a head or a temperature that is not
-    /// positive and finite.
-    pub fn scale_objectness(&mut self, temperature: f64) -> bool {
+    /// Maps every predictor's objectness logit `to` to `scale * to + shift` (its output
+    /// channel's weights and bias: the head is linear); `false`, changing nothing, for a
+    /// model without a head or a scale that is not positive and finite or a shift that is not
+    /// finite.
+    pub fn recalibrate_objectness(&mut self, scale: f64, shift: f64) -> bool {
         let Some(head) = self.config.head.as_ref() else {
             return false;
         };
-        if !(temperature > 0.0 && temperature.is_finite()) {
+        if !(scale > 0.0 && scale.is_finite() && shift.is_finite()) {
             return false;
         }
         let (k, per, channels) = (
@@ -329,12 +329,13 @@ impl Model {
             if !head_tensors.contains(&t.name) {
                 continue;
             }
+            let is_bias = t.name == head_tensors[1];
             // One row of weights (or one bias) per output channel.
             let row = t.values.len() / channels;
             for p in 0..k {
                 let objectness = p * per + 5;
                 for v in &mut t.values[objectness * row..(objectness + 1) * row] {
-                    *v /= temperature as f32;
+                    *v = (scale * *v as f64 + if is_bias { shift } else { 0.0 }) as f32;
                 }
             }
         }

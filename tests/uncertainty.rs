@@ -262,7 +262,7 @@ fn calibrate_scales_the_sigmas_and_detect_and_eval_report_them() {
 }
 
 #[test]
-fn a_temperature_divides_every_objectness_logit() {
+fn a_recalibration_maps_every_objectness_logit_and_nothing_else() {
     let mut model = committed();
     let head = model.config.head.clone().unwrap();
     let frame = generate_frame(
@@ -279,14 +279,16 @@ fn a_temperature_divides_every_objectness_logit() {
         detector.forward_raw(&view).unwrap().pred.data().to_vec()
     };
     let before = raw(&model);
-    assert!(model.scale_objectness(2.0));
-    assert!(!model.scale_objectness(0.0) && !model.scale_objectness(f64::NAN));
+    assert!(model.recalibrate_objectness(0.5, -1.0));
+    assert!(
+        !model.recalibrate_objectness(0.0, 0.0) && !model.recalibrate_objectness(1.0, f64::NAN)
+    );
     let after = raw(&model);
     let plane = before.len() / head.output_channels();
     for (c, (b, a)) in before.chunks(plane).zip(after.chunks(plane)).enumerate() {
         let objectness = c % head.values_per_predictor() == 5;
         for (x, y) in b.iter().zip(a) {
-            let want = if objectness { x / 2.0 } else { *x };
+            let want = if objectness { x / 2.0 - 1.0 } else { *x };
             assert!(
                 (y - want).abs() <= 1e-4 * (1.0 + want.abs()),
                 "channel {c}: {y} vs {want}"

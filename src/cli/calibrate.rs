@@ -29,9 +29,9 @@ pub struct Args {
     /// Detections scoring at least this are the ones calibrated, as `eval` counts them.
     #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
     score_threshold: f64,
-    /// Also fit a temperature to the objectness logits, so that a detection of score s is a
-    /// true one about s of the time (the ranking, and so AP, stays; precision and recall at a
-    /// fixed threshold move).
+    /// Also fit a scale and shift to the objectness logits (Platt scaling), so that a
+    /// detection of score s is a true one about s of the time (the ranking, and so AP, stays;
+    /// precision and recall at a fixed threshold move).
     #[arg(long)]
     scores: bool,
     /// The calibrated model to write (not --weights itself).
@@ -105,11 +105,12 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     if let Some(scores) = &result.scores {
         outln!(
             "scores of {} detections: expected calibration error {:.3} before, {:.3} after \
-             (objectness temperature {:.2})",
+             (objectness logits times {:.3} plus {:.3})",
             scores.before.detections,
             scores.before.ece,
             scores.after.ece,
-            scores.temperature
+            scores.recalibration[0],
+            scores.recalibration[1]
         );
     }
     outln!("wrote {}", args.out.display());

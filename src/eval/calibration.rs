@@ -12,7 +12,7 @@
 //! Detection scores are calibrated when a detection of score s is a true one with probability
 //! s: [`score_calibration`] bins the detections by score and compares each bin's precision with
 //! its mean score (the expected calibration error of classifiers, Guo et al. 2017), and
-//! [`calibrate`] can fit a temperature to the objectness logits as they do.
+//! [`calibrate`] can fit a scale and shift to the objectness logits (Platt scaling).
 
 use image::RgbImage;
 
@@ -301,39 +301,78 @@ pub fn score_calibration(scored: &[(f64, bool)]) -> Option<ScoreCalibration> {
     })
 }
 
-/// The temperature T that makes `sigmoid(logit(s) / T)` of `(score, true)` detections most
-/// likely (least binary cross-entropy), from the grid 2^(i/100), 1/8 to 8; 1 without
-/// detections.
-pub fn score_temperature(scored: &[(f64, bool)]) -> f64 {
-    let logits: Vec<(f64, bool)> = scored
+/// Newton steps of [`score_recalibration`]'s fit; it converges in a handful.
+const PLATT_STEPS: usize = 50;
+
+/// The `[a, b]` that make `sigmoid(a logit(s) + b)` of `(score, true)` detections most
+/// likely (least binary cross-entropy; Platt 1999): a temperature `1 / a` and a shift, by
+/// Newton's method from `[1, 0]`. A temperature alone (Guo et al. 2017) keeps the score 0.5
+/// where it is; detectors' middle scores are the overconfident ones, which the shift moves.
+/// `[1, 0]` without detections of both kinds.
+pub fn score_recalibration(scored: &[(f64, bool)]) -> [f64; 2] {
+    let logits: Vec<(f64, f64)> = scored
         .iter()
         .map(|&(s, t)| {
             let s = s.clamp(1e-7, 1.0 - 1e-7);
-            ((s / (1.0 - s)).ln(), t)
+            ((s / (1.0 - s)).ln(), f64::from(u8::from(t)))
         })
         .collect();
-    let cross_entropy = |temperature: f64| -> f64 {
+    let positives = logits.iter().filter(|(_, t)| *t == 1.0).count();
+    if positives == 0 || positives == logits.len() {
+        return [1.0, 0.0];
+    }
+    let sigmoid = |x: f64| 1.0 / (1.0 + (-x).exp());
+    let cross_entropy = |a: f64, b: f64| -> f64 {
         logits
             .iter()
             .map(|&(l, t)| {
-                let z = l / temperature;
                 // -ln sigmoid(z) for a true detection, -ln(1 - sigmoid(z)) for a false one.
-                let x = if t { -z } else { z };
+                let z = a * l + b;
+                let x = if t == 1.0 { -z } else { z };
                 x.max(0.0) + (-x.abs()).exp().ln_1p()
             })
             .sum()
     };
-    (-300..=300)
-        .map(|i| 2f64.powf(i as f64 / 100.0))
-        .fold((f64::MAX, 1.0), |(best, at), t| {
-            let c = cross_entropy(t);
-            if c < best {
-                (c, t)
-            } else {
-                (best, at)
-            }
-        })
-        .1
+    let (mut a, mut b) = (1.0f64, 0.0f64);
+    let mut current = cross_entropy(a, b);
+    for _ in 0..PLATT_STEPS {
+        // Gradient and Hessian of the cross-entropy in (a, b).
+        let (mut ga, mut gb, mut haa, mut hab, mut hbb) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for &(l, t) in &logits {
+            let p = sigmoid(a * l + b);
+            let (r, w) = (p - t, p * (1.0 - p));
+            ga += r * l;
+            gb += r;
+            haa += w * l * l;
+            hab += w * l;
+            hbb += w;
+        }
+        let det = haa * hbb - hab * hab;
+        if det <= 1e-12 * haa * hbb {
+            break;
+        }
+        let (da, db) = ((hbb * ga - hab * gb) / det, (haa * gb - hab * ga) / det);
+        // Damped: halve the step until the cross-entropy falls.
+        let mut step = 1.0;
+        while step > 1e-6 && cross_entropy(a - step * da, b - step * db) > current {
+            step /= 2.0;
+        }
+        let next = cross_entropy(a - step * da, b - step * db);
+        if next > current {
+            break;
+        }
+        (a, b) = (a - step * da, b - step * db);
+        let converged = current - next < 1e-12 * current.max(1.0);
+        current = next;
+        if converged {
+            break;
+        }
+    }
+    if a.is_finite() && b.is_finite() && a > 0.0 {
+        [a, b]
+    } else {
+        [1.0, 0.0]
+    }
 }
 
 /// What [`calibrate`] did to the distance sigmas: before and after on the calibration frames
@@ -355,8 +394,8 @@ pub struct ScoresCalibrated {
     pub before: ScoreCalibration,
     /// After, on the same frames.
     pub after: ScoreCalibration,
-    /// The objectness logits' temperature ([`score_temperature`]).
-    pub temperature: f64,
+    /// The objectness logits' scale and shift ([`score_recalibration`]).
+    pub recalibration: [f64; 2],
 }
 
 /// What [`calibrate`] did.
@@ -388,8 +427,8 @@ pub enum CalibrateError {
 /// Makes `model`'s distance sigmas honest on the frames of `loader` (frames it was not
 /// trained on, such as a validation split): evaluates it, adds [`log_variance_offsets`] of the
 /// detections scoring at least `score_threshold` to its log-variances, and, with `scores`,
-/// divides its objectness logits by the [`score_temperature`] of every detection counted for
-/// AP (temperature scaling, Guo et al. 2017: the ranking, and so AP, stays); then evaluates
+/// maps its objectness logits by the [`score_recalibration`] of every detection counted for
+/// AP (a monotone map: the ranking, and so AP, stays); then evaluates
 /// again. The sigmas are fitted on the detections of the scores as they were. `progress` is
 /// told the frames of each batch of both passes.
 pub fn calibrate(
@@ -426,9 +465,9 @@ pub fn calibrate(
             .score_calibration
             .clone()
             .ok_or(CalibrateError::NoMatches(AP_MIN_SCORE))?;
-        let temperature = score_temperature(&first.scored_detections);
-        model.scale_objectness(temperature);
-        Some((before, temperature))
+        let [scale, shift] = score_recalibration(&first.scored_detections);
+        model.recalibrate_objectness(scale, shift);
+        Some((before, [scale, shift]))
     } else {
         None
     };
@@ -443,10 +482,10 @@ pub fn calibrate(
         _ => None,
     };
     let scores = match (score_fit, second.score_calibration) {
-        (Some((before, temperature)), Some(after)) => Some(ScoresCalibrated {
+        (Some((before, recalibration)), Some(after)) => Some(ScoresCalibrated {
             before,
             after,
-            temperature,
+            recalibration,
         }),
         (Some(_), None) => return Err(CalibrateError::NoMatches(AP_MIN_SCORE)),
         _ => None,
@@ -665,26 +704,26 @@ mod tests {
     }
 
     #[test]
-    fn scores_temperature_undoes_overconfidence() {
-        // Detections whose true chance is sigmoid(l / 2) but whose score is sigmoid(l).
+    fn scores_recalibration_undoes_overconfidence_and_a_bias() {
+        // Detections whose true chance is sigmoid(l / 2 - 1) but whose score is sigmoid(l).
         let mut rng = Rng::new(13);
         let sigmoid = |x: f64| 1.0 / (1.0 + (-x).exp());
         let scored: Vec<(f64, bool)> = (0..20_000)
             .map(|_| {
                 let l = rng.range(-6.0, 6.0);
-                (sigmoid(l), rng.uniform() < sigmoid(l / 2.0))
+                (sigmoid(l), rng.uniform() < sigmoid(l / 2.0 - 1.0))
             })
             .collect();
         let before = score_calibration(&scored).unwrap();
-        let t = score_temperature(&scored);
-        assert!((t - 2.0).abs() < 0.1, "{t}");
+        let [a, b] = score_recalibration(&scored);
+        assert!((a - 0.5).abs() < 0.03 && (b + 1.0).abs() < 0.06, "{a} {b}");
         let after: Vec<(f64, bool)> = scored
             .iter()
-            .map(|&(s, true_one)| (sigmoid((s / (1.0 - s)).ln() / t), true_one))
+            .map(|&(s, true_one)| (sigmoid(a * (s / (1.0 - s)).ln() + b), true_one))
             .collect();
         let after = score_calibration(&after).unwrap();
         assert!(
-            before.ece > 0.08 && after.ece < 0.02,
+            before.ece > 0.1 && after.ece < 0.02,
             "{} -> {}",
             before.ece,
             after.ece
@@ -694,12 +733,14 @@ mod tests {
             after.bins.iter().map(|b| b.detections).sum::<usize>(),
             scored.len()
         );
-        // Honest scores keep a temperature of about 1.
+        // Honest scores keep about [1, 0]; one kind only gives exactly [1, 0].
         let honest: Vec<(f64, bool)> = scored
             .iter()
             .map(|&(s, _)| (s, rng.uniform() < s))
             .collect();
-        assert!((score_temperature(&honest) - 1.0).abs() < 0.06);
+        let [a, b] = score_recalibration(&honest);
+        assert!((a - 1.0).abs() < 0.1 && b.abs() < 0.1, "{a} {b}");
+        assert_eq!(score_recalibration(&[(0.9, true), (0.2, true)]), [1.0, 0.0]);
         assert_eq!(score_calibration(&[]), None);
     }
 
