@@ -26,6 +26,7 @@ fuzz_target!(|data: &[u8]| {
             predictors: head.predictors(),
             classes: head.score_channels(),
             passthrough: false,
+            distance_uncertainty: head.distance_uncertainty,
         };
         if let Ok(config) = ModelConfig::detector(&shape, 416, 128, head) {
             ModelConfig::from_cfg(&config.to_cfg()).expect("a built configuration reads back");
