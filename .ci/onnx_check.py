@@ -206,7 +206,8 @@ def main(binary, work):
             largest = float(np.abs(ours["pred"]).max())
             print(f"{label:<48} {frame:<18} {diff:>16.3e} {largest:>10.3f}")
             # Absolute, and relative to the largest value for outputs below 1 (the briefly
-            # trained models' are small, and a misordered reorg moves them by about 1e-2).
+            # trained models' are small, and a misordered reorg moves them by far more than the
+            # tolerance: README's "Deploying elsewhere" has the figures).
             if not diff <= TOLERANCE * min(1.0, largest):
                 failures.append(f"{label} on {frame}: {diff:.3e} > {TOLERANCE} x min(1, {largest})")
             check_reference(ours, head, image, calib, json.loads(report), failures, label, frame)

@@ -123,11 +123,7 @@ impl Model {
             let first = head
                 .log_variance_channel(0)
                 .expect("the head has log-variances");
-            if let Some(bias) = network
-                .named_tensors_mut()
-                .into_iter()
-                .rfind(|t| t.name.ends_with(".conv.bias"))
-            {
+            if let Some(bias) = head_bias(&mut network) {
                 bias.values[first..].fill(INITIAL_LOG_VARIANCE);
             }
         }
@@ -291,12 +287,7 @@ impl Model {
         let first = head
             .log_variance_channel(0)
             .expect("the head has log-variances");
-        let Some(bias) = self
-            .network
-            .named_tensors_mut()
-            .into_iter()
-            .rfind(|t| t.name.ends_with(".conv.bias"))
-        else {
+        let Some(bias) = head_bias(&mut self.network) else {
             return false;
         };
         for (b, offset) in bias.values[first..].iter_mut().zip(offsets) {
@@ -410,6 +401,14 @@ impl Model {
         }
         Some(widened)
     }
+}
+
+/// The bias of a detector's last convolution, the head's outputs.
+fn head_bias(network: &mut Network) -> Option<crate::layers::NamedTensorMut<'_>> {
+    network
+        .named_tensors_mut()
+        .into_iter()
+        .rfind(|t| t.name.ends_with(".conv.bias"))
 }
 
 /// Checks that `table` (a file's tensor names and shapes) holds every `declared` tensor with

@@ -29,7 +29,7 @@ TOLERANCES = {
     "images": 0.0,  # same filter, same f32 sums: bit for bit
     "inference_output": 1e-5,  # of the largest value
     # The training forward (batch statistics) amplifies f32 rounding: each implementation is
-    # about 1e-5 of the largest value from an f64 computation (``engine_vs_f64``).
+    # itself that far from an f64 computation (``engine_vs_f64``; python/README.md).
     "output": 5e-5,
     "layers": 5e-5,  # every layer's output of the training forward, of its largest value
     "terms": 1e-5,  # relative, each term

@@ -36,7 +36,7 @@ def train(out, processes, batch, *extra, steps=STEPS, force=True):
     # No warm-up and a rate of 3e-5: 3 steps move the parameters by about 9e-5, 9 times the
     # tolerance. Adam moves a parameter by about the rate whatever its gradient, so one whose
     # gradient is within rounding of zero may move either way in each run; a smaller rate
-    # keeps that below the tolerance (the published 1e-4 gives up to 6.5e-6).
+    # keeps that below the tolerance (python/README.md has the differences at both rates).
     args = ["-m", "anchordist_torch.train", "--data", WS.data, "--config", CFG, "--out", out,
             "--batch", str(batch), "--steps", str(steps), "--threads", "1", "--seed", "2",
             "--lr", "3e-5", "--warmup", "0", *extra]
