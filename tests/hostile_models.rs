@@ -309,11 +309,13 @@ fn loading_costs_about_the_parameters_and_a_first_inference_what_the_budget_says
         cost <= allowed,
         "a first inference cost {cost} bytes, more than the budget's {allowed}: {memory:?}"
     );
-    let real = memory.parameter_bytes + memory.activation_bytes + memory.workspace_bytes;
+    // And the budget is an estimate, not a ceiling far above: the weight copies it counts
+    // (Winograd's transformed and the packed products' weights) depend on the paths this CPU
+    // takes, and so does the measured cost.
     assert!(
-        cost as u64 <= 2 * real,
-        "a first inference cost {cost} bytes, more than twice the parameters and activations \
-         ({real}): {memory:?}"
+        memory.total() <= 2 * cost as u64,
+        "the budget {} is more than twice a first inference's cost {cost}: {memory:?}",
+        memory.total()
     );
 }
 
