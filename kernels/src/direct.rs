@@ -10,18 +10,21 @@
 //! flipped and their filters and channels swapped; the weight gradient sums the output
 //! gradient against the same shifted rows.
 //!
-//! AVX-512 only ([`available`]); callers take im2col elsewhere. Checked against
-//! [`crate::conv::reference`].
+//! The kernels are written once over [`Simd`] and run at every SIMD level; the engine takes
+//! them where [`pays`] says, per level, and im2col elsewhere. Checked against
+//! [`crate::conv::reference`] at every level.
 
 use crate::im2col::ConvGeometry;
 use crate::packed::Epilogue;
+use crate::simd::{Level, Portable, Simd};
 use crate::{parallel, Par};
 use rayon::prelude::*;
 
-/// Pixels of one vector.
-const LANES: usize = 16;
-/// Filters one pass of the forward sums at once.
-const FILTER_BLOCK: usize = 8;
+/// Floats a padded row's output part is rounded up to: a whole number of vectors at every
+/// level (16 lanes of AVX-512, 8 of AVX2).
+const ROW_ALIGN: usize = 16;
+/// Most filters one pass sums at once, at any level.
+const MAX_FILTER_BLOCK: usize = 8;
 /// Most vectors of pixels one pass of the forward sums at once.
 const STRIP: usize = 3;
 /// Kernel side: the path is for 3x3 "same" convolutions.
@@ -45,25 +48,29 @@ pub enum Pass {
 
 impl Pass {
     /// Most taps summed per output value (channels x 9, or filters x 9 for the input
-    /// gradient) for which this path beats the others, measured at darknet19's training
-    /// shapes (416x128, batch 8) and its inference shapes, two threads. Forward, against im2col:
-    /// 0.39x its time over 3 channels, 0.50x over 8, 0.56x over 16, 0.80x over 32 at 52x16 and
-    /// 0.58x at 208x64 (where it also takes 0.67x Winograd F(4x4)'s, 0.77x at batch 1); over 64
-    /// channels Winograd is faster. Weight gradient, against im2col and faer's product: 0.41x
-    /// over 3 channels, 0.53x over 8, 0.88x over 16, 1.5x over 32. Input gradient, against the
-    /// product and col2im: 0.32x from 16 filters, 0.41x from 64 at 52x16, a tie from 128.
-    pub const fn max_depth(self) -> usize {
-        match self {
-            Pass::Forward => 32 * TAPS,
-            Pass::WeightGradient => 16 * TAPS,
-            Pass::InputGradient => 64 * TAPS,
+    /// gradient) for which this path beats the others at `level`, measured at darknet19's
+    /// training shapes (416x128, batch 8) and inference shapes on two threads: the `bench
+    /// kernels` rows "fwd / GEMM" and "Winograd fwd / fwd", and the runs of BENCHMARKS.md's
+    /// "Thresholds" section. 0 where the engine keeps im2col: on AVX2 the runs so far did not
+    /// settle where the direct kernels pay.
+    pub fn max_depth(self, level: Level) -> usize {
+        match (level, self) {
+            (Level::Avx512, Pass::Forward) => 32 * TAPS,
+            (Level::Avx512, Pass::WeightGradient) => 16 * TAPS,
+            (Level::Avx512, Pass::InputGradient) => 64 * TAPS,
+            (Level::Avx2 | Level::Scalar, _) => 0,
         }
     }
 }
 
-/// Whether this CPU has the direct kernels (AVX-512F).
-pub fn available() -> bool {
-    crate::simd::level() >= crate::simd::Level::Avx512
+/// Filters per pass at `S`'s register count: `STRIP` accumulators a filter, beside the strip's
+/// input vectors and a broadcast weight (8 on AVX-512's 32 registers, 4 on AVX2's 16).
+const fn filter_block<S: Simd>() -> usize {
+    if S::REGISTERS >= 32 {
+        MAX_FILTER_BLOCK
+    } else {
+        MAX_FILTER_BLOCK / 2
+    }
 }
 
 /// Whether `g` is a convolution the direct kernels compute: 3x3, stride 1, padding 1.
@@ -71,23 +78,22 @@ pub fn suits(g: &ConvGeometry) -> bool {
     g.is_valid() && g.kernel == KERNEL && g.stride == 1 && g.pad == 1
 }
 
-/// Whether `pass` of a convolution of `g` with `filters` filters takes the direct path: it is
-/// available, suits `g`, and sums at most [`Pass::max_depth`] taps per value.
+/// Whether `pass` of a convolution of `g` with `filters` filters takes the direct path: it
+/// suits `g` and sums at most [`Pass::max_depth`] taps per value at the SIMD level in use.
 pub fn pays(pass: Pass, g: &ConvGeometry, filters: usize) -> bool {
     let depth = match pass {
         Pass::InputGradient => filters * TAPS,
         Pass::Forward | Pass::WeightGradient => g.channels * TAPS,
     };
-    available() && suits(g) && depth <= pass.max_depth()
+    suits(g) && depth <= pass.max_depth(crate::simd::level())
 }
 
 /// Most output pixels per image, and most weights, for which [`forward_pays`] takes the
 /// direct forward over any number of channels for a batch: over small images im2col's
 /// products are a few columns wide per image (52 at 13x4), where the direct forward sums all
-/// the batch's rows as tasks. Batch 8 at 416x128, two threads: 0.59x im2col's time for 128 ->
-/// 256 and 256 -> 256 channels at 13x4, 0.51x for 64 -> 128 at 26x8, 0.82x for 512 -> 1024 at
-/// 13x4; 1.05x for 1024 -> 1024 (9.4 M weights), and 2.1x at batch 1, where each filter
-/// block's weights are copied and read once for the image's few rows.
+/// the batch's rows as tasks; at batch 1 each filter block's weights are copied and read once
+/// for the image's few rows, which costs more than it saves. Measured on AVX-512 only
+/// (BENCHMARKS.md, "Thresholds").
 const SMALL_IMAGE_PIXELS: usize = 256;
 const BATCH_MAX_WEIGHTS: usize = 512 * 1024 * TAPS;
 
@@ -95,7 +101,7 @@ const BATCH_MAX_WEIGHTS: usize = 512 * 1024 * TAPS;
 /// where it [`pays`], and for a batch of small images whose weights are not too many.
 pub fn forward_pays(g: &ConvGeometry, batch: usize, filters: usize) -> bool {
     pays(Pass::Forward, g, filters)
-        || (available()
+        || (crate::simd::level() >= Level::Avx512
             && suits(g)
             && batch >= 2
             && g.col_cols() <= SMALL_IMAGE_PIXELS
@@ -105,7 +111,7 @@ pub fn forward_pays(g: &ConvGeometry, batch: usize, filters: usize) -> bool {
 /// Floats of one padded row: the output row rounded up to whole vectors, and the two taps
 /// beyond it, so that every vector load of every tap stays inside the row.
 fn padded_row_len(g: &ConvGeometry) -> usize {
-    g.out_w().next_multiple_of(LANES) + KERNEL - 1
+    g.out_w().next_multiple_of(ROW_ALIGN) + KERNEL - 1
 }
 
 /// Floats of the zero-padded copy of `batch` images.
@@ -113,9 +119,9 @@ fn padded_len(g: &ConvGeometry, batch: usize) -> usize {
     batch * g.channels * (g.height + 2) * padded_row_len(g)
 }
 
-/// Floats of the forward's weights laid out by filter block.
-fn blocked_weights_len(channels: usize, filters: usize) -> usize {
-    filters.div_ceil(FILTER_BLOCK) * FILTER_BLOCK * channels * TAPS
+/// Floats of the forward's weights laid out by blocks of `block` filters.
+fn blocked_weights_len(channels: usize, filters: usize, block: usize) -> usize {
+    filters.div_ceil(block) * block * channels * TAPS
 }
 
 /// Bands of rows each image is split into for [`weight_gradient`], and the rows of a band.
@@ -139,12 +145,14 @@ fn transposed(g: &ConvGeometry, filters: usize) -> ConvGeometry {
 /// Floats of workspace that [`forward`], [`weight_gradient`] and [`input_gradient`] need
 /// for `batch` images of `g` and `filters` filters (the largest of the three).
 pub fn workspace_len(g: &ConvGeometry, batch: usize, filters: usize) -> usize {
-    let forward = padded_len(g, batch) + blocked_weights_len(g.channels, filters);
+    // The widest block needs the most padding of the filters.
+    let blocked = |channels, filters| blocked_weights_len(channels, filters, MAX_FILTER_BLOCK);
+    let forward = padded_len(g, batch) + blocked(g.channels, filters);
     let tasks = batch * gradient_bands(g, batch).0;
     let weight_gradient = padded_len(g, batch) + tasks * filters * g.col_rows();
     let t = transposed(g, filters);
     let input_gradient =
-        filters * g.col_rows() + padded_len(&t, batch) + blocked_weights_len(filters, g.channels);
+        filters * g.col_rows() + padded_len(&t, batch) + blocked(filters, g.channels);
     forward.max(weight_gradient).max(input_gradient)
 }
 
@@ -174,14 +182,14 @@ fn pad_images(par: Par, g: &ConvGeometry, x: &[f32], padded: &mut [f32]) {
     }
 }
 
-/// `weights` (`[filters][channels][3][3]`) as blocks of [`FILTER_BLOCK`] filters, each
-/// `[channels][3][3][FILTER_BLOCK]`, zero for the filters past the last.
-fn block_weights(weights: &[f32], channels: usize, filters: usize, out: &mut [f32]) {
+/// `weights` (`[filters][channels][3][3]`) as blocks of `size` filters, each
+/// `[channels][3][3][size]`, zero for the filters past the last.
+fn block_weights(weights: &[f32], channels: usize, filters: usize, size: usize, out: &mut [f32]) {
     let depth = channels * TAPS;
-    for (block, out) in out.chunks_exact_mut(depth * FILTER_BLOCK).enumerate() {
-        for (tap, out) in out.chunks_exact_mut(FILTER_BLOCK).enumerate() {
+    for (block, out) in out.chunks_exact_mut(depth * size).enumerate() {
+        for (tap, out) in out.chunks_exact_mut(size).enumerate() {
             for (i, o) in out.iter_mut().enumerate() {
-                let f = block * FILTER_BLOCK + i;
+                let f = block * size + i;
                 *o = if f < filters {
                     weights[f * depth + tap]
                 } else {
@@ -214,7 +222,7 @@ impl Output {
 /// `y = act(w * x + bias)`, or `y += w * x` with `epilogue.accumulate`, for `batch` images.
 /// `x`: `[batch][g.channels][g.height][g.width]`; `weights`: `[filters][g.channels][3][3]`;
 /// `y`: `[batch][filters][height][width]`; `workspace`: at least [`workspace_len`]. Needs
-/// [`available`] and [`suits`].
+/// [`suits`].
 #[allow(clippy::too_many_arguments)]
 pub fn forward(
     par: Par,
@@ -227,7 +235,7 @@ pub fn forward(
     y: &mut [f32],
     workspace: &mut [f32],
 ) {
-    assert!(available() && suits(g), "direct::forward on {g:?}");
+    assert!(suits(g), "direct::forward on {g:?}");
     assert_eq!(x.len(), batch * g.input_len(), "input length");
     assert_eq!(weights.len(), filters * g.col_rows(), "weights length");
     assert_eq!(y.len(), batch * filters * g.col_cols(), "output length");
@@ -235,13 +243,21 @@ pub fn forward(
         epilogue.bias.is_none_or(|b| b.len() >= filters),
         "bias length"
     );
+    let level = crate::simd::level();
+    let size = match level {
+        #[cfg(target_arch = "x86_64")]
+        Level::Avx512 => filter_block::<crate::simd::Avx512>(),
+        #[cfg(target_arch = "x86_64")]
+        Level::Avx2 => filter_block::<crate::simd::Avx2>(),
+        _ => filter_block::<Portable>(),
+    };
     let (padded, rest) = workspace.split_at_mut(padded_len(g, batch));
-    let blocked = &mut rest[..blocked_weights_len(g.channels, filters)];
+    let blocked = &mut rest[..blocked_weights_len(g.channels, filters, size)];
     pad_images(par, g, x, padded);
-    block_weights(weights, g.channels, filters, blocked);
+    block_weights(weights, g.channels, filters, size, blocked);
     let (padded, blocked) = (&*padded, &*blocked);
 
-    let blocks = filters.div_ceil(FILTER_BLOCK);
+    let blocks = filters.div_ceil(size);
     let rows = g.out_h();
     // Enough tasks for the threads to share evenly even at batch 1.
     let bands = (4 * par.degree()).div_ceil(batch * blocks).clamp(1, rows);
@@ -253,16 +269,25 @@ pub fn forward(
         let task = Task {
             g,
             padded: &padded[image * padded_len(g, 1)..][..padded_len(g, 1)],
-            weights: &blocked[block * g.col_rows() * FILTER_BLOCK..][..g.col_rows() * FILTER_BLOCK],
-            first_filter: block * FILTER_BLOCK,
-            filters: (filters - block * FILTER_BLOCK).min(FILTER_BLOCK),
+            weights: &blocked[block * g.col_rows() * size..][..g.col_rows() * size],
+            first_filter: block * size,
+            filters: (filters - block * size).min(size),
             rows: band * band_rows..((band + 1) * band_rows).min(rows),
             epilogue,
         };
-        // SAFETY: `available`; the task writes rows `task.rows` of filters `first_filter..`
-        // `+ filters` of image `image`, which no other task writes, inside `y` (lengths
-        // asserted above).
-        unsafe { task.run(out.at(image * filters * g.col_cols())) };
+        // SAFETY: the task writes rows `task.rows` of filters `first_filter..` `+ filters` of
+        // image `image`, which no other task writes, inside `y` (lengths asserted above); its
+        // weights are in blocks of the level's size; the level's entry runs on this CPU.
+        unsafe {
+            let y = out.at(image * filters * g.col_cols());
+            match level {
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx512 => task.run_avx512(y),
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx2 => task.run_avx2(y),
+                _ => task.run(Portable, y),
+            }
+        }
     };
     let tasks = batch * blocks * bands;
     if parallel(par, y.len()) {
@@ -277,7 +302,8 @@ struct Task<'a> {
     g: &'a ConvGeometry,
     /// The image, padded.
     padded: &'a [f32],
-    /// The block's weights, `[channels][3][3][FILTER_BLOCK]`.
+    /// The block's weights, `[channels][3][3][block]`, `block` the level's
+    /// [`filter_block`].
     weights: &'a [f32],
     first_filter: usize,
     /// Filters of the block that exist (the rest have zero weights and are not stored).
@@ -287,24 +313,26 @@ struct Task<'a> {
 }
 
 impl Task<'_> {
+    /// The task's outputs.
+    ///
     /// # Safety
-    /// The CPU has AVX-512F; `y` is the image's output, `[filters][out_h][out_w]`, of which
-    /// this task alone writes its rows of its filters.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn run(&self, y: *mut f32) {
+    /// `s` proves the CPU runs its instructions; the weights are in blocks of
+    /// `filter_block::<S>()` filters; `y` is the image's output, `[filters][out_h][out_w]`,
+    /// of which this task alone writes its rows of its filters.
+    #[inline(always)]
+    unsafe fn run<S: Simd>(&self, s: S, y: *mut f32) {
         let width = self.g.out_w();
-        if width <= LANES {
+        if width <= S::LANES {
             // A row is one vector: a strip takes that of up to 3 rows, the band's rows split
             // evenly among its strips.
             let rows = self.rows.len();
             let strips = rows.div_ceil(STRIP);
             let mut row = self.rows.start;
-            for s in 0..strips {
-                let vectors = (rows - (row - self.rows.start)).div_ceil(strips - s);
+            for strip in 0..strips {
+                let vectors = (rows - (row - self.rows.start)).div_ceil(strips - strip);
                 let cells: [(usize, usize); STRIP] = std::array::from_fn(|i| (row + i, 0));
                 // SAFETY: as this function's; the strip's rows lie in the band.
-                unsafe { self.strip_of(vectors, y, cells) };
+                unsafe { self.strip_of(s, vectors, y, cells) };
                 row += vectors;
             }
             return;
@@ -312,54 +340,91 @@ impl Task<'_> {
         for row in self.rows.clone() {
             let mut start = 0;
             while start < width {
-                let vectors = (width - start).div_ceil(LANES).min(STRIP);
-                let cells = std::array::from_fn(|i| (row, start + i * LANES));
+                let vectors = (width - start).div_ceil(S::LANES).min(STRIP);
+                let cells = std::array::from_fn(|i| (row, start + i * S::LANES));
                 // SAFETY: as this function's; the strip lies inside the row.
-                unsafe { self.strip_of(vectors, y, cells) };
-                start += vectors * LANES;
+                unsafe { self.strip_of(s, vectors, y, cells) };
+                start += vectors * S::LANES;
             }
         }
     }
 
-    /// [`Task::strip`] of the first `vectors` of `cells`.
+    /// [`Task::run`] on AVX-512F.
+    ///
+    /// # Safety
+    /// As [`Task::run`]'s; the CPU has AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn run_avx512(&self, y: *mut f32) {
+        // SAFETY: as this function's.
+        unsafe { self.run(crate::simd::Avx512::new_unchecked(), y) }
+    }
+
+    /// [`Task::run`] on AVX2 with FMA.
+    ///
+    /// # Safety
+    /// As [`Task::run`]'s; the CPU has AVX2, FMA and F16C.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn run_avx2(&self, y: *mut f32) {
+        // SAFETY: as this function's.
+        unsafe { self.run(crate::simd::Avx2::new_unchecked(), y) }
+    }
+
+    /// [`Task::strip`] of the first `vectors` of `cells`, in blocks of the level's filters.
     ///
     /// # Safety
     /// As [`Task::strip`]'s.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn strip_of(&self, vectors: usize, y: *mut f32, cells: [(usize, usize); STRIP]) {
+    #[inline(always)]
+    unsafe fn strip_of<S: Simd>(
+        &self,
+        s: S,
+        vectors: usize,
+        y: *mut f32,
+        cells: [(usize, usize); STRIP],
+    ) {
+        const { assert!(STRIP == 3) };
         // SAFETY: as this function's.
         unsafe {
-            match vectors {
-                3 => self.strip::<3>(y, cells),
-                2 => self.strip::<2>(y, [cells[0], cells[1]]),
-                _ => self.strip::<1>(y, [cells[0]]),
+            if filter_block::<S>() == MAX_FILTER_BLOCK {
+                match vectors {
+                    3 => self.strip::<S, MAX_FILTER_BLOCK, 3>(s, y, cells),
+                    2 => self.strip::<S, MAX_FILTER_BLOCK, 2>(s, y, [cells[0], cells[1]]),
+                    _ => self.strip::<S, MAX_FILTER_BLOCK, 1>(s, y, [cells[0]]),
+                }
+            } else {
+                const HALF: usize = MAX_FILTER_BLOCK / 2;
+                match vectors {
+                    3 => self.strip::<S, HALF, 3>(s, y, cells),
+                    2 => self.strip::<S, HALF, 2>(s, y, [cells[0], cells[1]]),
+                    _ => self.strip::<S, HALF, 1>(s, y, [cells[0]]),
+                }
             }
         }
     }
 
-    #[cfg(not(target_arch = "x86_64"))]
-    unsafe fn run(&self, _y: *mut f32) {
-        unreachable!("direct kernels need AVX-512F")
-    }
-
-    /// For the block's filters, the output pixels `start..start + 16` (those inside the row)
-    /// of row `row` for each `(row, start)` of `cells`: a vector each.
+    /// For the block's `F` filters, the output pixels `start..start + S::LANES` (those inside
+    /// the row) of row `row` for each `(row, start)` of `cells`: a vector each.
     ///
     /// # Safety
-    /// As [`Task::run`]'s; each cell's row is one of the task's and `start < out_w`.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn strip<const V: usize>(&self, y: *mut f32, cells: [(usize, usize); V]) {
-        use std::arch::x86_64::*;
+    /// As [`Task::run`]'s, with `F` the block's size; each cell's row is one of the task's
+    /// and `start < out_w`.
+    #[inline(always)]
+    unsafe fn strip<S: Simd, const F: usize, const V: usize>(
+        &self,
+        s: S,
+        y: *mut f32,
+        cells: [(usize, usize); V],
+    ) {
         let g = self.g;
         let row_len = padded_row_len(g);
         let plane = (g.height + 2) * row_len;
         debug_assert!(self.padded.len() >= g.channels * plane);
+        debug_assert!(self.weights.len() >= g.col_rows() * F);
         debug_assert!(cells
             .iter()
-            .all(|&(_, start)| start + LANES + KERNEL - 1 <= row_len));
-        let mut acc = [[_mm512_setzero_ps(); V]; FILTER_BLOCK];
+            .all(|&(_, start)| start + S::LANES + KERNEL - 1 <= row_len));
+        let mut acc = [[s.zero(); V]; F];
         let (x, w) = (self.padded.as_ptr(), self.weights.as_ptr());
         for c in 0..g.channels {
             for ky in 0..KERNEL {
@@ -368,15 +433,15 @@ impl Task<'_> {
                     x.add(c * plane + (cells[i].0 + ky) * row_len + cells[i].1)
                 });
                 for kx in 0..KERNEL {
-                    // SAFETY: start + 16 + 2 <= row_len (padded_row_len).
-                    let v: [__m512; V] =
-                        std::array::from_fn(|i| unsafe { _mm512_loadu_ps(x_rows[i].add(kx)) });
+                    // SAFETY: start + LANES + 2 <= row_len (padded_row_len).
+                    let v: [S::V; V] =
+                        std::array::from_fn(|i| unsafe { s.load(x_rows[i].add(kx)) });
                     let tap = (c * KERNEL + ky) * KERNEL + kx;
                     for (f, acc) in acc.iter_mut().enumerate() {
-                        // SAFETY: the block holds channels x 9 x FILTER_BLOCK weights.
-                        let wf = _mm512_set1_ps(unsafe { *w.add(tap * FILTER_BLOCK + f) });
+                        // SAFETY: the block holds channels x 9 x F weights.
+                        let wf = s.splat(unsafe { *w.add(tap * F + f) });
                         for (a, v) in acc.iter_mut().zip(&v) {
-                            *a = _mm512_fmadd_ps(wf, *v, *a);
+                            *a = s.mul_add(wf, *v, *a);
                         }
                     }
                 }
@@ -397,22 +462,20 @@ impl Task<'_> {
             for (&a, &(row, start)) in acc.iter().zip(&cells) {
                 // SAFETY: the filter's row lies in this task's part of the output.
                 let out = unsafe { y.add(filter * plane_out + row * width + start) };
-                let valid = width.saturating_sub(start).min(LANES);
-                let mask = ((1u32 << valid) - 1) as __mmask16;
+                let valid = width.saturating_sub(start).min(S::LANES);
                 let mut v = a;
-                // SAFETY: the mask keeps the load and store inside the row.
+                // SAFETY: `valid` keeps the load and store inside the row.
                 unsafe {
                     if accumulate {
-                        v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(mask, out));
+                        v = s.add(v, s.load_first(out, valid));
                     }
                     if let Some(bias) = bias {
-                        v = _mm512_add_ps(v, _mm512_set1_ps(bias[filter]));
+                        v = s.add(v, s.splat(bias[filter]));
                     }
                     if let Some(slope) = leaky_slope {
-                        let negative = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, _mm512_setzero_ps());
-                        v = _mm512_mask_mul_ps(v, negative, v, _mm512_set1_ps(slope));
+                        v = s.leaky(v, slope);
                     }
-                    _mm512_mask_storeu_ps(out, mask, v);
+                    s.store_first(out, v, valid);
                 }
             }
         }
@@ -421,7 +484,7 @@ impl Task<'_> {
 
 /// `dw += Σ dy ⋆ x` over `batch` images: the weight gradient of [`forward`]. `dy`:
 /// `[batch][filters][height][width]`; `dw`: `[filters][g.channels][3][3]`; `workspace`: at
-/// least [`workspace_len`]. Needs [`available`] and [`suits`].
+/// least [`workspace_len`]. Needs [`suits`].
 #[allow(clippy::too_many_arguments)]
 pub fn weight_gradient(
     par: Par,
@@ -433,7 +496,8 @@ pub fn weight_gradient(
     dw: &mut [f32],
     workspace: &mut [f32],
 ) {
-    assert!(available() && suits(g), "direct::weight_gradient on {g:?}");
+    assert!(suits(g), "direct::weight_gradient on {g:?}");
+    let level = crate::simd::level();
     assert_eq!(x.len(), batch * g.input_len(), "input length");
     assert_eq!(
         dy.len(),
@@ -452,16 +516,22 @@ pub fn weight_gradient(
         let (image, band) = (t / bands, t % bands);
         let plane = g.col_cols();
         partial.fill(0.0);
-        // SAFETY: `available`; the slices are the image's padded input and output gradient.
+        let band = Band {
+            g,
+            filters,
+            padded: &padded[image * padded_len(g, 1)..][..padded_len(g, 1)],
+            dy: &dy[image * filters * plane..][..filters * plane],
+            rows: band * band_rows..((band + 1) * band_rows).min(rows),
+        };
+        // SAFETY: the level's entry runs on this CPU.
         unsafe {
-            gradient_band(
-                g,
-                filters,
-                &padded[image * padded_len(g, 1)..][..padded_len(g, 1)],
-                &dy[image * filters * plane..][..filters * plane],
-                band * band_rows..((band + 1) * band_rows).min(rows),
-                partial,
-            )
+            match level {
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx512 => band.gradient_avx512(partial),
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx2 => band.gradient_avx2(partial),
+                _ => band.gradient(Portable, partial),
+            }
         }
     };
     if parallel(par, dy.len()) {
@@ -480,84 +550,115 @@ pub fn weight_gradient(
     }
 }
 
-/// The weight gradient of rows `rows` of one image into `dw` (`[filters][channels][3][3]`):
-/// for each block of filters and each row of taps of a channel, 8 filters x 3 taps
-/// accumulated in the lanes over the band, then summed across them.
-///
-/// # Safety
-/// The CPU has AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn gradient_band(
-    g: &ConvGeometry,
+/// One task of [`weight_gradient`]: a band of rows of one image.
+struct Band<'a> {
+    g: &'a ConvGeometry,
     filters: usize,
-    padded: &[f32],
-    dy: &[f32],
+    /// The image, padded.
+    padded: &'a [f32],
+    /// The image's output gradient.
+    dy: &'a [f32],
     rows: std::ops::Range<usize>,
-    dw: &mut [f32],
-) {
-    use std::arch::x86_64::*;
-    let (width, row_len) = (g.out_w(), padded_row_len(g));
-    let (plane, plane_out) = ((g.height + 2) * row_len, g.out_h() * width);
-    debug_assert!(padded.len() >= g.channels * plane && dy.len() >= filters * plane_out);
-    let (x, dy_ptr) = (padded.as_ptr(), dy.as_ptr());
-    for first in (0..filters).step_by(FILTER_BLOCK) {
-        let block = (filters - first).min(FILTER_BLOCK);
-        for c in 0..g.channels {
-            for ky in 0..KERNEL {
-                let mut acc = [[_mm512_setzero_ps(); KERNEL]; FILTER_BLOCK];
-                for row in rows.clone() {
-                    // SAFETY: row + ky < height + 2 rows of the padded plane.
-                    let x_row = unsafe { x.add(c * plane + (row + ky) * row_len) };
-                    for start in (0..width).step_by(LANES) {
-                        let valid = (width - start).min(LANES);
-                        let mask = ((1u32 << valid) - 1) as __mmask16;
-                        // SAFETY: start + 16 + 2 <= row_len.
-                        let v: [__m512; KERNEL] = std::array::from_fn(|kx| unsafe {
-                            _mm512_loadu_ps(x_row.add(start + kx))
-                        });
-                        for (f, acc) in acc.iter_mut().enumerate().take(block) {
-                            // SAFETY: the mask keeps the load inside the filter's row; lanes
-                            // past the row are zero, so the padding beyond adds nothing.
-                            let d = unsafe {
-                                _mm512_maskz_loadu_ps(
-                                    mask,
-                                    dy_ptr.add((first + f) * plane_out + row * width + start),
-                                )
-                            };
-                            for (a, v) in acc.iter_mut().zip(&v) {
-                                *a = _mm512_fmadd_ps(d, *v, *a);
+}
+
+impl Band<'_> {
+    /// The weight gradient of the band's rows into `dw` (`[filters][channels][3][3]`): for
+    /// each block of filters and each row of taps of a channel, the block's filters x 3 taps
+    /// accumulated in the lanes over the band, then summed across them.
+    ///
+    /// # Safety
+    /// `s` proves the CPU runs its instructions.
+    #[inline(always)]
+    unsafe fn gradient<S: Simd>(&self, s: S, dw: &mut [f32]) {
+        const BLOCK: usize = MAX_FILTER_BLOCK / 2;
+        if filter_block::<S>() == MAX_FILTER_BLOCK {
+            // SAFETY: as this function's.
+            unsafe { self.gradient_blocks::<S, MAX_FILTER_BLOCK>(s, dw) }
+        } else {
+            // SAFETY: as this function's.
+            unsafe { self.gradient_blocks::<S, BLOCK>(s, dw) }
+        }
+    }
+
+    /// [`Band::gradient`] in blocks of `F` filters.
+    ///
+    /// # Safety
+    /// As [`Band::gradient`]'s.
+    #[inline(always)]
+    unsafe fn gradient_blocks<S: Simd, const F: usize>(&self, s: S, dw: &mut [f32]) {
+        let (g, filters) = (self.g, self.filters);
+        let (width, row_len) = (g.out_w(), padded_row_len(g));
+        let (plane, plane_out) = ((g.height + 2) * row_len, g.out_h() * width);
+        debug_assert!(
+            self.padded.len() >= g.channels * plane && self.dy.len() >= filters * plane_out
+        );
+        let (x, dy) = (self.padded.as_ptr(), self.dy.as_ptr());
+        for first in (0..filters).step_by(F) {
+            let block = (filters - first).min(F);
+            for c in 0..g.channels {
+                for ky in 0..KERNEL {
+                    let mut acc = [[s.zero(); KERNEL]; F];
+                    for row in self.rows.clone() {
+                        // SAFETY: row + ky < height + 2 rows of the padded plane.
+                        let x_row = unsafe { x.add(c * plane + (row + ky) * row_len) };
+                        for start in (0..width).step_by(S::LANES) {
+                            let valid = (width - start).min(S::LANES);
+                            // SAFETY: start + LANES + 2 <= row_len.
+                            let v: [S::V; KERNEL] =
+                                std::array::from_fn(|kx| unsafe { s.load(x_row.add(start + kx)) });
+                            for (f, acc) in acc.iter_mut().enumerate().take(block) {
+                                // SAFETY: `valid` keeps the load inside the filter's row;
+                                // lanes past it are zero, so the padding beyond adds nothing.
+                                let d = unsafe {
+                                    s.load_first(
+                                        dy.add((first + f) * plane_out + row * width + start),
+                                        valid,
+                                    )
+                                };
+                                for (a, v) in acc.iter_mut().zip(&v) {
+                                    *a = s.mul_add(d, *v, *a);
+                                }
                             }
                         }
                     }
-                }
-                for (f, acc) in acc.iter().enumerate().take(block) {
-                    let at = ((first + f) * g.channels + c) * TAPS + ky * KERNEL;
-                    for (d, a) in dw[at..at + KERNEL].iter_mut().zip(acc) {
-                        *d += _mm512_reduce_add_ps(*a);
+                    for (f, acc) in acc.iter().enumerate().take(block) {
+                        let at = ((first + f) * g.channels + c) * TAPS + ky * KERNEL;
+                        for (d, a) in dw[at..at + KERNEL].iter_mut().zip(acc) {
+                            *d += s.sum(*a);
+                        }
                     }
                 }
             }
         }
     }
-}
 
-#[cfg(not(target_arch = "x86_64"))]
-unsafe fn gradient_band(
-    _g: &ConvGeometry,
-    _filters: usize,
-    _padded: &[f32],
-    _dy: &[f32],
-    _rows: std::ops::Range<usize>,
-    _dw: &mut [f32],
-) {
-    unreachable!("direct kernels need AVX-512F")
+    /// [`Band::gradient`] on AVX-512F.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn gradient_avx512(&self, dw: &mut [f32]) {
+        // SAFETY: as this function's.
+        unsafe { self.gradient(crate::simd::Avx512::new_unchecked(), dw) }
+    }
+
+    /// [`Band::gradient`] on AVX2 with FMA.
+    ///
+    /// # Safety
+    /// The CPU has AVX2, FMA and F16C.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn gradient_avx2(&self, dw: &mut [f32]) {
+        // SAFETY: as this function's.
+        unsafe { self.gradient(crate::simd::Avx2::new_unchecked(), dw) }
+    }
 }
 
 /// `dx += wᵀ ⋆ dy`: the input gradient of [`forward`], as the forward of the output
 /// gradient through the weights flipped, filters and channels swapped. `dx`:
 /// `[batch][g.channels][g.height][g.width]`; `workspace`: at least [`workspace_len`].
-/// Needs [`available`] and [`suits`].
+/// Needs [`suits`].
 #[allow(clippy::too_many_arguments)]
 pub fn input_gradient(
     par: Par,
@@ -604,10 +705,12 @@ mod tests {
 
     /// Forward (with each epilogue), both gradients, against the references.
     fn check(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {
-        if !available() {
-            eprintln!("skipped: this CPU has no AVX-512F, which the direct kernels need");
-            return;
+        for level in crate::simd::runnable() {
+            crate::simd::with_level(level, || check_at_level(g, batch, filters, seed));
         }
+    }
+
+    fn check_at_level(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {
         let x = random(batch * g.input_len(), seed);
         let w = random(filters * g.col_rows(), seed + 1);
         let bias = random(filters, seed + 2);
@@ -725,8 +828,11 @@ mod tests {
 
     #[test]
     fn batches_of_small_images_take_the_forward_over_any_channels() {
-        if !available() {
-            eprintln!("skipped: this CPU has no AVX-512F, which the direct kernels need");
+        if crate::simd::level() < Level::Avx512 {
+            eprintln!(
+                "not run: the direct path's choice for batches of small images, AVX-512's (this is {})",
+                crate::simd::level()
+            );
             return;
         }
         let small = geometry(256, 4, 13);

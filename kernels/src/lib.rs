@@ -29,9 +29,10 @@ pub mod softmax;
 pub mod winograd;
 
 /// Defines `fn $name(args)` whose body is compiled three times, for AVX-512F, for AVX2 with
-/// FMA and for the baseline target, and dispatched at run time to the best this CPU has, so
-/// that the autovectorised loops of a release build without `target-cpu=native` still use the
-/// wide registers. The body must be safe code; its arguments are passed through unchanged.
+/// FMA and for the baseline target, and dispatched at run time to the SIMD level in use
+/// ([`simd::level`]), so that the autovectorised loops of a release build without
+/// `target-cpu=native` still use the wide registers. The body must be safe code; its
+/// arguments are passed through unchanged.
 macro_rules! simd_dispatch {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
         $(#[$meta])*
@@ -48,15 +49,12 @@ macro_rules! simd_dispatch {
                 unsafe fn avx2($($arg: $ty),*) {
                     body($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") {
+                match $crate::simd::level() {
                     // SAFETY: the CPU has the features the function was compiled for.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
+                    $crate::simd::Level::Avx512 => return unsafe { avx512($($arg),*) },
                     // SAFETY: as above.
-                    return unsafe { avx2($($arg),*) };
+                    $crate::simd::Level::Avx2 => return unsafe { avx2($($arg),*) },
+                    $crate::simd::Level::Scalar => {}
                 }
             }
             body($($arg),*)

@@ -1,43 +1,55 @@
-//! `C = A B` for a B of few columns, on CPUs with AVX-512F: C's rows in vectors and B's
-//! values broadcast, the transpose of [`crate::packed`]'s arrangement. With B 14 columns wide
-//! (the 2x2 tiles of a 13x4 image in Winograd's products) [`crate::packed`] fills 14 of its 32
-//! lanes of columns, so more than half of its multiplies are of padding; here every lane holds
-//! a row of A, and each value of A, which streams from memory, is read once and used for all
-//! of B's columns. Sixteen such 1024 x 1024 x 14 products (Winograd's, for a layer of 1024
-//! channels) on two threads took 0.50x the time of [`crate::packed`]'s (3.7 against 7.7 ms,
-//! about 18 GB/s of weights: near the machine's memory bandwidth), 0.72-0.85x at 16 to 24
-//! columns, and longer from about 28 (see [`MAX_COLUMNS`]).
+//! `C = A B` for a B of few columns: C's rows in vectors and B's values broadcast, the
+//! transpose of [`crate::packed`]'s arrangement. With B 14 columns wide (the 2x2 tiles of a
+//! 13x4 image in Winograd's products) [`crate::packed`] fills 14 of its 32 lanes of columns,
+//! so more than half of its multiplies are of padding; here every lane holds a row of A, and
+//! each value of A, which streams from memory, is read once from memory for all of B's
+//! columns. How few columns pay depends on the vector width ([`max_columns`]).
 //!
 //! A is packed once ([`NarrowMatrix`]) in panels of [`PANEL_ROWS`] rows, `[k][PANEL_ROWS]`
-//! over the whole inner dimension. The micro-kernel keeps a `PANEL_ROWS x w` tile of C in
-//! `2 w` registers (`w <= MAX_TILE_COLUMNS`) for all of K, so each value of C is summed in
-//! one order, whatever the tiling.
+//! over the whole inner dimension, the same layout at every SIMD level. The micro-kernel,
+//! written once over [`Simd`], keeps a tile of two vectors of rows by `w` columns of C in
+//! `2 w` registers for all of K (`w` as many as the level's registers hold beside A's two
+//! vectors and a broadcast), so each value of C is summed in one order, whatever the
+//! tiling; a panel takes one such group of rows on AVX-512, two on AVX2.
 
 use crate::gemm::MatView;
+use crate::simd::{Level, Portable, Simd};
 
-/// Rows of A (and C) per panel: two 16-lane vectors.
+/// Rows of A (and C) per panel: two 16-lane vectors of AVX-512, four of AVX2.
 pub const PANEL_ROWS: usize = 32;
-/// Columns of C per micro-kernel tile at most: 2 x 14 accumulators and the two vectors of A
-/// fill 30 of the 32 registers.
+/// Columns of C per micro-kernel tile at most, at any level: AVX-512's 2 x 14 accumulators
+/// and the two vectors of A fill 30 of its 32 registers.
 pub const MAX_TILE_COLUMNS: usize = 14;
-/// Most columns of B for which this product is faster than [`crate::packed`]'s (measured at
-/// 1024 x 1024 on two threads: 0.50x its time at 14 columns, 0.72-0.85x at 16, 20 and 24,
-/// 1.06-1.24x at 28 and 30).
-pub const MAX_COLUMNS: usize = 24;
-/// Steps of A's panel prefetched ahead, into L2 (12 KiB of f32): A streams from memory.
-/// Prefetching into L1 at 4 KiB ahead held the loads on L1's fill buffers; against it, at
-/// 416x128 (`compare.py`, inference): 0.985 into L2 at 32 steps, 0.952 and 0.891 at 96, 0.978
-/// at 160, 1.022 at 256; no prefetch 1.32.
+/// Steps of A's panel prefetched ahead, into L2: A streams from memory. Chosen by inference
+/// time at 416x128 with half weights (BENCHMARKS.md, session 12).
 const PREFETCH_STEPS: usize = 96;
 
-/// Whether this product runs at the SIMD level in use: its micro-kernel is AVX-512F's.
-pub fn available() -> bool {
-    crate::simd::level() >= crate::simd::Level::Avx512
+/// Columns of C per tile at `S`'s register count: `2 w` accumulators, A's two vectors and a
+/// broadcast of B.
+const fn tile_columns<S: Simd>() -> usize {
+    let w = (S::REGISTERS - 3) / 2;
+    if w < MAX_TILE_COLUMNS {
+        w
+    } else {
+        MAX_TILE_COLUMNS
+    }
 }
 
-/// Whether this product is the faster one for a B of `columns` columns on this CPU.
+/// Most columns of B for which this product beats [`crate::packed`]'s at `level`: the `bench
+/// kernels` table "narrow against packed" measures it, 1024 x 1024 products (a Winograd
+/// layer's over 1024 channels) on two threads. 0 where the engine does not take it: on AVX2
+/// the runs so far (BENCHMARKS.md, "Thresholds") did not show it faster in f32.
+pub fn max_columns(level: Level) -> usize {
+    match level {
+        Level::Avx512 => 24,
+        Level::Avx2 | Level::Scalar => 0,
+    }
+}
+
+/// Whether this product is the faster one for a B of `columns` columns at the SIMD level in
+/// use. [`gemm`] runs at every level (the scalar one is the reference of the others).
 pub fn pays(columns: usize) -> bool {
-    available() && columns <= MAX_COLUMNS
+    columns <= max_columns(crate::simd::level())
 }
 
 /// A matrix packed for [`gemm`]: for each panel of [`PANEL_ROWS`] rows, `[k][PANEL_ROWS]`,
@@ -54,7 +66,6 @@ pub struct NarrowMatrix {
 
 /// Largest finite f16.
 const HALF_MAX: f32 = 65504.0;
-
 impl NarrowMatrix {
     /// Packs `a`.
     pub fn pack(a: MatView) -> Self {
@@ -111,17 +122,24 @@ impl NarrowMatrix {
     /// Stores the values in half precision (IEEE f16, rounded to nearest), which [`gemm`]
     /// widens to f32 as it reads them: half the bytes for a product that streams them from
     /// memory, at a relative rounding of up to 2^-11 per value. Returns whether it did: not
-    /// where a value lies beyond f16's range, nor on a CPU without AVX-512F.
+    /// where a value lies beyond f16's range.
     pub fn halve(&mut self) -> bool {
         if !self.half.is_empty() {
             return true;
         }
-        if !available() || self.data.iter().any(|v| v.is_nan() || v.abs() > HALF_MAX) {
+        if self.data.iter().any(|v| v.is_nan() || v.abs() > HALF_MAX) {
             return false;
         }
         let mut half = vec![0u16; self.data.len()];
-        // SAFETY: AVX-512F (checked above).
-        unsafe { to_half(&self.data, &mut half) };
+        match crate::simd::level() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the level proves the instructions.
+            Level::Avx512 => unsafe { avx512_to_half(&self.data, &mut half) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Level::Avx2 => unsafe { avx2_to_half(&self.data, &mut half) },
+            _ => to_half(Portable, &self.data, &mut half),
+        }
         self.half = half;
         self.data = Vec::new();
         true
@@ -143,11 +161,9 @@ impl NarrowMatrix {
     }
 }
 
-/// `C (m x n, row-major, leading dimension ldc) = A B` on the calling thread, with B a
-/// row-major view (not a transposed one). Panics unless this CPU has AVX-512F
-/// ([`available`]) and the shapes agree.
+/// `C (m x n, row-major, leading dimension ldc) = A B` on the calling thread at the SIMD level
+/// in use, with B a row-major view (not a transposed one). Panics unless the shapes agree.
 pub fn gemm(a: &NarrowMatrix, b: MatView, c: &mut [f32], ldc: usize) {
-    assert!(available(), "the narrow GEMM needs AVX-512F");
     assert!(!b.transposed, "the narrow GEMM reads B row by row");
     let (m, k, n) = (a.rows, a.cols, b.cols());
     if !crate::gemm::check_shapes(m, k, b.rows(), n, c.len(), ldc) {
@@ -157,8 +173,9 @@ pub fn gemm(a: &NarrowMatrix, b: MatView, c: &mut [f32], ldc: usize) {
         c.chunks_mut(ldc).take(m).for_each(|row| row[..n].fill(0.0));
         return;
     }
+    let kernels = Kernels::at(crate::simd::level());
     // Columns in tiles as even as possible, none wider than the registers hold.
-    let tiles = n.div_ceil(MAX_TILE_COLUMNS);
+    let tiles = n.div_ceil(kernels.columns);
     let panels = m.div_ceil(PANEL_ROWS);
     for panel in 0..panels {
         let row0 = panel * PANEL_ROWS;
@@ -169,15 +186,16 @@ pub fn gemm(a: &NarrowMatrix, b: MatView, c: &mut [f32], ldc: usize) {
             let mut tile = [[0.0f32; PANEL_ROWS]; MAX_TILE_COLUMNS];
             let (ldb, b) = (b.ld, &b.data[col0..]);
             let at = panel * PANEL_ROWS * k;
-            // SAFETY: the CPU has AVX-512F (asserted); the panel holds k x PANEL_ROWS values;
-            // B's rows hold columns col0..col0 + width (checked by the view) for k rows.
+            // SAFETY: the kernels are the level's, which this CPU runs; the panel holds
+            // k x PANEL_ROWS values; B's rows hold columns col0..col0 + width (checked by the
+            // view) for k rows; width <= the level's tile columns.
             unsafe {
                 if a.is_half() {
                     let a = a.half[at..][..PANEL_ROWS * k].as_ptr();
-                    HALF_TILE_KERNELS[width - 1](k, a, b, ldb, &mut tile)
+                    (kernels.half[width - 1])(k, a, b, ldb, &mut tile)
                 } else {
                     let a = a.data[at..][..PANEL_ROWS * k].as_ptr();
-                    TILE_KERNELS[width - 1](k, a, b, ldb, &mut tile)
+                    (kernels.full[width - 1])(k, a, b, ldb, &mut tile)
                 }
             };
             for (i, row) in c[row0 * ldc..].chunks_mut(ldc).take(rows).enumerate() {
@@ -194,149 +212,233 @@ pub fn gemm(a: &NarrowMatrix, b: MatView, c: &mut [f32], ldc: usize) {
 type TileKernel<E> =
     unsafe fn(usize, *const E, &[f32], usize, &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS]);
 
-/// A type of A's values: f32, or f16 bits (`u16`) widened as they are read.
-trait Element: Copy {
-    /// The 16 values at `at` as f32.
-    ///
-    /// # Safety
-    /// The CPU has AVX-512F; 16 values lie at `at`.
-    #[cfg(target_arch = "x86_64")]
-    unsafe fn load(at: *const Self) -> std::arch::x86_64::__m512;
+/// One level's micro-kernels: `full[w - 1]` and `half[w - 1]` compute tiles `w` columns wide
+/// over f32 and f16 values of A, for `w` up to `columns`.
+struct Kernels {
+    full: [TileKernel<f32>; MAX_TILE_COLUMNS],
+    half: [TileKernel<u16>; MAX_TILE_COLUMNS],
+    columns: usize,
 }
 
-impl Element for f32 {
-    #[cfg(target_arch = "x86_64")]
-    #[inline(always)]
-    unsafe fn load(at: *const Self) -> std::arch::x86_64::__m512 {
-        // SAFETY: as the trait's.
-        unsafe { std::arch::x86_64::_mm512_loadu_ps(at) }
-    }
-}
-
-impl Element for u16 {
-    #[cfg(target_arch = "x86_64")]
-    #[inline(always)]
-    unsafe fn load(at: *const Self) -> std::arch::x86_64::__m512 {
-        use std::arch::x86_64::*;
-        // SAFETY: as the trait's.
-        unsafe { _mm512_cvtph_ps(_mm256_loadu_si256(at.cast())) }
-    }
-}
-
-/// `KERNELS[w - 1]` computes tiles `w` columns wide, over A's values of type `$e`.
-macro_rules! tile_kernels {
-    ($e:ty) => {
+/// `[$entry::<1, $e>, ..., $entry::<14, $e>]`.
+macro_rules! widths {
+    ($entry:ident, $e:ty) => {
         [
-            tile_kernel::<1, $e>,
-            tile_kernel::<2, $e>,
-            tile_kernel::<3, $e>,
-            tile_kernel::<4, $e>,
-            tile_kernel::<5, $e>,
-            tile_kernel::<6, $e>,
-            tile_kernel::<7, $e>,
-            tile_kernel::<8, $e>,
-            tile_kernel::<9, $e>,
-            tile_kernel::<10, $e>,
-            tile_kernel::<11, $e>,
-            tile_kernel::<12, $e>,
-            tile_kernel::<13, $e>,
-            tile_kernel::<14, $e>,
+            $entry::<1, $e>,
+            $entry::<2, $e>,
+            $entry::<3, $e>,
+            $entry::<4, $e>,
+            $entry::<5, $e>,
+            $entry::<6, $e>,
+            $entry::<7, $e>,
+            $entry::<8, $e>,
+            $entry::<9, $e>,
+            $entry::<10, $e>,
+            $entry::<11, $e>,
+            $entry::<12, $e>,
+            $entry::<13, $e>,
+            $entry::<14, $e>,
         ]
     };
 }
 
-#[cfg(target_arch = "x86_64")]
-const TILE_KERNELS: [TileKernel<f32>; MAX_TILE_COLUMNS] = tile_kernels!(f32);
-#[cfg(target_arch = "x86_64")]
-const HALF_TILE_KERNELS: [TileKernel<u16>; MAX_TILE_COLUMNS] = tile_kernels!(u16);
+impl Kernels {
+    /// The micro-kernels of `level`.
+    fn at(level: Level) -> Self {
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx512 => Kernels {
+                full: widths!(avx512_tile, f32),
+                half: widths!(avx512_tile, u16),
+                columns: tile_columns::<crate::simd::Avx512>(),
+            },
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx2 => Kernels {
+                full: widths!(avx2_tile, f32),
+                half: widths!(avx2_tile, u16),
+                columns: tile_columns::<crate::simd::Avx2>(),
+            },
+            _ => Kernels {
+                full: widths!(portable_tile, f32),
+                half: widths!(portable_tile, u16),
+                columns: tile_columns::<Portable>(),
+            },
+        }
+    }
+}
 
-/// `tile[j][i] = Σ_p a[p PANEL_ROWS + i] b[p ldb + j]` over `k` steps, for `j < W`.
+/// A type of A's values: f32, or f16 bits (`u16`) widened as they are read.
+trait Element: Copy {
+    /// `S::LANES` values at `at` as f32.
+    ///
+    /// # Safety
+    /// `S::LANES` values lie at `at`.
+    unsafe fn load<S: Simd>(s: S, at: *const Self) -> S::V;
+}
+
+impl Element for f32 {
+    #[inline(always)]
+    unsafe fn load<S: Simd>(s: S, at: *const Self) -> S::V {
+        // SAFETY: as the trait's.
+        unsafe { s.load(at) }
+    }
+}
+
+impl Element for u16 {
+    #[inline(always)]
+    unsafe fn load<S: Simd>(s: S, at: *const Self) -> S::V {
+        // SAFETY: as the trait's.
+        unsafe { s.load_half(at) }
+    }
+}
+
+/// `tile[j][i] = Σ_p a[p PANEL_ROWS + i] b[p ldb + j]` over `k` steps, for `j < W`, in groups
+/// of `2 S::LANES` rows, each summed over all of `k` in registers. The first group prefetches
+/// the panel's steps ahead, since A streams from memory; the others find it in cache.
 ///
 /// # Safety
-/// The CPU has AVX-512F; `a` points at `k x PANEL_ROWS` values; `b` holds `k` rows of at least
-/// `W` values, `ldb` apart.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn tile_kernel<const W: usize, E: Element>(
+/// `s` proves the CPU runs its instructions; `a` points at `k x PANEL_ROWS` values; `b` holds
+/// `k` rows of at least `W` values, `ldb` apart.
+#[inline(always)]
+unsafe fn tile_kernel<S: Simd, const W: usize, E: Element>(
+    s: S,
     k: usize,
     a: *const E,
     b: &[f32],
     ldb: usize,
     tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
 ) {
-    use std::arch::x86_64::*;
     debug_assert!(W <= MAX_TILE_COLUMNS && b.len() >= (k - 1) * ldb + W);
-    let mut acc = [[_mm512_setzero_ps(); 2]; W];
+    let group = 2 * S::LANES;
+    const { assert!(PANEL_ROWS.is_multiple_of(16)) };
     // Cache lines per step of the panel: 2 for f32, 1 for f16.
     let line_step = (PANEL_ROWS * std::mem::size_of::<E>()).div_ceil(64);
-    for p in 0..k {
-        // SAFETY: step p < k of the panel; the prefetch never faults, and its address is
-        // formed with wrapping arithmetic since it may lie past the panel.
-        unsafe {
-            let a_p = a.add(p * PANEL_ROWS);
-            let ahead = a_p.wrapping_add(PREFETCH_STEPS * PANEL_ROWS).cast::<i8>();
-            for line in 0..line_step {
-                _mm_prefetch::<_MM_HINT_T1>(ahead.wrapping_add(64 * line));
-            }
-            let (a0, a1) = (E::load(a_p), E::load(a_p.add(16)));
-            let b_p = b.as_ptr().add(p * ldb);
-            for (j, acc_j) in acc.iter_mut().enumerate() {
-                let x = _mm512_set1_ps(*b_p.add(j));
-                acc_j[0] = _mm512_fmadd_ps(a0, x, acc_j[0]);
-                acc_j[1] = _mm512_fmadd_ps(a1, x, acc_j[1]);
+    for g0 in (0..PANEL_ROWS).step_by(group) {
+        let mut acc = [[s.zero(); 2]; W];
+        for p in 0..k {
+            // SAFETY: step p < k of the panel, rows g0..g0 + group < PANEL_ROWS; a prefetch
+            // never faults, and its address is formed with wrapping arithmetic since it may
+            // lie past the panel.
+            unsafe {
+                let a_p = a.add(p * PANEL_ROWS);
+                if g0 == 0 {
+                    let ahead = a_p.wrapping_add(PREFETCH_STEPS * PANEL_ROWS).cast::<u8>();
+                    for line in 0..line_step {
+                        s.prefetch_l2(ahead.wrapping_add(64 * line).cast());
+                    }
+                }
+                let a_g = a_p.add(g0);
+                let (a0, a1) = (E::load(s, a_g), E::load(s, a_g.add(S::LANES)));
+                let b_p = b.as_ptr().add(p * ldb);
+                for (j, acc_j) in acc.iter_mut().enumerate() {
+                    let x = s.splat(*b_p.add(j));
+                    acc_j[0] = s.mul_add(a0, x, acc_j[0]);
+                    acc_j[1] = s.mul_add(a1, x, acc_j[1]);
+                }
             }
         }
-    }
-    for (out, acc_j) in tile.iter_mut().zip(&acc) {
-        // SAFETY: each row of the tile holds PANEL_ROWS = 32 values.
-        unsafe {
-            _mm512_storeu_ps(out.as_mut_ptr(), acc_j[0]);
-            _mm512_storeu_ps(out.as_mut_ptr().add(16), acc_j[1]);
+        for (out, acc_j) in tile.iter_mut().zip(&acc) {
+            // SAFETY: each row of the tile holds PANEL_ROWS >= g0 + group values.
+            unsafe {
+                s.store_first(out.as_mut_ptr().add(g0), acc_j[0], S::LANES);
+                s.store_first(out.as_mut_ptr().add(g0 + S::LANES), acc_j[1], S::LANES);
+            }
         }
     }
 }
 
-/// `half[i] = f16(data[i])`, rounded to nearest even.
+/// [`tile_kernel`] on AVX-512F.
+///
+/// # Safety
+/// As [`tile_kernel`]; the CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn avx512_tile<const W: usize, E: Element>(
+    k: usize,
+    a: *const E,
+    b: &[f32],
+    ldb: usize,
+    tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
+) {
+    // SAFETY: as the caller promises.
+    unsafe {
+        let s = crate::simd::Avx512::new_unchecked();
+        tile_kernel::<_, W, E>(s, k, a, b, ldb, tile)
+    }
+}
+
+/// [`tile_kernel`] on AVX2 with FMA and F16C.
+///
+/// # Safety
+/// As [`tile_kernel`]; the CPU has AVX2, FMA and F16C.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn avx2_tile<const W: usize, E: Element>(
+    k: usize,
+    a: *const E,
+    b: &[f32],
+    ldb: usize,
+    tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
+) {
+    // SAFETY: as the caller promises.
+    unsafe {
+        let s = crate::simd::Avx2::new_unchecked();
+        tile_kernel::<_, W, E>(s, k, a, b, ldb, tile)
+    }
+}
+
+/// [`tile_kernel`] in portable code.
+///
+/// # Safety
+/// As [`tile_kernel`].
+unsafe fn portable_tile<const W: usize, E: Element>(
+    k: usize,
+    a: *const E,
+    b: &[f32],
+    ldb: usize,
+    tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
+) {
+    // SAFETY: as the caller promises.
+    unsafe { tile_kernel::<_, W, E>(Portable, k, a, b, ldb, tile) }
+}
+
+/// `half[i] = f16(data[i])`, rounded to nearest even, `S::LANES` values at a time.
+#[inline(always)]
+fn to_half<S: Simd>(s: S, data: &[f32], half: &mut [u16]) {
+    debug_assert_eq!(data.len(), half.len());
+    let whole = data.len() / S::LANES * S::LANES;
+    for (src, dst) in data[..whole]
+        .chunks_exact(S::LANES)
+        .zip(half[..whole].chunks_exact_mut(S::LANES))
+    {
+        // SAFETY: both chunks hold LANES values.
+        unsafe { s.store_half(dst.as_mut_ptr(), s.load(src.as_ptr())) };
+    }
+    for (src, dst) in data[whole..].iter().zip(&mut half[whole..]) {
+        *dst = crate::simd::f32_to_f16(*src);
+    }
+}
+
+/// [`to_half`] on AVX-512F.
 ///
 /// # Safety
 /// The CPU has AVX-512F.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn to_half(data: &[f32], half: &mut [u16]) {
-    use std::arch::x86_64::*;
-    debug_assert_eq!(data.len(), half.len());
-    for (src, dst) in data.chunks(16).zip(half.chunks_mut(16)) {
-        let mask = ((1u32 << src.len()) - 1) as __mmask16;
-        let mut bits = [0u16; 16];
-        // SAFETY: the mask keeps the load inside the chunk; `bits` holds 16 values.
-        unsafe {
-            let v = _mm512_maskz_loadu_ps(mask, src.as_ptr());
-            let h = _mm512_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v);
-            _mm256_storeu_si256(bits.as_mut_ptr().cast(), h);
-        }
-        dst.copy_from_slice(&bits[..dst.len()]);
-    }
+unsafe fn avx512_to_half(data: &[f32], half: &mut [u16]) {
+    // SAFETY: as the caller promises.
+    to_half(unsafe { crate::simd::Avx512::new_unchecked() }, data, half)
 }
 
-#[cfg(not(target_arch = "x86_64"))]
-unsafe fn to_half(_data: &[f32], _half: &mut [u16]) {
-    unreachable!("`halve` checks AVX-512F, which is absent off x86_64")
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-const TILE_KERNELS: [TileKernel<f32>; MAX_TILE_COLUMNS] = [unavailable; MAX_TILE_COLUMNS];
-#[cfg(not(target_arch = "x86_64"))]
-const HALF_TILE_KERNELS: [TileKernel<u16>; MAX_TILE_COLUMNS] = [unavailable; MAX_TILE_COLUMNS];
-
-#[cfg(not(target_arch = "x86_64"))]
-unsafe fn unavailable<E>(
-    _k: usize,
-    _a: *const E,
-    _b: &[f32],
-    _ldb: usize,
-    _tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
-) {
-    unreachable!("`gemm` asserts AVX-512F, which is absent off x86_64")
+/// [`to_half`] on AVX2 with F16C.
+///
+/// # Safety
+/// The CPU has AVX2, FMA and F16C.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn avx2_to_half(data: &[f32], half: &mut [u16]) {
+    // SAFETY: as the caller promises.
+    to_half(unsafe { crate::simd::Avx2::new_unchecked() }, data, half)
 }
 
 #[cfg(test)]
@@ -346,11 +448,9 @@ mod tests {
     use crate::testing::*;
     use proptest::prelude::*;
 
-    fn skip() -> bool {
-        if !available() {
-            eprintln!("skipped: this CPU has no AVX-512F, so the narrow GEMM is not used here");
-        }
-        !available()
+    /// Runs `check` at every SIMD level this CPU runs, reporting the others as not run.
+    fn at_each_level(what: &str, check: impl FnMut(Level)) {
+        crate::simd::for_each_runnable_level(&format!("narrow GEMM: {what}"), check);
     }
 
     fn check(m: usize, n: usize, k: usize, seed: u64) {
@@ -405,9 +505,6 @@ mod tests {
 
     #[test]
     fn values_beyond_half_range_stay_f32() {
-        if skip() {
-            return;
-        }
         let mut packed = NarrowMatrix::pack(MatView::dense(&[1.0, 7e4, 2.0], 1, 3));
         assert!(!packed.halve() && !packed.is_half());
         let mut nan = NarrowMatrix::pack(MatView::dense(&[f32::NAN], 1, 1));
@@ -419,31 +516,53 @@ mod tests {
         fn narrow_gemm_and_its_halved_form_match_reference(
             m in 1usize..100, n in 1usize..50, k in 0usize..300, seed in any::<u64>(),
         ) {
-            if !skip() {
-                check(m, n, k, seed);
-                if k > 0 {
-                    check_half(m, n, k, seed);
-                }
+            for level in crate::simd::runnable() {
+                crate::simd::with_level(level, || {
+                    check(m, n, k, seed);
+                    if k > 0 {
+                        check_half(m, n, k, seed);
+                    }
+                });
             }
         }
     }
 
     #[test]
     fn tiles_one_off_their_sizes() {
-        if skip() {
-            return;
-        }
-        for &(m, n, k) in &[
-            (PANEL_ROWS - 1, MAX_TILE_COLUMNS, 1),
-            (PANEL_ROWS + 1, MAX_TILE_COLUMNS + 1, 33),
-            (
-                3 * PANEL_ROWS,
-                2 * MAX_TILE_COLUMNS - 1,
-                2 * PREFETCH_STEPS + 1,
-            ),
-            (1, 1, 1000),
-        ] {
-            check(m, n, k, 4);
+        at_each_level("tiles one off their sizes", |level| {
+            let columns = Kernels::at(level).columns;
+            for &(m, n, k) in &[
+                (PANEL_ROWS - 1, columns, 1),
+                (PANEL_ROWS + 1, columns + 1, 33),
+                (3 * PANEL_ROWS, 2 * columns - 1, 2 * PREFETCH_STEPS + 1),
+                (1, 1, 1000),
+                (PANEL_ROWS, 2 * MAX_TILE_COLUMNS + 1, 7),
+            ] {
+                check(m, n, k, 4);
+                check_half(m, n, k, 5);
+            }
+        });
+    }
+
+    #[test]
+    fn halving_is_the_same_at_every_level() {
+        let a = random(70 * 33, 6);
+        let mut want = None;
+        at_each_level("halving", |level| {
+            let mut packed = NarrowMatrix::pack(MatView::dense(&a, 70, 33));
+            assert!(packed.halve());
+            let want = want.get_or_insert_with(|| packed.clone());
+            assert_eq!(&packed, want, "{level}");
+        });
+    }
+
+    #[test]
+    fn tile_columns_fit_each_levels_registers() {
+        assert_eq!(tile_columns::<Portable>(), 6);
+        #[cfg(target_arch = "x86_64")]
+        {
+            assert_eq!(tile_columns::<crate::simd::Avx2>(), 6);
+            assert_eq!(tile_columns::<crate::simd::Avx512>(), MAX_TILE_COLUMNS);
         }
     }
 

@@ -959,9 +959,8 @@ mod tests {
         if packed::available() {
             layouts.push(Layout::Packed);
         }
-        if narrow::available() {
-            layouts.push(Layout::Narrow);
-        }
+        // The narrow product runs at every level (the engine takes it where it pays).
+        layouts.push(Layout::Narrow);
         let all: Vec<TransformedWeights> = [Variant::F1x2, Variant::F2x2, Variant::F4x4]
             .into_iter()
             .flat_map(|variant| layouts.iter().map(move |&layout| (variant, layout)))
@@ -1095,11 +1094,15 @@ mod tests {
         // In half precision, F(2x2)'s 14 tiles at 13x4 on the narrow product where it runs;
         // elsewhere nothing halves and F(1x2) stays.
         let halved = u.update_halved(&w, 4, 3, 4, 13);
-        let half_variant = if narrow::available() { f2 } else { f1 };
-        assert_eq!(u.variant(), half_variant);
+        let narrow_pays = narrow::pays(14);
+        assert!(
+            !narrow::pays(28),
+            "F(1x2)'s 28 tiles take the packed product"
+        );
+        assert_eq!(u.variant(), if narrow_pays { f2 } else { f1 });
         assert!(u.suits(4, 13) && !u.suits(16, 52));
-        assert_eq!(halved, narrow::available());
-        if narrow::available() {
+        assert_eq!(halved, narrow_pays);
+        if narrow_pays {
             // The packed product for F(1x2)'s 28 tiles and the 52, the narrow one for 14.
             assert_eq!(suited(4, 13, false).1, Layout::Packed);
             assert_eq!(u.layout(), Layout::Narrow);

@@ -16,9 +16,11 @@ use anchordist::Threads;
 use kernels::aligned::AlignedVec;
 use kernels::gemm::{self, MatView};
 use kernels::im2col::ConvGeometry;
+use kernels::narrow::{self, NarrowMatrix};
 use kernels::packed::{self, PackedMatrix};
 use kernels::winograd;
-use kernels::{conv, direct};
+use kernels::{conv, direct, Par};
+use rayon::prelude::*;
 use std::time::{Duration, Instant};
 
 use super::values;
@@ -367,7 +369,8 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         layers.len()
     );
     outln!(
-        "GEMM and fwd: inference's path ({}; fwd by the direct convolution over at most 32 channels); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im); each row's GEMM, fwd and Winograd timed in turn, round after round, so that their ratios hold on a shared machine, and its bwd after them (its gradients' write-backs would slow the products beside it)",
+        "GEMM and fwd: im2col's path ({}); direct: the direct convolution (3x3 stride 1; inference takes it at this SIMD level over at most {} channels); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im, the direct kernels where they pay); each row's GEMM, fwd, direct and Winograd timed in turn, round after round, so that their ratios hold on a shared machine, and its bwd after them (its gradients' write-backs would slow the products beside it)",
+        direct::Pass::Forward.max_depth(kernels::simd::level()) / 9,
         if packed::available() {
             "our kernel with the weights packed once, fwd reading the column matrix from the image"
         } else {
@@ -414,13 +417,24 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
                 false,
             ),
         };
-        // conv::forward takes the direct path where inference does.
-        let direct_forward = direct::pays(direct::Pass::Forward, g, m);
         let mut forward = || match &packed_w {
-            Some(pw) if !direct_forward => {
-                conv::forward_packed(par, g, 1, pw, None, None, &x, &mut y_fwd)
+            Some(pw) => conv::forward_packed(par, g, 1, pw, None, None, &x, &mut y_fwd),
+            // At the scalar level, where the direct path never pays: im2col.
+            None => conv::forward(par, g, 1, m, &x, &w, None, &mut y_fwd, &mut fwd_workspace),
+        };
+        let direct_suits = direct::suits(g);
+        let mut y_direct = AlignedVec::zeros(if direct_suits { m * n } else { 0 });
+        let mut direct_workspace = AlignedVec::zeros(if direct_suits {
+            direct::workspace_len(g, 1, m)
+        } else {
+            0
+        });
+        let mut direct_forward = || {
+            if direct_suits {
+                let epilogue = packed::Epilogue::plain(false);
+                let ws = &mut direct_workspace;
+                direct::forward(par, g, 1, m, &x, &w, epilogue, &mut y_direct, ws)
             }
-            _ => conv::forward(par, g, 1, m, &x, &w, None, &mut y_fwd, &mut fwd_workspace),
         };
         let mut winograd_forward = || {
             if let Some(u) = &winograd_u {
@@ -451,11 +465,21 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         let times = threads.install(|| {
             median_times(
                 args.seconds,
-                &mut [&mut gemm_alone, &mut forward, &mut winograd_forward],
+                &mut [
+                    &mut gemm_alone,
+                    &mut forward,
+                    &mut direct_forward,
+                    &mut winograd_forward,
+                ],
             )
         });
-        let [t_gemm, t_fwd, t_winograd] = times[..] else {
-            unreachable!("three works timed")
+        let [t_gemm, t_fwd, t_direct, t_winograd] = times[..] else {
+            unreachable!("four works timed")
+        };
+        let direct_column = if direct_suits {
+            format!("{:.2}", t_direct.as_secs_f64() / t_fwd.as_secs_f64())
+        } else {
+            "-".to_string()
         };
         let t_bwd = threads.install(|| median_times(args.seconds, &mut [&mut backward]))[0];
         // Winograd where it applies, in the variant inference takes at this size: its time
@@ -482,7 +506,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
             g.kernel, g.stride, g.channels, g.width, g.height,
         );
         let fwd = format!(
-            "{:.0} | {:.2} | {winograd_columns}",
+            "{:.0} | {:.2} | {direct_column} | {winograd_columns}",
             rate(t_fwd, flops),
             t_fwd.as_secs_f64() / t_gemm.as_secs_f64()
         );
@@ -493,9 +517,9 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
     outln!("fp32 FMA peak measured again after the table: {peak_after:.0} GFLOP/s; % peak is of the larger of the two, {reference:.0}");
     outln!();
     outln!(
-        "| layer | conv | M | K | N | GEMM GFLOP/s | % peak | fwd GFLOP/s | fwd / GEMM | Winograd fwd / fwd | Winograd error | bwd GFLOP/s | % peak |"
+        "| layer | conv | M | K | N | GEMM GFLOP/s | % peak | fwd GFLOP/s | fwd / GEMM | direct / fwd | Winograd fwd / fwd | Winograd error | bwd GFLOP/s | % peak |"
     );
-    outln!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    outln!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (head, gemm_rate, fwd, bwd_rate) in &rows {
         outln!(
             "{head} | {gemm_rate:.0} | {:.0}% | {fwd} | {bwd_rate:.0} | {:.0}% |",
@@ -560,7 +584,80 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
             100.0 * faer / reference
         );
     }
+    if packed::available() {
+        narrow_table(args, threads);
+    }
     Ok(())
+}
+
+/// Winograd's products of a layer over 1024 channels at the few-column widths of small deep
+/// images: the narrow product (f32 and half weights) against the packed one, each product a
+/// task of one thread as in [`winograd::forward`]. `narrow::max_columns` is set from it.
+fn narrow_table(args: &KernelArgs, threads: &Threads) {
+    const SIDE: usize = 1024;
+    const PRODUCTS: usize = 16;
+    outln!();
+    outln!(
+        "Narrow against packed ({}): {PRODUCTS} products {SIDE} x {SIDE} x N (F(2x2)'s for a layer of {SIDE} channels), one a task; the engine takes the narrow one up to N = {}",
+        kernels::simd::level(),
+        narrow::max_columns(kernels::simd::level())
+    );
+    outln!();
+    outln!("| N | packed ms | narrow f32 ms | narrow / packed | narrow f16 ms | f16 / packed |");
+    outln!("|---|---|---|---|---|---|");
+    let weights: Vec<AlignedVec> = (0..PRODUCTS)
+        .map(|i| pseudo_random(SIDE * SIDE, 10 + i as u32))
+        .collect();
+    let packed_w: Vec<PackedMatrix> = weights
+        .iter()
+        .map(|w| PackedMatrix::pack(MatView::dense(w, SIDE, SIDE)))
+        .collect();
+    let narrow_w: Vec<NarrowMatrix> = weights
+        .iter()
+        .map(|w| NarrowMatrix::pack(MatView::dense(w, SIDE, SIDE)))
+        .collect();
+    let mut half_w = narrow_w.clone();
+    let halved = half_w.iter_mut().all(NarrowMatrix::halve);
+    drop(weights);
+    for n in [8, 14, 16, 20, 24, 28, 32] {
+        let b = pseudo_random(SIDE * n, 3);
+        let b = MatView::dense(&b, SIDE, n);
+        let mut c = vec![AlignedVec::zeros(SIDE * n); PRODUCTS];
+        let (mut c_f32, mut c_f16) = (c.clone(), c.clone());
+        let mut packed_products = || {
+            c.par_iter_mut().zip(&packed_w).for_each(|(c, a)| {
+                let epilogue = packed::Epilogue::plain(false);
+                packed::gemm_packed(Par::Seq, a, packed::Rhs::View(b), c, n, epilogue)
+            })
+        };
+        let narrow_products = |c: &mut [AlignedVec], matrices: &[NarrowMatrix]| {
+            c.par_iter_mut()
+                .zip(matrices)
+                .for_each(|(c, a)| narrow::gemm(a, b, c, n))
+        };
+        let times = threads.install(|| {
+            median_times(
+                args.seconds,
+                &mut [
+                    &mut packed_products,
+                    &mut || narrow_products(&mut c_f32, &narrow_w),
+                    &mut || narrow_products(&mut c_f16, &half_w),
+                ],
+            )
+        });
+        let ms = |t: Duration| t.as_secs_f64() * 1e3;
+        let half = if halved {
+            format!("{:.2} | {:.2}", ms(times[2]), ms(times[2]) / ms(times[0]))
+        } else {
+            "- | -".to_string()
+        };
+        outln!(
+            "| {n} | {:.2} | {:.2} | {:.2} | {half} |",
+            ms(times[0]),
+            ms(times[1]),
+            ms(times[1]) / ms(times[0])
+        );
+    }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

@@ -210,8 +210,8 @@ impl Conv {
     }
 
     /// `y = leaky(w * x + bias)` (no leaky ReLU without a slope) by the direct path, with
-    /// `weights` and `bias` given so that the block can pass folded ones; needs
-    /// [`direct::available`] and a geometry it [`direct::suits`].
+    /// `weights` and `bias` given so that the block can pass folded ones; needs a geometry it
+    /// [`direct::suits`].
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward_direct(
         &self,

@@ -422,14 +422,13 @@ mod tests {
 
     /// Channels enough for Winograd and too many for the direct path.
     const WINOGRAD_CHANNELS: usize = 64;
-    const _: () = assert!(
-        WINOGRAD_CHANNELS >= WINOGRAD_MIN_CHANNELS
-            && WINOGRAD_CHANNELS * 9 > direct::Pass::Forward.max_depth()
-    );
+    const _: () = assert!(WINOGRAD_CHANNELS >= WINOGRAD_MIN_CHANNELS);
 
     /// The path of a 3x3 stride-1 convolution over `channels` and enough tiles for Winograd.
     fn same_3x3_path(channels: usize) -> InferencePath {
-        if direct::available() && channels * 9 <= direct::Pass::Forward.max_depth() {
+        let level = kernels::simd::level();
+        assert!(WINOGRAD_CHANNELS * 9 > direct::Pass::Forward.max_depth(level));
+        if channels * 9 <= direct::Pass::Forward.max_depth(level) {
             InferencePath::Direct
         } else if channels >= WINOGRAD_MIN_CHANNELS {
             InferencePath::Winograd
@@ -537,7 +536,8 @@ mod tests {
                 })
                 .collect();
             let err = difference(&outputs[1], &outputs[0]);
-            if (h, w) == (4, 13) && kernels::narrow::available() {
+            // F(2x2)'s 14 tiles at 13x4, where the narrow product takes them.
+            if (h, w) == (4, 13) && kernels::narrow::pays(14) {
                 // Each weight rounded by at most 2^-11 relative; sums of 576 products.
                 assert!(
                     err > 0.0 && err < 2e-3,
