@@ -27,6 +27,9 @@ const ROW_ALIGN: usize = 16;
 const MAX_FILTER_BLOCK: usize = 8;
 /// Most vectors of pixels one pass of the forward sums at once.
 const STRIP: usize = 3;
+/// Bytes of padded input rows one band of the forward reads, at most (but a strip's three
+/// output rows'): a quarter of the 1 MiB L2 of the machines measured.
+const BAND_INPUT_BYTES: usize = 256 * 1024;
 /// Kernel side: the path is for 3x3 "same" convolutions.
 const KERNEL: usize = 3;
 /// Taps of one channel.
@@ -259,13 +262,18 @@ pub fn forward(
 
     let blocks = filters.div_ceil(size);
     let rows = g.out_h();
-    // Enough tasks for the threads to share evenly even at batch 1.
-    let bands = (4 * par.degree()).div_ceil(batch * blocks).clamp(1, rows);
-    let band_rows = rows.div_ceil(bands);
+    // Enough tasks for the threads to share evenly even at batch 1, and bands no taller than
+    // keeps their input rows in L2 while every block of filters passes over them: the tasks
+    // of one band are consecutive, block after block, so a thread takes them in turn.
+    let bands_for_threads = (4 * par.degree()).div_ceil(batch * blocks).clamp(1, rows);
+    let rows_in_cache = (BAND_INPUT_BYTES / (4 * g.channels * padded_row_len(g)))
+        .saturating_sub(KERNEL - 1)
+        .max(STRIP);
+    let band_rows = rows.div_ceil(bands_for_threads).min(rows_in_cache);
     let bands = rows.div_ceil(band_rows);
     let out = Output(y.as_mut_ptr());
     let task = |t: usize| {
-        let (image, block, band) = (t / (blocks * bands), t / bands % blocks, t % bands);
+        let (image, band, block) = (t / (bands * blocks), t / blocks % bands, t % blocks);
         let task = Task {
             g,
             padded: &padded[image * padded_len(g, 1)..][..padded_len(g, 1)],
