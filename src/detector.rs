@@ -32,10 +32,10 @@ use std::path::Path;
 
 use crate::data::augment::InputSize;
 use crate::data::geometry::Intrinsics;
-use crate::data::kitti::{BBox, ObjectClass};
+use crate::data::kitti::BBox;
 use crate::data::resize::{PixelView, Resizer};
 use crate::head::decode::{decode_image_into, Prediction};
-use crate::head::position::centre_from_ray;
+use crate::head::projection::{box_in_pixels, place};
 use crate::head::HeadConfig;
 use crate::layers::Mode;
 use crate::model::{Model, ModelError};
@@ -305,32 +305,20 @@ impl Detector {
             self.nms_iou,
             &mut self.predictions,
         );
-        let (w, h) = (width as f64, height as f64);
-        let scale = head.distance_scale(camera.fy / h);
+        let size = (width as f64, height as f64);
         self.detections.clear();
         for p in &self.predictions {
-            let distance = p.distance / scale;
-            let class_height = head
-                .classes
-                .get(p.class)
-                .and_then(|name| ObjectClass::parse(name))
-                .unwrap_or(ObjectClass::Car)
-                .mean_height();
-            // Relative coordinates put 0 and 1 at the image's outer edges; pixel centres are at
-            // (u + 0.5) / width.
-            let (u, v) = (p.bbox.x * w - 0.5, p.bbox.y * h - 0.5);
+            // A 3D-box head's detection that no placement fits is dropped (see `place`).
+            let Some(placed) = place(p, head, camera, size) else {
+                continue;
+            };
             self.detections.push(Detection {
                 class: p.class,
                 score: p.score,
-                bbox: [
-                    (p.bbox.x - p.bbox.w / 2.0) * w - 0.5,
-                    (p.bbox.y - p.bbox.h / 2.0) * h - 0.5,
-                    (p.bbox.x + p.bbox.w / 2.0) * w - 0.5,
-                    (p.bbox.y + p.bbox.h / 2.0) * h - 0.5,
-                ],
-                distance,
-                distance_sigma: p.distance_sigma.map(|sigma| sigma / scale),
-                position: centre_from_ray(camera, u, v, distance, head.distance_to, class_height),
+                bbox: box_in_pixels(p, size),
+                distance: placed.distance,
+                distance_sigma: placed.distance_sigma,
+                position: placed.centre,
             });
         }
         Ok(&self.detections)

@@ -5,7 +5,7 @@
 use anchordist::anchors::DistanceFormat;
 use anchordist::config::cfg::MAX_CFG_BYTES;
 use anchordist::config::{
-    detector_cfg, Assignment, ConfigError, DistancePrior, HeadConfig, ModelConfig,
+    detector_cfg, Assignment, Box3d, ConfigError, DistancePrior, HeadConfig, ModelConfig,
 };
 use anchordist::data::geometry::DistanceTo;
 use anchordist::network::{DetectorShape, Network, NetworkSpec};
@@ -29,6 +29,7 @@ fn head(k: usize, classes: &[&str]) -> HeadConfig {
         distance_to: DistanceTo::BottomCentre,
         reference_focal: None,
         distance_uncertainty: false,
+        box_3d: None,
     }
 }
 
@@ -127,6 +128,7 @@ fn yolov2_voc_is_the_detector_with_passthrough_and_keeps_its_region() {
         classes: 0,
         passthrough: true,
         distance_uncertainty: false,
+        box_3d: false,
     };
     assert_eq!(
         names(&config.network),
@@ -186,6 +188,7 @@ fn scaled_variants_and_baselines_round_trip() {
             classes: head.score_channels(),
             passthrough,
             distance_uncertainty: false,
+            box_3d: false,
         };
         let config = ModelConfig::detector(&shape, w, h, head).unwrap();
         assert_round_trips(&config);
@@ -402,6 +405,91 @@ fn reference_focal_is_optional_round_trips_and_is_checked() {
     }
 }
 
+/// A 3D-box head (the "3D projection" baseline), classes `names`.
+fn head_3d(names: &[&str]) -> HeadConfig {
+    let mut h = head(3, names);
+    h.assignment = Assignment::BoxIou;
+    h.distance_prior = DistancePrior::NoPrior;
+    h.box_3d = Some(Box3d {
+        mean_dimensions: (0..names.len())
+            .map(|c| [1.52 + c as f64, 1.63, 3.88])
+            .collect(),
+    });
+    h
+}
+
+fn shape_of(h: &HeadConfig) -> DetectorShape {
+    DetectorShape {
+        width_multiplier: 0.125,
+        predictors: h.predictors(),
+        classes: h.score_channels(),
+        passthrough: true,
+        distance_uncertainty: h.distance_uncertainty,
+        box_3d: h.box_3d.is_some(),
+    }
+}
+
+/// The 3D-box head: 5 channels per predictor after every block, its mean dimensions written
+/// and read back exactly, its keys checked; files without it read as before.
+#[test]
+fn box_3d_heads_round_trip_and_their_keys_are_checked() {
+    assert!(!published_cfg().contains("box_3d"));
+    for names in [&["Car"][..], &["Car", "Van"]] {
+        let h = head_3d(names);
+        let shape = shape_of(&h);
+        assert_eq!(shape.output_channels(), 3 * (6 + h.score_channels() + 5));
+        let cfg = detector_cfg(&shape, 416, 128, &h).unwrap();
+        let config = ModelConfig::from_cfg(&cfg).unwrap();
+        assert_eq!(config.head.as_ref(), Some(&h));
+        assert_eq!(config.detector_shape(), Some(shape));
+        assert_round_trips(&config);
+        assert_eq!(last_shape(&config, 416, 128)[1], h.output_channels());
+    }
+    let cfg = detector_cfg(&shape_of(&head_3d(&["Car"])), 416, 128, &head_3d(&["Car"])).unwrap();
+    assert!(
+        cfg.contains("box_3d=1\nmean_dimensions=1.52, 1.63, 3.88\n"),
+        "{cfg}"
+    );
+    for (from, to, want) in [
+        (
+            "mean_dimensions=1.52, 1.63, 3.88",
+            "mean_dimensions=1.52, 1.63",
+            "key \"mean_dimensions\": expected 1 triple(s) height,width,length",
+        ),
+        (
+            "mean_dimensions=1.52, 1.63, 3.88",
+            "mean_dimensions=1.52, -1.63, 3.88",
+            "key \"mean_dimensions\": expected 1 triple(s)",
+        ),
+        (
+            "mean_dimensions=1.52, 1.63, 3.88\n",
+            "",
+            "missing key \"mean_dimensions\"",
+        ),
+        (
+            "box_3d=1",
+            "box_3d=0",
+            "key \"mean_dimensions\": expected no mean_dimensions unless box_3d=1",
+        ),
+        ("box_3d=1", "box_3d=yes", "key \"box_3d\": expected 0 or 1"),
+        (
+            "box_3d=1",
+            "distance_uncertainty=1\nbox_3d=1",
+            "key \"distance_uncertainty\": expected 0 with box_3d=1",
+        ),
+        (
+            "filters=33\n",
+            "filters=18\n",
+            "k (4 + 1 + 1 + C + 5) = 3 x 11 = 33 filters",
+        ),
+    ] {
+        assert!(cfg.contains(from), "{from}");
+        let text = cfg.replacen(from, to, 1);
+        let message = error(&text);
+        assert!(message.contains(want), "{from} -> {to}: {message}");
+    }
+}
+
 #[test]
 fn structural_errors_name_the_section() {
     let text = published_cfg();
@@ -495,12 +583,20 @@ fn corpus() -> Vec<String> {
         classes: 2,
         passthrough: true,
         distance_uncertainty: false,
+        box_3d: false,
     };
     vec![
         darknet("darknet19.cfg"),
         darknet("yolov2-voc.cfg"),
         published_cfg(),
         detector_cfg(&shape, 416, 128, &baseline).unwrap(),
+        detector_cfg(
+            &shape_of(&head_3d(&["Car", "Van"])),
+            416,
+            128,
+            &head_3d(&["Car", "Van"]),
+        )
+        .unwrap(),
     ]
 }
 

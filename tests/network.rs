@@ -231,6 +231,7 @@ fn passthrough_detector_and_classifier_build_with_the_right_shapes() {
         classes: 2,
         passthrough: true,
         distance_uncertainty: false,
+        box_3d: false,
     };
     let mut net = Network::new(NetworkSpec::detector(&shape), 1).unwrap();
     let x = random_tensor([2, 3, 64, 96], 3);

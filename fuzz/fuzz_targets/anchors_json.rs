@@ -27,6 +27,7 @@ fuzz_target!(|data: &[u8]| {
             classes: head.score_channels(),
             passthrough: false,
             distance_uncertainty: head.distance_uncertainty,
+            box_3d: false,
         };
         if let Ok(config) = ModelConfig::detector(&shape, 416, 128, head) {
             ModelConfig::from_cfg(&config.to_cfg()).expect("a built configuration reads back");

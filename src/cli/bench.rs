@@ -144,6 +144,7 @@ fn bench_head(k: usize) -> HeadConfig {
         distance_to: DistanceTo::BottomCentre,
         reference_focal: None,
         distance_uncertainty: false,
+        box_3d: None,
     }
 }
 
@@ -157,6 +158,7 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
         classes: 0,
         passthrough: false,
         distance_uncertainty: false,
+        box_3d: false,
     };
     let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
     let head = bench_head(args.net.k);
@@ -186,6 +188,7 @@ fn train(args: &TrainArgs, threads: &Threads) -> anyhow::Result<()> {
                         },
                         distance,
                         class: 0,
+                        box_3d: None,
                     }
                 })
                 .collect(),
@@ -672,6 +675,7 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
         classes: 0,
         passthrough: false,
         distance_uncertainty: false,
+        box_3d: false,
     };
     let mut net = Network::new(NetworkSpec::detector(&shape), 0)?;
     // Decoding reads the head's output as a trained model's would.

@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use anchordist::anchors::Anchors;
 use anchordist::config::detector_cfg;
+use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::data::geometry::DistanceTo;
+use anchordist::data::kitti::ObjectClass;
 use anchordist::files::write_atomic;
 use anchordist::head::method::Method;
 use anchordist::network::DetectorShape;
@@ -30,9 +32,18 @@ pub struct Args {
     #[arg(long)]
     passthrough: bool,
     /// The variant of METHOD.md §6: anchor-distance (the method), box-no-prior (2D anchors
-    /// without a distance prior) or box-mean (2D anchors with their cluster's mean distance).
-    #[arg(long, default_value = "anchor-distance")]
+    /// without a distance prior), box-mean (2D anchors with their cluster's mean distance) or
+    /// 3d-proj (2D anchors predicting each object's dimensions and orientation, the distance
+    /// fitted from them; needs --data for the classes' mean dimensions).
+    #[arg(long, alias = "method", default_value = "anchor-distance")]
     variant: Method,
+    /// For 3d-proj: the dataset root in KITTI layout whose labels give each class's mean
+    /// dimensions, stored in the configuration.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// For 3d-proj: the frames of --data to take the mean dimensions from (default: all).
+    #[arg(long, requires = "data")]
+    split: Option<PathBuf>,
     /// Class names, comma-separated (one name: a single class).
     #[arg(long, default_value = "Car")]
     classes: String,
@@ -45,7 +56,8 @@ pub struct Args {
     #[arg(long, default_value = "kitti", value_parser = super::values::reference_focal)]
     reference_focal: super::values::ReferenceFocal,
     /// Leave out the distance log-variances (`distance_uncertainty=0`), as the published
-    /// configuration does: detections then have no distance sigma.
+    /// configuration does: detections then have no distance sigma. Always so for 3d-proj,
+    /// whose fitted distance has none.
     #[arg(long)]
     no_distance_uncertainty: bool,
     /// Where to write the cfg (default: stdout).
@@ -55,13 +67,46 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(out) = &args.out {
-        anchordist::paths::check_output(("--out", out), &[("--anchors", &args.anchors)], &[])?;
+        let data: Vec<_> = args.data.iter().map(|d| ("--data", d.as_path())).collect();
+        anchordist::paths::check_output(("--out", out), &[("--anchors", &args.anchors)], &data)?;
     }
     let text = std::fs::read_to_string(&args.anchors)
         .with_context(|| format!("reading {}", args.anchors.display()))?;
     let anchors: Anchors = serde_json::from_str(&text)
         .with_context(|| format!("{}: not an anchors file", args.anchors.display()))?;
-    let classes = args.classes.split(',').map(|c| c.trim().to_string());
+    let classes: Vec<String> = args
+        .classes
+        .split(',')
+        .map(|c| c.trim().to_string())
+        .collect();
+    let box_3d = match (&args.data, args.variant) {
+        (Some(data), Method::Projection3d) => {
+            let targets = classes
+                .iter()
+                .map(|c| {
+                    ObjectClass::parse(c)
+                        .with_context(|| format!("--classes: {c:?} is not a KITTI class"))
+                })
+                .collect::<anyhow::Result<_>>()?;
+            let dataset = Dataset::open(
+                data,
+                args.split.as_deref(),
+                DatasetConfig {
+                    classes: targets,
+                    ..DatasetConfig::default()
+                },
+            )?;
+            Some(
+                super::mean_dimensions(&dataset, &classes)
+                    .with_context(|| format!("the mean dimensions of --data {}", data.display()))?,
+            )
+        }
+        (None, Method::Projection3d) => {
+            anyhow::bail!("--method 3d-proj needs --data: its classes' mean dimensions")
+        }
+        (Some(_), _) => anyhow::bail!("--data is for --method 3d-proj only"),
+        (None, _) => None,
+    };
     let distance_to = if args.centre {
         DistanceTo::Centre
     } else {
@@ -69,16 +114,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut head = args
         .variant
-        .head(&anchors, classes.collect(), distance_to)
+        .head(&anchors, classes, distance_to, box_3d)
         .with_context(|| format!("{}", args.anchors.display()))?;
     head.reference_focal = args.reference_focal.0;
-    head.distance_uncertainty = !args.no_distance_uncertainty;
+    head.distance_uncertainty = !args.no_distance_uncertainty && head.box_3d.is_none();
     let shape = DetectorShape {
         width_multiplier: args.mult,
         predictors: head.predictors(),
         classes: head.score_channels(),
         passthrough: args.passthrough,
         distance_uncertainty: head.distance_uncertainty,
+        box_3d: head.box_3d.is_some(),
     };
     let cfg = detector_cfg(&shape, args.width, args.height, &head)?;
     match &args.out {

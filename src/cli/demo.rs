@@ -92,14 +92,19 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         super::anchors::anchor_objects(&dataset, DistanceTo::BottomCentre, (1242, 375), None)?;
     let anchors = compute_anchors(&objects, 5, DistanceFormat::Squared, args.seed)?;
     out!("{}", anchors.table(1242.0, 375.0));
-    let head =
-        Method::AnchorDistance.head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre)?;
+    let head = Method::AnchorDistance.head(
+        &anchors,
+        vec!["Car".into()],
+        DistanceTo::BottomCentre,
+        None,
+    )?;
     let shape = DetectorShape {
         width_multiplier: args.mult,
         predictors: 5,
         classes: 0,
         passthrough: true,
         distance_uncertainty: false,
+        box_3d: false,
     };
     let cfg = detector_cfg(&shape, 416, 128, &head)?;
     write_atomic(&out.join("model.cfg"), cfg.as_bytes())?;

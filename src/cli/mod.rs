@@ -76,3 +76,22 @@ pub fn write_stdout(text: std::fmt::Arguments) {
         std::process::exit(1);
     }
 }
+
+/// Each of `classes`' mean dimensions over the labels of `dataset` (a 3D-box head's
+/// reference, [`anchordist::head::Box3d`]), warning of the frames left out as bad.
+pub fn mean_dimensions(
+    dataset: &anchordist::data::dataset::Dataset,
+    classes: &[String],
+) -> anyhow::Result<anchordist::head::Box3d> {
+    let (frames, bad) = dataset.all_labels()?;
+    for w in bad.warnings(10) {
+        eprintln!("warning: {w}");
+    }
+    let objects = frames
+        .iter()
+        .flat_map(|(_, labels)| labels.objects.iter())
+        .map(|o| (o.class.as_str(), o.dimensions));
+    Ok(anchordist::head::projection::mean_dimensions(
+        objects, classes,
+    )?)
+}

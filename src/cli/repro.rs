@@ -96,6 +96,7 @@ impl Variant {
             Method::BoxNoPrior => "2D anchors, no distance prior".into(),
             Method::BoxMean => "2D anchors + average distance".into(),
             Method::AnchorDistance => format!("anchor distance ({})", self.format),
+            Method::Projection3d => "3D proj (fitted 3D box)".into(),
         }
     }
 
@@ -150,6 +151,7 @@ fn base_shape(config: &Option<PathBuf>) -> anyhow::Result<(DetectorShape, usize,
             classes: 1,
             passthrough: true,
             distance_uncertainty: false,
+            box_3d: false,
         };
         return Ok((shape, 416, 128));
     };
@@ -246,9 +248,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     )> = None;
     for (n, variant) in all.iter().enumerate() {
         let anchors = anchors_for(&args.out, &objects, variant.k, variant.format, args.seed)?;
-        let head = variant
-            .kind
-            .head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre)?;
+        let head =
+            variant
+                .kind
+                .head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre, None)?;
         let shape = DetectorShape {
             predictors: head.predictors(),
             classes: head.score_channels(),

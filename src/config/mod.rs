@@ -47,11 +47,16 @@
 //!   `distance_prior=anchor|none|box_mean` (anchor; `box_mean` needs `box_mean_distances`, k
 //!   values), `distance_to=bottom|centre` (bottom), `reference_focal` (the canonical camera's
 //!   `fy / height`; absent: metric distances), `distance_uncertainty=0|1` (0: whether each
-//!   predictor also outputs its distance's log-variance). All combinations of assignment and prior
+//!   predictor also outputs its distance's log-variance), `box_3d=0|1` (0: whether each
+//!   predictor also outputs its object's 3D dimensions and orientation, the distance then
+//!   being fitted from them: [`crate::head::projection`]; not with `distance_uncertainty=1`)
+//!   with `mean_dimensions` (one `height,width,length` triple in metres per class, the
+//!   dimensions' reference). All combinations of assignment and prior
 //!   are accepted: METHOD.md §6's baselines are `box_iou` with `none` or `box_mean`. Anchor
 //!   distances are required even for baselines that do not use them as priors (the loss
 //!   normalises by them). The network before it must end in a linear `[convolutional]` with
-//!   `k (4 + 1 + 1 + C)` filters (`k (4 + 1 + 1 + C + 1)` with `distance_uncertainty=1`),
+//!   `k (4 + 1 + 1 + C)` filters (`k (4 + 1 + 1 + C + 1)` with `distance_uncertainty=1`,
+//!   `k (4 + 1 + 1 + C + 5)` with `box_3d=1`),
 //!   and `width` and `height` must be multiples of 32.
 //!
 //! Defaults in parentheses are Darknet's (or ours for our keys). The writer writes every key,
@@ -87,4 +92,6 @@ mod error;
 pub mod model;
 
 pub use error::ConfigError;
-pub use model::{detector_cfg, Assignment, DarknetSection, DistancePrior, HeadConfig, ModelConfig};
+pub use model::{
+    detector_cfg, Assignment, Box3d, DarknetSection, DistancePrior, HeadConfig, ModelConfig,
+};

@@ -156,7 +156,23 @@ pub struct HeadConfig {
     /// ([`head_output_channels`] has the layout); off in files written before it
     /// existed and in the published configuration.
     pub distance_uncertainty: bool,
+    /// Whether each predictor also outputs its object's 3D dimensions and observation angle,
+    /// from which the distance is fitted instead of read from `td` (the "3D projection"
+    /// baseline, [`crate::head::projection`]); `None` in every other head.
+    pub box_3d: Option<Box3d>,
 }
+
+/// What a head with 3D boxes ([`HeadConfig::box_3d`]) needs besides its layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Box3d {
+    /// Each class's mean dimensions `[height, width, length]` in metres (KITTI's order), in
+    /// the order of [`HeadConfig::classes`]: the predicted dimensions are offsets from these
+    /// (`mean_dimensions` in the cfg, three values per class).
+    pub mean_dimensions: Vec<[f64; 3]>,
+}
+
+/// The largest mean dimension read, metres: longer than any road vehicle.
+pub const MAX_MEAN_DIMENSION: f64 = 100.0;
 
 /// The largest `reference_focal` read: a focal length of 100 image heights, a field of view of
 /// a third of a degree.
@@ -201,6 +217,7 @@ impl HeadConfig {
             self.predictors(),
             self.score_channels(),
             self.distance_uncertainty,
+            self.box_3d.is_some(),
         )
     }
 }
@@ -269,6 +286,8 @@ const HEAD_KEYS: &[&str] = &[
     "distance_to",
     "reference_focal",
     "distance_uncertainty",
+    "box_3d",
+    "mean_dimensions",
 ];
 
 fn section_list() -> String {
@@ -697,6 +716,15 @@ fn read_head(s: &Section) -> Result<HeadConfig, ConfigError> {
         ),
     };
     let distance_uncertainty = flag(s, "distance_uncertainty")?;
+    let box_3d = read_box_3d(s, classes.len())?;
+    if let (Some(_), true) = (&box_3d, distance_uncertainty) {
+        let e = s.get("distance_uncertainty").expect("set to 1");
+        return Err(bad(
+            s,
+            e,
+            "0 with box_3d=1 (a fitted distance has no predicted log-variance)",
+        ));
+    }
     Ok(HeadConfig {
         format,
         anchor_distances,
@@ -707,7 +735,31 @@ fn read_head(s: &Section) -> Result<HeadConfig, ConfigError> {
         distance_to,
         reference_focal,
         distance_uncertainty,
+        box_3d,
     })
+}
+
+/// `box_3d` and, with it, `mean_dimensions` (three positive metres per class).
+fn read_box_3d(s: &Section, classes: usize) -> Result<Option<Box3d>, ConfigError> {
+    if !flag(s, "box_3d")? {
+        if let Some(e) = s.get("mean_dimensions") {
+            return Err(bad(s, e, "no mean_dimensions unless box_3d=1"));
+        }
+        return Ok(None);
+    }
+    let flat = numbers(
+        s,
+        "mean_dimensions",
+        3 * classes,
+        &format!(
+            "{classes} triple(s) height,width,length in metres, one per class, each in \
+             (0, {MAX_MEAN_DIMENSION}], comma-separated"
+        ),
+        |v| v > 0.0 && v <= MAX_MEAN_DIMENSION,
+    )?;
+    Ok(Some(Box3d {
+        mean_dimensions: flat.chunks(3).map(|d| [d[0], d[1], d[2]]).collect(),
+    }))
 }
 
 fn read_classes(s: &Section) -> Result<Vec<String>, ConfigError> {
@@ -791,6 +843,7 @@ fn layer_names(specs: &[LayerSpec]) -> Vec<String> {
             classes: 0,
             passthrough,
             distance_uncertainty: false,
+            box_3d: false,
         })
     };
     let templates = [
@@ -1112,6 +1165,7 @@ impl ModelConfig {
                 classes: head.score_channels(),
                 passthrough,
                 distance_uncertainty: head.distance_uncertainty,
+                box_3d: head.box_3d.is_some(),
             };
             let template: Vec<LayerSpec> = NetworkSpec::detector(&shape)
                 .layers
@@ -1148,9 +1202,10 @@ fn check_head_fits(h: &HeadConfig, hs: &Section, layers: &LayerReader) -> Result
             last,
             e,
             format!(
-                "k (4 + 1 + 1 + C{}) = {} x {} = {} filters, for k = {} and C = {} class \
-                 scores{} ([{HEAD_SECTION}] on line {})",
+                "k (4 + 1 + 1 + C{}{}) = {} x {} = {} filters, for k = {} and C = {} class \
+                 scores{}{} ([{HEAD_SECTION}] on line {})",
                 if h.distance_uncertainty { " + 1" } else { "" },
+                if h.box_3d.is_some() { " + 5" } else { "" },
                 h.predictors(),
                 h.output_channels() / h.predictors(),
                 h.output_channels(),
@@ -1158,6 +1213,11 @@ fn check_head_fits(h: &HeadConfig, hs: &Section, layers: &LayerReader) -> Result
                 h.score_channels(),
                 if h.distance_uncertainty {
                     " and a distance log-variance"
+                } else {
+                    ""
+                },
+                if h.box_3d.is_some() {
+                    " and 3D dimensions and orientation"
                 } else {
                     ""
                 },
@@ -1249,6 +1309,15 @@ fn head_section(h: &HeadConfig) -> Section {
     }
     if h.distance_uncertainty {
         s.push("distance_uncertainty", 1);
+    }
+    if let Some(b) = &h.box_3d {
+        s.push("box_3d", 1);
+        let triples: Vec<String> = b
+            .mean_dimensions
+            .iter()
+            .map(|d| format_numbers(d.iter().copied()))
+            .collect();
+        s.push("mean_dimensions", triples.join(", "));
     }
     s
 }

@@ -11,14 +11,13 @@ use super::metrics::{
     binned_errors, depth_metrics, detection_metrics, BinErrors, DepthMetrics, DISTANCE_BIN_EDGES,
 };
 use super::protocol::{
-    associate, match_detections, Difficulty, EvalIgnore, EvalObject, EvalPrediction,
+    associate, cell_of, match_detections, Difficulty, EvalIgnore, EvalObject, EvalPrediction,
 };
 use super::svr::{self, SvrModel};
-use crate::data::kitti::ObjectClass;
 use crate::data::loader::ImageTargets;
 use crate::head::ciou::CentreBox;
 use crate::head::decode::{decode_image, Prediction};
-use crate::head::position::centre_from_ray;
+use crate::head::projection::place;
 use crate::head::HeadConfig;
 use crate::tensor::Tensor;
 
@@ -202,38 +201,22 @@ impl Default for Evaluator {
 }
 
 impl Evaluator {
+    /// `pred` for the protocols, placed with the input's camera; `None` when it cannot be
+    /// placed ([`place`]).
     fn to_eval(
         pred: &Prediction,
         head: &HeadConfig,
         targets: &ImageTargets,
         input: (usize, usize),
-    ) -> EvalPrediction {
-        let name = head
-            .classes
-            .get(pred.class)
-            .map(String::as_str)
-            .unwrap_or("Car");
-        let class_height = ObjectClass::parse(name)
-            .unwrap_or(ObjectClass::Car)
-            .mean_height();
-        let (u, v) = (
-            pred.bbox.x * input.0 as f64 - 0.5,
-            pred.bbox.y * input.1 as f64 - 0.5,
-        );
-        let scale = head.distance_scale(targets.intrinsics.fy / input.1 as f64);
-        EvalPrediction {
+    ) -> Option<EvalPrediction> {
+        let size = (input.0 as f64, input.1 as f64);
+        let placed = place(pred, head, &targets.intrinsics, size)?;
+        Some(EvalPrediction {
             cell: pred.cell,
             bbox: pred.bbox,
-            centre: centre_from_ray(
-                &targets.intrinsics,
-                u,
-                v,
-                pred.distance / scale,
-                head.distance_to,
-                class_height,
-            ),
+            centre: placed.centre,
             score: pred.score,
-        }
+        })
     }
 
     /// Adds image `b` of the network output `y` with its targets.
@@ -265,20 +248,21 @@ impl Evaluator {
                 }
             })
             .collect();
-        // Association: every predictor, unthresholded.
-        let mut raw = Vec::with_capacity(y.h() * y.w() * head.predictors());
-        for i in 0..y.h() {
-            for j in 0..y.w() {
-                for p in 0..head.predictors() {
-                    raw.push(crate::head::decode::decode_one(y, head, b, i, j, p));
-                }
-            }
-        }
-        let all: Vec<EvalPrediction> = raw
+        // Association: every predictor of the cells holding an object (the only ones it
+        // looks at), unthresholded, those that can be placed.
+        let grid = (y.h(), y.w());
+        let mut cells: Vec<[usize; 2]> = objects.iter().map(|o| cell_of(&o.bbox, grid)).collect();
+        cells.sort_unstable();
+        cells.dedup();
+        let (raw, all): (Vec<Prediction>, Vec<EvalPrediction>) = cells
             .iter()
-            .map(|pred| Self::to_eval(pred, head, targets, input))
-            .collect();
-        for (o, p) in associate(&objects, &all, (y.h(), y.w())) {
+            .flat_map(|&[i, j]| {
+                (0..head.predictors())
+                    .map(move |p| crate::head::decode::decode_one(y, head, b, i, j, p))
+            })
+            .filter_map(|pred| Some((pred, Self::to_eval(&pred, head, targets, input)?)))
+            .unzip();
+        for (o, p) in associate(&objects, &all, grid) {
             let pred = &raw[p];
             self.association.push(Estimate {
                 image,
@@ -322,11 +306,11 @@ impl Evaluator {
             }
         }
         // Detection: thresholded for AP, suppressed, matched per level.
-        let decoded = decode_image(y, head, b, AP_MIN_SCORE, self.nms_iou);
-        let detections: Vec<EvalPrediction> = decoded
-            .iter()
-            .map(|p| Self::to_eval(p, head, targets, input))
-            .collect();
+        let (decoded, detections): (Vec<Prediction>, Vec<EvalPrediction>) =
+            decode_image(y, head, b, AP_MIN_SCORE, self.nms_iou)
+                .into_iter()
+                .filter_map(|p| Some((p, Self::to_eval(&p, head, targets, input)?)))
+                .unzip();
         let scale = head.distance_scale(targets.intrinsics.fy / input.1 as f64);
         let ignore: Vec<EvalIgnore> = targets
             .ignore_normalised
@@ -437,7 +421,7 @@ mod tests {
     use crate::anchors::DistanceFormat;
     use crate::config::{Assignment, DistancePrior};
     use crate::data::geometry::{object_distance, DistanceTo, Intrinsics};
-    use crate::data::kitti::{BBox, Dimensions};
+    use crate::data::kitti::{BBox, Dimensions, ObjectClass};
     use crate::data::loader::Target;
     use crate::head::loss::assign;
     use crate::head::loss::GroundTruth;
@@ -460,6 +444,7 @@ mod tests {
             distance_to: DistanceTo::BottomCentre,
             reference_focal: None,
             distance_uncertainty: false,
+            box_3d: None,
         };
         let (w, h) = (416usize, 128usize);
         let camera = Intrinsics {
@@ -532,6 +517,7 @@ mod tests {
                 bbox: b,
                 distance: t.distance as f64,
                 class: 0,
+                box_3d: None,
             };
             let [i, j, p] = assign(&head, gh, gw, &gt);
             let at = |c: usize| (p * per + c) * gh * gw + i * gw + j;

@@ -83,6 +83,13 @@ fn distance2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     (0..3).map(|i| (a[i] - b[i]).powi(2)).sum()
 }
 
+/// The cell `[row, column]` of a `grid = (rows, columns)` grid holding `bbox`'s centre.
+pub fn cell_of(bbox: &CentreBox, (gh, gw): (usize, usize)) -> [usize; 2] {
+    let j = ((bbox.x * gw as f64).floor().max(0.0) as usize).min(gw - 1);
+    let i = ((bbox.y * gh as f64).floor().max(0.0) as usize).min(gh - 1);
+    [i, j]
+}
+
 /// Association protocol: for each object, the predictor of the cell holding its box centre
 /// (in a `grid = (rows, columns)` grid) whose 3D centre is nearest the object's. Returns
 /// `(object index, prediction index)` pairs; `predictions` holds every predictor of the
@@ -92,13 +99,11 @@ pub fn associate(
     predictions: &[EvalPrediction],
     grid: (usize, usize),
 ) -> Vec<(usize, usize)> {
-    let (gh, gw) = grid;
     objects
         .iter()
         .enumerate()
         .filter_map(|(o, object)| {
-            let j = ((object.bbox.x * gw as f64).floor().max(0.0) as usize).min(gw - 1);
-            let i = ((object.bbox.y * gh as f64).floor().max(0.0) as usize).min(gh - 1);
+            let [i, j] = cell_of(&object.bbox, grid);
             predictions
                 .iter()
                 .enumerate()

@@ -2,6 +2,7 @@
 //! non-maximum suppression.
 
 use super::ciou::CentreBox;
+use super::projection::{Box3dValues, BOX_3D_CHANNELS};
 use super::{sigmoid, HeadConfig};
 use crate::tensor::Tensor;
 
@@ -16,7 +17,8 @@ pub struct Prediction {
     pub cell: [usize; 3],
     /// Box relative to the image (centre and size in [0, 1] units).
     pub bbox: CentreBox,
-    /// Distance, metres.
+    /// Distance, metres: `td`'s, for the head's canonical camera. Unused by a head with 3D
+    /// boxes, whose distance is fitted ([`super::projection::place`]).
     pub distance: f64,
     /// The standard deviation of the distance, metres, with the head's log-variances:
     /// `distance * exp(ts / 2)`, the predicted spread of the relative error turned into
@@ -28,6 +30,8 @@ pub struct Prediction {
     pub class: usize,
     /// `objectness * P(class)`.
     pub score: f64,
+    /// The 3D dimensions and observation angle, with [`HeadConfig::box_3d`].
+    pub box_3d: Option<Box3dValues>,
 }
 
 /// The raw values of predictor `p` at cell `(i, j)` of image `b`: `[tx, ty, tw, th, td, to,
@@ -83,6 +87,14 @@ pub fn decode_one(
         let sum: f64 = logits.map(|l| (l - max).exp()).sum();
         (best, 1.0 / sum)
     };
+    // The class's mean dimensions are the decoded dimensions' reference.
+    let box_3d = params.box_3d.as_ref().map(|box_3d| {
+        let first = params.box_3d_channel(p).expect("the head has 3D boxes");
+        let raw: [f64; BOX_3D_CHANNELS] = std::array::from_fn(|m| {
+            y.data()[(b * y.c() + first + m) * plane + i * y.w() + j] as f64
+        });
+        Box3dValues::decode(&raw, &box_3d.mean_dimensions[class])
+    });
     Prediction {
         cell: [i, j, p],
         bbox,
@@ -91,6 +103,7 @@ pub fn decode_one(
         objectness,
         class,
         score: objectness * p_class,
+        box_3d,
     }
 }
 
@@ -170,6 +183,7 @@ mod tests {
             distance_to: DistanceTo::BottomCentre,
             reference_focal: None,
             distance_uncertainty: false,
+            box_3d: None,
         }
     }
 
@@ -226,6 +240,7 @@ mod tests {
         let plain = head(3);
         let head = HeadConfig {
             distance_uncertainty: true,
+            box_3d: None,
             ..plain.clone()
         };
         assert_eq!(head.output_channels(), plain.output_channels() + 2);
@@ -288,6 +303,7 @@ mod tests {
             objectness: score,
             class,
             score,
+            box_3d: None,
         }
     }
 

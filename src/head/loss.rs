@@ -21,10 +21,17 @@
 //! so the distance itself is learned exactly as the published loss learns it, and the
 //! log-variance converges to the log of the expected squared error, `ln E[e^2]`.
 //!
+//! 3D boxes (with [`HeadConfig::box_3d`], the "3D projection" baseline): an assigned
+//! predictor's dimension offsets get the squared error to the object's
+//! ([`Box3dValues::encode`]: `ln(d / mean)` per dimension) and its sine and cosine the squared
+//! error to the object's observation angle's. Its distance `td` gets no term: the distance is
+//! fitted from the dimensions, the orientation and the 2D box, not learned.
+//!
 //! Every term is summed over predictors and objects and divided by the number of images.
 
 use super::ciou::{ciou_loss, CentreBox};
 use super::decode::{decode_one, predictor_base, LOG_VARIANCE_LIMIT};
+use super::projection::Box3dValues;
 use super::{sigmoid, Assignment, HeadConfig};
 use crate::anchors::kmeans::size_iou;
 use crate::anchors::DistanceFormat;
@@ -39,6 +46,9 @@ pub struct GroundTruth {
     pub distance: f64,
     /// Class index (0 for a single class).
     pub class: usize,
+    /// Its 3D dimensions and observation angle, for a head with 3D boxes (`None`: no 3D-box
+    /// terms for it).
+    pub box_3d: Option<Box3dValues>,
 }
 
 /// The ground truth of one image.
@@ -65,14 +75,21 @@ pub struct LossWeights {
     pub class: f64,
     /// Negative log-likelihood of the distance error under the predicted log-variance.
     pub uncertainty: f64,
+    /// Squared error of the 3D dimensions' log offsets.
+    pub dimensions: f64,
+    /// Squared error of the observation angle's sine and cosine.
+    pub orientation: f64,
     /// Predictors whose box overlaps ground truth by more than this are not background.
     pub ignore_iou: f64,
 }
 
 impl Default for LossWeights {
-    /// Box 5, distance 5, objectness 5, background 1, class 1, uncertainty 1, ignore IoU 0.6.
-    /// The uncertainty term trains only the log-variances, so its weight sets their learning
-    /// rate and nothing else. The box weight
+    /// Box 5, distance 5, objectness 5, background 1, class 1, uncertainty 1, dimensions 5,
+    /// orientation 1, ignore IoU 0.6. The uncertainty term trains only the log-variances, so
+    /// its weight sets their learning rate and nothing else. The dimensions' log offsets are
+    /// relative errors, as the distance term's are, and take its weight in the head that
+    /// fits its distance instead; the sine and cosine's error reaches 4 where the distance's
+    /// stays near its square, so 1. The box weight
     /// is 5 rather than YOLOv2's 1: with 1 the shared features followed the objectness terms
     /// and boxes of far cars stayed loose (models/README.md has the runs).
     fn default() -> Self {
@@ -83,6 +100,8 @@ impl Default for LossWeights {
             no_objectness: 1.0,
             class: 1.0,
             uncertainty: 1.0,
+            dimensions: 5.0,
+            orientation: 1.0,
             ignore_iou: 0.6,
         }
     }
@@ -103,6 +122,10 @@ pub struct LossTerms {
     pub class: f64,
     /// Distance log-likelihood term (0 without log-variances).
     pub uncertainty: f64,
+    /// 3D dimensions term (0 without 3D boxes).
+    pub dimensions: f64,
+    /// Orientation term (0 without 3D boxes).
+    pub orientation: f64,
     /// Objects assigned to a predictor.
     pub assigned: usize,
     /// Objects left out because a nearer one claimed their predictor.
@@ -120,6 +143,8 @@ impl LossTerms {
             + self.no_objectness
             + self.class
             + self.uncertainty
+            + self.dimensions
+            + self.orientation
     }
 }
 
@@ -269,15 +294,39 @@ pub fn loss(
                     add(1, weights.bbox * d_box[1] * sy * (1.0 - sy) / gh as f64);
                     add(2, weights.bbox * d_box[2] * pred.bbox.w);
                     add(3, weights.bbox * d_box[3] * pred.bbox.h);
-                    // Distance: d = prior exp(td), so dd/dtd = d.
-                    let (e, de) = distance_error(params.format, pred.distance, object.distance);
-                    terms.distance += weights.distance * e * e * scale;
-                    add(4, weights.distance * 2.0 * e * de * pred.distance);
-                    // Its log-variance, with e held fixed.
-                    if let Some(c) = params.log_variance_channel(p) {
-                        let (nll, slope) = gaussian_nll(e, t(c - p * per));
-                        terms.uncertainty += weights.uncertainty * nll * scale;
-                        add(c - p * per, weights.uncertainty * slope);
+                    if let Some(box_3d) = &params.box_3d {
+                        // 3D box: squared errors of the raw outputs against the encoded truth.
+                        let first =
+                            params.box_3d_channel(p).expect("the head has 3D boxes") - p * per;
+                        if let Some(values) = &object.box_3d {
+                            let target = values.encode(&box_3d.mean_dimensions[object.class]);
+                            for (m, want) in target.into_iter().enumerate() {
+                                let w = if m < 3 {
+                                    weights.dimensions
+                                } else {
+                                    weights.orientation
+                                };
+                                let r = t(first + m) - want;
+                                let term = w * r * r * scale;
+                                if m < 3 {
+                                    terms.dimensions += term;
+                                } else {
+                                    terms.orientation += term;
+                                }
+                                add(first + m, w * 2.0 * r);
+                            }
+                        }
+                    } else {
+                        // Distance: d = prior exp(td), so dd/dtd = d.
+                        let (e, de) = distance_error(params.format, pred.distance, object.distance);
+                        terms.distance += weights.distance * e * e * scale;
+                        add(4, weights.distance * 2.0 * e * de * pred.distance);
+                        // Its log-variance, with e held fixed.
+                        if let Some(c) = params.log_variance_channel(p) {
+                            let (nll, slope) = gaussian_nll(e, t(c - p * per));
+                            terms.uncertainty += weights.uncertainty * nll * scale;
+                            add(c - p * per, weights.uncertainty * slope);
+                        }
                     }
                     // Objectness towards 1.
                     let to = t(5);
@@ -327,6 +376,7 @@ mod tests {
             distance_to: DistanceTo::BottomCentre,
             reference_focal: None,
             distance_uncertainty: false,
+            box_3d: None,
         }
     }
 
@@ -350,11 +400,79 @@ mod tests {
                         },
                         distance: rng.range(4.0, 60.0),
                         class: rng.below(classes.max(1)),
+                        box_3d: None,
                     })
                     .collect(),
                 ignore: vec![],
             })
             .collect()
+    }
+
+    /// [`truth`] with 3D dimensions and observation angles, drawn from their own generator
+    /// so that the rest is the same.
+    fn truth_3d(seed: u64, classes: usize) -> Vec<ImageTruth> {
+        let mut rng = Rng::new(seed ^ 0x3d);
+        let mut truth = truth(seed, classes);
+        for o in truth.iter_mut().flat_map(|t| &mut t.objects) {
+            o.box_3d = Some(Box3dValues {
+                dimensions: [
+                    rng.range(1.2, 2.0),
+                    rng.range(1.4, 2.0),
+                    rng.range(3.0, 5.0),
+                ],
+                alpha: rng.range(-3.1, 3.1),
+            });
+        }
+        truth
+    }
+
+    /// Loss weights under which no decision flips under a perturbation: never ignore.
+    fn never_ignore() -> LossWeights {
+        LossWeights {
+            ignore_iou: 2.0,
+            ..LossWeights::default()
+        }
+    }
+
+    /// The largest difference between the hand-written gradient of the loss of `p` on a
+    /// random output against `truth` and central finite differences, relative to the
+    /// numeric value where it is over 1.
+    fn worst_gradient_error(p: &HeadConfig, truth: &[ImageTruth]) -> f64 {
+        let w = never_ignore();
+        let mut y = random_output([2, p.output_channels(), 3, 4], 1);
+        let mut grad = Tensor::default();
+        let terms = loss(&y, truth, p, &w, &mut grad).unwrap();
+        assert!(terms.assigned > 0 && terms.total().is_finite());
+        let plane = y.h() * y.w();
+        let first_log_variance = p.predictors() * p.values_per_predictor();
+        let mut scratch = Tensor::default();
+        let mut worst = 0.0f64;
+        for idx in 0..y.data().len() {
+            // The likelihood holds the distance error fixed (a stop-gradient): every other
+            // output's gradient is that of the loss without it.
+            let is_log_variance = (idx / plane) % y.c() >= first_log_variance;
+            let mut objective = |y: &Tensor| {
+                let t = loss(y, truth, p, &w, &mut scratch).unwrap();
+                if is_log_variance {
+                    t.total()
+                } else {
+                    t.total() - t.uncertainty
+                }
+            };
+            let orig = y.data()[idx];
+            let h = 1e-3f32;
+            y.data_mut()[idx] = orig + h;
+            let up = objective(&y);
+            let hi = y.data()[idx];
+            y.data_mut()[idx] = orig - h;
+            let down = objective(&y);
+            let lo = y.data()[idx];
+            y.data_mut()[idx] = orig;
+            let numeric = (up - down) / (hi - lo) as f64;
+            let err = (numeric - grad.data()[idx] as f64).abs() / numeric.abs().max(1.0);
+            worst = worst.max(err);
+        }
+        worst
     }
 
     #[test]
@@ -413,51 +531,103 @@ mod tests {
             let mut p = params(classes, assignment, format);
             p.distance_prior = prior;
             p.distance_uncertainty = uncertainty;
-            // Never ignore, so that no decision flips under a perturbation.
-            let w = LossWeights {
-                ignore_iou: 2.0,
-                ..LossWeights::default()
-            };
-            let mut y = random_output([2, p.output_channels(), 3, 4], 1);
             let truth = truth(2, classes);
             let mut grad = Tensor::default();
-            let terms = loss(&y, &truth, &p, &w, &mut grad).unwrap();
-            assert!(terms.assigned > 0 && terms.total().is_finite());
+            let y = random_output([2, p.output_channels(), 3, 4], 1);
+            let terms = loss(&y, &truth, &p, &never_ignore(), &mut grad).unwrap();
             assert_eq!(terms.uncertainty != 0.0, uncertainty);
-            let plane = y.h() * y.w();
-            let first_log_variance = p.predictors() * p.values_per_predictor();
-            let mut scratch = Tensor::default();
-            let mut worst = 0.0f64;
-            for idx in 0..y.data().len() {
-                // The likelihood holds the distance error fixed (a stop-gradient): every other
-                // output's gradient is that of the loss without it.
-                let is_log_variance = (idx / plane) % y.c() >= first_log_variance;
-                let mut objective = |y: &Tensor| {
-                    let t = loss(y, &truth, &p, &w, &mut scratch).unwrap();
-                    if is_log_variance {
-                        t.total()
-                    } else {
-                        t.total() - t.uncertainty
-                    }
-                };
-                let orig = y.data()[idx];
-                let h = 1e-3f32;
-                y.data_mut()[idx] = orig + h;
-                let up = objective(&y);
-                let hi = y.data()[idx];
-                y.data_mut()[idx] = orig - h;
-                let down = objective(&y);
-                let lo = y.data()[idx];
-                y.data_mut()[idx] = orig;
-                let numeric = (up - down) / (hi - lo) as f64;
-                let err = (numeric - grad.data()[idx] as f64).abs() / numeric.abs().max(1.0);
-                worst = worst.max(err);
-            }
+            let worst = worst_gradient_error(&p, &truth);
             assert!(
                 worst < 2e-3,
                 "{classes} classes {assignment:?} {format} uncertainty {uncertainty}: worst error {worst}"
             );
         }
+    }
+
+    #[test]
+    fn box_3d_gradient_matches_finite_differences_and_leaves_the_distance_untrained() {
+        for (classes, format) in [(0, DistanceFormat::Normal), (2, DistanceFormat::Log)] {
+            let mut p = params(classes, Assignment::BoxIou, format);
+            p.distance_prior = DistancePrior::NoPrior;
+            p.box_3d = Some(crate::head::Box3d {
+                mean_dimensions: (0..p.classes.len())
+                    .map(|c| [1.5 + 0.1 * c as f64, 1.6, 3.9])
+                    .collect(),
+            });
+            assert_eq!(p.output_channels(), 3 * (6 + p.score_channels() + 5));
+            let truth = truth_3d(2, classes);
+            let y = random_output([2, p.output_channels(), 3, 4], 1);
+            let mut grad = Tensor::default();
+            let terms = loss(&y, &truth, &p, &never_ignore(), &mut grad).unwrap();
+            assert!(terms.dimensions > 0.0 && terms.orientation > 0.0);
+            assert_eq!((terms.distance, terms.uncertainty), (0.0, 0.0));
+            // td gets no gradient anywhere.
+            let plane = y.h() * y.w();
+            let per = p.values_per_predictor();
+            for b in 0..2 {
+                for q in 0..p.predictors() {
+                    let td = (b * y.c() + q * per + 4) * plane;
+                    assert!(grad.data()[td..td + plane].iter().all(|&g| g == 0.0));
+                }
+            }
+            let worst = worst_gradient_error(&p, &truth);
+            assert!(
+                worst < 2e-3,
+                "{classes} classes {format}: worst error {worst}"
+            );
+            // Without 3D truths the 3D-box terms vanish.
+            let plain = loss(
+                &y,
+                &truth_3d(2, classes)
+                    .iter()
+                    .map(|t| ImageTruth {
+                        objects: t
+                            .objects
+                            .iter()
+                            .map(|o| GroundTruth { box_3d: None, ..*o })
+                            .collect(),
+                        ignore: vec![],
+                    })
+                    .collect::<Vec<_>>(),
+                &p,
+                &never_ignore(),
+                &mut grad,
+            )
+            .unwrap();
+            assert_eq!((plain.dimensions, plain.orientation), (0.0, 0.0));
+        }
+    }
+
+    #[test]
+    fn box_3d_loss_is_zero_at_the_encoded_truth() {
+        let mut p = params(0, Assignment::BoxIou, DistanceFormat::Normal);
+        p.box_3d = Some(crate::head::Box3d {
+            mean_dimensions: vec![[1.5, 1.6, 3.9]],
+        });
+        let truth = truth_3d(3, 0);
+        let mut y = random_output([2, p.output_channels(), 3, 4], 4);
+        let plane = y.h() * y.w();
+        for (b, image) in truth.iter().enumerate() {
+            // Farthest first, so that a contested predictor ends with its winner's values.
+            let mut objects = image.objects.clone();
+            objects.sort_by(|a, c| c.distance.total_cmp(&a.distance));
+            for o in &objects {
+                let [i, j, q] = assign(&p, 3, 4, o);
+                let first = p.box_3d_channel(q).unwrap();
+                let raw = o.box_3d.unwrap().encode(&[1.5, 1.6, 3.9]);
+                let c = y.c();
+                for (m, v) in raw.into_iter().enumerate() {
+                    y.data_mut()[(b * c + first + m) * plane + i * 4 + j] = v as f32;
+                }
+            }
+        }
+        let mut grad = Tensor::default();
+        let terms = loss(&y, &truth, &p, &never_ignore(), &mut grad).unwrap();
+        // Every object whose predictor it won has its exact values; f32 rounding is left.
+        assert!(
+            terms.dimensions < 1e-10 && terms.orientation < 1e-10,
+            "{terms:?}"
+        );
     }
 
     #[test]
@@ -486,6 +656,7 @@ mod tests {
             },
             distance: d,
             class: 0,
+            box_3d: None,
         };
         let normal = params(0, Assignment::AnchorDistance, DistanceFormat::Normal);
         // 14 m: normal |14-8| = 6 < |14-20| = 6.0001? use 13.9
@@ -516,11 +687,13 @@ mod tests {
                     bbox: b,
                     distance: 21.0,
                     class: 0,
+                    box_3d: None,
                 },
                 GroundTruth {
                     bbox: b,
                     distance: 19.0,
                     class: 0,
+                    box_3d: None,
                 },
             ],
             ignore: vec![],

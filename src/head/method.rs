@@ -3,7 +3,7 @@
 
 use crate::anchors::{Anchors, DistanceFormat};
 use crate::data::geometry::DistanceTo;
-use crate::head::{Assignment, DistancePrior, HeadConfig};
+use crate::head::{Assignment, Box3d, DistancePrior, HeadConfig};
 
 /// A method variant: how predictors are assigned to objects and what prior their distance
 /// is multiplied by.
@@ -16,21 +16,40 @@ pub enum Method {
     BoxNoPrior,
     /// 2D box anchors assigned by IoU, each with its cluster's mean distance as the prior.
     BoxMean,
+    /// The "3D projection" baseline: 2D box anchors assigned by IoU, each predictor also
+    /// predicting its object's dimensions and orientation, the distance fitted from them
+    /// ([`crate::head::projection`]).
+    Projection3d,
 }
 
 /// A method name that is none of [`Method::ALL`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown variant {0:?}: anchor-distance, box-no-prior or box-mean")]
+#[error("unknown variant {0:?}: anchor-distance, box-no-prior, box-mean or 3d-proj")]
 pub struct UnknownMethod(pub String);
 
-/// Anchors whose distance format is not one this build knows.
+/// Why [`Method::head`] made no head.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown distance format {0:?}")]
-pub struct UnknownFormat(pub String);
+pub enum HeadError {
+    /// Anchors whose distance format is not one this build knows.
+    #[error("unknown distance format {0:?}")]
+    UnknownFormat(String),
+    /// Mean dimensions given to a method without 3D boxes, or none to one with them.
+    #[error("{0} {needs}", needs = if *.0 == Method::Projection3d {
+        "needs the classes' mean dimensions"
+    } else {
+        "takes no mean dimensions"
+    })]
+    MeanDimensions(Method),
+}
 
 impl Method {
     /// Every variant, the method first.
-    pub const ALL: [Method; 3] = [Method::AnchorDistance, Method::BoxNoPrior, Method::BoxMean];
+    pub const ALL: [Method; 4] = [
+        Method::AnchorDistance,
+        Method::BoxNoPrior,
+        Method::BoxMean,
+        Method::Projection3d,
+    ];
 
     /// The name in configurations, command lines and run folders.
     pub fn name(self) -> &'static str {
@@ -38,19 +57,26 @@ impl Method {
             Method::AnchorDistance => "anchor-distance",
             Method::BoxNoPrior => "box-no-prior",
             Method::BoxMean => "box-mean",
+            Method::Projection3d => "3d-proj",
         }
     }
 
     /// The head of this variant from clustered `anchors`, detecting `classes` (one: a single
-    /// class) with distances measured to `distance_to`.
+    /// class) with distances measured to `distance_to`; [`Method::Projection3d`] takes the
+    /// classes' mean dimensions `box_3d` (from the training labels:
+    /// [`crate::head::projection::mean_dimensions`]), the others none.
     pub fn head(
         self,
         anchors: &Anchors,
         classes: Vec<String>,
         distance_to: DistanceTo,
-    ) -> Result<HeadConfig, UnknownFormat> {
+        box_3d: Option<Box3d>,
+    ) -> Result<HeadConfig, HeadError> {
         let format = DistanceFormat::parse(&anchors.format)
-            .ok_or_else(|| UnknownFormat(anchors.format.clone()))?;
+            .ok_or_else(|| HeadError::UnknownFormat(anchors.format.clone()))?;
+        if box_3d.is_some() != (self == Method::Projection3d) {
+            return Err(HeadError::MeanDimensions(self));
+        }
         let box_priors = || anchors.box_clusters.iter().map(|c| c.prior_box).collect();
         let (prior_boxes, assignment, distance_prior) = match self {
             Method::AnchorDistance => (
@@ -62,7 +88,10 @@ impl Method {
                 Assignment::AnchorDistance,
                 DistancePrior::Anchor,
             ),
-            Method::BoxNoPrior => (box_priors(), Assignment::BoxIou, DistancePrior::NoPrior),
+            // The 3D-projection head's td is untrained and unused: no prior.
+            Method::BoxNoPrior | Method::Projection3d => {
+                (box_priors(), Assignment::BoxIou, DistancePrior::NoPrior)
+            }
             Method::BoxMean => (
                 box_priors(),
                 Assignment::BoxIou,
@@ -83,6 +112,7 @@ impl Method {
             distance_to,
             reference_focal: None,
             distance_uncertainty: false,
+            box_3d,
         })
     }
 }
@@ -118,7 +148,7 @@ mod tests {
         let err = "box".parse::<Method>().unwrap_err();
         assert_eq!(
             err.to_string(),
-            "unknown variant \"box\": anchor-distance, box-no-prior or box-mean"
+            "unknown variant \"box\": anchor-distance, box-no-prior, box-mean or 3d-proj"
         );
     }
 
@@ -140,7 +170,7 @@ mod tests {
             objects: 2,
         };
         let head = |m: Method| {
-            m.head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre)
+            m.head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre, None)
                 .unwrap()
         };
         let method = head(Method::AnchorDistance);
@@ -164,9 +194,34 @@ mod tests {
         };
         assert_eq!(
             Method::BoxMean
-                .head(&unknown, vec!["Car".into()], DistanceTo::BottomCentre)
+                .head(&unknown, vec!["Car".into()], DistanceTo::BottomCentre, None)
                 .unwrap_err(),
-            UnknownFormat("cubic".into())
+            HeadError::UnknownFormat("cubic".into())
+        );
+        let dims = Box3d {
+            mean_dimensions: vec![[1.5, 1.6, 3.9]],
+        };
+        let proj = Method::Projection3d
+            .head(
+                &anchors,
+                vec!["Car".into()],
+                DistanceTo::BottomCentre,
+                Some(dims.clone()),
+            )
+            .unwrap();
+        assert_eq!(proj.prior_boxes, no_prior.prior_boxes);
+        assert_eq!(proj.assignment, Assignment::BoxIou);
+        assert_eq!(proj.distance_prior, DistancePrior::NoPrior);
+        assert_eq!(proj.box_3d, Some(dims.clone()));
+        for (m, dims) in [(Method::Projection3d, None), (Method::BoxMean, Some(dims))] {
+            let err = m
+                .head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre, dims)
+                .unwrap_err();
+            assert_eq!(err, HeadError::MeanDimensions(m));
+        }
+        assert_eq!(
+            HeadError::MeanDimensions(Method::Projection3d).to_string(),
+            "3d-proj needs the classes' mean dimensions"
         );
     }
 }

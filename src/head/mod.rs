@@ -6,20 +6,23 @@
 //! the class scores; with [`HeadConfig::distance_uncertainty`], channel `k (6 + C) + p` holds
 //! `ts`, the log-variance of the predictor's distance error ([`loss`]). The log-variances
 //! come after every predictor's block so that a decoder of the layout without them reads a
-//! model with them unchanged.
+//! model with them unchanged. With [`HeadConfig::box_3d`], the `5 k` channels after those
+//! hold each predictor's 3D dimensions and orientation ([`projection`]), and the distance is
+//! fitted from them rather than read from `td`.
 
 pub mod ciou;
 pub mod decode;
 pub mod loss;
 pub mod method;
 pub mod position;
+pub mod projection;
 
 pub use crate::network::spec::BOX_DISTANCE_OBJECTNESS;
 
 /// The log-variance that new distance log-variance outputs start from (their bias): a
 /// relative sigma of e^-2 = 0.135, the order of a trained model's relative error.
 pub const INITIAL_LOG_VARIANCE: f32 = -4.0;
-pub use crate::config::model::{Assignment, DistancePrior, HeadConfig};
+pub use crate::config::model::{Assignment, Box3d, DistancePrior, HeadConfig};
 
 impl HeadConfig {
     /// Channels per predictor's block: box, distance, objectness, then the class scores.
@@ -31,6 +34,17 @@ impl HeadConfig {
     pub fn log_variance_channel(&self, p: usize) -> Option<usize> {
         self.distance_uncertainty
             .then(|| self.predictors() * self.values_per_predictor() + p)
+    }
+
+    /// The first of predictor p's [`BOX_3D_CHANNELS`](crate::network::spec::BOX_3D_CHANNELS)
+    /// 3D-box channels, if the head has them: after every predictor's block and the
+    /// log-variances.
+    pub fn box_3d_channel(&self, p: usize) -> Option<usize> {
+        self.box_3d.as_ref().map(|_| {
+            let k = self.predictors();
+            k * (self.values_per_predictor() + usize::from(self.distance_uncertainty))
+                + crate::network::spec::BOX_3D_CHANNELS * p
+        })
     }
 
     /// The distance `exp(td)` is multiplied by for predictor p.

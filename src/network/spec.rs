@@ -85,19 +85,34 @@ pub struct DetectorShape {
     pub passthrough: bool,
     /// Whether each predictor also outputs its distance's log-variance.
     pub distance_uncertainty: bool,
+    /// Whether each predictor also outputs its object's 3D dimensions and orientation (the
+    /// "3D projection" baseline, [`crate::head::projection`]).
+    pub box_3d: bool,
 }
 
 /// Values per predictor before the class scores: 4 box terms, distance, objectness.
 pub const BOX_DISTANCE_OBJECTNESS: usize = 6;
 
+/// Values per predictor of a head with `box_3d`: three dimension offsets and the observation
+/// angle's sine and cosine ([`crate::head::projection`]).
+pub const BOX_3D_CHANNELS: usize = 5;
+
 /// Channels of the detector head's output for k `predictors` of `classes` class scores:
-/// `k (6 + C)` predictor values, then k distance log-variances with `distance_uncertainty`.
+/// `k (6 + C)` predictor values, then k distance log-variances with `distance_uncertainty`,
+/// then `5 k` 3D-box values with `box_3d` ([`BOX_3D_CHANNELS`] per predictor). Each addition
+/// comes after everything before it, so that a decoder of the shorter layout reads a longer
+/// one unchanged.
 pub fn head_output_channels(
     predictors: usize,
     classes: usize,
     distance_uncertainty: bool,
+    box_3d: bool,
 ) -> usize {
-    predictors * (BOX_DISTANCE_OBJECTNESS + classes + usize::from(distance_uncertainty))
+    predictors
+        * (BOX_DISTANCE_OBJECTNESS
+            + classes
+            + usize::from(distance_uncertainty)
+            + BOX_3D_CHANNELS * usize::from(box_3d))
 }
 
 impl DetectorShape {
@@ -109,12 +124,18 @@ impl DetectorShape {
             classes: 0,
             passthrough: false,
             distance_uncertainty: false,
+            box_3d: false,
         }
     }
 
     /// Channels of the head's output ([`head_output_channels`]).
     pub fn output_channels(&self) -> usize {
-        head_output_channels(self.predictors, self.classes, self.distance_uncertainty)
+        head_output_channels(
+            self.predictors,
+            self.classes,
+            self.distance_uncertainty,
+            self.box_3d,
+        )
     }
 }
 

@@ -130,6 +130,7 @@ mod tests {
             classes: 0,
             passthrough: false,
             distance_uncertainty: false,
+            box_3d: false,
         };
         Network::new(NetworkSpec::detector(&shape), 1).unwrap()
     }

@@ -228,6 +228,7 @@ mod tests {
                 classes: 0,
                 passthrough: true,
                 distance_uncertainty: false,
+                box_3d: false,
             },
             64,
             32,
@@ -241,6 +242,7 @@ mod tests {
                 distance_to: crate::data::geometry::DistanceTo::BottomCentre,
                 reference_focal: Some(707.0493 / 375.0),
                 distance_uncertainty: false,
+                box_3d: None,
             },
         )
         .unwrap();

@@ -1,10 +1,12 @@
 //! One optimisation step: training forward, head loss, backward by hand, Adam.
 
 use super::optim::Adam;
+use crate::data::geometry::Intrinsics;
 use crate::data::kitti::ObjectClass;
-use crate::data::loader::Batch;
+use crate::data::loader::{Batch, Target};
 use crate::head::ciou::CentreBox;
 use crate::head::loss::{loss, GroundTruth, ImageTruth, LossTerms, LossWeights};
+use crate::head::projection::{observation_angle, Box3dValues};
 use crate::head::HeadConfig;
 use crate::layers::Mode;
 use crate::network::Network;
@@ -28,7 +30,8 @@ pub enum StepError {
 
 /// The head's ground truth for a batch's targets; `classes` gives each class its index (a
 /// target of another class is left out). Distances are those the head learns: metric, times
-/// the head's [`HeadConfig::distance_scale`] for each image's camera.
+/// the head's [`HeadConfig::distance_scale`] for each image's camera. A head with 3D boxes
+/// also gets each object's dimensions and observation angle.
 pub fn ground_truth(batch: &Batch, classes: &[ObjectClass], head: &HeadConfig) -> Vec<ImageTruth> {
     let input_height = batch.size.height() as f64;
     batch
@@ -45,6 +48,7 @@ pub fn ground_truth(batch: &Batch, classes: &[ObjectClass], head: &HeadConfig) -
                         bbox: CentreBox::from_edges(&o.bbox_normalised),
                         distance: o.distance as f64 * scale,
                         class,
+                        box_3d: head.box_3d.as_ref().map(|_| box_3d_of(o, &t.intrinsics)),
                     })
                 })
                 .collect(),
@@ -55,6 +59,17 @@ pub fn ground_truth(batch: &Batch, classes: &[ObjectClass], head: &HeadConfig) -
                 .collect(),
         })
         .collect()
+}
+
+/// A target's 3D dimensions and observation angle along the ray through its 2D box's centre
+/// ([`crate::head::projection`]), `camera` being the input's.
+fn box_3d_of(o: &Target, camera: &Intrinsics) -> Box3dValues {
+    let d = &o.dimensions;
+    let u = (o.bbox.left + o.bbox.right) as f64 / 2.0;
+    Box3dValues {
+        dimensions: [d.height, d.width, d.length].map(f64::from),
+        alpha: observation_angle(o.rotation_y as f64, u, camera),
+    }
 }
 
 /// Forward in training mode, loss, backward and one Adam update. `grad` is a reused buffer
@@ -149,6 +164,7 @@ mod tests {
             distance_to: DistanceTo::BottomCentre,
             reference_focal: None,
             distance_uncertainty: false,
+            box_3d: None,
         };
         let shape = DetectorShape {
             width_multiplier: 0.125,
@@ -156,6 +172,7 @@ mod tests {
             classes: 0,
             passthrough: false,
             distance_uncertainty: false,
+            box_3d: false,
         };
         let net = Network::new(NetworkSpec::detector(&shape), 3).unwrap();
         let mut rng = Rng::new(1);
@@ -175,6 +192,7 @@ mod tests {
             },
             distance: d,
             class: 0,
+            box_3d: None,
         };
         let truth = vec![
             ImageTruth {

@@ -651,6 +651,7 @@ pub fn train(
                 serde_json::json!({"kind": "step", "step": report.step, "epoch": epoch, "loss": terms.total(),
                     "bbox": terms.bbox, "distance": terms.distance, "objectness": terms.objectness,
                     "no_objectness": terms.no_objectness, "class": terms.class, "uncertainty": terms.uncertainty,
+                    "dimensions": terms.dimensions, "orientation": terms.orientation,
                     "mean_iou": terms.mean_iou,
                     "lr": lr, "images_per_s": report.images as f64 / report.seconds}),
             )?;
