@@ -247,7 +247,7 @@ fn reorg_as_transpose(
 /// What decoding `pred` needs, for a consumer of the ONNX file (`examples/onnx/decode.py`).
 fn head_json(head: &HeadConfig) -> serde_json::Value {
     let predictors = head.predictors();
-    serde_json::json!({
+    let mut json = serde_json::json!({
         "layout": "pred[0, p * values_per_predictor + t, i, j] for predictor p of grid cell \
                    (row i, column j); t: 0 tx, 1 ty, 2 tw, 3 th, 4 td, 5 to, 6.. class logits; \
                    pred[0, log_variance_channels[p], i, j]: its distance log-variance",
@@ -267,7 +267,21 @@ fn head_json(head: &HeadConfig) -> serde_json::Value {
             crate::data::geometry::DistanceTo::BottomCentre => "bottom",
             crate::data::geometry::DistanceTo::Centre => "centre",
         },
-    })
+    });
+    // Only a 3D-box head's metadata has these keys, so that every other head's is unchanged.
+    if let Some(box_3d) = &head.box_3d {
+        json["box_3d_layout"] = "pred[0, box_3d_channels[p] + m, i, j]: m 0..3 ln(height, \
+                                width, length / the class's mean_dimensions), 3 sin(alpha), 4 \
+                                cos(alpha), alpha the yaw seen along the ray through the box \
+                                centre; the distance is fitted from them, td is unused"
+            .into();
+        json["box_3d_channels"] = (0..predictors)
+            .filter_map(|p| head.box_3d_channel(p))
+            .collect::<Vec<_>>()
+            .into();
+        json["mean_dimensions"] = serde_json::json!(box_3d.mean_dimensions);
+    }
+    json
 }
 
 #[cfg(test)]

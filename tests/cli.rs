@@ -116,8 +116,8 @@ fn demo_then_eval_and_detect() {
         assert!(dir.join("eval").join(f).exists(), "eval's {f} missing");
     }
 
-    // The ablation on the demo's frames, k in {1, 2}, one format: trains 6 tiny models, then a
-    // second run trains none of them again.
+    // The ablation on the demo's frames, k in {1, 2}, one format: trains 6 tiny models and the
+    // 3D-projection network at k = 2, then a second run trains none of them again.
     let repro = format!("{out}/repro");
     let repro_args = [
         "repro",
@@ -136,17 +136,24 @@ fn demo_then_eval_and_detect() {
     ];
     let log = anchordist(&repro_args);
     let table = std::fs::read_to_string(dir.join("repro/ablation.md")).unwrap();
-    assert_eq!(table.lines().count(), 2 + 6 + 3, "{table}");
+    assert_eq!(table.lines().count(), 2 + 7 + 3, "{table}");
     for row in [
         "anchor distance (squared)",
+        "| 3D proj (fitted 3D box) | ",
         "IPM (true box)",
         "SVR (true box)",
     ] {
         assert!(table.contains(row), "{row} missing: {table}");
     }
     let findings = std::fs::read_to_string(dir.join("repro/findings.md")).unwrap();
-    assert_eq!(findings.matches("overall").count(), 5, "{findings}");
+    assert_eq!(findings.matches("overall").count(), 6, "{findings}");
     assert!(findings.contains("than the SVR"), "{findings}");
+    assert!(
+        findings.contains("6. 3D proj's error grows with distance faster than anchor distance's")
+            && findings.contains("   - squared: 3D proj grows "),
+        "{findings}"
+    );
+    assert!(dir.join("repro/runs/k2-3d-proj/model.adw").exists());
     assert!(dir.join("repro/svr.json").exists());
     for f in ["z_error_k1.png", "x_error_k2.png", "rmse_fps.png"] {
         assert!(

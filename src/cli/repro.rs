@@ -1,8 +1,9 @@
 //! `anchordist repro`: the ablation of METHOD.md §6. Trains every learned variant (2D anchors
 //! without a distance prior, 2D anchors with their cluster's mean distance, anchor distance in
-//! each format) for each k on the same data, seed and budget, evaluates them all on the
-//! validation split beside the baselines (the geometric ones and the SVR, fitted on the training
-//! split's true boxes into `svr.json`) and writes the tables and figures. Interrupted, it
+//! each format) for each k, and the "3D projection" network (Mousavian et al., 2017) at the
+//! middle k, on the same data, seed and budget, evaluates them all on the validation split
+//! beside the baselines (the geometric ones and the SVR, fitted on the training split's true
+//! boxes into `svr.json`) and writes the tables and figures. Interrupted, it
 //! resumes: a variant whose `model.adw` exists is not trained again, one with only a checkpoint
 //! continues from it, and an existing `svr.json` is used as it is.
 
@@ -109,7 +110,9 @@ impl Variant {
     }
 }
 
-/// Every variant for `ks` and anchor-distance `formats`, k by k.
+/// Every variant for `ks` and anchor-distance `formats`, k by k, then the 3D-projection
+/// network at the middle k (its 2D anchors are the box clusters of that k; one such network
+/// is the published comparison, and the others' order is unchanged before it).
 pub fn variants(ks: &[usize], formats: &[DistanceFormat]) -> Vec<Variant> {
     let mut out = Vec::new();
     for &k in ks {
@@ -127,6 +130,13 @@ pub fn variants(ks: &[usize], formats: &[DistanceFormat]) -> Vec<Variant> {
                 format,
             });
         }
+    }
+    if let Some(&k) = ks.get(ks.len() / 2) {
+        out.push(Variant {
+            k,
+            kind: Method::Projection3d,
+            format: DistanceFormat::Normal,
+        });
     }
     out
 }
@@ -239,6 +249,9 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         args.bad_frames.max_bad_frames,
         threads,
     )?;
+    let car = vec!["Car".to_string()];
+    let mean_dimensions = super::mean_dimensions(&train_set, &car)
+        .context("the mean dimensions of the training split's cars, for 3D proj")?;
     let all = variants(&args.ks, &formats);
     let mut outcomes = Vec::new();
     // One loader pair for every model, so that its frame cache spans them all.
@@ -248,13 +261,14 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     )> = None;
     for (n, variant) in all.iter().enumerate() {
         let anchors = anchors_for(&args.out, &objects, variant.k, variant.format, args.seed)?;
-        let head =
-            variant
-                .kind
-                .head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre, None)?;
+        let box_3d = (variant.kind == Method::Projection3d).then(|| mean_dimensions.clone());
+        let head = variant
+            .kind
+            .head(&anchors, car.clone(), DistanceTo::BottomCentre, box_3d)?;
         let shape = DetectorShape {
             predictors: head.predictors(),
             classes: head.score_channels(),
+            box_3d: head.box_3d.is_some(),
             ..shape
         };
         let config = ModelConfig::detector(&shape, width, height, head)?;
@@ -387,6 +401,9 @@ fn is_model_of(trained: &ModelConfig, wanted: &ModelConfig) -> bool {
         v.extend(h.prior_boxes.iter().flatten());
         if let DistancePrior::BoxMean(means) = &h.distance_prior {
             v.extend(means);
+        }
+        if let Some(b) = &h.box_3d {
+            v.extend(b.mean_dimensions.iter().flatten());
         }
         v
     }
@@ -531,6 +548,11 @@ fn mean_z_error(bins: &[BinErrors], lo: f64, hi: f64) -> f64 {
     sum / n.max(1) as f64
 }
 
+/// Whether a variant is one of the two 2D-anchor baselines of METHOD.md §6.
+fn is_2d_anchors(kind: Method) -> bool {
+    matches!(kind, Method::BoxNoPrior | Method::BoxMean)
+}
+
 /// For each k and format, whether anchor distance's `measure` is below both 2D-anchor
 /// variants' (the lower of them), a line each and an overall line.
 fn anchor_distance_below_2d(
@@ -546,7 +568,7 @@ fn anchor_distance_below_2d(
         let of_k: Vec<&Outcome> = outcomes.iter().filter(|o| o.variant.k == k).collect();
         let best_2d = of_k
             .iter()
-            .filter(|o| o.variant.kind != Method::AnchorDistance)
+            .filter(|o| is_2d_anchors(o.variant.kind))
             .map(|o| measure(o))
             .fold(f64::INFINITY, f64::min);
         for o in of_k
@@ -583,7 +605,11 @@ type AnchorRange = (usize, DistanceFormat, f64, f64);
 pub fn findings(outcomes: &[Outcome], anchor_ranges: &[AnchorRange]) -> String {
     let mut s = String::new();
     let ks: Vec<usize> = {
-        let mut ks: Vec<usize> = outcomes.iter().map(|o| o.variant.k).collect();
+        let mut ks: Vec<usize> = outcomes
+            .iter()
+            .filter(|o| o.variant.kind != Method::Projection3d)
+            .map(|o| o.variant.k)
+            .collect();
         ks.dedup();
         ks
     };
@@ -593,7 +619,12 @@ pub fn findings(outcomes: &[Outcome], anchor_ranges: &[AnchorRange]) -> String {
     // 2. Error falls as k grows.
     s += "2. The error falls as k grows (RMSE at each k, in the order given):\n";
     let mut all = true;
-    let mut names: Vec<String> = outcomes.iter().map(|o| o.variant.method()).collect();
+    // 3D proj is trained at one k only.
+    let mut names: Vec<String> = outcomes
+        .iter()
+        .filter(|o| o.variant.kind != Method::Projection3d)
+        .map(|o| o.variant.method())
+        .collect();
     names.dedup();
     names.sort();
     names.dedup();
@@ -614,11 +645,7 @@ pub fn findings(outcomes: &[Outcome], anchor_ranges: &[AnchorRange]) -> String {
     s += &format!("   - overall: {}\n", verdict(all));
     s += "3. The error of anchor distance grows less with distance than the others' (mean |z \
           error| at 40 m and beyond minus that under 20 m, association protocol):\n";
-    let growth = |o: &Outcome| {
-        let bins = &o.report.bins["model"];
-        mean_z_error(bins, 40.0, f64::INFINITY) - mean_z_error(bins, 0.0, 20.0)
-    };
-    s += &anchor_distance_below_2d(outcomes, &ks, growth, "grows", "at least");
+    s += &anchor_distance_below_2d(outcomes, &ks, error_growth, "grows", "at least");
     // 4. The squared format spans the widest range.
     s += "4. The squared format spans the widest range of anchor distances (metres from the \
           nearest anchor to the farthest; their ratio in brackets):\n";
@@ -675,7 +702,39 @@ pub fn findings(outcomes: &[Outcome], anchor_ranges: &[AnchorRange]) -> String {
         }
         s += &format!("   - overall: {}\n", verdict(all));
     }
+    if let Some(projection) = outcomes
+        .iter()
+        .find(|o| o.variant.kind == Method::Projection3d)
+    {
+        let k = projection.variant.k;
+        s += &format!(
+            "6. 3D proj's error grows with distance faster than anchor distance's (the growth of \
+             3., at 3D proj's k = {k}):\n"
+        );
+        let mut all = true;
+        for o in outcomes
+            .iter()
+            .filter(|o| o.variant.kind == Method::AnchorDistance && o.variant.k == k)
+        {
+            let (theirs, ours) = (error_growth(projection), error_growth(o));
+            let held = theirs > ours;
+            all &= held;
+            s += &format!(
+                "   - {}: 3D proj grows {theirs:.2} m against {ours:.2} m: {}\n",
+                o.variant.format,
+                verdict(held)
+            );
+        }
+        s += &format!("   - overall: {}\n", verdict(all));
+    }
     s
+}
+
+/// How much a variant's error grows with distance: its mean |z error| at 40 m and beyond
+/// minus that under 20 m (association protocol).
+fn error_growth(o: &Outcome) -> f64 {
+    let bins = &o.report.bins["model"];
+    mean_z_error(bins, 40.0, f64::INFINITY) - mean_z_error(bins, 0.0, 20.0)
 }
 
 fn write_results(
@@ -717,9 +776,15 @@ fn write_results(
     std::fs::create_dir_all(&figures).with_context(|| format!("creating {}", figures.display()))?;
     let mut bins_md = String::new();
     for &k in &args.ks {
+        // 3D proj, trained at one k, is drawn beside every k's variants, as the baselines are.
         let mut methods: Vec<(String, &[BinErrors])> = outcomes
             .iter()
-            .filter(|o| o.variant.k == k)
+            .filter(|o| o.variant.k == k && o.variant.kind != Method::Projection3d)
+            .chain(
+                outcomes
+                    .iter()
+                    .filter(|o| o.variant.kind == Method::Projection3d),
+            )
             .map(|o| (o.variant.method(), o.report.bins["model"].as_slice()))
             .collect();
         if let Some(o) = outcomes.iter().find(|o| o.variant.k == k) {

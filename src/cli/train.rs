@@ -116,6 +116,12 @@ pub struct Args {
     /// Weight of the distance log-variances' likelihood (heads with distance_uncertainty=1).
     #[arg(long, default_value_t = LossWeights::default().uncertainty, value_parser = values::finite_non_negative_f64)]
     uncertainty_weight: f64,
+    /// Weight of the 3D dimensions' loss (heads with box_3d=1, the 3d-proj baseline).
+    #[arg(long, default_value_t = LossWeights::default().dimensions, value_parser = values::finite_non_negative_f64)]
+    dimensions_weight: f64,
+    /// Weight of the orientation's loss (heads with box_3d=1).
+    #[arg(long, default_value_t = LossWeights::default().orientation, value_parser = values::finite_non_negative_f64)]
+    orientation_weight: f64,
     #[command(flatten)]
     bad_frames: values::BadFramesArg,
     /// Fault injection for the recovery tests: make this step's loss NaN.
@@ -210,6 +216,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             objectness: args.objectness_weight,
             no_objectness: args.no_objectness_weight,
             uncertainty: args.uncertainty_weight,
+            dimensions: args.dimensions_weight,
+            orientation: args.orientation_weight,
             ..LossWeights::default()
         },
         time_budget: args.minutes.map(values::minutes_duration),
