@@ -202,6 +202,10 @@ def _read_head(entries, line) -> HeadConfig:
     prior = entries.get("distance_prior", ("anchor", line))[0]
     box_mean = _floats(entries, "box_mean_distances", s, line) if prior == "box_mean" else None
     focal = entries.get("reference_focal")
+    if entries.get("box_3d", ("0", line))[0] != "0":
+        raise ConfigError(
+            f"line {line}, [{s}] key 'box_3d': the 3D-projection head is not supported by the twin"
+        )
     return HeadConfig(
         format=fmt,
         anchor_distances=anchors,
