@@ -9,6 +9,7 @@ use anchordist::anchors::Anchors;
 use anchordist::config::ModelConfig;
 use anchordist::data::geometry::DistanceTo;
 use anchordist::head::method::Method;
+use anchordist::head::Box3d;
 use anchordist::network::DetectorShape;
 use libfuzzer_sys::fuzz_target;
 
@@ -18,7 +19,15 @@ fuzz_target!(|data: &[u8]| {
     };
     let _ = anchors.table(416.0, 128.0);
     for method in Method::ALL {
-        let Ok(head) = method.head(&anchors, vec!["Car".into()], DistanceTo::BottomCentre) else {
+        let box_3d = (method == Method::Projection3d).then(|| Box3d {
+            mean_dimensions: vec![[1.53, 1.63, 3.88]],
+        });
+        let Ok(head) = method.head(
+            &anchors,
+            vec!["Car".into()],
+            DistanceTo::BottomCentre,
+            box_3d,
+        ) else {
             continue;
         };
         let shape = DetectorShape {
@@ -27,7 +36,7 @@ fuzz_target!(|data: &[u8]| {
             classes: head.score_channels(),
             passthrough: false,
             distance_uncertainty: head.distance_uncertainty,
-            box_3d: false,
+            box_3d: head.box_3d.is_some(),
         };
         if let Ok(config) = ModelConfig::detector(&shape, 416, 128, head) {
             ModelConfig::from_cfg(&config.to_cfg()).expect("a built configuration reads back");

@@ -376,8 +376,8 @@ mod tests {
             let pred = decode_one(&y, &head, 0, i, j, 1);
             assert_eq!(pred.class, class);
             let decoded = pred.box_3d.unwrap();
-            for m in 0..3 {
-                assert!((decoded.dimensions[m] - dims[m]).abs() < 1e-5);
+            for (got, want) in decoded.dimensions.iter().zip(dims) {
+                assert!((got - want).abs() < 1e-5);
             }
             let placed = place(&pred, &head, &camera, (width, height)).unwrap();
             let truth = object_distance(location, dims[0], DistanceTo::BottomCentre);
