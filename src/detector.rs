@@ -53,7 +53,9 @@ pub struct Detection {
     pub score: f64,
     /// 2D box in pixels of the image given to [`Detector::detect`].
     pub bbox: [f64; 4],
-    /// Distance in metres, measured as the model's configuration says (`distance_to`).
+    /// Distance in metres, measured as the model's configuration says (`distance_to`); for a
+    /// model whose head predicts 3D boxes (`box_3d=1`), fitted from them
+    /// ([`crate::head::projection::place`]).
     pub distance: f64,
     /// The distance's standard deviation in metres, from a model whose head predicts it
     /// (`distance_uncertainty=1`); `None` otherwise.
@@ -330,8 +332,8 @@ impl Detector {
 pub struct RawOutput<'a> {
     /// `[1, 3, height, width]`: the image resized, planar RGB in [0, 1].
     pub input: &'a Tensor,
-    /// The network's last layer, `[1, k (6 + C) (+ k log-variances), height / 32, width /
-    /// 32]` for a detector ([`crate::onnx`] has the layout).
+    /// The network's last layer, `[1, k (6 + C) (+ k log-variances) (+ 5 k 3D-box values),
+    /// height / 32, width / 32]` for a detector ([`crate::onnx`] has the layout).
     pub pred: &'a Tensor,
 }
 

@@ -6,7 +6,9 @@
 //! height / 32, width / 32]` for a detector, where predictor `p` of grid cell `(i, j)` holds
 //! `[tx, ty, tw, th, td, to, class logits...]` in channels `p (6 + C) + t`, followed, for a
 //! head with `distance_uncertainty`, by k more channels: predictor `p`'s distance
-//! log-variance in channel `k (6 + C) + p` (see [`crate::head::decode`]). The model's
+//! log-variance in channel `k (6 + C) + p` (see [`crate::head::decode`]), and for a head with
+//! `box_3d` by `5 k` more: predictor `p`'s dimensions and orientation
+//! ([`crate::head::projection`]). The model's
 //! configuration and what decoding needs (prior boxes, distance priors, classes, the
 //! canonical camera, the log-variance channels) go into the file's metadata
 //! (`anchordist.config`, `anchordist.head`).
