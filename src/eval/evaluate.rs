@@ -533,6 +533,91 @@ mod tests {
         (head, targets, y, objectness)
     }
 
+    /// [`perfect_output`]'s cars, turned, with their boxes the tight boxes of their 3D boxes,
+    /// and a 3D-box head's output that decodes exactly to each box, dimensions and observation
+    /// angle.
+    fn perfect_output_3d() -> (HeadConfig, ImageTargets, Tensor) {
+        use crate::data::geometry::box_corners;
+        use crate::head::projection::{observation_angle, Box3dValues};
+        let (mut head, mut targets, _, _) = perfect_output();
+        head.assignment = Assignment::BoxIou;
+        head.distance_prior = DistancePrior::NoPrior;
+        let mean = [1.6, 1.7, 4.0];
+        head.box_3d = Some(crate::head::Box3d {
+            mean_dimensions: vec![mean],
+        });
+        let (w, h) = (416.0, 128.0);
+        let camera = targets.intrinsics;
+        let (gh, gw) = (4, 13);
+        let mut y = Tensor::zeros([1, head.output_channels(), gh, gw]);
+        let per = head.values_per_predictor();
+        for p in 0..2 {
+            y.data_mut()[(p * per + 5) * gh * gw..(p * per + 6) * gh * gw].fill(-10.0);
+        }
+        for (t, yaw) in targets.objects.iter_mut().zip([0.4f32, -1.2]) {
+            t.rotation_y = yaw;
+            let location = t.location.map(f64::from);
+            let corners = box_corners(&t.dimensions, location, yaw as f64);
+            let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+            for c in corners {
+                let [u, v] = camera.project(c).unwrap();
+                lo = [lo[0].min(u), lo[1].min(v)];
+                hi = [hi[0].max(u), hi[1].max(v)];
+            }
+            t.bbox = BBox {
+                left: lo[0] as f32,
+                top: lo[1] as f32,
+                right: hi[0] as f32,
+                bottom: hi[1] as f32,
+            };
+            t.bbox_normalised = BBox {
+                left: ((lo[0] + 0.5) / w) as f32,
+                top: ((lo[1] + 0.5) / h) as f32,
+                right: ((hi[0] + 0.5) / w) as f32,
+                bottom: ((hi[1] + 0.5) / h) as f32,
+            };
+            let b = CentreBox::from_edges(&t.bbox_normalised);
+            let gt = GroundTruth {
+                bbox: b,
+                distance: t.distance as f64,
+                class: 0,
+                box_3d: None,
+            };
+            let [i, j, p] = assign(&head, gh, gw, &gt);
+            let at = |c: usize| (p * per + c) * gh * gw + i * gw + j;
+            let values = Box3dValues {
+                dimensions: [1.5, 1.6, 3.9],
+                alpha: observation_angle(yaw as f64, (lo[0] + hi[0]) / 2.0, &camera),
+            };
+            let first = head.box_3d_channel(p).unwrap();
+            let d = y.data_mut();
+            d[at(0)] = logit(b.x * gw as f64 - j as f64);
+            d[at(1)] = logit(b.y * gh as f64 - i as f64);
+            d[at(2)] = (b.w / head.prior_boxes[p][0]).ln() as f32;
+            d[at(3)] = (b.h / head.prior_boxes[p][1]).ln() as f32;
+            d[at(5)] = 10.0;
+            for (m, v) in values.encode(&mean).into_iter().enumerate() {
+                d[(first + m) * gh * gw + i * gw + j] = v as f32;
+            }
+        }
+        (head, targets, y)
+    }
+
+    /// A 3D-box head's detections are placed by the fit, under both protocols.
+    #[test]
+    fn a_perfect_3d_box_output_scores_perfectly() {
+        let (head, targets, y) = perfect_output_3d();
+        let mut eval = Evaluator::default();
+        eval.add_image(&y, 0, &head, &targets, (416, 128));
+        let r = eval.report();
+        assert_eq!(r.association.count, 2);
+        // The boxes in the output are f32: a few millimetres at 28 m.
+        assert!(r.association.abs_rel < 1e-3, "{:?}", r.association);
+        let det = &r.detection["hard"];
+        assert_eq!((det.precision, det.recall, det.objects), (1.0, 1.0, 2));
+        assert!(det.depth.count == 2 && det.depth.abs_rel < 1e-3, "{det:?}");
+    }
+
     #[test]
     fn a_perfect_output_scores_perfectly() {
         let (head, targets, y, _) = perfect_output();
