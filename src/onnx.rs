@@ -316,6 +316,49 @@ mod tests {
         y
     }
 
+    /// The metadata of a head without 3D boxes has none of their keys; one with them names
+    /// each predictor's first 3D-box channel and the mean dimensions.
+    #[test]
+    fn head_metadata_names_the_3d_box_channels_only_when_there_are_some() {
+        let head = HeadConfig {
+            format: crate::anchors::DistanceFormat::Normal,
+            anchor_distances: vec![10.0, 30.0],
+            prior_boxes: vec![[0.3, 0.4], [0.1, 0.15]],
+            classes: vec!["Car".into(), "Van".into()],
+            assignment: crate::config::Assignment::BoxIou,
+            distance_prior: crate::config::DistancePrior::NoPrior,
+            distance_to: crate::data::geometry::DistanceTo::BottomCentre,
+            reference_focal: None,
+            distance_uncertainty: false,
+            box_3d: None,
+        };
+        let plain = head_json(&head);
+        for key in ["box_3d_layout", "box_3d_channels", "mean_dimensions"] {
+            assert!(plain.get(key).is_none(), "{key}");
+        }
+        let with = HeadConfig {
+            box_3d: Some(crate::config::Box3d {
+                mean_dimensions: vec![[1.5, 1.6, 3.9], [2.0, 1.9, 5.0]],
+            }),
+            ..head
+        };
+        let json = head_json(&with);
+        // Two blocks of 6 + 2 values, then 5 per predictor.
+        assert_eq!(json["box_3d_channels"], serde_json::json!([16, 21]));
+        assert_eq!(json["mean_dimensions"][1][2], 5.0);
+        assert_eq!(
+            serde_json::Value::Object(
+                json.as_object()
+                    .unwrap()
+                    .iter()
+                    .filter(|(k, _)| !k.contains("3d") && *k != "mean_dimensions")
+                    .map(|(k, v)| (k.clone(), v.clone()))
+                    .collect()
+            ),
+            plain
+        );
+    }
+
     #[test]
     fn reorg_as_reshape_and_transpose_is_the_kernels_permutation() {
         for kind in [ReorgKind::Darknet, ReorgKind::SpaceToDepth] {

@@ -46,7 +46,7 @@ pub struct Args {
     /// Output folder: anchors, one run folder per variant, tables and figures.
     #[arg(long)]
     out: PathBuf,
-    /// Predictors per cell to train each variant with.
+    /// Predictors per cell to train each variant with (3D proj: the middle one only).
     #[arg(long, value_delimiter = ',', default_value = "3,5,9")]
     ks: Vec<usize>,
     /// Distance formats of the anchor-distance variants.

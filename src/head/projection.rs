@@ -17,9 +17,10 @@
 //! them exactly.
 
 use super::decode::Prediction;
+use super::position::centre_from_ray;
 use super::{Box3d, HeadConfig};
 use crate::data::geometry::{centre, object_distance, Intrinsics};
-use crate::data::kitti::Dimensions;
+use crate::data::kitti::{Dimensions, ObjectClass};
 use crate::eval::box_fit::fit_location;
 pub use crate::network::spec::BOX_3D_CHANNELS;
 
@@ -153,10 +154,11 @@ pub fn box_in_pixels(pred: &Prediction, (w, h): (f64, f64)) -> [f64; 4] {
 /// Where decoded prediction `pred` of `head` is, seen by `camera` in an image of `size =
 /// (width, height)` pixels. A distance-predicting head's distance is `td`'s, turned into
 /// metres for this camera ([`HeadConfig::distance_scale`]), along the ray through the box
-/// centre ([`super::position::centre_from_ray`]). A head with 3D boxes fits its dimensions,
-/// turned by its observation angle, to its 2D box ([`fit_location`]): `None` when no
-/// placement in front of the camera fits (the detection cannot be placed, and a detection
-/// without a distance is no use to anyone downstream, so callers drop it).
+/// centre ([`centre_from_ray`]). A head with 3D boxes fits its dimensions, turned by its
+/// observation angle, to its 2D box ([`fit_location`]): `None` when no placement in front of
+/// the camera fits. Callers drop such a detection rather than keep it without a distance: a
+/// detection's distance is what every consumer reads, and a made-up one would be counted in
+/// the depth metrics as if predicted.
 pub fn place(
     pred: &Prediction,
     head: &HeadConfig,
@@ -167,21 +169,14 @@ pub fn place(
         let class_height = head
             .classes
             .get(pred.class)
-            .and_then(|name| crate::data::kitti::ObjectClass::parse(name))
-            .unwrap_or(crate::data::kitti::ObjectClass::Car)
+            .and_then(|name| ObjectClass::parse(name))
+            .unwrap_or(ObjectClass::Car)
             .mean_height();
         let scale = head.distance_scale(camera.fy / h);
         let distance = pred.distance / scale;
         let (u, v) = (pred.bbox.x * w - 0.5, pred.bbox.y * h - 0.5);
         return Some(Placement {
-            centre: super::position::centre_from_ray(
-                camera,
-                u,
-                v,
-                distance,
-                head.distance_to,
-                class_height,
-            ),
+            centre: centre_from_ray(camera, u, v, distance, head.distance_to, class_height),
             distance,
             distance_sigma: pred.distance_sigma.map(|sigma| sigma / scale),
         });
