@@ -118,6 +118,50 @@ fn config_train_eval_and_detect_a_3d_projection_network() {
     assert!(association["rmse"].as_f64().unwrap().is_finite(), "{json}");
     assert!(v["bins"]["model"].as_array().unwrap().len() == 8, "{json}");
 
+    // The same network as `eval`'s 3D-projection baseline beside a model: its figures are
+    // that model's association figures when the model is itself.
+    let json = run_ok(&[
+        "eval",
+        "--weights",
+        &weights,
+        "--projection",
+        &weights,
+        "--data",
+        &data,
+        "--json",
+        "--out",
+        &dir.str("eval-beside"),
+    ]);
+    let beside: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(
+        beside["baselines"]["3d_proj"], beside["association"],
+        "{json}"
+    );
+    assert_eq!(beside["bins"]["3d_proj"], beside["bins"]["model"], "{json}");
+    let md = std::fs::read_to_string(dir.path("eval-beside/metrics.md")).unwrap();
+    assert!(md.contains("| 3D proj (network) |"), "{md}");
+    // A network without 3D boxes is refused as the baseline.
+    let committed = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/synth-car-k5-mult0.25-416x128.adw"
+    );
+    let refused = binary::run([
+        "eval",
+        "--weights",
+        &weights,
+        "--projection",
+        committed,
+        "--data",
+        &data,
+        "--out",
+        &dir.str("eval-refused"),
+    ]);
+    assert!(
+        !refused.ok() && refused.stderr.contains("predicts no 3D boxes"),
+        "{}",
+        refused.text()
+    );
+
     // The detector places what it finds by the fit: finite distances, no sigma, the centre
     // at that distance.
     let mut detector = Detector::new(Model::load(weights.as_ref()).unwrap(), 1).unwrap();

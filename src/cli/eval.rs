@@ -42,6 +42,10 @@ pub struct Args {
     /// beside the geometric baselines.
     #[arg(long, value_name = "svr.json")]
     svr: Option<PathBuf>,
+    /// A trained "3D projection" network (`config --method 3d-proj`, the model's input size),
+    /// evaluated beside the model on the same frames as the `3d_proj` baseline.
+    #[arg(long, value_name = "model.adw")]
+    projection: Option<PathBuf>,
     #[command(flatten)]
     bad_frames: super::values::BadFramesArg,
 }
@@ -58,6 +62,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let mut inputs = vec![("--weights", args.weights.as_path())];
     inputs.extend(split.as_deref().map(|p| ("--split", p)));
     inputs.extend(args.svr.as_deref().map(|p| ("--svr", p)));
+    inputs.extend(args.projection.as_deref().map(|p| ("--projection", p)));
     check_output(("--out", &out), &inputs, &[("--data", &args.data)])?;
     let mut model = Model::load(&args.weights)?;
     if model.config.head.is_none() {
@@ -97,6 +102,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         score_threshold: args.score_threshold,
         svr,
         loss: None,
+        projection: match &args.projection {
+            Some(path) => Some(Model::load(path)?),
+            None => None,
+        },
     };
     let evaluation = evaluate(&mut model, threads, &loader, options, &mut |n| {
         bar.inc(n as u64)

@@ -22,13 +22,21 @@ use crate::head::HeadConfig;
 use crate::tensor::Tensor;
 
 /// Every baseline's report key and table label, in table order: the geometric ones, then the
-/// SVR (present in a report only when the evaluator had one).
+/// SVR and the 3D-projection network (each present in a report only when the evaluator had
+/// one).
 pub fn baselines() -> impl Iterator<Item = (&'static str, &'static str)> {
     GeometricBaseline::ALL
         .iter()
         .map(|b| (b.key(), b.label()))
-        .chain(std::iter::once((svr::KEY, svr::LABEL)))
+        .chain([(svr::KEY, svr::LABEL), (PROJECTION_KEY, PROJECTION_LABEL)])
 }
+
+/// The report key of the 3D-projection baseline ([`Evaluator::add_projection_image`]).
+pub const PROJECTION_KEY: &str = "3d_proj";
+
+/// Its table label: a network of its own, evaluated as the model is (association protocol),
+/// not from the true boxes.
+pub const PROJECTION_LABEL: &str = "3D proj (network)";
 
 /// Scores above which decoded predictors enter the AP computation.
 pub const AP_MIN_SCORE: f64 = 0.01;
@@ -166,6 +174,7 @@ pub struct Evaluator {
     association: Vec<Estimate>,
     baselines: BTreeMap<GeometricBaseline, Vec<Estimate>>,
     svr_estimates: Vec<Estimate>,
+    projection_estimates: Option<Vec<Estimate>>,
     distance_samples: Vec<DistanceSample>,
     levels: BTreeMap<Difficulty, LevelTally>,
 }
@@ -194,6 +203,7 @@ impl Default for Evaluator {
             association: Vec::new(),
             baselines: BTreeMap::new(),
             svr_estimates: Vec::new(),
+            projection_estimates: None,
             distance_samples: Vec::new(),
             levels: BTreeMap::new(),
         }
@@ -219,19 +229,10 @@ impl Evaluator {
         })
     }
 
-    /// Adds image `b` of the network output `y` with its targets.
-    pub fn add_image(
-        &mut self,
-        y: &Tensor,
-        b: usize,
-        head: &HeadConfig,
-        targets: &ImageTargets,
-        input: (usize, usize),
-    ) {
-        let image = self.images;
-        self.images += 1;
+    /// The ground-truth objects of `targets` as the protocols take them.
+    fn objects_of(targets: &ImageTargets, input: (usize, usize)) -> Vec<EvalObject> {
         let scale_to_original = targets.original_size.1 as f64 / input.1 as f64;
-        let objects: Vec<EvalObject> = targets
+        targets
             .objects
             .iter()
             .map(|t| {
@@ -247,9 +248,21 @@ impl Evaluator {
                     difficulty: Difficulty::of(height_px, t.occluded, t.truncated as f64),
                 }
             })
-            .collect();
-        // Association: every predictor of the cells holding an object (the only ones it
-        // looks at), unthresholded, those that can be placed.
+            .collect()
+    }
+
+    /// The association protocol's estimate of each of `objects` from image `b` of `y`, as
+    /// image number `image`: every predictor of the cells holding an object (the only ones it
+    /// looks at), unthresholded, those that can be placed.
+    fn associated(
+        y: &Tensor,
+        b: usize,
+        head: &HeadConfig,
+        targets: &ImageTargets,
+        input: (usize, usize),
+        objects: &[EvalObject],
+        image: usize,
+    ) -> Vec<Estimate> {
         let grid = (y.h(), y.w());
         let mut cells: Vec<[usize; 2]> = objects.iter().map(|o| cell_of(&o.bbox, grid)).collect();
         cells.sort_unstable();
@@ -262,15 +275,50 @@ impl Evaluator {
             })
             .filter_map(|pred| Some((pred, Self::to_eval(&pred, head, targets, input)?)))
             .unzip();
-        for (o, p) in associate(&objects, &all, grid) {
-            let pred = &raw[p];
-            self.association.push(Estimate {
+        associate(objects, &all, grid)
+            .into_iter()
+            .map(|(o, p)| Estimate {
                 image,
                 truth: objects[o].centre,
                 estimate: all[p].centre,
-                relative_sigma: pred.distance_sigma.map(|s| s / pred.distance),
-            });
-        }
+                relative_sigma: raw[p].distance_sigma.map(|s| s / raw[p].distance),
+            })
+            .collect()
+    }
+
+    /// Adds the 3D-projection baseline's output for the image [`Evaluator::add_image`] added
+    /// last: image `b` of `y`, the output of a network whose `head` has 3D boxes, on the same
+    /// input. Its estimates are the association protocol's, as the model's are.
+    pub fn add_projection_image(
+        &mut self,
+        y: &Tensor,
+        b: usize,
+        head: &HeadConfig,
+        targets: &ImageTargets,
+        input: (usize, usize),
+    ) {
+        let image = self.images.saturating_sub(1);
+        let objects = Self::objects_of(targets, input);
+        let associated = Self::associated(y, b, head, targets, input, &objects, image);
+        self.projection_estimates
+            .get_or_insert_with(Vec::new)
+            .extend(associated);
+    }
+
+    /// Adds image `b` of the network output `y` with its targets.
+    pub fn add_image(
+        &mut self,
+        y: &Tensor,
+        b: usize,
+        head: &HeadConfig,
+        targets: &ImageTargets,
+        input: (usize, usize),
+    ) {
+        let image = self.images;
+        self.images += 1;
+        let objects = Self::objects_of(targets, input);
+        let associated = Self::associated(y, b, head, targets, input, &objects, image);
+        self.association.extend(associated);
         for baseline in GeometricBaseline::ALL {
             let estimates = self.baselines.entry(baseline).or_default();
             for (t, object) in targets.objects.iter().zip(&objects) {
@@ -360,6 +408,9 @@ impl Evaluator {
             .collect();
         if self.svr.is_some() {
             baseline_estimates.insert(svr::KEY.into(), self.svr_estimates.clone());
+        }
+        if let Some(estimates) = &self.projection_estimates {
+            baseline_estimates.insert(PROJECTION_KEY.into(), estimates.clone());
         }
         let mut bins: BTreeMap<String, Vec<BinErrors>> = baseline_estimates
             .iter()

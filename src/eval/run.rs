@@ -8,6 +8,7 @@ use super::svr::SvrModel;
 use crate::data::kitti::DataError;
 use crate::data::loader::{Loader, LoaderError};
 use crate::head::loss::{loss, LossWeights};
+use crate::head::HeadConfig;
 use crate::layers::Mode;
 use crate::model::Model;
 use crate::tensor::{ShapeError, Tensor};
@@ -24,6 +25,9 @@ pub struct EvalOptions<'a> {
     pub svr: Option<SvrModel>,
     /// With these weights, the mean training loss per image is computed too (validation).
     pub loss: Option<&'a LossWeights>,
+    /// A trained 3D-projection network (a head with 3D boxes, the model's input size)
+    /// evaluated on the same frames beside the model, as the `3d_proj` baseline.
+    pub projection: Option<Model>,
 }
 
 impl Default for EvalOptions<'_> {
@@ -32,6 +36,7 @@ impl Default for EvalOptions<'_> {
             score_threshold: Evaluator::default().operating_threshold,
             svr: None,
             loss: None,
+            projection: None,
         }
     }
 }
@@ -62,6 +67,9 @@ pub enum EvalError {
     /// The model and the data do not fit.
     #[error(transparent)]
     Shape(#[from] ShapeError),
+    /// The 3D-projection baseline's network cannot be evaluated beside the model.
+    #[error("the 3D-projection baseline: {0}")]
+    Projection(String),
 }
 
 /// Evaluates `model` on one epoch of `loader` (epoch 0: an unshuffled loader gives its frames
@@ -79,6 +87,11 @@ pub fn evaluate(
     let mut evaluator = Evaluator::default();
     evaluator.operating_threshold = options.score_threshold;
     evaluator.svr = options.svr;
+    let mut projection = options.projection;
+    let projection_head = match &projection {
+        None => None,
+        Some(p) => Some(projection_head(p, model)?),
+    };
     let (mut loss_sum, mut loss_images, mut grad) = (0.0, 0usize, Tensor::default());
     let mut network_seconds = 0.0;
     for batch in loader.epoch(0)? {
@@ -94,8 +107,18 @@ pub fn evaluate(
             loss_images += truth.len();
         }
         let input = (batch.size.width() as usize, batch.size.height() as usize);
+        let projected = match (projection.as_mut(), &projection_head) {
+            (Some(p), Some(p_head)) => Some((
+                p.network.forward(threads, &batch.images, Mode::Inference)?,
+                p_head,
+            )),
+            _ => None,
+        };
         for (b, t) in batch.targets.iter().enumerate() {
             evaluator.add_image(y, b, &head, t, input);
+            if let Some((y, p_head)) = projected {
+                evaluator.add_projection_image(y, b, p_head, t, input);
+            }
         }
         progress(batch.targets.len());
     }
@@ -105,4 +128,30 @@ pub fn evaluate(
         loss: options.loss.map(|_| loss_sum / loss_images.max(1) as f64),
         report,
     })
+}
+
+/// The head of the 3D-projection network `projection`, checked to have 3D boxes and the input
+/// size of `model`, whose frames it is given.
+fn projection_head(projection: &Model, model: &Model) -> Result<HeadConfig, EvalError> {
+    let head = projection
+        .config
+        .head
+        .clone()
+        .ok_or_else(|| EvalError::Projection("the network is not a detector".into()))?;
+    if head.box_3d.is_none() {
+        return Err(EvalError::Projection(
+            "the network's head predicts no 3D boxes (box_3d=1)".into(),
+        ));
+    }
+    let (theirs, ours) = (
+        (projection.config.width, projection.config.height),
+        (model.config.width, model.config.height),
+    );
+    if theirs != ours {
+        return Err(EvalError::Projection(format!(
+            "its input is {}x{}, the model's {}x{}: both must see the same frames",
+            theirs.0, theirs.1, ours.0, ours.1
+        )));
+    }
+    Ok(head)
 }
