@@ -24,6 +24,17 @@ pub enum ThreadsError {
         /// What the thread pool reported.
         message: String,
     },
+    /// The workers' per-thread buffers would not fit the process's address space.
+    #[error(
+        "{count} worker threads: their per-thread buffers need {}, more than the process can allocate",
+        crate::network::memory::format_bytes(*bytes)
+    )]
+    Memory {
+        /// The threads asked for.
+        count: usize,
+        /// The bytes the workers not yet started on need.
+        bytes: u64,
+    },
 }
 
 /// How many threads the engine may use, and the pool that holds them.
@@ -64,7 +75,26 @@ impl Threads {
                 count,
                 message: e.to_string(),
             })?;
-        // Every worker's per-thread GEMM buffer now, not on a later frame.
+        // Every worker's per-thread GEMM buffer now, not on a later frame. faer makes it
+        // infallibly (sized by the cache, tens of MiB), so that many workers under an
+        // address-space limit would abort: one worker makes its buffers first, and the others'
+        // are reserved fallibly at its cost before they make theirs.
+        // Every worker started first, so that only the warm-up's buffers are measured.
+        pool.broadcast(|_| ());
+        let before = address_space_bytes();
+        pool.install(kernels::gemm::warm_up_thread);
+        if let (Some(before), Some(after)) = (before, address_space_bytes()) {
+            let bytes = after
+                .saturating_sub(before)
+                .saturating_mul(count as u64 - 1);
+            let mut probe: Vec<u8> = Vec::new();
+            if probe
+                .try_reserve_exact(usize::try_from(bytes).unwrap_or(usize::MAX))
+                .is_err()
+            {
+                return Err(ThreadsError::Memory { count, bytes });
+            }
+        }
         pool.broadcast(|_| kernels::gemm::warm_up_thread());
         Ok(Self {
             count,
@@ -101,6 +131,14 @@ impl Threads {
             None => work(),
         }
     }
+}
+
+/// The process's mapped address space in bytes (`VmSize`), where the system says it.
+fn address_space_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmSize:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 #[cfg(test)]

@@ -65,6 +65,32 @@ pub(crate) use simd_dispatch;
 
 pub use faer::Par;
 
+/// A buffer whose memory could not be had: the bytes it needed. The kernels whose buffers are
+/// as large as a model's weights grow them fallibly (the `try_` functions), so that a caller
+/// can refuse such a model instead of aborting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AllocError {
+    /// The bytes the buffer needed.
+    pub bytes: usize,
+}
+
+impl std::fmt::Display for AllocError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "cannot allocate {} bytes", self.bytes)
+    }
+}
+
+impl std::error::Error for AllocError {}
+
+/// Makes room in `v` for `len` values in all, fallibly, so that growing it to `len` then
+/// allocates nothing.
+pub(crate) fn try_room<T>(v: &mut Vec<T>, len: usize) -> Result<(), AllocError> {
+    v.try_reserve_exact(len.saturating_sub(v.len()))
+        .map_err(|_| AllocError {
+            bytes: len.saturating_mul(std::mem::size_of::<T>()),
+        })
+}
+
 /// The scalar types the reference kernels run on: f32 (what the engine uses) and f64 (for
 /// finite-difference gradient checks).
 pub trait Float:

@@ -74,6 +74,18 @@ impl NarrowMatrix {
         packed
     }
 
+    /// [`NarrowMatrix::repack`], failing instead of aborting where the memory cannot be had
+    /// (for weights whose size comes from a file); left empty then.
+    pub fn try_repack(&mut self, a: MatView) -> Result<(), crate::AllocError> {
+        let len = a.rows().next_multiple_of(PANEL_ROWS) * a.cols();
+        if let Err(e) = crate::try_room(&mut self.data, len) {
+            *self = Self::default();
+            return Err(e);
+        }
+        self.repack(a);
+        Ok(())
+    }
+
     /// Packs `a` into this matrix, reusing its allocation.
     pub fn repack(&mut self, a: MatView) {
         self.half = Vec::new();
@@ -122,7 +134,8 @@ impl NarrowMatrix {
     /// Stores the values in half precision (IEEE f16, rounded to nearest), which [`gemm`]
     /// widens to f32 as it reads them: half the bytes for a product that streams them from
     /// memory, at a relative rounding of up to 2^-11 per value. Returns whether it did: not
-    /// where a value lies beyond f16's range.
+    /// where a value lies beyond f16's range, nor where the half copy's memory cannot be had
+    /// (the values stay in f32 then).
     pub fn halve(&mut self) -> bool {
         if !self.half.is_empty() {
             return true;
@@ -130,7 +143,11 @@ impl NarrowMatrix {
         if self.data.iter().any(|v| v.is_nan() || v.abs() > HALF_MAX) {
             return false;
         }
-        let mut half = vec![0u16; self.data.len()];
+        let mut half = Vec::new();
+        if crate::try_room(&mut half, self.data.len()).is_err() {
+            return false;
+        }
+        half.resize(self.data.len(), 0u16);
         match crate::simd::level() {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the level proves the instructions.

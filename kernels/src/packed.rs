@@ -77,6 +77,18 @@ impl PackedMatrix {
         packed
     }
 
+    /// [`PackedMatrix::repack`], failing instead of aborting where the memory cannot be had
+    /// (for weights whose size comes from a file); left empty then.
+    pub fn try_repack(&mut self, a: MatView) -> Result<(), crate::AllocError> {
+        self.data.clear();
+        if let Err(e) = crate::try_room(&mut self.data, a.rows().next_multiple_of(MR) * a.cols()) {
+            *self = Self::default();
+            return Err(e);
+        }
+        self.repack(a);
+        Ok(())
+    }
+
     /// Packs `a` into this matrix, reusing its allocation.
     pub fn repack(&mut self, a: MatView) {
         self.rows = a.rows();

@@ -19,7 +19,7 @@ use crate::gemm::{gemm, MatView};
 use crate::im2col::ConvGeometry;
 use crate::narrow::{self, NarrowMatrix};
 use crate::packed::{self, Epilogue, PackedMatrix, Rhs};
-use crate::Par;
+use crate::{AllocError, Par};
 use rayon::prelude::*;
 use std::cell::RefCell;
 
@@ -312,21 +312,23 @@ impl Layout {
 
 impl TransformedWeights {
     /// Transforms `weights` (`[filters][channels][3][3]`) for images of `height x width`: in
-    /// the [`Variant`] and layout that suit them.
+    /// the [`Variant`] and layout that suit them. Fails where their memory cannot be had.
     pub fn new(
         weights: &[f32],
         filters: usize,
         channels: usize,
         height: usize,
         width: usize,
-    ) -> Self {
+    ) -> Result<Self, AllocError> {
         let mut u = Self::default();
-        u.update(weights, filters, channels, height, width);
-        u
+        u.update(weights, filters, channels, height, width)?;
+        Ok(u)
     }
 
     /// Transforms `weights` anew into this value for images of `height x width`, reusing
-    /// its matrices' allocations where their layout stays.
+    /// its matrices' allocations where their layout stays. Fails, instead of aborting, where
+    /// their memory cannot be had (inference's copy of a model's weights, made once), its
+    /// matrices left empty then.
     pub fn update(
         &mut self,
         weights: &[f32],
@@ -334,13 +336,18 @@ impl TransformedWeights {
         channels: usize,
         height: usize,
         width: usize,
-    ) {
-        self.update_in(weights, filters, channels, height, width, &mut Vec::new());
+    ) -> Result<(), AllocError> {
+        let (variant, layout) = suited(height, width, false);
+        self.update_with(weights, filters, channels, variant, layout, &mut Vec::new())?;
+        self.for_half = false;
+        Ok(())
     }
 
     /// [`TransformedWeights::update`] with `scratch` for the transform before its matrices
     /// are packed (grown as needed, and kept by the caller): for weights transformed every
     /// step, which would otherwise allocate and fault in the whole transform each time.
+    /// Training's, whose memory was checked against the limit for training before its first
+    /// step: an allocation failure here is fatal, as a tensor's.
     pub fn update_in(
         &mut self,
         weights: &[f32],
@@ -351,7 +358,9 @@ impl TransformedWeights {
         scratch: &mut Vec<f32>,
     ) {
         let (variant, layout) = suited(height, width, false);
-        self.update_with(weights, filters, channels, variant, layout, scratch);
+        if let Err(e) = self.update_with(weights, filters, channels, variant, layout, scratch) {
+            panic!("transforming a {filters}x{channels} convolution's weights: {e}");
+        }
         self.for_half = false;
     }
 
@@ -359,7 +368,8 @@ impl TransformedWeights {
     /// where their layout has that form (the narrow product's: the small deep images', whose
     /// products stream the weights from memory; see [`NarrowMatrix::halve`]): half the bytes,
     /// each weight rounded by up to 2^-11 relative. The variant is the one that suits these
-    /// images in half precision. Returns whether every matrix was halved.
+    /// images in half precision. Returns whether every matrix was halved; fails as
+    /// [`TransformedWeights::update`] does.
     pub fn update_halved(
         &mut self,
         weights: &[f32],
@@ -367,15 +377,15 @@ impl TransformedWeights {
         channels: usize,
         height: usize,
         width: usize,
-    ) -> bool {
+    ) -> Result<bool, AllocError> {
         let (variant, layout) = suited(height, width, true);
-        self.update_with(weights, filters, channels, variant, layout, &mut Vec::new());
+        self.update_with(weights, filters, channels, variant, layout, &mut Vec::new())?;
         self.for_half = true;
-        match &mut self.matrices {
+        Ok(match &mut self.matrices {
             // Every matrix tries (`&`, not `&&`), whether or not one before it could.
             Matrices::Narrow(all) => all.iter_mut().fold(true, |all, m| m.halve() & all),
             _ => false,
-        }
+        })
     }
 
     /// Whether these weights are in the variant and layout that suit images of
@@ -405,7 +415,7 @@ impl TransformedWeights {
         variant: Variant,
         layout: Layout,
         scratch: &mut Vec<f32>,
-    ) {
+    ) -> Result<(), AllocError> {
         self.variant = variant;
         self.filters = filters;
         self.channels = channels;
@@ -414,23 +424,26 @@ impl TransformedWeights {
             Matrices::Packed(packed) => (std::mem::take(scratch), packed, Vec::new()),
             Matrices::Narrow(narrow) => (std::mem::take(scratch), Vec::new(), narrow),
         };
-        plain.resize(weights_len(variant, filters, channels), 0.0);
+        let len = weights_len(variant, filters, channels);
+        crate::try_room(&mut plain, len)?;
+        plain.resize(len, 0.0);
         transform_weights(variant, weights, filters, channels, &mut plain);
         let plane = filters * channels;
         let u = |xi: usize| MatView::dense(&plain[xi * plane..][..plane], filters, channels);
         self.matrices = match layout {
             Layout::Plain => Matrices::Plain(plain),
             Layout::Packed => {
-                let all = repack_all(packed, variant, u, PackedMatrix::repack);
+                let all = repack_all(packed, variant, u, PackedMatrix::try_repack)?;
                 *scratch = plain;
                 Matrices::Packed(all)
             }
             Layout::Narrow => {
-                let all = repack_all(narrow, variant, u, NarrowMatrix::repack);
+                let all = repack_all(narrow, variant, u, NarrowMatrix::try_repack)?;
                 *scratch = plain;
                 Matrices::Narrow(all)
             }
         };
+        Ok(())
     }
 
     /// `m = u[ξ] v` (`filters x channels` by `channels x tiles`), on this thread.
@@ -482,13 +495,13 @@ fn repack_all<'a, T: Default>(
     mut all: Vec<T>,
     variant: Variant,
     u: impl Fn(usize) -> MatView<'a>,
-    repack: fn(&mut T, MatView),
-) -> Vec<T> {
+    repack: fn(&mut T, MatView) -> Result<(), AllocError>,
+) -> Result<Vec<T>, AllocError> {
     all.resize_with(variant.positions(), T::default);
     for (xi, matrix) in all.iter_mut().enumerate() {
-        repack(matrix, u(xi));
+        repack(matrix, u(xi))?;
     }
-    all
+    Ok(all)
 }
 
 /// Tiles the transforms handle at once, one to a vector lane.
@@ -966,7 +979,8 @@ mod tests {
             .flat_map(|variant| layouts.iter().map(move |&layout| (variant, layout)))
             .map(|(variant, layout)| {
                 let mut u = TransformedWeights::default();
-                u.update_with(&w, filters, channels, variant, layout, &mut Vec::new());
+                u.update_with(&w, filters, channels, variant, layout, &mut Vec::new())
+                    .unwrap();
                 assert_eq!((u.variant(), u.layout()), (variant, layout));
                 u
             })
@@ -1066,7 +1080,8 @@ mod tests {
         let x = random(15, 3);
         for variant in [Variant::F1x2, Variant::F2x2, Variant::F4x4] {
             let mut u = TransformedWeights::default();
-            u.update_with(&w, 1, 1, variant, Layout::Plain, &mut Vec::new());
+            u.update_with(&w, 1, 1, variant, Layout::Plain, &mut Vec::new())
+                .unwrap();
             let mut y = vec![0.0; 15];
             let mut ws = vec![0.0; workspace_len(&g, 1, variant)];
             forward(Par::Seq, &g, 1, 1, &x, &u, None, &mut y, &mut ws);
@@ -1085,15 +1100,15 @@ mod tests {
         let (f1, f2, f4) = (Variant::F1x2, Variant::F2x2, Variant::F4x4);
         let w = random(4 * 3 * 9, 1);
         // A 13x4 image: F(1x2)'s 28 tiles; a 52x16 image: F(4x4)'s 52.
-        let mut u = TransformedWeights::new(&w, 4, 3, 4, 13);
+        let mut u = TransformedWeights::new(&w, 4, 3, 4, 13).unwrap();
         assert_eq!(u.variant(), f1);
         assert!(u.suits(4, 13) && !u.suits(16, 52));
-        u.update(&w, 4, 3, 16, 52);
+        u.update(&w, 4, 3, 16, 52).unwrap();
         assert_eq!(u.variant(), f4);
         assert!(u.suits(16, 52) && !u.suits(4, 13));
         // In half precision, F(2x2)'s 14 tiles at 13x4 on the narrow product where it runs;
         // elsewhere nothing halves and F(1x2) stays.
-        let halved = u.update_halved(&w, 4, 3, 4, 13);
+        let halved = u.update_halved(&w, 4, 3, 4, 13).unwrap();
         let narrow_pays = narrow::pays(14);
         assert!(
             !narrow::pays(28),
@@ -1106,10 +1121,10 @@ mod tests {
             // The packed product for F(1x2)'s 28 tiles and the 52, the narrow one for 14.
             assert_eq!(suited(4, 13, false).1, Layout::Packed);
             assert_eq!(u.layout(), Layout::Narrow);
-            u.update(&w, 4, 3, 16, 52);
+            u.update(&w, 4, 3, 16, 52).unwrap();
             assert_eq!(u.layout(), Layout::Packed);
             assert!(
-                !u.update_halved(&w, 4, 3, 16, 52),
+                !u.update_halved(&w, 4, 3, 16, 52).unwrap(),
                 "no half-precision packed layout"
             );
         } else if packed::available() {

@@ -358,6 +358,7 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
     };
     let net = Network::new(NetworkSpec::detector(&shape), 0)?;
     let input = [1, 3, args.height, args.width];
+    check_inference_memory(&net, input)?;
     let mut layers: Vec<(String, ConvGeometry, usize)> = Vec::new();
     for (i, g, filters) in net.conv_geometries(input)? {
         if !layers.iter().any(|(_, lg, lf)| *lg == g && *lf == filters) {
@@ -403,7 +404,8 @@ fn kernels_table(args: &KernelArgs, threads: &Threads) -> anyhow::Result<()> {
         // Inference's product and forward: weights packed once where our kernel runs.
         let packed_w = packed::available().then(|| PackedMatrix::pack(MatView::dense(&w, m, k)));
         let winograd_u = winograd::applies(g)
-            .then(|| winograd::TransformedWeights::new(&w, m, g.channels, g.height, g.width));
+            .then(|| winograd::TransformedWeights::new(&w, m, g.channels, g.height, g.width))
+            .transpose()?;
         let variant = winograd::Variant::for_image(g.height, g.width);
         let mut winograd_workspace = AlignedVec::zeros(winograd::workspace_len(g, m, variant));
         let mut gemm_alone = || match &packed_w {
@@ -663,6 +665,16 @@ fn narrow_table(args: &KernelArgs, threads: &Threads) {
     }
 }
 
+/// Refuses an input at which one inference of `net` needs more than a model may use (the
+/// limit every model is held to), before anything in proportion to it is allocated.
+fn check_inference_memory(net: &Network, input: Shape) -> anyhow::Result<()> {
+    let memory = net.spec().inference_memory(input)?;
+    if let Some(excess) = memory.excess() {
+        anyhow::bail!("--width {} --height {}: {excess}", input[3], input[2]);
+    }
+    Ok(())
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -681,6 +693,8 @@ fn infer(args: &InferArgs, threads: &Threads) -> anyhow::Result<()> {
     // Decoding reads the head's output as a trained model's would.
     let head = bench_head(args.net.k);
     let (w, h) = (args.net.width, args.net.height);
+    check_inference_memory(&net, [1, 3, h, w])?;
+    net.reserve_inference([1, 3, h, w])?;
     let x = Tensor::from_vec(
         [1, 3, h, w],
         (0..3 * h * w).map(|i| (i % 251) as f32 / 251.0).collect(),

@@ -4,7 +4,7 @@
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
 
-use image::RgbImage;
+use image::{ImageDecoder as _, RgbImage};
 
 use super::kitti::{
     io_error, read_calib, read_labels, read_text, BBox, Calib, DataError, Object, ObjectClass,
@@ -516,5 +516,24 @@ pub fn read_image(path: &Path, limits: &ImageLimits) -> Result<RgbImage, DataErr
     // buffer and the RGB copy made from it.
     decoder_limits.max_alloc = Some(width as u64 * height as u64 * 8 * 2 + (1 << 20));
     reader.limits(decoder_limits);
-    Ok(reader.decode().map_err(image_err)?.to_rgb8())
+    // The decoder and the conversion to RGB allocate their buffers infallibly: the memory
+    // they need is reserved here first, fallibly, so that an image too large for the process
+    // is an error naming it instead of an abort.
+    let decoder = reader.into_decoder().map_err(image_err)?;
+    let bytes = decoder
+        .total_bytes()
+        .saturating_add(width as u64 * height as u64 * 3);
+    let mut probe: Vec<u8> = Vec::new();
+    probe
+        .try_reserve_exact(usize::try_from(bytes).unwrap_or(usize::MAX))
+        .map_err(|_| DataError::ImageMemory {
+            path: path.to_path_buf(),
+            width,
+            height,
+            bytes,
+        })?;
+    drop(probe);
+    Ok(image::DynamicImage::from_decoder(decoder)
+        .map_err(image_err)?
+        .into_rgb8())
 }

@@ -478,6 +478,21 @@ pub enum DataError {
         /// The decoder's error.
         error: image::ImageError,
     },
+    /// An image within the limits whose decoded pixels cannot be allocated.
+    #[error(
+        "{}: cannot allocate {} to decode a {width}x{height} image: not enough memory",
+        path.display(), crate::network::memory::format_bytes(*bytes)
+    )]
+    ImageMemory {
+        /// The image file.
+        path: PathBuf,
+        /// Width from the header.
+        width: u32,
+        /// Height from the header.
+        height: u32,
+        /// The bytes decoding it needs.
+        bytes: u64,
+    },
     /// More frames were bad (and skipped) than allowed, or every frame was.
     #[error(
         "{} of {total} frames are bad, more than the {:.3}% allowed (--max-bad-frames {max_fraction}): {first}",

@@ -171,16 +171,40 @@ impl ConvBlock {
         self.fresh = [false; 3];
     }
 
+    /// The copy of the weights inference takes `path` with.
+    fn inference_copy(path: InferencePath) -> WeightCopy {
+        match path {
+            InferencePath::Direct => WeightCopy::Plain,
+            InferencePath::Winograd => WeightCopy::Winograd,
+            InferencePath::Im2col if packed::available() => WeightCopy::Packed,
+            InferencePath::Im2col => WeightCopy::Plain,
+        }
+    }
+
+    /// Makes, fallibly, the copy of the weights that an inference forward of `input` takes,
+    /// so that the forward finds it made: a model whose weight copies cannot be had is then
+    /// an error here instead of an abort there.
+    pub fn reserve_inference(&mut self, input: Shape) -> Result<(), kernels::AllocError> {
+        self.prepare(Self::inference_copy(self.inference_path(input)), input)
+    }
+
     /// Makes `copy` of the weights (and the folded bias) from the current parameters, with
-    /// batch norm folded in, unless it is fresh.
-    /// `input` is the shape of the input it is for: Winograd's layout follows its tile count.
-    fn prepare(&mut self, copy: WeightCopy, input: Shape) {
+    /// batch norm folded in, unless it is fresh; fails where its memory cannot be had (every
+    /// copy dropped then). `input` is the shape of the input it is for: Winograd's layout
+    /// follows its tile count.
+    fn prepare(&mut self, copy: WeightCopy, input: Shape) -> Result<(), kernels::AllocError> {
         let (h, w) = (input[2], input[3]);
         let layout_stale = copy == WeightCopy::Winograd && !self.winograd_weights.suits(h, w);
         if self.fresh[copy as usize] && !layout_stale {
-            return;
+            return Ok(());
         }
-        let mut weights = self.conv.weights.clone();
+        self.fresh = [false; 3];
+        let len = self.conv.weights.len();
+        let mut weights = Vec::new();
+        weights
+            .try_reserve_exact(len)
+            .map_err(|_| kernels::AllocError { bytes: 4 * len })?;
+        weights.extend_from_slice(&self.conv.weights);
         self.folded_bias.clear();
         match &self.conv.bias {
             Some(bias) => self.folded_bias.extend_from_slice(bias),
@@ -195,13 +219,14 @@ impl ConvBlock {
             WeightCopy::Plain => self.plain_weights = weights,
             WeightCopy::Packed => {
                 let k = weights.len() / f.max(1);
-                self.packed_weights.repack(MatView::dense(&weights, f, k));
+                self.packed_weights
+                    .try_repack(MatView::dense(&weights, f, k))?;
             }
             WeightCopy::Winograd => {
                 if self.half_weights {
-                    self.winograd_weights.update_halved(&weights, f, c, h, w);
+                    self.winograd_weights.update_halved(&weights, f, c, h, w)?;
                 } else {
-                    self.winograd_weights.update(&weights, f, c, h, w);
+                    self.winograd_weights.update(&weights, f, c, h, w)?;
                 }
             }
         }
@@ -216,8 +241,8 @@ impl ConvBlock {
         if copy != WeightCopy::Winograd {
             self.winograd_weights = TransformedWeights::default();
         }
-        self.fresh = [false; 3];
         self.fresh[copy as usize] = true;
+        Ok(())
     }
 
     /// One forward. Training caches what [`ConvBlock::backward`] needs and updates batch
@@ -246,31 +271,34 @@ impl ConvBlock {
                 self.parameters_changed();
                 return Ok(());
             }
-            (_, Mode::Inference) => match path {
-                InferencePath::Direct => {
-                    self.prepare(WeightCopy::Plain, x.shape());
-                    let (w, b) = (&self.plain_weights, Some(self.folded_bias.as_slice()));
-                    let slope = self.activation.leaky_slope();
-                    return self.conv.forward_direct(par, w, b, slope, x, y, workspace);
+            (_, Mode::Inference) => {
+                // Made fallibly beforehand where the caller reserved this input's inference
+                // (Network::reserve_inference); otherwise its failure is fatal, as a tensor's.
+                if let Err(e) = self.prepare(Self::inference_copy(path), x.shape()) {
+                    panic!("{}: the weights' copy for inference: {e}", self.describe());
                 }
-                InferencePath::Winograd => {
-                    self.prepare(WeightCopy::Winograd, x.shape());
-                    let (u, b) = (&self.winograd_weights, Some(self.folded_bias.as_slice()));
-                    self.conv.forward_winograd(par, u, b, x, y, workspace)?
+                match path {
+                    InferencePath::Direct => {
+                        let (w, b) = (&self.plain_weights, Some(self.folded_bias.as_slice()));
+                        let slope = self.activation.leaky_slope();
+                        return self.conv.forward_direct(par, w, b, slope, x, y, workspace);
+                    }
+                    InferencePath::Winograd => {
+                        let (u, b) = (&self.winograd_weights, Some(self.folded_bias.as_slice()));
+                        self.conv.forward_winograd(par, u, b, x, y, workspace)?
+                    }
+                    InferencePath::Im2col if packed::available() => {
+                        let (w, b) = (&self.packed_weights, Some(self.folded_bias.as_slice()));
+                        // The activation is fused into the product's store.
+                        let slope = self.activation.leaky_slope();
+                        return self.conv.forward_packed(par, w, b, slope, x, y);
+                    }
+                    InferencePath::Im2col => {
+                        let (w, b) = (&self.plain_weights, Some(self.folded_bias.as_slice()));
+                        self.conv.forward_with(par, w, b, x, y, workspace)?
+                    }
                 }
-                InferencePath::Im2col if packed::available() => {
-                    self.prepare(WeightCopy::Packed, x.shape());
-                    let (w, b) = (&self.packed_weights, Some(self.folded_bias.as_slice()));
-                    // The activation is fused into the product's store.
-                    let slope = self.activation.leaky_slope();
-                    return self.conv.forward_packed(par, w, b, slope, x, y);
-                }
-                InferencePath::Im2col => {
-                    self.prepare(WeightCopy::Plain, x.shape());
-                    let (w, b) = (&self.plain_weights, Some(self.folded_bias.as_slice()));
-                    self.conv.forward_with(par, w, b, x, y, workspace)?
-                }
-            },
+            }
         }
         self.activation.forward_in_place(par, y);
         Ok(())

@@ -262,9 +262,10 @@ impl Network {
     }
 
     /// Allocates, fallibly, the buffers an inference forward of `input` grows: every layer's
-    /// output and the shared workspace, so that a first forward whose memory cannot be had
-    /// is an error here instead of an abort there. An input that does not fit the network is
-    /// left to [`Network::forward`], which names the layer.
+    /// output, the shared workspace and each convolution's copy of its weights for the path
+    /// it takes there, so that a first forward whose memory cannot be had is an error here
+    /// instead of an abort there. An input that does not fit the network is left to
+    /// [`Network::forward`], which names the layer.
     pub fn reserve_inference(&mut self, input: Shape) -> Result<(), AllocationError> {
         let Ok(shapes) = self.output_shapes(input) else {
             return Ok(());
@@ -285,7 +286,20 @@ impl Network {
             .map_err(|_| AllocationError {
                 what: "the convolutions' workspace".into(),
                 bytes: workspace.saturating_mul(4),
-            })
+            })?;
+        for (i, layer) in self.layers.iter_mut().enumerate() {
+            if let Layer::Conv(b) = layer {
+                let x = if i == 0 { input } else { shapes[i - 1] };
+                b.reserve_inference(x).map_err(|e| AllocationError {
+                    what: format!(
+                        "layer {i} ({})'s weights for inference",
+                        self.spec.layers[i].name
+                    ),
+                    bytes: e.bytes as u64,
+                })?;
+            }
+        }
+        Ok(())
     }
 
     fn locate(&self, i: usize, mut e: ShapeError) -> ShapeError {

@@ -30,10 +30,12 @@ impl Run {
 
 /// Runs the binary with `args`.
 pub fn run<S: AsRef<OsStr>>(args: impl IntoIterator<Item = S>) -> Run {
-    let out = Command::new(env!("CARGO_BIN_EXE_anchordist"))
-        .args(args)
-        .output()
-        .expect("the anchordist binary runs");
+    output(Command::new(env!("CARGO_BIN_EXE_anchordist")).args(args))
+}
+
+/// Runs `command` (the binary, or a wrapper of it) to its end.
+pub fn output(command: &mut Command) -> Run {
+    let out = command.output().expect("the anchordist binary runs");
     Run {
         code: out.status.code(),
         stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
