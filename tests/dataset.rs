@@ -282,40 +282,9 @@ fn bad_frames_are_skipped_and_counted_by_default_and_fail_in_strict_mode() {
     assert_eq!(&e, reason);
 }
 
-/// A PNG that is only a signature and a header announcing `width` x `height`: decoding it would
-/// fail (or allocate for the announced size), so an error about the size proves that the
-/// header alone was read.
-fn png_header_only(width: u32, height: u32) -> Vec<u8> {
-    fn crc32(bytes: &[u8]) -> u32 {
-        let mut crc = !0u32;
-        for &b in bytes {
-            crc ^= b as u32;
-            for _ in 0..8 {
-                crc = if crc & 1 != 0 {
-                    (crc >> 1) ^ 0xEDB8_8320
-                } else {
-                    crc >> 1
-                };
-            }
-        }
-        !crc
-    }
-    let mut chunk = b"IHDR".to_vec();
-    chunk.extend_from_slice(&width.to_be_bytes());
-    chunk.extend_from_slice(&height.to_be_bytes());
-    chunk.extend_from_slice(&[8, 2, 0, 0, 0]); // 8-bit RGB, no interlace
-    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
-    png.extend_from_slice(&13u32.to_be_bytes());
-    png.extend_from_slice(&chunk);
-    png.extend_from_slice(&crc32(&chunk).to_be_bytes());
-    // An empty IDAT and IEND: a well-formed file whose pixel data is missing.
-    for name in [b"IDAT", b"IEND"] {
-        png.extend_from_slice(&0u32.to_be_bytes());
-        png.extend_from_slice(name);
-        png.extend_from_slice(&crc32(name).to_be_bytes());
-    }
-    png
-}
+#[path = "support/hostile_files.rs"]
+mod hostile_files;
+use hostile_files::png_header_only;
 
 #[test]
 fn oversized_and_corrupt_images_are_refused_with_their_file_named() {

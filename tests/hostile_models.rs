@@ -46,37 +46,21 @@ fn peak_of<T>(f: impl FnOnce() -> T) -> (T, usize) {
     (out, peak_bytes().saturating_sub(before))
 }
 
-/// The committed 416x128 model with its configuration's input size changed, written (with
-/// its checksums) by the crate's own writer.
+#[path = "support/hostile_files.rs"]
+mod hostile_files;
+use hostile_files::{edited_model, wide_cfg, with_input_size};
+
+/// The committed 416x128 model with its configuration's input size changed.
 fn committed_at(dir: &Path, width: usize, height: usize) -> PathBuf {
-    let mut file = WeightFile::load(COMMITTED).unwrap();
-    let text = file.config_text.clone();
-    assert!(text.contains("width=416\nheight=128\n"), "{text}");
-    file.config_text = text.replacen(
-        "width=416\nheight=128\n",
-        &format!("width={width}\nheight={height}\n"),
-        1,
-    );
-    let path = dir.join(format!("committed-{width}x{height}.adw"));
-    file.save(&path).unwrap();
-    path
+    let out = dir.join(format!("committed-{width}x{height}.adw"));
+    edited_model(Path::new(COMMITTED), &out, |cfg| {
+        with_input_size(cfg, width, height)
+    })
 }
 
-/// A configuration of two convolutions whose second has `filters` filters over 32768
-/// channels: `filters * 32768 + 884736` weights, tiny activations at 32x32.
-fn wide_cfg(filters: usize) -> String {
-    format!(
-        "[net]\nwidth=32\nheight=32\nchannels=3\n\n\
-         [convolutional]\nfilters=32768\nsize=3\npad=1\nactivation=leaky\n\n\
-         [convolutional]\nfilters={filters}\nsize=1\nactivation=linear\n"
-    )
-}
-
-/// A model file holding `cfg` and no tensors.
+/// A model file in `dir` holding `cfg` and no tensors.
 fn bare_model(dir: &Path, cfg: &str) -> PathBuf {
-    let path = dir.join("bare.adw");
-    WeightFile::new(cfg).save(&path).unwrap();
-    path
+    hostile_files::bare_model(&dir.join("bare.adw"), cfg)
 }
 
 #[path = "support/binary.rs"]

@@ -8,7 +8,6 @@ use std::ptr::null_mut;
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use anchordist_c::*;
-use weights_format::WeightFile;
 
 #[path = "../../tests/support/counting_allocator.rs"]
 mod counting_allocator;
@@ -40,14 +39,12 @@ fn last_error() -> String {
         .into_owned()
 }
 
-/// The committed model with `edit` applied to its configuration text, checksums recomputed by
-/// the crate's own writer.
+#[path = "../../tests/support/hostile_files.rs"]
+mod hostile_files;
+
+/// The committed model with `edit` applied to its configuration text.
 fn edited(dir: &Path, name: &str, edit: impl FnOnce(&str) -> String) -> PathBuf {
-    let mut file = WeightFile::load(COMMITTED).unwrap();
-    file.config_text = edit(&file.config_text);
-    let path = dir.join(name);
-    file.save(&path).unwrap();
-    path
+    hostile_files::edited_model(Path::new(COMMITTED), &dir.join(name), edit)
 }
 
 /// `ad_detector_from_file` on `path`: its status, message and peak allocation.
