@@ -209,9 +209,14 @@ impl Detector {
     /// Stores the streamed Winograd weights of the layers over at least `min_channels` input
     /// channels in half precision (`None`: none, the default): faster on the deep layers of a
     /// small input, the output moved by up to about 1e-3 of its largest value (see
-    /// [`crate::network::Network::use_half_weights`]).
-    pub fn use_half_weights(&mut self, min_channels: Option<usize>) {
+    /// [`crate::network::Network::use_half_weights`]). The weight copies are made anew here,
+    /// fallibly, as at construction.
+    pub fn use_half_weights(&mut self, min_channels: Option<usize>) -> Result<(), DetectError> {
         self.model.network.use_half_weights(min_channels);
+        let config = &self.model.config;
+        let shape = [1, config.channels, config.height, config.width];
+        self.model.network.reserve_inference(shape)?;
+        Ok(())
     }
 
     /// The threads it runs on.

@@ -34,6 +34,7 @@ use anchordist::data::geometry::Intrinsics;
 use anchordist::data::resize::{ChannelOrder, PixelView};
 use anchordist::detector::{DetectError, Detection, Detector};
 use anchordist::model::ModelError;
+use anchordist::threads::ThreadsError;
 
 /// What a call came to.
 #[repr(C)]
@@ -224,7 +225,9 @@ fn model_failure(error: DetectError) -> Failure {
             ModelError::Io { .. } => AdStatus::Io,
             _ => AdStatus::BadModel,
         },
-        DetectError::Memory(_) => AdStatus::OutOfMemory,
+        DetectError::Memory(_) | DetectError::Threads(ThreadsError::Memory { .. }) => {
+            AdStatus::OutOfMemory
+        }
         DetectError::Threads(_) => AdStatus::InvalidArgument,
         _ => AdStatus::BadModel,
     };
@@ -361,7 +364,7 @@ pub unsafe extern "C" fn ad_detector_set_threads(
         let threads = check_threads(threads)?;
         d.detector
             .set_threads(threads)
-            .map_err(|e| failure(AdStatus::InvalidArgument, e.to_string()))?;
+            .map_err(|e| model_failure(e.into()))?;
         Ok(AdStatus::Ok)
     })
 }
@@ -384,7 +387,9 @@ pub unsafe extern "C" fn ad_detector_use_half_weights(
     guard(|| {
         let d = detector_mut(detector)?;
         let min_channels = (min_channels > 0).then_some(min_channels as usize);
-        d.detector.use_half_weights(min_channels);
+        d.detector
+            .use_half_weights(min_channels)
+            .map_err(model_failure)?;
         Ok(AdStatus::Ok)
     })
 }

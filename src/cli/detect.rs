@@ -113,7 +113,7 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
     let mut detector = Detector::from_file(&args.weights, threads.count())?;
     detector.score_threshold = args.score_threshold;
     detector.nms_iou = args.nms_iou;
-    detector.use_half_weights(args.half_weights);
+    detector.use_half_weights(args.half_weights)?;
     let images: Vec<PathBuf> = match (&args.image, &args.dir) {
         (Some(i), _) => vec![i.clone()],
         (None, Some(d)) => {
