@@ -392,3 +392,33 @@ fn a_detector_refuses_a_model_whose_input_was_enlarged_in_memory() {
     );
     assert!(peak < MIB, "refusing cost {peak} bytes");
 }
+
+#[test]
+fn a_detectors_first_inference_finds_its_weight_copies_made() {
+    let _serial = serial();
+    let model = Model::load(Path::new(COMMITTED)).unwrap();
+    let image = image::RgbImage::from_pixel(64, 32, image::Rgb([90, 90, 90]));
+    let camera = Intrinsics {
+        fx: 50.0,
+        fy: 50.0,
+        cx: 32.0,
+        cy: 16.0,
+    };
+    // The GEMM library's per-thread scratch is made by a first detection on a copy.
+    let mut warm_up = Detector::new(model.clone(), 1).unwrap();
+    warm_up.detect(&image, &camera).unwrap();
+    drop(warm_up);
+    let memory = model
+        .config
+        .network
+        .inference_memory([1, 3, model.config.height, model.config.width])
+        .unwrap();
+    // The detector made every buffer and weight copy, fallibly: its first detection allocates
+    // little beyond the resizer's buffers.
+    let mut detector = Detector::new(model, 1).unwrap();
+    let (_, peak) = peak_of(|| detector.detect(&image, &camera).unwrap().len());
+    assert!(
+        (peak as u64) < memory.weight_copy_bytes / 8,
+        "a first detection allocated {peak} bytes: {memory:?}"
+    );
+}
