@@ -11,7 +11,10 @@ fuzz_target!(|data: &[u8]| {
     if let Ok(config) = ModelConfig::from_cfg_bytes(data) {
         let text = config.to_cfg();
         let back = ModelConfig::from_cfg(&text).expect("a configuration's own text reads back");
-        assert_eq!(back, config, "the text reads back to the same configuration");
+        assert_eq!(
+            back, config,
+            "the text reads back to the same configuration"
+        );
         assert_eq!(back.to_cfg(), text, "writing is a fixed point");
     }
 });
