@@ -77,21 +77,7 @@ impl Inputs {
         let small = image::RgbImage::from_pixel(64, 32, image::Rgb([90, 90, 90]));
         small.save(dir.path("inputs/small.png")).unwrap();
         // Models.
-        edited_model(&committed, &dir.path("inputs/huge-input.adw"), |cfg| {
-            with_input_size(cfg, 8192, 8192)
-        });
-        bare_model(&dir.path("inputs/undersized.adw"), &wide_cfg(3636));
-        bare_model(&dir.path("inputs/huge-cfg.adw"), &wide_cfg(8112));
-        let bytes = std::fs::read(&committed).unwrap();
-        std::fs::write(dir.path("inputs/truncated.adw"), &bytes[..bytes.len() / 2]).unwrap();
-        std::fs::write(dir.path("inputs/corrupt.adw"), corrupted(&bytes, 4096)).unwrap();
-        let sparse = dir.path("inputs/sparse.adw");
-        std::fs::write(&sparse, &bytes).unwrap();
-        let f = std::fs::OpenOptions::new()
-            .write(true)
-            .open(&sparse)
-            .unwrap();
-        f.set_len(3 << 30).unwrap();
+        bad_models(&committed, &dir.path("inputs"));
         // Configurations and the files that go with them.
         std::fs::write(
             dir.path("inputs/huge-input.cfg"),

@@ -4,7 +4,7 @@
 //! so this test binary runs itself again under it, its child doing the calls.
 
 use std::ffi::{CStr, CString};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::ptr::null_mut;
 
 use anchordist_c::*;
@@ -76,25 +76,7 @@ fn child_calls() {
         .join("..")
         .join(COMMITTED_MODEL);
     let bytes = std::fs::read(&committed).unwrap();
-    let mut bad: Vec<PathBuf> = vec![
-        edited_model(&committed, &dir.path("huge-input.adw"), |cfg| {
-            with_input_size(cfg, 8192, 8192)
-        }),
-        bare_model(&dir.path("undersized.adw"), &wide_cfg(3636)),
-        bare_model(&dir.path("huge-cfg.adw"), &wide_cfg(8112)),
-    ];
-    let truncated = dir.path("truncated.adw");
-    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
-    let corrupt = dir.path("corrupt.adw");
-    std::fs::write(&corrupt, corrupted(&bytes, 4096)).unwrap();
-    let sparse = dir.path("sparse.adw");
-    std::fs::write(&sparse, &bytes).unwrap();
-    let f = std::fs::OpenOptions::new()
-        .write(true)
-        .open(&sparse)
-        .unwrap();
-    f.set_len(3 << 30).unwrap();
-    bad.extend([truncated, corrupt, sparse]);
+    let bad = bad_models(&committed, &dir.path(""));
     for path in &bad {
         for threads in [1, 256] {
             let (status, d) = from_file(path, threads);

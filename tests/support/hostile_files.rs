@@ -103,3 +103,33 @@ pub fn corrupted(bytes: &[u8], from: usize) -> Vec<u8> {
     }
     out
 }
+
+/// The bad models every hostile-input sweep feeds its readers, made in `dir` from the
+/// `committed` model: one declaring an 8192x8192 input, one whose cfg declares more
+/// parameters than its tensors hold (`undersized`), one whose cfg alone is too large, one cut
+/// in half, one corrupted, and a 3 GiB sparse file (the model, then holes).
+pub fn bad_models(committed: &Path, dir: &Path) -> Vec<PathBuf> {
+    let bytes = std::fs::read(committed).unwrap();
+    let truncated = dir.join("truncated.adw");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    let corrupt = dir.join("corrupt.adw");
+    std::fs::write(&corrupt, corrupted(&bytes, 4096)).unwrap();
+    let sparse = dir.join("sparse.adw");
+    std::fs::write(&sparse, &bytes).unwrap();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&sparse)
+        .unwrap()
+        .set_len(3 << 30)
+        .unwrap();
+    vec![
+        edited_model(committed, &dir.join("huge-input.adw"), |cfg| {
+            with_input_size(cfg, 8192, 8192)
+        }),
+        bare_model(&dir.join("undersized.adw"), &wide_cfg(3636)),
+        bare_model(&dir.join("huge-cfg.adw"), &wide_cfg(8112)),
+        truncated,
+        corrupt,
+        sparse,
+    ]
+}
