@@ -32,6 +32,7 @@ const DARKNET_HEADER_MAX: u64 = 20;
 
 /// Why a model could not be built, loaded or saved.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ModelError {
     /// The configuration text is invalid.
     #[error("{origin}: model configuration: {error}")]

@@ -43,6 +43,7 @@ pub const OUTPUT: &str = "pred";
 
 /// Why a model cannot be exported.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum OnnxError {
     /// The network does not run at the model's input size.
     #[error("the model does not run at its input size: {0}")]

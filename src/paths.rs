@@ -33,6 +33,7 @@ impl fmt::Display for Overlap {
 
 /// Why an output may not be written.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum PathError {
     /// The output overlaps an input: writing it could destroy the input.
     #[error(

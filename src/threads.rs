@@ -12,6 +12,7 @@ pub const MAX_THREADS: usize = 256;
 
 /// Why a thread setting could not be made.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ThreadsError {
     /// More threads than [`MAX_THREADS`] were asked for.
     #[error("{0} threads: at most {MAX_THREADS}")]

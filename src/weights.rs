@@ -8,6 +8,7 @@ use weights_format::{DType, DarknetError, DarknetHeader, DarknetWeights, Tensor,
 
 /// Why weights could not be loaded into a network.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum WeightsError {
     /// The file's Darknet stream is malformed or does not fit the network.
     #[error("Darknet weights: {0}")]

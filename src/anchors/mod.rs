@@ -49,6 +49,7 @@ pub struct Anchors {
 
 /// Why anchors could not be computed.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
 pub enum AnchorError {
     /// Fewer usable objects than clusters.
     #[error(

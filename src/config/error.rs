@@ -4,6 +4,7 @@
 
 /// A configuration text that cannot be read or does not describe a valid model.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
 pub enum ConfigError {
     /// The input is larger than [`crate::config::cfg::MAX_CFG_BYTES`].
     #[error("the cfg text is {size} bytes, more than the {limit} accepted; a model configuration is a few kilobytes")]

@@ -244,6 +244,7 @@ const FIELD_NAMES: [&str; 16] = [
 
 /// What is wrong with one label line; [`DataError::Label`] adds the file and line.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum LabelFieldError {
     /// Not 15 or 16 whitespace-separated fields.
     #[error("expected 15 fields (16 with a score), found {found}")]
@@ -331,6 +332,7 @@ pub enum LabelFieldError {
 
 /// What is wrong with a calibration file; [`DataError::Calib`] adds the file.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum CalibFieldError {
     /// One of the seven keys is absent.
     #[error("missing key {key}:")]
@@ -395,6 +397,7 @@ pub enum CalibFieldError {
 
 /// An error reading or writing a dataset file; every message names the file.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum DataError {
     /// A file that the dataset needs does not exist.
     #[error("{}: {what} not found", path.display())]

@@ -76,6 +76,7 @@ impl Default for LoaderConfig {
 
 /// A loader that cannot be built as configured.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum LoaderError {
     /// The dataset lists no frames.
     #[error("the dataset has no frames")]

@@ -27,6 +27,7 @@ impl ChannelOrder {
 
 /// Why a pixel buffer cannot be viewed as an image.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
 pub enum PixelViewError {
     /// Zero width or height.
     #[error("the image is empty ({width}x{height})")]

@@ -409,6 +409,7 @@ pub struct Calibrated {
 
 /// Why [`calibrate`] could not calibrate.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum CalibrateError {
     /// The evaluation failed.
     #[error(transparent)]

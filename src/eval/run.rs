@@ -54,6 +54,7 @@ pub struct Evaluation {
 
 /// Why an evaluation failed.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum EvalError {
     /// The model has no detection head.
     #[error("the model is not a detector")]

@@ -454,6 +454,7 @@ pub struct SvrModel {
 
 /// What went wrong fitting or reading an SVR model.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum SvrError {
     /// Too few samples to fit and choose the hyper-parameters.
     #[error(

@@ -29,6 +29,7 @@ pub struct UnknownMethod(pub String);
 
 /// Why [`Method::head`] made no head.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
 pub enum HeadError {
     /// Anchors whose distance format is not one this build knows.
     #[error("unknown distance format {0:?}")]

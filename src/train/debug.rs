@@ -65,6 +65,7 @@ pub struct StepDump {
 
 /// Why a step could not be dumped.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum DumpError {
     /// The model has no detection head.
     #[error("the model has no anchor-distance head")]

@@ -50,6 +50,7 @@ pub struct LoaderSetup<'a> {
 
 /// Why a run's loaders could not be built.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum SetupError {
     /// The model configuration has no detection head.
     #[error("the configuration has no head")]

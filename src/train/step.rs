@@ -16,6 +16,7 @@ use std::time::Instant;
 
 /// Why a step did not update the network.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum StepError {
     /// Shapes disagree between the batch, the network and the head.
     #[error(transparent)]

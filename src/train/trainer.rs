@@ -172,6 +172,7 @@ pub enum Event<'a> {
 
 /// Why training stopped.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum TrainError {
     /// The loss became NaN or infinite; the last checkpoint is intact.
     #[error("step {step}: the loss is not finite ({terms:?}); training stopped, the last good checkpoint is {checkpoint}")]

@@ -70,6 +70,7 @@ impl fmt::Display for DType {
 
 /// Why a tensor could not be built or converted.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
 pub enum TensorError {
     /// The data does not hold exactly `product(shape)` elements.
     #[error(

@@ -51,6 +51,7 @@ pub const MAX_SIDE: u32 = 4968;
 
 /// What went wrong while writing a synthetic dataset.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum SynthError {
     /// The requested dataset cannot be generated.
     #[error("invalid synthetic dataset: {0}")]
