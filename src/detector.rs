@@ -15,8 +15,9 @@
 //! let mut detector = Detector::new(Model::new(config, 0)?, 1)?;
 //! let image = image::RgbImage::from_pixel(1242, 375, image::Rgb([90, 90, 90]));
 //! let camera = Intrinsics { fx: 721.5, fy: 721.5, cx: 609.6, cy: 172.9 };
-//! for d in detector.detect(&image, &camera)?.to_vec() {
-//!     let class = detector.class_name(d.class);
+//! let found = detector.detect(&image, &camera)?;
+//! for d in &found {
+//!     let class = found.class_name(d.class);
 //!     println!("{class} {:.2}: {:.1} m at {:?}", d.score, d.distance, d.position);
 //! }
 //! // A camera driver's buffer (BGR rows with padding) goes in without a copy:
@@ -250,12 +251,12 @@ impl Detector {
 
     /// Detects objects in an RGB image taken with intrinsics `camera` (in the image's own
     /// pixels; the model's input size may differ: boxes come back in the image's pixels).
-    /// The detections stay valid until the next call.
+    /// The detections borrow the detector until the next call.
     pub fn detect(
         &mut self,
         image: &image::RgbImage,
         camera: &Intrinsics,
-    ) -> Result<&[Detection], DetectError> {
+    ) -> Result<Detections<'_>, DetectError> {
         self.detect_pixels(&PixelView::rgb(image), camera)
     }
 
@@ -294,7 +295,7 @@ impl Detector {
         &mut self,
         image: &PixelView,
         camera: &Intrinsics,
-    ) -> Result<&[Detection], DetectError> {
+    ) -> Result<Detections<'_>, DetectError> {
         self.run(image)?;
         let (width, height) = (image.width(), image.height());
         let head = self
@@ -328,7 +329,56 @@ impl Detector {
                 position: placed.centre,
             });
         }
-        Ok(&self.detections)
+        Ok(Detections {
+            detections: &self.detections,
+            classes: &head.classes,
+        })
+    }
+}
+
+/// The detections of one image ([`Detector::detect`]), a slice of [`Detection`] (it derefs to
+/// one) that also names their classes, so that a caller reads both without copying.
+#[derive(Debug, Clone, Copy)]
+pub struct Detections<'a> {
+    detections: &'a [Detection],
+    classes: &'a [String],
+}
+
+impl<'a> Detections<'a> {
+    /// The name of class `class` (empty past the last class), as [`Detector::class_name`].
+    pub fn class_name(&self, class: usize) -> &'a str {
+        self.classes.get(class).map_or("", String::as_str)
+    }
+
+    /// The detections as a slice, for as long as the detector is not used again.
+    pub fn as_slice(&self) -> &'a [Detection] {
+        self.detections
+    }
+}
+
+impl std::ops::Deref for Detections<'_> {
+    type Target = [Detection];
+
+    fn deref(&self) -> &[Detection] {
+        self.detections
+    }
+}
+
+impl<'a> IntoIterator for Detections<'a> {
+    type Item = &'a Detection;
+    type IntoIter = std::slice::Iter<'a, Detection>;
+
+    fn into_iter(self) -> Self::IntoIter {
+        self.detections.iter()
+    }
+}
+
+impl<'a> IntoIterator for &Detections<'a> {
+    type Item = &'a Detection;
+    type IntoIter = std::slice::Iter<'a, Detection>;
+
+    fn into_iter(self) -> Self::IntoIter {
+        self.detections.iter()
     }
 }
 

@@ -16,8 +16,9 @@
 //! let mut detector = Detector::from_file("runs/car/model.adw".as_ref(), 2)?; // or Detector::from_bytes(include_bytes!(..), 2)
 //! let image = image::open("frame.png")?.to_rgb8();
 //! let camera = Intrinsics { fx: 721.5, fy: 721.5, cx: 609.6, cy: 172.9 };
-//! for d in detector.detect(&image, &camera)?.to_vec() {
-//!     let class = detector.class_name(d.class);
+//! let found = detector.detect(&image, &camera)?;
+//! for d in &found {
+//!     let class = found.class_name(d.class);
 //!     println!("{class} {:.2}: {:.1} m at {:?}", d.score, d.distance, d.position);
 //! }
 //! # Ok::<(), Box<dyn std::error::Error>>(())
@@ -50,6 +51,6 @@ pub mod visualize;
 pub mod weights;
 
 pub use data::geometry::Intrinsics;
-pub use detector::{DetectError, Detection, Detector};
+pub use detector::{DetectError, Detection, Detections, Detector};
 pub use model::Model;
 pub use threads::Threads;

@@ -71,8 +71,8 @@ fn a_model_without_log_variances_detects_as_before_and_widened_adds_one_sigma() 
         .unwrap();
         let camera = Intrinsics::from_projection(frame.calib.p2());
         let image = frame.image();
-        before.extend_from_slice(detector.detect(&image, &camera).unwrap());
-        after.extend_from_slice(widened_detector.detect(&image, &camera).unwrap());
+        before.extend_from_slice(&detector.detect(&image, &camera).unwrap());
+        after.extend_from_slice(&widened_detector.detect(&image, &camera).unwrap());
     }
     assert!(before.len() >= 2, "{} detections", before.len());
     assert_eq!(before.len(), after.len());
