@@ -1,6 +1,6 @@
 //! Drawing on RGB images: rectangles, lines (thin, or antialiased of any width), plot markers,
-//! alpha blending and hatching; text is [`crate::text`]'s. For contact sheets, charts and
-//! debugging views, not for speed.
+//! alpha blending and hatching; text is drawn by the internal `text` module. For contact
+//! sheets, charts and debugging views, not for speed.
 //!
 //! Coordinates are pixel indices (`i64`, so that shapes may start off the canvas); everything
 //! is clipped to the image, and the work done is bounded by the image size, whatever the

@@ -25,26 +25,46 @@
 //! ```
 //!
 //! [`detector`] has an example that runs, with a camera driver's padded BGR buffer.
+//!
+//! # The modules, by what they are for
+//!
+//! | for | modules |
+//! |---|---|
+//! | running a model on a robot | [`detector`], [`model`], [`threads`], [`data::geometry`] (the camera) |
+//! | training and evaluating in code | [`train`] (`train::setup`, `train::trainer`), [`eval`] (`eval::run`, `eval::report`), [`data`] (KITTI layout, the synthetic generator, augmentation), [`anchors`] |
+//! | the network and its parts | [`config`] (the `.cfg` format), [`network`], [`layers`], [`head`] (decoding, loss, the published method variants), [`tensor`] |
+//! | moving models between engines | [`weights`] (`.adw`, safetensors, Darknet), [`onnx`] |
+//! | pictures and reports | [`visualize`] (annotated frames, bird's-eye views), [`plot`], [`schemas`] (the versioned JSON outputs) |
+//!
+//! `examples/train_and_eval.rs` trains and evaluates a model in a few lines. The command-line
+//! program (`anchordist`, the `cli` feature) is a thin layer over these; the numeric kernels
+//! are the `kernels` crate and the file containers the `weights_format` crate. The modules
+//! hidden from these docs (`files`, `paths`, `draw`, `rng`) are the commands' plumbing: atomic
+//! writes, the rule that no output aliases an input, pixel drawing, the seeded random stream.
 #![warn(missing_docs)]
 
 pub mod anchors;
 pub mod config;
 pub mod data;
 pub mod detector;
+#[doc(hidden)]
 pub mod draw;
 pub mod eval;
+#[doc(hidden)]
 pub mod files;
 pub mod head;
 pub mod layers;
 pub mod model;
 pub mod network;
 pub mod onnx;
+#[doc(hidden)]
 pub mod paths;
 pub mod plot;
+#[doc(hidden)]
 pub mod rng;
 pub mod schemas;
 pub mod tensor;
-pub mod text;
+pub(crate) mod text;
 pub mod threads;
 pub mod train;
 pub mod visualize;

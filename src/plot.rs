@@ -1,5 +1,5 @@
 //! Simple charts as images: histograms, horizontal bar charts and line plots with axes, tick
-//! labels, a title and a legend, drawn with [`crate::draw`] and [`crate::text`]. Line plots
+//! labels, a title and a legend, drawn with [`crate::draw`] and the crate's text module. Line plots
 //! mark each series' points with its own marker shape, may label points, keep the legend on an
 //! opaque box where it covers the fewest points, and take a linear or logarithmic y axis.
 //! Enough for a person to check a distribution or a training curve; save with
