@@ -3,6 +3,7 @@
 
 pub mod format;
 pub mod kmeans;
+pub mod objects;
 
 pub use format::DistanceFormat;
 

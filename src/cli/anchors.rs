@@ -2,10 +2,10 @@
 
 use std::path::PathBuf;
 
+use anchordist::anchors::objects::labelled_objects;
 use anchordist::anchors::{compute_anchors, AnchorObject, DistanceFormat};
-use anchordist::data::dataset::image_size;
 use anchordist::data::dataset::Dataset;
-use anchordist::data::geometry::{object_distance, DistanceTo};
+use anchordist::data::geometry::DistanceTo;
 use anchordist::files::write_atomic;
 use anyhow::Context;
 
@@ -80,10 +80,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Every target object of a dataset as the clustering sees it, with the number of frames
-/// read and skipped; box sizes are relative to each frame's image, or to `fallback_size`
-/// where a frame has none. With a `reference_focal`, distances are those of the canonical
-/// camera (`HeadConfig::distance_scale`), from each frame's calibration where it has one.
+/// Every target object of a dataset as the clustering sees it
+/// ([`anchordist::anchors::objects::labelled_objects`]), with the number of frames read and
+/// skipped, warning of the skipped ones.
 pub fn anchor_objects(
     dataset: &Dataset,
     distance_to: DistanceTo,
@@ -94,33 +93,12 @@ pub fn anchor_objects(
     for w in bad.warnings(10) {
         eprintln!("warning: {w}");
     }
-    let limits = &dataset.config().limits;
-    let mut objects = Vec::new();
-    for (id, labels) in &frames {
-        let image = dataset.image_path(id);
-        let (w, h) = if image.exists() {
-            image_size(&image, limits)?
-        } else {
-            fallback_size
-        };
-        let scale = match reference_focal {
-            Some(reference) if dataset.calib_path(id).exists() => {
-                let fy = dataset.calib(id)?.p2()[5];
-                reference / (fy / h as f64)
-            }
-            _ => 1.0,
-        };
-        for o in &labels.objects {
-            let location = o.location.map(f64::from);
-            let distance = object_distance(location, o.dimensions.height as f64, distance_to);
-            objects.push(AnchorObject {
-                distance: distance * scale,
-                size: [
-                    o.bbox.width() as f64 / w as f64,
-                    o.bbox.height() as f64 / h as f64,
-                ],
-            });
-        }
-    }
+    let objects = labelled_objects(
+        dataset,
+        &frames,
+        distance_to,
+        fallback_size,
+        reference_focal,
+    )?;
     Ok((objects, frames.len(), bad.len()))
 }

@@ -1,5 +1,6 @@
 //! Evaluation: the depth metrics of METHOD.md §7 and detection metrics.
 
+pub mod ablation;
 pub mod box_fit;
 pub mod calibration;
 pub mod evaluate;

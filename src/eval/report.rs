@@ -85,7 +85,8 @@ fn bins_of(r: &EvalReport) -> Vec<(&'static str, &[BinErrors])> {
         .collect()
 }
 
-fn bin_name(b: &BinErrors) -> String {
+/// A distance bin's column name: `LO-HI m`, or `LO+ m` for the last, open one.
+pub(crate) fn bin_name(b: &BinErrors) -> String {
     if b.hi.is_finite() {
         format!("{:.0}-{:.0} m", b.lo, b.hi)
     } else {
