@@ -514,10 +514,88 @@ mod tests {
         assert!(!is_model_of(&other, &wanted));
     }
 
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("anchordist-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn anchors_are_written_once_read_back_the_same_and_a_broken_file_is_named() {
+        let dir = scratch("anchor-store");
+        let objects: Vec<AnchorObject> = (0..20)
+            .map(|i| AnchorObject {
+                distance: 3.0 + 3.0 * i as f64,
+                size: [0.2, 0.1],
+            })
+            .collect();
+        let store = || AnchorStore {
+            out: &dir,
+            objects: &objects,
+            seed: 0,
+            known: Vec::new(),
+        };
+        let computed = store().get(2, DistanceFormat::Squared).unwrap().clone();
+        let path = dir.join("anchors/k2-squared.json");
+        assert!(path.exists());
+        // Another run reads the file, even with no objects to cluster.
+        let read = AnchorStore {
+            objects: &[],
+            ..store()
+        }
+        .get(2, DistanceFormat::Squared)
+        .unwrap()
+        .clone();
+        assert_eq!(read, computed);
+        std::fs::write(&path, "{\"format\": ").unwrap();
+        let err = store().get(2, DistanceFormat::Squared).unwrap_err();
+        assert!(matches!(err, AblationError::Json { .. }), "{err}");
+        assert!(err.to_string().contains("k2-squared.json"), "{err}");
+        let too_few = store().get(30, DistanceFormat::Log).unwrap_err();
+        assert!(
+            matches!(too_few, AblationError::Anchors { k: 30, .. }),
+            "{too_few}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_run_without_ks_or_a_split_is_refused_before_writing() {
+        let dir = scratch("ablation-refusals");
+        std::fs::create_dir_all(dir.join("data/ImageSets")).unwrap();
+        std::fs::write(dir.join("data/ImageSets/train.txt"), "000000\n").unwrap();
+        let options = |ks: Vec<usize>| AblationOptions {
+            data: dir.join("data"),
+            out: dir.join("out"),
+            ks,
+            formats: vec![DistanceFormat::Squared],
+            network: super::super::BaseNetwork::default(),
+            epochs_per_model: 1,
+            time_per_model: None,
+            seed: 0,
+            batch: 2,
+            learning_rate: 1e-3,
+            cache_mb: 0,
+            max_bad_frames: 0.0,
+        };
+        let threads = Threads::single();
+        for ks in [vec![], vec![2, 0]] {
+            let err = run(&options(ks), &threads, &mut |_| {}).err().unwrap();
+            assert!(matches!(err, AblationError::Ks(_)), "{err}");
+        }
+        let err = run(&options(vec![1]), &threads, &mut |_| {}).err().unwrap();
+        assert!(
+            matches!(&err, AblationError::MissingSplit(p) if p.ends_with("ImageSets/val.txt")),
+            "{err}"
+        );
+        assert!(!dir.join("out").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn the_steps_of_a_run_are_the_last_of_its_log() {
-        let dir = std::env::temp_dir().join(format!("anchordist-steps-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = scratch("steps");
         let log = dir.join("metrics.jsonl");
         std::fs::write(&log, "{\"step\":3}\nnot json\n{\"step\":12}\n{\"val\":1}\n").unwrap();
         assert_eq!(trained_steps(&log), 12);
