@@ -141,6 +141,7 @@ pub enum AblationEvent<'a> {
 
 /// Why the ablation stopped; each names the file, folder or variant at fault.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum AblationError {
     /// No predictor count was given, or one of 0.
     #[error("the ablation needs positive predictor counts k, e.g. 3,5,9 (got {0:?})")]
