@@ -89,7 +89,9 @@
 
 pub mod cfg;
 mod error;
+mod head;
 pub mod model;
+pub(crate) mod values;
 
 pub use error::ConfigError;
 pub use model::{
