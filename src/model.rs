@@ -13,6 +13,7 @@ use std::io::Read;
 
 use crate::config::{ConfigError, ModelConfig};
 use crate::head::INITIAL_LOG_VARIANCE;
+use crate::layers::ConvSpec;
 use crate::network::memory::format_bytes;
 use crate::network::LayerSpec;
 use crate::network::{Network, SpecError};
@@ -373,7 +374,7 @@ impl Model {
             && mine.predictors() == theirs.predictors()
             && mine.score_channels() == theirs.score_channels();
         let mut network = self.config.network.clone();
-        if let Some(LayerSpec::Conv { filters, .. }) =
+        if let Some(LayerSpec::Conv(ConvSpec { filters, .. })) =
             network.layers.last_mut().map(|l| &mut l.spec)
         {
             *filters = theirs.output_channels();

@@ -3,7 +3,7 @@
 //! [`Network::named_tensors`]), Darknet's `.weights` float stream in its layer order, and
 //! copying darknet19's backbone from the ImageNet classifier into a detector.
 
-use crate::network::{Layer, Network};
+use crate::network::Network;
 use weights_format::{DType, DarknetError, DarknetHeader, DarknetWeights, Tensor, TensorView};
 
 /// Why weights could not be loaded into a network.
@@ -213,61 +213,30 @@ pub fn load_tensors<'a>(
     check_values(net)
 }
 
-/// Reads a Darknet `.weights` stream into the network's convolutions, in layer order: per
-/// convolution its biases (batch norm's beta when it has batch norm), then with batch norm
-/// its scales, rolling means and rolling variances, then its weights `[out][in][kh][kw]`. The
-/// stream must end exactly after the last convolution. Batch norm's epsilon is set to
-/// Darknet's 1e-6 (Darknet divides by `sqrt(var) + 1e-6`; the difference is far below f32
-/// resolution for any trained variance).
+/// Reads a Darknet `.weights` stream into the network's layers, in layer order, each kind's
+/// tensors in Darknet's order ([`crate::layers::LayerOps::read_darknet`]; per convolution its
+/// biases (batch norm's beta when it has batch norm), then with batch norm its scales, rolling
+/// means and rolling variances, then its weights `[out][in][kh][kw]`). The stream must end
+/// exactly after the last layer's. Batch norm's epsilon is set to Darknet's 1e-6 (Darknet
+/// divides by `sqrt(var) + 1e-6`; the difference is far below f32 resolution for any trained
+/// variance).
 pub fn load_darknet(net: &mut Network, bytes: &[u8]) -> Result<DarknetHeader, WeightsError> {
     let mut stream = DarknetWeights::parse(bytes)?;
     let header = *stream.header();
     for layer in net.layers_mut() {
-        let Layer::Conv(block) = layer else { continue };
-        block.parameters_changed();
-        match &mut block.batch_norm {
-            Some(bn) => {
-                stream.read_into(&mut bn.beta)?;
-                stream.read_into(&mut bn.gamma)?;
-                stream.read_into(&mut bn.running_mean)?;
-                stream.read_into(&mut bn.running_var)?;
-                bn.eps = 1e-6;
-            }
-            None => match &mut block.conv.bias {
-                Some(bias) => stream.read_into(bias)?,
-                None => {
-                    // Darknet always stores biases; a bias-free conv without batch norm
-                    // cannot take them.
-                    let mut ignored = vec![0.0; block.conv.filters];
-                    stream.read_into(&mut ignored)?;
-                }
-            },
-        }
-        stream.read_into(&mut block.conv.weights)?;
+        layer.read_darknet(&mut stream)?;
     }
     stream.finish()?;
     check_values(net)?;
     Ok(header)
 }
 
-/// The network's convolutions as a Darknet `.weights` stream (the inverse of
+/// The network's layers' tensors as a Darknet `.weights` stream (the inverse of
 /// [`load_darknet`]), for exchanging models with Darknet.
 pub fn to_darknet(net: &Network, header: &DarknetHeader) -> Result<Vec<u8>, WeightsError> {
     let mut floats = Vec::new();
     for layer in net.layers() {
-        let Layer::Conv(block) = layer else { continue };
-        match &block.batch_norm {
-            Some(bn) => {
-                for part in [&bn.beta, &bn.gamma, &bn.running_mean, &bn.running_var] {
-                    floats.extend_from_slice(part);
-                }
-            }
-            None => match &block.conv.bias {
-                Some(bias) => floats.extend_from_slice(bias),
-                None => floats.extend(std::iter::repeat_n(0.0, block.conv.filters)),
-            },
-        }
-        floats.extend_from_slice(&block.conv.weights);
+        layer.write_darknet(&mut floats);
     }
     Ok(weights_format::darknet::to_bytes(header, &floats)?)
 }

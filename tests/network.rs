@@ -2,7 +2,9 @@
 //! width-1/8 network that learns, shape errors, determinism.
 
 use anchordist::layers::reorg::ReorgKind;
-use anchordist::layers::{Activation, Mode};
+use anchordist::layers::{
+    Activation, ConvSpec, GlobalAvgPool, MaxPoolSpec, Mode, ReorgSpec, RouteSpec, Softmax,
+};
 use anchordist::network::{DetectorShape, LayerSpec, NamedLayer, Network, NetworkSpec};
 use anchordist::rng::Rng;
 use anchordist::tensor::Tensor;
@@ -28,14 +30,14 @@ fn conv(
     batch_norm: bool,
     activation: Activation,
 ) -> LayerSpec {
-    LayerSpec::Conv {
+    LayerSpec::Conv(ConvSpec {
         filters,
         size,
         stride,
         pad: size / 2,
         batch_norm,
         activation,
-    }
+    })
 }
 
 /// Every kind of layer the detector uses, small: conv (3x3, strided, 1x1; with and without
@@ -46,30 +48,39 @@ fn tiny_spec() -> NetworkSpec {
         input_multiple: 16,
         layers: vec![
             named("a", conv(4, 3, 1, true, Activation::Leaky)),
-            named("pool", LayerSpec::MaxPool { size: 2, stride: 2 }),
+            named(
+                "pool",
+                LayerSpec::MaxPool(MaxPoolSpec { size: 2, stride: 2 }),
+            ),
             named("b", conv(6, 1, 1, true, Activation::Leaky)),
-            named("same_pool", LayerSpec::MaxPool { size: 2, stride: 1 }),
+            named(
+                "same_pool",
+                LayerSpec::MaxPool(MaxPoolSpec { size: 2, stride: 1 }),
+            ),
             named("c", conv(4, 3, 2, false, Activation::Leaky)),
             named(
                 "reorg",
-                LayerSpec::Reorg {
+                LayerSpec::Reorg(ReorgSpec {
                     stride: 2,
                     kind: ReorgKind::Darknet,
-                },
+                }),
             ),
-            named("route_back", LayerSpec::Route { layers: vec![-4] }),
+            named(
+                "route_back",
+                LayerSpec::Route(RouteSpec { layers: vec![-4] }),
+            ),
             named(
                 "s2d",
-                LayerSpec::Reorg {
+                LayerSpec::Reorg(ReorgSpec {
                     stride: 4,
                     kind: ReorgKind::SpaceToDepth,
-                },
+                }),
             ),
             named(
                 "concat",
-                LayerSpec::Route {
+                LayerSpec::Route(RouteSpec {
                     layers: vec![-1, 5],
-                },
+                }),
             ),
             named("out", conv(5, 1, 1, false, Activation::Linear)),
         ],
@@ -144,10 +155,13 @@ fn classifier_layers_have_matching_gradients_and_a_distribution_out() {
         input_multiple: 2,
         layers: vec![
             named("a", conv(5, 3, 1, true, Activation::Leaky)),
-            named("pool", LayerSpec::MaxPool { size: 2, stride: 2 }),
+            named(
+                "pool",
+                LayerSpec::MaxPool(MaxPoolSpec { size: 2, stride: 2 }),
+            ),
             named("logits", conv(7, 1, 1, false, Activation::Linear)),
-            named("avg", LayerSpec::GlobalAvgPool),
-            named("softmax", LayerSpec::Softmax),
+            named("avg", LayerSpec::GlobalAvgPool(GlobalAvgPool)),
+            named("softmax", LayerSpec::Softmax(Softmax)),
         ],
     };
     let threads = Threads::single();
@@ -343,17 +357,17 @@ fn bad_shapes_are_errors_that_name_them() {
     );
 
     let mut bad = tiny_spec();
-    bad.layers[6].spec = LayerSpec::Route { layers: vec![7] };
+    bad.layers[6].spec = LayerSpec::Route(RouteSpec { layers: vec![7] });
     let e = Network::new(bad, 1).unwrap_err().to_string();
     assert!(
         e.contains("layer 6 (route_back)") && e.contains("not an earlier layer"),
         "{e}"
     );
     let mut bad = tiny_spec();
-    bad.layers[5].spec = LayerSpec::Reorg {
+    bad.layers[5].spec = LayerSpec::Reorg(ReorgSpec {
         stride: 3,
         kind: ReorgKind::Darknet,
-    };
+    });
     let tiny = Network::new(bad, 1).unwrap();
     let e = tiny.output_shapes([1, 3, 16, 16]).unwrap_err().to_string();
     assert!(e.contains("layer 5 (reorg)"), "{e}");

@@ -14,6 +14,7 @@ use anchordist::data::geometry::Intrinsics;
 use anchordist::data::synth::{generate_frame, FrameCamera, SceneDetail};
 use anchordist::detector::Detector;
 use anchordist::head::INITIAL_LOG_VARIANCE;
+use anchordist::layers::ConvSpec;
 use anchordist::model::Model;
 use anchordist::network::LayerSpec;
 
@@ -33,7 +34,7 @@ fn with_log_variances(model: &Model) -> anchordist::config::ModelConfig {
     let head = config.head.as_mut().unwrap();
     head.distance_uncertainty = true;
     let channels = head.output_channels();
-    let Some(LayerSpec::Conv { filters, .. }) =
+    let Some(LayerSpec::Conv(ConvSpec { filters, .. })) =
         config.network.layers.last_mut().map(|l| &mut l.spec)
     else {
         panic!("a detector ends in a convolution")

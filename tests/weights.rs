@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 
-use anchordist::layers::{Activation, Mode};
+use anchordist::layers::{Activation, ConvSpec, MaxPoolSpec, Mode};
 use anchordist::network::{DetectorShape, Layer, LayerSpec, NamedLayer, Network, NetworkSpec};
 use anchordist::rng::Rng;
 use anchordist::tensor::Tensor;
@@ -22,13 +22,15 @@ const HEADER: DarknetHeader = DarknetHeader {
 };
 
 fn tiny() -> Network {
-    let conv = |filters, size, batch_norm, activation| LayerSpec::Conv {
-        filters,
-        size,
-        stride: 1,
-        pad: size / 2,
-        batch_norm,
-        activation,
+    let conv = |filters, size, batch_norm, activation| {
+        LayerSpec::Conv(ConvSpec {
+            filters,
+            size,
+            stride: 1,
+            pad: size / 2,
+            batch_norm,
+            activation,
+        })
     };
     let spec = NetworkSpec {
         input_channels: 3,
@@ -40,7 +42,7 @@ fn tiny() -> Network {
             },
             NamedLayer {
                 name: "pool".into(),
-                spec: LayerSpec::MaxPool { size: 2, stride: 2 },
+                spec: LayerSpec::MaxPool(MaxPoolSpec { size: 2, stride: 2 }),
             },
             NamedLayer {
                 name: "b".into(),

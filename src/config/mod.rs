@@ -2,8 +2,9 @@
 //! `[anchor_distance]` section (METHOD.md §2-§6).
 //!
 //! [`cfg`](mod@cfg) reads and writes the syntax; [`model`] gives it meaning as a
-//! [`ModelConfig`]: the input size, the network's layers ([`crate::network::NetworkSpec`])
-//! and, for a detector, its [`HeadConfig`]. [`detector_cfg`] generates the text of a
+//! [`ModelConfig`]: the input size, the network's layers ([`crate::network::NetworkSpec`],
+//! each section read by its layer kind in [`crate::layers`]) and, for a detector, its
+//! [`HeadConfig`] (the `[anchor_distance]` section). [`detector_cfg`] generates the text of a
 //! detector, which reads back to the same configuration and writes to the same text.
 //!
 //! # Syntax
@@ -27,15 +28,9 @@
 //!   `momentum`, `decay`, `policy`, `steps`, `angle`, `hue`, ...) are accepted, kept verbatim in
 //!   [`ModelConfig::darknet_net_options`] and written back, but not used: this engine's
 //!   training options come from the command line.
-//! - `[convolutional]` (`[conv]`): `filters` (required), `size` (1), `stride` (1), `pad`
-//!   (0 or 1; 1 means `size / 2`, as in Darknet) or `padding` (N), not both, `batch_normalize`
-//!   (0), `activation` (required: `leaky` or `linear`; Darknet's default, logistic, is not
-//!   supported), `groups` (only 1).
-//! - `[maxpool]` (`[max]`): `stride` (1), `size` (= stride), with Darknet's padding.
-//! - `[route]`: `layers`, 1 to 8 comma-separated sources, negative counting back from the
-//!   route, others absolute, as in Darknet; the sources must share one resolution.
-//! - `[reorg]`: `stride` (1), and our `kind=darknet|space_to_depth` (darknet).
-//! - `[avgpool]` (`[avg]`): no keys. `[softmax]` (`[soft]`): `groups` (only 1).
+//! - The layer sections, one per layer kind: [`crate::layers`] lists every kind with its
+//!   section, Darknet's aliases of it, its keys and their defaults; each kind reads and writes
+//!   its own section ([`crate::layers::LayerKind`]).
 //! - `[region]`, `[cost]`: Darknet's loss sections, after every layer. Recognised and kept
 //!   verbatim in [`ModelConfig::darknet_output`] (their keys are Darknet's business and are
 //!   not checked), never part of the network: so YOLOv2's `yolov2-voc.cfg` reads as its
@@ -90,6 +85,7 @@
 pub mod cfg;
 mod error;
 mod head;
+mod layers;
 pub mod model;
 pub(crate) mod values;
 

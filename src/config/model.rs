@@ -6,25 +6,22 @@
 use super::cfg::{self, Section};
 use super::error::ConfigError;
 use super::head::{head_section, read_head, HEAD_SECTION};
-use super::values::{bad, check_keys, choice, flag, integer, missing, structure, ungrouped};
-use crate::layers::reorg::ReorgKind;
-use crate::layers::Activation;
-use crate::network::{DetectorShape, LayerSpec, NamedLayer, NetworkSpec, MAX_ROUTE_SOURCES};
+use super::layers::{layer_names, same_layers, LayerReader};
+use super::values::{bad, check_keys, integer, structure};
+use crate::layers::{Activation, ConvSpec};
+use crate::network::{DetectorShape, LayerSpec, NamedLayer, NetworkSpec};
 
 pub use super::head::{
     Assignment, Box3d, DistancePrior, HeadConfig, MAX_CLASSES, MAX_CLASS_NAME, MAX_MEAN_DIMENSION,
     MAX_PREDICTORS, MAX_REFERENCE_FOCAL,
 };
+pub use super::layers::{MAX_LAYERS, MAX_LAYER_CHANNELS};
 pub use super::values::{MAX_FILTERS, MAX_KERNEL, MAX_PARAMETERS, MAX_STRIDE};
 
 /// Largest input width or height.
 pub const MAX_SIDE: usize = 8192;
 /// Most input channels.
 pub const MAX_INPUT_CHANNELS: usize = 64;
-/// Most layers in a network.
-pub const MAX_LAYERS: usize = 1024;
-/// Most channels of any layer's output (routes and reorgs multiply them).
-pub const MAX_LAYER_CHANNELS: usize = 1 << 20;
 /// The detector's output stride: its input sides must be multiples of it.
 pub const DETECTOR_STRIDE: usize = 32;
 
@@ -103,29 +100,9 @@ pub struct ModelConfig {
 
 /// Darknet's aliases of the sections this engine reads, canonical name first.
 const NET_NAMES: &[&str] = &["net", "network"];
-const LAYER_SECTIONS: &[(&str, &[&str])] = &[
-    ("convolutional", &["convolutional", "conv"]),
-    ("maxpool", &["maxpool", "max"]),
-    ("route", &["route"]),
-    ("reorg", &["reorg"]),
-    ("avgpool", &["avgpool", "avg"]),
-    ("softmax", &["softmax", "soft"]),
-];
-
-const CONV_KEYS: &[&str] = &[
-    "filters",
-    "size",
-    "stride",
-    "pad",
-    "padding",
-    "batch_normalize",
-    "activation",
-    "groups",
-];
-
 fn section_list() -> String {
     let mut names: Vec<&str> = vec![NET_NAMES[0]];
-    names.extend(LAYER_SECTIONS.iter().map(|(n, _)| *n));
+    names.extend(LayerSpec::SECTIONS.iter().map(|names| names[0]));
     names.extend(DARKNET_OUTPUT_SECTIONS);
     names.push(HEAD_SECTION);
     names
@@ -135,271 +112,12 @@ fn section_list() -> String {
         .join(", ")
 }
 
-/// What the parser knows about each layer while reading: its section, output channels and
-/// cumulative stride.
-struct LayerInfo<'a> {
-    section: &'a Section,
-    channels: usize,
-    stride: usize,
-}
-
-/// The layers read so far, with what the next layer's checks need.
-struct LayerReader<'a> {
-    input_channels: usize,
-    specs: Vec<LayerSpec>,
-    infos: Vec<LayerInfo<'a>>,
-    parameters: u64,
-}
-
-impl<'a> LayerReader<'a> {
-    fn input(&self) -> (usize, usize) {
-        self.infos
-            .last()
-            .map_or((self.input_channels, 1), |l| (l.channels, l.stride))
-    }
-
-    /// Reads one layer section (`canonical` is its canonical name) and appends it.
-    fn read(&mut self, s: &'a Section, canonical: &str) -> Result<(), ConfigError> {
-        if self.specs.len() == MAX_LAYERS {
-            return Err(structure(s, format!("more than {MAX_LAYERS} layers")));
-        }
-        let (in_channels, in_stride) = self.input();
-        let (spec, channels, stride) = match canonical {
-            "convolutional" => self.conv(s, in_channels, in_stride)?,
-            "maxpool" => {
-                check_keys(s, &["size", "stride"])?;
-                // Darknet's defaults: stride 1, size = stride.
-                let stride = integer(s, "stride", 1, MAX_STRIDE, Some(1))?;
-                let size = integer(s, "size", 1, MAX_KERNEL, Some(stride))?;
-                let spec = LayerSpec::MaxPool { size, stride };
-                (spec, in_channels, in_stride * stride)
-            }
-            "route" => self.route(s)?,
-            "reorg" => {
-                check_keys(s, &["stride", "kind"])?;
-                let stride = integer(s, "stride", 1, MAX_STRIDE, Some(1))?;
-                let kinds = [
-                    ("darknet", ReorgKind::Darknet),
-                    ("space_to_depth", ReorgKind::SpaceToDepth),
-                ];
-                let kind = choice(s, "kind", &kinds, Some(ReorgKind::Darknet))?;
-                if kind == ReorgKind::Darknet && !in_channels.is_multiple_of(stride * stride) {
-                    return Err(structure(
-                        s,
-                        format!(
-                            "Darknet's reorg /{stride} needs input channels that are a multiple \
-                             of {}, got {in_channels}; use kind=space_to_depth or change the \
-                             filters before it",
-                            stride * stride
-                        ),
-                    ));
-                }
-                let spec = LayerSpec::Reorg { stride, kind };
-                (spec, in_channels * stride * stride, in_stride * stride)
-            }
-            "avgpool" => {
-                check_keys(s, &[])?;
-                (LayerSpec::GlobalAvgPool, in_channels, in_stride)
-            }
-            _ => {
-                check_keys(s, &["groups"])?;
-                ungrouped(s)?;
-                (LayerSpec::Softmax, in_channels, in_stride)
-            }
-        };
-        if channels > MAX_LAYER_CHANNELS {
-            return Err(structure(
-                s,
-                format!("{channels} output channels, more than the {MAX_LAYER_CHANNELS} allowed"),
-            ));
-        }
-        if stride > MAX_SIDE {
-            return Err(structure(
-                s,
-                format!(
-                    "the network downsamples by {stride} here, more than the largest input \
-                     side ({MAX_SIDE}) allows"
-                ),
-            ));
-        }
-        self.specs.push(spec);
-        self.infos.push(LayerInfo {
-            section: s,
-            channels,
-            stride,
-        });
-        Ok(())
-    }
-
-    fn conv(
-        &mut self,
-        s: &Section,
-        in_channels: usize,
-        in_stride: usize,
-    ) -> Result<(LayerSpec, usize, usize), ConfigError> {
-        check_keys(s, CONV_KEYS)?;
-        let filters = integer(s, "filters", 1, MAX_FILTERS, None)?;
-        let size = integer(s, "size", 1, MAX_KERNEL, Some(1))?;
-        let stride = integer(s, "stride", 1, MAX_STRIDE, Some(1))?;
-        ungrouped(s)?;
-        let pad = match (s.get("pad"), s.get("padding")) {
-            (Some(_), Some(e)) => {
-                return Err(bad(
-                    s,
-                    e,
-                    "either pad=1 (Darknet's size/2) or padding=N, not both",
-                ))
-            }
-            // Darknet's pad is a flag: 1 means size / 2, whatever the size.
-            (Some(_), None) => {
-                if flag(s, "pad")? {
-                    size / 2
-                } else {
-                    0
-                }
-            }
-            (None, _) => integer(s, "padding", 0, size, Some(0))?,
-        };
-        let batch_norm = flag(s, "batch_normalize")?;
-        let activations = [("leaky", Activation::Leaky), ("linear", Activation::Linear)];
-        // Darknet's default activation, logistic, is not one this engine has: so no default.
-        let activation = choice(s, "activation", &activations, None)?;
-        let weights = (filters as u64) * (in_channels as u64) * (size * size) as u64;
-        self.parameters += weights;
-        if self.parameters > MAX_PARAMETERS {
-            let e = s.get("filters").expect("filters was read above");
-            return Err(bad(
-                s,
-                e,
-                format!(
-                    "a network of at most {MAX_PARAMETERS} weights; this layer brings it to {}",
-                    self.parameters
-                ),
-            ));
-        }
-        let spec = LayerSpec::Conv {
-            filters,
-            size,
-            stride,
-            pad,
-            batch_norm,
-            activation,
-        };
-        Ok((spec, filters, in_stride * stride))
-    }
-
-    fn route(&self, s: &Section) -> Result<(LayerSpec, usize, usize), ConfigError> {
-        check_keys(s, &["layers"])?;
-        let index = self.specs.len();
-        let expected = format!(
-            "1 to {MAX_ROUTE_SOURCES} distinct earlier layers, comma-separated: negative counts \
-             back from this layer ({index}), others are absolute"
-        );
-        let e = s
-            .get("layers")
-            .ok_or_else(|| missing(s, "layers", &expected))?;
-        if e.value.split(',').count() > MAX_ROUTE_SOURCES {
-            return Err(bad(s, e, expected));
-        }
-        let mut sources = Vec::new();
-        let mut resolved: Vec<usize> = Vec::new();
-        for t in e.value.split(',') {
-            let v: isize = t.trim().parse().map_err(|_| bad(s, e, &expected))?;
-            let abs = if v < 0 { index as isize + v } else { v };
-            if abs < 0 || abs as usize >= index || resolved.contains(&(abs as usize)) {
-                return Err(bad(s, e, expected));
-            }
-            sources.push(v);
-            resolved.push(abs as usize);
-        }
-        let stride = self.infos[resolved[0]].stride;
-        if let Some(&other) = resolved.iter().find(|&&r| self.infos[r].stride != stride) {
-            return Err(bad(
-                s,
-                e,
-                format!(
-                    "layers of one resolution; layer {} has stride {stride} and layer {other} \
-                     stride {}",
-                    resolved[0], self.infos[other].stride
-                ),
-            ));
-        }
-        let channels = resolved.iter().map(|&r| self.infos[r].channels).sum();
-        Ok((LayerSpec::Route { layers: sources }, channels, stride))
-    }
-}
-
 fn gcd(a: usize, b: usize) -> usize {
     if b == 0 {
         a
     } else {
         gcd(b, a % b)
     }
-}
-
-/// Whether two layer lists have the same topology: the same kinds, kernels, strides,
-/// paddings, batch norms, activations, reorgs and route sources (resolved to absolute
-/// indices), comparing convolutions' filters only when `filters` is set.
-fn same_layers(a: &[LayerSpec], b: &[LayerSpec], filters: bool) -> bool {
-    let absolute = |i: usize, sources: &[isize]| -> Vec<isize> {
-        sources
-            .iter()
-            .map(|&s| if s < 0 { i as isize + s } else { s })
-            .collect()
-    };
-    a.len() == b.len()
-        && a.iter().zip(b).enumerate().all(|(i, pair)| match pair {
-            (LayerSpec::Route { layers: x }, LayerSpec::Route { layers: y }) => {
-                absolute(i, x) == absolute(i, y)
-            }
-            (
-                &LayerSpec::Conv {
-                    filters: fa,
-                    size: sa,
-                    stride: ta,
-                    pad: pa,
-                    batch_norm: ba,
-                    activation: aa,
-                },
-                &LayerSpec::Conv {
-                    filters: fb,
-                    size: sb,
-                    stride: tb,
-                    pad: pb,
-                    batch_norm: bb,
-                    activation: ab,
-                },
-            ) => (!filters || fa == fb) && (sa, ta, pa, ba, aa) == (sb, tb, pb, bb, ab),
-            (x, y) => x == y,
-        })
-}
-
-/// The names of a cfg's layers: those of [`NetworkSpec::detector`] (with or without
-/// passthrough) or of [`NetworkSpec::darknet19_classifier`] when the topology is theirs
-/// (whatever the widths), else `layers.{i}` by position.
-fn layer_names(specs: &[LayerSpec]) -> Vec<String> {
-    let detector = |passthrough| {
-        NetworkSpec::detector(&DetectorShape {
-            width_multiplier: 1.0,
-            predictors: 1,
-            classes: 0,
-            passthrough,
-            distance_uncertainty: false,
-            box_3d: false,
-        })
-    };
-    let templates = [
-        detector(false),
-        detector(true),
-        NetworkSpec::darknet19_classifier(1, 1.0),
-    ];
-    for t in templates {
-        let template: Vec<LayerSpec> = t.layers.iter().map(|l| l.spec.clone()).collect();
-        if same_layers(&template, specs, false) {
-            return t.layers.into_iter().map(|l| l.name).collect();
-        }
-    }
-    (0..specs.len()).map(|i| format!("layers.{i}")).collect()
 }
 
 /// Refuses a network whose inference at the `[net]` section's input would need more than
@@ -464,12 +182,7 @@ impl ModelConfig {
             .map(|e| (e.key.clone(), e.value.clone()))
             .collect();
 
-        let mut reader = LayerReader {
-            input_channels: channels,
-            specs: Vec::new(),
-            infos: Vec::new(),
-            parameters: 0,
-        };
+        let mut reader = LayerReader::new(channels);
         let mut head: Option<(HeadConfig, &Section)> = None;
         let mut darknet_output: Vec<DarknetSection> = Vec::new();
         let mut first_output: Option<&Section> = None;
@@ -511,10 +224,7 @@ impl ModelConfig {
                     s,
                     format!("[net] is given twice (first on line {})", net.line),
                 ));
-            } else if let Some((canonical, _)) = LAYER_SECTIONS
-                .iter()
-                .find(|(_, names)| names.contains(&name))
-            {
+            } else if let Some(read) = LayerSpec::cfg_reader(name) {
                 if let Some(o) = first_output {
                     return Err(structure(
                         s,
@@ -525,7 +235,7 @@ impl ModelConfig {
                         ),
                     ));
                 }
-                reader.read(s, canonical)?;
+                reader.read(s, read)?;
             } else {
                 return Err(ConfigError::UnknownSection {
                     line: s.line,
@@ -542,11 +252,11 @@ impl ModelConfig {
         }
 
         let mut multiple = 1;
-        for info in &reader.infos {
-            multiple = multiple / gcd(multiple, info.stride) * info.stride;
+        for (features, &section) in reader.features.iter().zip(&reader.sections) {
+            multiple = multiple / gcd(multiple, features.stride) * features.stride;
             if multiple > MAX_SIDE {
                 return Err(structure(
-                    info.section,
+                    section,
                     format!(
                         "the layers' strides need input sides that are multiples of {multiple}, \
                          more than the largest input side ({MAX_SIDE})"
@@ -617,7 +327,7 @@ impl ModelConfig {
         cfg::write_section(&mut out, &net, None);
         for (i, layer) in self.network.layers.iter().enumerate() {
             let comment = format!("layer {i}: {}", layer.name);
-            cfg::write_section(&mut out, &layer_section(&layer.spec), Some(&comment));
+            cfg::write_section(&mut out, &layer.spec.to_section(), Some(&comment));
         }
         for d in &self.darknet_output {
             let mut s = Section::new(&d.name);
@@ -696,7 +406,7 @@ impl ModelConfig {
     /// convolution's filters over 32) with an RGB input and a head.
     pub fn detector_shape(&self) -> Option<DetectorShape> {
         let head = self.head.as_ref()?;
-        let &LayerSpec::Conv { filters, .. } = &self.network.layers.first()?.spec else {
+        let &LayerSpec::Conv(ConvSpec { filters, .. }) = &self.network.layers.first()?.spec else {
             return None;
         };
         let specs: Vec<LayerSpec> = self.network.layers.iter().map(|l| l.spec.clone()).collect();
@@ -722,13 +432,13 @@ impl ModelConfig {
 /// Checks that the network ends the way the head needs: a linear convolution with
 /// [`HeadConfig::output_channels`] filters.
 fn check_head_fits(h: &HeadConfig, hs: &Section, layers: &LayerReader) -> Result<(), ConfigError> {
-    let last = layers.infos.last().expect("checked non-empty").section;
+    let last = layers.sections.last().expect("checked non-empty");
     let spec = layers.specs.last().expect("checked non-empty");
-    let &LayerSpec::Conv {
+    let &LayerSpec::Conv(ConvSpec {
         filters,
         activation: Activation::Linear,
         ..
-    } = spec
+    }) = spec
     else {
         return Err(structure(
             last,
@@ -768,55 +478,6 @@ fn check_head_fits(h: &HeadConfig, hs: &Section, layers: &LayerReader) -> Result
         ));
     }
     Ok(())
-}
-
-fn layer_section(spec: &LayerSpec) -> Section {
-    match spec {
-        &LayerSpec::Conv {
-            filters,
-            size,
-            stride,
-            pad,
-            batch_norm,
-            activation,
-        } => {
-            let mut s = Section::new("convolutional");
-            s.push("filters", filters);
-            s.push("size", size);
-            s.push("stride", stride);
-            if pad == size / 2 {
-                s.push("pad", 1);
-            } else {
-                s.push("padding", pad);
-            }
-            s.push("batch_normalize", u8::from(batch_norm));
-            s.push("activation", activation.darknet_name());
-            s
-        }
-        &LayerSpec::MaxPool { size, stride } => {
-            let mut s = Section::new("maxpool");
-            s.push("size", size);
-            s.push("stride", stride);
-            s
-        }
-        LayerSpec::Route { layers } => {
-            let mut s = Section::new("route");
-            let list: Vec<String> = layers.iter().map(|l| l.to_string()).collect();
-            s.push("layers", list.join(","));
-            s
-        }
-        &LayerSpec::Reorg { stride, kind } => {
-            let mut s = Section::new("reorg");
-            s.push("stride", stride);
-            // Darknet's kind is the default and stays implicit, so that Darknet reads the layer.
-            if kind == ReorgKind::SpaceToDepth {
-                s.push("kind", "space_to_depth");
-            }
-            s
-        }
-        LayerSpec::GlobalAvgPool => Section::new("avgpool"),
-        LayerSpec::Softmax => Section::new("softmax"),
-    }
 }
 
 /// The canonical cfg text of the detector of `shape` with an RGB input of `width` x `height`

@@ -1,20 +1,38 @@
 //! Darknet's `[convolutional]` section: convolution, optional batch norm, activation.
 //! Shapes: `[n, channels, h, w]` -> `[n, filters, h', w']` (see [`Conv`]).
 //!
+//! Its cfg keys are in [the table of kinds](super#kinds). Its tensors: `{layer}.conv.weight`
+//! `[filters, channels, size, size]`, then `{layer}.conv.bias` without batch norm or
+//! `{layer}.bn.weight`, `.bn.bias`, `.bn.running_mean`, `.bn.running_var` with it.
+//!
 //! At inference the batch norm is folded into the convolution's weights and bias once (and
 //! again only after the parameters change), a 3x3 stride-1 convolution takes the fastest of
 //! its paths ([`InferencePath`]), and the activation runs in place on the output, so one
 //! inference forward is one convolution and one pass over its output.
 
-use super::{expect_same, Activation, BatchNorm, Conv, Mode};
-use crate::tensor::{Shape, ShapeError, Tensor};
+use super::{
+    expect_same, Activation, Backward, BatchNorm, BuildContext, CfgContext, Conv, Earlier,
+    Features, Forward, LayerKind, LayerMemory, LayerOps, Mode, NamedTensor, NamedTensorMut,
+    OnnxContext, Parameter,
+};
+use crate::config::cfg::Section;
+use crate::config::values::{
+    bad, check_keys, choice, flag, integer, ungrouped, MAX_FILTERS, MAX_KERNEL, MAX_PARAMETERS,
+    MAX_STRIDE,
+};
+use crate::config::ConfigError;
+use crate::network::memory::format_bytes;
+use crate::tensor::{shape_string, Shape, ShapeError, Tensor};
 use kernels::aligned::AlignedVec;
 use kernels::batch_norm::fold_into_conv;
 use kernels::direct;
 use kernels::gemm::MatView;
+use kernels::im2col::ConvGeometry;
 use kernels::packed::{self, PackedMatrix};
-use kernels::winograd::TransformedWeights;
+use kernels::winograd::{self, TransformedWeights};
 use kernels::Par;
+use weights_format::onnx::{Attribute, Node, Tensor as OnnxTensor};
+use weights_format::{DarknetError, DarknetWeights};
 
 /// A convolution with its normalisation and activation.
 #[derive(Debug, Clone)]
@@ -154,16 +172,6 @@ impl ConvBlock {
         } else {
             InferencePath::Im2col
         }
-    }
-
-    /// Darknet-style description, e.g. `conv3x3/1-64 bn leaky`.
-    pub fn describe(&self) -> String {
-        format!(
-            "{}{} {}",
-            self.conv.describe(),
-            if self.batch_norm.is_some() { " bn" } else { "" },
-            self.activation.darknet_name()
-        )
     }
 
     /// Declares the parameters changed, so that the next inference forward folds them anew.
@@ -364,6 +372,429 @@ fn train_convolution(
             conv.forward_winograd(par, transformed, conv.bias.as_deref(), x, y, workspace)
         }
         _ => conv.forward(par, x, y, workspace),
+    }
+}
+
+/// A `[convolutional]` section's specification.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvSpec {
+    /// Output channels.
+    pub filters: usize,
+    /// Kernel size.
+    pub size: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on each side (`size / 2` for Darknet's `pad=1`).
+    pub pad: usize,
+    /// Whether batch norm follows.
+    pub batch_norm: bool,
+    /// The activation.
+    pub activation: Activation,
+}
+
+const CONV_KEYS: &[&str] = &[
+    "filters",
+    "size",
+    "stride",
+    "pad",
+    "padding",
+    "batch_normalize",
+    "activation",
+    "groups",
+];
+
+impl LayerKind for ConvSpec {
+    type Layer = ConvBlock;
+
+    const NAMES: &'static [&'static str] = &["convolutional", "conv"];
+
+    fn read_cfg(s: &Section, context: &mut CfgContext<'_>) -> Result<Self, ConfigError> {
+        check_keys(s, CONV_KEYS)?;
+        let filters = integer(s, "filters", 1, MAX_FILTERS, None)?;
+        let size = integer(s, "size", 1, MAX_KERNEL, Some(1))?;
+        let stride = integer(s, "stride", 1, MAX_STRIDE, Some(1))?;
+        ungrouped(s)?;
+        let pad = match (s.get("pad"), s.get("padding")) {
+            (Some(_), Some(e)) => {
+                return Err(bad(
+                    s,
+                    e,
+                    "either pad=1 (Darknet's size/2) or padding=N, not both",
+                ))
+            }
+            // Darknet's pad is a flag: 1 means size / 2, whatever the size.
+            (Some(_), None) => {
+                if flag(s, "pad")? {
+                    size / 2
+                } else {
+                    0
+                }
+            }
+            (None, _) => integer(s, "padding", 0, size, Some(0))?,
+        };
+        let batch_norm = flag(s, "batch_normalize")?;
+        let activations = [("leaky", Activation::Leaky), ("linear", Activation::Linear)];
+        // Darknet's default activation, logistic, is not one this engine has: so no default.
+        let activation = choice(s, "activation", &activations, None)?;
+        let in_channels = context.earlier.previous().channels;
+        let weights = (filters as u64) * (in_channels as u64) * (size * size) as u64;
+        *context.weights += weights;
+        if *context.weights > MAX_PARAMETERS {
+            let e = s.get("filters").expect("filters was read above");
+            return Err(bad(
+                s,
+                e,
+                format!(
+                    "a network of at most {MAX_PARAMETERS} weights; this layer brings it to {}",
+                    context.weights
+                ),
+            ));
+        }
+        Ok(Self {
+            filters,
+            size,
+            stride,
+            pad,
+            batch_norm,
+            activation,
+        })
+    }
+
+    fn write_cfg(&self, s: &mut Section) {
+        s.push("filters", self.filters);
+        s.push("size", self.size);
+        s.push("stride", self.stride);
+        if self.pad == self.size / 2 {
+            s.push("pad", 1);
+        } else {
+            s.push("padding", self.pad);
+        }
+        s.push("batch_normalize", u8::from(self.batch_norm));
+        s.push("activation", self.activation.darknet_name());
+    }
+
+    fn output_features(&self, earlier: Earlier<'_, Features>) -> Result<Features, String> {
+        if self.filters == 0 || self.size == 0 || self.stride == 0 {
+            return Err("filters, size and stride must be at least 1".into());
+        }
+        Ok(Features {
+            channels: self.filters,
+            stride: earlier.previous().stride.saturating_mul(self.stride),
+        })
+    }
+
+    /// Kernel sizes, strides, paddings, batch norms and activations; filters only with
+    /// `widths`.
+    fn same_topology(&self, other: &Self, _: usize, widths: bool) -> bool {
+        let shape = |c: &Self| (c.size, c.stride, c.pad, c.batch_norm, c.activation);
+        (!widths || self.filters == other.filters) && shape(self) == shape(other)
+    }
+
+    fn declared_tensors(&self, input_channels: usize) -> Vec<(&'static str, Vec<usize>)> {
+        let f = self.filters;
+        let mut out = vec![("conv.weight", vec![f, input_channels, self.size, self.size])];
+        if self.batch_norm {
+            for suffix in ["bn.weight", "bn.bias", "bn.running_mean", "bn.running_var"] {
+                out.push((suffix, vec![f]));
+            }
+        } else {
+            out.push(("conv.bias", vec![f]));
+        }
+        out
+    }
+
+    /// He-normal weights (the network's last layer with parameters scaled by 0.1), identity
+    /// batch norm.
+    fn build(&self, context: BuildContext<'_>) -> Result<ConvBlock, String> {
+        let &Self {
+            filters,
+            size,
+            stride,
+            pad,
+            batch_norm,
+            activation,
+        } = self;
+        let in_channels = context.input_channels;
+        let gain = if context.starts_small { 0.1 } else { 1.0 };
+        let mut layer_rng = context.rng.fork();
+        let conv = Conv::new(
+            in_channels,
+            filters,
+            size,
+            stride,
+            pad,
+            !batch_norm,
+            gain,
+            &mut layer_rng,
+        )
+        .map_err(|e| {
+            format!(
+                "cannot allocate the {} weights of a {filters}-filter {size}x{size} convolution \
+                 over {in_channels} channels: {e}",
+                format_bytes(4 * (filters * in_channels * size * size) as u64)
+            )
+        })?;
+        let bn = batch_norm.then(|| BatchNorm::new(filters));
+        Ok(ConvBlock::new(conv, bn, activation))
+    }
+
+    /// The parameters, the largest copy of the weights among inference's paths (plain,
+    /// packed, Winograd-transformed) with the folded bias, and the largest workspace among
+    /// them.
+    fn inference_memory(&self, shapes: Earlier<'_, Shape>) -> Result<(Shape, LayerMemory), String> {
+        let &Self {
+            filters,
+            size,
+            stride,
+            pad,
+            batch_norm,
+            ..
+        } = self;
+        let x = *shapes.previous();
+        let g = ConvGeometry {
+            channels: x[1],
+            height: x[2],
+            width: x[3],
+            kernel: size,
+            stride,
+            pad,
+        };
+        if !g.is_valid() {
+            return Err(format!(
+                "a {size}x{size} kernel with padding {pad} does not fit its input {}",
+                shape_string(x)
+            ));
+        }
+        let weights = (filters as u64)
+            .saturating_mul(x[1] as u64)
+            .saturating_mul((size * size) as u64);
+        let per_filter = if batch_norm { 4 } else { 1 };
+        let parameters = weights.saturating_add(per_filter * filters as u64);
+        let packed =
+            (filters.next_multiple_of(packed::MR) as u64).saturating_mul(weights / filters as u64);
+        let mut copy = weights.max(packed);
+        let mut need = kernels::conv::workspace_len(&g, x[0], filters) as u64;
+        if direct::pays(direct::Pass::Forward, &g, filters) {
+            need = need.max(direct::workspace_len(&g, x[0], filters) as u64);
+        }
+        if winograd::applies(&g) {
+            let variant = winograd::Variant::for_image(g.height, g.width);
+            let transformed = winograd::weights_len(variant, filters, x[1]);
+            copy = copy.max(transformed as u64);
+            need = need.max(winograd::workspace_len(&g, filters, variant) as u64);
+        }
+        let memory = LayerMemory {
+            parameters,
+            // The folded bias beside the copy.
+            weight_copy: copy.saturating_add(filters as u64),
+            transient: weights.saturating_add(copy),
+            workspace: need,
+        };
+        Ok(([x[0], filters, g.out_h(), g.out_w()], memory))
+    }
+}
+
+impl LayerOps for ConvBlock {
+    /// Darknet-style, e.g. `conv3x3/1-64 bn leaky`.
+    fn describe(&self) -> String {
+        format!(
+            "{}{} {}",
+            self.conv.describe(),
+            if self.batch_norm.is_some() { " bn" } else { "" },
+            self.activation.darknet_name()
+        )
+    }
+
+    fn output_shape_for(&self, inputs: Earlier<'_, Shape>) -> Result<Shape, ShapeError> {
+        self.conv.output_shape(*inputs.previous())
+    }
+
+    fn run_forward(&mut self, pass: Forward<'_>) -> Result<(), ShapeError> {
+        let x = pass.inputs.previous();
+        self.forward(pass.par, pass.mode, x, pass.output, pass.workspace)
+    }
+
+    fn run_backward(&mut self, pass: Backward<'_>) -> Result<(), ShapeError> {
+        let dx = pass.earlier_grads.last_mut();
+        let (x, y, dy) = (pass.input, pass.output, pass.output_grad);
+        self.backward(pass.par, x, y, dy, dx, pass.workspace)
+    }
+
+    fn tensors<'a>(&'a self, name: &str, out: &mut Vec<NamedTensor<'a>>) {
+        let c = &self.conv;
+        let tensor = |suffix: &str, shape: Vec<usize>, values| NamedTensor {
+            name: format!("{name}.{suffix}"),
+            shape,
+            values,
+        };
+        out.push(tensor(
+            "conv.weight",
+            vec![c.filters, c.channels, c.size, c.size],
+            &c.weights,
+        ));
+        if let Some(bias) = &c.bias {
+            out.push(tensor("conv.bias", vec![c.filters], bias));
+        }
+        if let Some(bn) = &self.batch_norm {
+            out.push(tensor("bn.weight", vec![c.filters], &bn.gamma));
+            out.push(tensor("bn.bias", vec![c.filters], &bn.beta));
+            out.push(tensor("bn.running_mean", vec![c.filters], &bn.running_mean));
+            out.push(tensor("bn.running_var", vec![c.filters], &bn.running_var));
+        }
+    }
+
+    fn tensors_mut<'a>(&'a mut self, name: &str, out: &mut Vec<NamedTensorMut<'a>>) {
+        self.parameters_changed();
+        let c = &mut self.conv;
+        let shape = vec![c.filters, c.channels, c.size, c.size];
+        let tensor = |suffix: &str, shape: Vec<usize>, values| NamedTensorMut {
+            name: format!("{name}.{suffix}"),
+            shape,
+            values,
+        };
+        out.push(tensor("conv.weight", shape, &mut c.weights));
+        if let Some(bias) = &mut c.bias {
+            out.push(tensor("conv.bias", vec![c.filters], bias));
+        }
+        if let Some(bn) = &mut self.batch_norm {
+            let f = bn.channels();
+            out.push(tensor("bn.weight", vec![f], &mut bn.gamma));
+            out.push(tensor("bn.bias", vec![f], &mut bn.beta));
+            out.push(tensor("bn.running_mean", vec![f], &mut bn.running_mean));
+            out.push(tensor("bn.running_var", vec![f], &mut bn.running_var));
+        }
+    }
+
+    fn parameters<'a>(&'a mut self, name: &str, out: &mut Vec<Parameter<'a>>) {
+        self.parameters_changed();
+        self.conv.allocate_grads();
+        out.push(Parameter {
+            name: format!("{name}.conv.weight"),
+            values: &mut self.conv.weights,
+            grad: &self.conv.grad_weights,
+        });
+        if let (Some(bias), Some(grad)) = (&mut self.conv.bias, &self.conv.grad_bias) {
+            out.push(Parameter {
+                name: format!("{name}.conv.bias"),
+                values: bias,
+                grad,
+            });
+        }
+        if let Some(bn) = &mut self.batch_norm {
+            out.push(Parameter {
+                name: format!("{name}.bn.weight"),
+                values: &mut bn.gamma,
+                grad: &bn.grad_gamma,
+            });
+            out.push(Parameter {
+                name: format!("{name}.bn.bias"),
+                values: &mut bn.beta,
+                grad: &bn.grad_beta,
+            });
+        }
+    }
+
+    fn zero_grads(&mut self) {
+        self.conv.grad_weights.fill(0.0);
+        if let Some(g) = &mut self.conv.grad_bias {
+            g.fill(0.0);
+        }
+        if let Some(bn) = &mut self.batch_norm {
+            bn.grad_gamma.fill(0.0);
+            bn.grad_beta.fill(0.0);
+        }
+    }
+
+    /// Darknet's order: the biases (batch norm's beta with batch norm), then with batch norm
+    /// its scales, rolling means and rolling variances, then the weights `[out][in][kh][kw]`.
+    /// Batch norm's epsilon becomes Darknet's 1e-6.
+    fn read_darknet(&mut self, stream: &mut DarknetWeights<'_>) -> Result<(), DarknetError> {
+        self.parameters_changed();
+        match &mut self.batch_norm {
+            Some(bn) => {
+                stream.read_into(&mut bn.beta)?;
+                stream.read_into(&mut bn.gamma)?;
+                stream.read_into(&mut bn.running_mean)?;
+                stream.read_into(&mut bn.running_var)?;
+                bn.eps = 1e-6;
+            }
+            None => match &mut self.conv.bias {
+                Some(bias) => stream.read_into(bias)?,
+                None => {
+                    // Darknet always stores biases; a bias-free conv without batch norm
+                    // cannot take them.
+                    let mut ignored = vec![0.0; self.conv.filters];
+                    stream.read_into(&mut ignored)?;
+                }
+            },
+        }
+        stream.read_into(&mut self.conv.weights)
+    }
+
+    fn write_darknet(&self, floats: &mut Vec<f32>) {
+        match &self.batch_norm {
+            Some(bn) => {
+                for part in [&bn.beta, &bn.gamma, &bn.running_mean, &bn.running_var] {
+                    floats.extend_from_slice(part);
+                }
+            }
+            None => match &self.conv.bias {
+                Some(bias) => floats.extend_from_slice(bias),
+                None => floats.extend(std::iter::repeat_n(0.0, self.conv.filters)),
+            },
+        }
+        floats.extend_from_slice(&self.conv.weights);
+    }
+
+    /// `Conv` with batch norm folded into its weights and bias, as inference runs it, and
+    /// `LeakyRelu` for the leaky activation.
+    fn export_onnx(&self, onnx: OnnxContext<'_>) -> Result<(), String> {
+        let (name, x, y) = (onnx.name, onnx.input(), onnx.output);
+        let c = &self.conv;
+        let mut weights = c.weights.clone();
+        let mut bias = c.bias.clone().unwrap_or_else(|| vec![0.0; c.filters]);
+        if let Some(bn) = &self.batch_norm {
+            fold_into_conv(
+                &mut weights,
+                &mut bias,
+                &bn.params(),
+                &bn.running_mean,
+                &bn.running_var,
+            );
+        }
+        let (w_name, b_name) = (format!("{name}.weight"), format!("{name}.bias"));
+        let w_dims = [c.filters, c.channels, c.size, c.size].map(|d| d as i64);
+        let graph = onnx.graph;
+        graph
+            .initializers
+            .push(OnnxTensor::float(&w_name, &w_dims, weights));
+        graph
+            .initializers
+            .push(OnnxTensor::float(&b_name, &[c.filters as i64], bias));
+        let slope = self.activation.leaky_slope();
+        let conv_y = match slope {
+            Some(_) => format!("{name}.conv"),
+            None => y.to_string(),
+        };
+        let pad = c.pad as i64;
+        graph.nodes.push(
+            Node::new(
+                "Conv",
+                &format!("{name}.conv"),
+                &[x, &w_name, &b_name],
+                &[&conv_y],
+            )
+            .with(Attribute::ints("kernel_shape", &[c.size as i64; 2]))
+            .with(Attribute::ints("strides", &[c.stride as i64; 2]))
+            .with(Attribute::ints("pads", &[pad; 4])),
+        );
+        if let Some(alpha) = slope {
+            graph.nodes.push(
+                Node::new("LeakyRelu", &format!("{name}.leaky"), &[&conv_y], &[y])
+                    .with(Attribute::float("alpha", alpha)),
+            );
+        }
+        Ok(())
     }
 }
 

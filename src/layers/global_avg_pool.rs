@@ -1,11 +1,18 @@
 //! Global average pooling (the darknet19 classifier's `[avgpool]`).
 //! Shapes: `[n, c, h, w]` -> `[n, c, 1, 1]`.
 
-use super::expect_same;
+use super::{
+    expect_same, Backward, BuildContext, CfgContext, Earlier, Features, Forward, LayerKind,
+    LayerOps, OnnxContext,
+};
+use crate::config::cfg::Section;
+use crate::config::values::check_keys;
+use crate::config::ConfigError;
 use crate::tensor::{Shape, ShapeError, Tensor};
+use weights_format::onnx::Node;
 
 /// Averages each plane to one value.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct GlobalAvgPool;
 
 impl GlobalAvgPool {
@@ -29,6 +36,58 @@ impl GlobalAvgPool {
         )?;
         let plane = dx.h() * dx.w();
         kernels::pool::global_avg_pool_backward(dy.data(), plane, dx.data_mut());
+        Ok(())
+    }
+}
+
+impl LayerKind for GlobalAvgPool {
+    type Layer = GlobalAvgPool;
+
+    const NAMES: &'static [&'static str] = &["avgpool", "avg"];
+
+    fn read_cfg(s: &Section, _: &mut CfgContext<'_>) -> Result<Self, ConfigError> {
+        check_keys(s, &[])?;
+        Ok(GlobalAvgPool)
+    }
+
+    fn write_cfg(&self, _: &mut Section) {}
+
+    fn output_features(&self, earlier: Earlier<'_, Features>) -> Result<Features, String> {
+        Ok(*earlier.previous())
+    }
+
+    fn build(&self, _: BuildContext<'_>) -> Result<Self, String> {
+        Ok(GlobalAvgPool)
+    }
+}
+
+impl LayerOps for GlobalAvgPool {
+    fn describe(&self) -> String {
+        "avgpool".into()
+    }
+
+    fn output_shape_for(&self, inputs: Earlier<'_, Shape>) -> Result<Shape, ShapeError> {
+        Ok(self.output_shape(*inputs.previous()))
+    }
+
+    fn run_forward(&mut self, pass: Forward<'_>) -> Result<(), ShapeError> {
+        self.forward(pass.inputs.previous(), pass.output);
+        Ok(())
+    }
+
+    fn run_backward(&mut self, mut pass: Backward<'_>) -> Result<(), ShapeError> {
+        let dy = pass.output_grad;
+        pass.input_grad().map_or(Ok(()), |dx| self.backward(dy, dx))
+    }
+
+    fn export_onnx(&self, onnx: OnnxContext<'_>) -> Result<(), String> {
+        let node = Node::new(
+            "GlobalAveragePool",
+            onnx.name,
+            &[onnx.input()],
+            &[onnx.output],
+        );
+        onnx.graph.nodes.push(node);
         Ok(())
     }
 }

@@ -1,10 +1,27 @@
-//! Max pooling with Darknet's geometry (2x2 stride 2 halves; 2x2 stride 1 keeps the size).
+//! Max pooling with Darknet's geometry (2x2 stride 2 halves; 2x2 stride 1 keeps the size),
+//! Darknet's `[maxpool]`.
 //! Shapes: `[n, c, h, w]` -> `[n, c, (h + size - 1 - size) / stride + 1, ...]`.
 
-use super::{expect_same, shape_error, Mode};
+use super::{
+    expect_same, shape_error, Backward, BuildContext, CfgContext, Earlier, Features, Forward,
+    LayerKind, LayerOps, Mode, OnnxContext,
+};
+use crate::config::cfg::Section;
+use crate::config::values::{check_keys, integer, MAX_KERNEL, MAX_STRIDE};
+use crate::config::ConfigError;
 use crate::tensor::{Shape, ShapeError, Tensor};
 use kernels::pool::{max_pool_backward, max_pool_forward, PoolGeometry};
 use kernels::Par;
+use weights_format::onnx::{Attribute, Node};
+
+/// A max pool's specification.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MaxPoolSpec {
+    /// Window size.
+    pub size: usize,
+    /// Stride.
+    pub stride: usize,
+}
 
 /// A max pool, and the positions of its maxima from the last training forward.
 #[derive(Debug, Clone)]
@@ -90,6 +107,81 @@ impl MaxPool {
         let planes = dx.n() * dx.c();
         let (dy, dx) = (dy.data(), dx.data_mut());
         max_pool_backward(par, &g, planes, &self.argmax, dy, dx, accumulate);
+        Ok(())
+    }
+}
+
+impl LayerKind for MaxPoolSpec {
+    type Layer = MaxPool;
+
+    const NAMES: &'static [&'static str] = &["maxpool", "max"];
+
+    fn read_cfg(s: &Section, _: &mut CfgContext<'_>) -> Result<Self, ConfigError> {
+        check_keys(s, &["size", "stride"])?;
+        // Darknet's defaults: stride 1, size = stride.
+        let stride = integer(s, "stride", 1, MAX_STRIDE, Some(1))?;
+        let size = integer(s, "size", 1, MAX_KERNEL, Some(stride))?;
+        Ok(Self { size, stride })
+    }
+
+    fn write_cfg(&self, s: &mut Section) {
+        s.push("size", self.size);
+        s.push("stride", self.stride);
+    }
+
+    fn output_features(&self, earlier: Earlier<'_, Features>) -> Result<Features, String> {
+        if self.size == 0 || self.stride == 0 {
+            return Err("size and stride must be at least 1".into());
+        }
+        let input = earlier.previous();
+        Ok(Features {
+            channels: input.channels,
+            stride: input.stride.saturating_mul(self.stride),
+        })
+    }
+
+    fn build(&self, _: BuildContext<'_>) -> Result<MaxPool, String> {
+        Ok(MaxPool::new(self.size, self.stride))
+    }
+}
+
+impl LayerOps for MaxPool {
+    fn describe(&self) -> String {
+        format!("maxpool {0}x{0}/{1}", self.size, self.stride)
+    }
+
+    fn output_shape_for(&self, inputs: Earlier<'_, Shape>) -> Result<Shape, ShapeError> {
+        self.output_shape(*inputs.previous())
+    }
+
+    fn run_forward(&mut self, pass: Forward<'_>) -> Result<(), ShapeError> {
+        self.forward(pass.par, pass.mode, pass.inputs.previous(), pass.output)
+    }
+
+    /// The only writer of its input gradient (the next layer of a tensor no route reads) sets
+    /// it instead of clearing it and adding.
+    fn may_overwrite_input_gradient(&self) -> bool {
+        true
+    }
+
+    fn run_backward(&mut self, mut pass: Backward<'_>) -> Result<(), ShapeError> {
+        let (par, dy, accumulate) = (pass.par, pass.output_grad, pass.accumulate);
+        pass.input_grad()
+            .map_or(Ok(()), |dx| self.backward(par, dy, dx, accumulate))
+    }
+
+    /// Darknet's padding (`size - 1` in total, half of it, rounded down, before) as ONNX's
+    /// explicit pads.
+    fn export_onnx(&self, onnx: OnnxContext<'_>) -> Result<(), String> {
+        let x = onnx.input_shape();
+        let g = PoolGeometry::darknet(x[2], x[3], self.size, self.stride);
+        let (before, after) = ((g.pad / 2) as i64, (g.pad - g.pad / 2) as i64);
+        onnx.graph.nodes.push(
+            Node::new("MaxPool", onnx.name, &[onnx.input()], &[onnx.output])
+                .with(Attribute::ints("kernel_shape", &[self.size as i64; 2]))
+                .with(Attribute::ints("strides", &[self.stride as i64; 2]))
+                .with(Attribute::ints("pads", &[before, before, after, after])),
+        );
         Ok(())
     }
 }

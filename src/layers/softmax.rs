@@ -1,11 +1,19 @@
-//! Softmax over the channels of each image (the darknet19 classifier's last layer).
+//! Softmax over the channels of each image (the darknet19 classifier's last layer,
+//! `[softmax]`).
 //! Shapes: `[n, c, 1, 1]` -> `[n, c, 1, 1]`.
 
-use super::{expect_same, shape_error};
+use super::{
+    expect_same, shape_error, Backward, BuildContext, CfgContext, Earlier, Features, Forward,
+    LayerKind, LayerOps, OnnxContext,
+};
+use crate::config::cfg::Section;
+use crate::config::values::{check_keys, ungrouped};
+use crate::config::ConfigError;
 use crate::tensor::{Shape, ShapeError, Tensor};
+use weights_format::onnx::{Attribute, Node};
 
 /// Softmax over channels.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Softmax;
 
 impl Softmax {
@@ -29,6 +37,55 @@ impl Softmax {
         expect_same("softmax output gradient", y.shape(), dy.shape())?;
         expect_same("softmax input gradient", y.shape(), dx.shape())?;
         kernels::softmax::backward(y.data(), dy.data(), y.c(), dx.data_mut());
+        Ok(())
+    }
+}
+
+impl LayerKind for Softmax {
+    type Layer = Softmax;
+
+    const NAMES: &'static [&'static str] = &["softmax", "soft"];
+
+    fn read_cfg(s: &Section, _: &mut CfgContext<'_>) -> Result<Self, ConfigError> {
+        check_keys(s, &["groups"])?;
+        ungrouped(s)?;
+        Ok(Softmax)
+    }
+
+    fn write_cfg(&self, _: &mut Section) {}
+
+    fn output_features(&self, earlier: Earlier<'_, Features>) -> Result<Features, String> {
+        Ok(*earlier.previous())
+    }
+
+    fn build(&self, _: BuildContext<'_>) -> Result<Self, String> {
+        Ok(Softmax)
+    }
+}
+
+impl LayerOps for Softmax {
+    fn describe(&self) -> String {
+        "softmax".into()
+    }
+
+    fn output_shape_for(&self, inputs: Earlier<'_, Shape>) -> Result<Shape, ShapeError> {
+        self.output_shape(*inputs.previous())
+    }
+
+    fn run_forward(&mut self, pass: Forward<'_>) -> Result<(), ShapeError> {
+        self.forward(pass.inputs.previous(), pass.output)
+    }
+
+    fn run_backward(&mut self, mut pass: Backward<'_>) -> Result<(), ShapeError> {
+        let (y, dy) = (pass.output, pass.output_grad);
+        pass.input_grad()
+            .map_or(Ok(()), |dx| self.backward(y, dy, dx))
+    }
+
+    fn export_onnx(&self, onnx: OnnxContext<'_>) -> Result<(), String> {
+        let node = Node::new("Softmax", onnx.name, &[onnx.input()], &[onnx.output])
+            .with(Attribute::int("axis", 1));
+        onnx.graph.nodes.push(node);
         Ok(())
     }
 }

@@ -4,11 +4,9 @@
 //! configuration can be checked against its tensor table and the documented limits before
 //! anything in proportion to them is allocated.
 
-use super::{resolve_route, LayerSpec, NetworkSpec, SpecError};
-use crate::layers::{GlobalAvgPool, MaxPool, Reorg, Route, Softmax};
+use super::{NetworkSpec, SpecError};
+use crate::layers::{Earlier, Features};
 use crate::tensor::{shape_string, Shape};
-use kernels::im2col::ConvGeometry;
-use kernels::{conv, direct, packed, winograd};
 
 /// Bytes of one f32.
 const F32_BYTES: u64 = 4;
@@ -127,85 +125,50 @@ pub fn format_bytes(bytes: u64) -> String {
 }
 
 impl NetworkSpec {
-    /// Every layer's input and output channels and, for a route, its sources as absolute
-    /// indices, checking what [`super::Network::new`] checks, without allocating parameters.
-    pub(super) fn channels(&self) -> Result<Vec<(usize, usize)>, SpecError> {
-        let mut channels: Vec<(usize, usize)> = Vec::with_capacity(self.layers.len());
+    /// Every layer's output features (channels and cumulative stride), checking what
+    /// [`super::Network::new`] checks, without allocating parameters.
+    pub(super) fn features(&self) -> Result<Vec<Features>, SpecError> {
+        let input = Features {
+            channels: self.input_channels,
+            stride: 1,
+        };
+        let mut features: Vec<Features> = Vec::with_capacity(self.layers.len());
         for (index, named) in self.layers.iter().enumerate() {
-            let fail = |problem: String| SpecError {
-                index,
-                name: named.name.clone(),
-                problem,
-            };
-            let input = channels.last().map_or(self.input_channels, |&(_, out)| out);
-            let output = match &named.spec {
-                &LayerSpec::Conv {
-                    filters,
-                    size,
-                    stride,
-                    ..
-                } => {
-                    if filters == 0 || size == 0 || stride == 0 {
-                        return Err(fail("filters, size and stride must be at least 1".into()));
-                    }
-                    filters
-                }
-                &LayerSpec::MaxPool { size, stride } => {
-                    if size == 0 || stride == 0 {
-                        return Err(fail("size and stride must be at least 1".into()));
-                    }
-                    input
-                }
-                &LayerSpec::Reorg { stride, .. } => {
-                    if stride == 0 {
-                        return Err(fail("stride must be at least 1".into()));
-                    }
-                    input.saturating_mul(stride.saturating_mul(stride))
-                }
-                LayerSpec::Route { layers } => resolve_route(index, layers)
-                    .map_err(fail)?
-                    .iter()
-                    .fold(0usize, |sum, &s| sum.saturating_add(channels[s].1)),
-                LayerSpec::GlobalAvgPool | LayerSpec::Softmax => input,
-            };
-            channels.push((input, output));
+            let output = named
+                .spec
+                .output_features(Earlier::new(&input, &features))
+                .map_err(|problem| SpecError {
+                    index,
+                    name: named.name.clone(),
+                    problem,
+                })?;
+            features.push(output);
         }
-        if channels.is_empty() {
+        if features.is_empty() {
             return Err(SpecError {
                 index: 0,
                 name: "network".into(),
                 problem: "a network needs at least one layer".into(),
             });
         }
-        Ok(channels)
+        Ok(features)
     }
 
     /// Every tensor the built network holds, named and shaped as
     /// [`super::Network::named_tensors`] gives them, in that order.
     pub fn declared_tensors(&self) -> Result<Vec<DeclaredTensor>, SpecError> {
-        let channels = self.channels()?;
+        let features = self.features()?;
         let mut out = Vec::new();
-        for (named, &(input, _)) in self.layers.iter().zip(&channels) {
-            let LayerSpec::Conv {
-                filters,
-                size,
-                batch_norm,
-                ..
-            } = named.spec
-            else {
-                continue;
+        for (i, named) in self.layers.iter().enumerate() {
+            let input = match i {
+                0 => self.input_channels,
+                _ => features[i - 1].channels,
             };
-            let tensor = |suffix: &str, shape: Vec<usize>| DeclaredTensor {
-                name: format!("{}.{suffix}", named.name),
-                shape,
-            };
-            out.push(tensor("conv.weight", vec![filters, input, size, size]));
-            if batch_norm {
-                for suffix in ["bn.weight", "bn.bias", "bn.running_mean", "bn.running_var"] {
-                    out.push(tensor(suffix, vec![filters]));
-                }
-            } else {
-                out.push(tensor("conv.bias", vec![filters]));
+            for (suffix, shape) in named.spec.declared_tensors(input) {
+                out.push(DeclaredTensor {
+                    name: format!("{}.{suffix}", named.name),
+                    shape,
+                });
             }
         }
         Ok(out)
@@ -215,7 +178,7 @@ impl NetworkSpec {
     /// specification alone. Fails, naming the layer, where the input does not fit the network
     /// (a side smaller than a kernel, channels that differ).
     pub fn inference_memory(&self, input: Shape) -> Result<InferenceMemory, SpecError> {
-        let channels = self.channels()?;
+        let features = self.features()?;
         let mut memory = InferenceMemory {
             activation_bytes: f32_bytes(volume(input)),
             ..InferenceMemory::default()
@@ -235,80 +198,21 @@ impl NetworkSpec {
         let mut shapes: Vec<Shape> = Vec::with_capacity(self.layers.len());
         let (mut workspace, mut transient) = (0u64, 0u64);
         for (index, named) in self.layers.iter().enumerate() {
-            let x = shapes.last().copied().unwrap_or(input);
-            let fail = |problem: String| SpecError {
-                index,
-                name: named.name.clone(),
-                problem,
-            };
-            let shape_fail = |e: crate::tensor::ShapeError| fail(e.to_string());
-            let out = match &named.spec {
-                &LayerSpec::Conv {
-                    filters,
-                    size,
-                    stride,
-                    pad,
-                    batch_norm,
-                    ..
-                } => {
-                    let g = ConvGeometry {
-                        channels: x[1],
-                        height: x[2],
-                        width: x[3],
-                        kernel: size,
-                        stride,
-                        pad,
-                    };
-                    if !g.is_valid() {
-                        return Err(fail(format!(
-                            "a {size}x{size} kernel with padding {pad} does not fit its input {}",
-                            shape_string(x)
-                        )));
-                    }
-                    let weights = (filters as u64)
-                        .saturating_mul(x[1] as u64)
-                        .saturating_mul((size * size) as u64);
-                    let per_filter = if batch_norm { 4 } else { 1 };
-                    let values = weights.saturating_add(per_filter * filters as u64);
-                    memory.parameters = memory.parameters.saturating_add(values);
-                    let packed = (filters.next_multiple_of(packed::MR) as u64)
-                        .saturating_mul(weights / filters as u64);
-                    let mut copy = weights.max(packed);
-                    let mut need = conv::workspace_len(&g, x[0], filters) as u64;
-                    if direct::pays(direct::Pass::Forward, &g, filters) {
-                        need = need.max(direct::workspace_len(&g, x[0], filters) as u64);
-                    }
-                    if winograd::applies(&g) {
-                        let variant = winograd::Variant::for_image(g.height, g.width);
-                        let transformed = winograd::weights_len(variant, filters, x[1]);
-                        copy = copy.max(transformed as u64);
-                        need = need.max(winograd::workspace_len(&g, filters, variant) as u64);
-                    }
-                    transient = transient.max(weights.saturating_add(copy));
-                    // The folded bias beside the copy.
-                    copy = copy.saturating_add(filters as u64);
-                    memory.weight_copy_bytes =
-                        memory.weight_copy_bytes.saturating_add(f32_bytes(copy));
-                    workspace = workspace.max(need);
-                    [x[0], filters, g.out_h(), g.out_w()]
-                }
-                &LayerSpec::MaxPool { size, stride } => MaxPool::new(size, stride)
-                    .output_shape(x)
-                    .map_err(shape_fail)?,
-                &LayerSpec::Reorg { stride, kind } => Reorg::new(stride, kind)
-                    .output_shape(x)
-                    .map_err(shape_fail)?,
-                LayerSpec::Route { layers } => {
-                    let sources = resolve_route(index, layers).map_err(fail)?;
-                    let inputs: Vec<Shape> = sources.iter().map(|&s| shapes[s]).collect();
-                    Route::new(sources)
-                        .output_shape(&inputs)
-                        .map_err(shape_fail)?
-                }
-                LayerSpec::GlobalAvgPool => GlobalAvgPool.output_shape(x),
-                LayerSpec::Softmax => Softmax.output_shape(x).map_err(shape_fail)?,
-            };
-            debug_assert_eq!(out[1], channels[index].1);
+            let (out, layer) = named
+                .spec
+                .inference_memory(Earlier::new(&input, &shapes))
+                .map_err(|problem| SpecError {
+                    index,
+                    name: named.name.clone(),
+                    problem,
+                })?;
+            memory.parameters = memory.parameters.saturating_add(layer.parameters);
+            memory.weight_copy_bytes = memory
+                .weight_copy_bytes
+                .saturating_add(f32_bytes(layer.weight_copy));
+            transient = transient.max(layer.transient);
+            workspace = workspace.max(layer.workspace);
+            debug_assert_eq!(out[1], features[index].channels);
             memory.activation_bytes = memory
                 .activation_bytes
                 .saturating_add(f32_bytes(volume(out)));

@@ -12,46 +12,17 @@ pub mod spec;
 pub use memory::{AllocationError, DeclaredTensor, InferenceMemory, MAX_INFERENCE_BYTES};
 pub use spec::{DetectorShape, LayerSpec, NamedLayer, NetworkSpec, MAX_ROUTE_SOURCES};
 
+pub use crate::layers::Layer;
+
 use crate::layers::{
-    BatchNorm, Conv, ConvBlock, GlobalAvgPool, MaxPool, Mode, NamedTensor, NamedTensorMut,
-    Parameter, Reorg, Route, Softmax,
+    Backward, BuildContext, ConvBlock, Earlier, Forward, Mode, NamedTensor, NamedTensorMut,
+    Parameter,
 };
 use crate::rng::Rng;
 use crate::tensor::{shape_string, Shape, ShapeError, Tensor};
 use crate::Threads;
 use kernels::aligned::AlignedVec;
 use kernels::im2col::ConvGeometry;
-
-/// A layer of a built network.
-#[derive(Debug, Clone)]
-pub enum Layer {
-    /// Convolution, batch norm, activation.
-    Conv(Box<ConvBlock>),
-    /// Max pool.
-    MaxPool(MaxPool),
-    /// Reorg.
-    Reorg(Reorg),
-    /// Concatenation of earlier outputs.
-    Route(Route),
-    /// Global average pool.
-    GlobalAvgPool(GlobalAvgPool),
-    /// Softmax over channels.
-    Softmax(Softmax),
-}
-
-impl Layer {
-    /// A short description, e.g. `conv3x3/1-64 bn leaky` or `maxpool 2x2/2`.
-    pub fn describe(&self) -> String {
-        match self {
-            Layer::Conv(block) => block.describe(),
-            Layer::MaxPool(p) => format!("maxpool {0}x{0}/{1}", p.size, p.stride),
-            Layer::Reorg(r) => format!("reorg /{} {:?}", r.stride, r.kind),
-            Layer::Route(r) => format!("route {:?}", r.sources),
-            Layer::GlobalAvgPool(_) => "avgpool".into(),
-            Layer::Softmax(_) => "softmax".into(),
-        }
-    }
-}
 
 /// A network specification that cannot be built.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -84,86 +55,36 @@ pub struct Network {
     checked_input: Option<Shape>,
 }
 
-fn resolve_route(index: usize, sources: &[isize]) -> Result<Vec<usize>, String> {
-    if sources.is_empty() || sources.len() > MAX_ROUTE_SOURCES {
-        return Err(format!(
-            "a route takes 1 to {MAX_ROUTE_SOURCES} layers, got {}",
-            sources.len()
-        ));
-    }
-    let mut resolved = Vec::with_capacity(sources.len());
-    for &s in sources {
-        let abs = if s < 0 { index as isize + s } else { s };
-        if abs < 0 || abs as usize >= index {
-            return Err(format!("route source {s} is not an earlier layer"));
-        }
-        if resolved.contains(&(abs as usize)) {
-            return Err(format!("route source {s} is given twice"));
-        }
-        resolved.push(abs as usize);
-    }
-    Ok(resolved)
-}
-
 impl Network {
     /// Builds the layers of `spec` with weights drawn from `seed` (He-normal convolutions,
-    /// identity batch norms; the last convolution starts small so that early outputs stay
-    /// near zero).
+    /// identity batch norms; the last layer with parameters starts small so that early
+    /// outputs stay near zero).
     pub fn new(spec: NetworkSpec, seed: u64) -> Result<Self, SpecError> {
-        let channels = spec.channels()?;
+        let features = spec.features()?;
+        let input_channels = |i: usize| match i {
+            0 => spec.input_channels,
+            _ => features[i - 1].channels,
+        };
+        let starts_small = (0..spec.layers.len()).rposition(|i| {
+            !spec.layers[i]
+                .spec
+                .declared_tensors(input_channels(i))
+                .is_empty()
+        });
         let mut rng = Rng::new(seed);
         let mut layers = Vec::with_capacity(spec.layers.len());
-        let last_conv = spec
-            .layers
-            .iter()
-            .rposition(|l| matches!(l.spec, LayerSpec::Conv { .. }));
-        for (index, (named, &(in_channels, _))) in spec.layers.iter().zip(&channels).enumerate() {
-            let layer = match &named.spec {
-                &LayerSpec::Conv {
-                    filters,
-                    size,
-                    stride,
-                    pad,
-                    batch_norm,
-                    activation,
-                } => {
-                    let gain = if Some(index) == last_conv { 0.1 } else { 1.0 };
-                    let mut layer_rng = rng.fork();
-                    let conv = Conv::new(
-                        in_channels,
-                        filters,
-                        size,
-                        stride,
-                        pad,
-                        !batch_norm,
-                        gain,
-                        &mut layer_rng,
-                    )
-                    .map_err(|e| SpecError {
-                        index,
-                        name: named.name.clone(),
-                        problem: format!(
-                            "cannot allocate the {} weights of a {filters}-filter \
-                             {size}x{size} convolution over {in_channels} channels: {e}",
-                            memory::format_bytes(4 * (filters * in_channels * size * size) as u64)
-                        ),
-                    })?;
-                    let bn = batch_norm.then(|| BatchNorm::new(filters));
-                    Layer::Conv(Box::new(ConvBlock::new(conv, bn, activation)))
-                }
-                &LayerSpec::MaxPool { size, stride } => Layer::MaxPool(MaxPool::new(size, stride)),
-                &LayerSpec::Reorg { stride, kind } => Layer::Reorg(Reorg::new(stride, kind)),
-                LayerSpec::Route { layers: sources } => {
-                    let sources = resolve_route(index, sources).map_err(|problem| SpecError {
-                        index,
-                        name: named.name.clone(),
-                        problem,
-                    })?;
-                    Layer::Route(Route::new(sources))
-                }
-                LayerSpec::GlobalAvgPool => Layer::GlobalAvgPool(GlobalAvgPool),
-                LayerSpec::Softmax => Layer::Softmax(Softmax),
+        for (index, named) in spec.layers.iter().enumerate() {
+            let context = BuildContext {
+                index,
+                input_channels: input_channels(index),
+                rng: &mut rng,
+                starts_small: Some(index) == starts_small,
             };
+            let layer = named.spec.build(context).map_err(|problem| SpecError {
+                index,
+                name: named.name.clone(),
+                problem,
+            })?;
             layers.push(layer);
         }
         let n = layers.len();
@@ -243,19 +164,9 @@ impl Network {
         }
         let mut shapes: Vec<Shape> = Vec::with_capacity(self.layers.len());
         for (i, layer) in self.layers.iter().enumerate() {
-            let x = shapes.last().copied().unwrap_or(input);
-            let out = match layer {
-                Layer::Conv(b) => b.conv.output_shape(x),
-                Layer::MaxPool(p) => p.output_shape(x),
-                Layer::Reorg(r) => r.output_shape(x),
-                Layer::Route(r) => {
-                    let sources: Vec<Shape> = r.sources.iter().map(|&s| shapes[s]).collect();
-                    r.output_shape(&sources)
-                }
-                Layer::GlobalAvgPool(g) => Ok(g.output_shape(x)),
-                Layer::Softmax(s) => s.output_shape(x),
-            }
-            .map_err(|e| self.locate(i, e))?;
+            let out = layer
+                .output_shape(Earlier::new(&input, &shapes))
+                .map_err(|e| self.locate(i, e))?;
             shapes.push(out);
         }
         Ok(shapes)
@@ -375,25 +286,14 @@ impl Network {
             for (i, layer) in layers.iter_mut().enumerate() {
                 let (before, rest) = outputs.split_at_mut(i);
                 let y = &mut rest[0];
-                let input = if i == 0 { x } else { &before[i - 1] };
-                match layer {
-                    Layer::Conv(b) => b.forward(par, mode, input, y, workspace),
-                    Layer::MaxPool(p) => p.forward(par, mode, input, y),
-                    Layer::Reorg(r) => r.forward(input, y),
-                    Layer::Route(r) => {
-                        let mut sources: [&Tensor; MAX_ROUTE_SOURCES] = [x; MAX_ROUTE_SOURCES];
-                        for (slot, &s) in sources.iter_mut().zip(&r.sources) {
-                            *slot = &before[s];
-                        }
-                        r.forward(&sources[..r.sources.len()], y)
-                    }
-                    Layer::GlobalAvgPool(g) => {
-                        g.forward(input, y);
-                        Ok(())
-                    }
-                    Layer::Softmax(s) => s.forward(input, y),
-                }
-                .map_err(|e| (i, e))?;
+                let pass = Forward {
+                    par,
+                    mode,
+                    inputs: Earlier::new(x, before),
+                    output: y,
+                    workspace,
+                };
+                layer.forward(pass).map_err(|e| (i, e))?;
                 after_layer(i, y);
             }
             Ok(())
@@ -458,19 +358,17 @@ impl Network {
         // Each output's gradient is cleared just before the first layer (in backward's order)
         // that adds into it: the next layer, or a later route that takes it. Still in cache
         // when that layer writes, where clearing them all first would pass through memory.
-        // A max pool that alone writes its input's gradient overwrites it instead.
+        // A layer that may overwrite its input's gradient (a max pool) and alone writes it
+        // overwrites it instead.
         let mut clear_before = vec![Vec::new(); layers.len()];
         let mut overwrites = vec![false; layers.len()];
         for j in 0..layers.len().saturating_sub(1) {
             let routes = layers
                 .iter()
                 .enumerate()
-                .filter_map(|(r, layer)| match layer {
-                    Layer::Route(route) if route.sources.contains(&j) => Some(r),
-                    _ => None,
-                });
+                .filter_map(|(r, layer)| layer.sources().contains(&j).then_some(r));
             let first_writer = routes.fold(j + 1, usize::max);
-            if first_writer == j + 1 && matches!(layers[j + 1], Layer::MaxPool(_)) {
+            if first_writer == j + 1 && layers[j + 1].may_overwrite_input_gradient() {
                 overwrites[j + 1] = true;
                 output_grads[j].resize(outputs[j].shape());
             } else {
@@ -488,39 +386,21 @@ impl Network {
                     output_grads[j].fill_zero(par);
                 }
                 let (grads_before, grads_rest) = output_grads.split_at_mut(i);
-                let dy = &grads_rest[0];
-                let x = if i == 0 {
+                let input = if i == 0 {
                     &*train_input
                 } else {
                     &outputs[i - 1]
                 };
-                let dx = if i == 0 {
-                    None
-                } else {
-                    grads_before.get_mut(i - 1)
+                let pass = Backward {
+                    par,
+                    input,
+                    output: &outputs[i],
+                    output_grad: &grads_rest[0],
+                    earlier_grads: grads_before,
+                    accumulate: !overwrites[i],
+                    workspace,
                 };
-                match &mut layers[i] {
-                    Layer::Conv(b) => b.backward(par, x, &outputs[i], dy, dx, workspace),
-                    Layer::MaxPool(p) => {
-                        let accumulate = !overwrites[i];
-                        dx.map_or(Ok(()), |dx| p.backward(par, dy, dx, accumulate))
-                    }
-                    Layer::Reorg(r) => dx.map_or(Ok(()), |dx| r.backward(dy, dx)),
-                    Layer::GlobalAvgPool(g) => dx.map_or(Ok(()), |dx| g.backward(dy, dx)),
-                    Layer::Softmax(s) => dx.map_or(Ok(()), |dx| s.backward(&outputs[i], dy, dx)),
-                    Layer::Route(r) => {
-                        let mut slots: Vec<Option<&mut Tensor>> =
-                            (0..r.sources.len()).map(|_| None).collect();
-                        for (j, g) in grads_before.iter_mut().enumerate() {
-                            if let Some(pos) = r.sources.iter().position(|&s| s == j) {
-                                slots[pos] = Some(g);
-                            }
-                        }
-                        let mut dxs: Vec<&mut Tensor> = slots.into_iter().flatten().collect();
-                        r.backward(dy, &mut dxs)
-                    }
-                }
-                .map_err(|e| (i, e))?;
+                layers[i].backward(pass).map_err(|e| (i, e))?;
                 after_layer(i);
             }
             Ok(())
@@ -530,16 +410,7 @@ impl Network {
 
     /// Sets every parameter gradient to zero.
     pub fn zero_grads(&mut self) {
-        for b in self.conv_blocks_mut() {
-            b.conv.grad_weights.fill(0.0);
-            if let Some(g) = &mut b.conv.grad_bias {
-                g.fill(0.0);
-            }
-            if let Some(bn) = &mut b.batch_norm {
-                bn.grad_gamma.fill(0.0);
-                bn.grad_beta.fill(0.0);
-            }
-        }
+        self.layers.iter_mut().for_each(Layer::zero_grads);
     }
 
     /// Every trainable parameter with its gradient, named PyTorch-style. Taking them declares
@@ -547,65 +418,19 @@ impl Network {
     pub fn parameters(&mut self) -> Vec<Parameter<'_>> {
         let mut out = Vec::new();
         for (layer, named) in self.layers.iter_mut().zip(&self.spec.layers) {
-            let Layer::Conv(b) = layer else { continue };
-            b.parameters_changed();
-            b.conv.allocate_grads();
-            let name = &named.name;
-            out.push(Parameter {
-                name: format!("{name}.conv.weight"),
-                values: &mut b.conv.weights,
-                grad: &b.conv.grad_weights,
-            });
-            if let (Some(bias), Some(grad)) = (&mut b.conv.bias, &b.conv.grad_bias) {
-                out.push(Parameter {
-                    name: format!("{name}.conv.bias"),
-                    values: bias,
-                    grad,
-                });
-            }
-            if let Some(bn) = &mut b.batch_norm {
-                out.push(Parameter {
-                    name: format!("{name}.bn.weight"),
-                    values: &mut bn.gamma,
-                    grad: &bn.grad_gamma,
-                });
-                out.push(Parameter {
-                    name: format!("{name}.bn.bias"),
-                    values: &mut bn.beta,
-                    grad: &bn.grad_beta,
-                });
-            }
+            layer.parameters(&named.name, &mut out);
         }
         out
     }
 
     /// Every tensor that defines the model (parameters and batch norm's running statistics),
-    /// named PyTorch-style: `{layer}.conv.weight` `[out, in, k, k]`, `{layer}.conv.bias`,
-    /// `{layer}.bn.weight`, `.bn.bias`, `.bn.running_mean`, `.bn.running_var`.
+    /// named PyTorch-style `{layer}.{suffix}`, each kind's in its order (a convolution's:
+    /// `conv.weight` `[out, in, k, k]`, `conv.bias`, `bn.weight`, `.bn.bias`,
+    /// `.bn.running_mean`, `.bn.running_var`).
     pub fn named_tensors(&self) -> Vec<NamedTensor<'_>> {
         let mut out = Vec::new();
         for (layer, named) in self.layers.iter().zip(&self.spec.layers) {
-            let Layer::Conv(b) = layer else { continue };
-            let (c, name) = (&b.conv, &named.name);
-            let tensor = |suffix: &str, shape: Vec<usize>, values| NamedTensor {
-                name: format!("{name}.{suffix}"),
-                shape,
-                values,
-            };
-            out.push(tensor(
-                "conv.weight",
-                vec![c.filters, c.channels, c.size, c.size],
-                &c.weights,
-            ));
-            if let Some(bias) = &c.bias {
-                out.push(tensor("conv.bias", vec![c.filters], bias));
-            }
-            if let Some(bn) = &b.batch_norm {
-                out.push(tensor("bn.weight", vec![c.filters], &bn.gamma));
-                out.push(tensor("bn.bias", vec![c.filters], &bn.beta));
-                out.push(tensor("bn.running_mean", vec![c.filters], &bn.running_mean));
-                out.push(tensor("bn.running_var", vec![c.filters], &bn.running_var));
-            }
+            layer.tensors(&named.name, &mut out);
         }
         out
     }
@@ -615,27 +440,7 @@ impl Network {
     pub fn named_tensors_mut(&mut self) -> Vec<NamedTensorMut<'_>> {
         let mut out = Vec::new();
         for (layer, named) in self.layers.iter_mut().zip(&self.spec.layers) {
-            let Layer::Conv(b) = layer else { continue };
-            b.parameters_changed();
-            let name = &named.name;
-            let c = &mut b.conv;
-            let shape = vec![c.filters, c.channels, c.size, c.size];
-            let tensor = |suffix: &str, shape: Vec<usize>, values| NamedTensorMut {
-                name: format!("{name}.{suffix}"),
-                shape,
-                values,
-            };
-            out.push(tensor("conv.weight", shape, &mut c.weights));
-            if let Some(bias) = &mut c.bias {
-                out.push(tensor("conv.bias", vec![c.filters], bias));
-            }
-            if let Some(bn) = &mut b.batch_norm {
-                let f = bn.channels();
-                out.push(tensor("bn.weight", vec![f], &mut bn.gamma));
-                out.push(tensor("bn.bias", vec![f], &mut bn.beta));
-                out.push(tensor("bn.running_mean", vec![f], &mut bn.running_mean));
-                out.push(tensor("bn.running_var", vec![f], &mut bn.running_var));
-            }
+            layer.tensors_mut(&named.name, &mut out);
         }
         out
     }

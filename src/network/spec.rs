@@ -2,53 +2,12 @@
 //! with the anchor-distance head (METHOD.md §2) and of the darknet19 ImageNet classifier.
 
 use crate::layers::reorg::ReorgKind;
-use crate::layers::Activation;
+use crate::layers::{
+    Activation, ConvSpec, GlobalAvgPool, MaxPoolSpec, ReorgSpec, RouteSpec, Softmax,
+};
 
 pub use crate::layers::route::MAX_ROUTE_SOURCES;
-
-/// One layer, as a `.cfg` section describes it.
-#[derive(Debug, Clone, PartialEq)]
-pub enum LayerSpec {
-    /// `[convolutional]`: a convolution, optional batch norm (then no bias), an activation.
-    Conv {
-        /// Output channels.
-        filters: usize,
-        /// Kernel size.
-        size: usize,
-        /// Stride.
-        stride: usize,
-        /// Zero padding on each side (`size / 2` for Darknet's `pad=1`).
-        pad: usize,
-        /// Whether batch norm follows.
-        batch_norm: bool,
-        /// The activation.
-        activation: Activation,
-    },
-    /// `[maxpool]` with Darknet's padding.
-    MaxPool {
-        /// Window size.
-        size: usize,
-        /// Stride.
-        stride: usize,
-    },
-    /// `[reorg]`.
-    Reorg {
-        /// Block size.
-        stride: usize,
-        /// Which permutation.
-        kind: ReorgKind,
-    },
-    /// `[route]`: earlier outputs concatenated along channels; negative indices count back
-    /// from this layer, others are absolute, as in Darknet.
-    Route {
-        /// The sources.
-        layers: Vec<isize>,
-    },
-    /// `[avgpool]`: global average pooling.
-    GlobalAvgPool,
-    /// `[softmax]` over channels.
-    Softmax,
-}
+pub use crate::layers::LayerSpec;
 
 /// A layer specification and the name its parameters go by (`backbone.3`, `head.0`).
 #[derive(Debug, Clone, PartialEq)]
@@ -176,14 +135,14 @@ const DARKNET19: &[(usize, usize)] = &[
 const STRIDE16_FEATURES: usize = 16;
 
 fn conv(filters: usize, size: usize, batch_norm: bool, activation: Activation) -> LayerSpec {
-    LayerSpec::Conv {
+    LayerSpec::Conv(ConvSpec {
         filters,
         size,
         stride: 1,
         pad: size / 2,
         batch_norm,
         activation,
-    }
+    })
 }
 
 fn leaky_bn_conv(filters: usize, size: usize) -> LayerSpec {
@@ -200,7 +159,7 @@ fn backbone(multiplier: f32) -> Vec<NamedLayer> {
             if filters == 0 {
                 NamedLayer {
                     name: format!("backbone.pool{i}"),
-                    spec: LayerSpec::MaxPool { size, stride: 2 },
+                    spec: LayerSpec::MaxPool(MaxPoolSpec { size, stride: 2 }),
                 }
             } else {
                 convs += 1;
@@ -230,9 +189,9 @@ impl NetworkSpec {
         if shape.passthrough {
             layers.push(NamedLayer {
                 name: "passthrough.route".into(),
-                spec: LayerSpec::Route {
+                spec: LayerSpec::Route(RouteSpec {
                     layers: vec![STRIDE16_FEATURES as isize],
-                },
+                }),
             });
             layers.push(NamedLayer {
                 name: "passthrough.conv".into(),
@@ -240,16 +199,16 @@ impl NetworkSpec {
             });
             layers.push(NamedLayer {
                 name: "passthrough.reorg".into(),
-                spec: LayerSpec::Reorg {
+                spec: LayerSpec::Reorg(ReorgSpec {
                     stride: 2,
                     kind: ReorgKind::Darknet,
-                },
+                }),
             });
             layers.push(NamedLayer {
                 name: "passthrough.concat".into(),
-                spec: LayerSpec::Route {
+                spec: LayerSpec::Route(RouteSpec {
                     layers: vec![-1, -4],
-                },
+                }),
             });
         }
         layers.push(head(2, leaky_bn_conv(scaled_width(1024, m), 3)));
@@ -274,11 +233,11 @@ impl NetworkSpec {
         });
         layers.push(NamedLayer {
             name: "classifier.avgpool".into(),
-            spec: LayerSpec::GlobalAvgPool,
+            spec: LayerSpec::GlobalAvgPool(GlobalAvgPool),
         });
         layers.push(NamedLayer {
             name: "classifier.softmax".into(),
-            spec: LayerSpec::Softmax,
+            spec: LayerSpec::Softmax(Softmax),
         });
         Self {
             input_channels: 3,
