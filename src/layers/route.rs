@@ -146,17 +146,14 @@ impl LayerKind for RouteSpec {
         if e.value.split(',').count() > MAX_ROUTE_SOURCES {
             return Err(bad(s, e, expected));
         }
-        let mut sources = Vec::new();
-        let mut resolved: Vec<usize> = Vec::new();
-        for t in e.value.split(',') {
-            let v: isize = t.trim().parse().map_err(|_| bad(s, e, &expected))?;
-            let abs = if v < 0 { index as isize + v } else { v };
-            if abs < 0 || abs as usize >= index || resolved.contains(&(abs as usize)) {
-                return Err(bad(s, e, expected));
-            }
-            sources.push(v);
-            resolved.push(abs as usize);
-        }
+        let sources = e
+            .value
+            .split(',')
+            .map(|t| t.trim().parse::<isize>())
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|_| bad(s, e, &expected))?;
+        let spec = Self { layers: sources };
+        let resolved = spec.resolve(index).map_err(|_| bad(s, e, &expected))?;
         let stride = layers[resolved[0]].stride;
         if let Some(&other) = resolved.iter().find(|&&r| layers[r].stride != stride) {
             return Err(bad(
@@ -169,7 +166,7 @@ impl LayerKind for RouteSpec {
                 ),
             ));
         }
-        Ok(Self { layers: sources })
+        Ok(spec)
     }
 
     fn write_cfg(&self, s: &mut Section) {
