@@ -83,6 +83,7 @@ pub use softmax::Softmax;
 use crate::config::cfg::Section;
 use crate::config::ConfigError;
 use crate::rng::Rng;
+use crate::tensor::{shape_string, Shape, ShapeError, Tensor};
 use kernels::aligned::AlignedVec;
 use kernels::Par;
 use weights_format::onnx::Graph;
@@ -550,8 +551,6 @@ layer_kinds! {
     /// `[softmax]` over channels.
     Softmax(Softmax => Softmax),
 }
-
-use crate::tensor::{shape_string, Shape, ShapeError, Tensor};
 
 /// Whether a forward pass trains (batch statistics; caches what backward needs) or infers
 /// (running statistics, batch norm folded into the convolutions, nothing cached).
