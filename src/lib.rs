@@ -44,6 +44,7 @@
 #![warn(missing_docs)]
 
 pub mod anchors;
+pub mod bench;
 pub mod config;
 pub mod data;
 pub mod detector;
