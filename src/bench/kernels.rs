@@ -510,15 +510,24 @@ impl fmt::Display for KernelBench<'_> {
         )?;
         write!(
             f,
-            "GEMM and fwd: im2col's path ({}); direct: the direct convolution (3x3 stride 1; inference takes it at this SIMD level over at most {} channels); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im, the direct kernels where they pay); each row's GEMM, fwd, direct and Winograd timed in turn, round after round, so that their ratios hold on a shared machine, and its bwd after them (its gradients' write-backs would slow the products beside it)",
-            direct::Pass::Forward.max_depth(::kernels::simd::level()) / 9,
-            if packed::available() {
-                "our kernel with the weights packed once, fwd reading the column matrix from the image"
-            } else {
-                "faer's GEMM and im2col: our kernels' vector paths are off at the scalar SIMD level"
-            }
+            "{}",
+            columns_line(::kernels::simd::level(), packed::available())
         )
     }
+}
+
+/// What the columns of [`KernelBench::conv_table`] time at a SIMD level, `packed` saying
+/// whether our packed kernel runs at it.
+fn columns_line(level: Level, packed: bool) -> String {
+    format!(
+        "GEMM and fwd: im2col's path ({}); direct: the direct convolution (3x3 stride 1; inference takes it at this SIMD level over at most {} channels); Winograd: with its weights packed likewise; bwd: training's (faer's GEMM, im2col, col2im, the direct kernels where they pay); each row's GEMM, fwd, direct and Winograd timed in turn, round after round, so that their ratios hold on a shared machine, and its bwd after them (its gradients' write-backs would slow the products beside it)",
+        if packed {
+            "our kernel with the weights packed once, fwd reading the column matrix from the image"
+        } else {
+            "faer's GEMM and im2col: our kernels' vector paths are off at the scalar SIMD level"
+        },
+        direct::Pass::Forward.max_depth(level) / 9,
+    )
 }
 
 impl ConvRow {
@@ -887,6 +896,24 @@ mod tests {
         assert!(text.ends_with(
             "| 8 | 2.00 | 1.00 | 0.50 | 0.50 | 0.25 |\n| 14 | 2.00 | 3.00 | 1.50 | - | - |\n"
         ));
+    }
+
+    #[test]
+    fn the_columns_line_names_the_gemm_path_and_the_direct_kernels_depth() {
+        let line = columns_line(Level::Avx512, true);
+        assert!(
+            line.starts_with(
+                "GEMM and fwd: im2col's path (our kernel with the weights packed once"
+            ),
+            "{line}"
+        );
+        assert!(line.contains("over at most 32 channels);"), "{line}");
+        let line = columns_line(Level::Scalar, false);
+        assert!(
+            line.starts_with("GEMM and fwd: im2col's path (faer's GEMM and im2col"),
+            "{line}"
+        );
+        assert!(line.contains("over at most 0 channels);"), "{line}");
     }
 
     #[test]
