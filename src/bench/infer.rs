@@ -2,7 +2,8 @@
 //! warm-up: median and fastest time, FPS, GFLOP/s, each layer's share, and how far the timed
 //! paths' output is from im2col's.
 
-use super::{bench_head, check_inference_memory, median, percent, BenchError, Machine};
+use super::{bench_head, check_inference_memory, max_rel_difference, median, percent};
+use super::{BenchError, Machine};
 use super::{NetworkOptions, Table};
 use crate::head::decode::decode_image;
 use crate::layers::Mode;
@@ -169,18 +170,12 @@ pub fn run(options: &InferOptions, threads: &Threads) -> Result<InferReport, Ben
 /// The largest difference of `output` from `reference` over `reference`'s largest absolute
 /// value, and the difference's norm over `reference`'s.
 fn relative_differences(output: &[f32], reference: &[f32]) -> (f32, f64) {
-    let largest = reference.iter().fold(0.0f32, |a, v| a.max(v.abs()));
-    let max = output
-        .iter()
-        .zip(reference)
-        .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
-        / largest.max(1e-30);
     fn norm(values: impl Iterator<Item = f32>) -> f64 {
         values.map(|v| (v as f64).powi(2)).sum::<f64>().sqrt()
     }
     let rms = norm(output.iter().zip(reference).map(|(p, q)| p - q))
         / norm(reference.iter().copied()).max(1e-30);
-    (max, rms)
+    (max_rel_difference(output, reference), rms)
 }
 
 impl InferReport {
@@ -302,14 +297,7 @@ mod tests {
 
     #[test]
     fn the_layers_flops_are_each_convolutions_and_add_up_to_the_forwards() {
-        let net = NetworkOptions {
-            width: 64,
-            height: 32,
-            mult: 0.125,
-            k: 5,
-        }
-        .network()
-        .unwrap();
+        let net = crate::bench::tests::tiny().network().unwrap();
         let input = [1, 3, 32, 64];
         let outputs = net.output_shapes(input).unwrap();
         let flops = layer_flops(&net, input, &outputs).unwrap();
@@ -363,6 +351,11 @@ mod tests {
         assert_eq!(v["gflops"], 0.02 / 0.004);
         assert_eq!(v["half_weights_from_channels"], 64);
         crate::bench::tests::assert_schema_keys(&v, "infer");
+    }
+
+    #[test]
+    fn the_differences_are_relative_to_the_references_largest_value_and_norm() {
+        assert_eq!(relative_differences(&[1.0, 2.0], &[1.0, 0.0]), (2.0, 2.0));
     }
 
     #[test]

@@ -8,7 +8,8 @@
 //! The works compared in a row are timed in turn, round after round, so that a slow spell of
 //! a shared machine falls on all of them alike and their ratios hold when their times do not.
 
-use super::{check_inference_memory, median_times, percent, BenchError, NetworkOptions, Table};
+use super::{check_inference_memory, max_rel_difference, median_times, percent, BenchError};
+use super::{NetworkOptions, Table};
 use crate::network::Network;
 use crate::Threads;
 use ::kernels::aligned::AlignedVec;
@@ -474,20 +475,6 @@ impl<'t> KernelBench<'t> {
     }
 }
 
-/// The largest difference of `output` from `reference` over `reference`'s largest absolute
-/// value.
-fn max_rel_difference(output: &[f32], reference: &[f32]) -> f32 {
-    let scale = reference
-        .iter()
-        .fold(0.0f32, |a, v| a.max(v.abs()))
-        .max(1e-30);
-    output
-        .iter()
-        .zip(reference)
-        .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
-        / scale
-}
-
 impl fmt::Display for KernelBench<'_> {
     /// The peak, the network and what the columns of the first table time.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -764,14 +751,7 @@ mod tests {
 
     #[test]
     fn the_distinct_layers_are_the_first_of_each_geometry_and_filters() {
-        let net = NetworkOptions {
-            width: 64,
-            height: 32,
-            mult: 0.125,
-            k: 5,
-        }
-        .network()
-        .unwrap();
+        let net = crate::bench::tests::tiny().network().unwrap();
         let layers = distinct_layers(&net, [1, 3, 32, 64]).unwrap();
         let all = net.conv_geometries([1, 3, 32, 64]).unwrap();
         assert!(layers.len() < all.len());

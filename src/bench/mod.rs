@@ -223,6 +223,20 @@ pub fn check_inference_memory(net: &Network, input: Shape) -> Result<(), BenchEr
     }
 }
 
+/// The largest difference of `output` from `reference` over `reference`'s largest absolute
+/// value: how far a fast path's output is from im2col's.
+fn max_rel_difference(output: &[f32], reference: &[f32]) -> f32 {
+    let scale = reference
+        .iter()
+        .fold(0.0f32, |a, v| a.max(v.abs()))
+        .max(1e-30);
+    output
+        .iter()
+        .zip(reference)
+        .fold(0.0f32, |a, (p, q)| a.max((p - q).abs()))
+        / scale
+}
+
 /// Median times of `works`, after one warm-up call each, called in turn (one of each per
 /// round) for at least 3 rounds and `seconds` per work: on a shared machine a slow spell then
 /// falls on all of them alike, so that their ratios hold even when their times do not.
@@ -252,6 +266,16 @@ fn median_times(seconds: f64, works: &mut [&mut (dyn FnMut() + Send)]) -> Vec<Du
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+
+    /// darknet19 and the head at 1/8 width and 64x32: small enough to build in every test.
+    pub(crate) fn tiny() -> NetworkOptions {
+        NetworkOptions {
+            width: 64,
+            height: 32,
+            mult: 0.125,
+            k: 5,
+        }
+    }
 
     /// Asserts that `document` has exactly the keys that `docs/schemas/bench-1.json` requires
     /// of a document of this `kind`.
@@ -326,6 +350,15 @@ pub(crate) mod tests {
             message.starts_with("input 8192x8192: one inference needs"),
             "{message}"
         );
+    }
+
+    #[test]
+    fn the_relative_difference_is_of_the_references_largest_value() {
+        assert_eq!(
+            max_rel_difference(&[1.0, -2.0, 3.5], &[1.0, -4.0, 3.0]),
+            0.5
+        );
+        assert_eq!(max_rel_difference(&[0.0], &[0.0]), 0.0);
     }
 
     #[test]

@@ -359,12 +359,7 @@ mod tests {
     #[test]
     fn no_batch_no_steps_and_an_oversized_input_are_refused_before_any_step() {
         let threads = Threads::single();
-        let tiny = NetworkOptions {
-            width: 64,
-            height: 32,
-            mult: 0.125,
-            k: 5,
-        };
+        let tiny = crate::bench::tests::tiny();
         for (batch, steps, what) in [(0, 1, "batch"), (1, 0, "steps")] {
             let options = TrainOptions {
                 network: tiny,

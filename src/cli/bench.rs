@@ -1,8 +1,9 @@
 //! `anchordist bench`: the engine's speed on deterministic data (`anchordist::bench`), printed
 //! as text and Markdown tables or as one JSON line.
 
-use anchordist::bench::{infer, kernels, train, BenchError, NetworkOptions};
+use anchordist::bench::{infer, kernels, train, BenchError, NetworkOptions, Table};
 use anchordist::Threads;
+use std::fmt::Display;
 
 use super::values;
 
@@ -142,14 +143,13 @@ fn infer(args: &InferArgs, threads: &Threads) -> Result<(), BenchError> {
         half_weights_from_channels: args.half_weights,
     };
     let report = infer::run(&options, threads)?;
-    if args.json {
-        outln!("{}", report.to_json());
-    } else {
-        outln!("{report}");
-    }
-    if args.layers {
-        out!("{}", report.layer_table());
-    }
+    print(
+        &report,
+        report.to_json(),
+        report.layer_table(),
+        args.json,
+        args.layers,
+    );
     Ok(())
 }
 
@@ -160,15 +160,26 @@ fn train(args: &TrainArgs, threads: &Threads) -> Result<(), BenchError> {
         steps: args.steps,
     };
     let report = train::run(&options, threads)?;
-    if args.json {
-        outln!("{}", report.to_json());
-    } else {
-        outln!("{report}");
-    }
-    if args.layers {
-        out!("{}", report.layer_table());
-    }
+    print(
+        &report,
+        report.to_json(),
+        report.layer_table(),
+        args.json,
+        args.layers,
+    );
     Ok(())
+}
+
+/// A report as its text line or its JSON document, then its table of layers if asked for.
+fn print(text: &dyn Display, document: serde_json::Value, layers: Table, json: bool, table: bool) {
+    if json {
+        outln!("{document}");
+    } else {
+        outln!("{text}");
+    }
+    if table {
+        out!("{layers}");
+    }
 }
 
 fn kernels_tables(args: &KernelArgs, threads: &Threads) -> Result<(), BenchError> {
