@@ -3,7 +3,7 @@
 //! paths' output is from im2col's.
 
 use super::{bench_head, check_inference_memory, max_rel_difference, median, percent};
-use super::{BenchError, Machine};
+use super::{BenchError, Machine, Report};
 use super::{NetworkOptions, Table};
 use crate::head::decode::decode_image;
 use crate::layers::Mode;
@@ -178,9 +178,9 @@ fn relative_differences(output: &[f32], reference: &[f32]) -> (f32, f64) {
     (max_rel_difference(output, reference), rms)
 }
 
-impl InferReport {
+impl Report for InferReport {
     /// The `anchordist.bench/1` document of kind `infer` (`docs/schemas/bench-1.json`).
-    pub fn to_json(&self) -> serde_json::Value {
+    fn to_json(&self) -> serde_json::Value {
         let o = &self.options;
         serde_json::json!({
             "schema": crate::schemas::BENCH,
@@ -208,7 +208,7 @@ impl InferReport {
 
     /// Each layer's median time, GFLOP/s (`-` for a layer without FLOPs) and share of the sum
     /// of the layers' medians.
-    pub fn layer_table(&self) -> Table {
+    fn layer_table(&self) -> Table {
         let sum: f64 = self.layers.iter().map(|l| l.median_s).sum();
         let mut table = Table::new(&["layer", "what", "output", "median ms", "GFLOP/s", "share"]);
         for (i, l) in self.layers.iter().enumerate() {

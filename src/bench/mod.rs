@@ -133,6 +133,16 @@ impl Machine {
     }
 }
 
+/// What [`infer::run`] and [`train::run`] return: a line of text (its [`fmt::Display`]), the
+/// `anchordist.bench/1` document (`docs/schemas/bench-1.json`) and a table of the layers.
+pub trait Report: fmt::Display {
+    /// The `anchordist.bench/1` document.
+    fn to_json(&self) -> serde_json::Value;
+
+    /// Each layer's times and share.
+    fn layer_table(&self) -> Table;
+}
+
 /// A Markdown table: a header and rows of cells, one line each. An empty cell is written as
 /// `| |`.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]

@@ -2,7 +2,7 @@
 //! backward, Adam) on a fixed random batch with a few objects per image, after warm-up:
 //! seconds per step, ms per image, and each layer's forward and backward.
 
-use super::{bench_head, median, percent, BenchError, Machine, NetworkOptions, Table};
+use super::{bench_head, median, percent, BenchError, Machine, NetworkOptions, Report, Table};
 use crate::data::augment::InputSize;
 use crate::head::ciou::CentreBox;
 use crate::head::loss::{GroundTruth, ImageTruth, LossWeights};
@@ -187,9 +187,16 @@ pub fn run(options: &TrainOptions, threads: &Threads) -> Result<TrainReport, Ben
 }
 
 impl TrainReport {
+    /// The median step's milliseconds per image.
+    pub fn ms_per_image(&self) -> f64 {
+        self.median_s / self.options.batch as f64 * 1e3
+    }
+}
+
+impl Report for TrainReport {
     /// The `anchordist.bench/1` document of kind `train` (`docs/schemas/bench-1.json`): the
     /// keys of `../shared/bench/torch_train.py`, and `median_ms` per step for `compare.py`.
-    pub fn to_json(&self) -> serde_json::Value {
+    fn to_json(&self) -> serde_json::Value {
         let o = &self.options;
         serde_json::json!({
             "schema": crate::schemas::BENCH,
@@ -213,14 +220,9 @@ impl TrainReport {
         })
     }
 
-    /// The median step's milliseconds per image.
-    pub fn ms_per_image(&self) -> f64 {
-        self.median_s / self.options.batch as f64 * 1e3
-    }
-
     /// Each layer's forward and backward and their share of the sum of the medians, then the
     /// loss's and Adam's update's.
-    pub fn layer_table(&self) -> Table {
+    fn layer_table(&self) -> Table {
         let sum = self
             .layers
             .iter()

@@ -1,9 +1,8 @@
 //! `anchordist bench`: the engine's speed on deterministic data (`anchordist::bench`), printed
 //! as text and Markdown tables or as one JSON line.
 
-use anchordist::bench::{infer, kernels, train, BenchError, NetworkOptions, Table};
+use anchordist::bench::{infer, kernels, train, BenchError, NetworkOptions, Report};
 use anchordist::Threads;
-use std::fmt::Display;
 
 use super::values;
 
@@ -142,14 +141,7 @@ fn infer(args: &InferArgs, threads: &Threads) -> Result<(), BenchError> {
         fast_paths: !args.im2col,
         half_weights_from_channels: args.half_weights,
     };
-    let report = infer::run(&options, threads)?;
-    print(
-        &report,
-        report.to_json(),
-        report.layer_table(),
-        args.json,
-        args.layers,
-    );
+    print(&infer::run(&options, threads)?, args.json, args.layers);
     Ok(())
 }
 
@@ -159,26 +151,19 @@ fn train(args: &TrainArgs, threads: &Threads) -> Result<(), BenchError> {
         batch: args.batch,
         steps: args.steps,
     };
-    let report = train::run(&options, threads)?;
-    print(
-        &report,
-        report.to_json(),
-        report.layer_table(),
-        args.json,
-        args.layers,
-    );
+    print(&train::run(&options, threads)?, args.json, args.layers);
     Ok(())
 }
 
 /// A report as its text line or its JSON document, then its table of layers if asked for.
-fn print(text: &dyn Display, document: serde_json::Value, layers: Table, json: bool, table: bool) {
+fn print(report: &impl Report, json: bool, layers: bool) {
     if json {
-        outln!("{document}");
+        outln!("{}", report.to_json());
     } else {
-        outln!("{text}");
+        outln!("{report}");
     }
-    if table {
-        out!("{layers}");
+    if layers {
+        out!("{}", report.layer_table());
     }
 }
 
