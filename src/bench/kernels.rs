@@ -11,6 +11,7 @@
 use super::{check_inference_memory, max_rel_difference, median_times, percent, BenchError};
 use super::{NetworkOptions, Table};
 use crate::network::Network;
+use crate::tensor::{Shape, ShapeError};
 use crate::Threads;
 use ::kernels::aligned::AlignedVec;
 use ::kernels::gemm::{self, MatView};
@@ -26,7 +27,7 @@ use std::time::Duration;
 
 /// The input of [`KernelBench::wide_table`]'s network: the kit's other GEMM table, with more
 /// columns at the deep layers.
-pub const WIDE_INPUT: [usize; 4] = [1, 3, 192, 640];
+pub const WIDE_INPUT: Shape = [1, 3, 192, 640];
 
 /// What [`KernelBench::wide_table`] times, printed before it is timed.
 pub const WIDE_INTRO: &str = "GEMM alone at the 640x192 network's distinct im2col shapes (M >= 256, K >= 1152 are the large ones): faer's (training's) and ours with the weights packed once (inference's):";
@@ -84,7 +85,7 @@ impl DistinctLayer {
 }
 
 /// The network's distinct convolutions at `input`, in order.
-pub fn distinct_layers(net: &Network, input: [usize; 4]) -> Result<Vec<DistinctLayer>, BenchError> {
+pub fn distinct_layers(net: &Network, input: Shape) -> Result<Vec<DistinctLayer>, ShapeError> {
     let mut layers: Vec<DistinctLayer> = Vec::new();
     for (index, geometry, filters) in net.conv_geometries(input)? {
         if !layers
@@ -217,10 +218,9 @@ fn gflops(flops: f64, t: Duration) -> f64 {
 }
 
 impl<'t> KernelBench<'t> {
-    /// Measures the FMA peak, builds the network and finds its distinct convolutions,
-    /// refusing an input at which one inference would need more memory than a model may use.
+    /// Builds the network and finds its distinct convolutions, refusing an input at which one
+    /// inference would need more memory than a model may use, then measures the FMA peak.
     pub fn new(options: &KernelOptions, threads: &'t Threads) -> Result<Self, BenchError> {
-        let (isa, peak) = ::kernels::peak::fma_peak_gflops(threads.count());
         let net = NetworkOptions {
             width: options.width,
             height: options.height,
@@ -231,6 +231,7 @@ impl<'t> KernelBench<'t> {
         let input = [1, 3, options.height, options.width];
         check_inference_memory(&net, input)?;
         let layers = distinct_layers(&net, input)?;
+        let (isa, peak) = ::kernels::peak::fma_peak_gflops(threads.count());
         Ok(KernelBench {
             options: *options,
             threads,

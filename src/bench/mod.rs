@@ -198,7 +198,7 @@ pub fn percent(part: f64, whole: f64) -> f64 {
 
 /// The median of `values` (the upper one of an even count). Panics on no values: every
 /// benchmark times at least one run.
-pub fn median(mut values: Vec<f64>) -> f64 {
+fn median(mut values: Vec<f64>) -> f64 {
     values.sort_by(f64::total_cmp);
     values[values.len() / 2]
 }
