@@ -5,6 +5,16 @@
 //! Each measurement returns a report of its times; the figures derived from them (rates,
 //! shares, percentages of the peak) and the tables and JSON lines printed are computed from
 //! the report alone, so that they can be checked on given times.
+//!
+//! ```no_run
+//! use anchordist::bench::{infer, Report};
+//!
+//! let options = infer::InferOptions::default(); // the published network at 416x128
+//! let report = infer::run(&options, &anchordist::Threads::single())?;
+//! println!("{report}");
+//! print!("{}", report.layer_table());
+//! # Ok::<(), anchordist::bench::BenchError>(())
+//! ```
 
 pub mod infer;
 pub mod kernels;
