@@ -34,6 +34,7 @@ use std::time::{Duration, Instant};
 
 /// Why a benchmark did not run.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum BenchError {
     /// A count the benchmark needs positive is zero.
     #[error("{what} must be positive")]
