@@ -597,6 +597,9 @@ pub fn lines_with_layout(chart: &Chart, series: &[Series]) -> (RgbImage, LinesLa
     if x1 == x0 {
         x1 = x0 + 1.0;
     }
+    // Room for the markers and labels of the first and last points inside the plot area.
+    let x_pad = 0.03 * (x1 - x0);
+    let (x0, x1) = (x0 - x_pad, x1 + x_pad);
     let y = match scale {
         Scale::Linear => {
             let pad = if y1 > y0 { 0.05 * (y1 - y0) } else { 1.0 };

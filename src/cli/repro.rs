@@ -15,8 +15,8 @@ use super::values;
 #[derive(clap::Args)]
 pub struct Args {
     /// Dataset root in KITTI layout, with ImageSets/train.txt and ImageSets/val.txt.
-    #[arg(long)]
-    data: PathBuf,
+    #[arg(long, required_unless_present = "redraw")]
+    data: Option<PathBuf>,
     /// Output folder: anchors, one run folder per variant, tables and figures.
     #[arg(long)]
     out: PathBuf,
@@ -51,16 +51,21 @@ pub struct Args {
     cache_mb: usize,
     #[command(flatten)]
     bad_frames: values::BadFramesArg,
+    /// Only draw the error and speed figures of --out again from its results.json (after the
+    /// figure code changed): nothing is trained, evaluated or read from a dataset.
+    #[arg(long, conflicts_with = "data")]
+    redraw: bool,
 }
 
 /// The library's options from the arguments, the paths checked not to overwrite an input.
 fn options(args: Args) -> anyhow::Result<AblationOptions> {
+    let data = args.data.context("--data is required")?;
     let config: Vec<_> = args
         .config
         .iter()
         .map(|p| ("--config", p.as_path()))
         .collect();
-    anchordist::paths::check_output(("--out", &args.out), &config, &[("--data", &args.data)])?;
+    anchordist::paths::check_output(("--out", &args.out), &config, &[("--data", &data)])?;
     let formats = args
         .formats
         .iter()
@@ -75,7 +80,7 @@ fn options(args: Args) -> anyhow::Result<AblationOptions> {
         None => BaseNetwork::default(),
     };
     Ok(AblationOptions {
-        data: args.data,
+        data,
         out: args.out,
         ks: args.ks,
         formats,
@@ -91,6 +96,12 @@ fn options(args: Args) -> anyhow::Result<AblationOptions> {
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
+    if args.redraw {
+        for path in ablation::figures::redraw(&args.out)? {
+            outln!("wrote {}", path.display());
+        }
+        return Ok(());
+    }
     let options = options(args)?;
     let mut bar: Option<indicatif::ProgressBar> = None;
     let style =

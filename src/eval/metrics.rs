@@ -168,6 +168,7 @@ pub struct BinErrors {
     /// Lower edge, metres.
     pub lo: f64,
     /// Upper edge, metres (infinite for the last bin; `null` in JSON).
+    #[serde(deserialize_with = "infinite_if_null")]
     pub hi: f64,
     /// Objects in the bin.
     pub count: usize,
@@ -175,6 +176,12 @@ pub struct BinErrors {
     pub x: AxisError,
     /// Depth error.
     pub z: AxisError,
+}
+
+/// Reads a bin's upper edge back: JSON has no infinity, and serde_json writes it as `null`.
+fn infinite_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let edge: Option<f64> = serde::Deserialize::deserialize(d)?;
+    Ok(edge.unwrap_or(f64::INFINITY))
 }
 
 fn axis_error(errors: &[f64]) -> AxisError {

@@ -10,6 +10,7 @@
 //! it, and an existing `svr.json` is used as it is. The variants are planned in [`plan`], the
 //! tables and findings made from the outcomes in [`tables`].
 
+pub mod figures;
 pub mod plan;
 pub mod tables;
 mod workflow;

@@ -1,6 +1,7 @@
 //! The ablation's tables (markdown, in the published layout) and the published findings of
 //! METHOD.md §6 checked against the outcomes, each a pure function of the outcomes.
 
+use super::figures::{bin_methods, Curves};
 use super::Outcome;
 use crate::anchors::{Anchors, DistanceFormat};
 use crate::eval::evaluate::baselines;
@@ -128,40 +129,18 @@ pub fn anchors_table(spans: &[AnchorSpan]) -> String {
     s
 }
 
-/// The error bins of every variant of `k`, then 3D proj's (trained at one k, it is shown
-/// beside every k's variants, as the baselines are), then the baselines' (from the first
-/// outcome of `k`): what `bins.md` and the error figures of `k` show.
-pub fn bin_methods(k: usize, outcomes: &[Outcome]) -> Vec<(String, &[BinErrors])> {
-    let mut methods: Vec<(String, &[BinErrors])> = outcomes
-        .iter()
-        .filter(|o| o.variant.k == k && o.variant.kind != Method::Projection3d)
-        .chain(
-            outcomes
-                .iter()
-                .filter(|o| o.variant.kind == Method::Projection3d),
-        )
-        .map(|o| (o.variant.method(), model_bins(o)))
-        .collect();
-    if let Some(o) = outcomes.iter().find(|o| o.variant.k == k) {
-        for (key, label) in baselines() {
-            if let Some(b) = o.report.bins.get(key) {
-                methods.push((label.to_string(), b.as_slice()));
-            }
-        }
-    }
-    methods
-}
-
 /// A variant's own error bins (association protocol).
 fn model_bins(o: &Outcome) -> &[BinErrors] {
     o.report.bins.get("model").map_or(&[], Vec::as_slice)
 }
 
-/// `bins.md`: for each of `ks`, the mean |z error| per distance bin of [`bin_methods`].
+/// `bins.md`: for each of `ks`, the mean |z error| per distance bin of
+/// [`bin_methods`](super::figures::bin_methods).
 pub fn bins_tables(ks: &[usize], outcomes: &[Outcome]) -> String {
+    let curves: Vec<Curves> = outcomes.iter().map(Curves::of).collect();
     let mut s = String::new();
     for &k in ks {
-        s += &bins_table(k, &bin_methods(k, outcomes));
+        s += &bins_table(k, &bin_methods(k, &curves));
         s += "\n";
     }
     s

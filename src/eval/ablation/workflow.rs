@@ -3,9 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
+use super::figures::{draw, Curves};
 use super::tables::{
-    ablation_table, anchors_table, bin_methods, bins_tables, detection_table, findings,
-    results_json, AnchorSpan,
+    ablation_table, anchors_table, bins_tables, detection_table, findings, results_json, AnchorSpan,
 };
 use super::{variants, Ablation, AblationError, AblationEvent, AblationOptions, Outcome, Tables};
 use crate::anchors::objects::labelled_objects;
@@ -17,10 +17,7 @@ use crate::data::kitti::ObjectClass;
 use crate::data::loader::Loader;
 use crate::data::sensor::SensorEffects;
 use crate::eval::evaluate::Estimate;
-use crate::eval::figures::{
-    birds_eye_panels, error_against_distance, rmse_against_fps, Axis, SpeedPoint,
-};
-use crate::eval::metrics::BinErrors;
+use crate::eval::figures::birds_eye_panels;
 use crate::eval::run::{evaluate, EvalOptions};
 use crate::eval::svr::{self, SvrModel};
 use crate::files::{write_atomic, write_png_atomic};
@@ -374,45 +371,8 @@ fn trained_steps(log: &Path) -> u64 {
 /// bird's-eye views at the middle k of the first validation frames with several cars.
 fn write_figures(o: &AblationOptions, outcomes: &[Outcome]) -> Result<(), AblationError> {
     let figures = o.out.join("figures");
-    create_dir(&figures)?;
-    for &k in &o.ks {
-        let methods = bin_methods(k, outcomes);
-        // IPM's far errors (hundreds of metres where a box's bottom nears the horizon) put
-        // the figures on a log axis, where every method's curve stays readable.
-        let named: Vec<(&str, &[BinErrors])> =
-            methods.iter().map(|(n, b)| (n.as_str(), *b)).collect();
-        for (axis, name) in [(Axis::X, "x"), (Axis::Z, "z")] {
-            let figure = error_against_distance(
-                &format!("{name} error against distance, k = {k}"),
-                &named,
-                axis,
-            );
-            save_png(&figure, &figures.join(format!("{name}_error_k{k}.png")))?;
-        }
-    }
-    let mut by_method: Vec<(String, Vec<SpeedPoint>)> = Vec::new();
-    for o in outcomes {
-        let point = SpeedPoint {
-            k: o.variant.k,
-            fps: o.fps,
-            rmse: o.report.association.rmse,
-        };
-        match by_method.iter_mut().find(|(m, _)| *m == o.variant.method()) {
-            Some((_, points)) => points.push(point),
-            None => by_method.push((o.variant.method(), vec![point])),
-        }
-    }
-    let named: Vec<(&str, Vec<SpeedPoint>)> = by_method
-        .iter()
-        .map(|(n, p)| (n.as_str(), p.clone()))
-        .collect();
-    save_png(
-        &rmse_against_fps(
-            "RMSE against frames per second (batch 1, one point per k)",
-            &named,
-        ),
-        &figures.join("rmse_fps.png"),
-    )?;
+    let curves: Vec<Curves> = outcomes.iter().map(Curves::of).collect();
+    draw(&figures, &o.ks, &curves)?;
     let middle_k = o.ks[o.ks.len() / 2];
     let of_k: Vec<&Outcome> = outcomes
         .iter()
@@ -454,7 +414,7 @@ fn write_figures(o: &AblationOptions, outcomes: &[Outcome]) -> Result<(), Ablati
     Ok(())
 }
 
-fn create_dir(path: &Path) -> Result<(), AblationError> {
+pub(super) fn create_dir(path: &Path) -> Result<(), AblationError> {
     std::fs::create_dir_all(path).map_err(|error| AblationError::Io {
         action: "creating",
         path: path.to_path_buf(),
@@ -466,7 +426,7 @@ fn write(path: &Path, bytes: &[u8]) -> Result<(), AblationError> {
     write_atomic(path, bytes).map_err(|error| writing(path, error))
 }
 
-fn save_png(image: &image::RgbImage, path: &Path) -> Result<(), AblationError> {
+pub(super) fn save_png(image: &image::RgbImage, path: &Path) -> Result<(), AblationError> {
     write_png_atomic(path, image).map_err(|error| writing(path, error))
 }
 
