@@ -6,7 +6,7 @@ use super::error::ConfigError;
 use super::values::{bad, check_keys, choice, flag, format_numbers, integer, missing, numbers};
 use crate::anchors::DistanceFormat;
 use crate::data::geometry::DistanceTo;
-use crate::network::spec::head_output_channels;
+use crate::network::spec::{head_output_channels, BOX_3D_CHANNELS, BOX_DISTANCE_OBJECTNESS};
 
 /// Most predictors per cell, k.
 pub const MAX_PREDICTORS: usize = 64;
@@ -154,6 +154,36 @@ impl HeadConfig {
             self.distance_uncertainty,
             self.box_3d.is_some(),
         )
+    }
+
+    /// Channels per predictor's block: box, distance, objectness, then the class scores.
+    pub fn values_per_predictor(&self) -> usize {
+        BOX_DISTANCE_OBJECTNESS + self.score_channels()
+    }
+
+    /// The channel of predictor p's distance log-variance, if the head has them.
+    pub fn log_variance_channel(&self, p: usize) -> Option<usize> {
+        self.distance_uncertainty
+            .then(|| self.predictors() * self.values_per_predictor() + p)
+    }
+
+    /// The first of predictor p's [`BOX_3D_CHANNELS`] 3D-box channels, if the head has them: after every predictor's block and the
+    /// log-variances.
+    pub fn box_3d_channel(&self, p: usize) -> Option<usize> {
+        self.box_3d.as_ref().map(|_| {
+            let k = self.predictors();
+            k * (self.values_per_predictor() + usize::from(self.distance_uncertainty))
+                + BOX_3D_CHANNELS * p
+        })
+    }
+
+    /// The distance `exp(td)` is multiplied by for predictor p.
+    pub fn distance_prior_of(&self, p: usize) -> f64 {
+        match &self.distance_prior {
+            DistancePrior::Anchor => self.anchor_distances[p],
+            DistancePrior::NoPrior => 1.0,
+            DistancePrior::BoxMean(means) => means[p],
+        }
     }
 }
 
