@@ -2,7 +2,6 @@
 //! `debug dump` writes one training step on a fixed batch ([`anchordist::train::debug`]) as
 //! a safetensors file.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anchordist::head::loss::LossWeights;
@@ -11,7 +10,6 @@ use anchordist::paths::{check_output, check_replace};
 use anchordist::train::debug::dump_step;
 use anchordist::Threads;
 use anyhow::Context;
-use weights_format::{safetensors, DType, Tensor};
 
 /// Arguments of `anchordist debug`.
 #[derive(clap::Args)]
@@ -57,11 +55,6 @@ enum Debug {
     },
 }
 
-fn tensor(name: String, shape: Vec<usize>, values: &[f32]) -> anyhow::Result<Tensor> {
-    Tensor::from_f32_as(name.clone(), shape, values, DType::F32)
-        .with_context(|| format!("tensor {name}"))
-}
-
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let Debug::Dump {
         weights,
@@ -96,107 +89,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             data.display()
         )
     })?;
-    let mut tensors = vec![
-        tensor(
-            "images".into(),
-            dump.images.shape().to_vec(),
-            dump.images.data(),
-        )?,
-        tensor(
-            "inference_output".into(),
-            dump.inference_output.shape().to_vec(),
-            dump.inference_output.data(),
-        )?,
-        tensor(
-            "output".into(),
-            dump.output.shape().to_vec(),
-            dump.output.data(),
-        )?,
-        tensor(
-            "output_grad".into(),
-            dump.output_grad.shape().to_vec(),
-            dump.output_grad.data(),
-        )?,
-    ];
-    for (i, y) in dump.layer_outputs.iter().enumerate() {
-        tensors.push(tensor(format!("layer.{i}"), y.shape().to_vec(), y.data())?);
-    }
-    for g in &dump.gradients {
-        tensors.push(tensor(
-            format!("grad.{}", g.name),
-            g.shape.clone(),
-            &g.values,
-        )?);
-    }
-    for r in &dump.running_statistics {
-        tensors.push(tensor(
-            format!("running.{}", r.name),
-            r.shape.clone(),
-            &r.values,
-        )?);
-    }
+    dump.save(&out, model.config.to_cfg())?;
     let t = &dump.terms;
-    let terms = serde_json::json!({
-        "bbox": t.bbox,
-        "distance": t.distance,
-        "objectness": t.objectness,
-        "no_objectness": t.no_objectness,
-        "class": t.class,
-        "uncertainty": t.uncertainty,
-        "total": t.total(),
-        "assigned": t.assigned,
-        "conflicts": t.conflicts,
-        "mean_iou": t.mean_iou,
-    });
-    let truth: Vec<serde_json::Value> = dump
-        .truth
-        .iter()
-        .map(|image| {
-            let b = |b: &anchordist::head::ciou::CentreBox| [b.x, b.y, b.w, b.h];
-            serde_json::json!({
-                "objects": image.objects.iter().map(|o| serde_json::json!({
-                    "bbox": b(&o.bbox),
-                    "distance": o.distance,
-                    "class": o.class,
-                })).collect::<Vec<_>>(),
-                "ignore": image.ignore.iter().map(b).collect::<Vec<_>>(),
-            })
-        })
-        .collect();
-    let augmentations: Vec<serde_json::Value> = dump
-        .augmentations
-        .iter()
-        .map(|a| {
-            serde_json::json!({
-                "blur_sigma": a.blur_sigma,
-                "saturation": a.saturation,
-                "brightness": a.brightness,
-                "invert": a.invert,
-                "flip": a.flip,
-                "sensor": a.sensor.is_some(),
-            })
-        })
-        .collect();
-    let metadata = BTreeMap::from([
-        (
-            "augmentations".to_string(),
-            serde_json::Value::from(augmentations).to_string(),
-        ),
-        ("format".to_string(), "anchordist-debug-dump/1".to_string()),
-        ("config".to_string(), model.config.to_cfg()),
-        ("terms".to_string(), terms.to_string()),
-        (
-            "truth".to_string(),
-            serde_json::Value::from(truth).to_string(),
-        ),
-        (
-            "frames".to_string(),
-            serde_json::to_string(&dump.frames).expect("strings serialise"),
-        ),
-    ]);
-    let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
-    safetensors::save(&out, &views, &metadata)
-        .with_context(|| format!("writing {}", out.display()))?;
     outln!(
         "wrote {} ({} frames, loss {:.6}: box {:.6}, distance {:.6}, objectness {:.6}, background {:.6}, class {:.6}, uncertainty {:.6})",
         out.display(),

@@ -10,12 +10,16 @@
 //! so that both sides see the same batch. Nothing is updated but
 //! the batch norms' running statistics, which the training forward moves as in training.
 
-use std::path::Path;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use weights_format::{safetensors, DType, SafetensorsError, Tensor as FileTensor, TensorError};
 
 use crate::data::augment::{AugmentConfig, Augmentation, InputSize, InputSizeError};
 use crate::data::dataset::{Dataset, DatasetConfig};
 use crate::data::kitti::DataError;
 use crate::data::loader::{Loader, LoaderConfig, LoaderError};
+use crate::head::ciou::CentreBox;
 use crate::head::loss::{loss, ImageTruth, LossTerms, LossWeights};
 use crate::layers::Mode;
 use crate::model::Model;
@@ -211,6 +215,153 @@ pub fn dump_step(
     })
 }
 
+/// The `format` of a dump file's metadata.
+pub const DUMP_FORMAT: &str = "anchordist-debug-dump/1";
+
+/// Why a dump could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum DumpSaveError {
+    /// A tensor of the dump does not make a file tensor.
+    #[error("tensor {name}")]
+    Tensor {
+        /// The tensor's name in the file.
+        name: String,
+        /// What was wrong with it.
+        #[source]
+        source: TensorError,
+    },
+    /// The file could not be written.
+    #[error("writing {}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        #[source]
+        source: SafetensorsError,
+    },
+}
+
+fn file_tensor(
+    name: String,
+    shape: Vec<usize>,
+    values: &[f32],
+) -> Result<FileTensor, DumpSaveError> {
+    FileTensor::from_f32_as(name.clone(), shape, values, DType::F32)
+        .map_err(|source| DumpSaveError::Tensor { name, source })
+}
+
+impl StepDump {
+    /// The dump's tensors as stored in its file, in order: `images`, `inference_output`,
+    /// `output`, `output_grad`, `layer.{i}`, `grad.{parameter}`, `running.{name}`.
+    pub fn tensors(&self) -> Result<Vec<FileTensor>, DumpSaveError> {
+        let whole = |name: &str, t: &Tensor| file_tensor(name.into(), t.shape().to_vec(), t.data());
+        let mut tensors = vec![
+            whole("images", &self.images)?,
+            whole("inference_output", &self.inference_output)?,
+            whole("output", &self.output)?,
+            whole("output_grad", &self.output_grad)?,
+        ];
+        for (i, y) in self.layer_outputs.iter().enumerate() {
+            tensors.push(file_tensor(
+                format!("layer.{i}"),
+                y.shape().to_vec(),
+                y.data(),
+            )?);
+        }
+        for (prefix, values) in [
+            ("grad", &self.gradients),
+            ("running", &self.running_statistics),
+        ] {
+            for v in values {
+                tensors.push(file_tensor(
+                    format!("{prefix}.{}", v.name),
+                    v.shape.clone(),
+                    &v.values,
+                )?);
+            }
+        }
+        Ok(tensors)
+    }
+
+    /// The metadata of the dump's file: `format` ([`DUMP_FORMAT`]), `config` (`config_cfg`,
+    /// the model's cfg text), and as JSON the loss `terms`, the ground `truth` of each image,
+    /// the `frames` and each image's `augmentations`.
+    pub fn metadata(&self, config_cfg: String) -> BTreeMap<String, String> {
+        let t = &self.terms;
+        let terms = serde_json::json!({
+            "bbox": t.bbox,
+            "distance": t.distance,
+            "objectness": t.objectness,
+            "no_objectness": t.no_objectness,
+            "class": t.class,
+            "uncertainty": t.uncertainty,
+            "total": t.total(),
+            "assigned": t.assigned,
+            "conflicts": t.conflicts,
+            "mean_iou": t.mean_iou,
+        });
+        let b = |b: &CentreBox| [b.x, b.y, b.w, b.h];
+        let truth: Vec<serde_json::Value> = self
+            .truth
+            .iter()
+            .map(|image| {
+                serde_json::json!({
+                    "objects": image.objects.iter().map(|o| serde_json::json!({
+                        "bbox": b(&o.bbox),
+                        "distance": o.distance,
+                        "class": o.class,
+                    })).collect::<Vec<_>>(),
+                    "ignore": image.ignore.iter().map(b).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        let augmentations: Vec<serde_json::Value> = self
+            .augmentations
+            .iter()
+            .map(|a| {
+                serde_json::json!({
+                    "blur_sigma": a.blur_sigma,
+                    "saturation": a.saturation,
+                    "brightness": a.brightness,
+                    "invert": a.invert,
+                    "flip": a.flip,
+                    "sensor": a.sensor.is_some(),
+                })
+            })
+            .collect();
+        BTreeMap::from([
+            (
+                "augmentations".to_string(),
+                serde_json::Value::from(augmentations).to_string(),
+            ),
+            ("format".to_string(), DUMP_FORMAT.to_string()),
+            ("config".to_string(), config_cfg),
+            ("terms".to_string(), terms.to_string()),
+            (
+                "truth".to_string(),
+                serde_json::Value::from(truth).to_string(),
+            ),
+            (
+                "frames".to_string(),
+                serde_json::Value::from(self.frames.clone()).to_string(),
+            ),
+        ])
+    }
+
+    /// Writes [`Self::tensors`] and [`Self::metadata`] to `path` as a safetensors file,
+    /// atomically.
+    pub fn save(&self, path: &Path, config_cfg: String) -> Result<(), DumpSaveError> {
+        let tensors = self.tensors()?;
+        let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
+        safetensors::save(path, &views, &self.metadata(config_cfg)).map_err(|source| {
+            DumpSaveError::Write {
+                path: path.to_path_buf(),
+                source,
+            }
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -279,6 +430,39 @@ mod tests {
             .iter()
             .any(|g| g.values.iter().any(|&v| v != 0.0)));
         assert!(a.terms.total().is_finite() && a.terms.total() > 0.0);
+        // The file holds every tensor under its name and the metadata as JSON.
+        let file = dir.join("dump.safetensors");
+        a.save(&file, config.to_cfg()).unwrap();
+        let bytes = weights_format::AlignedBytes::read(&file).unwrap();
+        let reader = weights_format::SafetensorsReader::parse(bytes.as_bytes()).unwrap();
+        let names: Vec<&str> = reader.tensors().map(|t| t.name()).collect();
+        let expected = a.tensors().unwrap();
+        assert_eq!(names.len(), expected.len());
+        for name in [
+            "images",
+            "inference_output",
+            "output",
+            "output_grad",
+            "layer.0",
+        ] {
+            assert!(names.contains(&name), "{name} missing from {names:?}");
+        }
+        assert!(names.iter().any(|n| n.starts_with("grad.")));
+        assert!(names.iter().any(|n| n.starts_with("running.")));
+        let meta = reader.metadata();
+        assert_eq!(meta["format"], DUMP_FORMAT);
+        assert_eq!(meta["config"], config.to_cfg());
+        let frames: Vec<String> = serde_json::from_str(&meta["frames"]).unwrap();
+        assert_eq!(frames, a.frames);
+        let terms: serde_json::Value = serde_json::from_str(&meta["terms"]).unwrap();
+        assert_eq!(terms["total"].as_f64(), Some(a.terms.total()));
+        let truth: serde_json::Value = serde_json::from_str(&meta["truth"]).unwrap();
+        assert_eq!(truth.as_array().map(Vec::len), Some(2));
+        // A file that cannot be written names itself.
+        let nowhere = dir.join("no-such-dir/dump.safetensors");
+        let e = a.save(&nowhere, String::new()).unwrap_err();
+        assert!(matches!(&e, DumpSaveError::Write { path, .. } if *path == nowhere));
+        assert!(e.to_string().contains("no-such-dir"), "{e}");
         assert!(matches!(dump(4), Err(DumpError::TooFewFrames { .. })));
         assert!(matches!(dump(0), Err(DumpError::NoFrames)));
         let _ = std::fs::remove_dir_all(&dir);
