@@ -30,7 +30,7 @@ enum Command {
     /// Models from Darknet (.cfg + .weights) or safetensors files.
     Import(cli::import::ImportArgs),
     /// Models to safetensors.
-    Export(cli::import::ExportArgs),
+    Export(cli::export::ExportArgs),
     /// Trains a detector: Adam, checkpoints, validation, resume.
     Train(cli::train::Args),
     /// A model's batch-norm statistics measured on unlabelled frames of a new domain.
@@ -77,7 +77,7 @@ fn run(command: Command, threads: &anchordist::Threads) -> anyhow::Result<()> {
         Command::Baseline(args) => cli::baseline::run(args, threads),
         Command::Config(args) => cli::config::run(args),
         Command::Import(args) => cli::import::import(args),
-        Command::Export(args) => cli::import::export(args),
+        Command::Export(args) => cli::export::export(args),
         Command::Train(args) => cli::train::run(args, threads),
         Command::Adapt(args) => cli::adapt::run(args, threads),
         Command::Detect(args) => cli::detect::run(args, threads),

@@ -24,6 +24,8 @@ use weights_format::{
     DarknetHeader, NonFinite, TensorView, WeightFile,
 };
 
+pub mod interchange;
+
 /// Bytes of the narrowest float a model file may store its tensors as (F16 or BF16): a file
 /// holding fewer than this many bytes per declared parameter cannot be that model.
 const SMALLEST_FLOAT_BYTES: u64 = 2;
@@ -101,6 +103,42 @@ pub enum ModelError {
         /// The system's error.
         error: std::io::Error,
     },
+}
+
+/// Why a model's configuration file could not be read, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigFileError {
+    /// The file could not be read.
+    #[error("reading {}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not a valid configuration.
+    #[error("{}", path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, naming the line.
+        #[source]
+        source: Box<ConfigError>,
+    },
+}
+
+/// The model configuration (`.cfg` text: a detector of ours or a Darknet network) in the
+/// file at `path`.
+pub fn read_config(path: &Path) -> Result<ModelConfig, ConfigFileError> {
+    let text = std::fs::read(path).map_err(|source| ConfigFileError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    ModelConfig::from_cfg_bytes(&text).map_err(|source| ConfigFileError::Parse {
+        path: path.to_path_buf(),
+        source: Box::new(source),
+    })
 }
 
 /// A configuration and the network it describes.
@@ -519,5 +557,28 @@ fn file_error(origin: &str, error: AdwError) -> ModelError {
             origin: origin.into(),
             error: Box::new(other),
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_configuration_file_that_cannot_be_read_or_parsed_is_named() {
+        let dir =
+            std::env::temp_dir().join(format!("anchordist-read-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let missing = dir.join("missing.cfg");
+        let e = read_config(&missing).unwrap_err();
+        assert!(matches!(&e, ConfigFileError::Read { path, .. } if *path == missing));
+        assert_eq!(e.to_string(), format!("reading {}", missing.display()));
+        let bad = dir.join("bad.cfg");
+        std::fs::write(&bad, "[net]\nwidth=64\nheight=x\n").unwrap();
+        let e = read_config(&bad).unwrap_err();
+        assert!(matches!(&e, ConfigFileError::Parse { path, .. } if *path == bad));
+        let cause = std::error::Error::source(&e).unwrap().to_string();
+        assert!(cause.contains("height"), "{cause}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -29,6 +29,7 @@ pub mod debug;
 pub mod demo;
 pub mod detect;
 pub mod eval;
+pub mod export;
 pub mod import;
 pub mod repro;
 pub mod synth;

@@ -1,0 +1,134 @@
+//! `anchordist export`: models to safetensors, ONNX or plain (optionally half-precision)
+//! model files.
+
+use std::path::PathBuf;
+
+use anchordist::model::interchange;
+use anchordist::model::Model;
+use anyhow::{bail, Context};
+use weights_format::DType;
+
+use super::import::check_out;
+
+/// Arguments of `anchordist export`.
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    #[command(subcommand)]
+    to: To,
+}
+
+#[derive(clap::Subcommand)]
+enum To {
+    /// A safetensors file with PyTorch-style names and the configuration in its metadata.
+    Safetensors {
+        /// The model (or checkpoint) to export.
+        #[arg(long)]
+        weights: PathBuf,
+        /// The safetensors file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Overwrite --out if it exists.
+        #[arg(long)]
+        force: bool,
+    },
+    /// An ONNX graph (opset 17) at the model's input size: input `input` [1, 3, H, W], planar
+    /// RGB in [0, 1]; output `pred`, the head's raw output before decoding; batch norm folded
+    /// (README, "Deploying elsewhere").
+    Onnx {
+        /// The model (or checkpoint) to export.
+        #[arg(long)]
+        weights: PathBuf,
+        /// The ONNX file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Overwrite --out if it exists.
+        #[arg(long)]
+        force: bool,
+    },
+    /// A plain model file: configuration, anchors and weights, without a checkpoint's optimiser
+    /// state, in f32 or halved to f16 or bf16 (widened back to f32 on loading).
+    Adw {
+        /// The model (or checkpoint) to export.
+        #[arg(long)]
+        weights: PathBuf,
+        /// f32, f16 or bf16.
+        #[arg(long, default_value = "f32")]
+        dtype: String,
+        /// Declare the canonical camera of the model's distances (`kitti`, `none` or fy /
+        /// height): for a model trained on one camera, the camera it was trained on, so that
+        /// detection with another camera scales its distances. Default: the model's own.
+        #[arg(long, value_parser = super::values::reference_focal)]
+        reference_focal: Option<super::values::ReferenceFocal>,
+        /// The model file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Overwrite --out if it exists.
+        #[arg(long)]
+        force: bool,
+    },
+}
+
+pub fn export(args: ExportArgs) -> anyhow::Result<()> {
+    match args.to {
+        To::Safetensors {
+            weights,
+            out,
+            force,
+        } => {
+            check_out(&out, &[("--weights", weights.as_path())], force)?;
+            let tensors = interchange::to_safetensors(&Model::load(&weights)?, &out)?;
+            outln!("wrote {} ({tensors} tensors)", out.display());
+        }
+        To::Onnx {
+            weights,
+            out,
+            force,
+        } => {
+            check_out(&out, &[("--weights", weights.as_path())], force)?;
+            let model = Model::load(&weights)?;
+            anchordist::onnx::export(&model, &out)
+                .with_context(|| format!("exporting {}", weights.display()))?;
+            let c = &model.config;
+            outln!(
+                "wrote {} (input `{}` [1, {}, {}, {}], output `{}` {:?})",
+                out.display(),
+                anchordist::onnx::INPUT,
+                c.channels,
+                c.height,
+                c.width,
+                anchordist::onnx::OUTPUT,
+                model
+                    .network
+                    .output_shapes([1, c.channels, c.height, c.width])?
+                    .last()
+                    .expect("a network has layers")
+            );
+        }
+        To::Adw {
+            weights,
+            dtype,
+            reference_focal,
+            out,
+            force,
+        } => {
+            let dtype = match dtype.as_str() {
+                "f32" => DType::F32,
+                "f16" => DType::F16,
+                "bf16" => DType::BF16,
+                other => bail!("--dtype {other}: expected f32, f16 or bf16"),
+            };
+            check_out(&out, &[("--weights", weights.as_path())], force)?;
+            let mut model = Model::load(&weights)?;
+            if let (Some(focal), Some(head)) = (reference_focal, model.config.head.as_mut()) {
+                head.reference_focal = focal.0;
+            }
+            interchange::to_adw_as(&model, dtype, &weights, &out)?;
+            outln!(
+                "wrote {} ({} parameters as {dtype:?})",
+                out.display(),
+                model.network.parameter_count()
+            );
+        }
+    }
+    Ok(())
+}
