@@ -31,9 +31,11 @@
 
 use std::path::Path;
 
+pub mod results;
+
 use crate::data::augment::InputSize;
 use crate::data::geometry::Intrinsics;
-use crate::data::kitti::BBox;
+use crate::data::kitti::{BBox, Object, ObjectClass};
 use crate::data::resize::{PixelView, Resizer};
 use crate::head::decode::{decode_image_into, Prediction};
 use crate::head::projection::{box_in_pixels, place};
@@ -73,6 +75,26 @@ impl Detection {
             top: self.bbox[1] as f32,
             right: self.bbox[2] as f32,
             bottom: self.bbox[3] as f32,
+        }
+    }
+
+    /// The detection as a line of a KITTI result file: the class `class_name` (Car when it is
+    /// not a KITTI class), its class-mean dimensions, the location of its bottom centre, the
+    /// observation angle of its position and no yaw.
+    pub fn to_kitti_object(&self, class_name: &str) -> Object {
+        let class = ObjectClass::parse(class_name).unwrap_or(ObjectClass::Car);
+        let dims = class.mean_dimensions();
+        let [x, y, z] = self.position;
+        Object {
+            class: class.name().to_string(),
+            truncated: -1.0,
+            occluded: -1,
+            alpha: (-(x.atan2(z))) as f32,
+            bbox: self.kitti_bbox(),
+            dimensions: dims,
+            location: [x as f32, (y + dims.height as f64 / 2.0) as f32, z as f32],
+            rotation_y: 0.0,
+            score: Some(self.score as f32),
         }
     }
 }

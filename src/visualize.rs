@@ -3,8 +3,11 @@
 
 use image::{Rgb, RgbImage};
 
+use std::path::Path;
+
 use crate::detector::Detection;
 use crate::draw::{self, Rect};
+use crate::files::{write_png, FileError};
 use crate::plot::nice_ticks;
 use crate::text::{self, LabelColors, LabelPlacer, Style};
 
@@ -291,5 +294,73 @@ impl LegendEntry {
             LegendEntry::Truth => "truth",
             LegendEntry::Sigma => "\u{b1}1\u{3c3} distance",
         }
+    }
+}
+
+/// Half the width and the depth, metres, of the bird's-eye views of [`write_views`].
+pub const VIEW_HALF_WIDTH: f64 = 20.0;
+/// See [`VIEW_HALF_WIDTH`].
+pub const VIEW_DEPTH: f64 = 80.0;
+
+/// Writes `dir/{stem}.png`, `image` with `detections` drawn ([`annotate`]), and
+/// `dir/{stem}_bev.png`, their bird's-eye view ([`birds_eye`], [`VIEW_HALF_WIDTH`] by
+/// [`VIEW_DEPTH`]) with `truth` when given.
+pub fn write_views(
+    dir: &Path,
+    stem: &str,
+    image: &RgbImage,
+    detections: &[Detection],
+    truth: Option<Truth>,
+) -> Result<(), FileError> {
+    write_png(
+        &dir.join(format!("{stem}.png")),
+        &annotate(image, detections),
+    )?;
+    let estimates: Vec<BevEstimate> = detections.iter().map(BevEstimate::from).collect();
+    write_png(
+        &dir.join(format!("{stem}_bev.png")),
+        &birds_eye(&estimates, truth, VIEW_HALF_WIDTH, VIEW_DEPTH),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn views_are_the_annotated_image_and_the_birds_eye() {
+        let dir = std::env::temp_dir().join(format!("anchordist-views-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let image = RgbImage::from_pixel(160, 96, Rgb([90, 90, 90]));
+        let found = [Detection {
+            class: 0,
+            score: 0.9,
+            bbox: [20.0, 30.0, 80.0, 70.0],
+            distance: 15.0,
+            distance_sigma: Some(1.0),
+            position: [1.0, 0.5, 14.9],
+        }];
+        let truth = [[1.5, 16.0]];
+        let with_truth = Truth {
+            positions: &truth,
+            pairs: &[(0, 0)],
+        };
+        write_views(&dir, "f", &image, &found, Some(with_truth)).unwrap();
+        let annotated = image::open(dir.join("f.png")).unwrap().to_rgb8();
+        assert_eq!(annotated, annotate(&image, &found));
+        let bev = image::open(dir.join("f_bev.png")).unwrap().to_rgb8();
+        let estimates = [BevEstimate::from(&found[0])];
+        assert_eq!(
+            bev,
+            birds_eye(&estimates, Some(with_truth), VIEW_HALF_WIDTH, VIEW_DEPTH)
+        );
+        assert_ne!(
+            bev,
+            birds_eye(&estimates, None, VIEW_HALF_WIDTH, VIEW_DEPTH)
+        );
+        let e = write_views(&dir.join("missing"), "f", &image, &found, None).unwrap_err();
+        assert_eq!(e.path, dir.join("missing/f.png"));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -4,17 +4,16 @@ use std::path::PathBuf;
 
 use anchordist::data::dataset::{list_images, read_image, BadFrames, ImageLimits};
 use anchordist::data::geometry::Intrinsics;
-use anchordist::data::kitti::{format_label_line, read_calib, Object, ObjectClass};
+use anchordist::data::kitti::read_calib;
 use anchordist::data::resize::PixelView;
 use anchordist::data::synth::camera::calib as kitti_calib;
-use anchordist::detector::{Detection, Detector};
+use anchordist::detector::results::write_kitti_results;
+use anchordist::detector::Detector;
 use anchordist::schemas::detections_json;
 
-use super::save_png;
-use anchordist::files::write_atomic;
 use anchordist::paths::check_output;
-use anchordist::visualize::{annotate, birds_eye, BevEstimate};
-use anyhow::{bail, Context};
+use anchordist::visualize::write_views;
+use anyhow::bail;
 
 /// Arguments of `anchordist detect`.
 #[derive(clap::Args)]
@@ -64,24 +63,6 @@ pub struct Args {
     /// --half-weights`.
     #[arg(long, value_name = "MIN_CHANNELS", num_args = 0..=1, default_missing_value = "512")]
     half_weights: Option<usize>,
-}
-
-fn kitti_line(d: &Detection, class_name: &str) -> String {
-    let class = ObjectClass::parse(class_name).unwrap_or(ObjectClass::Car);
-    let dims = class.mean_dimensions();
-    let [x, y, z] = d.position;
-    let object = Object {
-        class: class.name().to_string(),
-        truncated: -1.0,
-        occluded: -1,
-        alpha: (-(x.atan2(z))) as f32,
-        bbox: d.kitti_bbox(),
-        dimensions: dims,
-        location: [x as f32, (y + dims.height as f64 / 2.0) as f32, z as f32],
-        rotation_y: 0.0,
-        score: Some(d.score as f32),
-    };
-    format_label_line(&object)
 }
 
 /// What `detect` says once when no `--calib` is given: distances and positions are only right
@@ -136,7 +117,7 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
         .into_iter()
         .flatten()
     {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        anchordist::files::create_dir(dir)?;
     }
     let mut warned_default_camera = false;
     let mut bad = BadFrames::default();
@@ -197,40 +178,11 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
             }
         }
         if let Some(out) = &args.out {
-            save_png(
-                &annotate(&image, &detections),
-                &out.join(format!("{stem}.png")),
-            )?;
-            let estimates: Vec<BevEstimate> = detections.iter().map(BevEstimate::from).collect();
-            save_png(
-                &birds_eye(&estimates, None, 20.0, 80.0),
-                &out.join(format!("{stem}_bev.png")),
-            )?;
+            write_views(out, &stem, &image, &detections, None)?;
         }
         if let Some(dir) = &args.kitti_results {
-            let text: String = detections
-                .iter()
-                .zip(&names)
-                .map(|(d, name)| kitti_line(d, name) + "\n")
-                .collect();
-            let path = dir.join(format!("{stem}.txt"));
-            write_atomic(&path, text.as_bytes())
-                .with_context(|| format!("writing {}", path.display()))?;
-            if detector.predicts_distance_sigma() {
-                let sigmas: String = detections
-                    .iter()
-                    .map(|d| {
-                        let sigma = d.distance_sigma.unwrap_or(f64::NAN);
-                        format!("{:.3} {sigma:.3}\n", d.distance)
-                    })
-                    .collect();
-                let folder = dir.join("distance_sigma");
-                std::fs::create_dir_all(&folder)
-                    .with_context(|| format!("creating {}", folder.display()))?;
-                let path = folder.join(format!("{stem}.txt"));
-                write_atomic(&path, sigmas.as_bytes())
-                    .with_context(|| format!("writing {}", path.display()))?;
-            }
+            let sigmas = detector.predicts_distance_sigma();
+            write_kitti_results(dir, &stem, &detections, &names, sigmas)?;
         }
     }
     if !bad.is_empty() {
