@@ -2,13 +2,12 @@
 
 use std::path::{Path, PathBuf};
 
-use anchordist::data::dataset::{BadFrames, Dataset, DatasetConfig, ImageLimits};
-use anchordist::data::geometry::DistanceTo;
-use anchordist::data::kitti::ObjectClass;
+use anchordist::data::dataset::BadFrames;
 use anchordist::data::sheet::{contact_sheet, SheetOptions};
-use anchordist::data::stats::{mean_and_sd, percentile, Histogram, LabelStats};
-use anchordist::plot::{self, Chart};
+use anchordist::data::stats::LabelStats;
 use anyhow::bail;
+
+pub use super::data_args::DataArgs;
 
 /// Arguments of `anchordist dataset`.
 #[derive(clap::Args)]
@@ -62,97 +61,6 @@ enum What {
 
 /// The most frames one sheet may hold, so that the image stays of a size a viewer opens.
 const MAX_SHEET_FRAMES: usize = 256;
-
-/// Where a dataset is and how to read it (shared by every command that reads one).
-#[derive(clap::Args)]
-pub struct DataArgs {
-    /// Dataset root in KITTI layout (ROOT/training/{image_2,label_2,calib} or ROOT/{...}).
-    #[arg(long, value_name = "DIR")]
-    pub data: PathBuf,
-    /// A split file, one frame id per line; a relative path not found from here is looked for
-    /// under --data (so `--split ImageSets/val.txt` works). Default: every label file.
-    #[arg(long, value_name = "FILE")]
-    split: Option<PathBuf>,
-    /// Fail on the first bad frame instead of skipping it with a warning.
-    #[arg(long)]
-    strict: bool,
-    /// Target classes, comma-separated (Car, Van, Truck, Pedestrian, Cyclist, ...); `--class`
-    /// is the same option.
-    #[arg(long, alias = "class", value_delimiter = ',', default_value = "Car", value_parser = parse_class)]
-    classes: Vec<ObjectClass>,
-    /// Measure distances to the bottom centre (KITTI location, the published definition) or
-    /// to the 3D box centre.
-    #[arg(long, value_enum, default_value_t = DistanceArg::Bottom)]
-    distance_to: DistanceArg,
-    /// Refuse images wider than this before decoding them.
-    #[arg(long, default_value_t = ImageLimits::default().max_width)]
-    max_width: u32,
-    /// Refuse images taller than this before decoding them.
-    #[arg(long, default_value_t = ImageLimits::default().max_height)]
-    max_height: u32,
-    /// Refuse image files larger than this many bytes.
-    #[arg(long, default_value_t = ImageLimits::default().max_bytes)]
-    max_bytes: u64,
-}
-
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum DistanceArg {
-    Bottom,
-    Centre,
-}
-
-fn parse_class(s: &str) -> Result<ObjectClass, String> {
-    match ObjectClass::parse(s.trim()) {
-        Some(ObjectClass::DontCare) => Err("DontCare marks ignore regions; it is not a target class".into()),
-        Some(c) => Ok(c),
-        None => Err(format!(
-            "{s:?} is not a KITTI class (Car, Van, Truck, Pedestrian, Person_sitting, Cyclist, Tram, Misc)"
-        )),
-    }
-}
-
-impl DataArgs {
-    pub fn distance_to(&self) -> DistanceTo {
-        match self.distance_to {
-            DistanceArg::Bottom => DistanceTo::BottomCentre,
-            DistanceArg::Centre => DistanceTo::Centre,
-        }
-    }
-
-    pub fn open(&self) -> anyhow::Result<Dataset> {
-        let config = DatasetConfig {
-            classes: self.classes.clone(),
-            strict: self.strict,
-            limits: ImageLimits {
-                max_width: self.max_width,
-                max_height: self.max_height,
-                max_bytes: self.max_bytes,
-            },
-            ..DatasetConfig::default()
-        };
-        let split = self.split.as_ref().map(|split| {
-            let under_data = self.data.join(split);
-            if split.is_relative() && !split.exists() && under_data.exists() {
-                under_data
-            } else {
-                split.clone()
-            }
-        });
-        Ok(Dataset::open(&self.data, split.as_deref(), config)?)
-    }
-
-    /// Refuses `output` (named by `flag`) over the dataset or the split file.
-    pub fn check_output(&self, flag: &str, output: &Path) -> anyhow::Result<()> {
-        let split: Vec<_> = self
-            .split
-            .as_deref()
-            .map(|p| ("--split", p))
-            .into_iter()
-            .collect();
-        anchordist::paths::check_output((flag, output), &split, &[("--data", &self.data)])?;
-        Ok(())
-    }
-}
 
 fn print_bad(bad: &BadFrames) {
     for w in bad.warnings(10) {
@@ -219,113 +127,11 @@ fn stats(args: &DataArgs, png: Option<&Path>) -> anyhow::Result<()> {
         s.frames,
         bad.len()
     );
-    outln!("objects per class (all label lines):");
-    for c in ObjectClass::ALL {
-        outln!("  {:<15} {:>7}", c.name(), s.count(c));
-    }
-    outln!(
-        "  {:<15} {:>7}",
-        "total",
-        s.class_counts.values().sum::<usize>()
-    );
     let names: Vec<&str> = args.classes.iter().map(|c| c.name()).collect();
     let selected = names.join(",");
-    outln!("selected classes {selected}: {} objects", s.distances.len());
-    let what = match to {
-        DistanceTo::BottomCentre => "to the bottom centre",
-        DistanceTo::Centre => "to the 3D centre",
-    };
-    let pct = |v: &[f64]| {
-        [
-            0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0,
-        ]
-        .map(|p| percentile(v, p).map_or("-".to_string(), |x| format!("{x:.1}")))
-        .join(" ")
-    };
-    outln!(
-        "distance (m, {what}) min, deciles, max: {}",
-        pct(&s.distances)
-    );
-    let dist = Histogram::uniform(&s.distances, 0.0, 100.0, 5.0);
-    out!("{}", dist.to_text("m", 40));
-    outln!("depth z (m) min, deciles, max: {}", pct(&s.depths));
-    let depth = Histogram::uniform(&s.depths, 0.0, 100.0, 5.0);
-    out!("{}", depth.to_text("m", 40));
-    for (name, v) in [("width", &s.box_widths), ("height", &s.box_heights)] {
-        let p = [5.0, 25.0, 50.0, 75.0, 95.0]
-            .map(|q| percentile(v, q).map_or("-".to_string(), |x| format!("{x:.1}")));
-        outln!(
-            "box {name} (px) p5 {} p25 {} p50 {} p75 {} p95 {}",
-            p[0],
-            p[1],
-            p[2],
-            p[3],
-            p[4]
-        );
-    }
-    let dims = &s.dimensions;
-    for (name, values) in [
-        (
-            "height",
-            dims.iter().map(|d| d.height).collect::<Vec<f32>>(),
-        ),
-        ("width", dims.iter().map(|d| d.width).collect()),
-        ("length", dims.iter().map(|d| d.length).collect()),
-    ] {
-        match mean_and_sd(values.into_iter().map(f64::from)) {
-            Some((mean, sd)) => outln!("3D {name} (m) mean {mean:.3} sd {sd:.3}"),
-            None => outln!("3D {name} (m) -"),
-        }
-    }
+    out!("{}", s.summary(&selected, to));
     if let Some(path) = png {
-        let counts: Vec<f64> = ObjectClass::ALL
-            .iter()
-            .map(|&c| s.count(c) as f64)
-            .collect();
-        let class_names: Vec<&str> = ObjectClass::ALL.iter().map(|c| c.name()).collect();
-        let heights = Histogram::uniform(&s.box_heights, 0.0, 400.0, 20.0);
-        let f = |h: &Histogram| h.counts.iter().map(|&c| c as f64).collect::<Vec<f64>>();
-        let panels = [
-            plot::bars(
-                &Chart::new("objects per class", "objects", ""),
-                &class_names,
-                &counts,
-            ),
-            plot::histogram(
-                &Chart::new(
-                    &format!("{selected} distance ({what})"),
-                    "distance (m)",
-                    "objects",
-                ),
-                &dist.edges,
-                &f(&dist),
-            ),
-            plot::histogram(
-                &Chart::new(&format!("{selected} depth z"), "depth (m)", "objects"),
-                &depth.edges,
-                &f(&depth),
-            ),
-            plot::histogram(
-                &Chart::new(
-                    &format!("{selected} 2D box height"),
-                    "height (px)",
-                    "objects",
-                ),
-                &heights.edges,
-                &f(&heights),
-            ),
-        ];
-        let (w, h) = panels[0].dimensions();
-        let mut img = image::RgbImage::from_pixel(2 * w, 2 * h, image::Rgb([255, 255, 255]));
-        for (i, p) in panels.iter().enumerate() {
-            anchordist::draw::paste(
-                &mut img,
-                p,
-                (i % 2) as i64 * w as i64,
-                (i / 2) as i64 * h as i64,
-            );
-        }
-        super::save_png(&img, path)?;
+        super::save_png(&s.figure(&selected, to), path)?;
         outln!("wrote {}", path.display());
     }
     Ok(())
@@ -348,16 +154,7 @@ fn show(
         bail!("--tile-width must be 64..=4096, got {tile_width}");
     }
     let dataset = args.open()?;
-    let mut bad = BadFrames::default();
-    let mut frames = Vec::with_capacity(n);
-    for id in dataset.frames() {
-        if frames.len() == n {
-            break;
-        }
-        if let Some(f) = dataset.policy(id, dataset.load(id), &mut bad)? {
-            frames.push(f);
-        }
-    }
+    let (frames, bad) = dataset.first_frames(n)?;
     print_bad(&bad);
     if frames.is_empty() {
         bail!("no frame of {} could be loaded", args.data.display());

@@ -24,6 +24,7 @@ pub mod bench;
 pub mod calibrate;
 pub mod config;
 pub mod curves;
+pub mod data_args;
 pub mod dataset;
 pub mod debug;
 pub mod demo;

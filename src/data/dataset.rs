@@ -438,6 +438,22 @@ impl Dataset {
         }
         Ok((out, bad))
     }
+
+    /// The first `n` frames of the split that load (fewer when fewer do), under the bad-frame
+    /// policy, with the frames passed over before them.
+    pub fn first_frames(&self, n: usize) -> Result<(Vec<Frame>, BadFrames), DataError> {
+        let mut bad = BadFrames::default();
+        let mut frames = Vec::with_capacity(n.min(self.frames.len()));
+        for id in &self.frames {
+            if frames.len() == n {
+                break;
+            }
+            if let Some(f) = self.policy(id, self.load(id), &mut bad)? {
+                frames.push(f);
+            }
+        }
+        Ok((frames, bad))
+    }
 }
 
 /// The first bytes of every PNG file.
@@ -536,4 +552,47 @@ pub fn read_image(path: &Path, limits: &ImageLimits) -> Result<RgbImage, DataErr
     Ok(image::DynamicImage::from_decoder(decoder)
         .map_err(image_err)?
         .into_rgb8())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::synth::{write_dataset, DatasetSpec};
+    use crate::Threads;
+
+    #[test]
+    fn first_frames_pass_over_bad_ones_unless_strict() {
+        let dir =
+            std::env::temp_dir().join(format!("anchordist-first-frames-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        write_dataset(
+            &dir,
+            &DatasetSpec::clean(4, 96, 64),
+            &Threads::single(),
+            &|| {},
+        )
+        .unwrap();
+        let open = |strict| {
+            let config = DatasetConfig {
+                strict,
+                ..DatasetConfig::default()
+            };
+            Dataset::open(&dir, None, config).unwrap()
+        };
+        let dataset = open(false);
+        let ids = dataset.frames().to_vec();
+        let (frames, bad) = dataset.first_frames(2).unwrap();
+        let loaded: Vec<&str> = frames.iter().map(|f| f.id.as_str()).collect();
+        assert_eq!(loaded, [ids[0].as_str(), ids[1].as_str()]);
+        assert!(bad.is_empty());
+        std::fs::remove_file(dataset.image_path(&ids[1])).unwrap();
+        let (frames, bad) = dataset.first_frames(2).unwrap();
+        let loaded: Vec<&str> = frames.iter().map(|f| f.id.as_str()).collect();
+        assert_eq!(loaded, [ids[0].as_str(), ids[2].as_str()]);
+        assert_eq!(bad.len(), 1);
+        let (frames, bad) = dataset.first_frames(10).unwrap();
+        assert_eq!((frames.len(), bad.len()), (ids.len() - 1, 1));
+        assert!(open(true).first_frames(2).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -1,0 +1,95 @@
+//! The options of every command that reads a dataset in KITTI layout ([`DataArgs`]).
+
+use std::path::{Path, PathBuf};
+
+use anchordist::data::dataset::{Dataset, DatasetConfig, ImageLimits};
+use anchordist::data::geometry::DistanceTo;
+use anchordist::data::kitti::ObjectClass;
+use anchordist::train::setup::split_under;
+
+/// Where a dataset is and how to read it (shared by every command that reads one).
+#[derive(clap::Args)]
+pub struct DataArgs {
+    /// Dataset root in KITTI layout (ROOT/training/{image_2,label_2,calib} or ROOT/{...}).
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// A split file, one frame id per line; a relative path not found from here is looked for
+    /// under --data (so `--split ImageSets/val.txt` works). Default: every label file.
+    #[arg(long, value_name = "FILE")]
+    split: Option<PathBuf>,
+    /// Fail on the first bad frame instead of skipping it with a warning.
+    #[arg(long)]
+    strict: bool,
+    /// Target classes, comma-separated (Car, Van, Truck, Pedestrian, Cyclist, ...); `--class`
+    /// is the same option.
+    #[arg(long, alias = "class", value_delimiter = ',', default_value = "Car", value_parser = parse_class)]
+    pub classes: Vec<ObjectClass>,
+    /// Measure distances to the bottom centre (KITTI location, the published definition) or
+    /// to the 3D box centre.
+    #[arg(long, value_enum, default_value_t = DistanceArg::Bottom)]
+    distance_to: DistanceArg,
+    /// Refuse images wider than this before decoding them.
+    #[arg(long, default_value_t = ImageLimits::default().max_width)]
+    max_width: u32,
+    /// Refuse images taller than this before decoding them.
+    #[arg(long, default_value_t = ImageLimits::default().max_height)]
+    max_height: u32,
+    /// Refuse image files larger than this many bytes.
+    #[arg(long, default_value_t = ImageLimits::default().max_bytes)]
+    max_bytes: u64,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum DistanceArg {
+    Bottom,
+    Centre,
+}
+
+fn parse_class(s: &str) -> Result<ObjectClass, String> {
+    match ObjectClass::parse(s.trim()) {
+        Some(ObjectClass::DontCare) => Err("DontCare marks ignore regions; it is not a target class".into()),
+        Some(c) => Ok(c),
+        None => Err(format!(
+            "{s:?} is not a KITTI class (Car, Van, Truck, Pedestrian, Person_sitting, Cyclist, Tram, Misc)"
+        )),
+    }
+}
+
+impl DataArgs {
+    pub fn distance_to(&self) -> DistanceTo {
+        match self.distance_to {
+            DistanceArg::Bottom => DistanceTo::BottomCentre,
+            DistanceArg::Centre => DistanceTo::Centre,
+        }
+    }
+
+    pub fn open(&self) -> anyhow::Result<Dataset> {
+        let config = DatasetConfig {
+            classes: self.classes.clone(),
+            strict: self.strict,
+            limits: ImageLimits {
+                max_width: self.max_width,
+                max_height: self.max_height,
+                max_bytes: self.max_bytes,
+            },
+            ..DatasetConfig::default()
+        };
+        let split = self
+            .split
+            .as_ref()
+            .and_then(|_| split_under(&self.data, &self.split, ""));
+        Ok(Dataset::open(&self.data, split.as_deref(), config)?)
+    }
+
+    /// Refuses `output` (named by `flag`) over the dataset or the split file.
+    pub fn check_output(&self, flag: &str, output: &Path) -> anyhow::Result<()> {
+        let split: Vec<_> = self
+            .split
+            .as_deref()
+            .map(|p| ("--split", p))
+            .into_iter()
+            .collect();
+        anchordist::paths::check_output((flag, output), &split, &[("--data", &self.data)])?;
+        Ok(())
+    }
+}
