@@ -279,7 +279,7 @@ pub fn to_adw_as(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::network::{DetectorShape, NetworkSpec};
+    use crate::network::NetworkSpec;
     use crate::weights::to_darknet;
 
     fn temp_dir(name: &str) -> PathBuf {
@@ -292,32 +292,9 @@ mod tests {
         dir
     }
 
+    /// A shipped detector's configuration.
     fn detector_cfg() -> String {
-        crate::config::detector_cfg(
-            &DetectorShape {
-                width_multiplier: 0.125,
-                predictors: 2,
-                classes: 0,
-                passthrough: true,
-                distance_uncertainty: false,
-                box_3d: false,
-            },
-            64,
-            32,
-            &HeadConfig {
-                format: crate::anchors::DistanceFormat::Log,
-                anchor_distances: vec![10.0, 30.0],
-                prior_boxes: vec![[0.3, 0.4], [0.1, 0.12]],
-                classes: vec!["Car".into()],
-                assignment: crate::head::Assignment::AnchorDistance,
-                distance_prior: crate::head::DistancePrior::Anchor,
-                distance_to: crate::data::geometry::DistanceTo::BottomCentre,
-                reference_focal: None,
-                distance_uncertainty: false,
-                box_3d: None,
-            },
-        )
-        .unwrap()
+        include_str!("../../configs/anchordist-mult0.125-416x128.cfg").to_string()
     }
 
     /// darknet19's classifier at width 1/8, as Darknet's `.cfg` describes it.
@@ -355,8 +332,13 @@ mod tests {
         let reader = SafetensorsReader::parse(bytes.as_bytes()).unwrap();
         let anchors: serde_json::Value =
             serde_json::from_str(&reader.metadata()["anchors"]).unwrap();
-        assert_eq!(anchors[1]["distance"], 30.0);
-        assert_eq!(anchors[0]["prior_box"][1].as_f64(), Some(0.4));
+        let head = model.config.head.as_ref().unwrap();
+        assert_eq!(anchors.as_array().map(Vec::len), Some(5));
+        assert_eq!(anchors[1]["distance"].as_f64(), Some(head.anchor_distances[1]));
+        assert_eq!(
+            anchors[0]["prior_box"][1].as_f64(),
+            Some(head.prior_boxes[0][1] as f64)
+        );
 
         // With the configuration given as a file.
         let cfg = dir.join("m.cfg");
