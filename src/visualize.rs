@@ -5,7 +5,9 @@ use image::{Rgb, RgbImage};
 
 use std::path::Path;
 
-use crate::detector::Detection;
+use crate::data::dataset::Frame;
+use crate::data::geometry::{centre, Intrinsics};
+use crate::detector::{DetectError, Detection, Detector};
 use crate::draw::{self, Rect};
 use crate::files::{write_png, FileError};
 use crate::plot::nice_ticks;
@@ -323,6 +325,46 @@ pub fn write_views(
     )
 }
 
+/// Why the views of a dataset's frames could not be drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum ViewsError {
+    /// Detection failed.
+    #[error(transparent)]
+    Detect(#[from] DetectError),
+    /// A picture could not be written.
+    #[error(transparent)]
+    File(#[from] FileError),
+}
+
+/// For each of `frames`: what `detector` finds with the frame's camera, drawn by
+/// [`write_views`] as `dir/{id}.png` and `dir/{id}_bev.png` with the true positions (3D
+/// centres) of the frame's objects.
+pub fn write_frame_views(
+    detector: &mut Detector,
+    frames: &[Frame],
+    dir: &Path,
+) -> Result<(), ViewsError> {
+    for frame in frames {
+        let camera = Intrinsics::from_projection(frame.calib.p2());
+        let detections = detector.detect(&frame.image, &camera)?.to_vec();
+        let truth: Vec<[f64; 2]> = frame
+            .labels
+            .objects
+            .iter()
+            .map(|o| {
+                let c = centre(o.location.map(f64::from), o.dimensions.height as f64);
+                [c[0], c[2]]
+            })
+            .collect();
+        let truth = Truth {
+            positions: &truth,
+            pairs: &[],
+        };
+        write_views(dir, &frame.id, &frame.image, &detections, Some(truth))?;
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -361,6 +403,41 @@ mod tests {
         );
         let e = write_views(&dir.join("missing"), "f", &image, &found, None).unwrap_err();
         assert_eq!(e.path, dir.join("missing/f.png"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn frame_views_show_each_frames_truth() {
+        use crate::data::dataset::{Dataset, DatasetConfig};
+        use crate::data::synth::{write_dataset, DatasetSpec};
+        let dir =
+            std::env::temp_dir().join(format!("anchordist-frame-views-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let threads = crate::Threads::single();
+        write_dataset(&dir, &DatasetSpec::clean(2, 416, 128), &threads, &|| {}).unwrap();
+        let dataset = Dataset::open(&dir, None, DatasetConfig::default()).unwrap();
+        let (frames, _) = dataset.first_frames(2).unwrap();
+        let config = crate::config::ModelConfig::from_cfg(include_str!(
+            "../configs/anchordist-mult0.125-416x128.cfg"
+        ))
+        .unwrap();
+        let model = crate::model::Model::new(config, 0).unwrap();
+        let mut detector = Detector::new(model, 1).unwrap();
+        let views = dir.join("views");
+        std::fs::create_dir_all(&views).unwrap();
+        write_frame_views(&mut detector, &frames, &views).unwrap();
+        for frame in &frames {
+            assert!(!frame.labels.objects.is_empty(), "{}", frame.id);
+            let camera = Intrinsics::from_projection(frame.calib.p2());
+            let found = detector.detect(&frame.image, &camera).unwrap().to_vec();
+            let annotated = image::open(views.join(format!("{}.png", frame.id)));
+            assert_eq!(annotated.unwrap().to_rgb8(), annotate(&frame.image, &found));
+            let bev = image::open(views.join(format!("{}_bev.png", frame.id)));
+            let estimates: Vec<BevEstimate> = found.iter().map(BevEstimate::from).collect();
+            // The truth is drawn: the view differs from the one without it.
+            let bare = birds_eye(&estimates, None, VIEW_HALF_WIDTH, VIEW_DEPTH);
+            assert_ne!(bev.unwrap().to_rgb8(), bare);
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -6,11 +6,9 @@ use std::path::PathBuf;
 
 use anchordist::anchors::{compute_anchors, DistanceFormat};
 use anchordist::config::{detector_cfg, ModelConfig};
-use anchordist::data::dataset::{read_image, Dataset, DatasetConfig, ImageLimits};
-use anchordist::data::geometry::{centre, DistanceTo, Intrinsics};
-use anchordist::data::kitti::{read_calib, read_labels};
-use anchordist::data::sensor::SensorEffects;
-use anchordist::data::synth::{write_dataset, DatasetSpec, SceneDetail};
+use anchordist::data::dataset::{Dataset, DatasetConfig};
+use anchordist::data::geometry::DistanceTo;
+use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::detector::Detector;
 use anchordist::eval::report::{metrics_table, write_report};
 use anchordist::eval::run::{evaluate, EvalOptions};
@@ -21,11 +19,10 @@ use anchordist::network::DetectorShape;
 use anchordist::train::optim::AdamConfig;
 use anchordist::train::setup::{loaders, LoaderSetup};
 use anchordist::train::trainer::{head_classes, TrainOptions};
-use anchordist::visualize::{annotate, birds_eye, BevEstimate, Truth};
+use anchordist::visualize::write_frame_views;
 use anchordist::Threads;
 use anyhow::Context;
 
-use super::save_png;
 use super::train::train_with_progress;
 use super::values;
 
@@ -61,15 +58,9 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     );
     if !data.join("ImageSets/val.txt").exists() {
         let spec = DatasetSpec {
-            frames: args.frames,
             seed: args.seed,
-            width: 1242,
-            height: 375,
-            focal_scale: 1.0,
-            mount: anchordist::data::synth::camera::MountRange::KITTI,
             val_fraction: 0.25,
-            sensor: SensorEffects::none(),
-            detail: SceneDetail::default(),
+            ..DatasetSpec::clean(args.frames, 1242, 375)
         };
         let bar = indicatif::ProgressBar::new(args.frames as u64);
         let summary = write_dataset(&data, &spec, threads, &|| bar.inc(1))?;
@@ -120,21 +111,12 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let resume = run.join("last.adw").exists();
     let mut model = Model::new(config.clone(), args.seed)?;
     let setup = LoaderSetup {
-        data: &data,
         train_split: Some(data.join("ImageSets/train.txt")),
         val_split: Some(data.join("ImageSets/val.txt")),
         val_frames: 150,
-        run: &run,
-        config: &config,
-        classes: head_classes(&model),
-        batch: 8,
-        sizes: &[],
-        augment: true,
-        sensor: (SensorEffects::none(), 0.0),
-        flip: 0.0,
         seed: args.seed,
         cache_mb: 1024,
-        max_bad_frames: anchordist::data::dataset::DEFAULT_MAX_BAD_FRAMES,
+        ..LoaderSetup::new(&data, &run, &config, head_classes(&model))
     };
     let (loader, val) = loaders(&setup)?;
     let options = TrainOptions {
@@ -233,41 +215,12 @@ fn evaluate_and_draw(
     write_report(out, &report, None)?;
     std::fs::create_dir_all(frames_dir)?;
     let mut detector = Detector::new(model, threads.count())?;
-    let val_ids = anchordist::data::dataset::read_split(&data.join("ImageSets/val.txt"))?;
-    for id in val_ids.iter().take(4) {
-        let root = data.join("training");
-        let image = read_image(
-            &root.join(format!("image_2/{id}.png")),
-            &ImageLimits::default(),
-        )?;
-        let calib = read_calib(root.join(format!("calib/{id}.txt")))?;
-        let camera = Intrinsics::from_projection(calib.p2());
-        let detections = detector.detect(&image, &camera)?.to_vec();
-        save_png(
-            &annotate(&image, &detections),
-            &frames_dir.join(format!("{id}.png")),
-        )?;
-        let truth: Vec<[f64; 2]> = read_labels(root.join(format!("label_2/{id}.txt")))?
-            .iter()
-            .filter(|o| o.class == "Car")
-            .map(|o| {
-                let c = centre(o.location.map(f64::from), o.dimensions.height as f64);
-                [c[0], c[2]]
-            })
-            .collect();
-        let est: Vec<BevEstimate> = detections.iter().map(BevEstimate::from).collect();
-        save_png(
-            &birds_eye(
-                &est,
-                Some(Truth {
-                    positions: &truth,
-                    pairs: &[],
-                }),
-                20.0,
-                80.0,
-            ),
-            &frames_dir.join(format!("{id}_bev.png")),
-        )?;
-    }
+    let config = DatasetConfig {
+        strict: true,
+        ..DatasetConfig::default()
+    };
+    let val_split = data.join("ImageSets/val.txt");
+    let (frames, _) = Dataset::open(data, Some(&val_split), config)?.first_frames(4)?;
+    write_frame_views(&mut detector, &frames, frames_dir)?;
     Ok(())
 }

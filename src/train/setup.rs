@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use crate::config::ModelConfig;
 use crate::data::augment::{AugmentConfig, Chance, InputSize, InputSizeError};
-use crate::data::dataset::{read_split, Dataset, DatasetConfig};
+use crate::data::dataset::{read_split, Dataset, DatasetConfig, DEFAULT_MAX_BAD_FRAMES};
 use crate::data::kitti::{DataError, ObjectClass};
 use crate::data::loader::{Loader, LoaderConfig, LoaderError};
 use crate::data::sensor::SensorEffects;
@@ -46,6 +46,37 @@ pub struct LoaderSetup<'a> {
     pub cache_mb: usize,
     /// The fraction of each loader's frames that may be bad.
     pub max_bad_frames: f64,
+}
+
+impl<'a> LoaderSetup<'a> {
+    /// The loaders of a run of `config` on every frame of `data` for `classes`, without
+    /// validation: batches of 8 at the configuration's input size, photometric augmentation
+    /// on, no camera effects, no mirroring, seed 0, 4 GiB of cached frames per loader and
+    /// [`DEFAULT_MAX_BAD_FRAMES`] bad frames. Set the fields to change them.
+    pub fn new(
+        data: &'a Path,
+        run: &'a Path,
+        config: &'a ModelConfig,
+        classes: Vec<ObjectClass>,
+    ) -> Self {
+        LoaderSetup {
+            data,
+            train_split: None,
+            val_split: None,
+            val_frames: 0,
+            run,
+            config,
+            classes,
+            batch: 8,
+            sizes: &[],
+            augment: true,
+            sensor: (SensorEffects::none(), 0.0),
+            flip: 0.0,
+            seed: 0,
+            cache_mb: 4096,
+            max_bad_frames: DEFAULT_MAX_BAD_FRAMES,
+        }
+    }
 }
 
 /// Why a run's loaders could not be built.
@@ -230,21 +261,16 @@ mod tests {
         /// augmentation.
         fn setup(&self) -> LoaderSetup<'_> {
             LoaderSetup {
-                data: &self.data,
                 train_split: split_under(&self.data, &None, "ImageSets/train.txt"),
                 val_split: split_under(&self.data, &None, "ImageSets/val.txt"),
                 val_frames: 3,
-                run: &self.run,
-                config: &self.config,
-                classes: vec![ObjectClass::Car],
                 batch: 2,
-                sizes: &[],
-                augment: true,
                 sensor: (SensorEffects::all(), 0.25),
                 flip: 0.5,
                 seed: 1,
                 cache_mb: 0,
                 max_bad_frames: 0.0,
+                ..LoaderSetup::new(&self.data, &self.run, &self.config, vec![ObjectClass::Car])
             }
         }
     }
@@ -297,6 +323,28 @@ mod tests {
         };
         assert!(loaders(&none).unwrap().1.is_none());
         assert!(!other.exists());
+    }
+
+    #[test]
+    fn the_default_setup_trains_on_every_frame_without_validation() {
+        let f = Fixture::new("defaults");
+        let (train, val) = loaders(&LoaderSetup::new(
+            &f.data,
+            &f.run,
+            &f.config,
+            vec![ObjectClass::Car],
+        ))
+        .unwrap();
+        assert!(val.is_none());
+        assert_eq!(train.frames_per_epoch(), 8);
+        let c = train.config();
+        assert_eq!(c.batch_size, 8);
+        assert_eq!(c.sizes, vec![InputSize::new(416, 128).unwrap()]);
+        assert_eq!(c.augment.flip.probability, 0.0);
+        assert_eq!(c.augment.sensor_effects, SensorEffects::none());
+        assert_eq!(c.augment.blur, AugmentConfig::default().blur);
+        assert_eq!(c.max_bad_frames, DEFAULT_MAX_BAD_FRAMES);
+        assert_eq!(c.cache_bytes, 4096 << 20);
     }
 
     #[test]
