@@ -2,20 +2,20 @@
 
 use std::path::{Path, PathBuf};
 
-use anchordist::config::ModelConfig;
 use anchordist::data::augment::InputSize;
 use anchordist::data::loader::Loader;
 use anchordist::data::sensor::SensorEffects;
-use anchordist::head::loss::LossWeights;
 use anchordist::model::Model;
 use anchordist::paths::check_output;
 use anchordist::train::optim::AdamConfig;
-use anchordist::train::setup::{loaders, run_steps, split_under, LoaderSetup};
-use anchordist::train::trainer::{check_fresh_start, head_classes, train, Event, TrainOptions};
+use anchordist::train::setup::{initial_model, loaders, run_steps, split_under, LoaderSetup};
+use anchordist::train::trainer::{check_fresh_start, head_classes, train, TrainOptions};
 use anchordist::Threads;
-use anyhow::{bail, Context};
 
 use super::values;
+
+mod loss_weights;
+mod progress;
 
 /// Arguments of `anchordist train`.
 #[derive(clap::Args)]
@@ -101,27 +101,8 @@ pub struct Args {
     /// Stop after this many minutes of training (checkpoint, validate and save first).
     #[arg(long, value_parser = values::minutes)]
     minutes: Option<f64>,
-    /// Weight of the CIoU box loss.
-    #[arg(long, default_value_t = LossWeights::default().bbox, value_parser = values::finite_non_negative_f64)]
-    bbox_weight: f64,
-    /// Weight of the distance loss.
-    #[arg(long, default_value_t = LossWeights::default().distance, value_parser = values::finite_non_negative_f64)]
-    distance_weight: f64,
-    /// Weight of the objectness loss of assigned predictors.
-    #[arg(long, default_value_t = LossWeights::default().objectness, value_parser = values::finite_non_negative_f64)]
-    objectness_weight: f64,
-    /// Weight of the objectness loss of background predictors.
-    #[arg(long, default_value_t = LossWeights::default().no_objectness, value_parser = values::finite_non_negative_f64)]
-    no_objectness_weight: f64,
-    /// Weight of the distance log-variances' likelihood (heads with distance_uncertainty=1).
-    #[arg(long, default_value_t = LossWeights::default().uncertainty, value_parser = values::finite_non_negative_f64)]
-    uncertainty_weight: f64,
-    /// Weight of the 3D dimensions' loss (heads with box_3d=1, the 3d-proj baseline).
-    #[arg(long, default_value_t = LossWeights::default().dimensions, value_parser = values::finite_non_negative_f64)]
-    dimensions_weight: f64,
-    /// Weight of the orientation's loss (heads with box_3d=1).
-    #[arg(long, default_value_t = LossWeights::default().orientation, value_parser = values::finite_non_negative_f64)]
-    orientation_weight: f64,
+    #[command(flatten)]
+    loss: loss_weights::LossWeightArgs,
     #[command(flatten)]
     bad_frames: values::BadFramesArg,
     /// Fault injection for the recovery tests: make this step's loss NaN.
@@ -138,45 +119,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     inputs.extend(val_split.as_deref().map(|p| ("--val-split", p)));
     check_output(("--out", &args.out), &inputs, &[("--data", &args.data)])?;
     check_fresh_start(&args.out, args.resume, args.force)?;
-    let text = std::fs::read(&args.config)
-        .with_context(|| format!("reading {}", args.config.display()))?;
-    let config =
-        ModelConfig::from_cfg_bytes(&text).with_context(|| args.config.display().to_string())?;
-    let Some(head) = config.head.clone() else {
-        bail!(
-            "{} has no [anchor_distance] head: only detectors can be trained",
-            args.config.display()
-        );
-    };
-    let mut model = match &args.init {
-        Some(init) => {
-            let m = Model::load(init)?;
-            if m.config.network == config.network {
-                Model {
-                    config: config.clone(),
-                    network: m.network,
-                }
-            } else {
-                m.with_distance_uncertainty(config.clone())
-                    .with_context(|| {
-                        format!(
-                            "{} is not a model of {} (nor the same with distance log-variances \
-                         added to its head)",
-                            init.display(),
-                            args.config.display()
-                        )
-                    })?
-            }
-        }
-        None => Model::new(config.clone(), args.seed)?,
-    };
-    let classes = head_classes(&model);
-    if classes.len() != head.classes.len() {
-        bail!(
-            "{}: every class of the head must be a KITTI class",
-            args.config.display()
-        );
-    }
+    let mut model = initial_model(&args.config, args.init.as_deref(), args.seed)?;
+    let config = model.config.clone();
     let (loader, val) = loaders(&LoaderSetup {
         data: &args.data,
         train_split,
@@ -184,7 +128,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         val_frames: args.val_frames,
         run: &args.out,
         config: &config,
-        classes,
+        classes: head_classes(&model),
         batch: args.batch,
         sizes: &args.sizes,
         augment: !args.no_augment,
@@ -210,16 +154,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         checkpoint_every: args.checkpoint_every,
         val_every: args.val_every,
         inject_nan_at: args.inject_nan_at,
-        weights: LossWeights {
-            bbox: args.bbox_weight,
-            distance: args.distance_weight,
-            objectness: args.objectness_weight,
-            no_objectness: args.no_objectness_weight,
-            uncertainty: args.uncertainty_weight,
-            dimensions: args.dimensions_weight,
-            orientation: args.orientation_weight,
-            ..LossWeights::default()
-        },
+        weights: args.loss.weights(),
         time_budget: args.minutes.map(values::minutes_duration),
         overwrite: args.force,
     };
@@ -253,53 +188,10 @@ pub fn train_with_progress(
     options: &TrainOptions,
     resume: bool,
 ) -> anyhow::Result<Option<anchordist::eval::evaluate::EvalReport>> {
-    let bar = indicatif::ProgressBar::new(0).with_style(
-        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} eta {eta}")
-            .context("progress bar template")?,
-    );
-    let mut rate = 0.0f64;
-    let report = train(
-        model,
-        threads,
-        loader,
-        val,
-        out,
-        options,
-        resume,
-        |event| match event {
-            Event::Start { step, total } => {
-                bar.set_length(total);
-                bar.set_position(step);
-            }
-            Event::Step(s) => {
-                let r = s.images as f64 / s.seconds.max(1e-9);
-                rate = if rate == 0.0 { r } else { 0.9 * rate + 0.1 * r };
-                let t = &s.terms;
-                let uncertainty = if t.uncertainty != 0.0 {
-                    format!(" unc {:.3}", t.uncertainty)
-                } else {
-                    String::new()
-                };
-                bar.set_message(format!(
-                    "loss {:.3} (box {:.3} dist {:.3} obj {:.3} noobj {:.3}{uncertainty}) {rate:.1} img/s",
-                    t.total(),
-                    t.bbox,
-                    t.distance,
-                    t.objectness,
-                    t.no_objectness
-                ));
-                bar.set_position(s.step);
-            }
-            Event::Validation { step, loss, report } => {
-                let a = &report.association;
-                bar.println(format!(
-                "step {step}: val loss {loss:.3}; association delta1 {:.3} AbsRel {:.3} RMSE {:.2} m ({} objects)",
-                a.delta1, a.abs_rel, a.rmse, a.count
-            ));
-            }
-            Event::Checkpoint(_) => {}
-        },
-    );
+    let mut bar = progress::TrainBar::new()?;
+    let report = train(model, threads, loader, val, out, options, resume, |event| {
+        bar.show(event)
+    });
     bar.finish();
     Ok(report?)
 }

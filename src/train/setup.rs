@@ -1,7 +1,7 @@
-//! The data pipeline of a training run: where its splits are, the training loader (shuffled,
-//! augmented as asked, at the run's input sizes) and the validation loader (unaugmented, in
-//! split order, at the model's own size), the loader an evaluation reads, and the length of
-//! the learning-rate schedule.
+//! The setup of a training run: the model it starts from, where its splits are, the training
+//! loader (shuffled, augmented as asked, at the run's input sizes) and the validation loader
+//! (unaugmented, in split order, at the model's own size), the loader an evaluation reads,
+//! and the length of the learning-rate schedule.
 
 use std::path::{Path, PathBuf};
 
@@ -11,7 +11,8 @@ use crate::data::dataset::{read_split, Dataset, DatasetConfig, DEFAULT_MAX_BAD_F
 use crate::data::kitti::{DataError, ObjectClass};
 use crate::data::loader::{Loader, LoaderConfig, LoaderError};
 use crate::data::sensor::SensorEffects;
-use crate::model::Model;
+use crate::model::{read_config, ConfigFileError, Model, ModelError};
+use crate::train::trainer::head_classes;
 
 /// Where the data for a run is and how to batch it.
 #[derive(Clone, Debug)]
@@ -105,6 +106,81 @@ pub enum SetupError {
         /// The system's error.
         error: std::io::Error,
     },
+}
+
+/// Why the model a run starts from could not be made; each names the files involved.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// The configuration file could not be read.
+    #[error(transparent)]
+    ConfigFile(#[from] ConfigFileError),
+    /// The model could not be built or loaded.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The configuration describes no detector.
+    #[error("{} has no [anchor_distance] head: only detectors can be trained", config.display())]
+    NoHead {
+        /// The configuration file.
+        config: PathBuf,
+    },
+    /// A class of the head is not a KITTI class.
+    #[error("{}: every class of the head must be a KITTI class", config.display())]
+    NotKittiClasses {
+        /// The configuration file.
+        config: PathBuf,
+    },
+    /// The initial model is of another network.
+    #[error(
+        "{} is not a model of {} (nor the same with distance log-variances added to its head)",
+        init.display(),
+        config.display()
+    )]
+    NotAModelOf {
+        /// The initial model's file.
+        init: PathBuf,
+        /// The configuration file.
+        config: PathBuf,
+    },
+}
+
+/// The model a run of the detector configuration in the file `config` starts from: a fresh
+/// one initialised from `seed`, or the weights of the model file `init`, which must be a
+/// model of the same network or the same without distance log-variances
+/// ([`Model::with_distance_uncertainty`]); its configuration is `config`'s either way.
+pub fn initial_model(config: &Path, init: Option<&Path>, seed: u64) -> Result<Model, StartError> {
+    let path = config;
+    let config = read_config(path)?;
+    let Some(head) = config.head.as_ref() else {
+        return Err(StartError::NoHead {
+            config: path.to_path_buf(),
+        });
+    };
+    let classes = head.classes.len();
+    let model = match init {
+        None => Model::new(config, seed)?,
+        Some(init) => {
+            let start = Model::load(init)?;
+            if start.config.network == config.network {
+                Model {
+                    config,
+                    network: start.network,
+                }
+            } else {
+                start
+                    .with_distance_uncertainty(config)
+                    .ok_or_else(|| StartError::NotAModelOf {
+                        init: init.to_path_buf(),
+                        config: path.to_path_buf(),
+                    })?
+            }
+        }
+    };
+    if head_classes(&model).len() != classes {
+        return Err(StartError::NotKittiClasses {
+            config: path.to_path_buf(),
+        });
+    }
+    Ok(model)
 }
 
 /// The split file `given`, else `default` under `data` if it exists. A relative `given` that
@@ -345,6 +421,70 @@ mod tests {
         assert_eq!(c.augment.blur, AugmentConfig::default().blur);
         assert_eq!(c.max_bad_frames, DEFAULT_MAX_BAD_FRAMES);
         assert_eq!(c.cache_bytes, 4096 << 20);
+    }
+
+    #[test]
+    fn a_run_starts_fresh_or_from_a_model_of_its_network() {
+        let f = Fixture::new("start");
+        let cfg = f.dir.join("detector.cfg");
+        std::fs::write(&cfg, f.config.to_cfg()).unwrap();
+        let fresh = initial_model(&cfg, None, 3).unwrap();
+        assert_eq!(fresh.config, f.config);
+        let init = f.dir.join("init.adw");
+        Model::new(f.config.clone(), 9)
+            .unwrap()
+            .save(&init)
+            .unwrap();
+        let started = initial_model(&cfg, Some(&init), 3).unwrap();
+        let loaded = Model::load(&init).unwrap();
+        let (a, b) = (
+            started.network.named_tensors(),
+            loaded.network.named_tensors(),
+        );
+        assert!(a.iter().zip(&b).all(|(a, b)| a.values == b.values));
+        assert_ne!(
+            fresh.network.named_tensors()[0].values,
+            started.network.named_tensors()[0].values
+        );
+
+        // A model of another network, a configuration without a head, a class KITTI lacks.
+        let classifier = ModelConfig {
+            width: 64,
+            height: 64,
+            channels: 3,
+            network: crate::network::NetworkSpec::darknet19_classifier(10, 0.125),
+            head: None,
+            darknet_net_options: Vec::new(),
+            darknet_output: Vec::new(),
+        };
+        let other = f.dir.join("classifier.adw");
+        Model::new(classifier.clone(), 0)
+            .unwrap()
+            .save(&other)
+            .unwrap();
+        let e = initial_model(&cfg, Some(&other), 0).unwrap_err();
+        assert!(matches!(e, StartError::NotAModelOf { .. }), "{e}");
+        assert!(e.to_string().starts_with(&format!(
+            "{} is not a model of {}",
+            other.display(),
+            cfg.display()
+        )));
+        let headless = f.dir.join("classifier.cfg");
+        std::fs::write(&headless, classifier.to_cfg()).unwrap();
+        let e = initial_model(&headless, None, 0).unwrap_err();
+        assert!(matches!(e, StartError::NoHead { .. }), "{e}");
+        let text = f.config.to_cfg();
+        let bus = f.dir.join("bus.cfg");
+        std::fs::write(&bus, text.replace("classes=Car", "classes=Bus")).unwrap();
+        let e = initial_model(&bus, None, 0).unwrap_err();
+        assert!(matches!(e, StartError::NotKittiClasses { .. }), "{e}");
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: every class of the head must be a KITTI class",
+                bus.display()
+            )
+        );
     }
 
     #[test]
