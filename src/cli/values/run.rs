@@ -1,0 +1,92 @@
+//! The sizes of a run: threads, epochs, images per batch, time budgets, bad frames.
+
+use anchordist::data::dataset::DEFAULT_MAX_BAD_FRAMES;
+
+use super::{finite_non_negative_f64, fraction_0_1, number};
+
+/// The most minutes a time budget may give: far beyond any run (about 19 years), and small
+/// enough that its duration in seconds is exact.
+pub const MAX_MINUTES: f64 = 1e7;
+
+/// The most images per batch.
+pub const MAX_BATCH: usize = 1024;
+
+/// The most epochs of a run: far beyond any schedule, and few enough that the steps of a run
+/// (epochs times batches) cannot overflow.
+pub const MAX_EPOCHS: u64 = 1_000_000;
+
+/// Minutes of a time budget: finite, at least 0, at most [`MAX_MINUTES`].
+pub fn minutes(s: &str) -> Result<f64, String> {
+    let x = finite_non_negative_f64(s)?;
+    if x <= MAX_MINUTES {
+        Ok(x)
+    } else {
+        Err(format!("{s}: at most {MAX_MINUTES:e} minutes"))
+    }
+}
+
+/// A time budget of `minutes` (checked by [`minutes`]) as a duration.
+pub fn minutes_duration(minutes: f64) -> std::time::Duration {
+    std::time::Duration::from_secs_f64(minutes.clamp(0.0, MAX_MINUTES) * 60.0)
+}
+
+/// Worker threads: 1 to [`anchordist::threads::MAX_THREADS`].
+pub fn threads(s: &str) -> Result<usize, String> {
+    let n: usize = number(s)?;
+    let max = anchordist::threads::MAX_THREADS;
+    if (1..=max).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!("{s}: from 1 to {max} threads"))
+    }
+}
+
+/// Epochs of training: 1 to [`MAX_EPOCHS`].
+pub fn epochs(s: &str) -> Result<u64, String> {
+    let n: u64 = number(s)?;
+    if (1..=MAX_EPOCHS).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!("{s}: from 1 to {MAX_EPOCHS} epochs"))
+    }
+}
+
+/// Images per batch: 1 to [`MAX_BATCH`].
+pub fn batch(s: &str) -> Result<usize, String> {
+    let n: usize = number(s)?;
+    if (1..=MAX_BATCH).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!("{s}: from 1 to {MAX_BATCH} images"))
+    }
+}
+
+/// `--max-bad-frames`, shared by every command that reads a dataset or a folder of images.
+#[derive(clap::Args, Clone, Copy, Debug)]
+pub struct BadFramesArg {
+    /// The fraction of the frames (images for `detect --dir`) that may be bad, skipped and
+    /// reported, in [0, 1]; one more, or every frame, fails the command.
+    #[arg(long, default_value_t = DEFAULT_MAX_BAD_FRAMES, value_parser = fraction_0_1)]
+    pub max_bad_frames: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_outside_their_range_are_refused() {
+        for bad in ["-1", "nan", "1e300", "inf", "1e8"] {
+            assert!(minutes(bad).is_err(), "{bad}");
+        }
+        assert_eq!(minutes("0"), Ok(0.0));
+        assert_eq!(minutes_duration(MAX_MINUTES).as_secs(), 6e8 as u64);
+        for bad in ["0", "257", "-1", "99999999999999999999999"] {
+            assert!(threads(bad).is_err(), "{bad}");
+        }
+        assert_eq!(threads("256"), Ok(256));
+        assert!(batch("0").is_err() && batch("1025").is_err());
+        assert!(epochs("0").is_err() && epochs("18446744073709551615").is_err());
+        assert_eq!(epochs("20"), Ok(20));
+    }
+}
