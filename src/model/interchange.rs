@@ -91,7 +91,7 @@ pub enum ImportError {
         path: PathBuf,
         /// What is wrong.
         #[source]
-        source: ConfigError,
+        source: Box<ConfigError>,
     },
 }
 
@@ -190,7 +190,7 @@ pub fn from_safetensors(weights: &Path, config: Option<&Path>) -> Result<Model, 
             let config =
                 ModelConfig::from_cfg(text).map_err(|source| ImportError::MetadataConfig {
                     path: weights.to_path_buf(),
-                    source,
+                    source: Box::new(source),
                 })?;
             (config, "its own metadata's configuration".to_string())
         }
@@ -334,10 +334,13 @@ mod tests {
             serde_json::from_str(&reader.metadata()["anchors"]).unwrap();
         let head = model.config.head.as_ref().unwrap();
         assert_eq!(anchors.as_array().map(Vec::len), Some(5));
-        assert_eq!(anchors[1]["distance"].as_f64(), Some(head.anchor_distances[1]));
+        assert_eq!(
+            anchors[1]["distance"].as_f64(),
+            Some(head.anchor_distances[1])
+        );
         assert_eq!(
             anchors[0]["prior_box"][1].as_f64(),
-            Some(head.prior_boxes[0][1] as f64)
+            Some(head.prior_boxes[0][1])
         );
 
         // With the configuration given as a file.
