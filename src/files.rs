@@ -2,11 +2,11 @@
 
 use std::path::{Path, PathBuf};
 
-/// A result file or folder that could not be written, naming it.
+/// A file or folder that could not be read, written or created, naming it.
 #[derive(Debug, thiserror::Error)]
 #[error("{action} {}", path.display())]
 pub struct FileError {
-    /// What was being done (`creating`, `writing`).
+    /// What was being done (`creating`, `reading`, `writing`).
     pub action: &'static str,
     /// The file or folder.
     pub path: PathBuf,

@@ -12,6 +12,7 @@ use std::collections::HashMap;
 use std::io::Read;
 
 use crate::config::{ConfigError, ModelConfig};
+use crate::files::FileError;
 use crate::head::INITIAL_LOG_VARIANCE;
 use crate::layers::ConvSpec;
 use crate::network::memory::format_bytes;
@@ -109,14 +110,8 @@ pub enum ModelError {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigFileError {
     /// The file could not be read.
-    #[error("reading {}", path.display())]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The system's error.
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Read(#[from] FileError),
     /// The file is not a valid configuration.
     #[error("{}", path.display())]
     Parse {
@@ -131,10 +126,7 @@ pub enum ConfigFileError {
 /// The model configuration (`.cfg` text: a detector of ours or a Darknet network) in the
 /// file at `path`.
 pub fn read_config(path: &Path) -> Result<ModelConfig, ConfigFileError> {
-    let text = std::fs::read(path).map_err(|source| ConfigFileError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = std::fs::read(path).map_err(FileError::at("reading", path))?;
     ModelConfig::from_cfg_bytes(&text).map_err(|source| ConfigFileError::Parse {
         path: path.to_path_buf(),
         source: Box::new(source),
@@ -560,6 +552,21 @@ fn file_error(origin: &str, error: AdwError) -> ModelError {
     }
 }
 
+/// darknet19's ImageNet classifier at width 1/8 on 64x64 inputs, as Darknet's `.cfg`
+/// describes it: a small model without a detection head, for tests.
+#[cfg(test)]
+pub(crate) fn small_classifier_config() -> ModelConfig {
+    ModelConfig {
+        width: 64,
+        height: 64,
+        channels: 3,
+        network: crate::network::NetworkSpec::darknet19_classifier(10, 0.125),
+        head: None,
+        darknet_net_options: Vec::new(),
+        darknet_output: Vec::new(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -571,7 +578,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let missing = dir.join("missing.cfg");
         let e = read_config(&missing).unwrap_err();
-        assert!(matches!(&e, ConfigFileError::Read { path, .. } if *path == missing));
+        assert!(matches!(&e, ConfigFileError::Read(FileError { path, .. }) if *path == missing));
         assert_eq!(e.to_string(), format!("reading {}", missing.display()));
         let bad = dir.join("bad.cfg");
         std::fs::write(&bad, "[net]\nwidth=64\nheight=x\n").unwrap();

@@ -11,6 +11,7 @@ use weights_format::{
 
 use super::{read_config, ConfigFileError, Model, ModelError};
 use crate::config::{ConfigError, ModelConfig};
+use crate::files::FileError;
 use crate::head::HeadConfig;
 use crate::weights::{copy_backbone, load_tensors, to_tensors, WeightsError};
 
@@ -61,14 +62,8 @@ pub enum ImportError {
         config: PathBuf,
     },
     /// The weights file could not be read.
-    #[error("reading {}", path.display())]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The system's error.
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Read(#[from] FileError),
     /// The weights file is not a safetensors file.
     #[error("{}", path.display())]
     Safetensors {
@@ -170,10 +165,7 @@ pub fn backbone_into(
 /// `config` when given, else of the `config` of the file's metadata. Every tensor the
 /// configuration declares is checked against the file before the network is built.
 pub fn from_safetensors(weights: &Path, config: Option<&Path>) -> Result<Model, ImportError> {
-    let bytes = AlignedBytes::read(weights).map_err(|source| ImportError::Read {
-        path: weights.to_path_buf(),
-        source,
-    })?;
+    let bytes = AlignedBytes::read(weights).map_err(FileError::at("reading", weights))?;
     let reader =
         SafetensorsReader::parse(bytes.as_bytes()).map_err(|source| ImportError::Safetensors {
             path: weights.to_path_buf(),
@@ -279,7 +271,6 @@ pub fn to_adw_as(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::network::NetworkSpec;
     use crate::weights::to_darknet;
 
     fn temp_dir(name: &str) -> PathBuf {
@@ -295,19 +286,6 @@ mod tests {
     /// A shipped detector's configuration.
     fn detector_cfg() -> String {
         include_str!("../../configs/anchordist-mult0.125-416x128.cfg").to_string()
-    }
-
-    /// darknet19's classifier at width 1/8, as Darknet's `.cfg` describes it.
-    fn classifier_config() -> ModelConfig {
-        ModelConfig {
-            width: 64,
-            height: 64,
-            channels: 3,
-            network: NetworkSpec::darknet19_classifier(10, 0.125),
-            head: None,
-            darknet_net_options: Vec::new(),
-            darknet_output: Vec::new(),
-        }
     }
 
     fn same_weights(a: &Model, b: &Model) -> bool {
@@ -352,7 +330,7 @@ mod tests {
         ));
 
         // A configuration the tensors do not fit names both.
-        std::fs::write(&cfg, classifier_config().to_cfg()).unwrap();
+        std::fs::write(&cfg, crate::model::small_classifier_config().to_cfg()).unwrap();
         let e = from_safetensors(&file, Some(&cfg)).unwrap_err();
         assert!(matches!(e, ImportError::DoesNotFit { .. }), "{e}");
         assert_eq!(
@@ -378,7 +356,7 @@ mod tests {
         ));
         let missing = dir.join("missing.safetensors");
         let e = from_safetensors(&missing, None).unwrap_err();
-        assert!(matches!(e, ImportError::Read { .. }));
+        assert!(matches!(&e, ImportError::Read(FileError { path, .. }) if *path == missing));
         assert!(e.to_string().contains("missing.safetensors"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -386,7 +364,7 @@ mod tests {
     #[test]
     fn darknet_weights_and_their_backbone_in_a_detector() {
         let dir = temp_dir("darknet");
-        let config = classifier_config();
+        let config = crate::model::small_classifier_config();
         let cfg = dir.join("darknet.cfg");
         std::fs::write(&cfg, config.to_cfg()).unwrap();
         let classifier = Model::new(config, 3).unwrap();

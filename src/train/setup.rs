@@ -448,15 +448,7 @@ mod tests {
         );
 
         // A model of another network, a configuration without a head, a class KITTI lacks.
-        let classifier = ModelConfig {
-            width: 64,
-            height: 64,
-            channels: 3,
-            network: crate::network::NetworkSpec::darknet19_classifier(10, 0.125),
-            head: None,
-            darknet_net_options: Vec::new(),
-            darknet_output: Vec::new(),
-        };
+        let classifier = crate::model::small_classifier_config();
         let other = f.dir.join("classifier.adw");
         Model::new(classifier.clone(), 0)
             .unwrap()
