@@ -12,7 +12,7 @@ use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::detector::Detector;
 use anchordist::eval::report::{metrics_table, write_report};
 use anchordist::eval::run::{evaluate, EvalOptions};
-use anchordist::files::write_atomic;
+use anchordist::files::{create_dir, write_atomic};
 use anchordist::head::method::Method;
 use anchordist::model::Model;
 use anchordist::network::DetectorShape;
@@ -49,7 +49,7 @@ pub struct Args {
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let out = &args.out;
     anchordist::paths::check_output(("--out", out), &[], &[])?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    create_dir(out)?;
     let data = out.join("data");
     outln!(
         "1/5 synthesising {} KITTI-like frames into {}",
@@ -166,7 +166,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
             COMMITTED_MODEL,
             dir.display()
         );
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        create_dir(&dir)?;
         let model = Model::load(&committed)?;
         // Its own input size: the validation frames resized for it, not for the demo's model.
         let (_, own_val) = loaders(&LoaderSetup {
