@@ -108,6 +108,7 @@ pub enum ModelError {
 
 /// Why a model's configuration file could not be read, naming the file.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ConfigFileError {
     /// The file could not be read.
     #[error(transparent)]

@@ -327,6 +327,7 @@ pub fn write_views(
 
 /// Why the views of a dataset's frames could not be drawn.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ViewsError {
     /// Detection failed.
     #[error(transparent)]

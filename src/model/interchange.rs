@@ -17,6 +17,7 @@ use crate::weights::{copy_backbone, load_tensors, to_tensors, WeightsError};
 
 /// Why a model could not be imported; each names the files involved.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ImportError {
     /// A configuration file could not be read.
     #[error(transparent)]
@@ -92,6 +93,7 @@ pub enum ImportError {
 
 /// Why a model could not be exported; each names the file involved.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ExportError {
     /// The safetensors file could not be written.
     #[error("writing {}", path.display())]

@@ -220,6 +220,7 @@ pub const DUMP_FORMAT: &str = "anchordist-debug-dump/1";
 
 /// Why a dump could not be written.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum DumpSaveError {
     /// A tensor of the dump does not make a file tensor.
     #[error("tensor {name}")]

@@ -110,6 +110,7 @@ pub enum SetupError {
 
 /// Why the model a run starts from could not be made; each names the files involved.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum StartError {
     /// The configuration file could not be read.
     #[error(transparent)]
