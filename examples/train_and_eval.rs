@@ -5,8 +5,8 @@
 //! `cargo run --release --example train_and_eval` (a few seconds; writes under the system's
 //! temporary directory).
 
+use anchordist::boxes::ObjectClass;
 use anchordist::config::ModelConfig;
-use anchordist::data::kitti::ObjectClass;
 use anchordist::data::sensor::SensorEffects;
 use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::eval::report::metrics_table;

@@ -3,7 +3,7 @@
 //!
 //! ```
 //! use anchordist::config::ModelConfig;
-//! use anchordist::data::geometry::Intrinsics;
+//! use anchordist::camera::Intrinsics;
 //! use anchordist::data::resize::{ChannelOrder, PixelView};
 //! use anchordist::detector::Detector;
 //! use anchordist::model::Model;
@@ -33,9 +33,10 @@ use std::path::Path;
 
 pub mod results;
 
+use crate::boxes::{BBox, ObjectClass};
+use crate::camera::Intrinsics;
 use crate::data::augment::InputSize;
-use crate::data::geometry::Intrinsics;
-use crate::data::kitti::{BBox, Object, ObjectClass};
+use crate::data::kitti::Object;
 use crate::data::resize::{PixelView, Resizer};
 use crate::head::decode::{decode_image_into, Prediction};
 use crate::head::projection::{box_in_pixels, place};

@@ -30,7 +30,7 @@
 //!
 //! | for | modules |
 //! |---|---|
-//! | running a model on a robot | [`detector`], [`model`], [`threads`], [`data::geometry`] (the camera) |
+//! | running a model on a robot | [`detector`], [`model`], [`threads`], [`camera`] (intrinsics, rays, distances), [`boxes`] (boxes, classes) |
 //! | training and evaluating in code | [`train`] (`train::setup`, `train::trainer`), [`eval`] (`eval::run`, `eval::report`), [`data`] (KITTI layout, the synthetic generator, augmentation), [`anchors`] |
 //! | the network and its parts | [`config`] (the `.cfg` format), [`network`], [`layers`], [`head`] (decoding, loss, the published method variants), [`tensor`] |
 //! | moving models between engines | [`weights`] (`.adw`, safetensors, Darknet), [`onnx`] |
@@ -45,6 +45,8 @@
 
 pub mod anchors;
 pub mod bench;
+pub mod boxes;
+pub mod camera;
 pub mod config;
 pub mod data;
 pub mod detector;
@@ -71,7 +73,7 @@ pub mod train;
 pub mod visualize;
 pub mod weights;
 
-pub use data::geometry::Intrinsics;
+pub use camera::Intrinsics;
 pub use detector::{DetectError, Detection, Detections, Detector};
 pub use model::Model;
 pub use threads::Threads;

@@ -23,8 +23,8 @@ use std::path::Path;
 
 use weights_format::onnx::{Graph, ValueInfo};
 
+use crate::boxes::ObjectClass;
 use crate::config::HeadConfig;
-use crate::data::kitti::ObjectClass;
 use crate::layers::{Earlier, OnnxContext};
 use crate::model::Model;
 use crate::tensor::{Shape, ShapeError};
@@ -163,8 +163,8 @@ fn head_json(head: &HeadConfig) -> serde_json::Value {
         "distance_priors": (0..predictors).map(|p| head.distance_prior_of(p)).collect::<Vec<_>>(),
         "reference_focal": head.reference_focal,
         "distance_to": match head.distance_to {
-            crate::data::geometry::DistanceTo::BottomCentre => "bottom",
-            crate::data::geometry::DistanceTo::Centre => "centre",
+            crate::camera::DistanceTo::BottomCentre => "bottom",
+            crate::camera::DistanceTo::Centre => "centre",
         },
     });
     // Only a 3D-box head's metadata has these keys, so that every other head's is unchanged.
@@ -198,7 +198,7 @@ mod tests {
             classes: vec!["Car".into(), "Van".into()],
             assignment: crate::config::Assignment::BoxIou,
             distance_prior: crate::config::DistancePrior::NoPrior,
-            distance_to: crate::data::geometry::DistanceTo::BottomCentre,
+            distance_to: crate::camera::DistanceTo::BottomCentre,
             reference_focal: None,
             distance_uncertainty: false,
             box_3d: None,

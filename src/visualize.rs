@@ -5,8 +5,8 @@ use image::{Rgb, RgbImage};
 
 use std::path::Path;
 
+use crate::camera::{centre, Intrinsics};
 use crate::data::dataset::Frame;
-use crate::data::geometry::{centre, Intrinsics};
 use crate::detector::{DetectError, Detection, Detector};
 use crate::draw::{self, Rect};
 use crate::files::{write_png, FileError};

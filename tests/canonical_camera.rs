@@ -5,12 +5,12 @@
 
 use std::path::{Path, PathBuf};
 
+use anchordist::boxes::ObjectClass;
+use anchordist::camera::Intrinsics;
+use anchordist::camera::KITTI_FOCAL_PER_HEIGHT;
 use anchordist::data::augment::{AugmentConfig, InputSize};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
-use anchordist::data::geometry::Intrinsics;
-use anchordist::data::kitti::{
-    parse_label_line, write_calib, write_labels, ObjectClass, KITTI_FOCAL_PER_HEIGHT,
-};
+use anchordist::data::kitti::{parse_label_line, write_calib, write_labels};
 use anchordist::data::loader::{Loader, LoaderConfig};
 use anchordist::data::synth::FrameCamera;
 use anchordist::train::step::ground_truth;

@@ -6,8 +6,8 @@
 //! This fails on a damaged model file, and on a change to the engine's numerics, the decoding,
 //! the resizing or the generator that costs accuracy.
 
-use anchordist::data::geometry::{object_distance, DistanceTo, Intrinsics};
-use anchordist::data::kitti::BBox;
+use anchordist::boxes::BBox;
+use anchordist::camera::{object_distance, DistanceTo, Intrinsics};
 use anchordist::data::synth::{generate_frame, FrameCamera, SceneDetail};
 use anchordist::detector::Detector;
 use anchordist::eval::protocol::Difficulty;

@@ -3,11 +3,11 @@
 //! key, and no input makes the parser panic.
 
 use anchordist::anchors::DistanceFormat;
+use anchordist::camera::DistanceTo;
 use anchordist::config::cfg::MAX_CFG_BYTES;
 use anchordist::config::{
     detector_cfg, Assignment, Box3d, ConfigError, DistancePrior, HeadConfig, ModelConfig,
 };
-use anchordist::data::geometry::DistanceTo;
 use anchordist::network::{DetectorShape, Network, NetworkSpec};
 use proptest::prelude::*;
 

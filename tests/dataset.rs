@@ -4,21 +4,20 @@
 
 use std::path::{Path, PathBuf};
 
+use anchordist::boxes::{BBox, Dimensions, ObjectClass};
+use anchordist::camera::{box_corners, projected_bbox, DistanceTo};
 use anchordist::data::augment::{AugmentConfig, Chance, InputSize};
 use anchordist::data::dataset::{
     image_size, Dataset, DatasetConfig, IgnoreKind, IgnoreRegion, ImageLimits,
 };
-use anchordist::data::geometry::{box_corners, projected_bbox, DistanceTo};
-use anchordist::data::kitti::{
-    write_calib, write_labels, BBox, Calib, Dimensions, Object, ObjectClass,
-};
+use anchordist::data::kitti::{write_calib, write_labels, Calib, Object};
 use anchordist::data::loader::{Batch, Loader, LoaderConfig};
 use image::{Rgb, RgbImage};
 
 /// KITTI's P2 of frame 000000, scaled to a 128x40 image so that the test images stay tiny.
 fn calib(width: u32) -> Calib {
     let s = width as f64 / 1242.0;
-    let p2 = anchordist::data::geometry::scale_projection(
+    let p2 = anchordist::camera::scale_projection(
         &[
             707.0493,
             0.0,
@@ -483,7 +482,7 @@ fn targets_follow_resizing_and_flips_and_keep_their_distances() {
                 );
             }
             let loc = car.location.map(f64::from);
-            let d = anchordist::data::geometry::object_distance(
+            let d = anchordist::camera::object_distance(
                 loc,
                 car.dimensions.height.into(),
                 DistanceTo::BottomCentre,

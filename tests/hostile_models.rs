@@ -6,8 +6,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
+use anchordist::camera::Intrinsics;
 use anchordist::config::ModelConfig;
-use anchordist::data::geometry::Intrinsics;
 use anchordist::detector::Detector;
 use anchordist::model::Model;
 use anchordist::network::{Network, NetworkSpec, MAX_INFERENCE_BYTES};

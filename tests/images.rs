@@ -101,7 +101,7 @@ fn detect_dir_detects_in_png_and_jpeg_frames_and_names_what_it_skips() {
         anchordist(&args)
     };
     let p2 = anchordist::data::synth::camera::calib(1242, 375);
-    let k = anchordist::data::geometry::Intrinsics::from_projection(p2.p2());
+    let k = anchordist::camera::Intrinsics::from_projection(p2.p2());
     let given = format!("{},{},{},{}", k.fx, k.fy, k.cx, k.cy);
     let (code, by_camera, stderr) = json(&["--camera", &given]);
     assert_eq!(code, Some(0), "{stderr}");

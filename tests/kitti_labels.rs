@@ -6,11 +6,10 @@ use std::io::Write;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use anchordist::boxes::ObjectClass;
+use anchordist::camera::{box_corners, projected_bbox};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
-use anchordist::data::geometry::{box_corners, projected_bbox};
-use anchordist::data::kitti::{
-    format_label_line, parse_labels, read_calib, read_labels, Calib, ObjectClass,
-};
+use anchordist::data::kitti::{format_label_line, parse_labels, read_calib, read_labels, Calib};
 use anchordist::data::loader::{Loader, LoaderConfig};
 
 fn kitti_root() -> Option<PathBuf> {
@@ -225,7 +224,7 @@ fn mean_heights_match_the_label_files() {
         }
     }
     for (name, (sum, n)) in sums {
-        let class = anchordist::data::kitti::ObjectClass::parse(&name).unwrap();
+        let class = anchordist::boxes::ObjectClass::parse(&name).unwrap();
         let d = class.mean_dimensions();
         for (want, s) in [d.height, d.width, d.length].into_iter().zip(sum) {
             let mean = s / n as f64;

@@ -10,9 +10,9 @@ mod temp_dir;
 
 use temp_dir::TempDir;
 
+use anchordist::camera::Intrinsics;
 use anchordist::config::ModelConfig;
 use anchordist::data::dataset::{Dataset, DatasetConfig};
-use anchordist::data::geometry::Intrinsics;
 use anchordist::data::synth::{generate_frame, FrameCamera, SceneDetail};
 use anchordist::detector::Detector;
 use anchordist::model::Model;

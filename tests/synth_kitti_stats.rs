@@ -7,8 +7,9 @@ use std::io::Write;
 
 use std::path::Path;
 
-use anchordist::data::geometry::distance;
-use anchordist::data::kitti::{read_labels, ObjectClass};
+use anchordist::boxes::ObjectClass;
+use anchordist::camera::distance;
+use anchordist::data::kitti::read_labels;
 use anchordist::data::synth::kitti_stats::*;
 
 #[test]

@@ -10,7 +10,7 @@ mod temp_dir;
 
 use temp_dir::TempDir;
 
-use anchordist::data::geometry::Intrinsics;
+use anchordist::camera::Intrinsics;
 use anchordist::data::synth::{generate_frame, FrameCamera, SceneDetail};
 use anchordist::detector::Detector;
 use anchordist::head::INITIAL_LOG_VARIANCE;

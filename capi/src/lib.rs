@@ -30,7 +30,7 @@ use std::io::ErrorKind;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
-use anchordist::data::geometry::Intrinsics;
+use anchordist::camera::Intrinsics;
 use anchordist::data::resize::{ChannelOrder, PixelView};
 use anchordist::detector::{DetectError, Detection, Detector};
 use anchordist::model::ModelError;

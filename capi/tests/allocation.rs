@@ -4,8 +4,8 @@
 
 use std::ptr::null_mut;
 
+use anchordist::camera::Intrinsics;
 use anchordist::config::ModelConfig;
-use anchordist::data::geometry::Intrinsics;
 use anchordist::model::Model;
 use anchordist_c::*;
 

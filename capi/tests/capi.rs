@@ -4,8 +4,8 @@
 use std::ffi::{c_char, CStr, CString};
 use std::ptr::{null, null_mut};
 
+use anchordist::camera::Intrinsics;
 use anchordist::config::ModelConfig;
-use anchordist::data::geometry::Intrinsics;
 use anchordist::detector::Detector;
 use anchordist::model::Model;
 use anchordist_c::*;

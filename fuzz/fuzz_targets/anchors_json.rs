@@ -7,7 +7,7 @@
 
 use anchordist::anchors::Anchors;
 use anchordist::config::ModelConfig;
-use anchordist::data::geometry::DistanceTo;
+use anchordist::camera::DistanceTo;
 use anchordist::head::method::Method;
 use anchordist::head::Box3d;
 use anchordist::network::DetectorShape;

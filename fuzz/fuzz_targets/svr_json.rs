@@ -6,8 +6,8 @@
 
 use std::path::Path;
 
-use anchordist::data::geometry::Intrinsics;
-use anchordist::data::kitti::{BBox, ObjectClass};
+use anchordist::camera::Intrinsics;
+use anchordist::boxes::{BBox, ObjectClass};
 use anchordist::eval::svr::SvrModel;
 use libfuzzer_sys::fuzz_target;
 

@@ -2,8 +2,8 @@
 //! distance and its box relative to its frame's image.
 
 use super::AnchorObject;
+use crate::camera::{object_distance, DistanceTo};
 use crate::data::dataset::{image_size, Dataset, FrameLabels};
-use crate::data::geometry::{object_distance, DistanceTo};
 use crate::data::kitti::DataError;
 
 /// Every target object of `frames` (the labels of `dataset`'s frames, as

@@ -21,8 +21,8 @@ pub mod kernels;
 pub mod train;
 
 use crate::anchors::DistanceFormat;
+use crate::camera::DistanceTo;
 use crate::data::augment::InputSizeError;
-use crate::data::geometry::DistanceTo;
 use crate::head::{Assignment, DistancePrior, HeadConfig};
 use crate::network::memory::AllocationError;
 use crate::network::{DetectorShape, Network, NetworkSpec, SpecError};

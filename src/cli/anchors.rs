@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use anchordist::anchors::objects::labelled_objects;
 use anchordist::anchors::{compute_anchors, AnchorObject, DistanceFormat};
+use anchordist::camera::DistanceTo;
 use anchordist::data::dataset::Dataset;
-use anchordist::data::geometry::DistanceTo;
 use anchordist::files::write_atomic;
 use anyhow::Context;
 

@@ -4,10 +4,10 @@
 use std::path::PathBuf;
 
 use anchordist::anchors::Anchors;
+use anchordist::boxes::ObjectClass;
+use anchordist::camera::DistanceTo;
 use anchordist::config::detector_cfg;
 use anchordist::data::dataset::{Dataset, DatasetConfig};
-use anchordist::data::geometry::DistanceTo;
-use anchordist::data::kitti::ObjectClass;
 use anchordist::files::write_atomic;
 use anchordist::head::method::Method;
 use anchordist::network::DetectorShape;

@@ -2,9 +2,9 @@
 
 use std::path::{Path, PathBuf};
 
+use anchordist::boxes::ObjectClass;
+use anchordist::camera::DistanceTo;
 use anchordist::data::dataset::{Dataset, DatasetConfig, ImageLimits};
-use anchordist::data::geometry::DistanceTo;
-use anchordist::data::kitti::ObjectClass;
 use anchordist::train::setup::split_under;
 
 /// Where a dataset is and how to read it (shared by every command that reads one).

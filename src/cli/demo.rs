@@ -5,9 +5,9 @@
 use std::path::PathBuf;
 
 use anchordist::anchors::{compute_anchors, DistanceFormat};
+use anchordist::camera::DistanceTo;
 use anchordist::config::{detector_cfg, ModelConfig};
 use anchordist::data::dataset::{Dataset, DatasetConfig};
-use anchordist::data::geometry::DistanceTo;
 use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::detector::Detector;
 use anchordist::eval::report::{metrics_table, write_report};

@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
+use anchordist::camera::Intrinsics;
 use anchordist::data::dataset::{list_images, read_image, BadFrames, ImageLimits};
-use anchordist::data::geometry::Intrinsics;
 use anchordist::data::kitti::read_calib;
 use anchordist::data::resize::PixelView;
 use anchordist::data::synth::camera::calib as kitti_calib;

@@ -5,7 +5,7 @@ use super::cfg::Section;
 use super::error::ConfigError;
 use super::values::{bad, check_keys, choice, flag, format_numbers, integer, missing, numbers};
 use crate::anchors::DistanceFormat;
-use crate::data::geometry::DistanceTo;
+use crate::camera::DistanceTo;
 use crate::network::spec::{head_output_channels, BOX_3D_CHANNELS, BOX_DISTANCE_OBJECTNESS};
 
 /// Most predictors per cell, k.

@@ -6,9 +6,8 @@ use std::path::{Path, PathBuf};
 
 use image::{ImageDecoder as _, RgbImage};
 
-use super::kitti::{
-    io_error, read_calib, read_labels, read_text, BBox, Calib, DataError, Object, ObjectClass,
-};
+use super::kitti::{io_error, read_calib, read_labels, read_text, Calib, DataError, Object};
+use crate::boxes::{BBox, ObjectClass};
 
 /// Images beyond these limits are refused from their header, before any pixel is decoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

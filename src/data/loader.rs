@@ -15,12 +15,13 @@ use rayon::prelude::*;
 
 use super::augment::{AugmentConfig, Augmentation, InputSize};
 use super::dataset::{BadFrames, Dataset, FrameLabels, IgnoreRegion, DEFAULT_MAX_BAD_FRAMES};
-use super::geometry::{
+use super::kitti::{Calib, DataError};
+use super::resize::resize_into;
+use crate::boxes::{BBox, Dimensions, ObjectClass};
+use crate::camera::{
     depth, mirror_angle, mirror_bbox, mirror_point, mirror_projection, object_distance,
     scale_coordinate, scale_projection, DistanceTo, Intrinsics,
 };
-use super::kitti::{BBox, Calib, DataError, Dimensions, ObjectClass};
-use super::resize::resize_into;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 

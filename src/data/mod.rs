@@ -3,7 +3,6 @@
 pub mod augment;
 pub mod check;
 pub mod dataset;
-pub mod geometry;
 pub mod kitti;
 pub mod loader;
 pub mod resize;

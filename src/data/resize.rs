@@ -151,7 +151,7 @@ struct Taps {
 
 /// Triangle-filter taps for resampling `src_len` samples to `dst_len`. Output `i` is centred on
 /// source coordinate `(i + 0.5) / s - 0.5` with `s = dst_len / src_len`, the mapping of
-/// [`super::geometry::scale_coordinate`]; the triangle's radius is one source sample when
+/// [`crate::camera::scale_coordinate`]; the triangle's radius is one source sample when
 /// enlarging and `1 / s` when shrinking, so that a shrunk image averages every source pixel
 /// (no aliasing of far, small objects). Taps outside the image are dropped and the rest
 /// renormalised.
@@ -202,7 +202,7 @@ impl Resizer {
     /// [0, 1] into `dst`, which holds `3 * width * height` values. The triangle is one source pixel
     /// wide when enlarging and widened to the shrink factor when shrinking, so that every source
     /// pixel counts (far, small objects do not alias). Pixel centres map as
-    /// [`super::geometry::scale_coordinate`] says, so intrinsics scaled with it stay exact; at the
+    /// [`crate::camera::scale_coordinate`] says, so intrinsics scaled with it stay exact; at the
     /// same size the image is copied unchanged.
     pub fn resize(&mut self, src: &PixelView, size: InputSize, dst: &mut [f32]) {
         let (w, h) = (size.width() as usize, size.height() as usize);

@@ -4,11 +4,12 @@
 use image::{Rgb, RgbImage};
 
 use super::dataset::Frame;
-use super::geometry::{
+use super::kitti::Object;
+use crate::boxes::ObjectClass;
+use crate::camera::{
     box_corners, object_distance, project, scale_coordinate, scale_projection, DistanceTo,
     BOX_EDGES,
 };
-use super::kitti::{Object, ObjectClass};
 use crate::draw::{self, Rect};
 use crate::text::{self, LabelColors, LabelPlacer, Style};
 

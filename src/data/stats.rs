@@ -7,8 +7,8 @@ use std::fmt::Write as _;
 use image::{Rgb, RgbImage};
 
 use super::dataset::FrameLabels;
-use super::geometry::{depth, object_distance, DistanceTo};
-use super::kitti::{Dimensions, ObjectClass};
+use crate::boxes::{Dimensions, ObjectClass};
+use crate::camera::{depth, object_distance, DistanceTo};
 use crate::plot::{self, Chart};
 
 /// Label statistics of a set of frames.

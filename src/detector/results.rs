@@ -62,7 +62,7 @@ pub fn write_kitti_results(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::kitti::ObjectClass;
+    use crate::boxes::ObjectClass;
 
     fn car(distance_sigma: Option<f64>) -> Detection {
         Detection {

@@ -8,8 +8,8 @@
 //! equations in three unknowns; for every assignment of corners to sides (8^4) the least-squares
 //! `T` is solved in closed form, and the one whose projected box is closest to the 2D box wins.
 
-use crate::data::geometry::{box_corners, Intrinsics};
-use crate::data::kitti::Dimensions;
+use crate::boxes::Dimensions;
+use crate::camera::{box_corners, Intrinsics};
 
 /// The bottom centre (KITTI's `location`, camera coordinates) of a box of `dimensions` and yaw
 /// `rotation_y` whose projection with `camera` is the 2D box `[left, top, right, bottom]`

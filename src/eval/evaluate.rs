@@ -470,9 +470,9 @@ impl Evaluator {
 mod tests {
     use super::*;
     use crate::anchors::DistanceFormat;
+    use crate::boxes::{BBox, Dimensions, ObjectClass};
+    use crate::camera::{object_distance, DistanceTo, Intrinsics};
     use crate::config::{Assignment, DistancePrior};
-    use crate::data::geometry::{object_distance, DistanceTo, Intrinsics};
-    use crate::data::kitti::{BBox, Dimensions, ObjectClass};
     use crate::data::loader::Target;
     use crate::head::loss::assign;
     use crate::head::loss::GroundTruth;
@@ -588,7 +588,7 @@ mod tests {
     /// and a 3D-box head's output that decodes exactly to each box, dimensions and observation
     /// angle.
     fn perfect_output_3d() -> (HeadConfig, ImageTargets, Tensor) {
-        use crate::data::geometry::box_corners;
+        use crate::camera::box_corners;
         use crate::head::projection::{observation_angle, Box3dValues};
         let (mut head, mut targets, _, _) = perfect_output();
         head.assignment = Assignment::BoxIou;

@@ -2,8 +2,8 @@
 //! inverse perspective mapping of the box's bottom edge onto a flat ground, and pinhole
 //! projection of the class's mean 3D height.
 
-use crate::data::geometry::Intrinsics;
-use crate::data::kitti::BBox;
+use crate::boxes::BBox;
+use crate::camera::Intrinsics;
 
 /// The geometric baselines, by the names evaluation reports use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]

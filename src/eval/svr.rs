@@ -39,9 +39,10 @@
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
 
+use crate::boxes::{BBox, ObjectClass};
+use crate::camera::Intrinsics;
 use crate::data::dataset::{BadFrames, Dataset};
-use crate::data::geometry::Intrinsics;
-use crate::data::kitti::{BBox, DataError, ObjectClass};
+use crate::data::kitti::DataError;
 use crate::rng::Rng;
 use crate::Threads;
 use rayon::prelude::*;
@@ -1015,7 +1016,7 @@ mod tests {
         let (camera, boxes) = pinhole_samples(5, 3);
         let (sx, sy) = (1.0 / 3.0, 0.5);
         let scaled = camera.scaled(sx, sy);
-        let s = |u: f32, k: f64| crate::data::geometry::scale_coordinate(u as f64, k) as f32;
+        let s = |u: f32, k: f64| crate::camera::scale_coordinate(u as f64, k) as f32;
         for (b, _) in boxes {
             let resized = BBox {
                 left: s(b.left, sx),

@@ -21,7 +21,7 @@ pub struct CentreBox {
 
 impl CentreBox {
     /// The box with these left, top, right and bottom edges.
-    pub fn from_edges(b: &crate::data::kitti::BBox) -> Self {
+    pub fn from_edges(b: &crate::boxes::BBox) -> Self {
         Self {
             x: (b.left as f64 + b.right as f64) / 2.0,
             y: (b.top as f64 + b.bottom as f64) / 2.0,

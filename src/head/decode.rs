@@ -169,7 +169,7 @@ pub fn non_maximum_suppression(predictions: &mut Vec<Prediction>, iou: f64) {
 mod tests {
     use super::*;
     use crate::anchors::DistanceFormat;
-    use crate::data::geometry::DistanceTo;
+    use crate::camera::DistanceTo;
     use crate::head::{Assignment, DistancePrior};
 
     fn head(classes: usize) -> HeadConfig {

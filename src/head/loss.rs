@@ -361,7 +361,7 @@ pub fn loss(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::geometry::DistanceTo;
+    use crate::camera::DistanceTo;
     use crate::head::DistancePrior;
     use crate::rng::Rng;
 

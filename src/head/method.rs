@@ -2,7 +2,7 @@
 //! anchors.
 
 use crate::anchors::{Anchors, DistanceFormat};
-use crate::data::geometry::DistanceTo;
+use crate::camera::DistanceTo;
 use crate::head::{Assignment, Box3d, DistancePrior, HeadConfig};
 
 /// A method variant: how predictors are assigned to objects and what prior their distance

@@ -1,7 +1,7 @@
 //! The 3D centre of a detection from its box centre and distance (METHOD.md §3): the ray
 //! through the box centre is computed, not learned.
 
-use crate::data::geometry::{ray_through_pixel, DistanceTo, Intrinsics};
+use crate::camera::{ray_through_pixel, DistanceTo, Intrinsics};
 
 /// The 3D box centre, camera coordinates (x right, y down, z forward), of an object whose 2D
 /// box centre is pixel `(u, v)` and whose distance is `distance`, measured as `to` says;
@@ -34,7 +34,7 @@ pub fn centre_from_ray(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::geometry::{centre, object_distance};
+    use crate::camera::{centre, object_distance};
 
     #[test]
     fn recovers_the_centre_of_a_projected_box_for_both_distance_definitions() {

@@ -19,8 +19,8 @@
 use super::decode::Prediction;
 use super::position::centre_from_ray;
 use super::{Box3d, HeadConfig};
-use crate::data::geometry::{centre, object_distance, Intrinsics};
-use crate::data::kitti::{Dimensions, ObjectClass};
+use crate::boxes::{Dimensions, ObjectClass};
+use crate::camera::{centre, object_distance, Intrinsics};
 use crate::eval::box_fit::fit_location;
 pub use crate::network::spec::BOX_3D_CHANNELS;
 
@@ -207,7 +207,7 @@ pub fn fit_box(
 mod tests {
     use super::*;
     use crate::anchors::DistanceFormat;
-    use crate::data::geometry::{box_corners, DistanceTo};
+    use crate::camera::{box_corners, DistanceTo};
     use crate::head::decode::{decode_one, predictor_base};
     use crate::head::{Assignment, DistancePrior};
     use crate::tensor::Tensor;

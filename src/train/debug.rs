@@ -392,7 +392,7 @@ mod tests {
                 classes: vec!["Car".into()],
                 assignment: crate::head::Assignment::AnchorDistance,
                 distance_prior: crate::head::DistancePrior::Anchor,
-                distance_to: crate::data::geometry::DistanceTo::BottomCentre,
+                distance_to: crate::camera::DistanceTo::BottomCentre,
                 reference_focal: Some(707.0493 / 375.0),
                 distance_uncertainty: false,
                 box_3d: None,

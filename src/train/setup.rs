@@ -5,10 +5,11 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::boxes::ObjectClass;
 use crate::config::ModelConfig;
 use crate::data::augment::{AugmentConfig, Chance, InputSize, InputSizeError};
 use crate::data::dataset::{read_split, Dataset, DatasetConfig, DEFAULT_MAX_BAD_FRAMES};
-use crate::data::kitti::{DataError, ObjectClass};
+use crate::data::kitti::DataError;
 use crate::data::loader::{Loader, LoaderConfig, LoaderError};
 use crate::data::sensor::SensorEffects;
 use crate::model::{read_config, ConfigFileError, Model, ModelError};

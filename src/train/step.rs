@@ -1,8 +1,8 @@
 //! One optimisation step: training forward, head loss, backward by hand, Adam.
 
 use super::optim::Adam;
-use crate::data::geometry::Intrinsics;
-use crate::data::kitti::ObjectClass;
+use crate::boxes::ObjectClass;
+use crate::camera::Intrinsics;
 use crate::data::loader::{Batch, Target};
 use crate::head::ciou::CentreBox;
 use crate::head::loss::{loss, GroundTruth, ImageTruth, LossTerms, LossWeights};
@@ -148,7 +148,7 @@ pub fn train_step_timed(
 mod tests {
     use super::*;
     use crate::anchors::DistanceFormat;
-    use crate::data::geometry::DistanceTo;
+    use crate::camera::DistanceTo;
     use crate::head::{Assignment, DistancePrior};
     use crate::network::{DetectorShape, NetworkSpec};
     use crate::rng::Rng;

@@ -15,8 +15,9 @@ use std::time::Instant;
 
 use super::optim::{Adam, AdamConfig};
 use super::step::{ground_truth, train_step, StepError};
+use crate::boxes::ObjectClass;
 use crate::data::augment::InputSize;
-use crate::data::kitti::{DataError, ObjectClass};
+use crate::data::kitti::DataError;
 use crate::data::loader::{Loader, LoaderError};
 use crate::eval::evaluate::EvalReport;
 use crate::eval::run::{evaluate, EvalError, EvalOptions};

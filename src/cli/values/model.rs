@@ -1,10 +1,10 @@
 //! The values of a model and its camera: width multipliers, input sizes, intrinsics and the
 //! canonical camera of a model's distances.
 
+use anchordist::camera::Intrinsics;
+use anchordist::camera::KITTI_FOCAL_PER_HEIGHT;
 use anchordist::config::model::MAX_REFERENCE_FOCAL;
 use anchordist::data::augment::{InputSize, MAX_INPUT_SIDE};
-use anchordist::data::geometry::Intrinsics;
-use anchordist::data::kitti::KITTI_FOCAL_PER_HEIGHT;
 
 use super::{finite_f64, finite_positive_f64, number};
 

@@ -1,7 +1,7 @@
 //! The synthetic camera: the calibration of a real KITTI frame, scaled to the output size.
 
 use super::scene::Mount;
-use crate::data::geometry::scale_projection;
+use crate::camera::scale_projection;
 use crate::data::kitti::Calib;
 use crate::rng::Rng;
 
@@ -307,7 +307,7 @@ fn invert3(m: &[f64; 9]) -> [f64; 9] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::geometry::project;
+    use crate::camera::project;
 
     #[test]
     fn rays_project_back_onto_their_pixel() {
@@ -343,7 +343,7 @@ mod tests {
             cam.centre()
         );
         let p2 = KITTI_CALIB.p2();
-        assert_eq!(p2[5] / 375.0, crate::data::kitti::KITTI_FOCAL_PER_HEIGHT);
+        assert_eq!(p2[5] / 375.0, crate::camera::KITTI_FOCAL_PER_HEIGHT);
     }
 
     /// A longer lens on the same sensor: a point's offset from the principal point grows by

@@ -124,8 +124,8 @@ impl Car {
     /// The 3D box corners (KITTI's order and convention) of this car.
     pub fn corners(&self) -> [[f64; 3]; 8] {
         let [h, w, l] = self.dimensions;
-        crate::data::geometry::box_corners(
-            &crate::data::kitti::Dimensions {
+        crate::camera::box_corners(
+            &crate::boxes::Dimensions {
                 height: h as f32,
                 width: w as f32,
                 length: l as f32,

@@ -7,7 +7,8 @@ use super::mesh::Mesh;
 use super::raster::{outside_fraction, Footprint, Frame, Texture};
 use super::scene::wrap;
 use super::shading::Lighting;
-use crate::data::kitti::{BBox, Dimensions, Object, ObjectClass};
+use crate::boxes::{BBox, Dimensions, ObjectClass};
+use crate::data::kitti::Object;
 use crate::rng::Rng;
 
 /// A car whose visible 2D box is lower than this many pixels of a 375-row image (scaled with

@@ -8,8 +8,8 @@
 
 use super::car::{sample_paint, Car, Shape};
 use super::kitti_stats::{sample_car_count, sample_dimensions, sample_distance, sample_yaw};
-use crate::data::geometry::projected_bbox;
-use crate::data::kitti::BBox;
+use crate::boxes::BBox;
+use crate::camera::projected_bbox;
 use crate::rng::Rng;
 
 /// Height of KITTI's cameras over the road, metres.

@@ -3,8 +3,9 @@
 
 use super::kitti_stats::CAR_DISTANCE_PERCENTILES;
 use super::*;
-use crate::data::geometry::{distance, projected_bbox};
-use crate::data::kitti::{read_calib, read_labels, BBox};
+use crate::boxes::BBox;
+use crate::camera::{distance, projected_bbox};
+use crate::data::kitti::{read_calib, read_labels};
 
 /// A fresh empty directory under the system's temporary directory.
 fn temp_dir(name: &str) -> PathBuf {
@@ -375,7 +376,7 @@ fn unoccluded_untruncated_boxes_match_the_projected_3d_box() {
             if o.is_dont_care() || o.truncated > 0.0 || o.occluded > 0 {
                 continue;
             }
-            let corners = crate::data::geometry::box_corners(
+            let corners = crate::camera::box_corners(
                 &o.dimensions,
                 o.location.map(f64::from),
                 o.rotation_y as f64,

@@ -4,8 +4,8 @@ use std::path::Path;
 
 use super::AblationError;
 use crate::anchors::{Anchors, DistanceFormat};
+use crate::camera::DistanceTo;
 use crate::config::ModelConfig;
-use crate::data::geometry::DistanceTo;
 use crate::head::method::Method;
 use crate::head::Box3d;
 use crate::network::DetectorShape;

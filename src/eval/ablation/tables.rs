@@ -135,7 +135,7 @@ fn model_bins(o: &Outcome) -> &[BinErrors] {
 }
 
 /// `bins.md`: for each of `ks`, the mean |z error| per distance bin of
-/// [`bin_methods`](super::figures::bin_methods).
+/// [`bin_methods`].
 pub fn bins_tables(ks: &[usize], outcomes: &[Outcome]) -> String {
     let curves: Vec<Curves> = outcomes.iter().map(Curves::of).collect();
     let mut s = String::new();

@@ -10,10 +10,10 @@ use super::tables::{
 use super::{variants, Ablation, AblationError, AblationEvent, AblationOptions, Outcome, Tables};
 use crate::anchors::objects::labelled_objects;
 use crate::anchors::{compute_anchors, AnchorObject, Anchors, DistanceFormat};
+use crate::boxes::ObjectClass;
+use crate::camera::DistanceTo;
 use crate::config::{DistancePrior, ModelConfig};
 use crate::data::dataset::{read_split, Dataset, DatasetConfig};
-use crate::data::geometry::DistanceTo;
-use crate::data::kitti::ObjectClass;
 use crate::data::loader::Loader;
 use crate::data::sensor::SensorEffects;
 use crate::eval::evaluate::Estimate;

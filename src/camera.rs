@@ -7,7 +7,14 @@
 //! `width - 0.5`) map onto each other; [`Intrinsics::scaled`], [`scale_projection`] and
 //! [`scale_coordinate`] all use this one mapping.
 
-use super::kitti::{BBox, Dimensions};
+use crate::boxes::{BBox, Dimensions};
+
+/// The focal length per image height (`fy / height`) of KITTI frame 000000's left colour
+/// camera, `P2`'s 707.0493 pixels over 375 rows: the synthetic generator's camera and the
+/// canonical camera of new models ([`crate::config::HeadConfig::distance_scale`]). Of the
+/// object benchmark's 7481 frames, 770 have this focal length and 6057 one of 721.5377 (2%
+/// longer), which the canonical scaling corrects for.
+pub const KITTI_FOCAL_PER_HEIGHT: f64 = 707.0493 / 375.0;
 
 /// Homogeneous depths below this are treated as behind the camera when clipping box edges, so
 /// that a projection never divides by (nearly) zero.
