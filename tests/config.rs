@@ -17,20 +17,14 @@ fn darknet(name: &str) -> String {
 }
 
 fn head(k: usize, classes: &[&str]) -> HeadConfig {
-    HeadConfig {
-        format: DistanceFormat::Squared,
-        anchor_distances: (0..k).map(|i| 6.5 + 11.25 * i as f64).collect(),
-        prior_boxes: (0..k)
+    HeadConfig::anchor_distance(
+        DistanceFormat::Squared,
+        (0..k).map(|i| 6.5 + 11.25 * i as f64).collect(),
+        (0..k)
             .map(|i| [(k - i) as f64 / 16.0, (k - i) as f64 / 32.0])
             .collect(),
-        classes: classes.iter().map(|c| c.to_string()).collect(),
-        assignment: Assignment::AnchorDistance,
-        distance_prior: DistancePrior::Anchor,
-        distance_to: DistanceTo::BottomCentre,
-        reference_focal: None,
-        distance_uncertainty: false,
-        box_3d: None,
-    }
+        classes.iter().map(|c| c.to_string()).collect(),
+    )
 }
 
 fn published_cfg() -> String {

@@ -21,9 +21,8 @@ pub mod kernels;
 pub mod train;
 
 use crate::anchors::DistanceFormat;
-use crate::camera::DistanceTo;
 use crate::data::augment::InputSizeError;
-use crate::head::{Assignment, DistancePrior, HeadConfig};
+use crate::head::HeadConfig;
 use crate::network::memory::AllocationError;
 use crate::network::{DetectorShape, Network, NetworkSpec, SpecError};
 use crate::tensor::{Shape, ShapeError};
@@ -216,18 +215,12 @@ fn median(mut values: Vec<f64>) -> f64 {
 
 /// The head `bench` decodes and trains with: k anchors 10 m apart; the priors only set scales.
 pub fn bench_head(k: usize) -> HeadConfig {
-    HeadConfig {
-        format: DistanceFormat::Squared,
-        anchor_distances: (1..=k).map(|i| 10.0 * i as f64).collect(),
-        prior_boxes: (1..=k).map(|i| [0.3 / i as f64, 0.4 / i as f64]).collect(),
-        classes: vec!["Car".into()],
-        assignment: Assignment::AnchorDistance,
-        distance_prior: DistancePrior::Anchor,
-        distance_to: DistanceTo::BottomCentre,
-        reference_focal: None,
-        distance_uncertainty: false,
-        box_3d: None,
-    }
+    HeadConfig::anchor_distance(
+        DistanceFormat::Squared,
+        (1..=k).map(|i| 10.0 * i as f64).collect(),
+        (1..=k).map(|i| [0.3 / i as f64, 0.4 / i as f64]).collect(),
+        vec!["Car".into()],
+    )
 }
 
 /// Refuses an input at which one inference of `net` needs more than a model may use (the

@@ -132,6 +132,29 @@ impl HeadConfig {
         }
     }
 
+    /// The published method's head (anchor-distance assignment and priors, distances to the
+    /// bottom centre, no canonical camera, log-variances or 3D boxes) of these anchors, prior
+    /// boxes (as fractions of the input) and classes; other heads change fields of it.
+    pub fn anchor_distance(
+        format: DistanceFormat,
+        anchor_distances: Vec<f64>,
+        prior_boxes: Vec<[f64; 2]>,
+        classes: Vec<String>,
+    ) -> Self {
+        Self {
+            format,
+            anchor_distances,
+            prior_boxes,
+            classes,
+            assignment: Assignment::AnchorDistance,
+            distance_prior: DistancePrior::Anchor,
+            distance_to: DistanceTo::BottomCentre,
+            reference_focal: None,
+            distance_uncertainty: false,
+            box_3d: None,
+        }
+    }
+
     /// k, the predictors per cell.
     pub fn predictors(&self) -> usize {
         self.anchor_distances.len()

@@ -485,18 +485,12 @@ mod tests {
     /// exactly to each (every other predictor to background); with the objectness logit index
     /// of each assigned predictor in the output.
     fn perfect_output() -> (HeadConfig, ImageTargets, Tensor, Vec<usize>) {
-        let head = HeadConfig {
-            format: DistanceFormat::Squared,
-            anchor_distances: vec![10.0, 30.0],
-            prior_boxes: vec![[0.3, 0.4], [0.1, 0.15]],
-            classes: vec!["Car".into()],
-            assignment: Assignment::AnchorDistance,
-            distance_prior: DistancePrior::Anchor,
-            distance_to: DistanceTo::BottomCentre,
-            reference_focal: None,
-            distance_uncertainty: false,
-            box_3d: None,
-        };
+        let head = HeadConfig::anchor_distance(
+            DistanceFormat::Squared,
+            vec![10.0, 30.0],
+            vec![[0.3, 0.4], [0.1, 0.15]],
+            vec!["Car".into()],
+        );
         let (w, h) = (416usize, 128usize);
         let camera = Intrinsics {
             fx: 240.0,

@@ -169,22 +169,16 @@ pub fn non_maximum_suppression(predictions: &mut Vec<Prediction>, iou: f64) {
 mod tests {
     use super::*;
     use crate::anchors::DistanceFormat;
-    use crate::camera::DistanceTo;
-    use crate::head::{Assignment, DistancePrior};
+
+    use crate::head::DistancePrior;
 
     fn head(classes: usize) -> HeadConfig {
-        HeadConfig {
-            format: DistanceFormat::Squared,
-            anchor_distances: vec![10.0, 40.0],
-            prior_boxes: vec![[0.4, 0.5], [0.1, 0.2]],
-            classes: (0..classes).map(|c| format!("class{c}")).collect(),
-            assignment: Assignment::AnchorDistance,
-            distance_prior: DistancePrior::Anchor,
-            distance_to: DistanceTo::BottomCentre,
-            reference_focal: None,
-            distance_uncertainty: false,
-            box_3d: None,
-        }
+        HeadConfig::anchor_distance(
+            DistanceFormat::Squared,
+            vec![10.0, 40.0],
+            vec![[0.4, 0.5], [0.1, 0.2]],
+            (0..classes).map(|c| format!("class{c}")).collect(),
+        )
     }
 
     /// An output of 2x3 cells whose every value is `background`, for one image.

@@ -148,25 +148,18 @@ pub fn train_step_timed(
 mod tests {
     use super::*;
     use crate::anchors::DistanceFormat;
-    use crate::camera::DistanceTo;
-    use crate::head::{Assignment, DistancePrior};
+
     use crate::network::{DetectorShape, NetworkSpec};
     use crate::rng::Rng;
     use crate::train::optim::AdamConfig;
 
     fn setup() -> (Network, HeadConfig, Tensor, Vec<ImageTruth>) {
-        let head = HeadConfig {
-            format: DistanceFormat::Squared,
-            anchor_distances: vec![10.0, 30.0],
-            prior_boxes: vec![[0.3, 0.4], [0.1, 0.15]],
-            classes: vec!["Car".into()],
-            assignment: Assignment::AnchorDistance,
-            distance_prior: DistancePrior::Anchor,
-            distance_to: DistanceTo::BottomCentre,
-            reference_focal: None,
-            distance_uncertainty: false,
-            box_3d: None,
-        };
+        let head = HeadConfig::anchor_distance(
+            DistanceFormat::Squared,
+            vec![10.0, 30.0],
+            vec![[0.3, 0.4], [0.1, 0.15]],
+            vec!["Car".into()],
+        );
         let shape = DetectorShape {
             width_multiplier: 0.125,
             predictors: 2,
