@@ -5,11 +5,11 @@
 
 use anchordist::network::{DetectorShape, Network, NetworkSpec};
 use anchordist::Threads;
+use anchordist_kernels::conv;
+use anchordist_kernels::gemm::{self, MatView};
+use anchordist_kernels::im2col::ConvGeometry;
 use divan::counter::ItemsCount;
 use divan::Bencher;
-use kernels::conv;
-use kernels::gemm::{self, MatView};
-use kernels::im2col::ConvGeometry;
 
 fn main() {
     divan::main();

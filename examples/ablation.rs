@@ -1,4 +1,4 @@
-//! Runs the ablation of METHOD.md §6 with the library alone: every variant at k = 1 and 2
+//! Runs the ablation of docs/method.md §6 with the library alone: every variant at k = 1 and 2
 //! with squared anchor distances, and 3D proj, each trained one epoch, evaluated beside the
 //! baselines, and the findings checked.
 //!

@@ -45,7 +45,7 @@ impl ObjectClass {
     }
 
     /// Mean 3D size in metres over KITTI's 7481 training label files: used to place a
-    /// detection's 3D centre from a distance measured to its bottom (METHOD.md §3) and as the
+    /// detection's 3D centre from a distance measured to its bottom (docs/method.md §3) and as the
     /// dimensions of result files. DontCare has none; it gets the Car values.
     pub fn mean_dimensions(self) -> Dimensions {
         let (height, width, length) = match self {

@@ -268,7 +268,7 @@ fn norm(p: [f64; 3]) -> f64 {
     (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt()
 }
 
-/// Which point of an object its distance is measured to (METHOD.md §4).
+/// Which point of an object its distance is measured to (docs/method.md §4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum DistanceTo {
     /// The bottom centre, KITTI's `location`: the published definition.

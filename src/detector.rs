@@ -417,9 +417,12 @@ pub struct RawOutput<'a> {
 
 impl RawOutput<'_> {
     /// Writes both as a safetensors file (F32 tensors `input` and `pred`), atomically.
-    pub fn save_safetensors(&self, path: &Path) -> Result<(), weights_format::SafetensorsError> {
+    pub fn save_safetensors(
+        &self,
+        path: &Path,
+    ) -> Result<(), anchordist_weights::SafetensorsError> {
         let tensor = |name: &str, t: &Tensor| {
-            weights_format::Tensor::from_f32(name, t.shape().to_vec(), t.data())
+            anchordist_weights::Tensor::from_f32(name, t.shape().to_vec(), t.data())
                 .expect("a tensor's values fill its shape")
         };
         let tensors = [
@@ -427,6 +430,6 @@ impl RawOutput<'_> {
             tensor(crate::onnx::OUTPUT, self.pred),
         ];
         let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
-        weights_format::safetensors::save(path, &views, &Default::default())
+        anchordist_weights::safetensors::save(path, &views, &Default::default())
     }
 }

@@ -44,9 +44,9 @@ pub fn create_dir(path: &Path) -> Result<(), FileError> {
 
 /// Writes `bytes` to `path` through a temporary file in the same folder, synced and renamed
 /// over the target: readers see the old file or the new one, never a torn one
-/// ([`weights_format::write_atomic`], which also removes the temporaries of killed writers).
+/// ([`anchordist_weights::write_atomic`], which also removes the temporaries of killed writers).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    weights_format::write_atomic(path, |w| w.write_all(bytes))
+    anchordist_weights::write_atomic(path, |w| w.write_all(bytes))
 }
 
 /// Encodes `image` as a PNG and writes it with [`write_atomic`].

@@ -2,7 +2,7 @@
 //!
 //! A YOLOv2-style single-shot detector on a darknet19 backbone in which each grid cell has k
 //! predictors, each specialised to a distance range by an *anchor distance*. See
-//! `../shared/docs/METHOD.md` for the method and `README.md` for the commands.
+//! `docs/method.md` for the method and `README.md` for the commands.
 //!
 //! # Start here
 //!
@@ -38,8 +38,8 @@
 //!
 //! `examples/train_and_eval.rs` trains and evaluates a model in a few lines. The command-line
 //! program (`anchordist`, the `cli` feature) is a thin layer over these; the numeric kernels
-//! are the `kernels` crate and the file containers the `weights_format` crate. The modules
-//! hidden from these docs (`files`, `paths`, `draw`, `rng`) are the commands' plumbing: atomic
+//! are the `anchordist-kernels` crate and the file containers the `anchordist-weights` crate.
+//! The modules hidden from these docs (`files`, `paths`, `draw`, `rng`) are the commands' plumbing: atomic
 //! writes, the rule that no output aliases an input, pixel drawing, the seeded random stream.
 #![warn(missing_docs)]
 

@@ -53,7 +53,7 @@ enum Command {
     Synth(cli::synth::Args),
     /// Draws a training run's loss and validation curves as a PNG.
     Curves(cli::curves::Args),
-    /// The ablation of METHOD.md §6: trains and evaluates every variant for each k; resumes.
+    /// The ablation of docs/method.md §6: trains and evaluates every variant for each k; resumes.
     Repro(cli::repro::Args),
 }
 

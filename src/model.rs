@@ -19,8 +19,8 @@ use crate::network::memory::format_bytes;
 use crate::network::LayerSpec;
 use crate::network::{Network, SpecError};
 use crate::weights::{load_darknet, load_tensors, to_tensors, to_tensors_as, WeightsError};
-use weights_format::checkpoint::split_optim_name;
-use weights_format::{
+use anchordist_weights::checkpoint::split_optim_name;
+use anchordist_weights::{
     AdwError, AdwFile, AdwHeader, AdwReader, AlignedBytes, Anchor, DType, DarknetError,
     DarknetHeader, NonFinite, TensorView, WeightFile,
 };

@@ -17,11 +17,11 @@
 //! batch norm folded into each convolution (`Conv` with bias, as inference runs it), leaky
 //! ReLU as `LeakyRelu`, Darknet's max pool as `MaxPool` with its asymmetric padding, route as
 //! `Concat`, reorg as `Reshape`, `Transpose`, `Reshape` (both semantics of
-//! [`kernels::reorg`]), global average pool and softmax as themselves.
+//! [`anchordist_kernels::reorg`]), global average pool and softmax as themselves.
 
 use std::path::Path;
 
-use weights_format::onnx::{Graph, ValueInfo};
+use anchordist_weights::onnx::{Graph, ValueInfo};
 
 use crate::boxes::ObjectClass;
 use crate::config::HeadConfig;
@@ -66,7 +66,7 @@ pub enum OnnxError {
 }
 
 /// The ONNX graph of `model` at its configured input size, with its metadata.
-pub fn to_onnx(model: &Model) -> Result<weights_format::onnx::Model, OnnxError> {
+pub fn to_onnx(model: &Model) -> Result<anchordist_weights::onnx::Model, OnnxError> {
     let config = &model.config;
     let input: Shape = [1, config.channels, config.height, config.width];
     let network = &model.network;
@@ -106,7 +106,7 @@ pub fn to_onnx(model: &Model) -> Result<weights_format::onnx::Model, OnnxError> 
                 problem,
             })?;
     }
-    let mut onnx = weights_format::onnx::Model::new(graph, OPSET);
+    let mut onnx = anchordist_weights::onnx::Model::new(graph, OPSET);
     onnx.producer_name = "anchordist".into();
     onnx.producer_version = env!("CARGO_PKG_VERSION").into();
     onnx.doc_string = format!(

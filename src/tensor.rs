@@ -1,6 +1,6 @@
 //! A small owned f32 tensor in NCHW layout, with shape checks and borrowed views.
 
-use kernels::aligned::AlignedVec;
+use anchordist_kernels::aligned::AlignedVec;
 use std::fmt;
 
 /// A shape `[n, c, h, w]`: batch, channels, height, width.
@@ -150,8 +150,8 @@ impl Tensor {
     }
 
     /// Sets every value to zero, on `par`'s threads where the tensor is large.
-    pub fn fill_zero(&mut self, par: kernels::Par) {
-        kernels::zero(par, &mut self.data);
+    pub fn fill_zero(&mut self, par: anchordist_kernels::Par) {
+        anchordist_kernels::zero(par, &mut self.data);
     }
 
     /// Fails with a [`ShapeError`] naming `what` unless the shape is `expected`, where

@@ -83,7 +83,7 @@ impl Threads {
         // Every worker started first, so that only the warm-up's buffers are measured.
         pool.broadcast(|_| ());
         let before = address_space_bytes();
-        pool.install(kernels::gemm::warm_up_thread);
+        pool.install(anchordist_kernels::gemm::warm_up_thread);
         if let (Some(before), Some(after)) = (before, address_space_bytes()) {
             let bytes = after
                 .saturating_sub(before)
@@ -96,7 +96,7 @@ impl Threads {
                 return Err(ThreadsError::Memory { count, bytes });
             }
         }
-        pool.broadcast(|_| kernels::gemm::warm_up_thread());
+        pool.broadcast(|_| anchordist_kernels::gemm::warm_up_thread());
         Ok(Self {
             count,
             pool: Some(Arc::new(pool)),

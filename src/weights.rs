@@ -4,7 +4,7 @@
 //! copying darknet19's backbone from the ImageNet classifier into a detector.
 
 use crate::network::Network;
-use weights_format::{DType, DarknetError, DarknetHeader, DarknetWeights, Tensor, TensorView};
+use anchordist_weights::{DType, DarknetError, DarknetHeader, DarknetWeights, Tensor, TensorView};
 
 /// Why weights could not be loaded into a network.
 #[derive(Debug, thiserror::Error)]
@@ -238,7 +238,7 @@ pub fn to_darknet(net: &Network, header: &DarknetHeader) -> Result<Vec<u8>, Weig
     for layer in net.layers() {
         layer.write_darknet(&mut floats);
     }
-    Ok(weights_format::darknet::to_bytes(header, &floats)?)
+    Ok(anchordist_weights::darknet::to_bytes(header, &floats)?)
 }
 
 /// Copies every `backbone.*` tensor of `from` into `to` (darknet19's 18 convolutions from

@@ -85,13 +85,13 @@ impl Inputs {
         )
         .unwrap();
         std::fs::write(dir.path("inputs/wide.cfg"), wide_cfg(3636)).unwrap();
-        let header = weights_format::DarknetHeader {
+        let header = anchordist_weights::DarknetHeader {
             major: 0,
             minor: 2,
             revision: 0,
             seen: 0,
         };
-        let weights = weights_format::darknet::to_bytes(&header, &[0.5; 200]).unwrap();
+        let weights = anchordist_weights::darknet::to_bytes(&header, &[0.5; 200]).unwrap();
         std::fs::write(dir.path("inputs/tiny.weights"), weights).unwrap();
         std::fs::write(
             dir.path("inputs/huge.safetensors"),

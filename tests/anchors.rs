@@ -62,7 +62,7 @@ fn kitti_car_anchors_in_every_format() {
         assert!(distances.windows(2).all(|w| w[0] < w[1]), "{distances:?}");
         let total: u64 = clusters.iter().map(|c| c["count"].as_u64().unwrap()).sum();
         assert_eq!(total, json["objects"].as_u64().unwrap());
-        // Distance clusters are far tighter in distance than box clusters (METHOD.md §4).
+        // Distance clusters are far tighter in distance than box clusters (docs/method.md §4).
         let mean_var = |key: &str| {
             json[key]
                 .as_array()

@@ -563,7 +563,7 @@ fn importers_refuse_non_finite_weights_and_negative_variances_naming_the_tensor(
         let tensors = anchordist::weights::to_tensors(&bad.network);
         let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
         let bad_file = dir.path("bad.safetensors");
-        weights_format::safetensors::save(&bad_file, &views, &Default::default()).unwrap();
+        anchordist_weights::safetensors::save(&bad_file, &views, &Default::default()).unwrap();
         let out = dir.str("imported.adw");
         let t = expect(
             &[

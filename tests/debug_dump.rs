@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anchordist::model::Model;
-use weights_format::SafetensorsReader;
+use anchordist_weights::SafetensorsReader;
 
 #[path = "support/binary.rs"]
 mod binary;

@@ -11,7 +11,7 @@ use anchordist::config::ModelConfig;
 use anchordist::detector::Detector;
 use anchordist::model::Model;
 use anchordist::network::{Network, NetworkSpec, MAX_INFERENCE_BYTES};
-use weights_format::{DarknetHeader, Tensor, WeightFile};
+use anchordist_weights::{DarknetHeader, Tensor, WeightFile};
 
 #[path = "support/counting_allocator.rs"]
 mod counting_allocator;
@@ -237,7 +237,7 @@ fn darknet_weights_are_checked_against_the_cfg_before_building() {
     };
     std::fs::write(
         &path,
-        weights_format::darknet::to_bytes(&header, &[0.5; 200]).unwrap(),
+        anchordist_weights::darknet::to_bytes(&header, &[0.5; 200]).unwrap(),
     )
     .unwrap();
     let config = ModelConfig::from_cfg(&wide_cfg(3636)).unwrap();
@@ -356,7 +356,7 @@ fn import_darknet_refuses_a_cfg_larger_than_its_weights() {
     };
     std::fs::write(
         &weights,
-        weights_format::darknet::to_bytes(&header, &[0.5; 200]).unwrap(),
+        anchordist_weights::darknet::to_bytes(&header, &[0.5; 200]).unwrap(),
     )
     .unwrap();
     let out = dir.join("out.adw");

@@ -8,7 +8,7 @@ use anchordist::model::Model;
 use anchordist::network::{Network, NetworkSpec};
 use anchordist::rng::Rng;
 use anchordist::weights::to_darknet;
-use weights_format::DarknetHeader;
+use anchordist_weights::DarknetHeader;
 
 #[path = "support/binary.rs"]
 mod binary;
@@ -181,7 +181,7 @@ fn darknet_classifier_backbone_and_safetensors() {
     assert_eq!(own_model.config, detector_model.config);
     assert_same_weights(&own_model, &detector_model, 0.0);
     let file = std::fs::read(&st).unwrap();
-    let reader = weights_format::SafetensorsReader::parse(&file).unwrap();
+    let reader = anchordist_weights::SafetensorsReader::parse(&file).unwrap();
     let anchors: serde_json::Value = serde_json::from_str(&reader.metadata()["anchors"]).unwrap();
     let head = detector_model.config.head.as_ref().unwrap();
     assert_eq!(anchors.as_array().unwrap().len(), head.predictors());
@@ -190,7 +190,7 @@ fn darknet_classifier_backbone_and_safetensors() {
     let bare = dir.join("bare.safetensors");
     let tensors = anchordist::weights::to_tensors(&detector_model.network);
     let views: Vec<_> = tensors.iter().map(|t| t.view()).collect();
-    weights_format::safetensors::save(&bare, &views, &Default::default()).unwrap();
+    anchordist_weights::safetensors::save(&bare, &views, &Default::default()).unwrap();
     let (ok, out) = anchordist(&[
         "import",
         "safetensors",
@@ -279,13 +279,13 @@ fn import_refuses_a_metadata_configuration_its_tensors_do_not_fill_before_buildi
         "/configs/anchordist-1280x384.cfg"
     ))
     .unwrap();
-    let bytes = weights_format::AlignedBytes::read(&exported).unwrap();
-    let reader = weights_format::SafetensorsReader::parse(bytes.as_bytes()).unwrap();
+    let bytes = anchordist_weights::AlignedBytes::read(&exported).unwrap();
+    let reader = anchordist_weights::SafetensorsReader::parse(bytes.as_bytes()).unwrap();
     let views: Vec<_> = reader.tensors().collect();
     let mut metadata = reader.metadata().clone();
     metadata.insert("config".into(), published.clone());
     let hostile = dir.join("hostile.safetensors");
-    weights_format::safetensors::save(&hostile, &views, &metadata).unwrap();
+    anchordist_weights::safetensors::save(&hostile, &views, &metadata).unwrap();
 
     let config = ModelConfig::from_cfg(&published).unwrap();
     let e = Model::check_tensors(&config, reader.tensors(), "hostile.safetensors")

@@ -8,7 +8,7 @@ use anchordist::layers::Mode;
 use anchordist::model::Model;
 use anchordist::tensor::Tensor;
 use anchordist::Threads;
-use weights_format::WeightFile;
+use anchordist_weights::WeightFile;
 
 fn small_model() -> Model {
     let path = Path::new(concat!(
@@ -91,7 +91,7 @@ fn corrupt_and_mismatched_files_are_clear_errors() {
     let mut values: Vec<f32> = t.view().to_f32().unwrap().into_owned();
     values[3] = f32::NAN;
     file.tensors[0] =
-        weights_format::Tensor::from_f32(t.name(), t.shape().to_vec(), &values).unwrap();
+        anchordist_weights::Tensor::from_f32(t.name(), t.shape().to_vec(), &values).unwrap();
     let e = Model::from_bytes(&file.to_bytes().unwrap())
         .unwrap_err()
         .to_string();
@@ -124,7 +124,10 @@ fn a_model_stored_as_f16_keeps_its_outputs_within_a_tolerance() {
         .forward(&threads, &x, Mode::Inference)
         .unwrap()
         .clone();
-    for dtype in [weights_format::DType::F16, weights_format::DType::BF16] {
+    for dtype in [
+        anchordist_weights::DType::F16,
+        anchordist_weights::DType::BF16,
+    ] {
         let bytes = model.to_weight_file_as(dtype).unwrap().to_bytes().unwrap();
         assert!(bytes.len() < model.to_weight_file().to_bytes().unwrap().len() * 6 / 10);
         let mut half = Model::from_bytes(&bytes).unwrap();
@@ -139,7 +142,7 @@ fn a_model_stored_as_f16_keeps_its_outputs_within_a_tolerance() {
             / scale;
         // f16 keeps 11 significant bits, bf16 8: through 23 layers the output moves by about
         // that many bits' worth, relative to the output's scale.
-        let tolerance = if dtype == weights_format::DType::F16 {
+        let tolerance = if dtype == anchordist_weights::DType::F16 {
             5e-3
         } else {
             5e-2
@@ -163,7 +166,8 @@ fn a_tensor_whose_shape_disagrees_with_the_cfg_is_named() {
         .unwrap();
     let wrong = vec![0.0; channels + 1];
     file.tensors[i] =
-        weights_format::Tensor::from_f32("head.3.conv.bias", vec![channels + 1], &wrong).unwrap();
+        anchordist_weights::Tensor::from_f32("head.3.conv.bias", vec![channels + 1], &wrong)
+            .unwrap();
     let e = Model::from_bytes(&file.to_bytes().unwrap())
         .unwrap_err()
         .to_string();

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use anchordist::model::Model;
-use weights_format::{AlignedBytes, SafetensorsReader};
+use anchordist_weights::{AlignedBytes, SafetensorsReader};
 
 #[path = "support/binary.rs"]
 mod binary;

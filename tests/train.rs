@@ -17,7 +17,7 @@ use anchordist::train::trainer::{
     train, BestValidation, TrainError, TrainOptions, BEST_ABS_REL, BEST_STEP,
 };
 use anchordist::Threads;
-use weights_format::{AdwReader, MetaValue, WeightFile};
+use anchordist_weights::{AdwReader, MetaValue, WeightFile};
 
 fn setup(name: &str) -> (PathBuf, Loader, ModelConfig) {
     let dir = std::env::temp_dir().join(format!("anchordist-train-{name}-{}", std::process::id()));

@@ -12,7 +12,7 @@ use anchordist::weights::{
     copy_backbone, load_darknet, load_tensors, to_darknet, to_tensors, WeightsError,
 };
 use anchordist::Threads;
-use weights_format::{safetensors, AdwReader, DarknetHeader, WeightFile};
+use anchordist_weights::{safetensors, AdwReader, DarknetHeader, WeightFile};
 
 const HEADER: DarknetHeader = DarknetHeader {
     major: 0,
@@ -81,7 +81,7 @@ fn darknet_stream_lands_in_darknet_order() {
     // a: beta 4, gamma 4, mean 4, var 4, weights 4*3*9 = 108; b: bias 2, weights 2*4 = 8.
     let total = 16 + 108 + 2 + 8;
     let floats: Vec<f32> = (0..total).map(|i| i as f32).collect();
-    let bytes = weights_format::darknet::to_bytes(&HEADER, &floats).unwrap();
+    let bytes = anchordist_weights::darknet::to_bytes(&HEADER, &floats).unwrap();
     let header = load_darknet(&mut net, &bytes).unwrap();
     assert_eq!(header, HEADER);
     let Layer::Conv(a) = &net.layers()[0] else {
@@ -105,10 +105,11 @@ fn darknet_stream_lands_in_darknet_order() {
 
     // One float too many, or too few: the .cfg does not match the file.
     let longer =
-        weights_format::darknet::to_bytes(&HEADER, &[floats.clone(), vec![0.0]].concat()).unwrap();
+        anchordist_weights::darknet::to_bytes(&HEADER, &[floats.clone(), vec![0.0]].concat())
+            .unwrap();
     let e = load_darknet(&mut tiny(), &longer).unwrap_err().to_string();
     assert!(e.contains("Darknet"), "{e}");
-    let shorter = weights_format::darknet::to_bytes(&HEADER, &floats[..total - 1]).unwrap();
+    let shorter = anchordist_weights::darknet::to_bytes(&HEADER, &floats[..total - 1]).unwrap();
     assert!(matches!(
         load_darknet(&mut tiny(), &shorter),
         Err(WeightsError::Darknet(_))
@@ -237,7 +238,7 @@ fn named_tensors_round_trip_through_adw_and_safetensors() {
     .to_string();
     assert!(e.contains("missing") || e.contains("shape"), "{e}");
     let mut extra = tensors.clone();
-    extra.push(weights_format::Tensor::from_f32("z.conv.weight", vec![1], &[0.0]).unwrap());
+    extra.push(anchordist_weights::Tensor::from_f32("z.conv.weight", vec![1], &[0.0]).unwrap());
     let e = load_tensors(&mut tiny(), extra.iter().map(|t| t.view()), true, |_| false)
         .unwrap_err()
         .to_string();
@@ -259,7 +260,7 @@ fn darknet_import_refuses_non_finite_weights_and_negative_variances_naming_the_t
     ] {
         let mut bad = floats.clone();
         bad[index] = value;
-        let bytes = weights_format::darknet::to_bytes(&HEADER, &bad).unwrap();
+        let bytes = anchordist_weights::darknet::to_bytes(&HEADER, &bad).unwrap();
         let e = load_darknet(&mut tiny(), &bytes).unwrap_err().to_string();
         assert!(e.starts_with(expected), "{e}");
     }
@@ -273,7 +274,7 @@ fn storing_as_f16_refuses_what_f16_cannot_hold_naming_the_tensor() {
     let mut net = tiny();
     randomise(&mut net, 2);
     let as_f16 =
-        |net: &Network| anchordist::weights::to_tensors_as(net, weights_format::DType::F16);
+        |net: &Network| anchordist::weights::to_tensors_as(net, anchordist_weights::DType::F16);
     as_f16(&net).unwrap();
     for t in net.named_tensors_mut() {
         if t.name == "b.conv.weight" {
@@ -285,5 +286,5 @@ fn storing_as_f16_refuses_what_f16_cannot_hold_naming_the_tensor() {
         e.starts_with("tensor `b.conv.weight`: value 5 is -65536, beyond the largest F16 (65504)"),
         "{e}"
     );
-    anchordist::weights::to_tensors_as(&net, weights_format::DType::BF16).unwrap();
+    anchordist::weights::to_tensors_as(&net, anchordist_weights::DType::BF16).unwrap();
 }

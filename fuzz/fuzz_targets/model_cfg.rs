@@ -18,7 +18,7 @@ use anchordist::model::Model;
 use anchordist::tensor::Tensor;
 use anchordist::threads::Threads;
 use libfuzzer_sys::fuzz_target;
-use weights_format::{DType, Tensor as FileTensor, WeightFile};
+use anchordist_weights::{DType, Tensor as FileTensor, WeightFile};
 
 /// The most values the harness writes (4 MiB of f32): larger declared models get no
 /// tensors, which the library must refuse without building them.

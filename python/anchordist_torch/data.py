@@ -2,7 +2,7 @@
 same separable triangle filter (``src/data/resize.rs``), labels placed in the input with the
 same pixel-centre mapping and f32 rounding (``src/data/loader.rs``), the head's ground truth
 with the same distances, ignore regions and camera scale (``train::step::ground_truth``),
-and the photometric augmentation of METHOD.md §5 (``src/data/augment.rs``: saturation,
+and the photometric augmentation of docs/method.md §5 (``src/data/augment.rs``: saturation,
 brightness, blur, inversion; the same parameters, drawn from numpy's generator, so the draws
 are not the engine's).
 

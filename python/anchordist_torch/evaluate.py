@@ -1,5 +1,5 @@
 """The twin's own evaluation and detection, as the engine's (``src/eval``, ``src/detector.rs``):
-the association protocol's depth metrics (METHOD.md §7: every ground-truth object with the
+the association protocol's depth metrics (docs/method.md §7: every ground-truth object with the
 predictor of its cell whose 3D centre is nearest the object's), and detections in pixels of
 the image with their distances in metres and 3D centres.
 

@@ -1,4 +1,4 @@
-"""The anchor-distance head's output and its decoding (METHOD.md §3, ``src/head/decode.rs``),
+"""The anchor-distance head's output and its decoding (docs/method.md §3, ``src/head/decode.rs``),
 with greedy per-class non-maximum suppression: the reference decoder of the raw output
 ``[n, k (6 + C), gh, gw]``, whose channels ``p (6 + C) + 0..6`` hold ``tx, ty, tw, th, td,
 to`` of predictor p and the next C its class scores.

@@ -1,4 +1,4 @@
-"""The training loss of METHOD.md §5, term by term as ``src/head/loss.rs`` computes it, in
+"""The training loss of docs/method.md §5, term by term as ``src/head/loss.rs`` computes it, in
 f64, with the gradient left to autograd.
 
 Per image: each ground-truth object goes to the cell holding its box centre and to one

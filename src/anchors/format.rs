@@ -1,4 +1,4 @@
-//! The distance formats of METHOD.md §4: the space in which distances are clustered,
+//! The distance formats of docs/method.md §4: the space in which distances are clustered,
 //! assigned to predictors and compared by the loss.
 
 /// `f(d)`: the transform applied to distances before clustering and comparing them.

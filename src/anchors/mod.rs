@@ -1,4 +1,4 @@
-//! Anchor distances and prior boxes (METHOD.md §4), and YOLOv2's box anchors for the
+//! Anchor distances and prior boxes (docs/method.md §4), and YOLOv2's box anchors for the
 //! baselines (§6), with the per-cluster statistics that justify the method.
 
 pub mod format;
@@ -67,7 +67,7 @@ pub enum AnchorError {
     ZeroK,
 }
 
-/// The IoU-motivated prior box of a set of boxes (METHOD.md §4):
+/// The IoU-motivated prior box of a set of boxes (docs/method.md §4):
 /// `h^2 = sum(w_j h_j^2) / sum(w_j)`, `w^2 = sum(h_j w_j^2) / sum(h_j)`.
 pub fn prior_box(sizes: impl Iterator<Item = [f64; 2]> + Clone) -> [f64; 2] {
     let (mut sw, mut sh, mut swh2, mut shw2) = (0.0, 0.0, 0.0, 0.0);

@@ -13,14 +13,14 @@ use super::{NetworkOptions, Table};
 use crate::network::Network;
 use crate::tensor::{Shape, ShapeError};
 use crate::Threads;
-use ::kernels::aligned::AlignedVec;
-use ::kernels::gemm::{self, MatView};
-use ::kernels::im2col::ConvGeometry;
-use ::kernels::narrow::{self, NarrowMatrix};
-use ::kernels::packed::{self, PackedMatrix};
-use ::kernels::peak::VectorIsa;
-use ::kernels::simd::Level;
-use ::kernels::{conv, direct, winograd, Par};
+use ::anchordist_kernels::aligned::AlignedVec;
+use ::anchordist_kernels::gemm::{self, MatView};
+use ::anchordist_kernels::im2col::ConvGeometry;
+use ::anchordist_kernels::narrow::{self, NarrowMatrix};
+use ::anchordist_kernels::packed::{self, PackedMatrix};
+use ::anchordist_kernels::peak::VectorIsa;
+use ::anchordist_kernels::simd::Level;
+use ::anchordist_kernels::{conv, direct, winograd, Par};
 use rayon::prelude::*;
 use std::fmt;
 use std::time::Duration;
@@ -231,7 +231,7 @@ impl<'t> KernelBench<'t> {
         let input = [1, 3, options.height, options.width];
         check_inference_memory(&net, input)?;
         let layers = distinct_layers(&net, input)?;
-        let (isa, peak) = ::kernels::peak::fma_peak_gflops(threads.count());
+        let (isa, peak) = ::anchordist_kernels::peak::fma_peak_gflops(threads.count());
         Ok(KernelBench {
             options: *options,
             threads,
@@ -255,7 +255,7 @@ impl<'t> KernelBench<'t> {
             .iter()
             .map(|layer| self.conv_row(layer))
             .collect::<Result<_, _>>()?;
-        let (_, peak_after) = ::kernels::peak::fma_peak_gflops(self.threads.count());
+        let (_, peak_after) = ::anchordist_kernels::peak::fma_peak_gflops(self.threads.count());
         Ok(ConvTable {
             rows,
             peak_before: self.peak,
@@ -407,7 +407,7 @@ impl<'t> KernelBench<'t> {
                 ours: packed_w.is_some().then_some(times[1]),
             });
         }
-        let (_, peak_after) = ::kernels::peak::fma_peak_gflops(self.threads.count());
+        let (_, peak_after) = ::anchordist_kernels::peak::fma_peak_gflops(self.threads.count());
         Ok(WideTable {
             rows,
             peak_before,
@@ -470,7 +470,7 @@ impl<'t> KernelBench<'t> {
             })
             .collect();
         Some(NarrowTable {
-            level: ::kernels::simd::level(),
+            level: ::anchordist_kernels::simd::level(),
             rows,
         })
     }
@@ -499,7 +499,7 @@ impl fmt::Display for KernelBench<'_> {
         write!(
             f,
             "{}",
-            columns_line(::kernels::simd::level(), packed::available())
+            columns_line(::anchordist_kernels::simd::level(), packed::available())
         )
     }
 }

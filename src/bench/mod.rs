@@ -80,7 +80,7 @@ pub enum BenchError {
         /// The layer, e.g. `L12`.
         layer: String,
         /// The bytes they needed.
-        source: ::kernels::AllocError,
+        source: ::anchordist_kernels::AllocError,
     },
 }
 
@@ -136,8 +136,8 @@ impl Machine {
     /// This machine, with `threads` threads.
     pub fn this(threads: usize) -> Self {
         Machine {
-            cpu: ::kernels::peak::cpu_model(),
-            simd: ::kernels::simd::level().name(),
+            cpu: ::anchordist_kernels::peak::cpu_model(),
+            simd: ::anchordist_kernels::simd::level().name(),
             threads,
         }
     }

@@ -116,7 +116,7 @@ impl NetworkArgs {
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     // On standard error, so that `--json` output stays one line a program reads.
-    eprintln!("{}", ::kernels::peak::machine_line());
+    eprintln!("{}", ::anchordist_kernels::peak::machine_line());
     let result = match args.what {
         What::Kernels(a) => kernels_tables(&a, threads),
         What::Infer(a) => infer(&a, threads),

@@ -31,7 +31,7 @@ pub struct Args {
     /// YOLOv2's passthrough layer.
     #[arg(long)]
     passthrough: bool,
-    /// The variant of METHOD.md §6: anchor-distance (the method), box-no-prior (2D anchors
+    /// The variant of docs/method.md §6: anchor-distance (the method), box-no-prior (2D anchors
     /// without a distance prior), box-mean (2D anchors with their cluster's mean distance) or
     /// 3d-proj (2D anchors predicting each object's dimensions and orientation, the distance
     /// fitted from them; needs --data for the classes' mean dimensions).

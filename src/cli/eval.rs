@@ -1,4 +1,4 @@
-//! `anchordist eval`: a detector's depth and detection metrics on a dataset (METHOD.md §7).
+//! `anchordist eval`: a detector's depth and detection metrics on a dataset (docs/method.md §7).
 
 use std::path::{Path, PathBuf};
 

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anchordist::model::interchange;
 use anchordist::model::Model;
+use anchordist_weights::DType;
 use anyhow::{bail, Context};
-use weights_format::DType;
 
 use super::import::check_out;
 

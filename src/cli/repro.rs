@@ -1,4 +1,4 @@
-//! `anchordist repro`: the ablation of METHOD.md §6 ([`anchordist::eval::ablation`]) with a
+//! `anchordist repro`: the ablation of docs/method.md §6 ([`anchordist::eval::ablation`]) with a
 //! progress bar per trained model and a line per variant.
 
 use std::path::PathBuf;

@@ -91,7 +91,7 @@ pub struct Args {
     #[arg(long, default_value_t = 0.5, value_name = "P", value_parser = values::fraction_0_1)]
     sensor_augment_p: f64,
     /// Share of training images mirrored left to right, with their labels and camera (a
-    /// mirror keeps every distance). Off by default: METHOD.md's augmentation is photometric.
+    /// mirror keeps every distance). Off by default: docs/method.md's augmentation is photometric.
     #[arg(long, default_value_t = 0.0, value_name = "P", value_parser = values::fraction_0_1)]
     flip: f64,
     /// MiB of resized frames the training loader (and the validation loader) keeps in memory

@@ -15,7 +15,7 @@ pub const MAX_CLASSES: usize = 256;
 /// Longest class name.
 pub const MAX_CLASS_NAME: usize = 64;
 
-/// How ground-truth objects are given to predictors in training (METHOD.md §5, §6).
+/// How ground-truth objects are given to predictors in training (docs/method.md §5, §6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Assignment {
     /// To the predictor whose anchor distance is nearest in the distance format (the method).
@@ -43,7 +43,7 @@ impl Assignment {
     }
 }
 
-/// The distance each predictor's output `td` scales (METHOD.md §3, §6).
+/// The distance each predictor's output `td` scales (docs/method.md §3, §6).
 #[derive(Debug, Clone, PartialEq)]
 pub enum DistancePrior {
     /// `d = a_p exp(td)`, `a_p` the anchor distance (the method).

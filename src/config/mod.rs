@@ -1,5 +1,5 @@
 //! Model configuration in Darknet's `.cfg` syntax, with the anchor-distance head's own
-//! `[anchor_distance]` section (METHOD.md §2-§6).
+//! `[anchor_distance]` section (docs/method.md §2-§6).
 //!
 //! [`cfg`](mod@cfg) reads and writes the syntax; [`model`] gives it meaning as a
 //! [`ModelConfig`]: the input size, the network's layers ([`crate::network::NetworkSpec`],
@@ -47,7 +47,7 @@
 //!   being fitted from them: [`crate::head::projection`]; not with `distance_uncertainty=1`)
 //!   with `mean_dimensions` (one `height,width,length` triple in metres per class, the
 //!   dimensions' reference). All combinations of assignment and prior
-//!   are accepted: METHOD.md §6's baselines are `box_iou` with `none` or `box_mean`. Anchor
+//!   are accepted: docs/method.md §6's baselines are `box_iou` with `none` or `box_mean`. Anchor
 //!   distances are required even for baselines that do not use them as priors (the loss
 //!   normalises by them). The network before it must end in a linear `[convolutional]` with
 //!   `k (4 + 1 + 1 + C)` filters (`k (4 + 1 + 1 + C + 1)` with `distance_uncertainty=1`,

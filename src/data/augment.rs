@@ -1,9 +1,9 @@
-//! Photometric augmentation (METHOD.md §5), an optional horizontal flip, and the network's
+//! Photometric augmentation (docs/method.md §5), an optional horizontal flip, and the network's
 //! input size (resizing to it is [`super::resize`]).
 //!
 //! The photometric changes leave the geometry, and so every distance, alone. The flip keeps
 //! every distance too (the mirrored scene is as far away), and the loader mirrors the labels
-//! and the projection with it; it is off by default because METHOD.md §5 prescribes
+//! and the projection with it; it is off by default because docs/method.md §5 prescribes
 //! photometric changes only. Random scaling and cropping are deliberately absent: the network
 //! reads distance from apparent size under fixed intrinsics, so they would teach it wrong
 //! distances. Images here are planar RGB f32 in [0, 1], `[3, h, w]`, the layout of one image
@@ -81,7 +81,7 @@ pub struct Chance {
     pub strength: f64,
 }
 
-/// The photometric augmentation of METHOD.md §5.
+/// The photometric augmentation of docs/method.md §5.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AugmentConfig {
     /// Gaussian blur; strength = largest sigma in input pixels, drawn uniformly from
@@ -97,7 +97,7 @@ pub struct AugmentConfig {
     /// are far from the test distribution, a regulariser rather than a likely condition).
     pub invert: Chance,
     /// Horizontal flip, with the labels and the projection mirrored to match; strength
-    /// unused. Default: p 0 (off), METHOD.md §5 being photometric only.
+    /// unused. Default: p 0 (off), docs/method.md §5 being photometric only.
     pub flip: Chance,
     /// A camera's effects ([`crate::data::sensor`]), those of `sensor_effects`, each drawn
     /// per image; strength unused. Default: p 0 (off): they are for closing the gap between

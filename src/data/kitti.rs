@@ -1,4 +1,4 @@
-//! KITTI 3D object labels and calibration (METHOD.md §8): parsing, validation and writing.
+//! KITTI 3D object labels and calibration (docs/method.md §8): parsing, validation and writing.
 //!
 //! Writing uses Rust's shortest round-trip float formatting, so that a written file reads back
 //! bit-exactly; KITTI's own two-decimal files parse as well.

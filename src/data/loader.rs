@@ -5,7 +5,7 @@
 //! is drawn on the producer thread, in order, before any decoding starts; the decode threads only
 //! carry out those choices. A seed therefore fixes every batch, whatever the thread count.
 
-use kernels::aligned::AlignedVec;
+use anchordist_kernels::aligned::AlignedVec;
 use std::collections::HashMap;
 use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::{Arc, Mutex};
@@ -32,7 +32,7 @@ pub struct LoaderConfig {
     /// out). Default 8.
     pub batch_size: usize,
     /// Input sizes; each batch uses one, drawn uniformly (multi-resolution training). Default:
-    /// 416x128, the small real-time setting of METHOD.md §2.
+    /// 416x128, the small real-time setting of docs/method.md §2.
     pub sizes: Vec<InputSize>,
     /// Photometric augmentation. Default: [`AugmentConfig::default`].
     pub augment: AugmentConfig,

@@ -1,4 +1,4 @@
-//! The geometric baselines of METHOD.md §6, from a ground-truth 2D box and no learning:
+//! The geometric baselines of docs/method.md §6, from a ground-truth 2D box and no learning:
 //! inverse perspective mapping of the box's bottom edge onto a flat ground, and pinhole
 //! projection of the class's mean 3D height.
 

@@ -1,4 +1,4 @@
-//! Depth metrics (METHOD.md §7, Zhu et al. ICCV 2019) and detection precision, recall and
+//! Depth metrics (docs/method.md §7, Zhu et al. ICCV 2019) and detection precision, recall and
 //! average precision (all-point and KITTI's 40 recall points).
 
 /// The depth metrics over a set of (truth, estimate) pairs.

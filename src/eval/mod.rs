@@ -1,4 +1,4 @@
-//! Evaluation: the depth metrics of METHOD.md §7 and detection metrics.
+//! Evaluation: the depth metrics of docs/method.md §7 and detection metrics.
 
 pub mod ablation;
 pub mod box_fit;

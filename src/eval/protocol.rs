@@ -1,4 +1,4 @@
-//! The two evaluation protocols of METHOD.md §7: association (every ground-truth object with
+//! The two evaluation protocols of docs/method.md §7: association (every ground-truth object with
 //! the best predictor of its cell) and detection (thresholded, NMS, greedy IoU matching), and
 //! KITTI's difficulty levels, with the ignore rules of KITTI's object devkit
 //! (`cpp/evaluate_object.cpp`).

@@ -1,4 +1,4 @@
-//! Decoding the head's output into boxes, distances and scores (METHOD.md §3), and
+//! Decoding the head's output into boxes, distances and scores (docs/method.md §3), and
 //! non-maximum suppression.
 
 use super::ciou::CentreBox;

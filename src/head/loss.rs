@@ -1,4 +1,4 @@
-//! The training loss of METHOD.md §5 and its gradient with respect to the network's output,
+//! The training loss of docs/method.md §5 and its gradient with respect to the network's output,
 //! by hand.
 //!
 //! Per image: each ground-truth object goes to the cell holding its box centre and to one
@@ -235,7 +235,7 @@ pub fn loss(
     }
     grad.resize(y.shape());
     // The head's output is small: no threads.
-    grad.fill_zero(kernels::Par::Seq);
+    grad.fill_zero(anchordist_kernels::Par::Seq);
     let (gh, gw, k) = (y.h(), y.w(), params.predictors());
     let per = params.values_per_predictor();
     let plane = gh * gw;

@@ -1,4 +1,4 @@
-//! The published method variants of METHOD.md §6 and the head each builds from clustered
+//! The published method variants of docs/method.md §6 and the head each builds from clustered
 //! anchors.
 
 use crate::anchors::{Anchors, DistanceFormat};

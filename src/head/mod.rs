@@ -1,4 +1,4 @@
-//! The anchor-distance head: decoding predictors (METHOD.md §3) and the training loss with
+//! The anchor-distance head: decoding predictors (docs/method.md §3) and the training loss with
 //! its hand-written gradient (§5), including the baselines' assignment and priors (§6).
 //!
 //! The network's output is `[n, k (6 + C) (+ k), gh, gw]`: for predictor p of the cell in

@@ -1,4 +1,4 @@
-//! The 3D centre of a detection from its box centre and distance (METHOD.md §3): the ray
+//! The 3D centre of a detection from its box centre and distance (docs/method.md §3): the ray
 //! through the box centre is computed, not learned.
 
 use crate::camera::{ray_through_pixel, DistanceTo, Intrinsics};

@@ -2,8 +2,8 @@
 //! Shapes: any `[n, c, h, w]` in, the same out, in place.
 
 use crate::tensor::Tensor;
-use kernels::activation::{leaky_backward, leaky_in_place, LEAKY_SLOPE};
-use kernels::Par;
+use anchordist_kernels::activation::{leaky_backward, leaky_in_place, LEAKY_SLOPE};
+use anchordist_kernels::Par;
 
 /// The nonlinearity applied to a convolution's output.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

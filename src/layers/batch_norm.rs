@@ -3,8 +3,8 @@
 
 use super::{expect_same, shape_error, Mode};
 use crate::tensor::{Shape, ShapeError, Tensor};
-use kernels::batch_norm::{self as bn, BnParams, BnShape};
-use kernels::Par;
+use anchordist_kernels::batch_norm::{self as bn, BnParams, BnShape};
+use anchordist_kernels::Par;
 
 /// PyTorch's default: `running = (1 - momentum) running + momentum batch`.
 pub const DEFAULT_MOMENTUM: f32 = 0.1;
@@ -129,7 +129,7 @@ impl BatchNorm {
                     y.data_mut(),
                 );
                 if let Some(slope) = leaky_slope {
-                    kernels::activation::leaky_in_place(par, y.data_mut(), slope);
+                    anchordist_kernels::activation::leaky_in_place(par, y.data_mut(), slope);
                 }
             }
         }

@@ -7,13 +7,13 @@ use std::collections::TryReserveError;
 use super::{expect_same, shape_error};
 use crate::rng::Rng;
 use crate::tensor::{Shape, ShapeError, Tensor};
-use kernels::aligned::AlignedVec;
-use kernels::conv;
-use kernels::direct;
-use kernels::im2col::ConvGeometry;
-use kernels::packed::{Epilogue, PackedMatrix};
-use kernels::winograd::{self, TransformedWeights};
-use kernels::Par;
+use anchordist_kernels::aligned::AlignedVec;
+use anchordist_kernels::conv;
+use anchordist_kernels::direct;
+use anchordist_kernels::im2col::ConvGeometry;
+use anchordist_kernels::packed::{Epilogue, PackedMatrix};
+use anchordist_kernels::winograd::{self, TransformedWeights};
+use anchordist_kernels::Par;
 
 /// A convolution's parameters and their gradients.
 #[derive(Debug, Clone)]
@@ -184,7 +184,7 @@ impl Conv {
     }
 
     /// `y = leaky(w * x + bias)` (no leaky ReLU without a slope) with the weights packed
-    /// once by [`PackedMatrix::pack`]; needs [`kernels::packed::available`]. No workspace:
+    /// once by [`PackedMatrix::pack`]; needs [`anchordist_kernels::packed::available`]. No workspace:
     /// the column matrix is read from `x` as the product packs it.
     pub(crate) fn forward_packed(
         &self,

@@ -23,16 +23,16 @@ use crate::config::values::{
 use crate::config::ConfigError;
 use crate::network::memory::format_bytes;
 use crate::tensor::{shape_string, Shape, ShapeError, Tensor};
-use kernels::aligned::AlignedVec;
-use kernels::batch_norm::fold_into_conv;
-use kernels::direct;
-use kernels::gemm::MatView;
-use kernels::im2col::ConvGeometry;
-use kernels::packed::{self, PackedMatrix};
-use kernels::winograd::{self, TransformedWeights};
-use kernels::Par;
-use weights_format::onnx::{Attribute, Node, Tensor as OnnxTensor};
-use weights_format::{DarknetError, DarknetWeights};
+use anchordist_kernels::aligned::AlignedVec;
+use anchordist_kernels::batch_norm::fold_into_conv;
+use anchordist_kernels::direct;
+use anchordist_kernels::gemm::MatView;
+use anchordist_kernels::im2col::ConvGeometry;
+use anchordist_kernels::packed::{self, PackedMatrix};
+use anchordist_kernels::winograd::{self, TransformedWeights};
+use anchordist_kernels::Par;
+use anchordist_weights::onnx::{Attribute, Node, Tensor as OnnxTensor};
+use anchordist_weights::{DarknetError, DarknetWeights};
 
 /// A convolution with its normalisation and activation.
 #[derive(Debug, Clone)]
@@ -53,10 +53,10 @@ pub struct ConvBlock {
     folded_bias: Vec<f32>,
     /// Batch norm folded into the weights, for the im2col path on a CPU without our kernel.
     plain_weights: Vec<f32>,
-    /// The folded weights packed for [`kernels::packed`], for the im2col path on a CPU that
+    /// The folded weights packed for [`anchordist_kernels::packed`], for the im2col path on a CPU that
     /// has it.
     packed_weights: PackedMatrix,
-    /// The folded weights transformed for [`kernels::winograd`], for that path; in training,
+    /// The folded weights transformed for [`anchordist_kernels::winograd`], for that path; in training,
     /// the weights as they are, transformed each forward (and never fresh).
     winograd_weights: TransformedWeights,
     /// Scratch of training's Winograd forward: its weights' transform before they are
@@ -78,12 +78,12 @@ pub struct ConvBlock {
 pub enum InferencePath {
     /// im2col and GEMM (a GEMM alone for 1x1): every geometry, and training's path.
     Im2col,
-    /// The direct convolution ([`kernels::direct`]): 3x3 stride 1 over few channels (at most
-    /// [`kernels::direct::Pass::max_depth`] taps per output), where a column matrix costs more
+    /// The direct convolution ([`anchordist_kernels::direct`]): 3x3 stride 1 over few channels (at most
+    /// [`anchordist_kernels::direct::Pass::max_depth`] taps per output), where a column matrix costs more
     /// than its product, on a CPU that has it; the activation fused into its store.
     Direct,
-    /// Winograd F(4x4, 3x3), F(2x2, 3x3) or F(1x2, 3x3) as [`kernels::winograd::Variant`]
-    /// chooses ([`kernels::winograd`]): 3x3 stride 1 over at least [`WINOGRAD_MIN_CHANNELS`]
+    /// Winograd F(4x4, 3x3), F(2x2, 3x3) or F(1x2, 3x3) as [`anchordist_kernels::winograd::Variant`]
+    /// chooses ([`anchordist_kernels::winograd`]): 3x3 stride 1 over at least [`WINOGRAD_MIN_CHANNELS`]
     /// channels and [`WINOGRAD_MIN_TILES`] 2x2 tiles.
     Winograd,
 }
@@ -192,7 +192,10 @@ impl ConvBlock {
     /// Makes, fallibly, the copy of the weights that an inference forward of `input` takes,
     /// so that the forward finds it made: a model whose weight copies cannot be had is then
     /// an error here instead of an abort there.
-    pub fn reserve_inference(&mut self, input: Shape) -> Result<(), kernels::AllocError> {
+    pub fn reserve_inference(
+        &mut self,
+        input: Shape,
+    ) -> Result<(), anchordist_kernels::AllocError> {
         self.prepare(Self::inference_copy(self.inference_path(input)), input)
     }
 
@@ -200,7 +203,11 @@ impl ConvBlock {
     /// batch norm folded in, unless it is fresh; fails where its memory cannot be had (every
     /// copy dropped then). `input` is the shape of the input it is for: Winograd's layout
     /// follows its tile count.
-    fn prepare(&mut self, copy: WeightCopy, input: Shape) -> Result<(), kernels::AllocError> {
+    fn prepare(
+        &mut self,
+        copy: WeightCopy,
+        input: Shape,
+    ) -> Result<(), anchordist_kernels::AllocError> {
         let (h, w) = (input[2], input[3]);
         let layout_stale = copy == WeightCopy::Winograd && !self.winograd_weights.suits(h, w);
         if self.fresh[copy as usize] && !layout_stale {
@@ -211,7 +218,7 @@ impl ConvBlock {
         let mut weights = Vec::new();
         weights
             .try_reserve_exact(len)
-            .map_err(|_| kernels::AllocError { bytes: 4 * len })?;
+            .map_err(|_| anchordist_kernels::AllocError { bytes: 4 * len })?;
         weights.extend_from_slice(&self.conv.weights);
         self.folded_bias.clear();
         match &self.conv.bias {
@@ -573,7 +580,7 @@ impl LayerKind for ConvSpec {
         let packed =
             (filters.next_multiple_of(packed::MR) as u64).saturating_mul(weights / filters as u64);
         let mut copy = weights.max(packed);
-        let mut need = kernels::conv::workspace_len(&g, x[0], filters) as u64;
+        let mut need = anchordist_kernels::conv::workspace_len(&g, x[0], filters) as u64;
         if direct::pays(direct::Pass::Forward, &g, filters) {
             need = need.max(direct::workspace_len(&g, x[0], filters) as u64);
         }
@@ -885,7 +892,7 @@ mod tests {
 
     /// The path of a 3x3 stride-1 convolution over `channels` and enough tiles for Winograd.
     fn same_3x3_path(channels: usize) -> InferencePath {
-        let level = kernels::simd::level();
+        let level = anchordist_kernels::simd::level();
         assert!(WINOGRAD_CHANNELS * 9 > direct::Pass::Forward.max_depth(level));
         if channels * 9 <= direct::Pass::Forward.max_depth(level) {
             InferencePath::Direct
@@ -996,7 +1003,7 @@ mod tests {
                 .collect();
             let err = difference(&outputs[1], &outputs[0]);
             // F(2x2)'s 14 tiles at 13x4, where the narrow product takes them.
-            if (h, w) == (4, 13) && kernels::narrow::pays(14) {
+            if (h, w) == (4, 13) && anchordist_kernels::narrow::pays(14) {
                 // Each weight rounded by at most 2^-11 relative; sums of 576 products.
                 assert!(
                     err > 0.0 && err < 2e-3,

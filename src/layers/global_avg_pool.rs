@@ -9,7 +9,7 @@ use crate::config::cfg::Section;
 use crate::config::values::check_keys;
 use crate::config::ConfigError;
 use crate::tensor::{Shape, ShapeError, Tensor};
-use weights_format::onnx::Node;
+use anchordist_weights::onnx::Node;
 
 /// Averages each plane to one value.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -24,7 +24,7 @@ impl GlobalAvgPool {
     /// `y[b, c] = mean of x[b, c, :, :]`.
     pub fn forward(&self, x: &Tensor, y: &mut Tensor) {
         y.resize(self.output_shape(x.shape()));
-        kernels::pool::global_avg_pool_forward(x.data(), x.h() * x.w(), y.data_mut());
+        anchordist_kernels::pool::global_avg_pool_forward(x.data(), x.h() * x.w(), y.data_mut());
     }
 
     /// Spreads each output gradient evenly over its plane, adding into `dx`.
@@ -35,7 +35,7 @@ impl GlobalAvgPool {
             dy.shape(),
         )?;
         let plane = dx.h() * dx.w();
-        kernels::pool::global_avg_pool_backward(dy.data(), plane, dx.data_mut());
+        anchordist_kernels::pool::global_avg_pool_backward(dy.data(), plane, dx.data_mut());
         Ok(())
     }
 }

@@ -10,9 +10,9 @@ use crate::config::cfg::Section;
 use crate::config::values::{check_keys, integer, MAX_KERNEL, MAX_STRIDE};
 use crate::config::ConfigError;
 use crate::tensor::{Shape, ShapeError, Tensor};
-use kernels::pool::{max_pool_backward, max_pool_forward, PoolGeometry};
-use kernels::Par;
-use weights_format::onnx::{Attribute, Node};
+use anchordist_kernels::pool::{max_pool_backward, max_pool_forward, PoolGeometry};
+use anchordist_kernels::Par;
+use anchordist_weights::onnx::{Attribute, Node};
 
 /// A max pool's specification.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -84,10 +84,10 @@ use crate::config::cfg::Section;
 use crate::config::ConfigError;
 use crate::rng::Rng;
 use crate::tensor::{shape_string, Shape, ShapeError, Tensor};
-use kernels::aligned::AlignedVec;
-use kernels::Par;
-use weights_format::onnx::Graph;
-use weights_format::{DarknetError, DarknetWeights};
+use anchordist_kernels::aligned::AlignedVec;
+use anchordist_kernels::Par;
+use anchordist_weights::onnx::Graph;
+use anchordist_weights::{DarknetError, DarknetWeights};
 
 /// What a layer can read: the network's input and the outputs (or their shapes, channels,
 /// names) of the layers before it.

@@ -10,8 +10,8 @@ use crate::config::cfg::Section;
 use crate::config::values::{check_keys, choice, integer, structure, MAX_STRIDE};
 use crate::config::ConfigError;
 use crate::tensor::{Shape, ShapeError, Tensor};
-pub use kernels::reorg::ReorgKind;
-use weights_format::onnx::{Attribute, Node, Tensor as OnnxTensor};
+pub use anchordist_kernels::reorg::ReorgKind;
+use anchordist_weights::onnx::{Attribute, Node, Tensor as OnnxTensor};
 
 /// A reorg's specification.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,7 +49,7 @@ impl Reorg {
     /// The output shape for an input shape.
     pub fn output_shape(&self, x: Shape) -> Result<Shape, ShapeError> {
         let s = self.stride;
-        if !kernels::reorg::is_valid(self.kind, x[1], x[2], x[3], s) {
+        if !anchordist_kernels::reorg::is_valid(self.kind, x[1], x[2], x[3], s) {
             let what = format!("reorg /{s} ({:?}) input", self.kind);
             let expected = match self.kind {
                 ReorgKind::Darknet => {
@@ -64,8 +64,14 @@ impl Reorg {
 
     fn plan(&mut self, x: Shape) {
         if self.planned_for != x {
-            self.source_indices =
-                kernels::reorg::source_indices(self.kind, x[0], x[1], x[2], x[3], self.stride);
+            self.source_indices = anchordist_kernels::reorg::source_indices(
+                self.kind,
+                x[0],
+                x[1],
+                x[2],
+                x[3],
+                self.stride,
+            );
             self.planned_for = x;
         }
     }
@@ -74,7 +80,7 @@ impl Reorg {
     pub fn forward(&mut self, x: &Tensor, y: &mut Tensor) -> Result<(), ShapeError> {
         y.resize(self.output_shape(x.shape())?);
         self.plan(x.shape());
-        kernels::reorg::forward(&self.source_indices, x.data(), y.data_mut());
+        anchordist_kernels::reorg::forward(&self.source_indices, x.data(), y.data_mut());
         Ok(())
     }
 
@@ -86,7 +92,7 @@ impl Reorg {
             dy.shape(),
         )?;
         self.plan(dx.shape());
-        kernels::reorg::backward(&self.source_indices, dy.data(), dx.data_mut());
+        anchordist_kernels::reorg::backward(&self.source_indices, dy.data(), dx.data_mut());
         Ok(())
     }
 }
@@ -253,8 +259,8 @@ mod tests {
             for (c, h, w, s) in [(4, 2, 2, 2), (8, 4, 6, 2), (18, 6, 3, 3), (64, 26, 8, 2)] {
                 let x: Vec<f32> = (0..c * h * w).map(|v| v as f32).collect();
                 let mut want = vec![0.0; x.len()];
-                let src = kernels::reorg::source_indices(kind, 1, c, h, w, s);
-                kernels::reorg::forward(&src, &x, &mut want);
+                let src = anchordist_kernels::reorg::source_indices(kind, 1, c, h, w, s);
+                anchordist_kernels::reorg::forward(&src, &x, &mut want);
                 let (split, perm) = reorg_as_transpose(kind, c, h, w, s);
                 assert_eq!(
                     reshape_transpose(&x, split, perm),

@@ -9,7 +9,7 @@ use crate::config::cfg::Section;
 use crate::config::values::{bad, check_keys, missing};
 use crate::config::ConfigError;
 use crate::tensor::{shape_string, Shape, ShapeError, Tensor};
-use weights_format::onnx::{Attribute, Node};
+use anchordist_weights::onnx::{Attribute, Node};
 
 /// The most layers one route may concatenate (Darknet's own configs use at most four); a
 /// fixed bound lets the forward gather its sources without allocating.
@@ -110,7 +110,7 @@ impl Route {
             *slice = t.data();
         }
         y.resize(self.output_shape(&shapes[..inputs.len()])?);
-        kernels::concat::forward(&slices[..inputs.len()], y.n(), y.data_mut());
+        anchordist_kernels::concat::forward(&slices[..inputs.len()], y.n(), y.data_mut());
         Ok(())
     }
 
@@ -123,7 +123,7 @@ impl Route {
             dy.shape(),
         )?;
         let mut slices: Vec<&mut [f32]> = dxs.iter_mut().map(|t| t.data_mut()).collect();
-        kernels::concat::backward(dy.data(), dy.n(), &mut slices);
+        anchordist_kernels::concat::backward(dy.data(), dy.n(), &mut slices);
         Ok(())
     }
 }

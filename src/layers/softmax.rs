@@ -10,7 +10,7 @@ use crate::config::cfg::Section;
 use crate::config::values::{check_keys, ungrouped};
 use crate::config::ConfigError;
 use crate::tensor::{Shape, ShapeError, Tensor};
-use weights_format::onnx::{Attribute, Node};
+use anchordist_weights::onnx::{Attribute, Node};
 
 /// Softmax over channels.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -28,7 +28,7 @@ impl Softmax {
     /// `y = softmax(x)` per image.
     pub fn forward(&self, x: &Tensor, y: &mut Tensor) -> Result<(), ShapeError> {
         y.resize(self.output_shape(x.shape())?);
-        kernels::softmax::forward(x.data(), x.c(), y.data_mut());
+        anchordist_kernels::softmax::forward(x.data(), x.c(), y.data_mut());
         Ok(())
     }
 
@@ -36,7 +36,7 @@ impl Softmax {
     pub fn backward(&self, y: &Tensor, dy: &Tensor, dx: &mut Tensor) -> Result<(), ShapeError> {
         expect_same("softmax output gradient", y.shape(), dy.shape())?;
         expect_same("softmax input gradient", y.shape(), dx.shape())?;
-        kernels::softmax::backward(y.data(), dy.data(), y.c(), dx.data_mut());
+        anchordist_kernels::softmax::backward(y.data(), dy.data(), y.c(), dx.data_mut());
         Ok(())
     }
 }

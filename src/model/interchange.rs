@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use weights_format::{
+use anchordist_weights::{
     safetensors, AdwError, AlignedBytes, DType, DarknetHeader, SafetensorsError, SafetensorsReader,
 };
 

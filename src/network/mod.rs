@@ -21,8 +21,8 @@ use crate::layers::{
 use crate::rng::Rng;
 use crate::tensor::{shape_string, Shape, ShapeError, Tensor};
 use crate::Threads;
-use kernels::aligned::AlignedVec;
-use kernels::im2col::ConvGeometry;
+use anchordist_kernels::aligned::AlignedVec;
+use anchordist_kernels::im2col::ConvGeometry;
 
 /// A network specification that cannot be built.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

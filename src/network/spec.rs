@@ -1,5 +1,5 @@
 //! What a network is made of: a list of layer specifications, and the builders of darknet19
-//! with the anchor-distance head (METHOD.md §2) and of the darknet19 ImageNet classifier.
+//! with the anchor-distance head (docs/method.md §2) and of the darknet19 ImageNet classifier.
 
 use crate::layers::reorg::ReorgKind;
 use crate::layers::{
@@ -173,7 +173,7 @@ fn backbone(multiplier: f32) -> Vec<NamedLayer> {
 }
 
 impl NetworkSpec {
-    /// darknet19 and the anchor-distance head of METHOD.md §2: three conv3x3-1024 (batch norm,
+    /// darknet19 and the anchor-distance head of docs/method.md §2: three conv3x3-1024 (batch norm,
     /// leaky) and a conv1x1 with bias and no activation giving [`head_output_channels`] channels;
     /// with `passthrough`, YOLOv2's route, conv1x1-64 and reorg of the stride-16 features,
     /// concatenated before the third head conv (Darknet's reorg, as in `yolov2-voc.cfg`).

@@ -13,7 +13,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use weights_format::{safetensors, DType, SafetensorsError, Tensor as FileTensor, TensorError};
+use anchordist_weights::{safetensors, DType, SafetensorsError, Tensor as FileTensor, TensorError};
 
 use crate::data::augment::{AugmentConfig, Augmentation, InputSize, InputSizeError};
 use crate::data::dataset::{Dataset, DatasetConfig};
@@ -434,8 +434,8 @@ mod tests {
         // The file holds every tensor under its name and the metadata as JSON.
         let file = dir.join("dump.safetensors");
         a.save(&file, config.to_cfg()).unwrap();
-        let bytes = weights_format::AlignedBytes::read(&file).unwrap();
-        let reader = weights_format::SafetensorsReader::parse(bytes.as_bytes()).unwrap();
+        let bytes = anchordist_weights::AlignedBytes::read(&file).unwrap();
+        let reader = anchordist_weights::SafetensorsReader::parse(bytes.as_bytes()).unwrap();
         let names: Vec<&str> = reader.tensors().map(|t| t.name()).collect();
         let expected = a.tensors().unwrap();
         assert_eq!(names.len(), expected.len());

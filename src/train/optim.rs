@@ -1,5 +1,5 @@
 //! Adam with decoupled weight decay (AdamW), linear warm-up and an optional cosine decay: the
-//! published optimiser (Adam, learning rate 1e-4) plus the decay and warm-up of METHOD.md §5.
+//! published optimiser (Adam, learning rate 1e-4) plus the decay and warm-up of docs/method.md §5.
 
 use crate::layers::Parameter;
 use crate::Threads;

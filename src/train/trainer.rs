@@ -26,8 +26,8 @@ use crate::model::{Model, ModelError};
 use crate::network::Network;
 use crate::tensor::Tensor;
 use crate::Threads;
-use weights_format::checkpoint::{optim_name, TrainState};
-use weights_format::{AdwReader, AlignedBytes, MetaRef, MetaValue, Tensor as FileTensor};
+use anchordist_weights::checkpoint::{optim_name, TrainState};
+use anchordist_weights::{AdwReader, AlignedBytes, MetaRef, MetaValue, Tensor as FileTensor};
 
 /// Metadata key: the index of the next batch of the current epoch.
 pub const BATCH_IN_EPOCH: &str = "train.batch_in_epoch";

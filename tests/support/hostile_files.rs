@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use weights_format::WeightFile;
+use anchordist_weights::WeightFile;
 
 /// The committed 416x128 detector, relative to the repository root.
 pub const COMMITTED_MODEL: &str = "models/synth-car-k5-mult0.25-416x128.adw";

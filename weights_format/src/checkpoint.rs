@@ -4,8 +4,8 @@
 //! place so that the trainer that writes a checkpoint and the one that resumes from it agree.
 //!
 //! ```
-//! use weights_format::checkpoint::{optim_name, TrainState};
-//! use weights_format::{Tensor, WeightFile};
+//! use anchordist_weights::checkpoint::{optim_name, TrainState};
+//! use anchordist_weights::{Tensor, WeightFile};
 //!
 //! let mut file = WeightFile::new("[net]\n");
 //! file.tensors.push(Tensor::from_f32("head.conv.bias", vec![2], &[0.1, 0.2]).unwrap());
@@ -42,7 +42,7 @@ pub fn optim_name(slot: &str, param: &str) -> String {
 /// Slots contain no `.`; parameter names may.
 ///
 /// ```
-/// use weights_format::checkpoint::split_optim_name;
+/// use anchordist_weights::checkpoint::split_optim_name;
 /// assert_eq!(split_optim_name("optim.adam_v.backbone.0.conv.weight"), Some(("adam_v", "backbone.0.conv.weight")));
 /// assert_eq!(split_optim_name("backbone.0.conv.weight"), None);
 /// ```

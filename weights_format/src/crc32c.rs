@@ -43,7 +43,7 @@ const fn make_tables() -> [[u32; 256]; 8] {
 /// The CRC-32C of `data`.
 ///
 /// ```
-/// assert_eq!(weights_format::crc32c(b"123456789"), 0xE306_9283);
+/// assert_eq!(anchordist_weights::crc32c(b"123456789"), 0xE306_9283);
 /// ```
 pub fn crc32c(data: &[u8]) -> u32 {
     let t = &TABLES;

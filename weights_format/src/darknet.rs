@@ -191,7 +191,7 @@ pub enum DarknetError {
 /// A parsed header and a cursor over the float stream that hands out the next `n` floats.
 ///
 /// ```
-/// use weights_format::DarknetWeights;
+/// use anchordist_weights::DarknetWeights;
 /// let mut file = Vec::new();
 /// for v in [0i32, 2, 0] { file.extend(v.to_le_bytes()); }
 /// file.extend(32u64.to_le_bytes()); // seen
@@ -291,7 +291,7 @@ impl<'a> DarknetWeights<'a> {
 /// `floats`. anchordist does not export to Darknet; this builds files for tests and fuzz seeds.
 ///
 /// ```
-/// use weights_format::{darknet, DarknetHeader, DarknetWeights};
+/// use anchordist_weights::{darknet, DarknetHeader, DarknetWeights};
 /// let header = DarknetHeader { major: 0, minor: 1, revision: 0, seen: 64 };
 /// let bytes = darknet::to_bytes(&header, &[1.0, 2.0]).unwrap();
 /// assert_eq!(bytes.len(), 16 + 8); // version 0.1: a 4-byte `seen`

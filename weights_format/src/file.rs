@@ -110,7 +110,7 @@ const FIRST_READ: usize = 4096;
 /// or hostile file is refused after reading its first bytes, whatever its size.
 ///
 /// ```
-/// use weights_format::{AdwFile, AdwReader, Tensor, WeightFile};
+/// use anchordist_weights::{AdwFile, AdwReader, Tensor, WeightFile};
 /// # let dir = std::env::temp_dir().join(format!("wf-adwfile-{}", std::process::id()));
 /// # std::fs::create_dir_all(&dir).unwrap();
 /// # let path = dir.join("model.adw");
@@ -215,8 +215,8 @@ impl AdwFile {
 /// let dir = std::env::temp_dir().join(format!("adw-doc-{}", std::process::id()));
 /// std::fs::create_dir_all(&dir).unwrap();
 /// let path = dir.join("notes.txt");
-/// weights_format::write_atomic(&path, |w| w.write_all(b"first")).unwrap();
-/// let failed = weights_format::write_atomic(&path, |w| {
+/// anchordist_weights::write_atomic(&path, |w| w.write_all(b"first")).unwrap();
+/// let failed = anchordist_weights::write_atomic(&path, |w| {
 ///     w.write_all(b"half of the second")?;
 ///     Err(std::io::Error::other("disk full"))
 /// });

@@ -20,7 +20,7 @@
 //! Reading a model from a path without copying its tensors, then a Darknet file:
 //!
 //! ```
-//! use weights_format::{AdwReader, AlignedBytes, DarknetWeights, Tensor, WeightFile};
+//! use anchordist_weights::{AdwReader, AlignedBytes, DarknetWeights, Tensor, WeightFile};
 //! # let dir = std::env::temp_dir().join(format!("wf-doc-{}", std::process::id()));
 //! # std::fs::create_dir_all(&dir).unwrap();
 //! # let path = dir.join("model.adw");
@@ -34,8 +34,8 @@
 //! let bias = file.tensor("backbone.0.conv.bias").unwrap().to_f32().unwrap();
 //! assert!(matches!(bias, std::borrow::Cow::Borrowed(&[0.5, 1.5])));
 //!
-//! let dn = weights_format::darknet::to_bytes(
-//!     &weights_format::DarknetHeader { major: 0, minor: 2, revision: 0, seen: 0 },
+//! let dn = anchordist_weights::darknet::to_bytes(
+//!     &anchordist_weights::DarknetHeader { major: 0, minor: 2, revision: 0, seen: 0 },
 //!     &[1.0, 2.0, 3.0],
 //! ).unwrap();
 //! let mut weights = DarknetWeights::parse(&dn).unwrap();

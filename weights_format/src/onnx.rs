@@ -9,7 +9,7 @@
 //! the wire format alone.
 //!
 //! ```
-//! use weights_format::onnx::{Attribute, Graph, Model, Node, Tensor, ValueInfo};
+//! use anchordist_weights::onnx::{Attribute, Graph, Model, Node, Tensor, ValueInfo};
 //! let graph = Graph {
 //!     name: "relu".into(),
 //!     nodes: vec![Node::new("LeakyRelu", "act", &["x"], &["y"])

@@ -424,7 +424,7 @@ impl<'a> SafetensorsReader<'a> {
 ///
 /// ```
 /// use std::collections::BTreeMap;
-/// use weights_format::{safetensors, Tensor};
+/// use anchordist_weights::{safetensors, Tensor};
 /// let w = Tensor::from_f32("backbone.0.conv.weight", vec![1, 1, 1, 2], &[0.5, 2.0]).unwrap();
 /// let bytes = safetensors::to_bytes(&[w.view()], &BTreeMap::new()).unwrap();
 /// let file = safetensors::SafetensorsReader::parse(&bytes).unwrap();

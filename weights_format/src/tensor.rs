@@ -353,7 +353,7 @@ fn check_len(name: &str, dtype: DType, shape: &[usize], found: usize) -> Result<
 /// calls this when it loads weights: a non-finite weight poisons every output downstream.
 ///
 /// ```
-/// use weights_format::{check_finite, Tensor};
+/// use anchordist_weights::{check_finite, Tensor};
 /// let t = Tensor::from_f32("head.bias", vec![3], &[0.5, f32::NAN, 1.0]).unwrap();
 /// let err = check_finite([t.view()]).unwrap_err();
 /// assert_eq!((err.tensor.as_str(), err.index), ("head.bias", 1));

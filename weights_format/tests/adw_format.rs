@@ -5,12 +5,12 @@ mod common;
 
 use std::borrow::Cow;
 
-use common::*;
-use weights_format::checkpoint::{optim_name, CheckpointError, TrainState};
-use weights_format::{
+use anchordist_weights::checkpoint::{optim_name, CheckpointError, TrainState};
+use anchordist_weights::{
     crc32c, AdwError, AdwReader, AlignedBytes, Anchor, DType, MetaRef, MetaValue, Tensor,
     WeightFile,
 };
+use common::*;
 
 fn err(bytes: &[u8]) -> String {
     match AdwReader::parse(bytes) {
@@ -300,8 +300,8 @@ fn empty_and_wrong_magic() {
     let mut st = 16u64.to_le_bytes().to_vec();
     st.extend_from_slice(b"{}              ");
     assert_err(&st, "it looks like a safetensors file");
-    let dn = weights_format::darknet::to_bytes(
-        &weights_format::DarknetHeader {
+    let dn = anchordist_weights::darknet::to_bytes(
+        &anchordist_weights::DarknetHeader {
             major: 0,
             minor: 2,
             revision: 0,

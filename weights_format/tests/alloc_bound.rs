@@ -5,8 +5,8 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
+use anchordist_weights::{AdwReader, DarknetWeights, SafetensorsReader};
 use proptest::prelude::*;
-use weights_format::{AdwReader, DarknetWeights, SafetensorsReader};
 
 struct Counting;
 
@@ -67,7 +67,7 @@ fn crafted_huge_claims_allocate_little() {
     // An .adw header claiming 2^32 - 1 tensors, with a valid checksum.
     let mut b = seed("adw/seed-small");
     let mut sealed = b.clone();
-    assert!(weights_format::fuzz::reseal_adw(&mut sealed));
+    assert!(anchordist_weights::fuzz::reseal_adw(&mut sealed));
     assert_bounded(&sealed);
     b[12..16].copy_from_slice(&u32::MAX.to_le_bytes());
     assert_bounded(&b);
@@ -105,7 +105,7 @@ proptest! {
         let w = if wide { 8 } else { 4 };
         let p = at % (b.len() - w + 1);
         b[p..p + w].copy_from_slice(&value.to_le_bytes()[..w]);
-        weights_format::fuzz::reseal_adw(&mut b);
+        anchordist_weights::fuzz::reseal_adw(&mut b);
         assert_bounded(&b);
     }
 }

@@ -1,7 +1,7 @@
 //! The Darknet `.weights` reader: headers of every version, the float stream, and errors.
 
-use weights_format::darknet::to_bytes;
-use weights_format::{DarknetError, DarknetHeader, DarknetWeights};
+use anchordist_weights::darknet::to_bytes;
+use anchordist_weights::{DarknetError, DarknetHeader, DarknetWeights};
 
 fn header(major: i32, minor: i32, revision: i32, seen: u64) -> DarknetHeader {
     DarknetHeader {

@@ -6,9 +6,9 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
+use anchordist_weights::checkpoint::{optim_name, TrainState};
+use anchordist_weights::{darknet, fuzz, safetensors, DType, DarknetHeader, Tensor, WeightFile};
 use proptest::prelude::*;
-use weights_format::checkpoint::{optim_name, TrainState};
-use weights_format::{darknet, fuzz, safetensors, DType, DarknetHeader, Tensor, WeightFile};
 
 fn corpus_dir(target: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -126,7 +126,7 @@ fn committed_seeds_are_current_and_pass() {
         assert!(
             committed == bytes,
             "{} differs from what the writer gives: run \
-             `cargo test -p weights_format --test fuzz_corpus -- --ignored`",
+             `cargo test -p anchordist-weights --test fuzz_corpus -- --ignored`",
             path.display()
         );
     }

@@ -1,7 +1,9 @@
 //! A file's header is checked from its first bytes and its size alone, with the errors that
 //! reading the whole file gives, so that a reader can refuse a file before reading its body.
 
-use weights_format::{AdwError, AdwFile, AdwHeader, AdwReader, Anchor, DType, Tensor, WeightFile};
+use anchordist_weights::{
+    AdwError, AdwFile, AdwHeader, AdwReader, Anchor, DType, Tensor, WeightFile,
+};
 
 fn example() -> Vec<u8> {
     let mut file = WeightFile::new("[net]\nwidth=32\n");

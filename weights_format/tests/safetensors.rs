@@ -4,8 +4,8 @@
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 
-use weights_format::safetensors::{save, to_bytes, SafetensorsReader};
-use weights_format::{AlignedBytes, DType, Tensor};
+use anchordist_weights::safetensors::{save, to_bytes, SafetensorsReader};
+use anchordist_weights::{AlignedBytes, DType, Tensor};
 
 /// A file from a header JSON text and the data bytes, as a writer other than ours would make.
 fn file(json: &str, data: &[u8]) -> Vec<u8> {

@@ -1,4 +1,4 @@
-//! The ablation of METHOD.md §6: every learned variant (2D anchors without a distance prior,
+//! The ablation of docs/method.md §6: every learned variant (2D anchors without a distance prior,
 //! 2D anchors with their cluster's mean distance, anchor distance in each format) trained for
 //! each k, and the "3D projection" network (Mousavian et al., 2017) at the middle k, on the
 //! same data, seed and budget; all evaluated on the validation split beside the baselines (the

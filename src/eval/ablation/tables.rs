@@ -1,5 +1,5 @@
 //! The ablation's tables (markdown, in the published layout) and the published findings of
-//! METHOD.md §6 checked against the outcomes, each a pure function of the outcomes.
+//! docs/method.md §6 checked against the outcomes, each a pure function of the outcomes.
 
 use super::figures::{bin_methods, Curves};
 use super::Outcome;
@@ -190,7 +190,7 @@ fn error_growth(o: &Outcome) -> f64 {
     mean_z_error(bins, 40.0, f64::INFINITY) - mean_z_error(bins, 0.0, 20.0)
 }
 
-/// Whether a variant is one of the two 2D-anchor baselines of METHOD.md §6.
+/// Whether a variant is one of the two 2D-anchor baselines of docs/method.md §6.
 fn is_2d_anchors(kind: Method) -> bool {
     matches!(kind, Method::BoxNoPrior | Method::BoxMean)
 }
@@ -239,7 +239,7 @@ fn verdict(held: bool) -> &'static str {
     }
 }
 
-/// Each published finding of METHOD.md §6 checked against the outcomes and the anchors: what
+/// Each published finding of docs/method.md §6 checked against the outcomes and the anchors: what
 /// was compared and whether it held.
 pub fn findings(outcomes: &[Outcome], anchor_spans: &[AnchorSpan]) -> String {
     let mut s = String::new();

@@ -1,4 +1,4 @@
-//! Arbitrary bytes into the adw reader: see `weights_format::fuzz::adw` for what is checked.
+//! Arbitrary bytes into the adw reader: see `anchordist_weights::fuzz::adw` for what is checked.
 #![no_main]
 
-libfuzzer_sys::fuzz_target!(|data: &[u8]| weights_format::fuzz::adw(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| anchordist_weights::fuzz::adw(data));

@@ -1,4 +1,4 @@
-//! Arbitrary bytes into the darknet reader: see `weights_format::fuzz::darknet` for what is checked.
+//! Arbitrary bytes into the darknet reader: see `anchordist_weights::fuzz::darknet` for what is checked.
 #![no_main]
 
-libfuzzer_sys::fuzz_target!(|data: &[u8]| weights_format::fuzz::darknet(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| anchordist_weights::fuzz::darknet(data));

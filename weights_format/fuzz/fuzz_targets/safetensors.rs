@@ -1,4 +1,4 @@
-//! Arbitrary bytes into the safetensors reader: see `weights_format::fuzz::safetensors` for what is checked.
+//! Arbitrary bytes into the safetensors reader: see `anchordist_weights::fuzz::safetensors` for what is checked.
 #![no_main]
 
-libfuzzer_sys::fuzz_target!(|data: &[u8]| weights_format::fuzz::safetensors(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| anchordist_weights::fuzz::safetensors(data));

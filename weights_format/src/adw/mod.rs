@@ -168,7 +168,7 @@ impl MetaRef<'_> {
 /// A whole `.adw` file in memory: what a model or a training checkpoint consists of.
 ///
 /// ```
-/// use weights_format::{Anchor, DType, MetaValue, Tensor, WeightFile};
+/// use anchordist_weights::{Anchor, DType, MetaValue, Tensor, WeightFile};
 ///
 /// let mut file = WeightFile::new("[net]\nwidth=416\nheight=128\n");
 /// file.anchors.push(Anchor { distance: 12.5, prior_width: 0.08, prior_height: 0.2 });
@@ -180,7 +180,7 @@ impl MetaRef<'_> {
 /// assert_eq!(WeightFile::from_bytes(&bytes).unwrap(), file);
 ///
 /// // Zero-copy reading, e.g. of bytes baked in with `include_bytes!`:
-/// let reader = weights_format::AdwReader::parse(&bytes).unwrap();
+/// let reader = anchordist_weights::AdwReader::parse(&bytes).unwrap();
 /// let bias = reader.tensor("head.conv.bias").unwrap().to_f32().unwrap();
 /// assert_eq!(&*bias, &[0.25, -1.0]);
 /// ```

@@ -4,7 +4,7 @@
 
 #![allow(dead_code)] // each test binary uses its own subset
 
-use weights_format::{crc32c, Anchor, DType, MetaValue, Tensor, WeightFile};
+use anchordist_weights::{crc32c, Anchor, DType, MetaValue, Tensor, WeightFile};
 
 pub fn u32_at(b: &[u8], at: usize) -> u32 {
     u32::from_le_bytes(b[at..at + 4].try_into().unwrap())
