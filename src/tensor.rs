@@ -112,11 +112,6 @@ impl Tensor {
         &mut self.data
     }
 
-    /// Consumes the tensor, returning its values.
-    pub fn into_vec(self) -> Vec<f32> {
-        self.data.to_vec()
-    }
-
     /// Image `i` of the batch as a `[c, h, w]` slice.
     pub fn image(&self, i: usize) -> &[f32] {
         let len = self.image_len();

@@ -325,6 +325,8 @@ fn write_checkpoint(
     let state = TrainState {
         step: adam.step,
         epoch,
+        // Nothing to keep: every random draw of training (shuffle, augmentation) is drawn from
+        // a stream of the seed and the epoch (`data::loader`), so a resumed run draws the same.
         rng_state: Vec::new(),
         learning_rate: adam.learning_rate() as f64,
     };
