@@ -34,13 +34,14 @@
 //! | training and evaluating in code | [`train`] (`train::setup`, `train::trainer`), [`eval`] (`eval::run`, `eval::report`), [`data`] (KITTI layout, the synthetic generator, augmentation), [`anchors`] |
 //! | the network and its parts | [`config`] (the `.cfg` format), [`network`], [`layers`], [`head`] (decoding, loss, the published method variants), [`tensor`] |
 //! | moving models between engines | [`weights`] (`.adw`, safetensors, Darknet), [`onnx`] |
-//! | pictures and reports | [`visualize`] (annotated frames, bird's-eye views), [`plot`], [`schemas`] (the versioned JSON outputs) |
+//! | pictures and reports | [`picture`] (annotated frames and bird's-eye views, charts, the evaluation's figures, contact sheets), [`schemas`] (the versioned JSON outputs) |
 //!
 //! `examples/train_and_eval.rs` trains and evaluates a model in a few lines. The command-line
 //! program (`anchordist`, the `cli` feature) is a thin layer over these; the numeric kernels
 //! are the `anchordist-kernels` crate and the file containers the `anchordist-weights` crate.
-//! The modules hidden from these docs (`files`, `paths`, `draw`, `rng`) are the commands' plumbing: atomic
-//! writes, the rule that no output aliases an input, pixel drawing, the seeded random stream.
+//! The modules hidden from these docs (`files`, `paths`, `rng`, `picture::draw`) are the
+//! commands' plumbing: atomic writes, the rule that no output aliases an input, the seeded
+//! random stream, pixel drawing.
 #![warn(missing_docs)]
 
 pub mod anchors;
@@ -50,8 +51,6 @@ pub mod camera;
 pub mod config;
 pub mod data;
 pub mod detector;
-#[doc(hidden)]
-pub mod draw;
 pub mod eval;
 #[doc(hidden)]
 pub mod files;
@@ -62,15 +61,13 @@ pub mod network;
 pub mod onnx;
 #[doc(hidden)]
 pub mod paths;
-pub mod plot;
+pub mod picture;
 #[doc(hidden)]
 pub mod rng;
 pub mod schemas;
 pub mod tensor;
-pub(crate) mod text;
 pub mod threads;
 pub mod train;
-pub mod visualize;
 pub mod weights;
 
 pub use camera::Intrinsics;

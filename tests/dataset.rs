@@ -664,7 +664,7 @@ fn dataset_show_writes_a_contact_sheet_of_the_frames_that_load() {
     let sheet = image::open(&out).unwrap().to_rgb8();
     assert_eq!(sheet.width(), 256 + 2 * 8);
     // The Car's box is drawn in its class colour.
-    let car = anchordist::data::sheet::class_color(ObjectClass::Car);
+    let car = anchordist::picture::sheet::class_color(ObjectClass::Car);
     assert!(sheet.pixels().filter(|p| **p == car).count() > 100);
     let (ok, _, stderr) = anchordist(&[
         "dataset",

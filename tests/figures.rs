@@ -6,11 +6,11 @@
 use std::path::{Path, PathBuf};
 
 use anchordist::detector::Detection;
-use anchordist::draw::{Marker, Rect};
-use anchordist::eval::figures::{error_against_distance, rmse_against_fps, Axis, SpeedPoint};
 use anchordist::eval::metrics::{binned_errors, DISTANCE_BIN_EDGES};
-use anchordist::plot::{lines_with_layout, Chart, Series};
-use anchordist::visualize::{annotate_with_labels, birds_eye, BevEstimate, Truth};
+use anchordist::picture::draw::{Marker, Rect};
+use anchordist::picture::figures::{error_against_distance, rmse_against_fps, Axis, SpeedPoint};
+use anchordist::picture::plot::{lines_with_layout, Chart, Series};
+use anchordist::picture::visualize::{annotate_with_labels, birds_eye, BevEstimate, Truth};
 use image::{Rgb, RgbImage};
 
 fn out_dir(name: &str) -> PathBuf {

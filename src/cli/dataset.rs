@@ -3,8 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use anchordist::data::dataset::BadFrames;
-use anchordist::data::sheet::{contact_sheet, SheetOptions};
 use anchordist::data::stats::LabelStats;
+use anchordist::picture::sheet::{contact_sheet, SheetOptions};
 use anyhow::bail;
 
 pub use super::data_args::DataArgs;

@@ -16,10 +16,10 @@ use anchordist::files::{create_dir, write_atomic};
 use anchordist::head::method::Method;
 use anchordist::model::Model;
 use anchordist::network::DetectorShape;
+use anchordist::picture::visualize::write_frame_views;
 use anchordist::train::optim::AdamConfig;
 use anchordist::train::setup::{loaders, LoaderSetup};
 use anchordist::train::trainer::{head_classes, TrainOptions};
-use anchordist::visualize::write_frame_views;
 use anchordist::Threads;
 use anyhow::Context;
 

@@ -12,7 +12,7 @@ use anchordist::detector::Detector;
 use anchordist::schemas::detections_json;
 
 use anchordist::paths::check_output;
-use anchordist::visualize::write_views;
+use anchordist::picture::visualize::write_views;
 use anyhow::bail;
 
 /// Arguments of `anchordist detect`.

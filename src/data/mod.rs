@@ -7,6 +7,5 @@ pub mod kitti;
 pub mod loader;
 pub mod resize;
 pub mod sensor;
-pub mod sheet;
 pub mod stats;
 pub mod synth;

@@ -9,7 +9,7 @@ use image::{Rgb, RgbImage};
 use super::dataset::FrameLabels;
 use crate::boxes::{Dimensions, ObjectClass};
 use crate::camera::{depth, object_distance, DistanceTo};
-use crate::plot::{self, Chart};
+use crate::picture::plot::{self, Chart};
 
 /// Label statistics of a set of frames.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -172,7 +172,7 @@ impl LabelStats {
         let (w, h) = panels[0].dimensions();
         let mut img = RgbImage::from_pixel(2 * w, 2 * h, Rgb([255, 255, 255]));
         for (i, p) in panels.iter().enumerate() {
-            crate::draw::paste(
+            crate::picture::draw::paste(
                 &mut img,
                 p,
                 (i % 2) as i64 * w as i64,

@@ -22,10 +22,10 @@ use crate::data::loader::Loader;
 use crate::model::Model;
 use crate::Threads;
 
-use super::figures::PALETTE;
 use super::metrics::DISTANCE_BIN_EDGES;
-use crate::draw::Marker;
-use crate::plot::{lines, Chart, Series};
+use crate::picture::draw::Marker;
+use crate::picture::figures::PALETTE;
+use crate::picture::plot::{lines, Chart, Series};
 
 /// The share of a Gaussian within one standard deviation of its mean.
 pub const ONE_SIGMA: f64 = 0.682_689_492_137_085_9;

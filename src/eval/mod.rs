@@ -4,7 +4,6 @@ pub mod ablation;
 pub mod box_fit;
 pub mod calibration;
 pub mod evaluate;
-pub mod figures;
 pub mod geometric;
 pub mod metrics;
 pub mod protocol;

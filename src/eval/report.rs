@@ -9,9 +9,9 @@ use super::calibration::{
     TWO_SIGMA,
 };
 use super::evaluate::{baselines, EvalReport, LevelReport};
-use super::figures::{error_against_distance, Axis};
 use super::metrics::{BinErrors, DepthMetrics};
 use crate::files::{write_atomic, write_png_atomic};
+use crate::picture::figures::{error_against_distance, Axis};
 
 /// A report file or folder that could not be written.
 #[derive(Debug, thiserror::Error)]

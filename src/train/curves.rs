@@ -6,8 +6,8 @@
 
 use image::{Rgb, RgbImage};
 
-use crate::draw::{Marker, MARKERS};
-use crate::plot::{lines, Chart, Series};
+use crate::picture::draw::{Marker, MARKERS};
+use crate::picture::plot::{lines, Chart, Series};
 
 /// Training-loss points averaged together, at most, so that the curve shows the trend.
 const SMOOTHING_POINTS: usize = 200;

@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 use super::workflow::{create_dir, save_png};
 use super::{AblationError, Outcome};
 use crate::eval::evaluate::baselines;
-use crate::eval::figures::{error_against_distance, rmse_against_fps, Axis, SpeedPoint};
 use crate::eval::metrics::BinErrors;
 use crate::head::method::Method;
+use crate::picture::figures::{error_against_distance, rmse_against_fps, Axis, SpeedPoint};
 
 /// What the figures and `bins.md` need of one variant.
 #[derive(Debug, Clone, PartialEq)]

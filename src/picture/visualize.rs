@@ -8,10 +8,10 @@ use std::path::Path;
 use crate::camera::{centre, Intrinsics};
 use crate::data::dataset::Frame;
 use crate::detector::{DetectError, Detection, Detector};
-use crate::draw::{self, Rect};
 use crate::files::{write_png, FileError};
-use crate::plot::nice_ticks;
-use crate::text::{self, LabelColors, LabelPlacer, Style};
+use crate::picture::draw::{self, Rect};
+use crate::picture::plot::nice_ticks;
+use crate::picture::text::{self, LabelColors, LabelPlacer, Style};
 
 const ESTIMATE: Rgb<u8> = Rgb([255, 200, 0]);
 const SIGMA_BAR: Rgb<u8> = Rgb([255, 140, 60]);
@@ -419,7 +419,7 @@ mod tests {
         let dataset = Dataset::open(&dir, None, DatasetConfig::default()).unwrap();
         let (frames, _) = dataset.first_frames(2).unwrap();
         let config = crate::config::ModelConfig::from_cfg(include_str!(
-            "../configs/anchordist-mult0.125-416x128.cfg"
+            "../../configs/anchordist-mult0.125-416x128.cfg"
         ))
         .unwrap();
         let model = crate::model::Model::new(config, 0).unwrap();

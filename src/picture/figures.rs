@@ -4,12 +4,12 @@
 
 use image::{Rgb, RgbImage};
 
-use super::evaluate::Estimate;
-use super::metrics::BinErrors;
-use crate::draw::{self, MARKERS};
-use crate::plot::{lines, Chart, Scale, Series};
-use crate::text::{self, Style};
-use crate::visualize::{birds_eye, BevEstimate, Truth};
+use crate::eval::evaluate::Estimate;
+use crate::eval::metrics::BinErrors;
+use crate::picture::draw::{self, MARKERS};
+use crate::picture::plot::{lines, Chart, Scale, Series};
+use crate::picture::text::{self, Style};
+use crate::picture::visualize::{birds_eye, BevEstimate, Truth};
 
 /// Distinct line colours, taken in turn.
 pub const PALETTE: [Rgb<u8>; 8] = [

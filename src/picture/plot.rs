@@ -1,5 +1,5 @@
 //! Simple charts as images: histograms, horizontal bar charts and line plots with axes, tick
-//! labels, a title and a legend, drawn with [`crate::draw`] and the crate's text module. Line plots
+//! labels, a title and a legend, drawn with [`crate::picture::draw`] and the crate's text module. Line plots
 //! mark each series' points with its own marker shape, may label points, keep the legend on an
 //! opaque box where it covers the fewest points, and take a linear or logarithmic y axis.
 //! Enough for a person to check a distribution or a training curve; save with
@@ -7,8 +7,8 @@
 
 use image::{Rgb, RgbImage};
 
-use crate::draw::{self, Marker, Rect};
-use crate::text::{self, LabelColors, LabelPlacer, Style};
+use crate::picture::draw::{self, Marker, Rect};
+use crate::picture::text::{self, LabelColors, LabelPlacer, Style};
 
 /// How values map onto the y axis.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -3,15 +3,15 @@
 
 use image::{Rgb, RgbImage};
 
-use super::dataset::Frame;
-use super::kitti::Object;
 use crate::boxes::ObjectClass;
 use crate::camera::{
     box_corners, object_distance, project, scale_coordinate, scale_projection, DistanceTo,
     BOX_EDGES,
 };
-use crate::draw::{self, Rect};
-use crate::text::{self, LabelColors, LabelPlacer, Style};
+use crate::data::dataset::Frame;
+use crate::data::kitti::Object;
+use crate::picture::draw::{self, Rect};
+use crate::picture::text::{self, LabelColors, LabelPlacer, Style};
 
 /// The colour a class is drawn in, the same everywhere (sheets, synthetic previews, evaluation).
 pub fn class_color(class: ObjectClass) -> Rgb<u8> {

@@ -12,16 +12,16 @@ use std::sync::LazyLock;
 use ab_glyph::{point, Font, FontRef, GlyphId, PxScale, ScaleFont};
 use image::{Rgb, RgbImage};
 
-use crate::draw::{self, Rect};
+use crate::picture::draw::{self, Rect};
 
 fn parse(bytes: &'static [u8]) -> FontRef<'static> {
     FontRef::try_from_slice(bytes).expect("the embedded font is a valid TrueType file")
 }
 
 static REGULAR: LazyLock<FontRef<'static>> =
-    LazyLock::new(|| parse(include_bytes!("../assets/fonts/DejaVuSans.ttf")));
+    LazyLock::new(|| parse(include_bytes!("../../assets/fonts/DejaVuSans.ttf")));
 static BOLD: LazyLock<FontRef<'static>> =
-    LazyLock::new(|| parse(include_bytes!("../assets/fonts/DejaVuSans-Bold.ttf")));
+    LazyLock::new(|| parse(include_bytes!("../../assets/fonts/DejaVuSans-Bold.ttf")));
 
 /// The smallest text size in pixels: below it letters are unreadable blurs.
 pub const MIN_PX: f32 = 6.0;
