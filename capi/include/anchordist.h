@@ -44,8 +44,9 @@ typedef enum AdStatus {
   AD_STATUS_BUFFER_TOO_SMALL = 5,
   // A bug in anchordist (a caught panic); the detector should be freed.
   AD_STATUS_PANIC = 6,
-  // The memory the model needs could not be allocated (checked before it is used, so
-  // nothing aborts); free other memory or use a smaller model.
+  // The memory the model needs, or the worker threads asked for (each with its own
+  // buffers), could not be allocated (checked before it is used, so nothing aborts): free
+  // other memory, use a smaller model or fewer threads.
   AD_STATUS_OUT_OF_MEMORY = 7,
 } AdStatus;
 

@@ -57,8 +57,9 @@ pub enum AdStatus {
     BufferTooSmall = 5,
     /// A bug in anchordist (a caught panic); the detector should be freed.
     Panic = 6,
-    /// The memory the model needs could not be allocated (checked before it is used, so
-    /// nothing aborts); free other memory or use a smaller model.
+    /// The memory the model needs, or the worker threads asked for (each with its own
+    /// buffers), could not be allocated (checked before it is used, so nothing aborts): free
+    /// other memory, use a smaller model or fewer threads.
     OutOfMemory = 7,
 }
 
