@@ -389,6 +389,23 @@ fn bad_frames_are_reported_by_train_and_eval_and_fail_them_above_the_limit() {
             && stderr.contains(&format!("skipped frame {bad_val}: ")),
         "{stderr}"
     );
+    // The commands that read every label (anchors, the SVR, 3D proj's mean dimensions) warn
+    // once per bad frame, with one "warning:" (anchors reads the images' sizes too: the bad
+    // image is mended first).
+    let good = val_ids.lines().nth(1).unwrap();
+    std::fs::copy(
+        frame_file(&data, "image_2", good, "png"),
+        frame_file(&data, "image_2", bad_train, "png"),
+    )
+    .unwrap();
+    let out = run(&["anchors", "--data", &data, "--k", "2"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    assert!(
+        stderr.contains(&format!("warning: skipped frame {bad_val}: "))
+            && !stderr.contains("warning: warning:"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -91,7 +91,7 @@ pub fn anchor_objects(
 ) -> anyhow::Result<(Vec<AnchorObject>, usize, usize)> {
     let (frames, bad) = dataset.all_labels()?;
     for w in bad.warnings(10) {
-        eprintln!("warning: {w}");
+        eprintln!("{w}");
     }
     let objects = labelled_objects(
         dataset,

@@ -53,7 +53,7 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
             let (model, bad) = fit_dataset(&dataset, seed, bad_frames.max_bad_frames, threads)
                 .with_context(|| format!("fitting the SVR on {}", data.data.display()))?;
             for w in bad.warnings(10) {
-                eprintln!("warning: {w}");
+                eprintln!("{w}");
             }
             let s = &model.selection;
             outln!(

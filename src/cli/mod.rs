@@ -87,7 +87,7 @@ pub fn mean_dimensions(
 ) -> anyhow::Result<anchordist::head::Box3d> {
     let (frames, bad) = dataset.all_labels()?;
     for w in bad.warnings(10) {
-        eprintln!("warning: {w}");
+        eprintln!("{w}");
     }
     let objects = frames
         .iter()
