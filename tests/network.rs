@@ -31,12 +31,8 @@ fn conv(
     activation: Activation,
 ) -> LayerSpec {
     LayerSpec::Conv(ConvSpec {
-        filters,
-        size,
         stride,
-        pad: size / 2,
-        batch_norm,
-        activation,
+        ..ConvSpec::same(filters, size, batch_norm, activation)
     })
 }
 

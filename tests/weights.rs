@@ -23,14 +23,7 @@ const HEADER: DarknetHeader = DarknetHeader {
 
 fn tiny() -> Network {
     let conv = |filters, size, batch_norm, activation| {
-        LayerSpec::Conv(ConvSpec {
-            filters,
-            size,
-            stride: 1,
-            pad: size / 2,
-            batch_norm,
-            activation,
-        })
+        LayerSpec::Conv(ConvSpec::same(filters, size, batch_norm, activation))
     };
     let spec = NetworkSpec {
         input_channels: 3,

@@ -399,6 +399,21 @@ pub struct ConvSpec {
     pub activation: Activation,
 }
 
+impl ConvSpec {
+    /// A stride-1 convolution with Darknet's "same" padding (`pad=1`: `size / 2` on each
+    /// side), as every convolution of darknet19 and the detector head is.
+    pub fn same(filters: usize, size: usize, batch_norm: bool, activation: Activation) -> Self {
+        Self {
+            filters,
+            size,
+            stride: 1,
+            pad: size / 2,
+            batch_norm,
+            activation,
+        }
+    }
+}
+
 const CONV_KEYS: &[&str] = &[
     "filters",
     "size",

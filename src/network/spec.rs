@@ -135,14 +135,7 @@ const DARKNET19: &[(usize, usize)] = &[
 const STRIDE16_FEATURES: usize = 16;
 
 fn conv(filters: usize, size: usize, batch_norm: bool, activation: Activation) -> LayerSpec {
-    LayerSpec::Conv(ConvSpec {
-        filters,
-        size,
-        stride: 1,
-        pad: size / 2,
-        batch_norm,
-        activation,
-    })
+    LayerSpec::Conv(ConvSpec::same(filters, size, batch_norm, activation))
 }
 
 fn leaky_bn_conv(filters: usize, size: usize) -> LayerSpec {
