@@ -9,12 +9,29 @@
 
 use crate::boxes::{BBox, Dimensions};
 
-/// The focal length per image height (`fy / height`) of KITTI frame 000000's left colour
-/// camera, `P2`'s 707.0493 pixels over 375 rows: the synthetic generator's camera and the
+/// `P2` of KITTI frame 000000 (`training/calib/000000.txt`, verbatim), the projection of its
+/// left colour camera into its 1242x375 image: the synthetic generator's camera.
+pub const KITTI_P2: [f64; 12] = [
+    7.070493e+02,
+    0.0,
+    6.040814e+02,
+    4.575831e+01,
+    0.0,
+    7.070493e+02,
+    1.805066e+02,
+    -3.454157e-01,
+    0.0,
+    0.0,
+    1.0,
+    4.981016e-03,
+];
+
+/// The focal length per image height (`fy / height`) of [`KITTI_P2`]'s camera, 707.0493
+/// pixels over 375 rows: the synthetic generator's camera and the
 /// canonical camera of new models ([`crate::config::HeadConfig::distance_scale`]). Of the
 /// object benchmark's 7481 frames, 770 have this focal length and 6057 one of 721.5377 (2%
 /// longer), which the canonical scaling corrects for.
-pub const KITTI_FOCAL_PER_HEIGHT: f64 = 707.0493 / 375.0;
+pub const KITTI_FOCAL_PER_HEIGHT: f64 = KITTI_P2[5] / 375.0;
 
 /// Homogeneous depths below this are treated as behind the camera when clipping box edges, so
 /// that a projection never divides by (nearly) zero.
@@ -307,21 +324,6 @@ pub fn depth(location: [f64; 3]) -> f64 {
 mod tests {
     use super::*;
 
-    const P2: [f64; 12] = [
-        707.0493,
-        0.0,
-        604.0814,
-        45.75831,
-        0.0,
-        707.0493,
-        180.5066,
-        -0.3454157,
-        0.0,
-        0.0,
-        1.0,
-        0.004981016,
-    ];
-
     fn dims(h: f32, w: f32, l: f32) -> Dimensions {
         Dimensions {
             height: h,
@@ -351,7 +353,7 @@ mod tests {
 
     #[test]
     fn projection_inverts_the_ray() {
-        let k = Intrinsics::from_projection(&P2);
+        let k = Intrinsics::from_projection(&KITTI_P2);
         let p = [2.0, 1.0, 20.0];
         let uv = k.project(p).unwrap();
         let r = ray_through_pixel(&k, uv[0], uv[1]);
@@ -359,20 +361,20 @@ mod tests {
         for i in 0..3 {
             assert!((r[i] * n - p[i]).abs() < 1e-9);
         }
-        assert_eq!(project(&P2, [0.0, 0.0, -1.0]), None);
-        assert_eq!(project(&P2, [0.0, 0.0, -0.004981016]), None);
+        assert_eq!(project(&KITTI_P2, [0.0, 0.0, -1.0]), None);
+        assert_eq!(project(&KITTI_P2, [0.0, 0.0, -0.004981016]), None);
     }
 
     #[test]
     fn scaled_projection_agrees_with_scaled_coordinates() {
         let (sx, sy) = (416.0 / 1242.0, 128.0 / 375.0);
-        let q = scale_projection(&P2, sx, sy);
+        let q = scale_projection(&KITTI_P2, sx, sy);
         let x = [3.0, 1.2, 17.0];
-        let a = project(&P2, x).unwrap();
+        let a = project(&KITTI_P2, x).unwrap();
         let b = project(&q, x).unwrap();
         assert!((scale_coordinate(a[0], sx) - b[0]).abs() < 1e-9);
         assert!((scale_coordinate(a[1], sy) - b[1]).abs() < 1e-9);
-        let k = Intrinsics::from_projection(&P2).scaled(sx, sy);
+        let k = Intrinsics::from_projection(&KITTI_P2).scaled(sx, sy);
         assert_eq!(k, Intrinsics::from_projection(&q));
         // The image's outer edge maps onto the outer edge.
         assert!((scale_coordinate(1241.5, sx) - 415.5).abs() < 1e-9);
@@ -382,28 +384,28 @@ mod tests {
     fn box_partly_behind_camera_is_clipped_not_garbage() {
         // A car beside the camera, half behind it: its visible part reaches the left border.
         let c = box_corners(&dims(1.5, 1.8, 4.0), [-2.5, 1.6, 0.5], 0.0);
-        let b = projected_bbox(&P2, &c, Some((1242, 375))).unwrap();
+        let b = projected_bbox(&KITTI_P2, &c, Some((1242, 375))).unwrap();
         assert_eq!(b.left, 0.0);
         assert!(b.right < 604.0 && b.right > 0.0, "{b:?}");
         let behind = box_corners(&dims(1.5, 1.8, 4.0), [0.0, 1.6, -10.0], 0.0);
-        assert_eq!(projected_bbox(&P2, &behind, None), None);
+        assert_eq!(projected_bbox(&KITTI_P2, &behind, None), None);
         let outside = box_corners(&dims(1.5, 1.8, 4.0), [-80.0, 1.6, 10.0], 0.0);
-        assert_eq!(projected_bbox(&P2, &outside, Some((1242, 375))), None);
+        assert_eq!(projected_bbox(&KITTI_P2, &outside, Some((1242, 375))), None);
     }
 
     #[test]
     fn mirrored_scene_projects_to_the_mirrored_box() {
         let width = 1242.0;
-        let q = mirror_projection(&P2, width);
+        let q = mirror_projection(&KITTI_P2, width);
         let k = Intrinsics::from_projection(&q);
-        assert!((k.cx - (width - 1.0 - P2[2])).abs() < 1e-12 && k.fx == P2[0]);
+        assert!((k.cx - (width - 1.0 - KITTI_P2[2])).abs() < 1e-12 && k.fx == KITTI_P2[0]);
         for (loc, yaw) in [
             ([3.0, 1.6, 12.0], 0.4),
             ([-6.0, 1.7, 25.0], -2.9),
             ([0.5, 1.5, 7.0], 3.1),
         ] {
             let d = dims(1.5, 1.7, 4.2);
-            let b = projected_bbox(&P2, &box_corners(&d, loc, yaw), None).unwrap();
+            let b = projected_bbox(&KITTI_P2, &box_corners(&d, loc, yaw), None).unwrap();
             let mirrored = box_corners(&d, mirror_point(loc), mirror_angle(yaw));
             let m = projected_bbox(&q, &mirrored, None).unwrap();
             let expected = mirror_bbox(&b, width);

@@ -17,24 +17,7 @@ use image::{Rgb, RgbImage};
 /// KITTI's P2 of frame 000000, scaled to a 128x40 image so that the test images stay tiny.
 fn calib(width: u32) -> Calib {
     let s = width as f64 / 1242.0;
-    let p2 = anchordist::camera::scale_projection(
-        &[
-            707.0493,
-            0.0,
-            604.0814,
-            45.75831,
-            0.0,
-            707.0493,
-            180.5066,
-            -0.3454157,
-            0.0,
-            0.0,
-            1.0,
-            0.004981016,
-        ],
-        s,
-        s,
-    );
+    let p2 = anchordist::camera::scale_projection(&anchordist::camera::KITTI_P2, s, s);
     let eye3x4 = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
     Calib {
         p: [p2, p2, p2, p2],

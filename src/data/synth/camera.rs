@@ -1,7 +1,7 @@
 //! The synthetic camera: the calibration of a real KITTI frame, scaled to the output size.
 
 use super::scene::Mount;
-use crate::camera::scale_projection;
+use crate::camera::{scale_projection, KITTI_P2};
 use crate::data::kitti::Calib;
 use crate::rng::Rng;
 
@@ -41,20 +41,7 @@ const KITTI_CALIB: Calib = Calib {
             1.0,
             0.0,
         ],
-        [
-            7.070493e+02,
-            0.0,
-            6.040814e+02,
-            4.575831e+01,
-            0.0,
-            7.070493e+02,
-            1.805066e+02,
-            -3.454157e-01,
-            0.0,
-            0.0,
-            1.0,
-            4.981016e-03,
-        ],
+        KITTI_P2,
         [
             7.070493e+02,
             0.0,
