@@ -7,7 +7,6 @@
 
 use anchordist::boxes::ObjectClass;
 use anchordist::config::ModelConfig;
-use anchordist::data::sensor::SensorEffects;
 use anchordist::data::synth::{write_dataset, DatasetSpec};
 use anchordist::eval::report::metrics_table;
 use anchordist::eval::run::{evaluate, EvalOptions};
@@ -30,21 +29,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let config = ModelConfig::from_cfg(cfg)?;
     let mut model = Model::new(config.clone(), 0)?;
     let (train_loader, val_loader) = loaders(&LoaderSetup {
-        data: &data,
         train_split: split_under(&data, &None, "ImageSets/train.txt"),
         val_split: split_under(&data, &None, "ImageSets/val.txt"),
         val_frames: usize::MAX,
-        run: &run,
-        config: &config,
-        classes: vec![ObjectClass::Car],
         batch: 4,
-        sizes: &[],
-        augment: true,
-        sensor: (SensorEffects::none(), 0.0),
-        flip: 0.0,
-        seed: 0,
         cache_mb: 0,
         max_bad_frames: 0.0,
+        ..LoaderSetup::new(&data, &run, &config, vec![ObjectClass::Car])
     })?;
     let options = TrainOptions {
         epochs: 1,

@@ -212,10 +212,16 @@ pub fn scale_coordinate(u: f64, scale: f64) -> f64 {
 /// A 3x4 projection for the image resized by `sx`, `sy`: rows 0 and 1 are mapped with
 /// [`scale_coordinate`], so that `project(scale_projection(p), X)` is the scaled `project(p, X)`.
 pub fn scale_projection(p: &[f64; 12], sx: f64, sy: f64) -> [f64; 12] {
+    affine_projection(p, [sx, 0.5 * (sx - 1.0)], [sy, 0.5 * (sy - 1.0)])
+}
+
+/// A 3x4 projection for the image whose pixel `(u, v)` moves to `(a u + b, c v + d)`, given
+/// `x = [a, b]` and `y = [c, d]`: row 0 becomes `a row0 + b row2`, row 1 alike.
+pub fn affine_projection(p: &[f64; 12], x: [f64; 2], y: [f64; 2]) -> [f64; 12] {
     let mut q = *p;
     for j in 0..4 {
-        q[j] = sx * p[j] + 0.5 * (sx - 1.0) * p[8 + j];
-        q[4 + j] = sy * p[4 + j] + 0.5 * (sy - 1.0) * p[8 + j];
+        q[j] = x[0] * p[j] + x[1] * p[8 + j];
+        q[4 + j] = y[0] * p[4 + j] + y[1] * p[8 + j];
     }
     q
 }

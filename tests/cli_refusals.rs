@@ -93,6 +93,10 @@ fn numeric_flags_out_of_range_are_usage_errors_that_write_nothing() {
         ("--threads", "0"),
         ("--threads", "257"),
         ("--threads", "100000000000"),
+        ("--zoom", "0.5"),
+        ("--zoom", "5"),
+        ("--zoom", "nan"),
+        ("--zoom-p", "2"),
     ] {
         let arg = format!("{flag}={value}");
         expect(&[&train[..], &[arg.as_str()]].concat(), 2, flag);
@@ -215,6 +219,47 @@ fn an_input_size_too_large_to_train_is_refused_before_any_step() {
         1,
         "more than the limit",
     );
+}
+
+#[test]
+fn zoom_is_refused_for_a_model_with_metric_distances_before_any_step() {
+    let dir = TempDir::new("refusals-zoom");
+    let data = synth(&dir);
+    let run_dir = dir.str("run");
+    // The committed models predate canonical distances.
+    let metric_cfg = MODEL.replace(".adw", ".cfg");
+    let zoom = |config: &str| {
+        run(&[
+            "train",
+            "--data",
+            &data,
+            "--config",
+            config,
+            "--out",
+            &run_dir,
+            "--zoom",
+            "1.5",
+            "--epochs",
+            "1",
+            "--batch",
+            "2",
+            "--threads",
+            "2",
+        ])
+    };
+    let out = zoom(&metric_cfg);
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{t}");
+    assert!(
+        t.contains("zoom needs a head with canonical distances"),
+        "{t}"
+    );
+    assert!(!dir.path("run/model.adw").exists());
+    assert!(!dir.path("run/last.adw").exists());
+    // A configuration with canonical distances trains with it.
+    let out = zoom(SMALL_CFG);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    assert!(dir.path("run/model.adw").exists());
 }
 
 /// Starts `args` with its stdout a pipe whose reading end is closed at once, and returns its

@@ -490,6 +490,91 @@ fn targets_follow_resizing_and_flips_and_keep_their_distances() {
 }
 
 #[test]
+fn targets_follow_zooms_and_keep_their_distances_while_the_camera_takes_the_focal_length() {
+    let dir = TempDir::new("zoom");
+    write_frames(&dir, 5);
+    let ds = open(&dir, DatasetConfig::default());
+    let config = |seed| LoaderConfig {
+        augment: AugmentConfig {
+            zoom: Chance {
+                probability: 1.0,
+                strength: 2.0,
+            },
+            ..loader_config(seed, 1).augment
+        },
+        ..loader_config(seed, 1)
+    };
+    let (mut kept, mut cut, mut nearer, mut wider) = (0, 0, 0, 0);
+    for b in (0..6).flat_map(|e| epoch(&dir, config(5), e)) {
+        let (w, h) = (b.size.width(), b.size.height());
+        for t in &b.targets {
+            let zoom = t.augmentation.zoom.expect("p = 1 zooms every image");
+            let car = &ds.labels(&t.frame).unwrap().objects[0];
+            // The camera's focal length grows by the zoom's factor, over the resize's.
+            let resized_fy = calib(WIDTH).p2()[5] * f64::from(h) / f64::from(HEIGHT);
+            assert!((t.intrinsics.fy / resized_fy - zoom.scale).abs() < 1e-9);
+            if zoom.scale > 1.0 {
+                nearer += 1;
+            } else {
+                wider += 1;
+            }
+            let location = match t.augmentation.flip {
+                true => anchordist::camera::mirror_point(car.location.map(f64::from)),
+                false => car.location.map(f64::from),
+            };
+            let rotation_y = match t.augmentation.flip {
+                true => anchordist::camera::mirror_angle(car.rotation_y.into()),
+                false => car.rotation_y.into(),
+            };
+            let corners = box_corners(&car.dimensions, location, rotation_y);
+            let whole = projected_bbox(&t.projection, &corners, None).unwrap();
+            let seen = projected_bbox(&t.projection, &corners, Some((w, h)));
+            match t.objects.first() {
+                Some(target) => {
+                    // Kept: its box is the projection of its 3D box, clipped to the input,
+                    // and its distance is the label's.
+                    kept += 1;
+                    let seen = seen.expect("a kept object is in view");
+                    for (a, e) in [
+                        (seen.left, target.bbox.left),
+                        (seen.right, target.bbox.right),
+                        (seen.top, target.bbox.top),
+                        (seen.bottom, target.bbox.bottom),
+                    ] {
+                        assert!((a - e).abs() < 1e-3, "{}: {seen:?} vs {target:?}", t.frame);
+                    }
+                    let d = anchordist::camera::object_distance(
+                        car.location.map(f64::from),
+                        car.dimensions.height.into(),
+                        DistanceTo::BottomCentre,
+                    );
+                    assert!((f64::from(target.distance) - d).abs() < 1e-5);
+                }
+                None => {
+                    // Cut: less than half of it is left, and that part is ignored.
+                    cut += 1;
+                    let area = |b: &BBox| (b.right - b.left) * (b.bottom - b.top);
+                    let left = seen.map_or(0.0, |b| area(&b) / area(&whole));
+                    assert!(left < 0.5 + 1e-3, "{}: {left} of the car in view", t.frame);
+                    if let Some(seen) = seen.filter(|b| area(b) > 0.0) {
+                        assert!(
+                            t.ignore.iter().any(|r| r.kind == IgnoreKind::DontCare
+                                && (r.bbox.left - seen.left).abs() < 1e-3
+                                && (r.bbox.right - seen.right).abs() < 1e-3),
+                            "{}: the cut car is not ignored: {:?}",
+                            t.frame,
+                            t.ignore
+                        );
+                    }
+                }
+            }
+        }
+    }
+    assert!(kept > 5 && cut > 0, "kept {kept}, cut {cut}");
+    assert!(nearer > 3 && wider > 3, "nearer {nearer}, wider {wider}");
+}
+
+#[test]
 fn a_bad_frame_is_left_out_of_its_batch_and_counted_once() {
     let dir = TempDir::new("loader-bad");
     write_frames(&dir, 4);

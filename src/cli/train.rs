@@ -4,7 +4,6 @@ use std::path::{Path, PathBuf};
 
 use anchordist::data::augment::InputSize;
 use anchordist::data::loader::Loader;
-use anchordist::data::sensor::SensorEffects;
 use anchordist::model::Model;
 use anchordist::paths::check_output;
 use anchordist::train::optim::AdamConfig;
@@ -14,6 +13,7 @@ use anchordist::Threads;
 
 use super::values;
 
+mod augment_args;
 mod loss_weights;
 mod progress;
 
@@ -80,20 +80,8 @@ pub struct Args {
     /// the configuration's.
     #[arg(long, value_delimiter = ',', value_parser = values::input_size)]
     sizes: Vec<InputSize>,
-    /// Turn off photometric augmentation.
-    #[arg(long)]
-    no_augment: bool,
-    /// Camera effects drawn onto training images as augmentation (as `synth --sensor`):
-    /// `all`, `none`, or a comma-separated list.
-    #[arg(long, default_value = "none", value_name = "EFFECTS")]
-    sensor_augment: SensorEffects,
-    /// Share of training images that get --sensor-augment's effects.
-    #[arg(long, default_value_t = 0.5, value_name = "P", value_parser = values::fraction_0_1)]
-    sensor_augment_p: f64,
-    /// Share of training images mirrored left to right, with their labels and camera (a
-    /// mirror keeps every distance). Off by default: docs/method.md's augmentation is photometric.
-    #[arg(long, default_value_t = 0.0, value_name = "P", value_parser = values::fraction_0_1)]
-    flip: f64,
+    #[command(flatten)]
+    augment: augment_args::AugmentArgs,
     /// MiB of resized frames the training loader (and the validation loader) keeps in memory
     /// after first reading them (0: read every frame every epoch).
     #[arg(long, default_value_t = 4096)]
@@ -131,9 +119,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         classes: head_classes(&model),
         batch: args.batch,
         sizes: &args.sizes,
-        augment: !args.no_augment,
-        sensor: (args.sensor_augment, args.sensor_augment_p),
-        flip: args.flip,
+        augment: !args.augment.no_augment,
+        sensor: (args.augment.sensor_augment, args.augment.sensor_augment_p),
+        flip: args.augment.flip,
+        zoom: args.augment.zoom(),
         seed: args.seed,
         cache_mb: args.cache_mb,
         max_bad_frames: args.bad_frames.max_bad_frames,

@@ -93,6 +93,20 @@ pub fn fraction_0_1(s: &str) -> Result<f64, String> {
     }
 }
 
+/// The largest focal length factor a zoom may draw (`train --zoom`): at 4 a car fills a
+/// quarter of the input that it filled before, or the input shows sixteen times the scene.
+pub const MAX_ZOOM: f64 = 4.0;
+
+/// A zoom's largest focal length factor, in `[1, MAX_ZOOM]` (1: no zoom).
+pub fn zoom_factor(s: &str) -> Result<f64, String> {
+    let x = finite_f64(s)?;
+    if (1.0..=MAX_ZOOM).contains(&x) {
+        Ok(x)
+    } else {
+        Err(format!("{s}: must be in [1, {MAX_ZOOM}]"))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -112,5 +126,9 @@ mod tests {
             assert!(fraction_0_1(bad).is_err(), "{bad}");
         }
         assert_eq!(fraction_0_1("1"), Ok(1.0));
+        for bad in ["0.99", "4.01", "nan", "inf", "-2"] {
+            assert!(zoom_factor(bad).is_err(), "{bad}");
+        }
+        assert_eq!(zoom_factor("1.5"), Ok(1.5));
     }
 }

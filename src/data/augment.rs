@@ -10,6 +10,7 @@
 //! of a batch tensor.
 
 use super::sensor::{self, SensorEffects};
+use super::zoom::Zoom;
 use crate::rng::Rng;
 
 /// The largest input side accepted, far beyond any real use, so that a typo cannot allocate
@@ -105,6 +106,11 @@ pub struct AugmentConfig {
     pub sensor: Chance,
     /// Which camera effects `sensor` applies.
     pub sensor_effects: SensorEffects,
+    /// Zoom ([`crate::data::zoom`]): the image seen through a camera of another focal length,
+    /// with the labels and the projection to match; strength = the largest focal length
+    /// factor, drawn log-uniformly in `[1/strength, strength]`. Default: p 0 (off): only a
+    /// head with canonical distances can learn from it.
+    pub zoom: Chance,
 }
 
 impl Default for AugmentConfig {
@@ -135,6 +141,10 @@ impl Default for AugmentConfig {
                 strength: 0.0,
             },
             sensor_effects: SensorEffects::none(),
+            zoom: Chance {
+                probability: 0.0,
+                strength: 1.0,
+            },
         }
     }
 }
@@ -154,6 +164,7 @@ impl AugmentConfig {
             flip: off,
             sensor: off,
             sensor_effects: SensorEffects::none(),
+            zoom: off,
         }
     }
 
@@ -183,6 +194,14 @@ impl AugmentConfig {
         } else {
             None
         };
+        // Drawn only where it can happen, as the camera effects.
+        let zoom = if self.zoom.probability > 0.0 && self.zoom.strength > 1.0 {
+            let hit = rng.uniform() < self.zoom.probability;
+            let zoom = Zoom::draw(self.zoom.strength, rng);
+            hit.then_some(zoom)
+        } else {
+            None
+        };
         Augmentation {
             blur_sigma: (blur && self.blur.strength > 0.0)
                 .then_some((ub * self.blur.strength) as f32),
@@ -191,6 +210,7 @@ impl AugmentConfig {
             invert: inv,
             flip,
             sensor,
+            zoom,
         }
     }
 }
@@ -210,15 +230,21 @@ pub struct Augmentation {
     pub flip: bool,
     /// Camera effects, drawn from a generator of this seed.
     pub sensor: Option<(SensorEffects, u64)>,
+    /// Zoom (the caller moves the labels and the projection to match).
+    pub zoom: Option<Zoom>,
 }
 
 impl Augmentation {
     /// Applies the changes to a planar `[3, height, width]` image in [0, 1], in the order
-    /// camera effects, saturation, brightness, blur, inversion, flip. The result stays in
-    /// [0, 1].
+    /// zoom, camera effects, saturation, brightness, blur, inversion, flip. The result stays
+    /// in [0, 1].
     pub fn apply(&self, chw: &mut [f32], width: usize, height: usize) {
         let n = width * height;
         assert_eq!(chw.len(), 3 * n, "Augmentation::apply: image length");
+        if let Some(zoom) = self.zoom {
+            let zoomed = zoom.warp(chw, width, height);
+            chw.copy_from_slice(&zoomed);
+        }
         if let Some((effects, seed)) = self.sensor {
             sensor::apply_planar(chw, width, height, &effects, &mut Rng::new(seed));
         }
@@ -437,6 +463,33 @@ mod tests {
     }
 
     #[test]
+    fn zoom_is_drawn_last_and_changes_no_other_draw() {
+        let zooming = AugmentConfig {
+            zoom: Chance {
+                probability: 0.5,
+                strength: 1.5,
+            },
+            ..AugmentConfig::default()
+        };
+        let mut zooms = 0;
+        for seed in 0..400 {
+            let plain = AugmentConfig::default().draw(&mut Rng::new(seed));
+            let zoomed = zooming.draw(&mut Rng::new(seed));
+            assert_eq!(
+                Augmentation {
+                    zoom: None,
+                    ..zoomed
+                },
+                plain
+            );
+            zooms += usize::from(zoomed.zoom.is_some());
+            let z = zoomed.zoom.map_or(1.0, |z| z.scale);
+            assert!((1.0 / 1.5 - 1e-12..=1.5 + 1e-12).contains(&z));
+        }
+        assert!((150..250).contains(&zooms), "{zooms} of 400 at p = 0.5");
+    }
+
+    #[test]
     fn apply_inverts_and_stays_in_range() {
         let mut img = vec![0.2f32, 0.9, 0.5, 0.1, 0.4, 0.7];
         Augmentation {
@@ -446,6 +499,11 @@ mod tests {
             blur_sigma: Some(0.7),
             flip: false,
             sensor: None,
+            zoom: Some(Zoom {
+                scale: 1.3,
+                along_x: 0.5,
+                along_y: 0.5,
+            }),
         }
         .apply(&mut img, 2, 1);
         assert!(img.iter().all(|x| (0.0..=1.0).contains(x)), "{img:?}");

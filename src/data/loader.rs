@@ -14,7 +14,9 @@ use std::thread::JoinHandle;
 use rayon::prelude::*;
 
 use super::augment::{AugmentConfig, Augmentation, InputSize};
-use super::dataset::{BadFrames, Dataset, FrameLabels, IgnoreRegion, DEFAULT_MAX_BAD_FRAMES};
+use super::dataset::{
+    BadFrames, Dataset, FrameLabels, IgnoreKind, IgnoreRegion, DEFAULT_MAX_BAD_FRAMES,
+};
 use super::kitti::{Calib, DataError};
 use super::resize::resize_into;
 use crate::boxes::{BBox, Dimensions, ObjectClass};
@@ -24,6 +26,10 @@ use crate::camera::{
 };
 use crate::rng::Rng;
 use crate::tensor::Tensor;
+
+/// The share of an object's box that a zoom must leave in view for it to stay a target (less
+/// and it becomes a region to ignore).
+pub const MIN_VISIBLE: f64 = 0.5;
 
 /// How batches are made.
 #[derive(Debug, Clone, PartialEq)]
@@ -449,6 +455,8 @@ fn load_sample(
     augmentation.apply(&mut pixels, w, h);
     let flip = augmentation.flip;
     let (sx, sy) = (w as f64 / w0 as f64, h as f64 / h0 as f64);
+    // A box in the input's pixels: resized, zoomed (and clipped), mirrored; and the share of
+    // it that the zoom left in view.
     let place = |b: &BBox| {
         let scaled = BBox {
             left: scale_coordinate(b.left.into(), sx) as f32,
@@ -456,11 +464,19 @@ fn load_sample(
             right: scale_coordinate(b.right.into(), sx) as f32,
             bottom: scale_coordinate(b.bottom.into(), sy) as f32,
         };
-        if flip {
-            mirror_bbox(&scaled, w as f64)
+        let (placed, visible) = match augmentation.zoom {
+            Some(zoom) => {
+                let z = zoom.place(&scaled, w, h);
+                (z.clipped, z.visible)
+            }
+            None => (scaled, 1.0),
+        };
+        let placed = if flip {
+            mirror_bbox(&placed, w as f64)
         } else {
-            scaled
-        }
+            placed
+        };
+        (placed, visible)
     };
     let normalise = |b: &BBox| BBox {
         left: (b.left + 0.5) / w as f32,
@@ -468,6 +484,9 @@ fn load_sample(
         right: (b.right + 0.5) / w as f32,
         bottom: (b.bottom + 0.5) / h as f32,
     };
+    // Objects that a zoom cut to less than MIN_VISIBLE of their box become regions to
+    // ignore: too little of them is left to be found, too much to count as background.
+    let mut cut = Vec::new();
     let objects = frame
         .labels
         .objects
@@ -480,7 +499,16 @@ fn load_sample(
                 location = mirror_point(location);
                 rotation_y = mirror_angle(rotation_y);
             }
-            let bbox = place(&o.bbox);
+            let (bbox, visible) = place(&o.bbox);
+            if visible < MIN_VISIBLE {
+                if visible > 0.0 {
+                    cut.push(IgnoreRegion {
+                        bbox,
+                        kind: IgnoreKind::DontCare,
+                    });
+                }
+                return None;
+            }
             Some(Target {
                 class,
                 bbox,
@@ -491,7 +519,12 @@ fn load_sample(
                 location: location.map(|x| x as f32),
                 dimensions: o.dimensions,
                 rotation_y: rotation_y as f32,
-                truncated: o.truncated,
+                // What a zoom cut off adds to what the frame's edge did.
+                truncated: if visible < 1.0 {
+                    1.0 - (1.0 - o.truncated.clamp(0.0, 1.0)) * visible as f32
+                } else {
+                    o.truncated
+                },
                 occluded: o.occluded,
             })
         })
@@ -500,12 +533,16 @@ fn load_sample(
         .labels
         .ignore
         .iter()
-        .map(|r| IgnoreRegion {
-            bbox: place(&r.bbox),
-            ..*r
+        .filter_map(|r| {
+            let (bbox, visible) = place(&r.bbox);
+            (visible > 0.0).then_some(IgnoreRegion { bbox, ..*r })
         })
+        .chain(cut)
         .collect();
     let mut projection = scale_projection(frame.calib.p2(), sx, sy);
+    if let Some(zoom) = augmentation.zoom {
+        projection = zoom.projection(&projection, w, h);
+    }
     if flip {
         projection = mirror_projection(&projection, w as f64);
     }

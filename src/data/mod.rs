@@ -9,3 +9,4 @@ pub mod resize;
 pub mod sensor;
 pub mod stats;
 pub mod synth;
+pub mod zoom;

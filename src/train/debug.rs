@@ -327,6 +327,7 @@ impl StepDump {
                     "invert": a.invert,
                     "flip": a.flip,
                     "sensor": a.sensor.is_some(),
+                    "zoom": a.zoom.map(|z| [z.scale, z.along_x, z.along_y]),
                 })
             })
             .collect();

@@ -42,6 +42,9 @@ pub struct LoaderSetup<'a> {
     pub sensor: (SensorEffects, f64),
     /// The share of images mirrored left to right (labels and camera with them).
     pub flip: f64,
+    /// Zoom ([`AugmentConfig::zoom`]): the share of images zoomed and the largest focal
+    /// length factor; only for a head with canonical distances.
+    pub zoom: Chance,
     /// Seed.
     pub seed: u64,
     /// MiB of resized frames each loader keeps in memory.
@@ -54,7 +57,7 @@ impl<'a> LoaderSetup<'a> {
     /// The loaders of a run of `config` on every frame of `data` for `classes`, without
     /// validation: batches of 8 at the configuration's input size, photometric augmentation
     /// on, no camera effects, no mirroring, seed 0, 4 GiB of cached frames per loader and
-    /// [`DEFAULT_MAX_BAD_FRAMES`] bad frames. Set the fields to change them.
+    /// [`DEFAULT_MAX_BAD_FRAMES`] bad frames, no zoom. Set the fields to change them.
     pub fn new(
         data: &'a Path,
         run: &'a Path,
@@ -74,6 +77,10 @@ impl<'a> LoaderSetup<'a> {
             augment: true,
             sensor: (SensorEffects::none(), 0.0),
             flip: 0.0,
+            zoom: Chance {
+                probability: 0.0,
+                strength: 1.0,
+            },
             seed: 0,
             cache_mb: 4096,
             max_bad_frames: DEFAULT_MAX_BAD_FRAMES,
@@ -97,6 +104,13 @@ pub enum SetupError {
     /// A loader could not be built as configured.
     #[error(transparent)]
     Loader(#[from] LoaderError),
+    /// Zoom asked of a head whose distances are metric: it would learn that one apparent
+    /// size has many distances.
+    #[error(
+        "zoom needs a head with canonical distances (`reference_focal` in its [anchor_distance] \
+         section): a zoomed object looks nearer while its labelled distance stays"
+    )]
+    ZoomWithoutCanonicalCamera,
     /// The run folder or the shortened validation split could not be written.
     #[error("{action} {}: {error}", path.display())]
     Io {
@@ -200,6 +214,10 @@ pub fn split_under(data: &Path, given: &Option<PathBuf>, default: &str) -> Optio
 /// `run/val-split.txt`, the split the validation loader reads.
 pub fn loaders(s: &LoaderSetup) -> Result<(Loader, Option<Loader>), SetupError> {
     let head = s.config.head.as_ref().ok_or(SetupError::NoHead)?;
+    let zooms = s.augment && s.zoom.probability > 0.0 && s.zoom.strength > 1.0;
+    if zooms && head.reference_focal.is_none() {
+        return Err(SetupError::ZoomWithoutCanonicalCamera);
+    }
     let dataset_config = DatasetConfig {
         classes: s.classes.clone(),
         ..DatasetConfig::default()
@@ -225,6 +243,7 @@ pub fn loaders(s: &LoaderSetup) -> Result<(Loader, Option<Loader>), SetupError> 
                     probability: s.flip,
                     strength: 0.0,
                 },
+                zoom: s.zoom,
                 ..AugmentConfig::default()
             },
             false => AugmentConfig::none(),
@@ -375,6 +394,40 @@ mod tests {
         assert_eq!(val.config().sizes, vec![InputSize::new(416, 128).unwrap()]);
         // Without augmentation the training loader gets none either.
         let plain = LoaderSetup {
+            augment: false,
+            ..f.setup()
+        };
+        assert_eq!(
+            loaders(&plain).unwrap().0.config().augment,
+            AugmentConfig::none()
+        );
+    }
+
+    #[test]
+    fn zoom_is_carried_for_canonical_distances_and_refused_for_metric_ones() {
+        let f = Fixture::new("zoom");
+        let zoom = Chance {
+            probability: 0.5,
+            strength: 1.5,
+        };
+        let (train, val) = loaders(&LoaderSetup { zoom, ..f.setup() }).unwrap();
+        assert_eq!(train.config().augment.zoom, zoom);
+        assert_eq!(val.unwrap().config().augment, AugmentConfig::none());
+        let mut metric = f.config.clone();
+        metric.head.as_mut().unwrap().reference_focal = None;
+        let refused = loaders(&LoaderSetup {
+            zoom,
+            config: &metric,
+            ..f.setup()
+        });
+        assert!(matches!(
+            refused,
+            Err(SetupError::ZoomWithoutCanonicalCamera)
+        ));
+        // Without augmentation nothing zooms, so nothing is refused.
+        let plain = LoaderSetup {
+            zoom,
+            config: &metric,
             augment: false,
             ..f.setup()
         };

@@ -15,7 +15,6 @@ use crate::camera::DistanceTo;
 use crate::config::{DistancePrior, ModelConfig};
 use crate::data::dataset::{read_split, Dataset, DatasetConfig};
 use crate::data::loader::Loader;
-use crate::data::sensor::SensorEffects;
 use crate::eval::evaluate::Estimate;
 use crate::eval::run::{evaluate, EvalOptions};
 use crate::eval::svr::{self, SvrModel};
@@ -108,21 +107,14 @@ pub fn run(
         });
         if shared.is_none() {
             let (train, val) = loaders(&LoaderSetup {
-                data: &o.data,
                 train_split: Some(train_split.clone()),
                 val_split: Some(val_split.clone()),
                 val_frames: usize::MAX,
-                run: &o.out,
-                config: &config,
-                classes: classes.clone(),
                 batch: o.batch,
-                sizes: &[],
-                augment: true,
-                sensor: (SensorEffects::none(), 0.0),
-                flip: 0.0,
                 seed: o.seed,
                 cache_mb: o.cache_mb,
                 max_bad_frames: o.max_bad_frames,
+                ..LoaderSetup::new(&o.data, &o.out, &config, classes.clone())
             })?;
             let val = val.expect("a validation split with every frame gives a loader");
             shared = Some((train, val));
