@@ -498,21 +498,25 @@ fn targets_follow_zooms_and_keep_their_distances_while_the_camera_takes_the_foca
         augment: AugmentConfig {
             zoom: Chance {
                 probability: 1.0,
-                strength: 2.0,
+                strength: 4.0,
             },
             ..loader_config(seed, 1).augment
         },
         ..loader_config(seed, 1)
     };
     let (mut kept, mut cut, mut nearer, mut wider) = (0, 0, 0, 0);
-    for b in (0..6).flat_map(|e| epoch(&dir, config(5), e)) {
+    for b in (0..20).flat_map(|e| epoch(&dir, config(5), e)) {
         let (w, h) = (b.size.width(), b.size.height());
         for t in &b.targets {
             let zoom = t.augmentation.zoom.expect("p = 1 zooms every image");
             let car = &ds.labels(&t.frame).unwrap().objects[0];
-            // The camera's focal length grows by the zoom's factor, over the resize's.
-            let resized_fy = calib(WIDTH).p2()[5] * f64::from(h) / f64::from(HEIGHT);
+            // The camera's focal length grows by the zoom's factor, over the resize's, and
+            // the horizon (the principal point's row) stays.
+            let sy = f64::from(h) / f64::from(HEIGHT);
+            let resized_fy = calib(WIDTH).p2()[5] * sy;
             assert!((t.intrinsics.fy / resized_fy - zoom.scale).abs() < 1e-9);
+            let resized_cy = anchordist::camera::scale_coordinate(calib(WIDTH).p2()[6], sy);
+            assert!((t.intrinsics.cy - resized_cy).abs() < 1e-9, "{zoom:?}");
             if zoom.scale > 1.0 {
                 nearer += 1;
             } else {

@@ -451,10 +451,15 @@ fn load_sample(
     let (w0, h0) = frame.original_size;
     let (w, h) = (size.width() as usize, size.height() as usize);
     let mut pixels = frame.pixels.clone();
-    let augmentation = config.augment.draw(rng);
+    let mut augmentation = config.augment.draw(rng);
+    let (sx, sy) = (w as f64 / w0 as f64, h as f64 / h0 as f64);
+    let resized_projection = scale_projection(frame.calib.p2(), sx, sy);
+    // A zoom keeps the horizon: a lens of another focal length on the same mount.
+    augmentation.zoom = augmentation
+        .zoom
+        .map(|z| z.keeping_row(resized_projection[6], h));
     augmentation.apply(&mut pixels, w, h);
     let flip = augmentation.flip;
-    let (sx, sy) = (w as f64 / w0 as f64, h as f64 / h0 as f64);
     // A box in the input's pixels: resized, zoomed (and clipped), mirrored; and the share of
     // it that the zoom left in view.
     let place = |b: &BBox| {
@@ -539,7 +544,7 @@ fn load_sample(
         })
         .chain(cut)
         .collect();
-    let mut projection = scale_projection(frame.calib.p2(), sx, sy);
+    let mut projection = resized_projection;
     if let Some(zoom) = augmentation.zoom {
         projection = zoom.projection(&projection, w, h);
     }

@@ -7,9 +7,9 @@
 //! would for a camera of `scale` times the focal length. The projection of the zoomed input
 //! says so ([`Zoom::projection`]), so a head that learns distances in a canonical camera
 //! ([`crate::config::HeadConfig::distance_scale`]) gets the target that matches what it sees,
-//! and training sees many focal lengths and principal points. A head that learns metric
-//! distances would be taught that one apparent size has many distances, so training refuses
-//! zoom for it (`train::setup`).
+//! and training sees many focal lengths. The loader places the window so that the horizon
+//! stays ([`Zoom::keeping_row`]). A head that learns metric distances would be taught that
+//! one apparent size has many distances, so training refuses zoom for it (`train::setup`).
 //!
 //! In pixel-centre coordinates (the left edge of the image at -0.5), a column `u` of the input
 //! moves to `scale * (u + 0.5 - left) - 0.5`, where `left` is the window's left edge in the
@@ -52,6 +52,19 @@ impl Zoom {
             scale,
             along_x: rng.uniform(),
             along_y: rng.uniform(),
+        }
+    }
+
+    /// The same zoom with its window placed down the input so that `row` (in pixel-centre
+    /// coordinates, clamped to the input of `height` rows) stays where it is. Placed at the
+    /// principal point's row, the horizon of a level camera stays put, as it does for a lens
+    /// of another focal length on the same mount: where an object stands then tells its
+    /// canonical distance as it did before the zoom. A window placed anywhere else also
+    /// moves the horizon, as pitching the camera would.
+    pub fn keeping_row(self, row: f64, height: usize) -> Zoom {
+        Zoom {
+            along_y: ((row + 0.5) / height.max(1) as f64).clamp(0.0, 1.0),
+            ..self
         }
     }
 
@@ -268,6 +281,25 @@ mod tests {
             bottom: 16.0,
         };
         assert_eq!(z.place(&outside, w, h).visible, 0.0);
+    }
+
+    #[test]
+    fn keeping_a_row_keeps_it_whatever_the_scale() {
+        let (w, h) = (64usize, 24usize);
+        let p = [
+            40.0, 0.0, 31.5, 0.0, 0.0, 40.0, 10.25, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ];
+        for scale in [1.0 / 1.5, 1.3, 2.0] {
+            let z = zoom(scale, 0.2, 0.9).keeping_row(p[6], h);
+            let q = z.projection(&p, w, h);
+            assert!(
+                (q[6] - p[6]).abs() < 1e-9,
+                "{scale}: cy {} -> {}",
+                p[6],
+                q[6]
+            );
+            assert!((q[5] - scale * p[5]).abs() < 1e-9);
+        }
     }
 
     #[test]

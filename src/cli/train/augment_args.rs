@@ -24,8 +24,9 @@ pub struct AugmentArgs {
     #[arg(long, default_value_t = 0.0, value_name = "P", value_parser = values::fraction_0_1)]
     pub flip: f64,
     /// Zoom: training images seen through a camera of up to S times (or 1/S of) their focal
-    /// length, cropped or padded to the input, with labels and camera to match (1: off). Only
-    /// for models with canonical distances (`reference_focal`).
+    /// length on the same mount, cropped or padded to the input with the horizon kept, labels
+    /// and camera to match (1: off). Only for models with canonical distances
+    /// (`reference_focal`).
     #[arg(long, default_value_t = 1.0, value_name = "S", value_parser = values::zoom_factor)]
     pub zoom: f64,
     /// Share of training images that --zoom zooms.
