@@ -31,6 +31,7 @@
 //! | for | modules |
 //! |---|---|
 //! | running a model on a robot | [`detector`], [`model`], [`threads`], [`camera`] (intrinsics, rays, distances), [`boxes`] (boxes, classes) |
+//! | the whole method in one call | [`demo`] (synthesise, cluster, train, evaluate, draw) |
 //! | training and evaluating in code | [`train`] (`train::setup`, `train::trainer`), [`eval`] (`eval::run`, `eval::report`), [`data`] (KITTI layout, the synthetic generator, augmentation), [`anchors`] |
 //! | the network and its parts | [`config`] (the `.cfg` format), [`network`], [`layers`], [`head`] (decoding, loss, the published method variants), [`tensor`] |
 //! | moving models between engines | [`weights`] (`.adw`, safetensors, Darknet), [`onnx`] |
@@ -50,6 +51,7 @@ pub mod boxes;
 pub mod camera;
 pub mod config;
 pub mod data;
+pub mod demo;
 pub mod detector;
 pub mod eval;
 #[doc(hidden)]

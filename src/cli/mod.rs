@@ -47,14 +47,17 @@ pub fn save_png(image: &image::RgbImage, path: &std::path::Path) -> anyhow::Resu
 /// Warns on stderr of the frames `loader` skipped as bad (the first few, with their reasons,
 /// and a count), saying which `what` (e.g. `training`) they were missing from.
 pub fn report_bad_frames(what: &str, loader: &anchordist::data::loader::Loader) {
-    let bad = loader.bad_frames();
+    warn_bad_frames(what, &loader.bad_frames(), loader.frames_per_epoch());
+}
+
+/// Warns on stderr of `bad`, the frames of `frames` that `what` left out, if any.
+pub fn warn_bad_frames(what: &str, bad: &anchordist::data::dataset::BadFrames, frames: usize) {
     if bad.is_empty() {
         return;
     }
     eprintln!(
-        "warning: {} of {} {what} frames were bad and left out:",
-        bad.len(),
-        loader.frames_per_epoch()
+        "warning: {} of {frames} {what} frames were bad and left out:",
+        bad.len()
     );
     for line in bad.warnings(5) {
         eprintln!("{line}");

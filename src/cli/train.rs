@@ -17,6 +17,8 @@ mod augment_args;
 mod loss_weights;
 mod progress;
 
+pub use progress::TrainBar;
+
 /// Arguments of `anchordist train`.
 #[derive(clap::Args)]
 pub struct Args {
