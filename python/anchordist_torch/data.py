@@ -2,9 +2,10 @@
 same separable triangle filter (``src/data/resize.rs``), labels placed in the input with the
 same pixel-centre mapping and f32 rounding (``src/data/loader.rs``), the head's ground truth
 with the same distances, ignore regions and camera scale (``train::step::ground_truth``),
-and the photometric augmentation of docs/method.md §5 (``src/data/augment.rs``: saturation,
-brightness, blur, inversion; the same parameters, drawn from numpy's generator, so the draws
-are not the engine's).
+the photometric augmentation of docs/method.md §5 (``src/data/augment.rs``: saturation,
+brightness, blur, inversion) and the engine's mirror and zoom (``src/data/zoom.rs``: labels,
+camera and pixels moved alike; a zoom keeps the horizon); the same parameters, drawn from
+numpy's generator, so the draws are not the engine's.
 
 Layout: ``ROOT/training/{image_2,label_2,calib}`` or those folders directly under ROOT;
 frames are those of a split file, else every ``label_2/*.txt``, sorted.
@@ -142,11 +143,94 @@ def scale_coordinate(u: float, s: float) -> float:
 
 
 def scale_projection(p, sx, sy):
+    return affine_projection(p, (sx, 0.5 * (sx - 1.0)), (sy, 0.5 * (sy - 1.0)))
+
+
+def affine_projection(p, x, y):
+    """The projection of the image whose pixel ``(u, v)`` moves to ``(x[0] u + x[1], y[0] v +
+    y[1])`` (``camera::affine_projection``)."""
     q = list(p)
     for j in range(4):
-        q[j] = sx * p[j] + 0.5 * (sx - 1.0) * p[8 + j]
-        q[4 + j] = sy * p[4 + j] + 0.5 * (sy - 1.0) * p[8 + j]
+        q[j] = x[0] * p[j] + x[1] * p[8 + j]
+        q[4 + j] = y[0] * p[4 + j] + y[1] * p[8 + j]
     return q
+
+
+def mirror_projection(p, width):
+    """``camera::mirror_projection``: the projection of the image mirrored left to right, for
+    points of the mirrored scene."""
+    q = [0.0] * 12
+    for j in range(4):
+        sign = -1.0 if j == 0 else 1.0
+        q[j] = sign * ((width - 1.0) * p[8 + j] - p[j])
+        q[4 + j] = sign * p[4 + j]
+        q[8 + j] = sign * p[8 + j]
+    return q
+
+
+ZOOM_MIN_VISIBLE = 0.5  # loader::MIN_VISIBLE
+ZOOM_FILL = F32(0.5)  # zoom::FILL
+
+
+class Zoom:
+    """``zoom::Zoom``: the input seen through a lens of ``scale`` times the focal length, its
+    window ``along`` (0..1) its range across and down."""
+
+    def __init__(self, scale, along_x, along_y):
+        self.scale, self.along_x, self.along_y = float(scale), float(along_x), float(along_y)
+
+    def keeping_row(self, row, height):
+        along_y = min(max((row + 0.5) / max(height, 1), 0.0), 1.0)
+        return Zoom(self.scale, self.along_x, along_y)
+
+    def maps(self, width, height):
+        s = self.scale
+        left = self.along_x * width * (1.0 - 1.0 / s)
+        top = self.along_y * height * (1.0 - 1.0 / s)
+        return (s, s * (0.5 - left) - 0.5), (s, s * (0.5 - top) - 0.5)
+
+    def place(self, b, width, height):
+        """``(clipped box, visible share)`` of box ``b`` of the input."""
+        (ax, bx), (ay, by) = self.maps(width, height)
+        moved = (F32(ax * float(b[0]) + bx), F32(ay * float(b[1]) + by),
+                 F32(ax * float(b[2]) + bx), F32(ay * float(b[3]) + by))
+        w, h = F32(max(width - 1, 0)), F32(max(height - 1, 0))
+        clipped = (min(max(moved[0], F32(0)), w), min(max(moved[1], F32(0)), h),
+                   min(max(moved[2], F32(0)), w), min(max(moved[3], F32(0)), h))
+
+        def area(q):
+            return float(F32(max(q[2] - q[0], F32(0)) * max(q[3] - q[1], F32(0))))
+
+        full = area(moved)
+        if full > 0.0:
+            visible = min(area(clipped) / full, 1.0)
+        else:
+            visible = float(0.0 <= moved[0] <= w and 0.0 <= moved[1] <= h)
+        return clipped, visible
+
+    def warp(self, chw):
+        """Bilinear, edges repeated, ``ZOOM_FILL`` where a pixel's centre leaves the input."""
+        _, height, width = chw.shape
+        (ax, bx), (ay, by) = self.maps(width, height)
+
+        def taps(a, b, size):
+            o = np.arange(size, dtype=np.float64)
+            u = (o - b) / a
+            inside = (u >= -0.5) & (u < size - 0.5)
+            u = np.clip(u, 0.0, size - 1)
+            i = np.floor(u).astype(np.int64)
+            j = np.minimum(i + 1, size - 1)
+            return inside, i, j, (u - i).astype(F32)
+
+        cin, c0, c1, fx = taps(ax, bx, width)
+        rin, r0, r1, fy = taps(ay, by, height)
+        top, bottom = chw[:, r0, :], chw[:, r1, :]
+        upper = top[:, :, c0] + fx * (top[:, :, c1] - top[:, :, c0])
+        lower = bottom[:, :, c0] + fx * (bottom[:, :, c1] - bottom[:, :, c0])
+        out = (upper + fy[None, :, None] * (lower - upper)).astype(F32)
+        out[:, ~rin, :] = ZOOM_FILL
+        out[:, :, ~cin] = ZOOM_FILL
+        return out
 
 
 @dataclass
@@ -181,6 +265,8 @@ class Augment:
     saturation: tuple = (0.5, 1.5)
     brightness: tuple = (0.5, 1.5)
     invert: float = 0.05
+    flip: float = 0.0
+    zoom: tuple = (0.0, 1.0)  # probability, largest focal length factor
 
     def draw(self, rng: np.random.Generator) -> dict:
         """The changes for one image, as ``AugmentConfig::draw`` decides them (two draws per
@@ -195,22 +281,31 @@ class Augment:
         sat, us = decide(self.saturation[0])
         bri, uv = decide(self.brightness[0])
         inv, _ = decide(self.invert)
+        flip, _ = decide(self.flip)
+        zoom = None
+        if self.zoom[0] > 0 and self.zoom[1] > 1:
+            hit = rng.uniform() < self.zoom[0]
+            scale = math.exp(math.log(self.zoom[1]) * (2.0 * rng.uniform() - 1.0))
+            along = (rng.uniform(), rng.uniform())
+            zoom = [scale, along[0], along[1]] if hit else None
         return {
             "blur_sigma": F32(ub * self.blur[1]) if blur and self.blur[1] > 0 else None,
             "saturation": factor(self.saturation[1], us) if sat else None,
             "brightness": factor(self.brightness[1], uv) if bri else None,
             "invert": bool(inv),
+            "flip": bool(flip),
+            "zoom": zoom,
         }
-
-    def apply(self, chw: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        return apply_augmentation(chw, self.draw(rng))
 
 
 def apply_augmentation(chw: np.ndarray, changes: dict) -> np.ndarray:
-    """Saturation, brightness, blur, inversion of a planar image, in the engine's order
-    (``Augmentation::apply``); ``changes`` as :meth:`Augment.draw` gives them or as the
-    engine's ``debug dump`` records them."""
+    """Zoom, saturation, brightness, blur, inversion and mirror of a planar image, in the
+    engine's order (``Augmentation::apply``); ``changes`` as :meth:`Augment.draw` gives them
+    (the zoom's window already placed, :meth:`KittiDataset.sample` does it) or as the engine's
+    ``debug dump`` records them."""
     x = chw.copy()
+    if changes.get("zoom") is not None:
+        x = Zoom(*changes["zoom"]).warp(x)
     if changes.get("saturation") is not None:
         x = scale_saturation(x, F32(changes["saturation"]))
     if changes.get("brightness") is not None:
@@ -220,7 +315,9 @@ def apply_augmentation(chw: np.ndarray, changes: dict) -> np.ndarray:
         x = np.stack([gaussian_blur(plane, sigma) for plane in x])
     if changes.get("invert"):
         x = F32(1.0) - x
-    return x.astype(F32)
+    if changes.get("flip"):
+        x = x[:, :, ::-1]
+    return np.ascontiguousarray(x, dtype=F32)
 
 
 def scale_saturation(x, k):
@@ -295,19 +392,33 @@ class KittiDataset:
         h0, w0, _ = image.shape
         w, h = self.width, self.height
         pixels = resize(image, w, h)
-        if changes is not None:
-            pixels = apply_augmentation(pixels, changes)
-        elif augment is not None:
-            pixels = augment.apply(pixels, rng)
         sx, sy = w / w0, h / h0
+        projection = scale_projection(p2, sx, sy)
+        if changes is None:
+            changes = augment.draw(rng) if augment is not None else {}
+        zoom = changes.get("zoom")
+        if zoom is not None:
+            # A zoom keeps the horizon (``Zoom::keeping_row`` in the loader).
+            zoom = Zoom(*zoom).keeping_row(projection[6], h)
+            changes = dict(changes, zoom=[zoom.scale, zoom.along_x, zoom.along_y])
+        flip = bool(changes.get("flip"))
+        pixels = apply_augmentation(pixels, changes)
 
         def place(b):
-            return (
+            """``(box in the input, visible share)``: resized, zoomed and clipped, mirrored."""
+            placed = (
                 F32(scale_coordinate(float(b[0]), sx)),
                 F32(scale_coordinate(float(b[1]), sy)),
                 F32(scale_coordinate(float(b[2]), sx)),
                 F32(scale_coordinate(float(b[3]), sy)),
             )
+            visible = 1.0
+            if zoom is not None:
+                placed, visible = zoom.place(placed, w, h)
+            if flip:
+                last = float(w) - 1.0
+                placed = (F32(last - float(placed[2])), placed[1], F32(last - float(placed[0])), placed[3])
+            return placed, visible
 
         def normalise(b):
             half = F32(0.5)
@@ -318,7 +429,7 @@ class KittiDataset:
                 F32((b[3] + half) / F32(h)),
             )
 
-        objects, ignore = [], []
+        objects, ignore, cut = [], [], []
         for o in labels:
             if o.kind not in CLASSES:
                 continue
@@ -327,16 +438,27 @@ class KittiDataset:
                 if self.head.distance_to == "centre":
                     loc[1] -= float(o.dimensions[0]) / 2.0
                 distance = F32(math.sqrt(loc[0] * loc[0] + loc[1] * loc[1] + loc[2] * loc[2]))
-                bbox = place(o.bbox)
+                bbox, visible = place(o.bbox)
+                if visible < ZOOM_MIN_VISIBLE:
+                    # Cut by the zoom: too little left to find, too much for background.
+                    if visible > 0.0:
+                        cut.append(normalise(bbox))
+                    continue
+                location = (F32(-o.location[0]), *o.location[1:]) if flip else o.location
                 objects.append(
-                    Target(o.kind, bbox, normalise(bbox), distance, o.location[2], o.location, o.dimensions)
+                    Target(o.kind, bbox, normalise(bbox), distance, o.location[2], location, o.dimensions)
                 )
             elif o.kind == "DontCare" or (
                 self.neighbours_as_ignore and NEIGHBOURS.get(o.kind) in self.classes
             ):
-                ignore.append(normalise(place(o.bbox)))
-        projection = scale_projection(p2, sx, sy)
-        sample = Sample(frame, pixels, objects, ignore, projection, (w0, h0))
+                bbox, visible = place(o.bbox)
+                if visible > 0.0:
+                    ignore.append(normalise(bbox))
+        if zoom is not None:
+            projection = affine_projection(projection, *zoom.maps(w, h))
+        if flip:
+            projection = mirror_projection(projection, float(w))
+        sample = Sample(frame, pixels, objects, ignore + cut, projection, (w0, h0))
         sample.truth = self.ground_truth(sample)
         return sample
 

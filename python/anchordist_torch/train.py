@@ -48,7 +48,13 @@ def parse_args(argv=None):
     p.add_argument("--warmup", type=int, default=100, help="warm-up steps (100)")
     p.add_argument("--weight-decay", type=float, default=5e-4)
     p.add_argument("--cosine", action="store_true", help="decay the rate over the run")
-    p.add_argument("--no-augment", action="store_true", help="no photometric augmentation")
+    p.add_argument("--no-augment", action="store_true", help="no augmentation at all")
+    p.add_argument("--flip", type=float, default=0.0, metavar="P",
+                   help="share of frames mirrored, labels and camera with them (0)")
+    p.add_argument("--zoom", type=float, default=1.0, metavar="S",
+                   help="frames seen through a lens of up to S times or 1/S of their focal "
+                        "length, horizon kept (1: off; needs reference_focal in the head)")
+    p.add_argument("--zoom-p", type=float, default=0.5, metavar="P", help="share of frames zoomed (0.5)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--checkpoint-every", type=int, default=100)
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
@@ -65,6 +71,10 @@ def parse_args(argv=None):
         p.error("--batch and --epochs must be at least 1, --steps at least 0")
     if not (args.lr > 0 and np.isfinite(args.lr)):
         p.error("--lr must be finite and positive")
+    if not (0.0 <= args.flip <= 1.0 and 0.0 <= args.zoom_p <= 1.0):
+        p.error("--flip and --zoom-p must be in [0, 1]")
+    if not 1.0 <= args.zoom <= 4.0:
+        p.error("--zoom must be in [1, 4]")
     return args
 
 
@@ -130,6 +140,9 @@ def run(args):
     config = net.config
     if config.head is None:
         sys.exit(f"error: {args.config or args.init}: the configuration has no [anchor_distance] head")
+    if args.zoom > 1.0 and args.zoom_p > 0.0 and not args.no_augment and config.head.reference_focal is None:
+        raise SystemExit("error: --zoom needs a head with canonical distances (reference_focal): "
+                         "a zoomed object looks nearer while its labelled distance stays")
     dataset = data.KittiDataset(args.data, config.head, config.width, config.height, args.split)
     per_epoch = len(dataset) // (args.batch * ctx.world)
     if per_epoch == 0:
@@ -163,7 +176,7 @@ def run(args):
         )
     else:
         model = net
-    augment = None if args.no_augment else data.Augment()
+    augment = None if args.no_augment else data.Augment(flip=args.flip, zoom=(args.zoom_p, args.zoom))
     metrics = open(os.path.join(args.out, "metrics.jsonl"), "a", encoding="utf-8") if ctx.main else None
 
     def checkpoint():

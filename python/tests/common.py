@@ -114,13 +114,15 @@ def random_model(cfg_path: str, seed: int) -> network.Network:
     return net
 
 
-def rust_dump(ws: Workspace, net: network.Network, name: str, frames=FRAMES, augment_seed=None):
+def rust_dump(ws: Workspace, net: network.Network, name: str, frames=FRAMES, augment_seed=None,
+              augment_args=()):
     """Exports the twin's model, imports it with anchordist (no --config: the metadata's),
-    and dumps a step on the first frames. Returns (tensors, metadata)."""
+    and dumps a step on the first frames, augmented from ``augment_seed`` (with the dump's
+    ``augment_args``, e.g. ``--flip 0.5``) if given. Returns (tensors, metadata)."""
     st, adw, dump = ws.path(f"{name}.safetensors"), ws.path(f"{name}.adw"), ws.path(f"{name}.dump")
     weights.export(net, st)
     run("import", "safetensors", "--weights", st, "--out", adw, "--force")
-    extra = [] if augment_seed is None else ["--augment-seed", augment_seed]
+    extra = [] if augment_seed is None else ["--augment-seed", augment_seed, *augment_args]
     run("debug", "dump", "--weights", adw, "--data", ws.data, "--frames", frames,
         "--out", dump, "--force", *extra)
     return weights.read(dump)

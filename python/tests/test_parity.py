@@ -83,6 +83,38 @@ class Parity(unittest.TestCase):
         self.assertGreater(float(np.abs(plain - tensors["images"].numpy()).max()), 0.1)
 
 
+    def test_flips_and_zooms_move_pixels_labels_and_camera_alike(self):
+        # Every frame zoomed (by up to 2x either way, the horizon kept), about half mirrored.
+        net = common.random_model(WS.config(fmt="log", uncertainty=False), 31)
+        tensors, meta = common.rust_dump(WS, net, "flip-zoom", augment_seed=5,
+                                         augment_args=("--flip", "0.5", "--zoom", "2", "--zoom-p", "1"))
+        changes = json.loads(meta["augmentations"])
+        self.assertTrue(all(c["zoom"] is not None for c in changes), changes)
+        self.assertTrue(any(c["flip"] for c in changes) and not all(c["flip"] for c in changes), changes)
+        self.assertTrue(any(c["zoom"][0] > 1 for c in changes) and any(c["zoom"][0] < 1 for c in changes))
+        ds = data.KittiDataset(WS.data, net.config.head, net.config.width, net.config.height)
+        frames = json.loads(meta["frames"])
+        samples = [ds.sample(ds.frames.index(f), changes=c) for f, c in zip(frames, changes)]
+        diff = float(np.abs(np.stack([s.image for s in samples]) - tensors["images"].numpy()).max())
+        truth = json.loads(meta["truth"])
+        box_diff, count = 0.0, 0
+        for sample, engine in zip(samples, truth):
+            mine = sample.truth
+            self.assertEqual(len(mine.objects), len(engine["objects"]), sample.frame)
+            self.assertEqual(len(mine.ignore), len(engine["ignore"]), sample.frame)
+            for o, e in zip(mine.objects, engine["objects"]):
+                box_diff = max(box_diff, *(abs(a - b) for a, b in zip(o.bbox, e["bbox"])))
+                self.assertAlmostEqual(o.distance, e["distance"], delta=1e-4 * e["distance"])
+                count += 1
+            for o, e in zip(mine.ignore, engine["ignore"]):
+                box_diff = max(box_diff, *(abs(a - b) for a, b in zip(o, e)))
+        common.record({"case": "flip-zoom-augmentation", "max_pixel_difference": diff,
+                       "max_box_difference": box_diff, "objects": count})
+        self.assertGreater(count, 0)
+        self.assertLess(diff, 1e-5)
+        self.assertLess(box_diff, 1e-5)
+
+
 class ChangesAreCaught(unittest.TestCase):
     """Each change on the twin's side alone must break parity."""
 

@@ -4,12 +4,15 @@
 
 use std::path::PathBuf;
 
+use anchordist::data::augment::{AugmentConfig, Chance};
 use anchordist::head::loss::LossWeights;
 use anchordist::model::Model;
 use anchordist::paths::{check_output, check_replace};
 use anchordist::train::debug::dump_step;
 use anchordist::Threads;
 use anyhow::Context;
+
+use super::values;
 
 /// Arguments of `anchordist debug`.
 #[derive(clap::Args)]
@@ -42,10 +45,20 @@ enum Debug {
         /// Frames in the batch.
         #[arg(long, default_value_t = 2)]
         frames: usize,
-        /// Augment the frames as training does by default (photometric changes), drawn from
-        /// this seed; the metadata's `augmentations` says what each image got. Default: none.
+        /// Augment the frames as training does by default (photometric changes, and those of
+        /// --flip and --zoom), drawn from this seed; the metadata's `augmentations` says what
+        /// each image got. Default: none.
         #[arg(long, value_name = "SEED")]
         augment_seed: Option<u64>,
+        /// With --augment-seed: the share of frames mirrored (as `train --flip`).
+        #[arg(long, default_value_t = 0.0, value_name = "P", requires = "augment_seed", value_parser = values::fraction_0_1)]
+        flip: f64,
+        /// With --augment-seed: the largest zoom factor (as `train --zoom`).
+        #[arg(long, default_value_t = 1.0, value_name = "S", requires = "augment_seed", value_parser = values::zoom_factor)]
+        zoom: f64,
+        /// With --augment-seed: the share of frames zoomed.
+        #[arg(long, default_value_t = 0.5, value_name = "P", value_parser = values::fraction_0_1)]
+        zoom_p: f64,
         /// The safetensors file to write.
         #[arg(long)]
         out: PathBuf,
@@ -62,9 +75,26 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         split,
         frames,
         augment_seed,
+        flip,
+        zoom,
+        zoom_p,
         out,
         force,
     } = args.command;
+    let augment = augment_seed.map(|seed| {
+        let config = AugmentConfig {
+            flip: Chance {
+                probability: flip,
+                strength: 0.0,
+            },
+            zoom: Chance {
+                probability: zoom_p,
+                strength: zoom,
+            },
+            ..AugmentConfig::default()
+        };
+        (config, seed)
+    });
     let split = split
         .as_ref()
         .and_then(|_| anchordist::train::setup::split_under(&data, &split, ""));
@@ -78,7 +108,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         &data,
         split.as_deref(),
         frames,
-        augment_seed,
+        augment,
         &LossWeights::default(),
         threads,
     )

@@ -4,9 +4,8 @@
 //! [`dump_step`], which `anchordist debug dump` writes).
 //!
 //! Deterministic: the first `frames` frames of the split (or of the sorted dataset) in order,
-//! at the model's own input size, without augmentation unless a seed for it is given (then
-//! the training default's photometric changes, drawn from that seed, each image's recorded in
-//! [`StepDump::augmentations`]); a frame that cannot be read is an error rather than skipped,
+//! at the model's own input size, without augmentation unless one is given with a seed (then
+//! its changes, drawn from that seed, each image's recorded in [`StepDump::augmentations`]); a frame that cannot be read is an error rather than skipped,
 //! so that both sides see the same batch. Nothing is updated but
 //! the batch norms' running statistics, which the training forward moves as in training.
 
@@ -48,7 +47,7 @@ pub struct StepDump {
     pub images: Tensor,
     /// The head's ground truth of each image.
     pub truth: Vec<ImageTruth>,
-    /// The photometric changes applied to each image (none without an augmentation seed).
+    /// The changes applied to each image (none without an augmentation).
     pub augmentations: Vec<Augmentation>,
     /// The raw head output of the inference forward (running statistics), before training.
     pub inference_output: Tensor,
@@ -100,7 +99,7 @@ pub enum DumpError {
 }
 
 /// Runs the model on the first `frames` frames of `data` (through `split` when given),
-/// augmented as training's default draws from `augment_seed` if given: an inference
+/// augmented as `augment` draws from its seed if given: an inference
 /// forward, then a training forward, the loss with `weights`, and the backward pass,
 /// returning every intermediate result. See the module documentation.
 pub fn dump_step(
@@ -108,7 +107,7 @@ pub fn dump_step(
     data: &Path,
     split: Option<&Path>,
     frames: usize,
-    augment_seed: Option<u64>,
+    augment: Option<(AugmentConfig, u64)>,
     weights: &LossWeights,
     threads: &Threads,
 ) -> Result<StepDump, DumpError> {
@@ -139,11 +138,8 @@ pub fn dump_step(
         LoaderConfig {
             batch_size: frames,
             sizes: vec![size],
-            augment: match augment_seed {
-                Some(_) => AugmentConfig::default(),
-                None => AugmentConfig::none(),
-            },
-            seed: augment_seed.unwrap_or(0),
+            augment: augment.map_or(AugmentConfig::none(), |(config, _)| config),
+            seed: augment.map_or(0, |(_, seed)| seed),
             shuffle: false,
             decode_threads: 1,
             prefetch: 1,
