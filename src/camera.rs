@@ -33,6 +33,25 @@ pub const KITTI_P2: [f64; 12] = [
 /// longer), which the canonical scaling corrects for.
 pub const KITTI_FOCAL_PER_HEIGHT: f64 = KITTI_P2[5] / 375.0;
 
+/// Where a camera is mounted: its height over a flat ground and its pitch. The ground-plane
+/// geometry (the inverse-perspective baseline) needs it; the canonical distance scaling cannot
+/// undo a different one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mount {
+    /// Height of the camera's centre over the ground, metres.
+    pub height: f64,
+    /// Pitch about the camera's x axis, radians (positive: looking down).
+    pub pitch: f64,
+}
+
+impl Mount {
+    /// KITTI's: 1.65 m, level (the synthetic generator's default).
+    pub const KITTI: Mount = Mount {
+        height: 1.65,
+        pitch: 0.0,
+    };
+}
+
 /// Homogeneous depths below this are treated as behind the camera when clipping box edges, so
 /// that a projection never divides by (nearly) zero.
 pub const NEAR_PLANE: f64 = 0.01;

@@ -24,6 +24,7 @@ fn calib(width: u32) -> Calib {
         r0_rect: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         tr_velo_to_cam: eye3x4,
         tr_imu_to_velo: eye3x4,
+        mount: None,
     }
 }
 

@@ -22,7 +22,7 @@ use super::resize::resize_into;
 use crate::boxes::{BBox, Dimensions, ObjectClass};
 use crate::camera::{
     depth, mirror_angle, mirror_bbox, mirror_point, mirror_projection, object_distance,
-    scale_coordinate, scale_projection, DistanceTo, Intrinsics,
+    scale_coordinate, scale_projection, DistanceTo, Intrinsics, Mount,
 };
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -152,6 +152,8 @@ pub struct ImageTargets {
     pub projection: [f64; 12],
     /// Width and height of the original image.
     pub original_size: (u32, u32),
+    /// Where the camera is mounted, if the frame's calibration says ([`Calib::mount`]).
+    pub mount: Option<Mount>,
     /// The photometric changes applied.
     pub augmentation: Augmentation,
 }
@@ -565,6 +567,7 @@ fn load_sample(
         intrinsics: Intrinsics::from_projection(&projection),
         projection,
         original_size: (w0, h0),
+        mount: frame.calib.mount,
         augmentation,
     };
     Ok(Sample { pixels, targets })
@@ -607,6 +610,7 @@ mod tests {
                 r0_rect: [0.0; 9],
                 tr_velo_to_cam: [0.0; 12],
                 tr_imu_to_velo: [0.0; 12],
+                mount: None,
             },
             labels: FrameLabels {
                 objects: Vec::new(),

@@ -14,6 +14,7 @@ use super::protocol::{
     associate, cell_of, match_detections, Difficulty, EvalIgnore, EvalObject, EvalPrediction,
 };
 use super::svr::{self, SvrModel};
+use crate::camera::Mount;
 use crate::data::loader::ImageTargets;
 use crate::head::ciou::CentreBox;
 use crate::head::decode::{decode_image, Prediction};
@@ -165,9 +166,9 @@ pub struct Evaluator {
     pub operating_threshold: f64,
     /// Same-class boxes overlapping more than this are suppressed.
     pub nms_iou: f64,
-    /// Camera height over the ground for the inverse-perspective baseline, metres (KITTI's
-    /// and the synthetic data's 1.65).
-    pub camera_height: f64,
+    /// The camera's mount for the inverse-perspective baseline where a frame's calibration
+    /// does not say ([`crate::data::kitti::Calib::mount`]): KITTI's by default.
+    pub mount: Mount,
     /// The SVR baseline to evaluate beside the geometric ones, on the objects of its classes.
     pub svr: Option<SvrModel>,
     images: usize,
@@ -197,7 +198,7 @@ impl Default for Evaluator {
         Self {
             operating_threshold: 0.5,
             nms_iou: 0.45,
-            camera_height: 1.65,
+            mount: Mount::KITTI,
             svr: None,
             images: 0,
             association: Vec::new(),
@@ -326,7 +327,7 @@ impl Evaluator {
                 if let Some(estimate) = baseline.centre(
                     &targets.intrinsics,
                     &t.bbox,
-                    self.camera_height,
+                    &targets.mount.unwrap_or(self.mount),
                     class_height,
                 ) {
                     estimates.push(Estimate {
@@ -546,6 +547,7 @@ mod tests {
             intrinsics: camera,
             projection: [0.0; 12],
             original_size: (w as u32 * 3, h as u32 * 3),
+            mount: None,
             augmentation: Default::default(),
         };
         let (gh, gw) = (h / 32, w / 32);

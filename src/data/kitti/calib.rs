@@ -5,6 +5,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use super::{io_error, read_text, shorten, DataError};
+use crate::camera::Mount;
 
 /// A KITTI `calib/NNNNNN.txt` file. Matrices are row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -18,6 +19,11 @@ pub struct Calib {
     pub tr_velo_to_cam: [f64; 12],
     /// `Tr_imu_to_velo`: 3x4 rigid transform from the IMU to the Velodyne.
     pub tr_imu_to_velo: [f64; 12],
+    /// Where the camera is mounted, for files that say (`camera_height`, in metres, and
+    /// `camera_pitch`, in radians, positive looking down: the synthetic generator writes them
+    /// for mounts other than KITTI's; a file with one of them has KITTI's value for the
+    /// other). `None` in KITTI's files.
+    pub mount: Option<Mount>,
 }
 
 /// What is wrong with a calibration file; [`DataError::Calib`] adds the file.
@@ -70,6 +76,18 @@ pub enum CalibFieldError {
         /// The text of the value.
         text: String,
     },
+    /// A mount key's value is outside what a camera can be mounted at.
+    #[error("line {line}: key {key}: {value} is outside {range}")]
+    Mount {
+        /// 1-based line number.
+        line: usize,
+        /// The key.
+        key: &'static str,
+        /// The value.
+        value: f64,
+        /// The values allowed, in words.
+        range: &'static str,
+    },
     /// The camera's projection has a focal length that is not positive: 0 puts every point at
     /// infinity, a negative one mirrors the image.
     #[error(
@@ -85,6 +103,37 @@ pub enum CalibFieldError {
     },
 }
 
+/// The `expected` finite numbers after `key:` on line `line`.
+fn parse_values(
+    rest: &str,
+    line: usize,
+    key: &'static str,
+    expected: usize,
+) -> Result<Vec<f64>, CalibFieldError> {
+    let tokens: Vec<&str> = rest.split_ascii_whitespace().take(expected + 1).collect();
+    if tokens.len() != expected {
+        return Err(CalibFieldError::ValueCount {
+            line,
+            key,
+            expected,
+            found: rest.split_ascii_whitespace().count(),
+        });
+    }
+    tokens
+        .iter()
+        .enumerate()
+        .map(|(j, t)| match t.parse::<f64>() {
+            Ok(x) if x.is_finite() => Ok(x),
+            _ => Err(CalibFieldError::NotANumber {
+                line,
+                key,
+                index: j + 1,
+                text: shorten(t),
+            }),
+        })
+        .collect()
+}
+
 /// The keys of a calib file in KITTI's order, with the matrix size of each.
 const CALIB_KEYS: [(&str, usize); 7] = [
     ("P0", 12),
@@ -94,6 +143,17 @@ const CALIB_KEYS: [(&str, usize); 7] = [
     ("R0_rect", 9),
     ("Tr_velo_to_cam", 12),
     ("Tr_imu_to_velo", 12),
+];
+
+/// The mount's keys, each with one value, and the values each allows (a height over the
+/// ground above 0 and below 100 m, a pitch short of looking straight up or down), in words.
+const MOUNT_KEYS: [(&str, std::ops::Range<f64>, &str); 2] = [
+    ("camera_height", f64::MIN_POSITIVE..100.0, "(0, 100) metres"),
+    (
+        "camera_pitch",
+        -std::f64::consts::FRAC_PI_2..std::f64::consts::FRAC_PI_2,
+        "(-pi/2, pi/2) radians",
+    ),
 ];
 
 /// Names under which KITTI's tracking and raw calib files write the same matrices.
@@ -113,6 +173,7 @@ impl Calib {
             error: source,
         };
         let mut values: [Option<Vec<f64>>; 7] = Default::default();
+        let mut mount: [Option<f64>; 2] = [None; 2];
         let mut p2_line = 0;
         for (i, line) in text.lines().enumerate() {
             let line_no = i + 1;
@@ -130,6 +191,26 @@ impl Calib {
                 .iter()
                 .find(|(alias, _)| *alias == key)
                 .map_or(key, |(_, k)| k);
+            if let Some(m) = MOUNT_KEYS.iter().position(|(name, ..)| *name == key) {
+                let (name, allowed, range) = &MOUNT_KEYS[m];
+                if mount[m].is_some() {
+                    return Err(err(CalibFieldError::DuplicateKey {
+                        line: line_no,
+                        key: name,
+                    }));
+                }
+                let value = parse_values(rest, line_no, name, 1).map_err(err)?[0];
+                if !allowed.contains(&value) {
+                    return Err(err(CalibFieldError::Mount {
+                        line: line_no,
+                        key: name,
+                        value,
+                        range,
+                    }));
+                }
+                mount[m] = Some(value);
+                continue;
+            }
             let Some(k) = CALIB_KEYS.iter().position(|(name, _)| *name == key) else {
                 continue;
             };
@@ -140,29 +221,7 @@ impl Calib {
                     key: name,
                 }));
             }
-            let tokens: Vec<&str> = rest.split_ascii_whitespace().take(expected + 1).collect();
-            if tokens.len() != expected {
-                return Err(err(CalibFieldError::ValueCount {
-                    line: line_no,
-                    key: name,
-                    expected,
-                    found: rest.split_ascii_whitespace().count(),
-                }));
-            }
-            let mut row = Vec::with_capacity(expected);
-            for (j, t) in tokens.iter().enumerate() {
-                match t.parse::<f64>() {
-                    Ok(x) if x.is_finite() => row.push(x),
-                    _ => {
-                        return Err(err(CalibFieldError::NotANumber {
-                            line: line_no,
-                            key: name,
-                            index: j + 1,
-                            text: shorten(t),
-                        }))
-                    }
-                }
-            }
+            let row = parse_values(rest, line_no, name, expected).map_err(err)?;
             if name == "P2" {
                 p2_line = line_no;
             }
@@ -191,6 +250,10 @@ impl Calib {
             r0_rect: take(4)?.try_into().expect("length checked above"),
             tr_velo_to_cam: p12(take(5)?),
             tr_imu_to_velo: p12(take(6)?),
+            mount: (mount != [None; 2]).then(|| Mount {
+                height: mount[0].unwrap_or(Mount::KITTI.height),
+                pitch: mount[1].unwrap_or(Mount::KITTI.pitch),
+            }),
         })
     }
 
@@ -214,6 +277,9 @@ impl Calib {
                 let _ = write!(s, " {x}");
             }
             s.push('\n');
+        }
+        if let Some(m) = &self.mount {
+            let _ = writeln!(s, "camera_height: {}\ncamera_pitch: {}", m.height, m.pitch);
         }
         s
     }
@@ -257,6 +323,50 @@ mod tests {
             s.push('\n');
         }
         s
+    }
+
+    #[test]
+    fn a_mount_is_read_round_tripped_and_refused_out_of_range() {
+        let p = Path::new("calib/000002.txt");
+        assert_eq!(Calib::parse(&calib_text(), p).unwrap().mount, None);
+        let mounted = format!("{}camera_height: 2.2\ncamera_pitch: -0.05\n", calib_text());
+        let c = Calib::parse(&mounted, p).unwrap();
+        let mount = Mount {
+            height: 2.2,
+            pitch: -0.05,
+        };
+        assert_eq!(c.mount, Some(mount));
+        assert_eq!(Calib::parse(&c.to_text(), p).unwrap(), c);
+        // One key alone: KITTI's value for the other.
+        let height_only = format!("camera_height: 0.5\n{}", calib_text());
+        let m = Calib::parse(&height_only, p).unwrap().mount.unwrap();
+        assert_eq!((m.height, m.pitch), (0.5, 0.0));
+        for (line, message) in [
+            (
+                "camera_height: 0",
+                "calib/000002.txt: line 8: key camera_height: 0 is outside (0, 100) metres",
+            ),
+            (
+                "camera_pitch: 2",
+                "calib/000002.txt: line 8: key camera_pitch: 2 is outside (-pi/2, pi/2) radians",
+            ),
+            (
+                "camera_height: nan",
+                "calib/000002.txt: line 8: key camera_height: value 1 is not a finite number: \"nan\"",
+            ),
+            (
+                "camera_pitch: 0 1",
+                "calib/000002.txt: line 8: key camera_pitch: expected 1 values, found 2",
+            ),
+        ] {
+            let text = format!("{}{line}\n", calib_text());
+            assert_eq!(Calib::parse(&text, p).unwrap_err().to_string(), message);
+        }
+        let twice = format!("{mounted}camera_pitch: 0.1\n");
+        assert!(Calib::parse(&twice, p)
+            .unwrap_err()
+            .to_string()
+            .ends_with("line 10: key camera_pitch: appears a second time"));
     }
 
     #[test]
@@ -323,6 +433,7 @@ mod tests {
                 r0_rect: v[48..57].try_into().unwrap(),
                 tr_velo_to_cam: p12(57),
                 tr_imu_to_velo: p12(69),
+                mount: None,
             };
             let back = Calib::parse(&c.to_text(), Path::new("c.txt")).unwrap();
             let bits = |c: &Calib| c.to_text(); // Display is injective on f64 bits, -0 included

@@ -1,6 +1,6 @@
 //! The synthetic camera: the calibration of a real KITTI frame, scaled to the output size.
 
-use super::scene::Mount;
+use crate::camera::Mount;
 use crate::camera::{scale_projection, KITTI_P2};
 use crate::data::kitti::Calib;
 use crate::rng::Rng;
@@ -96,6 +96,7 @@ const KITTI_CALIB: Calib = Calib {
         9.998881e-01,
         -7.997231e-01,
     ],
+    mount: None,
 };
 
 /// The calibration of a synthetic frame of `width x height` pixels: KITTI frame 000000's,

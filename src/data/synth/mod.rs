@@ -335,23 +335,16 @@ pub fn write_dataset(
             write_png(&png, &frame.render.rgb, spec.width, spec.height)?;
         }
         write_labels(dirs[1].join(format!("{name}.txt")), &frame.render.objects)?;
-        let calib_path = dirs[2].join(format!("{name}.txt"));
-        if spec.mount.is_kitti() {
-            write_calib(calib_path, &frame.calib)?;
-        } else {
-            // KITTI's calib keys cannot say where the camera is; readers ignore other keys.
+        // KITTI's frames say nothing of the mount; those of other mounts say it per frame.
+        let mut calib = frame.calib.clone();
+        if !spec.mount.is_kitti() {
             let pose = &frame.layout.pose;
-            let text = format!(
-                "{}camera_height: {}\ncamera_pitch: {}\n",
-                frame.calib.to_text(),
-                pose.height,
-                pose.pitch
-            );
-            std::fs::write(&calib_path, text).map_err(|source| SynthError::Io {
-                path: calib_path.clone(),
-                error: source,
-            })?;
+            calib.mount = Some(crate::camera::Mount {
+                height: pose.height,
+                pitch: pose.pitch,
+            });
         }
+        write_calib(dirs[2].join(format!("{name}.txt")), &calib)?;
         progress();
         let cars = frame
             .render

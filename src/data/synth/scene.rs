@@ -4,16 +4,14 @@
 //! Two frames are used. The *road frame* has its origin on the road below the reference camera,
 //! x to the right across the road, y down along the road's normal, z forward along the road.
 //! The *camera frame* is KITTI's rectified reference camera, in which labels are given; it is
-//! the road frame lifted by [`CAMERA_HEIGHT`] and turned by a small yaw, pitch and roll.
+//! the road frame lifted by the mount's height (KITTI's: [`Mount::KITTI`]) and turned by a
+//! small yaw, pitch and roll.
 
 use super::car::{sample_paint, Car, Shape};
 use super::kitti_stats::{sample_car_count, sample_dimensions, sample_distance, sample_yaw};
 use crate::boxes::BBox;
-use crate::camera::projected_bbox;
+use crate::camera::{projected_bbox, Mount};
 use crate::rng::Rng;
-
-/// Height of KITTI's cameras over the road, metres.
-pub const CAMERA_HEIGHT: f64 = 1.65;
 
 /// Clearance kept between any two car footprints, metres.
 const CAR_GAP: f64 = 0.3;
@@ -32,24 +30,6 @@ pub struct Pose {
     pub height: f64,
     /// Its pitch about its x axis, radians (positive: looking down).
     pub pitch: f64,
-}
-
-/// Where the camera is mounted on the car: its height over the road and its pitch, beyond
-/// the jitter of every frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Mount {
-    /// Height over the road, metres.
-    pub height: f64,
-    /// Pitch added to the jitter, radians (positive: looking down).
-    pub pitch: f64,
-}
-
-impl Mount {
-    /// KITTI's: 1.65 m, level.
-    pub const KITTI: Mount = Mount {
-        height: CAMERA_HEIGHT,
-        pitch: 0.0,
-    };
 }
 
 impl Pose {
@@ -416,11 +396,11 @@ mod tests {
         let pose = Pose::sample(&mut Rng::new(4), Mount::KITTI);
         let below = pose.to_camera([0.0; 3]);
         let norm = below.iter().map(|x| x * x).sum::<f64>().sqrt();
-        assert!((norm - CAMERA_HEIGHT).abs() < 1e-12);
+        assert!((norm - Mount::KITTI.height).abs() < 1e-12);
         let d = [0.3, -0.2, 0.9];
         let back = pose.rotate_back(pose.rotate(d));
         assert!(d.iter().zip(back).all(|(a, b)| (a - b).abs() < 1e-12));
-        let straight = Pose::from_angles(CAMERA_HEIGHT, 0.0, 0.0, 0.0);
+        let straight = Pose::from_angles(Mount::KITTI.height, 0.0, 0.0, 0.0);
         assert!((straight.road_yaw() + std::f64::consts::FRAC_PI_2).abs() < 1e-12);
     }
 

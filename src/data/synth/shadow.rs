@@ -207,7 +207,7 @@ mod tests {
     /// with soft edges, and nothing on the other side.
     #[test]
     fn a_block_casts_its_height_away_from_a_45_degree_sun() {
-        let pose = Pose::from_angles(crate::data::synth::scene::CAMERA_HEIGHT, 0.0, 0.0, 0.0);
+        let pose = Pose::from_angles(crate::camera::Mount::KITTI.height, 0.0, 0.0, 0.0);
         let up = pose.rotate([0.0, -1.0, 0.0]);
         let mut lighting = Lighting::sample(&mut crate::rng::Rng::new(3), up);
         let s = std::f64::consts::FRAC_1_SQRT_2;
@@ -240,7 +240,7 @@ mod tests {
     /// footprint.
     #[test]
     fn cars_darken_the_ground_under_them() {
-        let pose = Pose::from_angles(crate::data::synth::scene::CAMERA_HEIGHT, 0.0, 0.0, 0.0);
+        let pose = Pose::from_angles(crate::camera::Mount::KITTI.height, 0.0, 0.0, 0.0);
         let up = pose.rotate([0.0, -1.0, 0.0]);
         let lighting = Lighting::sample(&mut crate::rng::Rng::new(3), up);
         let mut rng = crate::rng::Rng::new(4);

@@ -5,7 +5,7 @@ use super::kitti_stats::CAR_DISTANCE_PERCENTILES;
 use super::*;
 use crate::boxes::BBox;
 use crate::camera::{distance, projected_bbox};
-use crate::data::kitti::{read_calib, read_labels};
+use crate::data::kitti::{read_calib, read_labels, Calib};
 
 /// A fresh empty directory under the system's temporary directory.
 fn temp_dir(name: &str) -> PathBuf {
@@ -144,8 +144,22 @@ fn other_mounts_move_the_scene_and_are_written_into_the_calib_files() {
             text.contains(&format!("camera_pitch: {}\n", pose.pitch)),
             "{text}"
         );
-        // KITTI's keys read as ever beside the new ones.
-        assert_eq!(read_calib(&path).unwrap(), frame.calib);
+        // KITTI's keys read as ever beside the mount's, which are read too.
+        let read = read_calib(&path).unwrap();
+        assert_eq!(
+            read.mount,
+            Some(crate::camera::Mount {
+                height: pose.height,
+                pitch: pose.pitch
+            })
+        );
+        assert_eq!(
+            Calib {
+                mount: None,
+                ..read
+            },
+            frame.calib
+        );
         let kitti =
             generate_frame(21, i, &FrameCamera::kitti(320, 96), &SceneDetail::default()).unwrap();
         assert_ne!(kitti.render.rgb, frame.render.rgb);
