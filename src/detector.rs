@@ -135,6 +135,15 @@ pub enum DetectError {
     Memory(#[from] AllocationError),
 }
 
+impl From<crate::network::ForwardError> for DetectError {
+    fn from(e: crate::network::ForwardError) -> Self {
+        match e {
+            crate::network::ForwardError::Shape(e) => Self::Shape(e),
+            crate::network::ForwardError::Memory(e) => Self::Memory(e),
+        }
+    }
+}
+
 /// A loaded detector with its buffers, reused from call to call: once it has seen a frame of a
 /// size, detecting another of that size allocates nothing.
 #[derive(Debug)]

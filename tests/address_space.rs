@@ -76,8 +76,12 @@ impl Inputs {
         std::fs::write(dir.path("inputs/huge.png"), &png).unwrap();
         let small = image::RgbImage::from_pixel(64, 32, image::Rgb([90, 90, 90]));
         small.save(dir.path("inputs/small.png")).unwrap();
-        // Models.
+        // Models; one whose single-image inference fits the limit on models, its batches of
+        // evaluation (at a shape no detector reserved) not the address space.
         bad_models(&committed, &dir.path("inputs"));
+        edited_model(&committed, &dir.path("inputs/big-input.adw"), |cfg| {
+            with_input_size(cfg, 4096, 4096)
+        });
         // Configurations and the files that go with them.
         std::fs::write(
             dir.path("inputs/huge-input.cfg"),
@@ -211,6 +215,11 @@ fn no_input_makes_a_command_abort_panic_or_die_under_a_6_gib_limit() {
             cases.push(case(&args, Some(&m)));
         }
     }
+    // Evaluation's batches of a large input (a shape no detector reserved): their buffers are
+    // allocated fallibly, the error naming the model.
+    let big = i("big-input.adw");
+    let eval = ["eval", "--weights", &big, "--data", &data];
+    cases.push(case(&eval, Some(&big)));
     // Configurations of huge layers or inputs, through train, import and repro.
     for cfg in [i("huge-input.cfg"), i("wide.cfg")] {
         let train = [
@@ -371,6 +380,27 @@ fn no_input_makes_a_command_abort_panic_or_die_under_a_6_gib_limit() {
     ] {
         cases.push(case(args, None));
     }
+    // Within the limit on training's estimate, beyond the address space: refused before the
+    // first step by the probe of its memory, naming the flag the size came from.
+    let probed = o("sizes-probed");
+    let train = [
+        "train",
+        "--data",
+        &data,
+        "--config",
+        &small_cfg,
+        "--out",
+        &probed,
+        "--sizes",
+        "4096x1536",
+        "--batch",
+        "2",
+        "--epochs",
+        "1",
+        "--val-frames",
+        "0",
+    ];
+    cases.push(case(&train, Some("--sizes 4096x1536")));
     let before = snapshot(&inputs.dir.path("inputs"));
     let mut failures = Vec::new();
     for case in &cases {

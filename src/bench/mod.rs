@@ -47,6 +47,9 @@ pub enum BenchError {
     /// The network does not take this input.
     #[error(transparent)]
     Shape(#[from] ShapeError),
+    /// A forward pass failed: the input does not fit, or its buffers cannot be had.
+    #[error(transparent)]
+    Forward(#[from] crate::network::ForwardError),
     /// The input size is not one the engine trains at.
     #[error(transparent)]
     InputSize(#[from] InputSizeError),

@@ -109,7 +109,8 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     };
     let evaluation = evaluate(&mut model, threads, &loader, options, &mut |n| {
         bar.inc(n as u64)
-    })?;
+    })
+    .with_context(|| format!("evaluating {}", args.weights.display()))?;
     let (report, fps) = (evaluation.report, evaluation.fps);
     bar.finish_and_clear();
     super::report_bad_frames("evaluation", &loader);

@@ -8,8 +8,11 @@ use anchordist::model::Model;
 use anchordist::paths::check_output;
 use anchordist::train::optim::AdamConfig;
 use anchordist::train::setup::{initial_model, loaders, run_steps, split_under, LoaderSetup};
-use anchordist::train::trainer::{check_fresh_start, head_classes, train, TrainOptions};
+use anchordist::train::trainer::{
+    check_fresh_start, check_training_memory, head_classes, train, TrainOptions,
+};
 use anchordist::Threads;
+use anyhow::Context;
 
 use super::values;
 
@@ -110,6 +113,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     check_output(("--out", &args.out), &inputs, &[("--data", &args.data)])?;
     check_fresh_start(&args.out, args.resume, args.force)?;
     let mut model = initial_model(&args.config, args.init.as_deref(), args.seed)?;
+    check_memory(&model, &args)?;
     let config = model.config.clone();
     let (loader, val) = loaders(&LoaderSetup {
         data: &args.data,
@@ -165,6 +169,28 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     outln!("wrote {}", args.out.join("model.adw").display());
     if let Some(r) = report {
         outln!("{}", r.to_json(None));
+    }
+    Ok(())
+}
+
+/// Refuses, before any frame is read, sizes and a batch whose training steps need more memory
+/// than the limit or than the process can have ([`check_training_memory`]), naming where the
+/// size came from: `--sizes` or the configuration's `width` and `height`.
+fn check_memory(model: &Model, args: &Args) -> anyhow::Result<()> {
+    let (width, height) = (model.config.width, model.config.height);
+    let sizes = match args.sizes.as_slice() {
+        [] => vec![InputSize::new(width as u32, height as u32)?],
+        sizes => sizes.to_vec(),
+    };
+    for size in sizes {
+        check_training_memory(&model.network, size, args.batch).with_context(|| {
+            let source = if args.sizes.is_empty() {
+                format!("{}: width={width}, height={height}", args.config.display())
+            } else {
+                format!("--sizes {}x{}", size.width(), size.height())
+            };
+            format!("{source} with --batch {}", args.batch)
+        })?;
     }
     Ok(())
 }

@@ -68,6 +68,9 @@ pub enum EvalError {
     /// The model and the data do not fit.
     #[error(transparent)]
     Shape(#[from] ShapeError),
+    /// A forward pass failed: the batch does not fit, or its buffers cannot be had.
+    #[error(transparent)]
+    Forward(#[from] crate::network::ForwardError),
     /// The 3D-projection baseline's network cannot be evaluated beside the model.
     #[error("the 3D-projection baseline: {0}")]
     Projection(String),

@@ -287,8 +287,9 @@ impl ConvBlock {
                 return Ok(());
             }
             (_, Mode::Inference) => {
-                // Made fallibly beforehand where the caller reserved this input's inference
-                // (Network::reserve_inference); otherwise its failure is fatal, as a tensor's.
+                // Made fallibly beforehand by Network::forward (Network::reserve_inference);
+                // a block run on its own has no error for it, and its failure is fatal, as a
+                // tensor's.
                 if let Err(e) = self.prepare(Self::inference_copy(path), x.shape()) {
                     panic!("{}: the weights' copy for inference: {e}", self.describe());
                 }

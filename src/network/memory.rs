@@ -18,6 +18,21 @@ const F32_BYTES: u64 = 4;
 /// is the Winograd-transformed weights (BENCHMARKS.md, "Memory limits", has the figures).
 pub const MAX_INFERENCE_BYTES: u64 = 3 << 30;
 
+/// Bytes a training step holds per value of the layers' outputs: the f32 output and what the
+/// backward pass keeps and computes beside it (batch norm's input and normalised values, the
+/// activation's input, gradients, im2col panels): eight copies, from the peak memory of
+/// training steps (BENCHMARKS.md, "Memory limits").
+pub const TRAINING_BYTES_PER_OUTPUT: u64 = F32_BYTES * 8;
+
+/// The memory a training step whose layers output `shapes` is estimated to need for its
+/// activations ([`TRAINING_BYTES_PER_OUTPUT`] per output value).
+pub(super) fn training_bytes(shapes: &[Shape]) -> u64 {
+    shapes
+        .iter()
+        .fold(0u64, |n, &s| n.saturating_add(volume(s)))
+        .saturating_mul(TRAINING_BYTES_PER_OUTPUT)
+}
+
 /// Memory that could not be allocated.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("cannot allocate {} for {what}: not enough memory", format_bytes(*bytes))]
@@ -26,6 +41,21 @@ pub struct AllocationError {
     pub what: String,
     /// How many bytes.
     pub bytes: u64,
+}
+
+/// Makes sure that `bytes` can be had now, by reserving them and handing them back at once,
+/// for buffers that grow infallibly in many places later (a training step's): a process that
+/// cannot hold them gets an error naming `what` before any of them grows, not an abort in the
+/// middle. An estimate, not a reservation: memory taken by others in between is not
+/// accounted for.
+pub fn probe_memory(bytes: u64, what: impl FnOnce() -> String) -> Result<(), AllocationError> {
+    let mut probe: Vec<u8> = Vec::new();
+    probe
+        .try_reserve_exact(usize::try_from(bytes).unwrap_or(usize::MAX))
+        .map_err(|_| AllocationError {
+            what: what(),
+            bytes,
+        })
 }
 
 /// A tensor a specification declares: its name and shape.

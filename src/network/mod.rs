@@ -9,7 +9,10 @@
 pub mod memory;
 pub mod spec;
 
-pub use memory::{AllocationError, DeclaredTensor, InferenceMemory, MAX_INFERENCE_BYTES};
+pub use memory::{
+    probe_memory, AllocationError, DeclaredTensor, InferenceMemory, MAX_INFERENCE_BYTES,
+    TRAINING_BYTES_PER_OUTPUT,
+};
 pub use spec::{DetectorShape, LayerSpec, NamedLayer, NetworkSpec, MAX_ROUTE_SOURCES};
 
 pub use crate::layers::Layer;
@@ -36,6 +39,28 @@ pub struct SpecError {
     pub problem: String,
 }
 
+/// Why a forward pass failed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ForwardError {
+    /// The input does not fit the network (the layer is named).
+    #[error(transparent)]
+    Shape(#[from] ShapeError),
+    /// The buffers of a pass at a new input shape could not be allocated.
+    #[error(transparent)]
+    Memory(#[from] AllocationError),
+}
+
+/// An input shape whose layer shapes were checked, with what its passes need beyond them.
+#[derive(Debug, Clone)]
+struct CheckedInput {
+    input: Shape,
+    /// Every layer's output shape.
+    shapes: Vec<Shape>,
+    /// Values of the convolutions' shared workspace in an inference forward.
+    inference_workspace: usize,
+}
+
 /// A built network with its parameters and buffers.
 #[derive(Debug, Clone)]
 pub struct Network {
@@ -52,7 +77,9 @@ pub struct Network {
     /// Mode and input shape of the last forward.
     last_forward: Option<(Mode, Shape)>,
     /// The input shape whose layer shapes were last checked.
-    checked_input: Option<Shape>,
+    checked: Option<CheckedInput>,
+    /// The largest training memory estimate found available ([`Network::probe_training`]).
+    training_probed: u64,
 }
 
 impl Network {
@@ -96,7 +123,8 @@ impl Network {
             train_input: Tensor::default(),
             workspace: AlignedVec::new(),
             last_forward: None,
-            checked_input: None,
+            checked: None,
+            training_probed: 0,
         })
     }
 
@@ -175,41 +203,102 @@ impl Network {
     /// Allocates, fallibly, the buffers an inference forward of `input` grows: every layer's
     /// output, the shared workspace and each convolution's copy of its weights for the path
     /// it takes there, so that a first forward whose memory cannot be had is an error here
-    /// instead of an abort there. An input that does not fit the network is left to
-    /// [`Network::forward`], which names the layer.
+    /// instead of an abort there ([`Network::forward`] does the same at each new input shape;
+    /// reserving beforehand keeps the first detection's latency down). An input that does not
+    /// fit the network is left to [`Network::forward`], which names the layer.
     pub fn reserve_inference(&mut self, input: Shape) -> Result<(), AllocationError> {
-        let Ok(shapes) = self.output_shapes(input) else {
+        if self.check_input(input).is_err() {
             return Ok(());
-        };
+        }
+        self.reserve_checked_inference()
+    }
+
+    /// Checks `input`'s layer shapes unless they are those last checked.
+    fn check_input(&mut self, input: Shape) -> Result<(), ShapeError> {
+        if self.checked.as_ref().is_some_and(|c| c.input == input) {
+            return Ok(());
+        }
+        let shapes = self.output_shapes(input)?;
         let workspace = self
             .spec
             .inference_memory(input)
             .map_or(0, |m| m.workspace_bytes / 4);
-        for (i, (output, &shape)) in self.outputs.iter_mut().zip(&shapes).enumerate() {
+        self.checked = Some(CheckedInput {
+            input,
+            shapes,
+            inference_workspace: usize::try_from(workspace).unwrap_or(usize::MAX),
+        });
+        Ok(())
+    }
+
+    /// [`Network::reserve_inference`] of the input last checked. Allocates nothing where it
+    /// was reserved before and the weights have not changed since.
+    fn reserve_checked_inference(&mut self) -> Result<(), AllocationError> {
+        let Self {
+            spec,
+            layers,
+            outputs,
+            workspace,
+            checked,
+            ..
+        } = self;
+        let checked = checked.as_ref().expect("an input checked before");
+        let (input, shapes) = (checked.input, &checked.shapes);
+        // Names built only on failure: a reserved forward allocates nothing here.
+        let at = || shape_string(input);
+        for (i, (output, &shape)) in outputs.iter_mut().zip(shapes).enumerate() {
             output.try_reserve(shape).map_err(|_| AllocationError {
-                what: format!("layer {i} ({})'s output", self.spec.layers[i].name),
+                what: format!(
+                    "layer {i} ({})'s output at input {}",
+                    spec.layers[i].name,
+                    at()
+                ),
                 bytes: 4 * shape.iter().product::<usize>() as u64,
             })?;
         }
-        let values = usize::try_from(workspace).unwrap_or(usize::MAX);
-        self.workspace
-            .try_reserve(values)
-            .map_err(|_| AllocationError {
-                what: "the convolutions' workspace".into(),
-                bytes: workspace.saturating_mul(4),
-            })?;
-        for (i, layer) in self.layers.iter_mut().enumerate() {
+        let values = checked.inference_workspace;
+        workspace.try_reserve(values).map_err(|_| AllocationError {
+            what: format!("the convolutions' workspace at input {}", at()),
+            bytes: (values as u64).saturating_mul(4),
+        })?;
+        for (i, layer) in layers.iter_mut().enumerate() {
             if let Layer::Conv(b) = layer {
                 let x = if i == 0 { input } else { shapes[i - 1] };
                 b.reserve_inference(x).map_err(|e| AllocationError {
                     what: format!(
                         "layer {i} ({})'s weights for inference",
-                        self.spec.layers[i].name
+                        spec.layers[i].name
                     ),
                     bytes: e.bytes as u64,
                 })?;
             }
         }
+        Ok(())
+    }
+
+    /// The memory a training step at `input` is estimated to need for its activations: every
+    /// layer's output times [`TRAINING_BYTES_PER_OUTPUT`] (the weights come on top).
+    pub fn training_memory(&self, input: Shape) -> Result<u64, ShapeError> {
+        Ok(memory::training_bytes(&self.output_shapes(input)?))
+    }
+
+    /// Makes sure ([`probe_memory`]) that the memory a training step of the input last
+    /// checked is estimated to need ([`Network::training_memory`]) can be had, where it is
+    /// more than an earlier step's: its buffers grow infallibly in the layers' passes, and
+    /// keep what they grew to, so only the growth beyond the largest step is probed.
+    fn probe_training(&mut self) -> Result<(), AllocationError> {
+        let checked = self.checked.as_ref().expect("an input checked before");
+        let bytes = memory::training_bytes(&checked.shapes);
+        if bytes <= self.training_probed {
+            return Ok(());
+        }
+        probe_memory(bytes - self.training_probed, || {
+            format!(
+                "the activations of a training step at {}",
+                shape_string(checked.input)
+            )
+        })?;
+        self.training_probed = bytes;
         Ok(())
     }
 
@@ -248,13 +337,16 @@ impl Network {
         Ok(out)
     }
 
-    /// Runs the network on `x` (`[n, input channels, h, w]`) and returns its output.
+    /// Runs the network on `x` (`[n, input channels, h, w]`) and returns its output. The
+    /// first pass of an input shape (and the first inference after the weights changed)
+    /// allocates its buffers, fallibly: memory that cannot be had is
+    /// [`ForwardError::Memory`], never an abort.
     pub fn forward(
         &mut self,
         threads: &Threads,
         x: &Tensor,
         mode: Mode,
-    ) -> Result<&Tensor, ShapeError> {
+    ) -> Result<&Tensor, ForwardError> {
         self.forward_observed(threads, x, mode, |_, _| {})
     }
 
@@ -266,10 +358,11 @@ impl Network {
         x: &Tensor,
         mode: Mode,
         mut after_layer: impl FnMut(usize, &Tensor) + Send,
-    ) -> Result<&Tensor, ShapeError> {
-        if self.checked_input != Some(x.shape()) {
-            self.output_shapes(x.shape())?;
-            self.checked_input = Some(x.shape());
+    ) -> Result<&Tensor, ForwardError> {
+        self.check_input(x.shape())?;
+        match mode {
+            Mode::Inference => self.reserve_checked_inference()?,
+            Mode::Train => self.probe_training()?,
         }
         self.last_forward = None;
         if mode == Mode::Train {

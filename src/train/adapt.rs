@@ -7,8 +7,8 @@
 //! statistics before the next is measured), changes no learned weight.
 
 use crate::layers::Mode;
-use crate::network::{Layer, Network};
-use crate::tensor::{ShapeError, Tensor};
+use crate::network::{ForwardError, Layer, Network};
+use crate::tensor::Tensor;
 use crate::Threads;
 
 /// What [`BatchNormAdapter::finish`] changed.
@@ -48,7 +48,7 @@ impl BatchNormAdapter {
         net: &mut Network,
         threads: &Threads,
         x: &Tensor,
-    ) -> Result<(), ShapeError> {
+    ) -> Result<(), ForwardError> {
         net.forward(threads, x, Mode::Train)?;
         let n = x.shape()[0];
         self.images += n;

@@ -96,6 +96,9 @@ pub enum DumpError {
     /// The batch does not fit the network.
     #[error(transparent)]
     Shape(#[from] ShapeError),
+    /// A forward pass failed: the batch does not fit, or its buffers cannot be had.
+    #[error(transparent)]
+    Forward(#[from] crate::network::ForwardError),
 }
 
 /// Runs the model on the first `frames` frames of `data` (through `split` when given),

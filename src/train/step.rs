@@ -21,6 +21,9 @@ pub enum StepError {
     /// Shapes disagree between the batch, the network and the head.
     #[error(transparent)]
     Shape(#[from] ShapeError),
+    /// The forward pass failed: the batch does not fit, or its buffers cannot be had.
+    #[error(transparent)]
+    Forward(#[from] crate::network::ForwardError),
     /// The loss is NaN or infinite; the parameters were left as they were.
     #[error("the loss is not finite ({terms:?}); the parameters were not updated")]
     NonFinite {

@@ -45,35 +45,24 @@ pub const RUN_FILES: [&str; 3] = ["last.adw", "best.adw", "model.adw"];
 /// refused before the first step instead of failing to allocate in it.
 pub const MAX_TRAINING_MEMORY: u64 = 16 << 30;
 
-/// Bytes a training step holds per value of the layers' outputs: the f32 output and what the
-/// backward pass keeps and computes beside it (batch norm's input and normalised values, the
-/// activation's input, gradients, im2col panels): eight copies, from the peak memory of
-/// training steps (BENCHMARKS.md, "Memory limits").
-const TRAINING_BYTES_PER_OUTPUT: u64 = 4 * 8;
-
 /// The memory a training step of `network` on batches of `batch` images of `size` needs for
-/// its activations (an estimate from the layers' output shapes; the weights come on top).
+/// its activations ([`Network::training_memory`]; the weights come on top).
 pub fn training_memory(
     network: &Network,
     size: InputSize,
     batch: usize,
 ) -> Result<u64, crate::tensor::ShapeError> {
-    let input = [
+    network.training_memory([
         batch,
         network.spec().input_channels,
         size.height() as usize,
         size.width() as usize,
-    ];
-    let outputs: u64 = network
-        .output_shapes(input)?
-        .iter()
-        .map(|s| s.iter().map(|&d| d as u64).product::<u64>())
-        .sum();
-    Ok(outputs.saturating_mul(TRAINING_BYTES_PER_OUTPUT))
+    ])
 }
 
 /// Refuses to train `network` on batches of `batch` images of `size` when
-/// [`training_memory`] is beyond [`MAX_TRAINING_MEMORY`].
+/// [`training_memory`] is beyond [`MAX_TRAINING_MEMORY`] or cannot be had now
+/// ([`crate::network::probe_memory`]), before anything in proportion to it is allocated.
 pub fn check_training_memory(
     network: &Network,
     size: InputSize,
@@ -88,6 +77,13 @@ pub fn check_training_memory(
             bytes,
         });
     }
+    crate::network::probe_memory(bytes, || {
+        format!(
+            "the activations of training at {}x{} with {batch} images per batch",
+            size.width(),
+            size.height()
+        )
+    })?;
     Ok(())
 }
 
@@ -216,6 +212,13 @@ pub enum TrainError {
     /// Shapes disagree (a model and data that do not fit).
     #[error(transparent)]
     Shape(#[from] crate::tensor::ShapeError),
+    /// A training step's forward pass failed: the batch does not fit, or its buffers cannot
+    /// be had.
+    #[error(transparent)]
+    Forward(#[from] crate::network::ForwardError),
+    /// A training step's memory cannot be had.
+    #[error(transparent)]
+    Memory(#[from] crate::network::AllocationError),
     /// A batch's activations would need more memory than [`MAX_TRAINING_MEMORY`].
     #[error(
         "training at {width}x{height} with {batch} images per batch needs about {} MiB for \
@@ -640,6 +643,7 @@ pub fn train(
                     })
                 }
                 Err(StepError::Shape(e)) => return Err(e.into()),
+                Err(StepError::Forward(e)) => return Err(e.into()),
             };
             let report = StepReport {
                 step: adam.step,

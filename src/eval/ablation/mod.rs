@@ -31,7 +31,6 @@ use crate::data::loader::Loader;
 use crate::head::method::HeadError;
 use crate::head::projection::NoObjectsOf;
 use crate::model::ModelError;
-use crate::tensor::ShapeError;
 use crate::train::setup::SetupError;
 use crate::train::trainer::{Event, TrainError};
 
@@ -264,6 +263,6 @@ pub enum AblationError {
         /// The model file.
         model: PathBuf,
         /// Why.
-        error: ShapeError,
+        error: crate::network::ForwardError,
     },
 }

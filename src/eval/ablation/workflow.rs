@@ -330,7 +330,10 @@ fn is_model_of(trained: &ModelConfig, wanted: &ModelConfig) -> bool {
 
 /// Frames per second of `model`'s batch-1 inference forward at its input size: the median
 /// of 15 timed forwards after 3 warm-up ones (evaluation's own rate mixes in the loader).
-fn inference_fps(model: &mut Model, threads: &Threads) -> Result<f64, crate::tensor::ShapeError> {
+fn inference_fps(
+    model: &mut Model,
+    threads: &Threads,
+) -> Result<f64, crate::network::ForwardError> {
     let (w, h) = (model.config.width, model.config.height);
     let x = Tensor::from_vec(
         [1, 3, h, w],
