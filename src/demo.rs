@@ -210,22 +210,22 @@ pub fn run(
     });
     let train_split = data.join("ImageSets/train.txt");
     let dataset = Dataset::open(&data, Some(&train_split), DatasetConfig::default())?;
-    let (frames, bad) = dataset.all_labels()?;
-    if !bad.is_empty() {
-        let frames = frames.len() + bad.len();
-        on_event(DemoEvent::BadFrames {
-            what: "anchors",
-            bad: &bad,
-            frames,
-        });
-    }
+    let (frames, mut bad) = dataset.all_labels()?;
     let objects = labelled_objects(
         &dataset,
         &frames,
         DistanceTo::BottomCentre,
         FRAME_SIZE,
         None,
+        &mut bad,
     )?;
+    if !bad.is_empty() {
+        on_event(DemoEvent::BadFrames {
+            what: "anchors",
+            bad: &bad,
+            frames: dataset.frames().len(),
+        });
+    }
     let anchors = compute_anchors(&objects, 5, DistanceFormat::Squared, o.seed)?;
     on_event(DemoEvent::Anchors(&anchors));
     let head = Method::AnchorDistance.head(

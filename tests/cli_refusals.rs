@@ -435,22 +435,36 @@ fn bad_frames_are_reported_by_train_and_eval_and_fail_them_above_the_limit() {
         "{stderr}"
     );
     // The commands that read every label (anchors, the SVR, 3D proj's mean dimensions) warn
-    // once per bad frame, with one "warning:" (anchors reads the images' sizes too: the bad
-    // image is mended first).
-    let good = val_ids.lines().nth(1).unwrap();
-    std::fs::copy(
-        frame_file(&data, "image_2", good, "png"),
-        frame_file(&data, "image_2", bad_train, "png"),
-    )
-    .unwrap();
-    let out = run(&["anchors", "--data", &data, "--k", "2"]);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
-    assert!(
-        stderr.contains(&format!("warning: skipped frame {bad_val}: "))
-            && !stderr.contains("warning: warning:"),
-        "{stderr}"
+    // once per bad frame, with one "warning:", and count them as train and eval do; anchors
+    // reads the images' sizes too, so the bad image is a bad frame there, not the end.
+    let anchors =
+        |extra: &[&str]| run(&[&["anchors", "--data", &data, "--k", "2"][..], extra].concat());
+    let out = anchors(&["--max-bad-frames", "0.25"]);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
     );
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    for id in [bad_train, bad_val] {
+        assert!(
+            stderr.contains(&format!("warning: skipped frame {id}: ")),
+            "{stderr}"
+        );
+    }
+    assert!(!stderr.contains("warning: warning:"), "{stderr}");
+    assert!(stdout.contains("6 frames (2 skipped as bad)"), "{stdout}");
+    // The default, 1%, fails naming both; --strict stops at the first, naming its file.
+    let out = anchors(&[]);
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{t}");
+    assert!(
+        t.contains("2 of 8 frames are bad") && t.contains(bad_train) && t.contains(bad_val),
+        "{t}"
+    );
+    let out = anchors(&["--strict"]);
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{t}");
+    assert!(t.contains("error: ") && t.contains(&data), "{t}");
 }
 
 #[test]

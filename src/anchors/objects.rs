@@ -3,34 +3,41 @@
 
 use super::AnchorObject;
 use crate::camera::{object_distance, DistanceTo};
-use crate::data::dataset::{image_size, Dataset, FrameLabels};
+use crate::data::dataset::{image_size, BadFrames, Dataset, FrameLabels};
 use crate::data::kitti::DataError;
 
 /// Every target object of `frames` (the labels of `dataset`'s frames, as
 /// [`Dataset::all_labels`] reads them) as the clustering sees it. Box sizes are relative to
 /// each frame's image, or to `fallback_size` where a frame has none. With a
 /// `reference_focal`, distances are those of the canonical camera
-/// (`HeadConfig::distance_scale`), from each frame's calibration where it has one.
+/// (`HeadConfig::distance_scale`), from each frame's calibration where it has one. A frame
+/// whose image size or calibration does not read is left out under the dataset's bad-frame
+/// policy ([`Dataset::policy`]) and recorded in `bad`.
 pub fn labelled_objects(
     dataset: &Dataset,
     frames: &[(String, FrameLabels)],
     distance_to: DistanceTo,
     fallback_size: (u32, u32),
     reference_focal: Option<f64>,
+    bad: &mut BadFrames,
 ) -> Result<Vec<AnchorObject>, DataError> {
     let limits = &dataset.config().limits;
     let mut objects = Vec::new();
     for (id, labels) in frames {
         let image = dataset.image_path(id);
-        let (w, h) = if image.exists() {
-            image_size(&image, limits)?
-        } else {
-            fallback_size
+        let size = match image.exists() {
+            true => dataset.policy(id, image_size(&image, limits), bad)?,
+            false => Some(fallback_size),
+        };
+        let Some((w, h)) = size else {
+            continue;
         };
         let scale = match reference_focal {
             Some(reference) if dataset.calib_path(id).exists() => {
-                let fy = dataset.calib(id)?.p2()[5];
-                reference / (fy / h as f64)
+                let Some(calib) = dataset.policy(id, dataset.calib(id), bad)? else {
+                    continue;
+                };
+                reference / (calib.p2()[5] / h as f64)
             }
             _ => 1.0,
         };

@@ -36,6 +36,8 @@ pub struct Args {
     /// Write the clusters as JSON here.
     #[arg(long, value_name = "anchors.json")]
     out: Option<PathBuf>,
+    #[command(flatten)]
+    bad_frames: super::values::BadFramesArg,
 }
 
 fn parse_format(s: &str) -> Result<DistanceFormat, String> {
@@ -63,6 +65,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.data.distance_to(),
         args.image_size,
         args.reference_focal.0,
+        args.bad_frames.max_bad_frames,
     )?;
     let anchors = compute_anchors(&objects, args.k, args.format, args.seed)
         .with_context(|| format!("clustering the objects of {}", args.data.data.display()))?;
@@ -82,23 +85,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// Every target object of a dataset as the clustering sees it
 /// ([`anchordist::anchors::objects::labelled_objects`]), with the number of frames read and
-/// skipped, warning of the skipped ones.
+/// skipped, warning of the skipped ones; more than `max_bad_frames` of them skipped (or all)
+/// fails, naming the first.
 pub fn anchor_objects(
     dataset: &Dataset,
     distance_to: DistanceTo,
     fallback_size: (u32, u32),
     reference_focal: Option<f64>,
+    max_bad_frames: f64,
 ) -> anyhow::Result<(Vec<AnchorObject>, usize, usize)> {
-    let (frames, bad) = dataset.all_labels()?;
-    for w in bad.warnings(10) {
-        eprintln!("{w}");
-    }
+    let (frames, mut bad) = dataset.all_labels()?;
     let objects = labelled_objects(
         dataset,
         &frames,
         distance_to,
         fallback_size,
         reference_focal,
+        &mut bad,
     )?;
-    Ok((objects, frames.len(), bad.len()))
+    for w in bad.warnings(10) {
+        eprintln!("{w}");
+    }
+    let total = dataset.frames().len();
+    bad.check(total, max_bad_frames)?;
+    Ok((objects, total - bad.len(), bad.len()))
 }

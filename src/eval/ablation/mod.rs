@@ -103,7 +103,8 @@ pub struct Ablation {
 
 /// What [`run`] tells its caller as it goes.
 pub enum AblationEvent<'a> {
-    /// The training split's labels were read and these frames among them skipped as bad.
+    /// The training split's labels, image sizes and calibrations were read and these frames
+    /// among them skipped as bad.
     BadLabels(&'a BadFrames),
     /// The anchors are clustered from this many objects of this many training frames.
     Objects {

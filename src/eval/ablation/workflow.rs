@@ -58,17 +58,19 @@ pub fn run(
             ..DatasetConfig::default()
         },
     )?;
-    let (frames, bad) = train_set.all_labels()?;
-    if !bad.is_empty() {
-        on_event(AblationEvent::BadLabels(&bad));
-    }
+    let (frames, mut bad) = train_set.all_labels()?;
     let objects = labelled_objects(
         &train_set,
         &frames,
         DistanceTo::BottomCentre,
         (1242, 375),
         None,
+        &mut bad,
     )?;
+    if !bad.is_empty() {
+        on_event(AblationEvent::BadLabels(&bad));
+    }
+    bad.check(train_set.frames().len(), o.max_bad_frames)?;
     on_event(AblationEvent::Objects {
         objects: objects.len(),
         frames: frames.len(),
