@@ -89,6 +89,11 @@ impl Inputs {
         )
         .unwrap();
         std::fs::write(dir.path("inputs/wide.cfg"), wide_cfg(3636)).unwrap();
+        std::fs::write(
+            dir.path("inputs/heavy-head.cfg"),
+            heavy_head_cfg(&small_cfg),
+        )
+        .unwrap();
         let header = anchordist_weights::DarknetHeader {
             major: 0,
             minor: 2,
@@ -392,7 +397,7 @@ fn no_input_makes_a_command_abort_panic_or_die_under_a_6_gib_limit() {
         "--out",
         &probed,
         "--sizes",
-        "4096x1536",
+        "8192x1536",
         "--batch",
         "2",
         "--epochs",
@@ -400,7 +405,22 @@ fn no_input_makes_a_command_abort_panic_or_die_under_a_6_gib_limit() {
         "--val-frames",
         "0",
     ];
-    cases.push(case(&train, Some("--sizes 4096x1536")));
+    cases.push(case(&train, Some("--sizes 8192x1536")));
+    // A model within the limits whose training state is not: refused before the first step,
+    // naming the configuration.
+    let heavy = i("heavy-head.cfg");
+    let train = [
+        "train",
+        "--data",
+        &data,
+        "--config",
+        &heavy,
+        "--out",
+        &o("heavy"),
+        "--epochs",
+        "1",
+    ];
+    cases.push(case(&train, Some(&heavy)));
     let before = snapshot(&inputs.dir.path("inputs"));
     let mut failures = Vec::new();
     for case in &cases {

@@ -24,6 +24,10 @@ pub const MAX_INFERENCE_BYTES: u64 = 3 << 30;
 /// training steps (BENCHMARKS.md, "Memory limits").
 pub const TRAINING_BYTES_PER_OUTPUT: u64 = F32_BYTES * 8;
 
+/// Bytes training holds per byte of parameters beyond the parameters themselves: their
+/// gradients, Adam's two moments, and a checkpoint's copies of the three as it is written.
+pub const TRAINING_STATE_COPIES: u64 = 6;
+
 /// The memory a training step whose layers output `shapes` is estimated to need for its
 /// activations ([`TRAINING_BYTES_PER_OUTPUT`] per output value).
 pub(super) fn training_bytes(shapes: &[Shape]) -> u64 {
@@ -113,6 +117,14 @@ impl InferenceMemory {
 }
 
 impl InferenceMemory {
+    /// What training holds beside the parameters and the activations: the parameters' state
+    /// ([`TRAINING_STATE_COPIES`]) and the weight copies of validation's inference.
+    pub fn training_state_bytes(&self) -> u64 {
+        self.parameter_bytes
+            .saturating_mul(TRAINING_STATE_COPIES)
+            .saturating_add(self.weight_copy_bytes)
+    }
+
     /// What exceeds [`MAX_INFERENCE_BYTES`], for a message (`one inference needs 9.6 GiB (...),
     /// more than the 3.0 GiB a model may use`), or `None` within it.
     pub fn excess(&self) -> Option<String> {

@@ -11,7 +11,7 @@ pub mod spec;
 
 pub use memory::{
     probe_memory, AllocationError, DeclaredTensor, InferenceMemory, MAX_INFERENCE_BYTES,
-    TRAINING_BYTES_PER_OUTPUT,
+    TRAINING_BYTES_PER_OUTPUT, TRAINING_STATE_COPIES,
 };
 pub use spec::{DetectorShape, LayerSpec, NamedLayer, NetworkSpec, MAX_ROUTE_SOURCES};
 

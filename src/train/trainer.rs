@@ -61,8 +61,9 @@ pub fn training_memory(
 }
 
 /// Refuses to train `network` on batches of `batch` images of `size` when
-/// [`training_memory`] is beyond [`MAX_TRAINING_MEMORY`] or cannot be had now
-/// ([`crate::network::probe_memory`]), before anything in proportion to it is allocated.
+/// [`training_memory`] is beyond [`MAX_TRAINING_MEMORY`], or when it cannot be had now with
+/// the parameters' training state ([`crate::network::InferenceMemory::training_state_bytes`];
+/// [`crate::network::probe_memory`]), before anything in proportion to them is allocated.
 pub fn check_training_memory(
     network: &Network,
     size: InputSize,
@@ -77,9 +78,21 @@ pub fn check_training_memory(
             bytes,
         });
     }
-    crate::network::probe_memory(bytes, || {
+    let input = [
+        1,
+        network.spec().input_channels,
+        size.height() as usize,
+        size.width() as usize,
+    ];
+    let state = network
+        .spec()
+        .inference_memory(input)
+        .map_or(0, |m| m.training_state_bytes());
+    crate::network::probe_memory(bytes.saturating_add(state), || {
         format!(
-            "the activations of training at {}x{} with {batch} images per batch",
+            "training at {}x{} with {batch} images per batch (its activations, the \
+             parameters' gradients, Adam's moments, a checkpoint's copies and inference's \
+             weight copies)",
             size.width(),
             size.height()
         )

@@ -64,6 +64,24 @@ pub fn with_input_size(cfg: &str, width: usize, height: usize) -> String {
     )
 }
 
+/// The shipped mult0.125 416x128 configuration `cfg` with its first two head layers widened
+/// (28000 3x3 filters, then 6000 1x1): about 2.1e8 weights, within the limits on parameters
+/// and on one inference, but a training state (gradients, Adam's moments, a checkpoint's
+/// copies) beyond a 6 GiB address space.
+pub fn heavy_head_cfg(cfg: &str) -> String {
+    let (head0, head1) = (
+        "# layer 23: head.0\n[convolutional]\nfilters=128\nsize=3\n",
+        "# layer 24: head.1\n[convolutional]\nfilters=128\nsize=3\n",
+    );
+    assert!(cfg.contains(head0) && cfg.contains(head1), "{cfg}");
+    cfg.replacen(head0, &head0.replace("filters=128", "filters=28000"), 1)
+        .replacen(
+            head1,
+            &head1.replace("filters=128\nsize=3", "filters=6000\nsize=1"),
+            1,
+        )
+}
+
 /// A configuration of two convolutions whose second has `filters` filters over 32768
 /// channels: `filters * 32768 + 884736` weights, tiny activations at 32x32.
 pub fn wide_cfg(filters: usize) -> String {
