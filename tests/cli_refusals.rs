@@ -174,6 +174,18 @@ fn numeric_flags_out_of_range_are_usage_errors_that_write_nothing() {
     expect(&["bench", "train", "--mult", "nan"], 2, "--mult");
     expect(&["bench", "train", "--batch", "0"], 2, "--batch");
     expect(&["bench", "kernels", "--seconds", "nan"], 2, "--seconds");
+    // Repetitions that would be kept in one allocation (it aborted), and times and frames
+    // without end.
+    expect(&["bench", "infer", "--runs", "99999999999"], 2, "--runs");
+    expect(&["bench", "train", "--steps", "99999999999"], 2, "--steps");
+    expect(&["bench", "kernels", "--seconds", "1e300"], 2, "--seconds");
+    for cmd in ["synth", "demo"] {
+        expect(
+            &[cmd, "--out", &out, "--frames", "99999999999"],
+            2,
+            "--frames",
+        );
+    }
     assert!(
         !dir.path("out").exists(),
         "a refused command wrote its --out"

@@ -51,7 +51,7 @@ struct TrainArgs {
     #[arg(long, default_value_t = 8, value_parser = values::batch)]
     batch: usize,
     /// Timed steps after 2 warm-up steps.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = values::repetitions)]
     steps: usize,
     /// Print one JSON line instead of text (`anchordist.bench/1`, docs/schemas.md: the keys
     /// of ../shared/bench/torch_train.py, plus `median_ms` per step for compare.py).
@@ -67,7 +67,7 @@ struct InferArgs {
     #[command(flatten)]
     net: NetworkArgs,
     /// Timed runs after 3 warm-up runs.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = 20, value_parser = values::repetitions)]
     runs: usize,
     /// Print one JSON line instead of text (`anchordist.bench/1`, docs/schemas.md: the keys
     /// of ../shared/bench/ort_infer.py).
@@ -99,7 +99,7 @@ struct KernelArgs {
     #[arg(long, default_value_t = 1.0, value_parser = values::width_multiplier)]
     mult: f32,
     /// Seconds spent timing each row (at least 3 repetitions).
-    #[arg(long, default_value_t = 0.3, value_parser = values::finite_positive_f64)]
+    #[arg(long, default_value_t = 0.3, value_parser = values::bench_seconds)]
     seconds: f64,
 }
 

@@ -17,7 +17,7 @@ pub struct Args {
     #[arg(long, default_value = "runs/demo")]
     out: PathBuf,
     /// Synthetic frames (a quarter of them for validation).
-    #[arg(long, default_value_t = 600)]
+    #[arg(long, default_value_t = 600, value_parser = values::synth_frames)]
     frames: usize,
     /// Minutes of training.
     #[arg(long, default_value_t = 5.0, value_parser = values::minutes)]

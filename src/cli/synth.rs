@@ -16,7 +16,7 @@ pub struct Args {
     #[arg(long)]
     out: PathBuf,
     /// Number of frames.
-    #[arg(long)]
+    #[arg(long, value_parser = super::values::synth_frames)]
     frames: usize,
     /// Seed; the same seed and size give the same dataset, whatever the thread count.
     #[arg(long, default_value_t = 0)]

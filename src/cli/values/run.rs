@@ -1,4 +1,5 @@
-//! The sizes of a run: threads, epochs, images per batch, time budgets, bad frames.
+//! The sizes of a run: threads, epochs, images per batch, time budgets, bad frames, a
+//! benchmark's repetitions and seconds.
 
 use anchordist::data::dataset::DEFAULT_MAX_BAD_FRAMES;
 
@@ -14,6 +15,16 @@ pub const MAX_BATCH: usize = 1024;
 /// The most epochs of a run: far beyond any schedule, and few enough that the steps of a run
 /// (epochs times batches) cannot overflow.
 pub const MAX_EPOCHS: u64 = 1_000_000;
+
+/// The most timed repetitions of a benchmark (`--runs`, `--steps`): far beyond any
+/// measurement, and few enough that the times kept of them are a small allocation.
+pub const MAX_REPETITIONS: usize = 1_000_000;
+
+/// The most seconds a benchmark may spend timing one row (`bench kernels --seconds`): an hour.
+pub const MAX_BENCH_SECONDS: f64 = 3600.0;
+
+/// The most frames a synthetic dataset may have: KITTI's six-digit frame ids.
+pub const MAX_SYNTH_FRAMES: usize = 1_000_000;
 
 /// Minutes of a time budget: finite, at least 0, at most [`MAX_MINUTES`].
 pub fn minutes(s: &str) -> Result<f64, String> {
@@ -61,6 +72,38 @@ pub fn batch(s: &str) -> Result<usize, String> {
     }
 }
 
+/// Timed repetitions of a benchmark: 1 to [`MAX_REPETITIONS`].
+pub fn repetitions(s: &str) -> Result<usize, String> {
+    let n: usize = number(s)?;
+    if (1..=MAX_REPETITIONS).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!("{s}: from 1 to {MAX_REPETITIONS} repetitions"))
+    }
+}
+
+/// Seconds a benchmark times one row: finite, positive, at most [`MAX_BENCH_SECONDS`].
+pub fn bench_seconds(s: &str) -> Result<f64, String> {
+    let x = super::finite_positive_f64(s)?;
+    if x <= MAX_BENCH_SECONDS {
+        Ok(x)
+    } else {
+        Err(format!("{s}: at most {MAX_BENCH_SECONDS} seconds"))
+    }
+}
+
+/// Frames of a synthetic dataset: 1 to [`MAX_SYNTH_FRAMES`].
+pub fn synth_frames(s: &str) -> Result<usize, String> {
+    let n: usize = number(s)?;
+    if (1..=MAX_SYNTH_FRAMES).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!(
+            "{s}: from 1 to {MAX_SYNTH_FRAMES} frames (six-digit ids)"
+        ))
+    }
+}
+
 /// `--max-bad-frames`, shared by every command that reads a dataset or a folder of images.
 #[derive(clap::Args, Clone, Copy, Debug)]
 pub struct BadFramesArg {
@@ -88,5 +131,15 @@ mod tests {
         assert!(batch("0").is_err() && batch("1025").is_err());
         assert!(epochs("0").is_err() && epochs("18446744073709551615").is_err());
         assert_eq!(epochs("20"), Ok(20));
+        for bad in ["0", "-1", "1000001", "99999999999"] {
+            assert!(repetitions(bad).is_err(), "{bad}");
+        }
+        assert_eq!(repetitions("20"), Ok(20));
+        for bad in ["0", "nan", "inf", "3601", "1e300"] {
+            assert!(bench_seconds(bad).is_err(), "{bad}");
+        }
+        assert_eq!(bench_seconds("0.3"), Ok(0.3));
+        assert!(synth_frames("0").is_err() && synth_frames("1000001").is_err());
+        assert_eq!(synth_frames("1000000"), Ok(1_000_000));
     }
 }
