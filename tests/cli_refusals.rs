@@ -328,6 +328,54 @@ fn a_closed_stdout_ends_the_program_quietly() {
 }
 
 #[test]
+fn a_resume_needs_a_checkpoint_and_survives_a_damaged_log() {
+    let dir = TempDir::new("refusals-resume");
+    let data = synth(&dir);
+    let run_dir = dir.str("run");
+    let train = |epochs: &str, resume: bool| {
+        let mut args = vec![
+            "train",
+            "--data",
+            &data,
+            "--config",
+            SMALL_CFG,
+            "--out",
+            &run_dir,
+            "--epochs",
+            epochs,
+            "--batch",
+            "2",
+            "--threads",
+            "2",
+        ];
+        if resume {
+            args.push("--resume");
+        }
+        run(&args)
+    };
+    // Nothing to resume: refused naming the checkpoint, and nothing written.
+    let out = train("1", true);
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{t}");
+    assert!(t.contains("last.adw") && t.contains("no checkpoint"), "{t}");
+    assert!(!dir.path("run").exists(), "{t}");
+    // A log that is not even UTF-8 is cleaned on resuming, and the run draws its curves.
+    let out = train("1", false);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    let log = dir.path("run/metrics.jsonl");
+    let mut damaged = std::fs::read(&log).unwrap();
+    damaged.extend_from_slice(b"\xff\xfe garbage\n");
+    std::fs::write(&log, damaged).unwrap();
+    let out = train("2", true);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    let kept = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        !kept.contains("garbage") && kept.contains("\"step\""),
+        "{kept}"
+    );
+}
+
+#[test]
 fn with_every_label_garbage_train_fails_and_writes_no_model() {
     let dir = TempDir::new("refusals-garbage");
     let data = synth(&dir);

@@ -417,9 +417,21 @@ fn best_in_folder(out: &Path) -> Option<BestValidation> {
 }
 
 /// Refuses a fresh start (not `resume`, not `overwrite`) in a folder that holds a run's
-/// models, naming them; nothing is written.
+/// models, naming them, and a resume where the folder has no checkpoint; nothing is written.
 pub fn check_fresh_start(out: &Path, resume: bool, overwrite: bool) -> Result<(), TrainError> {
-    if resume || overwrite {
+    if resume {
+        let last = out.join("last.adw");
+        if last.is_file() {
+            return Ok(());
+        }
+        return Err(TrainError::Checkpoint {
+            path: last,
+            message: "no checkpoint to resume from: --resume continues a run whose folder \
+                      holds its last.adw"
+                .into(),
+        });
+    }
+    if overwrite {
         return Ok(());
     }
     let found: Vec<&str> = RUN_FILES
@@ -467,12 +479,16 @@ fn log_line(
     writeln!(log, "{value}").map_err(io(path))
 }
 
-/// Drops log lines of steps after `step` (written after the checkpoint a run resumes from).
+/// Drops log lines of steps after `step` (written after the checkpoint a run resumes from),
+/// and lines that are not a step's record (a log damaged by hand or by a disk: its text need
+/// not even be UTF-8), so that the curves drawn from it read.
 fn truncate_log(path: &Path, step: u64) -> Result<(), TrainError> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(());
+    let bytes = match std::fs::read(path) {
+        Ok(bytes) => bytes,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(io(path)(e)),
     };
-    let kept: String = text
+    let kept: String = String::from_utf8_lossy(&bytes)
         .lines()
         .filter(|l| {
             serde_json::from_str::<serde_json::Value>(l)
