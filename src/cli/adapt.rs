@@ -70,7 +70,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         let image = match read_image(&path, &dataset.config().limits) {
             Ok(image) => image,
             Err(e) => {
-                bad.skipped.push((id.clone(), e.to_string()));
+                bad.record(id, e.to_string());
                 bar.inc(1);
                 continue;
             }

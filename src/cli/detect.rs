@@ -126,8 +126,7 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
             Ok(image) => image,
             Err(e) => {
                 eprintln!("warning: skipped image {}: {e}", path.display());
-                bad.skipped
-                    .push((path.display().to_string(), e.to_string()));
+                bad.record(&path.display().to_string(), e.to_string());
                 continue;
             }
         };

@@ -1,6 +1,7 @@
 //! A dataset in KITTI layout: a root with `training/{image_2,label_2,calib}` (or those folders
 //! directly under the root), an optional split file, a class filter and a bad-frame policy.
 
+use std::collections::HashSet;
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
 
@@ -110,11 +111,22 @@ pub const DEFAULT_MAX_BAD_FRAMES: f64 = 0.01;
 /// Frames that were skipped, with the reason for each.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct BadFrames {
-    /// `(frame id, error message)` in the order met.
+    /// `(frame id, error message)` in the order met (added to by [`BadFrames::record`]).
     pub skipped: Vec<(String, String)>,
+    /// The ids in `skipped`, so that recording one is not a search of them all (a split of
+    /// millions of missing frames).
+    ids: HashSet<String>,
 }
 
 impl BadFrames {
+    /// Records frame `id` as skipped for `reason`, unless it already is (a loader meets a
+    /// frame every epoch; it counts once).
+    pub fn record(&mut self, id: &str, reason: String) {
+        if self.ids.insert(id.to_string()) {
+            self.skipped.push((id.to_string(), reason));
+        }
+    }
+
     /// The number of skipped frames.
     pub fn len(&self) -> usize {
         self.skipped.len()
@@ -418,9 +430,7 @@ impl Dataset {
             Ok(v) => Ok(Some(v)),
             Err(e) if self.config.strict => Err(e),
             Err(e) => {
-                if !bad.skipped.iter().any(|(seen, _)| seen == id) {
-                    bad.skipped.push((id.to_string(), e.to_string()));
-                }
+                bad.record(id, e.to_string());
                 Ok(None)
             }
         }
@@ -558,6 +568,19 @@ mod tests {
     use super::*;
     use crate::data::synth::{write_dataset, DatasetSpec};
     use crate::Threads;
+
+    #[test]
+    fn a_bad_frame_is_recorded_once_with_its_first_reason() {
+        let mut bad = BadFrames::default();
+        for i in 0..1000 {
+            bad.record(&format!("{:06}", i % 10), format!("reason {i}"));
+        }
+        assert_eq!(bad.len(), 10);
+        assert_eq!(
+            bad.skipped[3],
+            ("000003".to_string(), "reason 3".to_string())
+        );
+    }
 
     #[test]
     fn first_frames_pass_over_bad_ones_unless_strict() {
