@@ -719,3 +719,41 @@ fn importers_refuse_non_finite_weights_and_negative_variances_naming_the_tensor(
         assert!(!dir.path("imported.adw").exists());
     }
 }
+
+#[cfg(unix)]
+#[test]
+fn an_output_that_is_not_a_regular_file_is_refused_and_left_as_it_was() {
+    use std::os::unix::fs::FileTypeExt as _;
+    // A socket stands for /dev/null and the other special files: the atomic write's rename
+    // replaced them with a file (as root, /dev/null itself).
+    let dir = TempDir::new("refusals-special");
+    let socket = dir.path("socket");
+    let _listener = std::os::unix::net::UnixListener::bind(&socket).unwrap();
+    let anchors = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/synth-car-k5-squared-anchors.json"
+    );
+    let out = dir.str("socket");
+    expect(
+        &["config", "--anchors", anchors, "--out", &out],
+        1,
+        "not a regular file",
+    );
+    expect(
+        &[
+            "export",
+            "safetensors",
+            "--weights",
+            MODEL,
+            "--out",
+            &out,
+            "--force",
+        ],
+        1,
+        "not a regular file",
+    );
+    assert!(std::fs::symlink_metadata(&socket)
+        .unwrap()
+        .file_type()
+        .is_socket());
+}

@@ -209,7 +209,10 @@ impl AdwFile {
 /// `path`, and then the directory is flushed so that the rename itself survives a power cut.
 /// If `write` or any step fails, the temporary file is removed and whatever was at `path`
 /// before is left untouched; readers never see a half-written file. The first write of a
-/// process into a folder removes the temporaries that killed writers left there.
+/// process into a folder removes the temporaries that killed writers left there. A `path`
+/// that is something other than a file (a device such as `/dev/null`, a pipe, a socket, a
+/// folder) is refused before anything is written: the rename would replace it with a file.
+/// A symbolic link is replaced, not followed.
 ///
 /// ```
 /// let dir = std::env::temp_dir().join(format!("adw-doc-{}", std::process::id()));
@@ -236,6 +239,16 @@ pub fn write_atomic(
     let file_name = path
         .file_name()
         .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "the path names no file"))?;
+    match fs::symlink_metadata(path) {
+        Ok(meta) if !meta.is_file() && !meta.file_type().is_symlink() => {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "it is not a regular file (a device, pipe, socket or folder), and replacing \
+                 it with one is refused",
+            ));
+        }
+        _ => {}
+    }
     remove_stale_temporaries(&dir);
     static COUNTER: AtomicU64 = AtomicU64::new(0);
     let mut tmp_name = std::ffi::OsString::from(".");
@@ -326,6 +339,28 @@ fn sync_dir(_dir: &Path) -> io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(unix)]
+    #[test]
+    fn what_is_not_a_regular_file_is_not_replaced() {
+        use std::os::unix::fs::FileTypeExt as _;
+        let dir = std::env::temp_dir().join(format!("adw-special-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let socket = dir.join("socket");
+        let _listener = std::os::unix::net::UnixListener::bind(&socket).unwrap();
+        let e = write_atomic(&socket, |w| w.write_all(b"bytes")).unwrap_err();
+        assert!(e.to_string().contains("not a regular file"), "{e}");
+        assert!(fs::symlink_metadata(&socket)
+            .unwrap()
+            .file_type()
+            .is_socket());
+        let e = write_atomic(&dir, |w| w.write_all(b"bytes")).unwrap_err();
+        assert!(e.to_string().contains("not a regular file"), "{e}");
+        // Nothing but the socket: no temporary was made.
+        assert_eq!(fs::read_dir(&dir).unwrap().count(), 1);
+        fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn temporaries_are_recognised_by_their_name() {
