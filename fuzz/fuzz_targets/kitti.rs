@@ -1,5 +1,5 @@
 //! The KITTI label and calib parsers on arbitrary text: `Ok` or `Err`, never a panic; what
-//! parses writes to text that parses again.
+//! parses writes to text that parses again (a calib to the same calibration, mount included).
 
 #![no_main]
 
@@ -20,6 +20,10 @@ fuzz_target!(|data: &[u8]| {
         assert_eq!(back.len(), objects.len());
     }
     if let Ok(calib) = Calib::parse(&text, path) {
-        Calib::parse(&calib.to_text(), path).expect("a written calib parses");
+        let back = Calib::parse(&calib.to_text(), path).expect("a written calib parses");
+        assert_eq!(
+            back, calib,
+            "a written calib reads back the same, its mount included"
+        );
     }
 });
