@@ -364,46 +364,30 @@ mod tests {
         assert!(
             err(&with_field(1, "Cra")).starts_with("field 1 (type) is not a KITTI class: \"Cra\"")
         );
-        assert_eq!(
-            err(&with_field(5, "3x")),
-            "field 5 (left) is not a number: \"3x\""
-        );
-        assert_eq!(
-            err(&with_field(13, "NaN")),
-            "field 13 (y) is not finite: \"NaN\""
-        );
-        assert_eq!(
-            err(&with_field(4, "inf")),
-            "field 4 (alpha) is not finite: \"inf\""
-        );
-        assert_eq!(
-            err(&with_field(9, "-1.5")),
-            "field 9 (height) is negative: -1.5"
-        );
-        assert_eq!(
-            err(&with_field(11, "-0.1")),
-            "field 11 (length) is negative: -0.1"
-        );
-        assert_eq!(
-            err(&with_field(7, "300")),
-            "field 7 (right) is 300, less than field 5 (left) 387.63"
-        );
-        assert_eq!(
-            err(&with_field(8, "100")),
-            "field 8 (bottom) is 100, less than field 6 (top) 181.54"
-        );
-        assert_eq!(
-            err(&with_field(3, "0.5")),
-            "field 3 (occluded) is not an integer: \"0.5\""
-        );
-        assert_eq!(
-            err(&with_field(3, "4")),
-            "field 3 (occluded) is 4, outside 0..=3"
-        );
-        assert_eq!(
-            err(&with_field(2, "1.2")),
-            "field 2 (truncated) is 1.2, outside 0..=1"
-        );
+        // (field, its text, the error)
+        let cases = [
+            (5, "3x", "field 5 (left) is not a number: \"3x\""),
+            (13, "NaN", "field 13 (y) is not finite: \"NaN\""),
+            (4, "inf", "field 4 (alpha) is not finite: \"inf\""),
+            (9, "-1.5", "field 9 (height) is negative: -1.5"),
+            (11, "-0.1", "field 11 (length) is negative: -0.1"),
+            (
+                7,
+                "300",
+                "field 7 (right) is 300, less than field 5 (left) 387.63",
+            ),
+            (
+                8,
+                "100",
+                "field 8 (bottom) is 100, less than field 6 (top) 181.54",
+            ),
+            (3, "0.5", "field 3 (occluded) is not an integer: \"0.5\""),
+            (3, "4", "field 3 (occluded) is 4, outside 0..=3"),
+            (2, "1.2", "field 2 (truncated) is 1.2, outside 0..=1"),
+        ];
+        for (field, text, expected) in cases {
+            assert_eq!(err(&with_field(field, text)), expected, "field {field}");
+        }
         assert_eq!(
             err(&format!("{CAR} x")),
             "field 16 (score) is not a number: \"x\""
@@ -486,40 +470,16 @@ mod tests {
             )
     }
 
-    fn same_bits(a: &Object, b: &Object) -> bool {
-        let bits = |o: &Object| {
-            [
-                o.truncated,
-                o.alpha,
-                o.bbox.left,
-                o.bbox.top,
-                o.bbox.right,
-                o.bbox.bottom,
-                o.dimensions.height,
-                o.dimensions.width,
-                o.dimensions.length,
-                o.location[0],
-                o.location[1],
-                o.location[2],
-                o.rotation_y,
-                o.score.unwrap_or(f32::NAN),
-            ]
-            .map(f32::to_bits)
-        };
-        a.class == b.class
-            && a.occluded == b.occluded
-            && a.score.is_some() == b.score.is_some()
-            && bits(a) == bits(b)
-    }
-
     proptest! {
         #[test]
         fn label_write_then_read_is_bit_exact(objects in prop::collection::vec(any_object(), 0..8)) {
             let text: String = objects.iter().map(|o| format_label_line(o) + "\n").collect();
             let back = parse_labels(&text, Path::new("x.txt")).unwrap();
             prop_assert_eq!(back.len(), objects.len());
+            // `Debug` writes each f32 as the shortest text that reads back to its bits (`-0.0`
+            // apart from `0.0`), so for these finite objects equal texts are equal bits.
             for (a, b) in objects.iter().zip(&back) {
-                prop_assert!(same_bits(a, b), "{:?} != {:?}", a, b);
+                prop_assert_eq!(format!("{a:?}"), format!("{b:?}"));
             }
         }
 
