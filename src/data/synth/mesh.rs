@@ -139,21 +139,9 @@ impl Mesh {
         sides: usize,
         material: Material,
     ) {
-        let axis = normalize(sub(b, a));
-        let u = normalize(up);
-        let w = cross(axis, u);
-        let ring = |centre: [f64; 3]| -> Vec<[f64; 3]> {
-            (0..sides)
-                .map(|k| {
-                    let t = std::f64::consts::TAU * k as f64 / sides as f64;
-                    add(
-                        centre,
-                        add(scale(u, radius * t.cos()), scale(w, radius * t.sin())),
-                    )
-                })
-                .collect()
-        };
-        let (ra, rb) = (ring(a), ring(b));
+        let axis = sub(b, a);
+        let ra = regular_polygon(a, axis, up, radius, sides);
+        let rb = regular_polygon(b, axis, up, radius, sides);
         let inside = scale(add(a, b), 0.5);
         for k in 0..sides {
             let k1 = (k + 1) % sides;
@@ -174,24 +162,37 @@ impl Mesh {
         sides: usize,
         material: Material,
     ) {
-        let axis = normalize(sub(apex, base));
-        let u = normalize(up);
-        let w = cross(axis, u);
-        let ring: Vec<[f64; 3]> = (0..sides)
-            .map(|k| {
-                let t = std::f64::consts::TAU * k as f64 / sides as f64;
-                add(
-                    base,
-                    add(scale(u, radius * t.cos()), scale(w, radius * t.sin())),
-                )
-            })
-            .collect();
+        let ring = regular_polygon(base, sub(apex, base), up, radius, sides);
         let inside = scale(add(scale(base, 3.0), apex), 0.25);
         for k in 0..sides {
             self.polygon(&[ring[k], ring[(k + 1) % sides], apex], inside, material);
         }
         self.polygon(&ring, inside, material);
     }
+}
+
+/// The corners of a regular `sides`-gon of radius `radius` centred on `centre` in the plane
+/// perpendicular to `axis`: the first in the direction of `up` (perpendicular to `axis`), the
+/// next ones turning towards `axis x up`. The caps of [`Mesh::cylinder`] and the base of
+/// [`Mesh::cone`].
+fn regular_polygon(
+    centre: [f64; 3],
+    axis: [f64; 3],
+    up: [f64; 3],
+    radius: f64,
+    sides: usize,
+) -> Vec<[f64; 3]> {
+    let u = normalize(up);
+    let w = cross(normalize(axis), u);
+    (0..sides)
+        .map(|k| {
+            let t = std::f64::consts::TAU * k as f64 / sides as f64;
+            add(
+                centre,
+                add(scale(u, radius * t.cos()), scale(w, radius * t.sin())),
+            )
+        })
+        .collect()
 }
 
 pub(crate) fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -273,5 +274,23 @@ mod tests {
         m.cone([0.0; 3], [0.0, -2.0, 0.0], [1.0, 0.0, 0.0], 1.0, 6, GREY);
         assert_eq!(m.triangles.len(), 6 + 4);
         assert_outward(&m);
+    }
+
+    #[test]
+    fn a_regular_polygon_starts_along_up_and_lies_around_its_axis() {
+        let centre = [1.0, 2.0, 3.0];
+        let axis = [0.0, 0.0, 5.0];
+        let corners = regular_polygon(centre, axis, [0.0, 2.0, 0.0], 0.5, 4);
+        assert_eq!(corners.len(), 4);
+        assert_eq!(corners[0], [1.0, 2.5, 3.0]);
+        // Turning from up (y) towards z x y = -x.
+        assert!(sub(corners[1], [0.5, 2.0, 3.0])
+            .iter()
+            .all(|d| d.abs() < 1e-12));
+        for c in &corners {
+            let r = sub(*c, centre);
+            assert!(dot(r, axis).abs() < 1e-12);
+            assert!((dot(r, r).sqrt() - 0.5).abs() < 1e-12);
+        }
     }
 }
