@@ -10,52 +10,23 @@ pub const KITTI_WIDTH: u32 = 1242;
 /// Height of the KITTI frames whose calibration is embedded.
 pub const KITTI_HEIGHT: u32 = 375;
 
+/// A projection matrix of KITTI frame 000000's rectified cameras: the intrinsics they share
+/// (fx = fy, cx, cy) with `t` as the last column (the camera's offset from the reference
+/// camera, through the intrinsics).
+const fn kitti_rectified_projection(t: [f64; 3]) -> [f64; 12] {
+    const F: f64 = 7.070493e+02;
+    const CX: f64 = 6.040814e+02;
+    const CY: f64 = 1.805066e+02;
+    [F, 0.0, CX, t[0], 0.0, F, CY, t[1], 0.0, 0.0, 1.0, t[2]]
+}
+
 /// `training/calib/000000.txt` of KITTI, verbatim: the synthetic camera is that camera.
 const KITTI_CALIB: Calib = Calib {
     p: [
-        [
-            7.070493e+02,
-            0.0,
-            6.040814e+02,
-            0.0,
-            0.0,
-            7.070493e+02,
-            1.805066e+02,
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-            0.0,
-        ],
-        [
-            7.070493e+02,
-            0.0,
-            6.040814e+02,
-            -3.797842e+02,
-            0.0,
-            7.070493e+02,
-            1.805066e+02,
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-            0.0,
-        ],
+        kitti_rectified_projection([0.0, 0.0, 0.0]),
+        kitti_rectified_projection([-3.797842e+02, 0.0, 0.0]),
         KITTI_P2,
-        [
-            7.070493e+02,
-            0.0,
-            6.040814e+02,
-            -3.341081e+02,
-            0.0,
-            7.070493e+02,
-            1.805066e+02,
-            2.330660e+00,
-            0.0,
-            0.0,
-            1.0,
-            3.201153e-03,
-        ],
+        kitti_rectified_projection([-3.341081e+02, 2.330660e+00, 3.201153e-03]),
     ],
     r0_rect: [
         9.999128e-01,
@@ -332,6 +303,8 @@ mod tests {
         );
         let p2 = KITTI_CALIB.p2();
         assert_eq!(p2[5] / 375.0, crate::camera::KITTI_FOCAL_PER_HEIGHT);
+        // The other cameras' projections share camera 2's intrinsics.
+        assert_eq!(kitti_rectified_projection([p2[3], p2[7], p2[11]]), KITTI_P2);
     }
 
     /// A longer lens on the same sensor: a point's offset from the principal point grows by
