@@ -175,6 +175,16 @@ mod tests {
         }
     }
 
+    /// The box of these edges.
+    fn bbox(left: f32, top: f32, right: f32, bottom: f32) -> BBox {
+        BBox {
+            left,
+            top,
+            right,
+            bottom,
+        }
+    }
+
     #[test]
     fn scale_one_changes_nothing() {
         let (w, h) = (7, 5);
@@ -182,12 +192,7 @@ mod tests {
         for along in [0.0, 0.4, 1.0] {
             let z = zoom(1.0, along, 1.0 - along);
             assert_eq!(z.warp(&chw, w, h), chw);
-            let b = BBox {
-                left: 1.25,
-                top: 0.5,
-                right: 4.0,
-                bottom: 3.75,
-            };
+            let b = bbox(1.25, 0.5, 4.0, 3.75);
             let placed = z.place(&b, w, h);
             assert_eq!(placed.clipped, b);
             assert_eq!(placed.visible, 1.0);
@@ -240,12 +245,7 @@ mod tests {
         let z = zoom(2.0, 1.0, 0.0);
         // The window is the right half of the top half: columns 19.5.. of the input, rows up
         // to 9.5.
-        let inside = BBox {
-            left: 24.5,
-            top: 2.0,
-            right: 29.5,
-            bottom: 6.0,
-        };
+        let inside = bbox(24.5, 2.0, 29.5, 6.0);
         let placed = z.place(&inside, w, h);
         assert_eq!(placed.visible, 1.0);
         let p = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
@@ -263,23 +263,13 @@ mod tests {
         assert_eq!(placed.clipped.left, 2.0 * (24.5 + 0.5 - 20.0) - 0.5);
 
         // Half of this box is left of the window (it spans -8 to 8 once zoomed).
-        let straddling = BBox {
-            left: 15.75,
-            top: 2.0,
-            right: 23.75,
-            bottom: 6.0,
-        };
+        let straddling = bbox(15.75, 2.0, 23.75, 6.0);
         let placed = z.place(&straddling, w, h);
         assert!((placed.visible - 0.5).abs() < 1e-6, "{placed:?}");
         assert_eq!(placed.clipped.left, 0.0);
         assert_eq!(placed.clipped.right, 8.0);
         // And this one wholly.
-        let outside = BBox {
-            left: 1.0,
-            top: 12.0,
-            right: 5.0,
-            bottom: 16.0,
-        };
+        let outside = bbox(1.0, 12.0, 5.0, 16.0);
         assert_eq!(z.place(&outside, w, h).visible, 0.0);
     }
 
