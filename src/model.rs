@@ -220,13 +220,7 @@ impl Model {
                 origin: origin.into(),
                 error: Box::new(source),
             })?;
-        let declared = config
-            .network
-            .declared_tensors()
-            .map_err(|source| ModelError::Spec {
-                origin: origin.into(),
-                error: source,
-            })?;
+        let declared = declared_tensors(&config, origin)?;
         let table: HashMap<&str, &[usize]> = header.table().map(|t| (t.name, t.shape)).collect();
         let parameters = declared.iter().fold(0u64, |n, t| n.saturating_add(t.len()));
         let data_bytes = header.file_len().saturating_sub(header.header_len());
@@ -374,13 +368,7 @@ impl Model {
         file: impl Iterator<Item = TensorView<'a>>,
         origin: &str,
     ) -> Result<(), ModelError> {
-        let declared = config
-            .network
-            .declared_tensors()
-            .map_err(|source| ModelError::Spec {
-                origin: origin.into(),
-                error: source,
-            })?;
+        let declared = declared_tensors(config, origin)?;
         let table: HashMap<&str, &[usize]> = file.map(|t| (t.name(), t.shape())).collect();
         compare_declared(declared, &table, origin, |name, shape| {
             ModelError::Weights {
@@ -442,6 +430,22 @@ fn head_bias(network: &mut Network) -> Option<crate::layers::NamedTensorMut<'_>>
         .named_tensors_mut()
         .into_iter()
         .rfind(|t| t.name.ends_with(".conv.bias"))
+}
+
+/// Every tensor `config`'s network declares
+/// ([`crate::network::NetworkSpec::declared_tensors`]); a network that cannot be built is an
+/// error naming `origin`, the file the configuration came from.
+fn declared_tensors(
+    config: &ModelConfig,
+    origin: &str,
+) -> Result<Vec<crate::network::DeclaredTensor>, ModelError> {
+    config
+        .network
+        .declared_tensors()
+        .map_err(|source| ModelError::Spec {
+            origin: origin.into(),
+            error: source,
+        })
 }
 
 /// Checks that `table` (a file's tensor names and shapes) holds every `declared` tensor with
