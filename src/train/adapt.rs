@@ -127,10 +127,7 @@ mod tests {
         let shape = DetectorShape {
             width_multiplier: 0.125,
             predictors: 2,
-            classes: 0,
-            passthrough: false,
-            distance_uncertainty: false,
-            box_3d: false,
+            ..DetectorShape::published()
         };
         Network::new(NetworkSpec::detector(&shape), 1).unwrap()
     }

@@ -166,10 +166,7 @@ mod tests {
         let shape = DetectorShape {
             width_multiplier: 0.125,
             predictors: 2,
-            classes: 0,
-            passthrough: false,
-            distance_uncertainty: false,
-            box_3d: false,
+            ..DetectorShape::published()
         };
         let net = Network::new(NetworkSpec::detector(&shape), 3).unwrap();
         let mut rng = Rng::new(1);
