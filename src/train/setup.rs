@@ -378,6 +378,19 @@ mod tests {
         }
     }
 
+    /// Asserts that `setup` with augmentation off builds, and builds an unaugmented training
+    /// loader.
+    fn assert_unaugmented_when_off(setup: LoaderSetup<'_>) {
+        let plain = LoaderSetup {
+            augment: false,
+            ..setup
+        };
+        assert_eq!(
+            loaders(&plain).unwrap().0.config().augment,
+            AugmentConfig::none()
+        );
+    }
+
     #[test]
     fn the_train_loader_augments_as_asked_and_the_validation_loader_not_at_all() {
         let f = Fixture::new("augment");
@@ -393,14 +406,7 @@ mod tests {
         assert!(!val.config().shuffle);
         assert_eq!(val.config().sizes, vec![InputSize::new(416, 128).unwrap()]);
         // Without augmentation the training loader gets none either.
-        let plain = LoaderSetup {
-            augment: false,
-            ..f.setup()
-        };
-        assert_eq!(
-            loaders(&plain).unwrap().0.config().augment,
-            AugmentConfig::none()
-        );
+        assert_unaugmented_when_off(f.setup());
     }
 
     #[test]
@@ -425,16 +431,11 @@ mod tests {
             Err(SetupError::ZoomWithoutCanonicalCamera)
         ));
         // Without augmentation nothing zooms, so nothing is refused.
-        let plain = LoaderSetup {
+        assert_unaugmented_when_off(LoaderSetup {
             zoom,
             config: &metric,
-            augment: false,
             ..f.setup()
-        };
-        assert_eq!(
-            loaders(&plain).unwrap().0.config().augment,
-            AugmentConfig::none()
-        );
+        });
     }
 
     #[test]
