@@ -76,25 +76,6 @@ fn box_3d_of(o: &Target, camera: &Intrinsics) -> Box3dValues {
     }
 }
 
-/// Forward in training mode, loss, backward and one Adam update. `grad` is a reused buffer
-/// for the loss gradient. A non-finite loss is reported before anything is updated.
-#[allow(clippy::too_many_arguments)]
-pub fn train_step(
-    net: &mut Network,
-    threads: &Threads,
-    images: &Tensor,
-    truth: &[ImageTruth],
-    head: &HeadConfig,
-    weights: &LossWeights,
-    adam: &mut Adam,
-    grad: &mut Tensor,
-) -> Result<LossTerms, StepError> {
-    let mut times = StepTimes::default();
-    train_step_timed(
-        net, threads, images, truth, head, weights, adam, grad, &mut times,
-    )
-}
-
 /// Seconds that the parts of one training step took.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StepTimes {
@@ -109,7 +90,9 @@ pub struct StepTimes {
     pub update: f64,
 }
 
-/// [`train_step`], timing its parts into `times` (for `bench train --layers`).
+/// Forward in training mode, loss, backward and one Adam update, timing the parts into
+/// `times` (which `bench train --layers` reports). `grad` is a reused buffer for the loss
+/// gradient. A non-finite loss is reported before anything is updated.
 #[allow(clippy::too_many_arguments)]
 pub fn train_step_timed(
     net: &mut Network,
@@ -214,8 +197,16 @@ mod tests {
         let w = LossWeights::default();
         let losses: Vec<f64> = (0..30)
             .map(|_| {
-                train_step(
-                    &mut net, &threads, &images, &truth, &head, &w, &mut adam, &mut grad,
+                train_step_timed(
+                    &mut net,
+                    &threads,
+                    &images,
+                    &truth,
+                    &head,
+                    &w,
+                    &mut adam,
+                    &mut grad,
+                    &mut StepTimes::default(),
                 )
                 .unwrap()
                 .total()
@@ -235,7 +226,7 @@ mod tests {
             .flat_map(|p| p.values.to_vec())
             .collect();
         let mut adam = Adam::new(AdamConfig::default());
-        let r = train_step(
+        let r = train_step_timed(
             &mut net,
             &threads,
             &images,
@@ -244,6 +235,7 @@ mod tests {
             &LossWeights::default(),
             &mut adam,
             &mut Tensor::default(),
+            &mut StepTimes::default(),
         );
         assert!(matches!(r, Err(StepError::NonFinite { .. })), "{r:?}");
         // The running statistics saw the NaN batch (the trainer stops and keeps its last good

@@ -1,4 +1,4 @@
-//! The training loop: epochs of batches through [`train_step`], a metrics log, validation,
+//! The training loop: epochs of batches through [`train_step_timed`], a metrics log, validation,
 //! and checkpoints written atomically that a later run resumes from exactly.
 //!
 //! A run's folder holds `last.adw` (the latest checkpoint: model, Adam's moments, step,
@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use super::optim::{Adam, AdamConfig};
-use super::step::{ground_truth, train_step, StepError};
+use super::step::{ground_truth, train_step_timed, StepError, StepTimes};
 use crate::boxes::ObjectClass;
 use crate::data::augment::InputSize;
 use crate::data::kitti::DataError;
@@ -629,6 +629,8 @@ pub fn train(
         total: options.epochs * per_epoch,
     });
     let mut grad = Tensor::default();
+    // The parts' times, which the log does not record.
+    let mut step_times = StepTimes::default();
     let mut final_report = None;
     let started = Instant::now();
     let out_of_time = || options.time_budget.is_some_and(|b| started.elapsed() >= b);
@@ -649,7 +651,7 @@ pub fn train(
             if options.inject_nan_at == Some(adam.step + 1) {
                 images.data_mut()[0] = f32::NAN;
             }
-            let terms = match train_step(
+            let terms = match train_step_timed(
                 &mut model.network,
                 threads,
                 &images,
@@ -658,6 +660,7 @@ pub fn train(
                 &options.weights,
                 &mut adam,
                 &mut grad,
+                &mut step_times,
             ) {
                 Ok(terms) => terms,
                 Err(StepError::NonFinite { terms }) => {
