@@ -501,12 +501,17 @@ fn truncate_log(path: &Path, step: u64) -> Result<(), TrainError> {
     crate::files::write_atomic(path, kept.as_bytes()).map_err(io(path))
 }
 
-/// The run folder's log and the best validation so far.
+/// The run folder's log and checkpoint, the best validation so far, and what a validation
+/// runs with.
 struct RunLog<'a> {
     out: &'a Path,
     log: std::fs::File,
     log_path: PathBuf,
+    /// `last.adw`, the checkpoint a resumed run starts from.
+    last: PathBuf,
     best: Option<BestValidation>,
+    threads: &'a Threads,
+    options: &'a TrainOptions,
 }
 
 impl RunLog<'_> {
@@ -519,20 +524,30 @@ impl RunLog<'_> {
             .map_err(io(&path))
     }
 
+    /// Writes `last.adw` and reports it; `position` is where a run resuming from it continues.
+    fn checkpoint(
+        &self,
+        model: &Model,
+        adam: &Adam,
+        position: (u64, u64),
+        on_event: &mut impl FnMut(Event<'_>),
+    ) -> Result<(), TrainError> {
+        write_checkpoint(model, adam, position, self.best, &self.last)?;
+        on_event(Event::Checkpoint(&self.last));
+        Ok(())
+    }
+
     /// Validates, logs, reports the validation, and keeps `best.adw` when AbsRel improves;
     /// `position` is where a run resuming from that checkpoint would continue.
-    #[allow(clippy::too_many_arguments)]
     fn validate(
         &mut self,
         model: &mut Model,
-        threads: &Threads,
         val: &Loader,
-        options: &TrainOptions,
         adam: &Adam,
         position: (u64, u64),
         on_event: &mut impl FnMut(Event<'_>),
     ) -> Result<EvalReport, TrainError> {
-        let (loss, report) = validate(model, threads, val, &options.weights)?;
+        let (loss, report) = validate(model, self.threads, val, &self.options.weights)?;
         let a = &report.association;
         log_line(
             &mut self.log,
@@ -619,7 +634,10 @@ pub fn train(
         out,
         log,
         log_path,
+        last,
         best,
+        threads,
+        options,
     };
     let classes = head_classes(model);
     let head = model.config.head.clone().expect("a detector");
@@ -667,8 +685,8 @@ pub fn train(
                     return Err(TrainError::NonFinite {
                         step: adam.step + 1,
                         terms,
-                        checkpoint: if last.exists() {
-                            last.display().to_string()
+                        checkpoint: if run_log.last.exists() {
+                            run_log.last.display().to_string()
                         } else {
                             "none yet".into()
                         },
@@ -699,54 +717,30 @@ pub fn train(
             let next = batch.index as u64 + 1;
             next_in_epoch = next;
             if options.checkpoint_every > 0 && adam.step % options.checkpoint_every == 0 {
-                write_checkpoint(model, &adam, (epoch, next), run_log.best, &last)?;
-                on_event(Event::Checkpoint(&last));
+                run_log.checkpoint(model, &adam, (epoch, next), &mut on_event)?;
             }
             if let Some(val) =
                 val.filter(|_| options.val_every > 0 && adam.step % options.val_every == 0)
             {
-                final_report = Some(run_log.validate(
-                    model,
-                    threads,
-                    val,
-                    options,
-                    &adam,
-                    (epoch, next),
-                    &mut on_event,
-                )?);
+                final_report =
+                    Some(run_log.validate(model, val, &adam, (epoch, next), &mut on_event)?);
             }
         }
         if out_of_time() && next_in_epoch < per_epoch {
             // Stopped inside the epoch: the checkpoint resumes from the next batch.
-            write_checkpoint(model, &adam, (epoch, next_in_epoch), run_log.best, &last)?;
-            on_event(Event::Checkpoint(&last));
+            let position = (epoch, next_in_epoch);
+            run_log.checkpoint(model, &adam, position, &mut on_event)?;
             if let Some(val) = val {
-                final_report = Some(run_log.validate(
-                    model,
-                    threads,
-                    val,
-                    options,
-                    &adam,
-                    (epoch, next_in_epoch),
-                    &mut on_event,
-                )?);
+                final_report =
+                    Some(run_log.validate(model, val, &adam, position, &mut on_event)?);
             }
             break;
         }
         epoch += 1;
         skip = 0;
-        write_checkpoint(model, &adam, (epoch, 0), run_log.best, &last)?;
-        on_event(Event::Checkpoint(&last));
+        run_log.checkpoint(model, &adam, (epoch, 0), &mut on_event)?;
         if let Some(val) = val.filter(|_| options.val_every == 0) {
-            final_report = Some(run_log.validate(
-                model,
-                threads,
-                val,
-                options,
-                &adam,
-                (epoch, 0),
-                &mut on_event,
-            )?);
+            final_report = Some(run_log.validate(model, val, &adam, (epoch, 0), &mut on_event)?);
         }
     }
     run_log.draw_curves()?;
