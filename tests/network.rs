@@ -83,14 +83,9 @@ fn tiny_spec() -> NetworkSpec {
     }
 }
 
-/// `sum(y * r)` in f64, so that finite differences see the f32 network's rounding only.
-fn weighted_sum(y: &Tensor, r: &Tensor) -> f64 {
-    y.data()
-        .iter()
-        .zip(r.data())
-        .map(|(&a, &b)| a as f64 * b as f64)
-        .sum()
-}
+#[path = "support/finite_differences.rs"]
+mod finite_differences;
+use finite_differences::weighted_sum;
 
 #[test]
 fn whole_network_gradients_match_finite_differences() {
@@ -121,7 +116,8 @@ fn whole_network_gradients_match_finite_differences() {
         for i in 0..grad.len() {
             let mut at = |delta: f32| {
                 net.parameters()[t].values[i] += delta;
-                let loss = weighted_sum(net.forward(&threads, &x, Mode::Train).unwrap(), &r);
+                let y = net.forward(&threads, &x, Mode::Train).unwrap();
+                let loss = weighted_sum(y.data(), r.data());
                 net.parameters()[t].values[i] -= delta;
                 loss
             };
@@ -178,7 +174,8 @@ fn classifier_layers_have_matching_gradients_and_a_distribution_out() {
     for (i, &g) in grad.iter().enumerate() {
         let mut at = |delta: f32| {
             net.parameters()[3].values[i] += delta;
-            let loss = weighted_sum(net.forward(&threads, &x, Mode::Train).unwrap(), &r);
+            let y = net.forward(&threads, &x, Mode::Train).unwrap();
+            let loss = weighted_sum(y.data(), r.data());
             net.parameters()[3].values[i] -= delta;
             loss
         };

@@ -614,22 +614,18 @@ pub(crate) fn expect_same(what: &str, expected: Shape, got: Shape) -> Result<(),
 }
 
 #[cfg(test)]
+#[path = "../../tests/support/finite_differences.rs"]
+mod finite_differences;
+
+#[cfg(test)]
 pub(crate) mod tests {
+    use super::finite_differences::weighted_sum;
     use super::*;
     use crate::layers::reorg::ReorgKind;
 
     fn random(shape: Shape, rng: &mut Rng) -> Tensor {
         let n = shape.iter().product();
         Tensor::from_vec(shape, (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect()).unwrap()
-    }
-
-    /// `sum(y * r)` in f64, so that finite differences see the f32 layer's rounding only.
-    fn weighted_sum(y: &Tensor, r: &Tensor) -> f64 {
-        y.data()
-            .iter()
-            .zip(r.data())
-            .map(|(&a, &b)| a as f64 * b as f64)
-            .sum()
     }
 
     /// The relative distance between two gradients.
@@ -670,7 +666,7 @@ pub(crate) mod tests {
                 workspace: &mut workspace,
             };
             layer.forward(pass).unwrap();
-            (r.map_or(0.0, |r| weighted_sum(&y, r)), y)
+            (r.map_or(0.0, |r| weighted_sum(y.data(), r.data())), y)
         };
         let (_, y) = loss(&mut layer, &x, None);
         let r = random(y.shape(), &mut rng);
