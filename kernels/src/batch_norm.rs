@@ -169,11 +169,7 @@ fn affine(par: Par, s: &BnShape, x: &[f32], scale: &[f32], shift: &[f32], y: &mu
         let c = i % s.channels;
         scale_shift(out, &x[i * s.plane..(i + 1) * s.plane], scale[c], shift[c]);
     };
-    if parallel(par, s.len()) {
-        y.par_chunks_mut(s.plane).enumerate().for_each(apply);
-    } else {
-        y.chunks_mut(s.plane).enumerate().for_each(apply);
-    }
+    crate::for_each_chunk_mut(parallel(par, s.len()), y, s.plane, apply);
 }
 
 /// Training forward. Writes `y`, and per channel the normalisation `x_hat = x inv_std + shift`
@@ -230,11 +226,7 @@ pub fn train_forward(
         normalise_run(x, y, normalise, scale, leaky_slope.unwrap_or(1.0));
     };
     let plane = s.plane.max(1);
-    if parallel(par, s.len()) {
-        y.par_chunks_mut(plane).enumerate().for_each(apply);
-    } else {
-        y.chunks_mut(plane).enumerate().for_each(apply);
-    }
+    crate::for_each_chunk_mut(parallel(par, s.len()), y, plane, apply);
 }
 
 crate::simd_dispatch! {
@@ -300,11 +292,7 @@ pub fn backward(
         let (dy, x) = (&dy[plane.clone()], &x[plane]);
         backward_run(out, dy, x, channel(c), slope, k, means, accumulate);
     };
-    if parallel(par, s.len()) {
-        dx.par_chunks_mut(s.plane).enumerate().for_each(apply);
-    } else {
-        dx.chunks_mut(s.plane).enumerate().for_each(apply);
-    }
+    crate::for_each_chunk_mut(parallel(par, s.len()), dx, s.plane, apply);
 }
 
 /// The per-channel `(scale, shift)` of inference: `scale = gamma / sqrt(var + eps)`,

@@ -542,15 +542,7 @@ pub fn weight_gradient(
             }
         }
     };
-    if parallel(par, dy.len()) {
-        let tasks = partials.par_chunks_exact_mut(partial_len).enumerate();
-        tasks.for_each(task);
-    } else {
-        partials
-            .chunks_exact_mut(partial_len)
-            .enumerate()
-            .for_each(task);
-    }
+    crate::for_each_chunk_mut(parallel(par, dy.len()), partials, partial_len, task);
     for partial in partials.chunks_exact(partial_len) {
         for (d, p) in dw.iter_mut().zip(partial) {
             *d += p;

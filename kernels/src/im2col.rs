@@ -6,7 +6,6 @@
 //! window hangs over the padding.
 
 use crate::{parallel, Par};
-use rayon::prelude::*;
 
 /// The geometry of one image through a square convolution window.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -204,11 +203,7 @@ pub fn im2col(par: Par, x: &[f32], g: &ConvGeometry, col: &mut [f32]) {
             im2col_row(&image[c * plane_len..(c + 1) * plane_len], g, ki, kj, out);
         }
     };
-    if parallel(par, col.len()) {
-        col.par_chunks_mut(batch * n).enumerate().for_each(fill);
-    } else {
-        col.chunks_mut(batch * n).enumerate().for_each(fill);
-    }
+    crate::for_each_chunk_mut(parallel(par, col.len()), col, batch * n, fill);
 }
 
 /// Fast col2im, accumulating into `dx`; planes in parallel for `Par::Rayon` (each channel's
@@ -242,11 +237,7 @@ pub fn col2im(par: Par, col: &[f32], g: &ConvGeometry, dx: &mut [f32]) {
             }
         }
     };
-    if parallel(par, col.len()) {
-        dx.par_chunks_mut(plane_len).enumerate().for_each(scatter);
-    } else {
-        dx.chunks_mut(plane_len).enumerate().for_each(scatter);
-    }
+    crate::for_each_chunk_mut(parallel(par, col.len()), dx, plane_len, scatter);
 }
 
 #[cfg(test)]

@@ -166,6 +166,24 @@ pub(crate) fn parallel(par: Par, work: usize) -> bool {
     par.degree() > 1 && work >= 1 << 15
 }
 
+/// Calls `f` on each `(index, chunk)` of `data` cut into chunks of `chunk_len` values (the
+/// last may be shorter): on rayon's threads when `parallel`, else in order on this one. The
+/// form of every kernel whose output splits into chunks that one call writes alone.
+#[inline]
+pub(crate) fn for_each_chunk_mut<T: Send>(
+    parallel: bool,
+    data: &mut [T],
+    chunk_len: usize,
+    f: impl Fn((usize, &mut [T])) + Send + Sync,
+) {
+    use rayon::prelude::*;
+    if parallel {
+        data.par_chunks_mut(chunk_len).enumerate().for_each(f);
+    } else {
+        data.chunks_mut(chunk_len).enumerate().for_each(f);
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod testing {
     //! Shared helpers for the kernels' tests.

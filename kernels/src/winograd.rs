@@ -20,7 +20,6 @@ use crate::im2col::ConvGeometry;
 use crate::narrow::{self, NarrowMatrix};
 use crate::packed::{self, Epilogue, PackedMatrix, Rhs};
 use crate::{AllocError, Par};
-use rayon::prelude::*;
 use std::cell::RefCell;
 
 /// Tiles transformed and multiplied together.
@@ -877,13 +876,7 @@ pub fn forward(
                 let x_c = &x_b[ch * plane..(ch + 1) * plane];
                 with_scratch(|s| transform_input(variant, x_c, g, first, count, v_c, row, s))
             };
-            if parallel {
-                v.par_chunks_mut(positions * row)
-                    .enumerate()
-                    .for_each(input);
-            } else {
-                v.chunks_mut(positions * row).enumerate().for_each(input);
-            }
+            crate::for_each_chunk_mut(parallel, v, positions * row, input);
             // m[ξ][filter][tile] = u[ξ] (filters x channels) v[.][ξ][.] (channels x tiles).
             // With threads, the products are tasks of one thread each: a free thread takes
             // the next, and there is no wait for all threads within each product.
@@ -892,24 +885,14 @@ pub fn forward(
                 let v_xi = MatView::row_major(&v[xi * row..], c, count, positions * row);
                 u.multiply(xi, v_xi, m_xi, count);
             };
-            if parallel {
-                m.par_chunks_mut(filters * count)
-                    .enumerate()
-                    .for_each(multiply);
-            } else {
-                m.chunks_mut(filters * count).enumerate().for_each(multiply);
-            }
+            crate::for_each_chunk_mut(parallel, m, filters * count, multiply);
             let m = &*m;
             let output = |(f, y_f): (usize, &mut [f32])| {
                 let (m_f, stride) = (&m[f * count..], filters * count);
                 let b = bias.map_or(0.0, |b| b[f]);
                 with_scratch(|s| transform_output(variant, m_f, stride, g, first, count, b, y_f, s))
             };
-            if parallel {
-                y_b.par_chunks_mut(plane).enumerate().for_each(output);
-            } else {
-                y_b.chunks_mut(plane).enumerate().for_each(output);
-            }
+            crate::for_each_chunk_mut(parallel, y_b, plane, output);
         }
     }
 }
