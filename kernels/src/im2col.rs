@@ -89,8 +89,9 @@ pub mod reference {
         (ih < g.height && iw < g.width).then(|| (c * g.height + ih) * g.width + iw)
     }
 
-    /// Fills `col` (`g.col_len()`) from one image `x` (`g.input_len()`).
-    pub fn im2col<T: Float>(x: &[T], g: &ConvGeometry, col: &mut [T]) {
+    /// Visits every entry of the column matrix, in order: its index in `col` and the index of
+    /// the input value it holds, `None` in the padding.
+    fn for_each_entry(g: &ConvGeometry, mut f: impl FnMut(usize, Option<usize>)) {
         let (oh_n, ow_n, k) = (g.out_h(), g.out_w(), g.kernel);
         for c in 0..g.channels {
             for ki in 0..k {
@@ -98,8 +99,7 @@ pub mod reference {
                     let row = (c * k + ki) * k + kj;
                     for oh in 0..oh_n {
                         for ow in 0..ow_n {
-                            col[(row * oh_n + oh) * ow_n + ow] =
-                                source(g, c, ki, kj, oh, ow).map_or(T::ZERO, |i| x[i]);
+                            f((row * oh_n + oh) * ow_n + ow, source(g, c, ki, kj, oh, ow));
                         }
                     }
                 }
@@ -107,23 +107,20 @@ pub mod reference {
         }
     }
 
+    /// Fills `col` (`g.col_len()`) from one image `x` (`g.input_len()`).
+    pub fn im2col<T: Float>(x: &[T], g: &ConvGeometry, col: &mut [T]) {
+        for_each_entry(g, |entry, source| {
+            col[entry] = source.map_or(T::ZERO, |i| x[i]);
+        });
+    }
+
     /// Adds every column entry back onto the input pixel it came from: the adjoint of im2col.
     pub fn col2im<T: Float>(col: &[T], g: &ConvGeometry, dx: &mut [T]) {
-        let (oh_n, ow_n, k) = (g.out_h(), g.out_w(), g.kernel);
-        for c in 0..g.channels {
-            for ki in 0..k {
-                for kj in 0..k {
-                    let row = (c * k + ki) * k + kj;
-                    for oh in 0..oh_n {
-                        for ow in 0..ow_n {
-                            if let Some(i) = source(g, c, ki, kj, oh, ow) {
-                                dx[i] += col[(row * oh_n + oh) * ow_n + ow];
-                            }
-                        }
-                    }
-                }
+        for_each_entry(g, |entry, source| {
+            if let Some(i) = source {
+                dx[i] += col[entry];
             }
-        }
+        });
     }
 }
 
@@ -185,14 +182,21 @@ fn im2col_row(plane: &[f32], g: &ConvGeometry, ki: usize, kj: usize, row: &mut [
     }
 }
 
+/// Images that `input_len` input values of `g` hold, checked in debug builds against their
+/// column matrices' `col_len` values side by side: the batch of [`im2col`] and [`col2im`].
+fn batch_of(g: &ConvGeometry, input_len: usize, col_len: usize) -> usize {
+    debug_assert!(g.is_valid());
+    let batch = input_len / g.input_len();
+    debug_assert_eq!(input_len, batch * g.input_len());
+    debug_assert_eq!(col_len, batch * g.col_len());
+    batch
+}
+
 /// Fast im2col: whole row segments copied at once, rows filled in parallel for `Par::Rayon`.
 /// Over several images (`x` holds `batch` of them), their column matrices side by side: `col`
 /// is `col_rows x batch col_cols`, image `b`'s columns `b col_cols..(b + 1) col_cols`.
 pub fn im2col(par: Par, x: &[f32], g: &ConvGeometry, col: &mut [f32]) {
-    debug_assert!(g.is_valid());
-    let batch = x.len() / g.input_len();
-    debug_assert_eq!(x.len(), batch * g.input_len());
-    debug_assert_eq!(col.len(), batch * g.col_len());
+    let batch = batch_of(g, x.len(), col.len());
     let k = g.kernel;
     let plane_len = g.height * g.width;
     let n = g.col_cols();
@@ -210,10 +214,7 @@ pub fn im2col(par: Par, x: &[f32], g: &ConvGeometry, col: &mut [f32]) {
 /// rows of an image write only its own plane). Over several images (`dx` holds `batch` of
 /// them), `col` holds their column matrices side by side, as [`im2col`] writes them.
 pub fn col2im(par: Par, col: &[f32], g: &ConvGeometry, dx: &mut [f32]) {
-    debug_assert!(g.is_valid());
-    let batch = dx.len() / g.input_len();
-    debug_assert_eq!(dx.len(), batch * g.input_len());
-    debug_assert_eq!(col.len(), batch * g.col_len());
+    let batch = batch_of(g, dx.len(), col.len());
     let k = g.kernel;
     let (oh_n, ow_n) = (g.out_h(), g.out_w());
     let plane_len = g.height * g.width;
@@ -343,28 +344,16 @@ mod tests {
 
     #[test]
     fn im2col_stride2_pad1_odd_width() {
-        check_im2col(
-            ConvGeometry {
-                channels: 3,
-                height: 5,
-                width: 7,
-                kernel: 3,
-                stride: 2,
-                pad: 1,
-            },
-            9,
-        );
-        check_col2im(
-            ConvGeometry {
-                channels: 3,
-                height: 5,
-                width: 7,
-                kernel: 3,
-                stride: 2,
-                pad: 1,
-            },
-            9,
-        );
+        let g = ConvGeometry {
+            channels: 3,
+            height: 5,
+            width: 7,
+            kernel: 3,
+            stride: 2,
+            pad: 1,
+        };
+        check_im2col(g, 9);
+        check_col2im(g, 9);
     }
 
     #[test]
