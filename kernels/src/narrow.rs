@@ -364,60 +364,55 @@ unsafe fn tile_kernel<S: Simd, const W: usize, E: Element>(
     }
 }
 
-/// [`tile_kernel`] on AVX-512F.
-///
-/// # Safety
-/// As [`tile_kernel`]; the CPU has AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn avx512_tile<const W: usize, E: Element>(
-    k: usize,
-    a: *const E,
-    b: &[f32],
-    ldb: usize,
-    tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
-) {
-    // SAFETY: as the caller promises.
-    unsafe {
-        let s = crate::simd::Avx512::new_unchecked();
-        tile_kernel::<_, W, E>(s, k, a, b, ldb, tile)
-    }
+/// Defines `$name`, [`tile_kernel`] with the token `$token` as an entry point of
+/// [`TileKernel`]'s type, under the attributes given (the level's `#[target_feature]`): a
+/// macro, since a function's target features cannot follow a generic parameter.
+macro_rules! tile_entry {
+    ($(#[$meta:meta])* $name:ident, $token:expr) => {
+        $(#[$meta])*
+        unsafe fn $name<const W: usize, E: Element>(
+            k: usize,
+            a: *const E,
+            b: &[f32],
+            ldb: usize,
+            tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
+        ) {
+            // SAFETY: as the caller promises, which includes the level's instructions.
+            unsafe { tile_kernel::<_, W, E>($token, k, a, b, ldb, tile) }
+        }
+    };
 }
 
-/// [`tile_kernel`] on AVX2 with FMA and F16C.
-///
-/// # Safety
-/// As [`tile_kernel`]; the CPU has AVX2, FMA and F16C.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn avx2_tile<const W: usize, E: Element>(
-    k: usize,
-    a: *const E,
-    b: &[f32],
-    ldb: usize,
-    tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
-) {
-    // SAFETY: as the caller promises.
-    unsafe {
-        let s = crate::simd::Avx2::new_unchecked();
-        tile_kernel::<_, W, E>(s, k, a, b, ldb, tile)
-    }
-}
+tile_entry!(
+    /// [`tile_kernel`] on AVX-512F.
+    ///
+    /// # Safety
+    /// As [`tile_kernel`]; the CPU has AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    avx512_tile,
+    crate::simd::Avx512::new_unchecked()
+);
 
-/// [`tile_kernel`] in portable code.
-///
-/// # Safety
-/// As [`tile_kernel`].
-unsafe fn portable_tile<const W: usize, E: Element>(
-    k: usize,
-    a: *const E,
-    b: &[f32],
-    ldb: usize,
-    tile: &mut [[f32; PANEL_ROWS]; MAX_TILE_COLUMNS],
-) {
-    // SAFETY: as the caller promises.
-    unsafe { tile_kernel::<_, W, E>(Portable, k, a, b, ldb, tile) }
-}
+tile_entry!(
+    /// [`tile_kernel`] on AVX2 with FMA and F16C.
+    ///
+    /// # Safety
+    /// As [`tile_kernel`]; the CPU has AVX2, FMA and F16C.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,f16c")]
+    avx2_tile,
+    crate::simd::Avx2::new_unchecked()
+);
+
+tile_entry!(
+    /// [`tile_kernel`] in portable code.
+    ///
+    /// # Safety
+    /// As [`tile_kernel`].
+    portable_tile,
+    Portable
+);
 
 /// `half[i] = f16(data[i])`, rounded to nearest even, `S::LANES` values at a time.
 #[inline(always)]
