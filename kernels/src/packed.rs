@@ -468,6 +468,8 @@ fn finish(v: f32, epilogue: Epilogue) -> f32 {
 /// `c` must hold the whole `m x n` C with leading dimension `ldc`, and no other thread may
 /// touch the band meanwhile. `rows.start` is a multiple of [`MR`] and `cols.start` of [`NR`].
 #[allow(clippy::too_many_arguments)]
+// Off x86_64 there is no tail kernel to take the tail sums.
+#[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))]
 unsafe fn run_band(
     level: Level,
     a: Lhs,
@@ -532,45 +534,49 @@ unsafe fn run_band(
                         // panels hold kc x MR and kc x NR values; the tile is ours to write.
                         unsafe {
                             match (level, split.vectors) {
+                                #[cfg(target_arch = "x86_64")]
                                 (Level::Avx512, 2) => {
                                     kernel::<2>(kc, a_panel, b_panel, c_tile, tile, bias, store)
                                 }
+                                #[cfg(target_arch = "x86_64")]
                                 (Level::Avx512, _) => {
                                     kernel::<1>(kc, a_panel, b_panel, c_tile, tile, bias, store)
                                 }
+                                #[cfg(target_arch = "x86_64")]
                                 (Level::Avx2, _) => avx2_kernel(portable_args),
-                                (Level::Scalar, _) => portable_kernel(Portable, portable_args),
+                                _ => portable_kernel(Portable, portable_args),
                             }
                         }
                     }
-                    if split.tail_cols == 0 {
-                        continue;
-                    }
-                    let tail_col0 = col0 + split.vector_cols;
-                    for r in (0..panels).step_by(TAIL_PANELS) {
-                        let row0 = m0 + r * MR;
-                        let count = TAIL_PANELS.min(panels - r);
-                        let slot = (row0 - rows.start) / MR * TAIL_COLS * LINE;
-                        let tail = TailTile {
-                            rows: (count * MR).min(rows.end - row0),
-                            cols: split.tail_cols,
-                            ldc,
-                            first_block: k0 == 0,
-                            last_block: k0 + kc == k,
-                        };
-                        // SAFETY: as above; the tile's rows and tail columns lie in the band.
-                        unsafe {
-                            tail_kernel(
-                                kc,
-                                a_panels(r),
-                                count,
-                                &b_panel[split.vector_cols..],
-                                &mut tail_sums[slot..slot + count * TAIL_COLS * LINE],
-                                c.0.add(row0 * ldc + tail_col0),
-                                tail,
-                                epilogue.bias.map(|b| &b[row0..]),
-                                epilogue,
-                            )
+                    // The tail kernel is AVX-512's: off x86_64 no split has tail columns.
+                    #[cfg(target_arch = "x86_64")]
+                    if split.tail_cols > 0 {
+                        let tail_col0 = col0 + split.vector_cols;
+                        for r in (0..panels).step_by(TAIL_PANELS) {
+                            let row0 = m0 + r * MR;
+                            let count = TAIL_PANELS.min(panels - r);
+                            let slot = (row0 - rows.start) / MR * TAIL_COLS * LINE;
+                            let tail = TailTile {
+                                rows: (count * MR).min(rows.end - row0),
+                                cols: split.tail_cols,
+                                ldc,
+                                first_block: k0 == 0,
+                                last_block: k0 + kc == k,
+                            };
+                            // SAFETY: as above; the tile's rows and tail columns lie in the band.
+                            unsafe {
+                                tail_kernel(
+                                    kc,
+                                    a_panels(r),
+                                    count,
+                                    &b_panel[split.vector_cols..],
+                                    &mut tail_sums[slot..slot + count * TAIL_COLS * LINE],
+                                    c.0.add(row0 * ldc + tail_col0),
+                                    tail,
+                                    epilogue.bias.map(|b| &b[row0..]),
+                                    epilogue,
+                                )
+                            }
                         }
                     }
                 }
@@ -987,11 +993,13 @@ unsafe fn avx2_kernel(args: KernelArgs) {
 }
 
 /// Panels of A per call of [`tail_kernel`]: 4 A vectors and 4 broadcasts of B feed 16 FMAs a step.
+#[cfg(target_arch = "x86_64")]
 const TAIL_PANELS: usize = 4;
 /// Columns of B, at most, that [`tail_kernel`] takes.
 const TAIL_COLS: usize = 4;
 
 /// Where a [`tail_kernel`] tile of C lies, and which block of the inner dimension this is.
+#[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
 struct TailTile {
     rows: usize,
@@ -1114,40 +1122,6 @@ unsafe fn accumulate_tail<const P: usize>(
         }
     }
     *acc = sums;
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-unsafe fn kernel<const VECTORS: usize>(
-    _kc: usize,
-    _a: &[f32],
-    _b: &[f32],
-    _c: *mut f32,
-    _tile: Tile,
-    _bias: Option<&[f32]>,
-    _store: TileStore,
-) {
-    unreachable!("the AVX-512 level is never detected off x86_64")
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-unsafe fn avx2_kernel(_args: KernelArgs) {
-    unreachable!("the AVX2 level is never detected off x86_64")
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-#[allow(clippy::too_many_arguments)]
-unsafe fn tail_kernel(
-    _kc: usize,
-    _a: &[f32],
-    _count: usize,
-    _b: &[f32],
-    _sums: &mut [f32],
-    _c: *mut f32,
-    _tile: TailTile,
-    _bias: Option<&[f32]>,
-    _epilogue: Epilogue,
-) {
-    unreachable!("the AVX-512 level is never detected off x86_64")
 }
 
 /// One thread's packing buffers, at their full size from first use so that the steady state
