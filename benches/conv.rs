@@ -3,11 +3,11 @@
 //! reported in FLOPs (divan prints it as an item rate: read "items" as FLOPs).
 //! `anchordist bench kernels` prints the same table with the FMA peak measured in the same run.
 
+use anchordist::bench::kernels::{distinct_layers, DistinctLayer};
 use anchordist::network::{DetectorShape, Network, NetworkSpec};
 use anchordist::Threads;
 use anchordist_kernels::conv;
 use anchordist_kernels::gemm::{self, MatView};
-use anchordist_kernels::im2col::ConvGeometry;
 use divan::counter::ItemsCount;
 use divan::Bencher;
 
@@ -15,16 +15,10 @@ fn main() {
     divan::main();
 }
 
-/// The distinct (geometry, filters) of the full-width network at 416x128.
-fn layers() -> Vec<(ConvGeometry, usize)> {
+/// The distinct convolutions of the full-width network at 416x128.
+fn layers() -> Vec<DistinctLayer> {
     let net = Network::new(NetworkSpec::detector(&DetectorShape::published()), 0).unwrap();
-    let mut out: Vec<(ConvGeometry, usize)> = Vec::new();
-    for (_, g, f) in net.conv_geometries([1, 3, 128, 416]).unwrap() {
-        if !out.contains(&(g, f)) {
-            out.push((g, f));
-        }
-    }
-    out
+    distinct_layers(&net, [1, 3, 128, 416]).unwrap()
 }
 
 const LAYERS: [usize; 12] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11];
@@ -36,8 +30,9 @@ fn values(len: usize) -> Vec<f32> {
 }
 
 #[divan::bench(args = LAYERS)]
-fn gemm_alone(bencher: Bencher, layer: usize) {
-    let (g, m) = layers()[layer];
+fn gemm_alone(bencher: Bencher, index: usize) {
+    let layer = layers()[index];
+    let (g, m) = (layer.geometry, layer.filters);
     let (k, n) = (g.col_rows(), g.col_cols());
     let (w, col, mut y) = (values(m * k), values(k * n), vec![0.0; m * n]);
     let threads = Threads::new(Some(2)).unwrap();
@@ -59,8 +54,9 @@ fn gemm_alone(bencher: Bencher, layer: usize) {
 }
 
 #[divan::bench(args = LAYERS)]
-fn conv_forward(bencher: Bencher, layer: usize) {
-    let (g, m) = layers()[layer];
+fn conv_forward(bencher: Bencher, index: usize) {
+    let layer = layers()[index];
+    let (g, m) = (layer.geometry, layer.filters);
     let (x, w, mut y) = (
         values(g.input_len()),
         values(m * g.col_rows()),
@@ -77,8 +73,9 @@ fn conv_forward(bencher: Bencher, layer: usize) {
 }
 
 #[divan::bench(args = LAYERS)]
-fn conv_backward(bencher: Bencher, layer: usize) {
-    let (g, m) = layers()[layer];
+fn conv_backward(bencher: Bencher, index: usize) {
+    let layer = layers()[index];
+    let (g, m) = (layer.geometry, layer.filters);
     let (x, w, dy) = (
         values(g.input_len()),
         values(m * g.col_rows()),
@@ -92,19 +89,7 @@ fn conv_backward(bencher: Bencher, layer: usize) {
         .counter(ItemsCount::new(2 * conv::forward_flops(&g, 1, m) as u64))
         .bench_local(|| {
             threads.install(|| {
-                conv::backward(
-                    par,
-                    &g,
-                    1,
-                    m,
-                    &x,
-                    &w,
-                    &dy,
-                    Some(&mut dx),
-                    &mut dw,
-                    None,
-                    &mut workspace,
-                )
+                layer.backward_one_image(par, (&x, &w, &dy), (&mut dx, &mut dw), &mut workspace)
             })
         });
 }

@@ -82,6 +82,20 @@ impl DistinctLayer {
         let g = &self.geometry;
         (self.filters, g.col_rows(), g.col_cols())
     }
+
+    /// Training's backward of one image through this convolution, as the benchmarks time it:
+    /// the gradients `dx` and `dw` from the input `x`, the weights `w` and `dy` (no bias
+    /// gradient), `workspace` at least [`conv::backward_workspace_len`] for one image.
+    pub fn backward_one_image(
+        &self,
+        par: Par,
+        (x, w, dy): (&[f32], &[f32], &[f32]),
+        (dx, dw): (&mut [f32], &mut [f32]),
+        workspace: &mut [f32],
+    ) {
+        let (g, m) = (&self.geometry, self.filters);
+        conv::backward(par, g, 1, m, x, w, dy, Some(dx), dw, None, workspace)
+    }
 }
 
 /// The network's distinct convolutions at `input`, in order.
@@ -329,21 +343,8 @@ impl<'t> KernelBench<'t> {
                 winograd::forward(par, g, 1, m, &x, u, None, &mut y_winograd, ws)
             }
         };
-        let mut backward = || {
-            conv::backward(
-                par,
-                g,
-                1,
-                m,
-                &x,
-                &w,
-                &dy,
-                Some(&mut dx),
-                &mut dw,
-                None,
-                &mut bwd_workspace,
-            )
-        };
+        let mut backward =
+            || layer.backward_one_image(par, (&x, &w, &dy), (&mut dx, &mut dw), &mut bwd_workspace);
         // The forward's works in turn, with nothing between their products but their
         // outputs written, as in inference. The backward, which writes an input and a weight
         // gradient, is timed after them: in turn with them, its write-backs take the bandwidth
