@@ -459,7 +459,6 @@ pub mod reference {
 mod tests {
     use super::*;
     use crate::conv;
-    use crate::im2col::ConvGeometry;
     use crate::testing::*;
     use proptest::prelude::*;
 
@@ -716,36 +715,14 @@ mod tests {
         };
         let (mut dx, mut dg, mut db) = (vec![0.0; s.len()], vec![0.0; 3], vec![0.0; 3]);
         reference::backward(&s, &x, &gamma, 1e-5, &r, &mut dx, &mut dg, &mut db);
-        assert_close_f64(
-            "dx",
-            &dx,
-            &numeric_gradient(&x, 1e-5, |x| loss(x, &gamma, &beta)),
-            1e-5,
-        );
-        assert_close_f64(
-            "dgamma",
-            &dg,
-            &numeric_gradient(&gamma, 1e-5, |g| loss(&x, g, &beta)),
-            1e-6,
-        );
-        assert_close_f64(
-            "dbeta",
-            &db,
-            &numeric_gradient(&beta, 1e-5, |b| loss(&x, &gamma, b)),
-            1e-6,
-        );
+        assert_gradient("dx", &dx, &x, 1e-5, |x| loss(x, &gamma, &beta));
+        assert_gradient("dgamma", &dg, &gamma, 1e-6, |g| loss(&x, g, &beta));
+        assert_gradient("dbeta", &db, &beta, 1e-6, |b| loss(&x, &gamma, b));
     }
 
     #[test]
     fn inference_matches_reference_and_folding_equals_conv_then_bn() {
-        let g = ConvGeometry {
-            channels: 3,
-            height: 6,
-            width: 7,
-            kernel: 3,
-            stride: 1,
-            pad: 1,
-        };
+        let g = same_3x3(3, 6, 7);
         let (batch, filters) = (2, 5);
         let s = BnShape {
             batch,
@@ -764,18 +741,11 @@ mod tests {
             eps: 1e-5,
         };
         let mut col = vec![0.0; conv::workspace_len(&g, batch, filters)];
+        let mut conv_forward = |w: &[f32], bias: &[f32], z: &mut [f32]| {
+            conv::forward(Par::Seq, &g, batch, filters, &x, w, Some(bias), z, &mut col)
+        };
         let mut z = vec![0.0; s.len()];
-        conv::forward(
-            Par::Seq,
-            &g,
-            batch,
-            filters,
-            &x,
-            &w,
-            Some(&conv_bias),
-            &mut z,
-            &mut col,
-        );
+        conv_forward(&w, &conv_bias, &mut z);
         let mut y_ref = vec![0.0; s.len()];
         reference::normalize(&s, &z, &gamma, &beta, &mean, &var, 1e-5, &mut y_ref);
         let mut y = vec![0.0; s.len()];
@@ -784,17 +754,7 @@ mod tests {
         let mut bias = conv_bias.clone();
         fold_into_conv(&mut w, &mut bias, &p, &mean, &var);
         let mut folded = vec![0.0; s.len()];
-        conv::forward(
-            Par::Seq,
-            &g,
-            batch,
-            filters,
-            &x,
-            &w,
-            Some(&bias),
-            &mut folded,
-            &mut col,
-        );
+        conv_forward(&w, &bias, &mut folded);
         assert!(max_rel_err(&folded, &y_ref) < 1e-5);
     }
 }

@@ -495,32 +495,10 @@ mod tests {
 
     fn geometry() -> impl Strategy<Value = (ConvGeometry, usize, usize)> {
         (
-            prop::sample::select(vec![1usize, 3, 17]),
-            1usize..10,
-            1usize..10,
-            prop::sample::select(vec![1usize, 3]),
-            1usize..3,
-            0usize..2,
+            geometries(vec![1, 3, 17], 1..10, vec![1, 3]),
             1usize..3,
             prop::sample::select(vec![1usize, 2, 5, 16]),
         )
-            .prop_map(
-                |(channels, height, width, kernel, stride, pad, batch, filters)| {
-                    (
-                        ConvGeometry {
-                            channels,
-                            height,
-                            width,
-                            kernel,
-                            stride,
-                            pad,
-                        },
-                        batch,
-                        filters,
-                    )
-                },
-            )
-            .prop_filter("window must fit", |(g, _, _)| g.is_valid())
     }
 
     fn check(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {
@@ -552,18 +530,11 @@ mod tests {
             let col_len = workspace_len(&g, batch, filters).max(column_workspace_len(&g));
             let mut col = vec![f32::NAN; col_len];
             let mut bwd_col = vec![f32::NAN; backward_workspace_len(&g, batch, filters)];
+            let forward_into = |bias: Option<&[f32]>, y: &mut [f32], col: &mut [f32]| {
+                forward(par, &g, batch, filters, &x, &w, bias, y, col)
+            };
             let mut y = vec![f32::NAN; dy.len()];
-            forward(
-                par,
-                &g,
-                batch,
-                filters,
-                &x,
-                &w,
-                Some(&bias),
-                &mut y,
-                &mut col,
-            );
+            forward_into(Some(&bias), &mut y, &mut col);
             assert!(
                 max_rel_err(&y, &y_ref) < tol,
                 "forward {g:?} b{batch} f{filters} {par:?}"
@@ -578,17 +549,7 @@ mod tests {
                 assert!(max_rel_err(&y_path, &y_ref) < tol, "implicit {g:?} {par:?}");
             }
             let mut y_nobias = vec![f32::NAN; dy.len()];
-            forward(
-                par,
-                &g,
-                batch,
-                filters,
-                &x,
-                &w,
-                None,
-                &mut y_nobias,
-                &mut col,
-            );
+            forward_into(None, &mut y_nobias, &mut col);
             let shifted: Vec<f32> = y_nobias
                 .iter()
                 .enumerate()
@@ -689,14 +650,7 @@ mod tests {
             pad: 0,
         };
         check(g, 2, 33, 1);
-        let g = ConvGeometry {
-            channels: 17,
-            height: 16,
-            width: 26,
-            kernel: 3,
-            stride: 1,
-            pad: 1,
-        };
+        let g = same_3x3(17, 16, 26);
         check(g, 3, 65, 2);
     }
 
@@ -737,23 +691,8 @@ mod tests {
         };
         let (mut dx, mut dw, mut db) = (vec![0.0; x.len()], vec![0.0; w.len()], vec![0.0; filters]);
         reference::backward(&g, batch, filters, &x, &w, &r, &mut dx, &mut dw, &mut db);
-        assert_close_f64(
-            "dx",
-            &dx,
-            &numeric_gradient(&x, 1e-5, |x| loss(x, &w, &bias)),
-            1e-6,
-        );
-        assert_close_f64(
-            "dw",
-            &dw,
-            &numeric_gradient(&w, 1e-5, |w| loss(&x, w, &bias)),
-            1e-6,
-        );
-        assert_close_f64(
-            "db",
-            &db,
-            &numeric_gradient(&bias, 1e-5, |b| loss(&x, &w, b)),
-            1e-6,
-        );
+        assert_gradient("dx", &dx, &x, 1e-6, |x| loss(x, &w, &bias));
+        assert_gradient("dw", &dw, &w, 1e-6, |w| loss(&x, w, &bias));
+        assert_gradient("db", &db, &bias, 1e-6, |b| loss(&x, &w, b));
     }
 }

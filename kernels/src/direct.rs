@@ -689,19 +689,8 @@ pub fn input_gradient(
 mod tests {
     use super::*;
     use crate::conv::reference;
-    use crate::testing::{max_rel_err, pars, random};
+    use crate::testing::{max_rel_err, pars, random, same_3x3};
     use proptest::prelude::*;
-
-    fn geometry(channels: usize, height: usize, width: usize) -> ConvGeometry {
-        ConvGeometry {
-            channels,
-            height,
-            width,
-            kernel: 3,
-            stride: 1,
-            pad: 1,
-        }
-    }
 
     /// Forward (with each epilogue), both gradients, against the references.
     fn check(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {
@@ -723,40 +712,23 @@ mod tests {
         let (dx0, dw0) = (&mut want_dx, &mut want_dw);
         reference::backward(&g, batch, filters, &x, &w, &dy, dx0, dw0, &mut want_db);
         for par in pars() {
+            let mut forward_with = |epilogue: Epilogue, y: &mut [f32]| {
+                forward(par, &g, batch, filters, &x, &w, epilogue, y, &mut workspace)
+            };
             let mut y = vec![f32::NAN; dy.len()];
             let epilogue = Epilogue {
                 accumulate: false,
                 bias: Some(&bias),
                 leaky_slope: None,
             };
-            forward(
-                par,
-                &g,
-                batch,
-                filters,
-                &x,
-                &w,
-                epilogue,
-                &mut y,
-                &mut workspace,
-            );
+            forward_with(epilogue, &mut y);
             assert!(max_rel_err(&y, &want) < 1e-5, "forward {g:?} {filters}");
 
             let leaky = Epilogue {
                 leaky_slope: Some(0.1),
                 ..epilogue
             };
-            forward(
-                par,
-                &g,
-                batch,
-                filters,
-                &x,
-                &w,
-                leaky,
-                &mut y,
-                &mut workspace,
-            );
+            forward_with(leaky, &mut y);
             let want_leaky: Vec<f32> = want
                 .iter()
                 .map(|&v| if v < 0.0 { 0.1 * v } else { v })
@@ -765,17 +737,7 @@ mod tests {
 
             let mut sum = dy.clone();
             let add = Epilogue::plain(true);
-            forward(
-                par,
-                &g,
-                batch,
-                filters,
-                &x,
-                &w,
-                add,
-                &mut sum,
-                &mut workspace,
-            );
+            forward_with(add, &mut sum);
             let plane = g.col_cols();
             for (i, (s, d)) in sum.iter().zip(&dy).enumerate() {
                 let expected = want[i] - bias[i / plane % filters] + d;
@@ -806,7 +768,7 @@ mod tests {
             filters in 1usize..20,
             seed in any::<u64>(),
         ) {
-            check(geometry(channels, height, width), batch, filters, seed);
+            check(same_3x3(channels, height, width), batch, filters, seed);
         }
     }
 
@@ -814,16 +776,16 @@ mod tests {
     fn first_layer_shapes() {
         // Widths one either side of a vector and of a three-vector strip, and 416's 26.
         for width in [15, 16, 17, 47, 48, 49, 104] {
-            check(geometry(3, 5, width), 2, 32, 7);
+            check(same_3x3(3, 5, width), 2, 32, 7);
         }
-        check(geometry(16, 9, 26), 3, 8, 8);
+        check(same_3x3(16, 9, 26), 3, 8, 8);
     }
 
     /// Shrunk by proptest: more images than weight-gradient tasks (3 bands each) outgrew the
     /// partial gradients' room.
     #[test]
     fn regression_three_images_of_three_bands() {
-        check(geometry(8, 3, 1), 3, 1, 0);
+        check(same_3x3(8, 3, 1), 3, 1, 0);
     }
 
     #[test]
@@ -835,25 +797,25 @@ mod tests {
             );
             return;
         }
-        let small = geometry(256, 4, 13);
+        let small = same_3x3(256, 4, 13);
         assert!(forward_pays(&small, 8, 256) && !forward_pays(&small, 1, 256));
         assert!(!pays(Pass::Forward, &small, 256));
         // Too many weights, or too large an image.
-        assert!(!forward_pays(&geometry(1024, 4, 13), 8, 1024));
-        assert!(!forward_pays(&geometry(256, 16, 52), 8, 256));
+        assert!(!forward_pays(&same_3x3(1024, 4, 13), 8, 1024));
+        assert!(!forward_pays(&same_3x3(256, 16, 52), 8, 256));
         // Few channels: whatever the batch.
-        assert!(forward_pays(&geometry(3, 128, 416), 1, 32));
+        assert!(forward_pays(&same_3x3(3, 128, 416), 1, 32));
     }
 
     #[test]
     fn suits_only_same_3x3_stride_1() {
-        assert!(suits(&geometry(3, 4, 4)));
+        assert!(suits(&same_3x3(3, 4, 4)));
         for (kernel, stride, pad) in [(1, 1, 0), (3, 2, 1), (3, 1, 0), (5, 1, 2)] {
             let g = ConvGeometry {
                 kernel,
                 stride,
                 pad,
-                ..geometry(3, 8, 8)
+                ..same_3x3(3, 8, 8)
             };
             assert!(!suits(&g), "{g:?}");
         }

@@ -247,26 +247,8 @@ mod tests {
     use crate::testing::*;
     use proptest::prelude::*;
 
-    pub(crate) fn geometry() -> impl Strategy<Value = ConvGeometry> {
-        (
-            prop::sample::select(vec![1usize, 2, 3, 17]),
-            1usize..12,
-            1usize..12,
-            prop::sample::select(vec![1usize, 2, 3]),
-            1usize..3,
-            0usize..2,
-        )
-            .prop_map(
-                |(channels, height, width, kernel, stride, pad)| ConvGeometry {
-                    channels,
-                    height,
-                    width,
-                    kernel,
-                    stride,
-                    pad,
-                },
-            )
-            .prop_filter("window must fit", |g| g.is_valid())
+    fn geometry() -> impl Strategy<Value = ConvGeometry> {
+        geometries(vec![1, 2, 3, 17], 1..12, vec![1, 2, 3])
     }
 
     /// Image `b` of `batch` side-by-side column matrices, as its own matrix.

@@ -188,6 +188,50 @@ pub(crate) fn for_each_chunk_mut<T: Send>(
 pub(crate) mod testing {
     //! Shared helpers for the kernels' tests.
 
+    use crate::im2col::ConvGeometry;
+    use proptest::prelude::*;
+
+    /// A 3x3 convolution of stride 1 padded by one pixel ("same"): the geometry the direct
+    /// and Winograd paths compute.
+    pub fn same_3x3(channels: usize, height: usize, width: usize) -> ConvGeometry {
+        ConvGeometry {
+            channels,
+            height,
+            width,
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+        }
+    }
+
+    /// Geometries whose window fits: channels and kernel drawn from the lists, height and
+    /// width from `sides`, stride 1 or 2, padding 0 or 1.
+    pub fn geometries(
+        channels: Vec<usize>,
+        sides: std::ops::Range<usize>,
+        kernels: Vec<usize>,
+    ) -> impl Strategy<Value = ConvGeometry> {
+        (
+            prop::sample::select(channels),
+            sides.clone(),
+            sides,
+            prop::sample::select(kernels),
+            1usize..3,
+            0usize..2,
+        )
+            .prop_map(
+                |(channels, height, width, kernel, stride, pad)| ConvGeometry {
+                    channels,
+                    height,
+                    width,
+                    kernel,
+                    stride,
+                    pad,
+                },
+            )
+            .prop_filter("window must fit", |g| g.is_valid())
+    }
+
     /// Deterministic values in [-1, 1) from a seed (SplitMix64), as f32 and f64 copies.
     pub fn random(len: usize, seed: u64) -> Vec<f32> {
         let mut s = seed;
@@ -236,6 +280,19 @@ pub(crate) mod testing {
                 (up - down) / (2.0 * h)
             })
             .collect()
+    }
+
+    /// Asserts that `analytic` is the gradient of `loss` at `x`: that it agrees with central
+    /// finite differences of step 1e-5 (for losses of order one in f64) to `tol`, as
+    /// [`assert_close_f64`] compares.
+    pub fn assert_gradient(
+        what: &str,
+        analytic: &[f64],
+        x: &[f64],
+        tol: f64,
+        loss: impl FnMut(&[f64]) -> f64,
+    ) {
+        assert_close_f64(what, analytic, &numeric_gradient(x, 1e-5, loss), tol);
     }
 
     /// Asserts two gradients agree to `tol` relative to the larger of their magnitudes.

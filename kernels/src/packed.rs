@@ -1351,14 +1351,7 @@ mod tests {
             // wide image (bands of columns), both over the thread threshold, with a column count
             // that is no multiple of NR.
             for (channels, height, width, filters) in [(300, 5, 7, 600), (16, 23, 97, 24)] {
-                let g = ConvGeometry {
-                    channels,
-                    height,
-                    width,
-                    kernel: 3,
-                    stride: 1,
-                    pad: 1,
-                };
+                let g = same_3x3(channels, height, width);
                 let (k, n) = (g.col_rows(), g.col_cols());
                 let image = random(g.input_len(), 7);
                 let mut col = vec![0.0; k * n];

@@ -928,14 +928,7 @@ mod tests {
         filters: usize,
         seed: u64,
     ) {
-        let g = ConvGeometry {
-            channels,
-            height,
-            width,
-            kernel: 3,
-            stride: 1,
-            pad: 1,
-        };
+        let g = same_3x3(channels, height, width);
         assert!(applies(&g));
         let x = random(batch * g.input_len(), seed);
         let w = random(filters * channels * 9, seed + 1);
@@ -1052,14 +1045,7 @@ mod tests {
         // The centre tap alone: the output is the input.
         let mut w = vec![0.0f32; 9];
         w[4] = 1.0;
-        let g = ConvGeometry {
-            channels: 1,
-            height: 5,
-            width: 3,
-            kernel: 3,
-            stride: 1,
-            pad: 1,
-        };
+        let g = same_3x3(1, 5, 3);
         let x = random(15, 3);
         for variant in [Variant::F1x2, Variant::F2x2, Variant::F4x4] {
             let mut u = TransformedWeights::default();
