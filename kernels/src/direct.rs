@@ -689,14 +689,12 @@ pub fn input_gradient(
 mod tests {
     use super::*;
     use crate::conv::reference;
-    use crate::testing::{max_rel_err, pars, random, same_3x3};
+    use crate::testing::{at_every_level, max_rel_err, pars, random, same_3x3};
     use proptest::prelude::*;
 
     /// Forward (with each epilogue), both gradients, against the references.
     fn check(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {
-        for level in crate::simd::runnable() {
-            crate::simd::with_level(level, || check_at_level(g, batch, filters, seed));
-        }
+        at_every_level(|| check_at_level(g, batch, filters, seed));
     }
 
     fn check_at_level(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {

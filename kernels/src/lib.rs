@@ -266,6 +266,14 @@ pub(crate) mod testing {
         [faer::Par::Seq, faer::Par::rayon(2)]
     }
 
+    /// Runs `check` under each SIMD level this process can run ([`crate::simd::runnable`]),
+    /// for the kernels whose every path a test covers.
+    pub fn at_every_level(mut check: impl FnMut()) {
+        for level in crate::simd::runnable() {
+            crate::simd::with_level(level, &mut check);
+        }
+    }
+
     /// Central finite differences of `loss` at `x`, in f64.
     pub fn numeric_gradient(x: &[f64], h: f64, mut loss: impl FnMut(&[f64]) -> f64) -> Vec<f64> {
         let mut x = x.to_vec();

@@ -528,14 +528,12 @@ mod tests {
         fn narrow_gemm_and_its_halved_form_match_reference(
             m in 1usize..100, n in 1usize..50, k in 0usize..300, seed in any::<u64>(),
         ) {
-            for level in crate::simd::runnable() {
-                crate::simd::with_level(level, || {
-                    check(m, n, k, seed);
-                    if k > 0 {
-                        check_half(m, n, k, seed);
-                    }
-                });
-            }
+            at_every_level(|| {
+                check(m, n, k, seed);
+                if k > 0 {
+                    check_half(m, n, k, seed);
+                }
+            });
         }
     }
 

@@ -1276,11 +1276,7 @@ mod tests {
             ta: bool, tb: bool, accumulate: bool, with_bias: bool, leaky: bool,
             seed in any::<u64>(),
         ) {
-            for level in crate::simd::runnable() {
-                crate::simd::with_level(level, || {
-                    check(m, n, k, ta, tb, accumulate, with_bias, leaky, seed)
-                });
-            }
+            at_every_level(|| check(m, n, k, ta, tb, accumulate, with_bias, leaky, seed));
         }
     }
 
@@ -1387,9 +1383,7 @@ mod tests {
         ) {
             let g = ConvGeometry { channels, height, width, kernel, stride, pad };
             prop_assume!(g.is_valid());
-            for level in crate::simd::runnable() {
-                crate::simd::with_level(level, || im2col_operand_case(&g, filters, seed));
-            }
+            at_every_level(|| im2col_operand_case(&g, filters, seed));
         }
     }
 

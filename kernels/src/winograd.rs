@@ -905,30 +905,12 @@ mod tests {
     use proptest::prelude::*;
 
     /// [`check_at_level`] at every SIMD level this CPU runs: the layouts each level has.
-    fn check(
-        channels: usize,
-        height: usize,
-        width: usize,
-        batch: usize,
-        filters: usize,
-        seed: u64,
-    ) {
-        for level in crate::simd::runnable() {
-            crate::simd::with_level(level, || {
-                check_at_level(channels, height, width, batch, filters, seed)
-            });
-        }
+    fn check(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {
+        at_every_level(|| check_at_level(g, batch, filters, seed));
     }
 
-    fn check_at_level(
-        channels: usize,
-        height: usize,
-        width: usize,
-        batch: usize,
-        filters: usize,
-        seed: u64,
-    ) {
-        let g = same_3x3(channels, height, width);
+    fn check_at_level(g: ConvGeometry, batch: usize, filters: usize, seed: u64) {
+        let (channels, height, width) = (g.channels, g.height, g.width);
         assert!(applies(&g));
         let x = random(batch * g.input_len(), seed);
         let w = random(filters * channels * 9, seed + 1);
@@ -1005,7 +987,7 @@ mod tests {
             filters in prop::sample::select(vec![1usize, 2, 5, 16]),
             seed in 0u64..1000,
         ) {
-            check(channels, height, width, batch, filters, seed);
+            check(same_3x3(channels, height, width), batch, filters, seed);
         }
     }
 
@@ -1014,9 +996,9 @@ mod tests {
         // 23 x 45 pixels: 12 x 23 = 276 tiles, one full block of 256 and one of 20, with odd
         // sizes so the last tile row and column hang over the edge.
         const { assert!(12 * 23 > TILE_BLOCK) };
-        check(5, 23, 45, 2, 7, 9);
+        check(same_3x3(5, 23, 45), 2, 7, 9);
         // 70 x 70: F(4x4)'s 18 x 18 = 324 tiles, blocks that start and end within a row.
-        check(3, 70, 70, 1, 4, 11);
+        check(same_3x3(3, 70, 70), 1, 4, 11);
     }
 
     #[test]
