@@ -41,45 +41,38 @@ pub fn minutes_duration(minutes: f64) -> std::time::Duration {
     std::time::Duration::from_secs_f64(minutes.clamp(0.0, MAX_MINUTES) * 60.0)
 }
 
-/// Worker threads: 1 to [`anchordist::threads::MAX_THREADS`].
-pub fn threads(s: &str) -> Result<usize, String> {
-    let n: usize = number(s)?;
-    let max = anchordist::threads::MAX_THREADS;
-    if (1..=max).contains(&n) {
+/// A count of `what` from 1 to `max`: the one parser of every whole-number size of a run, so
+/// that each refuses 0, a negative or a non-number, and too many, in the same words.
+fn count_1_to<T>(s: &str, max: T, what: &str) -> Result<T, String>
+where
+    T: std::str::FromStr + PartialOrd + From<u8> + std::fmt::Display,
+{
+    let n: T = number(s)?;
+    if n >= T::from(1) && n <= max {
         Ok(n)
     } else {
-        Err(format!("{s}: from 1 to {max} threads"))
+        Err(format!("{s}: from 1 to {max} {what}"))
     }
+}
+
+/// Worker threads: 1 to [`anchordist::threads::MAX_THREADS`].
+pub fn threads(s: &str) -> Result<usize, String> {
+    count_1_to(s, anchordist::threads::MAX_THREADS, "threads")
 }
 
 /// Epochs of training: 1 to [`MAX_EPOCHS`].
 pub fn epochs(s: &str) -> Result<u64, String> {
-    let n: u64 = number(s)?;
-    if (1..=MAX_EPOCHS).contains(&n) {
-        Ok(n)
-    } else {
-        Err(format!("{s}: from 1 to {MAX_EPOCHS} epochs"))
-    }
+    count_1_to(s, MAX_EPOCHS, "epochs")
 }
 
 /// Images per batch: 1 to [`MAX_BATCH`].
 pub fn batch(s: &str) -> Result<usize, String> {
-    let n: usize = number(s)?;
-    if (1..=MAX_BATCH).contains(&n) {
-        Ok(n)
-    } else {
-        Err(format!("{s}: from 1 to {MAX_BATCH} images"))
-    }
+    count_1_to(s, MAX_BATCH, "images")
 }
 
 /// Timed repetitions of a benchmark: 1 to [`MAX_REPETITIONS`].
 pub fn repetitions(s: &str) -> Result<usize, String> {
-    let n: usize = number(s)?;
-    if (1..=MAX_REPETITIONS).contains(&n) {
-        Ok(n)
-    } else {
-        Err(format!("{s}: from 1 to {MAX_REPETITIONS} repetitions"))
-    }
+    count_1_to(s, MAX_REPETITIONS, "repetitions")
 }
 
 /// Seconds a benchmark times one row: finite, positive, at most [`MAX_BENCH_SECONDS`].
@@ -94,14 +87,7 @@ pub fn bench_seconds(s: &str) -> Result<f64, String> {
 
 /// Frames of a synthetic dataset: 1 to [`MAX_SYNTH_FRAMES`].
 pub fn synth_frames(s: &str) -> Result<usize, String> {
-    let n: usize = number(s)?;
-    if (1..=MAX_SYNTH_FRAMES).contains(&n) {
-        Ok(n)
-    } else {
-        Err(format!(
-            "{s}: from 1 to {MAX_SYNTH_FRAMES} frames (six-digit ids)"
-        ))
-    }
+    count_1_to(s, MAX_SYNTH_FRAMES, "frames (six-digit ids)")
 }
 
 /// `--max-bad-frames`, shared by every command that reads a dataset or a folder of images.
@@ -116,6 +102,28 @@ pub struct BadFramesArg {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_count_is_refused_outside_1_to_its_maximum_in_its_own_words() {
+        assert_eq!(count_1_to("3", 3u64, "things"), Ok(3));
+        assert_eq!(count_1_to(" 1", 3usize, "things"), Ok(1));
+        assert_eq!(
+            count_1_to("0", 3usize, "things"),
+            Err("0: from 1 to 3 things".into())
+        );
+        assert_eq!(
+            count_1_to("4", 3u64, "things"),
+            Err("4: from 1 to 3 things".into())
+        );
+        assert_eq!(
+            count_1_to("-1", 3usize, "things"),
+            Err("\"-1\" is not a number".into())
+        );
+        assert_eq!(
+            synth_frames("0"),
+            Err("0: from 1 to 1000000 frames (six-digit ids)".into())
+        );
+    }
 
     #[test]
     fn sizes_outside_their_range_are_refused() {
