@@ -33,6 +33,16 @@ pub const KITTI_P2: [f64; 12] = [
 /// longer), which the canonical scaling corrects for.
 pub const KITTI_FOCAL_PER_HEIGHT: f64 = KITTI_P2[5] / 375.0;
 
+/// The intrinsics of KITTI's most common camera, focal length 721.5377 pixels (6057 of the
+/// object benchmark's 7481 frames, as [`KITTI_FOCAL_PER_HEIGHT`] says): a real camera for
+/// the tests and fuzz targets that need one.
+pub const KITTI_INTRINSICS: Intrinsics = Intrinsics {
+    fx: 721.5377,
+    fy: 721.5377,
+    cx: 609.5593,
+    cy: 172.854,
+};
+
 /// Where a camera is mounted: its height over a flat ground and its pitch. The ground-plane
 /// geometry (the inverse-perspective baseline) needs it; the canonical distance scaling cannot
 /// undo a different one.

@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use anchordist::camera::Intrinsics;
+use anchordist::camera::KITTI_INTRINSICS;
 use anchordist::boxes::{BBox, ObjectClass};
 use anchordist::eval::svr::SvrModel;
 use libfuzzer_sys::fuzz_target;
@@ -16,12 +16,7 @@ fuzz_target!(|data: &[u8]| {
     let Ok(model) = SvrModel::from_json(data, path) else {
         return;
     };
-    let camera = Intrinsics {
-        fx: 721.5377,
-        fy: 721.5377,
-        cx: 609.5593,
-        cy: 172.854,
-    };
+    let camera = KITTI_INTRINSICS;
     let bbox = BBox {
         left: 500.0,
         top: 160.0,

@@ -114,20 +114,12 @@ fn least_squares(rows: &[[f64; 4]; 4]) -> Option<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::camera::KITTI_INTRINSICS;
     use crate::rng::Rng;
-
-    fn kitti() -> Intrinsics {
-        Intrinsics {
-            fx: 721.5377,
-            fy: 721.5377,
-            cx: 609.5593,
-            cy: 172.854,
-        }
-    }
 
     /// A car of KITTI-like size and yaw, at a random place in view, and its tight 2D box.
     fn random_car(rng: &mut Rng) -> (Dimensions, f64, [f64; 3], [f64; 4]) {
-        let camera = kitti();
+        let camera = KITTI_INTRINSICS;
         loop {
             let dims = Dimensions {
                 height: rng.range(1.3, 1.8) as f32,
@@ -161,7 +153,7 @@ mod tests {
         let mut rng = Rng::new(1);
         for _ in 0..200 {
             let (dims, yaw, truth, bbox) = random_car(&mut rng);
-            let (found, error) = fit_location(bbox, &dims, yaw, &kitti()).unwrap();
+            let (found, error) = fit_location(bbox, &dims, yaw, &KITTI_INTRINSICS).unwrap();
             let miss = (0..3)
                 .map(|k| (found[k] - truth[k]).powi(2))
                 .sum::<f64>()
@@ -180,7 +172,7 @@ mod tests {
         for _ in 0..200 {
             let (dims, yaw, truth, bbox) = random_car(&mut rng);
             let noisy: [f64; 4] = bbox.map(|b| b + rng.range(-1.0, 1.0));
-            let (found, _) = fit_location(noisy, &dims, yaw, &kitti()).unwrap();
+            let (found, _) = fit_location(noisy, &dims, yaw, &KITTI_INTRINSICS).unwrap();
             let norm = |p: [f64; 3]| p.iter().map(|x| x * x).sum::<f64>().sqrt();
             let r = (norm(found) - norm(truth)).abs() / norm(truth);
             assert!(r < 0.06, "{truth:?} -> {found:?}: {r}");

@@ -207,21 +207,12 @@ pub fn fit_box(
 mod tests {
     use super::*;
     use crate::anchors::DistanceFormat;
-    use crate::camera::{box_corners, DistanceTo};
+    use crate::camera::{box_corners, DistanceTo, KITTI_INTRINSICS};
     use crate::head::decode::{decode_one, predictor_base};
     use crate::head::{Assignment, DistancePrior};
     use crate::tensor::Tensor;
 
     const MEAN: [f64; 3] = [1.5, 1.6, 3.9];
-
-    fn kitti() -> Intrinsics {
-        Intrinsics {
-            fx: 721.5377,
-            fy: 721.5377,
-            cx: 609.5593,
-            cy: 172.854,
-        }
-    }
 
     fn head(classes: usize) -> HeadConfig {
         HeadConfig {
@@ -257,7 +248,7 @@ mod tests {
         let odd = Box3dValues::decode(&[100.0, -100.0, 0.0, 2.0, 2.0], &MEAN);
         assert!((odd.alpha - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
         assert!((odd.dimensions[0] / MEAN[0] - LOG_OFFSET_LIMIT.exp()).abs() < 1e-9);
-        let camera = kitti();
+        let camera = KITTI_INTRINSICS;
         for (yaw, u) in [(3.1, 1200.0), (-3.1, 10.0), (0.3, 609.5593)] {
             let alpha = observation_angle(yaw, u, &camera);
             assert!(alpha.abs() <= std::f64::consts::PI);
@@ -306,7 +297,7 @@ mod tests {
     /// would encode it; decoding and fitting give back its distance and centre.
     #[test]
     fn an_encoded_object_decodes_and_fits_to_its_distance() {
-        let camera = kitti();
+        let camera = KITTI_INTRINSICS;
         let (width, height) = (1242.0, 375.0);
         let head = head(2);
         let grid = (3usize, 8usize);
