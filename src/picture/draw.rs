@@ -187,6 +187,32 @@ impl Rect {
         w.max(0) * h.max(0)
     }
 
+    /// Fills it with `color` at opacity `alpha` ([`fill_rect`] of its corners).
+    pub fn fill(&self, img: &mut RgbImage, color: Rgb<u8>, alpha: f32) {
+        fill_rect(
+            img,
+            self.left,
+            self.top,
+            self.right,
+            self.bottom,
+            color,
+            alpha,
+        );
+    }
+
+    /// Draws its edges `thickness` pixels wide inside it ([`rect_outline`] of its corners).
+    pub fn outline(&self, img: &mut RgbImage, thickness: i64, color: Rgb<u8>) {
+        rect_outline(
+            img,
+            self.left,
+            self.top,
+            self.right,
+            self.bottom,
+            thickness,
+            color,
+        );
+    }
+
     /// Grown by `by` pixels on every side (shrunk for a negative `by`).
     pub fn grown(&self, by: i64) -> Rect {
         Rect::new(

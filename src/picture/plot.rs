@@ -538,24 +538,8 @@ fn headroom(y: (f64, f64), scale: Scale, fraction: f64) -> (f64, f64) {
 }
 
 fn draw_legend(img: &mut RgbImage, rect: &Rect, series: &[Series]) {
-    draw::fill_rect(
-        img,
-        rect.left,
-        rect.top,
-        rect.right,
-        rect.bottom,
-        BACKGROUND,
-        LEGEND_OPACITY,
-    );
-    draw::rect_outline(
-        img,
-        rect.left,
-        rect.top,
-        rect.right,
-        rect.bottom,
-        1,
-        LEGEND_EDGE,
-    );
+    rect.fill(img, BACKGROUND, LEGEND_OPACITY);
+    rect.outline(img, 1, LEGEND_EDGE);
     let (_, row_h) = text::size("Ag", LEGEND);
     let mut y = rect.top + LEGEND_MARGIN / 2 + 1;
     for s in series.iter().filter(|s| !s.name.is_empty()) {

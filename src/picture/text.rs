@@ -160,15 +160,7 @@ pub fn label(
     let (w, h) = label_size(text, style);
     let (mx, my) = padding(style);
     let rect = Rect::new(x, y, x + w - 1, y + h - 1);
-    draw::fill_rect(
-        img,
-        rect.left,
-        rect.top,
-        rect.right,
-        rect.bottom,
-        colors.background,
-        colors.opacity,
-    );
+    rect.fill(img, colors.background, colors.opacity);
     draw(img, x + mx, y + my, text, style, colors.text);
     rect
 }
