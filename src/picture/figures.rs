@@ -113,21 +113,8 @@ pub fn error_against_distance(
             &format!("mean |{name} error| (m{scale_note}); bars: quartiles of |{name} error|"),
         )
     };
-    let series: Vec<Series> = methods
-        .iter()
-        .zip(&data)
-        .enumerate()
-        .map(|(i, ((name, _), (points, bars)))| Series {
-            bars,
-            ..Series::new(
-                name,
-                points,
-                PALETTE[i % PALETTE.len()],
-                MARKERS[i % MARKERS.len()],
-            )
-        })
-        .collect();
-    lines(&chart, &series)
+    let names = methods.iter().map(|(name, _)| *name);
+    method_lines(&chart, names, &data, |line, bars| Series { bars, ..line })
 }
 
 /// One model variant's point on the RMSE against speed figure.
@@ -160,21 +147,37 @@ pub fn rmse_against_fps(title: &str, methods: &[(&str, Vec<SpeedPoint>)]) -> Rgb
                 .unzip()
         })
         .collect();
-    let series: Vec<Series> = methods
-        .iter()
-        .zip(&data)
+    let names = methods.iter().map(|(name, _)| *name);
+    method_lines(&chart, names, &data, |line, labels| Series {
+        labels,
+        ..line
+    })
+}
+
+/// The line plot of one line per method: method `i`'s line, named by the `i`-th of `names`
+/// and joining the points of `data[i]`, in the `i`-th colour of [`PALETTE`] and shape of
+/// [`MARKERS`] (each list taken again from its start when it runs out), so that the methods
+/// of every figure are told apart alike; `with` adds what else it shows from the rest of
+/// `data[i]` (its bars, its point labels).
+fn method_lines<'a, T>(
+    chart: &Chart,
+    names: impl IntoIterator<Item = &'a str>,
+    data: &'a [(Vec<(f64, f64)>, T)],
+    with: impl Fn(Series<'a>, &'a T) -> Series<'a>,
+) -> RgbImage {
+    let series: Vec<Series> = names
+        .into_iter()
+        .zip(data)
         .enumerate()
-        .map(|(i, ((name, _), (points, labels)))| Series {
-            labels,
-            ..Series::new(
-                name,
-                points,
-                PALETTE[i % PALETTE.len()],
-                MARKERS[i % MARKERS.len()],
+        .map(|(i, (name, (points, rest)))| {
+            let color = PALETTE[i % PALETTE.len()];
+            with(
+                Series::new(name, points, color, MARKERS[i % MARKERS.len()]),
+                rest,
             )
         })
         .collect();
-    lines(&chart, &series)
+    lines(chart, &series)
 }
 
 const PANEL_TITLE: Style = Style::bold(15.0);
