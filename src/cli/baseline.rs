@@ -9,15 +9,11 @@ use anyhow::Context;
 
 use super::dataset::DataArgs;
 
-/// Arguments of `anchordist baseline`.
-#[derive(clap::Args)]
-pub struct Args {
-    #[command(subcommand)]
-    what: What,
-}
+/// Arguments of `anchordist baseline`: one of its subcommands.
+pub type Args = super::Subcommands<What>;
 
 #[derive(clap::Subcommand)]
-enum What {
+pub enum What {
     /// Support-vector regression of the depth from the 2D box (Gokce et al., 2015), fitted on
     /// the true boxes of the split's objects, its C, gamma and epsilon chosen on held-out
     /// frames; `eval --svr` evaluates it.
@@ -39,7 +35,7 @@ enum What {
 }
 
 pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
-    match args.what {
+    match args.command {
         What::Svr {
             data,
             out,

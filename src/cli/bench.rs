@@ -6,15 +6,11 @@ use anchordist::Threads;
 
 use super::values;
 
-/// Arguments of `anchordist bench`.
-#[derive(clap::Args)]
-pub struct Args {
-    #[command(subcommand)]
-    what: What,
-}
+/// Arguments of `anchordist bench`: one of its subcommands.
+pub type Args = super::Subcommands<What>;
 
 #[derive(clap::Subcommand)]
-enum What {
+pub enum What {
     /// GEMM at darknet19's im2col shapes and every distinct conv layer of darknet19 + head,
     /// forward and backward, against the fp32 FMA peak measured in the same run.
     Kernels(KernelArgs),
@@ -44,7 +40,7 @@ struct NetworkArgs {
 }
 
 #[derive(clap::Args)]
-struct TrainArgs {
+pub struct TrainArgs {
     #[command(flatten)]
     net: NetworkArgs,
     /// Images per batch.
@@ -63,7 +59,7 @@ struct TrainArgs {
 }
 
 #[derive(clap::Args)]
-struct InferArgs {
+pub struct InferArgs {
     #[command(flatten)]
     net: NetworkArgs,
     /// Timed runs after 3 warm-up runs.
@@ -88,7 +84,7 @@ struct InferArgs {
 }
 
 #[derive(clap::Args)]
-struct KernelArgs {
+pub struct KernelArgs {
     /// Input width of the network whose layers are timed.
     #[arg(long, default_value_t = 416, value_parser = values::input_side)]
     width: usize,
@@ -117,7 +113,7 @@ impl NetworkArgs {
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     // On standard error, so that `--json` output stays one line a program reads.
     eprintln!("{}", ::anchordist_kernels::peak::machine_line());
-    let result = match args.what {
+    let result = match args.command {
         What::Kernels(a) => kernels_tables(&a, threads),
         What::Infer(a) => infer(&a, threads),
         What::Train(a) => train(&a, threads),

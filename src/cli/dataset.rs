@@ -9,15 +9,11 @@ use anyhow::bail;
 
 pub use super::data_args::DataArgs;
 
-/// Arguments of `anchordist dataset`.
-#[derive(clap::Args)]
-pub struct Args {
-    #[command(subcommand)]
-    what: What,
-}
+/// Arguments of `anchordist dataset`: one of its subcommands.
+pub type Args = super::Subcommands<What>;
 
 #[derive(clap::Subcommand)]
-enum What {
+pub enum What {
     /// Object counts per class, distance and depth histograms, box sizes.
     Stats {
         #[command(flatten)]
@@ -70,7 +66,7 @@ fn print_bad(bad: &BadFrames) {
 
 /// Runs `anchordist dataset stats`, `check` or `show`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.what {
+    match args.command {
         What::Stats { data, png } => {
             if let Some(png) = &png {
                 data.check_output("--png", png)?;

@@ -14,15 +14,11 @@ use anyhow::Context;
 
 use super::values;
 
-/// Arguments of `anchordist debug`.
-#[derive(clap::Args)]
-pub struct Args {
-    #[command(subcommand)]
-    command: Debug,
-}
+/// Arguments of `anchordist debug`: one of its subcommands.
+pub type Args = super::Subcommands<Debug>;
 
 #[derive(clap::Subcommand)]
-enum Debug {
+pub enum Debug {
     /// One training step on the first --frames frames, unaugmented and in order, as a
     /// safetensors file: `images`, `inference_output` (running statistics), `output` (the
     /// training forward's raw head output), `layer.{i}` (every layer's output of that

@@ -10,15 +10,11 @@ use anyhow::{bail, Context};
 
 use super::import::check_out;
 
-/// Arguments of `anchordist export`.
-#[derive(clap::Args)]
-pub struct ExportArgs {
-    #[command(subcommand)]
-    to: To,
-}
+/// Arguments of `anchordist export`: one of its subcommands.
+pub type ExportArgs = super::Subcommands<To>;
 
 #[derive(clap::Subcommand)]
-enum To {
+pub enum To {
     /// A safetensors file with PyTorch-style names and the configuration in its metadata.
     Safetensors {
         /// The model (or checkpoint) to export.
@@ -69,7 +65,7 @@ enum To {
 }
 
 pub fn export(args: ExportArgs) -> anyhow::Result<()> {
-    match args.to {
+    match args.command {
         To::Safetensors {
             weights,
             out,

@@ -6,15 +6,11 @@ use anchordist::model::interchange::{self, ImportError};
 use anchordist::paths::{check_output, check_replace, Role};
 use anyhow::bail;
 
-/// Arguments of `anchordist import`.
-#[derive(clap::Args)]
-pub struct ImportArgs {
-    #[command(subcommand)]
-    from: From,
-}
+/// Arguments of `anchordist import`: one of its subcommands.
+pub type ImportArgs = super::Subcommands<From>;
 
 #[derive(clap::Subcommand)]
-enum From {
+pub enum From {
     /// A Darknet `.cfg` and `.weights` pair (darknet19, darknet19_448, yolov2-voc, ...).
     Darknet {
         /// The Darknet configuration (`--cfg`, its old spelling, still works).
@@ -65,7 +61,7 @@ pub fn check_out(out: &Path, inputs: &[Role<'_>], force: bool) -> anyhow::Result
 }
 
 pub fn import(args: ImportArgs) -> anyhow::Result<()> {
-    match args.from {
+    match args.command {
         From::Darknet {
             cfg,
             weights,

@@ -37,6 +37,14 @@ pub mod synth;
 pub mod train;
 pub mod values;
 
+/// The arguments of a command that is a choice of subcommands (`dataset stats`, `export
+/// onnx`, ...): the one given, with its own arguments.
+#[derive(clap::Args)]
+pub struct Subcommands<T: clap::Subcommand> {
+    #[command(subcommand)]
+    pub command: T,
+}
+
 /// Writes `image` as a PNG atomically, the error naming the file.
 pub fn save_png(image: &image::RgbImage, path: &std::path::Path) -> anyhow::Result<()> {
     use anyhow::Context;
