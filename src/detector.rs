@@ -177,12 +177,7 @@ impl Detector {
         }
         InputSize::new(model.config.width as u32, model.config.height as u32)
             .map_err(|e| DetectError::InputSize(e.to_string()))?;
-        let shape = [
-            1,
-            model.config.channels,
-            model.config.height,
-            model.config.width,
-        ];
+        let shape = model.config.input_shape();
         let excess = model
             .config
             .network
@@ -246,8 +241,7 @@ impl Detector {
     /// fallibly, as at construction.
     pub fn use_half_weights(&mut self, min_channels: Option<usize>) -> Result<(), DetectError> {
         self.model.network.use_half_weights(min_channels);
-        let config = &self.model.config;
-        let shape = [1, config.channels, config.height, config.width];
+        let shape = self.model.config.input_shape();
         self.model.network.reserve_inference(shape)?;
         Ok(())
     }

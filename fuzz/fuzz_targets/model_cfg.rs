@@ -84,12 +84,7 @@ fuzz_target!(|data: &[u8]| {
     let Ok(mut model) = loaded else {
         return;
     };
-    let input = [
-        1,
-        model.config.channels,
-        model.config.height,
-        model.config.width,
-    ];
+    let input = model.config.input_shape();
     let small = model
         .config
         .network

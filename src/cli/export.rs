@@ -95,7 +95,7 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
                 anchordist::onnx::OUTPUT,
                 model
                     .network
-                    .output_shapes([1, c.channels, c.height, c.width])?
+                    .output_shapes(c.input_shape())?
                     .last()
                     .expect("a network has layers")
             );

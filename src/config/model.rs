@@ -143,6 +143,12 @@ fn check_inference_memory(
 }
 
 impl ModelConfig {
+    /// The network input of one image at the model's size: `[1, channels, height, width]`,
+    /// the shape a detection runs at and its memory is reckoned for.
+    pub fn input_shape(&self) -> [usize; 4] {
+        [1, self.channels, self.height, self.width]
+    }
+
     /// Reads a configuration from cfg text; see [`crate::config`] for the sections and keys.
     pub fn from_cfg(text: &str) -> Result<Self, ConfigError> {
         Self::from_sections(&cfg::parse(text)?)
