@@ -8,7 +8,7 @@ use anchordist::model::Model;
 use anchordist_weights::DType;
 use anyhow::{bail, Context};
 
-use super::import::check_out;
+use super::import::OutFile;
 
 /// Arguments of `anchordist export`: one of its subcommands.
 pub type ExportArgs = super::Subcommands<To>;
@@ -16,30 +16,24 @@ pub type ExportArgs = super::Subcommands<To>;
 #[derive(clap::Subcommand)]
 pub enum To {
     /// A safetensors file with PyTorch-style names and the configuration in its metadata.
+    #[command(mut_arg("out", |a| a.help("The safetensors file to write")))]
     Safetensors {
         /// The model (or checkpoint) to export.
         #[arg(long)]
         weights: PathBuf,
-        /// The safetensors file to write.
-        #[arg(long)]
-        out: PathBuf,
-        /// Overwrite --out if it exists.
-        #[arg(long)]
-        force: bool,
+        #[command(flatten)]
+        out: OutFile,
     },
     /// An ONNX graph (opset 17) at the model's input size: input `input` [1, 3, H, W], planar
     /// RGB in [0, 1]; output `pred`, the head's raw output before decoding; batch norm folded
     /// (README, "Deploying elsewhere").
+    #[command(mut_arg("out", |a| a.help("The ONNX file to write")))]
     Onnx {
         /// The model (or checkpoint) to export.
         #[arg(long)]
         weights: PathBuf,
-        /// The ONNX file to write.
-        #[arg(long)]
-        out: PathBuf,
-        /// Overwrite --out if it exists.
-        #[arg(long)]
-        force: bool,
+        #[command(flatten)]
+        out: OutFile,
     },
     /// A plain model file: configuration, anchors and weights, without a checkpoint's optimiser
     /// state, in f32 or halved to f16 or bf16 (widened back to f32 on loading).
@@ -55,39 +49,27 @@ pub enum To {
         /// detection with another camera scales its distances. Default: the model's own.
         #[arg(long, value_parser = super::values::reference_focal)]
         reference_focal: Option<super::values::ReferenceFocal>,
-        /// The model file to write.
-        #[arg(long)]
-        out: PathBuf,
-        /// Overwrite --out if it exists.
-        #[arg(long)]
-        force: bool,
+        #[command(flatten)]
+        out: OutFile,
     },
 }
 
 pub fn export(args: ExportArgs) -> anyhow::Result<()> {
     match args.command {
-        To::Safetensors {
-            weights,
-            out,
-            force,
-        } => {
-            check_out(&out, &[("--weights", weights.as_path())], force)?;
-            let tensors = interchange::to_safetensors(&Model::load(&weights)?, &out)?;
-            outln!("wrote {} ({tensors} tensors)", out.display());
+        To::Safetensors { weights, out } => {
+            out.check(&[("--weights", weights.as_path())])?;
+            let tensors = interchange::to_safetensors(&Model::load(&weights)?, out.path())?;
+            outln!("wrote {} ({tensors} tensors)", out.path().display());
         }
-        To::Onnx {
-            weights,
-            out,
-            force,
-        } => {
-            check_out(&out, &[("--weights", weights.as_path())], force)?;
+        To::Onnx { weights, out } => {
+            out.check(&[("--weights", weights.as_path())])?;
             let model = Model::load(&weights)?;
-            anchordist::onnx::export(&model, &out)
+            anchordist::onnx::export(&model, out.path())
                 .with_context(|| format!("exporting {}", weights.display()))?;
             let c = &model.config;
             outln!(
                 "wrote {} (input `{}` [1, {}, {}, {}], output `{}` {:?})",
-                out.display(),
+                out.path().display(),
                 anchordist::onnx::INPUT,
                 c.channels,
                 c.height,
@@ -105,7 +87,6 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
             dtype,
             reference_focal,
             out,
-            force,
         } => {
             let dtype = match dtype.as_str() {
                 "f32" => DType::F32,
@@ -113,15 +94,15 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
                 "bf16" => DType::BF16,
                 other => bail!("--dtype {other}: expected f32, f16 or bf16"),
             };
-            check_out(&out, &[("--weights", weights.as_path())], force)?;
+            out.check(&[("--weights", weights.as_path())])?;
             let mut model = Model::load(&weights)?;
             if let (Some(focal), Some(head)) = (reference_focal, model.config.head.as_mut()) {
                 head.reference_focal = focal.0;
             }
-            interchange::to_adw_as(&model, dtype, &weights, &out)?;
+            interchange::to_adw_as(&model, dtype, &weights, out.path())?;
             outln!(
                 "wrote {} ({} parameters as {dtype:?})",
-                out.display(),
+                out.path().display(),
                 model.network.parameter_count()
             );
         }

@@ -27,12 +27,8 @@ pub enum From {
         /// Seed of the detector's fresh head (with --backbone-into).
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// The model file to write.
-        #[arg(long)]
-        out: PathBuf,
-        /// Overwrite --out if it exists.
-        #[arg(long)]
-        force: bool,
+        #[command(flatten)]
+        out: OutFile,
     },
     /// A safetensors file with our tensor names (see weights_format/FORMAT.md), for a model
     /// trained elsewhere; its configuration is the `config` of the file's metadata (what
@@ -44,20 +40,36 @@ pub enum From {
         /// The safetensors file.
         #[arg(long)]
         weights: PathBuf,
-        /// The model file to write.
-        #[arg(long)]
-        out: PathBuf,
-        /// Overwrite --out if it exists.
-        #[arg(long)]
-        force: bool,
+        #[command(flatten)]
+        out: OutFile,
     },
 }
 
-/// Refuses an `--out` that is one of `inputs` or an existing file (unless `force`).
-pub fn check_out(out: &Path, inputs: &[Role<'_>], force: bool) -> anyhow::Result<()> {
-    check_output(("--out", out), inputs, &[])?;
-    check_replace(out, "a model file", force)?;
-    Ok(())
+/// `--out` and `--force` of every `import` and `export`: the file written, which may not be
+/// one of the inputs nor, without --force, an existing file. A command that writes another
+/// file than a model says which in its help (`mut_arg`).
+#[derive(clap::Args)]
+pub struct OutFile {
+    /// The model file to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Overwrite --out if it exists.
+    #[arg(long)]
+    force: bool,
+}
+
+impl OutFile {
+    /// The file to write.
+    pub fn path(&self) -> &Path {
+        &self.out
+    }
+
+    /// Refuses an `--out` that is one of `inputs` or an existing file (unless --force).
+    pub fn check(&self, inputs: &[Role<'_>]) -> anyhow::Result<()> {
+        check_output(("--out", &self.out), inputs, &[])?;
+        check_replace(&self.out, "a model file", self.force)?;
+        Ok(())
+    }
 }
 
 pub fn import(args: ImportArgs) -> anyhow::Result<()> {
@@ -68,11 +80,10 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
             backbone_into,
             seed,
             out,
-            force,
         } => {
             let mut inputs = vec![("--config", cfg.as_path()), ("--weights", &weights)];
             inputs.extend(backbone_into.as_deref().map(|p| ("--backbone-into", p)));
-            check_out(&out, &inputs, force)?;
+            out.check(&inputs)?;
             let (model, header) = interchange::from_darknet_files(&cfg, &weights)?;
             outln!(
                 "read {} (Darknet {}.{}.{}, {} images seen): {} parameters",
@@ -95,18 +106,17 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
                     detector
                 }
             };
-            model.save(&out)?;
-            outln!("wrote {}", out.display());
+            model.save(out.path())?;
+            outln!("wrote {}", out.path().display());
         }
         From::Safetensors {
             config,
             weights,
             out,
-            force,
         } => {
             let mut inputs = vec![("--weights", weights.as_path())];
             inputs.extend(config.as_deref().map(|p| ("--config", p)));
-            check_out(&out, &inputs, force)?;
+            out.check(&inputs)?;
             let model = match interchange::from_safetensors(&weights, config.as_deref()) {
                 Err(ImportError::NoConfig { path }) => bail!(
                     "{} has no `config` in its metadata; give the model's configuration with \
@@ -115,10 +125,10 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
                 ),
                 model => model?,
             };
-            model.save(&out)?;
+            model.save(out.path())?;
             outln!(
                 "wrote {} ({} parameters)",
-                out.display(),
+                out.path().display(),
                 model.network.parameter_count()
             );
         }
