@@ -23,17 +23,24 @@ pub enum What {
     Train(TrainArgs),
 }
 
+/// The size of the network benchmarked: darknet19's at this input size and width multiplier.
 #[derive(clap::Args)]
-struct NetworkArgs {
-    /// Input width (a multiple of 32).
+struct SizeArgs {
+    /// Input width of the network (a multiple of 32).
     #[arg(long, default_value_t = 416, value_parser = values::input_side)]
     width: usize,
-    /// Input height (a multiple of 32).
+    /// Input height of the network (a multiple of 32).
     #[arg(long, default_value_t = 128, value_parser = values::input_side)]
     height: usize,
-    /// Width multiplier.
+    /// Width multiplier of the network.
     #[arg(long, default_value_t = 1.0, value_parser = values::width_multiplier)]
     mult: f32,
+}
+
+#[derive(clap::Args)]
+struct NetworkArgs {
+    #[command(flatten)]
+    size: SizeArgs,
     /// Predictors per cell.
     #[arg(long, default_value_t = 5)]
     k: usize,
@@ -85,15 +92,8 @@ pub struct InferArgs {
 
 #[derive(clap::Args)]
 pub struct KernelArgs {
-    /// Input width of the network whose layers are timed.
-    #[arg(long, default_value_t = 416, value_parser = values::input_side)]
-    width: usize,
-    /// Input height.
-    #[arg(long, default_value_t = 128, value_parser = values::input_side)]
-    height: usize,
-    /// Width multiplier of the network.
-    #[arg(long, default_value_t = 1.0, value_parser = values::width_multiplier)]
-    mult: f32,
+    #[command(flatten)]
+    size: SizeArgs,
     /// Seconds spent timing each row (at least 3 repetitions).
     #[arg(long, default_value_t = 0.3, value_parser = values::bench_seconds)]
     seconds: f64,
@@ -102,9 +102,9 @@ pub struct KernelArgs {
 impl NetworkArgs {
     fn options(&self) -> NetworkOptions {
         NetworkOptions {
-            width: self.width,
-            height: self.height,
-            mult: self.mult,
+            width: self.size.width,
+            height: self.size.height,
+            mult: self.size.mult,
             k: self.k,
         }
     }
@@ -165,9 +165,9 @@ fn print(report: &impl Report, json: bool, layers: bool) {
 
 fn kernels_tables(args: &KernelArgs, threads: &Threads) -> Result<(), BenchError> {
     let options = kernels::KernelOptions {
-        width: args.width,
-        height: args.height,
-        mult: args.mult,
+        width: args.size.width,
+        height: args.size.height,
+        mult: args.size.mult,
         seconds: args.seconds,
     };
     let bench = kernels::KernelBench::new(&options, threads)?;
