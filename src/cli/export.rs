@@ -16,7 +16,7 @@ pub type ExportArgs = super::Subcommands<To>;
 #[derive(clap::Subcommand)]
 pub enum To {
     /// A safetensors file with PyTorch-style names and the configuration in its metadata.
-    #[command(mut_arg("out", |a| a.help("The safetensors file to write")))]
+    #[command(mut_args(super::help_of("out", "The safetensors file to write")))]
     Safetensors {
         /// The model (or checkpoint) to export.
         #[arg(long)]
@@ -27,7 +27,7 @@ pub enum To {
     /// An ONNX graph (opset 17) at the model's input size: input `input` [1, 3, H, W], planar
     /// RGB in [0, 1]; output `pred`, the head's raw output before decoding; batch norm folded
     /// (README, "Deploying elsewhere").
-    #[command(mut_arg("out", |a| a.help("The ONNX file to write")))]
+    #[command(mut_args(super::help_of("out", "The ONNX file to write")))]
     Onnx {
         /// The model (or checkpoint) to export.
         #[arg(long)]

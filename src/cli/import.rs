@@ -47,7 +47,7 @@ pub enum From {
 
 /// `--out` and `--force` of every `import` and `export`: the file written, which may not be
 /// one of the inputs nor, without --force, an existing file. A command that writes another
-/// file than a model says which in its help (`mut_arg`).
+/// file than a model says which in its help (`mut_args` with [`super::help_of`]).
 #[derive(clap::Args)]
 pub struct OutFile {
     /// The model file to write.

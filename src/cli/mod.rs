@@ -45,6 +45,19 @@ pub struct Subcommands<T: clap::Subcommand> {
     pub command: T,
 }
 
+/// For clap's `mut_args`: gives the argument `id` its command's own `help`, for an argument
+/// of a struct shared by several commands. In place, where `mut_arg` would move the argument
+/// to the end of the usage line.
+pub fn help_of(id: &'static str, help: &'static str) -> impl FnMut(clap::Arg) -> clap::Arg {
+    move |arg| {
+        if arg.get_id() == id {
+            arg.help(help)
+        } else {
+            arg
+        }
+    }
+}
+
 /// Writes `image` as a PNG atomically, the error naming the file.
 pub fn save_png(image: &image::RgbImage, path: &std::path::Path) -> anyhow::Result<()> {
     use anyhow::Context;
