@@ -7,26 +7,31 @@ use anchordist::data::augment::InputSize;
 use anchordist::data::dataset::{read_image, BadFrames, Dataset, DatasetConfig};
 use anchordist::data::resize::resize_into;
 use anchordist::model::Model;
-use anchordist::paths::check_output;
 use anchordist::tensor::Tensor;
 use anchordist::train::adapt::BatchNormAdapter;
 use anchordist::Threads;
 use anyhow::{bail, Context as _};
 
+use super::data_args::ModelFrames;
+
 /// Arguments of `anchordist adapt`.
 #[derive(clap::Args)]
+#[command(
+    mut_args(super::help_of("weights", "The model to adapt (`.adw`)")),
+    mut_args(super::help_of(
+        "data",
+        "Frames of the new domain: a folder in KITTI layout (its `image_2`; labels are not \
+         read, and need not exist)"
+    )),
+    mut_args(super::help_of(
+        "split",
+        "A split file of the frame ids to measure (default: every image); a relative path \
+         not found from here is looked for under --data"
+    ))
+)]
 pub struct Args {
-    /// The model to adapt (`.adw`).
-    #[arg(long)]
-    weights: PathBuf,
-    /// Frames of the new domain: a folder in KITTI layout (its `image_2`; labels are not
-    /// read, and need not exist).
-    #[arg(long, value_name = "DIR")]
-    data: PathBuf,
-    /// A split file of the frame ids to measure (default: every image); a relative path not
-    /// found from here is looked for under --data.
-    #[arg(long, value_name = "FILE")]
-    split: Option<PathBuf>,
+    #[command(flatten)]
+    inputs: ModelFrames,
     /// At most this many frames, the first of the split.
     #[arg(long, default_value_t = 500)]
     frames: usize,
@@ -39,23 +44,18 @@ pub struct Args {
 
 /// Measures, adapts and writes the model, printing how far each layer's statistics moved.
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
-    let split = args.split.as_ref().map(|split| {
-        let under_data = args.data.join(split);
-        if split.is_relative() && !split.exists() && under_data.exists() {
-            under_data
-        } else {
-            split.clone()
-        }
-    });
-    let mut inputs = vec![("--weights", args.weights.as_path())];
-    inputs.extend(split.as_deref().map(|p| ("--split", p)));
-    check_output(("--out", &args.out), &inputs, &[("--data", &args.data)])?;
-    let mut model = Model::load(&args.weights)?;
+    let split = args.inputs.split_file(None);
+    args.inputs.check_output(&args.out, split.as_deref(), &[])?;
+    let mut model = Model::load(&args.inputs.weights)?;
     let size = InputSize::new(model.config.width as u32, model.config.height as u32)?;
-    let dataset = Dataset::open(&args.data, split.as_deref(), DatasetConfig::default())?;
+    let dataset = Dataset::open(
+        &args.inputs.data,
+        split.as_deref(),
+        DatasetConfig::default(),
+    )?;
     let ids: Vec<&String> = dataset.frames().iter().take(args.frames).collect();
     if ids.is_empty() {
-        bail!("{} lists no frames to measure", args.data.display());
+        bail!("{} lists no frames to measure", args.inputs.data.display());
     }
     let bar = indicatif::ProgressBar::new(ids.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames measured, eta {eta}")?,
@@ -96,9 +96,9 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     outln!(
         "adapted {} batch-norm layers of {} on {} frames of {}; mean shift per layer, in old standard deviations: {}",
         report.layers,
-        args.weights.display(),
+        args.inputs.weights.display(),
         report.images,
-        args.data.display(),
+        args.inputs.data.display(),
         shifts.join(" ")
     );
     outln!("wrote {}", args.out.display());

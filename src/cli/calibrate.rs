@@ -7,25 +7,29 @@ use std::path::PathBuf;
 use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::eval::calibration::{calibrate, CalibrationReport};
 use anchordist::model::Model;
-use anchordist::paths::check_output;
-use anchordist::train::setup::{eval_loader, split_under};
+use anchordist::train::setup::eval_loader;
 use anchordist::train::trainer::head_classes;
 use anchordist::Threads;
 use anyhow::Context;
 
+use super::data_args::ModelFrames;
+
 /// Arguments of `anchordist calibrate`.
 #[derive(clap::Args)]
+#[command(
+    mut_args(super::help_of(
+        "weights",
+        "The model (its head must predict distance sigmas: `distance_uncertainty=1`)"
+    )),
+    mut_args(super::help_of(
+        "split",
+        "Frames to calibrate on, which the model was not trained on (default: \
+         ImageSets/val.txt under --data if present, else all)"
+    ))
+)]
 pub struct Args {
-    /// The model (its head must predict distance sigmas: `distance_uncertainty=1`).
-    #[arg(long)]
-    weights: PathBuf,
-    /// Dataset root in KITTI layout.
-    #[arg(long)]
-    data: PathBuf,
-    /// Frames to calibrate on, which the model was not trained on (default:
-    /// ImageSets/val.txt under --data if present, else all).
-    #[arg(long)]
-    split: Option<PathBuf>,
+    #[command(flatten)]
+    inputs: ModelFrames,
     /// Detections scoring at least this are the ones calibrated, as `eval` counts them.
     #[arg(long, default_value_t = 0.5, value_parser = super::values::fraction_0_1)]
     score_threshold: f64,
@@ -42,13 +46,11 @@ pub struct Args {
 }
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
-    let split = split_under(&args.data, &args.split, "ImageSets/val.txt");
-    let mut inputs = vec![("--weights", args.weights.as_path())];
-    inputs.extend(split.as_deref().map(|p| ("--split", p)));
-    check_output(("--out", &args.out), &inputs, &[("--data", &args.data)])?;
-    let mut model = Model::load(&args.weights)?;
+    let split = args.inputs.split_file(Some("ImageSets/val.txt"));
+    args.inputs.check_output(&args.out, split.as_deref(), &[])?;
+    let mut model = Model::load(&args.inputs.weights)?;
     let dataset = Dataset::open(
-        &args.data,
+        &args.inputs.data,
         split.as_deref(),
         DatasetConfig {
             classes: head_classes(&model),
@@ -70,14 +72,14 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         args.scores,
         &mut |n| bar.inc(n as u64),
     )
-    .with_context(|| args.weights.display().to_string())?;
+    .with_context(|| args.inputs.weights.display().to_string())?;
     bar.finish_and_clear();
     super::report_bad_frames("calibration", &loader);
     model.save(&args.out)?;
     outln!(
         "{} frames of {}",
         loader.frames_per_epoch(),
-        args.data.display()
+        args.inputs.data.display()
     );
     if let Some(sigmas) = &result.sigmas {
         let line = |name: &str, c: &CalibrationReport| {

@@ -93,3 +93,51 @@ impl DataArgs {
         Ok(())
     }
 }
+
+/// `--weights`, `--data` and `--split` of the commands that run a model over frames of a
+/// dataset (`adapt`, `calibrate`, `eval`, `debug dump`). What the frames are for, and which
+/// they are by default, is each command's to say in its help (`mut_args` with
+/// [`super::help_of`]).
+#[derive(clap::Args)]
+pub struct ModelFrames {
+    /// The model (`.adw`).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Dataset root in KITTI layout.
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// A split file of the frame ids; a relative path not found from here is looked for under
+    /// --data.
+    #[arg(long, value_name = "FILE")]
+    pub split: Option<PathBuf>,
+}
+
+impl ModelFrames {
+    /// The split file to read: --split, looked for under --data when a relative path is not
+    /// found from here ([`split_under`]); without --split, `default` under --data if that
+    /// exists, and with no `default` none (every frame).
+    pub fn split_file(&self, default: Option<&str>) -> Option<PathBuf> {
+        match default {
+            Some(default) => split_under(&self.data, &self.split, default),
+            None => self
+                .split
+                .as_ref()
+                .and_then(|_| split_under(&self.data, &self.split, "")),
+        }
+    }
+
+    /// Refuses `out` (`--out`) over the model, the split file `split`, one of `more` inputs or
+    /// the dataset.
+    pub fn check_output(
+        &self,
+        out: &Path,
+        split: Option<&Path>,
+        more: &[anchordist::paths::Role<'_>],
+    ) -> anyhow::Result<()> {
+        let mut inputs = vec![("--weights", self.weights.as_path())];
+        inputs.extend(split.map(|p| ("--split", p)));
+        inputs.extend_from_slice(more);
+        anchordist::paths::check_output(("--out", out), &inputs, &[("--data", &self.data)])?;
+        Ok(())
+    }
+}

@@ -7,11 +7,12 @@ use std::path::PathBuf;
 use anchordist::data::augment::{AugmentConfig, Chance};
 use anchordist::head::loss::LossWeights;
 use anchordist::model::Model;
-use anchordist::paths::{check_output, check_replace};
+use anchordist::paths::check_replace;
 use anchordist::train::debug::dump_step;
 use anchordist::Threads;
 use anyhow::Context;
 
+use super::data_args::ModelFrames;
 use super::values;
 
 /// Arguments of `anchordist debug`: one of its subcommands.
@@ -27,17 +28,14 @@ pub enum Debug {
     /// metadata holds the loss terms (`terms`), the ground truth (`truth`), the frame ids
     /// (`frames`), each image's photometric changes (`augmentations`) and the model's
     /// configuration (`config`), as JSON and cfg text.
+    #[command(mut_args(super::help_of(
+        "split",
+        "Split file of the frames (default: every labelled frame, sorted); a relative path \
+         not found from here is looked for under --data"
+    )))]
     Dump {
-        /// The model (`.adw`).
-        #[arg(long)]
-        weights: PathBuf,
-        /// Dataset root in KITTI layout.
-        #[arg(long, value_name = "DIR")]
-        data: PathBuf,
-        /// Split file of the frames (default: every labelled frame, sorted); a relative path
-        /// not found from here is looked for under --data.
-        #[arg(long, value_name = "FILE")]
-        split: Option<PathBuf>,
+        #[command(flatten)]
+        inputs: ModelFrames,
         /// Frames in the batch.
         #[arg(long, default_value_t = 2)]
         frames: usize,
@@ -66,9 +64,7 @@ pub enum Debug {
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let Debug::Dump {
-        weights,
-        data,
-        split,
+        inputs,
         frames,
         augment_seed,
         flip,
@@ -91,12 +87,9 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         };
         (config, seed)
     });
-    let split = split
-        .as_ref()
-        .and_then(|_| anchordist::train::setup::split_under(&data, &split, ""));
-    let mut inputs = vec![("--weights", weights.as_path())];
-    inputs.extend(split.as_deref().map(|p| ("--split", p)));
-    check_output(("--out", &out), &inputs, &[("--data", &data)])?;
+    let split = inputs.split_file(None);
+    inputs.check_output(&out, split.as_deref(), &[])?;
+    let ModelFrames { weights, data, .. } = inputs;
     check_replace(&out, "a dump", force)?;
     let mut model = Model::load(&weights)?;
     let dump = dump_step(

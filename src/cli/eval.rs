@@ -7,24 +7,22 @@ use anchordist::eval::report::{bins_table, calibration_table, metrics_table, wri
 use anchordist::eval::run::{evaluate, EvalOptions};
 use anchordist::eval::svr::SvrModel;
 use anchordist::model::Model;
-use anchordist::paths::check_output;
 use anchordist::train::setup::eval_loader;
 use anchordist::train::trainer::head_classes;
 use anchordist::Threads;
 use anyhow::Context;
 
+use super::data_args::ModelFrames;
+
 /// Arguments of `anchordist eval`.
 #[derive(clap::Args)]
+#[command(mut_args(super::help_of(
+    "split",
+    "Frames to evaluate (default: ImageSets/val.txt under --data if present, else all)"
+)))]
 pub struct Args {
-    /// The model.
-    #[arg(long)]
-    weights: PathBuf,
-    /// Dataset root in KITTI layout.
-    #[arg(long)]
-    data: PathBuf,
-    /// Frames to evaluate (default: ImageSets/val.txt under --data if present, else all).
-    #[arg(long)]
-    split: Option<PathBuf>,
+    #[command(flatten)]
+    inputs: ModelFrames,
     /// Which protocol's rows the table shows: association, detection or both.
     #[arg(long, default_value = "both", value_parser = ["association", "detection", "both"])]
     protocol: String,
@@ -52,21 +50,20 @@ pub struct Args {
 
 pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let out = args.out.clone().unwrap_or_else(|| {
-        Path::new("runs/eval").join(args.weights.file_stem().unwrap_or_default())
+        Path::new("runs/eval").join(args.inputs.weights.file_stem().unwrap_or_default())
     });
-    let split = match &args.split {
-        Some(s) if s.is_relative() && !s.exists() => Some(args.data.join(s)),
+    let split = match &args.inputs.split {
+        Some(s) if s.is_relative() && !s.exists() => Some(args.inputs.data.join(s)),
         Some(s) => Some(s.clone()),
-        None => Some(args.data.join("ImageSets/val.txt")).filter(|p| p.exists()),
+        None => Some(args.inputs.data.join("ImageSets/val.txt")).filter(|p| p.exists()),
     };
-    let mut inputs = vec![("--weights", args.weights.as_path())];
-    inputs.extend(split.as_deref().map(|p| ("--split", p)));
+    let mut inputs = Vec::new();
     inputs.extend(args.svr.as_deref().map(|p| ("--svr", p)));
     inputs.extend(args.projection.as_deref().map(|p| ("--projection", p)));
-    check_output(("--out", &out), &inputs, &[("--data", &args.data)])?;
-    let mut model = Model::load(&args.weights)?;
+    args.inputs.check_output(&out, split.as_deref(), &inputs)?;
+    let mut model = Model::load(&args.inputs.weights)?;
     if model.config.head.is_none() {
-        anyhow::bail!("{} is not a detector", args.weights.display());
+        anyhow::bail!("{} is not a detector", args.inputs.weights.display());
     }
     let svr = match &args.svr {
         Some(path) => {
@@ -83,7 +80,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         None => None,
     };
     let dataset = Dataset::open(
-        &args.data,
+        &args.inputs.data,
         split.as_deref(),
         DatasetConfig {
             classes: head_classes(&model),
@@ -110,7 +107,7 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let evaluation = evaluate(&mut model, threads, &loader, options, &mut |n| {
         bar.inc(n as u64)
     })
-    .with_context(|| format!("evaluating {}", args.weights.display()))?;
+    .with_context(|| format!("evaluating {}", args.inputs.weights.display()))?;
     let (report, fps) = (evaluation.report, evaluation.fps);
     bar.finish_and_clear();
     super::report_bad_frames("evaluation", &loader);
@@ -135,9 +132,9 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         .collect();
     outln!(
         "{} on {} frames of {} ({:.1} frames/s, network at batch 8, {} threads)",
-        args.weights.display(),
+        args.inputs.weights.display(),
         report.images,
-        args.data.display(),
+        args.inputs.data.display(),
         fps,
         threads.count()
     );
