@@ -141,3 +141,45 @@ impl ModelFrames {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_split_is_looked_for_under_data_and_defaults_only_when_asked() {
+        let data = std::env::temp_dir().join(format!("anchordist-frames-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&data);
+        std::fs::create_dir_all(data.join("ImageSets")).unwrap();
+        let val = data.join("ImageSets/val.txt");
+        std::fs::write(&val, "000000\n").unwrap();
+        let frames = |split: Option<&str>| ModelFrames {
+            weights: data.join("m.adw"),
+            data: data.clone(),
+            split: split.map(PathBuf::from),
+        };
+        assert_eq!(frames(None).split_file(None), None);
+        let default = Some("ImageSets/val.txt");
+        assert_eq!(frames(None).split_file(default), Some(val.clone()));
+        let given = frames(Some("ImageSets/val.txt"));
+        assert_eq!(given.split_file(None), Some(val.clone()));
+        let absent = frames(Some("no/such.txt"));
+        assert_eq!(
+            absent.split_file(default),
+            Some(PathBuf::from("no/such.txt"))
+        );
+        let outside = data.with_extension("split.txt");
+        std::fs::write(&outside, "000000\n").unwrap();
+        let over_split = frames(None).check_output(&outside, Some(&outside), &[]);
+        let e = over_split.unwrap_err().to_string();
+        assert!(e.contains("--split"), "{e}");
+        let over_more = frames(None).check_output(&outside, None, &[("--svr", &outside)]);
+        let e = over_more.unwrap_err().to_string();
+        assert!(e.contains("--svr"), "{e}");
+        assert!(frames(None)
+            .check_output(&data.join("../elsewhere.adw"), Some(&outside), &[])
+            .is_ok());
+        let _ = std::fs::remove_file(&outside);
+        let _ = std::fs::remove_dir_all(&data);
+    }
+}

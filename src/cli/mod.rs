@@ -121,3 +121,22 @@ pub fn mean_dimensions(
         objects, classes,
     )?)
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn help_of_changes_the_named_argument_only_and_keeps_the_order() {
+        let cmd = clap::Command::new("c")
+            .arg(clap::Arg::new("a").long("a").help("old a"))
+            .arg(clap::Arg::new("b").long("b").help("old b"))
+            .mut_args(super::help_of("a", "new a"));
+        let helps: Vec<(String, String)> = cmd
+            .get_arguments()
+            .map(|a| (a.get_id().to_string(), a.get_help().unwrap().to_string()))
+            .collect();
+        assert_eq!(
+            helps,
+            [("a".into(), "new a".into()), ("b".into(), "old b".into())]
+        );
+    }
+}
