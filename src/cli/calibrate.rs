@@ -4,11 +4,8 @@
 
 use std::path::PathBuf;
 
-use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::eval::calibration::{calibrate, CalibrationReport};
 use anchordist::model::Model;
-use anchordist::train::setup::eval_loader;
-use anchordist::train::trainer::head_classes;
 use anchordist::Threads;
 use anyhow::Context;
 
@@ -49,15 +46,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
     let split = args.inputs.split_file(Some("ImageSets/val.txt"));
     args.inputs.check_output(&args.out, split.as_deref(), &[])?;
     let mut model = Model::load(&args.inputs.weights)?;
-    let dataset = Dataset::open(
-        &args.inputs.data,
-        split.as_deref(),
-        DatasetConfig {
-            classes: head_classes(&model),
-            ..DatasetConfig::default()
-        },
-    )?;
-    let loader = eval_loader(dataset, &model, 0, args.bad_frames.max_bad_frames)?;
+    let max_bad_frames = args.bad_frames.max_bad_frames;
+    let loader = args
+        .inputs
+        .eval_loader(&model, split.as_deref(), max_bad_frames)?;
     let bar = indicatif::ProgressBar::new(2 * loader.frames_per_epoch() as u64).with_style(
         indicatif::ProgressStyle::with_template(
             "{bar:40} {pos}/{len} frames (two passes), {per_sec}, eta {eta}",

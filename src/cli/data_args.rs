@@ -5,7 +5,10 @@ use std::path::{Path, PathBuf};
 use anchordist::boxes::ObjectClass;
 use anchordist::camera::DistanceTo;
 use anchordist::data::dataset::{Dataset, DatasetConfig, ImageLimits};
-use anchordist::train::setup::split_under;
+use anchordist::data::loader::Loader;
+use anchordist::model::Model;
+use anchordist::train::setup::{eval_loader, split_under};
+use anchordist::train::trainer::head_classes;
 
 /// Where a dataset is and how to read it (shared by every command that reads one).
 #[derive(clap::Args)]
@@ -124,6 +127,23 @@ impl ModelFrames {
                 .as_ref()
                 .and_then(|_| split_under(&self.data, &self.split, "")),
         }
+    }
+
+    /// The unaugmented, unshuffled loader ([`eval_loader`]) of the frames of `split` (all
+    /// with none), reading the objects of the classes `model` detects, failing when more than
+    /// the fraction `max_bad_frames` of them are bad.
+    pub fn eval_loader(
+        &self,
+        model: &Model,
+        split: Option<&Path>,
+        max_bad_frames: f64,
+    ) -> anyhow::Result<Loader> {
+        let config = DatasetConfig {
+            classes: head_classes(model),
+            ..DatasetConfig::default()
+        };
+        let dataset = Dataset::open(&self.data, split, config)?;
+        Ok(eval_loader(dataset, model, 0, max_bad_frames)?)
     }
 
     /// Refuses `out` (`--out`) over the model, the split file `split`, one of `more` inputs or

@@ -2,12 +2,10 @@
 
 use std::path::{Path, PathBuf};
 
-use anchordist::data::dataset::{Dataset, DatasetConfig};
 use anchordist::eval::report::{bins_table, calibration_table, metrics_table, write_report};
 use anchordist::eval::run::{evaluate, EvalOptions};
 use anchordist::eval::svr::SvrModel;
 use anchordist::model::Model;
-use anchordist::train::setup::eval_loader;
 use anchordist::train::trainer::head_classes;
 use anchordist::Threads;
 use anyhow::Context;
@@ -79,15 +77,10 @@ pub fn run(args: Args, threads: &Threads) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let dataset = Dataset::open(
-        &args.inputs.data,
-        split.as_deref(),
-        DatasetConfig {
-            classes: head_classes(&model),
-            ..DatasetConfig::default()
-        },
-    )?;
-    let loader = eval_loader(dataset, &model, 0, args.bad_frames.max_bad_frames)?;
+    let max_bad_frames = args.bad_frames.max_bad_frames;
+    let loader = args
+        .inputs
+        .eval_loader(&model, split.as_deref(), max_bad_frames)?;
     // On stderr (indicatif's default, hidden when it is not a terminal): `--json` keeps stdout.
     let bar = indicatif::ProgressBar::new(loader.frames_per_epoch() as u64).with_style(
         indicatif::ProgressStyle::with_template(
