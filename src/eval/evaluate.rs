@@ -552,32 +552,51 @@ mod tests {
         };
         let (gh, gw) = (h / 32, w / 32);
         let per = head.values_per_predictor();
-        let mut y = Tensor::zeros([1, head.output_channels(), gh, gw]);
+        let mut y = background(&head, gh, gw);
         let mut objectness = Vec::new();
-        // Background everywhere: objectness logit -10.
-        for p in 0..2 {
-            y.data_mut()[(p * per + 5) * gh * gw..(p * per + 6) * gh * gw].fill(-10.0);
-        }
         for t in &targets.objects {
-            let b = CentreBox::from_edges(&t.bbox_normalised);
-            let gt = GroundTruth {
-                bbox: b,
-                distance: t.distance as f64,
-                class: 0,
-                box_3d: None,
-            };
-            let [i, j, p] = assign(&head, gh, gw, &gt);
-            let at = |c: usize| (p * per + c) * gh * gw + i * gw + j;
-            let d = y.data_mut();
-            d[at(0)] = logit(b.x * gw as f64 - j as f64);
-            d[at(1)] = logit(b.y * gh as f64 - i as f64);
-            d[at(2)] = (b.w / head.prior_boxes[p][0]).ln() as f32;
-            d[at(3)] = (b.h / head.prior_boxes[p][1]).ln() as f32;
-            d[at(4)] = (t.distance as f64 / head.anchor_distances[p]).ln() as f32;
-            d[at(5)] = 10.0;
+            let (p, cell) = place_exact_box(&head, &mut y, t);
+            let at = |c: usize| (p * per + c) * gh * gw + cell;
+            y.data_mut()[at(4)] = (t.distance as f64 / head.anchor_distances[p]).ln() as f32;
             objectness.push(at(5));
         }
         (head, targets, y, objectness)
+    }
+
+    /// The output of `head` on a `gh` x `gw` grid with every predictor background
+    /// (objectness logit -10).
+    fn background(head: &HeadConfig, gh: usize, gw: usize) -> Tensor {
+        let per = head.values_per_predictor();
+        let mut y = Tensor::zeros([1, head.output_channels(), gh, gw]);
+        for p in 0..head.anchor_distances.len() {
+            y.data_mut()[(p * per + 5) * gh * gw..(p * per + 6) * gh * gw].fill(-10.0);
+        }
+        y
+    }
+
+    /// Sets in `y`, an output of `head`, the exact box of `t` and objectness logit 10 at the
+    /// predictor that `assign` gives it. Returns that predictor `p` and its cell's offset in
+    /// a channel plane: value `c` of the predictor is at `(p * per + c) * plane + cell`.
+    fn place_exact_box(head: &HeadConfig, y: &mut Tensor, t: &Target) -> (usize, usize) {
+        let (gh, gw) = (y.h(), y.w());
+        let per = head.values_per_predictor();
+        let b = CentreBox::from_edges(&t.bbox_normalised);
+        let gt = GroundTruth {
+            bbox: b,
+            distance: t.distance as f64,
+            class: 0,
+            box_3d: None,
+        };
+        let [i, j, p] = assign(head, gh, gw, &gt);
+        let cell = i * gw + j;
+        let at = |c: usize| (p * per + c) * gh * gw + cell;
+        let d = y.data_mut();
+        d[at(0)] = logit(b.x * gw as f64 - j as f64);
+        d[at(1)] = logit(b.y * gh as f64 - i as f64);
+        d[at(2)] = (b.w / head.prior_boxes[p][0]).ln() as f32;
+        d[at(3)] = (b.h / head.prior_boxes[p][1]).ln() as f32;
+        d[at(5)] = 10.0;
+        (p, cell)
     }
 
     /// [`perfect_output`]'s cars, turned, with their boxes the tight boxes of their 3D boxes,
@@ -596,11 +615,7 @@ mod tests {
         let (w, h) = (416.0, 128.0);
         let camera = targets.intrinsics;
         let (gh, gw) = (4, 13);
-        let mut y = Tensor::zeros([1, head.output_channels(), gh, gw]);
-        let per = head.values_per_predictor();
-        for p in 0..2 {
-            y.data_mut()[(p * per + 5) * gh * gw..(p * per + 6) * gh * gw].fill(-10.0);
-        }
+        let mut y = background(&head, gh, gw);
         for (t, yaw) in targets.objects.iter_mut().zip([0.4f32, -1.2]) {
             t.rotation_y = yaw;
             let location = t.location.map(f64::from);
@@ -623,28 +638,14 @@ mod tests {
                 right: ((hi[0] + 0.5) / w) as f32,
                 bottom: ((hi[1] + 0.5) / h) as f32,
             };
-            let b = CentreBox::from_edges(&t.bbox_normalised);
-            let gt = GroundTruth {
-                bbox: b,
-                distance: t.distance as f64,
-                class: 0,
-                box_3d: None,
-            };
-            let [i, j, p] = assign(&head, gh, gw, &gt);
-            let at = |c: usize| (p * per + c) * gh * gw + i * gw + j;
+            let (p, cell) = place_exact_box(&head, &mut y, t);
             let values = Box3dValues {
                 dimensions: [1.5, 1.6, 3.9],
                 alpha: observation_angle(yaw as f64, (lo[0] + hi[0]) / 2.0, &camera),
             };
             let first = head.box_3d_channel(p).unwrap();
-            let d = y.data_mut();
-            d[at(0)] = logit(b.x * gw as f64 - j as f64);
-            d[at(1)] = logit(b.y * gh as f64 - i as f64);
-            d[at(2)] = (b.w / head.prior_boxes[p][0]).ln() as f32;
-            d[at(3)] = (b.h / head.prior_boxes[p][1]).ln() as f32;
-            d[at(5)] = 10.0;
             for (m, v) in values.encode(&mean).into_iter().enumerate() {
-                d[(first + m) * gh * gw + i * gw + j] = v as f32;
+                y.data_mut()[(first + m) * gh * gw + cell] = v as f32;
             }
         }
         (head, targets, y)
