@@ -651,13 +651,18 @@ mod tests {
         (head, targets, y)
     }
 
+    /// The evaluation of the one 416x128 image of `targets` on which `head` output `y`.
+    fn report_of(y: &Tensor, head: &HeadConfig, targets: &ImageTargets) -> EvalReport {
+        let mut eval = Evaluator::default();
+        eval.add_image(y, 0, head, targets, (416, 128));
+        eval.report()
+    }
+
     /// A 3D-box head's detections are placed by the fit, under both protocols.
     #[test]
     fn a_perfect_3d_box_output_scores_perfectly() {
         let (head, targets, y) = perfect_output_3d();
-        let mut eval = Evaluator::default();
-        eval.add_image(&y, 0, &head, &targets, (416, 128));
-        let r = eval.report();
+        let r = report_of(&y, &head, &targets);
         assert_eq!(r.association.count, 2);
         // The boxes in the output are f32: a few millimetres at 28 m.
         assert!(r.association.abs_rel < 1e-3, "{:?}", r.association);
@@ -669,9 +674,7 @@ mod tests {
     #[test]
     fn a_perfect_output_scores_perfectly() {
         let (head, targets, y, _) = perfect_output();
-        let mut eval = Evaluator::default();
-        eval.add_image(&y, 0, &head, &targets, (416, 128));
-        let r = eval.report();
+        let r = report_of(&y, &head, &targets);
         assert_eq!(r.association.count, 2);
         assert!(
             r.association.abs_rel < 1e-4 && r.association.delta1 == 1.0,
@@ -695,9 +698,7 @@ mod tests {
         let plane = y.h() * y.w();
         y.data_mut()[objectness[1] - 3 * plane] += 1.5f32.ln();
         y.data_mut()[objectness[1]] = 5.0;
-        let mut eval = Evaluator::default();
-        eval.add_image(&y, 0, &head, &targets, (416, 128));
-        let det = eval.report().detection["hard"];
+        let det = report_of(&y, &head, &targets).detection["hard"];
         assert_eq!((det.precision, det.recall), (1.0, 1.0));
         assert_eq!((det.ap_all_points_iou50, det.ap_r40_iou50), (1.0, 1.0));
         // At 0.7: PR points (1/2, 1), (1/2, 1/2); recall 1/40 .. 20/40 at precision 1.
@@ -711,9 +712,7 @@ mod tests {
     fn an_object_without_a_detection_in_its_cell() {
         let (head, targets, mut y, objectness) = perfect_output();
         y.data_mut()[objectness[1]] = -10.0;
-        let mut eval = Evaluator::default();
-        eval.add_image(&y, 0, &head, &targets, (416, 128));
-        let r = eval.report();
+        let r = report_of(&y, &head, &targets);
         assert_eq!(r.association.count, 2);
         assert!(r.association.abs_rel < 1e-4, "{:?}", r.association);
         let det = &r.detection["hard"];
