@@ -169,9 +169,9 @@ mod tests {
     #[test]
     fn a_split_is_looked_for_under_data_and_defaults_only_when_asked() {
         let data = std::env::temp_dir().join(format!("anchordist-frames-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&data);
-        std::fs::create_dir_all(data.join("ImageSets")).unwrap();
         let val = data.join("ImageSets/val.txt");
+        let _ = std::fs::remove_dir_all(&data);
+        std::fs::create_dir_all(val.parent().unwrap()).unwrap();
         std::fs::write(&val, "000000\n").unwrap();
         let frames = |split: Option<&str>| ModelFrames {
             weights: data.join("m.adw"),
