@@ -73,4 +73,4 @@ pub use crc32c::crc32c;
 pub use darknet::{DarknetError, DarknetHeader, DarknetWeights};
 pub use file::{write_atomic, AdwFile, AlignedBytes};
 pub use safetensors::{SafetensorsError, SafetensorsReader};
-pub use tensor::{check_finite, DType, NonFinite, Tensor, TensorError, TensorView};
+pub use tensor::{check_finite, DType, NonFinite, ShapeMismatch, Tensor, TensorError, TensorView};

@@ -22,8 +22,8 @@ use std::path::{Path, PathBuf};
 use serde::de::{self, Deserializer, MapAccess, Visitor};
 use serde::Deserialize;
 
-use crate::tensor::{byte_len, TensorView};
-use crate::DType;
+use crate::tensor::TensorView;
+use crate::{DType, ShapeMismatch};
 
 /// The largest header accepted, as in the reference implementation.
 pub const MAX_HEADER_LEN: u64 = 100_000_000;
@@ -105,21 +105,10 @@ pub enum SafetensorsError {
         /// The dtype string.
         dtype: String,
     },
-    /// `product(shape) * dtype size` differs from the byte range's length.
-    #[error("tensor `{name}`: shape {shape:?} of {dtype} needs {} bytes, but data_offsets give {found}",
-        match expected { Some(n) => n.to_string(), None => "more".to_string() })]
-    ShapeMismatch {
-        /// Tensor name.
-        name: String,
-        /// Shape.
-        shape: Vec<u64>,
-        /// Element type.
-        dtype: DType,
-        /// `product(shape) * dtype size`, `None` on overflow.
-        expected: Option<u64>,
-        /// `end - begin`.
-        found: u64,
-    },
+    /// `product(shape) * dtype size` differs from the length of the byte range
+    /// (`end - begin`).
+    #[error("{0}, but data_offsets give {found}", found = .0.found)]
+    ShapeMismatch(ShapeMismatch),
     /// `begin > end`.
     #[error("tensor `{name}`: data_offsets [{begin}, {end}] end before they begin")]
     ReversedOffsets {
@@ -324,26 +313,10 @@ impl<'a> SafetensorsReader<'a> {
                     len: data.len(),
                 });
             }
-            let shape_dims: Option<Vec<usize>> = info
-                .shape
-                .iter()
-                .map(|&d| usize::try_from(d).ok())
-                .collect();
-            let expected = shape_dims
-                .as_ref()
-                .and_then(|d| byte_len(dtype, d))
-                .map(|n| n as u64);
-            if expected != Some(end - begin) {
-                return Err(SafetensorsError::ShapeMismatch {
-                    name,
-                    shape: info.shape,
-                    dtype,
-                    expected,
-                    found: end - begin,
-                });
-            }
+            let shape_dims = ShapeMismatch::check(&name, &info.shape, dtype, end - begin)
+                .map_err(SafetensorsError::ShapeMismatch)?;
             let start = dims.len();
-            dims.extend(shape_dims.expect("checked with the length"));
+            dims.extend(shape_dims);
             ranges.push((begin, end));
             entries.push(Entry {
                 name,

@@ -128,6 +128,54 @@ pub struct NonFinite {
     pub value: f32,
 }
 
+/// A tensor table entry whose byte length is not `product(shape) * dtype size`, or whose
+/// shape's byte count overflows: the one check of the lengths in the tables of the ADW and
+/// safetensors readers, whose errors each add where the length came from.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "tensor `{name}`: shape {shape:?} of {dtype} needs {} bytes",
+    match expected { Some(n) => n.to_string(), None => "more".to_string() }
+)]
+pub struct ShapeMismatch {
+    /// Tensor name.
+    pub name: String,
+    /// The shape in the table.
+    pub shape: Vec<u64>,
+    /// The element type in the table.
+    pub dtype: DType,
+    /// `product(shape) * dtype size`, or `None` if that overflows.
+    pub expected: Option<u64>,
+    /// The byte length in the table.
+    pub found: u64,
+}
+
+impl ShapeMismatch {
+    /// The dimensions of `shape` when `length` is exactly their bytes of `dtype`; else the
+    /// mismatch of the tensor `name`.
+    pub(crate) fn check(
+        name: &str,
+        shape: &[u64],
+        dtype: DType,
+        length: u64,
+    ) -> Result<Vec<usize>, ShapeMismatch> {
+        let dims: Option<Vec<usize>> = shape.iter().map(|&d| usize::try_from(d).ok()).collect();
+        let expected = dims
+            .as_ref()
+            .and_then(|d| byte_len(dtype, d))
+            .map(|n| n as u64);
+        match dims {
+            Some(dims) if expected == Some(length) => Ok(dims),
+            _ => Err(ShapeMismatch {
+                name: name.to_string(),
+                shape: shape.to_vec(),
+                dtype,
+                expected,
+                found: length,
+            }),
+        }
+    }
+}
+
 /// `product(shape) * dtype.size()`, or `None` on overflow.
 pub(crate) fn byte_len(dtype: DType, shape: &[usize]) -> Option<usize> {
     shape
@@ -549,5 +597,23 @@ mod tests {
             Err(TensorError::WrongDType { .. })
         ));
         assert!(Tensor::from_f32_as("a", vec![1], &[1.0], DType::U8).is_err());
+    }
+
+    #[test]
+    fn a_table_length_is_checked_against_its_shape_and_overflow_needs_more() {
+        assert_eq!(
+            ShapeMismatch::check("a", &[2, 3], DType::F16, 12),
+            Ok(vec![2, 3])
+        );
+        assert_eq!(ShapeMismatch::check("a", &[], DType::F32, 4), Ok(vec![]));
+        let short = ShapeMismatch::check("a", &[3], DType::F32, 8).unwrap_err();
+        assert_eq!(short.expected, Some(12));
+        assert_eq!(
+            short.to_string(),
+            "tensor `a`: shape [3] of F32 needs 12 bytes"
+        );
+        let huge = ShapeMismatch::check("b", &[u64::MAX, 2], DType::F32, 8).unwrap_err();
+        assert_eq!((huge.expected, huge.found), (None, 8));
+        assert!(huge.to_string().ends_with("needs more bytes"), "{huge}");
     }
 }

@@ -1,7 +1,7 @@
 use std::io;
 use std::path::{Path, PathBuf};
 
-use crate::DType;
+use crate::ShapeMismatch;
 
 use super::FORMAT_VERSION;
 
@@ -129,24 +129,9 @@ pub enum AdwError {
         /// The shared key.
         key: String,
     },
-    /// A tensor's byte length is not `product(shape) * dtype size`.
-    #[error(
-        "tensor `{name}`: shape {shape:?} of {dtype} needs {} bytes, but the tensor table gives \
-         {found}",
-        match expected { Some(n) => n.to_string(), None => "more".to_string() }
-    )]
-    ShapeMismatch {
-        /// Tensor name.
-        name: String,
-        /// The shape in the table.
-        shape: Vec<u64>,
-        /// The element type in the table.
-        dtype: DType,
-        /// `product(shape) * dtype size`, or `None` if that overflows.
-        expected: Option<u64>,
-        /// The byte length in the table.
-        found: u64,
-    },
+    /// A tensor's byte length in the tensor table is not `product(shape) * dtype size`.
+    #[error("{0}, but the tensor table gives {found}", found = .0.found)]
+    ShapeMismatch(ShapeMismatch),
     /// A tensor's data lies (partly) past the end of the input.
     #[error(
         "tensor `{name}`: data range {begin}..{end} is past the end of the file ({len} bytes): \

@@ -2,7 +2,7 @@ use std::ops::Range;
 
 use crate::crc32c::crc32c;
 use crate::cursor::Cursor;
-use crate::tensor::{byte_len, check_finite, NonFinite, TensorView};
+use crate::tensor::{check_finite, NonFinite, ShapeMismatch, TensorView};
 use crate::DType;
 
 use super::{
@@ -342,20 +342,8 @@ impl<'a> AdwHeader<'a> {
                 .chunks_exact(8)
                 .map(|d| u64::from_le_bytes(d.try_into().expect("8 bytes")))
                 .collect();
-            let dims: Option<Vec<usize>> = shape.iter().map(|&d| usize::try_from(d).ok()).collect();
-            let expected = dims
-                .as_ref()
-                .and_then(|d| byte_len(dtype, d))
-                .map(|n| n as u64);
-            if expected != Some(length) {
-                return Err(AdwError::ShapeMismatch {
-                    name: name.to_string(),
-                    shape,
-                    dtype,
-                    expected,
-                    found: length,
-                });
-            }
+            let dims = ShapeMismatch::check(name, &shape, dtype, length)
+                .map_err(AdwError::ShapeMismatch)?;
             let end = offset.saturating_add(length);
             if end > self.file_len as u64 {
                 return Err(AdwError::TensorPastEnd {
@@ -366,7 +354,7 @@ impl<'a> AdwHeader<'a> {
                 });
             }
             let start = self.dims.len();
-            self.dims.extend(dims.expect("checked with the length"));
+            self.dims.extend(dims);
             self.entries.push(Entry {
                 name,
                 dtype,
