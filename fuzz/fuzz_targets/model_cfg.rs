@@ -17,8 +17,8 @@ use anchordist::layers::Mode;
 use anchordist::model::Model;
 use anchordist::tensor::Tensor;
 use anchordist::threads::Threads;
-use libfuzzer_sys::fuzz_target;
 use anchordist_weights::{DType, Tensor as FileTensor, WeightFile};
+use libfuzzer_sys::fuzz_target;
 
 /// The most values the harness writes (4 MiB of f32): larger declared models get no
 /// tensors, which the library must refuse without building them.

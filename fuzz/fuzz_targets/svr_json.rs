@@ -6,8 +6,8 @@
 
 use std::path::Path;
 
-use anchordist::camera::KITTI_INTRINSICS;
 use anchordist::boxes::{BBox, ObjectClass};
+use anchordist::camera::KITTI_INTRINSICS;
 use anchordist::eval::svr::SvrModel;
 use libfuzzer_sys::fuzz_target;
 
