@@ -198,7 +198,59 @@ pub struct Intrinsics {
     pub cy: f64,
 }
 
+/// The largest focal length, in pixels, a camera may declare. A real lens is far below it (a
+/// 1000 mm lens on 4 um pixels is 250 000); above it the distances of a canonical-camera model
+/// (scaled by the focal length, `HeadConfig::distance_scale`) stop being meaningful numbers.
+pub const MAX_FOCAL_PIXELS: f64 = 1e6;
+
+/// The largest distance, in pixels, of a principal point from the image's origin.
+pub const MAX_PRINCIPAL_POINT_PIXELS: f64 = 1e6;
+
+/// Why intrinsics cannot be a camera's.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IntrinsicsError {
+    /// A focal length is not in (0, [`MAX_FOCAL_PIXELS`]]: 0 puts every point at infinity, a
+    /// negative one mirrors the image.
+    #[error("focal lengths fx = {fx:?}, fy = {fy:?} must be finite, positive and at most {MAX_FOCAL_PIXELS} pixels")]
+    FocalLength {
+        /// Focal length along u.
+        fx: f64,
+        /// Focal length along v.
+        fy: f64,
+    },
+    /// A principal point coordinate is not finite or lies beyond
+    /// [`MAX_PRINCIPAL_POINT_PIXELS`].
+    #[error("principal point ({cx:?}, {cy:?}) must be finite and within {MAX_PRINCIPAL_POINT_PIXELS} pixels of the origin")]
+    PrincipalPoint {
+        /// Principal point, u.
+        cx: f64,
+        /// Principal point, v.
+        cy: f64,
+    },
+}
+
 impl Intrinsics {
+    /// These intrinsics if they can be a camera's: focal lengths in (0,
+    /// [`MAX_FOCAL_PIXELS`]], the principal point finite and within
+    /// [`MAX_PRINCIPAL_POINT_PIXELS`].
+    pub fn checked(self) -> Result<Intrinsics, IntrinsicsError> {
+        let focal = |f: f64| f > 0.0 && f <= MAX_FOCAL_PIXELS;
+        if !(focal(self.fx) && focal(self.fy)) {
+            return Err(IntrinsicsError::FocalLength {
+                fx: self.fx,
+                fy: self.fy,
+            });
+        }
+        let coordinate = |c: f64| c.abs() <= MAX_PRINCIPAL_POINT_PIXELS;
+        if !(coordinate(self.cx) && coordinate(self.cy)) {
+            return Err(IntrinsicsError::PrincipalPoint {
+                cx: self.cx,
+                cy: self.cy,
+            });
+        }
+        Ok(self)
+    }
+
     /// The intrinsics of a 3x4 projection such as `P2`. Its fourth column (P2's small stereo
     /// baseline offset, a few centimetres) is not part of them; rays from these intrinsics
     /// start at the rectified reference camera's origin, as KITTI's labels do.
@@ -365,6 +417,52 @@ mod tests {
             width: w,
             length: l,
         }
+    }
+
+    #[test]
+    fn intrinsics_are_checked_against_what_a_camera_can_be() {
+        let kitti = Intrinsics::from_projection(&KITTI_P2);
+        assert_eq!(kitti.checked(), Ok(kitti));
+        let at_limits = Intrinsics {
+            fx: MAX_FOCAL_PIXELS,
+            fy: f64::MIN_POSITIVE,
+            cx: -MAX_PRINCIPAL_POINT_PIXELS,
+            cy: MAX_PRINCIPAL_POINT_PIXELS,
+        };
+        assert_eq!(at_limits.checked(), Ok(at_limits));
+        for bad in [
+            0.0,
+            -1.0,
+            1e308,
+            f64::NAN,
+            f64::INFINITY,
+            MAX_FOCAL_PIXELS * 1.0001,
+        ] {
+            for k in [
+                Intrinsics { fx: bad, ..kitti },
+                Intrinsics { fy: bad, ..kitti },
+            ] {
+                assert!(
+                    matches!(k.checked(), Err(IntrinsicsError::FocalLength { .. })),
+                    "{k:?}"
+                );
+            }
+        }
+        for bad in [f64::NAN, f64::NEG_INFINITY, 2e6, -2e6] {
+            for k in [
+                Intrinsics { cx: bad, ..kitti },
+                Intrinsics { cy: bad, ..kitti },
+            ] {
+                assert!(
+                    matches!(k.checked(), Err(IntrinsicsError::PrincipalPoint { .. })),
+                    "{k:?}"
+                );
+            }
+        }
+        assert_eq!(
+            Intrinsics { fx: 1e308, ..kitti }.checked().unwrap_err().to_string(),
+            "focal lengths fx = 1e308, fy = 707.0493 must be finite, positive and at most 1000000 pixels"
+        );
     }
 
     #[test]

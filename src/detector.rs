@@ -34,7 +34,7 @@ use std::path::Path;
 pub mod results;
 
 use crate::boxes::{BBox, ObjectClass};
-use crate::camera::Intrinsics;
+use crate::camera::{Intrinsics, IntrinsicsError};
 use crate::data::augment::InputSize;
 use crate::data::kitti::Object;
 use crate::data::resize::{PixelView, Resizer};
@@ -133,6 +133,9 @@ pub enum DetectError {
     /// The buffers of an inference could not be allocated.
     #[error(transparent)]
     Memory(#[from] AllocationError),
+    /// The camera's intrinsics cannot be a camera's ([`Intrinsics::checked`]).
+    #[error("camera: {0}")]
+    Camera(#[from] IntrinsicsError),
 }
 
 impl From<crate::network::ForwardError> for DetectError {
@@ -322,6 +325,7 @@ impl Detector {
         image: &PixelView,
         camera: &Intrinsics,
     ) -> Result<Detections<'_>, DetectError> {
+        let camera = &camera.checked()?;
         self.run(image)?;
         let (width, height) = (image.width(), image.height());
         let head = self

@@ -144,6 +144,21 @@ fn a_huge_input_in_a_models_configuration_is_refused_before_allocating() {
         cy: 16.0,
     };
     detector.detect(&image, &camera).unwrap();
+    // A camera that cannot be one is refused, not turned into distances of 1e306 m.
+    for bad in [
+        Intrinsics {
+            fx: 1e308,
+            ..camera
+        },
+        Intrinsics { fy: 0.0, ..camera },
+        Intrinsics {
+            cx: f64::NAN,
+            ..camera
+        },
+    ] {
+        let message = detector.detect(&image, &bad).unwrap_err().to_string();
+        assert!(message.starts_with("camera: "), "{message}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

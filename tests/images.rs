@@ -108,7 +108,13 @@ fn detect_dir_detects_in_png_and_jpeg_frames_and_names_what_it_skips() {
     assert!(!stderr.contains("no --calib"), "{stderr}");
     let (_, by_calib, _) = json(&["--calib", s(&calib)]);
     assert_eq!(by_camera, by_calib);
-    for bad in ["700,700,600", "0,700,600,180", "700,nan,600,180"] {
+    for bad in [
+        "700,700,600",
+        "0,700,600,180",
+        "700,nan,600,180",
+        "1e308,700,600,180",
+        "700,700,600,1e9",
+    ] {
         let (code, _, stderr) = json(&["--camera", bad]);
         assert_eq!(code, Some(2), "{bad}: {stderr}");
         assert!(stderr.contains("--camera"), "{stderr}");

@@ -32,8 +32,8 @@ typedef enum AdStatus {
   // A required pointer was null.
   AD_STATUS_NULL_POINTER = 1,
   // An argument is out of range: an empty image, a stride below the width, an image buffer
-  // smaller than its rows, an unknown pixel format, a non-finite or non-positive focal
-  // length, a threshold outside [0, 1].
+  // smaller than its rows, an unknown pixel format, a focal length outside (0, 1e6] pixels
+  // or a principal point beyond 1e6 pixels (or not finite), a threshold outside [0, 1].
   AD_STATUS_INVALID_ARGUMENT = 2,
   // The model file could not be read.
   AD_STATUS_IO = 3,

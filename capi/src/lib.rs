@@ -45,8 +45,8 @@ pub enum AdStatus {
     /// A required pointer was null.
     NullPointer = 1,
     /// An argument is out of range: an empty image, a stride below the width, an image buffer
-    /// smaller than its rows, an unknown pixel format, a non-finite or non-positive focal
-    /// length, a threshold outside [0, 1].
+    /// smaller than its rows, an unknown pixel format, a focal length outside (0, 1e6] pixels
+    /// or a principal point beyond 1e6 pixels (or not finite), a threshold outside [0, 1].
     InvalidArgument = 2,
     /// The model file could not be read.
     Io = 3,
@@ -545,19 +545,9 @@ unsafe fn pixel_view(image: &AdImage) -> Result<PixelView<'_>, Failure> {
 
 fn intrinsics(camera: &AdIntrinsics) -> Result<Intrinsics, Failure> {
     let AdIntrinsics { fx, fy, cx, cy } = *camera;
-    if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
-        return Err(failure(
-            AdStatus::InvalidArgument,
-            format!("camera: focal lengths fx = {fx}, fy = {fy} must be positive and finite"),
-        ));
-    }
-    if !(cx.is_finite() && cy.is_finite()) {
-        return Err(failure(
-            AdStatus::InvalidArgument,
-            format!("camera: principal point ({cx}, {cy}) must be finite"),
-        ));
-    }
-    Ok(Intrinsics { fx, fy, cx, cy })
+    Intrinsics { fx, fy, cx, cy }
+        .checked()
+        .map_err(|e| failure(AdStatus::InvalidArgument, format!("camera: {e}")))
 }
 
 /// Detects objects in `image`, taken with intrinsics `camera`, and writes up to `capacity` of

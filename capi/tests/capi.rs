@@ -227,6 +227,11 @@ fn every_detector_function_rejects_bad_arguments() {
                 cx: f64::INFINITY,
                 ..camera
             },
+            AdIntrinsics {
+                fy: 1e308,
+                ..camera
+            },
+            AdIntrinsics { cy: -1e9, ..camera },
         ] {
             assert_fails(
                 detect(d, &good, &cam, o, 8, &mut count),

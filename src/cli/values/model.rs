@@ -38,19 +38,20 @@ pub fn reference_focal(s: &str) -> Result<ReferenceFocal, String> {
     }
 }
 
-/// A camera's intrinsics, `fx,fy,cx,cy` in pixels: focal lengths finite and positive, the
-/// principal point finite.
+/// A camera's intrinsics, `fx,fy,cx,cy` in pixels, as [`Intrinsics::checked`] allows them.
 pub fn intrinsics(s: &str) -> Result<Intrinsics, String> {
     let v: Vec<&str> = s.split(',').collect();
     let [fx, fy, cx, cy] = v[..] else {
         return Err(format!("{s:?} is not fx,fy,cx,cy (four numbers)"));
     };
-    Ok(Intrinsics {
+    Intrinsics {
         fx: finite_positive_f64(fx)?,
         fy: finite_positive_f64(fy)?,
         cx: finite_f64(cx)?,
         cy: finite_f64(cy)?,
-    })
+    }
+    .checked()
+    .map_err(|e| format!("{s}: {e}"))
 }
 
 /// A width multiplier of every layer, in [[`MIN_WIDTH_MULTIPLIER`], [`MAX_WIDTH_MULTIPLIER`]].

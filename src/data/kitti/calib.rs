@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use super::{io_error, read_text, shorten, DataError};
-use crate::camera::Mount;
+use crate::camera::{Intrinsics, IntrinsicsError, Mount, MAX_FOCAL_PIXELS};
 
 /// A KITTI `calib/NNNNNN.txt` file. Matrices are row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -88,10 +88,10 @@ pub enum CalibFieldError {
         /// The values allowed, in words.
         range: &'static str,
     },
-    /// The camera's projection has a focal length that is not positive: 0 puts every point at
-    /// infinity, a negative one mirrors the image.
+    /// The camera's projection has a focal length that is not in (0,
+    /// [`MAX_FOCAL_PIXELS`]] (see [`IntrinsicsError::FocalLength`]).
     #[error(
-        "line {line}: key P2: focal lengths fx {fx} and fy {fy} (values 1 and 6) must be positive"
+        "line {line}: key P2: focal lengths fx {fx:?} and fy {fy:?} (values 1 and 6) must be positive and at most {MAX_FOCAL_PIXELS} pixels"
     )]
     FocalLength {
         /// 1-based line number.
@@ -228,8 +228,10 @@ impl Calib {
             values[k] = Some(row);
         }
         if let Some(p2) = &values[2] {
-            let (fx, fy) = (p2[0], p2[5]);
-            if fx <= 0.0 || fy <= 0.0 {
+            let p2: &[f64; 12] = p2.as_slice().try_into().expect("length checked above");
+            if let Err(IntrinsicsError::FocalLength { fx, fy }) =
+                Intrinsics::from_projection(p2).checked()
+            {
                 return Err(err(CalibFieldError::FocalLength {
                     line: p2_line,
                     fx,
@@ -403,6 +405,7 @@ mod tests {
         for (from, to) in [
             ("P2: 7.215000000000e+02", "P2: 0"),
             ("P2: 7.215000000000e+02", "P2: -721.5"),
+            ("P2: 7.215000000000e+02", "P2: 1e308"),
             (
                 "P2: 7.215000000000e+02 1.000000000000e+00 2.000000000000e+00 3.000000000000e+00 4.000000000000e+00 5.000000000000e+00",
                 "P2: 721.5 1 2 3 4 -0",
@@ -423,11 +426,14 @@ mod tests {
         fn calib_write_then_read_is_bit_exact(v in prop::collection::vec(
             any::<f64>().prop_filter("finite", |x| x.is_finite()), 81)) {
             let p12 = |o: usize| -> [f64; 12] { v[o..o + 12].try_into().unwrap() };
-            // The camera's focal lengths positive, as parsing requires.
-            let positive = |x: f64| if x == 0.0 { 1.0 } else { x.abs() };
+            // The camera's focal lengths in (0, MAX_FOCAL_PIXELS], as parsing requires.
+            let focal = |x: f64| match x.abs() % MAX_FOCAL_PIXELS {
+                0.0 => 1.0,
+                f => f,
+            };
             let mut p2 = p12(24);
-            p2[0] = positive(p2[0]);
-            p2[5] = positive(p2[5]);
+            p2[0] = focal(p2[0]);
+            p2[5] = focal(p2[5]);
             let c = Calib {
                 p: [p12(0), p12(12), p2, p12(36)],
                 r0_rect: v[48..57].try_into().unwrap(),
