@@ -780,7 +780,7 @@ proptest::proptest! {
         }
         let split_path = dir.0.join("split.txt");
         std::fs::write(&split_path, &split).unwrap();
-        if let Err(e) = anchordist::data::dataset::read_split(&split_path) {
+        if let Err(e) = anchordist::data::dataset::read_split(&split_path, anchordist::data::dataset::Repeats::Refused) {
             proptest::prop_assert!(e.to_string().contains("split.txt:"), "{e}");
         }
     }

@@ -46,6 +46,8 @@ pub struct DatasetConfig {
     pub strict: bool,
     /// Size limits on images.
     pub limits: ImageLimits,
+    /// Whether the split file may list a frame more than once. Default: refused.
+    pub repeats: Repeats,
 }
 
 impl Default for DatasetConfig {
@@ -55,8 +57,20 @@ impl Default for DatasetConfig {
             neighbours_as_ignore: true,
             strict: false,
             limits: ImageLimits::default(),
+            repeats: Repeats::Refused,
         }
     }
+}
+
+/// Whether a split file may list a frame more than once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Repeats {
+    /// Each frame once, as evaluation, calibration and statistics count frames: a repeated id
+    /// is an error naming the file and both lines (a repeat there would weigh a frame twice).
+    Refused,
+    /// A training split: each listing is one more showing of the frame per epoch (how a few
+    /// frames are oversampled among many, as the few-shot recipes of docs/results/real do).
+    Allowed,
 }
 
 /// What an ignore region stands for; KITTI's evaluation overlaps a detection with each
@@ -208,10 +222,12 @@ fn is_frame_id(s: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
 }
 
-/// Reads a split file: one frame id per line; blank lines are skipped.
-pub fn read_split(path: &Path) -> Result<Vec<String>, DataError> {
+/// Reads a split file: one frame id per line; blank lines are skipped; an id may stand on
+/// more than one line only where `repeats` allows it.
+pub fn read_split(path: &Path, repeats: Repeats) -> Result<Vec<String>, DataError> {
     let text = read_text(path, "split file")?;
     let mut ids = Vec::new();
+    let mut first_lines = std::collections::HashMap::new();
     for (i, line) in text.lines().enumerate() {
         let id = line.trim();
         if id.is_empty() {
@@ -223,6 +239,17 @@ pub fn read_split(path: &Path) -> Result<Vec<String>, DataError> {
                 line: i + 1,
                 text: id.chars().take(60).collect(),
             });
+        }
+        if repeats == Repeats::Refused {
+            if let Some(&first_line) = first_lines.get(id) {
+                return Err(DataError::RepeatedFrame {
+                    file: path.to_path_buf(),
+                    line: i + 1,
+                    id: id.to_string(),
+                    first_line,
+                });
+            }
+            first_lines.insert(id, i + 1);
         }
         ids.push(id.to_string());
     }
@@ -312,7 +339,7 @@ impl Dataset {
             });
         }
         let frames = match split {
-            Some(split) => read_split(split)?,
+            Some(split) => read_split(split, config.repeats)?,
             None if label_dir.is_dir() => {
                 list_stems(&label_dir, |p| p.extension().is_some_and(|e| e == "txt"))?
             }
@@ -580,6 +607,33 @@ mod tests {
             bad.skipped[3],
             ("000003".to_string(), "reason 3".to_string())
         );
+    }
+
+    #[test]
+    fn a_split_repeats_a_frame_only_where_repeats_are_allowed() {
+        let dir = std::env::temp_dir().join(format!("anchordist-repeats-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("train.txt");
+        std::fs::write(&path, "000001\n000002\n\n000001\n000003\n").unwrap();
+        assert_eq!(
+            read_split(&path, Repeats::Allowed).unwrap(),
+            ["000001", "000002", "000001", "000003"]
+        );
+        let e = read_split(&path, Repeats::Refused).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            format!(
+                "{}:4: frame 000001 is listed again (first on line 1): this use of the split \
+                 counts each frame once (only training may repeat a frame, to show it more often)",
+                path.display()
+            )
+        );
+        std::fs::write(&path, "000001\n000002\n").unwrap();
+        assert_eq!(
+            read_split(&path, Repeats::Refused).unwrap(),
+            ["000001", "000002"]
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use crate::boxes::ObjectClass;
 use crate::config::ModelConfig;
 use crate::data::augment::{AugmentConfig, Chance, InputSize, InputSizeError};
-use crate::data::dataset::{read_split, Dataset, DatasetConfig, DEFAULT_MAX_BAD_FRAMES};
+use crate::data::dataset::{read_split, Dataset, DatasetConfig, Repeats, DEFAULT_MAX_BAD_FRAMES};
 use crate::data::kitti::DataError;
 use crate::data::loader::{Loader, LoaderConfig, LoaderError};
 use crate::data::sensor::SensorEffects;
@@ -222,7 +222,14 @@ pub fn loaders(s: &LoaderSetup) -> Result<(Loader, Option<Loader>), SetupError> 
         classes: s.classes.clone(),
         ..DatasetConfig::default()
     };
-    let dataset = Dataset::open(s.data, s.train_split.as_deref(), dataset_config.clone())?;
+    let dataset = Dataset::open(
+        s.data,
+        s.train_split.as_deref(),
+        DatasetConfig {
+            repeats: Repeats::Allowed,
+            ..dataset_config.clone()
+        },
+    )?;
     let own_size = InputSize::new(s.config.width as u32, s.config.height as u32)?;
     let sizes = if s.sizes.is_empty() {
         vec![own_size]
@@ -259,7 +266,7 @@ pub fn loaders(s: &LoaderSetup) -> Result<(Loader, Option<Loader>), SetupError> 
     let loader = Loader::new(dataset, loader_config.clone())?;
     let val = match s.val_split.as_ref().filter(|_| s.val_frames > 0) {
         Some(split) => {
-            let mut ids = read_split(split)?;
+            let mut ids = read_split(split, Repeats::Refused)?;
             ids.truncate(s.val_frames);
             std::fs::create_dir_all(s.run).map_err(|error| SetupError::Io {
                 action: "creating",
@@ -442,8 +449,8 @@ mod tests {
     fn the_validation_split_is_shortened_into_the_run_folder() {
         let f = Fixture::new("val-split");
         let (_, val) = loaders(&f.setup()).unwrap();
-        let full = read_split(&f.data.join("ImageSets/val.txt")).unwrap();
-        let short = read_split(&f.run.join("val-split.txt")).unwrap();
+        let full = read_split(&f.data.join("ImageSets/val.txt"), Repeats::Refused).unwrap();
+        let short = read_split(&f.run.join("val-split.txt"), Repeats::Refused).unwrap();
         assert_eq!(short, full[..3]);
         assert_eq!(val.unwrap().frames_per_epoch(), 3);
         // No validation split: no validation loader and nothing written.
@@ -455,6 +462,35 @@ mod tests {
         };
         assert!(loaders(&none).unwrap().1.is_none());
         assert!(!other.exists());
+    }
+
+    #[test]
+    fn a_training_split_may_repeat_frames_and_a_validation_split_may_not() {
+        let f = Fixture::new("repeats");
+        let train = read_split(&f.data.join("ImageSets/train.txt"), Repeats::Refused).unwrap();
+        let repeated = f.dir.join("repeated.txt");
+        std::fs::write(
+            &repeated,
+            format!("{}\n", [&train[..], &train[..1]].concat().join("\n")),
+        )
+        .unwrap();
+        let setup = LoaderSetup {
+            train_split: Some(repeated.clone()),
+            ..f.setup()
+        };
+        let (loader, _) = loaders(&setup).unwrap();
+        assert_eq!(loader.frames_per_epoch(), train.len() + 1);
+        let setup = LoaderSetup {
+            val_split: Some(repeated.clone()),
+            ..f.setup()
+        };
+        let Err(e) = loaders(&setup) else {
+            panic!("a validation split with a repeated frame was accepted");
+        };
+        assert!(
+            e.to_string().contains("is listed again (first on line 1)"),
+            "{e}"
+        );
     }
 
     #[test]

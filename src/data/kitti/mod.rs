@@ -85,6 +85,18 @@ pub enum DataError {
         /// The line, shortened.
         text: String,
     },
+    /// A frame listed a second time in a split file that must list each frame once.
+    #[error("{}:{line}: frame {id} is listed again (first on line {first_line}): this use of the split counts each frame once (only training may repeat a frame, to show it more often)", file.display())]
+    RepeatedFrame {
+        /// The split file.
+        file: PathBuf,
+        /// 1-based line number of the repeat.
+        line: usize,
+        /// The frame id.
+        id: String,
+        /// 1-based line number where the frame was first listed.
+        first_line: usize,
+    },
     /// An image whose header announces more pixels than allowed.
     #[error("{}: image is {width}x{height}, larger than the limit of {max_width}x{max_height}", path.display())]
     ImageTooLarge {

@@ -13,7 +13,7 @@ use crate::anchors::{compute_anchors, AnchorObject, Anchors, DistanceFormat};
 use crate::boxes::ObjectClass;
 use crate::camera::DistanceTo;
 use crate::config::{DistancePrior, ModelConfig};
-use crate::data::dataset::{read_split, Dataset, DatasetConfig};
+use crate::data::dataset::{read_split, Dataset, DatasetConfig, Repeats};
 use crate::data::loader::Loader;
 use crate::eval::evaluate::Estimate;
 use crate::eval::run::{evaluate, EvalOptions};
@@ -55,6 +55,7 @@ pub fn run(
         Some(&train_split),
         DatasetConfig {
             classes: classes.clone(),
+            repeats: Repeats::Allowed,
             ..DatasetConfig::default()
         },
     )?;
@@ -378,7 +379,7 @@ fn write_figures(o: &AblationOptions, outcomes: &[Outcome]) -> Result<(), Ablati
     let Some(first) = of_k.first() else {
         return Ok(());
     };
-    let ids = read_split(&o.data.join("ImageSets/val.txt"))?;
+    let ids = read_split(&o.data.join("ImageSets/val.txt"), Repeats::Refused)?;
     let crowded = (0..first.report.images).filter(|&i| {
         first
             .report
