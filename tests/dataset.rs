@@ -649,7 +649,7 @@ fn loader_refuses_what_it_cannot_do() {
     let e = Loader::new(empty.unwrap(), LoaderConfig::default())
         .err()
         .unwrap();
-    assert_eq!(e.to_string(), "the dataset has no frames");
+    assert_eq!(e.to_string(), "/dev/null: the dataset has no frames");
 }
 
 /// Runs the `anchordist` binary; returns (success, stdout, stderr).

@@ -211,6 +211,7 @@ pub struct Dataset {
     label_dir: PathBuf,
     calib_dir: PathBuf,
     frames: Vec<String>,
+    origin: PathBuf,
     config: DatasetConfig,
 }
 
@@ -350,6 +351,7 @@ impl Dataset {
             label_dir,
             calib_dir,
             frames,
+            origin: split.unwrap_or(root).to_path_buf(),
             config,
         })
     }
@@ -357,6 +359,11 @@ impl Dataset {
     /// The frame ids, in split-file (or sorted) order.
     pub fn frames(&self) -> &[String] {
         &self.frames
+    }
+
+    /// Where the frame ids came from: the split file, else the dataset's folder.
+    pub fn origin(&self) -> &Path {
+        &self.origin
     }
 
     /// The configuration.
