@@ -82,6 +82,7 @@ fn numeric_flags_out_of_range_are_usage_errors_that_write_nothing() {
         ("--lr", "-1"),
         ("--lr", "nan"),
         ("--lr", "0"),
+        ("--lr", "1e19"),
         ("--weight-decay", "nan"),
         ("--batch", "0"),
         ("--epochs", "0"),
@@ -109,6 +110,7 @@ fn numeric_flags_out_of_range_are_usage_errors_that_write_nothing() {
         ("repro", "--minutes-per-model", "nan"),
         ("repro", "--minutes-per-model", "1e300"),
         ("repro", "--lr", "-1"),
+        ("repro", "--lr", "2"),
         ("repro", "--epochs-per-model", "0"),
     ] {
         let arg = format!("{flag}={value}");

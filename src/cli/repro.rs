@@ -44,7 +44,7 @@ pub struct Args {
     #[arg(long, default_value_t = 8, value_parser = values::batch)]
     batch: usize,
     /// Adam's peak learning rate (half-cosine decay over the budget).
-    #[arg(long, default_value_t = 1e-3, value_parser = values::finite_positive_f32)]
+    #[arg(long, default_value_t = 1e-3, value_parser = values::learning_rate)]
     lr: f32,
     /// MiB of resized training frames kept in memory, shared by every model's training.
     #[arg(long, default_value_t = 2048)]

@@ -55,7 +55,7 @@ pub struct Args {
     #[arg(long, default_value_t = 8, value_parser = values::batch)]
     batch: usize,
     /// Adam's learning rate (the published 1e-4).
-    #[arg(long, default_value_t = 1e-4, value_parser = values::finite_positive_f32)]
+    #[arg(long, default_value_t = 1e-4, value_parser = values::learning_rate)]
     lr: f32,
     /// Decoupled weight decay.
     #[arg(long, default_value_t = 5e-4, value_parser = values::finite_non_negative_f32)]

@@ -53,13 +53,21 @@ pub fn finite_positive_f64(s: &str) -> Result<f64, String> {
     }
 }
 
-/// A finite number greater than 0 that is also a finite, positive `f32` (a learning rate).
-pub fn finite_positive_f32(s: &str) -> Result<f32, String> {
-    let x = finite_positive_f64(s)? as f32;
-    if x.is_finite() && x > 0.0 {
-        Ok(x)
-    } else {
-        Err(format!("{s}: out of the range of a 32-bit float"))
+/// The largest learning rate a run may ask for: Adam's steps are about this size in every
+/// weight, so anything above it throws the weights out of any trained range in one step.
+pub const MAX_LEARNING_RATE: f32 = 1.0;
+
+/// A learning rate: a positive `f32` (not rounded to 0) of at most [`MAX_LEARNING_RATE`].
+pub fn learning_rate(s: &str) -> Result<f32, String> {
+    let x = finite_positive_f64(s)?;
+    if x > MAX_LEARNING_RATE as f64 {
+        return Err(format!(
+            "{s}: a learning rate is at most {MAX_LEARNING_RATE}"
+        ));
+    }
+    match x as f32 {
+        lr if lr > 0.0 => Ok(lr),
+        _ => Err(format!("{s}: too small for a 32-bit float")),
     }
 }
 
@@ -115,11 +123,13 @@ mod tests {
     fn numbers_outside_their_range_are_refused() {
         for bad in ["nan", "inf", "-inf", "-1", "0", "1e400", "x", ""] {
             assert!(finite_positive_f64(bad).is_err(), "{bad}");
-            assert!(finite_positive_f32(bad).is_err(), "{bad}");
+            assert!(learning_rate(bad).is_err(), "{bad}");
         }
-        assert!(finite_positive_f32("1e39").is_err());
-        assert!(finite_positive_f32("1e-50").is_err());
-        assert_eq!(finite_positive_f32("1e-4"), Ok(1e-4));
+        for bad in ["1e39", "1e19", "1.001", "1e-50"] {
+            assert!(learning_rate(bad).is_err(), "{bad}");
+        }
+        assert_eq!(learning_rate("1e-4"), Ok(1e-4));
+        assert_eq!(learning_rate("1"), Ok(1.0));
         assert!(finite_non_negative_f64("-0.1").is_err());
         assert_eq!(finite_non_negative_f64("0"), Ok(0.0));
         for bad in ["-0.01", "1.01", "nan", "inf"] {
