@@ -646,10 +646,10 @@ fn loader_refuses_what_it_cannot_do() {
         Some(Path::new("/dev/null")),
         DatasetConfig::default(),
     );
-    let e = Loader::new(empty.unwrap(), LoaderConfig::default())
-        .err()
-        .unwrap();
-    assert_eq!(e.to_string(), "/dev/null: the dataset has no frames");
+    assert_eq!(
+        empty.err().unwrap().to_string(),
+        "/dev/null: the dataset has no frames"
+    );
 }
 
 /// Runs the `anchordist` binary; returns (success, stdout, stderr).

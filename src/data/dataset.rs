@@ -211,7 +211,6 @@ pub struct Dataset {
     label_dir: PathBuf,
     calib_dir: PathBuf,
     frames: Vec<String>,
-    origin: PathBuf,
     config: DatasetConfig,
 }
 
@@ -316,8 +315,9 @@ fn list_stems(dir: &Path, wanted: impl Fn(&Path) -> bool) -> Result<Vec<String>,
 
 impl Dataset {
     /// Opens the dataset at `root`. Its frames are those of `split` when given, else every
-    /// `label_2/*.txt` (or every image of `image_2` when there are no labels), sorted. Only the layout
-    /// is checked here; each frame's files are checked when they are read.
+    /// `label_2/*.txt` (or every image of `image_2` when there are no labels), sorted; none is
+    /// an error. Only the layout is checked here; each frame's files are checked when they
+    /// are read.
     pub fn open(
         root: &Path,
         split: Option<&Path>,
@@ -346,12 +346,16 @@ impl Dataset {
             }
             None => list_stems(&image_dir, is_image_path)?,
         };
+        if frames.is_empty() {
+            return Err(DataError::NoFrames {
+                origin: split.unwrap_or(root).to_path_buf(),
+            });
+        }
         Ok(Dataset {
             image_dir,
             label_dir,
             calib_dir,
             frames,
-            origin: split.unwrap_or(root).to_path_buf(),
             config,
         })
     }
@@ -359,11 +363,6 @@ impl Dataset {
     /// The frame ids, in split-file (or sorted) order.
     pub fn frames(&self) -> &[String] {
         &self.frames
-    }
-
-    /// Where the frame ids came from: the split file, else the dataset's folder.
-    pub fn origin(&self) -> &Path {
-        &self.origin
     }
 
     /// The configuration.

@@ -85,12 +85,6 @@ impl Default for LoaderConfig {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum LoaderError {
-    /// The dataset lists no frames.
-    #[error("{}: the dataset has no frames", origin.display())]
-    NoFrames {
-        /// The split file, else the dataset's folder ([`Dataset::origin`]).
-        origin: std::path::PathBuf,
-    },
     /// `batch_size` is 0.
     #[error("batch size must be at least 1")]
     BatchSize,
@@ -244,11 +238,6 @@ fn stream_seed(seed: u64, k: u64) -> u64 {
 impl Loader {
     /// A loader over `dataset`; checks the configuration and starts the decode threads.
     pub fn new(dataset: Dataset, config: LoaderConfig) -> Result<Loader, LoaderError> {
-        if dataset.frames().is_empty() {
-            return Err(LoaderError::NoFrames {
-                origin: dataset.origin().to_path_buf(),
-            });
-        }
         if config.batch_size == 0 {
             return Err(LoaderError::BatchSize);
         }

@@ -85,6 +85,13 @@ pub enum DataError {
         /// The line, shortened.
         text: String,
     },
+    /// A dataset without a frame: an empty split file, or a folder without label files (and
+    /// without images, where it has no labels).
+    #[error("{}: the dataset has no frames", origin.display())]
+    NoFrames {
+        /// The split file, else the dataset's folder.
+        origin: PathBuf,
+    },
     /// A frame listed a second time in a split file that must list each frame once.
     #[error("{}:{line}: frame {id} is listed again (first on line {first_line}): this use of the split counts each frame once (only training may repeat a frame, to show it more often)", file.display())]
     RepeatedFrame {
