@@ -6,8 +6,8 @@
 #![no_main]
 
 use anchordist::anchors::Anchors;
-use anchordist::config::ModelConfig;
 use anchordist::camera::DistanceTo;
+use anchordist::config::ModelConfig;
 use anchordist::head::method::Method;
 use anchordist::head::Box3d;
 use anchordist::network::DetectorShape;
