@@ -110,11 +110,7 @@ pub fn run(args: Args, threads: &anchordist::Threads) -> anyhow::Result<()> {
         (None, None) => bail!("give --image FILE or --dir DIR"),
     };
     let given = match (&args.calib, args.camera) {
-        (Some(c), _) => Some(
-            Intrinsics::from_projection(read_calib(c)?.p2())
-                .checked()
-                .map_err(|e| anyhow::anyhow!("{}: key P2: {e}", c.display()))?,
-        ),
+        (Some(c), _) => Some(Intrinsics::from_projection(read_calib(c)?.p2())),
         (None, camera) => camera,
     };
     for dir in [&args.out, &args.kitti_results, &args.raw_out]

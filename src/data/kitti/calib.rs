@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use super::{io_error, read_text, shorten, DataError};
-use crate::camera::{Intrinsics, IntrinsicsError, Mount, MAX_FOCAL_PIXELS};
+use crate::camera::{Intrinsics, IntrinsicsError, Mount};
 
 /// A KITTI `calib/NNNNNN.txt` file. Matrices are row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -88,18 +88,14 @@ pub enum CalibFieldError {
         /// The values allowed, in words.
         range: &'static str,
     },
-    /// The camera's projection has a focal length that is not in (0,
-    /// [`MAX_FOCAL_PIXELS`]] (see [`IntrinsicsError::FocalLength`]).
-    #[error(
-        "line {line}: key P2: focal lengths fx {fx:?} and fy {fy:?} (values 1 and 6) must be positive and at most {MAX_FOCAL_PIXELS} pixels"
-    )]
-    FocalLength {
+    /// `P2`'s intrinsics cannot be a camera's ([`Intrinsics::checked`]: values 1 and 6 are
+    /// its focal lengths, 3 and 7 its principal point).
+    #[error("line {line}: key P2: {error}")]
+    Camera {
         /// 1-based line number.
         line: usize,
-        /// fx, value 1 of `P2`.
-        fx: f64,
-        /// fy, value 6 of `P2`.
-        fy: f64,
+        /// What is wrong with the intrinsics.
+        error: IntrinsicsError,
     },
 }
 
@@ -229,13 +225,10 @@ impl Calib {
         }
         if let Some(p2) = &values[2] {
             let p2: &[f64; 12] = p2.as_slice().try_into().expect("length checked above");
-            if let Err(IntrinsicsError::FocalLength { fx, fy }) =
-                Intrinsics::from_projection(p2).checked()
-            {
-                return Err(err(CalibFieldError::FocalLength {
+            if let Err(error) = Intrinsics::from_projection(p2).checked() {
+                return Err(err(CalibFieldError::Camera {
                     line: p2_line,
-                    fx,
-                    fy,
+                    error,
                 }));
             }
         }
@@ -307,6 +300,7 @@ pub fn write_calib(path: impl AsRef<Path>, calib: &Calib) -> Result<(), DataErro
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::camera::{MAX_FOCAL_PIXELS, MAX_PRINCIPAL_POINT_PIXELS};
     use proptest::prelude::*;
 
     fn calib_text() -> String {
@@ -419,6 +413,16 @@ mod tests {
                 "{e}"
             );
         }
+        let far = calib_text().replacen(
+            "P2: 7.215000000000e+02 1.000000000000e+00 2.000000000000e+00",
+            "P2: 7.215000000000e+02 1.000000000000e+00 2e9",
+            1,
+        );
+        let e = Calib::parse(&far, p).unwrap_err().to_string();
+        assert!(
+            e.starts_with("calib/000001.txt: line 3: key P2: principal point (2000000000.0, "),
+            "{e}"
+        );
     }
 
     proptest! {
@@ -426,7 +430,8 @@ mod tests {
         fn calib_write_then_read_is_bit_exact(v in prop::collection::vec(
             any::<f64>().prop_filter("finite", |x| x.is_finite()), 81)) {
             let p12 = |o: usize| -> [f64; 12] { v[o..o + 12].try_into().unwrap() };
-            // The camera's focal lengths in (0, MAX_FOCAL_PIXELS], as parsing requires.
+            // The camera's intrinsics as parsing requires them: focal lengths in
+            // (0, MAX_FOCAL_PIXELS], the principal point within MAX_PRINCIPAL_POINT_PIXELS.
             let focal = |x: f64| match x.abs() % MAX_FOCAL_PIXELS {
                 0.0 => 1.0,
                 f => f,
@@ -434,6 +439,8 @@ mod tests {
             let mut p2 = p12(24);
             p2[0] = focal(p2[0]);
             p2[5] = focal(p2[5]);
+            p2[2] %= MAX_PRINCIPAL_POINT_PIXELS;
+            p2[6] %= MAX_PRINCIPAL_POINT_PIXELS;
             let c = Calib {
                 p: [p12(0), p12(12), p2, p12(36)],
                 r0_rect: v[48..57].try_into().unwrap(),
